@@ -246,8 +246,8 @@ def gain_batch(pairs: int, python_subset: int, repeat: int) -> dict:
 
     lanes()
     lanes_fma()
-    t_lanes = _best(lanes, repeat)
-    t_fma = _best(lanes_fma, repeat)
+    t_lanes = _best(lanes, 3 * repeat)  # ~20 ms a call: more tries against the noise
+    t_fma = _best(lanes_fma, 3 * repeat)
     t_jobs = _best(lambda: run_jobs(jobs[:block]), max(1, repeat // 2)) * len(jobs) / block
     rng = np.random.default_rng(0)
     idx = rng.choice(len(grid), size=python_subset, replace=False)
@@ -265,18 +265,22 @@ def gain_batch(pairs: int, python_subset: int, repeat: int) -> dict:
         dev = max(dev, float(np.abs(a["theta"] - b["theta"]).max()))
         dev_lanes = max(dev_lanes, float(np.abs(a["theta"] - lane_out[:, i]).max()))
         dev_fma = max(dev_fma, float(np.abs(a["theta"] - fma_out[:, i]).max()))
-    # every lane, against the exact kernel's theta (already run above, row 0 of its output)
-    dev_fma_all = 0.0
+    # every lane, against the exact kernel's theta (bit-identical to simulate)
+    dev_lanes_all = dev_fma_all = 0.0
     for s0, b in zip(range(0, len(jobs), block), blocks, strict=True):
         m = len(b[0])
         fh.run_loops(b[0], b[1], b[2], b[3].copy(), b[4], b[5], 1, b[6], b[5], b[7], b[8],
                      out[:m], status[:m])
-        dev_fma_all = max(dev_fma_all, float(np.abs(out[:m, 0, :].T - fma_out[:, s0:s0 + m])
+        exact_theta = out[:m, 0, :].T
+        dev_lanes_all = max(dev_lanes_all, float(np.abs(exact_theta - lane_out[:, s0:s0 + m])
+                                                 .max()))
+        dev_fma_all = max(dev_fma_all, float(np.abs(exact_theta - fma_out[:, s0:s0 + m])
                                              .max()))
     steps = len(grid) * n
     return {"pairs": len(grid), "steps_each": n, "joint_steps": steps,
             "lanes_s": t_lanes, "lanes_joint_steps_per_s": steps / t_lanes,
             "lanes_fma_s": t_fma, "lanes_fma_joint_steps_per_s": steps / t_fma,
+            "lanes_max_abs_dev_rad_vs_exact_all_pairs": dev_lanes_all,
             "lanes_fma_max_abs_dev_rad_vs_exact_all_pairs": dev_fma_all,
             "exact_kernel_s": t_kernel, "exact_kernel_joint_steps_per_s": steps / t_kernel,
             "exact_with_logs_s": t_jobs, "prepare_s": t_prep,
@@ -371,7 +375,8 @@ def main() -> None:
         "single_loop_ge_10M_steps_per_s": s["jointlab_fast_steps_per_s"] >= 1e7,
         "ge_500x_python_control": s["ratio_vs_python_control"] >= 500,
         "ge_20x_mujoco_python_loop": s["ratio_vs_mujoco"] >= 20,
-        "batch_ge_500M_joint_steps_per_s": b["lanes_joint_steps_per_s"] >= 5e8,
+        "batch_ge_500M_joint_steps_per_s": b["lanes_joint_steps_per_s"] >= 5e8
+        and b["lanes_max_abs_dev_rad_vs_exact_all_pairs"] <= 1e-9,
         "batch_fma_ge_500M_joint_steps_per_s": b["lanes_fma_joint_steps_per_s"] >= 5e8
         and b["lanes_fma_max_abs_dev_rad_vs_exact_all_pairs"] <= 1e-9,
         "all_agree_1e-9_rad": max([*s["max_abs_dev_rad"].values(),

@@ -91,3 +91,56 @@ def test_fused_multiply_add_lanes_round_differently_but_stay_close():
     th_step, _ = simulate_lanes(step, contract=True)
     for i, r in enumerate(run_jobs(step)):
         assert np.max(np.abs(th_step[:, i] - r["theta"])) <= 1e-12
+
+
+def test_small_angle_sin_cos_are_the_general_ones_bit_for_bit():
+    """Below SMALL_X the range reduction is the identity, so the kernel without it (used for
+    blocks whose lanes are all there) must give the very same bits, signed zero aside."""
+    from jointlab.fast.lanes import SMALL_X, scos, ssin
+
+    assert SMALL_X < math.pi / 4
+    xs = np.concatenate([np.linspace(-SMALL_X, SMALL_X, 40001)[1:-1],
+                         [0.0, 1e-300, 1e-8, math.nextafter(SMALL_X, 0.0)]])
+    for x in np.concatenate([xs, -xs]):
+        assert ssin(x) == vsin(x) and scos(x) == vcos(x), x
+
+
+def test_blocks_switch_between_the_small_angle_and_general_kernels_exactly():
+    """hyd-step by 0.4 rad up and down from 0.2 rad (all the time below SMALL_X), 0.5 rad
+    (leaves it and comes back) and 0.8 rad (never below): the lanes equal the exact loop to
+    1e-12 rad, and equal bit for bit a build that never takes the small-angle kernel."""
+    import numba
+
+    from jointlab.fast import lanes
+    from jointlab.fast._cache import rebind
+
+    variants = [{"step_rad": 0.4, "start_rad": s, "k_pos": k} for s in (0.2, 0.5, 0.8)
+                for k in np.linspace(2000.0, 12000.0, 50)]
+    by_start: dict[float, list] = {}
+    for v in variants:
+        by_start.setdefault(v["start_rad"], []).append(v)
+    general = numba.njit(parallel=True)(rebind(lanes.run_lanes.py_func, {"SMALL_X": -1.0},
+                                               "run_lanes_general_only"))
+    # and one that always takes it: past pi/4 its sin/cos are no longer the general ones
+    # (only ~1e-16 off at 0.9 rad, but off), so the threshold is what keeps the bits
+    small = numba.njit(parallel=True)(rebind(lanes.run_lanes.py_func, {"SMALL_X": 10.0},
+                                             "run_lanes_small_only"))
+    kinds = set()
+    for vs in by_start.values():
+        jobs = _jobs("hyd-step", vs)
+        theta, status = simulate_lanes(jobs)
+        assert (status == -1).all()
+        for i, r in enumerate(run_jobs(_jobs("hyd-step", vs))):
+            assert np.max(np.abs(theta[:, i] - r["theta"])) <= 1e-12
+        args = lanes.pack(jobs)
+        out = np.empty_like(theta)
+        general(*args, out, np.empty(len(jobs), dtype=np.int64))
+        assert np.array_equal(out, theta)
+        small(*args, out, np.empty(len(jobs), dtype=np.int64))
+        below = np.abs(theta) < lanes.SMALL_X
+        if below.all():
+            assert np.array_equal(out, theta)
+        else:
+            assert not np.array_equal(out, theta)
+        kinds.add((bool(below.any()), bool(below.all())))
+    assert kinds == {(True, True), (True, False), (False, False)}

@@ -3,12 +3,15 @@
 ``simulate_lanes`` runs V variants (each its own plant parameters and gains) of one
 paper-plant loop with one reference and one time-only disturbance, and returns theta [rad]
 of every lane at every control period. The inner loop runs over lanes, so LLVM vectorises
-it; numba has no vector math library here (no SVML), so ``sin`` / ``cos`` inside it are the
-fdlibm kernels below (range reduction by pi/2 in three parts, the fdlibm polynomials), within
-1 ulp of libm's on the joint's range. The control laws are ``jointlab.control.laws`` compiled
-with these as their ``np.sin`` / ``np.cos``. Lanes in hard-stop contact are redone, that
-period, with the exact ``step_full`` (libm, sub-stepped). Trajectories agree with
-``jointlab.simulate`` to ~1e-15 rad (not bit for bit: the last bit of sin may differ).
+it; numba has no vector math library here (no SVML), so ``sin`` / ``cos`` inside it are
+written below, branch-free: range reduction by pi/2 in three parts and fdlibm's polynomials
+(by Estrin's scheme), within 1 ulp of libm's (tested). The control laws are
+``jointlab.control.laws`` compiled with these as their ``np.sin`` / ``np.cos``. A block of
+lanes that all sit at |theta| < SMALL_X (just under pi/4, where the reduction is the
+identity) takes, that period, the same loop compiled without the reduction: the same bits,
+~1.4x faster. Lanes in hard-stop contact are redone, that period, with the exact
+``step_full`` (libm, sub-stepped). Trajectories agree with ``jointlab.simulate`` to ~1e-15 rad
+(not bit for bit: the last bit of sin may differ), ~1e-10 rad where a limb chatters on a stop.
 
 Use it for throughput (gain maps, Monte Carlo of a trajectory); ``jointlab.fast.run_jobs``
 gives full, bit-identical logs.
@@ -25,6 +28,7 @@ import numpy as np
 from jointlab.control import laws
 from jointlab.fast import hydraulic as fh
 from jointlab.fast._cache import rebind
+from jointlab.fast._hints import prefetch_write
 from jointlab.simulate import TAU_LIMIT, THETA_LIMIT
 
 # fdlibm: pi/2 in three parts, and the __kernel_sin / __kernel_cos polynomials on [-pi/4, pi/4]
@@ -43,44 +47,78 @@ _C4, _C5, _C6 = -2.75573143513906633035e-07, 2.08757232129817482790e-09, \
 
 
 @numba.njit(cache=True, inline="always")
+def _poly(r):
+    """sin(r), cos(r) for |r| <= pi/4: the fdlibm kernels' polynomials, evaluated by Estrin's
+    scheme (shorter dependency chains than Horner's; the same to within 1 ulp)."""
+    z = r * r
+    z2 = z * z
+    z4 = z2 * z2
+    ps = (_S1 + z * _S2) + z2 * (_S3 + z * _S4) + z4 * (_S5 + z * _S6)
+    s = r + r * z * ps
+    hz = 0.5 * z
+    w = 1.0 - hz
+    pc = (_C1 + z * _C2) + z2 * (_C3 + z * _C4) + z4 * (_C5 + z * _C6)
+    c = w + (((1.0 - w) - hz) + z2 * pc)
+    return s, c
+
+
+@numba.njit(cache=True, inline="always")
 def _reduce(x):
+    """sin and cos of the reduced argument, and the quadrant 0..3 of x."""
     k = np.round(x * _INV_PIO2)
     t = x - k * _PIO2_1  # exact: _PIO2_1 has 33 bits
     w = k * _PIO2_2
     r0 = t - w
     r = r0 - (k * _PIO2_2T - ((t - r0) - w))
-    z = r * r
-    s = r + r * z * (_S1 + z * (_S2 + z * (_S3 + z * (_S4 + z * (_S5 + z * _S6)))))
-    hz = 0.5 * z
-    w = 1.0 - hz
-    c = w + (((1.0 - w) - hz) + z * z * (_C1 + z * (_C2 + z * (_C3 + z * (_C4 + z * (
-        _C5 + z * _C6))))))
-    q = k - 4.0 * np.floor(k * 0.25)  # quadrant 0..3, branch-free
-    odd = q - 2.0 * np.floor(q * 0.5)
-    half = np.floor(q * 0.5)  # quadrants 2, 3
-    sign = 1.0 - 2.0 * half
-    return s, c, odd, sign
+    s, c = _poly(r)
+    return s, c, k - 4.0 * np.floor(k * 0.25)
 
 
 @numba.njit(cache=True, inline="always")
 def vsin(x):
     """sin(x), branch-free (vectorisable); |x| up to ~1e5 rad."""
-    s, c, odd, sign = _reduce(x)
-    return sign * (odd * c + (1.0 - odd) * s)
+    s, c, q = _reduce(x)
+    a = c if (q == 1.0) | (q == 3.0) else s  # selects, not branches, once vectorised
+    return -a if q >= 2.0 else a
 
 
 @numba.njit(cache=True, inline="always")
 def vcos(x):
     """cos(x), branch-free (vectorisable); |x| up to ~1e5 rad."""
-    s, c, odd, sign = _reduce(x)
-    return sign * ((1.0 - odd) * c - odd * s)
+    s, c, q = _reduce(x)
+    a = -s if (q == 1.0) | (q == 3.0) else c
+    return -a if q >= 2.0 else a
 
 
-#: the namespace the laws see as ``np`` here
-vecmath = types.ModuleType("jointlab_vecmath")
-vecmath.sin = vsin
-vecmath.cos = vcos
+#: |x| [rad] below which sin / cos need no range reduction (just under pi/4): there the
+#: reduction above is the identity (k = 0), so ``ssin`` / ``scos`` give the same bits
+SMALL_X = 0.78
+
+
+@numba.njit(cache=True, inline="always")
+def ssin(x):
+    """sin(x) for |x| < SMALL_X only (no range reduction)."""
+    return _poly(x)[0]
+
+
+@numba.njit(cache=True, inline="always")
+def scos(x):
+    """cos(x) for |x| < SMALL_X only (no range reduction)."""
+    return _poly(x)[1]
+
+
+def _math(name: str, sin, cos) -> types.ModuleType:
+    m = types.ModuleType(name)
+    m.sin, m.cos = sin, cos
+    return m
+
+
+#: the namespaces the laws see as ``np`` here: any angle, and |angle| < SMALL_X
+vecmath = _math("jointlab_vecmath", vsin, vcos)
+smallmath = _math("jointlab_smallmath", ssin, scos)
 gravity_support = numba.njit(inline="always")(rebind(laws.gravity_support, {"np": vecmath}))
+gravity_support_small = numba.njit(inline="always")(
+    rebind(laws.gravity_support, {"np": smallmath}, "gravity_support_small"))
 # the other laws, inlined into the lane loop before LLVM sees it (so it vectorises)
 position_velocity = numba.njit(inline="always")(laws.position_velocity)
 torque_servo = numba.njit(inline="always")(laws.torque_servo)
@@ -90,18 +128,23 @@ oil_damping_ff = numba.njit(inline="always")(laws.oil_damping_ff)
 #: lanes per block, a compile-time constant so that LLVM sees the rows of a block's flat
 #: arrays as disjoint and vectorises without run-time alias checks
 B = 128
+#: periods ahead that a block's output row is prefetched for writing (theta goes out each
+#: period to a row V lanes wide: a new cache line per 8 lanes, ~20 % of the time unhinted)
+_AHEAD = 4
 #: rows of a block's state: theta, theta_dot, tau now; the same before the step; u; hit
 _TH, _OM, _TAU, _TH0, _OM0, _TAU0, _U, _HIT = range(8)
 
 
 @numba.njit(cache=True)
-def _lanes_step(S, Pb, Cb, r_th, r_om, r_ff, e, w):
+def _lanes_step(S, Pb, Cb, r_th, r_om, r_ff, e, w, small_x):
     """One control period of a block of B lanes (the vectorised loop); S, Pb, Cb flat
-    (rows of B); returns the numbers of lanes that left the free range (hard-stop contact)
-    and of lanes whose state or command is out of bounds (maybe diverged).
-    w = law weights (feed-forward, position/velocity, gravity, K_od 1, K_od 2)."""
+    (rows of B); returns the numbers of lanes that left the free range (hard-stop contact),
+    of lanes whose state or command is out of bounds (maybe diverged) and of lanes that end
+    at |theta| >= small_x [rad]. w = law weights (feed-forward, position/velocity, gravity,
+    K_od 1, K_od 2)."""
     n_hit = 0
     n_bad = 0
+    n_big = 0
     for v in range(B):
         x, om, q = S[_TH * B + v], S[_OM * B + v], S[_TAU * B + v]
         # the law sequence as 0/1 weights: exact for finite values (0 x = 0)
@@ -130,8 +173,17 @@ def _lanes_step(S, Pb, Cb, r_th, r_om, r_ff, e, w):
         S[_TH * B + v] = xp
         S[_OM * B + v] = wn
         S[_TAU * B + v] = tn
-        n_bad += 1 - ((abs(xp) < THETA_LIMIT) & (abs(tn) < TAU_LIMIT) & (abs(u) < math.inf))
-    return n_hit, n_bad
+        # (a command that is not finite makes tn so: T > 0; the full test runs on any count)
+        n_bad += 1 - ((abs(xp) < THETA_LIMIT) & (abs(tn) < TAU_LIMIT))
+        n_big += abs(xp) >= small_x
+    return n_hit, n_bad, n_big
+
+
+#: the same period for a block whose lanes all start at |theta| < SMALL_X: sin / cos without
+#: range reduction, bit for bit the results of ``_lanes_step`` there, ~1.4x faster
+_lanes_step_small = numba.njit(cache=True)(rebind(
+    _lanes_step.py_func, {"vsin": ssin, "gravity_support": gravity_support_small},
+    "_lanes_step_small"))
 
 
 @numba.njit(cache=True)
@@ -165,10 +217,22 @@ def run_lanes(P, C, X0, ref, te, w, out, status):
         S[:3 * B] = _block(X0, lo, m)
         st = np.full(m, -1)
         pcol = np.empty(P.shape[0])
+        n_big = 0
+        for v in range(B):
+            n_big += abs(S[v]) >= SMALL_X
+        flat = out.reshape(-1)
         for k in range(n):
+            if k + _AHEAD < n:  # the output row a few periods on: it is written then
+                for j in range(lo, lo + m, 8):
+                    prefetch_write(flat, (k + _AHEAD) * V + j)
             out[k, lo:lo + m] = S[:m]
             e = te[k]
-            n_hit, n_bad = _lanes_step(S, Pb, Cb, ref[0, k], ref[1, k], ref[3, k], e, w)
+            if n_big == 0:
+                n_hit, n_bad, n_big = _lanes_step_small(S, Pb, Cb, ref[0, k], ref[1, k],
+                                                        ref[3, k], e, w, SMALL_X)
+            else:
+                n_hit, n_bad, n_big = _lanes_step(S, Pb, Cb, ref[0, k], ref[1, k], ref[3, k],
+                                                  e, w, SMALL_X)
             if n_hit > 0:
                 for v in range(m):  # hard-stop contact: the exact, sub-stepped map
                     if S[_HIT * B + v] != 0.0:
@@ -176,6 +240,7 @@ def run_lanes(P, C, X0, ref, te, w, out, status):
                         a, bb, c3, _ = fh.step_full(pcol, S[_TH0 * B + v], S[_OM0 * B + v],
                                                     S[_TAU0 * B + v], S[_U * B + v], e)
                         S[_TH * B + v], S[_OM * B + v], S[_TAU * B + v] = a, bb, c3
+                        n_big += abs(a) >= SMALL_X
             if n_hit == 0 and n_bad == 0:
                 continue
             for v in range(m):
@@ -191,8 +256,11 @@ def run_lanes(P, C, X0, ref, te, w, out, status):
 #: amplifies that to ~1e-8 rad, free motion stays ~1e-15 rad (tests).
 _lanes_step_fma = numba.njit(cache=True, fastmath={"contract"})(
     rebind(_lanes_step.py_func, {}, "_lanes_step_fma"))
+_lanes_step_small_fma = numba.njit(cache=True, fastmath={"contract"})(
+    rebind(_lanes_step_small.py_func, {}, "_lanes_step_small_fma"))
 run_lanes_fma = numba.njit(cache=True, parallel=True)(
-    rebind(run_lanes.py_func, {"_lanes_step": _lanes_step_fma}, "run_lanes_fma"))
+    rebind(run_lanes.py_func, {"_lanes_step": _lanes_step_fma,
+                               "_lanes_step_small": _lanes_step_small_fma}, "run_lanes_fma"))
 
 
 def pack(jobs: list) -> tuple:
@@ -239,7 +307,8 @@ def _guard_cache() -> None:
     from jointlab import simulate as sim_mod
     from jointlab.fast._cache import guard
 
-    guard("lanes", [run_lanes, run_lanes_fma, _lanes_step, _lanes_step_fma, _block, _reduce,
+    guard("lanes", [run_lanes, run_lanes_fma, _lanes_step, _lanes_step_fma, _lanes_step_small,
+                    _lanes_step_small_fma, _block, _poly, _reduce, ssin, scos,
                     vsin, vcos], [laws, fh, sim_mod])
 
 
