@@ -231,7 +231,7 @@ def gain_batch(pairs: int, python_subset: int, repeat: int) -> dict:
 
     kernel()
     t_kernel = _best(kernel, repeat)
-    from jointlab.fast.lanes import pack, run_lanes, run_lanes_fma
+    from jointlab.fast.lanes import pack, run
 
     lane_args = pack(jobs)
     lane_out = np.empty((n, len(jobs)))
@@ -239,10 +239,10 @@ def gain_batch(pairs: int, python_subset: int, repeat: int) -> dict:
     lane_status = np.empty(len(jobs), dtype=np.int64)
 
     def lanes():
-        run_lanes(*lane_args, lane_out, lane_status)
+        run(*lane_args, lane_out, lane_status)
 
     def lanes_fma():
-        run_lanes_fma(*lane_args, fma_out, lane_status)
+        run(*lane_args, fma_out, lane_status, contract=True)
 
     lanes()
     lanes_fma()

@@ -4,14 +4,15 @@
 paper-plant loop with one reference and one time-only disturbance, and returns theta [rad]
 of every lane at every control period. The inner loop runs over lanes, so LLVM vectorises
 it; numba has no vector math library here (no SVML), so ``sin`` / ``cos`` inside it are
-written below, branch-free: range reduction by pi/2 in three parts and fdlibm's polynomials
-(by Estrin's scheme), within 1 ulp of libm's (tested). The control laws are
-``jointlab.control.laws`` compiled with these as their ``np.sin`` / ``np.cos``. A block of
-lanes that all sit at |theta| < SMALL_X (just under pi/4, where the reduction is the
-identity) takes, that period, the same loop compiled without the reduction: the same bits,
-~1.4x faster. Lanes in hard-stop contact are redone, that period, with the exact
-``step_full`` (libm, sub-stepped). Trajectories agree with ``jointlab.simulate`` to ~1e-15 rad
-(not bit for bit: the last bit of sin may differ), ~1e-10 rad where a limb chatters on a stop.
+written below, branch-free: range reduction by pi/2 in three parts and fdlibm's
+polynomials (by Estrin's scheme), within 1 ulp of libm's to |x| = 100 rad (tested), 2 ulp
+to 1e5 rad. The control laws are ``jointlab.control.laws`` compiled with these as their
+``np.sin`` / ``np.cos``. A block of lanes that all sit at |theta| < SMALL_X (just under
+pi/4, where the reduction is the identity) takes, that period, the same loop compiled
+without the reduction: the same bits, ~1.4x faster. Lanes in hard-stop contact are redone,
+that period, with the exact ``step_full`` (libm, sub-stepped). Trajectories agree with
+``jointlab.simulate`` to ~1e-15 rad (not bit for bit: the last bit of sin may differ), and
+to ~1e-10 rad where a limb chatters on a stop.
 
 Use it for throughput (gain maps, Monte Carlo of a trajectory); ``jointlab.fast.run_jobs``
 gives full, bit-identical logs.
@@ -36,6 +37,7 @@ _PIO2_1 = 1.57079632673412561417e+00
 _PIO2_2 = 6.07710050630396597660e-11
 _PIO2_2T = 2.02226624879595063154e-21
 _INV_PIO2 = 6.36619772367581382433e-01
+_ROUNDER = 6755399441055744.0  # 1.5 * 2^52: adding it rounds to an integer
 _S1, _S2, _S3 = -1.66666666666666324348e-01, 8.33333333332248946124e-03, \
     -1.98412698298579493134e-04
 _S4, _S5, _S6 = 2.75573137070700676789e-06, -2.50507602534068634195e-08, \
@@ -65,7 +67,7 @@ def _poly(r):
 @numba.njit(cache=True, inline="always")
 def _reduce(x):
     """sin and cos of the reduced argument, and the quadrant 0..3 of x."""
-    k = np.round(x * _INV_PIO2)
+    k = (x * _INV_PIO2 + _ROUNDER) - _ROUNDER  # round half even, |k| < 2^51
     t = x - k * _PIO2_1  # exact: _PIO2_1 has 33 bits
     w = k * _PIO2_2
     r0 = t - w
@@ -131,6 +133,8 @@ B = 128
 #: periods ahead that a block's output row is prefetched for writing (theta goes out each
 #: period to a row V lanes wide: a new cache line per 8 lanes, ~20 % of the time unhinted)
 _AHEAD = 4
+#: blocks a thread takes at a time
+_CHUNK = 4
 #: rows of a block's state: theta, theta_dot, tau now; the same before the step; u; hit
 _TH, _OM, _TAU, _TH0, _OM0, _TAU0, _U, _HIT = range(8)
 
@@ -297,8 +301,18 @@ def simulate_lanes(jobs: list, contract: bool = False) -> tuple[np.ndarray, np.n
     P, C, X0, ref, te, w = pack(jobs)
     out = np.empty((ref.shape[1], P.shape[1]))
     status = np.empty(P.shape[1], dtype=np.int64)
-    (run_lanes_fma if contract else run_lanes)(P, C, X0, ref, te, w, out, status)
+    run(P, C, X0, ref, te, w, out, status, contract)
     return out, status
+
+
+def run(P: np.ndarray, C: np.ndarray, X0: np.ndarray, ref: np.ndarray, te: np.ndarray,
+        w: np.ndarray, out: np.ndarray, status: np.ndarray, contract: bool = False) -> None:
+    """``run_lanes`` (or ``run_lanes_fma``) on ``pack``'s arrays, into out (n, V) [rad] and
+    status (V,), with blocks handed to the threads _CHUNK at a time: blocks in the general
+    kernel or in stop contact cost more, and numba's even split then waits for the slower
+    half (~7 % here)."""
+    with numba.parallel_chunksize(_CHUNK):
+        (run_lanes_fma if contract else run_lanes)(P, C, X0, ref, te, w, out, status)
 
 
 
