@@ -91,3 +91,21 @@ def test_unknown_backend():
         run_sweep("hyd-step", [SETS], backend="dask")
     with pytest.raises(JointlabError, match="--backend ray"):
         run_sweep("hyd-step", [SETS], backend="local", address="ray://x:1")
+
+
+def test_a_dead_ray_address_fails_at_once():
+    """Ray retries a dead address for minutes; the sweep says so in one line within ~3 s."""
+    import socket
+    import time
+
+    pytest.importorskip("ray")
+    with socket.socket() as s:  # a port nothing listens on: bound, never listening
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+        t0 = time.perf_counter()
+        with pytest.raises(JointlabError, match=f"127.0.0.1:{port}.*nothing answers"):
+            run_sweep("hyd-step", [SETS], backend="ray", address=f"127.0.0.1:{port}")
+        assert time.perf_counter() - t0 < 10.0
+    for bad in ("127.0.0.1", "127.0.0.1:0", "127.0.0.1:http", ":80"):
+        with pytest.raises(JointlabError, match="expected HOST:PORT"):
+            run_sweep("hyd-step", [SETS], backend="ray", address=bad)

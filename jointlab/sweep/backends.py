@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 import os
+import socket
 import sys
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
@@ -78,6 +79,25 @@ def _local(name: str, chunks: list[tuple[int, list[dict]]], keys: list[str], fas
     return out  # type: ignore[return-value]
 
 
+def _probe(address: str, timeout_s: float = 3.0) -> None:
+    """Fail at once, with one line, when nothing listens at a HOST:PORT (or ray://HOST:PORT)
+    address: Ray itself keeps retrying a dead address for minutes. ``auto`` / ``local`` and
+    other forms are left to Ray."""
+    hostport = address.removeprefix("ray://")
+    if address in ("auto", "local") or "/" in hostport:
+        return
+    host, sep, port = hostport.rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise JointlabError(f"--address {address!r}: expected HOST:PORT (port 1-65535), "
+                            "ray://HOST:PORT, or auto")
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s).close()
+    except OSError as e:
+        raise JointlabError(f"--address {address!r}: nothing answers there within "
+                            f"{timeout_s:g} s ({e.strerror or type(e).__name__}); is the Ray "
+                            "head running (ray start --head)?") from None
+
+
 def _ray(name: str, chunks: list[tuple[int, list[dict]]], keys: list[str], fast: bool,
          margins: bool, workers: int, address: str | None,
          tick: Callable[[int], None]) -> list[pd.DataFrame]:
@@ -88,6 +108,7 @@ def _ray(name: str, chunks: list[tuple[int, list[dict]]], keys: list[str], fast:
     started = False
     if not ray.is_initialized():
         if address is not None:
+            _probe(address)
             try:
                 ray.init(address=address, log_to_driver=False)
             except Exception as e:  # noqa: BLE001 (Ray raises several kinds)
