@@ -380,7 +380,8 @@ def main() -> None:
         "batch_fma_ge_500M_joint_steps_per_s": b["lanes_fma_joint_steps_per_s"] >= 5e8
         and b["lanes_fma_max_abs_dev_rad_vs_exact_all_pairs"] <= 1e-9,
         "all_agree_1e-9_rad": max([*s["max_abs_dev_rad"].values(),
-                                   *b["max_abs_dev_rad_vs_python"].values()]) <= 1e-9,
+                                   *b["max_abs_dev_rad_vs_python"].values(),
+                                   b["lanes_max_abs_dev_rad_vs_exact_all_pairs"]]) <= 1e-9,
         "monte_carlo_local_lt_60_s": m["local"]["wall_s"] < 60.0,
     }
     res["loadavg_after"] = os.getloadavg()
