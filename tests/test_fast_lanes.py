@@ -61,6 +61,19 @@ def r_t(job, k: int) -> float:
     return float(job.t[k])
 
 
+def test_run_checks_its_output_arrays():
+    from jointlab.fast import lanes
+
+    args = lanes.pack(_jobs("hyd-step", [{}, {"k_pos": 3000.0}]))
+    n = args[3].shape[1]
+    ok = np.empty(2, dtype=np.int64)
+    for bad in (np.empty((n, 3)), np.empty((2, n)).T, np.empty((n, 2), dtype=np.float32)):
+        with pytest.raises(ValueError, match="out: a C-contiguous float64"):
+            lanes.run(*args, bad, ok)
+    with pytest.raises(ValueError, match="status: an int64 array of shape"):
+        lanes.run(*args, np.empty((n, 2)), np.empty(3, dtype=np.int64))
+
+
 def test_lanes_need_one_reference_and_structure():
     a = _jobs("hyd-step", [{}])[0]
     b = _jobs("hyd-step", [{"step_rad": 0.2}])[0]

@@ -311,6 +311,13 @@ def run(P: np.ndarray, C: np.ndarray, X0: np.ndarray, ref: np.ndarray, te: np.nd
     status (V,), with blocks handed to the threads _CHUNK at a time: blocks in the general
     kernel or in stop contact cost more, and numba's even split then waits for the slower
     half (~7 % here)."""
+    n, V = ref.shape[1], P.shape[1]
+    if out.shape != (n, V) or out.dtype != np.float64 or not out.flags.c_contiguous:
+        raise ValueError(f"out: a C-contiguous float64 array of shape {(n, V)} (periods, "
+                         f"lanes) is needed, got {out.dtype} {out.shape}")
+    if status.shape != (V,) or status.dtype != np.int64:
+        raise ValueError(f"status: an int64 array of shape {(V,)} is needed, got "
+                         f"{status.dtype} {status.shape}")
     with numba.parallel_chunksize(_CHUNK):
         (run_lanes_fma if contract else run_lanes)(P, C, X0, ref, te, w, out, status)
 
