@@ -10,6 +10,9 @@ from other processes falls on both alike), ``--seconds`` each (default 60):
   thread) running hyd-step's controller (P-V position loop, gravity model, torque servo, K_od)
   on the in-process hydraulic plant, holding 0.5 rad.
 
+With ``--rt-priority N`` (and/or ``--cpu LIST``, ``--lock-memory``) a third loop joins the
+blocks: the same jointlab run with its thread SCHED_FIFO at N, pinned, memory locked.
+
 Lateness is wake-up minus deadline [s]. ``ratio`` is jointlab / busy-wait per percentile:
 this VM is shared and noisy, so the ratios are the comparable numbers, not the absolutes.
 """
@@ -59,15 +62,16 @@ def busy_wait_block(seconds: float, period: float = 1e-3) -> tuple[np.ndarray, i
     return late[np.isfinite(late)], overruns, skipped
 
 
-def jointlab_block(seconds: float, log_dir: Path):
-    """One run of hyd-step's controller holding 0.5 rad on the in-process joint."""
+def jointlab_block(seconds: float, log_dir: Path, realtime: dict | None = None):
+    """One run of hyd-step's controller holding 0.5 rad on the in-process joint (realtime:
+    ``LoopConfig``'s rt_priority / cpus / lock_memory)."""
     exp = experiments.get("hyd-step")
     p = exp.resolve({})
     p["_name"] = exp.name
     case = exp.build(p)[0]
     case = type(case)(**{**case.__dict__, "reference": Hold(0.5), "duration": seconds})
     res = run_case(case, InProcessDriver(case.plant), seconds,
-                   mcap_path=log_dir / "bench.mcap")
+                   mcap_path=log_dir / "bench.mcap", realtime=realtime)
     lg = res.log
     live = (lg["fresh"] == 1) & (lg["stopped"] == 0)
     return res, lg["lateness_s"], lg["compute_s"][live]
@@ -76,12 +80,19 @@ def jointlab_block(seconds: float, log_dir: Path):
 def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=60.0, help="seconds of each loop")
+    ap.add_argument("--rt-priority", type=int, default=0, help="also run with SCHED_FIFO N")
+    ap.add_argument("--cpu", default="", help="... pinned to these CPUs (e.g. 1 or 0,1)")
+    ap.add_argument("--lock-memory", action="store_true", help="... with mlockall")
     args = ap.parse_args(argv)
+    cpus = tuple(int(c) for c in args.cpu.split(",")) if args.cpu else ()
+    rt = {"rt_priority": args.rt_priority, "cpus": cpus, "lock_memory": args.lock_memory}
+    with_rt = bool(args.rt_priority or cpus or args.lock_memory)
     if not (math.isfinite(args.seconds) and 0.1 <= args.seconds <= 3600):
         ap.error("--seconds must be in [0.1, 3600]")
     block = min(5.0, args.seconds)
     n_blocks = max(1, int(round(args.seconds / block)))
-    busy, ours, comp = [], [], []
+    busy, ours, comp, rt_late, rt_comp = [], [], [], [], []
+    rt_over = rt_skip = rt_cycles = 0
     busy_over = busy_skip = our_over = our_skip = cycles = dropped = 0
     stops: list[str] = []
     with tempfile.TemporaryDirectory() as d:
@@ -99,6 +110,16 @@ def main(argv: list[str] | None = None) -> dict:
             dropped += (res.logger or {}).get("rows_dropped", 0)
             if res.stopped:
                 stops.append(res.reason)
+            if with_rt:
+                res, late, c = jointlab_block(block, Path(d), rt)
+                rt_late.append(late)
+                rt_comp.append(c)
+                rt_over += res.overruns
+                rt_skip += res.skipped
+                rt_cycles += res.cycles
+                thread = res.realtime
+                if res.stopped:
+                    stops.append(res.reason)
     b, o = percentiles(np.concatenate(busy)), percentiles(np.concatenate(ours))
     out = {
         "benchmark": "loop", "seconds_each": n_blocks * block, "period_s": 1e-3,
@@ -112,6 +133,15 @@ def main(argv: list[str] | None = None) -> dict:
         "skipped_fraction": {"busy_wait": busy_skip / (busy_skip + sum(map(len, busy))),
                              "jointlab": our_skip / (our_skip + cycles)},
     }
+    if with_rt:
+        r = percentiles(np.concatenate(rt_late))
+        out["jointlab_realtime"] = {
+            "thread": thread, "lateness": r, "overruns": rt_over, "skipped_cycles": rt_skip,
+            "cycles": rt_cycles, "compute": percentiles(np.concatenate(rt_comp)),
+            "skipped_fraction": rt_skip / (rt_skip + rt_cycles)}
+        out["ratio_realtime_over_default"] = {k: (r[k] / o[k] if o[k] > 0 else None) for k in o}
+        out["ratio_realtime_over_busy_wait"] = {k: (r[k] / b[k] if b[k] > 0 else None)
+                                                for k in b}
     print(json.dumps(out, indent=1))
     return out
 

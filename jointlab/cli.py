@@ -54,10 +54,27 @@ def cmd_list(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cpu_list(text: str) -> tuple[int, ...]:
+    """``--cpu 1`` / ``--cpu 2,3`` to a tuple of CPU numbers."""
+    try:
+        cpus = tuple(int(c) for c in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected CPU numbers like 1 or 2,3, got {text!r}"
+                                         ) from None
+    if any(c < 0 for c in cpus):
+        raise argparse.ArgumentTypeError(f"CPU numbers are >= 0, got {text!r}")
+    return cpus
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     from jointlab import experiments
 
     sets = parse_sets(args.set)
+    if not args.robot:
+        for flag, given in (("--rt-priority", args.rt_priority), ("--cpu", args.cpu),
+                            ("--lock-memory", args.lock_memory)):
+            if given:
+                raise JointlabError(f"{flag} applies to the real-time loop: add --robot URL")
     if args.robot:
         hw = importlib.import_module("jointlab.hw.runner")
         return hw.run_on_robot(args, sets)
@@ -101,6 +118,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--key-file", default=None, type=Path, help="HMAC key for --robot udp://")
     p.add_argument("--duration", type=float, default=None,
                    help="with --robot: seconds to run (default: the experiment's)")
+    p.add_argument("--rt-priority", type=int, default=0, metavar="N",
+                   help="with --robot: run the loop's thread SCHED_FIFO at priority N (1-99; "
+                        "needs CAP_SYS_NICE or an rtprio limit)")
+    p.add_argument("--cpu", type=_cpu_list, default=(), metavar="LIST",
+                   help="with --robot: pin the loop's thread to these CPUs, e.g. 1 or 2,3")
+    p.add_argument("--lock-memory", action="store_true",
+                   help="with --robot: lock the process's memory (mlockall) for the run")
     p.set_defaults(func=cmd_run)
     p = sub.add_parser("reproduce", help="run every experiment and write the report")
     p.add_argument("--out", default="report", help="report folder (default ./report)")

@@ -8,7 +8,9 @@ lateness (wake-up minus deadline [s]) and the controller's compute time [s].
 
 During the run garbage collection is disabled (after ``gc.freeze()`` of what exists) and the
 interpreter's thread switch interval is shortened so the log writer thread cannot hold the
-GIL across a deadline; rows go to the MCAP writer through a non-blocking queue.
+GIL across a deadline; rows go to the MCAP writer through a non-blocking queue. Asked for,
+the loop's thread runs SCHED_FIFO, pinned to CPUs, with the process's memory locked
+(``jointlab.hw.realtime``), all undone at the end.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from jointlab.errors import JointlabError, check_range
+from jointlab.hw import realtime
 from jointlab.hw.driver import Driver
 from jointlab.hw.mcap_log import FIELDS
 from jointlab.hw.safety import SafetyMonitor
@@ -34,7 +37,9 @@ class LoopConfig:
     """period_s: control period [s]; spin_s: busy-wait before each deadline [s]; read_wait_s:
     how long a cycle waits for a measurement that is not there yet [s]; phase_s: first
     deadline after the driver's first measurement [s]; switch_interval_s: the interpreter's
-    thread switch interval during the run [s]."""
+    thread switch interval during the run [s]; rt_priority: SCHED_FIFO priority of the
+    loop's thread (1..99; 0: the normal policy); cpus: CPUs to pin it to (empty: any);
+    lock_memory: mlockall the process for the run (no page faults in a cycle)."""
 
     period_s: float = 1e-3
     spin_s: float = 5e-5
@@ -42,6 +47,9 @@ class LoopConfig:
     phase_s: float = 2e-4
     switch_interval_s: float = 1e-4
     gc_off: bool = True
+    rt_priority: int = 0
+    cpus: tuple[int, ...] = ()
+    lock_memory: bool = False
 
     def __post_init__(self) -> None:
         check_range("period_s", self.period_s, 1e-5, 1.0)
@@ -49,6 +57,7 @@ class LoopConfig:
         check_range("read_wait_s", self.read_wait_s, 0.0, self.period_s)
         check_range("phase_s", self.phase_s, 0.0, self.period_s)
         check_range("switch_interval_s", self.switch_interval_s, 1e-6, 0.1)
+        realtime.check(self.rt_priority, self.cpus)
 
 
 def percentiles(x: np.ndarray) -> dict[str, float]:
@@ -101,6 +110,7 @@ class LoopResult:
     logger: dict | None = None
     stopped_at_s: float | None = None
     last_fresh_to_stop_s: float | None = None
+    realtime: dict = field(default_factory=dict)
 
     @property
     def stopped(self) -> bool:
@@ -118,7 +128,7 @@ class LoopResult:
                 "stopped_at_s": self.stopped_at_s,
                 "last_measurement_to_stop_s": self.last_fresh_to_stop_s,
                 "safety": {k: v for k, v in self.safety.items() if k != "last_cycles"},
-                "driver": self.driver, "log": self.logger}
+                "driver": self.driver, "log": self.logger, "realtime": self.realtime}
 
 
 def run_loop(driver: Driver, monitor: SafetyMonitor, reference, duration: float,
@@ -158,6 +168,9 @@ def run_loop(driver: Driver, monitor: SafetyMonitor, reference, duration: float,
     push = logger.push if logger is not None else None
 
     last = JointState(nan, nan, nan)  # the last measurement (held in rows without one)
+    # before anything else changes: a refusal leaves the process as it was
+    restore_rt = realtime.apply(cfg.rt_priority, cfg.cpus, cfg.lock_memory)
+    rt = {**realtime.state(), "memory_locked": cfg.lock_memory}
     old_switch = sys.getswitchinterval()
     gc_was = gc.isenabled()
     if cfg.gc_off:  # before the joint is armed: a full collection can take tens of ms
@@ -208,6 +221,7 @@ def run_loop(driver: Driver, monitor: SafetyMonitor, reference, duration: float,
             skipped += skip
     finally:
         sys.setswitchinterval(old_switch)
+        restore_rt()
         if cfg.gc_off:
             gc.unfreeze()
             if gc_was:
@@ -228,4 +242,4 @@ def run_loop(driver: Driver, monitor: SafetyMonitor, reference, duration: float,
                       compute=percentiles(comp), safety=monitor.report(),
                       driver=driver.stats(),
                       stopped_at_s=None if stop_k is None else stop_k * T,
-                      last_fresh_to_stop_s=fresh_to_stop)
+                      last_fresh_to_stop_s=fresh_to_stop, realtime=rt)

@@ -21,6 +21,7 @@ from jointlab.errors import JointlabError, check_range, json_safe
 from jointlab.hw.driver import Driver, InProcessDriver
 from jointlab.hw.loop import LoopConfig, LoopResult, run_loop
 from jointlab.hw.mcap_log import McapLogWriter
+from jointlab.hw.realtime import check as realtime_check
 from jointlab.hw.safety import SafetyLimits, SafetyMonitor
 
 #: exit code of a run the safety monitor stopped
@@ -44,17 +45,18 @@ def make_driver(url: str, case, key_file=None, faults=None) -> Driver:
 def run_case(case, driver: Driver, duration: float | None = None,
              limits: SafetyLimits | None = None, mcap_path: str | Path | None = None,
              config: LoopConfig | None = None, meta: dict | None = None,
-             controller=None) -> LoopResult:
+             controller=None, realtime: dict | None = None) -> LoopResult:
     """Run one experiment case's controller and reference against ``driver``.
 
     duration [s] defaults to the case's; limits default to ``SafetyLimits.for_plant``;
-    controller (default the case's) lets tests wrap it. The MCAP log, if a path is given, is
-    closed (complete) before returning.
+    controller (default the case's) lets tests wrap it; realtime: ``LoopConfig``'s
+    rt_priority / cpus / lock_memory when no config is given. The MCAP log, if a path is
+    given, is closed (complete) before returning.
     """
     dur = case.duration if duration is None else check_range("duration", duration, 0.0, 1e6,
                                                              lo_open=True)
     period = case.control_period or case.plant.dt
-    cfg = config or LoopConfig(period_s=period)
+    cfg = config or LoopConfig(period_s=period, **(realtime or {}))
     lim = limits or SafetyLimits.for_plant(case.plant)
     monitor = SafetyMonitor(controller or case.controller, driver, lim, cfg.period_s)
     logger = None
@@ -85,13 +87,16 @@ def run_on_robot(args, sets: dict) -> int:
     params["_name"] = exp.name
     cases = exp.build(params)
     out_dir = Path(args.out) if getattr(args, "out", None) else Path.cwd()
+    rt = {"rt_priority": getattr(args, "rt_priority", 0), "cpus": tuple(getattr(args, "cpu", ())),
+          "lock_memory": bool(getattr(args, "lock_memory", False))}
+    realtime_check(rt["rt_priority"], rt["cpus"])  # before the first case connects
     t0 = time.perf_counter()
     logs, per_case = {}, []
     for case in cases:
         mcap_path = out_dir / f"{exp.name}_{case.label}.mcap"
         driver = make_driver(args.robot, case, getattr(args, "key_file", None))
         res = run_case(case, driver, getattr(args, "duration", None), mcap_path=mcap_path,
-                       meta={"experiment": exp.name, "robot": args.robot})
+                       meta={"experiment": exp.name, "robot": args.robot}, realtime=rt)
         per_case.append({"case": case.label, "mcap": str(mcap_path), **res.summary()})
         logs[case.label] = res.log
         if res.stopped:
@@ -130,6 +135,10 @@ def _print_summary(out: dict) -> None:
           .format(**lat))
     print("  compute_s   p50 {p50_s:.3g}  p99 {p99_s:.3g}  p99.9 {p999_s:.3g}  max {max_s:.3g}"
           .format(**comp))
+    rt = out.get("realtime") or {}
+    if rt:
+        print(f"  loop thread: {rt['policy']} priority {rt['priority']}, cpus "
+              f"{','.join(map(str, rt['cpus']))}, memory locked: {rt['memory_locked']}")
     for k, v in out["metrics"].items():
         print(f"  {k} = {v:.6g}")
     print(f"  log: {out['mcap']}")
