@@ -70,14 +70,13 @@ def cmd_run(args: argparse.Namespace) -> int:
     from jointlab import experiments
 
     sets = parse_sets(args.set)
-    if not args.robot:
-        for flag, given in (("--rt-priority", args.rt_priority), ("--cpu", args.cpu),
-                            ("--lock-memory", args.lock_memory)):
-            if given:
-                raise JointlabError(f"{flag} applies to the real-time loop: add --robot URL")
     if args.robot:
         hw = importlib.import_module("jointlab.hw.runner")
         return hw.run_on_robot(args, sets)
+    for flag, given in (("--rt-priority", args.rt_priority), ("--cpu", args.cpu),
+                        ("--lock-memory", args.lock_memory)):
+        if given:
+            raise JointlabError(f"{flag} applies to the real-time loop: add --robot URL")
     res = experiments.run_experiment(args.name, sets, out_dir=args.out)
     if args.json:
         print(json.dumps(res.to_json()))

@@ -322,8 +322,6 @@ def run(P: np.ndarray, C: np.ndarray, X0: np.ndarray, ref: np.ndarray, te: np.nd
         (run_lanes_fma if contract else run_lanes)(P, C, X0, ref, te, w, out, status)
 
 
-
-
 def _guard_cache() -> None:
     from jointlab import simulate as sim_mod
     from jointlab.fast._cache import guard
