@@ -29,10 +29,22 @@ class Plant(ABC):
     params: Any
 
     def __init__(self) -> None:
-        self._rng = np.random.default_rng(0)
+        self._rng_obj: np.random.Generator | None = None  # made on first use (seed 0)
         self._theta_noise = 0.0
         self._theta_dot_noise = 0.0
         self._tau_noise = 0.0
+
+    @property
+    def _rng(self) -> np.random.Generator:
+        """The plant's noise generator: seed 0 unless ``reset(seed=...)`` set one. Made on
+        first use (building one costs ~10 us, a batch builds two plants a variant)."""
+        if getattr(self, "_rng_obj", None) is None:
+            self._rng_obj = np.random.default_rng(0)
+        return self._rng_obj
+
+    @_rng.setter
+    def _rng(self, rng: np.random.Generator) -> None:
+        self._rng_obj = rng
 
     # -- state -----------------------------------------------------------------------
     @abstractmethod
