@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from jointlab import experiments
+from jointlab.cli import cpu_list
 from jointlab.hw.driver import InProcessDriver
 from jointlab.hw.loop import next_cycle, percentiles
 from jointlab.hw.runner import run_case
@@ -81,12 +82,12 @@ def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=60.0, help="seconds of each loop")
     ap.add_argument("--rt-priority", type=int, default=0, help="also run with SCHED_FIFO N")
-    ap.add_argument("--cpu", default="", help="... pinned to these CPUs (e.g. 1 or 0,1)")
+    ap.add_argument("--cpu", type=cpu_list, default=(),
+                    help="... pinned to these CPUs (e.g. 1 or 0,1)")
     ap.add_argument("--lock-memory", action="store_true", help="... with mlockall")
     args = ap.parse_args(argv)
-    cpus = tuple(int(c) for c in args.cpu.split(",")) if args.cpu else ()
-    rt = {"rt_priority": args.rt_priority, "cpus": cpus, "lock_memory": args.lock_memory}
-    with_rt = bool(args.rt_priority or cpus or args.lock_memory)
+    rt = {"rt_priority": args.rt_priority, "cpus": args.cpu, "lock_memory": args.lock_memory}
+    with_rt = bool(args.rt_priority or args.cpu or args.lock_memory)
     if not (math.isfinite(args.seconds) and 0.1 <= args.seconds <= 3600):
         ap.error("--seconds must be in [0.1, 3600]")
     block = min(5.0, args.seconds)

@@ -54,16 +54,14 @@ def cmd_list(args: argparse.Namespace) -> int:
     return 0
 
 
-def _cpu_list(text: str) -> tuple[int, ...]:
-    """``--cpu 1`` / ``--cpu 2,3`` to a tuple of CPU numbers."""
+def cpu_list(text: str) -> tuple[int, ...]:
+    """``--cpu 1`` / ``--cpu 2,3`` to a tuple of CPU numbers (an argparse type; their range
+    is checked by ``jointlab.hw.realtime.check``)."""
     try:
-        cpus = tuple(int(c) for c in text.split(","))
+        return tuple(int(c) for c in text.split(","))
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected CPU numbers like 1 or 2,3, got {text!r}"
                                          ) from None
-    if any(c < 0 for c in cpus):
-        raise argparse.ArgumentTypeError(f"CPU numbers are >= 0, got {text!r}")
-    return cpus
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -120,7 +118,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rt-priority", type=int, default=0, metavar="N",
                    help="with --robot: run the loop's thread SCHED_FIFO at priority N (1-99; "
                         "needs CAP_SYS_NICE or an rtprio limit)")
-    p.add_argument("--cpu", type=_cpu_list, default=(), metavar="LIST",
+    p.add_argument("--cpu", type=cpu_list, default=(), metavar="LIST",
                    help="with --robot: pin the loop's thread to these CPUs, e.g. 1 or 2,3")
     p.add_argument("--lock-memory", action="store_true",
                    help="with --robot: lock the process's memory (mlockall) for the run")

@@ -106,6 +106,7 @@ def test_memory_lock_is_released_after_the_run():
     (["run", "hyd-step", "--lock-memory"], "--lock-memory applies"),
     (["run", "hyd-step", "--robot", "inproc://", "--rt-priority", "200"], "[1, 99]"),
     (["run", "hyd-step", "--robot", "inproc://", "--cpu", "999"], "out of range"),
+    (["run", "hyd-step", "--robot", "inproc://", "--cpu", "-1"], "cpu=-1 out of range"),
 ])
 def test_cli_mistakes_are_one_line(argv, words, capsys, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)

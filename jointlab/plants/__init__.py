@@ -64,19 +64,19 @@ def _register_builtin() -> None:
 
     hyd_options = ("mass_scale", "leakage_scale", "valve_gain_scale", "valve_ratio")
 
+    paper = HydraulicPaperParams.from_paper()
+
     def _params(valve_ratio: float | None = None, **scales: float) -> HydraulicPaperParams:
         return _params_cached(valve_ratio, tuple(sorted(scales.items())))
 
     @lru_cache(maxsize=256)  # the record is frozen: cases of one variant share it
     def _params_cached(valve_ratio: float | None, scales: tuple) -> HydraulicPaperParams:
-        p = _PAPER
+        p = paper
         if valve_ratio is not None:
             from dataclasses import replace
 
             p = replace(p, valve_ratio=float(valve_ratio))
         return p.scaled(**dict(scales))
-
-    _PAPER = HydraulicPaperParams.from_paper()
 
     def _paper(**o: float) -> Plant:
         return HydraulicPaper(_params(**o))
