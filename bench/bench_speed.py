@@ -84,7 +84,7 @@ def single_loop(repeat: int) -> dict:
 
     # python-control: the same loop as one discrete nonlinear system
     ctrl, pv = case.controller, job.plant_vec
-    step_py = fh.step_full.py_func
+    step_py = case.plant.core  # the plant's own period (pure Python)
 
     def upd(t, x, u, params):
         cmd = ctrl.step(JointState(x[0], x[1], x[2]), Reference(u[0], 0.0, 0.0, 0.0))

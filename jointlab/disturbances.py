@@ -66,7 +66,14 @@ class Hand:
         if t >= self.release_s:
             return 0.0
         th, om = self.path(t)
-        return self.stiffness * (th - state.theta) + self.damping * (om - state.theta_dot)
+        return spring_damper(self.stiffness, self.damping, th, om, state.theta,
+                             state.theta_dot)
+
+
+def spring_damper(k, b, theta_h, theta_dot_h, theta, theta_dot):
+    """The hand's torque on the limb [N m]: k (theta_h - theta) + b (theta_dot_h - theta_dot),
+    k [N m/rad], b [N m s/rad] (the compiled loops call this function too)."""
+    return k * (theta_h - theta) + b * (theta_dot_h - theta_dot)
 
 
 def hold_at(theta: float) -> Callable[[float], tuple[float, float]]:

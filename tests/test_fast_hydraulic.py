@@ -48,13 +48,13 @@ def _drive(plant, step, n=30000, seed=3):
 
 def test_full_plant_step_matches_python_over_long_run_with_stop_contact():
     plant = make_plant("hydraulic-paper", mass_scale=1.3)
-    err, contact = _drive(plant, fh.step_full)
+    err, contact = _drive(plant, fh.paper_step)
     assert contact > 100  # the run really was in hard-stop contact (sub-stepped branch)
     assert err <= 1e-12
 
 
 def test_linear_plant_step_matches_python():
-    err, contact = _drive(make_plant("hydraulic-paper-linear"), fh.step_linear, n=10000)
+    err, contact = _drive(make_plant("hydraulic-paper-linear"), fh.linear_step, n=10000)
     assert contact == 0
     assert err <= 1e-12
 

@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 
 from jointlab.control import laws
 from jointlab.control.base import FeedForwardTorque, TorqueLaw
+from jointlab.control.laws import gravity_support, oil_damping_ff, position_velocity, torque_servo
 from jointlab.errors import check_range
 from jointlab.signals import Command, JointState, Reference
 
@@ -48,3 +49,41 @@ class HydraulicTorqueServo:
         for ff in self.feedforward:
             u += ff.valve(meas, ref)
         return Command(u=float(u), tau_des=float(tau_des))
+
+
+# -- the stack as one numeric core (what the compiled loops and the lanes path run) ----------
+#: controller vector of a ``HydraulicTorqueServo`` stack (``jointlab.fast.hydraulic``):
+#: k_torque; the weights (0, 1, ...) of the feed-forward, position/velocity and gravity laws;
+#: k_pos, k_vel; gravity c_sin, c_cos, c0, c_lin; the weights of the first and second K_od
+#: feed-forward and their k_od
+(C_KT, C_WFF, C_WPV, C_WG, C_KPOS, C_KVEL, C_GS, C_GC, C_G0, C_GL, C_WOD1, C_WOD2, C_OD1,
+ C_OD2) = range(14)
+N_CTRL = 14
+
+
+def servo_stack(k_torque, w_ff, w_pv, w_g, k_pos, k_vel, c_sin, c_cos, c0, c_lin, w_od1, w_od2,
+                k_od1, k_od2, theta, theta_dot, tau, theta_ref, theta_dot_ref, tau_ff):
+    """The hydraulic stack (Figs. 2, 7, 10, 13, 16) on scalars: tau_des = w_ff tau_ff + w_pv
+    PositionVelocity + w_g GravityCompensation [N m], u = K_torque (tau_des - tau) + w_od1
+    K_od1 theta_dot + w_od2 K_od2 theta_dot [valve units]. Returns (u, tau_des).
+
+    Branch-free: with 0/1 weights it is, for finite values, exactly ``HydraulicTorqueServo``
+    with those laws summed in the order feed-forward, position/velocity, gravity (0 x = 0,
+    1 x = x; the sum starts at 0.0 as ``TorqueSum``'s does), and LLVM shares the gravity
+    law's sin(theta) with the plant's.
+    """
+    tau_des = (0.0 + w_ff * tau_ff
+               + w_pv * position_velocity(k_pos, k_vel, theta_ref, theta, theta_dot_ref,
+                                          theta_dot, tau_ff)
+               + w_g * gravity_support(c_sin, c_cos, c0, c_lin, theta))
+    u = torque_servo(k_torque, tau_des, tau)
+    u = u + w_od1 * oil_damping_ff(k_od1, theta_dot) + w_od2 * oil_damping_ff(k_od2, theta_dot)
+    return u, tau_des
+
+
+def servo_command(cp, theta, theta_dot, tau, theta_ref, theta_dot_ref, tau_ff):
+    """``servo_stack`` on a controller vector ``cp`` (layout C_*): returns (u, tau_des)."""
+    return servo_stack(cp[C_KT], cp[C_WFF], cp[C_WPV], cp[C_WG], cp[C_KPOS], cp[C_KVEL],
+                       cp[C_GS], cp[C_GC], cp[C_G0], cp[C_GL], cp[C_WOD1], cp[C_WOD2],
+                       cp[C_OD1], cp[C_OD2], theta, theta_dot, tau, theta_ref, theta_dot_ref,
+                       tau_ff)

@@ -9,7 +9,8 @@ with TBVC: ``jointlab.fast.electric``) and raises ``Unsupported`` otherwise; ``p
 from __future__ import annotations
 
 from jointlab.fast import hydraulic
-from jointlab.fast.hydraulic import Job, Unsupported
+from jointlab.fast.hydraulic import Job
+from jointlab.fast.jobs import Unsupported
 from jointlab.simulate import Diverged
 
 

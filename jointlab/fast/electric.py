@@ -27,16 +27,16 @@ from jointlab.control.gravity import GravityCompensation
 from jointlab.control.tbvc import TBVC
 from jointlab.disturbances import NoDisturbance, Sum, TorqueSteps
 from jointlab.fast._cache import rebind
-from jointlab.fast.hydraulic import (
+from jointlab.fast.hydraulic import gravity_support
+from jointlab.fast.jobs import (
     Unsupported,
-    _shared,
-    _time_only,
-    gravity_support,
     group_jobs,
     job_log,
     job_meta,
     plant_times,
+    shared_rows,
     start_job,
+    time_only,
 )
 from jointlab.log import Log
 from jointlab.plants import electric as el
@@ -141,9 +141,10 @@ def run_loops(pps, cps, x0s, refs, ref_idx, n_sub, noises, tkinds, tpars, tarrs,
 def _guard_cache() -> None:
     from jointlab import simulate as sim_mod
     from jointlab.fast import hydraulic as hyd_mod
+    from jointlab.fast import jobs as jobs_mod
     from jointlab.fast._cache import guard
 
-    guard("electric", [run_loop, run_loops], [laws, el, contact, sim_mod, hyd_mod])
+    guard("electric", [run_loop, run_loops], [laws, el, contact, sim_mod, hyd_mod, jobs_mod])
 
 
 _guard_cache()
@@ -178,7 +179,7 @@ def _terms(dist, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         if type(q) in (NoDisturbance, TorqueSteps):
             kinds.append(TERM_TIME)
             pars.append((0.0, 0.0, 0.0))
-            a[:, 0] = _time_only(q, t)
+            a[:, 0] = time_only(q, t)
         elif type(q) is contact.HandBlock:
             kinds.append(TERM_CONTACT)
             pars.append((q.direction, q.k_rot, q.b_rot))
@@ -251,7 +252,7 @@ def run_jobs(jobs: list[ElectricJob]) -> list[Log | Diverged]:
         for q, j in enumerate(sel):
             c = j.terms[0].size
             tk[q, :c], tp[q, :c], ta[q, :c] = j.terms
-        refs, ref_idx = _shared([j.ref for j in sel])
+        refs, ref_idx = shared_rows([j.ref for j in sel])
         out = np.empty((len(sel), len(OUT_COLS), n))
         status = np.empty(len(sel), np.int64)
         xdiv = np.zeros((len(sel), 2))

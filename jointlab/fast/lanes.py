@@ -10,7 +10,7 @@ to 1e5 rad. The control laws are ``jointlab.control.laws`` compiled with these a
 ``np.sin`` / ``np.cos``. A block of lanes that all sit at |theta| < SMALL_X (just under
 pi/4, where the reduction is the identity) takes, that period, the same loop compiled
 without the reduction: the same bits, ~1.4x faster. Lanes in hard-stop contact are redone,
-that period, with the exact ``step_full`` (libm, sub-stepped). Trajectories agree with
+that period, with the exact ``paper_step`` (libm, sub-stepped). Trajectories agree with
 ``jointlab.simulate`` to ~1e-15 rad (not bit for bit: the last bit of sin may differ), and
 to ~1e-10 rad where a limb chatters on a stop.
 
@@ -27,9 +27,29 @@ import numba
 import numpy as np
 
 from jointlab.control import laws
+from jointlab.control import torque_servo as ts_mod
+from jointlab.control.torque_servo import (
+    C_G0,
+    C_GC,
+    C_GL,
+    C_GS,
+    C_KPOS,
+    C_KT,
+    C_KVEL,
+    C_OD1,
+    C_OD2,
+    C_WFF,
+    C_WG,
+    C_WOD1,
+    C_WOD2,
+    C_WPV,
+)
 from jointlab.fast import hydraulic as fh
 from jointlab.fast._cache import rebind
 from jointlab.fast._hints import prefetch_write
+from jointlab.fast.jobs import Unsupported
+from jointlab.plants import hydraulic_paper as hp
+from jointlab.plants.hydraulic_paper import P_A2D3, P_AK, P_B, P_D2, P_HI, P_INV_I, P_LO, P_MGL, P_T
 from jointlab.simulate import TAU_LIMIT, THETA_LIMIT
 
 # fdlibm: pi/2 in three parts, and the __kernel_sin / __kernel_cos polynomials on [-pi/4, pi/4]
@@ -118,15 +138,29 @@ def _math(name: str, sin, cos) -> types.ModuleType:
 #: the namespaces the laws see as ``np`` here: any angle, and |angle| < SMALL_X
 vecmath = _math("jointlab_vecmath", vsin, vcos)
 smallmath = _math("jointlab_smallmath", ssin, scos)
-gravity_support = numba.njit(inline="always")(rebind(laws.gravity_support, {"np": vecmath}))
-gravity_support_small = numba.njit(inline="always")(
-    rebind(laws.gravity_support, {"np": smallmath}, "gravity_support_small"))
-# the other laws, inlined into the lane loop before LLVM sees it (so it vectorises)
-position_velocity = numba.njit(inline="always")(laws.position_velocity)
-torque_servo = numba.njit(inline="always")(laws.torque_servo)
-oil_damping_ff = numba.njit(inline="always")(laws.oil_damping_ff)
+_LANE_LAWS = {n: numba.njit(inline="always")(getattr(laws, n))
+              for n in ("torque_servo", "oil_damping_ff", "position_velocity")}
 
 
+def _cores(math_ns: types.ModuleType, tag: str) -> tuple:
+    """The stack and the free-motion plant period (``servo_stack``, ``free_step``) compiled
+    to inline into the lane loop, with ``math_ns``'s sin / cos for the laws' and the plant's."""
+    g = numba.njit(inline="always")(rebind(laws.gravity_support, {"np": math_ns},
+                                           f"gravity_support_{tag}"))
+    stack = numba.njit(inline="always")(rebind(
+        ts_mod.servo_stack, {**_LANE_LAWS, "gravity_support": g}, f"servo_stack_{tag}"))
+    free = numba.njit(inline="always")(rebind(hp.free_step, {"math": math_ns},
+                                              f"free_step_{tag}"))
+    return stack, free
+
+
+#: the cores with any angle, and with |angle| < SMALL_X
+servo_stack, free_step = _cores(vecmath, "v")
+servo_stack_small, free_step_small = _cores(smallmath, "s")
+
+
+#: the stack's weights in the controller vector (``run_lanes``' w)
+_WEIGHTS = [C_WFF, C_WPV, C_WG, C_WOD1, C_WOD2]
 #: lanes per block, a compile-time constant so that LLVM sees the rows of a block's flat
 #: arrays as disjoint and vectorises without run-time alias checks
 B = 128
@@ -144,29 +178,22 @@ def _lanes_step(S, Pb, Cb, r_th, r_om, r_ff, e, w, small_x):
     """One control period of a block of B lanes (the vectorised loop); S, Pb, Cb flat
     (rows of B); returns the numbers of lanes that left the free range (hard-stop contact),
     of lanes whose state or command is out of bounds (maybe diverged) and of lanes that end
-    at |theta| >= small_x [rad]. w = law weights (feed-forward, position/velocity, gravity,
-    K_od 1, K_od 2)."""
+    at |theta| >= small_x [rad]. w = the stack's weights (feed-forward, position/velocity,
+    gravity, K_od 1, K_od 2), the same for every lane. The period is the stack and the
+    plant's free-motion step (``servo_stack``, ``free_step``: their one source, inlined)."""
     n_hit = 0
     n_bad = 0
     n_big = 0
     for v in range(B):
         x, om, q = S[_TH * B + v], S[_OM * B + v], S[_TAU * B + v]
-        # the law sequence as 0/1 weights: exact for finite values (0 x = 0)
-        td = (w[0] * r_ff
-              + w[1] * position_velocity(Cb[fh.C_KPOS * B + v], Cb[fh.C_KVEL * B + v], r_th,
-                                         x, r_om, om, r_ff)
-              + w[2] * gravity_support(Cb[fh.C_GS * B + v], Cb[fh.C_GC * B + v],
-                                       Cb[fh.C_G0 * B + v], Cb[fh.C_GL * B + v], x))
-        u = torque_servo(Cb[fh.C_KT * B + v], td, q)
-        u = u + w[3] * oil_damping_ff(Cb[fh.C_OD1 * B + v], om) \
-            + w[4] * oil_damping_ff(Cb[fh.C_OD2 * B + v], om)
-        T = Pb[fh.P_T * B + v]
-        tn = q + T * (-Pb[fh.P_A2D3 * B + v] * om - Pb[fh.P_D2 * B + v] * q
-                      + Pb[fh.P_AK * B + v] * u)
-        xp = x + T * om
-        wn = om + T * Pb[fh.P_INV_I * B + v] * (q - Pb[fh.P_MGL * B + v] * vsin(x) + e
-                                                 - Pb[fh.P_B * B + v] * om)
-        lo_s, hi_s = Pb[fh.P_LO * B + v], Pb[fh.P_HI * B + v]
+        u, _td = servo_stack(Cb[C_KT * B + v], w[0], w[1], w[2], Cb[C_KPOS * B + v],
+                             Cb[C_KVEL * B + v], Cb[C_GS * B + v], Cb[C_GC * B + v],
+                             Cb[C_G0 * B + v], Cb[C_GL * B + v], w[3], w[4], Cb[C_OD1 * B + v],
+                             Cb[C_OD2 * B + v], x, om, q, r_th, r_om, r_ff)
+        xp, wn, tn = free_step(Pb[P_T * B + v], Pb[P_INV_I * B + v], Pb[P_B * B + v],
+                               Pb[P_A2D3 * B + v], Pb[P_D2 * B + v], Pb[P_AK * B + v],
+                               Pb[P_MGL * B + v], x, om, q, u, e)
+        lo_s, hi_s = Pb[P_LO * B + v], Pb[P_HI * B + v]
         out_of = (x < lo_s) | (x > hi_s) | (xp < lo_s) | (xp > hi_s)
         n_hit += out_of
         S[_HIT * B + v] = out_of
@@ -186,7 +213,7 @@ def _lanes_step(S, Pb, Cb, r_th, r_om, r_ff, e, w, small_x):
 #: the same period for a block whose lanes all start at |theta| < SMALL_X: sin / cos without
 #: range reduction, bit for bit the results of ``_lanes_step`` there, ~1.4x faster
 _lanes_step_small = numba.njit(cache=True)(rebind(
-    _lanes_step.py_func, {"vsin": ssin, "gravity_support": gravity_support_small},
+    _lanes_step.py_func, {"servo_stack": servo_stack_small, "free_step": free_step_small},
     "_lanes_step_small"))
 
 
@@ -241,7 +268,7 @@ def run_lanes(P, C, X0, ref, te, w, out, status):
                 for v in range(m):  # hard-stop contact: the exact, sub-stepped map
                     if S[_HIT * B + v] != 0.0:
                         pcol[:] = P[:, lo + v]
-                        a, bb, c3, _ = fh.step_full(pcol, S[_TH0 * B + v], S[_OM0 * B + v],
+                        a, bb, c3, _ = fh.paper_step(pcol, S[_TH0 * B + v], S[_OM0 * B + v],
                                                     S[_TAU0 * B + v], S[_U * B + v], e)
                         S[_TH * B + v], S[_OM * B + v], S[_TAU * B + v] = a, bb, c3
                         n_big += abs(a) >= SMALL_X
@@ -273,24 +300,16 @@ def pack(jobs: list) -> tuple:
     j0 = jobs[0]
     for j in jobs:
         if j.kind != fh.FULL or j.n_sub != 1 or j.hand is not None:
-            raise fh.Unsupported("lanes: full paper plant, control period = plant period, "
-                                 "time-only disturbance")
+            raise Unsupported("lanes: full paper plant, control period = plant period, "
+                              "time-only disturbance")
         if not (np.array_equal(j.ref, j0.ref) and np.array_equal(j.te, j0.te)
-                and j.ctrl_vec[fh.C_NOD] == j0.ctrl_vec[fh.C_NOD]
-                and np.array_equal(j.ctrl_vec[fh.C_SUM:], j0.ctrl_vec[fh.C_SUM:])):
-            raise fh.Unsupported("lanes: every lane needs the same reference, disturbance and "
-                                 "law structure")
+                and np.array_equal(j.ctrl_vec[_WEIGHTS], j0.ctrl_vec[_WEIGHTS])):
+            raise Unsupported("lanes: every lane needs the same reference, disturbance and "
+                              "law structure")
     P = np.ascontiguousarray(np.stack([j.plant_vec for j in jobs]).T)
     C = np.ascontiguousarray(np.stack([j.ctrl_vec for j in jobs]).T)
     X0 = np.ascontiguousarray(np.stack([j.x0[:3] for j in jobs]).T)
-    codes = list(j0.ctrl_vec[fh.C_LAWS:fh.C_LAWS + 4].astype(int))
-    if j0.ctrl_vec[fh.C_SUM] == 0.0:
-        codes[1:] = [fh.LAW_NONE] * 3
-    if len([c for c in codes if c != fh.LAW_NONE]) > len({c for c in codes if c != fh.LAW_NONE}):
-        raise fh.Unsupported("lanes: a torque law twice")
-    n_od = int(j0.ctrl_vec[fh.C_NOD])
-    w = np.array([fh.LAW_FF in codes, fh.LAW_PV in codes, fh.LAW_G in codes, n_od > 0,
-                  n_od > 1], dtype=float)
+    w = np.ascontiguousarray(j0.ctrl_vec[_WEIGHTS])
     return P, C, X0, np.ascontiguousarray(j0.ref), np.ascontiguousarray(j0.te), w
 
 
@@ -328,7 +347,7 @@ def _guard_cache() -> None:
 
     guard("lanes", [run_lanes, run_lanes_fma, _lanes_step, _lanes_step_fma, _lanes_step_small,
                     _lanes_step_small_fma, _block, _poly, _reduce, ssin, scos,
-                    vsin, vcos], [laws, fh, sim_mod])
+                    vsin, vcos], [laws, ts_mod, hp, fh, sim_mod])
 
 
 _guard_cache()

@@ -50,6 +50,90 @@ PAPER_K_OD_OPTIMUM = 1760.0
 PAPER_STOP_RAD = -0.464
 
 
+# -- the numeric core: one period of each plant, pure functions over a parameter vector --------
+#: parameter vector of the full plant (``HydraulicPaperParams.vector``): period, 1/I,
+#: friction b, a^2 d3, d2, a k valve_ratio, M g l, lower / upper stop, stop stiffness, stop
+#: damping, contact sub-step, contact sub-steps
+(P_T, P_INV_I, P_B, P_A2D3, P_D2, P_AK, P_MGL, P_LO, P_HI, P_KS, P_DS, P_H, P_NSUB) = range(13)
+#: parameter vector of the linear plant: A row-major at 0..8, B (controller units) 9..11,
+#: x_op 12..14, u_op 15, T / I 16
+P_A, P_BV, P_XOP, P_UOP, P_EXT = 0, 9, 12, 15, 16
+N_PLANT = 17
+#: sub-steps of a period in hard-stop contact (the stop's contact period is ~13 ms)
+CONTACT_SUBSTEPS = 20
+
+
+def free_step(T, inv_i, b, a2d3, d2, ak, mgl, th, om, tau, u, tau_ext):
+    """One period T [s] of the joint away from the stops (forward Euler, whose Jacobian at
+    theta_op is the printed A): returns (theta [rad], theta_dot [rad/s], tau [N m]).
+
+    inv_i = 1/I [1/(kg m^2)], b viscous friction [N m s/rad], a2d3 [N m/s per rad/s], d2
+    leakage [1/s], ak torque rate per controller valve unit [N m/s], mgl = M g l [N m], u the
+    valve command [controller units], tau_ext [N m]. Scalars only, so the compiled loops and
+    the lanes path (with their own ``math.sin``) call it as it is written.
+    """
+    tau_next = tau + T * (-a2d3 * om - d2 * tau + ak * u)
+    th_next = th + T * om
+    om_next = om + T * inv_i * (tau - mgl * math.sin(th) + tau_ext - b * om)
+    return th_next, om_next, tau_next
+
+
+def stop_torque(pp, th, om):
+    """Hard-stop contact torque [N m] at theta [rad], theta_dot [rad/s] (0 between stops)."""
+    if th < pp[P_LO]:
+        f = pp[P_KS] * (pp[P_LO] - th) - pp[P_DS] * om
+        return max(f, 0.0)
+    if th > pp[P_HI]:
+        f = pp[P_KS] * (pp[P_HI] - th) - pp[P_DS] * om
+        return min(f, 0.0)
+    return 0.0
+
+
+def contact_step(pp, th, om, tau, tau_ext):
+    """The limb over one period in (or entering) hard-stop contact: ``P_NSUB`` semi-implicit
+    Euler sub-steps with the actuator torque tau [N m] held. Returns (theta [rad],
+    theta_dot [rad/s], mean stop torque [N m])."""
+    h = pp[P_H]
+    n_sub = int(pp[P_NSUB])
+    inv_i = pp[P_INV_I]
+    b = pp[P_B]
+    mgl = pp[P_MGL]
+    stop_sum = 0.0
+    for _ in range(n_sub):
+        ts = stop_torque(pp, th, om)
+        stop_sum += ts
+        om += h * inv_i * (tau - mgl * math.sin(th) + tau_ext - b * om + ts)
+        th += h * om
+    return th, om, stop_sum / n_sub
+
+
+def paper_step(pp, th, om, tau, u, tau_ext):
+    """One period of ``HydraulicPaper`` (parameter vector ``pp``, layout P_*): returns
+    (theta [rad], theta_dot [rad/s], tau [N m], stop torque [N m])."""
+    th_n, om_n, tau_n = free_step(pp[P_T], pp[P_INV_I], pp[P_B], pp[P_A2D3], pp[P_D2],
+                                  pp[P_AK], pp[P_MGL], th, om, tau, u, tau_ext)
+    lo = pp[P_LO]
+    hi = pp[P_HI]
+    if lo <= th <= hi and lo <= th_n <= hi:
+        return th_n, om_n, tau_n, 0.0
+    th_c, om_c, ts = contact_step(pp, th, om, tau, tau_ext)
+    return th_c, om_c, tau_n, ts
+
+
+def linear_step(pp, th, om, tau, u, tau_ext):
+    """One period of ``HydraulicPaperLinear``: x' = A (x - x_op) + B (u - u_op) + x_op, plus
+    (T / I) tau_ext on theta_dot. Returns (theta, theta_dot, tau, 0.0) like ``paper_step``."""
+    d0 = th - pp[P_XOP]
+    d1 = om - pp[P_XOP + 1]
+    d2 = tau - pp[P_XOP + 2]
+    du = u - pp[P_UOP]
+    x0 = pp[0] * d0 + pp[1] * d1 + pp[2] * d2 + pp[P_BV] * du + pp[P_XOP]
+    x1 = pp[3] * d0 + pp[4] * d1 + pp[5] * d2 + pp[P_BV + 1] * du + pp[P_XOP + 1]
+    x2 = pp[6] * d0 + pp[7] * d1 + pp[8] * d2 + pp[P_BV + 2] * du + pp[P_XOP + 2]
+    x1 += pp[P_EXT] * tau_ext
+    return x0, x1, x2, 0.0
+
+
 @dataclass(frozen=True)
 class HydraulicPaperParams:
     """Physical parameters read off the paper's A and B (SI units).
@@ -159,6 +243,17 @@ class HydraulicPaperParams:
         """Actuator torque that holds the limb still at theta, M g l sin(theta) [N m]."""
         return self.mgl_nm * math.sin(theta)
 
+    def vector(self, n_sub: int = CONTACT_SUBSTEPS) -> np.ndarray:
+        """The parameter vector ``paper_step`` reads (layout P_*), n_sub contact sub-steps."""
+        v = np.zeros(N_PLANT)
+        v[[P_T, P_INV_I, P_B, P_A2D3, P_D2, P_AK, P_MGL, P_LO, P_HI, P_KS, P_DS, P_H,
+           P_NSUB]] = (self.dt, 1.0 / self.inertia_kgm2, self.viscous_nms_per_rad,
+                       self.a2d3_nm_per_rad, self.d2_per_s, self.ak_ctrl_nm_per_s, self.mgl_nm,
+                       self.stop_lower_rad, self.stop_upper_rad,
+                       self.stop_stiffness_nm_per_rad, self.stop_damping_nms_per_rad,
+                       self.dt / n_sub, n_sub)
+        return v
+
 
 class _HydraulicPaperBase(Plant):
     command_name = "valve command [controller units]"
@@ -169,6 +264,28 @@ class _HydraulicPaperBase(Plant):
         self.dt = self.params.dt
         self._x = np.zeros(3)
         self._tau_stop = 0.0
+        self._pv = self._vector()
+        self._pv.flags.writeable = False
+        self._pt = tuple(self._pv.tolist())  # the same numbers, read faster from Python
+
+    #: one period of this plant: ``core(vector, theta, theta_dot, tau, u, tau_ext) ->
+    #: (theta, theta_dot, tau, stop torque)``; the compiled loops call the same function
+    core = staticmethod(paper_step)
+
+    def _vector(self) -> np.ndarray:
+        raise NotImplementedError
+
+    @property
+    def vector(self) -> np.ndarray:
+        """The (read-only) parameter vector ``core`` reads (layout P_* or P_A...)."""
+        return self._pv
+
+    def step(self, u: float, tau_ext: float = 0.0) -> JointState:
+        x = self._x
+        th, om, tau, self._tau_stop = self.core(self._pt, float(x[0]), float(x[1]),
+                                                float(x[2]), u, tau_ext)
+        self._x = np.array([th, om, tau])
+        return self.measure()
 
     def true_state(self) -> JointState:
         x = self._x
@@ -215,83 +332,44 @@ class HydraulicPaperLinear(_HydraulicPaperBase):
     """The printed model, exactly: deviations about theta_op obey x' = A x + B u.
 
     In absolute terms gravity is its tangent at theta_op; no hard stop. ``u`` is in controller
-    valve units (multiplied by valve_ratio before B).
+    valve units (multiplied by valve_ratio before B). One period is ``linear_step``.
     """
 
     name = "hydraulic-paper-linear"
+    core = staticmethod(linear_step)
 
-    def __init__(self, params: HydraulicPaperParams | None = None) -> None:
-        super().__init__(params)
+    def _vector(self) -> np.ndarray:
         p = self.params
-        self._A, b = p.matrices()
-        self._B = b * p.valve_ratio
+        A, b = p.matrices()
         tau_op = p.holding_torque(p.theta_op_rad)
-        self._x_op = np.array([p.theta_op_rad, 0.0, tau_op])
-        self._u_op = p.d2_per_s * tau_op / p.ak_ctrl_nm_per_s
-        self._ext_gain = p.dt / p.inertia_kgm2
+        v = np.zeros(N_PLANT)
+        v[P_A:P_A + 9] = A.ravel()
+        v[P_BV:P_BV + 3] = b * p.valve_ratio
+        v[P_XOP:P_XOP + 3] = (p.theta_op_rad, 0.0, tau_op)
+        v[P_UOP] = p.d2_per_s * tau_op / p.ak_ctrl_nm_per_s
+        v[P_EXT] = p.dt / p.inertia_kgm2
+        return v
 
     def gravity_torque(self, theta: float) -> float:
         p = self.params
         th0 = p.theta_op_rad
         return -p.mgl_nm * (math.sin(th0) + math.cos(th0) * (theta - th0))
 
-    def step(self, u: float, tau_ext: float = 0.0) -> JointState:
-        dx = self._x - self._x_op
-        x = self._A @ dx + self._B * (u - self._u_op) + self._x_op
-        x[1] += self._ext_gain * tau_ext
-        self._x = x
-        return self.measure()
-
 
 class HydraulicPaper(_HydraulicPaperBase):
     """Full-range plant: the paper's actuator dynamics, gravity -M g l sin(theta), friction
     d1 and hard stops. Away from the stops one period is the forward-Euler map whose Jacobian
-    is the printed A; in contact the limb is sub-stepped (semi-implicit Euler, ``n_sub``
-    steps) because the stop is stiff (contact period ~13 ms).
+    is the printed A (``free_step``); in contact the limb is sub-stepped (``contact_step``,
+    semi-implicit Euler, ``n_sub`` steps) because the stop is stiff (contact period ~13 ms).
+    One period is ``paper_step``.
     """
 
     name = "hydraulic-paper"
-    n_sub = 20
+    n_sub = CONTACT_SUBSTEPS
+    core = staticmethod(paper_step)
+
+    def _vector(self) -> np.ndarray:
+        return self.params.vector(self.n_sub)
 
     def gravity_torque(self, theta: float) -> float:
         return -self.params.mgl_nm * math.sin(theta)
-
-    def _stop_torque(self, theta: float, theta_dot: float) -> float:
-        p = self.params
-        if theta < p.stop_lower_rad:
-            f = p.stop_stiffness_nm_per_rad * (p.stop_lower_rad - theta) \
-                - p.stop_damping_nms_per_rad * theta_dot
-            return max(f, 0.0)
-        if theta > p.stop_upper_rad:
-            f = p.stop_stiffness_nm_per_rad * (p.stop_upper_rad - theta) \
-                - p.stop_damping_nms_per_rad * theta_dot
-            return min(f, 0.0)
-        return 0.0
-
-    def step(self, u: float, tau_ext: float = 0.0) -> JointState:
-        p = self.params
-        T = p.dt
-        th, om, tau = float(self._x[0]), float(self._x[1]), float(self._x[2])
-        inv_i = 1.0 / p.inertia_kgm2
-        b = p.viscous_nms_per_rad
-        tau_next = tau + T * (-p.a2d3_nm_per_rad * om - p.d2_per_s * tau
-                              + p.ak_ctrl_nm_per_s * u)
-        th_pred = th + T * om
-        if p.stop_lower_rad <= th <= p.stop_upper_rad and \
-                p.stop_lower_rad <= th_pred <= p.stop_upper_rad:
-            om_next = om + T * inv_i * (tau - p.mgl_nm * math.sin(th) + tau_ext - b * om)
-            th_next = th_pred
-            self._tau_stop = 0.0
-        else:
-            h = T / self.n_sub
-            stop_sum = 0.0
-            for _ in range(self.n_sub):
-                ts = self._stop_torque(th, om)
-                stop_sum += ts
-                om += h * inv_i * (tau - p.mgl_nm * math.sin(th) + tau_ext - b * om + ts)
-                th += h * om
-            th_next, om_next = th, om
-            self._tau_stop = stop_sum / self.n_sub
-        self._x = np.array([th_next, om_next, tau_next])
-        return self.measure()
-
