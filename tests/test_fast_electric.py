@@ -72,3 +72,43 @@ def test_encoder_noise_is_unsupported():
     c.plant.set_sensor_noise(theta_std=1e-4, tau_std=0.05)
     with pytest.raises(Unsupported):
         prepare(c.plant, c.controller, c.reference, c.duration, c.disturbance, c.x0)
+
+
+def test_the_controller_core_is_compiled_not_copied():
+    from jointlab.control import tbvc as tb
+
+    assert fe.tbvc_update.py_func.__code__ is tb.tbvc_update.__code__
+    assert fe.torque_rate_step.py_func is laws.torque_rate_step
+
+
+def test_tbvc_update_is_pure_and_step_is_its_fold():
+    """update(state, meas, ref) leaves the block unchanged and gives the same result twice;
+    step() is update() with the state held in the object, reset() its initial state; a
+    non-finite measurement resets the state (and gives the safe zero current)."""
+    from jointlab.control import TBVC, GravityCompensation
+    from jointlab.control.tbvc import TBVCState
+    from jointlab.models import GravityModel
+    from jointlab.signals import JointState, Reference
+
+    rng = np.random.default_rng(3)
+    a = TBVC(GravityCompensation(GravityModel(7.8)), kd_max=40.0)
+    b = TBVC(GravityCompensation(GravityModel(7.8)), kd_max=40.0)
+    b.reset()
+    s = a.initial_state()
+    assert s == TBVCState() and np.isnan(s.tau_prev_nm)
+    for k in range(200):
+        m = JointState(*rng.normal(0.0, [0.5, 1.0, 5.0]))
+        if k == 120:
+            m = JointState(m.theta, float("nan"), m.tau)
+        r = Reference(0.0, float(rng.uniform(-1, 1)), 0.0, float(rng.uniform(0, 10)))
+        s1, c1 = a.update(s, m, r)
+        s2, c2 = a.update(s, m, r)
+        assert (s1, c1) == (s2, c2)
+        assert b.step(m, r) == c1
+        if k == 120:
+            assert c1.u == 0.0 and s1 == TBVCState()
+        s = s1
+    assert a.last_kd == 0.0  # a's own state never moved
+    assert b.last_kd == s.k_d_nms_per_rad > 0.0
+    b.reset()
+    assert b.last_kd == 0.0

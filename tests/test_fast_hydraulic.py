@@ -149,3 +149,73 @@ def test_torque_servo_holds_the_limb_against_leakage():
                        x0=JointState(th, 0.0, None))
     assert abs(lg["theta"][-1] - th) < 1e-6
     assert lg["tau"][-1] == pytest.approx(support, rel=1e-6)
+
+
+def test_plant_stack_and_hand_cores_are_compiled_not_copied():
+    """The compiled loop and the lanes path run the plant's, the stack's and the hand's own
+    functions (compiled, or rebound to the lanes' sin), not copies of them."""
+    from jointlab import disturbances
+    from jointlab.control import torque_servo as ts
+    from jointlab.fast import lanes
+    from jointlab.plants import hydraulic_paper as hp
+
+    pairs = [(fh.paper_step, hp.paper_step), (fh.free_step, hp.free_step),
+             (fh.contact_step, hp.contact_step), (fh.stop_torque, hp.stop_torque),
+             (fh.linear_step, hp.linear_step), (fh.servo_stack, ts.servo_stack),
+             (fh.servo_command, ts.servo_command), (fh.spring_damper, disturbances.spring_damper),
+             (lanes.free_step, hp.free_step), (lanes.free_step_small, hp.free_step),
+             (lanes.servo_stack, ts.servo_stack), (lanes.servo_stack_small, ts.servo_stack)]
+    for compiled, source in pairs:
+        assert compiled.py_func.__code__ is source.__code__, source.__name__
+    assert make_plant("hydraulic-paper").core is hp.paper_step
+    assert make_plant("hydraulic-paper-linear").core is hp.linear_step
+
+
+def test_stack_core_is_the_python_stack_bit_for_bit():
+    """servo_command on the stack's vector gives HydraulicTorqueServo.step's (u, tau_des) to
+    the last bit, for random gains, gravity models, stacks and states."""
+    from jointlab.control import (
+        GravityCompensation,
+        HydraulicTorqueServo,
+        OilDampingFF,
+        PositionVelocity,
+        TorqueSum,
+    )
+    from jointlab.models import GravityModel
+    from jointlab.signals import Reference
+
+    rng = np.random.default_rng(7)
+    checked = 0
+    for _ in range(300):
+        g = GravityCompensation(GravityModel(*rng.normal(0.0, 30.0, 4)))
+        pv = PositionVelocity(float(rng.uniform(0, 2e4)), float(rng.uniform(0, 500)))
+        pool = [FeedForwardTorque(), pv, g]
+        parts = [pool[i] for i in rng.choice(3, size=int(rng.integers(1, 4)), replace=False)]
+        law = parts[0] if len(parts) == 1 else TorqueSum(tuple(parts))
+        ffs = tuple(OilDampingFF(float(rng.uniform(0, 3000))) for _ in range(rng.integers(0, 3)))
+        ctrl = HydraulicTorqueServo(float(rng.uniform(0, 200)), law, ffs)
+        try:
+            cv = fh.controller_vector(ctrl)
+        except Unsupported:
+            assert len(parts) == 3  # three laws out of the stack's order
+            continue
+        for _ in range(5):
+            m = JointState(*rng.normal(0.0, [1.0, 2.0, 80.0]))
+            r = Reference(*rng.normal(0.0, [1.0, 2.0, 5.0, 40.0]))
+            u, td = fh.servo_command(cv, m.theta, m.theta_dot, m.tau, r.theta, r.theta_dot,
+                                     r.tau_ff)
+            cmd = ctrl.step(m, r)
+            assert (u, td) == (cmd.u, cmd.tau_des)
+            checked += 1
+    assert checked > 1000
+
+
+def test_three_laws_out_of_order_are_refused_by_name():
+    from jointlab.control import GravityCompensation, HydraulicTorqueServo, PositionVelocity
+    from jointlab.control import TorqueSum
+    from jointlab.models import GravityModel
+
+    law = TorqueSum((GravityCompensation(GravityModel(1.0)), PositionVelocity(1.0, 1.0),
+                     FeedForwardTorque()))
+    with pytest.raises(Unsupported, match="order"):
+        fh.controller_vector(HydraulicTorqueServo(90.0, law))

@@ -9,7 +9,7 @@ A ``TorqueLaw`` maps (measurement, reference) to a torque [N m]; torque laws add
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 from jointlab.signals import Command, JointState, Reference
 
@@ -28,6 +28,19 @@ class Controller(Protocol):
     def reset(self) -> None: ...
 
     def step(self, meas: JointState, ref: Reference) -> Command: ...
+
+
+@runtime_checkable
+class ExplicitStateController(Protocol):
+    """A controller whose state is a record apart from its parameters:
+    ``update(state, meas, ref) -> (state, Command)`` leaves the object unchanged, and
+    ``initial_state()`` is the state after a reset. Its ``reset`` / ``step`` (the
+    ``Controller`` interface) hold that state in the object. A compiled path takes the
+    initial state from the block and runs the block's own numeric core."""
+
+    def initial_state(self) -> Any: ...
+
+    def update(self, state: Any, meas: JointState, ref: Reference) -> tuple[Any, Command]: ...
 
 
 @dataclass(frozen=True)

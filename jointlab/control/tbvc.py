@@ -9,7 +9,9 @@
   loop turns tau_ref - tau_act into the current set point. omega_des = 0 gives k_d = kd_max
   and tau_des 0: gravity compensation with the strongest damping.
 
-The arithmetic is ``laws.tbvc_step`` (one pure function; the batch simulator calls it too).
+The arithmetic is ``tbvc_update`` over an explicit state (``TBVCState``) and a parameter
+vector (``TBVC.vector``): ``TBVC.update(state, meas, ref) -> (state, command)`` is the pure
+form, ``reset`` / ``step`` the object-owned one, and the compiled loop calls ``tbvc_update``.
 A model error of the gravity compensation is ``GravityCompensation(model.scaled(1 + e))``.
 """
 
@@ -17,9 +19,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
 
 from jointlab.control import laws
 from jointlab.control.base import TorqueLaw
+from jointlab.control.laws import tbvc_step, torque_rate_step
 from jointlab.control.lltc import PITorqueLoop
 from jointlab.errors import JointlabError, check_range
 from jointlab.signals import Command, JointState, Reference
@@ -43,6 +49,46 @@ class ActiveDamping:
         return float(laws.active_damping(0.0, self.k_d, meas.theta_dot))
 
 
+class TBVCState(NamedTuple):
+    """TBVC's state, apart from its parameters: the PI integral [A], the last measured torque
+    [N m] (NaN: none since the reset), the filtered torque rate [N m/s] and the k_d of the
+    last period [N m s/rad]."""
+
+    integral_a: float = 0.0
+    tau_prev_nm: float = math.nan
+    rate_nm_s: float = 0.0
+    k_d_nms_per_rad: float = 0.0
+
+
+#: TBVC's parameter vector (``TBVC.vector``): mode flag (1 proposed, 0 naive), kd_max,
+#: omega_eps, the LLTC's kp, ki, kd_ref, k_ff, i_max, dt, kdt and rate-filter alpha
+(C_PROPOSED, C_KD_MAX, C_OMEGA_EPS, C_KP, C_KI, C_KD_REF, C_KFF, C_IMAX, C_DT, C_KDT,
+ C_ALPHA) = range(11)
+N_CTRL = 11
+
+
+def tbvc_update(cp, integ, tau_prev, rate, tau_gm, theta, theta_dot, tau, omega_des, tau_des):
+    """One period of TBVC with explicit state (the numeric core of ``TBVC.update``; the
+    compiled loop calls it too). cp: the parameter vector (layout C_*); integ [A], tau_prev
+    [N m], rate [N m/s]: the state; tau_gm [N m] the gravity torque; the measurement theta
+    [rad], theta_dot [rad/s], tau [N m]; the reference omega_des [rad/s], tau_des [N m].
+
+    A non-finite measurement or reference resets the state and gives zero current (the safe
+    command); the first torque after a reset gives no rate. Returns (integ, tau_prev, rate,
+    i_set [A], tau_ref [N m], k_d [N m s/rad]).
+    """
+    if not (math.isfinite(theta) and math.isfinite(theta_dot) and math.isfinite(tau)
+            and math.isfinite(omega_des) and math.isfinite(tau_des)):
+        return 0.0, math.nan, 0.0, 0.0, 0.0, 0.0
+    if math.isfinite(tau_prev):
+        rate = torque_rate_step(rate, tau_prev, tau, cp[C_ALPHA], cp[C_DT])
+    u, integ, tau_ref, k_d = tbvc_step(cp[C_PROPOSED], tau_gm, tau_des, omega_des, tau,
+                                       theta_dot, cp[C_KD_MAX], cp[C_OMEGA_EPS], cp[C_KP],
+                                       cp[C_KI], cp[C_KD_REF], cp[C_KFF], cp[C_IMAX], cp[C_DT],
+                                       integ, cp[C_KDT], rate)
+    return integ, tau, rate, u, tau_ref, k_d
+
+
 @dataclass
 class TBVC:
     """Torque-Based Velocity Control, one block for both modes (see the module docstring).
@@ -57,7 +103,8 @@ class TBVC:
     mode: str = "proposed"
     kd_max: float = DEFAULT_KD_MAX
     omega_eps: float = DEFAULT_OMEGA_EPS
-    last_kd: float = field(default=0.0, init=False)
+    _state: TBVCState = field(default_factory=TBVCState, init=False, repr=False,
+                              compare=False)
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -71,22 +118,54 @@ class TBVC:
         """1.0 for the proposed mode, 0.0 for the naive one (the flag ``laws.tbvc_step`` takes)."""
         return 1.0 if self.mode == "proposed" else 0.0
 
+    def vector(self) -> np.ndarray:
+        """The parameter vector ``tbvc_update`` reads (layout C_*)."""
+        lp = self.loop
+        v = np.zeros(N_CTRL)
+        v[[C_PROPOSED, C_KD_MAX, C_OMEGA_EPS, C_KP, C_KI, C_KD_REF, C_KFF, C_IMAX, C_DT, C_KDT,
+           C_ALPHA]] = (self.proposed, self.kd_max, self.omega_eps, lp.kp, lp.ki, lp.kd_ref,
+                        lp.k_ff, lp.i_max, lp.dt, lp.kdt, lp.rate_alpha)
+        return v
+
+    @property
+    def last_kd(self) -> float:
+        """The k_d of the last step [N m s/rad] (0 after a reset)."""
+        return self._state.k_d_nms_per_rad
+
+    # -- explicit state ------------------------------------------------------------------
+    def initial_state(self) -> TBVCState:
+        """The state after a reset: no integral, no torque seen yet."""
+        return TBVCState()
+
+    def update(self, state: TBVCState, meas: JointState, ref: Reference
+               ) -> tuple[TBVCState, Command]:
+        """One period from ``state``: (next state, command); ``self`` is not changed."""
+        tau_gm = 0.0
+        if self.gravity is not None and math.isfinite(meas.theta):
+            tau_gm = float(self.gravity.torque(meas, ref))
+        integ, tau_prev, rate, u, tau_ref, k_d = tbvc_update(
+            self._cp, state.integral_a, state.tau_prev_nm, state.rate_nm_s, tau_gm,
+            meas.theta, meas.theta_dot, meas.tau, ref.theta_dot, ref.tau_ff)
+        return (TBVCState(float(integ), float(tau_prev), float(rate), float(k_d)),
+                Command(u=float(u), tau_des=float(tau_ref)))
+
+    @property
+    def _cp(self) -> tuple[float, ...]:
+        cp = self.__dict__.get("_cp_cache")
+        if cp is None or cp[0] != self._cp_key():
+            cp = (self._cp_key(), tuple(self.vector().tolist()))
+            self.__dict__["_cp_cache"] = cp
+        return cp[1]
+
+    def _cp_key(self) -> tuple:
+        lp = self.loop
+        return (self.mode, self.kd_max, self.omega_eps, lp.kp, lp.ki, lp.kd_ref, lp.k_ff,
+                lp.i_max, lp.dt, lp.kdt, lp.rate_filter_hz)
+
+    # -- the object owns its state (the Controller interface) ------------------------------
     def reset(self) -> None:
-        self.loop.reset()
-        self.last_kd = 0.0
+        self._state = self.initial_state()
 
     def step(self, meas: JointState, ref: Reference) -> Command:
-        vals = (meas.theta, meas.theta_dot, meas.tau, ref.theta_dot, ref.tau_ff)
-        if not all(math.isfinite(v) for v in vals):
-            self.reset()
-            return Command(u=0.0, tau_des=0.0)  # zero current: the safe command
-        tau_gm = 0.0 if self.gravity is None else float(self.gravity.torque(meas, ref))
-        lp = self.loop
-        rate = lp.observe(meas.tau)
-        i_set, integ, tau_ref, k_d = laws.tbvc_step(
-            self.proposed, tau_gm, ref.tau_ff, ref.theta_dot, meas.tau, meas.theta_dot,
-            self.kd_max, self.omega_eps, lp.kp, lp.ki, lp.kd_ref, lp.k_ff, lp.i_max, lp.dt,
-            lp.integral, lp.kdt, rate)
-        lp.integral = float(integ)
-        self.last_kd = float(k_d)
-        return Command(u=float(i_set), tau_des=float(tau_ref))
+        self._state, cmd = self.update(self._state, meas, ref)
+        return cmd

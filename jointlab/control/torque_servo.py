@@ -40,6 +40,14 @@ class HydraulicTorqueServo:
     def __post_init__(self) -> None:
         check_range("k_torque", self.k_torque, 0.0, 1e5)
 
+    def initial_state(self) -> None:
+        """Stateless: the state is None."""
+        return None
+
+    def update(self, state: None, meas: JointState, ref: Reference) -> tuple[None, Command]:
+        """``step`` in the explicit-state form (the state stays None)."""
+        return None, self.step(meas, ref)
+
     def reset(self) -> None:
         """Stateless: nothing to clear."""
 

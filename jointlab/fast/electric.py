@@ -23,6 +23,7 @@ import numpy as np
 
 from jointlab import contact
 from jointlab.control import laws
+from jointlab.control import tbvc as tb
 from jointlab.control.gravity import GravityCompensation
 from jointlab.control.tbvc import TBVC
 from jointlab.disturbances import NoDisturbance, Sum, TorqueSteps
@@ -49,11 +50,14 @@ _LAW_PARTS = {n: numba.njit(getattr(laws, n)) for n in (
     "tbvc_signed_tau_des", "tbvc_kd", "active_damping", "lltc_gain_scale", "pi_step")}
 tbvc_step = numba.njit(rebind(laws.tbvc_step, _LAW_PARTS))
 torque_rate_step = numba.njit(laws.torque_rate_step)
+tbvc_update = numba.njit(rebind(tb.tbvc_update, {"tbvc_step": tbvc_step,
+                                                 "torque_rate_step": torque_rate_step}))
 contact_torque = numba.njit(contact.contact_torque)
 
-#: controller vector: proposed, kd_max, omega_eps, kp, ki, kd_ref, k_ff, i_max, dt, has
-#: gravity, c_sin, c_cos, c0, c_lin, kdt, rate filter alpha
-N_CTRL = 16
+#: controller vector: TBVC's own (``jointlab.control.tbvc.TBVC.vector``, layout C_*), then
+#: whether there is a gravity law and its c_sin, c_cos, c0, c_lin
+G_HAS, G_SIN, G_COS, G_0, G_LIN = range(tb.N_CTRL, tb.N_CTRL + 5)
+N_CTRL = tb.N_CTRL + 5
 #: log columns the kernel fills, per control period
 OUT_COLS = ("theta", "theta_dot", "tau", "tau_des", "u", "tau_ext", "current_a",
             "gear_deflection_rad", "motor_velocity_rad_s")
@@ -61,43 +65,29 @@ TERM_TIME, TERM_CONTACT = 0, 1
 
 
 @numba.njit(cache=True)
-def run_loop(pp, cp, x0, ref, n_sub, noise, tkind, tpar, tarr, out, xdiv):
+def run_loop(pp, cp, x0, c0, ref, n_sub, noise, tkind, tpar, tarr, out, xdiv):
     """One TBVC loop in ``simulate``'s order of events; fills out (9, n), returns the control
     period at which it diverged (state left in xdiv) or -1.
 
-    ref (4, n); noise (n * n_sub): torque-sensor noise per plant period [N m]; disturbance
+    x0: the plant's state (``electric_step``'s layout); c0: the controller's initial state
+    (``TBVCState``'s integral, previous torque, torque rate); ref (4, n); noise (n * n_sub):
+    torque-sensor noise per plant period [N m]; disturbance
     terms, summed in order: tkind (m,), tpar (m, 3) = (s, k_rot, b_rot), tarr (m, n * n_sub, 3)
     = (torque, -, -) for time-only terms, (angle_h, omega_h, active) for contacts.
     """
     x = x0.copy()
-    integ = 0.0
-    tau_prev = math.nan
-    tau_rate = 0.0
+    s0, s1, s2 = c0[0], c0[1], c0[2]
     n = ref.shape[1]
     m = tkind.shape[0]
     for k in range(n):
         th = x[el.X_TH]
         om = x[el.X_OM]
         tau = x[el.X_TAUF]
-        r_om = ref[1, k]
-        r_ff = ref[3, k]
-        if not (math.isfinite(th) and math.isfinite(om) and math.isfinite(tau)
-                and math.isfinite(r_om) and math.isfinite(r_ff)):
-            integ = 0.0
-            tau_prev = math.nan
-            tau_rate = 0.0
-            u = 0.0
-            tau_des = 0.0
-        else:
-            tau_gm = 0.0
-            if cp[9] > 0.0:
-                tau_gm = gravity_support(cp[10], cp[11], cp[12], cp[13], th)
-            if math.isfinite(tau_prev):
-                tau_rate = torque_rate_step(tau_rate, tau_prev, tau, cp[15], cp[8])
-            tau_prev = tau
-            u, integ, tau_des, _kd = tbvc_step(cp[0], tau_gm, r_ff, r_om, tau, om, cp[1], cp[2],
-                                               cp[3], cp[4], cp[5], cp[6], cp[7], cp[8], integ,
-                                               cp[14], tau_rate)
+        tau_gm = 0.0
+        if cp[G_HAS] > 0.0 and math.isfinite(th):
+            tau_gm = gravity_support(cp[G_SIN], cp[G_COS], cp[G_0], cp[G_LIN], th)
+        s0, s1, s2, u, tau_des, _kd = tbvc_update(cp, s0, s1, s2, tau_gm, th, om, tau,
+                                                  ref[1, k], ref[3, k])
         out[0, k] = th
         out[1, k] = om
         out[2, k] = tau
@@ -130,11 +120,11 @@ def run_loop(pp, cp, x0, ref, n_sub, noise, tkind, tpar, tarr, out, xdiv):
 
 
 @numba.njit(cache=True, parallel=True)
-def run_loops(pps, cps, x0s, refs, ref_idx, n_sub, noises, tkinds, tpars, tarrs, out, status,
-              xdiv):
+def run_loops(pps, cps, x0s, c0s, refs, ref_idx, n_sub, noises, tkinds, tpars, tarrs, out,
+              status, xdiv):
     """Many TBVC loops of equal length in parallel (prange over loops)."""
     for j in numba.prange(pps.shape[0]):
-        status[j] = run_loop(pps[j], cps[j], x0s[j], refs[ref_idx[j]], n_sub, noises[j],
+        status[j] = run_loop(pps[j], cps[j], x0s[j], c0s[j], refs[ref_idx[j]], n_sub, noises[j],
                              tkinds[j], tpars[j], tarrs[j], out[j], xdiv[j])
 
 
@@ -144,26 +134,24 @@ def _guard_cache() -> None:
     from jointlab.fast import jobs as jobs_mod
     from jointlab.fast._cache import guard
 
-    guard("electric", [run_loop, run_loops], [laws, el, contact, sim_mod, hyd_mod, jobs_mod])
+    guard("electric", [run_loop, run_loops], [laws, tb, el, contact, sim_mod, hyd_mod, jobs_mod])
 
 
 _guard_cache()
 
 
 def controller_vector(ctrl) -> np.ndarray:
-    """Parameter vector of a TBVC controller; raises Unsupported otherwise."""
+    """Parameter vector of a TBVC controller (layout: ``TBVC.vector``, then G_*); raises
+    Unsupported otherwise."""
     if type(ctrl) is not TBVC:
         raise Unsupported(f"controller {type(ctrl).__name__}")
-    lp = ctrl.loop
     v = np.zeros(N_CTRL)
-    v[:9] = (ctrl.proposed, ctrl.kd_max, ctrl.omega_eps, lp.kp, lp.ki, lp.kd_ref, lp.k_ff,
-             lp.i_max, lp.dt)
+    v[:tb.N_CTRL] = ctrl.vector()
     if ctrl.gravity is not None:
         if type(ctrl.gravity) is not GravityCompensation:
             raise Unsupported(f"gravity law {type(ctrl.gravity).__name__}")
         g = ctrl.gravity.model
-        v[9:14] = (1.0, g.c_sin, g.c_cos, g.c0, g.c_lin)
-    v[14:16] = (lp.kdt, lp.rate_alpha)
+        v[[G_HAS, G_SIN, G_COS, G_0, G_LIN]] = (1.0, g.c_sin, g.c_cos, g.c0, g.c_lin)
     return v
 
 
@@ -205,6 +193,7 @@ class ElectricJob:
     plant_vec: np.ndarray
     ctrl_vec: np.ndarray
     x0: np.ndarray
+    c0: np.ndarray  # the controller's initial state (integral, previous torque, rate)
     t: np.ndarray
     ref: np.ndarray
     n_sub: int
@@ -229,7 +218,8 @@ def prepare(plant, controller, reference, duration: float, disturbance=None,
         noise = plant._tau_noise * np.array([rng.standard_normal() for _ in range(steps)])
     else:
         noise = np.zeros(steps)
-    return ElectricJob(plant._p.copy(), cv, plant.state, t, ref, n_sub, noise,
+    c0 = np.array(controller.initial_state()[:3], dtype=float)
+    return ElectricJob(plant._p.copy(), cv, plant.state, c0, t, ref, n_sub, noise,
                        _terms(disturbance, plant_times(t, n_sub, plant.dt)),
                        job_meta(plant, period, meta))
 
@@ -258,11 +248,12 @@ def run_jobs(jobs: list[ElectricJob]) -> list[Log | Diverged]:
         xdiv = np.zeros((len(sel), 2))
         if len(sel) == 1:  # one loop: no thread pool (it only costs when cores are busy)
             j = sel[0]
-            status[0] = run_loop(j.plant_vec, j.ctrl_vec, j.x0, refs[0], n_sub, j.noise, tk[0],
-                                 tp[0], ta[0], out[0], xdiv[0])
+            status[0] = run_loop(j.plant_vec, j.ctrl_vec, j.x0, j.c0, refs[0], n_sub, j.noise,
+                                 tk[0], tp[0], ta[0], out[0], xdiv[0])
         else:
             run_loops(np.stack([j.plant_vec for j in sel]), np.stack([j.ctrl_vec for j in sel]),
-                      np.stack([j.x0 for j in sel]), refs, ref_idx, n_sub,
+                      np.stack([j.x0 for j in sel]), np.stack([j.c0 for j in sel]), refs,
+                      ref_idx, n_sub,
                       np.stack([j.noise for j in sel]), tk, tp, ta, out, status, xdiv)
         for q, i in enumerate(idx):
             k = int(status[q])
