@@ -7,6 +7,14 @@ torques in N m. Fields may be floats or numpy arrays with a leading batch axis.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, TypeAlias
+
+if TYPE_CHECKING:  # for annotations only: importing this module does not import numpy
+    import numpy as np
+
+    #: a field's value: a float, or an array with a leading batch axis (e.g. a trajectory
+    #: sampled at a time array)
+    Value: TypeAlias = float | np.ndarray
 
 
 @dataclass(frozen=True, slots=True)
@@ -29,10 +37,10 @@ class Reference:
     theta [rad], theta_dot [rad/s], theta_ddot [rad/s^2], tau_ff feed-forward torque [N m].
     """
 
-    theta: float = 0.0
-    theta_dot: float = 0.0
-    theta_ddot: float = 0.0
-    tau_ff: float = 0.0
+    theta: Value = 0.0
+    theta_dot: Value = 0.0
+    theta_ddot: Value = 0.0
+    tau_ff: Value = 0.0
 
 
 @dataclass(frozen=True, slots=True)
