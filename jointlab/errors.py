@@ -9,7 +9,7 @@ class JointlabError(ValueError):
     """A user's mistake (bad parameter, bad file): the message names what and the allowed range."""
 
 
-def check_range(name: str, value: float, lo: float, hi: float, *, lo_open: bool = False,
+def check_range(name: str, value: float | str, lo: float, hi: float, *, lo_open: bool = False,
                 hi_open: bool = False) -> float:
     """Return float(value) or raise JointlabError naming the parameter and its allowed range."""
     try:

@@ -10,7 +10,7 @@ array for a time array t [s]. The signal is zero before ``t0`` and after ``t0 + 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy import signal as sps
@@ -34,12 +34,15 @@ def _window(t: np.ndarray, t0: float, duration: float) -> tuple[np.ndarray, np.n
 class _Excitation:
     """Shared ``sample``: the signal as a desired torque [N m] about a held position."""
 
+    # fields of every subclass, declared here for the shared checks
+    amplitude: float
+    duration: float
     theta: float = 0.0
 
     def _check_common(self) -> None:
         """amplitude [N m] >= 0, the band [Hz] where the signal has one, duration [s] > 0."""
         check_range("amplitude", self.amplitude, 0.0, 1e9)
-        if hasattr(self, "f_lo_hz"):
+        if hasattr(self, "f_lo_hz") and hasattr(self, "f_hi_hz"):
             _check_band(self.f_lo_hz, self.f_hi_hz)
         check_range("duration", self.duration, 0.0, 1e6, lo_open=True)
 
@@ -108,6 +111,9 @@ class Multisine(_Excitation):
     tones_per_decade: int = 40
     t0: float = 0.0
     theta: float = 0.0
+    # set by __post_init__: the tones' phases [rad] and the peak of the unscaled sum
+    _phases: np.ndarray = field(init=False, repr=False, compare=False)
+    _peak_value: float = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         self._check_common()

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import overload
 
 import numpy as np
 
@@ -29,7 +30,12 @@ class GravityModel:
             if not math.isfinite(v):
                 raise JointlabError(f"GravityModel.{n}={v!r} must be finite")
 
-    def __call__(self, theta: float) -> float:
+    @overload
+    def __call__(self, theta: float) -> float: ...
+    @overload
+    def __call__(self, theta: np.ndarray) -> np.ndarray: ...
+
+    def __call__(self, theta: float | np.ndarray) -> float | np.ndarray:
         """f(theta) [N m] for theta [rad] (float or array)."""
         return (self.c_sin * np.sin(theta) + self.c_cos * np.cos(theta) + self.c0
                 + self.c_lin * theta)

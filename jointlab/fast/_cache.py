@@ -29,6 +29,8 @@ def guard(tag: str, dispatchers: list, modules: list[ModuleType]) -> None:
     """Flush the cache of ``dispatchers`` unless ``modules``' sources hash as last time."""
     h = hashlib.sha256()
     for m in modules:
+        if m.__file__ is None:
+            raise TypeError(f"guard: module {m.__name__} has no source file to hash")
         h.update(Path(m.__file__).read_bytes())
     digest = h.hexdigest()
     cache = getattr(dispatchers[0], "_cache", None)

@@ -20,11 +20,15 @@ import threading
 import time
 from collections import deque
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from jointlab.hw.driver import Driver
 from jointlab.signals import Command, JointState
+
+if TYPE_CHECKING:
+    import subprocess
 
 
 @dataclass(frozen=True)
@@ -190,7 +194,7 @@ def garbage_packet(rng: np.random.Generator, valid: bytes | None = None,
     byte overwrite, or, with ``replay``, ``valid`` itself again, which is stale if ``valid``
     was delivered before): never one that should be acted on."""
     kind = int(rng.integers(0, 6 if replay else 5)) if valid else 0
-    if kind == 0:
+    if kind == 0 or valid is None:  # (kind is 0 whenever valid is None or empty)
         return rng.bytes(int(rng.integers(0, 200)))
     b = bytearray(valid)
     if kind == 1:      # flip 1 to 3 distinct bits (CRC32 detects every such error)
@@ -209,11 +213,15 @@ def garbage_packet(rng: np.random.Generator, valid: bytes | None = None,
     return bytes(b)
 
 
-def kill_after(process, seconds: float) -> threading.Timer:
-    """Kill ``process`` (a subprocess.Popen) with SIGKILL after ``seconds``; returns the timer
-    (started). The time of the kill is stored on the timer as ``killed_at`` (perf_counter)."""
-    timer = threading.Timer(seconds, lambda: (setattr(timer, "killed_at", time.perf_counter()),
-                                              process.kill()))
+def kill_after(process: subprocess.Popen[Any], seconds: float) -> threading.Timer:
+    """Kill ``process`` with SIGKILL after ``seconds``; returns the timer (started). The time
+    of the kill is stored on the timer as ``killed_at`` (perf_counter)."""
+
+    def kill() -> None:
+        setattr(timer, "killed_at", time.perf_counter())  # noqa: B010 - not a Timer attribute
+        process.kill()
+
+    timer = threading.Timer(seconds, kill)
     timer.daemon = True
     timer.start()
     return timer

@@ -194,7 +194,7 @@ def run_loop(driver: Driver, monitor: SafetyMonitor, reference, duration: float,
                 monitor.trip_exception("the loop", e, k)
                 cmd = None
             fresh = meas is not None
-            if fresh:
+            if meas is not None:
                 last_fresh_t = wake
                 last = meas
             if monitor.stopped and stop_k is None:

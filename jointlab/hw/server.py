@@ -50,7 +50,7 @@ def check_bind_address(host: str, key: bytes | None) -> str:
         infos = socket.getaddrinfo(host, None, socket.AF_INET, socket.SOCK_DGRAM)
     except socket.gaierror as e:
         raise JointlabError(f"--host {host!r} does not resolve ({e})") from None
-    addr = infos[0][4][0]
+    addr = str(infos[0][4][0])  # AF_INET: (host, port)
     if not ipaddress.ip_address(addr).is_loopback and key is None:
         raise JointlabError(f"--host {host!r} ({addr}) is not a loopback address: serving a "
                             f"joint beyond this machine needs --key-file (HMAC-signed packets)")

@@ -14,6 +14,7 @@ import math
 import select
 import socket
 import time
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -29,9 +30,13 @@ from jointlab.hw.protocol import (
     RESET,
     STOP,
     Encoder,
+    Packet,
     PacketFilter,
 )
 from jointlab.signals import JointState
+
+if TYPE_CHECKING:
+    from jointlab.hw.faults import PacketFaults
 
 
 def parse_udp_url(url: str) -> tuple[str, int]:
@@ -56,13 +61,15 @@ class UdpDriver(Driver):
     (delays, reordering, garbage), for tests; off by default.
     """
 
-    def __init__(self, host: str, port: int, key: bytes | None = None, faults=None,
-                 period_s: float = 1e-3, command_name: str = "u") -> None:
+    def __init__(self, host: str, port: int, key: bytes | None = None,
+                 faults: PacketFaults | None = None, period_s: float = 1e-3,
+                 command_name: str = "u") -> None:
         try:
             infos = socket.getaddrinfo(host, port, socket.AF_INET, socket.SOCK_DGRAM)
         except socket.gaierror as e:
             raise JointlabError(f"robot host {host!r} does not resolve ({e})") from None
-        self.addr = infos[0][4][:2]
+        sockaddr = infos[0][4]  # AF_INET: (host, port)
+        self.addr: tuple[str, int] = (str(sockaddr[0]), int(sockaddr[1]))
         self.key = key
         self.faults = faults
         self.period_s = float(period_s)
@@ -72,8 +79,7 @@ class UdpDriver(Driver):
             self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
         except OSError:
             pass
-        self.sock.bind(("0.0.0.0" if not infos[0][4][0].startswith("127.") else "127.0.0.1",
-                        0))
+        self.sock.bind(("0.0.0.0" if not self.addr[0].startswith("127.") else "127.0.0.1", 0))
         self.sock.setblocking(False)
         self.enc = Encoder(key)
         # a measurement must acknowledge one of this session's packets (no replays)
@@ -99,7 +105,7 @@ class UdpDriver(Driver):
         except OSError:  # e.g. the server's port is closed (ICMP): the watchdog decides
             self.send_errors += 1
 
-    def _drain(self) -> tuple | None:
+    def _drain(self) -> Packet | None:
         """Read every datagram waiting; the newest accepted MEAS packet, or None."""
         got = []
         while True:
@@ -121,7 +127,7 @@ class UdpDriver(Driver):
             self.last_arrival = time.perf_counter()
         return newest
 
-    def _take(self, pkt) -> JointState:
+    def _take(self, pkt: Packet) -> JointState:
         th, om, tau, t_plant, _u, ack_seq, ack_stamp = pkt.values
         self.last_seq = pkt.seq
         self.meas_time_s = t_plant
@@ -138,22 +144,24 @@ class UdpDriver(Driver):
         while time.perf_counter() < t_end:
             if time.perf_counter() - t_send > 0.05:
                 if x0 is None:
-                    pkt = self.enc.encode(ARM)
+                    data = self.enc.encode(ARM)
                 else:
                     hold = x0.tau is None
-                    pkt = self.enc.encode(RESET, (x0.theta, x0.theta_dot,
-                                                  0.0 if hold else x0.tau),
-                                          F_HOLD if hold else 0)
+                    data = self.enc.encode(RESET, (x0.theta, x0.theta_dot,
+                                                   0.0 if hold else x0.tau),
+                                           F_HOLD if hold else 0)
                 seq = self.enc.seq
-                self._send(pkt)
+                self._send(data)
                 t_send = time.perf_counter()
             select.select([self.sock], [], [], 0.005)
             pkt = self._drain()
             if pkt is not None and pkt.values[5] >= seq and not pkt.flags & F_STOPPED:
                 self._take(pkt)
                 self._armed = True
-                self._t_start = self.last_arrival
-                return self.last_arrival
+                arrival = self.last_arrival
+                assert arrival is not None  # set by _drain with the packet
+                self._t_start = arrival
+                return arrival
         raise JointlabError(f"no answer from the joint at udp://{self.addr[0]}:{self.addr[1]} "
                             f"within {timeout_s:g} s (is serve-sim running, with the same key?)")
 

@@ -53,7 +53,7 @@ def find_holds(rec: Record, still_rad_s: float = 0.01, min_hold_s: float = 1.0,
     out = []
     for a, b in zip(starts, ends, strict=True):
         if b - a >= n_min:
-            out.append((a + int(settle_fraction * (b - a)), b))
+            out.append((int(a) + int(settle_fraction * (b - a)), int(b)))
     return out
 
 
@@ -70,7 +70,7 @@ class GravityFit:
     servo_dc_gain: float | None = None
 
     def to_json(self) -> dict:
-        d = {"c_sin_nm": self.model.c_sin, "c_cos_nm": self.model.c_cos,
+        d: dict[str, float | None] = {"c_sin_nm": self.model.c_sin, "c_cos_nm": self.model.c_cos,
              "c0_nm": self.model.c0, "holds": int(self.hold_theta_rad.size),
              "rms_residual_nm": self.rms_residual_nm}
         if self.command_model is not None:

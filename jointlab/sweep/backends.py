@@ -34,7 +34,8 @@ def chunk_bounds(n: int, chunk_size: int | None, workers: int) -> list[tuple[int
     return [(s, min(n, s + chunk_size)) for s in range(0, n, chunk_size)]
 
 
-def run_chunk(name: str, start: int, variants: list[dict], keys: list[str], fast: bool,
+def run_chunk(name: str, start: int, variants: list[dict[str, Any]], keys: list[str],
+              fast: bool,
               margins: bool) -> pd.DataFrame:
     """One chunk in a worker: its part of the ``run_batch`` table."""
     import numba
@@ -50,12 +51,12 @@ def _init_worker() -> None:
     os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 
 
-def _local(name: str, chunks: list[tuple[int, list[dict]]], keys: list[str], fast: bool,
+def _local(name: str, chunks: list[tuple[int, list[dict[str, Any]]]], keys: list[str], fast: bool,
            margins: bool, workers: int, address: str | None,
            tick: Callable[[int], None]) -> list[pd.DataFrame]:
     if address is not None:
         raise JointlabError("--address is for --backend ray")
-    out: list[pd.DataFrame | None] = [None] * len(chunks)
+    out: dict[int, pd.DataFrame] = {}
     if workers <= 1 or len(chunks) == 1:
         from jointlab.batch import run_batch
 
@@ -63,7 +64,7 @@ def _local(name: str, chunks: list[tuple[int, list[dict]]], keys: list[str], fas
             out[i] = run_batch(name, vs, fast=fast, margins=margins, start_index=start,
                                keys=keys, checked=True)
             tick(len(vs))
-        return out  # type: ignore[return-value]
+        return [out[i] for i in range(len(chunks))]
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
@@ -76,7 +77,7 @@ def _local(name: str, chunks: list[tuple[int, list[dict]]], keys: list[str], fas
             i = futs[f]
             out[i] = f.result()
             tick(len(chunks[i][1]))
-    return out  # type: ignore[return-value]
+    return [out[i] for i in range(len(chunks))]
 
 
 def _probe(address: str, timeout_s: float = 3.0) -> None:
@@ -98,7 +99,7 @@ def _probe(address: str, timeout_s: float = 3.0) -> None:
                             "head running (ray start --head)?") from None
 
 
-def _ray(name: str, chunks: list[tuple[int, list[dict]]], keys: list[str], fast: bool,
+def _ray(name: str, chunks: list[tuple[int, list[dict[str, Any]]]], keys: list[str], fast: bool,
          margins: bool, workers: int, address: str | None,
          tick: Callable[[int], None]) -> list[pd.DataFrame]:
     try:
@@ -122,7 +123,7 @@ def _ray(name: str, chunks: list[tuple[int, list[dict]]], keys: list[str], fast:
         task = ray.remote(num_cpus=1)(run_chunk)
         refs = [task.remote(name, start, vs, keys, fast, margins) for start, vs in chunks]
         index = {r: i for i, r in enumerate(refs)}
-        out: list[pd.DataFrame | None] = [None] * len(chunks)
+        out: dict[int, pd.DataFrame] = {}
         pending = list(refs)
         while pending:
             done, pending = ray.wait(pending, num_returns=1)
@@ -130,7 +131,7 @@ def _ray(name: str, chunks: list[tuple[int, list[dict]]], keys: list[str], fast:
                 i = index[r]
                 out[i] = ray.get(r)
                 tick(len(chunks[i][1]))
-        return out  # type: ignore[return-value]
+        return [out[i] for i in range(len(chunks))]
     finally:
         if started:
             ray.shutdown()
@@ -149,15 +150,15 @@ def run_backend(backend: str, name: str, variants: Sequence[Mapping[str, Any]], 
     if not 1 <= workers <= 1024:
         raise JointlabError(f"workers={workers} is out of range; allowed [1, 1024]")
     exp = experiments.get(name)
-    variants = [dict(v) for v in variants]
-    for v in variants:  # every mistake before anything runs
+    vs = [dict(v) for v in variants]
+    for v in vs:  # every mistake before anything runs
         exp.resolve(v)
-    cols = list(keys) if keys is not None else variant_keys(variants)
-    cols += [k for k in variant_keys(variants) if k not in cols]
-    chunks = [(s, variants[s:e]) for s, e in chunk_bounds(len(variants), chunk_size, workers)]
+    cols = list(keys) if keys is not None else variant_keys(vs)
+    cols += [k for k in variant_keys(vs) if k not in cols]
+    chunks = [(s, vs[s:e]) for s, e in chunk_bounds(len(vs), chunk_size, workers)]
     from tqdm import tqdm
 
-    bar = tqdm(total=len(variants), unit="variant", disable=not progress, file=sys.stderr,
+    bar = tqdm(total=len(vs), unit="variant", disable=not progress, file=sys.stderr,
                desc=f"{name} [{backend}]")
     try:
         fn = _local if backend == "local" else _ray
