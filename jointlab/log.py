@@ -21,9 +21,24 @@ from jointlab.errors import JointlabError
 UNITS = {
     "t": "s", "theta": "rad", "theta_dot": "rad/s", "tau": "N m", "tau_des": "N m",
     "u": "command units", "tau_ext": "N m", "theta_ref": "rad", "theta_dot_ref": "rad/s",
-    "tau_ff": "N m",
+    "tau_ff": "N m", "tau_stop": "N m",
 }
+#: units a column name's suffix names (longest first), for plant signals and metrics
+SUFFIX_UNITS = (("_m3_per_s", "m^3/s"), ("_rad_s", "rad/s"), ("_rad", "rad"), ("_nm", "N m"),
+                ("_frac", "-"), ("_pa", "Pa"), ("_a", "A"), ("_n", "N"), ("_m", "m"),
+                ("_s", "s"))
 MAGIC = "# jointlab-log v1"
+
+
+def unit_of(name: str) -> str:
+    """The unit of a log column: a standard column's, else the one its suffix names (e.g.
+    ``current_a`` -> A, ``gear_deflection_rad`` -> rad), else ""."""
+    if name in UNITS:
+        return UNITS[name]
+    for suffix, unit in SUFFIX_UNITS:
+        if name.endswith(suffix):
+            return unit
+    return ""
 
 
 @dataclass

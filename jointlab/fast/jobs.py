@@ -13,7 +13,7 @@ import numpy as np
 
 from jointlab.disturbances import NoDisturbance, TorqueSteps
 from jointlab.errors import JointlabError
-from jointlab.log import UNITS, Log
+from jointlab.log import Log, unit_of
 from jointlab.signals import JointState
 from jointlab.simulate import time_grid
 
@@ -52,7 +52,7 @@ def job_log(t: np.ndarray, ref: np.ndarray, head: dict, tail: dict, meta: dict) 
             **tail}
     meta = dict(meta)
     m = meta.pop("_m")
-    m["units"] = {k: UNITS.get(k, "") for k in cols}
+    m["units"] = {k: unit_of(k) for k in cols}
     m.update(meta)
     return Log(cols, m)
 

@@ -32,9 +32,13 @@ import time
 import traceback
 from collections import deque
 from dataclasses import asdict, dataclass
+from typing import TYPE_CHECKING
 
 from jointlab.errors import JointlabError, check_range
 from jointlab.signals import Command, JointState, Reference
+
+if TYPE_CHECKING:
+    from jointlab.plants.base import Plant
 
 
 @dataclass(frozen=True)
@@ -64,29 +68,22 @@ class SafetyLimits:
         check_range("consistency_tol_rad", self.consistency_tol_rad, 0.0, 100.0, lo_open=True)
 
     @classmethod
-    def for_plant(cls, plant) -> SafetyLimits:
+    def for_plant(cls, plant: Plant) -> SafetyLimits:
         """Defaults for a plant's actuator family, inside its hard stops where it has them.
 
         hydraulic: |u| <= 5e4 controller valve units and 5e4 per cycle (the paper's 0.1 rad
         step asks 4.05e4 in one cycle: K_pos 4500 x 0.1 rad x K_torque 90), 10 rad/s;
         electric: |u| <= 50 A and 50 A per cycle, 20 rad/s. A lab sets its own.
         """
-        family = getattr(plant, "family", None) or _family_of(plant)
+        from jointlab.plants.base import HydraulicPlant
+
         kw: dict = {}
-        if family == "electric":
+        if plant.family == "electric":
             kw.update(u_min=-50.0, u_max=50.0, du_max=50.0, theta_dot_max=20.0)
-        p = getattr(plant, "params", None)
-        lo, hi = getattr(p, "stop_lower_rad", None), getattr(p, "stop_upper_rad", None)
-        if lo is not None and hi is not None:
+        if isinstance(plant, HydraulicPlant):
+            lo, hi = plant.stops()
             kw.update(theta_min=float(lo) - 0.05, theta_max=float(hi) + 0.05)
         return cls(**kw)
-
-
-def _family_of(plant) -> str | None:
-    from jointlab.plants import PLANTS
-
-    spec = PLANTS.get(getattr(plant, "name", ""))
-    return spec.family if spec else None
 
 
 #: a gap between measurements longer than this many periods restarts the consistency window

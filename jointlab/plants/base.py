@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -21,6 +21,9 @@ class Plant(ABC):
     """One actuated joint. Subclasses set ``name``, ``dt``, ``command_name``, ``params``."""
 
     name: str = "plant"
+    #: the actuator family: which controllers and experiments fit it ("hydraulic",
+    #: "electric"); the registry's ``PlantSpec.family`` is checked against it
+    family: ClassVar[str] = "generic"
     #: native period [s]; the control period must be a whole multiple of it.
     dt: float = 1e-3
     #: what ``u`` is, with its units, for logs and plots.
@@ -110,3 +113,40 @@ class Plant(ABC):
         return JointState(s.theta + self._theta_noise * n[0],
                           s.theta_dot + self._theta_dot_noise * n[1],
                           s.tau + self._tau_noise * n[2])
+
+
+class HydraulicPlant(Plant):
+    """A hydraulic joint: what the hydraulic controller stack, its experiments, the loop
+    margins and the safety limits ask of a plant beyond ``Plant``. ``u`` is the valve
+    command in controller valve units."""
+
+    family: ClassVar[str] = "hydraulic"
+    #: "euler": a discrete model whose linearisation is its own A, B (the paper's plants);
+    #: "continuous": a continuous-time plant that reduces itself to the paper's form
+    model_form: ClassVar[str] = "euler"
+
+    @property
+    @abstractmethod
+    def valve_ratio(self) -> float:
+        """Model valve units (the identified B's) per controller valve unit [-]."""
+
+    @abstractmethod
+    def torque_servo_dc_gain(self, k_torque: float, theta: float | None = None) -> float:
+        """Steady-state tau / tau_des of the P torque servo u = k_torque (tau_des - tau),
+        k_torque [valve units/(N m)], with the limb held still at theta [rad] (None: the
+        plant's operating point) [-]."""
+
+    @abstractmethod
+    def k_od_cancel(self) -> float:
+        """K_od that cancels the velocity term of the torque dynamics [controller valve units
+        per rad/s]."""
+
+    @abstractmethod
+    def stops(self) -> tuple[float, float]:
+        """The joint's range of motion, lower and upper hard stop [rad]."""
+
+    @abstractmethod
+    def linearize(self, theta_op: float | None = None) -> Any:
+        """Discrete linear model (python-control ``StateSpace``, period dt) at rest at
+        theta_op [rad]: states and outputs [theta, theta_dot, tau], input u [controller
+        valve units]."""

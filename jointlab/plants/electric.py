@@ -263,6 +263,7 @@ class ElectricArmar6(Plant):
     """The ARMAR-6 elbow joint; ``u`` is the motor current set point [A]."""
 
     name = "electric-armar6"
+    family = "electric"
     command_name = "motor current set point [A]"
 
     def __init__(self, params: ElectricJointParams | None = None) -> None:

@@ -32,7 +32,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from jointlab.errors import JointlabError, check_range
-from jointlab.plants.base import Plant
+from jointlab.plants.base import HydraulicPlant
 from jointlab.signals import JointState
 
 #: Sampling interval of the identified model [s].
@@ -255,7 +255,7 @@ class HydraulicPaperParams:
         return v
 
 
-class _HydraulicPaperBase(Plant):
+class _HydraulicPaperBase(HydraulicPlant):
     command_name = "valve command [controller units]"
 
     def __init__(self, params: HydraulicPaperParams | None = None) -> None:
@@ -301,9 +301,19 @@ class _HydraulicPaperBase(Plant):
         self._tau_stop = 0.0
         return self.measure()
 
-    def torque_servo_dc_gain(self, k_torque: float) -> float:
-        """Steady-state tau / tau_des of the P torque servo with the limb still [-]."""
+    @property
+    def valve_ratio(self) -> float:
+        """Model valve units per controller valve unit [-] (the params')."""
+        return self.params.valve_ratio
+
+    def torque_servo_dc_gain(self, k_torque: float, theta: float | None = None) -> float:
+        """Steady-state tau / tau_des of the P torque servo with the limb still [-] (the same
+        at every theta: the model's torque dynamics do not depend on the angle)."""
         return self.params.servo_dc_gain(k_torque)
+
+    def stops(self) -> tuple[float, float]:
+        """The params' hard stops [rad] (the linear plant has no contact, the same range)."""
+        return self.params.stop_lower_rad, self.params.stop_upper_rad
 
     def k_od_cancel(self) -> float:
         """K_od that cancels the velocity term of the torque dynamics [controller units per
@@ -316,12 +326,15 @@ class _HydraulicPaperBase(Plant):
         state and outputs [theta, theta_dot, tau], input u in controller valve units."""
         import control
 
-        p = self.params
-        if theta_op is not None and self.name != "hydraulic-paper-linear":
-            p = replace(p, theta_op_rad=float(theta_op))
+        p = self._linearization_params(theta_op)
         A, B = p.matrices()
         return control.ss(A, (B * p.valve_ratio).reshape(3, 1), np.eye(3), np.zeros((3, 1)),
                           p.dt)
+
+    def _linearization_params(self, theta_op: float | None) -> HydraulicPaperParams:
+        if theta_op is None:
+            return self.params
+        return replace(self.params, theta_op_rad=float(theta_op))
 
     def safe_command(self) -> float:
         """A centred valve (u = 0): no flow, the trapped oil holds the limb, leaking slowly."""
@@ -349,6 +362,9 @@ class HydraulicPaperLinear(_HydraulicPaperBase):
         v[P_UOP] = p.d2_per_s * tau_op / p.ak_ctrl_nm_per_s
         v[P_EXT] = p.dt / p.inertia_kgm2
         return v
+
+    def _linearization_params(self, theta_op: float | None) -> HydraulicPaperParams:
+        return self.params  # the printed model: its A, B hold about theta_op only
 
     def gravity_torque(self, theta: float) -> float:
         p = self.params

@@ -35,7 +35,7 @@ from numba import njit
 from jointlab.errors import JointlabError
 from jointlab.plants import PlantSpec, register_plant
 from jointlab.plants import hydraulic_physical_params as hp
-from jointlab.plants.base import Plant
+from jointlab.plants.base import HydraulicPlant
 from jointlab.plants.hydraulic_paper import PAPER_THETA_OP, HydraulicPaperParams
 from jointlab.plants.hydraulic_physical_params import HydraulicPhysicalParams
 from jointlab.signals import JointState
@@ -338,7 +338,7 @@ def _paper_form_cached(params: HydraulicPhysicalParams, theta_op: float
 
 
 # -- the plant --------------------------------------------------------------------------------
-class HydraulicPhysical(Plant):
+class HydraulicPhysical(HydraulicPlant):
     """The hip joint built from physics (registry ``hydraulic-physical``).
 
     ``u`` is in the paper controller's valve units: the valve current is
@@ -347,6 +347,7 @@ class HydraulicPhysical(Plant):
     """
 
     name = "hydraulic-physical"
+    model_form = "continuous"
     command_name = "valve command [controller units]"
 
     def __init__(self, params: HydraulicPhysicalParams | None = None, n_sub: int = N_SUB) -> None:
@@ -441,6 +442,16 @@ class HydraulicPhysical(Plant):
             x, i_hold = _held(self.params, th, 1.0)
             tau = 1.0
         return float(tau / (tau + i_hold / self.params.current_per_unit_a / k))
+
+    @property
+    def valve_ratio(self) -> float:
+        """Model valve units per controller unit [-]: the paper's, with which this plant
+        reduces itself to the paper's form (``paper_form``)."""
+        return _PAPER.valve_ratio
+
+    def stops(self) -> tuple[float, float]:
+        """The hard stops [rad]."""
+        return self.params.stop_lower_rad, self.params.stop_upper_rad
 
     def k_od_cancel(self) -> float:
         """K_od that cancels the velocity term of the torque dynamics at 0.5 rad
