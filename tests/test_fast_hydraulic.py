@@ -211,8 +211,12 @@ def test_stack_core_is_the_python_stack_bit_for_bit():
 
 
 def test_three_laws_out_of_order_are_refused_by_name():
-    from jointlab.control import GravityCompensation, HydraulicTorqueServo, PositionVelocity
-    from jointlab.control import TorqueSum
+    from jointlab.control import (
+        GravityCompensation,
+        HydraulicTorqueServo,
+        PositionVelocity,
+        TorqueSum,
+    )
     from jointlab.models import GravityModel
 
     law = TorqueSum((GravityCompensation(GravityModel(1.0)), PositionVelocity(1.0, 1.0),
