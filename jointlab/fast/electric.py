@@ -62,6 +62,11 @@ N_CTRL = tb.N_CTRL + 5
 OUT_COLS = ("theta", "theta_dot", "tau", "tau_des", "u", "tau_ext", "current_a",
             "gear_deflection_rad", "motor_velocity_rad_s")
 TERM_TIME, TERM_CONTACT = 0, 1
+#: columns of a term's parameters (tpar): direction s, k_rot, b_rot; and of its arrays
+#: (tarr): a time-only term's torque [N m] is column 0, a contact's angle [rad], velocity
+#: [rad/s] and on/off are A_TH, A_OM, A_ON
+T_S, T_K, T_B = 0, 1, 2
+A_TORQUE, A_TH, A_OM, A_ON = 0, 0, 1, 2
 
 
 @numba.njit(cache=True)
@@ -102,12 +107,12 @@ def run_loop(pp, cp, x0, c0, ref, n_sub, noise, tkind, tpar, tarr, out, xdiv):
             e = 0.0
             for q in range(m):
                 if tkind[q] == TERM_TIME:
-                    e = e + tarr[q, i, 0]
-                elif tarr[q, i, 2] != 0.0:
-                    s = tpar[q, 0]
-                    pen = s * (x[el.X_TH] - tarr[q, i, 0])
-                    rate = s * (x[el.X_OM] - tarr[q, i, 1])
-                    e = e + -s * contact_torque(pen, rate, tpar[q, 1], tpar[q, 2])
+                    e = e + tarr[q, i, A_TORQUE]
+                elif tarr[q, i, A_ON] != 0.0:
+                    s = tpar[q, T_S]
+                    pen = s * (x[el.X_TH] - tarr[q, i, A_TH])
+                    rate = s * (x[el.X_OM] - tarr[q, i, A_OM])
+                    e = e + -s * contact_torque(pen, rate, tpar[q, T_K], tpar[q, T_B])
             te_sum += e
             x = electric_step(pp, x, u, e, noise[i])
         out[5, k] = te_sum / n_sub
@@ -167,17 +172,18 @@ def _terms(dist, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         if type(q) in (NoDisturbance, TorqueSteps):
             kinds.append(TERM_TIME)
             pars.append((0.0, 0.0, 0.0))
-            a[:, 0] = time_only(q, t)
+            a[:, A_TORQUE] = time_only(q, t)
         elif type(q) is contact.HandBlock:
             kinds.append(TERM_CONTACT)
             pars.append((q.direction, q.k_rot, q.b_rot))
-            a[:, 0] = q.angle_rad
-            a[:, 2] = t >= q.t_on_s
+            a[:, A_TH] = q.angle_rad
+            a[:, A_ON] = t >= q.t_on_s
         elif type(q) is contact.PersonPush:
             kinds.append(TERM_CONTACT)
             pars.append((q.direction, q.k_rot, q.b_rot))
-            a[:, :2] = np.array([q.path(float(x)) for x in t], dtype=float).reshape(t.size, 2)
-            a[:, 2] = t < q.release_s
+            path = np.array([q.path(float(x)) for x in t], dtype=float).reshape(t.size, 2)
+            a[:, A_TH], a[:, A_OM] = path[:, 0], path[:, 1]
+            a[:, A_ON] = t < q.release_s
         else:
             raise Unsupported(f"disturbance {type(q).__name__}")
         arrs.append(a)

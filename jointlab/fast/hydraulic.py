@@ -90,6 +90,11 @@ spring_damper = numba.njit(dist_mod.spring_damper)
 
 #: plant kinds
 FULL, LINEAR = 0, 1
+#: columns of the hand array: stiffness [N m/rad], damping [N m s/rad], path angle [rad]
+#: and velocity [rad/s] per plant period
+H_K, H_D, H_TH, H_OM = range(4)
+#: the start state x0: theta, theta_dot, tau, stop torque
+X_TH, X_OM, X_TAU, X_TS = range(4)
 #: output columns of the kernel, per control period
 OUT_COLS = ("theta", "theta_dot", "tau", "tau_des", "u", "tau_ext", "tau_stop")
 #: the order in which ``servo_stack`` sums the torque laws
@@ -107,10 +112,10 @@ def run_loop(kind, pp, cp, x0, ref, n_sub, te, hand, out):
     external torque per plant period; hand (n * n_sub, 4) or (0, 4): stiffness, damping,
     theta_h, theta_dot_h per plant period (stiffness and damping 0 once released).
     """
-    th = x0[0]
-    om = x0[1]
-    tau = x0[2]
-    ts = x0[3]
+    th = x0[X_TH]
+    om = x0[X_OM]
+    tau = x0[X_TAU]
+    ts = x0[X_TS]
     n = ref.shape[1]
     has_hand = hand.shape[0] > 0
     for k in range(n):
@@ -125,8 +130,9 @@ def run_loop(kind, pp, cp, x0, ref, n_sub, te, hand, out):
         for j in range(n_sub):
             i = k * n_sub + j
             e = te[i]
-            if has_hand and (hand[i, 0] != 0.0 or hand[i, 1] != 0.0):
-                e = e + spring_damper(hand[i, 0], hand[i, 1], hand[i, 2], hand[i, 3], th, om)
+            if has_hand and (hand[i, H_K] != 0.0 or hand[i, H_D] != 0.0):
+                e = e + spring_damper(hand[i, H_K], hand[i, H_D], hand[i, H_TH], hand[i, H_OM],
+                                      th, om)
             te_sum += e
             if kind == FULL:
                 th, om, tau, ts = paper_step(pp, th, om, tau, u, e)
@@ -134,9 +140,9 @@ def run_loop(kind, pp, cp, x0, ref, n_sub, te, hand, out):
                 th, om, tau, ts = linear_step(pp, th, om, tau, u, e)
         out[5, k] = te_sum / n_sub
         if not (abs(th) < THETA_LIMIT and abs(tau) < TAU_LIMIT and math.isfinite(u)):
-            x0[0] = th
-            x0[1] = om
-            x0[2] = tau
+            x0[X_TH] = th
+            x0[X_OM] = om
+            x0[X_TAU] = tau
             return k
     return -1
 
@@ -222,9 +228,9 @@ def disturbance_arrays(dist, t: np.ndarray) -> tuple[np.ndarray, np.ndarray | No
     path = np.array([last.path(float(x)) for x in t], dtype=float).reshape(len(t), 2)
     on = t < last.release_s
     hand = np.zeros((len(t), 4))
-    hand[on, 0] = last.stiffness
-    hand[on, 1] = last.damping
-    hand[:, 2:] = path
+    hand[on, H_K] = last.stiffness
+    hand[on, H_D] = last.damping
+    hand[:, H_TH], hand[:, H_OM] = path[:, 0], path[:, 1]
     return ol, hand
 
 
@@ -271,7 +277,7 @@ def _log(job: Job, out: np.ndarray) -> Log:
 
 
 def _diverged(job: Job, k: int, x: np.ndarray) -> Diverged:
-    return Diverged.at(job.t[k], x[0], x[2])
+    return Diverged.at(job.t[k], x[X_TH], x[X_TAU])
 
 
 def run_jobs(jobs: list[Job]) -> list[Log | Diverged]:
