@@ -44,7 +44,7 @@ def _finite(what: str, *values: float) -> None:
 def _run_plant(plant: Plant, x0: tuple[float, float], seed: int, u: np.ndarray,
                te: np.ndarray) -> list[tuple]:
     meas = plant.reset(x0[0], x0[1], None, seed=seed)
-    out = [(meas.theta, meas.theta_dot, meas.tau)]
+    out: list[tuple[float, ...]] = [(meas.theta, meas.theta_dot, meas.tau)]
     for k in range(u.size):
         m = plant.step(float(u[k]), float(te[k]))
         s = plant.true_state()

@@ -191,9 +191,9 @@ def controller_vector(ctrl) -> np.ndarray:
         seen[kind] = part
         order.append(_LAW_ORDER[kind])
         v[_LAW_WEIGHT[_LAW_ORDER[kind]]] += 1.0
-        if kind is PositionVelocity:
+        if isinstance(part, PositionVelocity):
             v[C_KPOS], v[C_KVEL] = part.k_pos, part.k_vel
-        elif kind is GravityCompensation:
+        elif isinstance(part, GravityCompensation):
             m = part.model
             v[[C_GS, C_GC, C_G0, C_GL]] = (m.c_sin, m.c_cos, m.c0, m.c_lin)
     if len(order) > 2 and order != sorted(order):  # two terms commute; three need the order

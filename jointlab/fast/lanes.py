@@ -131,7 +131,7 @@ def scos(x):
 
 def _math(name: str, sin, cos) -> types.ModuleType:
     m = types.ModuleType(name)
-    m.sin, m.cos = sin, cos
+    m.__dict__.update(sin=sin, cos=cos)
     return m
 
 

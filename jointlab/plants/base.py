@@ -41,9 +41,10 @@ class Plant(ABC):
     def _rng(self) -> np.random.Generator:
         """The plant's noise generator: seed 0 unless ``reset(seed=...)`` set one. Made on
         first use (building one costs ~10 us, a batch builds two plants a variant)."""
-        if getattr(self, "_rng_obj", None) is None:
-            self._rng_obj = np.random.default_rng(0)
-        return self._rng_obj
+        rng = getattr(self, "_rng_obj", None)
+        if rng is None:
+            rng = self._rng_obj = np.random.default_rng(0)
+        return rng
 
     @_rng.setter
     def _rng(self, rng: np.random.Generator) -> None:
