@@ -66,10 +66,7 @@ def busy_wait_block(seconds: float, period: float = 1e-3) -> tuple[np.ndarray, i
 def jointlab_block(seconds: float, log_dir: Path, realtime: dict | None = None):
     """One run of hyd-step's controller holding 0.5 rad on the in-process joint (realtime:
     ``LoopConfig``'s rt_priority / cpus / lock_memory)."""
-    exp = experiments.get("hyd-step")
-    p = exp.resolve({})
-    p["_name"] = exp.name
-    case = exp.build(p)[0]
+    case = experiments.build_cases("hyd-step").cases[0]
     case = type(case)(**{**case.__dict__, "reference": Hold(0.5), "duration": seconds})
     res = run_case(case, InProcessDriver(case.plant), seconds,
                    mcap_path=log_dir / "bench.mcap", realtime=realtime)

@@ -17,7 +17,7 @@ import argparse
 import json
 import time
 
-from jointlab.experiments import get
+from jointlab.experiments import build_cases
 from jointlab.experiments.hydraulic_common import build_plant, controller
 from jointlab.signals import JointState
 from jointlab.simulate import simulate
@@ -25,10 +25,7 @@ from jointlab.trajectories import Steps
 
 
 def _params(plant: str) -> dict:
-    exp = get("hyd-step")
-    p = {q.name: q.default for q in exp.params}
-    p.update(plant=plant, _name="hyd-step")
-    return p
+    return build_cases("hyd-step", {"plant": plant}).params
 
 
 def _run(plant_name: str, seconds: float) -> float:

@@ -43,10 +43,8 @@ def _best(fn, repeat: int) -> float:
 def _step_case(plant: str, duration: float):
     from jointlab import experiments
 
-    exp = experiments.get("hyd-step")
-    p = exp.resolve({"plant": plant, "settle_s": duration - 0.2})
-    p["_name"] = "hyd-step"
-    return p, exp.build(p)[0]  # the step up
+    built = experiments.build_cases("hyd-step", {"plant": plant, "settle_s": duration - 0.2})
+    return built.params, built.cases[0]  # the step up
 
 
 def single_loop(repeat: int) -> dict:
@@ -320,7 +318,7 @@ def compile_times() -> dict:
 
     code = ("import time; t=time.perf_counter(); import jointlab.experiments.hydraulic;"
             "from jointlab.fast import simulate_fast; from jointlab import experiments as E;"
-            "e=E.get('hyd-step'); p=e.resolve({}); p['_name']='hyd-step'; c=e.build(p)[0];"
+            "c=E.build_cases('hyd-step').cases[0];"
             "t1=time.perf_counter(); simulate_fast(c.plant,c.controller,c.reference,"
             "c.duration,None,c.x0); print(time.perf_counter()-t1)")
     res = {}

@@ -78,13 +78,11 @@ def lanes() -> dict:
     from jointlab.fast import prepare
     from jointlab.fast.lanes import simulate_lanes
 
-    exp = experiments.get("hyd-step")
     jobs = []
     for k in np.linspace(1000.0, 20000.0, 5):
         for v in np.linspace(20.0, 400.0, 5):
-            p = exp.resolve({"k_pos": float(k), "k_vel": float(v), "settle_s": 0.8})
-            p["_name"] = "hyd-step"
-            c = exp.build(p)[0]
+            c = experiments.build_cases("hyd-step", {"k_pos": float(k), "k_vel": float(v),
+                                                     "settle_s": 0.8}).cases[0]
             jobs.append(prepare(c.plant, c.controller, c.reference, c.duration,
                                 c.disturbance, c.x0))
     th, status = simulate_lanes(jobs)

@@ -71,14 +71,20 @@ def _row(name: str, index: int, keys: Sequence[str], params: dict, metrics: dict
     return row
 
 
-def _slow(name: str, index: int, keys: Sequence[str], overrides: Mapping, params: dict) -> dict:
+def _slow(name: str, index: int, keys: Sequence[str], overrides: Mapping) -> dict:
+    """One variant through ``build_cases`` + ``run_built`` (the Python loop)."""
     try:
-        res = experiments.run_experiment(name, dict(overrides), plots=False)
-    except Diverged as e:
-        return _row(name, index, keys, params, None, str(e), True, False)
-    except JointlabError as e:
+        built = experiments.build_cases(name, overrides)
+    except JointlabError as e:  # a build error: the row gets the resolved params
+        params = experiments.get(name).resolve(overrides)
         return _row(name, index, keys, params, None, str(e), False, False)
-    return _row(name, index, keys, params, res.metrics, "", False, False)
+    try:
+        res = experiments.run_built(built, plots=False)
+    except Diverged as e:
+        return _row(name, index, keys, built.params, None, str(e), True, False)
+    except JointlabError as e:
+        return _row(name, index, keys, built.params, None, str(e), False, False)
+    return _row(name, index, keys, built.params, res.metrics, "", False, False)
 
 
 def _run_chunk(name: str, items: list[tuple[int, Mapping]], keys: Sequence[str],
@@ -90,24 +96,24 @@ def _run_chunk(name: str, items: list[tuple[int, Mapping]], keys: Sequence[str],
     pending: list[tuple[int, dict, list, int, int]] = []  # index, params, labels, start, n
     jobs = []
     for index, ov in items:
-        params = exp.resolve(ov)
-        params["_name"] = exp.name
         if fast:
             try:
-                cases = exp.build(params)
+                built = experiments.build_cases(name, ov)
                 mine = [prepare(c.plant, c.controller, c.reference, c.duration,
                                 c.disturbance, c.x0, c.control_period, c.seed,
-                                {"case": c.label}) for c in cases]
+                                {"case": c.label}) for c in built.cases]
             except Unsupported:
                 mine = None
-            except JointlabError as e:
-                rows[index] = _row(name, index, keys, params, None, str(e), False, True)
+            except JointlabError as e:  # a build error: the row gets the resolved params
+                rows[index] = _row(name, index, keys, exp.resolve(ov), None, str(e), False,
+                                   True)
                 continue
             if mine is not None:
-                pending.append((index, params, [c.label for c in cases], len(jobs), len(mine)))
+                pending.append((index, built.params, [c.label for c in built.cases],
+                                len(jobs), len(mine)))
                 jobs += mine
                 continue
-        rows[index] = _slow(name, index, keys, ov, params)
+        rows[index] = _slow(name, index, keys, ov)
     results = run_jobs(jobs) if jobs else []
     for index, params, labels, start, n in pending:
         res = results[start:start + n]
@@ -185,12 +191,7 @@ def table(rows: list[dict], name: str, keys: Sequence[str]) -> pd.DataFrame:
 def run_one_by_one(name: str, variants: Sequence[Mapping[str, Any]]) -> pd.DataFrame:
     """The reference: ``run_experiment`` per variant, the same table as ``run_batch``."""
     keys = variant_keys(variants)
-    exp = experiments.get(name)
-    rows = []
-    for i, v in enumerate(variants):
-        params = exp.resolve(v)
-        params["_name"] = exp.name
-        rows.append(_slow(name, i, keys, v, params))
+    rows = [_slow(name, i, keys, v) for i, v in enumerate(variants)]
     return table(rows, name, keys)
 
 

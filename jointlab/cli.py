@@ -38,6 +38,18 @@ def _fmt(v) -> str:
     return str(v)
 
 
+def _option_note(exp, key: str) -> str:
+    """For a plant option that not every plant of the experiment takes: which do."""
+    from jointlab.plants import PLANTS
+
+    if key not in exp.plant_options:
+        return ""
+    choices = exp.param("plant").choices
+    plants = choices() if callable(choices) else (choices or ())
+    takes = [n for n in plants if key in PLANTS[n].option_names]
+    return "" if len(takes) == len(plants) else f" (plant option of {', '.join(takes)} only)"
+
+
 def cmd_list(args: argparse.Namespace) -> int:
     from jointlab import experiments
     from jointlab.plants import PLANTS
@@ -47,7 +59,8 @@ def cmd_list(args: argparse.Namespace) -> int:
         print(f"{n:28s} {e.figure:12s} {e.title}")
         if args.verbose:
             for p in e.params:
-                print(f"    --set {p.name}={_fmt(p.default)}   {p.doc}; {p.allowed()}")
+                print(f"    --set {p.name}={_fmt(p.default)}   {p.doc}; {p.allowed()}"
+                      f"{_option_note(e, p.name)}")
     print("\nplants:")
     for n, s in PLANTS.items():
         print(f"  {n:28s} [{s.family}] {s.doc}")

@@ -13,11 +13,9 @@ def fast_logs_equal_simulate(name: str, sets: dict) -> list:
     """Each case of experiment ``name`` (with ``sets``) through ``simulate`` and through
     ``simulate_fast``: the same columns and meta, every column within 1e-12 (relative, floor
     1). Returns the compiled Logs."""
-    exp = experiments.get(name)
-    p = exp.resolve(sets)
-    p["_name"] = name
     logs = []
-    for a_case, b_case in zip(exp.build(p), exp.build(p), strict=True):
+    for a_case, b_case in zip(experiments.build_cases(name, sets).cases,
+                              experiments.build_cases(name, sets).cases, strict=True):
         a = simulate_case(a_case)
         b = simulate_fast(b_case.plant, b_case.controller, b_case.reference, b_case.duration,
                           b_case.disturbance, b_case.x0, b_case.control_period, b_case.seed,

@@ -15,7 +15,7 @@ STEP_VARIANTS = [
     {"k_pos": 4500.0, "k_vel": 250.0},
     {"k_pos": 12000.0, "k_vel": 100.0, "mass_scale": 1.2},
     {"k_torque": 60.0, "leakage_scale": 1.5, "valve_gain_scale": 0.7},
-    {"k_od": 0.0, "gravity_model": "load-cell", "seed": 3},
+    {"k_od": 0.0, "gravity_model": "load-cell", "gravity_model_error": 0.05},
     {"k_torque": 5000.0},  # unstable: diverges
 ]
 

@@ -28,10 +28,7 @@ def test_the_same_plant_and_laws_are_compiled():
 
 
 def _cases(name: str, sets: dict):
-    exp = experiments.get(name)
-    p = exp.resolve(sets)
-    p["_name"] = name
-    return exp, p
+    return experiments.build_cases(name, sets).cases
 
 
 @pytest.mark.parametrize("name,sets", [
@@ -45,11 +42,10 @@ def test_fast_log_equals_simulate(name, sets):
 
 
 def test_noise_follows_the_seed():
-    exp, p = _cases("tbvc-torque", {"seed": 1, "tau_des": 5.0})
-    c = exp.build(p)[0]
+    c = _cases("tbvc-torque", {"seed": 1, "tau_des": 5.0})[0]
     a = simulate_fast(c.plant, c.controller, c.reference, c.duration, c.disturbance, c.x0,
                       seed=1)
-    c = exp.build(p)[0]
+    c = _cases("tbvc-torque", {"seed": 1, "tau_des": 5.0})[0]
     b = simulate_fast(c.plant, c.controller, c.reference, c.duration, c.disturbance, c.x0,
                       seed=2)
     assert not np.array_equal(a["tau"], b["tau"])
@@ -67,8 +63,7 @@ def test_batch_equals_one_by_one():
 
 
 def test_encoder_noise_is_unsupported():
-    exp, p = _cases("tbvc-torque", {})
-    c = exp.build(p)[0]
+    c = _cases("tbvc-torque", {})[0]
     c.plant.set_sensor_noise(theta_std=1e-4, tau_std=0.05)
     with pytest.raises(Unsupported):
         prepare(c.plant, c.controller, c.reference, c.duration, c.disturbance, c.x0)

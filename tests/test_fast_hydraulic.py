@@ -72,9 +72,9 @@ def test_fast_log_equals_simulate(name, sets):
 
 
 def test_control_period_multiple_of_plant_period():
-    from jointlab.experiments.hydraulic_common import controller, hydraulic_params
+    from jointlab.experiments.hydraulic_common import controller
 
-    p = {q.name: q.default for q in hydraulic_params(k_od=1700.0, k_pos=4500.0, k_vel=250.0)}
+    p = experiments.build_cases("hyd-step").params  # K_od 1700, K_pos 4500, K_vel 250
     ref = Steps((0.0, 0.1), (0.5, 0.55))
     kw = dict(duration=0.6, x0=JointState(0.5, 0.0, None), control_period=0.003)
     a = simulate(make_plant("hydraulic-paper"), controller(p, position=True), ref, **kw)
@@ -85,13 +85,10 @@ def test_control_period_multiple_of_plant_period():
 
 
 def test_diverged_is_raised_like_simulate():
-    exp = experiments.get("hyd-step")
-    p = exp.resolve({"k_torque": 5000.0})
-    p["_name"] = "hyd-step"
-    c = exp.build(p)[0]
+    c = experiments.build_cases("hyd-step", {"k_torque": 5000.0}).cases[0]
     with pytest.raises(Diverged) as py:
         simulate_case(c)
-    c = exp.build(p)[0]
+    c = experiments.build_cases("hyd-step", {"k_torque": 5000.0}).cases[0]
     with pytest.raises(Diverged) as fast:
         simulate_fast(c.plant, c.controller, c.reference, c.duration, c.disturbance, c.x0)
     assert str(fast.value) == str(py.value)

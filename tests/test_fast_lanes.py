@@ -23,12 +23,9 @@ def test_sin_cos_within_one_ulp_of_libm():
 
 
 def _jobs(name: str, variants: list[dict]):
-    exp = experiments.get(name)
     jobs = []
     for v in variants:
-        p = exp.resolve(v)
-        p["_name"] = name
-        c = exp.build(p)[0]
+        c = experiments.build_cases(name, v).cases[0]
         jobs.append(prepare(c.plant, c.controller, c.reference, c.duration, c.disturbance,
                             c.x0))
     return jobs

@@ -13,9 +13,7 @@ from jointlab.experiments.hydraulic_common import build_plant, gravity_model
 
 
 def _params(name: str = "hyd-step", **sets) -> dict:
-    p = experiments.get(name).resolve(sets)
-    p["_name"] = name
-    return p
+    return experiments.build_cases(name, sets).params
 
 
 def _closed_loop_radius(p: dict, scale: float) -> float:

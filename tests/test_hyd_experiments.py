@@ -82,7 +82,9 @@ def test_quintic_tracks_within_a_few_mrad():
 
 
 def test_every_experiment_has_claims_and_keys():
-    for name in ("hyd-step", "hyd-stiffness", "hyd-drop-ff"):
+    for name in ("hyd-step", "hyd-stiffness"):
         keys = {p.name for p in get(name).params}
         assert {"plant", "k_torque", "k_od", "k_pos", "k_vel"} <= keys
+    keys = {p.name for p in get("hyd-drop-ff").params}  # no position loop: no k_pos, k_vel
+    assert {"plant", "k_torque", "k_od"} <= keys and not {"k_pos", "k_vel"} & keys
     assert "step_rad" in {p.name for p in get("hyd-step").params}

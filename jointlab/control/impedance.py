@@ -8,6 +8,10 @@ from jointlab.control import laws
 from jointlab.errors import check_range
 from jointlab.signals import JointState, Reference
 
+#: allowed k_pos [N m/rad] and k_vel [N m s/rad] (the block and the --set keys)
+K_POS_RANGE = (0.0, 1e6)
+K_VEL_RANGE = (0.0, 1e5)
+
 
 @dataclass(frozen=True)
 class PositionVelocity:
@@ -20,8 +24,8 @@ class PositionVelocity:
     k_vel: float
 
     def __post_init__(self) -> None:
-        check_range("k_pos", self.k_pos, 0.0, 1e6)
-        check_range("k_vel", self.k_vel, 0.0, 1e5)
+        check_range("k_pos", self.k_pos, *K_POS_RANGE)
+        check_range("k_vel", self.k_vel, *K_VEL_RANGE)
 
     def torque(self, meas: JointState, ref: Reference) -> float:
         return laws.position_velocity(self.k_pos, self.k_vel, ref.theta, meas.theta,

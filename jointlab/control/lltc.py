@@ -35,6 +35,12 @@ DEFAULT_KDT_AS_PER_NM = 1e-3
 DEFAULT_RATE_FILTER_HZ = 100.0
 #: 1 / (N k_t) of electric-armar6 [A/(N m)]
 DEFAULT_KFF_A_PER_NM = 1.0 / (160.0 * 0.07)
+#: allowed kp [A/(N m)], ki [A/(N m s)], kd_ref [N m s/rad], kdt [A s/(N m)] (the block and
+#: the --set keys)
+KP_RANGE = (0.0, 10.0)
+KI_RANGE = (0.0, 1e4)
+KD_REF_RANGE = (1e-3, 1e6)
+KDT_RANGE = (0.0, 1.0)
 
 
 @dataclass
@@ -60,13 +66,13 @@ class PITorqueLoop:
     rate: float = field(default=0.0, init=False)
 
     def __post_init__(self) -> None:
-        check_range("kp", self.kp, 0.0, 100.0)
-        check_range("ki", self.ki, 0.0, 1e5)
+        check_range("kp", self.kp, *KP_RANGE)
+        check_range("ki", self.ki, *KI_RANGE)
         check_range("i_max", self.i_max, 0.0, 1e3, lo_open=True)
         check_range("dt", self.dt, 0.0, 1.0, lo_open=True)
-        check_range("kd_ref", self.kd_ref, 0.0, 1e6, lo_open=True)
+        check_range("kd_ref", self.kd_ref, *KD_REF_RANGE)
         check_range("k_ff", self.k_ff, 0.0, 100.0)
-        check_range("kdt", self.kdt, 0.0, 1.0)
+        check_range("kdt", self.kdt, *KDT_RANGE)
         check_range("rate_filter_hz", self.rate_filter_hz, 0.0, 0.5 / self.dt, lo_open=True)
 
     @property

@@ -28,6 +28,8 @@ MODES = ("proposed", "naive")
 #: default k_d cap [N m s/rad] and sign smoothing [rad/s]
 DEFAULT_KD_MAX = 150.0
 DEFAULT_OMEGA_EPS = 1e-3
+#: allowed k_d cap [N m s/rad] (the block and the --set key)
+KD_MAX_RANGE = (1e-3, 1e5)
 
 
 @dataclass(frozen=True)
@@ -63,7 +65,7 @@ class TBVC:
         if self.mode not in MODES:
             raise JointlabError(f"mode={self.mode!r} is not valid; expected one of "
                                 f"{', '.join(MODES)}")
-        check_range("kd_max", self.kd_max, 0.0, 1e5, lo_open=True)
+        check_range("kd_max", self.kd_max, *KD_MAX_RANGE)
         check_range("omega_eps", self.omega_eps, 0.0, 10.0, lo_open=True)
 
     @property

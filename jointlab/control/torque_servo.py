@@ -9,6 +9,10 @@ from jointlab.control.base import FeedForwardTorque, TorqueLaw
 from jointlab.errors import check_range
 from jointlab.signals import Command, JointState, Reference
 
+#: allowed k_torque [valve units/(N m)] and k_od [valve units/(rad/s)] (blocks and --set keys)
+K_TORQUE_RANGE = (0.0, 1e4)
+K_OD_RANGE = (0.0, 1e5)
+
 
 @dataclass(frozen=True)
 class OilDampingFF:
@@ -17,7 +21,7 @@ class OilDampingFF:
     k_od: float
 
     def __post_init__(self) -> None:
-        check_range("k_od", self.k_od, 0.0, 1e6)
+        check_range("k_od", self.k_od, *K_OD_RANGE)
 
     def valve(self, meas: JointState, ref: Reference) -> float:
         return laws.oil_damping_ff(self.k_od, meas.theta_dot)
@@ -37,7 +41,7 @@ class HydraulicTorqueServo:
     feedforward: tuple[OilDampingFF, ...] = ()
 
     def __post_init__(self) -> None:
-        check_range("k_torque", self.k_torque, 0.0, 1e5)
+        check_range("k_torque", self.k_torque, *K_TORQUE_RANGE)
 
     def reset(self) -> None:
         """Stateless: nothing to clear."""

@@ -5,6 +5,7 @@ from __future__ import annotations
 import importlib
 import json
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -78,10 +79,47 @@ class Result:
     wall_s: float = 0.0
 
     def to_json(self) -> dict:
-        params = {k: v for k, v in self.params.items() if not k.startswith("_")}
-        return json_safe({"experiment": self.experiment, "params": params,
+        return json_safe({"experiment": self.experiment, "params": self.params,
                           "metrics": self.metrics, "artifacts": self.artifacts,
                           "claims": self.claims})
+
+
+@dataclass(frozen=True)
+class Built:
+    """An experiment, its resolved parameters (exactly its keys) and the cases they give:
+    what every runner (CLI run, batch, sweeps, one-by-one check, robot) starts from."""
+
+    experiment: Experiment
+    params: dict[str, Any]
+    cases: list[Case]
+
+    @property
+    def name(self) -> str:
+        """The experiment's name."""
+        return self.experiment.name
+
+    def metrics(self, logs: dict[str, Log]) -> dict[str, float]:
+        """The experiment's metrics of these logs (by case label)."""
+        return self.experiment.metrics(self.params, logs)
+
+    def claims(self, metrics: dict[str, float]) -> list[dict]:
+        """Each claim with our value and whether it holds."""
+        return check_claims(self.experiment, self.params, metrics)
+
+    def plot(self, logs: dict[str, Log], metrics: dict[str, float], out_dir: Path
+             ) -> list[Path]:
+        """The experiment's figures in ``out_dir`` (none if it has no plot)."""
+        if self.experiment.plot is None:
+            return []
+        return self.experiment.plot(self.params, logs, metrics, out_dir, self.name)
+
+
+def build_cases(name: str, overrides: Mapping[str, Any] | None = None) -> Built:
+    """Experiment ``name`` with ``--set`` overrides resolved and its cases built: the one
+    case builder. A bad key or value raises a JointlabError naming the valid ones."""
+    exp = get(name)
+    params = exp.resolve(overrides)
+    return Built(exp, params, exp.build(params))
 
 
 def simulate_case(case: Case) -> Log:
@@ -104,34 +142,40 @@ def check_claims(exp: Experiment, params: dict, metrics: dict) -> list[dict]:
     return out
 
 
-def run_experiment(name: str, overrides: dict[str, Any] | None = None,
-                   out_dir: str | Path | None = None, plots: bool = True) -> Result:
-    """Run experiment ``name`` with ``--set`` overrides; write logs, plots and metrics to
-    ``out_dir`` when given."""
-    exp = get(name)
-    params = exp.resolve(overrides)
-    params["_name"] = exp.name  # for builders and plots; not a --set key
+def run_built(built: Built, out_dir: str | Path | None = None, plots: bool = True) -> Result:
+    """Simulate the built cases, compute metrics and claims; write logs, plots and metrics
+    to ``out_dir`` when given."""
     t0 = time.perf_counter()
-    cases = exp.build(params)
-    logs = {c.label: simulate_case(c) for c in cases}
-    metrics = exp.metrics(params, logs)
-    res = Result(exp.name, params, metrics, logs=logs)
-    res.claims = check_claims(exp, params, metrics)
+    logs = {c.label: simulate_case(c) for c in built.cases}
+    metrics = built.metrics(logs)
+    res = Result(built.name, built.params, metrics, logs=logs)
+    res.claims = built.claims(metrics)
     if out_dir is not None:
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
         for label, lg in logs.items():
-            p = lg.to_csv(out / f"{exp.name}_{label}.csv")
+            p = lg.to_csv(out / f"{built.name}_{label}.csv")
             res.artifacts.append(str(p))
-        if plots and exp.plot is not None:
+        if plots and built.experiment.plot is not None:
             from jointlab.report import use_agg
 
             use_agg()
-            res.artifacts += [str(p) for p in exp.plot(params, logs, metrics, out)]
-        (out / f"{exp.name}_metrics.json").write_text(json.dumps(res.to_json(), indent=2))
+            res.artifacts += [str(p) for p in built.plot(logs, metrics, out)]
+        (out / f"{built.name}_metrics.json").write_text(json.dumps(res.to_json(), indent=2))
     res.wall_s = time.perf_counter() - t0
     return res
 
 
-__all__ = ["EXPERIMENTS", "Case", "Claim", "Experiment", "Param", "Result", "get", "names",
-           "register", "run_experiment", "simulate_case"]
+def run_experiment(name: str, overrides: Mapping[str, Any] | None = None,
+                   out_dir: str | Path | None = None, plots: bool = True) -> Result:
+    """Run experiment ``name`` with ``--set`` overrides (``build_cases`` + ``run_built``);
+    write logs, plots and metrics to ``out_dir`` when given."""
+    t0 = time.perf_counter()
+    res = run_built(build_cases(name, overrides), out_dir, plots)
+    res.wall_s = time.perf_counter() - t0
+    return res
+
+
+__all__ = ["EXPERIMENTS", "Built", "Case", "Claim", "Experiment", "Param", "Result",
+           "build_cases", "check_claims", "get", "names", "register", "run_built",
+           "run_experiment", "simulate_case"]

@@ -12,6 +12,7 @@ from jointlab.experiments.hydraulic_common import (
     build_plant,
     controller,
     gravity_model,
+    hydraulic_experiment,
     hydraulic_params,
     k_od_cancel,
 )
@@ -28,10 +29,9 @@ FREE_ROWS = [["theta"], ["theta_dot"], ["tau", "tau_des"], ["u"]]
 
 
 def _plot(rows=ROWS, t_max: float | None = None):
-    def plot(p: dict, logs: dict[str, Log], m: dict, out: Path) -> list[Path]:
-        exp = p["_name"]
-        return [plot_timeseries(logs, rows, out / f"{exp}.png",
-                                f"{exp} ({p['plant']})", t_max=t_max)]
+    def plot(p: dict, logs: dict[str, Log], m: dict, out: Path, name: str) -> list[Path]:
+        return [plot_timeseries(logs, rows, out / f"{name}.png",
+                                f"{name} ({p['plant']})", t_max=t_max)]
     return plot
 
 
@@ -54,10 +54,10 @@ def _backdrive_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
 
 
 def _backdrive(name: str, fig: str, amp: float, freq: float, claim: Claim) -> Experiment:
-    return Experiment(
+    return hydraulic_experiment(
         name, f"Limb back-driven {'slowly' if freq < 0.5 else 'quickly'} by a hand, torque "
         "servo at tau_des = 0", "000", fig,
-        hydraulic_params(gravity="none", extra=(
+        hydraulic_params(gravity=None, extra=(
             Param("amplitude_rad", amp, "hand motion amplitude [rad]", 0.0, 1.0),
             Param("freq_hz", freq, "hand motion frequency [Hz]", 0.01, 5.0),
             Param("center_rad", 0.35, "hand motion centre [rad]", -0.4, 1.5),
@@ -98,7 +98,7 @@ def _hold_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
             "max_torque_minus_desired_nm": terr}
 
 
-def _hold_plot(p: dict, logs: dict[str, Log], m: dict, out: Path) -> list[Path]:
+def _hold_plot(p: dict, logs: dict[str, Log], m: dict, out: Path, name: str) -> list[Path]:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(1, 2, figsize=(9, 3.6))
@@ -113,11 +113,11 @@ def _hold_plot(p: dict, logs: dict[str, Log], m: dict, out: Path) -> list[Path]:
     ax[1].set_ylabel("drift [rad]")
     for a in ax:
         a.grid(alpha=0.3)
-    fig.suptitle(f"hyd-gravity-hold ({p['plant']}, gravity_model={p['gravity_model']})")
-    return [save_figure(fig, out / "hyd-gravity-hold.png")]
+    fig.suptitle(f"{name} ({p['plant']}, gravity_model={p['gravity_model']})")
+    return [save_figure(fig, out / f"{name}.png")]
 
 
-register(Experiment(
+register(hydraulic_experiment(
     "hyd-gravity-hold", "Limb placed at several positions, gravity compensation holds it",
     "000", "Figs. 7-8",
     hydraulic_params(extra=(
@@ -162,15 +162,15 @@ def _drop_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
 
 _DROP_KEYS = (Param("release_rad", -0.45, "release angle [rad]", -0.46, 1.7),
               Param("duration_s", 20.0, "duration [s]", 1.0, 120.0))
-register(Experiment(
+register(hydraulic_experiment(
     "hyd-drop", "Limb dropped from -0.45 rad, torque servo at tau_des = 0", "000", "Fig. 9",
-    hydraulic_params(gravity="none", extra=_DROP_KEYS), _drop_build,
+    hydraulic_params(gravity=None, extra=_DROP_KEYS), _drop_build,
     _drop_metrics, _plot(FREE_ROWS, t_max=3.0),
     (Claim("swing_time_s", "the limb does not swing freely and quickly damps out (we read: "
            "within 3 s)", None, hi=3.0),)))
-register(Experiment(
+register(hydraulic_experiment(
     "hyd-drop-ff", "Drop with oil-damping feed-forward K_od = 1700", "000", "Figs. 10-12",
-    hydraulic_params(k_od=1700.0, gravity="none", extra=_DROP_KEYS),
+    hydraulic_params(k_od=1700.0, gravity=None, extra=_DROP_KEYS),
     _drop_build, _drop_metrics, _plot(FREE_ROWS),
     (Claim("k_od_cancel", "computed optimum K_od = 1760 (within 2 %)", PAPER_K_OD_OPTIMUM,
            0.98 * PAPER_K_OD_OPTIMUM, 1.02 * PAPER_K_OD_OPTIMUM),
@@ -226,7 +226,7 @@ def _stop_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
 
 
 _PUSH_ROWS = [["theta"], ["theta_dot"], ["tau", "tau_des"], ["tau_ext"]]
-register(Experiment(
+register(hydraulic_experiment(
     "hyd-push", "Limb pushed forward under gravity + oil-damping compensation", "000",
     "Figs. 13-14",
     hydraulic_params(k_od=1700.0, extra=(
@@ -239,7 +239,7 @@ register(Experiment(
     (Claim("final_velocity_rad_s", "after the push the velocity damps out (K_od below the "
            "optimum): we read final |theta_dot| < 10 % of the peak", None, -0.1, 0.1),),
     description="The claim's bound is 10 % of the default push's ~0.9 rad/s peak."))
-register(Experiment(
+register(hydraulic_experiment(
     "hyd-hard-stop", "Limb pushed backward into the hard stop at -0.464 rad", "000", "Fig. 15",
     hydraulic_params(k_od=1700.0, extra=(
         Param("start_rad", 0.3, "start angle [rad]", -0.46, 1.7),
@@ -281,14 +281,14 @@ def _stiff_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
     return m
 
 
-def _stiff_plot(p: dict, logs: dict[str, Log], m: dict, out: Path) -> list[Path]:
+def _stiff_plot(p: dict, logs: dict[str, Log], m: dict, out: Path, name: str) -> list[Path]:
     rows = [["theta", "theta_ref"], ["tau_ext"], ["tau", "tau_des"]]
-    return [plot_timeseries(logs, rows, out / "hyd-stiffness.png",
-                            f"hyd-stiffness ({p['plant']}): "
+    return [plot_timeseries(logs, rows, out / f"{name}.png",
+                            f"{name} ({p['plant']}): "
                             f"{m['stiffness_nm_per_rad']:.0f} N m/rad")]
 
 
-register(Experiment(
+register(hydraulic_experiment(
     "hyd-stiffness", "External torque on the limb held stiffly by the position controller",
     "000", "Fig. 17",
     hydraulic_params(k_od=1700.0, k_pos=4500.0, k_vel=250.0, extra=(
@@ -327,7 +327,7 @@ def _step_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
     return m
 
 
-register(Experiment(
+register(hydraulic_experiment(
     "hyd-step", "0.1 rad steps up and down with K_pos = 4500, K_vel = 250", "000", "Fig. 18",
     hydraulic_params(k_od=1700.0, k_pos=4500.0, k_vel=250.0, extra=(
         Param("start_rad", 0.5, "start angle [rad]", -0.4, 1.7),
@@ -381,7 +381,7 @@ def _quintic_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
             "rms_tau_des_minus_ff_nm": rms(lg["tau_des"] - lg["tau_ff"])}
 
 
-register(Experiment(
+register(hydraulic_experiment(
     "hyd-quintic", "Fifth-order trajectory -0.3 -> 1.1 rad and back with feed-forward I*acc",
     "000", "Fig. 19",
     hydraulic_params(k_od=1700.0, k_pos=4500.0, k_vel=250.0, extra=(

@@ -19,7 +19,7 @@ import control
 import numpy as np
 
 from jointlab.experiments import register
-from jointlab.experiments.hydraulic_common import build_plant
+from jointlab.experiments.hydraulic_common import build_plant, hydraulic_experiment
 from jointlab.experiments.ident import (
     annotate,
     excitation,
@@ -28,7 +28,7 @@ from jointlab.experiments.ident import (
     model_metrics,
     valve_case,
 )
-from jointlab.experiments.spec import Claim, Experiment
+from jointlab.experiments.spec import Claim
 from jointlab.ident.frequency import FrequencyResponse, frequency_response, model_response
 from jointlab.ident.logs import load_log
 from jointlab.ident.structured import fit_structured
@@ -95,23 +95,23 @@ def _metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
     return m
 
 
-def _plot(p: dict, logs: dict[str, Log], m: dict, out: Path) -> list[Path]:
+def _plot(p: dict, logs: dict[str, Log], m: dict, out: Path, name: str) -> list[Path]:
     lg = logs["bode"]
     rec = load_log(lg)
     sys_fit = fit_structured(rec.split(p["fit_fraction"])[0], form=model_form(p)).statespace()
     paths = []
     frs = responses(p, lg)
-    for name, idx, fig in OUTPUTS:
-        fr = frs[name]
-        unit = "N m" if name == "tau" else "rad/s"
+    for output, idx, fig in OUTPUTS:
+        fr = frs[output]
+        unit = "N m" if output == "tau" else "rad/s"
         paths.append(fr.save_plot(
-            out / f"{p['_name']}_{name}.png",
-            f"{fig}: valve command -> {name} [{unit} per model valve unit] ({p['plant']})",
+            out / f"{name}_{output}.png",
+            f"{fig}: valve command -> {output} [{unit} per model valve unit] ({p['plant']})",
             {"fitted model": sys_fit, "paper's model": PAPER_SYS}, idx))
     return paths
 
 
-register(Experiment(
+register(hydraulic_experiment(
     "hyd-bode", "Bode plots of valve command to torque and velocity, data vs models", "000",
     "Figs. 5-6", _params(), lambda p: [valve_case(p, "bode")], _metrics, _plot,
     (Claim("resonance_hz", "a marked increase in the valve command's effect at around 5 Hz "

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from functools import lru_cache
+from typing import Any
 
 import numpy as np
 
@@ -14,50 +16,70 @@ from jointlab.control import (
     PositionVelocity,
     TorqueSum,
 )
+from jointlab.control.impedance import K_POS_RANGE, K_VEL_RANGE
+from jointlab.control.torque_servo import K_OD_RANGE, K_TORQUE_RANGE
 from jointlab.errors import JointlabError
-from jointlab.experiments.spec import Param
+from jointlab.experiments.spec import Experiment, Param
 from jointlab.models import GravityModel
-from jointlab.plants import make_plant, plant_names
+from jointlab.plants import make_plant, option_params, plant_names
 from jointlab.plants.hydraulic_paper import HydraulicPaperParams
 
 #: the conversion of controller to model valve units, derived from the paper's numbers
 DEFAULT_VALVE_RATIO = HydraulicPaperParams.from_paper().valve_ratio
+#: the perturbation options (plants' ``PlantSpec.options``) passed only to the true plant
 PLANT_OPTIONS = ("mass_scale", "leakage_scale", "valve_gain_scale")
+#: every plant option the hydraulic experiments offer (valve_ratio: the paper plants only)
+OFFERED_PLANT_OPTIONS = (*PLANT_OPTIONS, "valve_ratio")
 #: angles over which the controller's gravity model is fitted: those of the holds [rad]
 GRAVITY_FIT_RANGE_RAD = (-0.5, 1.3)
 
 
-def hydraulic_params(k_od: float = 0.0, k_pos: float = 0.0, k_vel: float = 0.0,
-                     gravity: str = "closed-loop", extra: tuple[Param, ...] = ()
-                     ) -> tuple[Param, ...]:
-    """The keys every hydraulic experiment has, with this experiment's defaults."""
-    return (
+def hydraulic_params(k_od: float = 0.0, k_pos: float | None = None,
+                     k_vel: float | None = None, gravity: str | None = "closed-loop",
+                     seed: bool = False, k_torque: float = 90.0,
+                     extra: tuple[Param, ...] = ()) -> tuple[Param, ...]:
+    """The keys of one hydraulic experiment, with its defaults: plant, servo gains, the
+    plant options, and only what its stack reads: k_pos/k_vel when it has a position loop
+    (give their defaults), gravity_model/_error when it compensates gravity (gravity: the
+    default model; None: no gravity compensation), seed when its cases take one."""
+    keys = [
         Param("plant", "hydraulic-paper", "joint model", kind="str",
               choices=lambda: plant_names("hydraulic")),
-        Param("k_torque", 90.0, "torque servo gain [valve units/N m]", 0.0, 1e4),
-        Param("k_od", k_od, "oil-damping feed-forward K_od [valve units/(rad/s)]", 0.0, 1e5),
-        Param("k_pos", k_pos, "position gain K_pos [N m/rad]", 0.0, 1e6),
-        Param("k_vel", k_vel, "velocity gain K_vel [N m s/rad]", 0.0, 1e5),
-        Param("valve_ratio", DEFAULT_VALVE_RATIO,
-              "model valve units per controller valve unit (paper plants) [-]", 1e-3, 1e4),
-        Param("gravity_model", gravity, "gravity compensation model: closed-loop (fit on the "
-              "servoed joint, as the paper did), load-cell (true gravity) or none", kind="str",
-              choices=("closed-loop", "load-cell", "none")),
-        Param("gravity_model_error", 0.0, "fractional error of the gravity model [-]", -0.9, 9.0),
-        Param("mass_scale", 1.0, "true limb mass / nominal [-]", 0.05, 20.0),
-        Param("leakage_scale", 1.0, "true actuator leakage / nominal [-]", 0.0, 100.0),
-        Param("valve_gain_scale", 1.0, "true valve gain / nominal [-]", 0.05, 20.0),
-        Param("seed", 0, "random seed", 0, 2**31 - 1, kind="int"),
-    ) + extra
+        Param("k_torque", k_torque, "torque servo gain [valve units/N m]", *K_TORQUE_RANGE),
+        Param("k_od", k_od, "oil-damping feed-forward K_od [valve units/(rad/s)]",
+              *K_OD_RANGE),
+    ]
+    if (k_pos is None) != (k_vel is None):
+        raise ValueError("give both k_pos and k_vel (a position loop) or neither")
+    if k_pos is not None:
+        keys += [Param("k_pos", k_pos, "position gain K_pos [N m/rad]", *K_POS_RANGE),
+                 Param("k_vel", k_vel, "velocity gain K_vel [N m s/rad]", *K_VEL_RANGE)]
+    if gravity is not None:
+        keys += [Param("gravity_model", gravity, "gravity compensation model: closed-loop (fit "
+                       "on the servoed joint, as the paper did), load-cell (true gravity) or "
+                       "none", kind="str", choices=("closed-loop", "load-cell", "none")),
+                 Param("gravity_model_error", 0.0, "fractional error of the gravity model [-]",
+                       -0.9, 9.0)]
+    keys += option_params("hydraulic", OFFERED_PLANT_OPTIONS)
+    if seed:
+        keys.append(Param("seed", 0, "random seed (sensor noise)", 0, 2**31 - 1, kind="int"))
+    return tuple(keys) + extra
 
 
-def _plant_kwargs(p: dict, perturbed: bool) -> dict:
+def hydraulic_experiment(*args: Any, **kw: Any) -> Experiment:
+    """An ``Experiment`` that offers the hydraulic plant options (``plant_options``)."""
+    return Experiment(*args, plant_options=OFFERED_PLANT_OPTIONS, **kw)
+
+
+def _plant_kwargs(p: Mapping[str, Any], perturbed: bool) -> dict:
+    """The options of p's plant that differ from the nominal (p holds only the options its
+    plant takes)."""
     kw: dict = {}
-    if p["valve_ratio"] != DEFAULT_VALVE_RATIO:
+    if "valve_ratio" in p and p["valve_ratio"] != DEFAULT_VALVE_RATIO:
         kw["valve_ratio"] = p["valve_ratio"]
     if perturbed:
         for k in PLANT_OPTIONS:
-            if p[k] != 1.0:
+            if k in p and p[k] != 1.0:
                 if k == "leakage_scale" and p[k] == 0.0:
                     kw[k] = 1e-12  # no leakage
                 else:

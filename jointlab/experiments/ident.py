@@ -15,15 +15,19 @@ the plant's (its linearisation at theta_op where it has one).
 
 from __future__ import annotations
 
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 from jointlab.excitation import KINDS, make_excitation
 from jointlab.experiments import register
-from jointlab.experiments.hydraulic_common import build_plant, controller, hydraulic_params
-from jointlab.experiments.spec import Case, Claim, Experiment, Param
+from jointlab.experiments.hydraulic_common import (
+    build_plant,
+    controller,
+    hydraulic_experiment,
+    hydraulic_params,
+)
+from jointlab.experiments.spec import Case, Claim, Param
 from jointlab.ident.logs import load_log
 from jointlab.ident.static import fit_gravity, fit_inertia, fit_kod
 from jointlab.ident.structured import (
@@ -62,7 +66,7 @@ def excitation_params(amplitude: float, duration: float = 40.0, f_hi: float = 40
                       k_torque: float = 5.0) -> tuple[Param, ...]:
     """The keys of the excitation experiments (also used by hyd-bode); k_torque is the P
     servo's default gain (soft, so that a valve excitation is not servoed away)."""
-    base = hydraulic_params(k_pos=200.0, k_vel=20.0, extra=(
+    return hydraulic_params(k_pos=200.0, k_vel=20.0, seed=True, k_torque=k_torque, extra=(
         Param("excitation", "multisine", "excitation signal", kind="str", choices=KINDS),
         Param("amplitude", amplitude, "excitation peak [controller valve units, or N m for "
               "ident-torque]", 0.0, 1e5),
@@ -76,7 +80,6 @@ def excitation_params(amplitude: float, duration: float = 40.0, f_hi: float = 40
         Param("fit_fraction", 0.75, "share of the record used for fitting; the rest is held "
               "out [-]", 0.1, 0.95),
     ))
-    return tuple(replace(q, default=k_torque) if q.name == "k_torque" else q for q in base)
 
 
 def noisy_plant(p: dict):
@@ -165,10 +168,9 @@ def model_metrics(p: dict, lg: Log) -> dict[str, float]:
     return out
 
 
-def _plot(p: dict, logs: dict[str, Log], m: dict, out: Path) -> list[Path]:
-    exp = p["_name"]
+def _plot(p: dict, logs: dict[str, Log], m: dict, out: Path, name: str) -> list[Path]:
     rows = [["theta", "theta_ref"], ["theta_dot"], ["tau", "tau_des"], ["u"]]
-    return [plot_timeseries(logs, rows, out / f"{exp}.png", f"{exp} ({p['plant']})",
+    return [plot_timeseries(logs, rows, out / f"{name}.png", f"{name} ({p['plant']})",
                             t_max=min(10.0, p.get("duration_s", 10.0)))]
 
 
@@ -188,7 +190,7 @@ _STRUCT_CLAIMS = (
           None, lo=90.0),
 )
 
-register(Experiment(
+register(hydraulic_experiment(
     "ident-valve", "Identification: excitation on the valve command of the held joint", "000",
     "Sec. II", excitation_params(300.0), lambda p: [valve_case(p)], _valve_metrics, _plot,
     _STRUCT_CLAIMS,
@@ -209,7 +211,7 @@ def _torque_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
     return model_metrics(p, lg)
 
 
-register(Experiment(
+register(hydraulic_experiment(
     "ident-torque", "Identification: excitation on the torque reference of the held joint",
     "000", "Sec. II", excitation_params(30.0, k_torque=90.0), _torque_build, _torque_metrics,
     _plot, _STRUCT_CLAIMS,
@@ -246,9 +248,9 @@ def _holds_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
     return m
 
 
-register(Experiment(
+register(hydraulic_experiment(
     "ident-holds", "Identification: the limb held still at many positions", "000",
-    "Sec. III-A", hydraulic_params(k_pos=300.0, k_vel=30.0, extra=(
+    "Sec. III-A", hydraulic_params(k_pos=300.0, k_vel=30.0, seed=True, extra=(
         Param("holds", 12, "number of hold positions", 4, 100, kind="int"),
         Param("theta_lo_rad", -0.35, "first hold [rad]", -0.45, 1.7),
         Param("theta_hi_rad", 1.5, "last hold [rad]", -0.45, 1.7),
@@ -308,9 +310,9 @@ def _swing_k_od(plant, rec) -> float:
     return float(np.sum(np.interp(rec.theta, grid, local) * w) / np.sum(w))
 
 
-register(Experiment(
+register(hydraulic_experiment(
     "ident-drop", "Identification: drop under the P servo at tau_des = 0 (K_od, inertia)",
-    "000", "Fig. 9", hydraulic_params(gravity="none", extra=(
+    "000", "Fig. 9", hydraulic_params(gravity=None, seed=True, extra=(
         Param("release_rad", -0.45, "release angle [rad]", -0.46, 1.7),
         Param("duration_s", 6.0, "record length [s]", 1.0, 120.0),
         Param("theta_noise_rad", 1e-4, "angle sensor noise std [rad]", 0.0, 0.1),

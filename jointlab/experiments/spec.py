@@ -3,76 +3,15 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from jointlab.errors import JointlabError
 from jointlab.log import Log
+from jointlab.params import Param
 from jointlab.signals import JointState
-
-
-@dataclass(frozen=True)
-class Param:
-    """One ``--set`` key: a float in [lo, hi], an int, a bool or one of ``choices``.
-
-    ``choices`` may be a callable returning the allowed strings (e.g. registered plants).
-    """
-
-    name: str
-    default: Any
-    doc: str
-    lo: float = -math.inf
-    hi: float = math.inf
-    kind: str = "float"  # float | int | str | bool | floats (comma-separated list)
-    choices: tuple[str, ...] | Callable[[], list[str]] | None = None
-
-    def allowed(self) -> str:
-        """The allowed values, in words."""
-        if self.kind == "str":
-            ch = self.choices() if callable(self.choices) else self.choices
-            return "one of " + ", ".join(ch or ())
-        if self.kind == "bool":
-            return "true or false"
-        what = {"float": "a number", "int": "an integer", "floats": "comma-separated numbers"}
-        return f"{what[self.kind]} in [{self.lo:g}, {self.hi:g}]"
-
-    def parse(self, value: Any) -> Any:
-        """Check and convert a value (a string from the CLI or a Python value)."""
-        bad = JointlabError(f"{self.name}={value!r} is not valid; expected {self.allowed()}")
-        if self.kind == "str":
-            ch = self.choices() if callable(self.choices) else self.choices
-            if ch is not None and str(value) not in ch:
-                raise bad
-            return str(value)
-        if self.kind == "bool":
-            s = str(value).strip().lower()
-            if s in ("1", "true", "yes", "on"):
-                return True
-            if s in ("0", "false", "no", "off"):
-                return False
-            raise bad
-        if self.kind == "floats":
-            items = value if isinstance(value, (list, tuple)) else str(value).split(",")
-            try:
-                vals = tuple(float(x) for x in items)
-            except (TypeError, ValueError):
-                raise bad from None
-            if not vals or not all(math.isfinite(v) and self.lo <= v <= self.hi for v in vals):
-                raise bad
-            return vals
-        try:
-            v = float(value)
-        except (TypeError, ValueError):
-            raise bad from None
-        if not (math.isfinite(v) and self.lo <= v <= self.hi):
-            raise bad
-        if self.kind == "int":
-            if v != int(v):
-                raise bad
-            return int(v)
-        return v
 
 
 @dataclass(frozen=True)
@@ -117,10 +56,13 @@ class Experiment:
     """A paper figure as data.
 
     build(params) -> cases; metrics(params, logs) -> {name: float} (logs by case label);
-    plot(params, logs, metrics, out_dir) -> PNG paths. ``claims`` are checked by the report.
-    ``claims_apply(params)`` says whether the paper's claims are meant for these params
-    (e.g. not when a gain was changed). ``analyze`` replaces simulation for experiments
-    that compute from models only (returns logs-like data for plot).
+    plot(params, logs, metrics, out_dir, name) -> PNG paths (name: the experiment's, or a
+    variant of it, for the file names and titles). ``claims`` are checked by the report.
+
+    ``params`` are every key the experiment takes: exactly those its build, metrics and plot
+    read. ``plant_options`` names the keys among them that are options of the plant
+    (``PlantSpec.options``, which declares them): a resolved params dict holds only those the
+    chosen plant takes, and setting one the chosen plant does not take is an error.
     """
 
     name: str
@@ -130,21 +72,52 @@ class Experiment:
     params: tuple[Param, ...]
     build: Callable[[dict], list[Case]]
     metrics: Callable[[dict, dict[str, Log]], dict[str, float]]
-    plot: Callable[[dict, dict[str, Log], dict, Path], list[Path]] | None = None
+    plot: Callable[[dict, dict[str, Log], dict, Path, str], list[Path]] | None = None
     claims: tuple[Claim, ...] = ()
     description: str = ""
     extra: dict = field(default_factory=dict)
+    plant_options: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        names = [p.name for p in self.params]
+        if len(set(names)) != len(names):
+            raise ValueError(f"{self.name}: a key is declared twice in {names}")
+        missing = sorted(set(self.plant_options) - set(names))
+        if missing:
+            raise ValueError(f"{self.name}: plant options {missing} have no Param")
 
     def param(self, name: str) -> Param:
+        """The key ``name``; unknown keys raise listing the valid ones."""
         for p in self.params:
             if p.name == name:
                 return p
         raise JointlabError(f"unknown key {name!r} for {self.name}; valid keys: "
                             f"{', '.join(p.name for p in self.params)}")
 
-    def resolve(self, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
-        """Defaults updated by overrides, each checked; unknown keys raise listing valid ones."""
+    def resolve(self, overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:
+        """Defaults updated by overrides, each checked; unknown keys raise listing valid ones,
+        and so does a plant option the chosen plant does not take. The plant options the
+        chosen plant does not take are left out of the result."""
+        overrides = overrides or {}
         values = {p.name: p.default for p in self.params}
-        for k, v in (overrides or {}).items():
+        for k, v in overrides.items():
             values[k] = self.param(k).parse(v)
+        if self.plant_options:
+            from jointlab.plants import PLANTS
+
+            plant = values["plant"]
+            spec = PLANTS[plant]
+            takes = spec.option_names
+            offered = [k for k in self.plant_options if k in takes]
+            for k in self.plant_options:
+                if k in takes:
+                    own = spec.option(k)
+                    if own != self.param(k):  # declared otherwise by this plant: it rules
+                        values[k] = own.parse(overrides[k]) if k in overrides else own.default
+                    continue
+                if k in overrides:
+                    raise JointlabError(
+                        f"{k} is not an option of plant {plant!r}; {self.name} with this "
+                        f"plant takes the plant options: {', '.join(offered) or 'none'}")
+                del values[k]
         return values

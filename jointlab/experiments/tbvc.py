@@ -23,9 +23,13 @@ from jointlab.control.lltc import (
     DEFAULT_KDT_AS_PER_NM,
     DEFAULT_KI_A_PER_NMS,
     DEFAULT_KP_A_PER_NM,
+    KD_REF_RANGE,
+    KDT_RANGE,
+    KI_RANGE,
+    KP_RANGE,
     PITorqueLoop,
 )
-from jointlab.control.tbvc import DEFAULT_KD_MAX, DEFAULT_OMEGA_EPS, MODES, TBVC
+from jointlab.control.tbvc import DEFAULT_KD_MAX, DEFAULT_OMEGA_EPS, KD_MAX_RANGE, MODES, TBVC
 from jointlab.disturbances import Sum
 from jointlab.errors import JointlabError
 from jointlab.experiments import register
@@ -33,7 +37,7 @@ from jointlab.experiments.metrics import rms
 from jointlab.experiments.spec import Case, Claim, Experiment, Param
 from jointlab.log import Log
 from jointlab.models import GravityModel
-from jointlab.plants import make_plant, plant_names
+from jointlab.plants import make_plant, option_params, plant_names
 from jointlab.report import plot_timeseries, save_figure
 from jointlab.signals import JointState, Reference
 
@@ -53,31 +57,37 @@ class VelocityTorque:
         return Reference(z, z + self.omega_des, z, z + self.tau_des)
 
 
-def _keys(omega, tau, angle, gme=0.0, mode="proposed", extra=()) -> tuple[Param, ...]:
+#: the plant options the TBVC experiments offer (the plant's ``PlantSpec.options``)
+PLANT_OPTIONS = ("mass_scale", "friction_scale")
+
+
+def _keys(omega, tau, angle, gme=0.0, mode: str | None = "proposed",
+          extra=()) -> tuple[Param, ...]:
+    """The keys of a TBVC experiment; mode None: no mode key (the experiment runs both)."""
     kind_w = "floats" if isinstance(omega, tuple) else "float"
     kind_t = "floats" if isinstance(tau, tuple) else "float"
+    modes = () if mode is None else (
+        Param("mode", mode, "TBVC k_d law: proposed (Eq. 3) or naive (Eq. 2)", kind="str",
+              choices=MODES),)
     return (
         Param("plant", "electric-armar6", "joint model", kind="str",
               choices=lambda: plant_names("electric")),
         Param("omega_des", omega, "desired velocity [rad/s]", -3.0, 3.0, kind=kind_w),
         Param("tau_des", tau, "desired torque magnitude [N m] (its sign follows omega_des)",
               0.0, 40.0, kind=kind_t),
-        Param("mode", mode, "TBVC k_d law: proposed (Eq. 3) or naive (Eq. 2)", kind="str",
-              choices=MODES),
+        *modes,
         Param("gravity_model_error", gme, "fractional error of the gravity model: 0.2 means "
               "its torque is 20 % high [-]", -0.9, 9.0),
         Param("contact_angle_rad", angle, "angle where the hand blocks the forearm [rad]",
               0.05, 2.5),
-        Param("kd_max", DEFAULT_KD_MAX, "cap on k_d [N m s/rad]", 1e-3, 1e5),
-        Param("kp", DEFAULT_KP_A_PER_NM, "LLTC proportional gain [A/(N m)]", 0.0, 10.0),
-        Param("ki", DEFAULT_KI_A_PER_NMS, "LLTC integral gain [A/(N m s)]", 0.0, 1e4),
+        Param("kd_max", DEFAULT_KD_MAX, "cap on k_d [N m s/rad]", *KD_MAX_RANGE),
+        Param("kp", DEFAULT_KP_A_PER_NM, "LLTC proportional gain [A/(N m)]", *KP_RANGE),
+        Param("ki", DEFAULT_KI_A_PER_NMS, "LLTC integral gain [A/(N m s)]", *KI_RANGE),
         Param("kd_ref", DEFAULT_KD_REF_NMS_PER_RAD, "k_d-adaptive LLTC: gains / (1 + k_d / "
-              "kd_ref) [N m s/rad]", 1e-3, 1e6),
+              "kd_ref) [N m s/rad]", *KD_REF_RANGE),
         Param("kdt", DEFAULT_KDT_AS_PER_NM, "LLTC torque-rate damping [A s/(N m)] (0: the "
-              "paper's plain PI)", 0.0, 1.0),
-        Param("mass_scale", 1.0, "true forearm mass / nominal [-]", 0.1, 10.0),
-        Param("friction_scale", 1.0, "true friction / nominal [-] (unmodelled by TBVC)",
-              0.0, 10.0),
+              "paper's plain PI)", *KDT_RANGE),
+        *option_params("electric", PLANT_OPTIONS),
         Param("lever_arm_m", 0.25, "where the hand touches the forearm, from the elbow [m]",
               0.05, 0.6),
         Param("hand_stiffness_n_per_m", 75e3, "hand spring constant [N/m] (ISO/TS 15066: 75 "
@@ -85,6 +95,11 @@ def _keys(omega, tau, angle, gme=0.0, mode="proposed", extra=()) -> tuple[Param,
         Param("hold_s", 1.5, "time simulated after the expected touch [s]", 0.8, 30.0),
         Param("seed", 0, "random seed (sensor noise)", 0, 2**31 - 1, kind="int"),
     ) + extra
+
+
+def _experiment(*args, **kw) -> Experiment:
+    """An ``Experiment`` that offers the TBVC plant options (``plant_options``)."""
+    return Experiment(*args, plant_options=PLANT_OPTIONS, **kw)
 
 
 def _list(v) -> tuple[float, ...]:
@@ -95,7 +110,7 @@ def build_plant(p: dict, perturbed: bool = True):
     """The true plant (with mass and friction scales) or the nominal one."""
     if not perturbed:
         return make_plant(p["plant"])
-    return make_plant(p["plant"], mass_scale=p["mass_scale"], friction_scale=p["friction_scale"])
+    return make_plant(p["plant"], **{k: p[k] for k in PLANT_OPTIONS if k in p})
 
 
 def gravity_model(p: dict) -> GravityModel:
@@ -206,14 +221,13 @@ def _combine(per: dict[str, dict], p: dict) -> dict[str, float]:
     return out
 
 
-def _plot(p: dict, logs: dict[str, Log], m: dict, out: Path) -> list[Path]:
-    exp = p["_name"]
-    return [plot_timeseries(logs, ROWS, out / f"{exp}.png", f"{exp} ({p['plant']}, "
+def _plot(p: dict, logs: dict[str, Log], m: dict, out: Path, name: str) -> list[Path]:
+    return [plot_timeseries(logs, ROWS, out / f"{name}.png", f"{name} ({p['plant']}, "
                             f"mode={p['mode']}, gravity model error "
                             f"{p['gravity_model_error']:+.0%})")]
 
 
-def _grid_plot(p: dict, logs: dict[str, Log], m: dict, out: Path) -> list[Path]:
+def _grid_plot(p: dict, logs: dict[str, Log], m: dict, out: Path, name: str) -> list[Path]:
     """Per case: theta_dot / omega_des, and the measured torque minus the true gravity torque
     (~0 in free motion, tau_des at rest on the hand)."""
     import matplotlib.pyplot as plt
@@ -233,12 +247,11 @@ def _grid_plot(p: dict, logs: dict[str, Log], m: dict, out: Path) -> list[Path]:
     for a in ax:
         a.grid(alpha=0.3)
     ax[0].legend(fontsize=6, ncol=3)
-    exp = p["_name"]
-    fig.suptitle(f"{exp} ({p['plant']}, mode={p['mode']}, gravity model error "
+    fig.suptitle(f"{name} ({p['plant']}, mode={p['mode']}, gravity model error "
                  f"{p['gravity_model_error']:+.0%}): worst rms velocity error "
                  f"{m['velocity_rms_error_rel']:.1%}", fontsize=9)
-    path = save_figure(fig, out / f"{exp}.png")
-    return [path, *_plot(dict(p, _name=f"{exp}-traces"), logs, m, out)]
+    path = save_figure(fig, out / f"{name}.png")
+    return [path, *_plot(p, logs, m, out, f"{name}-traces")]
 
 
 # -- tbvc-velocity and tbvc-torque (Figs. 3, 4a) --------------------------------------------
@@ -253,7 +266,7 @@ def _grid_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
 
 _VEL_CLAIM = Claim("velocity_rms_error_rel", "free motion: the velocity holds omega_des (we "
                    "read: within 5 % rms, worst case, after the first 0.5 s)", None, hi=0.05)
-register(Experiment(
+register(_experiment(
     "tbvc-velocity", "Released extended, the elbow bends at omega_des and is stopped by a hand",
     "001", "Fig. 3",
     _keys((0.1, 0.3, 0.6, 1.0), (1.0, 5.0, 10.0), 1.3),
@@ -265,7 +278,7 @@ register(Experiment(
                 "the default adds 1 and 10 N m). Metrics without a suffix are the worst case, "
                 "tau_des = 1 N m at omega_des = 1 rad/s (docs/electric.md)."))
 
-register(Experiment(
+register(_experiment(
     "tbvc-torque", "omega_des = 0.3 rad/s, tau_des = 3, 5, 10 N m: torque at rest on the hand",
     "001", "Fig. 4a",
     _keys(0.3, (3.0, 5.0, 10.0), 0.9),
@@ -310,7 +323,7 @@ def _session_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
     return m
 
 
-register(Experiment(
+register(_experiment(
     "tbvc-session", "Pushed back into the extended position against its motion, released, "
     "bends, is stopped by the hand, holds", "001", "Fig. 4b",
     _keys(0.5, 10.0, 0.9, extra=(
@@ -382,7 +395,7 @@ def _nvp_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
     return {**head, **out}
 
 
-def _nvp_plot(p: dict, logs: dict[str, Log], m: dict, out: Path) -> list[Path]:
+def _nvp_plot(p: dict, logs: dict[str, Log], m: dict, out: Path, name: str) -> list[Path]:
     import matplotlib.pyplot as plt
 
     combos = list(itertools.product(_list(p["omega_des"]), _list(p["tau_des"])))
@@ -404,16 +417,16 @@ def _nvp_plot(p: dict, logs: dict[str, Log], m: dict, out: Path) -> list[Path]:
             a.grid(alpha=0.3)
             a.legend(fontsize=7)
             a.set_xlabel("t [s]")
-    fig.suptitle(f"tbvc-naive-vs-proposed: gravity model error {p['gravity_model_error']:+.0%},"
+    fig.suptitle(f"{name}: gravity model error {p['gravity_model_error']:+.0%},"
                  f" friction x{p['friction_scale']:g}. Naive: tau_gm - tau_grav - tau_dyn stays"
                  " in tau_err (Eq. 7); proposed: scaled by (1 - w/w_des) (Eq. 6)", fontsize=8)
-    return [save_figure(fig, out / "tbvc-naive-vs-proposed.png")]
+    return [save_figure(fig, out / f"{name}.png")]
 
 
-register(Experiment(
+register(_experiment(
     "tbvc-naive-vs-proposed", "Naive (Eq. 2) and proposed (Eq. 3) k_d side by side with a 20 % "
     "gravity model error and unmodelled friction", "001", "Eqs. 6-7",
-    _keys((0.3,), (5.0,), 1.3, gme=0.2),
+    _keys((0.3,), (5.0,), 1.3, gme=0.2, mode=None),
     _nvp_build, _nvp_metrics, _nvp_plot,
     (Claim("velocity_error_ratio", "the naive mode's velocity error is at least 3x the "
            "proposed mode's (Eqs. 6, 7)", None, lo=3.0),

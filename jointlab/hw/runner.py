@@ -82,10 +82,8 @@ def run_on_robot(args, sets: dict) -> int:
     experiment's metrics once every case ran. Returns the exit code."""
     from jointlab import experiments
 
-    exp = experiments.get(args.name)
-    params = exp.resolve(sets)
-    params["_name"] = exp.name
-    cases = exp.build(params)
+    built = experiments.build_cases(args.name, sets)
+    exp, cases = built.experiment, built.cases
     out_dir = Path(args.out) if getattr(args, "out", None) else Path.cwd()
     rt = {"rt_priority": getattr(args, "rt_priority", 0), "cpus": tuple(getattr(args, "cpu", ())),
           "lock_memory": bool(getattr(args, "lock_memory", False))}
@@ -105,7 +103,7 @@ def run_on_robot(args, sets: dict) -> int:
     metrics: dict = {}
     if not res.stopped:
         try:
-            metrics = exp.metrics(params, logs)
+            metrics = built.metrics(logs)
         except (KeyError, JointlabError, ValueError, IndexError):
             metrics = {}  # e.g. a --duration too short for the experiment's metrics
     out = {"experiment": exp.name, "case": case.label, "robot": args.robot,

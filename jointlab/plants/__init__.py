@@ -7,23 +7,38 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 from jointlab.errors import JointlabError
+from jointlab.params import Param
 from jointlab.plants.base import Plant
 
 
 @dataclass(frozen=True)
 class PlantSpec:
-    """A registered plant: its factory, actuator family and the option keys it accepts.
+    """A registered plant: its factory, actuator family and the options it accepts.
 
-    ``factory(**options)`` builds a fresh plant. Options are floats: ``*_scale`` keys are
-    positive factors [-] on a physical parameter (their meaning is in the plant's docs);
-    others (e.g. ``valve_ratio``) set a named parameter.
+    ``factory(**options)`` builds a fresh plant. ``options`` declares each option as a
+    ``Param`` (default, doc, the one definition of its range): ``*_scale`` keys are factors
+    [-] on a physical parameter (their meaning is in the plant's docs); others (e.g.
+    ``valve_ratio``) set a named parameter. Experiments offer these keys as ``--set`` keys.
     """
 
     name: str
     family: str  # "hydraulic" or "electric": which controllers and experiments fit it
     factory: Callable[..., Plant]
-    options: tuple[str, ...]
+    options: tuple[Param, ...]
     doc: str
+
+    @property
+    def option_names(self) -> tuple[str, ...]:
+        """The option keys, in declaration order."""
+        return tuple(o.name for o in self.options)
+
+    def option(self, name: str) -> Param:
+        """The option ``name``; unknown ones raise a JointlabError listing the valid ones."""
+        for o in self.options:
+            if o.name == name:
+                return o
+        raise JointlabError(f"plant {self.name!r} has no option {name!r}; "
+                            f"valid: {', '.join(self.option_names) or 'none'}")
 
 
 PLANTS: dict[str, PlantSpec] = {}
@@ -42,27 +57,41 @@ def plant_names(family: str | None = None) -> list[str]:
     return [n for n, s in PLANTS.items() if family is None or s.family == family]
 
 
+def option_params(family: str, names: tuple[str, ...]) -> tuple[Param, ...]:
+    """The ``Param`` of each option ``names`` as the first plant of ``family`` that takes it
+    declares it (what an experiment of that family offers as ``--set`` keys)."""
+    out = []
+    for n in names:
+        spec = next((s for s in PLANTS.values() if s.family == family and n in s.option_names),
+                    None)
+        if spec is None:
+            raise ValueError(f"no {family} plant takes the option {n!r}")
+        out.append(spec.option(n))
+    return tuple(out)
+
+
 def make_plant(name: str, **options: float) -> Plant:
     """Build plant ``name``; unknown names or option keys raise a JointlabError listing the
     valid ones."""
     spec = PLANTS.get(name)
     if spec is None:
         raise JointlabError(f"unknown plant {name!r}; available: {', '.join(sorted(PLANTS))}")
-    bad = sorted(set(options) - set(spec.options))
+    bad = sorted(set(options) - set(spec.option_names))
     if bad:
-        raise JointlabError(f"plant {name!r} has no option {bad[0]!r}; "
-                            f"valid: {', '.join(spec.options) or 'none'}")
+        spec.option(bad[0])  # raises naming the valid ones
     return spec.factory(**options)
 
 
 def _register_builtin() -> None:
     from jointlab.plants.hydraulic_paper import (
+        SCALE_OPTIONS,
+        VALVE_RATIO_OPTION,
         HydraulicPaper,
         HydraulicPaperLinear,
         HydraulicPaperParams,
     )
 
-    hyd_options = ("mass_scale", "leakage_scale", "valve_gain_scale", "valve_ratio")
+    hyd_options = (*SCALE_OPTIONS, VALVE_RATIO_OPTION)
 
     paper = HydraulicPaperParams.from_paper()
 
@@ -101,4 +130,5 @@ def _register_builtin() -> None:
 
 _register_builtin()
 
-__all__ = ["PLANTS", "Plant", "PlantSpec", "make_plant", "plant_names", "register_plant"]
+__all__ = ["PLANTS", "Plant", "PlantSpec", "make_plant", "option_params", "plant_names",
+           "register_plant"]

@@ -37,6 +37,7 @@ from dataclasses import asdict, dataclass, replace
 import numpy as np
 
 from jointlab.errors import JointlabError, check_range
+from jointlab.params import Param
 from jointlab.plants import PlantSpec, register_plant
 from jointlab.plants.base import Plant
 from jointlab.signals import JointState
@@ -50,6 +51,9 @@ N_PARAMS = 19
 X_TH, X_OM, X_THM, X_OMM, X_I, X_TAUF = range(6)
 N_STATE = 6
 GRAVITY = 9.81
+#: allowed option values [-] or [N m] (one definition: the records' checks and the options)
+OPTION_RANGES = {"mass_scale": (0.1, 10.0), "friction_scale": (0.0, 10.0),
+                 "stiffness_scale": (0.1, 10.0), "torque_noise_nm": (0.0, 100.0)}
 
 
 @dataclass(frozen=True)
@@ -128,7 +132,7 @@ class ElectricJointParams:
                                 "range; allowed [0.001, inf): raise link_mass_kg or "
                                 "link_inertia_com_kgm2")
         check_range("torque_filter_hz", self.torque_filter_hz, 1.0, 1e5)
-        check_range("torque_noise_nm", self.torque_noise_nm, 0.0, 100.0)
+        check_range("torque_noise_nm", self.torque_noise_nm, *OPTION_RANGES["torque_noise_nm"])
         check_range("dt", self.dt, 1e-5, 0.01)
         check_range("n_sub", self.n_sub, 1, 1000)
         if int(self.n_sub) != self.n_sub:
@@ -176,9 +180,9 @@ class ElectricJointParams:
                stiffness_scale: float = 1.0) -> ElectricJointParams:
         """A perturbed joint: mass scales the forearm's mass and inertia, friction all four
         friction terms, stiffness the gear stiffness (factors [-])."""
-        check_range("mass_scale", mass_scale, 0.1, 10.0)
-        check_range("friction_scale", friction_scale, 0.0, 10.0)
-        check_range("stiffness_scale", stiffness_scale, 0.1, 10.0)
+        for n, v in (("mass_scale", mass_scale), ("friction_scale", friction_scale),
+                     ("stiffness_scale", stiffness_scale)):
+            check_range(n, v, *OPTION_RANGES[n])
         f = friction_scale
         return replace(self, link_mass_kg=self.link_mass_kg * mass_scale,
                        link_inertia_com_kgm2=self.link_inertia_com_kgm2 * mass_scale,
@@ -327,11 +331,21 @@ def _factory(mass_scale: float = 1.0, friction_scale: float = 1.0,
     p = ElectricJointParams().scaled(mass_scale, friction_scale, stiffness_scale)
     if torque_noise_nm is not None:
         p = replace(p, torque_noise_nm=float(check_range("torque_noise_nm", torque_noise_nm,
-                                                         0.0, 100.0)))
+                                                         *OPTION_RANGES["torque_noise_nm"])))
     return ElectricArmar6(p)
 
 
-register_plant(PlantSpec("electric-armar6", "electric", _factory,
-                         ("mass_scale", "friction_scale", "stiffness_scale", "torque_noise_nm"),
+#: the plant's options (``PlantSpec.options``), their ranges those of ``OPTION_RANGES``
+OPTIONS = (
+    Param("mass_scale", 1.0, "true forearm mass / nominal [-]", *OPTION_RANGES["mass_scale"]),
+    Param("friction_scale", 1.0, "true friction / nominal [-] (unmodelled by TBVC)",
+          *OPTION_RANGES["friction_scale"]),
+    Param("stiffness_scale", 1.0, "true gear stiffness / nominal [-]",
+          *OPTION_RANGES["stiffness_scale"]),
+    Param("torque_noise_nm", ElectricJointParams().torque_noise_nm, "torque sensor noise "
+          "std [N m]", *OPTION_RANGES["torque_noise_nm"]),
+)
+
+register_plant(PlantSpec("electric-armar6", "electric", _factory, OPTIONS,
                          "ARMAR-6 elbow: BLDC + current loop, strain-wave gear 1:160, "
                          "torque sensor, forearm"))

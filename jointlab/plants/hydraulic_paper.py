@@ -32,6 +32,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from jointlab.errors import JointlabError, check_range
+from jointlab.params import Param
 from jointlab.plants.base import Plant
 from jointlab.signals import JointState
 
@@ -48,6 +49,12 @@ PAPER_THETA_OP = 0.5
 PAPER_K_OD_OPTIMUM = 1760.0
 #: The metal-to-metal hard stop [rad] (Sec. III-C, Fig. 15).
 PAPER_STOP_RAD = -0.464
+#: Allowed model valve units per controller valve unit [-] (the record and the option).
+VALVE_RATIO_RANGE = (1e-3, 1e4)
+#: Allowed perturbation factors of the hydraulic plants [-] (records and options; the paper
+#: record also refuses a leakage_scale of exactly 0: d2 must stay positive).
+SCALE_RANGES = {"mass_scale": (0.05, 20.0), "leakage_scale": (0.0, 100.0),
+                "valve_gain_scale": (0.05, 20.0)}
 
 
 @dataclass(frozen=True)
@@ -90,7 +97,7 @@ class HydraulicPaperParams:
         check_range("d2_per_s", self.d2_per_s, 0.0, 1e4)
         check_range("a2d3_nm_per_rad", self.a2d3_nm_per_rad, 0.0, 1e8)
         check_range("ak_nm_per_s", self.ak_nm_per_s, 0.0, 1e8, lo_open=True)
-        check_range("valve_ratio", self.valve_ratio, 0.0, 1e6, lo_open=True)
+        check_range("valve_ratio", self.valve_ratio, *VALVE_RATIO_RANGE)
         check_range("theta_op_rad", self.theta_op_rad, -math.pi, math.pi)
         check_range("stop_stiffness_nm_per_rad", self.stop_stiffness_nm_per_rad, 0.0, 1e9)
         check_range("stop_damping_nms_per_rad", self.stop_damping_nms_per_rad, 0.0, 1e7)
@@ -137,7 +144,7 @@ class HydraulicPaperParams:
         """A perturbed joint: mass scales I and M g l, leakage scales d2, valve gain scales a k."""
         for n, v in (("mass_scale", mass_scale), ("leakage_scale", leakage_scale),
                      ("valve_gain_scale", valve_gain_scale)):
-            check_range(n, v, 0.0, 100.0, lo_open=True)
+            check_range(n, v, *SCALE_RANGES[n], lo_open=n == "leakage_scale")
         return replace(self, inertia_kgm2=self.inertia_kgm2 * mass_scale,
                        mgl_nm=self.mgl_nm * mass_scale,
                        # d1 is friction over inertia: keep the friction b itself fixed
@@ -158,6 +165,20 @@ class HydraulicPaperParams:
     def holding_torque(self, theta: float) -> float:
         """Actuator torque that holds the limb still at theta, M g l sin(theta) [N m]."""
         return self.mgl_nm * math.sin(theta)
+
+
+#: The options the hydraulic plants take (``PlantSpec.options``; hydraulic-physical takes
+#: the three scales, the paper plants also valve_ratio).
+SCALE_OPTIONS = (
+    Param("mass_scale", 1.0, "true limb mass / nominal [-]", *SCALE_RANGES["mass_scale"]),
+    Param("leakage_scale", 1.0, "true actuator leakage / nominal [-]",
+          *SCALE_RANGES["leakage_scale"]),
+    Param("valve_gain_scale", 1.0, "true valve gain / nominal [-]",
+          *SCALE_RANGES["valve_gain_scale"]),
+)
+VALVE_RATIO_OPTION = Param("valve_ratio", HydraulicPaperParams.from_paper().valve_ratio,
+                           "model valve units per controller valve unit [-]",
+                           *VALVE_RATIO_RANGE)
 
 
 class _HydraulicPaperBase(Plant):

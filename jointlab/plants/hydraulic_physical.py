@@ -36,7 +36,11 @@ from jointlab.errors import JointlabError
 from jointlab.plants import PlantSpec, register_plant
 from jointlab.plants import hydraulic_physical_params as hp
 from jointlab.plants.base import Plant
-from jointlab.plants.hydraulic_paper import PAPER_THETA_OP, HydraulicPaperParams
+from jointlab.plants.hydraulic_paper import (
+    PAPER_THETA_OP,
+    SCALE_OPTIONS,
+    HydraulicPaperParams,
+)
 from jointlab.plants.hydraulic_physical_params import HydraulicPhysicalParams
 from jointlab.signals import JointState
 
@@ -478,8 +482,7 @@ def _factory(mass_scale: float = 1.0, leakage_scale: float = 1.0,
 
 
 register_plant(PlantSpec(
-    "hydraulic-physical", "hydraulic", _factory, ("mass_scale", "leakage_scale",
-                                                  "valve_gain_scale"),
+    "hydraulic-physical", "hydraulic", _factory, SCALE_OPTIONS,
     "physical model: Moog valve, chambers, leakage, linkage a(theta), load cell, hard stop"))
 
 __all__ = ["HydraulicPhysical", "calibrated", "linear_continuous", "paper_form", "rhs",

@@ -20,7 +20,11 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from jointlab.errors import JointlabError, check_range
-from jointlab.plants.hydraulic_paper import PAPER_STOP_RAD, HydraulicPaperParams
+from jointlab.plants.hydraulic_paper import (
+    PAPER_STOP_RAD,
+    SCALE_RANGES,
+    HydraulicPaperParams,
+)
 
 PSI_PA = 6894.757293168
 #: one US gallon per minute [m^3/s].
@@ -200,7 +204,7 @@ class HydraulicPhysicalParams:
         piston leakage and the valve's null underlap; valve gain scales the rated flow."""
         for n, v in (("mass_scale", mass_scale), ("leakage_scale", leakage_scale),
                      ("valve_gain_scale", valve_gain_scale)):
-            check_range(n, v, 0.0, 100.0, lo_open=n != "leakage_scale")
+            check_range(n, v, *SCALE_RANGES[n])
         return replace(self, inertia_kgm2=self.inertia_kgm2 * mass_scale,
                        mgl_nm=self.mgl_nm * mass_scale,
                        piston_leakage_m3_per_s_pa=self.piston_leakage_m3_per_s_pa * leakage_scale,
