@@ -138,6 +138,13 @@ def test_plant_option_the_plant_does_not_take_is_refused_before_running(capsys, 
     assert "valve_ratio" in err and "mass_scale, leakage_scale, valve_gain_scale" in err
     with pytest.raises(JointlabError, match="not an option of plant 'hydraulic-physical'"):
         run_batch("hyd-step", [{}, {"plant": "hydraulic-physical", "valve_ratio": 2.0}])
+    from jointlab.sweep import build_variants
+
+    for grid, perturb, samples in (([], ["valve_ratio=0.1"], 3), (["valve_ratio=1,2"], [], None)):
+        with pytest.raises(JointlabError, match="valve_gain_scale"):
+            variants, _ = build_variants("hyd-step", grid, perturb, samples,
+                                         sets={"plant": "hydraulic-physical"})
+            run_batch("hyd-step", variants)
     # the default of an option the plant does not take is left out, not an error
     p = experiments.build_cases("hyd-step", {"plant": "hydraulic-physical"}).params
     assert "valve_ratio" not in p and p["mass_scale"] == 1.0

@@ -85,6 +85,8 @@ def sample_variants(name: str, perturb: Mapping[str, float], samples: int, seed:
     nominal = []
     for k in keys:
         par = exp.param(k)
+        if k not in resolved:  # a plant option the chosen plant does not take: resolve says so
+            exp.resolve({**dict(base or {}), k: par.default})
         if par.kind != "float":
             raise JointlabError(f"--perturb {k}: only float keys can be perturbed ({k} is "
                                 f"{par.allowed()})")
