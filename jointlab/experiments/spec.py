@@ -83,8 +83,9 @@ class Experiment:
         if len(set(names)) != len(names):
             raise ValueError(f"{self.name}: a key is declared twice in {names}")
         missing = sorted(set(self.plant_options) - set(names))
-        if missing:
-            raise ValueError(f"{self.name}: plant options {missing} have no Param")
+        if missing or (self.plant_options and "plant" not in names):
+            raise ValueError(f"{self.name}: plant options need a 'plant' key and a Param "
+                             f"each (missing: {missing})")
 
     def param(self, name: str) -> Param:
         """The key ``name``; unknown keys raise listing the valid ones."""
@@ -111,8 +112,8 @@ class Experiment:
             offered = [k for k in self.plant_options if k in takes]
             for k in self.plant_options:
                 if k in takes:
-                    own = spec.option(k)
-                    if own != self.param(k):  # declared otherwise by this plant: it rules
+                    own, listed = spec.option(k), self.param(k)
+                    if own is not listed and own != listed:  # this plant's own range rules
                         values[k] = own.parse(overrides[k]) if k in overrides else own.default
                     continue
                 if k in overrides:
