@@ -22,10 +22,7 @@ def test_every_registered_plant_conforms(name):
 def _controllers():
     seen = {}
     for name in experiments.names():
-        exp = experiments.get(name)
-        p = exp.resolve({})
-        p["_name"] = name
-        for c in exp.build(p):
+        for c in experiments.build_cases(name).cases:
             seen.setdefault(repr(c.controller),
                             (f"{name}/{c.label}", c.controller))
     return sorted(seen.values(), key=lambda x: x[0])
