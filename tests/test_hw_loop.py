@@ -32,7 +32,6 @@ def test_in_process_run_is_the_simulation_while_deadlines_hold():
     """
     exp = experiments.get("hyd-step")
     prm = exp.resolve({"step_at_s": 0.02})  # the step in cycle 20: stalls come every ~0.1 s
-    prm["_name"] = exp.name
     sim = simulate_case(exp.build(prm)[0])
     best = 0
     for _ in range(5):

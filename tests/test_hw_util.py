@@ -43,10 +43,8 @@ def stop_server(proc: subprocess.Popen) -> dict:
 
 def hyd_step():
     """(experiment, params, cases) of hyd-step with its defaults."""
-    exp = experiments.get("hyd-step")
-    p = exp.resolve({})
-    p["_name"] = exp.name
-    return exp, p, exp.build(p)
+    b = experiments.build_cases("hyd-step")
+    return b.experiment, b.params, b.cases
 
 
 def close_enough(name: str, ours: float, sim: float) -> bool:
