@@ -22,6 +22,7 @@ from jointlab.errors import JointlabError
 from jointlab.experiments.spec import Experiment, Param
 from jointlab.models import GravityModel
 from jointlab.plants import make_plant, option_params, plant_names
+from jointlab.plants.base import HydraulicPlant
 from jointlab.plants.hydraulic_paper import HydraulicPaperParams
 
 #: the conversion of controller to model valve units, derived from the paper's numbers
@@ -115,14 +116,11 @@ def _fit_gravity(plant: str, options: tuple, k_torque: float, mode: str) -> Grav
     th = np.linspace(*GRAVITY_FIT_RANGE_RAD, 60)
     support = np.array([-nominal.gravity_torque(float(x)) for x in th])
     if mode == "closed-loop":
-        gain_fn = getattr(nominal, "torque_servo_dc_gain", None)
-        if gain_fn is None:
+        if not isinstance(nominal, HydraulicPlant):
             raise JointlabError(f"plant {plant!r} cannot give its servo DC gain; use "
                                 "gravity_model=load-cell")
-        try:  # plants whose servo gain follows the moment arm take the angle
-            gains = np.array([gain_fn(k_torque, float(x)) for x in th])
-        except TypeError:
-            gains = np.full_like(th, gain_fn(k_torque))
+        # the servo's gain at each angle (it follows the moment arm of a linkage)
+        gains = np.array([nominal.torque_servo_dc_gain(k_torque, float(x)) for x in th])
         support = support / gains
     return GravityModel.fit(th, support, terms=("c_sin", "c_cos", "c0", "c_lin"))
 
@@ -143,9 +141,6 @@ def controller(p: dict, gravity: bool = True, position: bool = False) -> Hydraul
     return HydraulicTorqueServo(p["k_torque"], torque, ff)
 
 
-def k_od_cancel(plant) -> float:
+def k_od_cancel(plant: HydraulicPlant) -> float:
     """K_od that cancels the actuator's velocity term, controller units per rad/s."""
-    fn = getattr(plant, "k_od_cancel", None)
-    if fn is not None:
-        return float(fn())
-    return float(plant.params.k_od_cancel)
+    return float(plant.k_od_cancel())

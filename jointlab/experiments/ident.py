@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from jointlab.errors import JointlabError
 from jointlab.excitation import KINDS, make_excitation
 from jointlab.experiments import register
 from jointlab.experiments.hydraulic_common import (
@@ -36,7 +37,7 @@ from jointlab.ident.structured import (
     params_from_matrices,
 )
 from jointlab.log import Log
-from jointlab.plants.hydraulic_paper import HydraulicPaperParams
+from jointlab.plants.base import HydraulicPlant, Plant
 from jointlab.report import plot_timeseries
 from jointlab.signals import Command, JointState
 from jointlab.trajectories import Hold, Steps
@@ -106,15 +107,10 @@ def valve_case(p: dict, label: str = "valve") -> Case:
                 JointState(p["theta_op_rad"], 0.0, None), seed=p["seed"])
 
 
-def plant_valve_ratio(plant) -> float:
-    """Model valve units per controller unit for this plant: its own ``valve_ratio``, else
-    the paper's (plants with ``paper_form`` reduce themselves with it), else 1."""
-    vr = getattr(plant.params, "valve_ratio", None)
-    if vr is not None:
-        return float(vr)
-    if hasattr(plant, "paper_form"):
-        return float(HydraulicPaperParams.from_paper().valve_ratio)
-    return 1.0
+def plant_valve_ratio(plant: Plant) -> float:
+    """Model valve units per controller unit for this plant: a hydraulic plant's own
+    ``valve_ratio``, else 1."""
+    return float(plant.valve_ratio) if isinstance(plant, HydraulicPlant) else 1.0
 
 
 def annotate(p: dict, lg: Log, plant, valve_signal=None) -> Log:
@@ -131,12 +127,12 @@ def annotate(p: dict, lg: Log, plant, valve_signal=None) -> Log:
 def true_params(p: dict) -> dict[str, float]:
     """The true plant's physical parameters at theta_op, from its linearisation (in the
     paper's form, continuous, where the plant gives one)."""
-    plant = build_plant(p)
-    if hasattr(plant, "paper_form"):
+    plant = _hydraulic(build_plant(p))
+    if plant.model_form == "continuous":
         a, b = plant.paper_form(p["theta_op_rad"], continuous=True)
         return params_from_continuous(a, b, p["theta_op_rad"])
     sys = plant.linearize(p["theta_op_rad"])
-    vr = float(getattr(plant.params, "valve_ratio", 1.0))
+    vr = float(plant.valve_ratio)
     return params_from_matrices(sys.A, np.asarray(sys.B).ravel() / vr, sys.dt,
                                 p["theta_op_rad"])
 
@@ -144,7 +140,13 @@ def true_params(p: dict) -> dict[str, float]:
 def model_form(p: dict) -> str:
     """'continuous' for plants that are continuous (they give a continuous paper form),
     'euler' for the paper's discrete plants."""
-    return "continuous" if hasattr(build_plant(p), "paper_form") else "euler"
+    return _hydraulic(build_plant(p)).model_form
+
+
+def _hydraulic(plant: Plant) -> HydraulicPlant:
+    if not isinstance(plant, HydraulicPlant):
+        raise JointlabError(f"plant {plant.name!r} is not a hydraulic joint")
+    return plant
 
 
 def model_metrics(p: dict, lg: Log) -> dict[str, float]:
@@ -242,9 +244,8 @@ def _holds_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
          "max_model_error_pct": 100.0 * err}
     if g.servo_dc_gain is not None:
         m["servo_dc_gain"] = g.servo_dc_gain
-        dc = getattr(plant, "torque_servo_dc_gain", None)
-        if dc is not None:
-            m["servo_dc_gain_true"] = float(dc(p["k_torque"]))
+        if isinstance(plant, HydraulicPlant):
+            m["servo_dc_gain_true"] = float(plant.torque_servo_dc_gain(p["k_torque"]))
     return m
 
 
@@ -273,11 +274,10 @@ def _drop_build(p: dict) -> list[Case]:
 
 def _drop_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
     lg = logs["drop"]
-    plant = build_plant(p)
+    plant = _hydraulic(build_plant(p))
     annotate(p, lg, plant)
     rec = load_log(lg)
-    dc = getattr(plant, "torque_servo_dc_gain", None)
-    gain = float(dc(p["k_torque"])) if dc is not None else None
+    gain = float(plant.torque_servo_dc_gain(p["k_torque"]))
     k = fit_kod(rec, p["k_torque"], gain)
     inertia = fit_inertia(rec)
     m = {"k_od": k.k_od, "k_od_stderr": k.k_od_stderr, "k_od_simple": k.k_od_simple,
@@ -285,19 +285,15 @@ def _drop_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
          "k_od_no_leakage": k.k_od * k.servo_dc_gain,
          "inertia_kgm2": inertia.inertia_kgm2, "viscous_nms_per_rad":
          inertia.viscous_nms_per_rad, "c_sin_nm": inertia.gravity.c_sin}
-    kc = getattr(plant, "k_od_cancel", None)
-    if kc is not None:
-        m["k_od_cancel_at_theta_op"] = float(kc())
-        m["k_od_true"] = _swing_k_od(plant, rec) if hasattr(plant, "paper_form") \
-            else m["k_od_cancel_at_theta_op"]
-        m["k_od_error_pct"] = 100.0 * (k.k_od / m["k_od_true"] - 1.0)
-    pp = plant.params
-    if hasattr(pp, "inertia_kgm2"):
-        m["inertia_error_pct"] = 100.0 * (inertia.inertia_kgm2 / pp.inertia_kgm2 - 1.0)
+    m["k_od_cancel_at_theta_op"] = float(plant.k_od_cancel())
+    m["k_od_true"] = _swing_k_od(plant, rec) if plant.model_form == "continuous" \
+        else m["k_od_cancel_at_theta_op"]
+    m["k_od_error_pct"] = 100.0 * (k.k_od / m["k_od_true"] - 1.0)
+    m["inertia_error_pct"] = 100.0 * (inertia.inertia_kgm2 / plant.inertia_kgm2 - 1.0)
     return m
 
 
-def _swing_k_od(plant, rec) -> float:
+def _swing_k_od(plant: HydraulicPlant, rec) -> float:
     """The K_od that cancels the velocity term where the limb swung (a plant whose linkage
     makes it depend on the angle), weighted by theta_dot^2 [controller units per rad/s]."""
     vr = plant_valve_ratio(plant)

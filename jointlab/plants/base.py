@@ -142,6 +142,18 @@ class HydraulicPlant(Plant):
         """K_od that cancels the velocity term of the torque dynamics [controller valve units
         per rad/s]."""
 
+    @property
+    @abstractmethod
+    def inertia_kgm2(self) -> float:
+        """The limb's inertia about the joint axis [kg m^2]."""
+
+    @abstractmethod
+    def paper_form(self, theta_op: float | None = None, continuous: bool = False
+                   ) -> tuple[Any, Any]:
+        """The joint reduced to the paper's model at theta_op [rad]: (A (3, 3), B (3,)) over
+        x = [theta, theta_dot, tau], B in *model* valve units; discrete (period dt) or, with
+        ``continuous``, its continuous-time form."""
+
     @abstractmethod
     def stops(self) -> tuple[float, float]:
         """The joint's range of motion, lower and upper hard stop [rad]."""

@@ -335,6 +335,21 @@ class _HydraulicPaperBase(HydraulicPlant):
         """The params' hard stops [rad] (the linear plant has no contact, the same range)."""
         return self.params.stop_lower_rad, self.params.stop_upper_rad
 
+    @property
+    def inertia_kgm2(self) -> float:
+        """I [kg m^2] (the params')."""
+        return self.params.inertia_kgm2
+
+    def paper_form(self, theta_op: float | None = None, continuous: bool = False
+                   ) -> tuple[np.ndarray, np.ndarray]:
+        """The model's own A, B at theta_op [rad] (B in model valve units); ``continuous``:
+        (A - I) / T and B / T, the rates whose forward-Euler map A, B is."""
+        A, B = self._linearization_params(theta_op).matrices()
+        if continuous:
+            T = self.params.dt
+            return (A - np.eye(3)) / T, B / T
+        return A, B
+
     def k_od_cancel(self) -> float:
         """K_od that cancels the velocity term of the torque dynamics [controller units per
         rad/s], from the model: -A[2,1] / B[2] with B in controller units."""

@@ -457,6 +457,11 @@ class HydraulicPhysical(HydraulicPlant):
         """The hard stops [rad]."""
         return self.params.stop_lower_rad, self.params.stop_upper_rad
 
+    @property
+    def inertia_kgm2(self) -> float:
+        """The limb's inertia [kg m^2] (the params')."""
+        return self.params.inertia_kgm2
+
     def k_od_cancel(self) -> float:
         """K_od that cancels the velocity term of the torque dynamics at 0.5 rad
         [controller units per rad/s]: a^2 d3 / (a k per controller unit)."""
