@@ -19,7 +19,7 @@ import time
 
 from jointlab.experiments import build_cases
 from jointlab.experiments.hydraulic_common import build_plant, controller
-from jointlab.signals import JointState
+from jointlab.signals import StartState
 from jointlab.simulate import simulate
 from jointlab.trajectories import Steps
 
@@ -34,7 +34,7 @@ def _run(plant_name: str, seconds: float) -> float:
     ref = Steps(tuple(float(k) for k in range(n)), tuple(0.5 + 0.1 * (k % 2) for k in range(n)))
     plant, ctl = build_plant(p), controller(p, position=True)
     t0 = time.perf_counter()
-    simulate(plant, ctl, ref, float(seconds), x0=JointState(0.5, 0.0, None))
+    simulate(plant, ctl, ref, float(seconds), x0=StartState(0.5, 0.0))
     return time.perf_counter() - t0
 
 

@@ -94,7 +94,7 @@ def _run_chunk(name: str, items: list[tuple[int, Mapping]], keys: Sequence[str],
     exp = experiments.get(name)
     rows: dict[int, dict] = {}
     pending: list[tuple[int, dict, list, int, int]] = []  # index, params, labels, start, n
-    jobs = []
+    jobs: list = []
     for index, ov in items:
         if fast:
             try:

@@ -31,6 +31,20 @@ class JointState:
 
 
 @dataclass(frozen=True, slots=True)
+class StartState:
+    """The true state a run starts from: theta [rad], theta_dot [rad/s] and the actuator
+    torque tau [N m], where tau None means the torque that holds the limb at theta."""
+
+    theta: float = 0.0
+    theta_dot: float = 0.0
+    tau: float | None = None
+
+
+#: what a run's ``x0`` may be: a full joint state or a start state (tau None: holding)
+Start: TypeAlias = "JointState | StartState"
+
+
+@dataclass(frozen=True, slots=True)
 class Reference:
     """Set point for one control period.
 

@@ -16,7 +16,7 @@ from jointlab.disturbances import NoDisturbance
 from jointlab.errors import JointlabError
 from jointlab.log import Log, unit_of
 from jointlab.plants.base import Plant
-from jointlab.signals import JointState, Reference
+from jointlab.signals import Reference, Start, StartState
 
 
 class Diverged(JointlabError):
@@ -63,7 +63,7 @@ def time_grid(plant: Plant, duration: float, control_period: float | None
 
 
 def simulate(plant: Plant, controller: Controller, reference, duration: float,
-             disturbance=None, x0: JointState | None = None,
+             disturbance=None, x0: Start | None = None,
              control_period: float | None = None, seed: int | None = None,
              meta: dict | None = None) -> Log:
     """Run ``controller`` on ``plant`` for ``duration`` [s]; return the Log.
@@ -85,7 +85,7 @@ def simulate(plant: Plant, controller: Controller, reference, duration: float,
     if not all(np.all(np.isfinite(a)) for a in (r_th, r_om, r_acc, r_ff)):
         raise JointlabError("reference contains NaN or inf")
 
-    x0 = x0 or JointState(0.0, 0.0, None)  # type: ignore[arg-type]
+    x0 = x0 or StartState(0.0, 0.0)
     meas = plant.reset(x0.theta, x0.theta_dot, x0.tau, seed=seed)
     controller.reset()
     dist.reset()

@@ -15,7 +15,7 @@ from jointlab.experiments import simulate_case
 from jointlab.fast import Unsupported, prepare, simulate_fast
 from jointlab.fast import hydraulic as fh
 from jointlab.plants import make_plant
-from jointlab.signals import Command, JointState
+from jointlab.signals import Command, JointState, StartState
 from jointlab.simulate import Diverged, simulate
 from jointlab.trajectories import Hold, Steps
 
@@ -76,7 +76,7 @@ def test_control_period_multiple_of_plant_period():
 
     p = experiments.build_cases("hyd-step").params  # K_od 1700, K_pos 4500, K_vel 250
     ref = Steps((0.0, 0.1), (0.5, 0.55))
-    kw = dict(duration=0.6, x0=JointState(0.5, 0.0, None), control_period=0.003)
+    kw = dict(duration=0.6, x0=StartState(0.5, 0.0), control_period=0.003)
     a = simulate(make_plant("hydraulic-paper"), controller(p, position=True), ref, **kw)
     b = simulate_fast(make_plant("hydraulic-paper"), controller(p, position=True), ref, **kw)
     assert len(b) == 200
@@ -143,7 +143,7 @@ def test_torque_servo_holds_the_limb_against_leakage():
     gain = plant.torque_servo_dc_gain(90.0)
     ref = TorqueProfile((0.0,), (support / gain,), theta=th)
     lg = simulate_fast(plant, HydraulicTorqueServo(90.0, FeedForwardTorque()), ref, 3.0,
-                       x0=JointState(th, 0.0, None))
+                       x0=StartState(th, 0.0))
     assert abs(lg["theta"][-1] - th) < 1e-6
     assert lg["tau"][-1] == pytest.approx(support, rel=1e-6)
 

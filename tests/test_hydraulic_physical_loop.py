@@ -9,7 +9,7 @@ from jointlab.disturbances import Hand, hold_at
 from jointlab.experiments import run_experiment
 from jointlab.models import GravityModel
 from jointlab.plants import make_plant
-from jointlab.signals import JointState
+from jointlab.signals import StartState
 from jointlab.simulate import simulate
 from jointlab.trajectories import Hold
 
@@ -44,5 +44,5 @@ def test_gravity_hold_with_the_servo_gain_taken_per_angle():
         ctrl = HydraulicTorqueServo(90.0, GravityCompensation(model))
         hand = Hand(hold_at(pos), stiffness=3000.0, damping=200.0, release_s=0.5)
         lg = simulate(make_plant("hydraulic-physical"), ctrl, Hold(), 2.5, hand,
-                      JointState(pos, 0.0, None))
+                      StartState(pos, 0.0))
         assert np.abs(lg.window(0.5, np.inf)["theta_dot"]).max() < 0.01, pos

@@ -21,7 +21,7 @@ from jointlab.experiments.spec import Case, Claim, Experiment, Param
 from jointlab.log import Log
 from jointlab.plants.hydraulic_paper import PAPER_K_OD_OPTIMUM, PAPER_STOP_RAD
 from jointlab.report import plot_timeseries, save_figure
-from jointlab.signals import JointState
+from jointlab.signals import JointState, StartState
 from jointlab.trajectories import Hold, Quintic, Steps
 
 ROWS = [["theta", "theta_ref"], ["theta_dot"], ["tau", "tau_des"], ["u"]]
@@ -83,7 +83,7 @@ def _hold_build(p: dict) -> list[Case]:
     for i, th in enumerate(p["positions_rad"]):
         hand = Hand(hold_at(th), stiffness=3000.0, damping=200.0, release_s=p["settle_s"])
         cases.append(Case(f"hold{i}", build_plant(p), controller(p), Hold(),
-                          p["settle_s"] + p["hold_s"], hand, JointState(th, 0.0, None)))
+                          p["settle_s"] + p["hold_s"], hand, StartState(th, 0.0)))
     return cases
 
 
@@ -187,7 +187,7 @@ def _push_build(p: dict) -> list[Case]:
     t0 = p["push_at_s"]
     push = TorqueSteps((t0, t0 + p["push_s"]), (p["push_nm"], 0.0))
     return [Case("push", build_plant(p), controller(p), Hold(), p["duration_s"], push,
-                 JointState(p["start_rad"], 0.0, None))]
+                 StartState(p["start_rad"], 0.0))]
 
 
 def _push_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
@@ -261,7 +261,7 @@ def _stiff_build(p: dict) -> list[Case]:
     dist = TorqueSteps(times, levels)
     return [Case("stiffness", build_plant(p), controller(p, position=True),
                  Hold(p["hold_rad"]), p["segment_s"] * (len(levels) + 1), dist,
-                 JointState(p["hold_rad"], 0.0, None))]
+                 StartState(p["hold_rad"], 0.0))]
 
 
 def _stiff_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
@@ -272,9 +272,9 @@ def _stiff_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
         w = lg.window(seg * i + 0.6 * seg, seg * (i + 1))
         xs.append(w["theta"].mean())
         ys.append(w["tau_ext"].mean())
-    xs, ys = np.array(xs), np.array(ys)
-    m = {"stiffness_nm_per_rad": slope(xs, ys),
-         "max_deflection_rad": float(np.abs(xs - p["hold_rad"]).max())}
+    theta, tau_ext = np.array(xs), np.array(ys)
+    m = {"stiffness_nm_per_rad": slope(theta, tau_ext),
+         "max_deflection_rad": float(np.abs(theta - p["hold_rad"]).max())}
     from jointlab.margins import loop_margins
 
     m.update(loop_margins(p))
@@ -308,7 +308,7 @@ def _step_build(p: dict) -> list[Case]:
     for label, sign in (("up", 1.0), ("down", -1.0)):
         ref = Steps((0.0, ts), (th0, th0 + sign * d))
         out.append(Case(label, build_plant(p), controller(p, position=True), ref,
-                        ts + p["settle_s"], None, JointState(th0, 0.0, None)))
+                        ts + p["settle_s"], None, StartState(th0, 0.0)))
     return out
 
 
@@ -370,7 +370,7 @@ def _quintic_build(p: dict) -> list[Case]:
     ref = _ThereAndBack(p["from_rad"], p["to_rad"], p["move_s"], p["pause_s"], 0.3, inertia)
     dur = 0.3 + 2 * p["move_s"] + p["pause_s"] + 0.7
     return [Case("quintic", build_plant(p), controller(p, position=True), ref, dur, None,
-                 JointState(p["from_rad"], 0.0, None))]
+                 StartState(p["from_rad"], 0.0))]
 
 
 def _quintic_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:

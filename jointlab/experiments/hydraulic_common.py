@@ -69,7 +69,7 @@ def hydraulic_params(k_od: float = 0.0, k_pos: float | None = None,
 
 def hydraulic_experiment(*args: Any, **kw: Any) -> Experiment:
     """An ``Experiment`` that offers the hydraulic plant options (``plant_options``)."""
-    return Experiment(*args, plant_options=OFFERED_PLANT_OPTIONS, **kw)
+    return Experiment(*args, **{**kw, "plant_options": OFFERED_PLANT_OPTIONS})
 
 
 def _plant_kwargs(p: Mapping[str, Any], perturbed: bool) -> dict:

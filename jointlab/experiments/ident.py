@@ -39,7 +39,7 @@ from jointlab.ident.structured import (
 from jointlab.log import Log
 from jointlab.plants.base import HydraulicPlant, Plant
 from jointlab.report import plot_timeseries
-from jointlab.signals import Command, JointState
+from jointlab.signals import Command, JointState, StartState
 from jointlab.trajectories import Hold, Steps
 
 
@@ -104,7 +104,7 @@ def valve_case(p: dict, label: str = "valve") -> Case:
     v = exc.values(np.arange(n) * plant.dt)
     ctl = ValveInjection(controller(p, gravity=True, position=True), v)
     return Case(label, plant, ctl, Hold(p["theta_op_rad"]), p["duration_s"], None,
-                JointState(p["theta_op_rad"], 0.0, None), seed=p["seed"])
+                StartState(p["theta_op_rad"], 0.0), seed=p["seed"])
 
 
 def plant_valve_ratio(plant: Plant) -> float:
@@ -204,7 +204,7 @@ register(hydraulic_experiment(
 def _torque_build(p: dict) -> list[Case]:
     return [Case("torque", noisy_plant(p), controller(p, gravity=True, position=True),
                  excitation(p), p["duration_s"], None,
-                 JointState(p["theta_op_rad"], 0.0, None), seed=p["seed"])]
+                 StartState(p["theta_op_rad"], 0.0), seed=p["seed"])]
 
 
 def _torque_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
@@ -228,7 +228,7 @@ def _holds_build(p: dict) -> list[Case]:
     plant = noisy_plant(p)
     return [Case("holds", plant, controller(p, gravity=True, position=True),
                  Steps(times, tuple(float(x) for x in th)), p["hold_s"] * th.size, None,
-                 JointState(float(th[0]), 0.0, None), seed=p["seed"])]
+                 StartState(float(th[0])), seed=p["seed"])]
 
 
 def _holds_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:

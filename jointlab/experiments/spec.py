@@ -11,7 +11,7 @@ from typing import Any
 from jointlab.errors import JointlabError
 from jointlab.log import Log
 from jointlab.params import Param
-from jointlab.signals import JointState
+from jointlab.signals import Start
 
 
 @dataclass(frozen=True)
@@ -25,7 +25,7 @@ class Case:
     reference: Any
     duration: float
     disturbance: Any = None
-    x0: JointState | None = None
+    x0: Start | None = None
     seed: int | None = None
     control_period: float | None = None
 
@@ -40,7 +40,8 @@ class Claim:
     lo: float = -math.inf
     hi: float = math.inf
 
-    def holds(self, value: float) -> bool:
+    def holds(self, value: float | None) -> bool:
+        """Whether ``value`` (None: no such metric) is finite and within the bounds."""
         return value is not None and math.isfinite(value) and self.lo <= value <= self.hi
 
     def bounds(self) -> str:

@@ -39,7 +39,7 @@ from jointlab.log import Log
 from jointlab.models import GravityModel
 from jointlab.plants import make_plant, option_params, plant_names
 from jointlab.report import plot_timeseries, save_figure
-from jointlab.signals import JointState, Reference
+from jointlab.signals import Reference, StartState
 
 FREE_SKIP_S = 0.5  # start of the free motion left out of the velocity error [s]
 SETTLE_S = 0.7  # time after the first touch before "at rest against the hand" [s]
@@ -99,7 +99,7 @@ def _keys(omega, tau, angle, gme=0.0, mode: str | None = "proposed",
 
 def _experiment(*args, **kw) -> Experiment:
     """An ``Experiment`` that offers the TBVC plant options (``plant_options``)."""
-    return Experiment(*args, plant_options=PLANT_OPTIONS, **kw)
+    return Experiment(*args, **{**kw, "plant_options": PLANT_OPTIONS})
 
 
 def _list(v) -> tuple[float, ...]:
@@ -151,7 +151,7 @@ def _free_case(p: dict, omega: float, tau: float, mode: str | None = None) -> Ca
     travel = abs(p["contact_angle_rad"]) / abs(omega)
     dur = 1.25 * travel + 0.3 + p["hold_s"]
     return Case(_label(omega, tau, mode), build_plant(p), controller(p, mode),
-                VelocityTorque(omega, tau), dur, _hand(p, omega), JointState(0.0, 0.0, None),
+                VelocityTorque(omega, tau), dur, _hand(p, omega), StartState(0.0, 0.0),
                 seed=p["seed"])
 
 
@@ -304,7 +304,7 @@ def _session_build(p: dict) -> list[Case]:
     travel = abs(p["contact_angle_rad"] - p["pushed_to_rad"]) / abs(w)
     dur = p["release_s"] + 1.25 * travel + 0.3 + p["hold_s"]
     return [Case("session", build_plant(p), controller(p), VelocityTorque(w, tau), dur,
-                 Sum((push, _hand(p, w))), JointState(p["start_rad"], 0.0, None),
+                 Sum((push, _hand(p, w))), StartState(p["start_rad"], 0.0),
                  seed=p["seed"])]
 
 

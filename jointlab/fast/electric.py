@@ -41,7 +41,7 @@ from jointlab.fast.jobs import (
 )
 from jointlab.log import Log
 from jointlab.plants import electric as el
-from jointlab.signals import JointState
+from jointlab.signals import Start
 from jointlab.simulate import TAU_LIMIT, THETA_LIMIT, Diverged
 
 #: the plant map, the TBVC / LLTC laws and the contact model, compiled as written
@@ -209,7 +209,7 @@ class ElectricJob:
 
 
 def prepare(plant, controller, reference, duration: float, disturbance=None,
-            x0: JointState | None = None, control_period: float | None = None,
+            x0: Start | None = None, control_period: float | None = None,
             seed: int | None = None, meta: dict | None = None) -> ElectricJob:
     """Check and convert one electric loop as ``simulate`` would run it."""
     if type(plant) is not el.ElectricArmar6:

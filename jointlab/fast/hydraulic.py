@@ -68,7 +68,7 @@ from jointlab.fast.jobs import (
 from jointlab.log import Log
 from jointlab.plants import hydraulic_paper as hp
 from jointlab.plants.hydraulic_paper import HydraulicPaper, HydraulicPaperLinear
-from jointlab.signals import JointState
+from jointlab.signals import Start
 from jointlab.simulate import TAU_LIMIT, THETA_LIMIT, Diverged
 
 # the laws and cores, compiled from their one source
@@ -251,7 +251,7 @@ class Job:
 
 
 def prepare(plant, controller, reference, duration: float, disturbance=None,
-            x0: JointState | None = None, control_period: float | None = None,
+            x0: Start | None = None, control_period: float | None = None,
             seed: int | None = None, meta: dict | None = None) -> Job:
     """Check and convert one loop as ``simulate`` would run it; raises Unsupported or
     JointlabError (bad input, as ``simulate`` does)."""
@@ -325,7 +325,7 @@ _guard_cache()
 
 
 def simulate_fast(plant, controller, reference, duration: float, disturbance=None,
-                  x0: JointState | None = None, control_period: float | None = None,
+                  x0: Start | None = None, control_period: float | None = None,
                   seed: int | None = None, meta: dict | None = None) -> Log:
     """``jointlab.simulate.simulate`` on the compiled loop (same arguments, same Log, same
     ``Diverged``); raises Unsupported for blocks it does not know."""

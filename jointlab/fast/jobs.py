@@ -14,7 +14,7 @@ import numpy as np
 from jointlab.disturbances import NoDisturbance, TorqueSteps
 from jointlab.errors import JointlabError
 from jointlab.log import Log, unit_of
-from jointlab.signals import JointState
+from jointlab.signals import Start, StartState
 from jointlab.simulate import time_grid
 
 
@@ -23,13 +23,13 @@ class Unsupported(Exception):
 
 
 def start_job(plant, reference, duration: float, control_period: float | None,
-              x0: JointState | None, seed: int | None):
+              x0: Start | None, seed: int | None):
     """``simulate``'s time grid, the sampled reference (both cached) and the plant reset to
     x0: (control period [s], plant periods per control period, t (n,) [s], ref (4, n))."""
     period, n_sub, n = time_grid(plant, duration, control_period)
     t = cached(("t", n, period), lambda: np.arange(n) * period)
     ref = cached((reference, n, period), lambda: sample_reference(reference, t))
-    x0 = x0 or JointState(0.0, 0.0, None)  # type: ignore[arg-type]
+    x0 = x0 or StartState(0.0, 0.0)
     plant.reset(x0.theta, x0.theta_dot, x0.tau, seed=seed)
     return period, n_sub, t, ref
 

@@ -18,7 +18,7 @@ from abc import ABC, abstractmethod
 from jointlab.disturbances import NoDisturbance
 from jointlab.errors import JointlabError
 from jointlab.plants.base import Plant
-from jointlab.signals import JointState
+from jointlab.signals import JointState, Start, StartState
 
 
 class Driver(ABC):
@@ -31,7 +31,7 @@ class Driver(ABC):
     meas_time_s: float | None = None
 
     @abstractmethod
-    def start(self, x0: JointState | None = None, timeout_s: float = 1.0) -> float:
+    def start(self, x0: Start | None = None, timeout_s: float = 1.0) -> float:
         """Connect and arm the joint (a simulated one is first put at ``x0``; tau None = holding
         its weight); wait at most ``timeout_s`` [s] for the first measurement. Returns the
         ``time.perf_counter()`` at which that measurement was taken or arrived: the loop
@@ -86,8 +86,8 @@ class InProcessDriver(Driver):
         self._fresh = False
         self._caught_up = 0
 
-    def start(self, x0: JointState | None = None, timeout_s: float = 1.0) -> float:
-        x0 = x0 or JointState(0.0, 0.0, None)  # type: ignore[arg-type]
+    def start(self, x0: Start | None = None, timeout_s: float = 1.0) -> float:
+        x0 = x0 or StartState(0.0, 0.0)
         self._meas = self.plant.reset(x0.theta, x0.theta_dot, x0.tau)
         self.disturbance.reset()
         self._u = self.plant.safe_command()

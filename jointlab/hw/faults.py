@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from jointlab.hw.driver import Driver
-from jointlab.signals import Command, JointState
+from jointlab.signals import Command, JointState, Start
 
 if TYPE_CHECKING:
     import subprocess
@@ -68,7 +68,7 @@ class FaultyDriver(Driver):
     def meas_time_s(self) -> float | None:  # type: ignore[override]
         return self.inner.meas_time_s
 
-    def start(self, x0: JointState | None = None, timeout_s: float = 1.0) -> float:
+    def start(self, x0: Start | None = None, timeout_s: float = 1.0) -> float:
         self._t0 = self.inner.start(x0, timeout_s)
         return self._t0
 

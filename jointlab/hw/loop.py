@@ -29,7 +29,7 @@ from jointlab.hw.driver import Driver
 from jointlab.hw.mcap_log import FIELDS
 from jointlab.hw.safety import SafetyMonitor
 from jointlab.log import Log
-from jointlab.signals import JointState, Reference
+from jointlab.signals import JointState, Reference, Start
 
 
 @dataclass(frozen=True)
@@ -132,7 +132,7 @@ class LoopResult:
 
 
 def run_loop(driver: Driver, monitor: SafetyMonitor, reference, duration: float,
-             x0: JointState | None = None, config: LoopConfig | None = None,
+             x0: Start | None = None, config: LoopConfig | None = None,
              logger=None, stop_after_stop_s: float = 0.05) -> LoopResult:
     """Run ``monitor`` (controller + safety) on ``driver`` for ``duration`` [s].
 

@@ -85,9 +85,11 @@ def run_on_robot(args, sets: dict) -> int:
     built = experiments.build_cases(args.name, sets)
     exp, cases = built.experiment, built.cases
     out_dir = Path(args.out) if getattr(args, "out", None) else Path.cwd()
-    rt = {"rt_priority": getattr(args, "rt_priority", 0), "cpus": tuple(getattr(args, "cpu", ())),
+    priority: int = getattr(args, "rt_priority", 0)
+    cpus: tuple[int, ...] = tuple(getattr(args, "cpu", ()))
+    rt = {"rt_priority": priority, "cpus": cpus,
           "lock_memory": bool(getattr(args, "lock_memory", False))}
-    realtime_check(rt["rt_priority"], rt["cpus"])  # before the first case connects
+    realtime_check(priority, cpus)  # before the first case connects
     t0 = time.perf_counter()
     logs, per_case = {}, []
     for case in cases:

@@ -33,7 +33,7 @@ from jointlab.hw.protocol import (
     Packet,
     PacketFilter,
 )
-from jointlab.signals import JointState
+from jointlab.signals import JointState, Start
 
 if TYPE_CHECKING:
     from jointlab.hw.faults import PacketFaults
@@ -136,7 +136,7 @@ class UdpDriver(Driver):
             self._rtt.append((time.monotonic_ns() - ack_stamp) * 1e-9)
         return JointState(th, om, tau)
 
-    def start(self, x0: JointState | None = None, timeout_s: float = 1.0) -> float:
+    def start(self, x0: Start | None = None, timeout_s: float = 1.0) -> float:
         self._t_start = time.perf_counter()
         t_end = self._t_start + timeout_s
         seq = None

@@ -130,7 +130,8 @@ def build_variants(name: str, grid: Sequence[str] = (), perturb: Sequence[str] =
     if not axes and not pert:
         raise JointlabError("give at least one --grid KEY=START:STOP:N or --perturb with "
                             "--samples")
-    draws = sample_variants(name, pert, samples, seed, sets) if pert else [{}]
+    draws = sample_variants(name, pert, samples, seed, sets) \
+        if pert and samples is not None else [{}]
     points = [dict(zip(axes, combo, strict=True)) for combo in itertools.product(*axes.values())]
     variants = [{**sets, **g, **d} for g in points for d in draws]
     return variants, list(axes) + list(pert)
