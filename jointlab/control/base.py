@@ -9,16 +9,20 @@ A ``TorqueLaw`` maps (measurement, reference) to a torque [N m]; torque laws add
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 from jointlab.signals import Command, JointState, Reference
+
+if TYPE_CHECKING:
+    from jointlab.signals import Value
 
 
 @runtime_checkable
 class TorqueLaw(Protocol):
-    """A torque-level law: ``torque(meas, ref) -> N m``."""
+    """A torque-level law: ``torque(meas, ref) -> N m`` (a float for one period's
+    measurement and reference; an array where they hold arrays with a batch axis)."""
 
-    def torque(self, meas: JointState, ref: Reference) -> float: ...
+    def torque(self, meas: JointState, ref: Reference) -> Value: ...
 
 
 @runtime_checkable
@@ -47,7 +51,7 @@ class ExplicitStateController(Protocol):
 class FeedForwardTorque:
     """tau_des = ref.tau_ff: the desired torque passed straight through [N m]."""
 
-    def torque(self, meas: JointState, ref: Reference) -> float:
+    def torque(self, meas: JointState, ref: Reference) -> Value:
         return ref.tau_ff
 
 
@@ -57,8 +61,8 @@ class TorqueSum:
 
     laws: tuple[TorqueLaw, ...]
 
-    def torque(self, meas: JointState, ref: Reference) -> float:
-        total = 0.0
+    def torque(self, meas: JointState, ref: Reference) -> Value:
+        total: Value = 0.0
         for law in self.laws:
             total += law.torque(meas, ref)
         return total
