@@ -28,7 +28,6 @@ from jointlab.control.gravity import GravityCompensation
 from jointlab.control.tbvc import TBVC
 from jointlab.disturbances import NoDisturbance, Sum, TorqueSteps
 from jointlab.fast._cache import rebind
-from jointlab.fast.hydraulic import gravity_support
 from jointlab.fast.jobs import (
     Unsupported,
     group_jobs,
@@ -50,6 +49,7 @@ _LAW_PARTS = {n: numba.njit(getattr(laws, n)) for n in (
     "tbvc_signed_tau_des", "tbvc_kd", "active_damping", "lltc_gain_scale", "pi_step")}
 tbvc_step = numba.njit(rebind(laws.tbvc_step, _LAW_PARTS))
 torque_rate_step = numba.njit(laws.torque_rate_step)
+gravity_support = numba.njit(laws.gravity_support)
 tbvc_update = numba.njit(rebind(tb.tbvc_update, {"tbvc_step": tbvc_step,
                                                  "torque_rate_step": torque_rate_step}))
 contact_torque = numba.njit(contact.contact_torque)
@@ -135,11 +135,10 @@ def run_loops(pps, cps, x0s, c0s, refs, ref_idx, n_sub, noises, tkinds, tpars, t
 
 def _guard_cache() -> None:
     from jointlab import simulate as sim_mod
-    from jointlab.fast import hydraulic as hyd_mod
     from jointlab.fast import jobs as jobs_mod
     from jointlab.fast._cache import guard
 
-    guard("electric", [run_loop, run_loops], [laws, tb, el, contact, sim_mod, hyd_mod, jobs_mod])
+    guard("electric", [run_loop, run_loops], [laws, tb, el, contact, sim_mod, jobs_mod])
 
 
 _guard_cache()
