@@ -37,6 +37,10 @@ class FeedForwardTorque:
     def torque(self, meas: JointState, ref: Reference) -> float:
         return ref.tau_ff
 
+    def linearize(self, theta_op: float) -> TorqueGains:
+        """No feedback: all gains 0."""
+        return TorqueGains()
+
 
 @dataclass(frozen=True)
 class TorqueSum:
@@ -49,3 +53,26 @@ class TorqueSum:
         for law in self.laws:
             total += law.torque(meas, ref)
         return total
+
+    def linearize(self, theta_op: float) -> TorqueGains:
+        """The sum of the laws' linearisations at theta_op [rad]."""
+        total = TorqueGains()
+        for law in self.laws:
+            total = total + law.linearize(theta_op)
+        return total
+
+
+@dataclass(frozen=True)
+class TorqueGains:
+    """A torque law linearised about an operating angle: d tau_des / d[theta, theta_dot, tau]
+    of the measured state [N m/rad, N m s/rad, N m/N m]. ``position_loop``: the law closes a
+    position/velocity loop (a ``PositionVelocity`` with a gain above 0)."""
+
+    theta: float = 0.0
+    theta_dot: float = 0.0
+    tau: float = 0.0
+    position_loop: bool = False
+
+    def __add__(self, other: TorqueGains) -> TorqueGains:
+        return TorqueGains(self.theta + other.theta, self.theta_dot + other.theta_dot,
+                           self.tau + other.tau, self.position_loop or other.position_loop)

@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from jointlab.control import laws
+from jointlab.control.base import TorqueGains
 from jointlab.errors import check_range
 from jointlab.signals import JointState, Reference
 
@@ -26,3 +27,7 @@ class PositionVelocity:
     def torque(self, meas: JointState, ref: Reference) -> float:
         return laws.position_velocity(self.k_pos, self.k_vel, ref.theta, meas.theta,
                                       ref.theta_dot, meas.theta_dot, ref.tau_ff)
+
+    def linearize(self, theta_op: float) -> TorqueGains:
+        """d tau/d[theta, theta_dot, tau] = (-k_pos, -k_vel, 0); a position loop if a gain > 0."""
+        return TorqueGains(-self.k_pos, -self.k_vel, 0.0, self.k_pos > 0 or self.k_vel > 0)

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
+from jointlab import margins
 from jointlab.disturbances import Hand, TorqueSteps, hold_at, sine_path
 from jointlab.experiments import register
 from jointlab.experiments.hydraulic_common import (
@@ -275,9 +276,9 @@ def _stiff_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
     xs, ys = np.array(xs), np.array(ys)
     m = {"stiffness_nm_per_rad": slope(xs, ys),
          "max_deflection_rad": float(np.abs(xs - p["hold_rad"]).max())}
-    from jointlab.margins import loop_margins
-
-    m.update(loop_margins(p))
+    if margins.enabled():
+        m.update(margins.loop_margins(build_plant(p), controller(p, position=True),
+                                      p["hold_rad"]))
     return m
 
 
@@ -321,9 +322,9 @@ def _step_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
     m = {k: max(per["up"][k], per["down"][k]) for k in per["up"]}
     for label in per:
         m.update({f"{k}_{label}": v for k, v in per[label].items()})
-    from jointlab.margins import loop_margins
-
-    m.update(loop_margins(p))
+    if margins.enabled():
+        m.update(margins.loop_margins(build_plant(p), controller(p, position=True),
+                                      p["start_rad"]))
     return m
 
 
