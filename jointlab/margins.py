@@ -18,14 +18,16 @@ A margin is ``inf`` when its loop never crosses (gain 1 or -180 degrees). Margin
 or 0 degrees mean that loop is unstable when closed. ``closed_loop_stable`` is 1.0 when every
 pole of the whole linear loop lies inside the unit circle.
 
-The margins are python-control's ``stability_margins`` (its polynomial method for
-discrete-time SISO loops: gain crossovers where |N(z)|^2 = |D(z)|^2, phase crossovers where
-L(z) = L(1/z), roots on the unit circle, the smallest margin when there are several) written
-here with numpy on the loops' polynomials, without python-control's objects: the same
-operations in the same order, so the same numbers, ~0.2 ms a variant instead of ~25 ms.
-Where python-control would fall back to its frequency-response method (a loop gain below
-1e-4 of the denominator's, ``_likely_numerical_inaccuracy``) python-control itself is called.
-``loop_margins_control`` is the python-control path, kept for tests and the benchmark.
+The margins are computed here with numpy and plain floats (``_exact_margins``, ~0.1 ms a
+loop): the loop mapped by z = (1 + s)/(1 - s) to (1 - s) c (sI - Ac)^-1 bt, gain crossovers
+and phase crossings as the real roots of two polynomials in u = tan^2(w dt/2) (degree n and
+n - 1), the smallest margin chosen as python-control's ``stability_margins`` chooses it
+(lowest |log gain margin|, lowest |phase margin|, a phase crossing at w = 0 counted, one at the
+Nyquist frequency not). python-control itself works in z, where the joint's slow poles
+cluster at 1, and falls back to interpolating a spline of the frequency response for most
+position loops: its numbers are ~1e-8 off (tests/test_margins_numerics.py). python-control
+is still used where I + A is near singular (a pole near z = -1), and by
+``loop_margins_control`` (the reference, ~25 ms).
 """
 
 from __future__ import annotations
@@ -66,79 +68,197 @@ def enabled() -> bool:
 
 
 # -- the margins of one discrete SISO loop -------------------------------------------------
-def _tf(A: np.ndarray, b: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """num, den of c (zI - A)^-1 b as python-control gets them (scipy ``ss2tf`` with D = 0,
-    then ``TransferFunction``'s dropping of leading zeros)."""
-    den = np.poly(A)
-    num = np.poly(A - np.dot(b, c)) + np.array([-1.0]) * den
-    nz = np.flatnonzero(num)
-    if nz.size == 0:
-        return np.zeros(1), np.ones(1)
-    return num[nz[0]:], den
+# Polynomials are lists of floats, lowest power first. With z = (1 + s)/(1 - s) (so that
+# z = e^{j theta} is s = j nu, nu = tan(theta/2) in [0, inf)) the loop c (zI - A)^-1 b is
+# L = (1 - s) c (sI - Ac)^-1 bt, Ac = (I + A)^-1 (A - I), bt = (I + A)^-1 b: poles near z = 1
+# (slow poles of a fast-sampled joint) become poles near s = 0 with their own scale, so the
+# crossing polynomials in u = nu^2 are well conditioned (in z they cluster at 1).
+def _pmul(a: list, b: list) -> list:
+    out = [0.0] * (len(a) + len(b) - 1)
+    for i, x in enumerate(a):
+        for j, y in enumerate(b):
+            out[i + j] += x * y
+    return out
 
 
-def _on_circle(z: np.ndarray, dt: float, eps: float) -> tuple[np.ndarray, np.ndarray]:
-    """Roots z on the unit circle (to eps) with angle in [0, pi), and their w [rad/s]."""
-    z = z[np.abs(np.abs(z) - 1.) < eps]
-    zarg = np.angle(z)
-    zidx = (0 <= zarg) * (zarg < np.pi)
-    return z[zidx], zarg[zidx] / dt
+def _padd(a: list, b: list, sign: float = 1.0) -> list:
+    n = max(len(a), len(b))
+    a = a + [0.0] * (n - len(a))
+    b = b + [0.0] * (n - len(b))
+    return [x + sign * y for x, y in zip(a, b, strict=True)]
 
 
-def _eval(num: np.ndarray, den: np.ndarray, z: np.ndarray) -> np.ndarray:
-    x = np.atleast_1d(z).astype(complex, copy=False)
-    with np.errstate(all="ignore"):
-        return np.polyval(num, x) / np.polyval(den, x)
+def _even_odd(p: list) -> tuple[list, list]:
+    """P(j nu) = E(u) + j nu O(u), u = nu^2: E, O in u (the even and odd parts at s^2 = -u)."""
+    ev = [c * (-1.0) ** i for i, c in enumerate(p[0::2])]
+    od = [c * (-1.0) ** i for i, c in enumerate(p[1::2])]
+    return ev or [0.0], od or [0.0]
 
 
-def _tf_margins(num: np.ndarray, den: np.ndarray, dt: float
-                ) -> tuple[float, float, float] | None:
+def _peval(p: list, x: float) -> tuple[float, float]:
+    """p(x) and p'(x) (Horner)."""
+    f = df = 0.0
+    for c in reversed(p):
+        df = df * x + f
+        f = f * x + c
+    return f, df
+
+
+def _noise(p: list, x: float) -> float:
+    """A bound on the rounding error of p(x) by Horner: 2 n eps sum |p_i| |x|^i."""
+    e = 0.0
+    ax = abs(x)
+    for c in reversed(p):
+        e = e * ax + abs(c)
+    return 2.0 * len(p) * _EPS * e
+
+
+def _root_in(p: list, a: float, b: float, fa: float) -> float:
+    """The root of p in (a, b), p(a) p(b) < 0: Newton's method kept inside the bracket,
+    bisecting (geometrically across decades) where it would leave it."""
+    def split(a: float, b: float) -> float:
+        lo = max(a, 1e-30 * b)
+        return math.sqrt(lo * b) if b > 4.0 * lo else 0.5 * (a + b)
+
+    x = split(a, b)
+    for _ in range(200):
+        f, df = _peval(p, x)
+        if abs(f) <= _noise(p, x):  # p(x) is 0 to its rounding: as close as p tells
+            return x
+        if (f < 0.0) == (fa < 0.0):
+            a, fa = x, f
+        else:
+            b = x
+        xn = x - f / df if df != 0.0 else math.nan
+        if not (a < xn < b):
+            xn = split(a, b)
+        if abs(xn - x) <= 4.0 * _EPS * abs(xn) or b - a <= 4.0 * _EPS * abs(b):
+            return xn
+        x = xn
+    return x
+
+
+def _quadratic_roots(p: list) -> list[float]:
+    """Real roots of p0 + p1 x + p2 x^2 (p2 != 0), ascending (none for a double root)."""
+    c0, c1, c2 = p
+    disc = c1 * c1 - 4.0 * c2 * c0
+    if disc <= 0.0:
+        return []
+    q = -0.5 * (c1 + math.copysign(math.sqrt(disc), c1))
+    return sorted((q / c2, c0 / q)) if q != 0.0 else [0.0]
+
+
+def _roots_between(p: list, lo: float, hi: float) -> list[float]:
+    """The real roots of p (lowest power first) in (lo, hi) where p changes sign, ascending:
+    p is monotone between the roots of p' (found the same way)."""
+    while len(p) > 1 and p[-1] == 0.0:
+        p = p[:-1]
+    if len(p) < 2:
+        return []
+    if len(p) == 2:
+        r = -p[0] / p[1]
+        return [r] if lo < r < hi else []
+    if len(p) == 3:
+        return [r for r in _quadratic_roots(p) if lo < r < hi]
+    crit = _roots_between([i * c for i, c in enumerate(p)][1:], lo, hi)
+    pts = [lo, *crit, hi]
+    vals = [_peval(p, x)[0] for x in pts]
+    return [_root_in(p, pts[i], pts[i + 1], vals[i]) for i in range(len(pts) - 1)
+            if vals[i] * vals[i + 1] < 0.0]
+
+
+def _real_roots(p: list) -> list[float]:
+    """The real roots u > 0 of the polynomial p (lowest power first) where it changes sign
+    (a tangency is no crossing), ascending. Degree <= 2 in closed form; higher: the real
+    eigenvalues of the companion matrix, each polished by Newton's method inside a bracket
+    where p changes sign."""
+    while len(p) > 1 and p[-1] == 0.0:
+        p = p[:-1]
+    if len(p) < 4:
+        return _roots_between(p, 0.0, math.inf)
+    comp = np.diag(np.ones(len(p) - 2), -1)
+    comp[0, :] = [-c / p[-1] for c in p[-2::-1]]
+    out = []
+    for z in np.linalg.eigvals(comp):
+        x = float(z.real)
+        if abs(z.imag) > 1e-6 * abs(x) or x <= 0.0:
+            continue
+        for w in (1e-9, 1e-6, 1e-3):  # a bracket around the eigenvalue
+            a, b = x * (1 - w), x * (1 + w)
+            fa, fb = _peval(p, a)[0], _peval(p, b)[0]
+            if fa * fb < 0.0:
+                out.append(_root_in(p, a, b, fa))
+                break
+    return sorted(out)
+
+
+def _horner(p: list, x: complex) -> complex:
+    acc = 0j
+    for c in reversed(p):
+        acc = acc * x + c
+    return acc
+
+
+def _exact_margins(A: np.ndarray, b: np.ndarray, c: np.ndarray, dt: float
+                   ) -> tuple[float, float, float] | None:
     """(gain margin [-], phase margin [deg], gain crossover [rad/s]) of the discrete loop
-    num(z)/den(z), as ``control.stability_margins``; None where it would use 'frd'."""
-    p_q = len(num) - len(den)
-    num_inv, den_inv = num[::-1], den[::-1]
-    x = [1] + [0] * (-p_q)
-    # |L| = 1: num(z) num(1/z) = den(z) den(1/z); also python-control's accuracy test
-    p1 = np.polymul(num, num_inv)
-    p2 = np.polymul(den, den_inv)
-    if p_q < 0:
-        p1 = np.polymul(p1, x)
-    if np.linalg.norm(p1) < 1e-4 * np.linalg.norm(p2):
+    c (zI - A)^-1 b, chosen as ``control.stability_margins`` chooses them (the smallest
+    |log gain margin|, the smallest |phase margin|, the lowest frequency on ties; a phase
+    crossing at w = 0 counts, one at the Nyquist frequency not); None where I + A is near
+    singular (a pole near z = -1)."""
+    n = A.shape[0]
+    M1 = np.eye(n) + A
+    lam = np.linalg.eigvals(A)
+    if np.min(np.abs(1.0 + lam)) < 1e-6:
         return None
-    z, wc = _on_circle(np.roots(np.polysub(p1, p2)), dt, _EPS ** (1 / len(p2)))
-    keep = wc > 0.0
-    z, wc = z[keep], wc[keep]
-    wc_resp = _eval(num, den, z)
-    # phase crossing: L(z) = L(1/z), num(z) den(1/z) = num(1/z) den(z)
-    q1 = np.polymul(num, den_inv)
-    q2 = np.polymul(num_inv, den)
-    if p_q < 0:
-        q2 = np.polymul(q2, x)
-    z, w_180 = _on_circle(np.roots(np.polysub(q1, q2)), dt, _EPS ** (1 / len(q2)))
-    keep = w_180 >= 0.0
-    z, w_180 = z[keep], w_180[keep]
-    w180_resp = _eval(num, den, z)
-    # the negative real axis only, sorted by frequency
-    neg = w180_resp <= 0.
-    w_180, w180_resp = w_180[neg], w180_resp[neg]
-    idx = np.argsort(w_180)
-    w_180, w180_resp = w_180[idx], w180_resp[idx]
-    idx = np.argsort(wc)
-    wc, wc_resp = wc[idx], wc_resp[idx]
-    with np.errstate(all="ignore"):
-        GM = 1. / np.abs(w180_resp)
-    PM = np.remainder(np.angle(wc_resp, deg=True), 360.) - 180.
-    if GM.shape[0] and not np.isinf(GM).all():
-        with np.errstate(all="ignore"):
-            lg = np.abs(np.log(GM))
-        gm = GM[np.where(lg == np.min(lg))][0]
+    F = np.linalg.solve(M1, np.column_stack((A - np.eye(n), b)))
+    Ac, bt = F[:, :n], F[:, n]
+    # denominator: prod (s - p_i), p_i = (lam_i - 1)/(lam_i + 1), real coefficients
+    den = [1.0 + 0j]
+    for lm in lam:
+        den = _pmul(den, [-(lm - 1.0) / (lm + 1.0), 1.0])
+    D = [x.real for x in den]
+    den_hi = D[::-1]  # highest power first: d_0 = 1, d_1, ..., d_n
+    # numerator of c (sI - Ac)^-1 bt from the Markov parameters h_k = c Ac^k bt
+    cv = np.ravel(c)
+    v = bt
+    h = []
+    for _ in range(n):
+        h.append(float(cv @ v))
+        v = Ac @ v
+    N = [sum(den_hi[j] * h[k - j] for j in range(k + 1)) for k in range(n)][::-1]
+    P = _pmul([1.0, -1.0], N)  # (1 - s) N(s)
+    Pe, Po = _even_odd(P)
+    De, Do = _even_odd(D)
+    mag_P = _padd(_pmul(Pe, Pe), [0.0] + _pmul(Po, Po))   # |P(j nu)|^2 in u
+    mag_D = _padd(_pmul(De, De), [0.0] + _pmul(Do, Do))
+    # gain crossovers |P| = |D|; phase crossings Im(P conj D) = nu (Po De - Pe Do) = 0
+    u_c = _real_roots(_padd(mag_P, mag_D, -1.0))
+    u_180 = _real_roots(_padd(_pmul(Po, De), _pmul(Pe, Do), -1.0))
+
+    def resp(u: float) -> complex:
+        s = 1j * math.sqrt(u)
+        return _horner(P, s) / _horner(D, s)
+
+    gms: list[float] = []
+    if D[0] != 0.0 and P[0] / D[0] < 0.0:  # the real axis at w = 0
+        gms.append(abs(D[0] / P[0]))
+    for u in u_180:
+        L = resp(u)
+        if L.real <= 0.0:
+            gms.append(1.0 / abs(L) if L != 0 else math.inf)
+    finite = [g for g in gms if not math.isinf(g)]
+    if finite:
+        lg = [abs(math.log(g)) if g > 0 else math.inf for g in gms]
+        gm = gms[lg.index(min(lg))]
     else:
         gm = math.inf
-    if PM.shape[0]:
-        pmidx = np.where(np.abs(PM) == np.amin(np.abs(PM)))[0]
-        pm, wgc = PM[pmidx][0], wc[pmidx][0]
-    else:
-        pm, wgc = math.inf, math.nan
+    pm, wgc = math.inf, math.nan
+    for u in u_c:
+        L = resp(u)
+        x = math.degrees(math.atan2(L.imag, L.real)) % 360.0 - 180.0
+        if abs(x) < abs(pm):
+            pm, wgc = x, 2.0 * math.atan(math.sqrt(u)) / dt
     return gm, pm, wgc
 
 
@@ -159,17 +279,18 @@ def _control_margins(A: np.ndarray, b: np.ndarray, c: np.ndarray, dt: float
 def _siso(A: np.ndarray, b: np.ndarray, c: np.ndarray, dt: float, fast: bool
           ) -> list[float]:
     """[gain margin dB, phase margin deg, gain crossover Hz] of the loop c (zI - A)^-1 b."""
-    r = _tf_margins(*_tf(A, b, c), dt) if fast else None
+    r = _exact_margins(A, b, c, dt) if fast else None
     gm, pm, wgc = _control_margins(A, b, c, dt) if r is None else r
     gm_db = 20.0 * math.log10(gm) if (math.isfinite(gm) and gm > 0) else math.inf
     return [float(gm_db), float(pm), float(wgc) / (2 * math.pi)]
 
 
 # -- the loops of a plant and a controller --------------------------------------------------
-def _loops(A: np.ndarray, B: np.ndarray, C: np.ndarray, dt: float, gains: Any, fast: bool
-           ) -> dict[str, float]:
-    """The margins (``KEYS``) of plant x' = A x + B u, y = C x = [theta, theta_dot, tau]
-    under the servo linearisation ``gains`` (``HydraulicTorqueServo.linearize``)."""
+def _loop_systems(A: np.ndarray, B: np.ndarray, C: np.ndarray, gains: Any) -> dict:
+    """The loops of plant x' = A x + B u, y = C x = [theta, theta_dot, tau] under the servo
+    linearisation ``gains`` (``HydraulicTorqueServo.linearize``): {"torque": (A, b, c),
+    "position": (A, b, c) or None, "closed": the whole loop's state matrix}, each SISO loop
+    L = c (zI - A)^-1 b with negative feedback."""
     servo = np.array([gains.servo])          # du/dy of the P servo [valve units per y]
     ff = np.array([gains.feedforward])       # du/dy of the valve feed-forwards (K_od)
     law = gains.torque                       # d tau_des/dy (TorqueGains)
@@ -177,14 +298,22 @@ def _loops(A: np.ndarray, B: np.ndarray, C: np.ndarray, dt: float, gains: Any, f
     c_t = 0.0 - servo                        # torque loop: u = -c_t y, K_od left out
     K_in = 0.0 - (servo + ff)                # servo and K_od closed: u = k tau_des - K_in y
     Kp = 0.0 - np.array([[law.theta, law.theta_dot, law.tau]])  # tau_des = -Kp y (+ ref)
-    out = _siso(A, B, c_t @ C, dt, fast)
+    out: dict = {"torque": (A, B, c_t @ C), "position": None}
     if law.position_loop:
         A_T = A + (-B) @ K_in @ C            # the torque-servoed joint from tau_des
-        out += _siso(A_T, B * k, Kp @ C, dt, fast)
-    else:
-        out += [math.nan, math.nan, math.nan]
-    K_all = K_in + k * Kp
-    poles = np.linalg.eigvals(A - B @ (K_all @ C))
+        out["position"] = (A_T, B * k, Kp @ C)
+    out["closed"] = A - B @ ((K_in + k * Kp) @ C)
+    return out
+
+
+def _loops(A: np.ndarray, B: np.ndarray, C: np.ndarray, dt: float, gains: Any, fast: bool
+           ) -> dict[str, float]:
+    """The margins (``KEYS``) of the plant (A, B, C, dt) under the servo ``gains``."""
+    loops = _loop_systems(A, B, C, gains)
+    out = _siso(*loops["torque"], dt, fast)
+    pos = loops["position"]
+    out += [math.nan, math.nan, math.nan] if pos is None else _siso(*pos, dt, fast)
+    poles = np.linalg.eigvals(loops["closed"])
     out.append(1.0 if np.all(np.abs(poles) < 1.0) else 0.0)
     return dict(zip(KEYS, out, strict=True))
 

@@ -1,4 +1,4 @@
-"""Loop margins of the linear hydraulic loops (python-control) against first principles."""
+"""Loop margins of the linear hydraulic loops against first principles."""
 
 from __future__ import annotations
 
@@ -9,13 +9,28 @@ import pytest
 
 import jointlab.experiments.hydraulic  # noqa: F401
 from jointlab import experiments, margins
-from jointlab.experiments.hydraulic_common import build_plant, gravity_model
+from jointlab.control import (
+    FeedForwardTorque,
+    GravityCompensation,
+    HydraulicTorqueServo,
+    OilDampingFF,
+    PositionVelocity,
+    TorqueGains,
+    TorqueSum,
+)
+from jointlab.experiments.hydraulic_common import build_plant, controller, gravity_model
+from jointlab.models import GravityModel
 
 
 def _params(name: str = "hyd-step", **sets) -> dict:
     p = experiments.get(name).resolve(sets)
     p["_name"] = name
     return p
+
+
+def _margins(p: dict) -> dict:
+    """The margins of hyd-step's case: its plant and controller at start_rad."""
+    return margins.loop_margins(build_plant(p), controller(p, position=True), p["start_rad"])
 
 
 def _closed_loop_radius(p: dict, scale: float) -> float:
@@ -32,7 +47,7 @@ def _closed_loop_radius(p: dict, scale: float) -> float:
 
 def test_position_gain_margin_is_where_the_loop_goes_unstable():
     p = _params()
-    m = margins.loop_margins(p)
+    m = _margins(p)
     gm = 10 ** (m["position_loop_gain_margin_db"] / 20)
     assert 6.0 < m["position_loop_gain_margin_db"] < 60.0
     assert _closed_loop_radius(p, 1.0) < 1.0
@@ -43,7 +58,7 @@ def test_torque_loop_of_a_heavy_limb_is_the_locked_limb_first_order_lag():
     """With the limb 20x heavier the torque loop is ~ k a k T / (z - (1 - d2 T)): its
     crossover solves |e^{jwT} - a| = K_torque a k T."""
     p = _params(mass_scale=20.0)
-    m = margins.loop_margins(p)
+    m = _margins(p)
     pp = build_plant(p).params
     T, a = pp.dt, 1.0 - pp.d2_per_s * pp.dt
     g = p["k_torque"] * pp.ak_ctrl_nm_per_s * T
@@ -57,8 +72,8 @@ def test_torque_loop_of_a_heavy_limb_is_the_locked_limb_first_order_lag():
 
 
 def test_low_velocity_gain_is_flagged_unstable():
-    ok = margins.loop_margins(_params())
-    bad = margins.loop_margins(_params(k_pos=20000.0, k_vel=20.0))
+    ok = _margins(_params())
+    bad = _margins(_params(k_pos=20000.0, k_vel=20.0))
     assert ok["closed_loop_stable"] == 1.0 and ok["position_loop_phase_margin_deg"] > 45.0
     assert bad["closed_loop_stable"] == 0.0
     assert bad["position_loop_phase_margin_deg"] < 0.0
@@ -67,8 +82,72 @@ def test_low_velocity_gain_is_flagged_unstable():
 def test_margins_are_metrics_of_step_and_stiffness():
     r = experiments.run_experiment("hyd-step", {"settle_s": 0.3}, plots=False)
     assert r.metrics["position_loop_phase_margin_deg"] == pytest.approx(
-        margins.loop_margins(_params(settle_s=0.3))["position_loop_phase_margin_deg"])
+        _margins(_params(settle_s=0.3))["position_loop_phase_margin_deg"])
     r = experiments.run_experiment("hyd-stiffness", {"segment_s": 0.3}, plots=False)
     assert "torque_loop_phase_margin_deg" in r.metrics
     with margins.disabled():
-        assert margins.loop_margins(_params()) == {}
+        assert _margins(_params()) == {}
+
+
+def test_case_margins_are_those_of_the_case_at_its_start_angle():
+    p = _params(start_rad=0.8)
+    case = experiments.get("hyd-step").build(p)[0]
+    assert margins.case_margins(case) == _margins(p)
+    assert margins.case_margins(case) != _margins(_params(start_rad=0.3))
+    r = experiments.run_experiment("hyd-stiffness", {"segment_s": 0.3, "hold_rad": 0.8},
+                                   plots=False)
+    case = experiments.get("hyd-stiffness").build(
+        experiments.get("hyd-stiffness").resolve({"segment_s": 0.3, "hold_rad": 0.8}))[0]
+    m = margins.case_margins(case)
+    assert all(r.metrics[k] == m[k] or (math.isnan(m[k]) and math.isnan(r.metrics[k]))
+               for k in margins.KEYS)
+
+
+def test_block_linearisations_compose():
+    """d tau_des/d[theta, theta_dot, tau] of each law and of their sum; the servo's gains."""
+    g = GravityModel(c_sin=80.0, c_cos=-10.0, c0=3.0, c_lin=2.0)
+    th = 0.4
+    slope = 80.0 * math.cos(th) + 10.0 * math.sin(th) + 2.0
+    assert FeedForwardTorque().linearize(th) == TorqueGains()
+    pv = PositionVelocity(4500.0, 250.0).linearize(th)
+    assert (pv.theta, pv.theta_dot, pv.tau, pv.position_loop) == (-4500.0, -250.0, 0.0, True)
+    assert not PositionVelocity(0.0, 0.0).linearize(th).position_loop
+    assert GravityCompensation(g).linearize(th).theta == pytest.approx(slope, rel=1e-15)
+    s = TorqueSum((PositionVelocity(4500.0, 250.0), GravityCompensation(g))).linearize(th)
+    assert (s.theta, s.theta_dot, s.position_loop) == (slope - 4500.0, -250.0, True)
+    servo = HydraulicTorqueServo(90.0, TorqueSum((FeedForwardTorque(),)),
+                                 (OilDampingFF(1700.0), OilDampingFF(300.0)))
+    lin = servo.linearize(th)
+    assert lin.k_tau_des == 90.0 and lin.servo == (0.0, 0.0, -90.0)
+    assert lin.feedforward == (0.0, 2000.0, 0.0)
+    assert not lin.torque.position_loop
+
+
+def test_block_linearisation_is_the_slope_of_the_servo_command():
+    """The composed gains are the finite-difference slopes of HydraulicTorqueServo.step."""
+    from jointlab.signals import JointState, Reference
+
+    p = _params()
+    ctl = controller(p, position=True)
+    th = 0.5
+    lin = ctl.linearize(th)
+    law = lin.torque
+    total = [lin.servo[i] + lin.feedforward[i] + lin.k_tau_des * (law.theta, law.theta_dot,
+                                                                   law.tau)[i]
+             for i in range(3)]
+    ref = Reference(theta=th)
+    x0 = (th, 0.0, 10.0)
+    for i, h in enumerate((1e-6, 1e-4, 1e-3)):
+        x1 = list(x0)
+        x1[i] += h
+        du = (ctl.step(JointState(*x1), ref).u - ctl.step(JointState(*x0), ref).u) / h
+        assert du == pytest.approx(total[i], rel=1e-5)
+
+
+def test_margins_do_not_import_experiments():
+    import subprocess
+    import sys
+
+    code = ("import sys, jointlab.margins; "
+            "assert not [m for m in sys.modules if m.startswith('jointlab.experiments')]")
+    subprocess.run([sys.executable, "-c", code], check=True)
