@@ -93,7 +93,7 @@ def _run_chunk(name: str, items: list[tuple[int, Mapping]], keys: Sequence[str],
 
     exp = experiments.get(name)
     rows: dict[int, dict] = {}
-    pending: list[tuple[int, dict, list, int, int]] = []  # index, params, labels, start, n
+    pending: list[tuple[int, experiments.Built, int, int]] = []  # index, built, start, n
     jobs: list = []
     for index, ov in items:
         if fast:
@@ -109,20 +109,20 @@ def _run_chunk(name: str, items: list[tuple[int, Mapping]], keys: Sequence[str],
                                    True)
                 continue
             if mine is not None:
-                pending.append((index, built.params, [c.label for c in built.cases],
-                                len(jobs), len(mine)))
+                pending.append((index, built, len(jobs), len(mine)))
                 jobs += mine
                 continue
         rows[index] = _slow(name, index, keys, ov)
     results = run_jobs(jobs) if jobs else []
-    for index, params, labels, start, n in pending:
+    for index, built, start, n in pending:
+        params = built.params
         res = results[start:start + n]
         bad = next((r for r in res if isinstance(r, Diverged)), None)
         if bad is not None:
             rows[index] = _row(name, index, keys, params, None, str(bad), True, True)
             continue
         try:
-            m = exp.metrics(params, dict(zip(labels, res, strict=True)))
+            m = built.metrics(dict(zip([c.label for c in built.cases], res, strict=True)))
         except JointlabError as e:
             rows[index] = _row(name, index, keys, params, None, str(e), False, True)
             continue

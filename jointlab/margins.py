@@ -36,9 +36,16 @@ import math
 from collections.abc import Iterator
 from contextlib import contextmanager
 from contextvars import ContextVar
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+from jointlab.control.base import Controller, NotLinear
+from jointlab.control.torque_servo import HydraulicTorqueServo
+from jointlab.plants.base import HydraulicPlant, Plant
+
+if TYPE_CHECKING:
+    from jointlab.experiments.spec import Case
 
 _ENABLED: ContextVar[bool] = ContextVar("jointlab_margins", default=True)
 
@@ -50,6 +57,7 @@ KEYS = ("torque_loop_gain_margin_db", "torque_loop_phase_margin_deg",
 #: operating angle when a case gives none [rad] (the paper's)
 DEFAULT_THETA_OP = 0.5
 _EPS = np.finfo(float).eps
+_EYE3 = np.eye(3)
 
 
 @contextmanager
@@ -309,51 +317,54 @@ def _loop_systems(A: np.ndarray, B: np.ndarray, C: np.ndarray, gains: Any) -> di
 def _loops(A: np.ndarray, B: np.ndarray, C: np.ndarray, dt: float, gains: Any, fast: bool
            ) -> dict[str, float]:
     """The margins (``KEYS``) of the plant (A, B, C, dt) under the servo ``gains``."""
-    loops = _loop_systems(A, B, C, gains)
-    out = _siso(*loops["torque"], dt, fast)
+    loops: dict[str, Any] = _loop_systems(A, B, C, gains)
+    a, b, c = loops["torque"]
+    out = _siso(a, b, c, dt, fast)
     pos = loops["position"]
-    out += [math.nan, math.nan, math.nan] if pos is None else _siso(*pos, dt, fast)
+    out += [math.nan, math.nan, math.nan] if pos is None else _siso(pos[0], pos[1], pos[2], dt,
+                                                                     fast)
     poles = np.linalg.eigvals(loops["closed"])
     out.append(1.0 if np.all(np.abs(poles) < 1.0) else 0.0)
     return dict(zip(KEYS, out, strict=True))
 
 
-def loop_margins(plant: Any, controller: Any, theta_op: float = DEFAULT_THETA_OP, *,
-                 fast: bool = True) -> dict[str, float]:
+def loop_margins(plant: Plant, controller: Controller, theta_op: float = DEFAULT_THETA_OP,
+                 *, fast: bool = True) -> dict[str, float]:
     """Margins of the torque and position loops of ``plant`` under ``controller`` at the
     operating angle ``theta_op`` [rad].
 
-    ``plant.linearize(theta_op)`` gives the linear model (input u, outputs [theta,
-    theta_dot, tau]); ``controller.linearize(theta_op)`` its gains (a
-    ``HydraulicTorqueServo``). Keys: torque_loop_gain_margin_db, torque_loop_phase_margin_deg,
-    torque_loop_crossover_hz, position_loop_* (the same; NaN without a position loop) and
-    closed_loop_stable (1 or 0). Empty inside ``disabled()`` or when the plant or the
-    controller cannot be linearised. ``fast=False``: python-control's ``stability_margins``
-    (the reference).
+    A ``HydraulicPlant``'s ``linear_matrices(theta_op)`` give the linear model (input u,
+    states = outputs [theta, theta_dot, tau]); a ``HydraulicTorqueServo``'s
+    ``linearize(theta_op)`` its gains. Keys: torque_loop_gain_margin_db,
+    torque_loop_phase_margin_deg, torque_loop_crossover_hz, position_loop_* (the same; NaN
+    without a position loop) and closed_loop_stable (1 or 0). Empty inside ``disabled()``,
+    for other plants or controllers, or when a torque law has no linearisation.
+    ``fast=False``: python-control's ``stability_margins`` (the reference).
     """
     if not _ENABLED.get():
         return {}
-    if not (hasattr(plant, "linearize") and hasattr(controller, "linearize")):
+    if not (isinstance(plant, HydraulicPlant) and isinstance(controller, HydraulicTorqueServo)):
         return {}
     theta_op = float(theta_op)
-    gains = controller.linearize(theta_op)
-    sys = plant.linearize(theta_op)
-    A = np.asarray(sys.A, dtype=float)
-    B = np.asarray(sys.B, dtype=float)
-    C = np.asarray(sys.C, dtype=float)
-    return _loops(A, B, C, float(sys.dt), gains, fast)
+    try:
+        gains = controller.linearize(theta_op)
+    except NotLinear:
+        return {}
+    A, B = plant.linear_matrices(theta_op)
+    return _loops(np.asarray(A, dtype=float), np.asarray(B, dtype=float), _EYE3, float(plant.dt),
+                  gains, fast)
 
 
-def loop_margins_control(plant: Any, controller: Any, theta_op: float = DEFAULT_THETA_OP
-                         ) -> dict[str, float]:
+def loop_margins_control(plant: Plant, controller: Controller,
+                         theta_op: float = DEFAULT_THETA_OP) -> dict[str, float]:
     """``loop_margins`` computed by python-control's ``stability_margins`` (~25 ms)."""
     return loop_margins(plant, controller, theta_op, fast=False)
 
 
-def case_margins(case: Any) -> dict[str, float]:
+def case_margins(case: Case) -> dict[str, float]:
     """``loop_margins`` of a ``Case``: its plant and controller at its initial angle
     (``case.x0.theta`` [rad], else ``DEFAULT_THETA_OP``)."""
-    x0 = getattr(case, "x0", None)
+    x0 = case.x0
     theta_op = DEFAULT_THETA_OP if x0 is None else float(x0.theta)
     return loop_margins(case.plant, case.controller, theta_op)
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
+from jointlab.errors import JointlabError
 from jointlab.signals import Command, JointState, Reference
 
 if TYPE_CHECKING:
@@ -23,6 +24,27 @@ class TorqueLaw(Protocol):
     measurement and reference; an array where they hold arrays with a batch axis)."""
 
     def torque(self, meas: JointState, ref: Reference) -> Value: ...
+
+
+@runtime_checkable
+class LinearTorqueLaw(Protocol):
+    """A torque law that also gives its linearisation about an operating angle [rad]
+    (``TorqueGains``), for the loop margins."""
+
+    def torque(self, meas: JointState, ref: Reference) -> Value: ...
+
+    def linearize(self, theta_op: float) -> TorqueGains: ...
+
+
+class NotLinear(JointlabError):
+    """A block in the loop has no linearisation (``linearize``), so no margins."""
+
+
+def linearize_law(law: TorqueLaw, theta_op: float) -> TorqueGains:
+    """``law.linearize(theta_op)``; raises NotLinear naming the law if it has none."""
+    if not isinstance(law, LinearTorqueLaw):
+        raise NotLinear(f"torque law {type(law).__name__} has no linearize()")
+    return law.linearize(theta_op)
 
 
 @runtime_checkable
@@ -75,7 +97,7 @@ class TorqueSum:
         """The sum of the laws' linearisations at theta_op [rad]."""
         total = TorqueGains()
         for law in self.laws:
-            total = total + law.linearize(theta_op)
+            total = total + linearize_law(law, theta_op)
         return total
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from jointlab.control import laws
-from jointlab.control.base import FeedForwardTorque, TorqueGains, TorqueLaw
+from jointlab.control.base import FeedForwardTorque, TorqueGains, TorqueLaw, linearize_law
 from jointlab.control.laws import gravity_support, oil_damping_ff, position_velocity, torque_servo
 from jointlab.errors import check_range
 from jointlab.signals import Command, JointState, Reference
@@ -73,7 +73,7 @@ class HydraulicTorqueServo:
             g = f.linearize(theta_op)
             ff = (ff[0] + g[0], ff[1] + g[1], ff[2] + g[2])
         return ServoGains(self.k_torque, (0.0, 0.0, -self.k_torque), ff,
-                          self.torque.linearize(theta_op))
+                          linearize_law(self.torque, theta_op))
 
 
 @dataclass(frozen=True)

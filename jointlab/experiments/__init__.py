@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from jointlab import margins
 from jointlab.errors import JointlabError, json_safe
 from jointlab.experiments.spec import Case, Claim, Experiment, Param
 from jointlab.log import Log
@@ -99,8 +100,14 @@ class Built:
         return self.experiment.name
 
     def metrics(self, logs: dict[str, Log]) -> dict[str, float]:
-        """The experiment's metrics of these logs (by case label)."""
-        return self.experiment.metrics(self.params, logs)
+        """The experiment's metrics of these logs (by case label), then the loop margins of
+        its ``margins_case`` (its plant and controller; none inside ``margins.disabled()``)."""
+        m = self.experiment.metrics(self.params, logs)
+        label = self.experiment.margins_case
+        if label is not None and margins.enabled():
+            case = next(c for c in self.cases if c.label == label)
+            m.update(margins.case_margins(case))
+        return m
 
     def claims(self, metrics: dict[str, float]) -> list[dict]:
         """Each claim with our value and whether it holds."""

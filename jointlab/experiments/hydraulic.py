@@ -6,7 +6,6 @@ from pathlib import Path
 
 import numpy as np
 
-from jointlab import margins
 from jointlab.disturbances import Hand, TorqueSteps, hold_at, sine_path
 from jointlab.experiments import register
 from jointlab.experiments.hydraulic_common import (
@@ -274,12 +273,8 @@ def _stiff_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
         xs.append(w["theta"].mean())
         ys.append(w["tau_ext"].mean())
     theta, tau_ext = np.array(xs), np.array(ys)
-    m = {"stiffness_nm_per_rad": slope(theta, tau_ext),
-         "max_deflection_rad": float(np.abs(theta - p["hold_rad"]).max())}
-    if margins.enabled():
-        m.update(margins.loop_margins(build_plant(p), controller(p, position=True),
-                                      p["hold_rad"]))
-    return m
+    return {"stiffness_nm_per_rad": slope(theta, tau_ext),
+            "max_deflection_rad": float(np.abs(theta - p["hold_rad"]).max())}
 
 
 def _stiff_plot(p: dict, logs: dict[str, Log], m: dict, out: Path, name: str) -> list[Path]:
@@ -299,7 +294,7 @@ register(hydraulic_experiment(
         Param("segment_s", 1.0, "time at each level [s]", 0.2, 20.0))),
     _stiff_build, _stiff_metrics, _stiff_plot,
     (Claim("stiffness_nm_per_rad", "stiffness 4600 N m/rad (within 15 %)", 4600.0,
-           0.85 * 4600.0, 1.15 * 4600.0),)))
+           0.85 * 4600.0, 1.15 * 4600.0),), margins_case="stiffness"))
 
 
 # -- steps (Fig. 18) ------------------------------------------------------------------------
@@ -322,9 +317,6 @@ def _step_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
     m = {k: max(per["up"][k], per["down"][k]) for k in per["up"]}
     for label in per:
         m.update({f"{k}_{label}": v for k, v in per[label].items()})
-    if margins.enabled():
-        m.update(margins.loop_margins(build_plant(p), controller(p, position=True),
-                                      p["start_rad"]))
     return m
 
 
@@ -341,7 +333,8 @@ register(hydraulic_experiment(
      Claim("overshoot", "stable step, no significant overshoot (under 5 %)", None, hi=0.05),
      Claim("steady_error_rad", "stably rests at the desired position (under 1 mrad)", None,
            hi=1e-3)),
-    description="Metrics without suffix are the worse of the up and down steps."))
+    description="Metrics without suffix are the worse of the up and down steps.",
+    margins_case="up"))
 
 
 # -- fifth-order trajectory (Fig. 19) ------------------------------------------------------------

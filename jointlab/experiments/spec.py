@@ -64,6 +64,8 @@ class Experiment:
     read. ``plant_options`` names the keys among them that are options of the plant
     (``PlantSpec.options``, which declares them): a resolved params dict holds only those the
     chosen plant takes, and setting one the chosen plant does not take is an error.
+    ``margins_case``: the label of the case whose own plant and controller give the loop
+    margins (``jointlab.margins.case_margins``), added after the metrics; None: no margins.
     """
 
     name: str
@@ -78,6 +80,7 @@ class Experiment:
     description: str = ""
     extra: dict = field(default_factory=dict)
     plant_options: tuple[str, ...] = ()
+    margins_case: str | None = None
 
     def __post_init__(self) -> None:
         names = [p.name for p in self.params]

@@ -159,6 +159,12 @@ class HydraulicPlant(Plant):
         """The joint's range of motion, lower and upper hard stop [rad]."""
 
     @abstractmethod
+    def linear_matrices(self, theta_op: float | None = None) -> tuple[Any, Any]:
+        """The discrete linear model at rest at theta_op [rad] as arrays: (A (3, 3), B (3, 1))
+        over x = y = [theta, theta_dot, tau], u in controller valve units, period dt (what
+        ``linearize`` wraps; no python-control object, so cheap)."""
+
+    @abstractmethod
     def linearize(self, theta_op: float | None = None) -> Any:
         """Discrete linear model (python-control ``StateSpace``, period dt) at rest at
         theta_op [rad]: states and outputs [theta, theta_dot, tau], input u [controller

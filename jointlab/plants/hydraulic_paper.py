@@ -361,10 +361,15 @@ class _HydraulicPaperBase(HydraulicPlant):
         state and outputs [theta, theta_dot, tau], input u in controller valve units."""
         import control
 
+        A, B = self.linear_matrices(theta_op)
+        return control.ss(A, B, np.eye(3), np.zeros((3, 1)), self.params.dt)
+
+    def linear_matrices(self, theta_op: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(A, B) of ``linearize``: the model's matrices at theta_op [rad], B (3, 1) in
+        controller valve units."""
         p = self._linearization_params(theta_op)
         A, B = p.matrices()
-        return control.ss(A, (B * p.valve_ratio).reshape(3, 1), np.eye(3), np.zeros((3, 1)),
-                          p.dt)
+        return A, (B * p.valve_ratio).reshape(3, 1)
 
     def _linearization_params(self, theta_op: float | None) -> HydraulicPaperParams:
         if theta_op is None:

@@ -468,6 +468,13 @@ class HydraulicPhysical(HydraulicPlant):
         a, b = self.paper_form(continuous=True)
         return float(-a[2, 1] / (b[2] * _PAPER.valve_ratio))
 
+    def linear_matrices(self, theta_op: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(A, B) of ``linearize``: the paper-form reduction at theta_op [rad] (default 0.5),
+        ZOH at dt, B (3, 1) in controller valve units."""
+        th = PAPER_THETA_OP if theta_op is None else float(theta_op)
+        a, b = self.paper_form(th, continuous=True)
+        return _zoh(a, (b * _PAPER.valve_ratio).reshape(3, 1), self.dt)
+
     def linearize(self, theta_op: float | None = None, full: bool = False
                   ) -> control.StateSpace:
         """Discrete linear model at rest at theta_op [rad] (default 0.5) holding the limb's
@@ -481,8 +488,7 @@ class HydraulicPhysical(HydraulicPlant):
         th = PAPER_THETA_OP if theta_op is None else float(theta_op)
         names = {"outputs": ["theta", "theta_dot", "tau"], "inputs": ["u"]}
         if not full:
-            a, b = self.paper_form(th, continuous=True)
-            ad, bd = _zoh(a, (b * _PAPER.valve_ratio).reshape(3, 1), self.dt)
+            ad, bd = self.linear_matrices(th)
             return control.ss(ad, bd, np.eye(3), np.zeros((3, 1)), self.dt,
                               states=["theta", "theta_dot", "tau"], **names)
         a, b, c = linear_continuous(self.params, th)
