@@ -41,10 +41,15 @@ class NotLinear(JointlabError):
 
 
 def linearize_law(law: TorqueLaw, theta_op: float) -> TorqueGains:
-    """``law.linearize(theta_op)``; raises NotLinear naming the law if it has none."""
-    if not isinstance(law, LinearTorqueLaw):
-        raise NotLinear(f"torque law {type(law).__name__} has no linearize()")
-    return law.linearize(theta_op)
+    """``law.linearize(theta_op)`` (a ``LinearTorqueLaw``); raises NotLinear naming the law
+    if it has none. (Not a runtime ``isinstance`` of the protocol: that costs ~25 us, as much
+    as the rest of a law's linearisation.)"""
+    try:
+        linearize = law.linearize  # type: ignore[attr-defined]
+    except AttributeError:
+        raise NotLinear(f"torque law {type(law).__name__} has no linearize()") from None
+    gains: TorqueGains = linearize(theta_op)
+    return gains
 
 
 @runtime_checkable
