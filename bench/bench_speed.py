@@ -176,9 +176,13 @@ def _closed_loop(case) -> tuple[np.ndarray, np.ndarray]:
     """x' = A_cl x + B_cl [theta_ref, 1] for the linear plant under the hyd-step stack
     (gravity compensation linearised at the start angle; its sin/cos terms are ~1e-15 on
     this plant, whose gravity is linear)."""
+    from jointlab.plants import hydraulic_paper as hp
+
     plant, ctrl = case.plant, case.controller
-    A, B = plant._A, plant._B
-    x_op, u_op = plant._x_op, plant._u_op
+    pv = plant.vector  # the linear plant's own vector (layout hp.P_A...)
+    A = pv[hp.P_A:hp.P_A + 9].reshape(3, 3)
+    B = pv[hp.P_BV:hp.P_BV + 3]
+    x_op, u_op = pv[hp.P_XOP:hp.P_XOP + 3], pv[hp.P_UOP]
     pv_law, g_law = ctrl.torque.laws
     g = g_law.model
     th0 = case.x0.theta
