@@ -27,7 +27,7 @@ def prepare(plant, controller, reference, duration, disturbance=None, x0=None,
     """One loop as arrays (see ``simulate``'s arguments); raises Unsupported for loops the
     compiled paths do not know, JointlabError for bad input."""
     args = (plant, controller, reference, duration, disturbance, x0, control_period, seed, meta)
-    if getattr(plant, "family", None) == "electric":
+    if plant.family == "electric":
         return _electric().prepare(*args)
     return hydraulic.prepare(*args)
 
