@@ -81,8 +81,10 @@ LAWS = {"torque_servo": torque_servo, "oil_damping_ff": oil_damping_ff,
 servo_stack = numba.njit(rebind(ts_mod.servo_stack, LAWS))
 servo_command = numba.njit(rebind(ts_mod.servo_command, {"servo_stack": servo_stack}))
 free_step = numba.njit(hp.free_step)
-stop_torque = numba.njit(hp.stop_torque)
-contact_step = numba.njit(rebind(hp.contact_step, {"stop_torque": stop_torque}))
+# (the contact sub-steps inlined into paper_step: called, they keep LLVM from holding the
+# free branch's state in registers, and the 10 s hyd-step loop is ~35 % slower)
+stop_torque = numba.njit(inline="always")(hp.stop_torque)
+contact_step = numba.njit(inline="always")(rebind(hp.contact_step, {"stop_torque": stop_torque}))
 paper_step = numba.njit(rebind(hp.paper_step, {"free_step": free_step,
                                                "contact_step": contact_step}))
 linear_step = numba.njit(hp.linear_step)

@@ -284,9 +284,8 @@ class _HydraulicPaperBase(HydraulicPlant):
         self.dt = self.params.dt
         self._x = np.zeros(3)
         self._tau_stop = 0.0
-        self._pv = self._vector()
-        self._pv.flags.writeable = False
-        self._pt = tuple(self._pv.tolist())  # the same numbers, read faster from Python
+        self._pv: np.ndarray | None = None  # the parameter vector, made on first use
+        self._pt: tuple[float, ...] = ()  # the same numbers as a tuple (faster from Python)
 
     #: one period of this plant: ``core(vector, theta, theta_dot, tau, u, tau_ext) ->
     #: (theta, theta_dot, tau, stop torque)``; the compiled loops call the same function
@@ -297,11 +296,18 @@ class _HydraulicPaperBase(HydraulicPlant):
 
     @property
     def vector(self) -> np.ndarray:
-        """The (read-only) parameter vector ``core`` reads (layout P_* or P_A...)."""
+        """The (read-only) parameter vector ``core`` reads (layout P_* or P_A...); made on
+        first use (a batch builds two plants a variant and reads it once)."""
+        if self._pv is None:
+            v = self._vector()
+            v.flags.writeable = False
+            self._pv, self._pt = v, tuple(v.tolist())
         return self._pv
 
     def step(self, u: float, tau_ext: float = 0.0) -> JointState:
         x = self._x
+        if not self._pt:
+            self.vector  # noqa: B018  (makes the vector and its tuple)
         th, om, tau, self._tau_stop = self.core(self._pt, float(x[0]), float(x[1]),
                                                 float(x[2]), u, tau_ext)
         self._x = np.array([th, om, tau])
