@@ -43,15 +43,16 @@ from jointlab.plants import electric as el
 from jointlab.signals import Start
 from jointlab.simulate import TAU_LIMIT, THETA_LIMIT, Diverged
 
-#: the plant map, the TBVC / LLTC laws and the contact model, compiled as written
+#: the plant map, the TBVC / LLTC laws and the contact model, compiled as written (the
+#: controller's period inlined into the loop: called, it costs the loop ~15 %)
 electric_step = numba.njit(el.electric_step)
 _LAW_PARTS = {n: numba.njit(getattr(laws, n)) for n in (
     "tbvc_signed_tau_des", "tbvc_kd", "active_damping", "lltc_gain_scale", "pi_step")}
 tbvc_step = numba.njit(rebind(laws.tbvc_step, _LAW_PARTS))
 torque_rate_step = numba.njit(laws.torque_rate_step)
 gravity_support = numba.njit(laws.gravity_support)
-tbvc_update = numba.njit(rebind(tb.tbvc_update, {"tbvc_step": tbvc_step,
-                                                 "torque_rate_step": torque_rate_step}))
+tbvc_update = numba.njit(inline="always")(rebind(
+    tb.tbvc_update, {"tbvc_step": tbvc_step, "torque_rate_step": torque_rate_step}))
 contact_torque = numba.njit(contact.contact_torque)
 
 #: controller vector: TBVC's own (``jointlab.control.tbvc.TBVC.vector``, layout C_*), then
