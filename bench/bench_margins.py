@@ -19,18 +19,11 @@ import argparse
 import json
 import math
 import os
-import time
+
+from timing import best  # bench/timing.py (this script's folder is on the path)
 
 MC = ["mass_scale=0.2", "leakage_scale=0.5", "valve_gain_scale=0.3"]
 
-
-def _best(fn, repeats: int) -> float:
-    best = math.inf
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
 
 
 def per_variant(n: int, repeats: int) -> dict:
@@ -47,8 +40,8 @@ def per_variant(n: int, repeats: int) -> dict:
         return [fn(build_plant(p), controller(p, position=True), p["start_rad"])
                 for p in params]
 
-    t_ctl = _best(lambda: run(margins.loop_margins_control), 1)
-    t_new = _best(lambda: run(margins.loop_margins), repeats)
+    t_ctl = best(lambda: run(margins.loop_margins_control), 1)
+    t_new = best(lambda: run(margins.loop_margins), repeats)
     ref, ours = run(margins.loop_margins_control), run(margins.loop_margins)
     dev: dict[str, dict] = {}
     for k in margins.KEYS:
@@ -78,8 +71,8 @@ def sweep(samples: int, repeats: int) -> dict:
                                                         keys=keys)),
                       ("run_sweep_local", lambda m: run_sweep("hyd-step", variants,
                                                               margins=m, keys=keys))):
-        t_off = _best(lambda fn=fn: fn(False), repeats)
-        t_on = _best(lambda fn=fn: fn(True), repeats)
+        t_off = best(lambda fn=fn: fn(False), repeats)
+        t_on = best(lambda fn=fn: fn(True), repeats)
         out[label] = {"without_margins_s": t_off, "with_margins_s": t_on,
                       "ratio": t_on / t_off}
     return out

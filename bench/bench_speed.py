@@ -28,16 +28,7 @@ import sys
 import time
 
 import numpy as np
-
-
-def _best(fn, repeat: int) -> float:
-    """Least wall time [s] of ``repeat`` calls."""
-    best = math.inf
-    for _ in range(repeat):
-        t = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t)
-    return best
+from timing import best  # bench/timing.py (this script's folder is on the path)
 
 
 def _step_case(plant: str, duration: float):
@@ -74,11 +65,11 @@ def single_loop(repeat: int) -> dict:
                     empty, out)
 
     kernel()
-    t_fast = _best(kernel, repeat * 20)
-    t_call = _best(lambda: run_jobs([prepare(case.plant, case.controller, case.reference,
+    t_fast = best(kernel, repeat * 20)
+    t_call = best(lambda: run_jobs([prepare(case.plant, case.controller, case.reference,
                                              case.duration, None, case.x0)]), repeat * 5)
     fast_th = run_jobs([job])[0]["theta"]
-    t_py = _best(lambda: simulate_case(case), 3)
+    t_py = best(lambda: simulate_case(case), 3)
 
     # python-control: the same loop as one discrete nonlinear system
     ctrl, pv = case.controller, job.plant_vec
@@ -97,7 +88,7 @@ def single_loop(repeat: int) -> dict:
     def pc():
         holder["r"] = control.input_output_response(sys_cl, T, ref_log["theta_ref"], x0)
 
-    t_pc = _best(pc, 3)
+    t_pc = best(pc, 3)
     pc_th = np.asarray(holder["r"].outputs)[0]
 
     # MuJoCo: the limb's forward dynamics per period; controller + torque state in Python
@@ -130,7 +121,7 @@ def single_loop(repeat: int) -> dict:
                 th + dt * om
         holder["mj"] = ths
 
-    t_mj = _best(mj, 3)
+    t_mj = best(mj, 3)
 
     # scipy dlsim on the closed-loop matrices of the linear plant (hydraulic-paper-linear)
     pl, case_l = _step_case("hydraulic-paper-linear", 10.0)
@@ -143,9 +134,9 @@ def single_loop(repeat: int) -> dict:
     X0 = [lin_log["theta"][0], lin_log["theta_dot"][0], lin_log["tau"][0]]
     dl_sys = (A_cl, B_cl, np.eye(3), np.zeros((3, 2)), dt)
     holder2 = {}
-    t_dl = _best(lambda: holder2.update(r=signal.dlsim(dl_sys, U, x0=X0)), repeat)
+    t_dl = best(lambda: holder2.update(r=signal.dlsim(dl_sys, U, x0=X0)), repeat)
     dl_th = holder2["r"][2][:, 0]
-    t_fast_l = _best(lambda: fh.run_loop(job_l.kind, job_l.plant_vec, job_l.ctrl_vec,
+    t_fast_l = best(lambda: fh.run_loop(job_l.kind, job_l.plant_vec, job_l.ctrl_vec,
                                          job_l.x0.copy(), job_l.ref, 1, job_l.te, empty, out),
                      repeat * 20)
 
@@ -232,7 +223,7 @@ def gain_batch(pairs: int, python_subset: int, repeat: int) -> dict:
                          out[:m], status[:m])
 
     kernel()
-    t_kernel = _best(kernel, repeat)
+    t_kernel = best(kernel, repeat)
     from jointlab.fast.lanes import pack, run
 
     lane_args = pack(jobs)
@@ -248,9 +239,9 @@ def gain_batch(pairs: int, python_subset: int, repeat: int) -> dict:
 
     lanes()
     lanes_fma()
-    t_lanes = _best(lanes, 3 * repeat)  # ~20 ms a call: more tries against the noise
-    t_fma = _best(lanes_fma, 3 * repeat)
-    t_jobs = _best(lambda: run_jobs(jobs[:block]), max(1, repeat // 2)) * len(jobs) / block
+    t_lanes = best(lanes, 3 * repeat)  # ~20 ms a call: more tries against the noise
+    t_fma = best(lanes_fma, 3 * repeat)
+    t_jobs = best(lambda: run_jobs(jobs[:block]), max(1, repeat // 2)) * len(jobs) / block
     rng = np.random.default_rng(0)
     idx = rng.choice(len(grid), size=python_subset, replace=False)
     dev = 0.0
