@@ -10,6 +10,7 @@ and NaN metrics instead of stopping the batch.
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
@@ -20,6 +21,7 @@ from jointlab.errors import JointlabError
 from jointlab.margins import disabled as no_margins
 from jointlab.simulate import Diverged
 
+_LOG = logging.getLogger("jointlab.batch")
 #: variants turned into arrays at once (bounds memory: ~n_steps * 56 B per case)
 CHUNK = 256
 
@@ -102,7 +104,8 @@ def _run_chunk(name: str, items: list[tuple[int, Mapping]], keys: Sequence[str],
                 mine = [prepare(c.plant, c.controller, c.reference, c.duration,
                                 c.disturbance, c.x0, c.control_period, c.seed,
                                 {"case": c.label}) for c in built.cases]
-            except Unsupported:
+            except Unsupported as e:
+                _say_fallback(name, str(e))
                 mine = None
             except JointlabError as e:  # a build error: the row gets the resolved params
                 rows[index] = _row(name, index, keys, exp.resolve(ov), None, str(e), False,
@@ -128,6 +131,18 @@ def _run_chunk(name: str, items: list[tuple[int, Mapping]], keys: Sequence[str],
             continue
         rows[index] = _row(name, index, keys, params, m, "", False, True)
     return [rows[i] for i, _ in items]
+
+
+_SAID: set[tuple[str, str]] = set()
+
+
+def _say_fallback(name: str, reason: str) -> None:
+    """Say once per process and reason that variants of ``name`` run in Python (the
+    compiled path has no form of a block), so that a slow batch is never a silent one."""
+    if (name, reason) not in _SAID:
+        _SAID.add((name, reason))
+        _LOG.warning("jointlab: %s: the compiled path does not support %s; those variants "
+                     "run in Python (column fast = False)", name, reason)
 
 
 def variant_keys(variants: Sequence[Mapping[str, Any]]) -> list[str]:

@@ -81,3 +81,18 @@ def test_margins_can_be_left_out():
     b = run_batch("hyd-step", STEP_VARIANTS[:1])
     assert "position_loop_phase_margin_deg" not in a and "position_loop_phase_margin_deg" in b
     assert a["t90_s"].iloc[0] == b["t90_s"].iloc[0]
+
+
+def test_a_fallback_to_python_is_said_once_with_its_reason(caplog):
+    """A batch whose loop the compiled path does not know runs in Python and says so once,
+    naming the block (not silently)."""
+    import logging
+
+    from jointlab import batch
+
+    batch._SAID.clear()
+    with caplog.at_level(logging.WARNING, logger="jointlab.batch"):
+        df = batch.run_batch("hyd-step", [{"plant": "hydraulic-physical", "settle_s": 0.3}] * 2)
+    assert not df["fast"].any()
+    said = [r.getMessage() for r in caplog.records if r.name == "jointlab.batch"]
+    assert len(said) == 1 and "plant 'hydraulic-physical'" in said[0]
