@@ -72,3 +72,21 @@ def test_a_plant_breaking_the_rules_is_caught(cls, match):
             check_plant(name)
     finally:
         del PLANTS[name]
+
+
+def test_library_controllers_outside_the_experiments_conform():
+    from jointlab.control import (
+        TBVC,
+        ActiveDamping,
+        FeedForwardTorque,
+        GravityCompensation,
+        LowLevelTorqueControl,
+        PITorqueLoop,
+        TorqueSum,
+    )
+    from jointlab.models import GravityModel
+
+    law = TorqueSum((FeedForwardTorque(), GravityCompensation(GravityModel(7.8)),
+                     ActiveDamping(2.0)))
+    check_controller(LowLevelTorqueControl(PITorqueLoop(), law, k_d=2.0))
+    check_controller(TBVC(None, mode="naive"))

@@ -14,13 +14,16 @@ file only owns the state (integral, last torque, torque rate).
 * ``PITorqueLoop(kp, ki, i_max, dt, kd_ref, k_ff, kdt, rate_filter_hz)``:
   ``observe(tau) -> rate``, ``update(err, k_d, tau_des, tau) -> i_set``, ``reset()``.
 * ``LowLevelTorqueControl(loop, torque)``: a Controller: tau_des from any torque law (e.g.
-  gravity + desired torque + active damping, summed), i_set from the PI loop.
+  gravity + desired torque + active damping, summed), i_set from the PI loop; its state is
+  an ``LLTCState`` apart from the parameters (``update(state, meas, ref)``), the loop's
+  period one function, ``pi_loop_update``, that ``PITorqueLoop.update`` calls too.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 from jointlab.control import laws
 from jointlab.control.base import FeedForwardTorque, TorqueLaw
@@ -100,14 +103,35 @@ class PITorqueLoop:
         """Current set point [A] for torque error ``err`` [N m] at damping ``k_d`` [N m s/rad],
         desired torque ``tau_des`` [N m] (for the feed-forward) and measured torque ``tau``
         [N m] (for the rate damping; None: the rate is held)."""
-        if tau is not None:
-            self.observe(tau)
-        g = laws.lltc_gain_scale(k_d, self.kd_ref)
-        u, self.integral = laws.pi_step(self.kp * g, self.ki * g, err, self.integral, self.dt,
-                                        self.i_max,
-                                        self.k_ff * tau_des - self.kdt * g * self.rate)
-        self.integral = float(self.integral)
-        return float(u)
+        s, u = pi_loop_update(self, LLTCState(self.integral, self.tau_prev, self.rate), err,
+                              k_d, tau_des, tau)
+        self.integral, self.tau_prev, self.rate = s
+        return u
+
+
+class LLTCState(NamedTuple):
+    """The torque loop's state, apart from its parameters: the PI integral [A], the last
+    measured torque [N m] (NaN: none since the reset), the filtered torque rate [N m/s]."""
+
+    integral_a: float = 0.0
+    tau_prev_nm: float = math.nan
+    rate_nm_s: float = 0.0
+
+
+def pi_loop_update(loop: PITorqueLoop, state: LLTCState, err: float, k_d: float,
+                   tau_des: float, tau: float | None) -> tuple[LLTCState, float]:
+    """One period of ``loop`` from ``state`` (its parameters only are read): the torque
+    ``tau`` [N m] observed (None: the rate is held), then the k_d-adaptive PI with the
+    feed-forward k_ff tau_des less the rate damping. Returns (state, i_set [A])."""
+    integ, tau_prev, rate = state
+    if tau is not None:
+        if math.isfinite(tau_prev):
+            rate = float(laws.torque_rate_step(rate, tau_prev, tau, loop.rate_alpha, loop.dt))
+        tau_prev = float(tau)
+    g = laws.lltc_gain_scale(k_d, loop.kd_ref)
+    u, integ = laws.pi_step(loop.kp * g, loop.ki * g, err, integ, loop.dt, loop.i_max,
+                            loop.k_ff * tau_des - loop.kdt * g * rate)
+    return LLTCState(float(integ), tau_prev, rate), float(u)
 
 
 @dataclass
@@ -123,14 +147,28 @@ class LowLevelTorqueControl:
     torque: TorqueLaw = field(default_factory=FeedForwardTorque)
     k_d: float = 0.0
 
-    def reset(self) -> None:
-        self.loop.reset()
+    _state: LLTCState = field(default_factory=LLTCState, init=False, repr=False,
+                              compare=False)
 
-    def step(self, meas: JointState, ref: Reference) -> Command:
+    def initial_state(self) -> LLTCState:
+        """The state after a reset: no integral, no torque seen yet."""
+        return LLTCState()
+
+    def update(self, state: LLTCState, meas: JointState, ref: Reference
+               ) -> tuple[LLTCState, Command]:
+        """One period from ``state``: (next state, command); ``self`` is not changed. A
+        non-finite measurement gives zero current (the safe command) and the reset state."""
         if not (math.isfinite(meas.theta) and math.isfinite(meas.theta_dot)
                 and math.isfinite(meas.tau)):
-            self.loop.reset()
-            return Command(u=0.0, tau_des=0.0)
+            return self.initial_state(), Command(u=0.0, tau_des=0.0)
         tau_des = float(self.torque.torque(meas, ref))
-        return Command(u=self.loop.update(tau_des - meas.tau, self.k_d, tau_des, meas.tau),
-                       tau_des=tau_des)
+        s, u = pi_loop_update(self.loop, state, tau_des - meas.tau, self.k_d, tau_des,
+                              meas.tau)
+        return s, Command(u=u, tau_des=tau_des)
+
+    def reset(self) -> None:
+        self._state = self.initial_state()
+
+    def step(self, meas: JointState, ref: Reference) -> Command:
+        self._state, cmd = self.update(self._state, meas, ref)
+        return cmd
