@@ -10,24 +10,76 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
+import math
 import sys
+import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import NoReturn
 
-from jointlab.errors import JointlabError
+from jointlab.errors import JointlabError, check_range, shown
+from jointlab.files import check_output_dir, guard_inputs
 
 #: modules that add subcommands; missing ones are skipped
 SUBCOMMAND_MODULES = ("jointlab.ident.cli", "jointlab.hw.cli", "jointlab.sweep.cli")
 
 
+#: longest line of an error message the CLI prints [characters]
+MESSAGE_MAX = 400
+
+
 def parse_sets(items: list[str] | None) -> dict[str, str]:
-    """``KEY=VALUE`` strings to a dict; a malformed item raises a JointlabError."""
+    """``KEY=VALUE`` strings to a dict; a malformed item or a key given twice raises a
+    JointlabError naming it."""
     out: dict[str, str] = {}
     for it in items or []:
-        if "=" not in it or not it.split("=", 1)[0]:
-            raise JointlabError(f"--set expects KEY=VALUE, got {it!r}")
+        if "=" not in it or not it.split("=", 1)[0].strip():
+            raise JointlabError(f"--set expects KEY=VALUE, got {shown(it)}")
         k, v = it.split("=", 1)
-        out[k.strip()] = v.strip()
+        k = k.strip()
+        if k in out:
+            raise JointlabError(f"--set {shown(k)} given twice ({shown(out[k])} and "
+                                f"{shown(v.strip())}); give each key once")
+        out[k] = v.strip()
     return out
+
+
+def number(flag: str, lo: float = -math.inf, hi: float = math.inf, *, lo_open: bool = False,
+           hi_open: bool = False) -> Callable[[str], float]:
+    """An argparse type: a finite float in the range (``check_range``) for ``flag``."""
+    def parse(text: str) -> float:
+        try:
+            return check_range(flag, text, lo, hi, lo_open=lo_open, hi_open=hi_open)
+        except JointlabError as e:
+            raise argparse.ArgumentTypeError(str(e)) from None
+    parse.__name__ = flag
+    return parse
+
+
+def integer(flag: str, lo: int, hi: int) -> Callable[[str], int]:
+    """An argparse type: an integer in [lo, hi] for ``flag``."""
+    def parse(text: str) -> int:
+        try:
+            v = int(text.strip())
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{flag}: expected an integer, got "
+                                             f"{shown(text)}") from None
+        if not lo <= v <= hi:
+            raise argparse.ArgumentTypeError(f"{flag}={v} is out of range; allowed "
+                                             f"[{lo}, {hi}]")
+        return v
+    parse.__name__ = flag
+    return parse
+
+
+def input_file(text: str) -> Path:
+    """An argparse type: a file that exists and can be read (``jointlab.files``)."""
+    from jointlab.files import check_input
+
+    try:
+        return check_input(text, "file")
+    except JointlabError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
 
 
 def _fmt(v) -> str:
@@ -82,13 +134,22 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     sets = parse_sets(args.set)
     if args.robot:
+        if args.key_file is not None and str(args.robot).startswith("udp://"):
+            from jointlab.files import check_input
+
+            check_input(args.key_file, "--key-file")  # missing, a folder, unreadable
         hw = importlib.import_module("jointlab.hw.runner")
         return hw.run_on_robot(args, sets)
     for flag, given in (("--rt-priority", args.rt_priority), ("--cpu", args.cpu),
                         ("--lock-memory", args.lock_memory)):
         if given:
             raise JointlabError(f"{flag} applies to the real-time loop: add --robot URL")
-    res = experiments.run_experiment(args.name, sets, out_dir=args.out)
+    t0 = time.perf_counter()
+    built = experiments.build_cases(args.name, sets)  # every mistake and the size first
+    if args.out is not None:
+        check_output_dir(args.out)
+    res = experiments.run_built(built, out_dir=args.out)
+    res.wall_s = time.perf_counter() - t0
     if args.json:
         print(json.dumps(res.to_json()))
     else:
@@ -105,13 +166,21 @@ def cmd_run(args: argparse.Namespace) -> int:
 def cmd_reproduce(args: argparse.Namespace) -> int:
     from jointlab.reproduce import reproduce
 
+    check_output_dir(args.out)
     path = reproduce(Path(args.out), progress=not args.quiet)
     print(f"report: {path}")
     return 0
 
 
+class Parser(argparse.ArgumentParser):
+    """argparse with one-line errors: a usage mistake raises a JointlabError (exit 2)."""
+
+    def error(self, message: str) -> NoReturn:
+        raise JointlabError(f"{self.prog}: {message} (see {self.prog} --help)")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="jointlab", description="Joint-level torque control of "
+    ap = Parser(prog="jointlab", description="Joint-level torque control of "
                                  "humanoid robot joints (SI units).")
     sub = ap.add_subparsers(dest="command", required=True)
     p = sub.add_parser("list", help="list experiments and plants")
@@ -153,14 +222,23 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 
+def _error(text: str) -> int:
+    line = " ".join(str(text).split())
+    if len(line) > MESSAGE_MAX:
+        line = f"{line[:MESSAGE_MAX]}... ({len(line)} characters)"
+    print(f"jointlab: error: {line}", file=sys.stderr)
+    return 2
+
+
 def main(argv: list[str] | None = None) -> int:
+    """Run the command line; returns the exit code (2: a user's mistake, one line)."""
     ap = build_parser()
-    args = ap.parse_args(argv)
     try:
-        return int(args.func(args) or 0)
+        with guard_inputs():  # no command writes over a file it read
+            args = ap.parse_args(argv)
+            return int(args.func(args) or 0)
     except JointlabError as e:
-        print(f"jointlab: error: {e}", file=sys.stderr)
-        return 2
+        return _error(str(e))
     except KeyboardInterrupt:
         print("jointlab: interrupted", file=sys.stderr)
         return 130
@@ -170,6 +248,10 @@ def main(argv: list[str] | None = None) -> int:
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())
         return 0
+    except OSError as e:  # a file the user named that the system refuses
+        if e.filename is None:
+            raise
+        return _error(f"{shown(str(e.filename))}: {e.strerror or type(e).__name__}")
 
 
 if __name__ == "__main__":

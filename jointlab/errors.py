@@ -9,19 +9,34 @@ class JointlabError(ValueError):
     """A user's mistake (bad parameter, bad file): the message names what and the allowed range."""
 
 
+#: longest echo of a user's value in an error message [characters]
+ECHO_MAX = 60
+
+
+def shown(value: object, limit: int = ECHO_MAX) -> str:
+    """``repr(value)`` for an error message, cut to ``limit`` characters (a 100 kB value is
+    not echoed in full): ``'12345...' (100001 characters)``."""
+    r = repr(value)
+    if len(r) <= limit:
+        return r
+    n = len(value) if isinstance(value, str | bytes) else len(r)
+    return f"{r[:limit]}... ({n} characters)"
+
+
 def check_range(name: str, value: float | str, lo: float, hi: float, *, lo_open: bool = False,
                 hi_open: bool = False) -> float:
     """Return float(value) or raise JointlabError naming the parameter and its allowed range."""
     try:
         v = float(value)
     except (TypeError, ValueError):
-        raise JointlabError(f"{name}: expected a number, got {value!r}") from None
+        raise JointlabError(f"{name}: expected a number, got {shown(value)}") from None
     lo_ok = v > lo if lo_open else v >= lo
     hi_ok = v < hi if hi_open else v <= hi
     if not (math.isfinite(v) and lo_ok and hi_ok):
         lb = "(" if lo_open else "["
         rb = ")" if hi_open else "]"
-        raise JointlabError(f"{name}={value!r} is out of range; allowed {lb}{lo:g}, {hi:g}{rb}")
+        raise JointlabError(f"{name}={shown(value)} is out of range; allowed {lb}{lo:g}, "
+                            f"{hi:g}{rb}")
     return v
 
 

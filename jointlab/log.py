@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from jointlab.errors import JointlabError
+from jointlab.files import atomic_write, check_input, read_error
 
 #: units of the standard columns
 UNITS = {
@@ -77,13 +78,12 @@ class Log:
         return Log({k: v[m] for k, v in self.columns.items()}, dict(self.meta))
 
     def to_csv(self, path: str | Path) -> Path:
-        """Write the log; returns the path."""
+        """Write the log (atomically: a temporary file renamed into place); returns the path."""
         path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
         names = list(self.columns)
         data = np.column_stack([np.asarray(self.columns[n], dtype=float) for n in names]) \
             if names else np.zeros((0, 0))
-        with path.open("w", encoding="utf-8", newline="\n") as f:
+        with atomic_write(path, "w", encoding="utf-8", newline="\n") as f:
             f.write(MAGIC + "\n")
             f.write("# meta: " + json.dumps(self.meta, sort_keys=True, default=str) + "\n")
             f.write(",".join(names) + "\n")
@@ -93,14 +93,21 @@ class Log:
 
     @classmethod
     def from_csv(cls, path: str | Path) -> Log:
-        """Read a CSV with a header row; ``#`` lines before it are comments (meta if ours)."""
-        path = Path(path)
-        if not path.is_file():
-            raise JointlabError(f"log file {str(path)!r} does not exist")
+        """Read a CSV with a header row; ``#`` lines before it are comments (meta if ours).
+        UTF-8, with or without a byte-order mark; a missing, unreadable or non-UTF-8 file
+        raises a one-line JointlabError naming it."""
+        path = check_input(path, "log file")
+        try:
+            return cls._read_csv(path)
+        except (OSError, UnicodeDecodeError) as e:
+            raise read_error(path, e, "log file") from None
+
+    @classmethod
+    def _read_csv(cls, path: Path) -> Log:
         meta: dict = {}
         header: list[str] | None = None
         rows: list[str] = []
-        with path.open(encoding="utf-8") as f:
+        with path.open(encoding="utf-8-sig") as f:
             for line in f:
                 s = line.strip()
                 if not s:
@@ -110,6 +117,8 @@ class Log:
                         try:
                             meta = json.loads(s[len("# meta:"):])
                         except json.JSONDecodeError:
+                            meta = {}
+                        if not isinstance(meta, dict):  # not ours: a comment like any other
                             meta = {}
                     continue
                 if header is None:

@@ -12,7 +12,11 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from jointlab.errors import JointlabError
+from jointlab.errors import JointlabError, shown
+
+#: most values in one comma-separated list (``kind="floats"``): each value is a case, and
+#: two lists multiply (32 x 32 = 1024 cases at most)
+MAX_LIST = 32
 
 
 @dataclass(frozen=True)
@@ -37,12 +41,14 @@ class Param:
             return "one of " + ", ".join(ch or ())
         if self.kind == "bool":
             return "true or false"
-        what = {"float": "a number", "int": "an integer", "floats": "comma-separated numbers"}
+        what = {"float": "a number", "int": "an integer",
+                "floats": f"comma-separated numbers (at most {MAX_LIST})"}
         return f"{what[self.kind]} in [{self.lo:g}, {self.hi:g}]"
 
     def parse(self, value: Any) -> Any:
         """Check and convert a value (a string from the CLI or a Python value)."""
-        bad = JointlabError(f"{self.name}={value!r} is not valid; expected {self.allowed()}")
+        bad = JointlabError(f"{self.name}={shown(value)} is not valid; expected "
+                            f"{self.allowed()}")
         if self.kind == "str":
             ch = self.choices() if callable(self.choices) else self.choices
             if ch is not None and str(value) not in ch:
@@ -57,6 +63,9 @@ class Param:
             raise bad
         if self.kind == "floats":
             items = value if isinstance(value, (list, tuple)) else str(value).split(",")
+            if len(items) > MAX_LIST:
+                raise JointlabError(f"{self.name}: {len(items)} values; a list takes at most "
+                                    f"{MAX_LIST}")
             try:
                 vals = tuple(float(x) for x in items)
             except (TypeError, ValueError):
@@ -77,4 +86,4 @@ class Param:
         return v
 
 
-__all__ = ["Param"]
+__all__ = ["MAX_LIST", "Param"]

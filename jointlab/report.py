@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from jointlab.errors import json_safe
+from jointlab.files import atomic_path, write_text
 from jointlab.log import Log
 
 
@@ -25,7 +26,8 @@ def save_figure(fig, path: str | Path, dpi: int = 90) -> Path:
 
     path = Path(path)
     fig.tight_layout()
-    fig.savefig(path, dpi=dpi)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=dpi, format=path.suffix.lstrip(".") or "png")
     plt.close(fig)
     return path
 
@@ -68,7 +70,7 @@ def write_report(out_dir: Path, sections: list[dict], claims: list[dict]) -> Pat
     sections: [{"title", "experiment", "variant", "metrics", "figures": [paths]}].
     """
     out_dir = Path(out_dir)
-    (out_dir / "claims.json").write_text(json.dumps(json_safe(claims), indent=2, default=str))
+    write_text(out_dir / "claims.json", json.dumps(json_safe(claims), indent=2, default=str))
     n_ok = sum(c["holds"] for c in claims if c.get("expected", True))
     n_def = sum(1 for c in claims if c.get("expected", True))
     n_as = sum(c.get("as_expected", c["holds"]) for c in claims)
@@ -105,6 +107,4 @@ expected to fail).</p>
 <th>metric</th><th>ours</th><th>tolerance</th><th>holds</th><th>as expected</th></tr>
 {''.join(rows)}</table>
 {''.join(secs)}</body></html>"""
-    path = out_dir / "index.html"
-    path.write_text(page, encoding="utf-8")
-    return path
+    return write_text(out_dir / "index.html", page)

@@ -30,6 +30,10 @@ class Diverged(JointlabError):
                    f"finite with these parameters")
 
 
+#: most plant steps one run may simulate (all its cases together; 2000 s at a 1 kHz plant):
+#: about a minute of the Python loop and ~1 GB of log and reference arrays
+MAX_STEPS = 2_000_000
+
 #: |theta| beyond this [rad] or |tau| beyond this [N m] counts as diverged.
 THETA_LIMIT = 1e3
 TAU_LIMIT = 1e7
@@ -50,16 +54,29 @@ def time_grid(plant: Plant, duration: float, control_period: float | None
     """Check the rates of a run: (control period [s], plant steps per period, periods).
 
     Raises a JointlabError for a non-positive duration, a period that is no whole multiple
-    of ``plant.dt``, or a duration shorter than one period.
+    of ``plant.dt``, a duration shorter than one period or longer than ``MAX_STEPS``.
     """
     if not (math.isfinite(duration) and duration > 0):
         raise JointlabError(f"duration={duration!r} must be a positive number of seconds")
     period = plant.dt if control_period is None else float(control_period)
     n_sub = control_substeps(period, plant.dt)
+    if duration / plant.dt > MAX_STEPS:
+        raise JointlabError(f"duration={duration:g} s is {duration / plant.dt:.3g} plant steps; "
+                            f"a simulation is limited to {MAX_STEPS} steps")
     n = int(round(duration / period))
     if n < 1:
         raise JointlabError(f"duration={duration:g} s is shorter than one control period")
     return period, n_sub, n
+
+
+def plant_steps(plant: Plant, duration: float) -> float:
+    """Plant steps [-] a run of ``duration`` [s] takes (inf for a duration that is not a
+    finite number); no other check."""
+    try:
+        n = float(duration) / plant.dt
+    except (TypeError, ValueError, ZeroDivisionError, OverflowError):
+        return math.inf
+    return n if math.isfinite(n) else math.inf
 
 
 def simulate(plant: Plant, controller: Controller, reference, duration: float,

@@ -112,7 +112,7 @@ def test_missing_file_and_bad_options(tmp_path, capsys):
     assert rc == 2 and "does not exist" in err
     path = _write(tmp_path, _good(3000), "ok.csv")
     rc, _, err = _run(capsys, "identify", path, "--valve-ratio", "-1")
-    assert rc == 2 and "valve_ratio" in err
+    assert rc == 2 and "--valve-ratio" in err
     rc, _, err = _run(capsys, "identify", path, "--kind", "kod")
     assert rc == 2 and "k-torque" in err
 

@@ -10,9 +10,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from jointlab.errors import JointlabError, json_safe
+from jointlab.errors import JointlabError, json_safe, shown
 from jointlab.experiments.spec import Case, Claim, Experiment, Param
+from jointlab.files import write_text
 from jointlab.log import Log
+from jointlab.simulate import MAX_STEPS, plant_steps
 
 EXPERIMENTS: dict[str, Experiment] = {}
 
@@ -114,12 +116,53 @@ class Built:
         return self.experiment.plot(self.params, logs, metrics, out_dir, self.name)
 
 
+def run_steps(cases: list[Case]) -> float:
+    """Plant steps [-] the cases take together (inf if a duration is not finite)."""
+    return float(sum(plant_steps(c.plant, c.duration) for c in cases))
+
+
 def build_cases(name: str, overrides: Mapping[str, Any] | None = None) -> Built:
     """Experiment ``name`` with ``--set`` overrides resolved and its cases built: the one
-    case builder. A bad key or value raises a JointlabError naming the valid ones."""
+    case builder. A bad key or value raises a JointlabError naming the valid ones, and so
+    does a run longer than ``MAX_STEPS`` plant steps (all cases together), naming the keys
+    that make it so: checked here, before anything runs."""
     exp = get(name)
     params = exp.resolve(overrides)
-    return Built(exp, params, exp.build(params))
+    cases = exp.build(params)
+    steps = run_steps(cases)
+    if not steps <= MAX_STEPS:
+        raise JointlabError(_too_long(exp, dict(overrides or {}), params, cases, steps))
+    return Built(exp, params, cases)
+
+
+def _value(v: Any) -> str:
+    if isinstance(v, float):
+        return repr(v)
+    if isinstance(v, tuple):
+        return shown(",".join(repr(x) for x in v)).strip("'")
+    return shown(str(v)).strip("'")
+
+
+def _too_long(exp: Experiment, overrides: dict, params: dict, cases: list[Case],
+              steps: float) -> str:
+    """The message for a run over MAX_STEPS: its size, the limit and the keys that cause it
+    (each override that, put back to its default, brings the run under the limit)."""
+    dt = cases[0].plant.dt
+    secs = sum(float(c.duration) for c in cases)
+    culprits = []
+    for k in overrides:
+        rest = {j: v for j, v in overrides.items() if j != k}
+        try:
+            if run_steps(exp.build(exp.resolve(rest))) <= MAX_STEPS:
+                culprits.append(k)
+        except JointlabError:
+            continue
+    keys = culprits or list(overrides)
+    why = ("; set by " + ", ".join(f"{k}={_value(params.get(k, overrides[k]))}" for k in keys)
+           if keys else "")
+    return (f"{exp.name}: {len(cases)} case(s) would simulate {secs:.4g} s ({steps:.3g} "
+            f"plant steps); a run is limited to {MAX_STEPS} steps ({MAX_STEPS * dt:g} s at "
+            f"{1 / dt:g} Hz){why}")
 
 
 def simulate_case(case: Case) -> Log:
@@ -161,7 +204,7 @@ def run_built(built: Built, out_dir: str | Path | None = None, plots: bool = Tru
 
             use_agg()
             res.artifacts += [str(p) for p in built.plot(logs, metrics, out)]
-        (out / f"{built.name}_metrics.json").write_text(json.dumps(res.to_json(), indent=2))
+        write_text(out / f"{built.name}_metrics.json", json.dumps(res.to_json(), indent=2))
     res.wall_s = time.perf_counter() - t0
     return res
 
@@ -177,5 +220,5 @@ def run_experiment(name: str, overrides: Mapping[str, Any] | None = None,
 
 
 __all__ = ["EXPERIMENTS", "Built", "Case", "Claim", "Experiment", "Param", "Result",
-           "build_cases", "check_claims", "get", "names", "register", "run_built",
-           "run_experiment", "simulate_case"]
+           "MAX_STEPS", "build_cases", "check_claims", "get", "names", "register", "run_built",
+           "run_experiment", "run_steps", "simulate_case"]

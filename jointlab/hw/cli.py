@@ -16,8 +16,11 @@ def cmd_serve_sim(args: argparse.Namespace) -> int:
 
 
 def cmd_log_export(args: argparse.Namespace) -> int:
+    from jointlab.files import check_input, check_output_file
     from jointlab.hw.mcap_log import export_csv
 
+    check_input(args.file, "log file")
+    check_output_file(args.csv, "--csv", inputs=[args.file])  # never over its input
     path, info = export_csv(args.file, args.csv)
     note = "" if info["complete"] else " (file was cut off: read up to its last complete chunk)"
     print(f"wrote {path}: {info['rows']} cycles{note}")
@@ -26,6 +29,7 @@ def cmd_log_export(args: argparse.Namespace) -> int:
 
 def add_parser(sub) -> None:
     """Add ``serve-sim`` and ``log`` to the jointlab CLI."""
+    from jointlab.cli import input_file
     from jointlab.errors import JointlabError
 
     def port(s: str) -> int:
@@ -58,7 +62,8 @@ def add_parser(sub) -> None:
     p.add_argument("--host", default="127.0.0.1",
                    help="address to bind (default 127.0.0.1; others need --key-file)")
     p.add_argument("--port", type=port, default=9870, help="UDP port (default 9870; 0: any)")
-    p.add_argument("--key-file", type=Path, default=None, help="HMAC-SHA256 key (>= 16 bytes)")
+    p.add_argument("--key-file", type=input_file, default=None,
+                   help="HMAC-SHA256 key (>= 16 bytes)")
     p.add_argument("--duration", type=seconds, default=None,
                    help="stop after this many seconds (default: until SIGTERM / Ctrl-C)")
     p.add_argument("--watchdog-ms", type=millis, default=20.0,

@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from jointlab.errors import JointlabError
+from jointlab.files import check_input, check_output_file
 from jointlab.log import UNITS, Log
 
 #: one row per cycle, in this order (SI units; fresh/stopped are 0 or 1; meas_time_s is the
@@ -156,9 +157,7 @@ def read_mcap(path: str | Path) -> tuple[Log, dict]:
     from mcap.stream_reader import CRCValidationError, StreamReader
     from zstandard import ZstdError
 
-    path = Path(path)
-    if not path.is_file():
-        raise JointlabError(f"log file {str(path)!r} does not exist")
+    path = check_input(path, "log file")
     fields: tuple[str, ...] | None = None
     cycle_ch = event_ch = None
     schemas: dict[int, bytes] = {}
@@ -204,6 +203,8 @@ def read_mcap(path: str | Path) -> tuple[Log, dict]:
 
 
 def export_csv(mcap_path: str | Path, csv_path: str | Path) -> tuple[Path, dict]:
-    """Convert an MCAP log (possibly cut off) to a jointlab CSV; returns (path, info)."""
+    """Convert an MCAP log (possibly cut off) to a jointlab CSV; returns (path, info).
+    Refuses a ``csv_path`` that is the MCAP file itself."""
+    check_output_file(csv_path, "csv file", inputs=[mcap_path])
     log, info = read_mcap(mcap_path)
     return log.to_csv(csv_path), info

@@ -23,7 +23,7 @@ def _model(rec, args) -> dict:
     from jointlab.ident.arx import fit_state_space
     from jointlab.ident.structured import fit_structured
 
-    fit, held = rec.split(args.fit_fraction)
+    fit, held = rec.split(args.fit_fraction, name="--fit-fraction")
     m = fit_structured(fit, form=args.form)
     fp = {f"{k}_pct": v for k, v in m.fit_percent(held).items()}
     fp.update({f"{k}_below_{args.band_hz:g}hz_pct": v
@@ -70,26 +70,32 @@ def _gravity(rec, args) -> dict:
 
 
 def _kod(rec, args) -> dict:
+    from jointlab.ident.logs import meta_number
     from jointlab.ident.static import fit_inertia, fit_kod
 
     k = args.k_torque if args.k_torque is not None else rec.meta.get("k_torque")
     if k is None:
         raise JointlabError("--kind kod needs the servo gain: pass --k-torque K (valve units "
                             "per N m) or log meta k_torque")
+    if args.k_torque is None:
+        k = meta_number(args.log.name, "k_torque", k, 0.0, 1e6, lo_open=True)
     out = fit_kod(rec, float(k), args.servo_dc_gain).to_json()
     out["inertia"] = fit_inertia(rec).to_json()
     return out
 
 
 def cmd_identify(args: argparse.Namespace) -> int:
+    from jointlab.files import check_input, check_output_dir, write_text
     from jointlab.ident.logs import load_log
 
+    check_input(args.log, "log file")
+    if args.out is not None:  # before any work
+        check_output_dir(args.out)
     rec = load_log(args.log, valve_ratio=args.valve_ratio)
     out = {"model": _model, "gravity": _gravity, "kod": _kod}[args.kind](rec, args)
     if args.out is not None:
-        d = Path(args.out)
-        d.mkdir(parents=True, exist_ok=True)
-        (d / f"identify_{args.kind}.json").write_text(json.dumps(json_safe(out), indent=2))
+        write_text(Path(args.out) / f"identify_{args.kind}.json",
+                   json.dumps(json_safe(out), indent=2))
     out = _finite(out)
     if args.json:
         print(json.dumps(json_safe(out)))
@@ -122,6 +128,7 @@ def _print(d: dict, indent: str = "") -> None:
 
 def add_parser(subparsers) -> None:
     """Add ``identify`` to the jointlab CLI."""
+    from jointlab.cli import number
     p = subparsers.add_parser("identify", help="fit models from a logged CSV")
     p.add_argument("log", type=Path, help="CSV log (t, theta, theta_dot, tau, u, ...)")
     p.add_argument("--kind", choices=KINDS, default="model",
@@ -129,27 +136,32 @@ def add_parser(subparsers) -> None:
                         "kod: K_od (and inertia) from a drop")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--out", type=Path, default=None, help="write JSON (and Bode plots) here")
-    p.add_argument("--valve-ratio", type=float, default=None,
+    p.add_argument("--valve-ratio",
+                   type=number("--valve-ratio", 0.0, 1e6, lo_open=True), default=None,
                    help="model valve units per logged unit of u (default: log meta or 1)")
     p.add_argument("--form", choices=("euler", "continuous"), default="euler",
                    help="model: euler = the paper's one-step map (default); continuous = "
                         "continuous-time parameters, zero-order hold")
-    p.add_argument("--fit-fraction", type=float, default=0.75,
+    p.add_argument("--fit-fraction",
+                   type=number("--fit-fraction", 0.0, 1.0, lo_open=True, hi_open=True),
+                   default=0.75,
                    help="share of the record fitted; the rest scores the fit (default 0.75)")
-    p.add_argument("--band-hz", type=float, default=10.0,
+    p.add_argument("--band-hz", type=number("--band-hz", 0.0, 1e6, lo_open=True), default=10.0,
                    help="band of the low-passed fit percent [Hz] (default 10)")
-    p.add_argument("--segment-s", type=float, default=5.0,
+    p.add_argument("--segment-s", type=number("--segment-s", 0.0, 1e6, lo_open=True), default=5.0,
                    help="model --out: Welch segment for the Bode plots [s] (a multisine's "
                         "period, with --window boxcar, is leakage-free)")
     p.add_argument("--window", choices=("hann", "boxcar"), default="hann",
                    help="model --out: Welch window for the Bode plots")
-    p.add_argument("--k-torque", type=float, default=None,
+    p.add_argument("--k-torque", type=number("--k-torque", 0.0, 1e6, lo_open=True), default=None,
                    help="kod: P servo gain [logged valve units per N m] (default: log meta)")
-    p.add_argument("--servo-dc-gain", type=float, default=None,
+    p.add_argument("--servo-dc-gain",
+                   type=number("--servo-dc-gain", 0.0, 1.0, lo_open=True), default=None,
                    help="kod: tau / tau_des of the servo at rest, from --kind gravity "
                         "(default 1: no leakage)")
-    p.add_argument("--still-rad-s", type=float, default=0.01,
+    p.add_argument("--still-rad-s",
+                   type=number("--still-rad-s", 0.0, 100.0, lo_open=True), default=0.01,
                    help="gravity: |theta_dot| below this counts as still [rad/s]")
-    p.add_argument("--min-hold-s", type=float, default=1.0,
+    p.add_argument("--min-hold-s", type=number("--min-hold-s", 0.0, 1e5, lo_open=True), default=1.0,
                    help="gravity: shortest hold [s]")
     p.set_defaults(func=cmd_identify)

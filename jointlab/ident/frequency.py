@@ -18,6 +18,7 @@ import numpy as np
 from scipy import signal as sps
 
 from jointlab.errors import JointlabError, check_range
+from jointlab.files import atomic_path
 from jointlab.ident.logs import Record, finite_column
 
 
@@ -102,8 +103,9 @@ class FrequencyResponse:
         axes[0].set_title(title)
         axes[0].legend(fontsize=8)
         path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        axes[0].figure.savefig(path, dpi=110, bbox_inches="tight")
+        with atomic_path(path) as tmp:
+            axes[0].figure.savefig(tmp, dpi=110, bbox_inches="tight",
+                                   format=path.suffix.lstrip(".") or "png")
         plt.close(axes[0].figure)
         return path
 
@@ -167,6 +169,7 @@ def estimate_response(u: np.ndarray, y: np.ndarray, dt: float,
     check_range("dt", dt, 0.0, 10.0, lo_open=True)
     check_range("overlap", overlap, 0.0, 1.0, hi_open=True)
     check_range("threshold", threshold, 0.0, 1.0)
+    check_range("segment_s", segment_s, 0.0, 1e6, lo_open=True)
     n = u.size
     nper = int(round(segment_s / dt))
     if nper < 16:

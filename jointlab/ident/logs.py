@@ -17,12 +17,14 @@ from pathlib import Path
 
 import numpy as np
 
-from jointlab.errors import JointlabError, check_range
+from jointlab.errors import JointlabError, check_range, shown
 from jointlab.log import Log
 
 REQUIRED = ("t", "theta", "theta_dot", "tau", "u")
 #: relative spread of the sampling interval tolerated as "uniform" [-]
 UNIFORM_TOL = 1e-3
+#: fewest samples in each part of a fit / held-out split [-]
+MIN_PART = 50
 
 
 @dataclass(frozen=True)
@@ -42,10 +44,20 @@ class Record:
     def __len__(self) -> int:
         return self.t.size
 
-    def split(self, fraction: float) -> tuple[Record, Record]:
-        """The first ``fraction`` of the record (for fitting) and the rest (held out)."""
-        check_range("fraction", fraction, 0.0, 1.0, lo_open=True, hi_open=True)
-        k = int(round(fraction * len(self)))
+    def split(self, fraction: float, min_part: int = MIN_PART, name: str = "fraction"
+              ) -> tuple[Record, Record]:
+        """The first ``fraction`` of the record (for fitting) and the rest (held out); each
+        part must hold at least ``min_part`` samples (``name``: the option, for the error)."""
+        check_range(name, fraction, 0.0, 1.0, lo_open=True, hi_open=True)
+        n = len(self)
+        k = int(round(fraction * n))
+        if min(k, n - k) < min_part:
+            lo, hi = min_part / n, 1.0 - min_part / n
+            span = (f"allowed for this record [{lo:.3g}, {hi:.3g}]" if lo <= hi else
+                    f"the record needs at least {2 * min_part} samples")
+            raise JointlabError(f"{name}={fraction:g} splits {n} samples into {k} to fit and "
+                                f"{n - k} to score; each part needs at least {min_part} "
+                                f"({span})")
         return self.slice(0, k), self.slice(k, len(self))
 
     def slice(self, i0: int, i1: int) -> Record:
@@ -101,13 +113,23 @@ def load_log(source: str | Path | Log, min_samples: int = 200,
                             f"varies by {100 * spread:.3g} % of {dt:g} s; allowed "
                             f"{100 * UNIFORM_TOL:g} %)")
     if valve_ratio is None:
-        valve_ratio = float(lg.meta.get("valve_ratio", 1.0)) if isinstance(lg.meta, dict) \
-            else 1.0
+        meta_ratio = lg.meta.get("valve_ratio", 1.0) if isinstance(lg.meta, dict) else 1.0
+        valve_ratio = meta_number(name, "valve_ratio", meta_ratio, 0.0, 1e6, lo_open=True)
     check_range("valve_ratio", valve_ratio, 0.0, 1e6, lo_open=True)
     extra = {c: v for c, v in cols.items() if c not in REQUIRED}
     return Record(t, cols["theta"], cols["theta_dot"], cols["tau"], valve_ratio * cols["u"],
                   dt, float(valve_ratio), extra, dict(lg.meta) if isinstance(lg.meta, dict)
                   else {})
+
+
+def meta_number(log_name: str, key: str, value: object, lo: float, hi: float, *,
+                lo_open: bool = False) -> float:
+    """A number from a log's meta, checked: a one-line JointlabError naming the log and the
+    key for a value of the wrong type or out of [lo, hi]."""
+    if isinstance(value, bool) or not isinstance(value, int | float | str):
+        raise JointlabError(f"{log_name}: meta {key} is {type(value).__name__} "
+                            f"{shown(value)}; expected a number")
+    return check_range(f"{log_name}: meta {key}", value, lo, hi, lo_open=lo_open)
 
 
 def finite_column(rec: Record, name: str) -> np.ndarray:

@@ -130,7 +130,11 @@ def lowpass(x: np.ndarray, f_hz: float, dt: float) -> np.ndarray:
     fn = 0.5 / dt
     check_range("band_hz", f_hz, 0.0, fn, lo_open=True, hi_open=True)
     sos = sps.butter(4, f_hz / fn, output="sos")
-    return sps.sosfiltfilt(sos, x)
+    try:
+        return sps.sosfiltfilt(sos, x)
+    except (np.linalg.LinAlgError, ValueError) as e:  # a band too low or a record too short
+        raise JointlabError(f"band_hz={f_hz:g} cannot low-pass {len(x)} samples at "
+                            f"{1 / dt:g} Hz ({e})") from None
 
 
 def params_from_matrices(A: np.ndarray, B: np.ndarray, dt: float,

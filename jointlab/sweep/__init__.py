@@ -15,20 +15,26 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
 from jointlab import experiments
-from jointlab.errors import JointlabError
+from jointlab.errors import JointlabError, shown
+
+#: most variants in one sweep (grid points x samples): ~1 kB each in memory, minutes to hours
+MAX_VARIANTS = 1_000_000
+#: largest Monte Carlo seed (numpy takes any non-negative integer; this is 2**63 - 1)
+MAX_SEED = 2**63 - 1
 
 
 def parse_grid(item: str) -> tuple[str, str]:
     """``KEY=SPEC`` -> (key, spec)."""
     if "=" not in item or not item.split("=", 1)[0].strip():
-        raise JointlabError(f"--grid expects KEY=START:STOP:N or KEY=V1,V2,..., got {item!r}")
+        raise JointlabError("--grid expects KEY=START:STOP:N or KEY=V1,V2,..., got "
+                            f"{shown(item)}")
     k, v = item.split("=", 1)
     return k.strip(), v.strip()
 
@@ -42,11 +48,14 @@ def grid_values(name: str, key: str, spec: str) -> list[Any]:
         try:
             start, stop, n = float(parts[0]), float(parts[1]), int(parts[2])
         except (ValueError, IndexError):
-            raise JointlabError(f"--grid {key}={spec!r}: expected START:STOP:N with N an "
-                                "integer >= 1") from None
+            raise JointlabError(f"--grid {key}={shown(spec)}: expected START:STOP:N with N "
+                                "an integer >= 1") from None
         if len(parts) != 3 or n < 1 or not (math.isfinite(start) and math.isfinite(stop)):
-            raise JointlabError(f"--grid {key}={spec!r}: expected START:STOP:N with finite "
-                                "START, STOP and an integer N >= 1")
+            raise JointlabError(f"--grid {key}={shown(spec)}: expected START:STOP:N with "
+                                "finite START, STOP and an integer N >= 1")
+        if n > MAX_VARIANTS:
+            raise JointlabError(f"--grid {key}: N={n} points; a sweep takes at most "
+                                f"{MAX_VARIANTS} variants")
         if par.kind not in ("float", "int"):
             raise JointlabError(f"--grid {key}: a START:STOP:N range needs a numeric key; "
                                 f"{key} is {par.allowed()}; list the values instead")
@@ -57,28 +66,35 @@ def grid_values(name: str, key: str, spec: str) -> list[Any]:
         raw = [s.strip() for s in spec.split(",") if s.strip()]
         if not raw:
             raise JointlabError(f"--grid {key}: no values")
+        if len(raw) > MAX_VARIANTS:
+            raise JointlabError(f"--grid {key}: {len(raw)} values; a sweep takes at most "
+                                f"{MAX_VARIANTS} variants")
     return [par.parse(float(x) if isinstance(x, np.floating) else x) for x in raw]
 
 
 def parse_perturb(item: str) -> tuple[str, float]:
     """``KEY=FRACTION`` -> (key, fraction in [0, 10])."""
     if "=" not in item:
-        raise JointlabError(f"--perturb expects KEY=FRACTION (e.g. mass_scale=0.2), got {item!r}")
+        raise JointlabError("--perturb expects KEY=FRACTION (e.g. mass_scale=0.2), got "
+                            f"{shown(item)}")
     k, v = item.split("=", 1)
+    k = shown(k.strip()).strip("'")
     try:
         f = float(v)
     except ValueError:
-        raise JointlabError(f"--perturb {k}: FRACTION={v!r} is not a number") from None
+        raise JointlabError(f"--perturb {k}: FRACTION={shown(v)} is not a number") from None
     if not (math.isfinite(f) and 0.0 <= f <= 10.0):
-        raise JointlabError(f"--perturb {k}={v}: FRACTION must be in [0, 10]")
+        raise JointlabError(f"--perturb {k}={shown(v)}: FRACTION must be in [0, 10]")
     return k.strip(), f
 
 
 def sample_variants(name: str, perturb: Mapping[str, float], samples: int, seed: int,
                     base: Mapping[str, Any] | None = None) -> list[dict[str, float]]:
     """``samples`` draws of the perturbed keys, each uniform in nominal * (1 +- fraction)."""
-    if samples < 1 or samples > 10_000_000:
-        raise JointlabError(f"--samples={samples} is out of range; allowed [1, 10000000]")
+    if samples < 1 or samples > MAX_VARIANTS:
+        raise JointlabError(f"--samples={samples} is out of range; allowed [1, {MAX_VARIANTS}]")
+    if not 0 <= seed <= MAX_SEED:
+        raise JointlabError(f"--seed={seed} is out of range; allowed [0, 2**63 - 1]")
     exp = experiments.get(name)
     resolved = exp.resolve(dict(base or {}))
     keys = list(perturb)
@@ -130,6 +146,12 @@ def build_variants(name: str, grid: Sequence[str] = (), perturb: Sequence[str] =
     if not axes and not pert:
         raise JointlabError("give at least one --grid KEY=START:STOP:N or --perturb with "
                             "--samples")
+    total = math.prod(len(v) for v in axes.values()) * (samples if pert and samples else 1)
+    if total > MAX_VARIANTS:
+        sizes = " x ".join([str(len(v)) for v in axes.values()]
+                           + ([f"{samples} samples"] if pert and samples else []))
+        raise JointlabError(f"the sweep has {sizes} = {total} variants; a sweep takes at most "
+                            f"{MAX_VARIANTS} (fewer grid points or samples, or several sweeps)")
     draws = sample_variants(name, pert, samples, seed, sets) \
         if pert and samples is not None else [{}]
     points = [dict(zip(axes, combo, strict=True)) for combo in itertools.product(*axes.values())]
@@ -140,14 +162,16 @@ def build_variants(name: str, grid: Sequence[str] = (), perturb: Sequence[str] =
 def run_sweep(name: str, variants: Sequence[Mapping[str, Any]], backend: str = "local",
               address: str | None = None, workers: int = 2, chunk_size: int | None = None,
               fast: bool = True, margins: bool = True, progress: bool = False,
-              keys: Sequence[str] | None = None) -> pd.DataFrame:
-    """Run the variants on ``backend`` ('local' or 'ray'); the table of ``run_batch``."""
+              keys: Sequence[str] | None = None,
+              on_chunk: Callable[[pd.DataFrame], None] | None = None) -> pd.DataFrame:
+    """Run the variants on ``backend`` ('local' or 'ray'); the table of ``run_batch``.
+    ``on_chunk(table)``: called with each completed chunk's rows (``ChunkWriter``)."""
     from jointlab.sweep.backends import run_backend
 
     return run_backend(backend, name, list(variants), address=address, workers=workers,
                        chunk_size=chunk_size, fast=fast, margins=margins, progress=progress,
-                       keys=keys)
+                       keys=keys, on_chunk=on_chunk)
 
 
-__all__ = ["build_variants", "grid_values", "parse_grid", "parse_perturb", "run_sweep",
-           "sample_variants"]
+__all__ = ["MAX_SEED", "MAX_VARIANTS", "build_variants", "grid_values", "parse_grid",
+           "parse_perturb", "run_sweep", "sample_variants"]

@@ -53,30 +53,40 @@ def _init_worker() -> None:
 
 def _local(name: str, chunks: list[tuple[int, list[dict[str, Any]]]], keys: list[str], fast: bool,
            margins: bool, workers: int, address: str | None,
-           tick: Callable[[int], None]) -> list[pd.DataFrame]:
+           finished: Callable[[int, pd.DataFrame], None]) -> list[pd.DataFrame]:
     if address is not None:
         raise JointlabError("--address is for --backend ray")
     out: dict[int, pd.DataFrame] = {}
     if workers <= 1 or len(chunks) == 1:
-        from jointlab.batch import run_batch
+        from jointlab import batch
 
         for i, (start, vs) in enumerate(chunks):
-            out[i] = run_batch(name, vs, fast=fast, margins=margins, start_index=start,
-                               keys=keys, checked=True)
-            tick(len(vs))
+            out[i] = batch.run_batch(name, vs, fast=fast, margins=margins, start_index=start,
+                                     keys=keys, checked=True)
+            finished(i, out[i])
         return [out[i] for i in range(len(chunks))]
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
     ctx = mp.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=min(workers, len(chunks)), mp_context=ctx,
-                             initializer=_init_worker) as pool:
+    pool = ProcessPoolExecutor(max_workers=min(workers, len(chunks)), mp_context=ctx,
+                               initializer=_init_worker)
+    interrupted = False
+    try:
         futs = {pool.submit(run_chunk, name, start, vs, keys, fast, margins): i
                 for i, (start, vs) in enumerate(chunks)}
         for f in as_completed(futs):
             i = futs[f]
             out[i] = f.result()
-            tick(len(chunks[i][1]))
+            finished(i, out[i])
+    except KeyboardInterrupt:
+        interrupted = True
+        raise
+    finally:
+        if interrupted:  # do not wait for the running chunks: stop their workers
+            for proc in list(getattr(pool, "_processes", {}).values()):
+                proc.terminate()
+        pool.shutdown(wait=not interrupted, cancel_futures=True)
     return [out[i] for i in range(len(chunks))]
 
 
@@ -101,7 +111,7 @@ def _probe(address: str, timeout_s: float = 3.0) -> None:
 
 def _ray(name: str, chunks: list[tuple[int, list[dict[str, Any]]]], keys: list[str], fast: bool,
          margins: bool, workers: int, address: str | None,
-         tick: Callable[[int], None]) -> list[pd.DataFrame]:
+         finished: Callable[[int, pd.DataFrame], None]) -> list[pd.DataFrame]:
     try:
         import ray
     except ModuleNotFoundError:
@@ -130,7 +140,7 @@ def _ray(name: str, chunks: list[tuple[int, list[dict[str, Any]]]], keys: list[s
             for r in done:
                 i = index[r]
                 out[i] = ray.get(r)
-                tick(len(chunks[i][1]))
+                finished(i, out[i])
         return [out[i] for i in range(len(chunks))]
     finally:
         if started:
@@ -140,8 +150,11 @@ def _ray(name: str, chunks: list[tuple[int, list[dict[str, Any]]]], keys: list[s
 def run_backend(backend: str, name: str, variants: Sequence[Mapping[str, Any]], *,
                 address: str | None = None, workers: int = 2, chunk_size: int | None = None,
                 fast: bool = True, margins: bool = True, progress: bool = False,
-                keys: Sequence[str] | None = None) -> pd.DataFrame:
-    """All variants on ``backend``; the ``run_batch`` table in variant order."""
+                keys: Sequence[str] | None = None,
+                on_chunk: Callable[[pd.DataFrame], None] | None = None) -> pd.DataFrame:
+    """All variants on ``backend``; the ``run_batch`` table in variant order.
+    ``on_chunk(table)`` is called with each chunk's table as it completes (e.g. to write it:
+    an interrupted sweep then keeps every completed chunk)."""
     from jointlab import experiments
     from jointlab.batch import variant_keys
 
@@ -160,9 +173,14 @@ def run_backend(backend: str, name: str, variants: Sequence[Mapping[str, Any]], 
 
     bar = tqdm(total=len(vs), unit="variant", disable=not progress, file=sys.stderr,
                desc=f"{name} [{backend}]")
+    def done(i: int, part: pd.DataFrame) -> None:
+        bar.update(len(chunks[i][1]))
+        if on_chunk is not None:
+            on_chunk(part)
+
     try:
         fn = _local if backend == "local" else _ray
-        parts = fn(name, chunks, cols, fast, margins, workers, address, bar.update)
+        parts = fn(name, chunks, cols, fast, margins, workers, address, done)
     finally:
         bar.close()
     return merge(parts, name, cols)

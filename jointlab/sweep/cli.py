@@ -4,14 +4,16 @@
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from pathlib import Path
-
-from jointlab.errors import JointlabError
 
 
 def add_parser(sub) -> None:
     """Add the ``sweep`` subcommand."""
+    from jointlab.cli import integer
+    from jointlab.sweep import MAX_SEED, MAX_VARIANTS
+
     p = sub.add_parser("sweep", help="run an experiment over a grid or a Monte Carlo sample",
                        description="Run NAME for every grid point and/or sample; write "
                        "results.parquet, results.csv, plots and summary.json to --out.")
@@ -20,17 +22,20 @@ def add_parser(sub) -> None:
                    help="a grid axis: N values from START to STOP, or KEY=V1,V2,...")
     p.add_argument("--perturb", action="append", default=[], metavar="KEY=FRACTION",
                    help="draw KEY uniformly in nominal * (1 +- FRACTION) (needs --samples)")
-    p.add_argument("--samples", type=int, default=None, help="Monte Carlo samples (per grid "
-                   "point)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the Monte Carlo draws")
+    p.add_argument("--samples", type=integer("--samples", 1, MAX_VARIANTS), default=None,
+                   help=f"Monte Carlo samples (per grid point; at most {MAX_VARIANTS} variants "
+                   "in all)")
+    p.add_argument("--seed", type=integer("--seed", 0, MAX_SEED), default=0,
+                   help="seed of the Monte Carlo draws (0 to 2**63 - 1)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="fixed override for every variant")
     p.add_argument("--backend", default="local", choices=("local", "ray"))
     p.add_argument("--address", default=None, help="Ray cluster address (--backend ray); "
                    "default: start a local Ray")
-    p.add_argument("--workers", type=int, default=2, help="processes (local) or CPUs of a "
-                   "local Ray (default 2)")
-    p.add_argument("--chunk-size", type=int, default=None, help="variants per task")
+    p.add_argument("--workers", type=integer("--workers", 1, 1024), default=2,
+                   help="processes (local) or CPUs of a local Ray (default 2)")
+    p.add_argument("--chunk-size", type=integer("--chunk-size", 1, MAX_VARIANTS), default=None,
+                   help="variants per task (and per chunk written as it completes)")
     p.add_argument("--no-margins", action="store_true", help="skip the loop margins "
                    "(python-control, ~10 ms a variant) in large Monte Carlo runs")
     p.add_argument("--slow", action="store_true", help="run every variant through the Python "
@@ -43,22 +48,33 @@ def add_parser(sub) -> None:
 def cmd_sweep(args: argparse.Namespace) -> int:
     from jointlab import experiments
     from jointlab.cli import parse_sets
+    from jointlab.files import check_output_dir
     from jointlab.sweep import build_variants, run_sweep
-    from jointlab.sweep.output import plot, summary, write_summary, write_table
+    from jointlab.sweep.output import ChunkWriter, plot, summary, write_summary, write_table
 
     experiments.get(args.name)
-    if args.out.exists() and not args.out.is_dir():
-        raise JointlabError(f"--out {str(args.out)!r} exists and is not a folder")
     sets = parse_sets(args.set)
     variants, varying = build_variants(args.name, args.grid, args.perturb, args.samples,
                                        args.seed, sets)
+    check_output_dir(args.out)  # before any work
+    chunks = ChunkWriter(args.out, args.name, varying)
     t0 = time.perf_counter()
-    df = run_sweep(args.name, variants, backend=args.backend, address=args.address,
-                   workers=args.workers, chunk_size=args.chunk_size, fast=not args.slow,
-                   margins=not args.no_margins, progress=not args.quiet, keys=varying)
+    try:
+        df = run_sweep(args.name, variants, backend=args.backend, address=args.address,
+                       workers=args.workers, chunk_size=args.chunk_size, fast=not args.slow,
+                       margins=not args.no_margins, progress=not args.quiet, keys=varying,
+                       on_chunk=chunks)
+    except KeyboardInterrupt:
+        partial = chunks.partial()
+        where = (f"their rows are in {partial[1]} (and .parquet; chunks in {chunks.dir})"
+                 if partial else "nothing was written")
+        print(f"jointlab: interrupted: {chunks.rows} of {len(variants)} variants done; "
+              f"{where}", file=sys.stderr)
+        return 130
     wall = time.perf_counter() - t0
     grid_keys = [k for k in varying if k not in {p.split("=", 1)[0] for p in args.perturb}]
     paths = write_table(df, args.out)
+    chunks.finish()
     paths += plot(df, args.name, grid_keys, args.samples is not None, args.out)
     s = summary(df, args.name, varying, wall, args.backend)
     paths.append(write_summary(s, args.out))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 from pathlib import Path
@@ -12,6 +13,7 @@ import pandas as pd
 
 from jointlab import experiments
 from jointlab.batch import claim_columns
+from jointlab.files import atomic_path, write_text
 from jointlab.report import save_figure
 
 #: metric thresholds drawn on heat maps (the issue's design limits)
@@ -61,13 +63,57 @@ def _plain(v: Any) -> Any:
     return v.item() if hasattr(v, "item") else v
 
 
-def write_table(df: pd.DataFrame, out: Path) -> list[Path]:
-    """results.parquet and results.csv."""
+def write_table(df: pd.DataFrame, out: Path, stem: str = "results") -> list[Path]:
+    """results.parquet and results.csv (each written atomically)."""
     out.mkdir(parents=True, exist_ok=True)
-    pq, csv = out / "results.parquet", out / "results.csv"
-    df.to_parquet(pq, index=False)
-    df.to_csv(csv, index=False, float_format="%.17g")
+    pq, csv = out / f"{stem}.parquet", out / f"{stem}.csv"
+    with atomic_path(pq) as tmp:
+        df.to_parquet(tmp, index=False)
+    with atomic_path(csv) as tmp:
+        df.to_csv(tmp, index=False, float_format="%.17g")
     return [pq, csv]
+
+
+class ChunkWriter:
+    """Writes each completed chunk of a sweep to ``out/chunks/`` as it comes (pass it as
+    ``run_sweep(on_chunk=...)``), so an interrupted sweep loses at most the chunks running;
+    ``partial`` gathers what is done into ``results.partial.{parquet,csv}``, ``finish``
+    removes the chunks once the whole table is written."""
+
+    def __init__(self, out: Path, name: str, keys: list[str]) -> None:
+        self.dir = out / "chunks"
+        self.name, self.keys = name, keys
+        self.paths: list[Path] = []
+        self.rows = 0
+
+    def __call__(self, part: pd.DataFrame) -> None:
+        self.dir.mkdir(parents=True, exist_ok=True)
+        first = int(part["variant"].iloc[0]) if len(part) else 0
+        path = self.dir / f"chunk-{first:09d}.parquet"
+        with atomic_path(path) as tmp:
+            part.to_parquet(tmp, index=False)
+        self.paths.append(path)
+        self.rows += len(part)
+
+    def partial(self) -> list[Path]:
+        """The completed chunks as one table (variant order): results.partial.*"""
+        from jointlab.sweep.backends import merge
+
+        if not self.paths:
+            return []
+        parts = [pd.read_parquet(p) for p in sorted(self.paths)]
+        return write_table(merge(parts, self.name, self.keys), self.dir.parent,
+                           "results.partial")
+
+    def finish(self) -> None:
+        """Remove the chunks (the full table is written) and any earlier partial table."""
+        for p in self.paths:
+            p.unlink(missing_ok=True)
+        with contextlib.suppress(OSError):
+            self.dir.rmdir()
+        for p in (self.dir.parent / "results.partial.parquet",
+                  self.dir.parent / "results.partial.csv"):
+            p.unlink(missing_ok=True)
 
 
 def _limit(metric: str) -> float | None:
@@ -141,9 +187,7 @@ def _panels(plt, n: int):
 
 def write_summary(s: dict, out: Path) -> Path:
     """summary.json."""
-    path = out / "summary.json"
-    path.write_text(json.dumps(s, indent=2, default=_plain))
-    return path
+    return write_text(out / "summary.json", json.dumps(s, indent=2, default=_plain))
 
 
-__all__ = ["metric_columns", "plot", "summary", "write_summary", "write_table"]
+__all__ = ["ChunkWriter", "metric_columns", "plot", "summary", "write_summary", "write_table"]
