@@ -139,6 +139,8 @@ def cmd_run(args: argparse.Namespace) -> int:
 
             check_input(args.key_file, "--key-file")  # missing, a folder, unreadable
         hw = importlib.import_module("jointlab.hw.runner")
+        if args.out is not None:  # before the joint moves
+            check_output_dir(args.out)
         return hw.run_on_robot(args, sets)
     for flag, given in (("--rt-priority", args.rt_priority), ("--cpu", args.cpu),
                         ("--lock-memory", args.lock_memory)):

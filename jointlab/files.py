@@ -20,7 +20,7 @@ from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import IO, Any
 
-from jointlab.errors import JointlabError, shown
+from jointlab.errors import JointlabError
 
 #: (st_dev, st_ino) of the inputs the running command read (None: not guarded)
 _INPUTS: set[tuple[int, int]] | None = None
@@ -33,6 +33,14 @@ def _umask() -> int:
 
 
 _MODE = 0o666 & ~_umask()  # the mode ``open(path, "w")`` would give a new file
+
+
+def shown_path(path: str | Path, limit: int = 160) -> str:
+    """A path for an error message: quoted, its end kept when it is longer than ``limit``."""
+    text = str(path)
+    if len(text) <= limit:
+        return repr(text)
+    return repr("..." + text[-limit:])
 
 
 def _why(e: OSError) -> str:
@@ -69,7 +77,7 @@ def check_input(path: str | Path, what: str = "input file") -> Path:
     """``path`` as a Path, after checking that it exists, is not a folder and can be read;
     else a one-line JointlabError naming it (``what``: e.g. ``log file``, ``--key-file``)."""
     p = Path(path)
-    name = shown(str(p))
+    name = shown_path(p)
     try:
         st = p.stat()
     except FileNotFoundError:
@@ -91,7 +99,7 @@ def check_input(path: str | Path, what: str = "input file") -> Path:
 
 def read_error(path: str | Path, e: Exception, what: str = "") -> JointlabError:
     """A one-line error for a failure while reading ``path`` (not UTF-8, an I/O error)."""
-    name = shown(Path(path).name)
+    name = shown_path(Path(path).name)
     lead = f"{what} {name}" if what else name
     if isinstance(e, UnicodeDecodeError):
         byte = e.object[e.start:e.start + 1].hex() if e.object else "?"
@@ -101,13 +109,13 @@ def read_error(path: str | Path, e: Exception, what: str = "") -> JointlabError:
     return JointlabError(f"{lead}: {e}")
 
 
-def _probe(folder: Path, flag: str, shown_path: str) -> None:
+def _probe(folder: Path, flag: str, label: str) -> None:
     """Create and remove a file in ``folder``: it can be written (root, read-only mounts and
     /proc included)."""
     try:
         fd, tmp = tempfile.mkstemp(dir=folder, prefix=".jointlab-probe-")
     except OSError as e:
-        raise JointlabError(f"{flag} {shown_path}: cannot write in {shown(str(folder))} "
+        raise JointlabError(f"{flag} {label}: cannot write in {shown_path(folder)} "
                             f"({_why(e)})") from None
     os.close(fd)
     os.unlink(tmp)
@@ -125,12 +133,12 @@ def check_output_dir(path: str | Path, flag: str = "--out") -> Path:
     if missing): the check before any work. A one-line JointlabError naming ``flag`` if not
     (a path under a file, an existing file, a read-only or virtual file system)."""
     p = Path(path)
-    name = shown(str(p))
+    name = shown_path(p)
     if p.exists() and not p.is_dir():
         raise JointlabError(f"{flag} {name} exists and is not a folder")
     a = _existing_parent(p)
     if not a.is_dir():
-        raise JointlabError(f"{flag} {name}: {shown(str(a))} is a file, not a folder")
+        raise JointlabError(f"{flag} {name}: {shown_path(a)} is a file, not a folder")
     try:
         p.mkdir(parents=True, exist_ok=True)
     except OSError as e:
@@ -144,7 +152,7 @@ def check_output_file(path: str | Path, flag: str, inputs: Iterable[str | Path] 
     """Make sure the file ``path`` can be written (its folder created if missing) and is
     none of ``inputs`` (nor an input the running command read): the check before any work."""
     p = Path(path)
-    name = shown(str(p))
+    name = shown_path(p)
     if p.is_dir():
         raise JointlabError(f"{flag} {name} is a folder; give a file name")
     mine = _ident(p)
@@ -154,7 +162,7 @@ def check_output_file(path: str | Path, flag: str, inputs: Iterable[str | Path] 
     parent = p.parent
     a = _existing_parent(parent)
     if not a.is_dir():
-        raise JointlabError(f"{flag} {name}: {shown(str(a))} is a file, not a folder")
+        raise JointlabError(f"{flag} {name}: {shown_path(a)} is a file, not a folder")
     try:
         parent.mkdir(parents=True, exist_ok=True)
     except OSError as e:
@@ -171,7 +179,7 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     the running command (``guard_inputs``)."""
     p = Path(path)
     if is_input(p):
-        raise JointlabError(f"refusing to write {shown(str(p))}: it is this command's input")
+        raise JointlabError(f"refusing to write {shown_path(p)}: it is this command's input")
     p.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp_name = tempfile.mkstemp(dir=p.parent, prefix=f".{p.name}.", suffix=f".tmp{p.suffix}")
     os.close(fd)
@@ -205,4 +213,5 @@ def write_text(path: str | Path, text: str) -> Path:
 
 
 __all__ = ["atomic_path", "atomic_write", "check_input", "check_output_dir",
-           "check_output_file", "guard_inputs", "is_input", "read_error", "write_text"]
+           "check_output_file", "guard_inputs", "is_input", "read_error", "shown_path",
+           "write_text"]

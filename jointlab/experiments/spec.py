@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from jointlab.errors import JointlabError
+from jointlab.errors import JointlabError, shown
 from jointlab.log import Log
 from jointlab.params import Param
 from jointlab.signals import Start
@@ -93,7 +93,7 @@ class Experiment:
         for p in self.params:
             if p.name == name:
                 return p
-        raise JointlabError(f"unknown key {name!r} for {self.name}; valid keys: "
+        raise JointlabError(f"unknown key {shown(name)} for {self.name}; valid keys: "
                             f"{', '.join(p.name for p in self.params)}")
 
     def resolve(self, overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:
