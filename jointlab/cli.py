@@ -77,6 +77,16 @@ def cpu_list(text: str) -> tuple[int, ...]:
                                          ) from None
 
 
+def latency_ms(text: str) -> float:
+    """``--max-latency-ms``: a round-trip limit in (0, 1000] ms (an argparse type)."""
+    from jointlab.errors import check_range
+
+    try:
+        return check_range("--max-latency-ms", text, 0.0, 1000.0, lo_open=True)
+    except JointlabError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     from jointlab import experiments
 
@@ -85,7 +95,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         hw = importlib.import_module("jointlab.hw.runner")
         return hw.run_on_robot(args, sets)
     for flag, given in (("--rt-priority", args.rt_priority), ("--cpu", args.cpu),
-                        ("--lock-memory", args.lock_memory)):
+                        ("--lock-memory", args.lock_memory), ("--take-over", args.take_over),
+                        ("--max-latency-ms", args.max_latency_ms is not None)):
         if given:
             raise JointlabError(f"{flag} applies to the real-time loop: add --robot URL")
     res = experiments.run_experiment(args.name, sets, out_dir=args.out)
@@ -126,6 +137,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="run on a robot driver instead of simulating, e.g. udp://127.0.0.1:9870 "
                         "or inproc://")
     p.add_argument("--key-file", default=None, type=Path, help="HMAC key for --robot udp://")
+    p.add_argument("--take-over", action="store_true",
+                   help="with --robot udp://: take the joint from another controller that "
+                        "holds it (that controller is stopped; the server logs it)")
+    p.add_argument("--max-latency-ms", type=latency_ms, default=None, metavar="MS",
+                   help="with --robot: stop if the command round trip stays above MS "
+                        "(default 3; allowed (0, 1000])")
     p.add_argument("--duration", type=float, default=None,
                    help="with --robot: seconds to run (default: the experiment's)")
     p.add_argument("--rt-priority", type=int, default=0, metavar="N",

@@ -117,11 +117,22 @@ def _udp(port, **faults):
     return case, UdpDriver("127.0.0.1", port, faults=PacketFaults(**faults))
 
 
-def test_constant_5ms_delay_is_ridden_out(server):
-    case, drv = _udp(server, delay=Window(T_FAULT, 10.0), delay_s=0.005)
+def test_constant_1ms_delay_is_ridden_out(server):
+    """1 ms more on every measurement (a round trip of ~2 ms): within the latency limit."""
+    case, drv = _udp(server, delay=Window(T_FAULT, 10.0), delay_s=0.001)
     res = run_case(case, drv, DUR)
     assert not res.stopped, res.reason
-    assert drv.faults.injected["delayed"] > 200 and res.safety["held_cycles"] >= 4
+    assert drv.faults.injected["delayed"] > 200 and res.safety["held_cycles"] >= 1
+
+
+def test_constant_5ms_delay_stops_on_the_latency_limit(server):
+    """5 ms more on every measurement: the loop with the default gains goes unstable with
+    5 ms of added delay (docs/hardware.md), so the round-trip limit (3 ms, 5 measurements in
+    a row) stops it: 5 ms until the first late measurement arrives, 5 more to confirm."""
+    case, drv = _udp(server, delay=Window(T_FAULT, 10.0), delay_s=0.005)
+    res = run_case(case, drv, DUR)
+    assert res.stopped and "latency limit" in res.reason, res.reason
+    assert res.stopped_at_s - T_FAULT <= 0.015 + 0.005  # (+ 5 ms: a loaded machine's stall)
 
 
 def test_delay_beyond_the_watchdog_stops_within_deadline(server):

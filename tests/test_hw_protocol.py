@@ -1,10 +1,11 @@
-"""The joint protocol: round trips, strictly newer sequence numbers, and 100,000 bad packets
-to the server's and the client's packet handlers: no crash, nothing acted on, all counted."""
+"""The joint protocol: round trips, sessions, strictly newer sequence numbers, and 100,000 bad
+packets to the server's and the client's packet handlers: no crash, nothing acted on, all
+counted."""
 
 from __future__ import annotations
 
 import math
-import time
+import socket
 
 import numpy as np
 import pytest
@@ -13,11 +14,15 @@ from jointlab.errors import JointlabError
 from jointlab.hw.faults import garbage_packet
 from jointlab.hw.protocol import (
     ARM,
+    CHALLENGE,
     CMD,
     DROP_REASONS,
+    END_UNKNOWN,
+    HELLO,
     MEAS,
     RESET,
     STOP,
+    VERSION,
     Encoder,
     PacketFilter,
     load_key,
@@ -31,46 +36,113 @@ KEY = b"k" * 32
 
 @pytest.mark.parametrize("key", [None, KEY])
 def test_round_trip_and_sizes(key):
-    enc, flt = Encoder(key), PacketFilter((MEAS, CMD), key)
+    enc, flt = Encoder(key, session=3), PacketFilter((MEAS, CMD), key, session=3)
     pkt = enc.encode(MEAS, (0.5, -1.0, 12.5, 3.0, 40.0, 7, 9))
-    assert len(pkt) == packet_size(MEAS, key is not None) == 24 + 56 + 4 + (32 if key else 0)
+    assert len(pkt) == packet_size(MEAS, key is not None) == 32 + 56 + 4 + (32 if key else 0)
     got = flt.accept(pkt)
     assert got.ptype == MEAS and got.values == (0.5, -1.0, 12.5, 3.0, 40.0, 7, 9)
     assert got.seq == enc.seq and flt.counts["accepted"] == 1
 
 
-def test_server_rejects_sequence_numbers_from_before_it_started():
+class Client:
+    """A controller's end for handshakes with an in-process JointServer: a loopback socket
+    (the server's replies go to it) and an encoder."""
+
+    def __init__(self, key: bytes | None = None) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(1.0)
+        self.addr = self.sock.getsockname()
+        self.enc = Encoder(key)
+        self.flt = PacketFilter((CHALLENGE, MEAS, 8), key, pass_nonfinite=True)
+        self.nonce = 12345
+
+    def recv(self):
+        return self.flt.accept(self.sock.recv(512))
+
+    def open(self, server: JointServer, ptype: int = RESET, flags: int = 0x04) -> bytes:
+        """HELLO, CHALLENGE, then the RESET / ARM that opens the session (returned)."""
+        self.flt.begin(self.nonce)
+        assert not server.handle(self.enc.encode(HELLO, session=self.nonce), self.addr)
+        got = self.recv()
+        assert got.ptype == CHALLENGE and got.session == self.nonce
+        self.enc.session = got.values[0]
+        self.flt.begin(got.values[0])
+        vals = (0.5, 0.0, 0.0, self.nonce) if ptype == RESET else (self.nonce,)
+        pkt = self.enc.encode(ptype, vals, flags)
+        assert server.handle(pkt, self.addr)
+        return pkt
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+def test_a_session_opens_only_with_an_offered_id():
     server = JointServer(make_plant("hydraulic-paper"))
+    c = Client()
     try:
-        stale = Encoder(first_seq=time.time_ns() - 11_000_000_000)  # an 11 s old session
-        assert not server.handle(stale.encode(ARM), ("127.0.0.1", 1))
-        assert server.filter.counts["stale"] == 1 and server.stopped
-        assert server.handle(Encoder().encode(ARM), ("127.0.0.1", 1)) and not server.stopped
+        # a RESET naming an id the server never offered moves nothing
+        forged = Encoder(session=987654321).encode(RESET, (0.5, 0.0, 0.0, c.nonce), 0x04)
+        assert not server.handle(forged, c.addr) and server.stopped and server.resets == 0
+        assert not server.handle(Encoder(session=987654321).encode(CMD, (1.0, 0)), c.addr)
+        assert server.filter.counts["wrong_session"] == 1
+        # ... and its sender is told that this server does not know that session
+        c.flt.begin(987654321)
+        assert c.recv().values == (END_UNKNOWN,)
+        opened = c.open(server)
+        assert not server.stopped and server.resets == 1 and server.peer == c.addr
+        assert server.handle(c.enc.encode(CMD, (7.0, 0)), c.addr) and server.u == 7.0
+        # the packet that opened it, again, is a copy: nothing happens
+        assert not server.handle(opened, c.addr) and server.resets == 1
+        # another client's handshake is refused while the session is live
+        other = Client()
+        other.nonce = 777
+        other.flt.begin(other.nonce)
+        server.handle(other.enc.encode(HELLO, session=other.nonce), other.addr)
+        other.enc.session = other.recv().values[0]
+        other.flt.begin(other.enc.session)
+        assert not server.handle(other.enc.encode(ARM, (other.nonce,)), other.addr)
+        assert other.recv().values == (1,) and server.refused == 1 and server.u == 7.0
+        other.close()
     finally:
+        c.close()
         server.close()
 
 
 def test_only_strictly_newer_sequence_numbers():
-    enc, flt = Encoder(first_seq=100), PacketFilter((CMD,))
+    enc, flt = Encoder(first_seq=100, session=9), PacketFilter((CMD,), session=9)
     a, b = enc.encode(CMD, (1.0, 0)), enc.encode(CMD, (2.0, 0))
     assert flt.accept(b).values[0] == 2.0
     assert flt.accept(a) is None and flt.accept(b) is None  # older, and a replay
     assert flt.counts["stale"] == 2
-    assert Encoder().seq > enc.seq  # a restarted sender starts newer (wall-clock based)
+    assert PacketFilter((CMD,)).accept(Encoder().encode(CMD, (1.0, 0))) is None  # session 0
+    flt.begin(5)  # a new session counts afresh, and only its own packets
+    assert flt.accept(a) is None and flt.counts["wrong_session"] == 1
+    assert flt.accept(Encoder(first_seq=1, session=5).encode(CMD, (3.0, 0))).values[0] == 3.0
+
+
+def test_other_protocol_versions_are_counted_apart():
+    flt = PacketFilter((CMD,))
+    pkt = bytearray(Encoder().encode(CMD, (1.0, 0)))
+    pkt[2] = VERSION - 1
+    assert flt.accept(bytes(pkt)) is None
+    assert flt.counts["version"] == 1 and flt.seen_version == VERSION - 1
 
 
 def test_wrong_key_missing_key_and_unexpected_signature_are_unauthenticated():
-    other = Encoder(b"x" * 32)
-    flt = PacketFilter((CMD,), KEY)
+    other = Encoder(b"x" * 32, session=3)
+    flt = PacketFilter((CMD,), KEY, session=3)
     assert flt.accept(other.encode(CMD, (1.0, 0))) is None
-    assert flt.accept(Encoder(None).encode(CMD, (1.0, 0))) is None  # unsigned
+    assert flt.accept(Encoder(None, session=3).encode(CMD, (1.0, 0))) is None  # unsigned
     assert flt.counts["unauthenticated"] == 2 and flt.counts["accepted"] == 0
-    assert PacketFilter((CMD,), None).accept(Encoder(KEY).encode(CMD, (1.0, 0))) is None
+    signed = Encoder(KEY, session=3).encode(CMD, (1.0, 0))
+    assert PacketFilter((CMD,), None, session=3).accept(signed) is None
 
 
 def test_nonfinite_values_counted_dropped_or_passed_on():
-    enc = Encoder()
-    drop, keep = PacketFilter((CMD,)), PacketFilter((CMD,), pass_nonfinite=True)
+    enc = Encoder(session=3)
+    drop, keep = PacketFilter((CMD,), session=3), PacketFilter((CMD,), pass_nonfinite=True,
+                                                             session=3)
     pkt = enc.encode(CMD, (math.nan, 0))
     assert drop.accept(pkt) is None and drop.counts["nonfinite"] == 1
     got = keep.accept(pkt)
@@ -106,30 +178,33 @@ def _bad_packets(rng, n, valid, n_seen):
 @pytest.mark.parametrize("key", [None, KEY])
 def test_100k_bad_packets_to_the_server_move_nothing(key):
     server = JointServer(make_plant("hydraulic-paper"), key=key)
+    c = Client(key)
     try:
-        client = Encoder(key)
-        good = [client.encode(RESET, (0.5, 0.0, 0.0), 0x04), client.encode(CMD, (123.0, 0))]
-        assert server.handle(good[0], ("127.0.0.1", 1))
-        assert server.handle(good[1], ("127.0.0.1", 1))
+        opened = c.open(server)
+        client = c.enc
+        good = [opened, client.encode(CMD, (123.0, 0))]
+        assert server.handle(good[1], c.addr)
         assert server.u == 123.0 and not server.stopped
         valid = good + [client.encode(t, v) for t, v in
-                        ((CMD, (999.0, 0)), (STOP, ()), (ARM, ()), (RESET, (9.0, 9.0, 9.0)))]
+                        ((CMD, (999.0, 0)), (STOP, ()), (ARM, (c.nonce,)),
+                         (RESET, (9.0, 9.0, 9.0, c.nonce)))]
         # the last four are newer than anything accepted: mutated copies must still fail
         rng = np.random.default_rng(1)
         before = dict(server.filter.counts)
         n = 100_000
         acted = sum(server.handle(p, ("127.0.0.1", 2)) for p in _bad_packets(rng, n, valid, 2))
-        c = server.filter.counts
-        assert acted == 0 and c["accepted"] == before["accepted"]
-        assert c["received"] - before["received"] == n
-        assert sum(c[r] - before[r] for r in DROP_REASONS) == n  # every one counted
+        cnt = server.filter.counts
+        assert acted == 0 and cnt["accepted"] == before["accepted"]
+        assert cnt["received"] - before["received"] == n
+        assert sum(cnt[r] - before[r] for r in DROP_REASONS) == n  # every one counted
         assert server.u == 123.0 and not server.stopped and server.resets == 1
-        assert server.peer == ("127.0.0.1", 1)  # not redirected either
+        assert server.peer == c.addr  # not redirected either
         # a packet signed with another key moves nothing
         if key is not None:
             assert not server.handle(Encoder(b"y" * 32).encode(CMD, (5.0, 0)), None)
             assert server.u == 123.0
     finally:
+        c.close()
         server.close()
 
 
@@ -138,14 +213,16 @@ def test_100k_bad_packets_to_the_client_are_dropped_and_counted():
 
     drv = UdpDriver("127.0.0.1", 9, key=KEY)  # never started: only its filter is exercised
     try:
-        srv = Encoder(KEY)
-        ack = drv.enc.seq + 1  # as if answering the driver's first packet
-        valid = [srv.encode(MEAS, (0.1 * i, 0.0, 1.0, 0.001 * i, 0.0, ack, 0))
+        session = 424242
+        drv.filter.begin(session)  # as if the joint had opened this session
+        srv = Encoder(KEY, session=session)
+        valid = [srv.encode(MEAS, (0.1 * i, 0.0, 1.0, 0.001 * i, 0.0, 1, 0))
                  for i in range(8)]
         flt = drv.filter
-        # a measurement of an earlier session (acknowledging an older packet) is a replay
-        assert flt.accept(Encoder(KEY).encode(MEAS, (0.0,) * 5 + (ack - 1, 0))) is None
-        assert flt.counts["stale"] == 1
+        # a measurement of another session (an earlier one, say) is not accepted
+        assert flt.accept(Encoder(KEY, session=session + 2).encode(MEAS, (0.0,) * 5 + (1, 0))
+                          ) is None
+        assert flt.counts["wrong_session"] == 1
         assert flt.accept(valid[-1]) is not None
         rng = np.random.default_rng(2)
         n = 100_000

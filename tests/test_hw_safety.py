@@ -118,7 +118,9 @@ def test_watchdog_holds_last_command_n_cycles_then_stops():
 
 
 def test_fresh_measurement_resets_watchdog():
-    m, d = monitor(watchdog_cycles=5)
+    # (a measurement only every 5th cycle leaves the consistency check no window to run in,
+    # itself a stop: see test_a_sensor_clock_that_always_jumps_is_a_stop; off here)
+    m, d = monitor(watchdog_cycles=5, consistency_cycles=0)
     for k in range(40):
         m.cycle(k, None if k % 5 else OK, REF)  # 4 missing in a row, never 6
     assert not m.stopped and m.held == 32
@@ -137,7 +139,8 @@ def test_saturation_and_rate_limit():
     m, d = monitor(Const(u=100.0), u_min=-10.0, u_max=50.0, du_max=20.0)
     for k in range(5):
         m.cycle(k, OK, REF)
-    assert d.writes == [50.0, 50.0, 50.0, 50.0, 50.0]  # first cycle: no rate limit
+    # the first command is rate-limited from what the joint applies (0 here: unknown)
+    assert d.writes == [20.0, 40.0, 50.0, 50.0, 50.0]
     m, d = monitor(Const(u=-100.0), u_min=-50.0, u_max=50.0, du_max=20.0)
     m.u_last = 0.0
     for k in range(1, 6):

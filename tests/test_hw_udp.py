@@ -88,7 +88,7 @@ def _fuzzed_step(case, seed: int):
     drv = UdpDriver("127.0.0.1", server)
     fuzz = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     old = Encoder(first_seq=1)  # ancient sequence numbers: even unmutated copies are stale
-    pool = [old.encode(CMD, (5e4, 0)), old.encode(RESET, (1.0, 0.0, 0.0)),
+    pool = [old.encode(CMD, (5e4, 0)), old.encode(RESET, (1.0, 0.0, 0.0, 1)),
             old.encode(MEAS, (1.0, 1.0, 1.0, 1.0, 1.0, 1, 1))]
     sent = {"server": 0, "client": 0}
     done = threading.Event()
@@ -196,5 +196,6 @@ def test_100k_bad_datagrams_over_udp_to_server_and_client(tmp_path):
     assert cstats["packets"]["accepted"] == 0
     pk = stats["packets"]
     assert pk["received"] == n and stats["dropped"] == n and pk["accepted"] == 0
-    assert pk["unauthenticated"] >= n // 3
+    # (signed with another key, of no open session: dropped before any hashing)
+    assert pk["unauthenticated"] + pk["wrong_session"] >= n // 3
     assert stats["commands_applied"] == 0 and stats["resets"] == 0 and stats["stopped"]

@@ -29,6 +29,11 @@ class Driver(ABC):
     command_name: str = "u"
     #: the sensor time [s] of the measurement ``read`` returned last (None: unknown)
     meas_time_s: float | None = None
+    #: what is wrong with that measurement beyond its three values, e.g. a non-finite field
+    #: of its packet (None: nothing); the safety monitor stops on it
+    meas_fault: str | None = None
+    #: round trip [s] of the command that measurement acknowledges (None: not measured)
+    latency_s: float | None = None
 
     @abstractmethod
     def start(self, x0: Start | None = None, timeout_s: float = 1.0) -> float:
@@ -57,6 +62,16 @@ class Driver(ABC):
     def joint_stopped(self) -> bool:
         """True if the joint itself reports being in its safe stop (e.g. its own watchdog)."""
         return False
+
+    def stop_reason(self) -> str | None:
+        """Why the joint stopped or the connection ended, where the driver knows (e.g. taken
+        over by another controller); None: no more than ``joint_stopped`` says."""
+        return None
+
+    def held_command(self) -> float | None:
+        """The command the joint applies now, as it reports it [command units] (after
+        ``start``: its safe command); None: unknown (the monitor assumes 0)."""
+        return None
 
     def stats(self) -> dict:
         """Counters for the run summary (packets, drops, steps), JSON-able."""
@@ -140,6 +155,9 @@ class InProcessDriver(Driver):
 
     def joint_stopped(self) -> bool:
         return self._stopped
+
+    def held_command(self) -> float | None:
+        return self.plant.safe_command() if self._stopped else self._u
 
     def stats(self) -> dict:
         return {"plant": self.plant.name, "plant_steps": self._steps,

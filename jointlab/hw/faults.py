@@ -68,6 +68,14 @@ class FaultyDriver(Driver):
     def meas_time_s(self) -> float | None:  # type: ignore[override]
         return self.inner.meas_time_s
 
+    @property
+    def meas_fault(self) -> str | None:  # type: ignore[override]
+        return self.inner.meas_fault
+
+    @property
+    def latency_s(self) -> float | None:  # type: ignore[override]
+        return self.inner.latency_s
+
     def start(self, x0: Start | None = None, timeout_s: float = 1.0) -> float:
         self._t0 = self.inner.start(x0, timeout_s)
         return self._t0
@@ -108,6 +116,12 @@ class FaultyDriver(Driver):
 
     def joint_stopped(self) -> bool:
         return self.inner.joint_stopped()
+
+    def stop_reason(self) -> str | None:
+        return self.inner.stop_reason()
+
+    def held_command(self) -> float | None:
+        return self.inner.held_command()
 
     def stats(self) -> dict:
         return {**self.inner.stats(), "injected": dict(self.injected)}

@@ -17,7 +17,9 @@ from __future__ import annotations
 
 import gc
 import math
+import signal
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 
@@ -95,6 +97,46 @@ def next_cycle(k: int, end: float, t0: float, period: float, n: int) -> tuple[in
     return k, 1, 0
 
 
+class StopSignals:
+    """SIGTERM, SIGHUP and SIGINT as a request to stop the joint, for a ``with`` block.
+
+    The handler only notes the first signal (``signum``); ``run_loop`` sees it at its next
+    cycle, stops the joint (the driver's STOP, re-sent while it winds down) and ends, so
+    the log is closed and the caller can report and exit. Installed only in the main thread
+    (Python delivers signals there); elsewhere the block changes nothing.
+    """
+
+    SIGNALS = (signal.SIGTERM, signal.SIGHUP, signal.SIGINT)
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+        self._old: dict = {}
+
+    def __enter__(self) -> StopSignals:
+        if threading.current_thread() is threading.main_thread():
+            self._old = {s: signal.signal(s, self._handle) for s in self.SIGNALS}
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for s, h in self._old.items():
+            signal.signal(s, h)
+        self._old = {}
+
+    def _handle(self, signum: int, frame: object) -> None:
+        if self.signum is None:
+            self.signum = signum
+
+    @property
+    def name(self) -> str:
+        """The signal's name (e.g. SIGTERM); empty while none arrived."""
+        return "" if self.signum is None else signal.Signals(self.signum).name
+
+    @property
+    def reason(self) -> str:
+        """The stop reason for the safety monitor."""
+        return f"{self.name} received: the joint was stopped on request"
+
+
 @dataclass
 class LoopResult:
     """A run: its Log (one row per executed cycle), stats and the safety report."""
@@ -133,12 +175,14 @@ class LoopResult:
 
 def run_loop(driver: Driver, monitor: SafetyMonitor, reference, duration: float,
              x0: Start | None = None, config: LoopConfig | None = None,
-             logger=None, stop_after_stop_s: float = 0.05) -> LoopResult:
+             logger=None, stop_after_stop_s: float = 0.05,
+             signals: StopSignals | None = None) -> LoopResult:
     """Run ``monitor`` (controller + safety) on ``driver`` for ``duration`` [s].
 
     reference: object with ``sample(t_array) -> Reference`` (sampled once, before the run);
     x0: the simulated joint's start state (real joints ignore it); logger: an
-    ``McapLogWriter`` (or None). After a safety stop the loop keeps re-sending the stop for
+    ``McapLogWriter`` (or None); signals: a ``StopSignals`` whose signal stops the joint at
+    the next cycle. After a safety stop the loop keeps re-sending the stop for
     ``stop_after_stop_s`` [s] and ends. The driver is stopped at the end in every case.
     The log has one row per executed cycle (columns ``mcap_log.FIELDS``); a row without a
     new measurement repeats the last one with fresh = 0; while stopped u and tau_des are NaN.
@@ -187,6 +231,8 @@ def run_loop(driver: Driver, monitor: SafetyMonitor, reference, duration: float,
             deadline = t0 + k * T
             wake = wait_until(deadline, cfg.spin_s)
             meas = None
+            if signals is not None and signals.signum is not None and not monitor.stopped:
+                monitor.trip(signals.reason, k)
             try:
                 meas = driver.read(cfg.read_wait_s)
                 cmd = monitor.cycle(k, meas, refs[k])

@@ -1,9 +1,9 @@
-"""The joint protocol: small fixed-layout binary packets over UDP.
+"""The joint protocol: small fixed-layout binary packets over UDP, bound to a session.
 
 Every packet is ``header | payload | crc32 [| hmac]``, little endian, fixed length per type:
 
-* header ``<2sBBB3xQQ`` (24 bytes): magic ``b"JL"``, version (1), type, flags, 3 pad bytes,
-  sequence number (u64), sender timestamp (u64, ns on the sender's clock);
+* header ``<2sBBB3xQQQ`` (32 bytes): magic ``b"JL"``, version (2), type, flags, 3 pad bytes,
+  session (u64), sequence number (u64), sender timestamp (u64, ns on the sender's clock);
 * payload, by type (all floats are IEEE doubles in SI units):
 
   - ``MEAS`` (joint -> controller) ``<5dQQ``: theta [rad], theta_dot [rad/s], tau [N m],
@@ -11,22 +11,35 @@ Every packet is ``header | payload | crc32 [| hmac]``, little endian, fixed leng
     applied, and that command's sender timestamp [ns] (echoed, for the round trip time);
   - ``CMD`` (controller -> joint) ``<dQ``: u [command units], the sequence number of the
     measurement it was computed from;
-  - ``RESET`` (controller -> simulated joint) ``<3d``: theta [rad], theta_dot [rad/s], tau
-    [N m]; with flag ``F_HOLD`` tau is ignored and the joint starts holding its weight;
-  - ``STOP`` and ``ARM`` (controller -> joint): no payload: latch the joint's safe stop / clear it.
+  - ``HELLO`` (controller -> joint): no payload; the header's session field carries a fresh
+    random client nonce;
+  - ``CHALLENGE`` (joint -> controller) ``<Q``: the session id the joint offers (header
+    session: the client nonce it answers);
+  - ``RESET`` (controller -> simulated joint) ``<3dQ``: theta [rad], theta_dot [rad/s], tau
+    [N m], the client nonce; with flag ``F_HOLD`` tau is ignored and the joint starts holding
+    its weight; ``ARM`` ``<Q``: the client nonce (a real joint: release its safe stop). Both
+    open a session (header session: the offered id); flag ``F_TAKEOVER`` takes the joint
+    from a live session of another controller;
+  - ``STOP`` (controller -> joint): no payload: latch the joint's safe stop;
+  - ``END`` (joint -> controller) ``<Q``: a reason code (``END_TEXT``): the joint refused or
+    ended this session.
 
 * ``crc32`` (u32, zlib) over header and payload;
 * with a key, HMAC-SHA256 (32 bytes) over everything before it, and flag ``F_AUTH`` set.
 
-A receiver (``PacketFilter``) accepts a packet only if its length, magic, version, type,
-CRC, and (with a key) HMAC are right and its sequence number is strictly newer than the last
-one accepted from that peer; everything else is dropped and counted by reason. Nothing is
-unpickled or evaluated: packets are ``struct.unpack`` of fixed layouts.
+Sessions: the server offers a session id that it derives from a secret drawn at its start,
+the client's address and nonce, a counter of sessions opened and a 1 s time slot. A session
+opens only with a ``RESET`` / ``ARM`` that carries an id the server offered (so a packet
+recorded in an earlier session, or before a restart, names an id the server no longer
+offers), and every later packet of the session carries its id (covered by the CRC and the
+HMAC). A receiver (``PacketFilter``) accepts a packet only if its length, magic, version,
+type, session, CRC and (with a key) HMAC are right and its sequence number is strictly newer
+than the last one accepted in this session; everything else is dropped and counted by
+reason. Nothing is unpickled or evaluated: packets are ``struct.unpack`` of fixed layouts.
 """
 
 from __future__ import annotations
 
-import hashlib
 import hmac
 import math
 import struct
@@ -38,27 +51,48 @@ from pathlib import Path
 from jointlab.errors import JointlabError
 
 MAGIC = b"JL"
-VERSION = 1
+#: protocol version: 2 added the session field to the header (and HELLO / CHALLENGE / END)
+VERSION = 2
 
-MEAS, CMD, RESET, STOP, ARM = 1, 2, 3, 4, 5
-TYPE_NAMES = {MEAS: "MEAS", CMD: "CMD", RESET: "RESET", STOP: "STOP", ARM: "ARM"}
+MEAS, CMD, RESET, STOP, ARM, HELLO, CHALLENGE, END = 1, 2, 3, 4, 5, 6, 7, 8
+TYPE_NAMES = {MEAS: "MEAS", CMD: "CMD", RESET: "RESET", STOP: "STOP", ARM: "ARM",
+              HELLO: "HELLO", CHALLENGE: "CHALLENGE", END: "END"}
 
 #: flags
 F_AUTH = 0x01      # an HMAC-SHA256 follows the CRC
 F_STOPPED = 0x02   # MEAS: the joint is in its safe stop
 F_HOLD = 0x04      # RESET: start holding the limb's weight (tau ignored)
+F_TAKEOVER = 0x08  # RESET / ARM: take the joint over from another controller's live session
 
-HEADER = struct.Struct("<2sBBB3xQQ")
-PAYLOAD = {MEAS: struct.Struct("<5dQQ"), CMD: struct.Struct("<dQ"), RESET: struct.Struct("<3d"),
-           STOP: struct.Struct(""), ARM: struct.Struct("")}
+#: END reason codes and what they mean to the controller
+END_BUSY, END_TAKEN_OVER, END_SHUTDOWN, END_UNKNOWN, END_REPLACED, END_BAD_START = \
+    1, 2, 3, 4, 5, 6
+END_TEXT = {
+    END_BUSY: "the joint is in use by another controller (a live session); not taking it "
+              "over (--take-over does, and stops the other controller)",
+    END_TAKEN_OVER: "the joint was taken over by another controller (--take-over)",
+    END_SHUTDOWN: "the joint server shut down",
+    END_UNKNOWN: "the joint server does not know this session (it was restarted): nothing "
+                 "of this session is applied any more",
+    END_REPLACED: "this session ended: another controller has opened a session since",
+    END_BAD_START: "the joint refused a non-finite start state",
+}
+
+HEADER = struct.Struct("<2sBBB3xQQQ")
+VERSION_AT = struct.Struct("<2sB")  # magic and version: the same in every version
+PAYLOAD = {MEAS: struct.Struct("<5dQQ"), CMD: struct.Struct("<dQ"),
+           RESET: struct.Struct("<3dQ"), STOP: struct.Struct(""), ARM: struct.Struct("<Q"),
+           HELLO: struct.Struct(""), CHALLENGE: struct.Struct("<Q"), END: struct.Struct("<Q")}
 CRC = struct.Struct("<I")
 HMAC_LEN = 32
 #: how many float fields each type's payload starts with (checked for finiteness)
-N_FLOATS = {MEAS: 5, CMD: 1, RESET: 3, STOP: 0, ARM: 0}
+N_FLOATS = {MEAS: 5, CMD: 1, RESET: 3, STOP: 0, ARM: 0, HELLO: 0, CHALLENGE: 0, END: 0}
 MAX_PACKET = 256
+MASK64 = (1 << 64) - 1
 
-#: drop reasons, in the order they are checked
-DROP_REASONS = ("malformed", "bad_crc", "unauthenticated", "wrong_type", "stale", "nonfinite")
+#: drop reasons, in the order they are checked (``shed``: not even checked, see the server)
+DROP_REASONS = ("malformed", "version", "wrong_type", "wrong_session", "bad_crc",
+                "unauthenticated", "stale", "nonfinite", "shed")
 
 MIN_KEY_BYTES = 16
 
@@ -87,85 +121,143 @@ def packet_size(ptype: int, authenticated: bool) -> int:
 
 @dataclass(frozen=True, slots=True)
 class Packet:
-    """A decoded, accepted packet: type, flags, seq, sender stamp [ns], payload values."""
+    """A decoded, accepted packet: type, flags, session, seq, sender stamp [ns], values."""
 
     ptype: int
     flags: int
+    session: int
     seq: int
     stamp_ns: int
     values: tuple
 
 
 class Encoder:
-    """Builds packets with strictly increasing sequence numbers.
+    """Builds packets of one session with strictly increasing sequence numbers.
 
-    The first sequence number is the wall clock in ns at construction, so a restarted sender
-    is newer than anything it sent before (at under 1e9 packets per second).
+    ``session`` goes into every header (0 before a session is open); the first sequence
+    number is the wall clock in ns at construction (any start works: the session binds).
     """
 
-    def __init__(self, key: bytes | None = None, first_seq: int | None = None) -> None:
+    def __init__(self, key: bytes | None = None, first_seq: int | None = None,
+                 session: int = 0) -> None:
         self.key = key
         self.seq = time.time_ns() if first_seq is None else int(first_seq)
+        self.session = int(session)
 
     def encode(self, ptype: int, values: tuple = (), flags: int = 0,
-               stamp_ns: int | None = None) -> bytes:
-        """One packet of ``ptype`` with these payload values; takes the next sequence number."""
-        self.seq += 1
+               stamp_ns: int | None = None, session: int | None = None) -> bytes:
+        """One packet of ``ptype`` with these payload values; takes the next sequence number.
+        ``session`` overrides the encoder's for this packet (a HELLO's nonce, a reply)."""
+        self.seq = (self.seq + 1) & MASK64
         if self.key is not None:
             flags |= F_AUTH
         else:
             flags &= ~F_AUTH
         stamp = time.monotonic_ns() if stamp_ns is None else stamp_ns
-        body = HEADER.pack(MAGIC, VERSION, ptype, flags, self.seq, stamp) + \
+        sess = self.session if session is None else session
+        body = HEADER.pack(MAGIC, VERSION, ptype, flags, sess & MASK64, self.seq, stamp) + \
             PAYLOAD[ptype].pack(*values)
         pkt = body + CRC.pack(zlib.crc32(body))
         if self.key is not None:
-            pkt += hmac.new(self.key, pkt, hashlib.sha256).digest()
+            pkt += hmac.digest(self.key, pkt, "sha256")
         return pkt
 
 
-class PacketFilter:
-    """Accepts well-formed, authentic, strictly newer packets of the allowed types.
+def peek_header(data: bytes) -> tuple[int, int, int, int] | None:
+    """(type, flags, session, seq) of a datagram of this version's layout, unchecked (CRC and
+    HMAC not verified: use only to decide what to verify); None if it has no such header."""
+    if len(data) < HEADER.size or data[:2] != MAGIC or data[2] != VERSION:
+        return None
+    _m, _v, ptype, flags, session, seq, _stamp = HEADER.unpack_from(data, 0)
+    return ptype, flags, session, seq
 
-    Replays from earlier sessions: ``min_seq`` rejects sequence numbers at or below it from
-    the start (the server passes its start time minus 10 s: senders number from the wall
-    clock in ns); ``min_ack_seq`` rejects a ``MEAS`` that does not acknowledge a packet of
-    this session (the client passes its first sequence number).
+
+class PacketFilter:
+    """Accepts well-formed, authentic, strictly newer packets of the allowed types and session.
+
+    ``session``: the session id every packet must carry (0: none is open, and no packet
+    belongs to session 0), except those of ``open_types``
+    (the server's handshake packets, which it checks itself); ``begin(session)`` starts a
+    new session (its sequence numbers count afresh). The checks run cheapest first: length,
+    magic, version, type and session before the CRC and the HMAC, so a packet of another
+    session costs no hashing.
 
     ``accept(data)`` returns a ``Packet`` or None; ``counts`` holds ``received``, ``accepted``
-    and one counter per drop reason (``DROP_REASONS``). With ``pass_nonfinite`` a packet with a
-    NaN or inf value is counted as ``nonfinite`` but still returned (the controller side passes
-    a broken sensor reading to its safety monitor, which stops the joint); otherwise it is
+    and one counter per drop reason (``DROP_REASONS``), ``last_drop`` the reason of the last
+    drop and ``seen_version`` the last other protocol version seen. Every float of every
+    type is checked: with ``pass_nonfinite`` a packet with a NaN or inf value is counted as
+    ``nonfinite`` but still returned (the receiver stops the joint on it); otherwise it is
     dropped.
     """
 
     def __init__(self, allowed: tuple[int, ...], key: bytes | None = None,
-                 pass_nonfinite: bool = False, min_seq: int = -1,
-                 min_ack_seq: int | None = None) -> None:
+                 pass_nonfinite: bool = False, session: int = 0,
+                 open_types: tuple[int, ...] = ()) -> None:
         self.allowed = frozenset(allowed)
+        self.open_types = frozenset(open_types)
         self.key = key
         self.pass_nonfinite = pass_nonfinite
-        self.last_seq = int(min_seq)
-        self.min_ack_seq = min_ack_seq
+        self.session = int(session)
+        self.last_seq = -1
+        self.last_drop = ""
+        self.seen_version: int | None = None
         self.counts = {"received": 0, "accepted": 0, **{r: 0 for r in DROP_REASONS}}
         self._sizes = {t: packet_size(t, key is not None) for t in PAYLOAD}
 
+    def begin(self, session: int) -> None:
+        """Accept packets of ``session`` from now on, sequence numbers counted afresh."""
+        self.session = int(session)
+        self.last_seq = -1
+
     def _drop(self, reason: str) -> None:
         self.counts[reason] += 1
+        self.last_drop = reason
+
+    def shed(self) -> None:
+        """Count a datagram read but not examined (over the receiver's budget)."""
+        self.counts["received"] += 1
+        self._drop("shed")
+
+    def authentic(self, data: bytes) -> bool:
+        """CRC and (with a key) HMAC of a datagram of a known type are right (not counted)."""
+        head = peek_header(data)
+        if head is None or head[0] not in PAYLOAD:
+            return False
+        end = HEADER.size + PAYLOAD[head[0]].size
+        want = end + CRC.size + (HMAC_LEN if self.key is not None else 0)
+        if len(data) != want or bool(head[1] & F_AUTH) != (self.key is not None):
+            return False
+        if CRC.unpack_from(data, end)[0] != zlib.crc32(memoryview(data)[:end]):
+            return False
+        if self.key is None:
+            return True
+        mac = hmac.digest(self.key, memoryview(data)[:end + CRC.size], "sha256")
+        return hmac.compare_digest(mac, data[end + CRC.size:])
 
     def accept(self, data: bytes) -> Packet | None:
         """The decoded packet if it is to be acted on, else None (counted)."""
         c = self.counts
         c["received"] += 1
         n = len(data)
-        if n < HEADER.size + CRC.size:
+        if n < HEADER.size + CRC.size or data[:2] != MAGIC:
             self._drop("malformed")
             return None
-        magic, version, ptype, flags, seq, stamp = HEADER.unpack_from(data, 0)
-        if magic != MAGIC or version != VERSION or ptype not in PAYLOAD or \
+        version = data[2]
+        if version != VERSION:
+            self.seen_version = version
+            self._drop("version")
+            return None
+        _magic, _version, ptype, flags, session, seq, stamp = HEADER.unpack_from(data, 0)
+        if ptype not in PAYLOAD or \
                 n != HEADER.size + PAYLOAD[ptype].size + CRC.size + \
                 (HMAC_LEN if flags & F_AUTH else 0):
             self._drop("malformed")
+            return None
+        if ptype not in self.allowed:
+            self._drop("wrong_type")
+            return None
+        if (session != self.session or not session) and ptype not in self.open_types:
+            self._drop("wrong_session")  # (session 0: none is open, nothing belongs to it)
             return None
         end = HEADER.size + PAYLOAD[ptype].size
         if CRC.unpack_from(data, end)[0] != zlib.crc32(memoryview(data)[:end]):
@@ -175,7 +267,7 @@ class PacketFilter:
             if not flags & F_AUTH or n != self._sizes[ptype]:
                 self._drop("unauthenticated")
                 return None
-            mac = hmac.new(self.key, memoryview(data)[:end + CRC.size], hashlib.sha256).digest()
+            mac = hmac.digest(self.key, memoryview(data)[:end + CRC.size], "sha256")
             if not hmac.compare_digest(mac, data[end + CRC.size:]):
                 self._drop("unauthenticated")
                 return None
@@ -183,25 +275,22 @@ class PacketFilter:
             # signed, but we hold no key to check it with: not acted on
             self._drop("unauthenticated")
             return None
-        if ptype not in self.allowed:
-            self._drop("wrong_type")
-            return None
-        if seq <= self.last_seq:
+        in_session = ptype not in self.open_types
+        if in_session and seq <= self.last_seq:
             self._drop("stale")
             return None
         values = PAYLOAD[ptype].unpack_from(data, HEADER.size)
-        if ptype == MEAS and self.min_ack_seq is not None and values[5] < self.min_ack_seq:
-            self._drop("stale")  # answers a command of an earlier session: a replay
-            return None
         finite = all(math.isfinite(v) for v in values[:N_FLOATS[ptype]])
         if not finite:
             self._drop("nonfinite")
             if not self.pass_nonfinite:
-                self.last_seq = seq
+                if in_session:
+                    self.last_seq = seq
                 return None
-        self.last_seq = seq
+        if in_session:
+            self.last_seq = seq
         c["accepted"] += 1
-        return Packet(ptype, flags, seq, stamp, values)
+        return Packet(ptype, flags, session, seq, stamp, values)
 
     def dropped(self) -> int:
         """Packets dropped so far (all reasons; non-finite ones passed on are not drops)."""

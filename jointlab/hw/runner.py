@@ -4,22 +4,28 @@ Each of the experiment's cases (run one after the other) gives the controller, t
 reference, the duration and, for the simulated joints, the plant and start state.
 ``--robot inproc://`` runs that plant in this process (with the case's disturbance);
 ``--robot udp://HOST:PORT`` talks to a joint server (``jointlab serve-sim`` or a robot's),
-HMAC-signed with ``--key-file``. The run streams its
-log to ``NAME_LABEL.mcap`` per case (in ``--out``, default the current folder), prints a
-summary (the last case's loop statistics and the experiment's metrics) or
+HMAC-signed with ``--key-file``; ``--take-over`` takes the joint from another controller's
+live session (which is then stopped), ``--max-latency-ms`` sets the round-trip limit. The
+run streams its log to ``NAME_LABEL.mcap`` per case (in ``--out``, default the current
+folder), prints a summary (the last case's loop statistics and the experiment's metrics) or
 one JSON object, and exits 1 with a one-line reason if the safety monitor stopped the joint.
+SIGTERM, SIGHUP and SIGINT stop the joint (STOP sent), close the log, print one line and
+exit 128 + the signal's number.
 """
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import json
+import signal
 import sys
 import time
 from pathlib import Path
 
 from jointlab.errors import JointlabError, check_range, json_safe
 from jointlab.hw.driver import Driver, InProcessDriver
-from jointlab.hw.loop import LoopConfig, LoopResult, run_loop
+from jointlab.hw.loop import LoopConfig, LoopResult, StopSignals, run_loop
 from jointlab.hw.mcap_log import McapLogWriter
 from jointlab.hw.realtime import check as realtime_check
 from jointlab.hw.safety import SafetyLimits, SafetyMonitor
@@ -28,30 +34,35 @@ from jointlab.hw.safety import SafetyLimits, SafetyMonitor
 EXIT_STOPPED = 1
 
 
-def make_driver(url: str, case, key_file=None, faults=None) -> Driver:
-    """The driver named by ``url`` for this case (inproc:// uses the case's own plant)."""
+def make_driver(url: str, case, key_file=None, faults=None, take_over: bool = False) -> Driver:
+    """The driver named by ``url`` for this case (inproc:// uses the case's own plant);
+    take_over: open the session even if another controller holds the joint (udp only)."""
     from jointlab.hw.protocol import load_key
     from jointlab.hw.udp import UdpDriver, parse_udp_url
 
     if url in ("inproc://", "inproc"):
-        if key_file is not None:
-            raise JointlabError("--key-file applies to --robot udp://HOST:PORT only")
+        for flag, given in (("--key-file", key_file is not None), ("--take-over", take_over)):
+            if given:
+                raise JointlabError(f"{flag} applies to --robot udp://HOST:PORT only")
         return InProcessDriver(case.plant, case.disturbance)
     host, port = parse_udp_url(url)
     return UdpDriver(host, port, load_key(key_file), faults=faults,
-                     command_name=case.plant.command_name)
+                     command_name=case.plant.command_name, take_over=take_over)
 
 
 def run_case(case, driver: Driver, duration: float | None = None,
              limits: SafetyLimits | None = None, mcap_path: str | Path | None = None,
              config: LoopConfig | None = None, meta: dict | None = None,
-             controller=None, realtime: dict | None = None) -> LoopResult:
+             controller=None, realtime: dict | None = None,
+             signals: StopSignals | None = None) -> LoopResult:
     """Run one experiment case's controller and reference against ``driver``.
 
     duration [s] defaults to the case's; limits default to ``SafetyLimits.for_plant``;
     controller (default the case's) lets tests wrap it; realtime: ``LoopConfig``'s
     rt_priority / cpus / lock_memory when no config is given. The MCAP log, if a path is
-    given, is closed (complete) before returning.
+    given, is closed (complete) before returning. signals: the caller's ``StopSignals``;
+    without one, SIGTERM / SIGHUP / SIGINT during the run stop the joint and, once the log
+    is closed, are raised again for the caller's own handlers (by default: the process ends).
     """
     dur = case.duration if duration is None else check_range("duration", duration, 0.0, 1e6,
                                                              lo_open=True)
@@ -60,16 +71,27 @@ def run_case(case, driver: Driver, duration: float | None = None,
     lim = limits or SafetyLimits.for_plant(case.plant)
     monitor = SafetyMonitor(controller or case.controller, driver, lim, cfg.period_s)
     logger = None
-    if mcap_path is not None:
-        logger = McapLogWriter(mcap_path, {"case": case.label, "plant": case.plant.name,
-                                           "driver": type(driver).__name__,
-                                           "control_period_s": cfg.period_s, **(meta or {})})
-    try:
-        res = run_loop(driver, monitor, case.reference, dur, case.x0, cfg, logger)
-    finally:
-        if logger is not None:
-            stats = logger.close()
-        driver.close()
+    own = signals is None
+    sig = StopSignals() if signals is None else signals
+    with sig if own else contextlib.nullcontext():
+        try:
+            if mcap_path is not None:
+                logger = McapLogWriter(mcap_path, {"case": case.label,
+                                                   "plant": case.plant.name,
+                                                   "driver": type(driver).__name__,
+                                                   "control_period_s": cfg.period_s,
+                                                   **(meta or {})})
+                if getattr(driver, "take_over", False):
+                    logger.event(0.0, "take-over: this run took the joint over from any "
+                                      "controller that held it")
+            res = run_loop(driver, monitor, case.reference, dur, case.x0, cfg, logger,
+                           signals=sig)
+        finally:
+            if logger is not None:
+                stats = logger.close()
+            driver.close()
+    if own and sig.signum is not None:
+        signal.raise_signal(sig.signum)  # the joint is stopped, the log closed
     if logger is not None:
         res.logger = stats
     res.log.meta.update({"case": case.label, "plant": case.plant.name})
@@ -90,17 +112,33 @@ def run_on_robot(args, sets: dict) -> int:
     rt = {"rt_priority": priority, "cpus": cpus,
           "lock_memory": bool(getattr(args, "lock_memory", False))}
     realtime_check(priority, cpus)  # before the first case connects
+    take_over = bool(getattr(args, "take_over", False))
+    max_latency_ms = getattr(args, "max_latency_ms", None)
     t0 = time.perf_counter()
     logs, per_case = {}, []
-    for case in cases:
-        mcap_path = out_dir / f"{exp.name}_{case.label}.mcap"
-        driver = make_driver(args.robot, case, getattr(args, "key_file", None))
-        res = run_case(case, driver, getattr(args, "duration", None), mcap_path=mcap_path,
-                       meta={"experiment": exp.name, "robot": args.robot}, realtime=rt)
-        per_case.append({"case": case.label, "mcap": str(mcap_path), **res.summary()})
-        logs[case.label] = res.log
-        if res.stopped:
-            break
+    with StopSignals() as sig:
+        try:
+            for i, case in enumerate(cases):
+                mcap_path = out_dir / f"{exp.name}_{case.label}.mcap"
+                # only the first case takes over: the later ones follow this run's own
+                driver = make_driver(args.robot, case, getattr(args, "key_file", None),
+                                     take_over=take_over and i == 0)
+                lim = SafetyLimits.for_plant(case.plant)
+                if max_latency_ms is not None:
+                    lim = dataclasses.replace(lim, max_round_trip_s=max_latency_ms * 1e-3)
+                res = run_case(case, driver, getattr(args, "duration", None), limits=lim,
+                               mcap_path=mcap_path,
+                               meta={"experiment": exp.name, "robot": args.robot},
+                               realtime=rt, signals=sig)
+                per_case.append({"case": case.label, "mcap": str(mcap_path), **res.summary()})
+                logs[case.label] = res.log
+                if res.stopped or sig.signum is not None:
+                    break
+        except JointlabError as e:
+            if sig.signum is None:
+                raise
+            print(f"jointlab: stopped: {sig.name} received ({e})", file=sys.stderr)
+            return 128 + sig.signum
     wall = time.perf_counter() - t0
     metrics: dict = {}
     if not res.stopped:
@@ -116,13 +154,20 @@ def run_on_robot(args, sets: dict) -> int:
         report.write_text(json.dumps(json_safe({**out, "last_cycles": res.safety["last_cycles"]}),
                                      indent=1, default=str))
         out["stop_report"] = str(report)
-    if getattr(args, "json", False):
-        print(json.dumps(json_safe(out), default=str))
-    else:
-        _print_summary(out)
+    try:
+        if getattr(args, "json", False):
+            print(json.dumps(json_safe(out), default=str), flush=True)
+        else:
+            _print_summary(out)
+    except OSError:  # e.g. the terminal hung up (SIGHUP): the log and report are written
+        if sig.signum is None:
+            raise
     if res.stopped:
         print(f"jointlab: stopped: {res.reason}", file=sys.stderr)
-        return EXIT_STOPPED
+        return 128 + sig.signum if sig.signum is not None else EXIT_STOPPED
+    if sig.signum is not None:  # it came after the last cycle: the joint is stopped anyway
+        print(f"jointlab: stopped: {sig.reason}", file=sys.stderr)
+        return 128 + sig.signum
     return 0
 
 

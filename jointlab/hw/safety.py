@@ -6,14 +6,20 @@ joint in the same cycle* (``driver.stop()``: the actuator's declared safe stop) 
 every later cycle re-sends the stop, whatever the controller or the measurements do, until
 ``rearm()`` is called explicitly.
 
-Stops: a NaN or infinite measurement or command; a joint angle outside [theta_min, theta_max]
-or a speed above theta_dot_max; a measurement that stops arriving for more than
-``watchdog_cycles`` cycles (the last command is held until then); theta and theta_dot that
-disagree (a stuck or failed sensor: theta moves by other than the integral of theta_dot over
-``consistency_cycles``); the joint reporting its own safe stop; an exception in the controller
-(or, via ``trip``, anywhere in the loop). Commands are saturated to [u_min, u_max] and
-rate-limited to du_max per cycle (counted, not stops). The last ``history`` cycles are kept
-for the error report.
+Stops: a NaN or infinite value anywhere (the measurement, its sensor time, any field the
+driver reports broken in ``meas_fault``, the command, the consistency integral); a joint angle
+outside [theta_min, theta_max] or a speed above theta_dot_max; a measurement that stops
+arriving for more than ``watchdog_cycles`` cycles (the last command is held until then); a
+round trip above ``max_round_trip_s`` on ``latency_samples`` measurements in a row (the
+loop losing its margins); theta and theta_dot that disagree (a stuck or failed sensor:
+theta moves by other than the integral of theta_dot over ``consistency_cycles``), a sensor
+time that does not advance, or one that jumps on every sample so the check could not run;
+the joint reporting its own safe stop, or the driver that its session ended (taken over by
+another controller, say); an exception in the controller (or, via ``trip``, anywhere in the
+loop). Every comparison is written so that a NaN fails it. Commands are saturated to
+[u_min, u_max] and rate-limited to du_max per cycle, the first one from the command the joint
+is applying (``driver.held_command()``: its safe command after the handshake) (counted, not
+stops). The last ``history`` cycles are kept for the error report.
 
 Safe stops by actuator family (``Plant.safe_command``):
 
@@ -54,6 +60,8 @@ class SafetyLimits:
     watchdog_cycles: int = 20       # cycles the last command is held without a measurement
     consistency_cycles: int = 50    # window of the theta / theta_dot consistency check
     consistency_tol_rad: float = 0.01  # allowed disagreement over that window [rad]
+    max_round_trip_s: float = 3e-3  # command -> acknowledging measurement, where measured [s]
+    latency_samples: int = 5        # ... exceeded on this many measurements in a row: stop
 
     def __post_init__(self) -> None:
         if not self.u_min < self.u_max:
@@ -66,6 +74,8 @@ class SafetyLimits:
         check_range("watchdog_cycles", self.watchdog_cycles, 1, 10000)
         check_range("consistency_cycles", self.consistency_cycles, 0, 100000)
         check_range("consistency_tol_rad", self.consistency_tol_rad, 0.0, 100.0, lo_open=True)
+        check_range("max_round_trip_s", self.max_round_trip_s, 0.0, 1.0, lo_open=True)
+        check_range("latency_samples", self.latency_samples, 1, 1000)
 
     @classmethod
     def for_plant(cls, plant: Plant) -> SafetyLimits:
@@ -88,6 +98,8 @@ class SafetyLimits:
 
 #: a gap between measurements longer than this many periods restarts the consistency window
 MAX_GAP_PERIODS = 3.5
+#: ... but on this many measurements in a row it is a stop (the check could never run)
+MAX_GAPS_IN_ROW = 5
 
 
 class SafetyMonitor:
@@ -112,7 +124,9 @@ class SafetyMonitor:
         self.stop_time: float | None = None
         self.stale = 0
         self.t_last_fresh = time.perf_counter()
-        self.u_last = 0.0
+        # the first command is rate-limited from what the joint is doing
+        held = self.driver.held_command()
+        self.u_last = float(held) if held is not None and math.isfinite(held) else 0.0
         self.tau_des_last = 0.0
         self.saturated = 0
         self.rate_limited = 0
@@ -122,6 +136,10 @@ class SafetyMonitor:
         self._om: deque = deque()
         self._om_sum = 0.0
         self._prev: tuple[float, float] | None = None
+        self._t_sensor: float | None = None
+        self._gaps = 0
+        self._slow = 0  # measurements in a row with a round trip above the limit
+        self.max_latency_s = 0.0
         self.controller.reset()
 
     def trip(self, reason: str, k: int | None = None) -> None:
@@ -154,12 +172,16 @@ class SafetyMonitor:
             self._record(k, meas, "stopped")
             self.driver.stop()
             return Command(math.nan, math.nan)
+        if self.driver.joint_stopped():
+            return self._stop(k, meas, self.driver.stop_reason() or
+                              "the joint reports its safe stop (its own watchdog or a stop "
+                              "request)")
         if meas is None:
+            # (the consistency window goes on: the sensor time says how long the gap was)
             self.stale += 1
-            self._reset_window()
             late = time.perf_counter() - self.t_last_fresh
-            if self.stale > lim.watchdog_cycles or \
-                    late > (lim.watchdog_cycles + 1.5) * self.period_s:
+            if not (self.stale <= lim.watchdog_cycles and
+                    late <= (lim.watchdog_cycles + 1.5) * self.period_s):
                 self.trip(f"watchdog: no measurement for {self.stale} cycles "
                           f"({late * 1e3:.1f} ms); the joint was stopped", k)
                 self._record(k, meas, "watchdog")
@@ -174,23 +196,47 @@ class SafetyMonitor:
         if not (math.isfinite(th) and math.isfinite(om) and math.isfinite(tau)):
             return self._stop(k, meas, f"non-finite measurement (theta={th!r}, "
                                        f"theta_dot={om!r}, tau={tau!r})")
-        if self.driver.joint_stopped():
-            return self._stop(k, meas, "the joint reports its safe stop (its own watchdog or "
-                                       "a stop request)")
+        fault = self.driver.meas_fault
+        if fault:
+            return self._stop(k, meas, f"bad measurement: {fault}")
+        t_meas = self.driver.meas_time_s
+        t = k * self.period_s if t_meas is None else t_meas
+        if not math.isfinite(t):
+            return self._stop(k, meas, f"non-finite sensor time {t!r} s in the measurement")
         if not lim.theta_min <= th <= lim.theta_max:
             return self._stop(k, meas, f"theta={th:.4g} rad outside the position limits "
                                        f"[{lim.theta_min:g}, {lim.theta_max:g}] rad")
-        if abs(om) > lim.theta_dot_max:
+        if not abs(om) <= lim.theta_dot_max:
             return self._stop(k, meas, f"|theta_dot|={abs(om):.4g} rad/s above the velocity "
                                        f"limit {lim.theta_dot_max:g} rad/s")
+        lat = self.driver.latency_s
+        if lat is not None:
+            if not math.isfinite(lat):
+                return self._stop(k, meas, f"non-finite round trip {lat!r} s")
+            self.max_latency_s = max(self.max_latency_s, lat)
+            self._slow = self._slow + 1 if lat > lim.max_round_trip_s else 0
+            if self._slow >= lim.latency_samples:
+                return self._stop(k, meas, f"round trip {lat * 1e3:.2f} ms above the latency "
+                                           f"limit {lim.max_round_trip_s * 1e3:g} ms on "
+                                           f"{self._slow} measurements in a row: the loop "
+                                           f"would lose its stability margins")
+        if self._t_sensor is not None and not t > self._t_sensor:
+            return self._stop(k, meas, f"sensor time did not advance ({t!r} s after "
+                                       f"{self._t_sensor!r} s): a stuck or replayed "
+                                       f"measurement")
+        self._t_sensor = t
         if lim.consistency_cycles:
-            t_meas = getattr(self.driver, "meas_time_s", None)
-            err = self._consistency(th, om, k * self.period_s if t_meas is None else t_meas)
-            if err > lim.consistency_tol_rad:
+            err = self._consistency(th, om, t)
+            if not err <= lim.consistency_tol_rad:
                 return self._stop(k, meas, f"sensor inconsistency: theta moved {err:.3g} rad "
                                            f"other than the integral of theta_dot over "
                                            f"{lim.consistency_cycles} cycles (stuck or failed "
                                            f"sensor)")
+            if self._gaps >= MAX_GAPS_IN_ROW:
+                return self._stop(k, meas, f"sensor time jumped by more than "
+                                           f"{MAX_GAP_PERIODS:g} periods on {self._gaps} "
+                                           f"measurements in a row: the consistency check "
+                                           f"cannot run")
         t0 = time.perf_counter()
         try:
             cmd = self.controller.step(meas, ref)
@@ -207,7 +253,7 @@ class SafetyMonitor:
             u = min(max(u, lim.u_min), lim.u_max)
             self.saturated += 1
         u_prev = self.u_last if math.isfinite(self.u_last) else 0.0
-        if k > 0 and abs(u - u_prev) > lim.du_max:
+        if abs(u - u_prev) > lim.du_max:  # from the first cycle on: from the held command
             u = u_prev + math.copysign(lim.du_max, u - u_prev)
             self.rate_limited += 1
         self.driver.write(u)
@@ -229,6 +275,9 @@ class SafetyMonitor:
         n = self.limits.consistency_cycles
         if self._prev is not None and t - self._prev[1] > MAX_GAP_PERIODS * self.period_s:
             self._reset_window()  # a gap (a stall): the integral across it means nothing
+            self._gaps += 1
+        elif self._prev is not None:
+            self._gaps = 0
         if self._prev is not None:
             om_p, t_p = self._prev
             inc = 0.5 * (om_p + om) * (t - t_p)  # trapezoid
@@ -262,4 +311,5 @@ class SafetyMonitor:
                  for k, v in zip(keys, row, strict=True)} for row in self.history]
         return {"stopped": self.stopped, "reason": self.reason, "stop_cycle": self.stop_cycle,
                 "saturated_cycles": self.saturated, "rate_limited_cycles": self.rate_limited,
-                "held_cycles": self.held, "limits": asdict(self.limits), "last_cycles": last}
+                "held_cycles": self.held, "max_round_trip_s": self.max_latency_s,
+                "limits": asdict(self.limits), "last_cycles": last}

@@ -2,12 +2,26 @@
 
 It behaves like one joint on a robot's bus. Every plant period it takes the newest accepted
 command, steps the plant (as many periods as the wall clock has passed) and sends a ``MEAS``
-packet to the controller that last spoke to it. It starts in its safe stop
-(``plant.safe_command()``); a ``RESET`` (put the simulated joint at a state) or ``ARM``
-releases it; a ``STOP``, a non-finite command, or no command for ``watchdog_ticks`` periods
-(its own watchdog) puts it back in its safe stop, latched until the next ``RESET`` / ``ARM``.
-Every packet that is malformed, fails its CRC or HMAC, or is not strictly newer is dropped
-and counted (``stats()``); nothing is unpickled or evaluated.
+packet to the controller that owns the session. It starts in its safe stop
+(``plant.safe_command()``); a session opened by ``RESET`` (put the simulated joint at a
+state) or ``ARM`` releases it; a ``STOP``, a non-finite command, or no command for
+``watchdog_ticks`` periods (its own watchdog) puts it back in its safe stop, latched until
+the next session.
+
+Sessions (``jointlab.hw.protocol``): a controller sends ``HELLO``, the server answers with a
+session id (``CHALLENGE``) that it derives from a secret drawn at its start, and the
+controller opens the session with a ``RESET`` / ``ARM`` naming that id. Only packets of the
+open session are acted on, so nothing recorded in an earlier session or before a restart is
+ever applied. One controller owns the joint: while its session is live (not stopped), a
+second controller's ``RESET`` / ``ARM`` is refused (``END`` with ``END_BUSY``) and the owner
+keeps running, unless it asks to take over (``F_TAKEOVER``): then the old owner gets ``END``
+(``END_TAKEN_OVER``) and the takeover is printed and counted.
+
+Availability: each period reads at most ``max_reads`` datagrams and spends the CRC / HMAC
+work on at most ``verify_budget`` packets that fail it (or that it answers with ``END``)
+from anyone but the owner; the rest is read and dropped unexamined (``shed``), so a flood
+cannot make the plant fall behind real time. A packet that fails any check changes nothing
+but the drop counters; nothing is unpickled or evaluated.
 
 It binds to loopback by default and refuses any other address unless it has a key (then only
 HMAC-signed packets are acted on).
@@ -16,32 +30,56 @@ HMAC-signed packets are acted on).
 from __future__ import annotations
 
 import gc
+import hmac
 import ipaddress
 import json
 import math
+import secrets
 import signal
 import socket
+import struct
 import sys
 import time
+from collections import OrderedDict
+from typing import TextIO
 
 from jointlab.errors import JointlabError, check_range
 from jointlab.hw.loop import wait_until
 from jointlab.hw.protocol import (
     ARM,
+    CHALLENGE,
     CMD,
+    END,
+    END_BAD_START,
+    END_BUSY,
+    END_REPLACED,
+    END_SHUTDOWN,
+    END_TAKEN_OVER,
+    END_UNKNOWN,
     F_HOLD,
     F_STOPPED,
+    F_TAKEOVER,
+    HELLO,
+    MASK64,
     MAX_PACKET,
     MEAS,
     RESET,
     STOP,
+    VERSION,
     Encoder,
+    Packet,
     PacketFilter,
+    peek_header,
 )
 from jointlab.plants.base import Plant
 
-#: how far back before the server's start a sender's first sequence number may lie [ns]
-REPLAY_WINDOW_NS = 10_000_000_000
+#: a session id offered in a CHALLENGE is good for this slot and the next [s]
+COOKIE_SLOT_S = 1.0
+#: sessions that ended, remembered (bounded) to tell their controllers why
+ENDED_KEPT = 16
+#: copies of END sent to an owner whose session was taken over or shut down
+END_COPIES = 3
+_ADDR = struct.Struct("<QQ4sHQ")
 
 
 def check_bind_address(host: str, key: bytes | None) -> str:
@@ -58,11 +96,18 @@ def check_bind_address(host: str, key: bytes | None) -> str:
 
 
 class JointServer:
-    """See the module docstring. ``port=0`` picks a free port (``address`` tells which)."""
+    """See the module docstring. ``port=0`` picks a free port (``address`` tells which).
+
+    max_reads: datagrams read per period at most; verify_budget: packets per period from
+    other addresses than the owner's whose CRC / HMAC check fails (or that get an END reply)
+    before the rest is shed unexamined; log: where takeovers and protocol-version mismatches
+    are reported (one line each; None: nowhere).
+    """
 
     def __init__(self, plant: Plant, host: str = "127.0.0.1", port: int = 0,
                  key: bytes | None = None, watchdog_ticks: int = 20,
-                 max_catch_up: int = 1000) -> None:
+                 max_catch_up: int = 1000, max_reads: int = 64, verify_budget: int = 16,
+                 log: TextIO | None = None) -> None:
         if not 0 <= int(port) <= 65535:
             raise JointlabError(f"--port={port!r} is out of range; allowed [0, 65535]")
         addr = check_bind_address(host, key)
@@ -70,6 +115,9 @@ class JointServer:
         self.key = key
         self.watchdog_ticks = int(watchdog_ticks)
         self.max_catch_up = int(max_catch_up)
+        self.max_reads = int(max_reads)
+        self.verify_budget = int(verify_budget)
+        self.log = log
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
@@ -81,39 +129,161 @@ class JointServer:
             self.sock.close()
             raise JointlabError(f"cannot bind udp://{addr}:{port} ({e.strerror})") from None
         self.sock.setblocking(False)
-        # sequence numbers count from the sender's wall clock [ns]: a packet numbered from
-        # before this server started (less 10 s for clock offsets) is a replay
-        self.filter = PacketFilter((CMD, RESET, STOP, ARM), key, pass_nonfinite=True,
-                                   min_seq=time.time_ns() - REPLAY_WINDOW_NS)
+        # the session ids this server offers derive from this secret: none from an earlier
+        # run of the server (or from any other server) is ever offered again
+        self._secret = secrets.token_bytes(32)
+        self.filter = PacketFilter((CMD, STOP, RESET, ARM, HELLO), key, pass_nonfinite=True,
+                                   open_types=(HELLO, RESET, ARM))
         self.enc = Encoder(key)
-        self.peer: tuple | None = None
+        self.session = 0
+        self.sessions_opened = 0
+        self.peer: tuple | None = None  # the owner of the session: measurements go there
+        self._ended: OrderedDict[int, int] = OrderedDict()  # session -> END code
         self.stopped = True
         self.u = plant.safe_command()
         self.ack_seq = 0
         self.ack_stamp = 0
         self.steps = 0
         self.catch_up_steps = 0
+        self.max_lag_s = 0.0
         self.tick = 0
         self.last_cmd_tick = 0
         self.commands_applied = 0
         self.resets = 0
         self.watchdog_trips = 0
         self.nonfinite_stops = 0
+        self.stops_received = 0
+        self.takeovers = 0
+        self.refused = 0
+        self.ends_sent = 0
         self.sent = 0
         self.send_errors = 0
+        self._budget = self.verify_budget
+        self._versions_told: set = set()
         self.plant.reset(0.0, 0.0, None)
 
     @property
     def address(self) -> tuple[str, int]:
         return self.sock.getsockname()[:2]
 
+    # -- sessions ----------------------------------------------------------------------
+    def _offer(self, addr, nonce: int, slot: int) -> int:
+        """The session id offered to ``addr`` for its ``nonce`` in time ``slot`` (never 0)."""
+        try:
+            ip, port = socket.inet_aton(addr[0]), int(addr[1]) & 0xFFFF
+        except (OSError, TypeError, IndexError, ValueError):
+            ip, port = b"\0\0\0\0", 0
+        msg = _ADDR.pack(self.sessions_opened & MASK64, slot & MASK64, ip, port,
+                         nonce & MASK64)
+        return int.from_bytes(hmac.digest(self._secret, msg, "sha256")[:8], "little") | 1
+
+    def _offered(self, addr, nonce: int, session: int) -> bool:
+        slot = int(time.monotonic() // COOKIE_SLOT_S)
+        return any(hmac.compare_digest(self._offer(addr, nonce, s).to_bytes(8, "little"),
+                                       session.to_bytes(8, "little")) for s in (slot, slot - 1))
+
+    def _reply(self, ptype: int, values: tuple, addr, session: int) -> None:
+        try:
+            self.sock.sendto(self.enc.encode(ptype, values, session=session), addr)
+            self.sent += 1
+            if ptype == END:
+                self.ends_sent += 1
+        except OSError:
+            self.send_errors += 1
+
+    def _end_session(self, code: int, copies: int = 0) -> None:
+        """Forget the open session (remembered as ended with ``code``), telling its owner."""
+        if not self.session:
+            return
+        self._ended[self.session] = code
+        while len(self._ended) > ENDED_KEPT:
+            self._ended.popitem(last=False)
+        for _ in range(copies):
+            if self.peer is not None:
+                self._reply(END, (code,), self.peer, self.session)
+
+    def _open(self, pkt: Packet, addr) -> bool:
+        """A RESET / ARM: open its session if the server offered it and the joint is free."""
+        if not self._offered(addr, pkt.values[-1], pkt.session):
+            # a copy of the packet that opened this session, or an id not offered now (a
+            # replay or a forgery): nothing to do
+            self._unaccept("stale")
+            self._spend(addr)
+            return False
+        if pkt.ptype == RESET and not all(math.isfinite(v) for v in pkt.values[:3]):
+            self._reply(END, (END_BAD_START,), addr, pkt.session)
+            return False
+        live = bool(self.session) and not self.stopped
+        if live and not pkt.flags & F_TAKEOVER:
+            self.refused += 1
+            self._reply(END, (END_BUSY,), addr, pkt.session)
+            return False
+        if live:
+            self.takeovers += 1
+            self._say(f"serve-sim: joint taken over by {addr[0]}:{addr[1]} from "
+                      f"{self.peer[0]}:{self.peer[1]}" if self.peer else
+                      f"serve-sim: joint taken over by {addr[0]}:{addr[1]}")
+            self._end_session(END_TAKEN_OVER, END_COPIES)
+        else:
+            self._end_session(END_REPLACED)
+        self.sessions_opened += 1  # every id offered so far is void from now on
+        self.session = pkt.session
+        self.filter.begin(pkt.session)
+        self.enc.session = pkt.session
+        self.peer = addr
+        if pkt.ptype == RESET:
+            th, om, tau, _nonce = pkt.values
+            self.plant.reset(th, om, None if pkt.flags & F_HOLD else tau)
+            self.steps = 0
+            self.resets += 1
+        self.stopped = False
+        self.u = self.plant.safe_command()
+        self.ack_seq, self.ack_stamp = pkt.seq, pkt.stamp_ns
+        self.last_cmd_tick = self.tick
+        return True
+
+    def _unaccept(self, reason: str) -> None:
+        """Count a packet the filter accepted as dropped for ``reason`` after all."""
+        c = self.filter.counts
+        c["accepted"] -= 1
+        c[reason] += 1
+        self.filter.last_drop = reason
+
+    def _say(self, line: str) -> None:
+        if self.log is not None:
+            print(line, file=self.log, flush=True)
+
+    def _spend(self, addr) -> None:
+        if addr != self.peer:
+            self._budget -= 1
+
     # -- packets -----------------------------------------------------------------------
     def handle(self, data: bytes, addr) -> bool:
-        """Act on one datagram if it is accepted; returns whether it was."""
-        pkt = self.filter.accept(data)
+        """Act on one datagram if it is accepted; returns whether it changed anything."""
+        flt = self.filter
+        pkt = flt.accept(data)
         if pkt is None:
+            why = flt.last_drop
+            if why in ("bad_crc", "unauthenticated"):
+                self._spend(addr)
+            elif why == "wrong_session":
+                self._answer_other_session(data, addr)
+            elif why == "version" and addr not in self._versions_told and \
+                    len(self._versions_told) < 16:
+                self._versions_told.add(addr)
+                self._say(f"serve-sim: dropping packets of jointlab protocol version "
+                          f"{flt.seen_version} from {addr[0]}:{addr[1]} (this server speaks "
+                          f"version {VERSION}: update that client)")
             return False
-        self.peer = addr
+        if pkt.ptype == HELLO:
+            # stateless: the answer is derived, nothing is stored
+            self._spend(addr)
+            slot = int(time.monotonic() // COOKIE_SLOT_S)
+            self._reply(CHALLENGE, (self._offer(addr, pkt.session, slot),), addr, pkt.session)
+            return False
+        if pkt.ptype in (RESET, ARM):
+            return self._open(pkt, addr)
+        # a packet of the open session (the filter checked its id)
         if pkt.ptype == CMD:
             u = pkt.values[0]
             if not math.isfinite(u):
@@ -124,33 +294,33 @@ class JointServer:
                 self.commands_applied += 1
             self.ack_seq, self.ack_stamp = pkt.seq, pkt.stamp_ns
             self.last_cmd_tick = self.tick
-        elif pkt.ptype == RESET:
-            th, om, tau = pkt.values
-            self.plant.reset(th, om, None if pkt.flags & F_HOLD else tau)
-            self.steps = 0
-            self._arm(pkt)
-            self.resets += 1
-        elif pkt.ptype == ARM:
-            self._arm(pkt)
         elif pkt.ptype == STOP:
+            self.stops_received += 1
             self._safe_stop()
             self.ack_seq, self.ack_stamp = pkt.seq, pkt.stamp_ns
         return True
 
-    def _arm(self, pkt) -> None:
-        self.stopped = False
-        self.u = self.plant.safe_command()
-        self.ack_seq, self.ack_stamp = pkt.seq, pkt.stamp_ns
-        self.last_cmd_tick = self.tick
+    def _answer_other_session(self, data: bytes, addr) -> None:
+        """A packet of a session that is not open: if it is authentic, tell its sender (once
+        per budget) that this session ended, or that this server never opened it."""
+        head = peek_header(data)
+        if head is None or head[0] not in (CMD, STOP) or self._budget <= 0:
+            return
+        self._spend(addr)
+        if not self.filter.authentic(data):
+            return
+        self._reply(END, (self._ended.get(head[2], END_UNKNOWN),), addr, head[2])
 
     def _safe_stop(self) -> None:
         self.stopped = True
         self.u = self.plant.safe_command()
 
     def drain(self) -> int:
-        """Handle every datagram waiting; returns how many were read."""
+        """Handle the datagrams waiting, within this period's budget; returns how many were
+        read (at most ``max_reads``; the rest stays queued for the next period)."""
         n = 0
-        while True:
+        self._budget = self.verify_budget
+        while n < self.max_reads:
             try:
                 data, addr = self.sock.recvfrom(MAX_PACKET + 1)
             except (BlockingIOError, InterruptedError):
@@ -158,11 +328,15 @@ class JointServer:
             except OSError:  # e.g. ICMP port unreachable reported on a UDP socket
                 continue
             n += 1
+            if self._budget <= 0 and addr != self.peer:
+                self.filter.shed()  # over budget: not examined
+                continue
             self.handle(data, addr)
+        return n
 
     # -- one period --------------------------------------------------------------------
     def step(self, n: int = 1) -> None:
-        """Watchdog, ``n`` plant periods with the held command, then one MEAS to the peer."""
+        """Watchdog, ``n`` plant periods with the held command, then one MEAS to the owner."""
         self.tick += 1
         if not self.stopped and self.tick - self.last_cmd_tick > self.watchdog_ticks:
             self.watchdog_trips += 1
@@ -172,7 +346,7 @@ class JointServer:
         for _ in range(n):
             meas = self.plant.step(u, 0.0)
             self.steps += 1
-        if self.peer is None:
+        if self.peer is None or not self.session:
             return
         pkt = self.enc.encode(MEAS, (meas.theta, meas.theta_dot, meas.tau,
                                      self.steps * self.plant.dt, u, self.ack_seq,
@@ -184,13 +358,15 @@ class JointServer:
             self.send_errors += 1
 
     def serve(self, duration_s: float | None = None, spin_s: float = 5e-5) -> dict:
-        """Run in real time until ``duration_s`` [s], SIGTERM or SIGINT; returns ``stats()``."""
+        """Run in real time until ``duration_s`` [s], SIGTERM, SIGHUP or SIGINT; returns
+        ``stats()``. At the end the owner of a live session is told (``END_SHUTDOWN``)."""
         running = [True]
 
         def _quit(signum, frame):
             running[0] = False
 
-        old = {s: signal.signal(s, _quit) for s in (signal.SIGTERM, signal.SIGINT)}
+        old = {s: signal.signal(s, _quit) for s in (signal.SIGTERM, signal.SIGINT,
+                                                    signal.SIGHUP)}
         dt = self.plant.dt
         gc.collect()
         gc.freeze()
@@ -202,7 +378,9 @@ class JointServer:
                 due = done + 1
                 wait_until(t0 + due * dt, spin_s)
                 self.drain()
-                now_due = int((time.perf_counter() - t0) / dt)
+                now = time.perf_counter() - t0
+                now_due = int(now / dt)
+                self.max_lag_s = max(self.max_lag_s, now - due * dt)
                 n = max(1, min(now_due - done, self.max_catch_up))
                 self.step(n)
                 done = max(done + n, now_due)
@@ -210,6 +388,9 @@ class JointServer:
                     break
         finally:
             gc.enable()
+            if not self.stopped:
+                self._safe_stop()
+                self._end_session(END_SHUTDOWN, END_COPIES)
             for s, h in old.items():
                 signal.signal(s, h)
         return self.stats()
@@ -217,13 +398,17 @@ class JointServer:
     def stats(self) -> dict:
         """Counters: packets (received, accepted, drops by reason), commands applied, ...;
         catch_up_steps: plant periods stepped late, in a burst, because the server itself
-        fell behind real time (0 on a machine that keeps up)."""
+        fell behind real time (0 on a machine that keeps up); max_lag_s: the most a period
+        started late [s]; takeovers, refused (handshakes refused: joint in use), sessions."""
         return {"packets": dict(self.filter.counts), "dropped": self.filter.dropped(),
                 "commands_applied": self.commands_applied, "resets": self.resets,
+                "sessions": self.sessions_opened, "takeovers": self.takeovers,
+                "refused": self.refused, "stops_received": self.stops_received,
+                "ends_sent": self.ends_sent,
                 "watchdog_trips": self.watchdog_trips, "nonfinite_stops": self.nonfinite_stops,
                 "measurements_sent": self.sent, "send_errors": self.send_errors,
                 "plant_steps": self.steps, "catch_up_steps": self.catch_up_steps,
-                "stopped": self.stopped}
+                "max_lag_s": self.max_lag_s, "stopped": self.stopped}
 
     def close(self) -> None:
         self.sock.close()
@@ -240,10 +425,11 @@ def serve_sim(plant_name: str, host: str = "127.0.0.1", port: int = 0,
     plant = make_plant(plant_name)
     check_range("watchdog_s", watchdog_s, plant.dt, 60.0)
     server = JointServer(plant, host, port, key,
-                         watchdog_ticks=max(1, int(round(watchdog_s / plant.dt))))
+                         watchdog_ticks=max(1, int(round(watchdog_s / plant.dt))),
+                         log=sys.stderr)
     h, p = server.address
-    print(f"listening udp://{h}:{p} plant={plant_name} auth={'hmac-sha256' if key else 'none'}",
-          file=out, flush=True)
+    print(f"listening udp://{h}:{p} plant={plant_name} auth={'hmac-sha256' if key else 'none'} "
+          f"protocol={VERSION}", file=out, flush=True)
     try:
         stats = server.serve(duration_s)
     finally:

@@ -1,16 +1,24 @@
 """The UDP driver: the controller's side of the joint protocol (``jointlab.hw.protocol``).
 
-``start`` sends ``RESET`` (put the simulated joint at x0; a real joint server would answer
-``ARM`` only) until a measurement acknowledges it; ``read`` drains the socket and returns the
-newest accepted measurement (waiting at most ``wait_s`` for one); ``write`` sends a ``CMD``
-naming the measurement it answers; ``stop`` sends ``STOP``. Malformed, stale or
-unauthenticated packets are dropped and counted (``stats()``); a measurement with a NaN in it
-is passed on so that the safety monitor stops the joint in that cycle.
+``start`` opens a session: ``HELLO`` (with a fresh random nonce) until the joint offers a
+session id (``CHALLENGE``), then ``RESET`` (put the simulated joint at x0) or ``ARM`` (x0
+None: a real joint starts where it is) naming that id until a measurement of the session
+acknowledges it; a refusal (``END``: the joint is in use by another controller) is a
+one-line error, and ``take_over=True`` takes the joint over instead. ``read`` drains the
+socket and returns the newest accepted measurement of the session (waiting at most
+``wait_s`` for one); ``write`` sends a ``CMD`` naming the measurement it answers; ``stop``
+sends ``STOP``. Packets of other sessions, malformed, stale or unauthenticated ones are
+dropped and counted (``stats()``). A measurement with a NaN or inf in any field is passed on
+with ``meas_fault`` set, so that the safety monitor stops the joint in that cycle; an
+``END`` of the session (taken over, server shut down or restarted) is reported by
+``joint_stopped`` / ``stop_reason``. Each measurement gives the round trip of the command it
+acknowledges (``latency_s``: its send time to the measurement's arrival [s]).
 """
 
 from __future__ import annotations
 
 import math
+import secrets
 import select
 import socket
 import time
@@ -22,13 +30,19 @@ from jointlab.errors import JointlabError
 from jointlab.hw.driver import Driver
 from jointlab.hw.protocol import (
     ARM,
+    CHALLENGE,
     CMD,
+    END,
+    END_TEXT,
     F_HOLD,
     F_STOPPED,
+    F_TAKEOVER,
+    HELLO,
     MAX_PACKET,
     MEAS,
     RESET,
     STOP,
+    VERSION,
     Encoder,
     Packet,
     PacketFilter,
@@ -54,16 +68,22 @@ def parse_udp_url(url: str) -> tuple[str, int]:
     return host, p
 
 
+#: names of the MEAS payload's float fields, for the reason of a stop
+MEAS_FIELDS = ("theta", "theta_dot", "tau", "plant time", "applied command")
+
+
 class UdpDriver(Driver):
     """A joint served over UDP (``jointlab serve-sim`` or a robot's joint server).
 
-    faults: optional ``jointlab.hw.faults.PacketFaults`` applied to the received datagrams
-    (delays, reordering, garbage), for tests; off by default.
+    take_over: open the session even if another controller's session is live (that
+    controller is stopped, told why); faults: optional ``jointlab.hw.faults.PacketFaults``
+    applied to the received datagrams (delays, reordering, garbage), for tests; off by
+    default.
     """
 
     def __init__(self, host: str, port: int, key: bytes | None = None,
                  faults: PacketFaults | None = None, period_s: float = 1e-3,
-                 command_name: str = "u") -> None:
+                 command_name: str = "u", take_over: bool = False) -> None:
         try:
             infos = socket.getaddrinfo(host, port, socket.AF_INET, socket.SOCK_DGRAM)
         except socket.gaierror as e:
@@ -74,6 +94,7 @@ class UdpDriver(Driver):
         self.faults = faults
         self.period_s = float(period_s)
         self.command_name = command_name
+        self.take_over = bool(take_over)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
@@ -82,17 +103,24 @@ class UdpDriver(Driver):
         self.sock.bind(("0.0.0.0" if not self.addr[0].startswith("127.") else "127.0.0.1", 0))
         self.sock.setblocking(False)
         self.enc = Encoder(key)
-        # a measurement must acknowledge one of this session's packets (no replays)
-        self.filter = PacketFilter((MEAS,), key, pass_nonfinite=True,
-                                   min_ack_seq=self.enc.seq + 1)
+        # until a session is open only the answer to this driver's own nonce is accepted
+        self.nonce = secrets.randbits(64) | 1
+        self.session = 0
+        self.filter = PacketFilter((CHALLENGE, END, MEAS), key, pass_nonfinite=True,
+                                   session=self.nonce)
         self.last_seq = 0
         self.last_arrival: float | None = None
         self.remote_stopped = True
+        self.ended: int | None = None
+        self.meas_fault: str | None = None
+        self.latency_s: float | None = None
+        self.applied_u: float | None = None
         self.sent = 0
         self.send_errors = 0
         self._armed = False
         self._rtt: list[float] = []
         self._t_start = 0.0
+        self._arrival_ns = 0
 
     @property
     def local_address(self) -> tuple[str, int]:
@@ -106,7 +134,8 @@ class UdpDriver(Driver):
             self.send_errors += 1
 
     def _drain(self) -> Packet | None:
-        """Read every datagram waiting; the newest accepted MEAS packet, or None."""
+        """Read every datagram waiting; the newest accepted MEAS or CHALLENGE packet, or
+        None (an END of this session is noted in ``ended``)."""
         got = []
         while True:
             try:
@@ -121,49 +150,86 @@ class UdpDriver(Driver):
         newest = None
         for data in got:
             pkt = self.filter.accept(data)
-            if pkt is not None:
+            if pkt is None:
+                continue
+            if pkt.ptype == END:
+                if self.ended is None:
+                    self.ended = int(pkt.values[0])
+            else:
                 newest = pkt
         if newest is not None:
             self.last_arrival = time.perf_counter()
+            self._arrival_ns = time.monotonic_ns()
         return newest
 
     def _take(self, pkt: Packet) -> JointState:
-        th, om, tau, t_plant, _u, ack_seq, ack_stamp = pkt.values
+        vals = pkt.values
+        th, om, tau, t_plant, u, _ack_seq, ack_stamp = vals
         self.last_seq = pkt.seq
         self.meas_time_s = t_plant
+        self.applied_u = u
+        bad = [f"{n}={v!r}" for n, v in zip(MEAS_FIELDS, vals[:5], strict=True)
+               if not math.isfinite(v)]
+        self.meas_fault = f"non-finite {', '.join(bad)} in the joint's measurement" if bad \
+            else None
         self.remote_stopped = bool(pkt.flags & F_STOPPED)
-        if ack_stamp and len(self._rtt) < 200000:
-            self._rtt.append((time.monotonic_ns() - ack_stamp) * 1e-9)
+        if ack_stamp:
+            self.latency_s = (self._arrival_ns - ack_stamp) * 1e-9
+            if len(self._rtt) < 200000:
+                self._rtt.append(self.latency_s)
         return JointState(th, om, tau)
+
+    def _where(self) -> str:
+        return f"udp://{self.addr[0]}:{self.addr[1]}"
 
     def start(self, x0: Start | None = None, timeout_s: float = 1.0) -> float:
         self._t_start = time.perf_counter()
         t_end = self._t_start + timeout_s
-        seq = None
-        t_send = 0.0
+        seq = -1
+        t_send = -1.0
+        flt = self.filter
         while time.perf_counter() < t_end:
             if time.perf_counter() - t_send > 0.05:
-                if x0 is None:
-                    data = self.enc.encode(ARM)
+                if not self.session:
+                    data = self.enc.encode(HELLO, session=self.nonce)
+                elif x0 is None:
+                    data = self.enc.encode(ARM, (self.nonce,),
+                                           F_TAKEOVER if self.take_over else 0)
                 else:
                     hold = x0.tau is None
                     data = self.enc.encode(RESET, (x0.theta, x0.theta_dot,
-                                                   0.0 if hold else x0.tau),
-                                           F_HOLD if hold else 0)
+                                                   0.0 if hold else x0.tau, self.nonce),
+                                           (F_HOLD if hold else 0) |
+                                           (F_TAKEOVER if self.take_over else 0))
                 seq = self.enc.seq
                 self._send(data)
                 t_send = time.perf_counter()
             select.select([self.sock], [], [], 0.005)
             pkt = self._drain()
-            if pkt is not None and pkt.values[5] >= seq and not pkt.flags & F_STOPPED:
+            if self.ended is not None:
+                raise JointlabError(f"{self._where()}: {END_TEXT.get(self.ended, 'refused')}")
+            if pkt is None:
+                continue
+            if pkt.ptype == CHALLENGE and not self.session:
+                # the joint offers a session: open it (a new id counts its packets afresh)
+                self.session = int(pkt.values[0])
+                self.enc.session = self.session
+                flt.begin(self.session)
+                t_send = -1.0  # send the RESET / ARM at once
+            elif pkt.ptype == MEAS and pkt.values[5] >= seq and not pkt.flags & F_STOPPED:
                 self._take(pkt)
                 self._armed = True
                 arrival = self.last_arrival
                 assert arrival is not None  # set by _drain with the packet
                 self._t_start = arrival
                 return arrival
-        raise JointlabError(f"no answer from the joint at udp://{self.addr[0]}:{self.addr[1]} "
-                            f"within {timeout_s:g} s (is serve-sim running, with the same key?)")
+        if flt.seen_version is not None:
+            raise JointlabError(f"the joint at {self._where()} speaks jointlab protocol version "
+                                f"{flt.seen_version}; this client speaks version {VERSION} "
+                                f"(update one of them)")
+        raise JointlabError(f"no answer from the joint at {self._where()} within "
+                            f"{timeout_s:g} s (is serve-sim running, with the same key and "
+                            f"jointlab protocol version {VERSION}?)")
 
     def read(self, wait_s: float = 0.0) -> JointState | None:
         pkt = self._drain()
@@ -175,7 +241,7 @@ class UdpDriver(Driver):
                     break
                 select.select([self.sock], [], [], left)
                 pkt = self._drain()
-        return None if pkt is None else self._take(pkt)
+        return None if pkt is None or pkt.ptype != MEAS else self._take(pkt)
 
     def write(self, u: float) -> None:
         if not math.isfinite(u):
@@ -186,7 +252,15 @@ class UdpDriver(Driver):
         self._send(self.enc.encode(STOP))
 
     def joint_stopped(self) -> bool:
-        return self._armed and self.remote_stopped
+        return self._armed and (self.remote_stopped or self.ended is not None)
+
+    def stop_reason(self) -> str | None:
+        if self.ended is not None:
+            return f"{self._where()}: {END_TEXT.get(self.ended, 'session ended')}"
+        return None
+
+    def held_command(self) -> float | None:
+        return self.applied_u
 
     def close(self) -> None:
         self.sock.close()
@@ -194,7 +268,8 @@ class UdpDriver(Driver):
     def stats(self) -> dict:
         rtt = np.asarray(self._rtt)
         out = {"packets": dict(self.filter.counts), "dropped": self.filter.dropped(),
-               "sent": self.sent, "send_errors": self.send_errors}
+               "sent": self.sent, "send_errors": self.send_errors, "session_ended":
+               None if self.ended is None else END_TEXT.get(self.ended, str(self.ended))}
         if rtt.size:
             out["round_trip"] = {"p50_s": float(np.percentile(rtt, 50)),
                                  "p99_s": float(np.percentile(rtt, 99)),
