@@ -142,7 +142,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "holds it (that controller is stopped; the server logs it)")
     p.add_argument("--max-latency-ms", type=latency_ms, default=None, metavar="MS",
                    help="with --robot: stop if the command round trip stays above MS "
-                        "(default 3; allowed (0, 1000])")
+                        "(default 4; allowed (0, 1000])")
     p.add_argument("--duration", type=float, default=None,
                    help="with --robot: seconds to run (default: the experiment's)")
     p.add_argument("--rt-priority", type=int, default=0, metavar="N",

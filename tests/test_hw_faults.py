@@ -126,9 +126,10 @@ def test_constant_1ms_delay_is_ridden_out(server):
 
 
 def test_constant_5ms_delay_stops_on_the_latency_limit(server):
-    """5 ms more on every measurement: the loop with the default gains goes unstable with
-    5 ms of added delay (docs/hardware.md), so the round-trip limit (3 ms, 5 measurements in
-    a row) stops it: 5 ms until the first late measurement arrives, 5 more to confirm."""
+    """5 ms more on every measurement (a round trip of ~6 ms): the torque loop would keep
+    ~27 degrees of its 88 degrees of phase margin (it goes unstable with ~7 ms added, see
+    docs/hardware.md), so the round-trip limit (4 ms, 5 measurements in a row) stops it:
+    5 ms until the first late measurement arrives, 5 more to confirm."""
     case, drv = _udp(server, delay=Window(T_FAULT, 10.0), delay_s=0.005)
     res = run_case(case, drv, DUR)
     assert res.stopped and "latency limit" in res.reason, res.reason

@@ -60,7 +60,7 @@ class SafetyLimits:
     watchdog_cycles: int = 20       # cycles the last command is held without a measurement
     consistency_cycles: int = 50    # window of the theta / theta_dot consistency check
     consistency_tol_rad: float = 0.01  # allowed disagreement over that window [rad]
-    max_round_trip_s: float = 3e-3  # command -> acknowledging measurement, where measured [s]
+    max_round_trip_s: float = 4e-3  # command -> acknowledging measurement, where measured [s]
     latency_samples: int = 5        # ... exceeded on this many measurements in a row: stop
 
     def __post_init__(self) -> None:

@@ -17,10 +17,13 @@ second controller's ``RESET`` / ``ARM`` is refused (``END`` with ``END_BUSY``) a
 keeps running, unless it asks to take over (``F_TAKEOVER``): then the old owner gets ``END``
 (``END_TAKEN_OVER``) and the takeover is printed and counted.
 
-Availability: each period reads at most ``max_reads`` datagrams and spends the CRC / HMAC
-work on at most ``verify_budget`` packets that fail it (or that it answers with ``END``)
-from anyone but the owner; the rest is read and dropped unexamined (``shed``), so a flood
-cannot make the plant fall behind real time. A packet that fails any check changes nothing
+Availability: the owner's packets arrive on a socket of their own (one connected to the
+owner's address on the same port, where the system allows it: Linux's SO_REUSEPORT), read
+first each period, so a flood from other addresses does not queue in front of them. Each
+period reads at most ``max_reads`` datagrams per socket and spends the CRC / HMAC work on at
+most ``verify_budget`` packets from anyone but the owner that fail it (or that it answers
+with ``END``); the rest is read and dropped unexamined (``shed``), so a flood cannot make the
+plant fall behind real time. A packet that fails any check changes nothing
 but the drop counters; nothing is unpickled or evaluated.
 
 It binds to loopback by default and refuses any other address unless it has a key (then only
@@ -123,6 +126,14 @@ class JointServer:
             self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
         except OSError:
             pass
+        # the owner's own socket shares the port (only with this user's sockets, on Linux)
+        self._reuse = hasattr(socket, "SO_REUSEPORT")
+        if self._reuse:
+            try:
+                self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
+            except OSError:
+                self._reuse = False
+        self.owner_sock: socket.socket | None = None
         try:
             self.sock.bind((addr, int(port)))
         except OSError as e:
@@ -231,6 +242,7 @@ class JointServer:
         self.filter.begin(pkt.session)
         self.enc.session = pkt.session
         self.peer = addr
+        self._connect_owner(addr)
         if pkt.ptype == RESET:
             th, om, tau, _nonce = pkt.values
             self.plant.reset(th, om, None if pkt.flags & F_HOLD else tau)
@@ -241,6 +253,25 @@ class JointServer:
         self.ack_seq, self.ack_stamp = pkt.seq, pkt.stamp_ns
         self.last_cmd_tick = self.tick
         return True
+
+    def _connect_owner(self, addr) -> None:
+        """A socket on the server's port connected to the owner: the system hands it the
+        owner's datagrams only (others keep arriving on ``sock``)."""
+        if self.owner_sock is not None:
+            self.owner_sock.close()
+            self.owner_sock = None
+        if not self._reuse:
+            return
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
+            s.bind(self.sock.getsockname())
+            s.connect(addr)
+            s.setblocking(False)
+        except OSError:
+            s.close()
+            return
+        self.owner_sock = s
 
     def _unaccept(self, reason: str) -> None:
         """Count a packet the filter accepted as dropped for ``reason`` after all."""
@@ -316,16 +347,27 @@ class JointServer:
         self.u = self.plant.safe_command()
 
     def drain(self) -> int:
-        """Handle the datagrams waiting, within this period's budget; returns how many were
-        read (at most ``max_reads``; the rest stays queued for the next period)."""
-        n = 0
+        """Handle the datagrams waiting, within this period's budget: the owner's socket
+        first, then the shared one; returns how many were read (at most ``max_reads`` from
+        each; the rest stays queued for the next period)."""
         self._budget = self.verify_budget
+        n = 0
+        if self.owner_sock is not None:
+            n += self._drain(self.owner_sock, owner=True)
+        return n + self._drain(self.sock, owner=False)
+
+    def _drain(self, sock: socket.socket, owner: bool) -> int:
+        n = 0
         while n < self.max_reads:
             try:
-                data, addr = self.sock.recvfrom(MAX_PACKET + 1)
+                if owner:
+                    data, addr = sock.recv(MAX_PACKET + 1), self.peer
+                else:
+                    data, addr = sock.recvfrom(MAX_PACKET + 1)
             except (BlockingIOError, InterruptedError):
                 return n
             except OSError:  # e.g. ICMP port unreachable reported on a UDP socket
+                n += 1
                 continue
             n += 1
             if self._budget <= 0 and addr != self.peer:
@@ -411,6 +453,8 @@ class JointServer:
                 "max_lag_s": self.max_lag_s, "stopped": self.stopped}
 
     def close(self) -> None:
+        if self.owner_sock is not None:
+            self.owner_sock.close()
         self.sock.close()
 
 
