@@ -8,6 +8,9 @@
 * ``PacketFaults`` acts on the datagrams a ``UdpDriver`` receives: delays [s], reordering
   (each pair swapped), garbage (random bytes and mutated copies of real packets mixed in).
 * ``kill_after(process, seconds)`` kills a server process mid-run (SIGKILL).
+* ``UdpFaultProxy(joint_port, faults)``: a loopback UDP proxy between a controller and a
+  joint server that drops, duplicates, reorders, delays or replays datagrams in either
+  direction (``LinkFault``), and records what passed (for the fault matrix's deadlines).
 
 Times are seconds from the driver's ``start``. Each fault's expected outcome, and the
 deadline for it, is checked in tests/test_hw_faults.py.
@@ -15,7 +18,10 @@ deadline for it, is checked in tests/test_hw_faults.py.
 
 from __future__ import annotations
 
+import heapq
 import math
+import select
+import socket
 import threading
 import time
 from collections import deque
@@ -239,3 +245,202 @@ def kill_after(process: subprocess.Popen[Any], seconds: float) -> threading.Time
     timer.daemon = True
     timer.start()
     return timer
+
+
+#: directions of a LinkFault: towards the joint, towards the controller, or both
+DIRECTIONS = ("joint", "controller", "both")
+FAULT_KINDS = ("drop", "duplicate", "reorder", "delay", "replay")
+
+
+@dataclass(frozen=True)
+class LinkFault:
+    """A fault on the proxy's link, active for start_s <= t < end_s [s from the first
+    datagram the proxy got from the controller].
+
+    kind: ``drop`` (every ``every``-th datagram), ``duplicate`` (every ``every``-th sent
+    twice), ``reorder`` (swapped in pairs), ``delay`` (each held ``delay_s`` [s]) or
+    ``replay`` (each sent again ``delay_s`` [s] later; with ``packets``: those recorded
+    datagrams are sent towards the joint instead, ``per_ms`` a millisecond, over the
+    window); to: ``joint``, ``controller`` or ``both``.
+    """
+
+    kind: str
+    to: str = "both"
+    start_s: float = 0.0
+    end_s: float = math.inf
+    every: int = 1
+    delay_s: float = 0.0
+    packets: tuple[bytes, ...] = ()
+    per_ms: int = 2
+
+    def __post_init__(self) -> None:
+        if self.kind not in FAULT_KINDS:
+            raise ValueError(f"kind={self.kind!r}: one of {', '.join(FAULT_KINDS)}")
+        if self.to not in DIRECTIONS:
+            raise ValueError(f"to={self.to!r}: one of {', '.join(DIRECTIONS)}")
+        if self.every < 1 or self.delay_s < 0 or self.per_ms < 1:
+            raise ValueError("every >= 1, delay_s >= 0 and per_ms >= 1")
+
+    def hits(self, to: str, t: float) -> bool:
+        return self.to in (to, "both") and self.start_s <= t < self.end_s
+
+
+class UdpFaultProxy:
+    """A loopback UDP proxy: the controller talks to ``port``, the proxy forwards to the
+    joint at ``joint_port`` (from a socket of its own) and the joint's answers back, with
+    ``faults`` applied, in a thread (``start`` / ``close``). Bounded: it forwards at most
+    ``max_datagrams`` in all and keeps a record of at most that many.
+
+    ``record``: (t [s], direction, datagram) of every datagram as it arrived, before the
+    faults; ``t_first``: the perf_counter of the first datagram from the controller (t = 0);
+    ``counts``: forwarded, dropped, duplicated, reordered, delayed, replayed, injected.
+    """
+
+    def __init__(self, joint_port: int, faults: tuple[LinkFault, ...] = (),
+                 host: str = "127.0.0.1", max_datagrams: int = 200_000) -> None:
+        self.joint = (host, int(joint_port))
+        self.faults = tuple(faults)
+        self.max_datagrams = int(max_datagrams)
+        self.down = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.down.bind((host, 0))
+        self.up = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.up.bind((host, 0))
+        for sk in (self.down, self.up):
+            sk.setblocking(False)
+        self.controller: tuple[str, int] | None = None
+        self.t_first: float | None = None
+        self.record: list[tuple[float, str, bytes]] = []
+        self.counts = {k: 0 for k in ("forwarded", "dropped", "duplicated", "reordered",
+                                      "delayed", "replayed", "injected")}
+        self._heap: list[tuple[float, int, str, bytes]] = []
+        self._n = 0
+        self._seen = [0] * len(self.faults)
+        self._held: dict[str, bytes | None] = {"joint": None, "controller": None}
+        self._injected = [0] * len(self.faults)
+        self._inject: deque = deque()  # datagrams handed in by inject(), towards the joint
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def inject(self, datagrams: list[bytes], per_ms: int = 2) -> None:
+        """Send these datagrams towards the joint from now on, ``per_ms`` a millisecond
+        (e.g. those recorded in an earlier session: a replay across sessions)."""
+        t0 = time.perf_counter()
+        for i, d in enumerate(datagrams):
+            self._inject.append((t0 + i / (per_ms * 1e3), d))
+
+    @property
+    def port(self) -> int:
+        """Where the controller connects (udp://127.0.0.1:port)."""
+        return int(self.down.getsockname()[1])
+
+    def elapsed(self) -> float:
+        """Seconds since the first datagram from the controller (0 before it)."""
+        return 0.0 if self.t_first is None else time.perf_counter() - self.t_first
+
+    def start(self) -> UdpFaultProxy:
+        self._thread.start()
+        return self
+
+    def close(self) -> dict:
+        """Stop the thread, close the sockets; returns ``counts``."""
+        self._stop.set()
+        self._thread.join(5)
+        self.down.close()
+        self.up.close()
+        return dict(self.counts)
+
+    def _push(self, at: float, to: str, data: bytes) -> None:
+        self._n += 1
+        heapq.heappush(self._heap, (at, self._n, to, data))
+
+    def _send(self, to: str, data: bytes) -> None:
+        if self.counts["forwarded"] >= self.max_datagrams:
+            return
+        try:
+            if to == "joint":
+                self.up.sendto(data, self.joint)
+            elif self.controller is not None:
+                self.down.sendto(data, self.controller)
+            self.counts["forwarded"] += 1
+        except OSError:  # e.g. the joint's port is closed (a killed server)
+            pass
+
+    def _arrive(self, now: float, to: str, data: bytes) -> None:
+        t = now - (self.t_first or now)
+        if len(self.record) < self.max_datagrams:
+            self.record.append((t, to, data))
+        out = [(now, data)]
+        for i, f in enumerate(self.faults):
+            if f.packets or not f.hits(to, t):
+                continue
+            self._seen[i] += 1
+            nth = self._seen[i] % f.every == 0
+            if f.kind == "drop" and nth:
+                self.counts["dropped"] += 1
+                return
+            if f.kind == "duplicate" and nth:
+                out.append((now, data))
+                self.counts["duplicated"] += 1
+            elif f.kind == "delay":
+                out = [(at + f.delay_s, d) for at, d in out]
+                self.counts["delayed"] += 1
+            elif f.kind == "replay":
+                out.append((now + f.delay_s, data))
+                self.counts["replayed"] += 1
+            elif f.kind == "reorder":
+                held = self._held[to]
+                if held is None:
+                    self._held[to] = data
+                    return
+                self._held[to] = None
+                out = [(now, data), (now, held)]
+                self.counts["reordered"] += 1
+        for at, d in out:
+            self._push(at, to, d)
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            now = time.perf_counter()
+            wait = 5e-4 if not self._heap else max(0.0, min(5e-4, self._heap[0][0] - now))
+            try:
+                ready, _, _ = select.select([self.down, self.up], [], [], wait)
+            except (OSError, ValueError):
+                return
+            now = time.perf_counter()
+            for sk in ready:
+                while True:
+                    try:
+                        data, addr = sk.recvfrom(512)
+                    except (BlockingIOError, InterruptedError):
+                        break
+                    except OSError:
+                        continue
+                    if sk is self.down:
+                        self.controller = addr
+                        if self.t_first is None:
+                            self.t_first = now
+                        self._arrive(now, "joint", data)
+                    else:
+                        self._arrive(now, "controller", data)
+            t = now - (self.t_first or now)
+            for to in ("joint", "controller"):  # a pair left open when a window closes
+                held = self._held[to]
+                if held is not None and not any(f.kind == "reorder" and f.hits(to, t)
+                                                for f in self.faults):
+                    self._held[to] = None
+                    self._push(now, to, held)
+            for i, f in enumerate(self.faults):  # recorded datagrams, towards the joint
+                if not f.packets or self.t_first is None or t < f.start_s:
+                    continue
+                due = min(len(f.packets), int((min(t, f.end_s) - f.start_s) * 1e3 * f.per_ms))
+                while self._injected[i] < due:
+                    self._push(now, "joint", f.packets[self._injected[i]])
+                    self._injected[i] += 1
+                    self.counts["injected"] += 1
+            while self._inject and self._inject[0][0] <= now:
+                _at, d = self._inject.popleft()
+                self._push(now, "joint", d)
+                self.counts["injected"] += 1
+            while self._heap and self._heap[0][0] <= now:
+                _at, _n, to, data = heapq.heappop(self._heap)
+                self._send(to, data)

@@ -1,0 +1,375 @@
+"""The fault matrix: the robot loop (``jointlab run hyd-step --robot udp://...``) through a
+loopback proxy (``UdpFaultProxy``) with one fault per row, and what the joint did.
+
+Each row runs hyd-step (its up case, step at 0.2 s, then its down case) for 0.5 s a case
+against one serve-sim, with the fault from ``T_ON`` (0.25 s, while the joint still moves)
+to ``T_OFF`` (0.45 s) on the proxy's clock, and checks either
+
+* *rides out*: exit 0, both cases ran, theta within ``TOL_RAD`` of the simulation, or
+* *stops*: the right reason, the controller's STOP on the wire within the row's deadline
+  of the fault (the proxy's clock), the exit code,
+
+and in every row that the MCAP log is complete (every cycle the summary counts, the stop
+row and its event). Loopback only; each row is bounded (< 5 s). The numbers are the
+table in docs/hardware.md ("What happens when"). The runs go through one worker process
+that calls the CLI's ``main`` (to save an interpreter start per row); the signal rows run
+the ``jointlab`` command itself.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import select
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+from test_hw_util import cli, hyd_step
+
+from jointlab.errors import JointlabError
+from jointlab.experiments import simulate_case
+from jointlab.hw.faults import LinkFault, UdpFaultProxy
+from jointlab.hw.mcap_log import read_mcap
+from jointlab.hw.protocol import CMD, HELLO, MEAS, RESET, STOP
+from jointlab.hw.udp import UdpDriver
+
+T_ON, T_OFF, DUR = 0.25, 0.45, 0.5
+TOL_RAD = 0.02  # 20 % of the 0.1 rad step (a 10 ms stall of this VM mid-rise is ~10 mrad)
+END_TOL_RAD = 1e-3  # ... and where each case ends, off its reference by at most this
+ON, OFF = {"start_s": T_ON, "end_s": T_OFF}, {}
+
+WORKER = r"""
+import contextlib, io, json, sys
+from jointlab.cli import main
+for line in sys.stdin:
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            rc = main(json.loads(line))
+        except SystemExit as e:
+            rc = e.code
+    sys.__stdout__.write(json.dumps({"rc": rc, "out": out.getvalue(), "err": err.getvalue()})
+                         + "\n")
+    sys.__stdout__.flush()
+"""
+
+
+def serve(port: int = 0) -> tuple[subprocess.Popen, int]:
+    proc = subprocess.Popen(cli("serve-sim", "--plant", "hydraulic-paper", "--port", str(port)),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    line = proc.stdout.readline()
+    if not line.startswith("listening udp://"):
+        proc.kill()
+        raise RuntimeError(f"serve-sim did not start: {line!r}")
+    return proc, int(line.split()[1].rsplit(":", 1)[1])
+
+
+def finish(proc: subprocess.Popen) -> dict:
+    proc.terminate()
+    out, _ = proc.communicate(timeout=10)
+    return json.loads(out.strip().splitlines()[-1])
+
+
+@pytest.fixture(scope="module")
+def joint():
+    proc, port = serve()
+    yield port
+    proc.kill()
+    proc.wait()
+
+
+@pytest.fixture(scope="module")
+def worker():
+    w = subprocess.Popen([sys.executable, "-c", WORKER], stdin=subprocess.PIPE,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+    def run(argv: list[str], timeout_s: float = 30.0) -> dict:
+        w.stdin.write(json.dumps(argv) + "\n")
+        w.stdin.flush()
+        ready, _, _ = select.select([w.stdout], [], [], timeout_s)
+        assert ready, "the client did not finish in time"
+        return json.loads(w.stdout.readline())
+
+    yield run
+    w.stdin.close()
+    w.wait(10)
+
+
+_SIM: dict = {}
+
+
+def sim_theta(label: str) -> tuple[np.ndarray, np.ndarray]:
+    if label not in _SIM:
+        case = {c.label: c for c in hyd_step()[2]}[label]
+        lg = simulate_case(case)
+        _SIM[label] = (np.asarray(lg["t"]), np.asarray(lg["theta"]))
+    return _SIM[label]
+
+
+def types(proxy: UdpFaultProxy, to: str, ptype: int, after: float = 0.0) -> list[float]:
+    """Proxy times [s] of the datagrams of ``ptype`` that arrived going ``to``."""
+    return [t for t, d, data in list(proxy.record)
+            if d == to and len(data) > 3 and data[3] == ptype and t >= after]
+
+
+def client_args(proxy: UdpFaultProxy, out, *extra: str) -> list[str]:
+    return ["run", "hyd-step", "--robot", f"udp://127.0.0.1:{proxy.port}", "--duration",
+            str(DUR), "--out", str(out), "--json", *extra]
+
+
+def check_log(out, summary: dict, stopped: bool) -> dict:
+    """The log of the last case ran is complete; returns its read_mcap info."""
+    mcap = out / f"hyd-step_{summary['case']}.mcap"
+    lg, info = read_mcap(mcap)
+    assert info["complete"] and len(lg) == summary["cycles"] > 100
+    assert bool(lg["stopped"][-1]) == stopped and lg["stopped"][0] == 0
+    if stopped:
+        assert any(e["text"] == summary["reason"] for e in info["events"])
+    return {"log": lg, **info}
+
+
+def rides_out(out, res: dict) -> dict:
+    assert res["rc"] == 0, res["err"]
+    s = json.loads(res["out"])
+    assert not s["stopped"] and len(s["cases"]) == 2, s["reason"]
+    worst = 0.0
+    for c in s["cases"]:
+        lg, info = read_mcap(out / f"hyd-step_{c['case']}.mcap")
+        assert info["complete"] and len(lg) == c["cycles"] and lg["stopped"][-1] == 0
+        t_sim, th_sim = sim_theta(c["case"])
+        fresh = lg["fresh"] == 1
+        err = np.abs(lg["theta"][fresh] - np.interp(lg["t"][fresh], t_sim, th_sim))
+        worst = max(worst, float(err.max()))
+        assert abs(lg["theta"][-1] - lg["theta_ref"][-1]) < END_TOL_RAD
+    skipped = max(c["skipped_cycles"] / (c["cycles"] + c["skipped_cycles"]) for c in s["cases"])
+    if skipped <= 0.02:  # a loaded machine's stalls genuinely move the joint off the sim
+        assert worst < TOL_RAD, worst
+    return {"summary": s, "max_error_rad": worst, "skipped": skipped}
+
+
+def stops(out, res: dict, proxy: UdpFaultProxy, reason: str, t_fault: float,
+          deadline_s: float, rc: int = 1) -> dict:
+    """The run stopped for ``reason``; its STOP reached the wire within ``deadline_s`` of
+    ``t_fault`` (proxy clock); returns the measured times."""
+    assert res["rc"] == rc, (res["rc"], res["err"][-500:])
+    s = json.loads(res["out"])
+    assert s["stopped"] and reason in s["reason"], s["reason"]
+    assert res["err"].strip().splitlines()[-1] == f"jointlab: stopped: {s['reason']}"
+    check_log(out, s, stopped=True)
+    t_stop = types(proxy, "joint", STOP, after=t_fault - 0.002)
+    assert t_stop, "no STOP on the wire"
+    dt = t_stop[0] - t_fault
+    # the first MEAS the client got is its cycle 0 (less its 0.2 ms phase)
+    t0 = types(proxy, "controller", MEAS)[0] + 2e-4
+    cycles = round(s["stopped_at_s"] / 1e-3 - (t_fault - t0) / 1e-3)
+    print(f"\n  {s['reason'][:60]!r}: STOP on the wire {dt * 1e3:.1f} ms after the fault, "
+          f"{cycles} cycles", end="")
+    assert dt <= deadline_s, f"STOP {dt * 1e3:.1f} ms after the fault"
+    return {"summary": s, "stop_after_s": dt, "cycles": cycles}
+
+
+def at(proxy: UdpFaultProxy, t: float, fn) -> threading.Thread:
+    """Run ``fn()`` in a thread once the proxy's clock reaches ``t`` [s]."""
+
+    def go() -> None:
+        t_end = time.perf_counter() + 20
+        while proxy.elapsed() < t and time.perf_counter() < t_end:
+            time.sleep(2e-4)
+        fn()
+
+    th = threading.Thread(target=go, daemon=True)
+    th.start()
+    return th
+
+
+# -- rows the loop rides out --------------------------------------------------------------
+RIDE = {
+    "no fault (the reference row)": [],
+    "drop 1 in 5, both ways": [LinkFault("drop", "both", every=5, **ON)],
+    "duplicate every datagram, both ways": [LinkFault("duplicate", "both", **ON)],
+    "reorder (swapped pairs), both ways": [LinkFault("reorder", "both", **ON)],
+    "delay 1 ms towards the controller": [LinkFault("delay", "controller", delay_s=1e-3, **ON)],
+    "delay 0.5 ms each way": [LinkFault("delay", "both", delay_s=5e-4, **ON)],
+    "replay within the session (copies 5 ms late), both ways":
+        [LinkFault("replay", "both", delay_s=5e-3, **ON)],
+}
+
+
+@pytest.mark.parametrize("row", list(RIDE))
+def test_rides_out(row, joint, worker, tmp_path):
+    proxy = UdpFaultProxy(joint, tuple(RIDE[row])).start()
+    try:
+        res = worker(client_args(proxy, tmp_path))
+    finally:
+        counts = proxy.close()
+    got = rides_out(tmp_path, res)
+    assert not RIDE[row] or sum(v for k, v in counts.items() if k != "forwarded") > 50, counts
+    print(f"\n  {row}: max |theta - sim| {got['max_error_rad'] * 1e3:.2f} mrad, "
+          f"{got['skipped'] * 100:.1f} % cycles skipped", end="")
+
+
+def test_replay_across_sessions_rides_out(joint, worker, tmp_path):
+    """hyd-step's down case is a second session: the up case's datagrams, replayed into it
+    (4 a millisecond), are not applied: it runs as in simulation."""
+    proxy = UdpFaultProxy(joint).start()
+
+    def replay() -> None:
+        t_end = time.perf_counter() + 10
+        while len(types(proxy, "joint", HELLO)) < 2 and time.perf_counter() < t_end:
+            time.sleep(1e-3)
+        time.sleep(0.1)
+        t2 = types(proxy, "joint", HELLO)[-1]
+        old = [d for t, to, d in list(proxy.record) if to == "joint" and t < t2]
+        proxy.inject(old, per_ms=4)
+
+    try:
+        th = at(proxy, 0.0, replay)
+        res = worker(client_args(proxy, tmp_path))
+        th.join(5)
+    finally:
+        counts = proxy.close()
+    got = rides_out(tmp_path, res)
+    assert counts["injected"] > 300, counts
+    # the server answered the old session's commands with END (not applied), which the
+    # client dropped: not of its session
+    down = got["summary"]["cases"][1]["driver"]["packets"]
+    assert down["wrong_session"] > 0, down
+
+
+def test_a_second_client_is_refused_and_the_owner_rides_out(joint, worker, tmp_path):
+    proxy = UdpFaultProxy(joint).start()
+    refusal: list = []
+
+    def second() -> None:
+        d = UdpDriver("127.0.0.1", joint)
+        try:
+            d.start(hyd_step()[2][0].x0, timeout_s=0.5)
+            refusal.append("accepted")
+        except JointlabError as e:
+            refusal.append(str(e))
+        finally:
+            d.close()
+
+    try:
+        th = at(proxy, T_ON, second)
+        res = worker(client_args(proxy, tmp_path))
+        th.join(5)
+    finally:
+        proxy.close()
+    rides_out(tmp_path, res)
+    assert refusal and "in use by another controller" in refusal[0], refusal
+
+
+# -- rows that stop the joint ---------------------------------------------------------------
+STOP_ROWS = {
+    # fault: (faults, reason, deadline after T_ON [s])
+    "link cut, both ways": ([LinkFault("drop", "both", **ON)], "watchdog", 0.025),
+    "delay 5 ms towards the controller":
+        ([LinkFault("delay", "controller", delay_s=5e-3, **ON)], "latency limit", 0.016),
+    "delay 5 ms towards the joint":
+        ([LinkFault("delay", "joint", delay_s=5e-3, **ON)], "latency limit", 0.016),
+    "delay 2 ms each way": ([LinkFault("delay", "both", delay_s=2e-3, **ON)],
+                            "latency limit", 0.016),
+    "delay 12 ms each way (unstable before)":
+        ([LinkFault("delay", "both", delay_s=12e-3, **ON)], "", 0.025),
+}
+
+
+@pytest.mark.parametrize("row", list(STOP_ROWS))
+def test_stops(row, joint, worker, tmp_path):
+    faults, reason, deadline = STOP_ROWS[row]
+    proxy = UdpFaultProxy(joint, tuple(faults)).start()
+    try:
+        res = worker(client_args(proxy, tmp_path))
+    finally:
+        proxy.close()
+    got = stops(tmp_path, res, proxy, reason, T_ON, deadline)
+    if not reason:  # 12 ms each way: the latency limit or the watchdog, never the velocity
+        assert "latency limit" in got["summary"]["reason"] or \
+            "watchdog" in got["summary"]["reason"], got["summary"]["reason"]
+
+
+def test_take_over_stops_the_owner_with_the_reason(joint, worker, tmp_path):
+    proxy = UdpFaultProxy(joint).start()
+    took: list = []
+
+    def take() -> None:
+        d = UdpDriver("127.0.0.1", joint, take_over=True)
+        d.start(hyd_step()[2][0].x0, timeout_s=1.0)
+        took.append(proxy.elapsed())
+        time.sleep(0.05)
+        d.stop()
+        d.close()
+
+    try:
+        th = at(proxy, T_ON, take)
+        res = worker(client_args(proxy, tmp_path))
+        th.join(5)
+    finally:
+        proxy.close()
+    assert took
+    stops(tmp_path, res, proxy, "taken over by another controller", took[0], 0.005)
+
+
+def test_server_restart(tmp_path, worker):
+    """The server is killed mid-run and started again on its port: the client stops on its
+    watchdog (~20 ms); the whole recorded session, replayed to the new server, moves
+    nothing (the new server never offered that session)."""
+    proc, port = serve()
+    proxy = UdpFaultProxy(port).start()
+    try:
+        th = at(proxy, T_ON, proc.kill)
+        res = worker(client_args(proxy, tmp_path))
+        th.join(5)
+    finally:
+        proxy.close()
+        proc.wait()
+    got = stops(tmp_path, res, proxy, "watchdog", T_ON, 0.030)
+    rec = [d for _t, to, d in proxy.record if to == "joint"]
+    assert sum(1 for d in rec if d[3] == CMD) > 200 and any(d[3] == RESET for d in rec)
+    proc, _ = serve(port)
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        for i, d in enumerate(rec):
+            sock.sendto(d, ("127.0.0.1", port))
+            if i % 4 == 0:
+                time.sleep(5e-4)
+        time.sleep(0.05)
+    finally:
+        sock.close()
+        stats = finish(proc)
+    assert stats["resets"] == 0 and stats["commands_applied"] == 0 and stats["stopped"]
+    assert got["summary"]["last_measurement_to_stop_s"] <= 0.025
+
+
+@pytest.mark.parametrize("sig", ["SIGTERM", "SIGHUP", "SIGINT"])
+def test_client_signals(sig, joint, tmp_path):
+    """The ``jointlab`` client gets the signal mid-run: STOP on the wire within 3 ms, the
+    log closed, one line, exit 128 + the signal's number."""
+    proxy = UdpFaultProxy(joint).start()
+    num = getattr(signal, sig)
+    sent: list = []
+    client = subprocess.Popen(cli(*client_args(proxy, tmp_path)), stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True)
+
+    def kill() -> None:
+        sent.append(proxy.elapsed())
+        client.send_signal(num)
+
+    try:
+        th = at(proxy, T_ON, kill)
+        out, err = client.communicate(timeout=60)
+        th.join(5)
+    finally:
+        proxy.close()
+    res = {"rc": client.returncode, "out": out, "err": err}
+    got = stops(tmp_path, res, proxy, f"{sig} received", sent[0], 0.003, rc=128 + num)
+    assert len(err.strip().splitlines()) == 1
+    assert got["summary"]["cases"][-1]["case"] == "up"  # the run ended there
