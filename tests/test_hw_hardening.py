@@ -171,6 +171,21 @@ def test_a_second_controller_is_refused_and_take_over_is_explicit(tmp_path):
     assert "taken over by 127.0.0.1:" in err
 
 
+def test_a_server_that_shuts_down_tells_its_owner():
+    proc, port = serve(watchdog_ms=10_000)
+    owner = UdpDriver("127.0.0.1", port)
+    try:
+        owner.start(up_case().x0)
+        stats, _ = finish(proc)
+        t_end = time.time() + 1.0
+        while not owner.joint_stopped() and time.time() < t_end:
+            owner.read(0.01)
+        assert owner.joint_stopped() and "shut down" in owner.stop_reason()
+        assert stats["ends_sent"] >= 1 and stats["stopped"]
+    finally:
+        owner.close()
+
+
 def test_the_owner_stops_with_the_reason_when_taken_over():
     """In the loop: the owner's monitor stops within a few cycles, reason 'taken over' (not
     'no measurement'), and the new owner runs."""

@@ -68,6 +68,9 @@ def parse_udp_url(url: str) -> tuple[str, int]:
     return host, p
 
 
+#: datagrams read per ``read`` at most (the joint sends one a period): a flood cannot hold
+#: the loop past its deadline; what is left waits for the next cycle
+MAX_READS = 256
 #: names of the MEAS payload's float fields, for the reason of a stop
 MEAS_FIELDS = ("theta", "theta_dot", "tau", "plant time", "applied command")
 
@@ -134,10 +137,10 @@ class UdpDriver(Driver):
             self.send_errors += 1
 
     def _drain(self) -> Packet | None:
-        """Read every datagram waiting; the newest accepted MEAS or CHALLENGE packet, or
-        None (an END of this session is noted in ``ended``)."""
-        got = []
-        while True:
+        """Read the datagrams waiting (at most ``MAX_READS``); the newest accepted MEAS or
+        CHALLENGE packet, or None (an END of this session is noted in ``ended``)."""
+        got: list[bytes] = []
+        while len(got) < MAX_READS:
             try:
                 data, _ = self.sock.recvfrom(MAX_PACKET + 1)
             except (BlockingIOError, InterruptedError):
