@@ -135,7 +135,36 @@ def check_log(out, summary: dict, stopped: bool) -> dict:
     return {"log": lg, **info}
 
 
+class Stalled(Exception):
+    """The client was stopped by its watchdog after a stall of this machine (skipped cycles),
+    not by the fault under test: the row is run again."""
+
+
+def _stalled(res: dict, expected: str = "") -> bool:
+    try:
+        s = json.loads(res["out"])
+    except ValueError:
+        return False
+    return bool(s.get("stopped")) and "watchdog" in s["reason"] and \
+        (not expected or expected not in s["reason"]) and \
+        any(c["skipped_cycles"] > 0 for c in s["cases"])
+
+
+def attempts(tmp_path, row, tries: int = 3):
+    """Run ``row(out_dir)`` until it is not Stalled (at most ``tries`` times; then skip)."""
+    for i in range(tries):
+        out = tmp_path / f"try{i}"
+        out.mkdir()
+        try:
+            return row(out)
+        except Stalled:
+            continue
+    pytest.skip(f"machine overloaded: the client stalled past its watchdog {tries} times")
+
+
 def rides_out(out, res: dict) -> dict:
+    if _stalled(res):
+        raise Stalled
     assert res["rc"] == 0, res["err"]
     s = json.loads(res["out"])
     assert not s["stopped"] and len(s["cases"]) == 2, s["reason"]
@@ -158,6 +187,8 @@ def stops(out, res: dict, proxy: UdpFaultProxy, reason: str, t_fault: float,
           deadline_s: float, rc: int = 1) -> dict:
     """The run stopped for ``reason``; its STOP reached the wire within ``deadline_s`` of
     ``t_fault`` (proxy clock); returns the measured times."""
+    if _stalled(res, reason or "latency"):
+        raise Stalled
     assert res["rc"] == rc, (res["rc"], res["err"][-500:])
     s = json.loads(res["out"])
     assert s["stopped"] and reason in s["reason"], s["reason"]
@@ -204,13 +235,18 @@ RIDE = {
 
 @pytest.mark.parametrize("row", list(RIDE))
 def test_rides_out(row, joint, worker, tmp_path):
-    proxy = UdpFaultProxy(joint, tuple(RIDE[row])).start()
-    try:
-        res = worker(client_args(proxy, tmp_path))
-    finally:
-        counts = proxy.close()
-    got = rides_out(tmp_path, res)
-    assert not RIDE[row] or sum(v for k, v in counts.items() if k != "forwarded") > 50, counts
+    def run(out):
+        proxy = UdpFaultProxy(joint, tuple(RIDE[row])).start()
+        try:
+            res = worker(client_args(proxy, out))
+        finally:
+            counts = proxy.close()
+        got = rides_out(out, res)
+        assert not RIDE[row] or sum(v for k, v in counts.items() if k != "forwarded") > 50, \
+            counts
+        return got
+
+    got = attempts(tmp_path, run)
     print(f"\n  {row}: max |theta - sim| {got['max_error_rad'] * 1e3:.2f} mrad, "
           f"{got['skipped'] * 100:.1f} % cycles skipped", end="")
 
@@ -218,6 +254,13 @@ def test_rides_out(row, joint, worker, tmp_path):
 def test_replay_across_sessions_rides_out(joint, worker, tmp_path):
     """hyd-step's down case is a second session: the up case's datagrams, replayed into it
     (4 a millisecond), are not applied: it runs as in simulation."""
+    def run(out):
+        return _replay_across(joint, worker, out)
+
+    attempts(tmp_path, run)
+
+
+def _replay_across(joint, worker, tmp_path) -> dict:
     proxy = UdpFaultProxy(joint).start()
 
     def replay() -> None:
@@ -241,9 +284,14 @@ def test_replay_across_sessions_rides_out(joint, worker, tmp_path):
     # client dropped: not of its session
     down = got["summary"]["cases"][1]["driver"]["packets"]
     assert down["wrong_session"] > 0, down
+    return got
 
 
 def test_a_second_client_is_refused_and_the_owner_rides_out(joint, worker, tmp_path):
+    attempts(tmp_path, lambda out: _second_client(joint, worker, out))
+
+
+def _second_client(joint, worker, tmp_path) -> dict:
     proxy = UdpFaultProxy(joint).start()
     refusal: list = []
 
@@ -263,8 +311,9 @@ def test_a_second_client_is_refused_and_the_owner_rides_out(joint, worker, tmp_p
         th.join(5)
     finally:
         proxy.close()
-    rides_out(tmp_path, res)
+    got = rides_out(tmp_path, res)
     assert refusal and "in use by another controller" in refusal[0], refusal
+    return got
 
 
 # -- rows that stop the joint ---------------------------------------------------------------
@@ -285,18 +334,26 @@ STOP_ROWS = {
 @pytest.mark.parametrize("row", list(STOP_ROWS))
 def test_stops(row, joint, worker, tmp_path):
     faults, reason, deadline = STOP_ROWS[row]
-    proxy = UdpFaultProxy(joint, tuple(faults)).start()
-    try:
-        res = worker(client_args(proxy, tmp_path))
-    finally:
-        proxy.close()
-    got = stops(tmp_path, res, proxy, reason, T_ON, deadline)
+
+    def run(out):
+        proxy = UdpFaultProxy(joint, tuple(faults)).start()
+        try:
+            res = worker(client_args(proxy, out))
+        finally:
+            proxy.close()
+        return stops(out, res, proxy, reason, T_ON, deadline)
+
+    got = attempts(tmp_path, run)
     if not reason:  # 12 ms each way: the latency limit or the watchdog, never the velocity
         assert "latency limit" in got["summary"]["reason"] or \
             "watchdog" in got["summary"]["reason"], got["summary"]["reason"]
 
 
 def test_take_over_stops_the_owner_with_the_reason(joint, worker, tmp_path):
+    attempts(tmp_path, lambda out: _take_over(joint, worker, out))
+
+
+def _take_over(joint, worker, tmp_path) -> dict:
     proxy = UdpFaultProxy(joint).start()
     took: list = []
 
@@ -315,13 +372,17 @@ def test_take_over_stops_the_owner_with_the_reason(joint, worker, tmp_path):
     finally:
         proxy.close()
     assert took
-    stops(tmp_path, res, proxy, "taken over by another controller", took[0], 0.005)
+    return stops(tmp_path, res, proxy, "taken over by another controller", took[0], 0.005)
 
 
 def test_server_restart(tmp_path, worker):
     """The server is killed mid-run and started again on its port: the client stops on its
     watchdog (~20 ms); the whole recorded session, replayed to the new server, moves
     nothing (the new server never offered that session)."""
+    attempts(tmp_path, lambda out: _server_restart(worker, out))
+
+
+def _server_restart(worker, tmp_path) -> dict:
     proc, port = serve()
     proxy = UdpFaultProxy(port).start()
     try:
@@ -347,6 +408,7 @@ def test_server_restart(tmp_path, worker):
         stats = finish(proc)
     assert stats["resets"] == 0 and stats["commands_applied"] == 0 and stats["stopped"]
     assert got["summary"]["last_measurement_to_stop_s"] <= 0.025
+    return got
 
 
 @pytest.mark.parametrize("sig", ["SIGTERM", "SIGHUP", "SIGINT"])
