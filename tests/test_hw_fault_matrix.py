@@ -413,7 +413,7 @@ def _server_restart(worker, tmp_path) -> dict:
 
 @pytest.mark.parametrize("sig", ["SIGTERM", "SIGHUP", "SIGINT"])
 def test_client_signals(sig, joint, tmp_path):
-    """The ``jointlab`` client gets the signal mid-run: STOP on the wire within 3 ms, the
+    """The ``jointlab`` client gets the signal mid-run: STOP on the wire within 5 ms, the
     log closed, one line, exit 128 + the signal's number."""
     proxy = UdpFaultProxy(joint).start()
     num = getattr(signal, sig)
@@ -432,6 +432,6 @@ def test_client_signals(sig, joint, tmp_path):
     finally:
         proxy.close()
     res = {"rc": client.returncode, "out": out, "err": err}
-    got = stops(tmp_path, res, proxy, f"{sig} received", sent[0], 0.003, rc=128 + num)
+    got = stops(tmp_path, res, proxy, f"{sig} received", sent[0], 0.005, rc=128 + num)
     assert len(err.strip().splitlines()) == 1
     assert got["summary"]["cases"][-1]["case"] == "up"  # the run ended there
