@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import socket
 import subprocess
 import sys
@@ -28,7 +27,7 @@ from collections import deque
 
 import numpy as np
 import pytest
-from test_hw_util import cli, hyd_step
+from test_hw_util import cli, hyd_step, start_server
 
 from jointlab.errors import JointlabError
 from jointlab.hw.driver import Driver
@@ -44,18 +43,7 @@ KEY = b"k" * 32
 def serve(port: int = 0, key_file=None, watchdog_ms: float | None = None
           ) -> tuple[subprocess.Popen, int]:
     """``jointlab serve-sim`` of hydraulic-paper on loopback; (process, port)."""
-    args = ["serve-sim", "--plant", "hydraulic-paper", "--port", str(port)]
-    if key_file is not None:
-        args += ["--key-file", str(key_file)]
-    if watchdog_ms is not None:
-        args += ["--watchdog-ms", str(watchdog_ms)]
-    proc = subprocess.Popen(cli(*args), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
-    line = proc.stdout.readline()
-    if not line.startswith("listening udp://"):
-        proc.kill()
-        raise RuntimeError(f"serve-sim did not start: {line!r} {proc.stderr.read()!r}")
-    return proc, int(line.split()[1].rsplit(":", 1)[1])
+    return start_server("hydraulic-paper", key_file, watchdog_ms, port=port)
 
 
 def finish(proc: subprocess.Popen) -> tuple[dict, str]:

@@ -17,9 +17,11 @@ def cli(*args: str) -> list[str]:
 
 
 def start_server(plant: str = "hydraulic-paper", key_file=None,
-                 watchdog_ms: float | None = None) -> tuple[subprocess.Popen, int]:
-    """A ``jointlab serve-sim`` process on a free loopback port; returns (process, port)."""
-    args = ["serve-sim", "--plant", plant, "--port", "0"]
+                 watchdog_ms: float | None = None, port: int = 0
+                 ) -> tuple[subprocess.Popen, int]:
+    """A ``jointlab serve-sim`` process on loopback (``port`` 0: a free one); returns
+    (process, port)."""
+    args = ["serve-sim", "--plant", plant, "--port", str(port)]
     if watchdog_ms is not None:
         args += ["--watchdog-ms", str(watchdog_ms)]
     if key_file is not None:
