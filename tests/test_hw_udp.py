@@ -134,9 +134,13 @@ def test_bad_packets_on_the_wire_are_counted_and_change_nothing():
     timing = []
     for attempt in range(3):
         res, cstats, sstats, sent = _fuzzed_step(cases[0], seed=3 + attempt)
-        # a stall of the loaded machine longer than the watchdog rightly stops the joint
-        assert not res.stopped or (res.reason.startswith("watchdog") and res.skipped > 0), \
-            res.reason
+        # a stall of the loaded machine longer than a watchdog rightly stops the joint: the
+        # client's own (it skipped cycles), or the server's, which then tells its owner
+        # (protocol v2) before the client's watchdog would
+        why = res.reason or ""
+        stall = (why.startswith("watchdog") and res.skipped > 0) or (
+            why.startswith("the joint reports its safe stop") and sstats["watchdog_trips"] > 0)
+        assert not res.stopped or stall, (res.reason, res.skipped, sstats["watchdog_trips"])
         assert sstats["dropped"] == sent["server"]
         assert sstats["packets"]["accepted"] == cstats["sent"]
         assert cstats["dropped"] == sent["client"]
