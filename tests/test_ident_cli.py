@@ -113,7 +113,7 @@ def test_missing_file_and_bad_options(tmp_path, capsys):
     path = _write(tmp_path, _good(3000), "ok.csv")
     rc, _, err = _run(capsys, "identify", path, "--valve-ratio", "-1")
     assert rc == 2 and "--valve-ratio" in err
-    rc, _, err = _run(capsys, "identify", path, "--kind", "kod")
+    rc, _, err = _run(capsys, "identify", path, "--kind", "kod", "--valve-ratio", "1")
     assert rc == 2 and "k-torque" in err
 
 
@@ -122,5 +122,5 @@ def test_record_without_linear_dynamics_is_refused(tmp_path, capsys):
     n = 3000
     cols = {"t": np.arange(n) * 1e-3, **{k: rng.standard_normal(n) for k in
                                          ("theta", "theta_dot", "tau", "u")}}
-    rc, _, err = _run(capsys, "identify", _write(tmp_path, cols))
+    rc, _, err = _run(capsys, "identify", _write(tmp_path, cols), "--valve-ratio", "1")
     assert rc == 2 and "diverges" in err and err.count("\n") == 1

@@ -137,7 +137,8 @@ def _open_loop_record(A, B, seed, n=30000, noise=True):
     rng = np.random.default_rng(seed)
     th = x[:, 0] + (1e-4 * rng.standard_normal(n) if noise else 0)
     tau = x[:, 2] + (0.5 * rng.standard_normal(n) if noise else 0)
-    return load_log(Log({"t": t, "theta": th, "theta_dot": x[:, 1], "tau": tau, "u": u}))
+    return load_log(Log({"t": t, "theta": th, "theta_dot": x[:, 1], "tau": tau, "u": u}),
+                    valve_ratio=1.0)
 
 
 def test_standard_errors_match_monte_carlo_spread():

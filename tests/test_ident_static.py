@@ -41,7 +41,7 @@ def test_gravity_fit_uses_external_torque():
     om = np.where(np.arange(th.size) % 2000 < 300, 0.5, 0.0)  # moves between holds
     lg = Log({"t": t, "theta": th, "theta_dot": om, "tau": tau, "u": 0 * t,
               "tau_ext": te})
-    g = fit_gravity(load_log(lg))
+    g = fit_gravity(load_log(lg, need_valve_ratio=False))
     assert g.model.c_sin == pytest.approx(TRUE.mgl_nm, rel=1e-6)
 
 
@@ -68,7 +68,7 @@ def test_inertia_from_noise_free_drop():
 def test_static_fits_refuse_records_without_the_needed_motion():
     t = np.arange(3000) * 1e-3
     lg = Log({"t": t, "theta": 0 * t + 0.3, "theta_dot": 0 * t, "tau": 0 * t, "u": 0 * t})
-    rec = load_log(lg)
+    rec = load_log(lg, valve_ratio=1.0)
     with pytest.raises(JointlabError, match="holds"):
         fit_gravity(rec)
     with pytest.raises(JointlabError, match="drop"):

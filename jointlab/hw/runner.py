@@ -50,6 +50,17 @@ def make_driver(url: str, case, key_file=None, faults=None, take_over: bool = Fa
                      command_name=case.plant.command_name, take_over=take_over)
 
 
+def plant_meta(plant) -> dict:
+    """What ``jointlab identify`` needs from the log's plant model: a hydraulic joint's
+    ``valve_ratio`` (model valve units per logged controller unit), as the simulated
+    logs carry it."""
+    from jointlab.plants.base import HydraulicPlant
+
+    if isinstance(plant, HydraulicPlant):
+        return {"valve_ratio": float(plant.valve_ratio), "u_units": "controller valve units"}
+    return {}
+
+
 def run_case(case, driver: Driver, duration: float | None = None,
              limits: SafetyLimits | None = None, mcap_path: str | Path | None = None,
              config: LoopConfig | None = None, meta: dict | None = None,
@@ -80,6 +91,7 @@ def run_case(case, driver: Driver, duration: float | None = None,
                                                    "plant": case.plant.name,
                                                    "driver": type(driver).__name__,
                                                    "control_period_s": cfg.period_s,
+                                                   **plant_meta(case.plant),
                                                    **(meta or {})})
                 if getattr(driver, "take_over", False):
                     logger.event(0.0, "take-over: this run took the joint over from any "
@@ -94,7 +106,8 @@ def run_case(case, driver: Driver, duration: float | None = None,
         signal.raise_signal(sig.signum)  # the joint is stopped, the log closed
     if logger is not None:
         res.logger = stats
-    res.log.meta.update({"case": case.label, "plant": case.plant.name})
+    res.log.meta.update({"case": case.label, "plant": case.plant.name,
+                         **plant_meta(case.plant)})
     return res
 
 

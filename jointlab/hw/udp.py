@@ -3,16 +3,17 @@
 ``start`` opens a session: ``HELLO`` (with a fresh random nonce) until the joint offers a
 session id (``CHALLENGE``), then ``RESET`` (put the simulated joint at x0) or ``ARM`` (x0
 None: a real joint starts where it is) naming that id until a measurement of the session
-acknowledges it; a refusal (``END``: the joint is in use by another controller) is a
-one-line error, and ``take_over=True`` takes the joint over instead. ``read`` drains the
-socket and returns the newest accepted measurement of the session (waiting at most
-``wait_s`` for one); ``write`` sends a ``CMD`` naming the measurement it answers; ``stop``
-sends ``STOP``. Packets of other sessions, malformed, stale or unauthenticated ones are
-dropped and counted (``stats()``). A measurement with a NaN or inf in any field is passed on
-with ``meas_fault`` set, so that the safety monitor stops the joint in that cycle; an
-``END`` of the session (taken over, server shut down or restarted) is reported by
-``joint_stopped`` / ``stop_reason``. Each measurement gives the round trip of the command it
-acknowledges (``latency_s``: its send time to the measurement's arrival [s]).
+acknowledges it (the first ``read`` returns that measurement, unless a newer one came, so
+the loop's first cycle commands the joint); a refusal (``END``: the joint is in use by
+another controller) is a one-line error, and ``take_over=True`` takes the joint over
+instead. ``read`` drains the socket and returns the newest accepted measurement of the
+session (waiting at most ``wait_s`` for one); ``write`` sends a ``CMD`` naming the
+measurement it answers; ``stop`` sends ``STOP``. Packets of other sessions, malformed, stale
+or unauthenticated ones are dropped and counted (``stats()``). A measurement with a NaN or
+inf in any field is passed on with ``meas_fault`` set, so that the safety monitor stops the
+joint in that cycle; an ``END`` of the session (taken over, server shut down or restarted)
+is reported by ``joint_stopped`` / ``stop_reason``. Each measurement gives the round trip of
+the command it acknowledges (``latency_s``: its send time to the measurement's arrival [s]).
 """
 
 from __future__ import annotations
@@ -121,6 +122,7 @@ class UdpDriver(Driver):
         self.sent = 0
         self.send_errors = 0
         self._armed = False
+        self._pending: JointState | None = None  # the start's measurement, until read
         self._rtt: list[float] = []
         self._t_start = 0.0
         self._arrival_ns = 0
@@ -220,7 +222,8 @@ class UdpDriver(Driver):
                 flt.begin(self.session)
                 t_send = -1.0  # send the RESET / ARM at once
             elif pkt.ptype == MEAS and pkt.values[5] >= seq and not pkt.flags & F_STOPPED:
-                self._take(pkt)
+                # the first read returns it: the first cycle has a measurement to answer
+                self._pending = self._take(pkt)
                 self._armed = True
                 arrival = self.last_arrival
                 assert arrival is not None  # set by _drain with the packet
@@ -244,7 +247,11 @@ class UdpDriver(Driver):
                     break
                 select.select([self.sock], [], [], left)
                 pkt = self._drain()
-        return None if pkt is None or pkt.ptype != MEAS else self._take(pkt)
+        if pkt is None or pkt.ptype != MEAS:
+            first, self._pending = self._pending, None
+            return first
+        self._pending = None
+        return self._take(pkt)
 
     def write(self, u: float) -> None:
         if not math.isfinite(u):

@@ -75,10 +75,11 @@ def fit_state_space(rec: Record, lag: int = 3) -> StateSpaceFit:
     c = np.zeros(3)
     sA = np.zeros((3, 3))
     sB = np.zeros(3)
+    k = rec.transitions(lag)  # one-period transitions only (a robot log's gaps skipped)
     for i in range(3):
         x = X[:, i]
-        y = x[1 + lag:] - x[lag:-1]
-        b, C, _ = iv_lstsq(X[lag:-1], y, X[:n - 1 - lag] if lag else None, own=i)
+        y = x[k + 1] - x[k]
+        b, C, _ = iv_lstsq(X[k], y, X[k - lag] if lag else None, own=i)
         A[i] = b[:3]
         A[i, i] += 1.0
         B[i], c[i] = b[3], b[4]
@@ -100,6 +101,7 @@ class ARXFit:
     def fit_percent(self, rec: Record, band_hz: float | None = None) -> float:
         """Simulation-mode fit [%] of the (mean-removed) output on ``rec``, free run from
         rest driven by its mean-removed u."""
+        rec.require_uniform("an ARX fit percent")
         y = rec.column(self.output)
         y = y - np.mean(y)
         yh = sps.lfilter(self.b, self.a, rec.u - np.mean(rec.u))
@@ -120,6 +122,7 @@ def fit_arx(rec: Record, output: str = "tau", na: int = 3, nb: int = 3,
     na = int(check_range("na", na, 1, 50))
     nb = int(check_range("nb", nb, 1, 50))
     nk = int(check_range("nk", nk, 0, 50))
+    rec.require_uniform("an ARX fit")
     y = rec.column(output)
     y = y - np.mean(y)
     u = rec.u - np.mean(rec.u)

@@ -1,9 +1,11 @@
-"""``jointlab identify LOG.csv [--kind model|gravity|kod] [--json] [--out DIR]``.
+"""``jointlab identify LOG.csv|LOG.mcap [--kind model|gravity|kod] [--json] [--out DIR]``.
 
 Input: a CSV with a header and at least t, theta, theta_dot, tau, u (SI units, uniformly
-sampled; other columns are ignored unless used: tau_ext, tau_des, u_exc). ``u`` is taken in
-the model's valve units unless ``--valve-ratio R`` (model units per logged unit) is given or
-the log's meta has ``valve_ratio`` (our simulated logs, whose u is in controller units).
+sampled; other columns are ignored unless used: tau_ext, tau_des, u_exc), or a robot log
+(``run --robot``: its MCAP file or CSV export), read on its fresh samples with its gaps
+(``jointlab.ident.logs``; what was dropped is reported under ``data``). ``u`` is converted
+to the model's valve units by ``--valve-ratio R`` (model units per logged unit) or the log's
+meta ``valve_ratio``; for model and kod a log with neither is an error (never a silent 1).
 Bad logs give one line on stderr and exit 2 (``jointlab.cli``).
 """
 
@@ -91,8 +93,10 @@ def cmd_identify(args: argparse.Namespace) -> int:
     check_input(args.log, "log file")
     if args.out is not None:  # before any work
         check_output_dir(args.out)
-    rec = load_log(args.log, valve_ratio=args.valve_ratio)
+    rec = load_log(args.log, valve_ratio=args.valve_ratio,
+                   need_valve_ratio=args.kind != "gravity")
     out = {"model": _model, "gravity": _gravity, "kod": _kod}[args.kind](rec, args)
+    out["data"] = _data(rec, args.kind)
     if args.out is not None:
         write_text(Path(args.out) / f"identify_{args.kind}.json",
                    json.dumps(json_safe(out), indent=2))
@@ -102,6 +106,16 @@ def cmd_identify(args: argparse.Namespace) -> int:
     else:
         _print(out)
     return 0
+
+
+def _data(rec, kind: str) -> dict:
+    """What the fit was given: samples, period, and for a robot log what was dropped."""
+    d: dict = {"samples": len(rec), "dt_s": rec.dt, "uniform": rec.uniform}
+    if rec.dropped is not None:
+        d.update(rec.dropped)
+        if kind == "model":
+            d["transitions_fitted"] = int(rec.transitions(0).size)
+    return d
 
 
 def _finite(v):
@@ -129,8 +143,9 @@ def _print(d: dict, indent: str = "") -> None:
 def add_parser(subparsers) -> None:
     """Add ``identify`` to the jointlab CLI."""
     from jointlab.cli import number
-    p = subparsers.add_parser("identify", help="fit models from a logged CSV")
-    p.add_argument("log", type=Path, help="CSV log (t, theta, theta_dot, tau, u, ...)")
+    p = subparsers.add_parser("identify", help="fit models from a logged CSV or robot MCAP log")
+    p.add_argument("log", type=Path, help="CSV log (t, theta, theta_dot, tau, u, ...) or a "
+                                         "robot run's MCAP log")
     p.add_argument("--kind", choices=KINDS, default="model",
                    help="model: the paper's structured model; gravity: from holds; "
                         "kod: K_od (and inertia) from a drop")
@@ -138,7 +153,8 @@ def add_parser(subparsers) -> None:
     p.add_argument("--out", type=Path, default=None, help="write JSON (and Bode plots) here")
     p.add_argument("--valve-ratio",
                    type=number("--valve-ratio", 0.0, 1e6, lo_open=True), default=None,
-                   help="model valve units per logged unit of u (default: log meta or 1)")
+                   help="model valve units per logged unit of u (default: the log's meta "
+                        "valve_ratio; model and kod refuse a log without either)")
     p.add_argument("--form", choices=("euler", "continuous"), default="euler",
                    help="model: euler = the paper's one-step map (default); continuous = "
                         "continuous-time parameters, zero-order hold")

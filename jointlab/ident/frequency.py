@@ -209,6 +209,7 @@ def frequency_response(rec: Record, output: str = "tau", reference: str | None =
     """Response from the record's u (model valve units) to ``output`` (a column: tau
     [N m], theta_dot [rad/s], theta [rad]); ``reference`` names the column holding the
     injected excitation for the closed-loop form. Other keywords: ``estimate_response``."""
+    rec.require_uniform("a frequency response")
     y = rec.column(output)
     r = finite_column(rec, reference) if reference is not None else None
     return estimate_response(rec.u, y, rec.dt, r, input_name="u", output_name=output, **kw)

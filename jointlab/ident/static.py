@@ -137,6 +137,7 @@ def fit_kod(rec: Record, k_torque: float, servo_dc_gain: float | None = None) ->
     torque sensor's); lagged torques are weak instruments when the servo keeps the torque
     small.
     """
+    rec.require_uniform("K_od from a drop (--kind kod)")
     check_range("k_torque", k_torque, 0.0, 1e6, lo_open=True)
     notes = []
     if servo_dc_gain is None:
@@ -193,6 +194,7 @@ def fit_inertia(rec: Record, band_hz: float | None = None) -> InertiaFit:
     band_hz: low-pass every signal at band_hz [Hz] first (for a noisy theta_dot); the
     filter's edge transients (3 / band_hz seconds at each end) are dropped.
     The standard error assumes white residuals."""
+    rec.require_uniform("the inertia fit")
     if np.ptp(rec.theta_dot) < 0.05:
         raise JointlabError("inertia fit needs motion: theta_dot varies by less than "
                             "0.05 rad/s")

@@ -198,10 +198,14 @@ class StructuredModel:
 
     def simulate(self, rec: Record, x0: np.ndarray | None = None) -> np.ndarray:
         """Free-run simulation driven by the record's u from x0 (default: its first
-        measured state); returns (n, 3) [theta, theta_dot, tau]."""
+        measured state); returns (n, 3) [theta, theta_dot, tau] at the record's samples
+        (across a gap the state is carried on with the held command)."""
         if x0 is None:
             x0 = np.array([rec.theta[0], rec.theta_dot[0], rec.tau[0]])
-        return simulate_affine(self.A, self.B, self.c, x0, rec.u)
+        if rec.steps is None:
+            return simulate_affine(self.A, self.B, self.c, x0, rec.u)
+        u, at = rec.grid_u()
+        return simulate_affine(self.A, self.B, self.c, x0, u)[at]
 
     def fit_percent(self, rec: Record, band_hz: float | None = None) -> dict[str, float]:
         """Simulation-mode fit [%] of theta, theta_dot and tau on ``rec`` (held-out data),
@@ -272,8 +276,12 @@ def fit_structured(rec: Record, lag: int = 3, use_tau_ext: bool = True,
         lz = lag + 1  # midpoints reach one sample ahead
     mid = form == "continuous"
     yv, yt = np.diff(om), np.diff(tau)
-    i = slice(lz, n - 1)
-    zi = slice(0, n - 1 - lz)
+    # one-period transitions only (a robot log's gaps are skipped, never bridged)
+    i = rec.transitions(lz)
+    zi = i - lz
+    if i.size < 50:
+        raise JointlabError(f"record has {i.size} gap-free transitions with their "
+                            f"{lz}-sample history; the structured fit needs at least 50")
     pv, Cv, sv = iv_lstsq(Xv[i], yv[i], Xv[zi] if lz else None, own=1, midpoint=mid)
     qt, Ct, st = iv_lstsq(Xt[i], yt[i], Xt[zi] if lz else None, own=1, midpoint=mid)
     T = rec.dt
