@@ -74,16 +74,22 @@ def test_local_processes_give_the_run_batch_table():
     assert df["diverged"].sum() == 1
 
 
-def test_ray_backend_gives_the_local_table():
+def test_ray_backend_gives_the_local_table(monkeypatch):
+    """On a private local Ray (address="local"), never one already running on the machine:
+    a RAY_ADDRESS pointing elsewhere is not followed."""
     ray = pytest.importorskip("ray")
+    monkeypatch.setenv("RAY_ADDRESS", "127.0.0.1:1")  # joining it would fail
     vs = _variants()
     local = run_sweep("hyd-step", vs, backend="local", workers=1, chunk_size=3)
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
         remote = run_sweep("hyd-step", vs, backend="ray", chunk_size=3)
     finally:
         ray.shutdown()
     pd.testing.assert_frame_equal(remote, local, check_exact=True)
+    # the backend's own local Ray is private too
+    alone = run_sweep("hyd-step", vs[:2], backend="ray", workers=1, chunk_size=1)
+    pd.testing.assert_frame_equal(alone, local.iloc[:2][alone.columns], check_exact=True)
 
 
 def test_unknown_backend():

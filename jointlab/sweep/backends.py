@@ -127,7 +127,9 @@ def _ray(name: str, chunks: list[tuple[int, list[dict[str, Any]]]], keys: list[s
                                     f"({type(e).__name__}: {str(e).splitlines()[0][:160]})"
                                     ) from None
         else:
-            ray.init(num_cpus=max(1, workers), include_dashboard=False, log_to_driver=False)
+            # "local": a private Ray, never one already running here (nor RAY_ADDRESS)
+            ray.init(address="local", num_cpus=max(1, workers), include_dashboard=False,
+                     log_to_driver=False)
         started = True
     try:
         task = ray.remote(num_cpus=1)(run_chunk)
