@@ -200,7 +200,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-v", "--verbose", action="store_true", help="show every --set key")
     p.set_defaults(func=cmd_list)
     p = sub.add_parser("run", help="run one experiment")
-    p.add_argument("name")
+    p.add_argument("name", help="experiment to run (see jointlab list)")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a parameter")
     p.add_argument("--out", type=Path, default=None, help="write logs, plots, metrics here")
     p.add_argument("--json", action="store_true", help="print one JSON object")

@@ -1,17 +1,23 @@
 """Log: columns over time plus metadata; CSV in and out (round-trip exact).
 
-CSV layout: ``# jointlab-log v1`` then ``# meta: {json}`` then a header row
-(``t,theta,theta_dot,tau,tau_des,u,...``) then rows written with 17 significant digits, which
-parse back to the same doubles. Other CSVs with a header row (and optional ``#`` comment
-lines) load too.
+CSV layout (v2): a plain header row (``t,theta,theta_dot,tau,tau_des,u,...``) then rows
+written with 17 significant digits, which parse back to the same doubles; an infinity is
+written ``1e999`` / ``-1e999`` (pandas, polars and DuckDB all read it as a float; DuckDB's
+sniffer types a column of ``inf`` as a date). So ``pandas.read_csv(path)`` and
+``polars.read_csv(path)`` read it with no options. The metadata and each column's unit go
+to a sidecar JSON next to it (``run.csv`` -> ``run.meta.json``, see ``meta_path``).
+v1 files (``# jointlab-log v1`` and ``# meta: {json}`` lines before the header) still load,
+and so do other CSVs with a header row (and optional ``#`` comment lines).
 """
 
 from __future__ import annotations
 
+import io
 import json
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import IO
 
 import numpy as np
 
@@ -29,6 +35,29 @@ SUFFIX_UNITS = (("_m3_per_s", "m^3/s"), ("_rad_s", "rad/s"), ("_rad", "rad"), ("
                 ("_frac", "-"), ("_pa", "Pa"), ("_a", "A"), ("_n", "N"), ("_m", "m"),
                 ("_s", "s"))
 MAGIC = "# jointlab-log v1"
+#: the sidecar's "format" and "version"
+FORMAT, VERSION = "jointlab-log", 2
+#: rows formatted at a time when a log holds an infinity
+_CHUNK_ROWS = 100_000
+
+
+def meta_path(path: str | Path) -> Path:
+    """The sidecar JSON of a log CSV: ``run.csv`` -> ``run.meta.json`` (a name without
+    ``.csv`` gets ``.meta.json`` appended)."""
+    p = Path(path)
+    stem = p.name[:-4] if p.name.lower().endswith(".csv") else p.name
+    return p.with_name(stem + ".meta.json")
+
+
+def write_floats(f: IO[str], data: np.ndarray) -> None:
+    """Rows of ``data`` as CSV (17 significant digits: exact), an infinity as ``1e999``."""
+    if not np.isinf(data).any():
+        np.savetxt(f, data, fmt="%.17g", delimiter=",")
+        return
+    for i in range(0, len(data), _CHUNK_ROWS):
+        buf = io.StringIO()
+        np.savetxt(buf, data[i:i + _CHUNK_ROWS], fmt="%.17g", delimiter=",")
+        f.write(buf.getvalue().replace("inf", "1e999"))  # numbers hold "inf" only so
 
 
 def unit_of(name: str) -> str:
@@ -78,29 +107,38 @@ class Log:
         return Log({k: v[m] for k, v in self.columns.items()}, dict(self.meta))
 
     def to_csv(self, path: str | Path) -> Path:
-        """Write the log (atomically: a temporary file renamed into place); returns the path."""
+        """Write the log: the CSV, then its sidecar JSON (``meta_path``: metadata and
+        units), each atomically (a temporary file renamed into place); returns the CSV's
+        path."""
         path = Path(path)
         names = list(self.columns)
         data = np.column_stack([np.asarray(self.columns[n], dtype=float) for n in names]) \
             if names else np.zeros((0, 0))
         with atomic_write(path, "w", encoding="utf-8", newline="\n") as f:
-            f.write(MAGIC + "\n")
-            f.write("# meta: " + json.dumps(self.meta, sort_keys=True, default=str) + "\n")
             f.write(",".join(names) + "\n")
             if len(data):
-                np.savetxt(f, data, fmt="%.17g", delimiter=",")
+                write_floats(f, data)
+        side = {"format": FORMAT, "version": VERSION, "csv": path.name,
+                "units": {n: unit_of(n) for n in names}, "meta": self.meta}
+        with atomic_write(meta_path(path), "w", encoding="utf-8", newline="\n") as f:
+            f.write(json.dumps(side, indent=1, sort_keys=True, default=str) + "\n")
         return path
 
     @classmethod
     def from_csv(cls, path: str | Path) -> Log:
-        """Read a CSV with a header row; ``#`` lines before it are comments (meta if ours).
-        UTF-8, with or without a byte-order mark; a missing, unreadable or non-UTF-8 file
-        raises a one-line JointlabError naming it."""
+        """Read a CSV with a header row, its metadata from the sidecar JSON (``meta_path``)
+        if there is one, else from a v1 ``# meta:`` line; other ``#`` lines before the
+        header are comments. UTF-8, with or without a byte-order mark; a missing,
+        unreadable or non-UTF-8 file raises a one-line JointlabError naming it."""
         path = check_input(path, "log file")
         try:
-            return cls._read_csv(path)
+            log = cls._read_csv(path)
         except (OSError, UnicodeDecodeError) as e:
             raise read_error(path, e, "log file") from None
+        side = meta_path(path)
+        if side.is_file():
+            log.meta = _read_sidecar(check_input(side, "log metadata file"))
+        return log
 
     @classmethod
     def _read_csv(cls, path: Path) -> Log:
@@ -139,6 +177,22 @@ class Log:
             raise JointlabError(f"{path.name}: {data.shape[1]} values per row but "
                                 f"{len(header)} names in the header")
         return cls({h: data[:, i].copy() for i, h in enumerate(header)}, meta)
+
+
+def _read_sidecar(path: Path) -> dict:
+    """The ``meta`` of a log's sidecar JSON; a broken one raises a one-line JointlabError."""
+    try:
+        side = json.loads(path.read_text(encoding="utf-8-sig"))
+    except (OSError, UnicodeDecodeError) as e:
+        raise read_error(path, e, "log metadata file") from None
+    except json.JSONDecodeError as e:
+        raise JointlabError(f"log metadata file {path.name!r}: not JSON ({e.msg}, line "
+                            f"{e.lineno})") from None
+    meta = side.get("meta", {}) if isinstance(side, dict) else None
+    if not isinstance(meta, dict):
+        raise JointlabError(f"log metadata file {path.name!r}: expected an object with "
+                            "a \"meta\" object")
+    return meta
 
 
 def concat(logs: Iterable[Log]) -> Log:

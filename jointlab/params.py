@@ -8,7 +8,8 @@ the block, unpacked into both).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+import re
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any
 
@@ -17,6 +18,16 @@ from jointlab.errors import JointlabError, shown
 #: most values in one comma-separated list (``kind="floats"``): each value is a case, and
 #: two lists multiply (32 x 32 = 1024 cases at most)
 MAX_LIST = 32
+
+#: column-name suffix of each unit a key's doc names (``[N m/rad]``); "-" (a ratio) and
+#: units not listed give none
+UNIT_SUFFIXES = {
+    "s": "s", "rad": "rad", "rad/s": "rad_s", "Hz": "hz", "m": "m", "N m": "nm",
+    "N/m": "n_per_m", "N m/rad": "nm_per_rad", "N m s/rad": "nm_s_per_rad", "kg m^2": "kgm2",
+    "valve units/N m": "valve_per_nm", "valve units/(rad/s)": "valve_per_rad_s",
+    "A/(N m)": "a_per_nm", "A/(N m s)": "a_per_nm_s", "A s/(N m)": "a_s_per_nm",
+}
+_UNIT = re.compile(r"\[([^\[\]]*)\]")
 
 
 @dataclass(frozen=True)
@@ -34,6 +45,21 @@ class Param:
     kind: str = "float"  # float | int | str | bool | floats (comma-separated list)
     choices: tuple[str, ...] | Callable[[], list[str]] | None = None
 
+    @property
+    def unit(self) -> str:
+        """The unit the doc names last in brackets (``[N m/rad]`` -> ``N m/rad``), else ""."""
+        found = _UNIT.findall(self.doc)
+        return found[-1].strip() if found else ""
+
+    @property
+    def column(self) -> str:
+        """The key's name in a table: with its unit's suffix unless the name ends in it
+        (``k_pos`` -> ``k_pos_nm_per_rad``, ``hold_s`` stays); a ratio keeps its name."""
+        suffix = UNIT_SUFFIXES.get(self.unit, "")
+        if not suffix or self.name.endswith("_" + suffix):
+            return self.name
+        return f"{self.name}_{suffix}"
+
     def allowed(self) -> str:
         """The allowed values, in words."""
         if self.kind == "str":
@@ -43,7 +69,8 @@ class Param:
             return "true or false"
         what = {"float": "a number", "int": "an integer",
                 "floats": f"comma-separated numbers (at most {MAX_LIST})"}
-        return f"{what[self.kind]} in [{self.lo:g}, {self.hi:g}]"
+        lo, hi = _bound(self.lo, self.kind), _bound(self.hi, self.kind)
+        return f"{what[self.kind]} in [{lo}, {hi}]"
 
     def parse(self, value: Any) -> Any:
         """Check and convert a value (a string from the CLI or a Python value)."""
@@ -52,7 +79,9 @@ class Param:
         if self.kind == "str":
             ch = self.choices() if callable(self.choices) else self.choices
             if ch is not None and str(value) not in ch:
-                raise bad
+                raise JointlabError(f"{self.name}={shown(value)} is not valid"
+                                    f"{did_you_mean(str(value), ch)}; expected "
+                                    f"{self.allowed()}")
             return str(value)
         if self.kind == "bool":
             s = str(value).strip().lower()
@@ -86,4 +115,19 @@ class Param:
         return v
 
 
-__all__ = ["MAX_LIST", "Param"]
+def _bound(v: float, kind: str) -> str:
+    """A range bound in words: an int key's as an integer (2147483647, not 2.14748e+09)."""
+    if kind == "int" and math.isfinite(v) and v == int(v):
+        return str(int(v))
+    return f"{v:g}"
+
+
+def did_you_mean(word: str, options: Iterable[str]) -> str:
+    """`` (did you mean 'x'?)`` for the option closest to a misspelled ``word``, else ""."""
+    import difflib
+
+    close = difflib.get_close_matches(str(word), list(options), n=1, cutoff=0.6)
+    return f" (did you mean {close[0]!r}?)" if close else ""
+
+
+__all__ = ["MAX_LIST", "UNIT_SUFFIXES", "Param", "did_you_mean"]

@@ -183,26 +183,28 @@ def test_an_interrupted_write_keeps_the_old_file(tmp_path, monkeypatch):
     monkeypatch.setattr(np, "savetxt", broken)
     with pytest.raises(KeyboardInterrupt):
         Log({"t": np.arange(5.0), "x": np.zeros(5)}).to_csv(p)
-    assert p.read_bytes() == before and sorted(os.listdir(tmp_path)) == ["a.csv"]
+    assert p.read_bytes() == before
+    assert sorted(os.listdir(tmp_path)) == ["a.csv", "a.meta.json"]
 
 
 # -- 11: one line, exit 2, naming the input ----------------------------------------------
 def _variant(log_csv, tmp_path, how: str):
+    import json
+
+    from jointlab.log import meta_path
+
     text = log_csv.read_bytes()
     p = tmp_path / f"{how}.csv"
+    side = json.loads(meta_path(log_csv).read_text())
     if how == "nonutf8":
         p.write_bytes(text.replace(b"theta_dot", b"theta\xff_dot", 1))
     elif how == "bom":
         p.write_bytes(b"\xef\xbb\xbf" + text)
-    else:  # a meta field of the wrong type
-        import json
-
-        lines = text.decode().split("\n")
-        meta = json.loads(lines[1][len("# meta:"):])
+    else:  # a meta field of the wrong type (in the sidecar JSON)
+        p.write_bytes(text)
         key, value = how.split("=", 1)
-        meta[key] = json.loads(value)
-        lines[1] = "# meta: " + json.dumps(meta)
-        p.write_text("\n".join(lines))
+        side["meta"][key] = json.loads(value)
+    meta_path(p).write_text(json.dumps(side))
     return p
 
 

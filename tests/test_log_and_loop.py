@@ -31,7 +31,7 @@ def test_simulated_log_round_trip(tmp_path):
     back = Log.from_csv(log.to_csv(tmp_path / "b.csv"))
     for n in log.names:
         assert np.array_equal(back[n], log[n])
-    assert open(tmp_path / "b.csv").read().splitlines()[2].startswith("t,theta,theta_dot,tau,")
+    assert open(tmp_path / "b.csv").read().splitlines()[0].startswith("t,theta,theta_dot,tau,")
 
 
 def test_bad_csv_errors(tmp_path):

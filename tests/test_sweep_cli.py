@@ -19,7 +19,10 @@ def test_grid_sweep_writes_table_heat_maps_and_summary(tmp_path, capsys):
     assert rc == 0
     df = pd.read_parquet(out / "results.parquet")
     csv = pd.read_csv(out / "results.csv")
-    assert len(df) == 6 and df["k_pos"].tolist() == [2000.0] * 2 + [11000.0] * 2 + [20000.0] * 2
+    # a key's column carries its unit, as the metrics' do
+    assert len(df) == 6 and df["k_pos_nm_per_rad"].tolist() == (
+        [2000.0] * 2 + [11000.0] * 2 + [20000.0] * 2)
+    assert list(csv.columns) == list(df.columns) and "k_vel_nm_s_per_rad" in csv
     np.testing.assert_array_equal(df["t90_s"].to_numpy(), csv["t90_s"].to_numpy())
     assert (out / "heatmap_t90_s.png").stat().st_size > 1000
     assert (out / "heatmap_position_loop_phase_margin_deg.png").exists()

@@ -14,7 +14,8 @@ from jointlab import margins
 from jointlab.errors import JointlabError, json_safe, shown
 from jointlab.experiments.spec import Case, Claim, Experiment, Param
 from jointlab.files import write_text
-from jointlab.log import Log
+from jointlab.log import Log, meta_path
+from jointlab.params import did_you_mean
 from jointlab.simulate import MAX_STEPS, plant_steps
 
 EXPERIMENTS: dict[str, Experiment] = {}
@@ -59,8 +60,8 @@ def get(name: str) -> Experiment:
     try:
         return EXPERIMENTS[name]
     except KeyError:
-        raise JointlabError(f"unknown experiment {name!r}; available: "
-                            f"{', '.join(sorted(EXPERIMENTS))}") from None
+        raise JointlabError(f"unknown experiment {name!r}{did_you_mean(name, EXPERIMENTS)}; "
+                            f"available: {', '.join(sorted(EXPERIMENTS))}") from None
 
 
 def names() -> list[str]:
@@ -205,7 +206,7 @@ def run_built(built: Built, out_dir: str | Path | None = None, plots: bool = Tru
         out.mkdir(parents=True, exist_ok=True)
         for label, lg in logs.items():
             p = lg.to_csv(out / f"{built.name}_{label}.csv")
-            res.artifacts.append(str(p))
+            res.artifacts += [str(p), str(meta_path(p))]
         if plots and built.experiment.plot is not None:
             from jointlab.report import use_agg
 

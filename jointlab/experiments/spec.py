@@ -10,7 +10,7 @@ from typing import Any
 
 from jointlab.errors import JointlabError, shown
 from jointlab.log import Log
-from jointlab.params import Param
+from jointlab.params import Param, did_you_mean
 from jointlab.signals import Start
 
 
@@ -96,8 +96,9 @@ class Experiment:
         for p in self.params:
             if p.name == name:
                 return p
-        raise JointlabError(f"unknown key {shown(name)} for {self.name}; valid keys: "
-                            f"{', '.join(p.name for p in self.params)}")
+        keys = [p.name for p in self.params]
+        raise JointlabError(f"unknown key {shown(name)} for {self.name}"
+                            f"{did_you_mean(name, keys)}; valid keys: {', '.join(keys)}")
 
     def resolve(self, overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:
         """Defaults updated by overrides, each checked; unknown keys raise listing valid ones,

@@ -186,6 +186,8 @@ def _print_summary(out: dict) -> None:
               f"{','.join(map(str, rt['cpus']))}, memory locked: {rt['memory_locked']}")
     for k, v in out["metrics"].items():
         print(f"  {k} = {v:.6g}")
-    print(f"  log: {out['mcap']}")
+    logs = [c["mcap"] for c in out["cases"]] or [out["mcap"]]
+    for path in logs:  # every case's log, not only the last
+        print(f"  wrote {path}")
     if out.get("stop_report"):
         print(f"  stop report (last cycles): {out['stop_report']}")

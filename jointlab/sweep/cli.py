@@ -73,7 +73,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         return 130
     wall = time.perf_counter() - t0
     grid_keys = [k for k in varying if k not in {p.split("=", 1)[0] for p in args.perturb}]
-    paths = write_table(df, args.out)
+    paths = write_table(df, args.out, name=args.name)
     chunks.finish()
     paths += plot(df, args.name, grid_keys, args.samples is not None, args.out)
     s = summary(df, args.name, varying, wall, args.backend)

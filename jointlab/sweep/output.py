@@ -63,14 +63,44 @@ def _plain(v: Any) -> Any:
     return v.item() if hasattr(v, "item") else v
 
 
-def write_table(df: pd.DataFrame, out: Path, stem: str = "results") -> list[Path]:
-    """results.parquet and results.csv (each written atomically)."""
+def table_columns(df: pd.DataFrame, name: str) -> dict[str, str]:
+    """Column renames for a written table: each ``--set`` key of experiment ``name`` gets
+    its unit's suffix (``k_pos`` -> ``k_pos_nm_per_rad``, ``Param.column``); metric
+    columns already carry theirs."""
+    exp = experiments.get(name)
+    keys = {p.name: p.column for p in exp.params}
+    return {c: keys[c] for c in df.columns if c in keys and keys[c] != c}
+
+
+def _csv_frame(df: pd.DataFrame) -> pd.DataFrame:
+    """``df`` with each float column that holds an infinity as text: ``1e999`` /
+    ``-1e999`` (read as a float by pandas, polars and DuckDB, whose sniffer types a column
+    of ``inf`` as a date), other values with 17 significant digits, NaN empty."""
+    out = df
+    for c in df.columns:
+        col = df[c]
+        if not pd.api.types.is_float_dtype(col) or not np.isinf(col.to_numpy()).any():
+            continue
+        if out is df:
+            out = df.copy()
+        out[c] = [("" if math.isnan(v) else "1e999" if v == math.inf
+                   else "-1e999" if v == -math.inf else f"{v:.17g}")
+                  for v in col.to_numpy(dtype=float)]
+    return out
+
+
+def write_table(df: pd.DataFrame, out: Path, stem: str = "results", name: str | None = None
+                ) -> list[Path]:
+    """results.parquet and results.csv (each written atomically); with the experiment's
+    ``name``, its keys' columns carry their units (``table_columns``)."""
     out.mkdir(parents=True, exist_ok=True)
+    if name is not None:
+        df = df.rename(columns=table_columns(df, name))
     pq, csv = out / f"{stem}.parquet", out / f"{stem}.csv"
     with atomic_path(pq) as tmp:
         df.to_parquet(tmp, index=False)
     with atomic_path(csv) as tmp:
-        df.to_csv(tmp, index=False, float_format="%.17g")
+        _csv_frame(df).to_csv(tmp, index=False, float_format="%.17g")
     return [pq, csv]
 
 
@@ -103,7 +133,7 @@ class ChunkWriter:
             return []
         parts = [pd.read_parquet(p) for p in sorted(self.paths)]
         return write_table(merge(parts, self.name, self.keys), self.dir.parent,
-                           "results.partial")
+                           "results.partial", self.name)
 
     def finish(self) -> None:
         """Remove the chunks (the full table is written) and any earlier partial table."""
@@ -190,4 +220,5 @@ def write_summary(s: dict, out: Path) -> Path:
     return write_text(out / "summary.json", json.dumps(s, indent=2, default=_plain))
 
 
-__all__ = ["ChunkWriter", "metric_columns", "plot", "summary", "write_summary", "write_table"]
+__all__ = ["ChunkWriter", "metric_columns", "plot", "summary", "table_columns",
+           "write_summary", "write_table"]
