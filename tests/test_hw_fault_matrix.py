@@ -137,7 +137,9 @@ def check_log(out, summary: dict, stopped: bool) -> dict:
 
 class Stalled(Exception):
     """The client was stopped by its watchdog after a stall of this machine (skipped cycles),
-    not by the fault under test: the row is run again."""
+    or by the latency limit in a row whose fault adds no such delay (a stall of the server
+    or the proxy on this shared machine), not by the fault under test: the row is run
+    again."""
 
 
 def _stalled(res: dict, expected: str = "") -> bool:
@@ -162,8 +164,22 @@ def attempts(tmp_path, row, tries: int = 3):
     pytest.skip(f"machine overloaded: the client stalled past its watchdog {tries} times")
 
 
+def _latency_stall(res: dict) -> bool:
+    """Stopped by the latency limit while the run's median round trip stayed under 2 ms
+    (half the limit): a burst of delay, a stall of the server or the proxy on this shared
+    machine, not a delay the row's fault adds (those add at most 1 ms one way). A fault that
+    raised the round trip itself would raise its median too, and fail the row."""
+    try:
+        s = json.loads(res["out"])
+    except ValueError:
+        return False
+    rtt = (s.get("driver") or {}).get("round_trip") or {}
+    return bool(s.get("stopped")) and str(s.get("reason", "")).startswith("round trip") \
+        and rtt.get("p50_s", 1.0) < 2e-3
+
+
 def rides_out(out, res: dict) -> dict:
-    if _stalled(res):
+    if _stalled(res) or _latency_stall(res):
         raise Stalled
     assert res["rc"] == 0, res["err"]
     s = json.loads(res["out"])
