@@ -177,10 +177,13 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
-    from jointlab.reproduce import reproduce
+    from jointlab.reproduce import claim_summary, reproduce
 
     check_output_dir(args.out)
-    path = reproduce(Path(args.out), progress=not args.quiet)
+    path = reproduce(Path(args.out), progress=not args.quiet, keep_runs=args.keep_runs)
+    claims = json.loads((Path(args.out) / "claims.json").read_text())
+    for line in claim_summary(claims):
+        print(line)
     print(f"report: {path}")
     return 0
 
@@ -227,6 +230,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("reproduce", help="run every experiment and write the report")
     p.add_argument("--out", default="report", help="report folder (default ./report)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--keep-runs", action="store_true",
+                   help="also keep every run's logs (CSV, ~170 MB) in OUT/runs")
     p.set_defaults(func=cmd_reproduce)
     for mod in SUBCOMMAND_MODULES:
         try:

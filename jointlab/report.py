@@ -64,10 +64,12 @@ def plot_timeseries(logs: dict[str, Log], rows: list[list[str]], path: Path, tit
     return save_figure(fig, path)
 
 
-def write_report(out_dir: Path, sections: list[dict], claims: list[dict]) -> Path:
+def write_report(out_dir: Path, sections: list[dict], claims: list[dict],
+                 papers: dict[str, str] | None = None) -> Path:
     """Write ``index.html`` (figures and claims table) and ``claims.json`` into out_dir.
 
-    sections: [{"title", "experiment", "variant", "metrics", "figures": [paths]}].
+    sections: [{"title", "experiment", "variant", "metrics", "figures": [paths]}]; papers:
+    {id: title} listed at the top. Claim rows that do not come out as expected are marked.
     """
     out_dir = Path(out_dir)
     write_text(out_dir / "claims.json", json.dumps(json_safe(claims), indent=2, default=str))
@@ -79,13 +81,19 @@ def write_report(out_dir: Path, sections: list[dict], claims: list[dict]) -> Pat
         ours = c["ours"]
         ours_s = f"{ours:.4g}" if isinstance(ours, (int, float)) else html.escape(str(ours))
         pv = c.get("paper_value")
+        held = "y" if c["holds"] else "n"
+        expected = "y" if c.get("as_expected", c["holds"]) else "n"
         rows.append(
-            f"<tr><td>{html.escape(c['experiment'])}</td>"
+            f"<tr class=\"{'ok' if expected == 'y' else 'bad'}\">"
+            f"<td>{html.escape(c['experiment'])}</td>"
             f"<td>{html.escape(c.get('variant', 'default'))}</td>"
             f"<td>{html.escape(c['paper'])}</td><td>{'' if pv is None else f'{pv:g}'}</td>"
             f"<td>{html.escape(c['metric'])}</td><td>{ours_s}</td>"
-            f"<td>{html.escape(c['bounds'])}</td><td>{'yes' if c['holds'] else 'no'}</td>"
-            f"<td>{'yes' if c.get('as_expected', c['holds']) else 'NO'}</td></tr>")
+            f"<td>{html.escape(c['bounds'])}</td>"
+            f"<td class=\"{held}\">{'yes' if c['holds'] else 'no'}</td>"
+            f"<td class=\"{expected}\">{'yes' if expected == 'y' else 'NO'}</td></tr>")
+    paper_list = "".join(f"<li>paper {html.escape(k)}: <i>{html.escape(v)}</i></li>"
+                         for k, v in (papers or {}).items())
     secs = []
     for s in sections:
         mets = "".join(f"<li>{html.escape(k)} = {v:.5g}</li>" if isinstance(v, float) else
@@ -98,8 +106,9 @@ def write_report(out_dir: Path, sections: list[dict], claims: list[dict]) -> Pat
     page = f"""<!doctype html><html><head><meta charset="utf-8"><title>jointlab report</title>
 <style>body{{font-family:sans-serif;max-width:1000px;margin:auto}}
 table{{border-collapse:collapse;font-size:13px}}td,th{{border:1px solid #aaa;padding:3px 6px}}
-td.y{{background:#cfc}}td.n{{background:#fcc}}</style></head>
+td.y{{background:#cfc}}td.n{{background:#fcc}}tr.bad td{{font-weight:bold}}</style></head>
 <body><h1>jointlab: papers reproduced in simulation</h1>
+<ul>{paper_list}</ul>
 <p>{n_ok} of {n_def} claims hold in the variants meant to reproduce the paper;
 {n_as} of {len(claims)} rows come out as expected (variants that show a known contradiction are
 expected to fail).</p>

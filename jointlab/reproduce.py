@@ -7,6 +7,7 @@ from pathlib import Path
 
 from jointlab import experiments
 from jointlab.errors import JointlabError
+from jointlab.experiments.spec import PAPER_TITLES
 from jointlab.plants import PLANTS
 
 #: variants beyond the defaults: (experiment, overrides, label, metrics expected to fail, why)
@@ -50,8 +51,21 @@ def _variants() -> list[tuple[str, dict, str, tuple[str, ...], str]]:
     return out
 
 
-def reproduce(out_dir: Path, progress: bool = True) -> Path:
-    """Run everything into ``out_dir``; returns the path of index.html."""
+def section_title(name: str, label: str = "default") -> str:
+    """A report section's title: our experiment, and the paper figure it follows (by title;
+    the figure is ours, made after the paper's)."""
+    exp = experiments.get(name)
+    paper = PAPER_TITLES.get(exp.paper, f"paper {exp.paper}")
+    title = f"{name}: {exp.title} (after {exp.figure} of \u201c{paper}\u201d)"
+    return title if label == "default" else f"{title} [{label}]"
+
+
+def reproduce(out_dir: Path, progress: bool = True, keep_runs: bool = False) -> Path:
+    """Run everything into ``out_dir``; returns the path of index.html. The runs' logs
+    (CSV, ~170 MB) go to ``out_dir/runs`` with ``keep_runs``, else to a temporary folder
+    that is removed (the report keeps the figures, metrics and claims)."""
+    import tempfile
+
     from tqdm import tqdm
 
     out_dir = Path(out_dir)
@@ -60,28 +74,41 @@ def reproduce(out_dir: Path, progress: bool = True) -> Path:
     out_dir.mkdir(parents=True, exist_ok=True)
     sections, claims = [], []
     runs = _variants()
-    for name, sets, label, fails, note in tqdm(runs, desc="reproduce", unit="exp",
-                                                disable=not progress):
-        sub = out_dir / "runs" / (name if label == "default" else f"{name}__{label}")
-        res = experiments.run_experiment(name, sets, out_dir=sub)
-        figs = []
-        for a in res.artifacts:
-            if a.endswith(".png"):
-                dst = out_dir / (Path(a).stem + ("" if label == "default" else f"__{label}")
-                                 + ".png").replace("=", "-")
-                shutil.copyfile(a, dst)
-                figs.append(str(dst))
-        exp = experiments.get(name)
-        title = f"{name} - {exp.figure} of paper {exp.paper}: {exp.title}"
-        if label != "default":
-            title += f" [{label}]"
-        sections.append({"title": title, "metrics": res.metrics, "figures": figs,
-                         "note": note or exp.description})
-        for c in res.claims:
-            c["variant"] = label
-            c["expected"] = c["metric"] not in fails
-            c["as_expected"] = c["holds"] == c["expected"]
-            claims.append(c)
+    with tempfile.TemporaryDirectory(dir=out_dir, prefix=".runs-") as tmp:
+        base = out_dir / "runs" if keep_runs else Path(tmp)
+        for name, sets, label, fails, note in tqdm(runs, desc="reproduce", unit="exp",
+                                                    disable=not progress):
+            sub = base / (name if label == "default" else f"{name}__{label}")
+            res = experiments.run_experiment(name, sets, out_dir=sub)
+            figs = []
+            for a in res.artifacts:
+                if a.endswith(".png"):
+                    dst = out_dir / (Path(a).stem + ("" if label == "default" else f"__{label}")
+                                     + ".png").replace("=", "-")
+                    shutil.copyfile(a, dst)
+                    figs.append(str(dst))
+            exp = experiments.get(name)
+            sections.append({"title": section_title(name, label), "metrics": res.metrics,
+                             "figures": figs, "note": note or exp.description})
+            for c in res.claims:
+                c["variant"] = label
+                c["expected"] = c["metric"] not in fails
+                c["as_expected"] = c["holds"] == c["expected"]
+                claims.append(c)
     from jointlab.report import write_report
 
-    return write_report(out_dir, sections, claims)
+    return write_report(out_dir, sections, claims, PAPER_TITLES)
+
+
+def claim_summary(claims: list[dict]) -> list[str]:
+    """Lines for the terminal: how many claims hold where the papers are meant to be
+    reproduced, how many rows come out as expected, and each row that does not."""
+    meant = [c for c in claims if c.get("expected", True)]
+    lines = [f"claims: {sum(c['holds'] for c in meant)} of {len(meant)} hold in the variants "
+             f"meant to reproduce the papers; {sum(c['as_expected'] for c in claims)} of "
+             f"{len(claims)} rows as expected (known contradictions are expected to fail)"]
+    for c in claims:
+        if not c["as_expected"]:
+            lines.append(f"  NOT AS EXPECTED: {c['experiment']} [{c['variant']}] {c['metric']} "
+                         f"= {c['ours']!r}, bounds {c['bounds']}")
+    return lines

@@ -51,3 +51,23 @@ def test_reproduce_writes_report(tmp_path, capsys):
     assert (tmp_path / "index.html").exists()
     claims = json.loads((tmp_path / "claims.json").read_text())
     assert claims and all(c["as_expected"] for c in claims if c["experiment"].startswith("hyd"))
+    out = capsys.readouterr().out
+    meant = [c for c in claims if c["expected"]]
+    assert f"{sum(c['holds'] for c in meant)} of {len(meant)} hold" in out  # in the terminal
+    page = (tmp_path / "index.html").read_text()
+    assert "Compliant Control of a Hydraulic Humanoid Joint" in page
+    assert "Torque-Based Velocity Control for Safe Human-Humanoid Interaction" in page
+    assert "of paper 000" not in page and 'td class="n"' in page  # failing cells are marked
+    # the runs' logs are not kept by default (they were ~170 MB), nor their temporary folder
+    assert not (tmp_path / "runs").exists() and not list(tmp_path.glob(".runs-*"))
+
+
+def test_reproduce_keep_runs_keeps_the_logs(tmp_path, monkeypatch):
+    from jointlab import reproduce as rep
+
+    monkeypatch.setattr(rep, "_variants", lambda: [("hyd-step", {"settle_s": 0.3}, "default",
+                                                     (), "")])
+    assert main(["reproduce", "--out", str(tmp_path / "a"), "-q", "--keep-runs"]) == 0
+    assert list((tmp_path / "a" / "runs" / "hyd-step").glob("hyd-step_*.csv"))
+    assert main(["reproduce", "--out", str(tmp_path / "b"), "-q"]) == 0
+    assert (tmp_path / "b" / "index.html").exists() and not (tmp_path / "b" / "runs").exists()

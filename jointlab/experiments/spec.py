@@ -13,6 +13,13 @@ from jointlab.log import Log
 from jointlab.params import Param, did_you_mean
 from jointlab.signals import Start
 
+#: the papers an experiment's ``paper`` names (their titles as the seed texts give them; the
+#: texts give no authors)
+PAPER_TITLES = {
+    "000": "Compliant Control of a Hydraulic Humanoid Joint",
+    "001": "Torque-Based Velocity Control for Safe Human-Humanoid Interaction",
+}
+
 
 @dataclass(frozen=True)
 class Case:
