@@ -129,16 +129,6 @@ def cpu_list(text: str) -> tuple[int, ...]:
                                          ) from None
 
 
-def latency_ms(text: str) -> float:
-    """``--max-latency-ms``: a round-trip limit in (0, 1000] ms (an argparse type)."""
-    from jointlab.errors import check_range
-
-    try:
-        return check_range("--max-latency-ms", text, 0.0, 1000.0, lo_open=True)
-    except JointlabError as e:
-        raise argparse.ArgumentTypeError(str(e)) from None
-
-
 def cmd_run(args: argparse.Namespace) -> int:
     from jointlab import experiments
 
@@ -214,7 +204,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--take-over", action="store_true",
                    help="with --robot udp://: take the joint from another controller that "
                         "holds it (that controller is stopped; the server logs it)")
-    p.add_argument("--max-latency-ms", type=latency_ms, default=None, metavar="MS",
+    p.add_argument("--max-latency-ms", default=None, metavar="MS",
+                   type=number("--max-latency-ms", 0.0, 1000.0, lo_open=True),
                    help="with --robot: stop if the command round trip stays above MS "
                         "(default 4; allowed (0, 1000])")
     p.add_argument("--duration", type=float, default=None,

@@ -128,6 +128,20 @@ def _existing_parent(p: Path) -> Path:
     return a
 
 
+def _writable_folder(folder: Path, flag: str, name: str, which: str) -> None:
+    """``folder`` (the output ``name`` itself, or with ``which`` = ": its folder" the one it
+    goes in) created if missing and written to once; else a one-line JointlabError naming
+    ``flag``: the nearest existing ancestor is a file, it cannot be created, or not written."""
+    a = _existing_parent(folder)
+    if not a.is_dir():
+        raise JointlabError(f"{flag} {name}: {shown_path(a)} is a file, not a folder")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise JointlabError(f"{flag} {name}{which} cannot be created ({_why(e)})") from None
+    _probe(folder, flag, name)
+
+
 def check_output_dir(path: str | Path, flag: str = "--out") -> Path:
     """Make sure ``path`` is a folder this process can write in (created, with its parents,
     if missing): the check before any work. A one-line JointlabError naming ``flag`` if not
@@ -136,14 +150,7 @@ def check_output_dir(path: str | Path, flag: str = "--out") -> Path:
     name = shown_path(p)
     if p.exists() and not p.is_dir():
         raise JointlabError(f"{flag} {name} exists and is not a folder")
-    a = _existing_parent(p)
-    if not a.is_dir():
-        raise JointlabError(f"{flag} {name}: {shown_path(a)} is a file, not a folder")
-    try:
-        p.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise JointlabError(f"{flag} {name} cannot be created ({_why(e)})") from None
-    _probe(p, flag, name)
+    _writable_folder(p, flag, name, "")
     return p
 
 
@@ -159,16 +166,7 @@ def check_output_file(path: str | Path, flag: str, inputs: Iterable[str | Path] 
     if mine is not None and (is_input(p) or any(_ident(Path(i)) == mine for i in inputs)):
         raise JointlabError(f"{flag} {name} is this command's input; writing it would "
                             "replace it: choose another file")
-    parent = p.parent
-    a = _existing_parent(parent)
-    if not a.is_dir():
-        raise JointlabError(f"{flag} {name}: {shown_path(a)} is a file, not a folder")
-    try:
-        parent.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise JointlabError(f"{flag} {name}: its folder cannot be created ({_why(e)})"
-                            ) from None
-    _probe(parent, flag, name)
+    _writable_folder(p.parent, flag, name, ": its folder")
     return p
 
 
