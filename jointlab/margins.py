@@ -156,23 +156,15 @@ def _quadratic_roots(p: list) -> list[float]:
     return sorted((q / c2, c0 / q)) if q != 0.0 else [0.0]
 
 
-def _roots_between(p: list, lo: float, hi: float) -> list[float]:
-    """The real roots of p (lowest power first) in (lo, hi) where p changes sign, ascending:
-    p is monotone between the roots of p' (found the same way)."""
-    while len(p) > 1 and p[-1] == 0.0:
-        p = p[:-1]
+def _low_degree_roots(p: list) -> list[float]:
+    """The real roots u > 0 of p (lowest power first, trimmed, degree <= 2) where it changes
+    sign, ascending, in closed form."""
     if len(p) < 2:
         return []
     if len(p) == 2:
         r = -p[0] / p[1]
-        return [r] if lo < r < hi else []
-    if len(p) == 3:
-        return [r for r in _quadratic_roots(p) if lo < r < hi]
-    crit = _roots_between([i * c for i, c in enumerate(p)][1:], lo, hi)
-    pts = [lo, *crit, hi]
-    vals = [_peval(p, x)[0] for x in pts]
-    return [_root_in(p, pts[i], pts[i + 1], vals[i]) for i in range(len(pts) - 1)
-            if vals[i] * vals[i + 1] < 0.0]
+        return [r] if 0.0 < r < math.inf else []
+    return [r for r in _quadratic_roots(p) if 0.0 < r < math.inf]
 
 
 def _real_roots(p: list) -> list[float]:
@@ -183,7 +175,7 @@ def _real_roots(p: list) -> list[float]:
     while len(p) > 1 and p[-1] == 0.0:
         p = p[:-1]
     if len(p) < 4:
-        return _roots_between(p, 0.0, math.inf)
+        return _low_degree_roots(p)
     comp = np.diag(np.ones(len(p) - 2), -1)
     comp[0, :] = [-c / p[-1] for c in p[-2::-1]]
     out = []

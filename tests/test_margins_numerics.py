@@ -181,6 +181,17 @@ def _agree(x, y, rel):
     return all(_same(a, b, rel) for a, b in zip(x, y, strict=True))
 
 
+def _count_kinds(n: dict, r: dict) -> None:
+    """Count the kinds of loop ``r`` is (no gain / phase crossing, several, unstable)."""
+    info = r["info"]
+    gm_db, pm, _w = r["ours"]
+    n["gm_inf"] += math.isinf(gm_db)
+    n["pm_inf"] += math.isinf(pm)
+    n["multi_wc"] += len(info["wc"]) > 1
+    n["multi_w180"] += len(info["w180"]) > 1
+    n["unstable"] += bool(pm < 0 or gm_db < 0)
+
+
 def test_exact_margins_match_an_independent_reference(results):
     """Gain margin [dB], phase margin [deg], crossover [rad/s] and the choice of the smallest
     margin against dense-grid brentq, to 1e-9, on every loop but those with a near-tangent
@@ -194,12 +205,7 @@ def test_exact_margins_match_an_independent_reference(results):
         if not (info["posed"] or info["dc"]):
             continue
         n["compared"] += 1
-        gm_db, pm, _w = r["ours"]
-        n["gm_inf"] += math.isinf(gm_db)
-        n["pm_inf"] += math.isinf(pm)
-        n["multi_wc"] += len(info["wc"]) > 1
-        n["multi_w180"] += len(info["w180"]) > 1
-        n["unstable"] += bool(pm < 0 or gm_db < 0)
+        _count_kinds(n, r)
         n["dc"] += info["dc"]
         if not _agree(r["ours"], r["ref"], 1e-9):
             bad.append((r["ours"], r["ref"]))
@@ -225,12 +231,7 @@ def test_exact_margins_match_python_control(results):
         posed += 1
         if _agree(r["ours"], r["control"], 1e-6):
             agree += 1
-            gm_db, pm, _w = r["ours"]
-            n["gm_inf"] += math.isinf(gm_db)
-            n["pm_inf"] += math.isinf(pm)
-            n["multi_wc"] += len(info["wc"]) > 1
-            n["multi_w180"] += len(info["w180"]) > 1
-            n["unstable"] += bool(pm < 0 or gm_db < 0)
+            _count_kinds(n, r)
             n["frd"] += r["frd"]
         else:
             assert _agree(r["ours"], r["ref"], 1e-9), r
