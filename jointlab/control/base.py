@@ -74,6 +74,28 @@ class ExplicitStateController(Protocol):
     def update(self, state: Any, meas: JointState, ref: Reference) -> tuple[Any, Command]: ...
 
 
+class HoldsState:
+    """``reset`` / ``step`` of an ``ExplicitStateController`` in one place: ``update`` folded
+    over the periods, the state held in ``_state`` (a field of the block)."""
+
+    _state: Any
+
+    def initial_state(self) -> Any:
+        raise NotImplementedError
+
+    def update(self, state: Any, meas: JointState, ref: Reference) -> tuple[Any, Command]:
+        raise NotImplementedError
+
+    def reset(self) -> None:
+        """Back to ``initial_state()``."""
+        self._state = self.initial_state()
+
+    def step(self, meas: JointState, ref: Reference) -> Command:
+        """``update`` from the held state; the new state is held."""
+        self._state, cmd = self.update(self._state, meas, ref)
+        return cmd
+
+
 @dataclass(frozen=True)
 class FeedForwardTorque:
     """tau_des = ref.tau_ff: the desired torque passed straight through [N m]."""

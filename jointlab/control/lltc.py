@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 from typing import NamedTuple
 
 from jointlab.control import laws
-from jointlab.control.base import FeedForwardTorque, TorqueLaw
+from jointlab.control.base import FeedForwardTorque, HoldsState, TorqueLaw
 from jointlab.errors import check_range
 from jointlab.signals import Command, JointState, Reference
 
@@ -135,7 +135,7 @@ def pi_loop_update(loop: PITorqueLoop, state: LLTCState, err: float, k_d: float,
 
 
 @dataclass
-class LowLevelTorqueControl:
+class LowLevelTorqueControl(HoldsState):
     """Controller: tau_des = torque.torque(meas, ref); i_set = k_ff tau_des + PI(tau_des - tau)
     [A].
 
@@ -166,9 +166,3 @@ class LowLevelTorqueControl:
                               meas.tau)
         return s, Command(u=u, tau_des=tau_des)
 
-    def reset(self) -> None:
-        self._state = self.initial_state()
-
-    def step(self, meas: JointState, ref: Reference) -> Command:
-        self._state, cmd = self.update(self._state, meas, ref)
-        return cmd

@@ -24,7 +24,7 @@ from typing import NamedTuple
 import numpy as np
 
 from jointlab.control import laws
-from jointlab.control.base import TorqueLaw
+from jointlab.control.base import HoldsState, TorqueLaw
 from jointlab.control.laws import tbvc_step, torque_rate_step
 from jointlab.control.lltc import PITorqueLoop
 from jointlab.errors import JointlabError, check_range
@@ -92,7 +92,7 @@ def tbvc_update(cp, integ, tau_prev, rate, tau_gm, theta, theta_dot, tau, omega_
 
 
 @dataclass
-class TBVC:
+class TBVC(HoldsState):
     """Torque-Based Velocity Control, one block for both modes (see the module docstring).
 
     gravity: torque law giving tau_gm [N m] (None: no gravity compensation);
@@ -122,12 +122,13 @@ class TBVC:
 
     def vector(self) -> np.ndarray:
         """The parameter vector ``tbvc_update`` reads (layout C_*)."""
+        return np.array(self._cp())
+
+    def _cp(self) -> tuple[float, ...]:
+        """The parameters in the layout C_* (what ``update`` hands ``tbvc_update``)."""
         lp = self.loop
-        v = np.zeros(N_CTRL)
-        v[[C_PROPOSED, C_KD_MAX, C_OMEGA_EPS, C_KP, C_KI, C_KD_REF, C_KFF, C_IMAX, C_DT, C_KDT,
-           C_ALPHA]] = (self.proposed, self.kd_max, self.omega_eps, lp.kp, lp.ki, lp.kd_ref,
-                        lp.k_ff, lp.i_max, lp.dt, lp.kdt, lp.rate_alpha)
-        return v
+        return (self.proposed, self.kd_max, self.omega_eps, lp.kp, lp.ki, lp.kd_ref, lp.k_ff,
+                lp.i_max, lp.dt, lp.kdt, lp.rate_alpha)
 
     @property
     def last_kd(self) -> float:
@@ -146,28 +147,7 @@ class TBVC:
         if self.gravity is not None and math.isfinite(meas.theta):
             tau_gm = float(self.gravity.torque(meas, ref))
         integ, tau_prev, rate, u, tau_ref, k_d = tbvc_update(
-            self._cp, state.integral_a, state.tau_prev_nm, state.rate_nm_s, tau_gm,
+            self._cp(), state.integral_a, state.tau_prev_nm, state.rate_nm_s, tau_gm,
             meas.theta, meas.theta_dot, meas.tau, ref.theta_dot, ref.tau_ff)
         return (TBVCState(float(integ), float(tau_prev), float(rate), float(k_d)),
                 Command(u=float(u), tau_des=float(tau_ref)))
-
-    @property
-    def _cp(self) -> tuple[float, ...]:
-        cp = self.__dict__.get("_cp_cache")
-        if cp is None or cp[0] != self._cp_key():
-            cp = (self._cp_key(), tuple(self.vector().tolist()))
-            self.__dict__["_cp_cache"] = cp
-        return cp[1]
-
-    def _cp_key(self) -> tuple:
-        lp = self.loop
-        return (self.mode, self.kd_max, self.omega_eps, lp.kp, lp.ki, lp.kd_ref, lp.k_ff,
-                lp.i_max, lp.dt, lp.kdt, lp.rate_filter_hz)
-
-    # -- the object owns its state (the Controller interface) ------------------------------
-    def reset(self) -> None:
-        self._state = self.initial_state()
-
-    def step(self, meas: JointState, ref: Reference) -> Command:
-        self._state, cmd = self.update(self._state, meas, ref)
-        return cmd

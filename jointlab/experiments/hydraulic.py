@@ -14,7 +14,7 @@ from jointlab.experiments.hydraulic_common import (
     gravity_model,
     hydraulic_experiment,
     hydraulic_params,
-    k_od_cancel,
+    hydraulic_plant,
 )
 from jointlab.experiments.metrics import rms, slope, step_metrics, time_until_below
 from jointlab.experiments.spec import Case, Claim, Experiment, Param
@@ -152,7 +152,7 @@ def _drop_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
 
     peak, swing, vmax = one(logs["drop"])
     m = {"peak_abs_torque_nm": peak, "swing_time_s": swing, "peak_velocity_rad_s": vmax,
-         "k_od_cancel": k_od_cancel(build_plant(p, perturbed=False)),
+         "k_od_cancel": hydraulic_plant(p, perturbed=False).k_od_cancel(),
          "swing_dies_out": float(swing < p["duration_s"] - 0.5)}
     if "no_kod" in logs:
         peak0, swing0, _ = one(logs["no_kod"])

@@ -93,6 +93,15 @@ def build_plant(p: dict, perturbed: bool = True):
     return make_plant(p["plant"], **_plant_kwargs(p, perturbed))
 
 
+def hydraulic_plant(p: dict, perturbed: bool = True) -> HydraulicPlant:
+    """``build_plant`` typed as what a hydraulic experiment's plant is (``HydraulicPlant``);
+    a one-line error for another plant."""
+    plant = build_plant(p, perturbed)
+    if not isinstance(plant, HydraulicPlant):
+        raise JointlabError(f"plant {plant.name!r} is not a hydraulic joint")
+    return plant
+
+
 def gravity_model(p: dict) -> GravityModel | None:
     """The controller's gravity model, built on the *nominal* plant.
 
@@ -139,8 +148,3 @@ def controller(p: dict, gravity: bool = True, position: bool = False) -> Hydraul
     torque = laws[0] if len(laws) == 1 else TorqueSum(tuple(laws))
     ff = (OilDampingFF(p["k_od"]),) if p["k_od"] > 0 else ()
     return HydraulicTorqueServo(p["k_torque"], torque, ff)
-
-
-def k_od_cancel(plant: HydraulicPlant) -> float:
-    """K_od that cancels the actuator's velocity term, controller units per rad/s."""
-    return float(plant.k_od_cancel())

@@ -19,7 +19,6 @@ from pathlib import Path
 
 import numpy as np
 
-from jointlab.errors import JointlabError
 from jointlab.excitation import KINDS, make_excitation
 from jointlab.experiments import register
 from jointlab.experiments.hydraulic_common import (
@@ -27,6 +26,7 @@ from jointlab.experiments.hydraulic_common import (
     controller,
     hydraulic_experiment,
     hydraulic_params,
+    hydraulic_plant,
 )
 from jointlab.experiments.spec import Case, Claim, Param
 from jointlab.ident.logs import load_log
@@ -127,7 +127,7 @@ def annotate(p: dict, lg: Log, plant, valve_signal=None) -> Log:
 def true_params(p: dict) -> dict[str, float]:
     """The true plant's physical parameters at theta_op, from its linearisation (in the
     paper's form, continuous, where the plant gives one)."""
-    plant = _hydraulic(build_plant(p))
+    plant = hydraulic_plant(p)
     if plant.model_form == "continuous":
         a, b = plant.paper_form(p["theta_op_rad"], continuous=True)
         return params_from_continuous(a, b, p["theta_op_rad"])
@@ -140,13 +140,7 @@ def true_params(p: dict) -> dict[str, float]:
 def model_form(p: dict) -> str:
     """'continuous' for plants that are continuous (they give a continuous paper form),
     'euler' for the paper's discrete plants."""
-    return _hydraulic(build_plant(p)).model_form
-
-
-def _hydraulic(plant: Plant) -> HydraulicPlant:
-    if not isinstance(plant, HydraulicPlant):
-        raise JointlabError(f"plant {plant.name!r} is not a hydraulic joint")
-    return plant
+    return hydraulic_plant(p).model_form
 
 
 def model_metrics(p: dict, lg: Log) -> dict[str, float]:
@@ -274,7 +268,7 @@ def _drop_build(p: dict) -> list[Case]:
 
 def _drop_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
     lg = logs["drop"]
-    plant = _hydraulic(build_plant(p))
+    plant = hydraulic_plant(p)
     annotate(p, lg, plant)
     rec = load_log(lg)
     gain = float(plant.torque_servo_dc_gain(p["k_torque"]))

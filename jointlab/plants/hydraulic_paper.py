@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from functools import cached_property
 
 import numpy as np
 
@@ -213,11 +214,6 @@ class HydraulicPaperParams:
         """Torque rate per controller valve unit, a k valve_ratio [N m/s]."""
         return self.ak_nm_per_s * self.valve_ratio
 
-    @property
-    def k_od_cancel(self) -> float:
-        """K_od that cancels the velocity term of the torque dynamics [controller units/(rad/s)]."""
-        return self.a2d3_nm_per_rad / self.ak_ctrl_nm_per_s
-
     def servo_dc_gain(self, k_torque: float) -> float:
         """Steady-state tau/tau_des of the P torque servo against leakage [-]."""
         g = k_torque * self.ak_ctrl_nm_per_s
@@ -284,8 +280,6 @@ class _HydraulicPaperBase(HydraulicPlant):
         self.dt = self.params.dt
         self._x = np.zeros(3)
         self._tau_stop = 0.0
-        self._pv: np.ndarray | None = None  # the parameter vector, made on first use
-        self._pt: tuple[float, ...] = ()  # the same numbers as a tuple (faster from Python)
 
     #: one period of this plant: ``core(vector, theta, theta_dot, tau, u, tau_ext) ->
     #: (theta, theta_dot, tau, stop torque)``; the compiled loops call the same function
@@ -294,20 +288,21 @@ class _HydraulicPaperBase(HydraulicPlant):
     def _vector(self) -> np.ndarray:
         raise NotImplementedError
 
-    @property
+    @cached_property
     def vector(self) -> np.ndarray:
         """The (read-only) parameter vector ``core`` reads (layout P_* or P_A...); made on
         first use (a batch builds two plants a variant and reads it once)."""
-        if self._pv is None:
-            v = self._vector()
-            v.flags.writeable = False
-            self._pv, self._pt = v, tuple(v.tolist())
-        return self._pv
+        v = self._vector()
+        v.flags.writeable = False
+        return v
+
+    @cached_property
+    def _pt(self) -> tuple[float, ...]:
+        """``vector`` as a tuple of floats (the same numbers, read faster from Python)."""
+        return tuple(self.vector.tolist())
 
     def step(self, u: float, tau_ext: float = 0.0) -> JointState:
         x = self._x
-        if not self._pt:
-            self.vector  # noqa: B018  (makes the vector and its tuple)
         th, om, tau, self._tau_stop = self.core(self._pt, float(x[0]), float(x[1]),
                                                 float(x[2]), u, tau_ext)
         self._x = np.array([th, om, tau])
