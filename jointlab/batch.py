@@ -73,13 +73,16 @@ def _row(name: str, index: int, keys: Sequence[str], params: dict, metrics: dict
     return row
 
 
-def _slow(name: str, index: int, keys: Sequence[str], overrides: Mapping) -> dict:
-    """One variant through ``build_cases`` + ``run_built`` (the Python loop)."""
-    try:
-        built = experiments.build_cases(name, overrides)
-    except JointlabError as e:  # a build error: the row gets the resolved params
-        params = experiments.get(name).resolve(overrides)
-        return _row(name, index, keys, params, None, str(e), False, False)
+def _slow(name: str, index: int, keys: Sequence[str], overrides: Mapping,
+          built: experiments.Built | None = None) -> dict:
+    """One variant through ``build_cases`` (unless ``built`` already is) + ``run_built``
+    (the Python loop)."""
+    if built is None:
+        try:
+            built = experiments.build_cases(name, overrides)
+        except JointlabError as e:  # a build error: the row gets the resolved params
+            params = experiments.get(name).resolve(overrides)
+            return _row(name, index, keys, params, None, str(e), False, False)
     try:
         res = experiments.run_built(built, plots=False)
     except Diverged as e:
@@ -98,24 +101,24 @@ def _run_chunk(name: str, items: list[tuple[int, Mapping]], keys: Sequence[str],
     pending: list[tuple[int, experiments.Built, int, int]] = []  # index, built, start, n
     jobs: list = []
     for index, ov in items:
+        built: experiments.Built | None = None
         if fast:
             try:
                 built = experiments.build_cases(name, ov)
                 mine = [prepare(c.plant, c.controller, c.reference, c.duration,
                                 c.disturbance, c.x0, c.control_period, c.seed,
                                 {"case": c.label}) for c in built.cases]
-            except Unsupported as e:
+            except Unsupported as e:  # runs in Python below, from the cases just built
                 _say_fallback(name, str(e))
-                mine = None
             except JointlabError as e:  # a build error: the row gets the resolved params
                 rows[index] = _row(name, index, keys, exp.resolve(ov), None, str(e), False,
                                    True)
                 continue
-            if mine is not None:
+            else:
                 pending.append((index, built, len(jobs), len(mine)))
                 jobs += mine
                 continue
-        rows[index] = _slow(name, index, keys, ov)
+        rows[index] = _slow(name, index, keys, ov, built)
     results = run_jobs(jobs) if jobs else []
     for index, built, start, n in pending:
         params = built.params

@@ -37,6 +37,8 @@ SUFFIX_UNITS = (("_m3_per_s", "m^3/s"), ("_rad_s", "rad/s"), ("_rad", "rad"), ("
 MAGIC = "# jointlab-log v1"
 #: the sidecar's "format" and "version"
 FORMAT, VERSION = "jointlab-log", 2
+#: how an infinity is written in CSV (logs and tables): a float to pandas, polars and DuckDB
+INF_TEXT = "1e999"
 #: rows formatted at a time when a log holds an infinity
 _CHUNK_ROWS = 100_000
 
@@ -57,7 +59,7 @@ def write_floats(f: IO[str], data: np.ndarray) -> None:
     for i in range(0, len(data), _CHUNK_ROWS):
         buf = io.StringIO()
         np.savetxt(buf, data[i:i + _CHUNK_ROWS], fmt="%.17g", delimiter=",")
-        f.write(buf.getvalue().replace("inf", "1e999"))  # numbers hold "inf" only so
+        f.write(buf.getvalue().replace("inf", INF_TEXT))  # numbers hold "inf" only so
 
 
 def unit_of(name: str) -> str:

@@ -64,6 +64,7 @@ def reproduce(out_dir: Path, progress: bool = True, keep_runs: bool = False) -> 
     """Run everything into ``out_dir``; returns the path of index.html. The runs' logs
     (CSV, ~170 MB) go to ``out_dir/runs`` with ``keep_runs``, else to a temporary folder
     that is removed (the report keeps the figures, metrics and claims)."""
+    import contextlib
     import tempfile
 
     from tqdm import tqdm
@@ -74,8 +75,9 @@ def reproduce(out_dir: Path, progress: bool = True, keep_runs: bool = False) -> 
     out_dir.mkdir(parents=True, exist_ok=True)
     sections, claims = [], []
     runs = _variants()
-    with tempfile.TemporaryDirectory(dir=out_dir, prefix=".runs-") as tmp:
-        base = out_dir / "runs" if keep_runs else Path(tmp)
+    with contextlib.ExitStack() as stack:
+        base = out_dir / "runs" if keep_runs else Path(stack.enter_context(
+            tempfile.TemporaryDirectory(dir=out_dir, prefix=".runs-")))
         for name, sets, label, fails, note in tqdm(runs, desc="reproduce", unit="exp",
                                                     disable=not progress):
             sub = base / (name if label == "default" else f"{name}__{label}")

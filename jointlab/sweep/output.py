@@ -14,6 +14,7 @@ import pandas as pd
 from jointlab import experiments
 from jointlab.batch import claim_columns
 from jointlab.files import atomic_path, write_text
+from jointlab.log import INF_TEXT
 from jointlab.report import save_figure
 
 #: metric thresholds drawn on heat maps (the issue's design limits)
@@ -83,8 +84,8 @@ def _csv_frame(df: pd.DataFrame) -> pd.DataFrame:
             continue
         if out is df:
             out = df.copy()
-        out[c] = [("" if math.isnan(v) else "1e999" if v == math.inf
-                   else "-1e999" if v == -math.inf else f"{v:.17g}")
+        out[c] = [("" if math.isnan(v) else INF_TEXT if v == math.inf
+                   else "-" + INF_TEXT if v == -math.inf else f"{v:.17g}")
                   for v in col.to_numpy(dtype=float)]
     return out
 
