@@ -236,6 +236,18 @@ def at(proxy: UdpFaultProxy, t: float, fn) -> threading.Thread:
     return th
 
 
+def run_while(proxy: UdpFaultProxy, worker, out, t: float, fn) -> tuple[dict, dict]:
+    """The worker's run through ``proxy`` with ``fn()`` called at ``t`` [s] on the proxy's
+    clock (``at``); the proxy is closed after. Returns (the run, the proxy's counts)."""
+    try:
+        th = at(proxy, t, fn)
+        res = worker(client_args(proxy, out))
+        th.join(5)
+    finally:
+        counts = proxy.close()
+    return res, counts
+
+
 # -- rows the loop rides out --------------------------------------------------------------
 RIDE = {
     "no fault (the reference row)": [],
@@ -288,12 +300,7 @@ def _replay_across(joint, worker, tmp_path) -> dict:
         old = [d for t, to, d in list(proxy.record) if to == "joint" and t < t2]
         proxy.inject(old, per_ms=4)
 
-    try:
-        th = at(proxy, 0.0, replay)
-        res = worker(client_args(proxy, tmp_path))
-        th.join(5)
-    finally:
-        counts = proxy.close()
+    res, counts = run_while(proxy, worker, tmp_path, 0.0, replay)
     got = rides_out(tmp_path, res)
     assert counts["injected"] > 300, counts
     # the server answered the old session's commands with END (not applied), which the
@@ -321,12 +328,7 @@ def _second_client(joint, worker, tmp_path) -> dict:
         finally:
             d.close()
 
-    try:
-        th = at(proxy, T_ON, second)
-        res = worker(client_args(proxy, tmp_path))
-        th.join(5)
-    finally:
-        proxy.close()
+    res, _counts = run_while(proxy, worker, tmp_path, T_ON, second)
     got = rides_out(tmp_path, res)
     assert refusal and "in use by another controller" in refusal[0], refusal
     return got
@@ -381,12 +383,7 @@ def _take_over(joint, worker, tmp_path) -> dict:
         d.stop()
         d.close()
 
-    try:
-        th = at(proxy, T_ON, take)
-        res = worker(client_args(proxy, tmp_path))
-        th.join(5)
-    finally:
-        proxy.close()
+    res, _counts = run_while(proxy, worker, tmp_path, T_ON, take)
     assert took
     return stops(tmp_path, res, proxy, "taken over by another controller", took[0], 0.005)
 
@@ -402,11 +399,8 @@ def _server_restart(worker, tmp_path) -> dict:
     proc, port = serve()
     proxy = UdpFaultProxy(port).start()
     try:
-        th = at(proxy, T_ON, proc.kill)
-        res = worker(client_args(proxy, tmp_path))
-        th.join(5)
+        res, _counts = run_while(proxy, worker, tmp_path, T_ON, proc.kill)
     finally:
-        proxy.close()
         proc.wait()
     got = stops(tmp_path, res, proxy, "watchdog", T_ON, 0.030)
     rec = [d for _t, to, d in proxy.record if to == "joint"]
