@@ -1,0 +1,1 @@
+"""Limbs: several joints as one chain (the shipped models are in ``jointlab.limbs.models``)."""
