@@ -194,6 +194,25 @@ def test_the_arms_elbow_does_not_depend_on_forearm_rotation():
         assert abs(m[k, k] - e.link_inertia_kgm2) <= TOL
 
 
+@pytest.mark.parametrize("model, frame, joint, axis, sign", [
+    ("armar6-arm", "hand_tcp", "ArmL2_Sho1", 0, 1),   # flexion: the hand goes forward
+    ("armar6-arm", "hand_tcp", "ArmL3_Sho2", 1, 1),   # abduction: out to the left
+    ("armar6-arm", "hand_tcp", "ArmL5_Elb1", 0, 1),   # elbow flexion: forward
+    ("armar6-arm", "hand_tcp", "ArmL1_Cla1", 0, 1),   # clavicle: the shoulder forward
+    ("sarcos-leg", "foot", "hip_pitch", 0, 1),        # paper 000: + is forward
+    ("sarcos-leg", "foot", "knee_pitch", 0, -1),      # knee flexion: the foot goes back
+])
+def test_positive_joint_motion_goes_where_the_record_says(model, frame, joint, axis, sign):
+    p = Pair(model)
+    q = np.zeros(p.pm.nq)
+    q[p.rec.joint_names.index(joint)] = 0.3
+    pin.framesForwardKinematics(p.pm, p.pd, q)
+    moved = p.pd.oMf[p.pm.getFrameId(frame)].translation.copy()
+    pin.framesForwardKinematics(p.pm, p.pd, np.zeros(p.pm.nq))
+    rest = p.pd.oMf[p.pm.getFrameId(frame)].translation
+    assert sign * (moved[axis] - rest[axis]) > 0.01
+
+
 def test_every_actuator_holds_its_limb_anywhere(pair):
     rng = np.random.default_rng(7)
     effort = np.array([j.effort_nm for j in pair.rec.joints])
@@ -240,7 +259,7 @@ def _record(name: str) -> dict:
 def test_bad_actuator_maps_are_one_line_errors(edit, message):
     rec = _record("armar6-arm")
     edit(rec["actuators"])
-    with pytest.raises(JointlabError, match=None) as e:
+    with pytest.raises(JointlabError) as e:
         models.parse_actuator_map(rec["actuators"], models.load_model("armar6-arm").joint_names)
     assert message in str(e.value) and "\n" not in str(e.value)
 

@@ -64,7 +64,7 @@
     <parent link="torso"/>
     <child link="clavicle"/>
     <origin xyz="0.0 0.0 0.0" rpy="0 0 0"/>
-    <axis xyz="0.0 0.0 1.0"/>
+    <axis xyz="0.0 0.0 -1.0"/>
     <limit lower="-1.3962634016" upper="1.3962634016" velocity="1.63636" effort="176.0"/>
   </joint>
   <joint name="ArmL2_Sho1" type="revolute">

@@ -189,7 +189,7 @@ def arm_record() -> dict:
     eff = "the actuator's peak torque N k_t i_max"
     specs = [  # name, parent, child, origin, origin source, axis, meaning, lo, hi, range
         ("ArmL1_Cla1", "torso", "clavicle", [0.0, 0.0, 0.0], "base at the clavicle axis",
-         [0.0, 0.0, 1.0], "clavicle swings the shoulder forward (vertical axis)",
+         [0.0, 0.0, -1.0], "clavicle swings the shoulder forward (vertical axis)",
          -1.3962634016, 1.3962634016, "iai: +-80 deg", large, peak_l, speed_l),
         ("ArmL2_Sho1", "clavicle", "shoulder1", [0.0, c15, s15],
          "iai: 0.3 m from the clavicle axis, 15 deg up; the 15 deg tilt of iai's ArmL2_Sho1 "
