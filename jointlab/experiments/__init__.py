@@ -26,6 +26,7 @@ MODULES = (
     "jointlab.experiments.hydraulic_bode",
     "jointlab.experiments.tbvc",
     "jointlab.experiments.ident",
+    "jointlab.experiments.ident_electric",
 )
 
 

@@ -18,7 +18,7 @@ from pathlib import Path
 
 from jointlab.errors import JointlabError, json_safe
 
-KINDS = ("model", "gravity", "kod")
+KINDS = ("model", "gravity", "kod", "electric")
 
 
 def _model(rec, args) -> dict:
@@ -90,13 +90,23 @@ def cmd_identify(args: argparse.Namespace) -> int:
     from jointlab.files import check_input, check_output_dir, write_text
     from jointlab.ident.logs import load_log
 
-    check_input(args.log, "log file")
+    for path in args.log:
+        check_input(path, "log file")
     if args.out is not None:  # before any work
         check_output_dir(args.out)
-    rec = load_log(args.log, valve_ratio=args.valve_ratio,
-                   need_valve_ratio=args.kind != "gravity")
-    out = {"model": _model, "gravity": _gravity, "kod": _kod}[args.kind](rec, args)
-    out["data"] = _data(rec, args.kind)
+    if args.kind == "electric":
+        from jointlab.ident.electric import identify_electric
+
+        out = identify_electric(args.log, args.valve_ratio, args.period_s)
+    else:
+        if len(args.log) != 1:
+            raise JointlabError(f"--kind {args.kind} takes one log, got {len(args.log)} "
+                                f"(several logs: --kind electric)")
+        args.log = args.log[0]
+        rec = load_log(args.log, valve_ratio=args.valve_ratio,
+                       need_valve_ratio=args.kind != "gravity", period_s=args.period_s)
+        out = {"model": _model, "gravity": _gravity, "kod": _kod}[args.kind](rec, args)
+        out["data"] = _data(rec, args.kind)
     if args.out is not None:
         write_text(Path(args.out) / f"identify_{args.kind}.json",
                    json.dumps(json_safe(out), indent=2))
@@ -144,11 +154,17 @@ def add_parser(subparsers) -> None:
     """Add ``identify`` to the jointlab CLI."""
     from jointlab.cli import number
     p = subparsers.add_parser("identify", help="fit models from a logged CSV or robot MCAP log")
-    p.add_argument("log", type=Path, help="CSV log (t, theta, theta_dot, tau, u, ...) or a "
-                                         "robot run's MCAP log")
+    p.add_argument("log", type=Path, nargs="+",
+                   help="CSV log (t, theta, theta_dot, tau, u, ...) or a robot run's MCAP "
+                        "log; --kind electric takes several (e.g. ident-elec's two)")
     p.add_argument("--kind", choices=KINDS, default="model",
                    help="model: the paper's structured model; gravity: from holds; "
-                        "kod: K_od (and inertia) from a drop")
+                        "kod: K_od (and inertia) from a drop; electric: the electric joint "
+                        "(u the current set point [A]) from ident-elec-* logs")
+    p.add_argument("--period-s", type=number("--period-s", 0.0, 1.0, lo_open=True),
+                   default=None,
+                   help="robot logs: the joint's control period [s] (default: the log's "
+                        "meta control_period_s; a robot log with neither is an error)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--out", type=Path, default=None, help="write JSON (and Bode plots) here")
     p.add_argument("--valve-ratio",

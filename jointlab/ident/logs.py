@@ -144,13 +144,16 @@ def read_any(source: str | Path | Log) -> tuple[Log, str]:
 
 
 def load_log(source: str | Path | Log, min_samples: int = 200,
-             valve_ratio: float | None = None, need_valve_ratio: bool = True) -> Record:
+             valve_ratio: float | None = None, need_valve_ratio: bool = True,
+             period_s: float | None = None) -> Record:
     """Read (if a path: CSV or MCAP) and check a log; returns a ``Record``.
 
     min_samples: fewest samples accepted; valve_ratio: model valve units per logged unit of
     ``u`` (None: the meta's ``valve_ratio``; missing there is an error if need_valve_ratio,
     else 1, for fits that do not use u). A log with ``fresh`` and ``meas_time_s`` columns
-    (a robot log) is read on its fresh samples (see the module doc).
+    (a robot log) is read on its fresh samples (see the module doc) on the grid of its
+    control period: ``period_s`` [s], else the meta's ``control_period_s``; a robot log
+    with neither is an error (never a period guessed from the samples).
     """
     lg, name = read_any(source)
     missing = [c for c in REQUIRED if c not in lg]
@@ -161,7 +164,7 @@ def load_log(source: str | Path | Log, min_samples: int = 200,
     cols = {c: np.asarray(lg[c], dtype=float) for c in lg.names}
     steps = dropped = None
     if "fresh" in cols:
-        cols, steps, dropped, dt_robot = _fresh_samples(name, cols, meta)
+        cols, steps, dropped, dt_robot = _fresh_samples(name, cols, meta, period_s)
     n = cols["t"].size
     if n < min_samples:
         kind = " fresh" if steps is not None else ""
@@ -183,6 +186,9 @@ def load_log(source: str | Path | Log, min_samples: int = 200,
                                 f"(t={t[i]:.6g} then {t[i + 1]:.6g} s)")
         dt = float(np.median(d))
         spread = float(np.max(np.abs(d - dt)) / dt)
+        if period_s is not None and abs(period_s - dt) > UNIFORM_TOL * dt:
+            raise JointlabError(f"{name}: --period-s {period_s:g} s differs from the log's "
+                                f"sampling interval {dt:g} s")
         if spread > UNIFORM_TOL:
             raise JointlabError(f"{name}: time column 't' is not uniformly sampled (interval "
                                 f"varies by {100 * spread:.3g} % of {dt:g} s; allowed "
@@ -208,7 +214,7 @@ def load_log(source: str | Path | Log, min_samples: int = 200,
 _CYCLE_COLS = ("fresh", "stopped", "meas_time_s", "lateness_s", "compute_s")
 
 
-def _fresh_samples(name: str, cols: dict, meta: dict
+def _fresh_samples(name: str, cols: dict, meta: dict, period: float | None
                    ) -> tuple[dict, np.ndarray, dict, float]:
     """A robot log's rows reduced to one sample per measurement (see the module doc):
     (columns, steps between samples, what was dropped, period [s])."""
@@ -232,18 +238,20 @@ def _fresh_samples(name: str, cols: dict, meta: dict
     starts = idx[first]
     last = np.zeros(starts.size, dtype=int)
     last[group] = idx  # the last row of each group wins
-    period = meta.get("control_period_s")
+    if period is None:
+        if "control_period_s" not in meta:
+            raise JointlabError(f"{name}: a robot log without its control period: the "
+                                f"meta has no control_period_s; pass --period-s T (the "
+                                f"joint's control period [s])")
+        period = meta_number(name, "control_period_s", meta["control_period_s"], 0.0, 1.0,
+                             lo_open=True)
+    dt = check_range("period_s", period, 0.0, 1.0, lo_open=True)
     mt = cols.get("meas_time_s")
     if mt is not None and np.all(np.isfinite(mt[starts])):
         tt, clock = mt[starts], "meas_time_s"
     else:  # the driver gives no sensor time: the loop's time of each fresh row
         tt, clock = cols["t"][starts], "t"
     d = np.diff(tt)
-    if period is None:
-        if d.size == 0:
-            raise JointlabError(f"{name}: one measurement is not a record")
-        period = float(np.min(d[d > 0])) if np.any(d > 0) else 0.0
-    dt = meta_number(name, "control_period_s", period, 0.0, 1.0, lo_open=True)
     r = d / dt
     steps = np.rint(r).astype(int)
     bad = (steps < 1) | (np.abs(r - steps) > 0.01)
