@@ -6,7 +6,8 @@ theta_dot [rad/s], theta_ddot [rad/s^2], tau_ff [N m]. Calling it on a float giv
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -101,3 +102,62 @@ class TorqueProfile:
         steps = Steps(self.times, self.values).sample(t)
         z = _zeros(t)
         return Reference(z + self.theta, z, z, steps.theta)
+
+
+@dataclass(frozen=True)
+class VelocityPasses:
+    """Constant-velocity passes theta_lo -> theta_hi -> theta_lo [rad] at each speed of
+    ``speeds`` [rad/s] (for friction identification): trapezoidal velocity with acceleration
+    ``accel`` [rad/s^2] at each end, ``dwell`` [s] at rest before and after each pass;
+    holds theta_lo before and after. Sampled on a grid of ``dt`` [s], linear in between;
+    ``duration`` [s] is the whole profile's length."""
+
+    theta_lo: float
+    theta_hi: float
+    speeds: tuple[float, ...]
+    accel: float
+    dwell: float = 0.3
+    dt: float = 1e-3
+    # set by __post_init__: the profile on its grid
+    _grid: np.ndarray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        check_range("accel_rad_s2", self.accel, 0.0, 1e4, lo_open=True)
+        check_range("dwell", self.dwell, 0.0, 1e3)
+        check_range("dt", self.dt, 1e-6, 1.0)
+        if not self.theta_hi > self.theta_lo:
+            raise JointlabError(f"theta_hi_rad={self.theta_hi:g} must be above theta_lo_rad="
+                                f"{self.theta_lo:g}")
+        if not self.speeds:
+            raise JointlabError("speeds_rad_s: give at least one speed")
+        span, a, dt = self.theta_hi - self.theta_lo, self.accel, self.dt
+        rest = np.zeros(int(round(self.dwell / dt)))
+        parts = [rest]
+        for v in self.speeds:
+            check_range("speeds_rad_s", v, 0.0, 100.0, lo_open=True)
+            if v * v / a > span:
+                raise JointlabError(f"speed {v:g} rad/s does not reach its cruise within "
+                                    f"{span:g} rad at accel_rad_s2={a:g}; allowed speeds up "
+                                    f"to {math.sqrt(a * span):.3g} rad/s")
+            t_pass = 2 * v / a + (span - v * v / a) / v
+            t = (np.arange(int(round(t_pass / dt))) + 0.5) * dt
+            prof = np.minimum(np.minimum(a * t, v), a * (t_pass - t))
+            prof *= span / (np.sum(prof) * dt)  # each pass covers the span exactly
+            parts += [prof, rest, -prof, rest]
+        vel = np.append(np.concatenate(parts), 0.0)
+        theta = self.theta_lo + np.concatenate([[0.0], np.cumsum(vel[:-1]) * dt])
+        acc = np.append(np.diff(vel) / dt, 0.0)
+        object.__setattr__(self, "_grid", np.vstack([theta, vel, acc]))
+
+    @property
+    def duration(self) -> float:
+        """Length of the profile [s]."""
+        return (self._grid.shape[1] - 1) * self.dt
+
+    def sample(self, t: np.ndarray) -> Reference:
+        tt = np.asarray(t, dtype=float)
+        grid_t = np.arange(self._grid.shape[1]) * self.dt
+        th, om, acc = (np.interp(tt, grid_t, row) for row in self._grid)
+        if tt.ndim == 0:
+            return Reference(float(th), float(om), float(acc), 0.0)
+        return Reference(th, om, acc, _zeros(tt))

@@ -30,55 +30,19 @@ from jointlab.errors import JointlabError
 from jointlab.excitation import KINDS, make_excitation
 from jointlab.experiments import register
 from jointlab.experiments.spec import Case, Claim, Experiment, Param
+from jointlab.experiments.tbvc import gravity_model
 from jointlab.ident.electric import fit_electric
 from jointlab.ident.logs import load_log
 from jointlab.log import Log
-from jointlab.models import GravityModel
 from jointlab.plants import make_plant, option_params, plant_names
 from jointlab.plants.electric import GRAVITY, ElectricArmar6, ElectricJointParams
 from jointlab.report import plot_timeseries
 from jointlab.signals import Reference, StartState
+from jointlab.trajectories import VelocityPasses
 
 #: the plant options these experiments offer (all of ``electric-armar6``'s)
 PLANT_OPTIONS = ("mass_scale", "friction_scale", "stiffness_scale", "torque_noise_nm")
 ROWS = [["theta", "theta_ref"], ["theta_dot", "theta_dot_ref"], ["tau", "tau_des"], ["u"]]
-
-
-class SweepReference:
-    """Constant-velocity passes theta_lo -> theta_hi -> theta_lo [rad] at each speed of
-    ``speeds`` [rad/s], trapezoidal velocity with acceleration ``accel`` [rad/s^2] at each
-    end and ``dwell`` [s] at rest between passes; holds theta_lo before and after."""
-
-    def __init__(self, theta_lo: float, theta_hi: float, speeds: tuple[float, ...],
-                 accel: float, dwell: float = 0.3, dt: float = 1e-3) -> None:
-        if not theta_hi > theta_lo:
-            raise JointlabError(f"theta_hi_rad={theta_hi:g} must be above theta_lo_rad="
-                                f"{theta_lo:g}")
-        span = theta_hi - theta_lo
-        v_parts = [np.zeros(int(round(dwell / dt)))]
-        for v in speeds:
-            if v * v / accel > span:
-                raise JointlabError(f"speed {v:g} rad/s does not reach its cruise within "
-                                    f"{span:g} rad at accel_rad_s2={accel:g}; allowed speeds "
-                                    f"up to {np.sqrt(accel * span):.3g} rad/s")
-            t_acc, t_cruise = v / accel, (span - v * v / accel) / v
-            n = int(round((2 * t_acc + t_cruise) / dt))
-            t = (np.arange(n) + 0.5) * dt
-            prof = np.minimum(np.minimum(accel * t, v), accel * (2 * t_acc + t_cruise - t))
-            prof *= span / (np.sum(prof) * dt)  # each pass covers the span exactly
-            rest = np.zeros(int(round(dwell / dt)))
-            v_parts += [prof, rest, -prof, rest]
-        vel = np.concatenate(v_parts)
-        self.t = np.arange(vel.size + 1) * dt
-        self.theta_dot = np.append(vel, 0.0)
-        self.theta = theta_lo + np.concatenate([[0.0], np.cumsum(vel) * dt])
-        self.duration = float(self.t[-1])
-
-    def sample(self, t):
-        th = np.interp(t, self.t, self.theta)
-        om = np.interp(t, self.t, self.theta_dot)
-        z = np.zeros_like(np.asarray(t, dtype=float))
-        return Reference(th, om, z, z)
 
 
 class TorqueExcitation:
@@ -147,8 +111,7 @@ def controller(p: dict) -> LowLevelTorqueControl:
     nominal = make_plant(p["plant"])
     assert isinstance(nominal, ElectricArmar6)
     prm = nominal.params
-    th = np.linspace(-2.6, 2.6, 53)
-    gm = GravityModel.fit(th, np.array([-nominal.gravity_torque(float(x)) for x in th]))
+    gm = gravity_model({"plant": p["plant"], "gravity_model_error": 0.0})
     loop = PITorqueLoop(p["kp"], p["ki"], prm.current_max_a, nominal.dt,
                         k_ff=1.0 / prm.torque_per_amp_nm_per_a, kdt=p["kdt"])
     law = TorqueSum((GravityCompensation(gm), PositionVelocity(p["k_pos"], p["k_vel"])))
@@ -158,7 +121,7 @@ def controller(p: dict) -> LowLevelTorqueControl:
 def sweep_case(p: dict) -> Case:
     """The passes of ``p`` from rest at theta_lo."""
     plant = build_plant(p)
-    ref = SweepReference(p["theta_lo_rad"], p["theta_hi_rad"], tuple(p["speeds_rad_s"]),
+    ref = VelocityPasses(p["theta_lo_rad"], p["theta_hi_rad"], tuple(p["speeds_rad_s"]),
                          p["accel_rad_s2"], dt=plant.dt)
     return Case("sweep", plant, controller(p), ref, ref.duration, None,
                 StartState(p["theta_lo_rad"], 0.0), seed=p["seed"])
@@ -242,4 +205,4 @@ _experiment("ident-elec", "Identification: every parameter of the electric joint
             SWEEP_KEYS + MULTISINE_KEYS, lambda p: [sweep_case(p), multisine_case(p)], _CLAIM,
             "ident-elec-sweep and ident-elec-multisine, one fit over both logs.")
 
-__all__ = ["SweepReference", "TorqueExcitation", "controller", "multisine_case", "sweep_case"]
+__all__ = ["TorqueExcitation", "controller", "multisine_case", "sweep_case"]

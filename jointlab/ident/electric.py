@@ -79,12 +79,15 @@ class Estimate:
 @dataclass(frozen=True)
 class ElectricFit:
     """The estimates (``Estimate`` records), the parameters left out with the reason, the
-    frequency response used for the gear (None if none), and what each log gave."""
+    frequency response used for the gear (None if none), what each log gave (``logs``) and
+    what the fit used (``summary``: seconds of rows, frequency bins, the gear fit's rms
+    log-error)."""
 
     estimates: tuple[Estimate, ...]
     not_identified: dict[str, str]
     response: FrequencyResponse | None
-    data: list[dict] = field(default_factory=list)
+    logs: list[dict] = field(default_factory=list)
+    summary: dict = field(default_factory=dict)
 
     def __getitem__(self, name: str) -> Estimate:
         for e in self.estimates:
@@ -387,7 +390,7 @@ def fit_electric(recs: list[Record] | Record, cutoff_hz: float = 20.0,
     link, lcov = _row(rows, _LINK, "link row", lags)
     not_identified: dict[str, str] = {}
     bins = _bins(segs, link["c_sin_nm"].value, link["c_cos_nm"].value, band_hz, segment_s)
-    k_gear, gear = math.inf, dict[str, Estimate]()
+    k_gear, gear, rms = math.inf, dict[str, Estimate](), math.nan
     for _ in range(3):  # motor row with the gear's k, then the gear with that row
         motor, _cov = _row(rows, _MOTOR, "motor row", lags)
         p = {n: e.value for n, e in {**link, **motor}.items()}
@@ -397,7 +400,7 @@ def fit_electric(recs: list[Record] | Record, cutoff_hz: float = 20.0,
                 f"fewer than 6 coherent frequency-response bins in {band_hz[0]:g}-"
                 f"{band_hz[1]:g} Hz (run ident-elec-multisine)"))
             break
-        gear, _rms = _fit_gear(bins, p)
+        gear, rms = _fit_gear(bins, p)
         k_gear = gear["gear_stiffness_nm_per_rad"].value
         rows = _rows(segs, cutoff_hz, omega_dz_rad_s, still_rad_s, min_rest_s, k_gear)
     est = {**link, **motor, **gear}
@@ -423,9 +426,11 @@ def fit_electric(recs: list[Record] | Record, cutoff_hz: float = 20.0,
              "motor_coulomb_nm", "mgl_nm", "mass_com_kgm", "gravity_offset_rad",
              "gear_stiffness_nm_per_rad", "gear_damping_nms_per_rad", "c_sin_nm", "c_cos_nm",
              "sensor_lag_s", "current_delay_s", "response_delay_s")
-    data.append({"regression_s": rows.used_s, "frequency_bins": int(bins.f.size)})
+    summary = {"regression_s": rows.used_s, "frequency_bins": int(bins.f.size)}
+    if gear:
+        summary["gear_fit_rms_log_error"] = rms
     return ElectricFit(tuple(est[n] for n in order if n in est), not_identified,
-                       bins.response, data)
+                       bins.response, data, summary)
 
 
 def identify_electric(paths: list, valve_ratio: float | None = None,
@@ -447,8 +452,7 @@ def identify_electric(paths: list, valve_ratio: float | None = None,
     fit = fit_electric(recs)
     out = fit.to_json()
     out["data"] = {"logs": [{"log": getattr(p, "name", str(p)), **d}
-                            for p, d in zip(paths, fit.data, strict=False)],
-                   **fit.data[-1]}
+                            for p, d in zip(paths, fit.logs, strict=True)], **fit.summary}
     return out
 
 
