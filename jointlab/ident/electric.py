@@ -310,8 +310,11 @@ def _bins(segs: list[Segment], c_sin: float, c_cos: float, band: tuple[float, fl
         if len(sg) < 2 * int(round(segment_s / sg.dt)):
             continue
         r = sg.tau_ff if sg.tau_ff is not None and np.std(sg.tau_ff) > 0 else None
-        fr = estimate_response(sg.u, sg.tau, sg.dt, r, segment_s, f_min_hz=band[0],
-                               f_max_hz=band[1], input_name="u", output_name="tau")
+        try:
+            fr = estimate_response(sg.u, sg.tau, sg.dt, r, segment_s, f_min_hz=band[0],
+                                   f_max_hz=band[1], input_name="u", output_name="tau")
+        except JointlabError:  # no input power in the band: nothing to learn here
+            continue
         ok = fr.reliable
         if not ok.any():
             continue
@@ -380,6 +383,8 @@ def fit_electric(recs: list[Record] | Record, cutoff_hz: float = 20.0,
     check_range("still_rad_s", still_rad_s, 0.0, 10.0)
     check_range("segment_s", segment_s, 0.0, 1e4, lo_open=True)
     check_range("max_gap_s", max_gap_s, 0.0, 1.0)
+    check_range("lags", lags, 0, 1000)
+    check_range("band_hz[0]", band_hz[0], 0.0, band_hz[1], hi_open=True)
     segs, data = [], []
     for r in recs:
         sg, info = grid_segments(r, max_gap_s, MIN_SEGMENT_S)
@@ -391,8 +396,13 @@ def fit_electric(recs: list[Record] | Record, cutoff_hz: float = 20.0,
     not_identified: dict[str, str] = {}
     bins = _bins(segs, link["c_sin_nm"].value, link["c_cos_nm"].value, band_hz, segment_s)
     k_gear, gear, rms = math.inf, dict[str, Estimate](), math.nan
-    for _ in range(3):  # motor row with the gear's k, then the gear with that row
+    for i in range(3):  # motor row with the gear's k, then the gear with that row
+        if i:
+            rows = _rows(segs, cutoff_hz, omega_dz_rad_s, still_rad_s, min_rest_s, k_gear)
         motor, _cov = _row(rows, _MOTOR, "motor row", lags)
+        if motor["torque_per_amp_nm_per_a"].value <= 0:
+            raise JointlabError("N k_t came out <= 0: is u the motor current set point [A] "
+                                "(and tau the joint torque, positive in +theta)?")
         p = {n: e.value for n, e in {**link, **motor}.items()}
         if bins.f.size < 6:
             not_identified.update(dict.fromkeys(
@@ -402,12 +412,11 @@ def fit_electric(recs: list[Record] | Record, cutoff_hz: float = 20.0,
             break
         gear, rms = _fit_gear(bins, p)
         k_gear = gear["gear_stiffness_nm_per_rad"].value
-        rows = _rows(segs, cutoff_hz, omega_dz_rad_s, still_rad_s, min_rest_s, k_gear)
     est = {**link, **motor, **gear}
     # derived: m g l, m l and the gravity offset from (c_sin, c_cos), delta method
     cs, cc = est["c_sin_nm"].value, est["c_cos_nm"].value
     C = lcov[3:5, 3:5]
-    mgl = math.hypot(cs, cc)
+    mgl = max(math.hypot(cs, cc), 1e-12)  # (a horizontal joint: no gravity)
     g1 = np.array([cs, cc]) / mgl
     g2 = np.array([-cc, cs]) / mgl ** 2
     se_mgl = math.sqrt(float(g1 @ C @ g1))
