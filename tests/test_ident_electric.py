@@ -152,6 +152,7 @@ def test_cli_two_logs_and_one_line_errors(logs, tmp_path, capsys):
             (["--kind", "hydra", str(a)], ("--kind", "electric", "model")),
             (["--kind", "model", str(a), str(b)], ("one log", "--kind electric")),
             (["--kind", "electric", str(a), "--valve-ratio", "2"], ("--valve-ratio",)),
+            (["--kind", "electric", str(a), "--period-s", "0.002"], ("--period-s", "0.001")),
     ):
         assert main(["identify", *argv]) == 2
         err = capsys.readouterr().err
