@@ -3,9 +3,10 @@ control and log it for ``jointlab identify --kind electric`` (docs/identificatio
 
 - ident-elec-sweep: slow constant-velocity passes over a wide angle range at several speeds,
   both ways (friction on both sides of the sensor, gravity m g l, N k_t);
-- ident-elec-multisine: a multisine (or chirp, PRBS) in the torque feed-forward [N m] of the
-  joint held at theta_op, up to past the gear mode (inertias, N k_t, gear stiffness from the
-  frequency response current -> torque);
+- ident-elec-multisine: a multisine (or chirp, PRBS) in the torque feed-forward [N m] while
+  the position reference moves one way at pass_speed_rad_s (so the motor never reverses and
+  its Coulomb friction stays a constant torque; 0 holds theta_start), up to past the gear
+  mode (inertias, N k_t, gear stiffness from the frequency response current -> torque);
 - ident-elec: both cases, one fit over both logs (every parameter).
 
 The joint is held and moved by a position/velocity loop with gravity compensation whose
@@ -197,9 +198,10 @@ _experiment("ident-elec-sweep", "Identification: slow velocity passes of the ele
             "Constant-velocity passes over theta_lo..theta_hi at each speed, both ways: "
             "friction (motor and link side), gravity m g l, N k_t (jointlab identify --kind "
             "electric).")
-_experiment("ident-elec-multisine", "Identification: torque multisine on the held electric "
-            "joint", MULTISINE_KEYS, lambda p: [multisine_case(p)], (),
-            "A multisine in tau_ff about theta_op, up to past the gear mode: link and motor "
+_experiment("ident-elec-multisine", "Identification: torque multisine on the electric joint "
+            "moving one way", MULTISINE_KEYS, lambda p: [multisine_case(p)], (),
+            "A multisine in tau_ff while the position reference moves one way (the motor "
+            "never reverses), up to past the gear mode: link and motor "
             "inertia, N k_t, gear stiffness from the frequency response current -> torque.")
 _experiment("ident-elec", "Identification: every parameter of the electric joint",
             SWEEP_KEYS + MULTISINE_KEYS, lambda p: [sweep_case(p), multisine_case(p)], _CLAIM,

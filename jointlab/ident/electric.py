@@ -166,7 +166,7 @@ def grid_segments(rec: Record, max_gap_s: float, min_s: float
                             np.interp(g, pos, rec.tau[a:b]), np.repeat(rec.u[a:b], reps), r,
                             measured, dt))
         bridged += int(np.sum(st > 1))
-        filled += m - (b - a)
+        filled += int(m - (b - a))
     return segs, {"segments": len(segs), "bridged_gaps": bridged,
                   "interpolated_samples": filled, "dropped_s": dropped_s}
 
