@@ -73,6 +73,30 @@ def unit_of(name: str) -> str:
     return ""
 
 
+def command_unit(command_name: str) -> str:
+    """The unit a plant's ``command_name`` gives in brackets (``"motor current set point
+    [A]"`` -> ``"A"``), else ``UNITS["u"]``."""
+    head, sep, tail = command_name.rpartition("[")
+    return tail.rstrip().rstrip("]").strip() if sep and tail.rstrip().endswith("]") \
+        else UNITS["u"]
+
+
+def command_limits(plant) -> list[float] | None:
+    """A plant's ``command_limits()`` as log metadata: [low, high] in the units of ``u``
+    (a list, as JSON gives it back), or None."""
+    lim = plant.command_limits()
+    return None if lim is None else [float(lim[0]), float(lim[1])]
+
+
+def column_units(names: Iterable[str], command_name: str | None = None) -> dict[str, str]:
+    """Each column's unit (``unit_of``), ``u`` in the unit of the plant's command
+    (``command_unit``) when its ``command_name`` is given."""
+    out = {n: unit_of(n) for n in names}
+    if command_name is not None and "u" in out:
+        out["u"] = command_unit(command_name)
+    return out
+
+
 @dataclass
 class Log:
     """Equal-length float columns (``columns[name]`` -> 1-D array) and a metadata dict."""
@@ -121,7 +145,7 @@ class Log:
             if len(data):
                 write_floats(f, data)
         side = {"format": FORMAT, "version": VERSION, "csv": path.name,
-                "units": {n: unit_of(n) for n in names}, "meta": self.meta}
+                "units": column_units(names, self.meta.get("command")), "meta": self.meta}
         with atomic_write(meta_path(path), "w", encoding="utf-8", newline="\n") as f:
             f.write(json.dumps(side, indent=1, sort_keys=True, default=str) + "\n")
         return path

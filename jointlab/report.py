@@ -1,67 +1,66 @@
-"""Figures and the HTML report with the claims table."""
+"""The HTML report: the claims table, each experiment's metrics (grids as tables) and its
+figures (PNG shown, SVG linked)."""
 
 from __future__ import annotations
 
 import html
 import json
+import math
+import re
 from pathlib import Path
 
-import numpy as np
-
 from jointlab.errors import json_safe
-from jointlab.files import atomic_path, write_text
-from jointlab.log import Log
+from jointlab.figures import svg_path
+from jointlab.files import write_text
+
+#: a metric of one case of a grid: base name, omega_des [rad/s], tau_des [N m], mode
+_NUM = r"-?\d+(?:\.\d+)?(?:e[-+]?\d+)?"
+_GRID_KEY = re.compile(rf"^(?P<base>.+)_w(?P<w>{_NUM})_t(?P<t>{_NUM})$")
 
 
-def use_agg() -> None:
-    """Select matplotlib's file backend (no screen needed)."""
-    import matplotlib
-
-    matplotlib.use("Agg", force=True)
+def _fmt(v) -> str:
+    return f"{v:.4g}" if isinstance(v, float) else html.escape(str(v))
 
 
-def save_figure(fig, path: str | Path, dpi: int = 90) -> Path:
-    """Lay out ``fig``, write it as PNG to ``path``, close it; returns the path."""
-    import matplotlib.pyplot as plt
-
-    path = Path(path)
-    fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=dpi, format=path.suffix.lstrip(".") or "png")
-    plt.close(fig)
-    return path
-
-
-LABELS = {"theta": "theta [rad]", "theta_dot": "theta_dot [rad/s]", "tau": "tau [N m]",
-          "tau_des": "tau_des [N m]", "u": "u [command]", "tau_ext": "tau_ext [N m]",
-          "theta_ref": "theta_ref [rad]", "tau_ff": "tau_ff [N m]"}
-
-
-def plot_timeseries(logs: dict[str, Log], rows: list[list[str]], path: Path, title: str,
-                    t_max: float | None = None) -> Path:
-    """One subplot per row; each row lists columns to overlay; one line style per log."""
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(len(rows), 1, sharex=True, figsize=(8, 2.1 * len(rows) + 0.6))
-    axes = np.atleast_1d(axes)
-    for ax, cols in zip(axes, rows, strict=True):
-        for label, lg in logs.items():
-            t = lg["t"]
-            m = t <= t_max if t_max is not None else slice(None)
-            for c in cols:
-                if c in lg:
-                    ls = "--" if c.endswith("_ref") or c in ("tau_des", "tau_ff") else "-"
-                    name = f"{label}: {c}" if len(logs) > 1 else c
-                    ax.plot(t[m], lg[c][m], ls, lw=1.1, label=name)
-        ax.set_ylabel(LABELS.get(cols[0], cols[0]))
-        ax.grid(True, alpha=0.3)
-        n_lines = len(ax.get_lines())
-        if len(cols) > 1 or len(logs) > 1:  # at most 6 legend rows, however many lines
-            ax.legend(fontsize=7 if n_lines <= 6 else 5, loc="best",
-                      ncol=max(1, -(-n_lines // 6)))
-    axes[-1].set_xlabel("t [s]")
-    fig.suptitle(title, fontsize=10)
-    return save_figure(fig, path)
+def metric_tables(metrics: dict, bounds: dict[str, tuple[float, float]] | None = None
+                  ) -> str:
+    """The metrics as HTML: those of one case of an omega_des x tau_des grid (key
+    ``<metric>_w<omega>_t<tau>``) as one table per metric (rows omega_des [rad/s], columns
+    tau_des [N m]), the others as one name/value table. A grid cell outside ``bounds``
+    ({metric: (lo, hi)}, a claim's) is marked."""
+    bounds = bounds or {}
+    grids: dict[str, dict[tuple[float, float], object]] = {}
+    plain = []
+    for k, v in metrics.items():
+        m = _GRID_KEY.match(k)
+        if m:
+            grids.setdefault(m["base"], {})[(float(m["w"]), float(m["t"]))] = v
+        else:
+            plain.append((k, v))
+    parts = []
+    if plain:
+        rows = "".join(f"<tr><td>{html.escape(k)}</td><td>{_fmt(v)}</td></tr>"
+                       for k, v in plain)
+        parts.append(f'<table class="metrics"><tr><th>metric</th><th>value</th></tr>'
+                     f"{rows}</table>")
+    for base, cells in grids.items():
+        ws = sorted({w for w, _ in cells})
+        ts = sorted({t for _, t in cells})
+        lo, hi = bounds.get(base, (-math.inf, math.inf))
+        head = "".join(f"<th>{t:g}</th>" for t in ts)
+        body = []
+        for w in ws:
+            tds = []
+            for t in ts:
+                v = cells.get((w, t))
+                bad = isinstance(v, float) and not (lo <= v <= hi)
+                tds.append(f'<td{" class=n" if bad else ""}>{"" if v is None else _fmt(v)}'
+                           "</td>")
+            body.append(f"<tr><th>{w:g}</th>{''.join(tds)}</tr>")
+        parts.append(f'<table class="grid"><caption>{html.escape(base)}</caption>'
+                     f"<tr><th>omega_des [rad/s] \\ tau_des [N m]</th>{head}</tr>"
+                     f"{''.join(body)}</table>")
+    return "".join(parts)
 
 
 def write_report(out_dir: Path, sections: list[dict], claims: list[dict],
@@ -96,24 +95,29 @@ def write_report(out_dir: Path, sections: list[dict], claims: list[dict],
                          for k, v in (papers or {}).items())
     secs = []
     for s in sections:
-        mets = "".join(f"<li>{html.escape(k)} = {v:.5g}</li>" if isinstance(v, float) else
-                       f"<li>{html.escape(k)} = {html.escape(str(v))}</li>"
-                       for k, v in s["metrics"].items())
-        figs = "".join(f'<img src="{html.escape(Path(f).name)}" width="640">'
-                       for f in s["figures"])
+        mets = metric_tables(s["metrics"], s.get("bounds"))
+        figs = "".join(
+            f'<figure><img src="{html.escape(Path(f).name)}" width="720" '
+            f'alt="{html.escape(Path(f).stem)}"><figcaption><a href="'
+            f'{html.escape(svg_path(f).name)}">{html.escape(svg_path(f).name)}</a> (vector)'
+            "</figcaption></figure>" for f in s["figures"])
         note = f"<p>{html.escape(s['note'])}</p>" if s.get("note") else ""
-        secs.append(f"<h2>{html.escape(s['title'])}</h2>{note}<ul>{mets}</ul>{figs}")
+        secs.append(f"<h2>{html.escape(s['title'])}</h2>{note}{mets}{figs}")
     page = f"""<!doctype html><html><head><meta charset="utf-8"><title>jointlab report</title>
 <style>body{{font-family:sans-serif;max-width:1000px;margin:auto}}
 table{{border-collapse:collapse;font-size:13px}}td,th{{border:1px solid #aaa;padding:3px 6px}}
-td.y{{background:#cfc}}td.n{{background:#fcc}}tr.bad td{{font-weight:bold}}</style></head>
+td.y{{background:#cfc}}td.n{{background:#fcc}}tr.bad td{{font-weight:bold}}
+table.metrics,table.grid{{display:inline-table;vertical-align:top;margin:4px 12px 8px 0}}
+caption{{font-weight:bold;font-size:12px}}figure{{margin:8px 0}}
+figcaption{{font-size:11px}}img{{max-width:100%;height:auto}}</style></head>
 <body><h1>jointlab: papers reproduced in simulation</h1>
 <ul>{paper_list}</ul>
 <p>{n_ok} of {n_def} claims hold in the variants meant to reproduce the paper;
 {n_as} of {len(claims)} rows come out as expected (variants that show a known contradiction are
 expected to fail).</p>
-<table><tr><th>experiment</th><th>variant</th><th>paper's claim</th><th>paper value</th>
-<th>metric</th><th>ours</th><th>tolerance</th><th>holds</th><th>as expected</th></tr>
+<table class="claims"><tr><th>experiment</th><th>variant</th><th>paper's claim</th>
+<th>paper value</th><th>metric</th><th>ours</th><th>tolerance</th><th>holds</th>
+<th>as expected</th></tr>
 {''.join(rows)}</table>
 {''.join(secs)}</body></html>"""
     return write_text(out_dir / "index.html", page)

@@ -8,6 +8,7 @@ from pathlib import Path
 from jointlab import experiments
 from jointlab.errors import JointlabError
 from jointlab.experiments.spec import PAPER_TITLES
+from jointlab.figures import svg_path
 from jointlab.plants import PLANTS
 
 #: variants beyond the defaults: (experiment, overrides, label, metrics expected to fail, why)
@@ -88,10 +89,13 @@ def reproduce(out_dir: Path, progress: bool = True, keep_runs: bool = False) -> 
                     dst = out_dir / (Path(a).stem + ("" if label == "default" else f"__{label}")
                                      + ".png").replace("=", "-")
                     shutil.copyfile(a, dst)
+                    if svg_path(a).is_file():
+                        shutil.copyfile(svg_path(a), svg_path(dst))
                     figs.append(str(dst))
             exp = experiments.get(name)
             sections.append({"title": section_title(name, label), "metrics": res.metrics,
-                             "figures": figs, "note": note or exp.description})
+                             "figures": figs, "note": note or exp.description,
+                             "bounds": {c.metric: (c.lo, c.hi) for c in exp.claims}})
             for c in res.claims:
                 c["variant"] = label
                 c["expected"] = c["metric"] not in fails

@@ -14,7 +14,7 @@ import numpy as np
 from jointlab.control.base import Controller
 from jointlab.disturbances import NoDisturbance
 from jointlab.errors import JointlabError
-from jointlab.log import Log, unit_of
+from jointlab.log import Log, column_units, command_limits
 from jointlab.plants.base import Plant
 from jointlab.signals import Reference, Start, StartState
 
@@ -134,7 +134,8 @@ def simulate(plant: Plant, controller: Controller, reference, duration: float,
     columns = {"t": t, **cols, "theta_ref": np.array(r_th), "theta_dot_ref": np.array(r_om),
                "tau_ff": np.array(r_ff), **extra}
     m = {"plant": plant.name, "command": plant.command_name, "control_period_s": period,
-         "units": {k: unit_of(k) for k in columns}}
+         "command_limits": command_limits(plant),
+         "units": column_units(columns, plant.command_name)}
     if meta:
         m.update(meta)
     return Log(columns, m)

@@ -208,10 +208,12 @@ def run_built(built: Built, out_dir: str | Path | None = None, plots: bool = Tru
             p = lg.to_csv(out / f"{built.name}_{label}.csv")
             res.artifacts += [str(p), str(meta_path(p))]
         if plots and built.experiment.plot is not None:
-            from jointlab.report import use_agg
+            from jointlab.figures import svg_path, use_agg
 
             use_agg()
-            res.artifacts += [str(p) for p in built.plot(logs, metrics, out)]
+            for p in built.plot(logs, metrics, out):
+                res.artifacts += [str(p)] + ([str(svg_path(p))] if svg_path(p).is_file()
+                                             else [])
         write_text(out / f"{built.name}_metrics.json", json.dumps(res.to_json(), indent=2))
     res.wall_s = time.perf_counter() - t0
     return res

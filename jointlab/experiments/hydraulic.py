@@ -18,9 +18,17 @@ from jointlab.experiments.hydraulic_common import (
 )
 from jointlab.experiments.metrics import rms, slope, step_metrics, time_until_below
 from jointlab.experiments.spec import Case, Claim, Experiment, Param
+from jointlab.figures import (
+    case_colours,
+    case_legend,
+    draw_bounds,
+    draw_claim,
+    envelope,
+    plot_timeseries,
+    save_figure,
+)
 from jointlab.log import Log
 from jointlab.plants.hydraulic_paper import PAPER_K_OD_OPTIMUM, PAPER_STOP_RAD
-from jointlab.report import plot_timeseries, save_figure
 from jointlab.signals import JointState, StartState
 from jointlab.trajectories import Hold, Quintic, Steps
 
@@ -28,11 +36,24 @@ ROWS = [["theta", "theta_ref"], ["theta_dot"], ["tau", "tau_des"], ["u"]]
 FREE_ROWS = [["theta"], ["theta_dot"], ["tau", "tau_des"], ["u"]]
 
 
-def _plot(rows=ROWS, t_max: float | None = None):
+def _plot(rows=ROWS, t_max: float | None = None, marks=None):
+    """A time-series plot; ``marks(p, logs, m, claim)`` gives the callable that draws the
+    claims on the panels (``plot_timeseries``'s ``marks``), ``claim(metric)`` the
+    experiment's claim on a metric."""
     def plot(p: dict, logs: dict[str, Log], m: dict, out: Path, name: str) -> list[Path]:
+        from jointlab.experiments import get
+
+        draw = None if marks is None else marks(p, logs, m, get(name).claim)
         return [plot_timeseries(logs, rows, out / f"{name}.png",
-                                f"{name} ({p['plant']})", t_max=t_max)]
+                                f"{name} ({p['plant']})", t_max=t_max, marks=draw)]
     return plot
+
+
+def _rms_marks(p, logs, m, claim):
+    """rms_torque_nm: its bound at +- on the torque panel."""
+    return lambda ax: draw_claim(ax["tau"], claim("rms_torque_nm"), symmetric=True,
+                                 text=f"claim on rms tau: {claim('rms_torque_nm').bounds()} "
+                                      "N m")
 
 
 # -- back-driving (Figs. 3, 4) -----------------------------------------------------------
@@ -64,7 +85,8 @@ def _backdrive(name: str, fig: str, amp: float, freq: float, claim: Claim) -> Ex
             Param("cycles", 2.0, "cycles measured [-]", 0.5, 20.0),
             Param("hand_stiffness_nm_per_rad", 3000.0, "hand grip stiffness [N m/rad]", 10.0,
                   1e6))),
-        _backdrive_build, _backdrive_metrics, _plot(FREE_ROWS + [["tau_ext"]]), (claim,),
+        _backdrive_build, _backdrive_metrics, _plot(FREE_ROWS + [["tau_ext"]],
+                                                    marks=_rms_marks), (claim,),
         description="A hand (spring-damper on a sine path) moves the limb; the servo tries "
                     "to keep the joint torque at zero. rms_torque_nm measures how well.")
 
@@ -98,22 +120,42 @@ def _hold_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
             "max_torque_minus_desired_nm": terr}
 
 
+#: one count of a 22-bit joint encoder [rad]: a drift below it is no result, only rounding
+ENCODER_COUNT_RAD = 2 * np.pi / 2**22
+
+
 def _hold_plot(p: dict, logs: dict[str, Log], m: dict, out: Path, name: str) -> list[Path]:
+    """Left: torque against angle (desired and measured); right: the velocity after release
+    against the claim's bound. The drift is written as a number (below one encoder count it
+    is floating-point rounding, not a result)."""
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(1, 2, figsize=(9, 3.6))
-    for lg in logs.values():
+    from jointlab.experiments import get
+
+    colours = case_colours(logs)
+    fig, ax = plt.subplots(1, 2, figsize=(10, 3.8))
+    for lab, lg in logs.items():
         w = lg.window(p["settle_s"], np.inf)
-        ax[0].plot(w["theta"], w["tau_des"], "b.", ms=2)
-        ax[0].plot(w["theta"], w["tau"], "r.", ms=2)
-        ax[1].plot(w["t"] - p["settle_s"], w["theta"] - w["theta"][0])
+        ax[0].plot(w["theta"], w["tau_des"], "o", color=colours[lab], ms=5, mfc="none")
+        ax[0].plot(w["theta"], w["tau"], ".", color=colours[lab], ms=2)
+        ax[1].plot(*envelope(w["t"] - p["settle_s"], w["theta_dot"]), color=colours[lab],
+                   lw=1.0)
+    draw_claim(ax[1], get(name).claim("max_abs_velocity_rad_s"), symmetric=True)
+    drift = m["max_drift_rad"]
+    ax[1].set_title(f"max drift {drift:.2g} rad: below one 22-bit encoder count\n"
+                    f"({ENCODER_COUNT_RAD:.2g} rad), floating-point rounding only"
+                    if drift < ENCODER_COUNT_RAD else f"max drift {drift:.3g} rad", fontsize=8)
+    ax[0].plot([], [], "ko", mfc="none", ms=5, label="tau_des (circles)")
+    ax[0].plot([], [], "k.", label="tau measured (dots)")
     ax[0].set_xlabel("theta [rad]")
-    ax[0].set_ylabel("torque [N m] (blue desired, red actual)")
+    ax[0].set_ylabel("torque [N m]")
     ax[1].set_xlabel("t after release [s]")
-    ax[1].set_ylabel("drift [rad]")
+    ax[1].set_ylabel("theta_dot [rad/s]")
     for a in ax:
         a.grid(alpha=0.3)
-    fig.suptitle(f"{name} ({p['plant']}, gravity_model={p['gravity_model']})")
+        a.legend(fontsize=6, loc="lower right")
+    case_legend(fig, colours, title="hold")
+    fig.suptitle(f"{name} ({p['plant']}, gravity_model={p['gravity_model']})", fontsize=9)
     return [save_figure(fig, out / f"{name}.png")]
 
 
@@ -145,9 +187,14 @@ def _drop_build(p: dict) -> list[Case]:
     return cases
 
 
+#: |theta_dot| [rad/s] below which a drop's swing is over (swing_time_s)
+SWING_BELOW_RAD_S = 0.05
+
+
 def _drop_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
     def one(lg: Log) -> tuple[float, float, float]:
-        return (float(np.abs(lg["tau"]).max()), time_until_below(lg["t"], lg["theta_dot"], 0.05),
+        return (float(np.abs(lg["tau"]).max()), time_until_below(lg["t"], lg["theta_dot"],
+                                                                   SWING_BELOW_RAD_S),
                 float(np.abs(lg["theta_dot"]).max()))
 
     peak, swing, vmax = one(logs["drop"])
@@ -160,18 +207,38 @@ def _drop_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
     return m
 
 
+def _swing_marks(p, logs, m, claim):
+    """swing_time_s: the time bound, and the 0.05 rad/s the swing time is measured to."""
+    def draw(ax):
+        c = claim("swing_time_s")
+        draw_bounds(ax["theta_dot"], -SWING_BELOW_RAD_S, SWING_BELOW_RAD_S,
+                    f"|theta_dot| < {SWING_BELOW_RAD_S:g} rad/s ends the swing")
+        draw_claim(ax["theta_dot"], c, axis="x", text=f"claim: swing over by {c.hi:g} s")
+    return draw
+
+
+def _peak_marks(p, logs, m, claim):
+    """peak_torque_ratio: the drop's torque bound, the ratio times the no-K_od peak."""
+    c = claim("peak_torque_ratio")
+    peak0 = float(np.abs(logs["no_kod"]["tau"]).max()) if "no_kod" in logs else None
+    if peak0 is None:
+        return None
+    return lambda ax: draw_claim(ax["tau"], c, scale=peak0, symmetric=True,
+                                 text=f"claim: peak |tau| {c.bounds()} x no-K_od peak")
+
+
 _DROP_KEYS = (Param("release_rad", -0.45, "release angle [rad]", -0.46, 1.7),
               Param("duration_s", 20.0, "duration [s]", 1.0, 120.0))
 register(hydraulic_experiment(
     "hyd-drop", "Limb dropped from -0.45 rad, torque servo at tau_des = 0", "000", "Fig. 9",
     hydraulic_params(gravity=None, extra=_DROP_KEYS), _drop_build,
-    _drop_metrics, _plot(FREE_ROWS, t_max=3.0),
+    _drop_metrics, _plot(FREE_ROWS, t_max=4.0, marks=_swing_marks),
     (Claim("swing_time_s", "the limb does not swing freely and quickly damps out (we read: "
            "within 3 s)", None, hi=3.0),)))
 register(hydraulic_experiment(
     "hyd-drop-ff", "Drop with oil-damping feed-forward K_od = 1700", "000", "Figs. 10-12",
     hydraulic_params(k_od=1700.0, gravity=None, extra=_DROP_KEYS),
-    _drop_build, _drop_metrics, _plot(FREE_ROWS),
+    _drop_build, _drop_metrics, _plot(FREE_ROWS, marks=_peak_marks),
     (Claim("k_od_cancel", "computed optimum K_od = 1760 (within 2 %)", PAPER_K_OD_OPTIMUM,
            0.98 * PAPER_K_OD_OPTIMUM, 1.02 * PAPER_K_OD_OPTIMUM),
      Claim("peak_torque_ratio", "torque is lower than without K_od (at most a fifth)", None,
@@ -225,6 +292,15 @@ def _stop_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
     return m
 
 
+def _stop_marks(p, logs, m, claim):
+    """min_theta_rad's band and comes_back_rad's line (off the stop) on the angle panel."""
+    def draw(ax):
+        draw_claim(ax["theta"], claim("min_theta_rad"))
+        draw_claim(ax["theta"], claim("comes_back_rad"), offset=PAPER_STOP_RAD,
+                   text=f"claim: back {claim('comes_back_rad').bounds()} rad off the stop")
+    return draw
+
+
 _PUSH_ROWS = [["theta"], ["theta_dot"], ["tau", "tau_des"], ["tau_ext"]]
 register(hydraulic_experiment(
     "hyd-push", "Limb pushed forward under gravity + oil-damping compensation", "000",
@@ -235,7 +311,9 @@ register(hydraulic_experiment(
         Param("push_s", 0.2, "push duration [s]", 0.001, 5.0),
         Param("push_at_s", 0.5, "push start [s]", 0.0, 10.0),
         Param("duration_s", 6.0, "duration [s]", 1.0, 60.0))),
-    _push_build, _push_metrics, _plot(_PUSH_ROWS),
+    _push_build, _push_metrics, _plot(_PUSH_ROWS, marks=lambda p, logs, m, claim: lambda ax:
+                                      draw_claim(ax["theta_dot"],
+                                                 claim("final_velocity_rad_s"))),
     (Claim("final_velocity_rad_s", "after the push the velocity damps out (K_od below the "
            "optimum): we read final |theta_dot| < 10 % of the peak", None, -0.1, 0.1),),
     description="The claim's bound is 10 % of the default push's ~0.9 rad/s peak."))
@@ -247,7 +325,7 @@ register(hydraulic_experiment(
         Param("push_s", 0.25, "push duration [s]", 0.001, 5.0),
         Param("push_at_s", 0.3, "push start [s]", 0.0, 10.0),
         Param("duration_s", 3.0, "duration [s]", 1.0, 60.0))),
-    _push_build, _stop_metrics, _plot(_PUSH_ROWS),
+    _push_build, _stop_metrics, _plot(_PUSH_ROWS, marks=_stop_marks),
     (Claim("min_theta_rad", "the limb hits the metal stop at -0.464 rad (we allow 10 mrad "
            "past it)", PAPER_STOP_RAD, PAPER_STOP_RAD - 0.010, PAPER_STOP_RAD + 0.002),
      Claim("comes_back_rad", "and bounces back cleanly (we read: > 20 mrad off the stop)",
@@ -278,10 +356,20 @@ def _stiff_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
 
 
 def _stiff_plot(p: dict, logs: dict[str, Log], m: dict, out: Path, name: str) -> list[Path]:
+    from jointlab.experiments import get
+
     rows = [["theta", "theta_ref"], ["tau_ext"], ["tau", "tau_des"]]
+    c = get(name).claim("stiffness_nm_per_rad")
+
+    def draw(ax):  # the angles a stiffness within the claim's bounds gives
+        lg = logs["stiffness"]
+        x, te = lg["t"], lg["tau_ext"]
+        ax["theta"].fill_between(x, p["hold_rad"] + te / c.lo, p["hold_rad"] + te / c.hi,
+                                 color="0.2", alpha=0.15, lw=0,
+                                 label=f"claim: stiffness {c.bounds()} N m/rad")
     return [plot_timeseries(logs, rows, out / f"{name}.png",
                             f"{name} ({p['plant']}): "
-                            f"{m['stiffness_nm_per_rad']:.0f} N m/rad")]
+                            f"{m['stiffness_nm_per_rad']:.0f} N m/rad", marks=draw)]
 
 
 register(hydraulic_experiment(
@@ -320,6 +408,21 @@ def _step_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
     return m
 
 
+def _step_marks(p, logs, m, claim):
+    """t90_s's band after the step, overshoot's bound beyond each target."""
+    th0, d, ts = p["start_rad"], p["step_rad"], p["step_at_s"]
+
+    def draw(ax):
+        draw_claim(ax["theta"], claim("t90_s"), offset=ts, axis="x",
+                   text=f"claim: t90 {claim('t90_s').bounds()} s after the step")
+        c = claim("overshoot")
+        for sign in (1.0, -1.0):
+            draw_claim(ax["theta"], c, scale=sign * d, offset=th0 + sign * d,
+                       text=f"claim: overshoot {c.bounds()} of the step" if sign > 0 else
+                       "_")
+    return draw
+
+
 register(hydraulic_experiment(
     "hyd-step", "0.1 rad steps up and down with K_pos = 4500, K_vel = 250", "000", "Fig. 18",
     hydraulic_params(k_od=1700.0, k_pos=4500.0, k_vel=250.0, extra=(
@@ -327,7 +430,7 @@ register(hydraulic_experiment(
         Param("step_rad", 0.1, "step size [rad] (run up and down)", 1e-4, 1.0),
         Param("step_at_s", 0.2, "step time [s]", 0.0, 10.0),
         Param("settle_s", 1.0, "time after the step [s]", 0.2, 30.0))),
-    _step_build, _step_metrics, _plot(t_max=None),
+    _step_build, _step_metrics, _plot(t_max=None, marks=_step_marks),
     (Claim("t90_s", "the move takes just over 100 ms (t90 in 85-125 ms, worst of up/down)",
            0.1, 0.085, 0.125),
      Claim("overshoot", "stable step, no significant overshoot (under 5 %)", None, hi=0.05),

@@ -101,13 +101,23 @@ def _plot(p: dict, logs: dict[str, Log], m: dict, out: Path, name: str) -> list[
     sys_fit = fit_structured(rec.split(p["fit_fraction"])[0], form=model_form(p)).statespace()
     paths = []
     frs = responses(p, lg)
+    from jointlab.experiments import get
+    from jointlab.figures import draw_claim
+
+    res = get(name).claim("resonance_hz")
     for output, idx, fig in OUTPUTS:
         fr = frs[output]
         unit = "N m" if output == "tau" else "rad/s"
+
+        def marks(axes, output=output):
+            if output == "tau":  # where the resonance claim is judged
+                draw_claim(axes[0], res, axis="x",
+                           text=f"claim: peak of |tau/u| in {res.bounds()} Hz")
         paths.append(fr.save_plot(
             out / f"{name}_{output}.png",
-            f"{fig}: valve command -> {output} [{unit} per model valve unit] ({p['plant']})",
-            {"fitted model": sys_fit, "paper's model": PAPER_SYS}, idx))
+            f"after {fig}: valve command -> {output} [{unit} per model valve unit] "
+            f"({p['plant']})",
+            {"fitted model": sys_fit, "paper's model": PAPER_SYS}, idx, marks=marks))
     return paths
 
 

@@ -29,6 +29,7 @@ from jointlab.experiments.hydraulic_common import (
     hydraulic_plant,
 )
 from jointlab.experiments.spec import Case, Claim, Param
+from jointlab.figures import plot_timeseries
 from jointlab.ident.logs import load_log
 from jointlab.ident.static import fit_gravity, fit_inertia, fit_kod
 from jointlab.ident.structured import (
@@ -38,7 +39,6 @@ from jointlab.ident.structured import (
 )
 from jointlab.log import Log
 from jointlab.plants.base import HydraulicPlant, Plant
-from jointlab.report import plot_timeseries
 from jointlab.signals import Command, JointState, StartState
 from jointlab.trajectories import Hold, Steps
 

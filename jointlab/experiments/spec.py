@@ -98,6 +98,13 @@ class Experiment:
             raise ValueError(f"{self.name}: plant options need a 'plant' key and a Param "
                              f"each (missing: {missing})")
 
+    def claim(self, metric: str) -> Claim:
+        """The claim judged on ``metric`` (for the figures that draw its bounds)."""
+        for c in self.claims:
+            if c.metric == metric:
+                return c
+        raise KeyError(f"{self.name} has no claim on {metric!r}")
+
     def param(self, name: str) -> Param:
         """The key ``name``; unknown keys raise listing the valid ones."""
         for p in self.params:

@@ -35,10 +35,17 @@ from jointlab.errors import JointlabError
 from jointlab.experiments import register
 from jointlab.experiments.metrics import rms
 from jointlab.experiments.spec import Case, Claim, Experiment, Param
+from jointlab.figures import (
+    case_colours,
+    case_legend,
+    draw_claim,
+    envelope,
+    plot_timeseries,
+    save_figure,
+)
 from jointlab.log import Log
 from jointlab.models import GravityModel
 from jointlab.plants import make_plant, option_params, plant_names
-from jointlab.report import plot_timeseries, save_figure
 from jointlab.signals import Reference, StartState
 
 FREE_SKIP_S = 0.5  # start of the free motion left out of the velocity error [s]
@@ -221,10 +228,26 @@ def _combine(per: dict[str, dict], p: dict) -> dict[str, float]:
     return out
 
 
+def _force_marks(p: dict, name: str):
+    """The hand-force claims (peak force at the lever arm, N) as +- torque bounds on the
+    tau_ext panel; the velocity claim around omega_des for a single case."""
+    from jointlab.experiments import get
+
+    exp = get(name.removesuffix("-traces"))
+    arm = p["lever_arm_m"]
+
+    def draw(ax):
+        for c in exp.claims:
+            if c.metric.endswith("force_n"):
+                draw_claim(ax["tau_ext"], c, scale=arm, symmetric=True,
+                           text=f"claim: {c.metric} {c.bounds()} N (x {arm:g} m lever arm)")
+    return draw
+
+
 def _plot(p: dict, logs: dict[str, Log], m: dict, out: Path, name: str) -> list[Path]:
     return [plot_timeseries(logs, ROWS, out / f"{name}.png", f"{name} ({p['plant']}, "
                             f"mode={p['mode']}, gravity model error "
-                            f"{p['gravity_model_error']:+.0%})")]
+                            f"{p['gravity_model_error']:+.0%})", marks=_force_marks(p, name))]
 
 
 def _grid_plot(p: dict, logs: dict[str, Log], m: dict, out: Path, name: str) -> list[Path]:
@@ -232,21 +255,33 @@ def _grid_plot(p: dict, logs: dict[str, Log], m: dict, out: Path, name: str) -> 
     (~0 in free motion, tau_des at rest on the hand)."""
     import matplotlib.pyplot as plt
 
+    from jointlab.experiments import get
+
+    exp = get(name)
     plant = build_plant(p)
+    colours = case_colours(logs)
     fig, ax = plt.subplots(2, 1, sharex=True, figsize=(8, 6))
     for label, lg in logs.items():
         w = float(lg["theta_dot_ref"][-1])
         grav = -np.array([plant.gravity_torque(float(x)) for x in lg["theta"]])
-        ax[0].plot(lg["t"], lg["theta_dot"] / w, lw=0.9, label=label)
-        ax[1].plot(lg["t"], lg["tau"] - grav, lw=0.9, label=label)
-    ax[0].axhline(1.0, color="k", ls="--", lw=0.8)
-    ax[0].set_ylim(-0.5, 2.0)
+        ax[0].plot(*envelope(lg["t"], lg["theta_dot"] / w), lw=0.9, color=colours[label])
+        ax[1].plot(*envelope(lg["t"], lg["tau"] - grav), lw=0.9, color=colours[label])
+    ax[0].axhline(1.0, color="k", ls="--", lw=0.8, label="omega_des")
+    c = exp.claim("velocity_rms_error_rel")
+    draw_claim(ax[0], c, offset=1.0, symmetric=True,
+               text=f"claim: rms error {c.bounds()} of omega_des (free motion)")
+    if any(k.metric == "contact_torque_error_ratio" for k in exp.claims):
+        for i, t in enumerate(sorted({abs(float(lg["tau_ff"][-1])) for lg in logs.values()})):
+            ax[1].axhline(t, color="0.2", ls="-.", lw=0.8,
+                          label="claim: at rest tau - gravity = tau_des (within max(0.5 N m, "
+                                "5 %))" if i == 0 else None)
     ax[0].set_ylabel("theta_dot / omega_des [-]")
     ax[1].set_ylabel("tau - gravity support [N m]")
     ax[1].set_xlabel("t [s] (released at 0; the drop is the hand)")
     for a in ax:
         a.grid(alpha=0.3)
-    ax[0].legend(fontsize=6, ncol=3)
+        a.legend(fontsize=6, loc="upper right")
+    case_legend(fig, colours, title="case (w: omega_des rad/s, t: tau_des N m)")
     fig.suptitle(f"{name} ({p['plant']}, mode={p['mode']}, gravity model error "
                  f"{p['gravity_model_error']:+.0%}): worst rms velocity error "
                  f"{m['velocity_rms_error_rel']:.1%}", fontsize=9)
@@ -398,18 +433,23 @@ def _nvp_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
 def _nvp_plot(p: dict, logs: dict[str, Log], m: dict, out: Path, name: str) -> list[Path]:
     import matplotlib.pyplot as plt
 
+    from jointlab.experiments import get
+
+    claim = get(name).claim("velocity_rms_error_rel_proposed")
     combos = list(itertools.product(_list(p["omega_des"]), _list(p["tau_des"])))
     fig, axes = plt.subplots(len(combos), 2, figsize=(10, 3.2 * len(combos)), squeeze=False)
     for row, (w, t) in zip(axes, combos, strict=True):
         for mode, color in (("proposed", "tab:blue"), ("naive", "tab:red")):
             lg = logs[_label(w, t, mode)]
-            row[0].plot(lg["t"], lg["theta_dot"], color=color, lw=1, label=mode)
-            row[1].plot(lg["t"], kd_from_log(p, lg, mode), color=color, lw=1, label=mode)
+            row[0].plot(*envelope(lg["t"], lg["theta_dot"]), color=color, lw=1, label=mode)
+            row[1].plot(*envelope(lg["t"], kd_from_log(p, lg, mode)), color=color, lw=1,
+                        label=mode)
         lg = logs[_label(w, t, "naive")]
-        row[0].plot(lg["t"], eq7_velocity(p, lg["theta"], w, t), "k:", lw=1,
+        row[0].plot(*envelope(lg["t"], eq7_velocity(p, lg["theta"], w, t)), "k:", lw=1,
                     label="Eq. 7 prediction (naive)")
-        row[0].axhline(w, color="gray", ls="--", lw=0.8)
-        row[0].set_ylim(min(0.0, 1.6 * w), max(0.0, 1.6 * w))
+        row[0].axhline(w, color="gray", ls="--", lw=0.8, label="omega_des")
+        draw_claim(row[0], claim, scale=abs(w), offset=w, symmetric=True,
+                   text=f"claim (proposed): rms error {claim.bounds()} of omega_des")
         row[0].set_ylabel("theta_dot [rad/s]")
         row[1].set_ylabel("k_d [N m s/rad]")
         row[0].set_title(f"omega_des={w:g} rad/s, tau_des={t:g} N m", fontsize=9)

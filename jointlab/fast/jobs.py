@@ -13,7 +13,7 @@ import numpy as np
 
 from jointlab.disturbances import NoDisturbance, TorqueSteps
 from jointlab.errors import JointlabError
-from jointlab.log import Log, unit_of
+from jointlab.log import Log, column_units, command_limits
 from jointlab.signals import Start, StartState
 from jointlab.simulate import time_grid
 
@@ -41,7 +41,8 @@ def plant_times(t: np.ndarray, n_sub: int, dt: float) -> np.ndarray:
 
 def job_meta(plant, period: float, meta: dict | None) -> dict:
     """A job's meta: the caller's, plus (under "_m") what ``simulate`` puts in its Log."""
-    m = {"plant": plant.name, "command": plant.command_name, "control_period_s": period}
+    m = {"plant": plant.name, "command": plant.command_name, "control_period_s": period,
+         "command_limits": command_limits(plant)}
     return dict(meta or {}) | {"_m": m}
 
 
@@ -52,7 +53,7 @@ def job_log(t: np.ndarray, ref: np.ndarray, head: dict, tail: dict, meta: dict) 
             **tail}
     meta = dict(meta)
     m = meta.pop("_m")
-    m["units"] = {k: unit_of(k) for k in cols}
+    m["units"] = column_units(cols, m["command"])
     m.update(meta)
     return Log(cols, m)
 

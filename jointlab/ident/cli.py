@@ -48,8 +48,8 @@ def _model(rec, args) -> dict:
 
 
 def _bode(rec, m, args) -> list[str]:
+    from jointlab.figures import use_agg
     from jointlab.ident.frequency import frequency_response
-    from jointlab.report import use_agg
 
     use_agg()
     ref = "u_exc" if "u_exc" in rec.extra else None

@@ -18,7 +18,6 @@ import numpy as np
 from scipy import signal as sps
 
 from jointlab.errors import JointlabError, check_range
-from jointlab.files import atomic_path
 from jointlab.ident.logs import Record, finite_column
 
 
@@ -90,31 +89,29 @@ class FrequencyResponse:
         return axes
 
     def save_plot(self, path: str | Path, title: str = "", models: dict | None = None,
-                  output: int = 0) -> Path:
-        """Write the plot, overlaying ``models`` ({label: python-control system}) evaluated
-        at these frequencies for output index ``output``; returns the path."""
-        import matplotlib.pyplot as plt
+                  output: int = 0, marks=None) -> Path:
+        """Write the plot (PNG and SVG, ``figures.save_figure``), overlaying ``models``
+        ({label: python-control system}) evaluated at these frequencies for output index
+        ``output``; ``marks(axes)`` adds more (a claim's band); returns the PNG's path."""
+        from jointlab.figures import save_figure
 
         axes = self.plot()
         f = self.frequency_hz
         grid = np.geomspace(f.min(), f.max(), 400) if f.size > 1 else f
         for lab, sys in (models or {}).items():
             plot_model(sys, grid, axes, lab, output=output)
-        axes[0].set_title(title)
-        axes[0].legend(fontsize=8)
-        path = Path(path)
-        with atomic_path(path) as tmp:
-            axes[0].figure.savefig(tmp, dpi=110, bbox_inches="tight",
-                                   format=path.suffix.lstrip(".") or "png")
-        plt.close(axes[0].figure)
-        return path
+        if marks is not None:
+            marks(axes)
+        axes[0].set_title(title, fontsize=9)
+        axes[0].legend(fontsize=7)
+        return save_figure(axes[0].figure, path)
 
 
 def _style(ax_m, ax_p, dB: bool, Hz: bool, deg: bool) -> None:
     ax_m.set_xscale("log")
     if not dB:
         ax_m.set_yscale("log")
-    ax_m.set_ylabel("magnitude [dB]" if dB else "magnitude")
+    ax_m.set_ylabel("magnitude [dB]" if dB else "magnitude [output per input unit]")
     ax_p.set_ylabel("phase [deg]" if deg else "phase [rad]")
     ax_p.set_xlabel("frequency [Hz]" if Hz else "frequency [rad/s]")
     for a in (ax_m, ax_p):

@@ -78,6 +78,11 @@ class Plant(ABC):
         """Extra internal signals to log each period (name with unit suffix -> value)."""
         return {}
 
+    def command_limits(self) -> tuple[float, float] | None:
+        """The command range the actuator delivers, (low, high) in the units of ``u``
+        (beyond it the command saturates), or None where the model has no limit."""
+        return None
+
     # -- sensing ---------------------------------------------------------------------
     def set_sensor_noise(self, theta_std: float = 0.0, theta_dot_std: float = 0.0,
                          tau_std: float = 0.0) -> None:

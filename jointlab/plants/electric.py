@@ -311,6 +311,10 @@ class ElectricArmar6(Plant):
         """Zero motor current."""
         return 0.0
 
+    def command_limits(self) -> tuple[float, float]:
+        """The current set point is clipped to +-current_max_a [A]."""
+        return (-self.params.current_max_a, self.params.current_max_a)
+
     def signals(self) -> dict[str, float]:
         x = self._x
         return {"current_a": float(x[X_I]),

@@ -412,6 +412,12 @@ class HydraulicPhysical(HydraulicPlant):
         torque leaks away (about 18 1/s), so the limb then sinks slowly under its weight."""
         return 0.0
 
+    def command_limits(self) -> tuple[float, float]:
+        """The valve current saturates at the rated current: u in +-rated_current_a /
+        current_per_unit_a [controller units]."""
+        u = self.params.rated_current_a / self.params.current_per_unit_a
+        return (-u, u)
+
     def signals(self) -> dict[str, float]:
         """Chamber pressures [Pa], spool opening [fraction of rated], valve current [A],
         flows into each side and the cross-piston leakage [m^3/s], cylinder force [N],

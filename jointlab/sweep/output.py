@@ -13,9 +13,9 @@ import pandas as pd
 
 from jointlab import experiments
 from jointlab.batch import claim_columns
+from jointlab.figures import save_figure
 from jointlab.files import atomic_path, write_text
 from jointlab.log import INF_TEXT
-from jointlab.report import save_figure
 
 #: metric thresholds drawn on heat maps (the issue's design limits)
 LIMITS = {"gain_margin_db": 6.0, "phase_margin_deg": 45.0}
@@ -157,7 +157,7 @@ def _limit(metric: str) -> float | None:
 def plot(df: pd.DataFrame, name: str, grid_keys: list[str], sampled: bool,
          out: Path) -> list[Path]:
     """Heat maps (two grid keys, no samples), lines (one grid key) or histograms (samples)."""
-    from jointlab.report import use_agg
+    from jointlab.figures import use_agg
 
     use_agg()
     import matplotlib.pyplot as plt
