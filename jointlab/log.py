@@ -31,7 +31,10 @@ UNITS = {
     "tau_ff": "N m", "tau_stop": "N m",
 }
 #: units a column name's suffix names (longest first), for plant signals and metrics
-SUFFIX_UNITS = (("_m3_per_s", "m^3/s"), ("_rad_s", "rad/s"), ("_rad", "rad"), ("_nm", "N m"),
+SUFFIX_UNITS = (("_nm_s_per_rad", "N m s/rad"), ("_nms_per_rad", "N m s/rad"),
+                ("_nm_per_rad", "N m/rad"), ("_m3_per_s", "m^3/s"), ("_rad_s", "rad/s"),
+                ("_db", "dB"), ("_deg", "deg"), ("_hz", "Hz"), ("_pct", "%"),
+                ("_percent", "%"), ("_rad", "rad"), ("_nm", "N m"),
                 ("_frac", "-"), ("_pa", "Pa"), ("_a", "A"), ("_n", "N"), ("_m", "m"),
                 ("_s", "s"))
 MAGIC = "# jointlab-log v1"

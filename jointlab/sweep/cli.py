@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import textwrap
 import time
 from pathlib import Path
 
@@ -80,12 +81,15 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     paths.append(write_summary(s, args.out))
     print(f"sweep: {args.name}  {s['variants']} variants on {args.backend} in {wall:.1f} s "
           f"({s['variants_per_s']:.0f} variants/s)")
-    print(f"  unstable (diverged): {s['unstable']}")
+    print(f"  diverged (the simulation blew up): {s['unstable']}")
     for r in s["unstable_listed"]:
         print(f"    variant {r['variant']}: " + ", ".join(f"{k}={v}" for k, v in r.items()
                                                         if k != "variant"))
     if s["linear_unstable"]:
-        print(f"  unstable linear loop (closed_loop_stable = 0): {s['linear_unstable']}")
+        print(f"  unstable linear loop (closed_loop_stable = 0): {s['linear_unstable']}, "
+              f"{s['linear_unstable_not_diverged']} of them bounded in the run (not "
+              "diverged)")
+        print("  " + textwrap.fill(s["stability_note"], 96, subsequent_indent="    "))
     if s["failed"]:
         print(f"  failed with an error: {s['failed']}")
     for c in s["claims"]:

@@ -13,12 +13,25 @@ import pandas as pd
 
 from jointlab import experiments
 from jointlab.batch import claim_columns
+from jointlab.errors import JointlabError
 from jointlab.figures import save_figure
 from jointlab.files import atomic_path, write_text
-from jointlab.log import INF_TEXT
+from jointlab.log import INF_TEXT, unit_of
+from jointlab.simulate import TAU_LIMIT, THETA_LIMIT
 
 #: metric thresholds drawn on heat maps (the issue's design limits)
 LIMITS = {"gain_margin_db": 6.0, "phase_margin_deg": 45.0}
+
+
+#: what "diverged" and "unstable linear loop" count, and why they differ
+STABILITY_NOTE = (
+    f"diverged: the simulation blew up (|theta| > {THETA_LIMIT:g} rad, |tau| > "
+    f"{TAU_LIMIT:g} N m or a non-finite command) and was stopped. Unstable linear loop "
+    "(closed_loop_stable = 0): the loop linearised at the operating point has a pole "
+    "outside the unit circle. A linearly unstable variant need not diverge: its oscillation "
+    "grows until something nonlinear bounds it (the hard stops, a limit cycle between them; "
+    "valve saturation on the physical plant) or the run ends before it grows past the "
+    "limits. Heat maps draw both kinds grey.")
 
 
 def metric_columns(df: pd.DataFrame, name: str, keys: list[str]) -> list[str]:
@@ -46,6 +59,10 @@ def summary(df: pd.DataFrame, name: str, keys: list[str], wall_s: float, backend
         claims.append({"metric": c.metric, "bounds": c.bounds(), "paper": c.text,
                        "holds": ok, "broken": n - ok, "fraction_holds": ok / n if n else 0.0})
 
+    lin_mask = (df["closed_loop_stable"] == 0.0) if "closed_loop_stable" in df else \
+        pd.Series(False, index=df.index)
+    lin, lin_bounded = int(lin_mask.sum()), int((lin_mask & ~df["diverged"]).sum())
+
     def listed(part: pd.DataFrame) -> list[dict]:
         return [{"variant": int(r["variant"]), **{k: _plain(r[k]) for k in keys}}
                 for _, r in part.head(max_listed).iterrows()]
@@ -53,8 +70,9 @@ def summary(df: pd.DataFrame, name: str, keys: list[str], wall_s: float, backend
     return {"experiment": name, "backend": backend, "variants": n, "wall_s": wall_s,
             "variants_per_s": n / wall_s if wall_s > 0 else math.inf,
             "unstable": int(len(div)), "unstable_listed": listed(div),
-            "linear_unstable": int((df["closed_loop_stable"] == 0.0).sum())
-            if "closed_loop_stable" in df else 0,
+            "linear_unstable": lin,
+            "linear_unstable_not_diverged": lin_bounded,
+            "stability_note": STABILITY_NOTE,
             "failed": int(len(failed)), "failed_listed": listed(failed),
             "fraction_all_claims_hold": float(df["claims_hold"].mean()) if n else 0.0,
             "broke_a_claim": int((~df["claims_hold"]).sum()), "claims": claims}
@@ -154,16 +172,49 @@ def _limit(metric: str) -> float | None:
     return None
 
 
+def _bounds(name: str) -> dict[str, list]:
+    """Each metric's thresholds to draw: its claims' (Claim objects) and the design
+    limits (``LIMITS``)."""
+    out: dict[str, list] = {}
+    for c in experiments.get(name).claims:
+        out.setdefault(c.metric, []).append(c)
+    return out
+
+
+def _key_label(name: str, key: str) -> str:
+    """A --set key's axis label with its unit: ``k_pos [N m/rad]``."""
+    try:
+        unit = experiments.get(name).param(key).unit
+    except JointlabError:  # not a key of the experiment (a column of the table)
+        unit = unit_of(key)
+    return f"{key} [{unit or '-'}]"
+
+
+def _metric_label(metric: str) -> str:
+    return f"{metric} [{unit_of(metric) or '-'}]"
+
+
+def unstable_mask(df: pd.DataFrame) -> np.ndarray:
+    """Variants whose linear loop is unstable (closed_loop_stable = 0) or that diverged:
+    drawn grey, left out of the colour scale."""
+    bad = df["diverged"].to_numpy(dtype=bool).copy()
+    if "closed_loop_stable" in df:
+        bad |= df["closed_loop_stable"].to_numpy(dtype=float) == 0.0
+    return bad
+
+
 def plot(df: pd.DataFrame, name: str, grid_keys: list[str], sampled: bool,
          out: Path) -> list[Path]:
-    """Heat maps (two grid keys, no samples), lines (one grid key) or histograms (samples)."""
-    from jointlab.figures import use_agg
+    """Heat maps (two grid keys, no samples), lines (one grid key) or histograms (samples);
+    every axis with its unit, the claims' thresholds drawn (``figures.draw_claim``)."""
+    from jointlab.figures import draw_bounds, draw_claim, use_agg
 
     use_agg()
     import matplotlib.pyplot as plt
 
     keys = [k for k in grid_keys if pd.api.types.is_numeric_dtype(df[k])]
     metrics = metric_columns(df, name, grid_keys)
+    claims = _bounds(name)
     paths: list[Path] = []
     if sampled or not grid_keys:
         fig = _panels(plt, len(metrics))
@@ -171,46 +222,68 @@ def plot(df: pd.DataFrame, name: str, grid_keys: list[str], sampled: bool,
             x = df[m].to_numpy()
             x = x[np.isfinite(x)]
             ax.hist(x, bins=min(60, max(5, int(np.sqrt(len(x))))), color="tab:blue")
-            ax.set_title(f"{m} (n={len(x)})", fontsize=8)
-            ax.tick_params(labelsize=7)
+            for c in claims.get(m, []):
+                draw_claim(ax, c, axis="x", text=f"claim {c.bounds()}")
+            lim = _limit(m)
+            if lim is not None:
+                draw_bounds(ax, lim, math.inf, f"design limit {lim:g}", axis="x",
+                            color="tab:red")
+            ax.set_xlabel(_metric_label(m), fontsize=7)
+            ax.set_ylabel("variants [-]", fontsize=7)
+            ax.set_title(f"n = {len(x)}", fontsize=7)
+            ax.tick_params(labelsize=6)
+            if ax.get_legend_handles_labels()[0]:
+                ax.legend(fontsize=5, loc="best")
         fig.suptitle(f"{name}: {len(df)} samples")
-        paths.append(save_figure(fig, out / "histograms.png", dpi=80))
+        paths.append(save_figure(fig, out / "histograms.png"))
     elif len(grid_keys) == 2 and len(keys) == 2:
         ky, kx = keys
+        bad = unstable_mask(df)
         for m in metrics:
-            tab = df.pivot_table(index=ky, columns=kx, values=m, aggfunc="mean", dropna=False)
+            d = df.copy()
+            if m != "closed_loop_stable":
+                d.loc[bad, m] = np.nan
+            tab = d.pivot_table(index=ky, columns=kx, values=m, aggfunc="mean", dropna=False)
             z = np.ma.masked_invalid(tab.to_numpy(dtype=float))
-            fig, ax = plt.subplots(figsize=(6, 4.6))
+            fig, ax = plt.subplots(figsize=(6.4, 4.8))
             cmap = plt.get_cmap("viridis").with_extremes(bad="0.75")
             xs, ys = tab.columns.to_numpy(float), tab.index.to_numpy(float)
             im = ax.pcolormesh(xs, ys, z, shading="nearest", cmap=cmap)
-            fig.colorbar(im, ax=ax, label=m)
-            lim = _limit(m)
-            if lim is not None and z.count() and z.min() < lim < z.max() and min(z.shape) > 1:
-                cs = ax.contour(xs, ys, z, levels=[lim], colors="w")
-                ax.clabel(cs, fmt=f"{lim:g}")
-            ax.set_xlabel(kx)
-            ax.set_ylabel(ky)
-            ax.set_title(f"{name}: {m} (grey: unstable or undefined)", fontsize=9)
-            paths.append(save_figure(fig, out / f"heatmap_{m}.png", dpi=80))
+            fig.colorbar(im, ax=ax, label=_metric_label(m))
+            levels = [v for c in claims.get(m, []) for v in (c.lo, c.hi) if math.isfinite(v)]
+            if _limit(m) is not None:
+                levels.append(_limit(m))
+            levels = sorted({v for v in levels if z.count() and z.min() < v < z.max()})
+            if levels and min(z.shape) > 1:
+                cs = ax.contour(xs, ys, z, levels=levels, colors="w", linewidths=1.2)
+                ax.clabel(cs, fmt="%g", fontsize=7)
+            ax.set_xlabel(_key_label(name, kx))
+            ax.set_ylabel(_key_label(name, ky))
+            grey = ("grey: linear loop unstable, diverged or undefined"
+                    if m != "closed_loop_stable" else "1 = stable, 0 = unstable")
+            ax.set_title(f"{name}: {m}\n({grey}; white: claim / design thresholds)",
+                         fontsize=8)
+            paths.append(save_figure(fig, out / f"heatmap_{m}.png"))
     elif len(grid_keys) == 1 and keys:
         k = keys[0]
         fig = _panels(plt, len(metrics))
         d = df.sort_values(k)
         for ax, m in zip(fig.axes, metrics, strict=False):
             ax.plot(d[k], d[m], ".-")
-            ax.set_xlabel(k, fontsize=7)
-            ax.set_title(m, fontsize=8)
-            ax.tick_params(labelsize=7)
+            for c in claims.get(m, []):
+                draw_claim(ax, c, text=f"claim {c.bounds()}")
+            ax.set_xlabel(_key_label(name, k), fontsize=7)
+            ax.set_ylabel(_metric_label(m), fontsize=7)
+            ax.tick_params(labelsize=6)
         fig.suptitle(f"{name} over {k}")
-        paths.append(save_figure(fig, out / "lines.png", dpi=80))
+        paths.append(save_figure(fig, out / "lines.png"))
     return paths
 
 
 def _panels(plt, n: int):
     cols = min(4, max(1, n))
     rows = max(1, math.ceil(n / cols))
-    fig, axs = plt.subplots(rows, cols, figsize=(3.2 * cols, 2.4 * rows), squeeze=False)
+    fig, axs = plt.subplots(rows, cols, figsize=(3.4 * cols, 2.8 * rows), squeeze=False)
     for ax in axs.ravel()[n:]:
         fig.delaxes(ax)
     return fig
