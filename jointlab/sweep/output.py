@@ -191,7 +191,12 @@ def _key_label(name: str, key: str) -> str:
 
 
 def _metric_label(metric: str) -> str:
-    return f"{metric} [{unit_of(metric) or '-'}]"
+    """``metric [unit]``; a per-case metric (``t90_s_up``) has the unit of its base."""
+    base, unit = metric, unit_of(metric)
+    while not unit and "_" in base:
+        base = base.rsplit("_", 1)[0]
+        unit = unit_of(base) if base.count("_") else ""
+    return f"{metric} [{unit or '-'}]"
 
 
 def unstable_mask(df: pd.DataFrame) -> np.ndarray:
