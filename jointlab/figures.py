@@ -22,9 +22,11 @@ from jointlab.log import Log, command_unit, unit_of
 DPI = 150
 #: points a drawn line keeps at most; longer ones are reduced to each bucket's min and max,
 #: so spikes stay and the SVG stays small
-MAX_POINTS = 3000
+MAX_POINTS = 1200
 #: more cases than this: one shared legend for the figure instead of one per panel
 SHARED_LEGEND_FROM = 4
+#: where a figure's shared legend starts [fraction of the figure's width]
+LEGEND_X = 0.86
 #: line styles of the columns overlaid in one panel (first: the measurement)
 STYLES = ("-", "--", ":", "-.")
 
@@ -47,11 +49,13 @@ def save_figure(fig, path: str | Path, dpi: int = DPI) -> Path:
     import matplotlib.pyplot as plt
 
     path = Path(path).with_suffix(".png")
-    fig.tight_layout()
+    # a shared legend (``case_legend``) gets the strip right of the panels; no
+    # bbox_inches="tight", which draws every figure twice
+    fig.tight_layout(rect=(0.0, 0.0, LEGEND_X - 0.005, 1.0) if fig.legends else None)
     with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=max(dpi, DPI), format="png", bbox_inches="tight")
+        fig.savefig(tmp, dpi=max(dpi, DPI), format="png")
     with atomic_path(svg_path(path)) as tmp:
-        fig.savefig(tmp, format="svg", bbox_inches="tight")
+        fig.savefig(tmp, format="svg")
     plt.close(fig)
     return path
 
@@ -77,20 +81,23 @@ def label(column: str, log: Log | None = None) -> str:
 
 def envelope(x: np.ndarray, y: np.ndarray, n_max: int = MAX_POINTS
              ) -> tuple[np.ndarray, np.ndarray]:
-    """At most ~``n_max`` points of the line (x, y): each of n_max/2 buckets gives its
-    minimum and maximum in x order, so the drawn line keeps every spike."""
-    n = len(x)
-    if n <= n_max:
+    """At most ``n_max`` points of the line (x, y): each of n_max/2 buckets of samples gives
+    its minimum (at the bucket's first x) and its maximum (at its last x), so the drawn line
+    keeps every spike. Non-finite samples are dropped first."""
+    x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    if len(x) <= n_max:
         return x, y
-    k = n_max // 2
-    edges = np.linspace(0, n, k + 1).astype(int)
-    idx = []
-    for a, b in zip(edges[:-1], edges[1:], strict=True):
-        seg = y[a:b]
-        i, j = a + int(np.argmin(seg)), a + int(np.argmax(seg))
-        idx += [min(i, j), max(i, j)]
-    ii = np.asarray(idx)
-    return x[ii], y[ii]
+    ok = np.isfinite(y)
+    if not ok.all():
+        x, y = x[ok], y[ok]
+        if len(x) <= n_max:
+            return x, y
+    starts = np.linspace(0, len(x), n_max // 2 + 1).astype(int)[:-1]
+    ends = np.append(starts[1:], len(x)) - 1
+    lo, hi = np.minimum.reduceat(y, starts), np.maximum.reduceat(y, starts)
+    xs = np.column_stack([x[starts], x[ends]]).ravel()
+    ys = np.column_stack([lo, hi]).ravel()
+    return xs, ys
 
 
 def draw_bounds(ax, lo: float, hi: float, text: str, axis: str = "y",
@@ -170,7 +177,7 @@ def case_legend(fig, colours: dict[str, Any], title: str = "case") -> None:
     from matplotlib.lines import Line2D
 
     hs = [Line2D([], [], color=c, lw=2) for c in colours.values()]
-    fig.legend(hs, list(colours), loc="center left", bbox_to_anchor=(1.0, 0.5), fontsize=7,
+    fig.legend(hs, list(colours), loc="center left", bbox_to_anchor=(LEGEND_X, 0.5), fontsize=7,
                title=title, title_fontsize=7, ncol=1 if len(colours) <= 16 else 2,
                frameon=False)
 

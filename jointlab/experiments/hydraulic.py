@@ -136,8 +136,10 @@ def _hold_plot(p: dict, logs: dict[str, Log], m: dict, out: Path, name: str) -> 
     fig, ax = plt.subplots(1, 2, figsize=(10, 3.8))
     for lab, lg in logs.items():
         w = lg.window(p["settle_s"], np.inf)
-        ax[0].plot(w["theta"], w["tau_des"], "o", color=colours[lab], ms=5, mfc="none")
-        ax[0].plot(w["theta"], w["tau"], ".", color=colours[lab], ms=2)
+        k = max(1, len(w) // 100)  # 100 points a hold show it (the SVG stays small)
+        ax[0].plot(w["theta"][::k], w["tau_des"][::k], "o", color=colours[lab], ms=5,
+                   mfc="none")
+        ax[0].plot(w["theta"][::k], w["tau"][::k], ".", color=colours[lab], ms=2)
         ax[1].plot(*envelope(w["t"] - p["settle_s"], w["theta_dot"]), color=colours[lab],
                    lw=1.0)
     draw_claim(ax[1], get(name).claim("max_abs_velocity_rad_s"), symmetric=True)
@@ -154,7 +156,8 @@ def _hold_plot(p: dict, logs: dict[str, Log], m: dict, out: Path, name: str) -> 
     for a in ax:
         a.grid(alpha=0.3)
         a.legend(fontsize=6, loc="lower right")
-    case_legend(fig, colours, title="hold")
+    case_legend(fig, {f"{th:g} rad": colours[f"hold{i}"] for i, th in
+                      enumerate(p["positions_rad"])}, title="held at")
     fig.suptitle(f"{name} ({p['plant']}, gravity_model={p['gravity_model']})", fontsize=9)
     return [save_figure(fig, out / f"{name}.png")]
 

@@ -281,7 +281,7 @@ def _grid_plot(p: dict, logs: dict[str, Log], m: dict, out: Path, name: str) -> 
     for a in ax:
         a.grid(alpha=0.3)
         a.legend(fontsize=6, loc="upper right")
-    case_legend(fig, colours, title="case (w: omega_des rad/s, t: tau_des N m)")
+    case_legend(fig, colours, title="case: w omega_des\n[rad/s], t tau_des\n[N m]")
     fig.suptitle(f"{name} ({p['plant']}, mode={p['mode']}, gravity model error "
                  f"{p['gravity_model_error']:+.0%}): worst rms velocity error "
                  f"{m['velocity_rms_error_rel']:.1%}", fontsize=9)
