@@ -43,19 +43,21 @@ def svg_path(png: str | Path) -> Path:
     return Path(png).with_suffix(".svg")
 
 
-def save_figure(fig, path: str | Path, dpi: int = DPI) -> Path:
-    """Lay out ``fig``, write it as PNG to ``path`` (``dpi`` >= 150) and as SVG beside it
-    (``svg_path``), close it; returns the PNG's path."""
+def save_figure(fig, path: str | Path, dpi: int = DPI, layout: bool = True) -> Path:
+    """Lay out ``fig`` (``tight_layout``; ``layout=False``: as it is), write it as PNG to
+    ``path`` (``dpi`` >= 150) and as SVG beside it (``svg_path``), close it; returns the
+    PNG's path."""
     import matplotlib.pyplot as plt
 
     path = Path(path).with_suffix(".png")
     # a shared legend (``case_legend``) gets the strip right of the panels; no
     # bbox_inches="tight", which draws every figure twice
-    fig.tight_layout(rect=(0.0, 0.0, LEGEND_X - 0.005, 1.0) if fig.legends else None)
+    if layout:
+        fig.tight_layout(rect=(0.0, 0.0, LEGEND_X - 0.005, 1.0) if fig.legends else None)
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=max(dpi, DPI), format="png")
-    with atomic_path(svg_path(path)) as tmp:
-        fig.savefig(tmp, format="svg")
+    with atomic_path(svg_path(path)) as tmp, plt.rc_context({"svg.fonttype": "none"}):
+        fig.savefig(tmp, format="svg")  # text as text: smaller, faster, editable
     plt.close(fig)
     return path
 
@@ -219,7 +221,10 @@ def plot_timeseries(logs: dict[str, Log], rows: list[list[str]], path: Path, tit
         marks({cols[0]: ax for ax, cols in zip(axes, rows, strict=True)})
     _legends(fig, axes, logs, colours)
     fig.suptitle(title, fontsize=9)
-    return save_figure(fig, path)
+    h = fig.get_figheight()  # margins in inches: the stack's layout is known, no tight_layout
+    fig.subplots_adjust(left=0.9 / fig.get_figwidth(), bottom=0.5 / h, top=1.0 - 0.45 / h,
+                        right=LEGEND_X - 0.01 if fig.legends else 0.98, hspace=0.12)
+    return save_figure(fig, path, layout=False)
 
 
 __all__ = ["DPI", "case_colours", "case_legend", "draw_bounds", "draw_claim", "envelope", "label",
