@@ -196,7 +196,7 @@ def plot_timeseries(logs: dict[str, Log], rows: list[list[str]], path: Path, tit
     import matplotlib.pyplot as plt
 
     colours = case_colours(logs)
-    fig, axes = plt.subplots(len(rows), 1, sharex=True, figsize=(8, 1.9 * len(rows) + 0.8))
+    fig, axes = plt.subplots(len(rows), 1, sharex=True, figsize=(7.2, 1.7 * len(rows) + 0.8))
     axes = list(np.atleast_1d(axes))
     first = next(iter(logs.values()))
     for ax, cols in zip(axes, rows, strict=True):
@@ -222,7 +222,7 @@ def plot_timeseries(logs: dict[str, Log], rows: list[list[str]], path: Path, tit
     _legends(fig, axes, logs, colours)
     fig.suptitle(title, fontsize=9)
     h = fig.get_figheight()  # margins in inches: the stack's layout is known, no tight_layout
-    fig.subplots_adjust(left=0.9 / fig.get_figwidth(), bottom=0.5 / h, top=1.0 - 0.45 / h,
+    fig.subplots_adjust(left=0.85 / fig.get_figwidth(), bottom=0.5 / h, top=1.0 - 0.45 / h,
                         right=LEGEND_X - 0.01 if fig.legends else 0.98, hspace=0.12)
     return save_figure(fig, path, layout=False)
 
