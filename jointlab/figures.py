@@ -23,8 +23,6 @@ DPI = 150
 #: points a drawn line keeps at most; longer ones are reduced to each bucket's min and max,
 #: so spikes stay and the SVG stays small
 MAX_POINTS = 1200
-#: more cases than this: one shared legend for the figure instead of one per panel
-SHARED_LEGEND_FROM = 4
 #: where a figure's shared legend starts [fraction of the figure's width]
 LEGEND_X = 0.86
 #: line styles of the columns overlaid in one panel (first: the measurement)

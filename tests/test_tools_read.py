@@ -36,7 +36,7 @@ def test_log_csv_opens_in_pandas_with_no_options(tmp_path):
     side = json.loads(meta_path(p).read_text())
     assert meta_path(p).name == "run.meta.json" and side["meta"] == log.meta
     assert side["units"] == {"t": "s", "theta": "rad", "tau": "N m", "current_a": "A",
-                             "gain_margin_db": ""}  # jointlab.log.unit_of
+                             "gain_margin_db": "dB"}  # jointlab.log.unit_of
     back = Log.from_csv(p)  # ours still round-trips exactly, metadata included
     assert back.meta == log.meta and back.names == log.names
     for n in log.names:
