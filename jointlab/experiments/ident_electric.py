@@ -32,12 +32,12 @@ from jointlab.excitation import KINDS, make_excitation
 from jointlab.experiments import register
 from jointlab.experiments.spec import Case, Claim, Experiment, Param
 from jointlab.experiments.tbvc import gravity_model
+from jointlab.figures import plot_timeseries
 from jointlab.ident.electric import fit_electric
 from jointlab.ident.logs import load_log
 from jointlab.log import Log
 from jointlab.plants import make_plant, option_params, plant_names
 from jointlab.plants.electric import GRAVITY, ElectricArmar6, ElectricJointParams
-from jointlab.report import plot_timeseries
 from jointlab.signals import Reference, StartState
 from jointlab.trajectories import VelocityPasses
 
