@@ -11,6 +11,7 @@ import argparse
 import importlib
 import json
 import math
+import re
 import sys
 import time
 from collections.abc import Callable
@@ -19,6 +20,7 @@ from typing import NoReturn
 
 from jointlab.errors import JointlabError, check_range, shown
 from jointlab.files import check_output_dir, guard_inputs
+from jointlab.params import did_you_mean
 
 #: modules that add subcommands; missing ones are skipped
 SUBCOMMAND_MODULES = ("jointlab.ident.cli", "jointlab.hw.cli", "jointlab.sweep.cli")
@@ -144,16 +146,50 @@ def cmd_run(args: argparse.Namespace) -> int:
         return hw.run_on_robot(args, sets)
     for flag, given in (("--rt-priority", args.rt_priority), ("--cpu", args.cpu),
                         ("--lock-memory", args.lock_memory), ("--take-over", args.take_over),
-                        ("--max-latency-ms", args.max_latency_ms is not None)):
+                        ("--max-latency-ms", args.max_latency_ms is not None),
+                        ("--quiet", args.quiet)):
         if given:
             raise JointlabError(f"{flag} applies to the real-time loop: add --robot URL")
     t0 = time.perf_counter()
     built = experiments.build_cases(args.name, sets)  # every mistake and the size first
     if args.out is not None:
         check_output_dir(args.out)
-    res = experiments.run_built(built, out_dir=args.out)
-    res.wall_s = time.perf_counter() - t0
-    if args.json:
+    live = None
+    if args.live is not None:  # before the work: a refused address is told at once
+        from jointlab.live import open_live
+        from jointlab.ros2msg import joint_names
+
+        case = built.cases[0]
+        live = open_live(args.live, joint_names(case.plant),
+                         case.control_period or case.plant.dt, args.live_allow_remote)
+    try:
+        res = experiments.run_built(built, out_dir=args.out)
+        res.wall_s = time.perf_counter() - t0
+        _print_result(res, args.json)
+        if live is not None:
+            _replay(live, res.logs)
+    finally:
+        if live is not None:
+            live.close()
+    return 0
+
+
+def _replay(live, logs: dict) -> None:
+    """--live on a simulated run: once a client subscribes, play the logs in real time."""
+    from jointlab.live import replay
+
+    print(f"live view: waiting for a client on {live.url} (Ctrl-C to end)", file=sys.stderr,
+          flush=True)
+    while not live.subscribed():
+        time.sleep(0.05)
+    total = sum(float(lg["t"][-1]) for lg in logs.values() if len(lg))
+    print(f"live view: playing {len(logs)} case(s), {total:.1f} s, in real time",
+          file=sys.stderr, flush=True)
+    replay(live, logs)
+
+
+def _print_result(res, as_json: bool) -> None:
+    if as_json:
         print(json.dumps(res.to_json()))
     else:
         print(f"experiment: {res.experiment}  ({res.wall_s:.2f} s)")
@@ -163,7 +199,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             print(f"  claim {c['metric']} {c['bounds']}: {'holds' if c['holds'] else 'FAILS'}")
         for a in res.artifacts:
             print(f"  wrote {a}")
-    return 0
+    sys.stdout.flush()  # before a live replay waits
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
@@ -178,10 +214,34 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+def add_live_arguments(p: argparse.ArgumentParser, what: str) -> None:
+    """``--live [HOST:]PORT`` and ``--live-allow-remote`` (``jointlab.live``)."""
+    p.add_argument("--live", default=None, metavar="[HOST:]PORT", type=live_address,
+                   help=f"serve {what} on a Foxglove WebSocket (ROS 2 messages; host "
+                        "default 127.0.0.1, port 0: any free one)")
+    p.add_argument("--live-allow-remote", action="store_true",
+                   help="let --live listen on a non-loopback address (a read-only view, "
+                        "but anyone who reaches it sees the joint's signals)")
+
+
+def live_address(text: str) -> str:
+    """An argparse type: ``[HOST:]PORT`` checked by ``jointlab.live.parse_live``."""
+    from jointlab.live import parse_live
+
+    try:
+        parse_live(text)
+    except JointlabError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+    return text
+
+
 class Parser(argparse.ArgumentParser):
     """argparse with one-line errors: a usage mistake raises a JointlabError (exit 2)."""
 
     def error(self, message: str) -> NoReturn:
+        m = re.search(r"invalid choice: '([^']*)' \(choose from (.*)\)", message)
+        if m:  # a misspelled subcommand or --kind etc.: the closest choice
+            message += did_you_mean(m.group(1), re.findall(r"'([^']*)'", m.group(2)))
         raise JointlabError(f"{self.prog}: {message} (see {self.prog} --help)")
 
 
@@ -193,7 +253,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-v", "--verbose", action="store_true", help="show every --set key")
     p.set_defaults(func=cmd_list)
     p = sub.add_parser("run", help="run one experiment")
-    p.add_argument("name", help="experiment to run (see jointlab list)")
+    p.add_argument("name", help="the experiment to run, e.g. hyd-step (jointlab list shows "
+                                "them all, list -v their --set keys)")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a parameter")
     p.add_argument("--out", type=Path, default=None, help="write logs, plots, metrics here")
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -217,6 +278,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="with --robot: pin the loop's thread to these CPUs, e.g. 1 or 2,3")
     p.add_argument("--lock-memory", action="store_true",
                    help="with --robot: lock the process's memory (mlockall) for the run")
+    p.add_argument("-q", "--quiet", action="store_true",
+                   help="with --robot: no progress line on stderr (one every 5 s when "
+                        "stderr is a terminal)")
+    add_live_arguments(p, "the joint's signals, live: with --robot as the loop runs (>= "
+                          "100 Hz), simulated: played in real time once a client connects")
     p.set_defaults(func=cmd_run)
     p = sub.add_parser("reproduce", help="run every experiment and write the report")
     p.add_argument("--out", default="report", help="report folder (default ./report)")

@@ -11,7 +11,8 @@ def cmd_serve_sim(args: argparse.Namespace) -> int:
     from jointlab.hw.server import serve_sim
 
     serve_sim(args.plant, args.host, args.port, load_key(args.key_file), args.duration,
-              watchdog_s=args.watchdog_ms * 1e-3)
+              watchdog_s=args.watchdog_ms * 1e-3, live=args.live,
+              live_allow_remote=args.live_allow_remote)
     return 0
 
 
@@ -29,7 +30,7 @@ def cmd_log_export(args: argparse.Namespace) -> int:
 
 def add_parser(sub) -> None:
     """Add ``serve-sim`` and ``log`` to the jointlab CLI."""
-    from jointlab.cli import input_file
+    from jointlab.cli import add_live_arguments, input_file
     from jointlab.errors import JointlabError
 
     def port(s: str) -> int:
@@ -69,6 +70,7 @@ def add_parser(sub) -> None:
     p.add_argument("--watchdog-ms", type=millis, default=20.0,
                    help="the joint's own watchdog: safe stop after this long without a "
                         "command [ms] (default 20; allowed [1, 60000])")
+    add_live_arguments(p, "the simulated joint's state (>= 100 Hz)")
     p.set_defaults(func=cmd_serve_sim)
 
     p = sub.add_parser("log", help="hardware run logs (MCAP)")

@@ -1,65 +1,63 @@
-"""Crash-safe run logs: a writer thread streaming cycles to MCAP, and a reader that recovers.
+"""Crash-safe run logs in ROS 2 form: a writer thread streaming cycles to MCAP, and a reader
+that recovers a cut-off file.
 
-The loop hands each cycle's row (a tuple of floats, ``FIELDS``) to ``McapLogWriter.push``,
-which only appends to a bounded deque (never blocks; a full queue drops the row and counts
-it). A writer thread drains the queue every ``flush_s`` [s] (default 0.25 s), encodes the rows
-as JSON messages on the topic ``/joint/cycle`` (a ``jsonschema`` channel, so Foxglove plots
-every field), and closes a chunk (zstd, with its CRC) at each drain, then flushes (and by
-default fsyncs) the file. A process killed at any moment leaves a file whose complete chunks
-hold every cycle up to at most ``flush_s`` plus one drain before the kill (well under 1 s).
+The loop hands each cycle's row (a tuple of floats, ``ros2msg.Layout``: ``FIELDS`` for one
+joint) to ``McapLogWriter.push``, which only appends to a bounded deque (never blocks; a full
+queue drops the row and counts it). A writer thread drains the queue every ``flush_s`` [s]
+(default 0.25 s), encodes each row as ROS 2 messages (``jointlab.ros2msg``: a
+``sensor_msgs/msg/JointState`` on ``/joint_states`` and a ``jointlab_msgs/msg/Cycle`` on
+``/jointlab/cycle``, CDR with their ``ros2msg`` schemas in the file; events as
+``rcl_interfaces/msg/Log`` on ``/jointlab/events``), and closes a chunk (zstd, with its CRC)
+at each drain, then flushes (and by default fsyncs) the file. The file's profile is
+``ros2``: Foxglove opens it with no set-up, ``rosbags`` (``AnyReader``) and ROS 2 tools read
+it. A process killed at any moment leaves a file whose complete chunks hold every cycle up to
+at most ``flush_s`` plus one drain before the kill (well under 1 s).
 
 ``read_mcap`` reads a file, complete or cut off, up to its last complete chunk, and returns a
-``jointlab.log.Log``; ``export_csv`` writes it as CSV.
+``jointlab.log.Log`` (logs of earlier versions, JSON on ``/joint/cycle``, too); ``export_csv``
+writes it as CSV.
 """
 
 from __future__ import annotations
 
 import json
-import math
 import os
 import struct
 import threading
 import time
 from collections import deque
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
+from jointlab import ros2msg
 from jointlab.errors import JointlabError
 from jointlab.files import check_input, check_output_file
-from jointlab.log import UNITS, Log
+from jointlab.log import Log
+from jointlab.ros2msg import FIELDS, HW_UNITS, WARN, Layout
 
-#: one row per cycle, in this order (SI units; fresh/stopped are 0 or 1; meas_time_s is the
-#: sensor time of the measurement, from the driver, NaN where it gives none)
-FIELDS = ("t", "theta", "theta_dot", "tau", "tau_des", "u", "theta_ref", "theta_dot_ref",
-          "tau_ff", "lateness_s", "compute_s", "fresh", "stopped", "meas_time_s")
-HW_UNITS = {**UNITS, "lateness_s": "s", "compute_s": "s", "fresh": "0/1", "stopped": "0/1",
-            "meas_time_s": "s"}
-TOPIC = "/joint/cycle"
-EVENT_TOPIC = "/joint/events"
-SCHEMA_NAME = "jointlab.Cycle"
+#: topic and schema of the JSON logs written before the ROS 2 form (still read)
+LEGACY_TOPIC = "/joint/cycle"
+LEGACY_EVENT_TOPIC = "/joint/events"
 
-
-def _schema(fields: tuple[str, ...]) -> bytes:
-    props = {f: {"type": ["number", "null"], "description": HW_UNITS.get(f, "")} for f in fields}
-    return json.dumps({"type": "object", "title": SCHEMA_NAME, "properties": props}).encode()
-
-
-_EVENT_SCHEMA = json.dumps({"type": "object", "title": "jointlab.Event", "properties": {
-    "t": {"type": "number"}, "text": {"type": "string"}}}).encode()
+__all__ = ["FIELDS", "HW_UNITS", "McapLogWriter", "export_csv", "read_mcap"]
 
 
 class McapLogWriter:
-    """Streams rows to ``path`` from a background thread; see the module docstring."""
+    """Streams rows to ``path`` from a background thread; see the module docstring.
+
+    joints: the joint names (``ros2msg.joint_names(plant)``); a row is ``Layout(joints)``.
+    """
 
     def __init__(self, path: str | Path, meta: dict | None = None,
-                 fields: tuple[str, ...] = FIELDS, queue_max: int = 20000,
+                 joints: tuple[str, ...] = ("joint",), queue_max: int = 20000,
                  flush_s: float = 0.25, fsync: bool = True) -> None:
         from mcap.writer import CompressionType, Writer
 
+        self.layout = Layout(tuple(joints))
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self.fields = tuple(fields)
         self.queue_max = int(queue_max)
         self.flush_s = float(flush_s)
         self.fsync = fsync
@@ -69,19 +67,28 @@ class McapLogWriter:
         self.error: str | None = None
         self._q: deque = deque()
         self._stop = threading.Event()
+        self._enc = ros2msg.encoders()
+        #: the run's clock: message stamps are this (Unix time [ns]) plus the loop time
+        self.start_ns = time.time_ns()
         self._file = self.path.open("wb")
         # chunks are closed by time (every drain), not by size
         self._w = Writer(self._file, chunk_size=1 << 30, compression=CompressionType.ZSTD)
-        self._w.start(profile="", library="jointlab")
+        self._w.start(profile="ros2", library="jointlab")
         m = {k: json.dumps(v, default=str) for k, v in (meta or {}).items()}
+        m["joints"] = json.dumps(list(self.layout.joints))
+        m["start_time_ns"] = json.dumps(self.start_ns)
         self._w.add_metadata("jointlab", m)
-        sid = self._w.register_schema(SCHEMA_NAME, "jsonschema", _schema(self.fields))
-        self._ch = self._w.register_channel(TOPIC, "json", sid)
-        eid = self._w.register_schema("jointlab.Event", "jsonschema", _EVENT_SCHEMA)
-        self._ev = self._w.register_channel(EVENT_TOPIC, "json", eid)
-        self._t0_ns = time.time_ns()
+        self._ch = {}
+        for topic, typ in ros2msg.TOPICS:
+            sid = self._w.register_schema(typ, "ros2msg", ros2msg.MSGDEFS[typ].encode())
+            self._ch[typ] = self._w.register_channel(topic, "cdr", sid)
         self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=True)
         self._thread.start()
+
+    @property
+    def fields(self) -> tuple[str, ...]:
+        """The row's column names."""
+        return self.layout.columns
 
     # -- called from the loop: O(1), never blocks ------------------------------------------
     def push(self, row: tuple) -> bool:
@@ -108,18 +115,20 @@ class McapLogWriter:
             return
         try:
             n = 0
-            q, w, ch, fields, t0 = self._q, self._w, self._ch, self.fields, self._t0_ns
+            q, w, t0, lay = self._q, self._w, self.start_ns, self.layout
+            ch, enc = self._ch, self._enc
+            js_ch, cyc_ch = ch[ros2msg.JOINT_STATE_TYPE], ch[ros2msg.CYCLE_TYPE]
+            js_enc, cyc_enc = enc[ros2msg.JOINT_STATE_TYPE], enc[ros2msg.CYCLE_TYPE]
             while q:
                 row = q.popleft()
                 if row and row[0] == "event":
-                    ns = t0 + int(row[1] * 1e9)
-                    w.add_message(self._ev, ns, json.dumps({"t": row[1], "text": row[2]})
-                                  .encode(), ns)
+                    ns, ev = ros2msg.event(row[1], row[2], t0, WARN)
+                    w.add_message(ch[ros2msg.EVENT_TYPE], ns,
+                                  enc[ros2msg.EVENT_TYPE](ev), ns)
                     continue
-                rec = {f: (v if math.isfinite(v) else None)
-                       for f, v in zip(fields, row, strict=True)}
-                ns = t0 + int(row[0] * 1e9)
-                w.add_message(ch, ns, json.dumps(rec).encode(), ns, sequence=self.written)
+                ns, js, cyc = lay.messages(row, t0)
+                w.add_message(js_ch, ns, js_enc(js), ns, sequence=self.written)
+                w.add_message(cyc_ch, ns, cyc_enc(cyc), ns, sequence=self.written)
                 self.written += 1
                 n += 1
             if n:
@@ -146,6 +155,65 @@ class McapLogWriter:
                 "chunks": self.chunks, "error": self.error}
 
 
+class _Collect:
+    """What the reader gathers, record by record (ROS 2 form, or the legacy JSON form)."""
+
+    def __init__(self) -> None:
+        self.schemas: dict[int, tuple[str, bytes]] = {}
+        self.topic_of: dict[int, str] = {}
+        self.decode = ros2msg.decoders()
+        self.js: dict[int, Any] = {}
+        self.cyc: dict[int, Any] = {}
+        self.events: list[dict] = []
+        self.legacy_rows: list[dict] = []
+        self.legacy_fields: tuple[str, ...] | None = None
+        self.meta: dict = {}
+        self.start_ns = 0
+
+    def channel(self, rec) -> None:
+        self.topic_of[rec.id] = rec.topic
+        if rec.topic == LEGACY_TOPIC:
+            props = json.loads(self.schemas[rec.schema_id][1])["properties"]
+            self.legacy_fields = tuple(props)
+
+    def message(self, rec) -> None:
+        topic = self.topic_of.get(rec.channel_id)
+        if topic == ros2msg.JOINT_STATE_TOPIC:
+            self.js[rec.sequence] = self.decode[ros2msg.JOINT_STATE_TYPE](rec.data)
+        elif topic == ros2msg.CYCLE_TOPIC:
+            self.cyc[rec.sequence] = self.decode[ros2msg.CYCLE_TYPE](rec.data)
+        elif topic == ros2msg.EVENT_TOPIC:
+            m: Any = self.decode[ros2msg.EVENT_TYPE](rec.data)
+            t = (ros2msg.stamp_ns(m.stamp) - self.start_ns) * 1e-9
+            self.events.append({"t": round(t, 9), "text": m.msg})
+        elif topic == LEGACY_TOPIC:
+            self.legacy_rows.append(json.loads(rec.data))
+        elif topic == LEGACY_EVENT_TOPIC:
+            self.events.append(json.loads(rec.data))
+
+    @property
+    def found(self) -> bool:
+        return bool(self.js or self.legacy_rows or ros2msg.JOINT_STATE_TOPIC in
+                    self.topic_of.values() or self.legacy_fields is not None)
+
+    def columns(self) -> tuple[dict[str, np.ndarray], dict[str, str], int]:
+        """Columns, their units and the row count."""
+        if self.legacy_fields is not None:
+            fields = self.legacy_fields
+            cols = {f: np.array([np.nan if r.get(f) is None else r[f]
+                                 for r in self.legacy_rows], dtype=float) for f in fields}
+            return cols, {f: HW_UNITS.get(f, "") for f in fields}, len(self.legacy_rows)
+        seqs = sorted(set(self.js) & set(self.cyc))
+        joints = self.meta.get("joints")
+        if seqs:
+            joints = list(self.js[seqs[0]].name)
+        lay = Layout(tuple(joints or ("joint",)))
+        rows = np.array([lay.row(self.js[s], self.cyc[s]) for s in seqs], dtype=float)
+        rows = rows.reshape(len(seqs), len(lay.columns))
+        cols = {c: rows[:, i].copy() for i, c in enumerate(lay.columns)}
+        return cols, {c: lay.unit(c) for c in lay.columns}, len(seqs)
+
+
 def read_mcap(path: str | Path) -> tuple[Log, dict]:
     """The cycles in an MCAP log as a ``Log``, and info: ``complete`` (False if the file was
     cut off; rows then end at its last complete chunk), ``rows``, ``events``.
@@ -158,48 +226,36 @@ def read_mcap(path: str | Path) -> tuple[Log, dict]:
     from zstandard import ZstdError
 
     path = check_input(path, "log file")
-    fields: tuple[str, ...] | None = None
-    cycle_ch = event_ch = None
-    schemas: dict[int, bytes] = {}
-    rows: list[dict] = []
-    events: list[dict] = []
-    meta: dict = {}
+    c = _Collect()
     complete = False
     with path.open("rb") as f:
         reader = StreamReader(f, validate_crcs=True, record_size_limit=1 << 28)
         try:
             for rec in reader.records:
                 if isinstance(rec, Message):
-                    if rec.channel_id == cycle_ch:
-                        rows.append(json.loads(rec.data))
-                    elif rec.channel_id == event_ch:
-                        events.append(json.loads(rec.data))
+                    c.message(rec)
                 elif isinstance(rec, Schema):
-                    schemas[rec.id] = rec.data
+                    c.schemas[rec.id] = (rec.name, rec.data)
                 elif isinstance(rec, Channel):
-                    if rec.topic == TOPIC:
-                        cycle_ch = rec.id
-                        props = json.loads(schemas[rec.schema_id])["properties"]
-                        fields = tuple(props)
-                    elif rec.topic == EVENT_TOPIC:
-                        event_ch = rec.id
+                    c.channel(rec)
                 elif isinstance(rec, Metadata) and rec.name == "jointlab":
-                    meta = {k: json.loads(v) for k, v in rec.metadata.items()}
+                    c.meta = {k: json.loads(v) for k, v in rec.metadata.items()}
+                    c.start_ns = int(c.meta.get("start_time_ns", 0))
                 elif isinstance(rec, Footer):
                     complete = True
         except (McapError, CRCValidationError, EOFError, ValueError, KeyError, OSError,
-                struct.error, ZstdError) as e:
-            if fields is None and not rows:
+                struct.error, ZstdError, IndexError) as e:
+            if not c.found:
                 raise JointlabError(f"{path.name}: not a readable jointlab MCAP log ({e})") \
                     from None
-    if fields is None:
-        raise JointlabError(f"{path.name}: no {TOPIC} channel: not a jointlab hardware log")
-    cols = {f: np.array([np.nan if r.get(f) is None else r[f] for r in rows], dtype=float)
-            for f in fields}
-    meta = dict(meta)
-    meta["units"] = {f: HW_UNITS.get(f, "") for f in fields}
-    meta["events"] = events
-    return Log(cols, meta), {"complete": complete, "rows": len(rows), "events": events}
+    if not c.found:
+        raise JointlabError(f"{path.name}: no {ros2msg.JOINT_STATE_TOPIC} channel: not a "
+                            "jointlab hardware log")
+    cols, units, n = c.columns()
+    meta = dict(c.meta)
+    meta["units"] = units
+    meta["events"] = c.events
+    return Log(cols, meta), {"complete": complete, "rows": n, "events": c.events}
 
 
 def export_csv(mcap_path: str | Path, csv_path: str | Path) -> tuple[Path, dict]:

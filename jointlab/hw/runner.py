@@ -21,6 +21,7 @@ import json
 import signal
 import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 from jointlab.errors import JointlabError, check_range, json_safe
@@ -29,6 +30,8 @@ from jointlab.hw.loop import LoopConfig, LoopResult, StopSignals, run_loop
 from jointlab.hw.mcap_log import McapLogWriter
 from jointlab.hw.realtime import check as realtime_check
 from jointlab.hw.safety import SafetyLimits, SafetyMonitor
+from jointlab.live import LiveView, Tee, run_sinks
+from jointlab.ros2msg import joint_names
 
 #: exit code of a run the safety monitor stopped
 EXIT_STOPPED = 1
@@ -65,7 +68,7 @@ def run_case(case, driver: Driver, duration: float | None = None,
              limits: SafetyLimits | None = None, mcap_path: str | Path | None = None,
              config: LoopConfig | None = None, meta: dict | None = None,
              controller=None, realtime: dict | None = None,
-             signals: StopSignals | None = None) -> LoopResult:
+             signals: StopSignals | None = None, sinks: Sequence = ()) -> LoopResult:
     """Run one experiment case's controller and reference against ``driver``.
 
     duration [s] defaults to the case's; limits default to ``SafetyLimits.for_plant``;
@@ -74,6 +77,8 @@ def run_case(case, driver: Driver, duration: float | None = None,
     given, is closed (complete) before returning. signals: the caller's ``StopSignals``;
     without one, SIGTERM / SIGHUP / SIGINT during the run stop the joint and, once the log
     is closed, are raised again for the caller's own handlers (by default: the process ends).
+    sinks: more receivers of the loop's rows (``jointlab.live``: a ``LiveView``, ``Progress``);
+    each one's ``begin`` is called first (with the log's start time, so their stamps agree).
     """
     dur = case.duration if duration is None else check_range("duration", duration, 0.0, 1e6,
                                                              lo_open=True)
@@ -92,11 +97,16 @@ def run_case(case, driver: Driver, duration: float | None = None,
                                                    "driver": type(driver).__name__,
                                                    "control_period_s": cfg.period_s,
                                                    **plant_meta(case.plant),
-                                                   **(meta or {})})
+                                                   **(meta or {})},
+                                       joints=joint_names(case.plant))
                 if getattr(driver, "take_over", False):
                     logger.event(0.0, "take-over: this run took the joint over from any "
                                       "controller that held it")
-            res = run_loop(driver, monitor, case.reference, dur, case.x0, cfg, logger,
+            start_ns = logger.start_ns if logger is not None else time.time_ns()
+            for s in sinks:
+                s.begin(case.label, dur, start_ns)
+            rows = Tee(*(x for x in (logger, *sinks) if x is not None)) if sinks else logger
+            res = run_loop(driver, monitor, case.reference, dur, case.x0, cfg, rows,
                            signals=sig)
         finally:
             if logger is not None:
@@ -129,7 +139,9 @@ def run_on_robot(args, sets: dict) -> int:
     max_latency_ms = getattr(args, "max_latency_ms", None)
     t0 = time.perf_counter()
     logs, per_case = {}, []
-    with StopSignals() as sig:
+    period = cases[0].control_period or cases[0].plant.dt
+    with StopSignals() as sig, run_sinks(args, exp.name, joint_names(cases[0].plant),
+                                         period) as sinks:
         try:
             for i, case in enumerate(cases):
                 mcap_path = out_dir / f"{exp.name}_{case.label}.mcap"
@@ -142,7 +154,7 @@ def run_on_robot(args, sets: dict) -> int:
                 res = run_case(case, driver, getattr(args, "duration", None), limits=lim,
                                mcap_path=mcap_path,
                                meta={"experiment": exp.name, "robot": args.robot},
-                               realtime=rt, signals=sig)
+                               realtime=rt, signals=sig, sinks=sinks)
                 per_case.append({"case": case.label, "mcap": str(mcap_path), **res.summary()})
                 logs[case.label] = res.log
                 if res.stopped or sig.signum is not None:
@@ -152,6 +164,7 @@ def run_on_robot(args, sets: dict) -> int:
                 raise
             print(f"jointlab: stopped: {sig.name} received ({e})", file=sys.stderr)
             return 128 + sig.signum
+        live = [s.stats() for s in sinks if isinstance(s, LiveView)]
     wall = time.perf_counter() - t0
     metrics: dict = {}
     if not res.stopped:
@@ -162,6 +175,8 @@ def run_on_robot(args, sets: dict) -> int:
     out = {"experiment": exp.name, "case": case.label, "robot": args.robot,
            "cases_in_experiment": len(cases), "wall_s": wall, "mcap": str(mcap_path),
            **res.summary(), "metrics": metrics, "cases": per_case}
+    if live:
+        out["live"] = live[0]
     if res.stopped:
         report = mcap_path.with_suffix(".stop.json")
         report.write_text(json.dumps(json_safe({**out, "last_cycles": res.safety["last_cycles"]}),

@@ -44,7 +44,7 @@ import struct
 import sys
 import time
 from collections import OrderedDict
-from typing import TextIO
+from typing import Any, TextIO
 
 from jointlab.errors import JointlabError, check_range
 from jointlab.hw.loop import wait_until
@@ -121,6 +121,8 @@ class JointServer:
         self.max_reads = int(max_reads)
         self.verify_budget = int(verify_budget)
         self.log = log
+        #: a ``jointlab.live.LiveView`` (or any row sink) the joint's state goes to
+        self.live: Any = None
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
@@ -388,6 +390,11 @@ class JointServer:
         for _ in range(n):
             meas = self.plant.step(u, 0.0)
             self.steps += 1
+        if self.live is not None:  # O(1): the view's thread publishes
+            t = self.steps * self.plant.dt
+            self.live.push((t, meas.theta, meas.theta_dot, meas.tau, math.nan, u, math.nan,
+                            math.nan, math.nan, math.nan, math.nan, 1.0,
+                            1.0 if self.stopped else 0.0, t))
         if self.peer is None or not self.session:
             return
         pkt = self.enc.encode(MEAS, (meas.theta, meas.theta_dot, meas.tau,
@@ -460,10 +467,12 @@ class JointServer:
 
 def serve_sim(plant_name: str, host: str = "127.0.0.1", port: int = 0,
               key: bytes | None = None, duration_s: float | None = None,
-              out=sys.stdout, watchdog_s: float = 0.02) -> dict:
+              out=sys.stdout, watchdog_s: float = 0.02, live: str | None = None,
+              live_allow_remote: bool = False) -> dict:
     """``jointlab serve-sim``: build the plant, print ``listening udp://HOST:PORT``, serve,
     print the stats as one JSON line at the end. watchdog_s: safe stop after this long
-    without a command [s]."""
+    without a command [s]; live: ``[HOST:]PORT`` of a Foxglove live view of the joint
+    (``jointlab.live``; a non-loopback host needs live_allow_remote)."""
     from jointlab.plants import make_plant
 
     plant = make_plant(plant_name)
@@ -471,12 +480,22 @@ def serve_sim(plant_name: str, host: str = "127.0.0.1", port: int = 0,
     server = JointServer(plant, host, port, key,
                          watchdog_ticks=max(1, int(round(watchdog_s / plant.dt))),
                          log=sys.stderr)
-    h, p = server.address
-    print(f"listening udp://{h}:{p} plant={plant_name} auth={'hmac-sha256' if key else 'none'} "
-          f"protocol={VERSION}", file=out, flush=True)
     try:
+        if live is not None:
+            from jointlab.live import open_live
+            from jointlab.ros2msg import joint_names
+
+            server.live = open_live(live, joint_names(plant), plant.dt, live_allow_remote)
+            server.live.begin()
+        h, p = server.address
+        print(f"listening udp://{h}:{p} plant={plant_name} "
+              f"auth={'hmac-sha256' if key else 'none'} protocol={VERSION}", file=out,
+              flush=True)
         stats = server.serve(duration_s)
     finally:
         server.close()
+        live_stats = server.live.close() if server.live is not None else None
+    if live_stats is not None:
+        stats["live"] = live_stats
     print(json.dumps(stats), file=out, flush=True)
     return stats

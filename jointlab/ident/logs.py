@@ -31,6 +31,7 @@ import numpy as np
 
 from jointlab.errors import JointlabError, check_range, shown
 from jointlab.log import Log
+from jointlab.params import did_you_mean
 
 REQUIRED = ("t", "theta", "theta_dot", "tau", "u")
 #: relative spread of the sampling interval tolerated as "uniform" [-]
@@ -127,8 +128,9 @@ class Record:
         try:
             return self.extra[name]
         except KeyError:
-            raise JointlabError(f"log has no column {name!r}; columns: "
-                                f"{', '.join(list(REQUIRED) + list(self.extra))}") from None
+            cols = list(REQUIRED) + list(self.extra)
+            raise JointlabError(f"log has no column {name!r}{did_you_mean(name, cols)}; "
+                                f"columns: {', '.join(cols)}") from None
 
 
 def read_any(source: str | Path | Log) -> tuple[Log, str]:
@@ -155,8 +157,10 @@ def load_log(source: str | Path | Log, min_samples: int = 200,
     lg, name = read_any(source)
     missing = [c for c in REQUIRED if c not in lg]
     if missing:
-        raise JointlabError(f"{name}: missing column(s) {', '.join(missing)}; required: "
-                            f"{', '.join(REQUIRED)}")
+        others = [n for n in lg.names if n not in REQUIRED]
+        raise JointlabError(f"{name}: missing column(s) "
+                            f"{', '.join(c + did_you_mean(c, others) for c in missing)}; "
+                            f"required: {', '.join(REQUIRED)}")
     meta = dict(lg.meta) if isinstance(lg.meta, dict) else {}
     cols = {c: np.asarray(lg[c], dtype=float) for c in lg.names}
     steps = dropped = None

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 from jointlab.errors import JointlabError
-from jointlab.params import Param
+from jointlab.params import Param, did_you_mean
 from jointlab.plants.base import Plant
 
 
@@ -75,7 +75,8 @@ def make_plant(name: str, **options: float) -> Plant:
     valid ones."""
     spec = PLANTS.get(name)
     if spec is None:
-        raise JointlabError(f"unknown plant {name!r}; available: {', '.join(sorted(PLANTS))}")
+        raise JointlabError(f"unknown plant {name!r}{did_you_mean(name, PLANTS)}; available: "
+                            f"{', '.join(sorted(PLANTS))}")
     bad = sorted(set(options) - set(spec.option_names))
     if bad:
         spec.option(bad[0])  # raises naming the valid ones

@@ -1,0 +1,362 @@
+"""What a run shows while it runs: the joint's signals live on a Foxglove WebSocket, and
+progress lines on stderr.
+
+``LiveView`` serves the rows of a run (``jointlab.ros2msg.Layout``) on a Foxglove WebSocket
+server (``foxglove-sdk``; subprotocol ``foxglove.sdk.v1``) as the same ROS 2 messages the
+MCAP logs hold (``/joint_states`` as ``sensor_msgs/msg/JointState``, ``/jointlab/cycle``,
+``/jointlab/events``), so a Foxglove layout made on a log works live. The loop's ``push``
+is O(1) and never blocks: it keeps every ``decimation``-th row (at least ``rate_hz``, default
+100 Hz, from the loop's period) in a small bounded deque; a publisher thread encodes and
+sends them (only while a client subscribes). If it falls behind, the oldest rows are dropped
+and counted, never the loop delayed. The server binds to loopback unless ``allow_remote``;
+it offers no client capabilities (no publishing, parameters or services): a read-only view.
+
+``Tee`` hands a row to several sinks (the MCAP writer, the live view, ``Progress``);
+``Progress`` prints one line on stderr every few seconds of a long run. ``replay`` plays a
+simulated run's log to a live view paced to real time.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ipaddress
+import math
+import socket
+import sys
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Iterator, Sequence
+from typing import Protocol, TextIO
+
+import numpy as np
+
+from jointlab import ros2msg
+from jointlab.errors import JointlabError, check_range, shown
+from jointlab.log import Log
+from jointlab.ros2msg import Layout
+
+#: the live view's port when ``--live`` gives only a host [-]
+DEFAULT_PORT = 8765
+#: lowest publish rate offered [Hz]
+MIN_RATE_HZ = 100.0
+
+
+class RowSink(Protocol):
+    """What the loop hands its rows to (``McapLogWriter``, ``LiveView``, ``Progress``)."""
+
+    def push(self, row: tuple) -> bool: ...
+
+    def event(self, t: float, text: str) -> None: ...
+
+
+class CaseSink(RowSink, Protocol):
+    """A row sink told when each case starts (``LiveView``, ``Progress``)."""
+
+    def begin(self, label: str, duration_s: float, start_ns: int | None = None) -> None: ...
+
+
+def parse_live(text: str) -> tuple[str, int]:
+    """``--live [HOST:]PORT`` to (host, port); host defaults to 127.0.0.1, port 0 picks a
+    free one. Raises JointlabError naming the flag and the allowed form."""
+    s = str(text).strip()
+    host, _, port_s = s.rpartition(":")
+    host = host.strip("[]") or "127.0.0.1"
+    try:
+        port = int(port_s)
+    except ValueError:
+        port = -1
+    if not 0 <= port <= 65535:
+        raise JointlabError(f"--live {shown(text)}: expected [HOST:]PORT with PORT in "
+                            f"[0, 65535] (0: any free port), e.g. 8765 or 127.0.0.1:8765")
+    return host, port
+
+
+def check_host(host: str, allow_remote: bool = False) -> str:
+    """The numeric address to bind the live view to; a non-loopback one only with
+    ``allow_remote`` (``--live-allow-remote``)."""
+    try:
+        addr = str(socket.getaddrinfo(host, None, socket.AF_INET)[0][4][0])
+    except (socket.gaierror, UnicodeError) as e:
+        raise JointlabError(f"--live host {shown(host)} does not resolve ({e})") from None
+    if not ipaddress.ip_address(addr).is_loopback and not allow_remote:
+        raise JointlabError(f"--live host {shown(host)} ({addr}) is not a loopback address: "
+                            "anyone reaching it would see the joint's signals; add "
+                            "--live-allow-remote to serve it beyond this machine")
+    return addr
+
+
+class LiveView:
+    """A Foxglove WebSocket server for one run's rows (see the module docstring).
+
+    host, port: where to listen (port 0: a free one; ``port`` tells which); joints: the joint
+    names (a row is ``Layout(joints)``); period_s: the rows' period [s]; rate_hz: publish at
+    least this often [Hz] (>= 100); queue_max: rows waiting to be published at most.
+    """
+
+    def __init__(self, host: str = "127.0.0.1", port: int = DEFAULT_PORT,
+                 joints: Sequence[str] = ("joint",), period_s: float = 1e-3,
+                 rate_hz: float = MIN_RATE_HZ, allow_remote: bool = False,
+                 queue_max: int = 256, name: str = "jointlab") -> None:
+        import foxglove
+
+        check_range("period_s", period_s, 1e-6, 1.0)
+        check_range("rate_hz", rate_hz, MIN_RATE_HZ, 1e4)
+        addr = check_host(host, allow_remote)
+        self.layout = Layout(tuple(joints))
+        self.period_s = float(period_s)
+        #: rows per published row: publishes at 1 / (decimation * period_s) >= rate_hz
+        self.decimation = max(1, math.floor(1.0 / (rate_hz * period_s) + 1e-9))
+        self.rate_hz = 1.0 / (self.decimation * self.period_s)
+        self.published = 0
+        self.dropped = 0
+        self.error: str | None = None
+        self.start_ns = time.time_ns()
+        self._k = 0
+        self._q: deque = deque()
+        self._queue_max = int(queue_max)
+        self._ctx = foxglove.Context()
+        try:
+            self.server = foxglove.start_server(name=name, host=addr, port=int(port),
+                                                context=self._ctx)
+        except Exception as e:  # noqa: BLE001 - the SDK's error for a port in use etc.
+            raise JointlabError(f"--live {addr}:{port}: cannot serve there ({e})") from None
+        self.host = addr
+        self.port = int(self.server.port)
+        self._enc = ros2msg.encoders()
+        self._ch = {typ: foxglove.Channel(topic, message_encoding="cdr", context=self._ctx,
+                                          schema=foxglove.Schema(
+                                              name=typ, encoding="ros2msg",
+                                              data=ros2msg.MSGDEFS[typ].encode()))
+                    for topic, typ in ros2msg.TOPICS}
+        self._stop = threading.Event()
+        self._poll_s = min(0.005, 0.5 / self.rate_hz)
+        self._thread = threading.Thread(target=self._run, name="live-view", daemon=True)
+        self._thread.start()
+
+    @property
+    def url(self) -> str:
+        """The WebSocket address to open in Foxglove."""
+        return f"ws://{self.host}:{self.port}"
+
+    def subscribed(self) -> bool:
+        """Whether a client subscribes to the joint states now."""
+        return bool(self._ch[ros2msg.JOINT_STATE_TYPE].has_sinks())
+
+    # -- called from the loop: O(1), never blocks ------------------------------------------
+    def begin(self, label: str = "", duration_s: float = math.nan,
+              start_ns: int | None = None) -> None:
+        """A new run (or case, ``label``) starts: its rows' t count from ``start_ns`` (Unix
+        time [ns]; default now). duration_s [s] is not used."""
+        self.start_ns = time.time_ns() if start_ns is None else int(start_ns)
+        self._k = 0
+        if label:
+            self.event(0.0, f"case {label}")
+
+    def push(self, row: tuple) -> bool:
+        """Offer one row; every ``decimation``-th is queued for publishing. False if the
+        queue was full (its oldest row dropped, counted)."""
+        self._k -= 1
+        if self._k > 0:
+            return True
+        self._k = self.decimation
+        return self.offer(row)
+
+    def offer(self, item: tuple) -> bool:
+        """Queue a row (or event) for publishing, not decimated; False if the queue was
+        full (its oldest entry dropped, counted)."""
+        full = len(self._q) >= self._queue_max
+        if full:
+            try:
+                self._q.popleft()
+                self.dropped += 1
+            except IndexError:
+                pass
+        self._q.append((self.start_ns, item))
+        return not full
+
+    def event(self, t: float, text: str) -> None:
+        """Publish a text event at loop time t [s]."""
+        self.offer(("event", t, text))
+
+    # -- publisher thread ----------------------------------------------------------------
+    def _run(self) -> None:
+        while not self._stop.wait(self._poll_s):
+            self._drain()
+        self._drain()
+
+    def _drain(self) -> None:
+        q, ch, enc, lay = self._q, self._ch, self._enc, self.layout
+        live = self.subscribed()
+        while q:
+            start_ns, row = q.popleft()
+            if not live:
+                continue
+            try:
+                if row and row[0] == "event":
+                    ns, ev = ros2msg.event(row[1], row[2], start_ns, ros2msg.WARN)
+                    ch[ros2msg.EVENT_TYPE].log(enc[ros2msg.EVENT_TYPE](ev), log_time=ns)
+                    continue
+                ns, js, cyc = lay.messages(row, start_ns)
+                ch[ros2msg.JOINT_STATE_TYPE].log(enc[ros2msg.JOINT_STATE_TYPE](js),
+                                                 log_time=ns)
+                ch[ros2msg.CYCLE_TYPE].log(enc[ros2msg.CYCLE_TYPE](cyc), log_time=ns)
+                self.published += 1
+            except Exception as e:  # noqa: BLE001 - the view must never stop the joint
+                self.error = f"{type(e).__name__}: {e}"
+
+    def close(self) -> dict:
+        """Publish what is queued, stop the server; returns ``stats()``."""
+        self._stop.set()
+        self._thread.join()
+        self.server.stop()
+        return self.stats()
+
+    def stats(self) -> dict:
+        """Counters (rows published / dropped) and the publish rate [Hz]."""
+        return {"url": self.url, "rate_hz": self.rate_hz, "rows_published": self.published,
+                "rows_dropped": self.dropped, "error": self.error}
+
+
+class Tee:
+    """Hands each row and event to every sink; ``push`` returns the first sink's answer."""
+
+    def __init__(self, *sinks: RowSink) -> None:
+        self.sinks = tuple(sinks)
+
+    def push(self, row: tuple) -> bool:
+        ok = self.sinks[0].push(row)
+        for s in self.sinks[1:]:
+            s.push(row)
+        return ok
+
+    def event(self, t: float, text: str) -> None:
+        for s in self.sinks:
+            s.event(t, text)
+
+
+class Progress:
+    """A line on ``stream`` every ``every_s`` [s] of wall time while a run goes on:
+    ``NAME [case]: t / duration s (p %), stopped``. The loop's ``push`` only stores the
+    row's time; a thread prints."""
+
+    def __init__(self, name: str, joints: Sequence[str] = ("joint",),
+                 stream: TextIO | None = None, every_s: float = 5.0) -> None:
+        check_range("every_s", every_s, 0.01, 3600.0)
+        self.name = name
+        self._i_stopped = Layout(tuple(joints)).index["stopped"][0]
+        self.stream = stream if stream is not None else sys.stderr
+        self.every_s = float(every_s)
+        self.lines = 0
+        self._t = 0.0
+        self._stopped = False
+        self._label = ""
+        self._duration = math.nan
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="progress", daemon=True)
+        self._thread.start()
+
+    def begin(self, label: str, duration_s: float, start_ns: int | None = None) -> None:
+        """A case of ``duration_s`` [s] starts (start_ns: not used)."""
+        self._label, self._duration, self._t, self._stopped = label, float(duration_s), 0.0, \
+            False
+
+    def push(self, row: tuple) -> bool:
+        self._t = row[0]
+        self._stopped = row[self._i_stopped] == 1.0
+        return True
+
+    def event(self, t: float, text: str) -> None:
+        """Events are not shown."""
+
+    def line(self) -> str:
+        """The progress line now."""
+        pct = 100.0 * self._t / self._duration if self._duration > 0 else math.nan
+        note = ", stopped" if self._stopped else ""
+        return (f"{self.name} [{self._label}]: {self._t:.1f} / {self._duration:.1f} s "
+                f"({pct:.0f} %){note}")
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.every_s):
+            try:
+                print(self.line(), file=self.stream, flush=True)
+                self.lines += 1
+            except (OSError, ValueError):  # the terminal went away: stop printing
+                return
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join()
+
+
+def progress_wanted(quiet: bool, stream: TextIO | None = None) -> bool:
+    """Progress lines unless ``quiet`` or the stream (default stderr) is not a terminal."""
+    s = stream if stream is not None else sys.stderr
+    return not quiet and bool(getattr(s, "isatty", lambda: False)())
+
+
+def open_live(spec: str, joints: Sequence[str], period_s: float, allow_remote: bool = False,
+              stream: TextIO | None = None) -> LiveView:
+    """A ``LiveView`` for ``--live [HOST:]PORT``; says on ``stream`` (stderr) where it is."""
+    host, port = parse_live(spec)
+    live = LiveView(host, port, joints, period_s, allow_remote=allow_remote)
+    print(f"live view: {live.url} ({live.rate_hz:g} Hz; open it in Foxglove: Open "
+          f"connection, Foxglove WebSocket)", file=stream or sys.stderr, flush=True)
+    return live
+
+
+@contextlib.contextmanager
+def run_sinks(args, name: str, joints: Sequence[str], period_s: float,
+              stream: TextIO | None = None) -> Iterator[list]:
+    """The sinks a CLI run asks for: a ``LiveView`` with ``args.live`` (and
+    ``args.live_allow_remote``), ``Progress`` lines unless ``args.quiet`` or stderr is not a
+    terminal; closed at the end."""
+    sinks: list = []
+    try:
+        spec = getattr(args, "live", None)
+        if spec is not None:
+            sinks.append(open_live(spec, joints, period_s,
+                                   bool(getattr(args, "live_allow_remote", False)), stream))
+        if progress_wanted(bool(getattr(args, "quiet", False)), stream):
+            sinks.append(Progress(name, joints, stream))
+        yield sinks
+    finally:
+        for s in sinks:
+            s.close()
+
+
+def log_rows(log: Log, layout: Layout) -> np.ndarray:
+    """A simulated run's log as rows of ``layout`` (columns it lacks are NaN; fresh = 1)."""
+    n = len(log)
+    rows = np.full((n, len(layout.columns)), np.nan)
+    for i, c in enumerate(layout.columns):
+        if c in log:
+            rows[:, i] = log[c]
+    for c, v in (("fresh", 1.0), ("stopped", 0.0)):
+        if c not in log:
+            rows[:, layout.columns.index(c)] = v
+    return rows
+
+
+def replay(live: LiveView, logs: dict[str, Log],
+           sleep: Callable[[float], None] = time.sleep) -> int:
+    """Play simulated logs (case label -> Log, each with a uniform ``t`` [s]) on ``live``
+    paced to real time, one case after the other, at least at the view's rate; returns the
+    rows offered."""
+    n = 0
+    for label, lg in logs.items():
+        rows = log_rows(lg, live.layout)
+        if not len(rows):
+            continue
+        dt = float(rows[1, 0] - rows[0, 0]) if len(rows) > 1 else 1.0
+        step = max(1, math.floor(1.0 / (live.rate_hz * dt) + 1e-9)) if dt > 0 else 1
+        live.begin(label)
+        wall0 = time.perf_counter()
+        t0 = rows[0, 0]
+        for r in rows[::step]:
+            wait = wall0 + (r[0] - t0) - time.perf_counter()
+            if wait > 0:
+                sleep(wait)
+            live.offer(tuple(r.tolist()))
+            n += 1
+    return n
