@@ -98,8 +98,11 @@ class LiveView:
                  joints: Sequence[str] = ("joint",), period_s: float = 1e-3,
                  rate_hz: float = MIN_RATE_HZ, allow_remote: bool = False,
                  queue_max: int = 256, name: str = "jointlab") -> None:
-        import foxglove
-
+        try:
+            import foxglove
+        except ImportError:
+            raise JointlabError("--live needs the Foxglove SDK: pip install 'jointlab[live]' "
+                                "(foxglove-sdk)") from None
         check_range("period_s", period_s, 1e-6, 1.0)
         check_range("rate_hz", rate_hz, MIN_RATE_HZ, 1e4)
         addr = check_host(host, allow_remote)
@@ -154,12 +157,13 @@ class LiveView:
             self.event(0.0, f"case {label}")
 
     def push(self, row: tuple) -> bool:
-        """Offer one row; every ``decimation``-th is queued for publishing. False if the
-        queue was full (its oldest row dropped, counted)."""
-        self._k -= 1
-        if self._k > 0:
+        """Offer one row; the first at or after each ``decimation``-th period is queued for
+        publishing (by its time t, so cycles the loop skipped do not lower the rate). False
+        if the queue was full (its oldest row dropped, counted)."""
+        k = int(row[0] / self.period_s + 0.5)
+        if k < self._k:
             return True
-        self._k = self.decimation
+        self._k = (k // self.decimation + 1) * self.decimation
         return self.offer(row)
 
     def offer(self, item: tuple) -> bool:
