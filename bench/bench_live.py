@@ -2,9 +2,10 @@
 subscribed, in its own process, as Foxglove would be). Prints one JSON object.
 
 Both runs hold hyd-step's controller at 0.5 rad on the in-process hydraulic joint
-(``run_case``, MCAP log on), in alternating blocks of 5 s (load from other processes falls on
-both alike), ``--seconds`` each (default 30). ``live``: the same with a ``LiveView`` as a sink
-(100 Hz) and a WebSocket client subscribed to /joint_states and /jointlab/cycle. Lateness is
+(``run_case``, MCAP log on), in alternating blocks of ``--block-s`` (default 2 s; load from
+other processes falls on both alike), ``--seconds`` each (default 30). ``live``: the same
+with a ``LiveView`` as a sink (100 Hz) and a WebSocket client subscribed to /joint_states and
+/jointlab/cycle. Lateness is
 wake-up minus deadline [s]; ``ratio`` is live / without per percentile.
 
 ``--client URL`` runs the client alone (the benchmark starts it so): it prints the messages
@@ -70,6 +71,7 @@ def block(seconds: float, log_dir: Path, live: LiveView | None):
 def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=30.0, help="seconds of each run")
+    ap.add_argument("--block-s", type=float, default=2.0, help="seconds of each block")
     ap.add_argument("--client", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.client:
@@ -84,29 +86,31 @@ def main(argv: list[str] | None = None) -> dict:
     t_end = time.time() + 10
     while not live.subscribed() and time.time() < t_end:
         time.sleep(0.01)
-    n_blocks = max(1, int(round(args.seconds / 5.0)))
-    runs: dict[str, dict] = {k: {"late": [], "overruns": 0, "skipped": 0, "cycles": 0}
-                             for k in ("without", "live")}
+    n_blocks = max(1, int(round(args.seconds / args.block_s)))
+    runs: dict[str, dict] = {k: {"late": [], "overruns": 0, "skipped": 0, "cycles": 0,
+                                 "stops": []} for k in ("without", "live")}
     with tempfile.TemporaryDirectory() as d:
         for _ in range(n_blocks):
             for key, sink in (("without", None), ("live", live)):
-                res, late = block(5.0, Path(d), sink)
+                res, late = block(args.block_s, Path(d), sink)
                 r = runs[key]
                 r["late"].append(late)
                 r["overruns"] += res.overruns
                 r["skipped"] += res.skipped
                 r["cycles"] += res.cycles
+                if res.stopped:
+                    r["stops"].append(res.reason)
     client.stdin.close()
     received = json.loads(client.stdout.read().strip().splitlines()[-1])["messages"]
     client.wait(timeout=10)
     stats = live.close()
-    out: dict = {"benchmark": "live", "seconds_each": 5.0 * n_blocks, "period_s": 1e-3,
+    out: dict = {"benchmark": "live", "seconds_each": args.block_s * n_blocks, "period_s": 1e-3,
                  "cpus": os.cpu_count(), "load_avg_1min": os.getloadavg()[0],
                  "live_view": {**stats, "client_messages_received": received}}
     for key, r in runs.items():
         out[key] = {"lateness": percentiles(np.concatenate(r["late"])),
                     "overruns": r["overruns"], "skipped_cycles": r["skipped"],
-                    "cycles": r["cycles"]}
+                    "cycles": r["cycles"], "safety_stops": r["stops"]}
     a, b = out["without"]["lateness"], out["live"]["lateness"]
     out["ratio_live_over_without"] = {k: (b[k] / a[k] if a[k] > 0 else None) for k in a}
     print(json.dumps(out, indent=1))

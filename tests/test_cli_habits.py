@@ -40,3 +40,13 @@ def test_no_progress_lines_when_stderr_is_not_a_terminal(tmp_path, capsys):
     assert main(["run", "hyd-step", "--robot", "inproc://", "--duration", "0.03",
                  "--out", str(tmp_path)]) == 0
     assert "%)" not in capsys.readouterr().err
+
+
+def test_the_seed_range_prints_as_an_integer(capsys):
+    from jointlab.sweep import MAX_SEED
+
+    with pytest.raises(SystemExit):
+        main(["sweep", "--help"])
+    assert f"[0, {MAX_SEED}]" in " ".join(capsys.readouterr().out.split())
+    assert main(["sweep", "hyd-step", "--seed", "-1", "--out", "x"]) == 2
+    assert f"allowed [0, {MAX_SEED}]" in capsys.readouterr().err

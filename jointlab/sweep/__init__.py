@@ -94,7 +94,7 @@ def sample_variants(name: str, perturb: Mapping[str, float], samples: int, seed:
     if samples < 1 or samples > MAX_VARIANTS:
         raise JointlabError(f"--samples={samples} is out of range; allowed [1, {MAX_VARIANTS}]")
     if not 0 <= seed <= MAX_SEED:
-        raise JointlabError(f"--seed={seed} is out of range; allowed [0, 2**63 - 1]")
+        raise JointlabError(f"--seed={seed} is out of range; allowed [0, {MAX_SEED}]")
     exp = experiments.get(name)
     resolved = exp.resolve(dict(base or {}))
     keys = list(perturb)

@@ -26,7 +26,7 @@ def add_parser(sub) -> None:
                    help=f"Monte Carlo samples (per grid point; at most {MAX_VARIANTS} variants "
                    "in all)")
     p.add_argument("--seed", type=integer("--seed", 0, MAX_SEED), default=0,
-                   help="seed of the Monte Carlo draws (0 to 2**63 - 1)")
+                   help=f"seed of the Monte Carlo draws (an integer in [0, {MAX_SEED}])")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="fixed override for every variant")
     p.add_argument("--backend", default="local", choices=("local", "ray"))
