@@ -281,8 +281,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-q", "--quiet", action="store_true",
                    help="with --robot: no progress line on stderr (one every 5 s when "
                         "stderr is a terminal)")
-    add_live_arguments(p, "the joint's signals, live: with --robot as the loop runs (>= "
-                          "100 Hz), simulated: played in real time once a client connects")
+    add_live_arguments(p, "the joint's signals (with --robot: as the loop runs, >= 100 Hz; "
+                          "simulated: played back in real time once a client connects)")
     p.set_defaults(func=cmd_run)
     p = sub.add_parser("reproduce", help="run every experiment and write the report")
     p.add_argument("--out", default="report", help="report folder (default ./report)")
