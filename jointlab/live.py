@@ -154,7 +154,7 @@ class LiveView:
         self.start_ns = time.time_ns() if start_ns is None else int(start_ns)
         self._k = 0
         if label:
-            self.event(0.0, f"case {label}")
+            self.event(0.0, f"case {label}", ros2msg.INFO)
 
     def push(self, row: tuple) -> bool:
         """Offer one row; the first at or after each ``decimation``-th period is queued for
@@ -179,9 +179,9 @@ class LiveView:
         self._q.append((self.start_ns, item))
         return not full
 
-    def event(self, t: float, text: str) -> None:
-        """Publish a text event at loop time t [s]."""
-        self.offer(("event", t, text))
+    def event(self, t: float, text: str, level: int = ros2msg.WARN) -> None:
+        """Publish a text event at loop time t [s] (``rcl_interfaces/msg/Log`` level)."""
+        self.offer(("event", t, text, level))
 
     # -- publisher thread ----------------------------------------------------------------
     def _run(self) -> None:
@@ -198,7 +198,7 @@ class LiveView:
                 continue
             try:
                 if row and row[0] == "event":
-                    ns, ev = ros2msg.event(row[1], row[2], start_ns, ros2msg.WARN)
+                    ns, ev = ros2msg.event(row[1], row[2], start_ns, row[3])
                     ch[ros2msg.EVENT_TYPE].log(enc[ros2msg.EVENT_TYPE](ev), log_time=ns)
                     continue
                 ns, js, cyc = lay.messages(row, start_ns)
