@@ -20,7 +20,9 @@ def test_the_same_plant_and_laws_are_compiled():
     from jointlab import contact
     from jointlab.plants import electric as el
 
-    assert fe.electric_step.py_func is el.electric_step
+    assert fe.electric_step.py_func.__code__ is el.electric_step.__code__
+    for name, d in fe._PLANT_PARTS.items():  # the actuator parts the limb plant shares
+        assert d.py_func is getattr(el, name)
     assert fe.tbvc_step.py_func.__code__ is laws.tbvc_step.__code__
     assert fe.contact_torque.py_func is contact.contact_torque
     for name, d in fe._LAW_PARTS.items():

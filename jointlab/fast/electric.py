@@ -45,7 +45,9 @@ from jointlab.simulate import TAU_LIMIT, THETA_LIMIT, Diverged
 
 #: the plant map, the TBVC / LLTC laws and the contact model, compiled as written (the
 #: controller's period inlined into the loop: called, it costs the loop ~15 %)
-electric_step = numba.njit(el.electric_step)
+_PLANT_PARTS = {n: numba.njit(inline="always")(getattr(el, n)) for n in (
+    "actuator_substep", "link_friction", "sensor_update")}
+electric_step = numba.njit(rebind(el.electric_step, _PLANT_PARTS))
 _LAW_PARTS = {n: numba.njit(getattr(laws, n)) for n in (
     "tbvc_signed_tau_des", "tbvc_kd", "active_damping", "lltc_gain_scale", "pi_step")}
 tbvc_step = numba.njit(rebind(laws.tbvc_step, _LAW_PARTS))

@@ -231,28 +231,49 @@ def spring_torque(p: np.ndarray, x: np.ndarray) -> float:
     return p[P_K] * (x[X_THM] - x[X_TH]) + p[P_D] * (x[X_OMM] - x[X_OM])
 
 
+def actuator_substep(p, h, i_set, cur, thm, omm, th, om):
+    """One sub-step h [s] of the actuator alone (current loop, motor + gear, the link held at
+    theta [rad], theta_dot [rad/s] over it): the current towards i_set [A] within the limits,
+    the gear torque tau_s [N m] of the state at the start, the motor's symplectic-Euler step.
+    Returns (current [A], motor angle [rad], motor velocity [rad/s], tau_s [N m]). The
+    single joint (``electric_step``) and the limb plant (``jointlab.limbs.chain``) call it."""
+    i_hi = min(p[P_IMAX], (p[P_V] - p[P_KE] * omm) / p[P_R])
+    i_lo = max(-p[P_IMAX], (-p[P_V] - p[P_KE] * omm) / p[P_R])
+    cur += p[P_AI] * (min(max(i_set, i_lo), i_hi) - cur)
+    tau_s = p[P_K] * (thm - th) + p[P_D] * (omm - om)
+    f_m = p[P_BM] * omm + p[P_CM] * math.tanh(omm / p[P_WS])
+    omm += h * (p[P_KTAU] * cur - tau_s - f_m) / p[P_JM]
+    thm += h * omm
+    return cur, thm, omm, tau_s
+
+
+def link_friction(p, om):
+    """Friction of the output bearing and cables behind the sensor [N m] at theta_dot [rad/s]."""
+    return p[P_BL] * om + p[P_CL] * math.tanh(om / p[P_WS])
+
+
+def sensor_update(p, tau_f, tau_s, tau_noise):
+    """The strain-gauge reading after one period [N m]: tau_s [N m] plus the noise sample
+    through the first-order low-pass from the last reading tau_f [N m]."""
+    return tau_f + p[P_AS] * (tau_s + tau_noise - tau_f)
+
+
 def electric_step(p: np.ndarray, x: np.ndarray, i_set: float, tau_ext: float,
                   tau_noise: float) -> np.ndarray:
     """One period dt of the joint (see the module docstring); returns the new state."""
     n = int(p[P_NSUB])
     h = p[P_DT] / n
     th, om, thm, omm, cur = x[X_TH], x[X_OM], x[X_THM], x[X_OMM], x[X_I]
-    k, d, jm, jl = p[P_K], p[P_D], p[P_JM], p[P_JL]
+    k, d, jl = p[P_K], p[P_D], p[P_JL]
     for _ in range(n):
-        i_hi = min(p[P_IMAX], (p[P_V] - p[P_KE] * omm) / p[P_R])
-        i_lo = max(-p[P_IMAX], (-p[P_V] - p[P_KE] * omm) / p[P_R])
-        cur += p[P_AI] * (min(max(i_set, i_lo), i_hi) - cur)
-        tau_s = k * (thm - th) + d * (omm - om)
-        f_m = p[P_BM] * omm + p[P_CM] * math.tanh(omm / p[P_WS])
-        f_l = p[P_BL] * om + p[P_CL] * math.tanh(om / p[P_WS])
-        omm += h * (p[P_KTAU] * cur - tau_s - f_m) / jm
+        cur, thm, omm, tau_s = actuator_substep(p, h, i_set, cur, thm, omm, th, om)
+        f_l = link_friction(p, om)
         om += h * (tau_s - p[P_MGL] * math.sin(th) - f_l + tau_ext) / jl
-        thm += h * omm
         th += h * om
     y = np.empty(N_STATE)
     y[X_TH], y[X_OM], y[X_THM], y[X_OMM], y[X_I] = th, om, thm, omm, cur
     tau_s = k * (thm - th) + d * (omm - om)
-    y[X_TAUF] = x[X_TAUF] + p[P_AS] * (tau_s + tau_noise - x[X_TAUF])
+    y[X_TAUF] = sensor_update(p, x[X_TAUF], tau_s, tau_noise)
     return y
 
 
