@@ -26,6 +26,7 @@ MODULES = (
     "jointlab.experiments.hydraulic_bode",
     "jointlab.experiments.tbvc",
     "jointlab.experiments.ident",
+    "jointlab.experiments.limbs",
 )
 
 
@@ -174,7 +175,13 @@ def _too_long(exp: Experiment, overrides: dict, params: dict, cases: list[Case],
 
 
 def simulate_case(case: Case) -> Log:
-    """Simulate one case."""
+    """Simulate one case (a limb plant in the limb loop)."""
+    if getattr(case.plant, "family", "") == "limb":
+        from jointlab.limbs.loop import simulate_limb
+
+        return simulate_limb(case.plant, case.controller, case.reference, case.duration,
+                             disturbance=case.disturbance, x0=case.x0, seed=case.seed,
+                             control_period=case.control_period, meta={"case": case.label})
     from jointlab.simulate import simulate
 
     return simulate(case.plant, case.controller, case.reference, case.duration,

@@ -1,0 +1,415 @@
+"""Limb experiments (issue 14): the ARMAR-6 arm and the Sarcos leg as chains.
+
+Each runs the limb plant (MuJoCo + the project's actuator cores, ``jointlab.limbs.chain``)
+under per-joint stacks of the existing blocks with the chain terms from the controller's own
+model (Pinocchio on the nominal description). ``robot`` is a shipped model or a URDF with
+``actuators=PATH.json``. Metrics are SI with unit suffixes; per-joint columns end in the
+joint's name before the unit (``max_abs_velocity_<joint>_rad_s``).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import numpy as np
+
+from jointlab.contact import ISO_HAND_FORCE_LIMIT_N
+from jointlab.control.base import FeedForwardTorque, TorqueSum
+from jointlab.control.impedance import PositionVelocity
+from jointlab.control.tbvc import DEFAULT_KD_MAX, TBVC
+from jointlab.errors import JointlabError
+from jointlab.experiments import register
+from jointlab.experiments.metrics import rms
+from jointlab.experiments.spec import Case, Claim, Experiment, Param
+from jointlab.experiments.tbvc import VelocityTorque
+from jointlab.limbs.actuators import ElectricActuator
+from jointlab.limbs.chain import MASS_SCALE_RANGE, PAYLOAD_RANGE
+from jointlab.limbs.control import (
+    ChainGravity,
+    InertiaFeedForward,
+    JointTerm,
+    LimbController,
+    electric_loop,
+    joint_stack,
+    servo_dc_gain,
+)
+from jointlab.limbs.loop import GraspingHand, JointReferences, PointForce, joint_array
+from jointlab.limbs.robots import Robot, load_robot
+from jointlab.log import Log
+from jointlab.signals import StartState
+from jointlab.trajectories import Hold, Quintic
+
+DT = 1e-3
+
+
+@functools.lru_cache(maxsize=8)
+def _robot(name: str, actuators: str) -> Robot:
+    return load_robot(name, actuators)
+
+
+def robot_of(p: dict) -> Robot:
+    """The robot the parameters name (read once per name and map)."""
+    return _robot(p["robot"], p["actuators"])
+
+
+def _common(robot: str) -> tuple[Param, ...]:
+    return (Param("robot", robot, "armar6-arm, sarcos-leg, or a path to a .urdf file",
+                  kind="str"),
+            Param("actuators", "", "actuator map file (JSON) for a URDF robot; empty: the "
+                  "shipped record's", kind="str"),
+            Param("mass_scale", 1.0, "true link masses / the description's [-]",
+                  *MASS_SCALE_RANGE),
+            Param("payload_kg", 0.0, "payload on the last link, unknown to the controller "
+                  "[kg]", *PAYLOAD_RANGE))
+
+
+def _plant(p: dict, robot: Robot, mass_scale: float | None = None):
+    return robot.plant(mass_scale=p["mass_scale"] if mass_scale is None else mass_scale,
+                       payload_kg=p["payload_kg"])
+
+
+def _setting(robot: Robot, key: str, default):
+    """An experiment setting from the robot's record (``experiments`` section), else
+    ``default``."""
+    return robot.record.get("experiments", {}).get(key, default)
+
+
+def _start(robot: Robot, p: dict, key: str = "start_rad") -> np.ndarray:
+    q = p.get(key) or _setting(robot, key, None)
+    q = np.zeros(len(robot.joints)) if q is None else np.asarray(q, float)
+    if q.shape != (len(robot.joints),):
+        raise JointlabError(f"{key}: {q.size} angles for the {len(robot.joints)} joints of "
+                            f"{robot.name} ({', '.join(robot.joints)})")
+    return q
+
+
+def _gravity_stack(robot: Robot, extra=()) -> LimbController:
+    model = robot.model()
+    g = ChainGravity(model)
+    terms = [g, *[t(model) for t in extra]]
+    stacks = []
+    for j, a in enumerate(robot.actuators):
+        laws = (JointTerm(g, j), *[JointTerm(t, j) for t in terms[1:]], FeedForwardTorque())
+        stacks.append(joint_stack(a, TorqueSum(laws), DT))
+    return LimbController(tuple(stacks), tuple(terms))
+
+
+def _per_joint(robot: Robot, name: str, unit: str, values) -> dict[str, float]:
+    return {f"{name}_{j}_{unit}": float(v) for j, v in zip(robot.joints, values, strict=True)}
+
+
+# -- arm-gravity-hold ----------------------------------------------------------------------------
+def _random_configs(robot: Robot, n: int, seed: int) -> np.ndarray:
+    """n configurations uniform within the joints' limits less 15 % at each end (continuous
+    joints: within +-pi)."""
+    rng = np.random.default_rng(seed)
+    lo = np.array([-math.pi if j.lower_rad is None else j.lower_rad
+                   for j in robot.description.joints])
+    hi = np.array([math.pi if j.upper_rad is None else j.upper_rad
+                   for j in robot.description.joints])
+    m = 0.15 * (hi - lo)
+    return rng.uniform(lo + m, hi - m, size=(n, len(lo)))
+
+
+def _hold_build(p: dict) -> list[Case]:
+    robot = robot_of(p)
+    zero = JointReferences(tuple(Hold() for _ in robot.joints))
+    dur = p["settle_s"] + p["hold_s"]
+    cases = []
+    for i, q in enumerate(_random_configs(robot, p["n_configs"], p["seed"])):
+        x0 = StartState(q, np.zeros_like(q), None)  # type: ignore[arg-type]
+        cases.append(Case(f"c{i}", _plant(p, robot), _gravity_stack(robot), zero, dur, None,
+                          x0))
+        cases.append(Case(f"c{i}_mass_error", _plant(p, robot, p["mass_scale"]
+                                                     * (1.0 + p["mass_error"])),
+                          _gravity_stack(robot), zero, dur, None, x0))
+    return cases
+
+
+def _hold_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
+    robot = robot_of(p)
+    J = robot.joints
+    out: dict[str, float] = {}
+    for tag, suffix in (("", ""), ("_mass_error", "_mass_error")):
+        vmax = np.zeros(len(J))
+        drift = np.zeros(len(J))
+        for i in range(p["n_configs"]):
+            lg = logs[f"c{i}{tag}"]
+            after = lg["t"] >= p["settle_s"]
+            om = joint_array(lg, J, "theta_dot_rad_s")
+            th = joint_array(lg, J, "theta_rad")
+            vmax = np.maximum(vmax, np.abs(om[:, after]).max(axis=1))
+            drift = np.maximum(drift, np.abs(th[:, -1] - th[:, 0]))
+        out[f"max_abs_velocity{suffix}_rad_s"] = float(vmax.max())
+        out[f"max_drift{suffix}_rad"] = float(drift.max())
+        out.update(_per_joint(robot, f"max_abs_velocity{suffix}", "rad_s", vmax))
+        out.update(_per_joint(robot, f"max_drift{suffix}", "rad", drift))
+    return out
+
+
+register(Experiment(
+    "arm-gravity-hold", "The arm held at random configurations by chain gravity compensation",
+    "001", "Sec. 2.1 (gravity compensation over the chain)",
+    (*_common("armar6-arm"),
+     Param("n_configs", 20, "random configurations [-]", 1, 200, kind="int"),
+     Param("seed", 1, "seed of the configurations [-]", 0, 2**31 - 1, kind="int"),
+     Param("mass_error", 0.1, "true mass / model mass - 1 of the second run [-]", -0.5, 1.0),
+     Param("settle_s", 0.5, "settling time before the check [s]", 0.0, 10.0),
+     Param("hold_s", 1.0, "checked hold [s]", 0.01, 60.0)),
+    _hold_build, _hold_metrics, None,
+    (Claim("max_abs_velocity_rad_s", "gravity compensation 'by summing over the cross product "
+           "of the gravitational forces and vectors from the rotational axis ... to the centre "
+           "of masses of all following links' holds the arm motionless (<= 0.01 rad/s)", None,
+           hi=0.01),),
+    description="Cases c<i>: nominal; c<i>_mass_error: the true links (1 + mass_error) times "
+                "the model's. The drift is reported, not claimed."))
+
+
+# -- arm-tbvc-contact ----------------------------------------------------------------------------
+def _contact_site(robot: Robot, plant) -> tuple[str, np.ndarray]:
+    link = _setting(robot, "contact_link", robot.description.joints[-1].child)
+    off = _setting(robot, "contact_offset_m", None)
+    return link, plant.link_com(link) if off is None else np.asarray(off, float)
+
+
+def _tbvc_build(p: dict) -> list[Case]:
+    robot = robot_of(p)
+    plant = _plant(p, robot)
+    model = robot.model()
+    link, off = _contact_site(robot, plant)
+    moving = plant.upstream(link)
+    q0 = _start(robot, p)
+    w = np.where(moving, p["omega_des_rad_s"], 0.0)
+    q_c = q0 + w * p["contact_s"]  # where the hand meets the forearm (nominal kinematics)
+    x_c = model.point(link, off, q_c)
+    v_c = model.jacobian(link, off, q_c) @ w
+    normal = -v_c / np.linalg.norm(v_c)
+    hand = GraspingHand(link, tuple(off), tuple(x_c), tuple(normal))
+    g = ChainGravity(model)
+    stacks = []
+    for j, a in enumerate(robot.actuators):
+        if not isinstance(a, ElectricActuator):
+            raise JointlabError(f"arm-tbvc-contact: joint {robot.joints[j]!r} is "
+                                f"{a.family}; TBVC needs electric joints")
+        stacks.append(TBVC(gravity=JointTerm(g, j), loop=electric_loop(a, DT),
+                           kd_max=p["kd_max"]))
+    tau = np.where(moving, p["tau_des_nm"], 0.0)
+    ref = JointReferences(tuple(VelocityTorque(wj, tj) for wj, tj in zip(w, tau, strict=True)))
+    x0 = StartState(q0, np.zeros_like(q0), None)  # type: ignore[arg-type]
+    return [Case("contact", plant, LimbController(tuple(stacks), (g,)), ref,
+                 p["contact_s"] + p["rest_s"], hand, x0)]
+
+
+def _tbvc_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
+    robot = robot_of(p)
+    J = robot.joints
+    lg = logs["contact"]
+    t = lg["t"]
+    om = joint_array(lg, J, "theta_dot_rad_s")
+    w_des = joint_array(lg, J, "theta_dot_ref_rad_s")[:, 0]
+    moving = np.abs(w_des) > 0
+    touch = np.nonzero(lg["contact_force_n"] > 0)[0]
+    t_touch = t[touch[0]] if touch.size else t[-1]
+    free = (t >= 0.25) & (t < min(t_touch, p["contact_s"]) - 0.05)
+    err = np.array([rms(om[i, free] - w_des[i]) / abs(w_des[i]) if moving[i] else 0.0
+                    for i in range(len(J))])
+    rest = t >= t[-1] - 0.3
+    plant = _plant(p, robot)
+    th = joint_array(lg, J, "theta_rad")[:, rest].mean(axis=1)
+    expected = plant.gravity_torque(th) + np.where(moving, p["tau_des_nm"], 0.0)
+    tau = joint_array(lg, J, "tau_nm")[:, rest].mean(axis=1)
+    tq_err = np.abs(tau - expected)
+    tol = np.maximum(0.5, 0.05 * np.abs(expected))
+    out = {"velocity_rms_error_rel": float(err.max()),
+           "contact_torque_error_nm": float(tq_err.max()),
+           "contact_torque_error_frac_of_tolerance": float((tq_err / tol).max()),
+           "contact_force_n": float(lg["contact_force_n"][rest].mean()),
+           "max_abs_velocity_rad_s": float(np.abs(om[:, rest]).max()),
+           "contact_time_s": float(t_touch)}
+    out.update(_per_joint(robot, "velocity_rms_error", "rel", err))
+    out.update(_per_joint(robot, "contact_torque_error", "nm", tq_err))
+    return out
+
+
+register(Experiment(
+    "arm-tbvc-contact", "Every joint in TBVC; a hand blocks the forearm", "001",
+    "Sec. 3 (TBVC, chain form)",
+    (*_common("armar6-arm"),
+     Param("omega_des_rad_s", 0.3, "desired velocity of the joints that move the forearm "
+           "[rad/s]", 0.01, 2.0),
+     Param("tau_des_nm", 3.0, "desired torque of those joints [N m]", 0.0, 50.0),
+     Param("kd_max", DEFAULT_KD_MAX, "TBVC's k_d cap [N m s/rad]", 1e-3, 1e5),
+     Param("contact_s", 1.0, "free motion until the hand [s]", 0.3, 10.0),
+     Param("rest_s", 1.5, "time in contact [s]", 0.5, 30.0),
+     Param("start_rad", (), "start angles [rad] (empty: the record's)", -math.pi, math.pi,
+           kind="floats")),
+    _tbvc_build, _tbvc_metrics, None,
+    (Claim("velocity_rms_error_rel", "in free motion each joint moves at its desired velocity "
+           "(within 5 %)", None, hi=0.05),
+     Claim("contact_torque_error_frac_of_tolerance", "at rest each joint's torque is its "
+           "gravity torque plus its tau_des (within max(0.5 N m, 5 %))", None, hi=1.0),
+     Claim("contact_force_n", "the contact force stays under the ISO/TS 15066 hand limit",
+           ISO_HAND_FORCE_LIMIT_N, hi=ISO_HAND_FORCE_LIMIT_N)),
+    description="The joints that move the contact link run at omega_des with tau_des, the "
+                "others at 0; the hand grasps the forearm where the nominal motion puts it "
+                "at contact_s (force and moment, ISO hand stiffness)."))
+
+
+# -- leg-stiffness ---------------------------------------------------------------------------------
+def _foot(robot: Robot, plant) -> tuple[str, np.ndarray]:
+    link = _setting(robot, "foot_link", robot.description.joints[-1].child)
+    off = _setting(robot, "foot_offset_m", None)
+    return link, plant.link_com(link) if off is None else np.asarray(off, float)
+
+
+def _gains(robot: Robot, p: dict, key: str) -> np.ndarray:
+    """Per-joint gains: one value for all joints, one per joint, or (empty) the record's."""
+    v = p[key] or _setting(robot, key, None)
+    if v is None:
+        raise JointlabError(f"{key}: {robot.name}'s record gives no default; set one value or "
+                            f"one per joint ({', '.join(robot.joints)})")
+    v = np.broadcast_to(np.asarray(v, float), (len(robot.joints),)) if np.size(v) == 1 else \
+        np.asarray(v, float)
+    if v.shape != (len(robot.joints),):
+        raise JointlabError(f"{key}: {v.size} values for the {len(robot.joints)} joints of "
+                            f"{robot.name} ({', '.join(robot.joints)}); give one or one each")
+    return v
+
+
+def _pd_stack(robot: Robot, p: dict, inertia: bool = False) -> LimbController:
+    model = robot.model()
+    g = ChainGravity(model)
+    terms: list = [g]
+    kp, kv = _gains(robot, p, "k_pos"), _gains(robot, p, "k_vel")
+    if inertia:
+        terms.append(InertiaFeedForward(model))
+    stacks = []
+    for j, a in enumerate(robot.actuators):
+        laws = (PositionVelocity(float(kp[j]), float(kv[j])), *[JointTerm(t, j) for t in terms])
+        stacks.append(joint_stack(a, TorqueSum(laws), DT))
+    return LimbController(tuple(stacks), tuple(terms))
+
+
+def _pd_params() -> tuple[Param, ...]:
+    return (Param("k_pos", (), "joint position gains K_pos, one or one per joint (empty: the "
+                  "record's) [N m/rad]", 0.0, 1e6, kind="floats"),
+            Param("k_vel", (), "joint velocity gains K_vel, one or one per joint (empty: the "
+                  "record's) [N m s/rad]", 0.0, 1e5, kind="floats"))
+
+
+def _stiff_build(p: dict) -> list[Case]:
+    robot = robot_of(p)
+    q0 = _start(robot, p)
+    ref = JointReferences(tuple(Hold(float(q)) for q in q0))
+    cases = []
+    for axis, f in (("x", (p["force_n"], 0.0, 0.0)), ("z", (0.0, 0.0, p["force_n"]))):
+        plant = _plant(p, robot)
+        link, off = _foot(robot, plant)
+        x0 = StartState(q0, np.zeros_like(q0), None)  # type: ignore[arg-type]
+        cases.append(Case(f"force_{axis}", plant, _pd_stack(robot, p), ref, p["duration_s"],
+                          PointForce(link, tuple(off), f, t_on_s=p["force_on_s"]), x0))
+    return cases
+
+
+def _stiff_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
+    robot = robot_of(p)
+    C = np.zeros((2, 2))
+    for col, axis in enumerate(("x", "z")):
+        lg = logs[f"force_{axis}"]
+        t = lg["t"]
+        before = (t >= p["force_on_s"] - 0.2) & (t < p["force_on_s"])
+        after = t >= t[-1] - 0.2
+        pts = np.array([lg["contact_x_m"], lg["contact_z_m"]])
+        C[:, col] = (pts[:, after].mean(axis=1) - pts[:, before].mean(axis=1)) / p["force_n"]
+    K_meas = np.linalg.inv(C)
+    lg = logs["force_x"]
+    q = joint_array(lg, robot.joints, "theta_rad")[:, lg["t"] < p["force_on_s"]].mean(axis=1)
+    plant = _plant(p, robot)
+    link, off = _foot(robot, plant)
+    Jf = robot.model().jacobian(link, off, q)[[0, 2]]
+    k_joint = _gains(robot, p, "k_pos") * np.array([servo_dc_gain(a) for a in robot.actuators])
+    K_pred = np.linalg.inv(Jf @ np.diag(1.0 / k_joint) @ Jf.T)
+    out = {"stiffness_error_rel": float(np.linalg.norm(K_meas - K_pred)
+                                        / np.linalg.norm(K_pred))}
+    for name, K in (("measured", K_meas), ("predicted", K_pred)):
+        for (i, a), (k, b) in ((x, y) for x in enumerate("xz") for y in enumerate("xz")):
+            out[f"stiffness_{a}{b}_{name}_n_per_m"] = float(K[i, k])
+    out.update(_per_joint(robot, "joint_stiffness", "nm_per_rad", k_joint))
+    return out
+
+
+register(Experiment(
+    "leg-stiffness", "A force at the foot: Cartesian stiffness against J^-T K J^-1", "000",
+    "Sec. IV (multi-joint outlook)",
+    (*_common("sarcos-leg"),
+     *_pd_params(),
+     Param("force_n", 100.0, "force at the foot, along x then z [N]", 1.0, 2000.0),
+     Param("force_on_s", 0.5, "when the force comes on [s]", 0.3, 10.0),
+     Param("duration_s", 2.0, "each run [s]", 1.0, 30.0),
+     Param("start_rad", (), "start angles [rad] (empty: the record's)", -math.pi, math.pi,
+           kind="floats")),
+    _stiff_build, _stiff_metrics, None,
+    (Claim("stiffness_error_rel", "the foot's stiffness is the joints' stiffness through the "
+           "Jacobian, (J K^-1 J^T)^-1 (within 10 %)", None, hi=0.1),),
+    description="Joint stiffness K = K_pos times the torque servo's DC gain (the paper's P "
+                "servo against leakage gives 0.92 of the asked torque). Plane x-z."))
+
+
+# -- leg-quintic -----------------------------------------------------------------------------------
+def _quintic_build(p: dict) -> list[Case]:
+    robot = robot_of(p)
+    q0 = _start(robot, p)
+    q1 = _start(robot, p, "to_rad")
+    ref = JointReferences(tuple(Quintic(float(a), float(b), p["move_s"], 0.3)
+                                for a, b in zip(q0, q1, strict=True)))
+    x0 = StartState(q0, np.zeros_like(q0), None)  # type: ignore[arg-type]
+    dur = 0.3 + p["move_s"] + 0.5
+    cases = [Case("limb", _plant(p, robot), _pd_stack(robot, p, inertia=True), ref, dur,
+                  None, x0)]
+    if p["compare_single"]:  # the paper's single hip (hyd-quintic's stack) on the hip's move
+        from dataclasses import replace
+
+        from jointlab.experiments import build_cases
+
+        single = build_cases("hyd-quintic", {"k_pos": _gains(robot, p, "k_pos")[0],
+                                             "k_vel": _gains(robot, p, "k_vel")[0],
+                                             "from_rad": q0[0], "to_rad": q1[0],
+                                             "move_s": p["move_s"]}).cases[0]
+        cases.append(replace(single, label="single_hip", reference=single.reference.a,
+                             duration=dur))
+    return cases
+
+
+def _quintic_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
+    robot = robot_of(p)
+    lg = logs["limb"]
+    err = np.abs(joint_array(lg, robot.joints, "theta_ref_rad")
+                 - joint_array(lg, robot.joints, "theta_rad")).max(axis=1)
+    out = {"max_tracking_error_rad": float(err.max())}
+    out.update(_per_joint(robot, "max_tracking_error", "rad", err))
+    if "single_hip" in logs:
+        s = logs["single_hip"]
+        single = float(np.abs(s["theta_ref"] - s["theta"]).max())
+        out["single_joint_max_tracking_error_rad"] = single
+        out["hip_to_single_error_ratio"] = float(err[0] / single)
+    return out
+
+
+register(Experiment(
+    "leg-quintic", "Hip and knee follow quintic trajectories with g(q) and M(q) q_ddot", "000",
+    "Fig. 19 (chain form)",
+    (*_common("sarcos-leg"),
+     *_pd_params(),
+     Param("move_s", 1.0, "duration of the move [s]", 0.1, 30.0),
+     Param("start_rad", (), "start angles [rad] (empty: the record's)", -math.pi, math.pi,
+           kind="floats"),
+     Param("to_rad", (), "end angles [rad] (empty: the record's)", -math.pi, math.pi,
+           kind="floats"),
+     Param("compare_single", True, "also run the single-joint hip on the hip's move",
+           kind="bool")),
+    _quintic_build, _quintic_metrics, None,
+    (Claim("hip_to_single_error_ratio", "with the chain's g(q) and M(q) q_ddot the hip tracks "
+           "as the single joint with I * acc does (within 1.5 x its error)", None, hi=1.5),),
+    description="Case limb: every joint's quintic; single_hip: the paper's single joint on the "
+                "hip's move with the same gains and its own I * acc."))

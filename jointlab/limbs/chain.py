@@ -1,0 +1,282 @@
+"""The limb plant: rigid-body dynamics from MuJoCo, one actuator of the project per joint.
+
+MuJoCo compiles the URDF (its own URDF importer) and integrates the links (semi-implicit
+Euler, sub-step h = dt / n_sub); the joint limits of the URDF are MuJoCo's limit constraints,
+the limb's stops. Each joint is driven by the core of a single-joint plant:
+
+* ``electric``: ``plants.electric.actuator_substep`` each sub-step (current loop, motor,
+  strain-wave gear) against the link's angle and velocity from MuJoCo; the gear torque minus
+  ``link_friction`` acts on the joint; ``sensor_update`` once per period gives the measured
+  torque. With one link of inertia J_l this is ``electric_step`` itself.
+* ``hydraulic``: ``plants.hydraulic_paper.free_step`` gives the paper's torque state once per
+  period (its link terms zeroed: the links are MuJoCo's); tau minus the viscous friction b
+  theta_dot acts on the joint, held over the period as in ``free_step``.
+* ``ideal``: a torque source with a first-order lag.
+
+Joint signals have a leading joint axis: ``step(u, tau_ext)`` takes (n,) commands and (n,)
+external joint torques and returns a ``JointState`` of (n,) arrays. The true robot may differ
+from its description (``mass_scale``, ``payload_kg``): the controller's model does not know.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+
+import mujoco
+import numpy as np
+
+from jointlab.errors import JointlabError, check_range
+from jointlab.limbs.actuators import Actuator, ElectricActuator, HydraulicActuator
+from jointlab.limbs.urdf import Description
+from jointlab.plants import electric as el
+from jointlab.plants import hydraulic_paper as hp
+from jointlab.signals import JointState
+
+#: true link masses / nominal [-] and a payload on the last link [kg] (plant options)
+MASS_SCALE_RANGE = (0.1, 10.0)
+PAYLOAD_RANGE = (0.0, 50.0)
+#: MuJoCo compiler options for a URDF: keep every link a body (contact points on links
+#: welded by fixed joints), no visuals, inertias as given
+_COMPILER = ('<mujoco><compiler discardvisual="true" fusestatic="false" '
+             'balanceinertia="false" strippath="true"/></mujoco>')
+
+
+def compile_mujoco(description: Description) -> mujoco.MjModel:
+    """The description compiled by MuJoCo (errors as one line naming the file)."""
+    text = re.sub(r"(<robot\b[^>]*>)", r"\1" + _COMPILER, description.text, count=1)
+    try:
+        return mujoco.MjModel.from_xml_string(text)
+    except ValueError as e:
+        msg = " ".join(str(e).split())
+        raise JointlabError(f"MuJoCo cannot compile {description.robot}: {msg}") from None
+
+
+class LimbPlant:
+    """N joints of a MuJoCo model, each driven by its actuator (see the module docstring).
+
+    dt: the period [s] (that of the actuators' cores, 1 ms); n_sub: MuJoCo sub-steps per
+    period. ``u``: per joint the family's command (electric: current set point [A];
+    hydraulic: valve command [controller units]; ideal: torque [N m]).
+    """
+
+    family = "limb"
+
+    def __init__(self, description: Description, actuators: tuple[Actuator, ...],
+                 dt: float = 1e-3, n_sub: int = 4, mass_scale: float = 1.0,
+                 payload_kg: float = 0.0, name: str = "limb") -> None:
+        check_range("mass_scale", mass_scale, *MASS_SCALE_RANGE)
+        check_range("payload_kg", payload_kg, *PAYLOAD_RANGE)
+        check_range("n_sub", n_sub, 1, 100)
+        if len(actuators) != len(description.joints):
+            raise JointlabError(f"{len(actuators)} actuators for {len(description.joints)} "
+                                "joints")
+        self.name, self.description, self.actuators = name, description, actuators
+        self.joints = description.joint_names
+        self.n = len(self.joints)
+        self.dt, self.n_sub = float(dt), int(n_sub)
+        self.h = self.dt / self.n_sub
+        m = compile_mujoco(description)
+        m.opt.timestep = self.h
+        self.body_mass_nominal = m.body_mass.copy()
+        m.body_mass[:] *= mass_scale
+        m.body_inertia[:] *= mass_scale
+        if payload_kg > 0.0:  # a point mass at the last link's frame origin
+            b = m.jnt_bodyid[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, self.joints[-1])]
+            mb, c = m.body_mass[b], m.body_ipos[b].copy()
+            tot = mb + payload_kg
+            m.body_ipos[b] = c * mb / tot
+            d2 = float(c @ c) * mb * payload_kg / tot  # parallel axes, both about the new com
+            m.body_inertia[b] += d2  # an upper bound on the added inertia (isotropic)
+            m.body_mass[b] = tot
+        mujoco.mj_setConst(m, mujoco.MjData(m))
+        self.model, self.data = m, mujoco.MjData(m)
+        jid = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, j) for j in self.joints]
+        if min(jid) < 0 or m.nv != self.n:
+            raise JointlabError(f"MuJoCo's model of {description.robot} has {m.nv} degrees "
+                                f"of freedom for {self.n} driven joints")
+        self._qa = np.array([m.jnt_qposadr[i] for i in jid])
+        self._va = np.array([m.jnt_dofadr[i] for i in jid])
+        self._elec = [i for i, a in enumerate(actuators) if isinstance(a, ElectricActuator)]
+        self._hyd = [i for i, a in enumerate(actuators) if isinstance(a, HydraulicActuator)]
+        self._ideal = [i for i in range(self.n) if i not in self._elec and i not in self._hyd]
+        self._pe = [a.params.to_array() for a in actuators if isinstance(a, ElectricActuator)]
+        self._ph = [a.params.vector() for a in actuators if isinstance(a, HydraulicActuator)]
+        self._lag = {i: (1.0 - math.exp(-self.dt / actuators[i].time_constant_s),
+                         actuators[i].torque_max_nm) for i in self._ideal}  # type: ignore
+        self._check_gear_modes()
+        self._rng = np.random.default_rng()
+        self._noise = [float(actuators[i].params.torque_noise_nm)  # type: ignore[union-attr]
+                       for i in self._elec]
+        self.reset()
+
+    # -- set-up ---------------------------------------------------------------------------
+    def _check_gear_modes(self) -> None:
+        """Each electric joint's gear mode against the sub-step: omega h <= 0.5 with the
+        smallest link inertia it sees (M(q)'s diagonal at the joints' zero)."""
+        if not self._elec:
+            return
+        M = np.zeros((self.n, self.n))
+        d = mujoco.MjData(self.model)
+        mujoco.mj_forward(self.model, d)
+        mujoco.mj_fullM(self.model, d, M)
+        for k, i in enumerate(self._elec):
+            p = self._pe[k]
+            jl = M[self._va[i], self._va[i]]
+            w = math.sqrt(p[el.P_K] * (1.0 / p[el.P_JM] + 1.0 / jl))
+            if w * self.h > 0.5:
+                raise JointlabError(f"joint {self.joints[i]!r}: sub-step {self.h:g} s is too "
+                                    f"long for its gear mode at {w:.0f} rad/s; allowed omega "
+                                    "h <= 0.5: raise n_sub")
+
+    # -- the plant interface --------------------------------------------------------------
+    def reset(self, theta: np.ndarray | None = None, theta_dot: np.ndarray | None = None,
+              tau: np.ndarray | None = None, seed: int | None = None) -> JointState:
+        """At theta [rad], theta_dot [rad/s] (zeros by default) with actuator torques tau
+        [N m] (None: the true gravity torques, the limb held)."""
+        self._rng = np.random.default_rng(seed)
+        th = np.zeros(self.n) if theta is None else np.asarray(theta, float).copy()
+        om = np.zeros(self.n) if theta_dot is None else np.asarray(theta_dot, float).copy()
+        mujoco.mj_resetData(self.model, self.data)
+        self.data.qpos[self._qa] = th
+        self.data.qvel[self._va] = om
+        tq = self.gravity_torque(th) if tau is None else np.asarray(tau, float)
+        self._xe = [el.initial_state(p, th[i], om[i], tq[i])
+                    for p, i in zip(self._pe, self._elec, strict=True)]
+        self._th = [float(tq[i]) for i in self._hyd]
+        self._ti = {i: float(tq[i]) for i in self._ideal}
+        self._u = np.zeros(self.n)
+        self._applied = np.zeros(self.n)
+        return self.measure()
+
+    def step(self, u: np.ndarray, tau_ext: np.ndarray | None = None) -> JointState:
+        """One period dt under the commands u and external joint torques tau_ext [N m]."""
+        m, d = self.model, self.data
+        qa, va, h = self._qa, self._va, self.h
+        ext = np.zeros(self.n) if tau_ext is None else tau_ext
+        hold = np.zeros(self.n)
+        om0 = d.qvel[va].copy()
+        th_next = []
+        for k, i in enumerate(self._hyd):  # the torque state over the period
+            p = self._ph[k]
+            th_next.append(hp.free_step(p[hp.P_T], 0.0, 0.0, p[hp.P_A2D3], p[hp.P_D2],
+                                        p[hp.P_AK], 0.0, 0.0, om0[i], self._th[k],
+                                        float(u[i]), 0.0)[2])
+            hold[i] = self._th[k]
+        for i in self._ideal:
+            hold[i] = self._ti[i]
+        xe = self._xe
+        cur = [x[el.X_I] for x in xe]
+        thm = [x[el.X_THM] for x in xe]
+        omm = [x[el.X_OMM] for x in xe]
+        tau_s = [0.0] * len(xe)
+        for _ in range(self.n_sub):
+            q, qd = d.qpos[qa], d.qvel[va]
+            f = hold + ext
+            for k, i in enumerate(self._hyd):
+                f[i] -= self._ph[k][hp.P_B] * qd[i]
+            for k, i in enumerate(self._elec):
+                p = self._pe[k]
+                cur[k], thm[k], omm[k], tau_s[k] = el.actuator_substep(
+                    p, h, float(u[i]), cur[k], thm[k], omm[k], float(q[i]), float(qd[i]))
+                f[i] += tau_s[k] - el.link_friction(p, float(qd[i]))
+            d.qfrc_applied[va] = f
+            mujoco.mj_step(m, d)
+        self._applied = f
+        q, qd = d.qpos[qa], d.qvel[va]
+        for k, i in enumerate(self._elec):
+            p, x = self._pe[k], xe[k]
+            x[el.X_TH], x[el.X_OM] = q[i], qd[i]
+            x[el.X_I], x[el.X_THM], x[el.X_OMM] = cur[k], thm[k], omm[k]
+            noise = self._noise[k] * self._rng.standard_normal() if self._noise[k] > 0 else 0.0
+            x[el.X_TAUF] = el.sensor_update(p, x[el.X_TAUF], el.spring_torque(p, x), noise)
+        self._th = th_next
+        for i in self._ideal:
+            a, tmax = self._lag[i]
+            self._ti[i] += a * (min(max(float(u[i]), -tmax), tmax) - self._ti[i])
+        return self.measure()
+
+    def _actuator_torques(self, sensed: bool) -> np.ndarray:
+        tau = np.empty(self.n)
+        for k, i in enumerate(self._elec):
+            x = self._xe[k]
+            tau[i] = x[el.X_TAUF] if sensed else el.spring_torque(self._pe[k], x)
+        for k, i in enumerate(self._hyd):
+            tau[i] = self._th[k]
+        for i in self._ideal:
+            tau[i] = self._ti[i]
+        return tau
+
+    def measure(self) -> JointState:
+        """Encoders and the torque sensing of each actuator (electric: the filtered strain
+        gauge; hydraulic and ideal: the torque state) as (n,) arrays."""
+        return JointState(self.data.qpos[self._qa].copy(), self.data.qvel[self._va].copy(),
+                          self._actuator_torques(True))
+
+    def true_state(self) -> JointState:
+        """The true angles [rad], velocities [rad/s] and actuator torques [N m]."""
+        return JointState(self.data.qpos[self._qa].copy(), self.data.qvel[self._va].copy(),
+                          self._actuator_torques(False))
+
+    def safe_command(self) -> np.ndarray:
+        """Zero commands (no current, closed valve, no torque)."""
+        return np.zeros(self.n)
+
+    def signals(self) -> dict[str, np.ndarray]:
+        """Per-joint extra signals: electric motor currents [A] (NaN for other joints)."""
+        cur = np.full(self.n, math.nan)
+        for k, i in enumerate(self._elec):
+            cur[i] = self._xe[k][el.X_I]
+        return {"current_a": cur}
+
+    # -- the true robot's rigid-body quantities (for disturbances and checks) ----------------
+    def gravity_torque(self, theta: np.ndarray) -> np.ndarray:
+        """The true robot's g(q) [N m] (MuJoCo's bias force at rest)."""
+        d = mujoco.MjData(self.model)
+        d.qpos[self._qa] = theta
+        mujoco.mj_forward(self.model, d)
+        return d.qfrc_bias[self._va].copy()
+
+    def body_id(self, link: str) -> int:
+        """MuJoCo's id of the body ``link`` (a JointlabError listing the bodies if none)."""
+        b = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, link)
+        if b < 0:
+            names = [self.model.body(i).name for i in range(1, self.model.nbody)]
+            raise JointlabError(f"{self.description.robot} has no link {link!r}; links: "
+                                f"{', '.join(names)}")
+        return b
+
+    def point_state(self, body: int, offset: np.ndarray) -> tuple[np.ndarray, np.ndarray,
+                                                                    np.ndarray]:
+        """The world position [m] and velocity [m/s] of the point ``offset`` [m] of ``body``
+        in the current state, and its 3 x n linear Jacobian [m/rad] (joint order)."""
+        m, d = self.model, self.data
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        x = d.xpos[body] + d.xmat[body].reshape(3, 3) @ offset
+        jp = np.zeros((3, m.nv))
+        mujoco.mj_jac(m, d, jp, None, x, body)
+        J = jp[:, self._va]
+        return x, J @ d.qvel[self._va], J
+
+    def point(self, body: int, offset: np.ndarray, theta: np.ndarray) -> np.ndarray:
+        """World position [m] of that point at theta [rad] (the current state is kept)."""
+        d = mujoco.MjData(self.model)
+        d.qpos[self._qa] = theta
+        mujoco.mj_kinematics(self.model, d)
+        return d.xpos[body] + d.xmat[body].reshape(3, 3) @ offset
+
+    def upstream(self, link: str) -> np.ndarray:
+        """(n,) bools: the joints that move ``link`` (on its path to the world)."""
+        b = self.body_id(link)
+        path = set()
+        while b > 0:
+            path.add(b)
+            b = int(self.model.body_parentid[b])
+        jb = [int(self.model.jnt_bodyid[mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_JOINT,
+                                                          j)]) for j in self.joints]
+        return np.array([x in path for x in jb])
+
+    def link_com(self, link: str) -> np.ndarray:
+        """The centre of mass of ``link`` in its own frame [m] (the description's)."""
+        return self.model.body_ipos[self.body_id(link)].copy()

@@ -1,0 +1,177 @@
+"""Per-joint stacks of the project's blocks, with the chain terms summed in as blocks.
+
+A ``LimbController`` holds one controller per joint (``LowLevelTorqueControl``, ``TBVC``,
+``HydraulicTorqueServo``, ``DirectTorque``: the blocks of ``jointlab.control``) and the chain
+terms: vector torque laws over the whole limb computed from the controller's own model
+(``LimbModel``: Pinocchio on the nominal description), once per period:
+
+* ``ChainGravity``: g(q) [N m], the chain form of the single joint's gravity block;
+* ``InertiaFeedForward``: M(q) q_ddot_ref [N m], the chain form of the paper's I * acc;
+* ``CartesianForce``: J(q)^T F for a force F [N] at a point of a link.
+
+Each joint's torque law sums ``JointTerm(term, j)`` (element j of a term) with its own laws
+(``TorqueSum``), so a chain term is one more block in the sum, not a flag. Measurements and
+references carry a leading joint axis; each joint's block sees its own scalars.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+import numpy as np
+
+from jointlab.control.base import Controller, TorqueLaw
+from jointlab.control.lltc import (
+    DEFAULT_KDT_AS_PER_NM,
+    DEFAULT_KFF_A_PER_NM,
+    DEFAULT_KI_A_PER_NMS,
+    DEFAULT_KP_A_PER_NM,
+    LowLevelTorqueControl,
+    PITorqueLoop,
+)
+from jointlab.control.torque_servo import HydraulicTorqueServo, OilDampingFF
+from jointlab.limbs.actuators import Actuator, ElectricActuator, HydraulicActuator
+from jointlab.limbs.model import LimbModel
+from jointlab.signals import Command, JointState, Reference
+
+
+#: the paper's torque servo gain [valve units/N m] (paper 000, Sec. III)
+HYDRAULIC_K_TORQUE = 90.0
+
+
+class ChainTerm:
+    """A vector torque law over the limb: ``update(meas, ref)`` computes it (joint axis
+    first) once a period; ``value`` holds the last result [N m]."""
+
+    value: np.ndarray
+
+    def update(self, meas: JointState, ref: Reference) -> None:
+        raise NotImplementedError
+
+
+@dataclass
+class ChainGravity(ChainTerm):
+    """g(theta) of the controller's model at the measured angles [N m]."""
+
+    model: LimbModel
+    value: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    def update(self, meas: JointState, ref: Reference) -> None:
+        self.value = self.model.gravity(meas.theta)
+
+
+@dataclass
+class InertiaFeedForward(ChainTerm):
+    """M(theta) theta_ddot_ref of the controller's model [N m] (measured angles, reference
+    accelerations [rad/s^2])."""
+
+    model: LimbModel
+    value: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    def update(self, meas: JointState, ref: Reference) -> None:
+        self.value = self.model.mass_matrix(meas.theta) @ np.asarray(ref.theta_ddot, float)
+
+
+@dataclass
+class CartesianForce(ChainTerm):
+    """J(theta)^T F [N m]: the joint torques that push with force ``force_n`` [N] (world
+    axes) at ``offset`` [m] in ``link``'s frame, from the controller's model."""
+
+    model: LimbModel
+    link: str
+    offset: tuple[float, float, float]
+    force_n: tuple[float, float, float]
+    value: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    def update(self, meas: JointState, ref: Reference) -> None:
+        J = self.model.jacobian(self.link, np.asarray(self.offset), meas.theta)
+        self.value = J.T @ np.asarray(self.force_n, float)
+
+
+@dataclass(frozen=True)
+class JointTerm:
+    """Element ``joint`` of a chain term, as one joint's torque law [N m]."""
+
+    term: ChainTerm
+    joint: int
+
+    def torque(self, meas: JointState, ref: Reference) -> float:
+        return float(self.term.value[self.joint])
+
+
+@dataclass(frozen=True)
+class DirectTorque:
+    """The controller of an ideal torque source: u = tau_des = the torque law [N m]."""
+
+    torque: TorqueLaw
+
+    def reset(self) -> None:
+        """Stateless."""
+
+    def step(self, meas: JointState, ref: Reference) -> Command:
+        tau = float(self.torque.torque(meas, ref))
+        return Command(u=tau, tau_des=tau)
+
+
+@dataclass
+class LimbController:
+    """One controller per joint plus the chain terms their torque laws read.
+
+    ``step(meas, ref)`` with (n,) fields: the terms are updated from the whole limb, then each
+    joint's controller steps on its own scalars; returns a ``Command`` of (n,) arrays.
+    """
+
+    joints: tuple[Controller, ...]
+    terms: tuple[ChainTerm, ...] = ()
+
+    def reset(self) -> None:
+        """Every joint's controller reset."""
+        for c in self.joints:
+            c.reset()
+
+    def step(self, meas: JointState, ref: Reference) -> Command:
+        for t in self.terms:
+            t.update(meas, ref)
+        n = len(self.joints)
+        u, tau_des = np.empty(n), np.empty(n)
+        th, om, tq = meas.theta.tolist(), meas.theta_dot.tolist(), meas.tau.tolist()
+        r = [np.broadcast_to(np.asarray(x, float), (n,)).tolist()
+             for x in (ref.theta, ref.theta_dot, ref.theta_ddot, ref.tau_ff)]
+        for j, c in enumerate(self.joints):
+            cmd = c.step(JointState(th[j], om[j], tq[j]),
+                         Reference(r[0][j], r[1][j], r[2][j], r[3][j]))
+            u[j], tau_des[j] = cmd.u, cmd.tau_des
+        return Command(u=u, tau_des=tau_des)  # type: ignore[arg-type]
+
+
+def joint_stack(actuator: Actuator, torque: TorqueLaw, dt: float) -> Controller:
+    """The torque loop of one joint's family around the torque law ``torque`` [N m]:
+
+    electric: ``LowLevelTorqueControl`` (PI + feed-forward 1 / (N k_t), the elbow's tuned
+    gains scaled by the joint's N k_t so the loop gain in torque units is the elbow's);
+    hydraulic: the paper's P torque servo (K_torque 90) with the K_od feed-forward that
+    cancels the joint's velocity term; ideal: the torque itself.
+    """
+    if isinstance(actuator, ElectricActuator):
+        return LowLevelTorqueControl(loop=electric_loop(actuator, dt), torque=torque)
+    if isinstance(actuator, HydraulicActuator):
+        hp = actuator.params
+        return HydraulicTorqueServo(HYDRAULIC_K_TORQUE, torque,
+                                    (OilDampingFF(hp.a2d3_nm_per_rad / hp.ak_ctrl_nm_per_s),))
+    return DirectTorque(torque)
+
+
+def electric_loop(actuator: ElectricActuator, dt: float) -> PITorqueLoop:
+    """The LLTC of an electric joint: the tuned elbow gains times (N k_t)_elbow / (N k_t)."""
+    p = actuator.params
+    s = DEFAULT_KFF_A_PER_NM * p.torque_per_amp_nm_per_a  # 1 for the elbow's actuator
+    return PITorqueLoop(kp=DEFAULT_KP_A_PER_NM / s, ki=DEFAULT_KI_A_PER_NMS / s,
+                        i_max=p.current_max_a, dt=dt, k_ff=1.0 / p.torque_per_amp_nm_per_a,
+                        kdt=DEFAULT_KDT_AS_PER_NM / s)
+
+
+def servo_dc_gain(actuator: Actuator) -> float:
+    """Steady-state tau / tau_des of the joint's torque loop [-] (hydraulic: the P servo
+    against leakage; electric and ideal: 1, an integral or no loop)."""
+    if isinstance(actuator, HydraulicActuator):
+        return actuator.params.servo_dc_gain(HYDRAULIC_K_TORQUE)
+    return 1.0

@@ -1,0 +1,209 @@
+"""The limb loop, its references and the people who touch the limb.
+
+``simulate_limb`` keeps ``simulate``'s order of events over (n,) joint vectors: sample the
+reference, step the controller on the last measurement, log, then for each plant period add
+the disturbance's joint torques (from the true state, through the true robot's Jacobian)
+and step the plant. Columns are per joint: ``<joint>_theta_rad``, ``<joint>_theta_dot_rad_s``,
+``<joint>_tau_nm`` (measured), ``<joint>_tau_des_nm``, ``<joint>_u``, ``<joint>_tau_ext_nm``,
+``<joint>_theta_ref_rad``, ``<joint>_theta_dot_ref_rad_s``, ``<joint>_current_a`` (electric);
+and the contact's ``contact_force_n``, ``contact_x_m``, ``contact_y_m``, ``contact_z_m``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from jointlab.contact import DEFAULT_DAMPING_NS_PER_M, ISO_HAND_STIFFNESS_N_PER_M
+from jointlab.errors import JointlabError, check_range
+from jointlab.log import Log, unit_of
+from jointlab.simulate import TAU_LIMIT, THETA_LIMIT, Diverged, time_grid
+from jointlab.signals import Reference
+
+#: the hand's rotational stiffness [N m/rad] and damping [N m s/rad]: the ISO hand's
+#: linear ones times (0.04 m)^2, a grip 4 cm either side of the contact (our choice)
+GRIP_ARM_M = 0.04
+
+
+@dataclass(frozen=True)
+class JointReferences:
+    """One trajectory per joint (any of ``jointlab.trajectories``): ``sample(t)`` gives a
+    ``Reference`` of (n, len(t)) arrays."""
+
+    refs: tuple[Any, ...]
+
+    def sample(self, t: np.ndarray) -> Reference:
+        s = [r.sample(t) for r in self.refs]
+        z = np.zeros_like(np.asarray(t, float))
+        return Reference(*(np.array([np.asarray(getattr(x, f), float) + z for x in s])
+                           for f in ("theta", "theta_dot", "theta_ddot", "tau_ff")))
+
+
+@dataclass
+class PointForce:
+    """A force ``force_n`` [N] (world axes) on the point ``offset`` [m] of ``link`` from
+    ``t_on_s`` to ``t_off_s`` [s]: a weight hung on the foot, a push on the hand."""
+
+    link: str
+    offset: tuple[float, float, float]
+    force_n: tuple[float, float, float]
+    t_on_s: float = 0.0
+    t_off_s: float = math.inf
+    last_force_n: float = field(default=0.0, init=False)
+    last_point: np.ndarray = field(default_factory=lambda: np.zeros(3), init=False)
+    _body: int = field(default=-1, init=False)
+
+    def reset(self) -> None:
+        self._body = -1
+        self.last_force_n = 0.0
+
+    def torque(self, t: float, plant: Any) -> np.ndarray:
+        if self._body < 0:
+            self._body = plant.body_id(self.link)
+        x, _, J = plant.point_state(self._body, np.asarray(self.offset, float))
+        self.last_point = x
+        on = self.t_on_s <= t < self.t_off_s
+        f = np.asarray(self.force_n, float) if on else np.zeros(3)
+        self.last_force_n = float(np.linalg.norm(f))
+        return J.T @ f
+
+
+@dataclass
+class GraspingHand:
+    """A hand that blocks a link: once the point ``offset`` of ``link`` crosses the plane
+    through ``plane_point`` [m] with unit ``normal`` (pointing to the free side) after
+    ``t_on_s`` [s], the hand holds it there: force k (anchor - x) - b v [N] and moment
+    -k_r phi - b_r w [N m] (phi the rotation since the grasp). k, b: the ISO/TS 15066 hand
+    (75 N/mm) and 300 N s/m; k_r = k r^2, b_r = b r^2 with r = ``grip_arm_m``. It lets go at
+    ``release_s`` [s]. Its torques go through the true robot's 6 x n Jacobian of the point."""
+
+    link: str
+    offset: tuple[float, float, float]
+    plane_point: tuple[float, float, float]
+    normal: tuple[float, float, float]
+    t_on_s: float = 0.0
+    release_s: float = math.inf
+    stiffness_n_per_m: float = ISO_HAND_STIFFNESS_N_PER_M
+    damping_ns_per_m: float = DEFAULT_DAMPING_NS_PER_M
+    grip_arm_m: float = GRIP_ARM_M
+    last_force_n: float = field(default=0.0, init=False)
+    last_point: np.ndarray = field(default_factory=lambda: np.zeros(3), init=False)
+    _anchor: Any = field(default=None, init=False)
+    _body: int = field(default=-1, init=False)
+
+    def __post_init__(self) -> None:
+        n = np.asarray(self.normal, float)
+        if n.shape != (3,) or not np.isclose(np.linalg.norm(n), 1.0, atol=1e-6):
+            raise JointlabError(f"normal={self.normal!r} must be a unit 3-vector")
+        check_range("stiffness_n_per_m", self.stiffness_n_per_m, 1.0, 1e8)
+        check_range("damping_ns_per_m", self.damping_ns_per_m, 0.0, 1e6)
+        check_range("grip_arm_m", self.grip_arm_m, 0.0, 0.5)
+
+    def reset(self) -> None:
+        self._anchor = None
+        self._body = -1
+        self.last_force_n = 0.0
+
+    def torque(self, t: float, plant: Any) -> np.ndarray:
+        if self._body < 0:
+            self._body = plant.body_id(self.link)
+        b = self._body
+        m, d = plant.model, plant.data
+        x, v, Jp = plant.point_state(b, np.asarray(self.offset, float))
+        self.last_point = x
+        if t >= self.release_s or t < self.t_on_s:
+            self.last_force_n = 0.0
+            return np.zeros(plant.n)
+        if self._anchor is None:
+            if float(np.dot(x - np.asarray(self.plane_point), self.normal)) > 0.0:
+                self.last_force_n = 0.0
+                return np.zeros(plant.n)
+            self._anchor = (x.copy(), d.xquat[b].copy())
+        x0, q0 = self._anchor
+        k, c = self.stiffness_n_per_m, self.damping_ns_per_m
+        f = k * (x0 - x) - c * v
+        jr = np.zeros((3, m.nv))
+        mujoco.mj_jac(m, d, None, jr, x, b)
+        Jr = jr[:, plant._va]
+        w = Jr @ d.qvel[plant._va]
+        phi = np.zeros(3)
+        mujoco.mju_subQuat(phi, d.xquat[b], q0)  # body-frame rotation vector since the grasp
+        phi = d.xmat[b].reshape(3, 3) @ phi
+        r2 = self.grip_arm_m ** 2
+        mom = -k * r2 * phi - c * r2 * w
+        self.last_force_n = float(np.linalg.norm(f))
+        return Jp.T @ f + Jr.T @ mom
+
+
+def joint_columns(joints: tuple[str, ...], quantity: str) -> list[str]:
+    """The log columns of ``quantity`` (e.g. ``theta_rad``) for each joint."""
+    return [f"{j}_{quantity}" for j in joints]
+
+
+def joint_array(log: Log, joints: tuple[str, ...], quantity: str) -> np.ndarray:
+    """The (n, T) array of ``quantity`` of each joint from a limb log."""
+    return np.array([log[c] for c in joint_columns(joints, quantity)])
+
+
+def simulate_limb(plant: Any, controller: Any, reference: Any, duration: float,
+                  disturbance: Any = None, x0: Any = None,
+                  control_period: float | None = None, seed: int | None = None,
+                  meta: dict | None = None) -> Log:
+    """Run ``controller`` (a ``LimbController``) on ``plant`` (a ``LimbPlant``) for
+    ``duration`` [s]; x0: a ``JointState`` of (n,) arrays (tau None: held by gravity) or
+    None (zeros). Returns the Log (columns in the module docstring)."""
+    period, n_sub, n = time_grid(plant, duration, control_period)
+    t = np.arange(n) * period
+    ref = reference.sample(t)
+    nj = plant.n
+    r = [np.broadcast_to(np.asarray(a, float), (nj, n)) for a in
+         (ref.theta, ref.theta_dot, ref.theta_ddot, ref.tau_ff)]
+    if not all(np.all(np.isfinite(a)) for a in r):
+        raise JointlabError("reference contains NaN or inf")
+    meas = plant.reset(None if x0 is None else x0.theta,
+                       None if x0 is None else x0.theta_dot,
+                       None if x0 is None else x0.tau, seed=seed)
+    controller.reset()
+    if disturbance is not None:
+        disturbance.reset()
+    q = {k: np.empty((n, nj)) for k in ("theta_rad", "theta_dot_rad_s", "tau_nm",
+                                         "tau_des_nm", "u", "tau_ext_nm", "current_a")}
+    contact = np.zeros((n, 4))
+    rk = [a.T.copy() for a in r]
+    zero = np.zeros(nj)
+    for k in range(n):
+        cmd = controller.step(meas, Reference(rk[0][k], rk[1][k], rk[2][k], rk[3][k]))
+        q["theta_rad"][k], q["theta_dot_rad_s"][k], q["tau_nm"][k] = (
+            meas.theta, meas.theta_dot, meas.tau)
+        q["tau_des_nm"][k], q["u"][k] = cmd.tau_des, cmd.u
+        q["current_a"][k] = plant.signals()["current_a"]
+        te_sum = np.zeros(nj)
+        for j in range(n_sub):
+            te = zero if disturbance is None else disturbance.torque(t[k] + j * plant.dt, plant)
+            te_sum += te
+            meas = plant.step(cmd.u, te)
+        q["tau_ext_nm"][k] = te_sum / n_sub
+        if disturbance is not None:
+            contact[k, 0] = disturbance.last_force_n
+            contact[k, 1:] = disturbance.last_point
+        if not (np.all(np.abs(meas.theta) < THETA_LIMIT) and np.all(np.abs(meas.tau) < TAU_LIMIT)
+                and np.all(np.isfinite(cmd.u))):
+            i = int(np.argmax(np.abs(meas.theta)))
+            raise Diverged.at(float(t[k]), float(meas.theta[i]), float(meas.tau[i]))
+    cols: dict[str, np.ndarray] = {"t": t}
+    for i, jn in enumerate(plant.joints):
+        for name, arr in q.items():
+            cols[f"{jn}_{name}"] = arr[:, i].copy()
+        cols[f"{jn}_theta_ref_rad"] = r[0][i].copy()
+        cols[f"{jn}_theta_dot_ref_rad_s"] = r[1][i].copy()
+    for i, c in enumerate(("contact_force_n", "contact_x_m", "contact_y_m", "contact_z_m")):
+        cols[c] = contact[:, i].copy()
+    m = {"plant": plant.name, "joints": list(plant.joints), "command": "per joint",
+         "control_period_s": period, "units": {k: unit_of(k) for k in cols}}
+    if meta:
+        m.update(meta)
+    return Log(cols, m)

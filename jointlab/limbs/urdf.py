@@ -1,0 +1,134 @@
+"""Read and check a robot description (URDF) before MuJoCo and Pinocchio compile it.
+
+Both compilers accept descriptions the limb plant cannot run (a moving link without mass, a
+prismatic or floating joint) or fail on them with messages about their own internals. This
+module checks what the limb needs and says, in one line, what is wrong and where.
+"""
+
+from __future__ import annotations
+
+import math
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from pathlib import Path
+
+from jointlab.errors import JointlabError
+from jointlab.files import check_input, read_error, shown_path
+
+#: joint types a limb plant drives (one actuator each); fixed joints are welded
+DRIVEN_TYPES = ("revolute", "continuous")
+#: smallest mass [kg] and principal inertia [kg m^2] of a moving link
+MIN_MASS_KG = 1e-6
+MIN_INERTIA_KGM2 = 1e-9
+
+
+@dataclass(frozen=True)
+class JointInfo:
+    """A driven joint of the description: its name, child link, limits [rad] (None for a
+    continuous joint) and effort limit [N m] (None if the URDF gives none)."""
+
+    name: str
+    child: str
+    lower_rad: float | None
+    upper_rad: float | None
+    effort_nm: float | None
+
+
+@dataclass(frozen=True)
+class Description:
+    """A checked URDF: its path, robot name, driven joints in file order and the XML text."""
+
+    path: Path
+    robot: str
+    joints: tuple[JointInfo, ...]
+    text: str
+
+    @property
+    def joint_names(self) -> tuple[str, ...]:
+        """The driven joints' names in file order."""
+        return tuple(j.name for j in self.joints)
+
+
+def _float(el: ET.Element, attr: str, where: str) -> float:
+    try:
+        v = float(el.attrib[attr])
+    except (KeyError, ValueError):
+        raise JointlabError(f"{where}: attribute {attr!r} missing or not a number") from None
+    if not math.isfinite(v):
+        raise JointlabError(f"{where}: {attr}={el.attrib[attr]!r} must be finite")
+    return v
+
+
+def _check_inertial(link: ET.Element, name: str, where: str) -> None:
+    inertial = link.find("inertial")
+    if inertial is None:
+        raise JointlabError(f"{where}: link {name!r} moves (a joint drives it) but has no "
+                            "<inertial>: give its mass, centre of mass and inertia")
+    mass = inertial.find("mass")
+    inertia = inertial.find("inertia")
+    if mass is None or inertia is None:
+        raise JointlabError(f"{where}: link {name!r}: <inertial> needs <mass> and <inertia>")
+    m = _float(mass, "value", f"{where}: link {name!r} mass")
+    if m < MIN_MASS_KG:
+        raise JointlabError(f"{where}: link {name!r} mass={m:g} kg is out of range; "
+                            f"allowed [{MIN_MASS_KG:g}, inf) for a moving link")
+    diag = [_float(inertia, k, f"{where}: link {name!r} inertia") for k in
+            ("ixx", "iyy", "izz")]
+    if min(diag) < MIN_INERTIA_KGM2:
+        raise JointlabError(f"{where}: link {name!r} inertia ixx, iyy, izz = "
+                            f"{', '.join(f'{d:g}' for d in diag)} kg m^2; each must be >= "
+                            f"{MIN_INERTIA_KGM2:g} for a moving link")
+
+
+def read_description(path: str | Path) -> Description:
+    """Read and check the URDF at ``path``: a JointlabError names a missing file, bad XML, an
+    unsupported joint type, a driven joint without limits, or a moving link without mass or
+    inertia."""
+    p = check_input(path, "robot description")
+    where = shown_path(p)
+    if p.suffix.lower() != ".urdf":
+        raise JointlabError(f"robot={where}: expected a .urdf file")
+    try:
+        text = p.read_text(encoding="utf-8")
+        root = ET.fromstring(text)
+    except (OSError, UnicodeDecodeError) as e:
+        raise read_error(p, e, "robot description") from None
+    except ET.ParseError as e:
+        raise JointlabError(f"{where}: not valid XML ({e})") from None
+    if root.tag != "robot":
+        raise JointlabError(f"{where}: the root element is <{root.tag}>, expected <robot>")
+    links = {el.attrib.get("name", ""): el for el in root.findall("link")}
+    joints = []
+    for el in root.findall("joint"):
+        name = el.attrib.get("name", "?")
+        kind = el.attrib.get("type", "?")
+        child_el = el.find("child")
+        child = child_el.attrib.get("link", "") if child_el is not None else ""
+        if kind == "fixed":
+            continue
+        if kind not in DRIVEN_TYPES:
+            raise JointlabError(f"{where}: joint {name!r} has type {kind!r}; supported: "
+                                f"{', '.join(DRIVEN_TYPES)} (driven) and fixed")
+        if child not in links:
+            raise JointlabError(f"{where}: joint {name!r} names child link {child!r}, which "
+                                "the file does not define")
+        lower = upper = effort = None
+        lim = el.find("limit")
+        if kind == "revolute":
+            if lim is None:
+                raise JointlabError(f"{where}: revolute joint {name!r} has no <limit>: give "
+                                    "lower and upper [rad] (the plant's stops)")
+            lower = _float(lim, "lower", f"{where}: joint {name!r} limit")
+            upper = _float(lim, "upper", f"{where}: joint {name!r} limit")
+            if not lower < upper:
+                raise JointlabError(f"{where}: joint {name!r}: limit lower={lower:g} rad must "
+                                    f"be below upper={upper:g} rad")
+        if lim is not None and "effort" in lim.attrib:
+            effort = _float(lim, "effort", f"{where}: joint {name!r} limit")
+        joints.append(JointInfo(name, child, lower, upper, effort))
+    if not joints:
+        raise JointlabError(f"{where}: no revolute or continuous joint to drive")
+    # the link each driven joint moves needs its own mass and inertia
+    for j in joints:
+        _check_inertial(links[j.child], j.child, where)
+    return Description(p, root.attrib.get("name", p.stem), tuple(joints), text)
