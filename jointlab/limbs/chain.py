@@ -97,11 +97,21 @@ class LimbPlant:
                                 f"of freedom for {self.n} driven joints")
         self._qa = np.array([m.jnt_qposadr[i] for i in jid])
         self._va = np.array([m.jnt_dofadr[i] for i in jid])
+        if m.nq != self.n:
+            raise JointlabError(f"MuJoCo's model of {description.robot} has {m.nq} position "
+                                f"coordinates for {self.n} hinge joints")
+        #: joint order -> MuJoCo's dof order, and back
+        self._perm = self._va.tolist()
+        self._inv = [self._perm.index(v) for v in range(self.n)]
         self._elec = [i for i, a in enumerate(actuators) if isinstance(a, ElectricActuator)]
         self._hyd = [i for i, a in enumerate(actuators) if isinstance(a, HydraulicActuator)]
         self._ideal = [i for i in range(self.n) if i not in self._elec and i not in self._hyd]
-        self._pe = [a.params.to_array() for a in actuators if isinstance(a, ElectricActuator)]
-        self._ph = [a.params.vector() for a in actuators if isinstance(a, HydraulicActuator)]
+        # parameter vectors as lists: the cores read them element-wise, and a list's elements
+        # are Python floats (numpy scalars make each core ~5x slower; same arithmetic)
+        self._pe = [a.params.to_array().tolist() for a in actuators
+                    if isinstance(a, ElectricActuator)]
+        self._ph = [a.params.vector().tolist() for a in actuators
+                    if isinstance(a, HydraulicActuator)]
         self._lag = {i: (1.0 - math.exp(-self.dt / actuators[i].time_constant_s),
                          actuators[i].torque_max_nm) for i in self._ideal}  # type: ignore
         self._check_gear_modes()
@@ -141,12 +151,10 @@ class LimbPlant:
         self.data.qpos[self._qa] = th
         self.data.qvel[self._va] = om
         tq = self.gravity_torque(th) if tau is None else np.asarray(tau, float)
-        self._xe = [el.initial_state(p, th[i], om[i], tq[i])
+        self._xe = [el.initial_state(np.asarray(p), th[i], om[i], tq[i]).tolist()
                     for p, i in zip(self._pe, self._elec, strict=True)]
         self._th = [float(tq[i]) for i in self._hyd]
         self._ti = {i: float(tq[i]) for i in self._ideal}
-        self._u = np.zeros(self.n)
-        self._applied = np.zeros(self.n)
         return self.measure()
 
     def step(self, u: np.ndarray, tau_ext: np.ndarray | None = None) -> JointState:
@@ -169,20 +177,23 @@ class LimbPlant:
         cur = [x[el.X_I] for x in xe]
         thm = [x[el.X_THM] for x in xe]
         omm = [x[el.X_OMM] for x in xe]
-        tau_s = [0.0] * len(xe)
+        uu = np.asarray(u, float).tolist()
+        base = (hold + ext).tolist()
+        elec = list(zip(range(len(xe)), self._elec, self._pe, strict=True))
+        hyd = list(zip(self._hyd, self._ph, strict=True))
+        inv = self._inv
         for _ in range(self.n_sub):
-            q, qd = d.qpos[qa], d.qvel[va]
-            f = hold + ext
-            for k, i in enumerate(self._hyd):
-                f[i] -= self._ph[k][hp.P_B] * qd[i]
-            for k, i in enumerate(self._elec):
-                p = self._pe[k]
-                cur[k], thm[k], omm[k], tau_s[k] = el.actuator_substep(
-                    p, h, float(u[i]), cur[k], thm[k], omm[k], float(q[i]), float(qd[i]))
-                f[i] += tau_s[k] - el.link_friction(p, float(qd[i]))
-            d.qfrc_applied[va] = f
+            qm, qdm = d.qpos.tolist(), d.qvel.tolist()
+            q, qd = [qm[v] for v in self._perm], [qdm[v] for v in self._perm]
+            f = base.copy()
+            for i, p in hyd:
+                f[i] -= p[hp.P_B] * qd[i]
+            for k, i, p in elec:
+                cur[k], thm[k], omm[k], tau_s = el.actuator_substep(
+                    p, h, uu[i], cur[k], thm[k], omm[k], q[i], qd[i])
+                f[i] += tau_s - el.link_friction(p, qd[i])
+            d.qfrc_applied[:] = [f[j] for j in inv]
             mujoco.mj_step(m, d)
-        self._applied = f
         q, qd = d.qpos[qa], d.qvel[va]
         for k, i in enumerate(self._elec):
             p, x = self._pe[k], xe[k]

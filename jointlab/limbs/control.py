@@ -134,7 +134,8 @@ class LimbController:
         n = len(self.joints)
         u, tau_des = np.empty(n), np.empty(n)
         th, om, tq = meas.theta.tolist(), meas.theta_dot.tolist(), meas.tau.tolist()
-        r = [np.broadcast_to(np.asarray(x, float), (n,)).tolist()
+        r = [x.tolist() if isinstance(x, np.ndarray) and x.shape == (n,) else
+             np.broadcast_to(np.asarray(x, float), (n,)).tolist()
              for x in (ref.theta, ref.theta_dot, ref.theta_ddot, ref.tau_ff)]
         for j, c in enumerate(self.joints):
             cmd = c.step(JointState(th[j], om[j], tq[j]),

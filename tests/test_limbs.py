@@ -1,0 +1,167 @@
+"""The limb plant, the controller's model, the actuator map and the limb experiments (issue 14),
+on small test chains in tests/data (a pendulum, a 2-link arm, a 2-link hydraulic leg)."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import pytest
+
+from jointlab.cli import main
+from jointlab.errors import JointlabError
+from jointlab.experiments import run_experiment
+from jointlab.limbs.actuators import actuator_map
+from jointlab.limbs.chain import LimbPlant
+from jointlab.limbs.robots import MODELS, SHIPPED, load_robot
+from jointlab.limbs.urdf import read_description
+from jointlab.plants.electric import ElectricArmar6, ElectricJointParams
+
+DATA = Path(__file__).parent / "data"
+ARM = {"robot": str(DATA / "two_link.urdf"), "actuators": str(DATA / "two_link_actuators.json")}
+LEG = {"robot": str(DATA / "leg.urdf"), "actuators": str(DATA / "leg_actuators.json")}
+
+
+def _robots():
+    out = [load_robot(ARM["robot"], ARM["actuators"]), load_robot(LEG["robot"], LEG["actuators"])]
+    out += [load_robot(n) for n, stem in SHIPPED.items()
+            if (MODELS / f"{stem}.urdf").exists()]
+    return out
+
+
+def test_one_link_limb_is_the_single_electric_joint():
+    """The limb plant's actuator core against MuJoCo's link is electric_step's joint."""
+    d = read_description(DATA / "pendulum.urdf")
+    acts = actuator_map({"elbow": {"family": "electric", "params": {"torque_noise_nm": 0}}},
+                        d.joint_names, "test")
+    limb = LimbPlant(d, acts)
+    single = ElectricArmar6(replace(ElectricJointParams(), torque_noise_nm=0.0))
+    single.reset(0.3, 0.0, None)
+    limb.reset(np.array([0.3]))
+    worst = 0.0
+    for k in range(1500):
+        u = 2.0 * np.sin(0.01 * k)
+        a, b = single.step(u), limb.step(np.array([u]))
+        worst = max(worst, abs(a.theta - b.theta[0]), abs(a.tau - b.tau[0]) / 10.0)
+    assert abs(a.theta - 0.3) > 0.1  # it moved
+    assert worst < 1e-9
+
+
+@pytest.mark.parametrize("robot", _robots(), ids=lambda r: r.name)
+def test_pinocchio_and_mujoco_agree(robot):
+    """g(q), M(q) and forward dynamics of the controller's model (Pinocchio) against the
+    plant's (MuJoCo) on random configurations, to 1e-9."""
+    model, plant = robot.model(), robot.plant()
+    m = plant.model
+    d = mujoco.MjData(m)
+    rng = np.random.default_rng(3)
+    lo = np.array([j.lower_rad if j.lower_rad is not None else -3.0
+                   for j in robot.description.joints])
+    hi = np.array([j.upper_rad if j.upper_rad is not None else 3.0
+                   for j in robot.description.joints])
+    for _ in range(5):
+        q = rng.uniform(lo + 0.05, hi - 0.05)
+        qd = rng.normal(size=q.size)
+        tau = rng.normal(size=q.size) * 5.0
+        assert np.allclose(model.gravity(q), plant.gravity_torque(q), atol=1e-9, rtol=0)
+        d.qpos[plant._qa], d.qvel[:] = q, 0.0
+        mujoco.mj_forward(m, d)
+        M = np.zeros((m.nv, m.nv))
+        mujoco.mj_fullM(m, d, M)
+        assert np.allclose(model.mass_matrix(q), M[np.ix_(plant._va, plant._va)], atol=1e-9)
+        d.qvel[plant._va], d.qfrc_applied[plant._va] = qd, tau
+        mujoco.mj_forward(m, d)
+        assert np.allclose(model.forward_dynamics(q, qd, tau), d.qacc[plant._va], atol=1e-9)
+
+
+def test_point_jacobians_agree():
+    robot = load_robot(ARM["robot"], ARM["actuators"])
+    model, plant = robot.model(), robot.plant()
+    q = np.array([0.4, 0.9])
+    plant.reset(q)
+    off = np.array([0.01, 0.0, -0.2])
+    x, _, J = plant.point_state(plant.body_id("fore"), off)
+    assert np.allclose(model.jacobian("fore", off, q), J, atol=1e-12)
+    assert np.allclose(model.point("fore", off, q), x, atol=1e-12)
+
+
+def _write(tmp: Path, name: str, text: str) -> str:
+    p = tmp / name
+    p.write_text(text)
+    return str(p)
+
+
+def test_description_and_map_errors(tmp_path):
+    urdf = (DATA / "two_link.urdf").read_text()
+    bad_type = _write(tmp_path, "p.urdf", urdf.replace('name="elbow" type="revolute"',
+                                                       'name="elbow" type="prismatic"'))
+    with pytest.raises(JointlabError, match="'elbow' has type 'prismatic'"):
+        read_description(bad_type)
+    no_inertia = urdf.replace('<mass value="1.5"/>', "").replace(
+        '<inertia ixx="0.009" iyy="0.01" izz="0.002" ixy="0" ixz="0" iyz="0"/>', "")
+    with pytest.raises(JointlabError, match="link 'fore'.*<mass> and <inertia>"):
+        read_description(_write(tmp_path, "i.urdf", no_inertia))
+    with pytest.raises(JointlabError, match="no <limit>"):
+        read_description(_write(tmp_path, "l.urdf", urdf.replace(
+            '<limit lower="-0.1" upper="2.6" effort="60" velocity="3"/>', "")))
+    joints = ("shoulder", "elbow")
+    with pytest.raises(JointlabError, match="no actuator for joint.*elbow"):
+        actuator_map({"shoulder": {"family": "ideal"}}, joints, "map")
+    with pytest.raises(JointlabError, match="'wrist', which is no driven joint"):
+        actuator_map({"shoulder": {"family": "ideal"}, "elbow": {"family": "ideal"},
+                      "wrist": {"family": "ideal"}}, joints, "map")
+    with pytest.raises(JointlabError, match="family='pneumatic' is not known"):
+        actuator_map({"shoulder": {"family": "pneumatic"}, "elbow": {"family": "ideal"}},
+                     joints, "map")
+    with pytest.raises(JointlabError, match="unknown parameter 'gear_ration'.*gear_ratio"):
+        actuator_map({"shoulder": {"family": "electric", "params": {"gear_ration": 100}},
+                      "elbow": {"family": "ideal"}}, joints, "map")
+    with pytest.raises(JointlabError, match="needs an actuator map"):
+        load_robot(ARM["robot"])
+
+
+def test_cli_robot_errors_are_one_line_exit_2(tmp_path, capsys):
+    missing = str(tmp_path / "nope.urdf")
+    assert main(["run", "arm-gravity-hold", "--set", f"robot={missing}"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "does not exist" in err[0]
+    amap = _write(tmp_path, "a.json", json.dumps({"actuators": {"shoulder": {
+        "family": "ideal"}}}))
+    assert main(["run", "arm-gravity-hold", "--set", f"robot={ARM['robot']}",
+                 "--set", f"actuators={amap}"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no actuator for joint(s) elbow" in err[0]
+
+
+def test_gravity_hold_and_its_mass_error():
+    r = run_experiment("arm-gravity-hold", {**ARM, "n_configs": 2, "hold_s": 0.5},
+                       plots=False)
+    m = r.metrics
+    assert m["max_abs_velocity_rad_s"] <= 0.01 and all(c["holds"] for c in r.claims)
+    # the heavier true arm sags under the nominal model's compensation
+    assert m["max_drift_mass_error_rad"] > 10 * max(m["max_drift_rad"], 1e-4)
+
+
+def test_tbvc_contact_claims():
+    r = run_experiment("arm-tbvc-contact", {**ARM, "start_rad": "0.3,0.5", "rest_s": 1.0},
+                       plots=False)
+    assert all(c["holds"] for c in r.claims), r.claims
+    assert 1.0 < r.metrics["contact_force_n"] < 140.0  # the hand does hold the arm
+
+
+def test_leg_stiffness_and_quintic():
+    r = run_experiment("leg-stiffness", {**LEG, "start_rad": "0.3,-0.6", "k_pos": "4500,1000",
+                                         "k_vel": "250,50", "duration_s": 1.5}, plots=False)
+    assert r.metrics["stiffness_error_rel"] < 0.1
+    # a knee 10 x less stiff than the hip: the measured x-x stiffness follows it
+    r2 = run_experiment("leg-stiffness", {**LEG, "start_rad": "0.3,-0.6", "k_pos": "4500,500",
+                                          "k_vel": "250,30", "duration_s": 1.5}, plots=False)
+    assert (r2.metrics["stiffness_xx_measured_n_per_m"]
+            < 0.9 * r.metrics["stiffness_xx_measured_n_per_m"])
+    q = run_experiment("leg-quintic", {**LEG, "start_rad": "0,-0.3", "to_rad": "0.8,-1.2",
+                                       "k_pos": "4500,1000", "k_vel": "250,50"}, plots=False)
+    assert q.metrics["hip_to_single_error_ratio"] < 1.5
+    assert q.metrics["max_tracking_error_rad"] < 0.02
