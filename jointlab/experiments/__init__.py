@@ -27,6 +27,7 @@ MODULES = (
     "jointlab.experiments.tbvc",
     "jointlab.experiments.ident",
     "jointlab.experiments.limbs",
+    "jointlab.experiments.limbs_arm",
 )
 
 

@@ -53,7 +53,7 @@ def robot_of(p: dict) -> Robot:
     return _robot(p["robot"], p["actuators"])
 
 
-def _common(robot: str) -> tuple[Param, ...]:
+def common_params(robot: str) -> tuple[Param, ...]:
     return (Param("robot", robot, "armar6-arm, sarcos-leg, or a path to a .urdf file",
                   kind="str"),
             Param("actuators", "", "actuator map file (JSON) for a URDF robot; empty: the "
@@ -64,7 +64,7 @@ def _common(robot: str) -> tuple[Param, ...]:
                   "[kg]", *PAYLOAD_RANGE))
 
 
-def _plant(p: dict, robot: Robot, mass_scale: float | None = None):
+def plant_of(p: dict, robot: Robot, mass_scale: float | None = None):
     return robot.plant(mass_scale=p["mass_scale"] if mass_scale is None else mass_scale,
                        payload_kg=p["payload_kg"])
 
@@ -75,7 +75,7 @@ def _setting(robot: Robot, key: str, default):
     return robot.record.get("experiments", {}).get(key, default)
 
 
-def _start(robot: Robot, p: dict, key: str = "start_rad") -> np.ndarray:
+def start_angles(robot: Robot, p: dict, key: str = "start_rad") -> np.ndarray:
     q = p.get(key) or _setting(robot, key, None)
     q = np.zeros(len(robot.joints)) if q is None else np.asarray(q, float)
     if q.shape != (len(robot.joints),):
@@ -95,7 +95,7 @@ def _gravity_stack(robot: Robot, extra=()) -> LimbController:
     return LimbController(tuple(stacks), tuple(terms))
 
 
-def _per_joint(robot: Robot, name: str, unit: str, values) -> dict[str, float]:
+def per_joint(robot: Robot, name: str, unit: str, values) -> dict[str, float]:
     return {f"{name}_{j}_{unit}": float(v) for j, v in zip(robot.joints, values, strict=True)}
 
 
@@ -119,9 +119,9 @@ def _hold_build(p: dict) -> list[Case]:
     cases = []
     for i, q in enumerate(_random_configs(robot, p["n_configs"], p["seed"])):
         x0 = StartState(q, np.zeros_like(q), None)  # type: ignore[arg-type]
-        cases.append(Case(f"c{i}", _plant(p, robot), _gravity_stack(robot), zero, dur, None,
+        cases.append(Case(f"c{i}", plant_of(p, robot), _gravity_stack(robot), zero, dur, None,
                           x0))
-        cases.append(Case(f"c{i}_mass_error", _plant(p, robot, p["mass_scale"]
+        cases.append(Case(f"c{i}_mass_error", plant_of(p, robot, p["mass_scale"]
                                                      * (1.0 + p["mass_error"])),
                           _gravity_stack(robot), zero, dur, None, x0))
     return cases
@@ -143,15 +143,15 @@ def _hold_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
             drift = np.maximum(drift, np.abs(th[:, -1] - th[:, 0]))
         out[f"max_abs_velocity{suffix}_rad_s"] = float(vmax.max())
         out[f"max_drift{suffix}_rad"] = float(drift.max())
-        out.update(_per_joint(robot, f"max_abs_velocity{suffix}", "rad_s", vmax))
-        out.update(_per_joint(robot, f"max_drift{suffix}", "rad", drift))
+        out.update(per_joint(robot, f"max_abs_velocity{suffix}", "rad_s", vmax))
+        out.update(per_joint(robot, f"max_drift{suffix}", "rad", drift))
     return out
 
 
 register(Experiment(
     "arm-gravity-hold", "The arm held at random configurations by chain gravity compensation",
     "001", "Sec. 2.1 (gravity compensation over the chain)",
-    (*_common("armar6-arm"),
+    (*common_params("armar6-arm"),
      Param("n_configs", 20, "random configurations [-]", 1, 200, kind="int"),
      Param("seed", 1, "seed of the configurations [-]", 0, 2**31 - 1, kind="int"),
      Param("mass_error", 0.1, "true mass / model mass - 1 of the second run [-]", -0.5, 1.0),
@@ -173,32 +173,54 @@ def _contact_site(robot: Robot, plant) -> tuple[str, np.ndarray]:
     return link, plant.link_com(link) if off is None else np.asarray(off, float)
 
 
-def _tbvc_build(p: dict) -> list[Case]:
+def tbvc_params() -> tuple[Param, ...]:
+    """The keys of a TBVC arm run (``tbvc_parts``)."""
+    return (*common_params("armar6-arm"),
+            Param("omega_des_rad_s", 0.3, "desired velocity of the joints that move the "
+                  "forearm [rad/s]", 0.01, 2.0),
+            Param("tau_des_nm", 3.0, "desired torque of those joints [N m]", 0.0, 50.0),
+            Param("kd_max", DEFAULT_KD_MAX, "TBVC's k_d cap [N m s/rad]", 1e-3, 1e5),
+            Param("contact_s", 1.0, "free motion until the hand [s]", 0.3, 10.0),
+            Param("start_rad", (), "start angles [rad] (empty: the record's)", -math.pi,
+                  math.pi, kind="floats"))
+
+
+def tbvc_parts(p: dict) -> dict:
+    """What a TBVC arm run needs: the robot, a plant, the contact link and point, the joints
+    that move it, the start, the desired velocities, where and from which side the hand meets
+    the point at contact_s (nominal kinematics), the TBVC stacks and their reference."""
     robot = robot_of(p)
-    plant = _plant(p, robot)
+    plant = plant_of(p, robot)
     model = robot.model()
     link, off = _contact_site(robot, plant)
     moving = plant.upstream(link)
-    q0 = _start(robot, p)
+    q0 = start_angles(robot, p)
     w = np.where(moving, p["omega_des_rad_s"], 0.0)
-    q_c = q0 + w * p["contact_s"]  # where the hand meets the forearm (nominal kinematics)
+    q_c = q0 + w * p["contact_s"]
     x_c = model.point(link, off, q_c)
     v_c = model.jacobian(link, off, q_c) @ w
-    normal = -v_c / np.linalg.norm(v_c)
-    hand = GraspingHand(link, tuple(off), tuple(x_c), tuple(normal))
     g = ChainGravity(model)
     stacks = []
     for j, a in enumerate(robot.actuators):
         if not isinstance(a, ElectricActuator):
-            raise JointlabError(f"arm-tbvc-contact: joint {robot.joints[j]!r} is "
-                                f"{a.family}; TBVC needs electric joints")
+            raise JointlabError(f"{robot.name}: joint {robot.joints[j]!r} is {a.family}; "
+                                "TBVC needs electric joints")
         stacks.append(TBVC(gravity=JointTerm(g, j), loop=electric_loop(a, DT),
                            kd_max=p["kd_max"]))
     tau = np.where(moving, p["tau_des_nm"], 0.0)
     ref = JointReferences(tuple(VelocityTorque(wj, tj) for wj, tj in zip(w, tau, strict=True)))
-    x0 = StartState(q0, np.zeros_like(q0), None)  # type: ignore[arg-type]
-    return [Case("contact", plant, LimbController(tuple(stacks), (g,)), ref,
-                 p["contact_s"] + p["rest_s"], hand, x0)]
+    return {"robot": robot, "plant": plant, "link": link, "offset": tuple(off),
+            "moving": moving, "q0": q0, "omega": w, "hand_at": tuple(x_c),
+            "normal": tuple(-v_c / np.linalg.norm(v_c)), "reference": ref,
+            "controller": LimbController(tuple(stacks), (g,)),
+            "x0": StartState(q0, np.zeros_like(q0), None)}  # type: ignore[arg-type]
+
+
+def _tbvc_build(p: dict) -> list[Case]:
+    s = tbvc_parts(p)
+    hand = GraspingHand(s["link"], s["offset"], s["hand_at"], s["normal"])
+    return [Case("contact", s["plant"], s["controller"], s["reference"],
+                 p["contact_s"] + p["rest_s"], hand, s["x0"])]
 
 
 def _tbvc_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
@@ -215,7 +237,7 @@ def _tbvc_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
     err = np.array([rms(om[i, free] - w_des[i]) / abs(w_des[i]) if moving[i] else 0.0
                     for i in range(len(J))])
     rest = t >= t[-1] - 0.3
-    plant = _plant(p, robot)
+    plant = plant_of(p, robot)
     th = joint_array(lg, J, "theta_rad")[:, rest].mean(axis=1)
     expected = plant.gravity_torque(th) + np.where(moving, p["tau_des_nm"], 0.0)
     tau = joint_array(lg, J, "tau_nm")[:, rest].mean(axis=1)
@@ -227,23 +249,15 @@ def _tbvc_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
            "contact_force_n": float(lg["contact_force_n"][rest].mean()),
            "max_abs_velocity_rad_s": float(np.abs(om[:, rest]).max()),
            "contact_time_s": float(t_touch)}
-    out.update(_per_joint(robot, "velocity_rms_error", "rel", err))
-    out.update(_per_joint(robot, "contact_torque_error", "nm", tq_err))
+    out.update(per_joint(robot, "velocity_rms_error", "rel", err))
+    out.update(per_joint(robot, "contact_torque_error", "nm", tq_err))
     return out
 
 
 register(Experiment(
     "arm-tbvc-contact", "Every joint in TBVC; a hand blocks the forearm", "001",
     "Sec. 3 (TBVC, chain form)",
-    (*_common("armar6-arm"),
-     Param("omega_des_rad_s", 0.3, "desired velocity of the joints that move the forearm "
-           "[rad/s]", 0.01, 2.0),
-     Param("tau_des_nm", 3.0, "desired torque of those joints [N m]", 0.0, 50.0),
-     Param("kd_max", DEFAULT_KD_MAX, "TBVC's k_d cap [N m s/rad]", 1e-3, 1e5),
-     Param("contact_s", 1.0, "free motion until the hand [s]", 0.3, 10.0),
-     Param("rest_s", 1.5, "time in contact [s]", 0.5, 30.0),
-     Param("start_rad", (), "start angles [rad] (empty: the record's)", -math.pi, math.pi,
-           kind="floats")),
+    (*tbvc_params(), Param("rest_s", 1.5, "time in contact [s]", 0.5, 30.0)),
     _tbvc_build, _tbvc_metrics, None,
     (Claim("velocity_rms_error_rel", "in free motion each joint moves at its desired velocity "
            "(within 5 %)", None, hi=0.05),
@@ -300,11 +314,11 @@ def _pd_params() -> tuple[Param, ...]:
 
 def _stiff_build(p: dict) -> list[Case]:
     robot = robot_of(p)
-    q0 = _start(robot, p)
+    q0 = start_angles(robot, p)
     ref = JointReferences(tuple(Hold(float(q)) for q in q0))
     cases = []
     for axis, f in (("x", (p["force_n"], 0.0, 0.0)), ("z", (0.0, 0.0, p["force_n"]))):
-        plant = _plant(p, robot)
+        plant = plant_of(p, robot)
         link, off = _foot(robot, plant)
         x0 = StartState(q0, np.zeros_like(q0), None)  # type: ignore[arg-type]
         cases.append(Case(f"force_{axis}", plant, _pd_stack(robot, p), ref, p["duration_s"],
@@ -325,7 +339,7 @@ def _stiff_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
     K_meas = np.linalg.inv(C)
     lg = logs["force_x"]
     q = joint_array(lg, robot.joints, "theta_rad")[:, lg["t"] < p["force_on_s"]].mean(axis=1)
-    plant = _plant(p, robot)
+    plant = plant_of(p, robot)
     link, off = _foot(robot, plant)
     Jf = robot.model().jacobian(link, off, q)[[0, 2]]
     k_joint = _gains(robot, p, "k_pos") * np.array([servo_dc_gain(a) for a in robot.actuators])
@@ -335,14 +349,14 @@ def _stiff_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
     for name, K in (("measured", K_meas), ("predicted", K_pred)):
         for (i, a), (k, b) in ((x, y) for x in enumerate("xz") for y in enumerate("xz")):
             out[f"stiffness_{a}{b}_{name}_n_per_m"] = float(K[i, k])
-    out.update(_per_joint(robot, "joint_stiffness", "nm_per_rad", k_joint))
+    out.update(per_joint(robot, "joint_stiffness", "nm_per_rad", k_joint))
     return out
 
 
 register(Experiment(
     "leg-stiffness", "A force at the foot: Cartesian stiffness against J^-T K J^-1", "000",
     "Sec. IV (multi-joint outlook)",
-    (*_common("sarcos-leg"),
+    (*common_params("sarcos-leg"),
      *_pd_params(),
      Param("force_n", 100.0, "force at the foot, along x then z [N]", 1.0, 2000.0),
      Param("force_on_s", 0.5, "when the force comes on [s]", 0.3, 10.0),
@@ -359,13 +373,13 @@ register(Experiment(
 # -- leg-quintic -----------------------------------------------------------------------------------
 def _quintic_build(p: dict) -> list[Case]:
     robot = robot_of(p)
-    q0 = _start(robot, p)
-    q1 = _start(robot, p, "to_rad")
+    q0 = start_angles(robot, p)
+    q1 = start_angles(robot, p, "to_rad")
     ref = JointReferences(tuple(Quintic(float(a), float(b), p["move_s"], 0.3)
                                 for a, b in zip(q0, q1, strict=True)))
     x0 = StartState(q0, np.zeros_like(q0), None)  # type: ignore[arg-type]
     dur = 0.3 + p["move_s"] + 0.5
-    cases = [Case("limb", _plant(p, robot), _pd_stack(robot, p, inertia=True), ref, dur,
+    cases = [Case("limb", plant_of(p, robot), _pd_stack(robot, p, inertia=True), ref, dur,
                   None, x0)]
     if p["compare_single"]:  # the paper's single hip (hyd-quintic's stack) on the hip's move
         from dataclasses import replace
@@ -387,7 +401,7 @@ def _quintic_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
     err = np.abs(joint_array(lg, robot.joints, "theta_ref_rad")
                  - joint_array(lg, robot.joints, "theta_rad")).max(axis=1)
     out = {"max_tracking_error_rad": float(err.max())}
-    out.update(_per_joint(robot, "max_tracking_error", "rad", err))
+    out.update(per_joint(robot, "max_tracking_error", "rad", err))
     if "single_hip" in logs:
         s = logs["single_hip"]
         single = float(np.abs(s["theta_ref"] - s["theta"]).max())
@@ -399,7 +413,7 @@ def _quintic_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
 register(Experiment(
     "leg-quintic", "Hip and knee follow quintic trajectories with g(q) and M(q) q_ddot", "000",
     "Fig. 19 (chain form)",
-    (*_common("sarcos-leg"),
+    (*common_params("sarcos-leg"),
      *_pd_params(),
      Param("move_s", 1.0, "duration of the move [s]", 0.1, 30.0),
      Param("start_rad", (), "start angles [rad] (empty: the record's)", -math.pi, math.pi,

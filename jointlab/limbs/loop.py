@@ -207,3 +207,50 @@ def simulate_limb(plant: Any, controller: Any, reference: Any, duration: float,
     if meta:
         m.update(meta)
     return Log(cols, m)
+
+
+@dataclass
+class PushingHand:
+    """A person's hand pushing a link back: a one-sided plane contact (ISO hand stiffness
+    and 300 N s/m) through ``plane_point`` [m] with unit ``normal`` (to the free side, the
+    side the link comes from). From ``push_at_s`` [s] the plane moves along the normal at
+    ``speed_m_s`` [m/s] for ``push_s`` [s] (against the motion), stays, and is gone from
+    ``release_s`` [s] on. Force on the link: n max(0, k p + b p') for penetration p [m]."""
+
+    link: str
+    offset: tuple[float, float, float]
+    plane_point: tuple[float, float, float]
+    normal: tuple[float, float, float]
+    push_at_s: float = 1.0
+    push_s: float = 1.0
+    speed_m_s: float = 0.05
+    release_s: float = 3.0
+    stiffness_n_per_m: float = ISO_HAND_STIFFNESS_N_PER_M
+    damping_ns_per_m: float = DEFAULT_DAMPING_NS_PER_M
+    last_force_n: float = field(default=0.0, init=False)
+    last_point: np.ndarray = field(default_factory=lambda: np.zeros(3), init=False)
+    _body: int = field(default=-1, init=False)
+
+    def reset(self) -> None:
+        self._body = -1
+        self.last_force_n = 0.0
+
+    def torque(self, t: float, plant: Any) -> np.ndarray:
+        from jointlab.contact import contact_torque
+
+        if self._body < 0:
+            self._body = plant.body_id(self.link)
+        x, v, J = plant.point_state(self._body, np.asarray(self.offset, float))
+        self.last_point = x
+        self.last_force_n = 0.0
+        if t >= self.release_s:
+            return np.zeros(plant.n)
+        n = np.asarray(self.normal, float)
+        s = min(max(t - self.push_at_s, 0.0), self.push_s)
+        moving = 0.0 < t - self.push_at_s < self.push_s
+        p = np.asarray(self.plane_point, float) + n * self.speed_m_s * s
+        pen = -float(np.dot(x - p, n))
+        rate = -float(np.dot(v, n)) + (self.speed_m_s if moving else 0.0)
+        f = float(contact_torque(pen, rate, self.stiffness_n_per_m, self.damping_ns_per_m))
+        self.last_force_n = f
+        return J.T @ (f * n)
