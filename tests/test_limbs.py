@@ -16,19 +16,19 @@ from jointlab.errors import JointlabError
 from jointlab.experiments import run_experiment
 from jointlab.limbs.actuators import actuator_map
 from jointlab.limbs.chain import LimbPlant
-from jointlab.limbs.robots import MODELS, SHIPPED, load_robot
+from jointlab.limbs.robots import SHIPPED, load_robot
 from jointlab.limbs.urdf import read_description
 from jointlab.plants.electric import ElectricArmar6, ElectricJointParams
 
 DATA = Path(__file__).parent / "data"
+IDEAL = {"time_constant_s": 0.002, "torque_limit_nm": 50.0}
 ARM = {"robot": str(DATA / "two_link.urdf"), "actuators": str(DATA / "two_link_actuators.json")}
 LEG = {"robot": str(DATA / "leg.urdf"), "actuators": str(DATA / "leg_actuators.json")}
 
 
 def _robots():
     out = [load_robot(ARM["robot"], ARM["actuators"]), load_robot(LEG["robot"], LEG["actuators"])]
-    out += [load_robot(n) for n, stem in SHIPPED.items()
-            if (MODELS / f"{stem}.urdf").exists()]
+    out += [load_robot(n) for n in SHIPPED]
     return out
 
 
@@ -108,17 +108,17 @@ def test_description_and_map_errors(tmp_path):
         read_description(_write(tmp_path, "l.urdf", urdf.replace(
             '<limit lower="-0.1" upper="2.6" effort="60" velocity="3"/>', "")))
     joints = ("shoulder", "elbow")
-    with pytest.raises(JointlabError, match="no actuator for joint.*elbow"):
-        actuator_map({"shoulder": {"family": "ideal"}}, joints, "map")
-    with pytest.raises(JointlabError, match="'wrist', which is no driven joint"):
-        actuator_map({"shoulder": {"family": "ideal"}, "elbow": {"family": "ideal"},
-                      "wrist": {"family": "ideal"}}, joints, "map")
-    with pytest.raises(JointlabError, match="family='pneumatic' is not known"):
-        actuator_map({"shoulder": {"family": "pneumatic"}, "elbow": {"family": "ideal"}},
+    with pytest.raises(JointlabError, match="joint 'elbow' has no actuator"):
+        actuator_map({"shoulder": {"family": "ideal", "params": IDEAL}}, joints, "map")
+    with pytest.raises(JointlabError, match="no joint 'wrist' in the limb"):
+        actuator_map({"shoulder": {"family": "ideal", "params": IDEAL},
+                      "wrist": {"family": "ideal", "params": IDEAL}}, joints, "map")
+    with pytest.raises(JointlabError, match="family 'pneumatic' is not one of"):
+        actuator_map({"shoulder": {"family": "pneumatic"}, "elbow": {"family": "ideal", "params": IDEAL}},
                      joints, "map")
-    with pytest.raises(JointlabError, match="unknown parameter 'gear_ration'.*gear_ratio"):
+    with pytest.raises(JointlabError, match="unknown electric parameter 'gear_ration'.*gear_ratio"):
         actuator_map({"shoulder": {"family": "electric", "params": {"gear_ration": 100}},
-                      "elbow": {"family": "ideal"}}, joints, "map")
+                      "elbow": {"family": "ideal", "params": IDEAL}}, joints, "map")
     with pytest.raises(JointlabError, match="needs an actuator map"):
         load_robot(ARM["robot"])
 
@@ -129,11 +129,11 @@ def test_cli_robot_errors_are_one_line_exit_2(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "does not exist" in err[0]
     amap = _write(tmp_path, "a.json", json.dumps({"actuators": {"shoulder": {
-        "family": "ideal"}}}))
+        "family": "ideal", "params": IDEAL}}}))
     assert main(["run", "arm-gravity-hold", "--set", f"robot={ARM['robot']}",
                  "--set", f"actuators={amap}"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "no actuator for joint(s) elbow" in err[0]
+    assert len(err) == 1 and "joint 'elbow' has no actuator" in err[0]
 
 
 def test_gravity_hold_and_its_mass_error():

@@ -69,10 +69,30 @@ def plant_of(p: dict, robot: Robot, mass_scale: float | None = None):
                        payload_kg=p["payload_kg"])
 
 
+#: experiment settings of the shipped robots (a user's URDF: zeros, and --set keys)
+DEFAULTS: dict[str, dict] = {
+    # arm: upper arm forward and out, elbow bent, inside every limit after a 1 rad move
+    "armar6-arm": {"start_rad": (0.0, 0.4, 0.3, 0.0, 1.0, 0.0, 0.0, 0.0)},
+    # leg: hip flexed, knee bent (its stiffer hip, the paper's gains; the knee's lighter
+    # shank takes ~ a fifth: 4500 N m/rad at the knee rings, see docs/limbs.md)
+    "sarcos-leg": {"start_rad": (0.3, 0.6), "to_rad": (1.0, 1.4),
+                   "k_pos": (4500.0, 1000.0), "k_vel": (250.0, 50.0)},
+}
+
+
 def _setting(robot: Robot, key: str, default):
-    """An experiment setting from the robot's record (``experiments`` section), else
-    ``default``."""
-    return robot.record.get("experiments", {}).get(key, default)
+    """A shipped robot's experiment setting (``DEFAULTS``), else ``default``."""
+    return DEFAULTS.get(robot.name, {}).get(key, default)
+
+
+def _point(robot: Robot, plant, frame: str) -> tuple[str, np.ndarray]:
+    """The record's frame ``frame`` (its link, offset [m]), else the last link's centre of
+    mass."""
+    f = robot.frame(frame)
+    if f is not None:
+        return f[0], np.asarray(f[1], float)
+    link = robot.description.joints[-1].child
+    return link, plant.link_com(link)
 
 
 def start_angles(robot: Robot, p: dict, key: str = "start_rad") -> np.ndarray:
@@ -168,9 +188,7 @@ register(Experiment(
 
 # -- arm-tbvc-contact ----------------------------------------------------------------------------
 def _contact_site(robot: Robot, plant) -> tuple[str, np.ndarray]:
-    link = _setting(robot, "contact_link", robot.description.joints[-1].child)
-    off = _setting(robot, "contact_offset_m", None)
-    return link, plant.link_com(link) if off is None else np.asarray(off, float)
+    return _point(robot, plant, "forearm_contact")
 
 
 def tbvc_params() -> tuple[Param, ...]:
@@ -272,9 +290,7 @@ register(Experiment(
 
 # -- leg-stiffness ---------------------------------------------------------------------------------
 def _foot(robot: Robot, plant) -> tuple[str, np.ndarray]:
-    link = _setting(robot, "foot_link", robot.description.joints[-1].child)
-    off = _setting(robot, "foot_offset_m", None)
-    return link, plant.link_com(link) if off is None else np.asarray(off, float)
+    return _point(robot, plant, "foot")
 
 
 def _gains(robot: Robot, p: dict, key: str) -> np.ndarray:

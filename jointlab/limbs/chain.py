@@ -9,8 +9,8 @@ the limb's stops. Each joint is driven by the core of a single-joint plant:
   ``link_friction`` acts on the joint; ``sensor_update`` once per period gives the measured
   torque. With one link of inertia J_l this is ``electric_step`` itself.
 * ``hydraulic``: ``plants.hydraulic_paper.free_step`` gives the paper's torque state once per
-  period (its link terms zeroed: the links are MuJoCo's); tau minus the viscous friction b
-  theta_dot acts on the joint, held over the period as in ``free_step``.
+  period (its link terms zeroed: the links are MuJoCo's); tau, held over the period as in
+  ``free_step``, minus the viscous friction b theta_dot acts on the joint.
 * ``ideal``: a torque source with a first-order lag.
 
 Joint signals have a leading joint axis: ``step(u, tau_ext)`` takes (n,) commands and (n,)
@@ -36,6 +36,8 @@ from jointlab.signals import JointState
 #: true link masses / nominal [-] and a payload on the last link [kg] (plant options)
 MASS_SCALE_RANGE = (0.1, 10.0)
 PAYLOAD_RANGE = (0.0, 50.0)
+#: fewest MuJoCo sub-steps per period (the single electric joint's n_sub)
+MIN_SUBSTEPS = 4
 #: MuJoCo compiler options for a URDF: keep every link a body (contact points on links
 #: welded by fixed joints), no visuals, inertias as given
 _COMPILER = ('<mujoco><compiler discardvisual="true" fusestatic="false" '
@@ -43,8 +45,11 @@ _COMPILER = ('<mujoco><compiler discardvisual="true" fusestatic="false" '
 
 
 def compile_mujoco(description: Description) -> mujoco.MjModel:
-    """The description compiled by MuJoCo (errors as one line naming the file)."""
-    text = re.sub(r"(<robot\b[^>]*>)", r"\1" + _COMPILER, description.text, count=1)
+    """The description compiled by MuJoCo (errors as one line naming the file). A URDF
+    without its own ``<mujoco>`` block gets ``_COMPILER``'s options."""
+    text = description.text
+    if "<mujoco" not in text:
+        text = re.sub(r"(<robot\b[^>]*>)", r"\1" + _COMPILER, text, count=1)
     try:
         return mujoco.MjModel.from_xml_string(text)
     except ValueError as e:
@@ -56,28 +61,28 @@ class LimbPlant:
     """N joints of a MuJoCo model, each driven by its actuator (see the module docstring).
 
     dt: the period [s] (that of the actuators' cores, 1 ms); n_sub: MuJoCo sub-steps per
-    period. ``u``: per joint the family's command (electric: current set point [A];
+    period (None: the fewest, at least ``MIN_SUBSTEPS``, that resolve the stiffest electric
+    gear mode with omega h <= 0.5, as ``ElectricJointParams`` asks of the single joint). ``u``: per joint the family's command (electric: current set point [A];
     hydraulic: valve command [controller units]; ideal: torque [N m]).
     """
 
     family = "limb"
 
     def __init__(self, description: Description, actuators: tuple[Actuator, ...],
-                 dt: float = 1e-3, n_sub: int = 4, mass_scale: float = 1.0,
+                 dt: float = 1e-3, n_sub: int | None = None, mass_scale: float = 1.0,
                  payload_kg: float = 0.0, name: str = "limb") -> None:
         check_range("mass_scale", mass_scale, *MASS_SCALE_RANGE)
         check_range("payload_kg", payload_kg, *PAYLOAD_RANGE)
-        check_range("n_sub", n_sub, 1, 100)
+        if n_sub is not None:
+            check_range("n_sub", n_sub, 1, 1000)
         if len(actuators) != len(description.joints):
             raise JointlabError(f"{len(actuators)} actuators for {len(description.joints)} "
                                 "joints")
         self.name, self.description, self.actuators = name, description, actuators
         self.joints = description.joint_names
         self.n = len(self.joints)
-        self.dt, self.n_sub = float(dt), int(n_sub)
-        self.h = self.dt / self.n_sub
+        self.dt = float(dt)
         m = compile_mujoco(description)
-        m.opt.timestep = self.h
         self.body_mass_nominal = m.body_mass.copy()
         m.body_mass[:] *= mass_scale
         m.body_inertia[:] *= mass_scale
@@ -112,32 +117,37 @@ class LimbPlant:
                     if isinstance(a, ElectricActuator)]
         self._ph = [a.params.vector().tolist() for a in actuators
                     if isinstance(a, HydraulicActuator)]
+        self._bh = [a.viscous_nms_per_rad for a in actuators
+                    if isinstance(a, HydraulicActuator)]
         self._lag = {i: (1.0 - math.exp(-self.dt / actuators[i].time_constant_s),
-                         actuators[i].torque_max_nm) for i in self._ideal}  # type: ignore
-        self._check_gear_modes()
+                         actuators[i].torque_limit_nm) for i in self._ideal}  # type: ignore
+        w = self._gear_modes(m)
+        need = max(MIN_SUBSTEPS, math.ceil(w * self.dt / 0.5))
+        if n_sub is not None and n_sub < need:
+            raise JointlabError(f"n_sub={n_sub}: the sub-step {self.dt / n_sub:g} s is too long "
+                                f"for the stiffest gear mode, {w:.0f} rad/s; allowed omega h "
+                                f"<= 0.5: n_sub >= {need}")
+        self.n_sub = need if n_sub is None else int(n_sub)
+        self.h = self.dt / self.n_sub
+        m.opt.timestep = self.h
         self._rng = np.random.default_rng()
         self._noise = [float(actuators[i].params.torque_noise_nm)  # type: ignore[union-attr]
                        for i in self._elec]
         self.reset()
 
     # -- set-up ---------------------------------------------------------------------------
-    def _check_gear_modes(self) -> None:
-        """Each electric joint's gear mode against the sub-step: omega h <= 0.5 with the
-        smallest link inertia it sees (M(q)'s diagonal at the joints' zero)."""
+    def _gear_modes(self, m: mujoco.MjModel) -> float:
+        """The fastest electric gear mode [rad/s], sqrt(k (1/J_m + 1/J_l)) with J_l the
+        joint's diagonal of M(q) at the joints' zero (the sub-step must resolve it); 0 if
+        no joint is electric."""
         if not self._elec:
-            return
+            return 0.0
         M = np.zeros((self.n, self.n))
-        d = mujoco.MjData(self.model)
-        mujoco.mj_forward(self.model, d)
-        mujoco.mj_fullM(self.model, d, M)
-        for k, i in enumerate(self._elec):
-            p = self._pe[k]
-            jl = M[self._va[i], self._va[i]]
-            w = math.sqrt(p[el.P_K] * (1.0 / p[el.P_JM] + 1.0 / jl))
-            if w * self.h > 0.5:
-                raise JointlabError(f"joint {self.joints[i]!r}: sub-step {self.h:g} s is too "
-                                    f"long for its gear mode at {w:.0f} rad/s; allowed omega "
-                                    "h <= 0.5: raise n_sub")
+        d = mujoco.MjData(m)
+        mujoco.mj_forward(m, d)
+        mujoco.mj_fullM(m, d, M)
+        return max(math.sqrt(p[el.P_K] * (1.0 / p[el.P_JM] + 1.0 / M[self._va[i], self._va[i]]))
+                   for p, i in zip(self._pe, self._elec, strict=True))
 
     # -- the plant interface --------------------------------------------------------------
     def reset(self, theta: np.ndarray | None = None, theta_dot: np.ndarray | None = None,
@@ -180,14 +190,14 @@ class LimbPlant:
         uu = np.asarray(u, float).tolist()
         base = (hold + ext).tolist()
         elec = list(zip(range(len(xe)), self._elec, self._pe, strict=True))
-        hyd = list(zip(self._hyd, self._ph, strict=True))
+        hyd = list(zip(self._hyd, self._bh, strict=True))
         inv = self._inv
         for _ in range(self.n_sub):
             qm, qdm = d.qpos.tolist(), d.qvel.tolist()
             q, qd = [qm[v] for v in self._perm], [qdm[v] for v in self._perm]
             f = base.copy()
-            for i, p in hyd:
-                f[i] -= p[hp.P_B] * qd[i]
+            for i, b in hyd:
+                f[i] -= b * qd[i]
             for k, i, p in elec:
                 cur[k], thm[k], omm[k], tau_s = el.actuator_substep(
                     p, h, uu[i], cur[k], thm[k], omm[k], q[i], qd[i])

@@ -3,7 +3,7 @@
 A ``LimbController`` holds one controller per joint (``LowLevelTorqueControl``, ``TBVC``,
 ``HydraulicTorqueServo``, ``DirectTorque``: the blocks of ``jointlab.control``) and the chain
 terms: vector torque laws over the whole limb computed from the controller's own model
-(``LimbModel``: Pinocchio on the nominal description), once per period:
+(``ChainModel``: Pinocchio on the nominal description), once per period:
 
 * ``ChainGravity``: g(q) [N m], the chain form of the single joint's gravity block;
 * ``InertiaFeedForward``: M(q) q_ddot_ref [N m], the chain form of the paper's I * acc;
@@ -30,7 +30,7 @@ from jointlab.control.lltc import (
 )
 from jointlab.control.torque_servo import HydraulicTorqueServo, OilDampingFF
 from jointlab.limbs.actuators import Actuator, ElectricActuator, HydraulicActuator
-from jointlab.limbs.model import LimbModel
+from jointlab.limbs.model import ChainModel
 from jointlab.signals import Command, JointState, Reference
 
 
@@ -52,7 +52,7 @@ class ChainTerm:
 class ChainGravity(ChainTerm):
     """g(theta) of the controller's model at the measured angles [N m]."""
 
-    model: LimbModel
+    model: ChainModel
     value: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     def update(self, meas: JointState, ref: Reference) -> None:
@@ -64,7 +64,7 @@ class InertiaFeedForward(ChainTerm):
     """M(theta) theta_ddot_ref of the controller's model [N m] (measured angles, reference
     accelerations [rad/s^2])."""
 
-    model: LimbModel
+    model: ChainModel
     value: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     def update(self, meas: JointState, ref: Reference) -> None:
@@ -76,7 +76,7 @@ class CartesianForce(ChainTerm):
     """J(theta)^T F [N m]: the joint torques that push with force ``force_n`` [N] (world
     axes) at ``offset`` [m] in ``link``'s frame, from the controller's model."""
 
-    model: LimbModel
+    model: ChainModel
     link: str
     offset: tuple[float, float, float]
     force_n: tuple[float, float, float]

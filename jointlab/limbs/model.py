@@ -17,7 +17,7 @@ from jointlab.errors import JointlabError
 from jointlab.limbs.urdf import Description
 
 
-class LimbModel:
+class ChainModel:
     """Rigid-body model of a description (Pinocchio), joint vectors in its joint order."""
 
     def __init__(self, description: Description) -> None:
