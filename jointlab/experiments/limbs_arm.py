@@ -3,10 +3,9 @@
 ``arm-active-damping`` tests the ARMAR-6 paper's reason for active damping: "torque control in
 a kinematic chain where all the joints along the chain influence each other can lead to
 oscillations even if each joint-level torque controller on its own is stable". Each joint's
-LLTC runs at ``gain_scale`` times the tuned gains; each is checked alone on the joint with
-the others locked (the single-joint plant of ``electric-armar6`` with the link inertia
-M_ii(q0) it then sees, gravity compensated), then all together in the chain, then in the
-chain with active damping k_d (its torque law -k_d theta_dot and the k_d-adaptive gains of
+LLTC runs at ``gain_scale`` times the tuned gains; each is checked alone, the other joints
+welded at q0 (``lock_joints``: the same URDF with fixed joints, so the joint sees M_ii(q0)
+and its gravity), then all together in the chain, then in the chain with active damping k_d (its torque law -k_d theta_dot and the k_d-adaptive gains of
 the LLTC, paper 001 Sec. 3). The same torque pulse excites all runs.
 """
 
@@ -35,10 +34,12 @@ from jointlab.experiments.limbs import (
 from jointlab.experiments.metrics import rms
 from jointlab.experiments.spec import Case, Claim, Experiment, Param
 from jointlab.limbs.actuators import ElectricActuator
+from jointlab.limbs.chain import LimbPlant
 from jointlab.limbs.control import ChainGravity, JointTerm, LimbController, electric_loop
 from jointlab.limbs.loop import JointReferences, PushingHand, joint_array
+from jointlab.limbs.model import ChainModel
+from jointlab.limbs.urdf import lock_joints
 from jointlab.log import Log
-from jointlab.plants.electric import ElectricArmar6
 from jointlab.signals import StartState
 from jointlab.trajectories import TorqueProfile
 
@@ -54,41 +55,49 @@ def _loop(a: ElectricActuator, scale: float):
     return replace(lp, kp=lp.kp * scale, kdt=lp.kdt * scale)
 
 
+def _stack(description, actuators, gain_scale: float, k_d: float) -> LimbController:
+    """LLTC per joint (gains times gain_scale) on chain gravity + tau_ff - k_d theta_dot."""
+    g = ChainGravity(ChainModel(description))
+    stacks = tuple(LowLevelTorqueControl(
+        loop=_loop(a, gain_scale), k_d=k_d,
+        torque=TorqueSum((JointTerm(g, j), FeedForwardTorque(), ActiveDamping(k_d))))
+        for j, a in enumerate(actuators))
+    return LimbController(stacks, (g,))
+
+
 def _damping_build(p: dict) -> list[Case]:
     robot = robot_of(p)
     q0 = start_angles(robot, p)
-    pulse = TorqueProfile((0.0, *PULSE_S), (0.0, p["pulse_nm"], 0.0))
-    dur = p["duration_s"]
-    cases = []
-    M = robot.model().mass_matrix(q0)
     for j, a in enumerate(robot.actuators):
         if not isinstance(a, ElectricActuator):
             raise JointlabError(f"arm-active-damping: joint {robot.joints[j]!r} is "
                                 f"{a.family}; this experiment needs electric joints")
-        jp = replace(a.params, link_mass_kg=0.0, link_com_m=0.0,
-                     link_inertia_com_kgm2=float(M[j, j]))
-        cases.append(Case(f"locked_{robot.joints[j]}", ElectricArmar6(jp),
-                          LowLevelTorqueControl(loop=_loop(a, p["gain_scale"])), pulse, dur,
-                          None, StartState(0.0, 0.0, 0.0), seed=p["seed"]))
+    pulse = TorqueProfile((0.0, *PULSE_S), (0.0, p["pulse_nm"], 0.0))
+    dur, seed = p["duration_s"], p["seed"]
+    cases = []
+    for i, name in enumerate(robot.joints):  # each joint alone, the others welded at q0
+        desc = lock_joints(robot.description, {j: float(q0[k]) for k, j in
+                                               enumerate(robot.joints) if k != i})
+        plant = LimbPlant(desc, (robot.actuators[i],), mass_scale=p["mass_scale"],
+                          payload_kg=p["payload_kg"], name=f"{robot.name} ({name} alone)")
+        cases.append(Case(f"locked_{name}", plant,
+                          _stack(desc, (robot.actuators[i],), p["gain_scale"], 0.0),
+                          JointReferences((pulse,)), dur, None,
+                          StartState(q0[i:i + 1], np.zeros(1), None),  # type: ignore
+                          seed=seed))
     ref = JointReferences(tuple(pulse for _ in robot.joints))
     for label, kd in (("chain", 0.0), ("chain_damped", p["k_d"])):
-        model = robot.model()
-        g = ChainGravity(model)
-        stacks = tuple(LowLevelTorqueControl(
-            loop=_loop(a, p["gain_scale"]), k_d=kd,  # type: ignore[arg-type]
-            torque=TorqueSum((JointTerm(g, j), FeedForwardTorque(), ActiveDamping(kd))))
-            for j, a in enumerate(robot.actuators))
-        cases.append(Case(label, plant_of(p, robot), LimbController(stacks, (g,)), ref, dur,
-                          None, StartState(q0, np.zeros_like(q0), None),  # type: ignore
-                          seed=p["seed"]))
+        cases.append(Case(label, plant_of(p, robot),
+                          _stack(robot.description, robot.actuators, p["gain_scale"], kd),
+                          ref, dur, None, StartState(q0, np.zeros_like(q0), None),  # type: ignore
+                          seed=seed))
     return cases
 
 
 def _err(lg: Log, joints, lo: float, hi: float) -> np.ndarray:
+    """Per joint: rms of tau - tau_des [N m] over [lo, hi) [s]."""
     t = lg["t"]
     w = (t >= lo) & (t < hi)
-    if joints is None:
-        return np.array([rms((lg["tau"] - lg["tau_des"])[w])])
     e = joint_array(lg, joints, "tau_nm") - joint_array(lg, joints, "tau_des_nm")
     return np.array([rms(x[w]) for x in e])
 
@@ -97,8 +106,8 @@ def _damping_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
     robot = robot_of(p)
     J = robot.joints
     end = p["duration_s"]
-    locked_osc = np.concatenate([_err(logs[f"locked_{j}"], None, LATE_S, end) for j in J])
-    locked_trk = np.concatenate([_err(logs[f"locked_{j}"], None, *TRACK_S) for j in J])
+    locked_osc = np.concatenate([_err(logs[f"locked_{j}"], (j,), LATE_S, end) for j in J])
+    locked_trk = np.concatenate([_err(logs[f"locked_{j}"], (j,), *TRACK_S) for j in J])
     chain_osc = _err(logs["chain"], J, LATE_S, end)
     damped_osc = _err(logs["chain_damped"], J, LATE_S, end)
     damped_trk = _err(logs["chain_damped"], J, *TRACK_S)

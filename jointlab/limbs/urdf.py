@@ -12,6 +12,8 @@ import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from jointlab.errors import JointlabError
 from jointlab.files import check_input, read_error, shown_path
 
@@ -132,3 +134,33 @@ def read_description(path: str | Path) -> Description:
     for j in joints:
         _check_inertial(links[j.child], j.child, where)
     return Description(p, root.attrib.get("name", p.stem), tuple(joints), text)
+
+
+def lock_joints(description: Description, theta: dict[str, float]) -> Description:
+    """The description with the joints named in ``theta`` welded at those angles [rad]
+    (each becomes a fixed joint whose origin holds the rotation about its axis): the limb a
+    joint sees when the others are locked."""
+    from scipy.spatial.transform import Rotation
+
+    root = ET.fromstring(description.text)
+    for el in root.findall("joint"):
+        name = el.attrib.get("name", "")
+        if name not in theta:
+            continue
+        axis_el = el.find("axis")
+        axis = np.array([float(v) for v in (axis_el.attrib.get("xyz", "1 0 0") if axis_el
+                                            is not None else "1 0 0").split()])
+        origin = el.find("origin")
+        if origin is None:
+            origin = ET.SubElement(el, "origin")
+        rpy = [float(v) for v in origin.attrib.get("rpy", "0 0 0").split()]
+        r = Rotation.from_euler("xyz", rpy) * Rotation.from_rotvec(
+            axis / np.linalg.norm(axis) * float(theta[name]))
+        origin.set("rpy", " ".join(repr(float(v)) for v in r.as_euler("xyz")))
+        el.set("type", "fixed")
+        for tag in ("axis", "limit", "dynamics"):
+            for sub in el.findall(tag):
+                el.remove(sub)
+    text = ET.tostring(root, encoding="unicode")
+    joints = tuple(j for j in description.joints if j.name not in theta)
+    return Description(description.path, description.robot, joints, text)
