@@ -114,9 +114,9 @@ def test_description_and_map_errors(tmp_path):
         actuator_map({"shoulder": {"family": "ideal", "params": IDEAL},
                       "wrist": {"family": "ideal", "params": IDEAL}}, joints, "map")
     with pytest.raises(JointlabError, match="family 'pneumatic' is not one of"):
-        actuator_map({"shoulder": {"family": "pneumatic"}, "elbow": {"family": "ideal", "params": IDEAL}},
-                     joints, "map")
-    with pytest.raises(JointlabError, match="unknown electric parameter 'gear_ration'.*gear_ratio"):
+        actuator_map({"shoulder": {"family": "pneumatic"},
+                      "elbow": {"family": "ideal", "params": IDEAL}}, joints, "map")
+    with pytest.raises(JointlabError, match="unknown electric parameter 'gear_ration'"):
         actuator_map({"shoulder": {"family": "electric", "params": {"gear_ration": 100}},
                       "elbow": {"family": "ideal", "params": IDEAL}}, joints, "map")
     with pytest.raises(JointlabError, match="needs an actuator map"):

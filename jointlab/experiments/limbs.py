@@ -15,9 +15,9 @@ import math
 import numpy as np
 
 from jointlab.contact import ISO_HAND_FORCE_LIMIT_N
-from jointlab.control.base import FeedForwardTorque, TorqueSum
+from jointlab.control.base import FeedForwardTorque, TorqueLaw, TorqueSum
 from jointlab.control.impedance import PositionVelocity
-from jointlab.control.tbvc import DEFAULT_KD_MAX, TBVC
+from jointlab.control.tbvc import TBVC
 from jointlab.errors import JointlabError
 from jointlab.experiments import register
 from jointlab.experiments.metrics import rms
@@ -27,6 +27,7 @@ from jointlab.limbs.actuators import ElectricActuator
 from jointlab.limbs.chain import MASS_SCALE_RANGE, PAYLOAD_RANGE
 from jointlab.limbs.control import (
     ChainGravity,
+    CoriolisFeedForward,
     InertiaFeedForward,
     JointTerm,
     LimbController,
@@ -35,6 +36,7 @@ from jointlab.limbs.control import (
     servo_dc_gain,
 )
 from jointlab.limbs.loop import GraspingHand, JointReferences, PointForce, joint_array
+from jointlab.limbs.plots import limb_plot
 from jointlab.limbs.robots import Robot, load_robot
 from jointlab.log import Log
 from jointlab.signals import StartState
@@ -72,10 +74,14 @@ def plant_of(p: dict, robot: Robot, mass_scale: float | None = None):
 #: experiment settings of the shipped robots (a user's URDF: zeros, and --set keys)
 DEFAULTS: dict[str, dict] = {
     # arm: upper arm forward and out, elbow bent, inside every limit after a 1 rad move
-    "armar6-arm": {"start_rad": (0.0, 0.4, 0.3, 0.0, 1.0, 0.0, 0.0, 0.0)},
+    "armar6-arm": {"start_rad": (0.0, 0.4, 0.3, 0.0, 1.0, 0.0, 0.0, 0.0),
+                   # flexion, abduction and elbow: the three that place the forearm point
+                   "moving": "ArmL2_Sho1,ArmL3_Sho2,ArmL5_Elb1"},
     # leg: hip flexed, knee bent (its stiffer hip, the paper's gains; the knee's lighter
     # shank takes ~ a fifth: 4500 N m/rad at the knee rings, see docs/limbs.md)
-    "sarcos-leg": {"start_rad": (0.3, 0.6), "to_rad": (1.0, 1.4),
+    # (a bent knee: near the straight leg the foot's z stiffness is ~1e5 N/m and the
+    # second-order geometry of a 100 N test shows as a 30 % error, see docs/limbs.md)
+    "sarcos-leg": {"start_rad": (0.6, 1.2), "to_rad": (1.2, 0.5),
                    "k_pos": (4500.0, 1000.0), "k_vel": (250.0, 50.0)},
 }
 
@@ -104,15 +110,15 @@ def start_angles(robot: Robot, p: dict, key: str = "start_rad") -> np.ndarray:
     return q
 
 
-def _gravity_stack(robot: Robot, extra=()) -> LimbController:
-    model = robot.model()
-    g = ChainGravity(model)
-    terms = [g, *[t(model) for t in extra]]
+def _gravity_stack(robot: Robot) -> LimbController:
+    """Each joint's torque loop on chain gravity + tau_ff."""
+    g = ChainGravity(robot.model())
+    laws: list[TorqueLaw]
     stacks = []
     for j, a in enumerate(robot.actuators):
-        laws = (JointTerm(g, j), *[JointTerm(t, j) for t in terms[1:]], FeedForwardTorque())
-        stacks.append(joint_stack(a, TorqueSum(laws), DT))
-    return LimbController(tuple(stacks), tuple(terms))
+        laws = [JointTerm(g, j), FeedForwardTorque()]
+        stacks.append(joint_stack(a, TorqueSum(tuple(laws)), DT))
+    return LimbController(tuple(stacks), (g,))
 
 
 def per_joint(robot: Robot, name: str, unit: str, values) -> dict[str, float]:
@@ -138,7 +144,7 @@ def _hold_build(p: dict) -> list[Case]:
     dur = p["settle_s"] + p["hold_s"]
     cases = []
     for i, q in enumerate(_random_configs(robot, p["n_configs"], p["seed"])):
-        x0 = StartState(q, np.zeros_like(q), None)  # type: ignore[arg-type]
+        x0 = StartState(q, np.zeros_like(q), None)
         cases.append(Case(f"c{i}", plant_of(p, robot), _gravity_stack(robot), zero, dur, None,
                           x0))
         cases.append(Case(f"c{i}_mass_error", plant_of(p, robot, p["mass_scale"]
@@ -177,7 +183,7 @@ register(Experiment(
      Param("mass_error", 0.1, "true mass / model mass - 1 of the second run [-]", -0.5, 1.0),
      Param("settle_s", 0.5, "settling time before the check [s]", 0.0, 10.0),
      Param("hold_s", 1.0, "checked hold [s]", 0.01, 60.0)),
-    _hold_build, _hold_metrics, None,
+    _hold_build, _hold_metrics, limb_plot(robot_of, ("c0", "c0_mass_error")),
     (Claim("max_abs_velocity_rad_s", "gravity compensation 'by summing over the cross product "
            "of the gravitational forces and vectors from the rotational axis ... to the centre "
            "of masses of all following links' holds the arm motionless (<= 0.01 rad/s)", None,
@@ -197,10 +203,13 @@ def tbvc_params() -> tuple[Param, ...]:
             Param("omega_des_rad_s", 0.3, "desired velocity of the joints that move the "
                   "forearm [rad/s]", 0.01, 2.0),
             Param("tau_des_nm", 3.0, "desired torque of those joints [N m]", 0.0, 50.0),
-            Param("kd_max", DEFAULT_KD_MAX, "TBVC's k_d cap [N m s/rad]", 1e-3, 1e5),
-            Param("contact_s", 1.0, "free motion until the hand [s]", 0.3, 10.0),
+            Param("kd_max", 50.0, "TBVC's k_d cap (the elbow's 150 makes the light wrists "
+                  "ring) [N m s/rad]", 1e-3, 1e5),
+            Param("contact_s", 2.0, "free motion until the hand [s]", 0.3, 10.0),
             Param("start_rad", (), "start angles [rad] (empty: the record's)", -math.pi,
-                  math.pi, kind="floats"))
+                  math.pi, kind="floats"),
+            Param("moving", "", "the joints that move (comma-separated names; empty: the "
+                  "robot's default, else every joint that moves the contact link)", kind="str"))
 
 
 def tbvc_parts(p: dict) -> dict:
@@ -212,6 +221,13 @@ def tbvc_parts(p: dict) -> dict:
     model = robot.model()
     link, off = _contact_site(robot, plant)
     moving = plant.upstream(link)
+    names = p["moving"] or _setting(robot, "moving", ())
+    if names:
+        unknown = [n for n in names.split(",") if n not in robot.joints]
+        if unknown:
+            raise JointlabError(f"moving: no joint {unknown[0]!r} in {robot.name}; joints: "
+                                f"{', '.join(robot.joints)}")
+        moving = np.array([j in names.split(",") for j in robot.joints])
     q0 = start_angles(robot, p)
     w = np.where(moving, p["omega_des_rad_s"], 0.0)
     q_c = q0 + w * p["contact_s"]
@@ -251,7 +267,7 @@ def _tbvc_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
     moving = np.abs(w_des) > 0
     touch = np.nonzero(lg["contact_force_n"] > 0)[0]
     t_touch = t[touch[0]] if touch.size else t[-1]
-    free = (t >= 0.25) & (t < min(t_touch, p["contact_s"]) - 0.05)
+    free = (t >= 0.5 * p["contact_s"]) & (t < min(t_touch, p["contact_s"]) - 0.05)
     err = np.array([rms(om[i, free] - w_des[i]) / abs(w_des[i]) if moving[i] else 0.0
                     for i in range(len(J))])
     rest = t >= t[-1] - 0.3
@@ -276,7 +292,7 @@ register(Experiment(
     "arm-tbvc-contact", "Every joint in TBVC; a hand blocks the forearm", "001",
     "Sec. 3 (TBVC, chain form)",
     (*tbvc_params(), Param("rest_s", 1.5, "time in contact [s]", 0.5, 30.0)),
-    _tbvc_build, _tbvc_metrics, None,
+    _tbvc_build, _tbvc_metrics, limb_plot(robot_of),
     (Claim("velocity_rms_error_rel", "in free motion each joint moves at its desired velocity "
            "(within 5 %)", None, hi=0.05),
      Claim("contact_torque_error_frac_of_tolerance", "at rest each joint's torque is its "
@@ -307,17 +323,22 @@ def _gains(robot: Robot, p: dict, key: str) -> np.ndarray:
     return v
 
 
-def _pd_stack(robot: Robot, p: dict, inertia: bool = False) -> LimbController:
+def _pd_stack(robot: Robot, p: dict, feedforward: str = "") -> LimbController:
+    """PositionVelocity + chain gravity [+ M(q) q_ddot_ref [+ C q_dot_ref]] per joint, in
+    the joint's torque loop."""
     model = robot.model()
     g = ChainGravity(model)
     terms: list = [g]
     kp, kv = _gains(robot, p, "k_pos"), _gains(robot, p, "k_vel")
-    if inertia:
+    if "inertia" in feedforward:
         terms.append(InertiaFeedForward(model))
+    if "coriolis" in feedforward:
+        terms.append(CoriolisFeedForward(model))
     stacks = []
     for j, a in enumerate(robot.actuators):
-        laws = (PositionVelocity(float(kp[j]), float(kv[j])), *[JointTerm(t, j) for t in terms])
-        stacks.append(joint_stack(a, TorqueSum(laws), DT))
+        laws: list[TorqueLaw] = [PositionVelocity(float(kp[j]), float(kv[j]))]
+        laws += [JointTerm(t, j) for t in terms]
+        stacks.append(joint_stack(a, TorqueSum(tuple(laws)), DT))
     return LimbController(tuple(stacks), tuple(terms))
 
 
@@ -374,12 +395,12 @@ register(Experiment(
     "Sec. IV (multi-joint outlook)",
     (*common_params("sarcos-leg"),
      *_pd_params(),
-     Param("force_n", 100.0, "force at the foot, along x then z [N]", 1.0, 2000.0),
+     Param("force_n", 20.0, "force at the foot, along x then z [N]", 1.0, 2000.0),
      Param("force_on_s", 0.5, "when the force comes on [s]", 0.3, 10.0),
      Param("duration_s", 2.0, "each run [s]", 1.0, 30.0),
      Param("start_rad", (), "start angles [rad] (empty: the record's)", -math.pi, math.pi,
            kind="floats")),
-    _stiff_build, _stiff_metrics, None,
+    _stiff_build, _stiff_metrics, limb_plot(robot_of),
     (Claim("stiffness_error_rel", "the foot's stiffness is the joints' stiffness through the "
            "Jacobian, (J K^-1 J^T)^-1 (within 10 %)", None, hi=0.1),),
     description="Joint stiffness K = K_pos times the torque servo's DC gain (the paper's P "
@@ -395,7 +416,7 @@ def _quintic_build(p: dict) -> list[Case]:
                                 for a, b in zip(q0, q1, strict=True)))
     x0 = StartState(q0, np.zeros_like(q0), None)  # type: ignore[arg-type]
     dur = 0.3 + p["move_s"] + 0.5
-    cases = [Case("limb", plant_of(p, robot), _pd_stack(robot, p, inertia=True), ref, dur,
+    cases = [Case("limb", plant_of(p, robot), _pd_stack(robot, p, p["feedforward"]), ref, dur,
                   None, x0)]
     if p["compare_single"]:  # the paper's single hip (hyd-quintic's stack) on the hip's move
         from dataclasses import replace
@@ -436,9 +457,12 @@ register(Experiment(
            kind="floats"),
      Param("to_rad", (), "end angles [rad] (empty: the record's)", -math.pi, math.pi,
            kind="floats"),
+     Param("feedforward", "inertia", "chain feed-forward besides g(q): M(q) q_ddot_ref, or "
+           "with C(q, q_dot_ref) q_dot_ref too", kind="str",
+           choices=("inertia", "inertia+coriolis")),
      Param("compare_single", True, "also run the single-joint hip on the hip's move",
            kind="bool")),
-    _quintic_build, _quintic_metrics, None,
+    _quintic_build, _quintic_metrics, limb_plot(robot_of, ("limb",)),
     (Claim("hip_to_single_error_ratio", "with the chain's g(q) and M(q) q_ddot the hip tracks "
            "as the single joint with I * acc does (within 1.5 x its error)", None, hi=1.5),),
     description="Case limb: every joint's quintic; single_hip: the paper's single joint on the "

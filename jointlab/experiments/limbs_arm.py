@@ -5,8 +5,9 @@ a kinematic chain where all the joints along the chain influence each other can 
 oscillations even if each joint-level torque controller on its own is stable". Each joint's
 LLTC runs at ``gain_scale`` times the tuned gains; each is checked alone, the other joints
 welded at q0 (``lock_joints``: the same URDF with fixed joints, so the joint sees M_ii(q0)
-and its gravity), then all together in the chain, then in the chain with active damping k_d (its torque law -k_d theta_dot and the k_d-adaptive gains of
-the LLTC, paper 001 Sec. 3). The same torque pulse excites all runs.
+and its gravity), then all together in the chain, then in the chain with active damping k_d
+(its torque law -k_d theta_dot and the k_d-adaptive gains of the LLTC, paper 001 Sec. 3).
+The same torque pulse excites all runs.
 """
 
 from __future__ import annotations
@@ -38,6 +39,7 @@ from jointlab.limbs.chain import LimbPlant
 from jointlab.limbs.control import ChainGravity, JointTerm, LimbController, electric_loop
 from jointlab.limbs.loop import JointReferences, PushingHand, joint_array
 from jointlab.limbs.model import ChainModel
+from jointlab.limbs.plots import limb_plot
 from jointlab.limbs.urdf import lock_joints
 from jointlab.log import Log
 from jointlab.signals import StartState
@@ -134,7 +136,7 @@ register(Experiment(
      Param("seed", 1, "sensor noise seed [-]", 0, 2**31 - 1, kind="int"),
      Param("start_rad", (), "configuration [rad] (empty: the record's)", -np.pi, np.pi,
            kind="floats")),
-    _damping_build, _damping_metrics, None,
+    _damping_build, _damping_metrics, limb_plot(robot_of, ("chain", "chain_damped")),
     (Claim("locked_oscillation_nm", "each joint-level torque controller on its own is stable "
            "(with the others locked: torque error after the pulse at the noise level, "
            "<= 0.1 N m rms)", None, hi=0.1),
@@ -187,7 +189,7 @@ register(Experiment(
      Param("push_s", 1.0, "how long the hand moves against the motion [s]", 0.1, 10.0),
      Param("push_speed_m_s", 0.05, "the hand's speed against the motion [m/s]", 0.001, 1.0),
      Param("resume_s", 1.5, "time after the release [s]", 0.6, 30.0)),
-    _backdrive_build, _backdrive_metrics, None,
+    _backdrive_build, _backdrive_metrics, limb_plot(robot_of),
     (Claim("min_velocity_rel", "the arm yields: the joints move back while pushed (mean "
            "velocity against omega_des)", None, hi=0.0),
      Claim("velocity_rms_error_rel", "and resumes its desired velocity after the release "

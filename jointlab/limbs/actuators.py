@@ -62,7 +62,7 @@ Actuator = ElectricActuator | HydraulicActuator | IdealActuator
 
 def actuator_of(spec: ActuatorSpec) -> Actuator:
     """The typed actuator of one checked map entry."""
-    p = dict(spec.params)
+    p: dict[str, Any] = dict(spec.params)
     if spec.family == "electric":
         if "n_sub" in p:
             p["n_sub"] = int(p["n_sub"])

@@ -27,7 +27,7 @@ import mujoco
 import numpy as np
 
 from jointlab.errors import JointlabError, check_range
-from jointlab.limbs.actuators import Actuator, ElectricActuator, HydraulicActuator
+from jointlab.limbs.actuators import Actuator, ElectricActuator, HydraulicActuator, IdealActuator
 from jointlab.limbs.urdf import Description
 from jointlab.plants import electric as el
 from jointlab.plants import hydraulic_paper as hp
@@ -62,8 +62,9 @@ class LimbPlant:
 
     dt: the period [s] (that of the actuators' cores, 1 ms); n_sub: MuJoCo sub-steps per
     period (None: the fewest, at least ``MIN_SUBSTEPS``, that resolve the stiffest electric
-    gear mode with omega h <= 0.5, as ``ElectricJointParams`` asks of the single joint). ``u``: per joint the family's command (electric: current set point [A];
-    hydraulic: valve command [controller units]; ideal: torque [N m]).
+    gear mode with omega h <= 0.5, as ``ElectricJointParams`` asks of the single joint).
+    ``u``: per joint the family's command (electric: current set point [A]; hydraulic:
+    valve command [controller units]; ideal: torque [N m]).
     """
 
     family = "limb"
@@ -119,8 +120,9 @@ class LimbPlant:
                     if isinstance(a, HydraulicActuator)]
         self._bh = [a.viscous_nms_per_rad for a in actuators
                     if isinstance(a, HydraulicActuator)]
-        self._lag = {i: (1.0 - math.exp(-self.dt / actuators[i].time_constant_s),
-                         actuators[i].torque_limit_nm) for i in self._ideal}  # type: ignore
+        ideal = {i: a for i, a in enumerate(actuators) if isinstance(a, IdealActuator)}
+        self._lag = {i: (1.0 - math.exp(-self.dt / a.time_constant_s), a.torque_limit_nm)
+                     for i, a in ideal.items()}
         w = self._gear_modes(m)
         need = max(MIN_SUBSTEPS, math.ceil(w * self.dt / 0.5))
         if n_sub is not None and n_sub < need:
@@ -232,12 +234,12 @@ class LimbPlant:
         """Encoders and the torque sensing of each actuator (electric: the filtered strain
         gauge; hydraulic and ideal: the torque state) as (n,) arrays."""
         return JointState(self.data.qpos[self._qa].copy(), self.data.qvel[self._va].copy(),
-                          self._actuator_torques(True))
+                          self._actuator_torques(True))  # type: ignore[arg-type]
 
     def true_state(self) -> JointState:
         """The true angles [rad], velocities [rad/s] and actuator torques [N m]."""
         return JointState(self.data.qpos[self._qa].copy(), self.data.qvel[self._va].copy(),
-                          self._actuator_torques(False))
+                          self._actuator_torques(False))  # type: ignore[arg-type]
 
     def safe_command(self) -> np.ndarray:
         """Zero commands (no current, closed valve, no torque)."""

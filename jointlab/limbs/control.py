@@ -7,6 +7,7 @@ terms: vector torque laws over the whole limb computed from the controller's own
 
 * ``ChainGravity``: g(q) [N m], the chain form of the single joint's gravity block;
 * ``InertiaFeedForward``: M(q) q_ddot_ref [N m], the chain form of the paper's I * acc;
+* ``CoriolisFeedForward``: C(q, q_dot_ref) q_dot_ref [N m], what a single joint does not have;
 * ``CartesianForce``: J(q)^T F for a force F [N] at a point of a link.
 
 Each joint's torque law sums ``JointTerm(term, j)`` (element j of a term) with its own laws
@@ -17,6 +18,7 @@ references carry a leading joint axis; each joint's block sees its own scalars.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+
 import numpy as np
 
 from jointlab.control.base import Controller, TorqueLaw
@@ -32,7 +34,6 @@ from jointlab.control.torque_servo import HydraulicTorqueServo, OilDampingFF
 from jointlab.limbs.actuators import Actuator, ElectricActuator, HydraulicActuator
 from jointlab.limbs.model import ChainModel
 from jointlab.signals import Command, JointState, Reference
-
 
 #: the paper's torque servo gain [valve units/N m] (paper 000, Sec. III)
 HYDRAULIC_K_TORQUE = 90.0
@@ -56,7 +57,7 @@ class ChainGravity(ChainTerm):
     value: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     def update(self, meas: JointState, ref: Reference) -> None:
-        self.value = self.model.gravity(meas.theta)
+        self.value = self.model.gravity(np.asarray(meas.theta))
 
 
 @dataclass
@@ -68,7 +69,22 @@ class InertiaFeedForward(ChainTerm):
     value: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     def update(self, meas: JointState, ref: Reference) -> None:
-        self.value = self.model.mass_matrix(meas.theta) @ np.asarray(ref.theta_ddot, float)
+        M = self.model.mass_matrix(np.asarray(meas.theta))
+        self.value = M @ np.asarray(ref.theta_ddot, float)
+
+
+@dataclass
+class CoriolisFeedForward(ChainTerm):
+    """C(theta, theta_dot_ref) theta_dot_ref of the controller's model [N m]: the centrifugal
+    and Coriolis torques of the reference velocities [rad/s] (RNEA less gravity)."""
+
+    model: ChainModel
+    value: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    def update(self, meas: JointState, ref: Reference) -> None:
+        qd = np.asarray(ref.theta_dot, float)
+        self.value = (self.model.inverse_dynamics(np.asarray(meas.theta), qd, np.zeros_like(qd))
+                      - self.model.gravity(np.asarray(meas.theta)))
 
 
 @dataclass
@@ -83,7 +99,8 @@ class CartesianForce(ChainTerm):
     value: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     def update(self, meas: JointState, ref: Reference) -> None:
-        J = self.model.jacobian(self.link, np.asarray(self.offset), meas.theta)
+        J = self.model.jacobian(self.link, np.asarray(self.offset),
+                                   np.asarray(meas.theta))
         self.value = J.T @ np.asarray(self.force_n, float)
 
 
@@ -133,7 +150,8 @@ class LimbController:
             t.update(meas, ref)
         n = len(self.joints)
         u, tau_des = np.empty(n), np.empty(n)
-        th, om, tq = meas.theta.tolist(), meas.theta_dot.tolist(), meas.tau.tolist()
+        th, om, tq = (np.asarray(x, float).tolist() for x in (meas.theta, meas.theta_dot,
+                                                               meas.tau))
         r = [x.tolist() if isinstance(x, np.ndarray) and x.shape == (n,) else
              np.broadcast_to(np.asarray(x, float), (n,)).tolist()
              for x in (ref.theta, ref.theta_dot, ref.theta_ddot, ref.tau_ff)]

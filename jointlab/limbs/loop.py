@@ -6,7 +6,7 @@ the disturbance's joint torques (from the true state, through the true robot's J
 and step the plant. Columns are per joint: ``<joint>_theta_rad``, ``<joint>_theta_dot_rad_s``,
 ``<joint>_tau_nm`` (measured), ``<joint>_tau_des_nm``, ``<joint>_u``, ``<joint>_tau_ext_nm``,
 ``<joint>_theta_ref_rad``, ``<joint>_theta_dot_ref_rad_s``, ``<joint>_current_a`` (electric);
-and the contact's ``contact_force_n``, ``contact_x_m``, ``contact_y_m``, ``contact_z_m``.
+and the contact's ``CONTACT_COLUMNS`` (|F|, the point, F).
 """
 
 from __future__ import annotations
@@ -21,9 +21,12 @@ import numpy as np
 from jointlab.contact import DEFAULT_DAMPING_NS_PER_M, ISO_HAND_STIFFNESS_N_PER_M
 from jointlab.errors import JointlabError, check_range
 from jointlab.log import Log, unit_of
-from jointlab.simulate import TAU_LIMIT, THETA_LIMIT, Diverged, time_grid
 from jointlab.signals import Reference
+from jointlab.simulate import TAU_LIMIT, THETA_LIMIT, Diverged, time_grid
 
+#: the contact columns of a limb log: |F| [N], the point [m], F [N] (world axes)
+CONTACT_COLUMNS = ("contact_force_n", "contact_x_m", "contact_y_m", "contact_z_m",
+                   "contact_fx_n", "contact_fy_n", "contact_fz_n")
 #: the hand's rotational stiffness [N m/rad] and damping [N m s/rad]: the ISO hand's
 #: linear ones times (0.04 m)^2, a grip 4 cm either side of the contact (our choice)
 GRIP_ARM_M = 0.04
@@ -55,6 +58,7 @@ class PointForce:
     t_off_s: float = math.inf
     last_force_n: float = field(default=0.0, init=False)
     last_point: np.ndarray = field(default_factory=lambda: np.zeros(3), init=False)
+    last_force: np.ndarray = field(default_factory=lambda: np.zeros(3), init=False)
     _body: int = field(default=-1, init=False)
 
     def reset(self) -> None:
@@ -69,6 +73,7 @@ class PointForce:
         on = self.t_on_s <= t < self.t_off_s
         f = np.asarray(self.force_n, float) if on else np.zeros(3)
         self.last_force_n = float(np.linalg.norm(f))
+        self.last_force = f
         return J.T @ f
 
 
@@ -92,6 +97,7 @@ class GraspingHand:
     grip_arm_m: float = GRIP_ARM_M
     last_force_n: float = field(default=0.0, init=False)
     last_point: np.ndarray = field(default_factory=lambda: np.zeros(3), init=False)
+    last_force: np.ndarray = field(default_factory=lambda: np.zeros(3), init=False)
     _anchor: Any = field(default=None, init=False)
     _body: int = field(default=-1, init=False)
 
@@ -115,6 +121,7 @@ class GraspingHand:
         m, d = plant.model, plant.data
         x, v, Jp = plant.point_state(b, np.asarray(self.offset, float))
         self.last_point = x
+        self.last_force = np.zeros(3)
         if t >= self.release_s or t < self.t_on_s:
             self.last_force_n = 0.0
             return np.zeros(plant.n)
@@ -136,6 +143,7 @@ class GraspingHand:
         r2 = self.grip_arm_m ** 2
         mom = -k * r2 * phi - c * r2 * w
         self.last_force_n = float(np.linalg.norm(f))
+        self.last_force = f
         return Jp.T @ f + Jr.T @ mom
 
 
@@ -172,7 +180,7 @@ def simulate_limb(plant: Any, controller: Any, reference: Any, duration: float,
         disturbance.reset()
     q = {k: np.empty((n, nj)) for k in ("theta_rad", "theta_dot_rad_s", "tau_nm",
                                          "tau_des_nm", "u", "tau_ext_nm", "current_a")}
-    contact = np.zeros((n, 4))
+    contact = np.zeros((n, 7))
     rk = [a.T.copy() for a in r]
     zero = np.zeros(nj)
     for k in range(n):
@@ -189,7 +197,8 @@ def simulate_limb(plant: Any, controller: Any, reference: Any, duration: float,
         q["tau_ext_nm"][k] = te_sum / n_sub
         if disturbance is not None:
             contact[k, 0] = disturbance.last_force_n
-            contact[k, 1:] = disturbance.last_point
+            contact[k, 1:4] = disturbance.last_point
+            contact[k, 4:] = disturbance.last_force
         if not (np.all(np.abs(meas.theta) < THETA_LIMIT) and np.all(np.abs(meas.tau) < TAU_LIMIT)
                 and np.all(np.isfinite(cmd.u))):
             i = int(np.argmax(np.abs(meas.theta)))
@@ -200,7 +209,7 @@ def simulate_limb(plant: Any, controller: Any, reference: Any, duration: float,
             cols[f"{jn}_{name}"] = arr[:, i].copy()
         cols[f"{jn}_theta_ref_rad"] = r[0][i].copy()
         cols[f"{jn}_theta_dot_ref_rad_s"] = r[1][i].copy()
-    for i, c in enumerate(("contact_force_n", "contact_x_m", "contact_y_m", "contact_z_m")):
+    for i, c in enumerate(CONTACT_COLUMNS):
         cols[c] = contact[:, i].copy()
     m = {"plant": plant.name, "joints": list(plant.joints), "command": "per joint",
          "control_period_s": period, "units": {k: unit_of(k) for k in cols}}
@@ -229,6 +238,7 @@ class PushingHand:
     damping_ns_per_m: float = DEFAULT_DAMPING_NS_PER_M
     last_force_n: float = field(default=0.0, init=False)
     last_point: np.ndarray = field(default_factory=lambda: np.zeros(3), init=False)
+    last_force: np.ndarray = field(default_factory=lambda: np.zeros(3), init=False)
     _body: int = field(default=-1, init=False)
 
     def reset(self) -> None:
@@ -243,6 +253,7 @@ class PushingHand:
         x, v, J = plant.point_state(self._body, np.asarray(self.offset, float))
         self.last_point = x
         self.last_force_n = 0.0
+        self.last_force = np.zeros(3)
         if t >= self.release_s:
             return np.zeros(plant.n)
         n = np.asarray(self.normal, float)
@@ -253,4 +264,5 @@ class PushingHand:
         rate = -float(np.dot(v, n)) + (self.speed_m_s if moving else 0.0)
         f = float(contact_torque(pen, rate, self.stiffness_n_per_m, self.damping_ns_per_m))
         self.last_force_n = f
+        self.last_force = f * n
         return J.T @ (f * n)
