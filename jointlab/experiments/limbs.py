@@ -17,7 +17,7 @@ import numpy as np
 from jointlab.contact import ISO_HAND_FORCE_LIMIT_N
 from jointlab.control.base import FeedForwardTorque, TorqueLaw, TorqueSum
 from jointlab.control.impedance import PositionVelocity
-from jointlab.control.tbvc import TBVC
+from jointlab.control.tbvc import TBVC, ActiveDamping
 from jointlab.errors import JointlabError
 from jointlab.experiments import register
 from jointlab.experiments.metrics import rms
@@ -110,14 +110,16 @@ def start_angles(robot: Robot, p: dict, key: str = "start_rad") -> np.ndarray:
     return q
 
 
-def _gravity_stack(robot: Robot) -> LimbController:
-    """Each joint's torque loop on chain gravity + tau_ff."""
+def _gravity_stack(robot: Robot, k_d: float = 0.0) -> LimbController:
+    """Each joint's torque loop on chain gravity + tau_ff [- k_d theta_dot]."""
     g = ChainGravity(robot.model())
     laws: list[TorqueLaw]
     stacks = []
     for j, a in enumerate(robot.actuators):
         laws = [JointTerm(g, j), FeedForwardTorque()]
-        stacks.append(joint_stack(a, TorqueSum(tuple(laws)), DT))
+        if k_d > 0:
+            laws.append(ActiveDamping(k_d))
+        stacks.append(joint_stack(a, TorqueSum(tuple(laws)), DT, k_d))
     return LimbController(tuple(stacks), (g,))
 
 
@@ -145,11 +147,11 @@ def _hold_build(p: dict) -> list[Case]:
     cases = []
     for i, q in enumerate(_random_configs(robot, p["n_configs"], p["seed"])):
         x0 = StartState(q, np.zeros_like(q), None)
-        cases.append(Case(f"c{i}", plant_of(p, robot), _gravity_stack(robot), zero, dur, None,
-                          x0))
+        cases.append(Case(f"c{i}", plant_of(p, robot), _gravity_stack(robot, p["k_d"]), zero,
+                          dur, None, x0))
         cases.append(Case(f"c{i}_mass_error", plant_of(p, robot, p["mass_scale"]
                                                      * (1.0 + p["mass_error"])),
-                          _gravity_stack(robot), zero, dur, None, x0))
+                          _gravity_stack(robot, p["k_d"]), zero, dur, None, x0))
     return cases
 
 
@@ -182,7 +184,9 @@ register(Experiment(
      Param("seed", 1, "seed of the configurations [-]", 0, 2**31 - 1, kind="int"),
      Param("mass_error", 0.1, "true mass / model mass - 1 of the second run [-]", -0.5, 1.0),
      Param("settle_s", 0.5, "settling time before the check [s]", 0.0, 10.0),
-     Param("hold_s", 1.0, "checked hold [s]", 0.01, 60.0)),
+     Param("hold_s", 1.0, "checked hold [s]", 0.01, 60.0),
+     Param("k_d", 0.0, "active damping of every joint (0: gravity compensation alone) "
+           "[N m s/rad]", 0.0, 100.0)),
     _hold_build, _hold_metrics, limb_plot(robot_of, ("c0", "c0_mass_error")),
     (Claim("max_abs_velocity_rad_s", "gravity compensation 'by summing over the cross product "
            "of the gravitational forces and vectors from the rotational axis ... to the centre "

@@ -162,16 +162,18 @@ class LimbController:
         return Command(u=u, tau_des=tau_des)  # type: ignore[arg-type]
 
 
-def joint_stack(actuator: Actuator, torque: TorqueLaw, dt: float) -> Controller:
+def joint_stack(actuator: Actuator, torque: TorqueLaw, dt: float, k_d: float = 0.0
+                ) -> Controller:
     """The torque loop of one joint's family around the torque law ``torque`` [N m]:
 
     electric: ``LowLevelTorqueControl`` (PI + feed-forward 1 / (N k_t), the elbow's tuned
     gains scaled by the joint's N k_t so the loop gain in torque units is the elbow's);
     hydraulic: the paper's P torque servo (K_torque 90) with the K_od feed-forward that
-    cancels the joint's velocity term; ideal: the torque itself.
+    cancels the joint's velocity term; ideal: the torque itself. ``k_d`` [N m s/rad]: the
+    active damping inside ``torque``, for the LLTC's k_d-adaptive gains.
     """
     if isinstance(actuator, ElectricActuator):
-        return LowLevelTorqueControl(loop=electric_loop(actuator, dt), torque=torque)
+        return LowLevelTorqueControl(loop=electric_loop(actuator, dt), torque=torque, k_d=k_d)
     if isinstance(actuator, HydraulicActuator):
         hp = actuator.params
         return HydraulicTorqueServo(HYDRAULIC_K_TORQUE, torque,
