@@ -20,6 +20,7 @@ from __future__ import annotations
 import copy
 import math
 import re
+from typing import Any
 
 import numpy as np
 
@@ -104,25 +105,33 @@ def _check_hydraulic(p: HydraulicPlant) -> None:
         raise ConformanceError(f"{p.name}: linearize gives no finite 3-state model")
 
 
-def _inputs(rng: np.random.Generator, n: int) -> list[tuple[JointState, Reference]]:
-    return [(JointState(*(float(x) for x in rng.normal(0.0, [0.5, 1.0, 20.0]))),
-             Reference(*(float(x) for x in rng.normal(0.0, [0.5, 1.0, 2.0, 10.0]))))
+def _inputs(rng: np.random.Generator, n: int, joints: int = 0
+            ) -> list[tuple[JointState, Reference]]:
+    """n random (measurement, reference) pairs: floats, or (joints,) arrays for a limb's
+    controller (``joints`` > 0)."""
+    if joints == 0:
+        return [(JointState(*(float(x) for x in rng.normal(0.0, [0.5, 1.0, 20.0]))),
+                 Reference(*(float(x) for x in rng.normal(0.0, [0.5, 1.0, 2.0, 10.0]))))
+                for _ in range(n)]
+    return [(JointState(*rng.normal(0.0, [[0.5], [1.0], [20.0]], (3, joints))),
+             Reference(*rng.normal(0.0, [[0.5], [1.0], [2.0], [10.0]], (4, joints))))
             for _ in range(n)]
 
 
-def _replay(ctrl: Controller, seq: list) -> list[tuple[float, float]]:
+def _replay(ctrl: Controller, seq: list) -> list[tuple[Any, Any]]:
     out = []
     for m, r in seq:
         c = ctrl.step(m, r)
-        _finite(f"{type(ctrl).__name__}: command", c.u, c.tau_des)
-        out.append((c.u, c.tau_des))
+        u, td = np.asarray(c.u, float).tolist(), np.asarray(c.tau_des, float).tolist()
+        _finite(f"{type(ctrl).__name__}: command", *np.ravel(u), *np.ravel(td))
+        out.append((u, td))
     return out
 
 
 def check_controller(ctrl: Controller, n: int = 300, seed: int = 0) -> None:
     """Run the controller checks above on a copy of ``ctrl`` (the argument is not stepped),
     with ``n`` random measurements and references."""
-    seq = _inputs(np.random.default_rng(seed), n)
+    seq = _inputs(np.random.default_rng(seed), n, len(getattr(ctrl, "joints", ())))
     a, b = copy.deepcopy(ctrl), copy.deepcopy(ctrl)
     a.reset()
     b.reset()

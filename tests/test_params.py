@@ -3,6 +3,8 @@ come from the plant; one case builder and no private keys in the params."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
 from jointlab import experiments
@@ -27,6 +29,10 @@ from jointlab.plants.hydraulic_paper import (
 )
 
 #: overrides that keep each experiment's simulated time short (the test is about keys)
+_DATA = Path(__file__).parent / "data"
+_ARM2 = {"robot": str(_DATA / "two_link.urdf"),
+         "actuators": str(_DATA / "two_link_actuators.json")}
+_LEG2 = {"robot": str(_DATA / "leg.urdf"), "actuators": str(_DATA / "leg_actuators.json")}
 SHORT: dict[str, dict] = {
     "hyd-backdrive-slow": {"freq_hz": 1.0, "cycles": 0.5},
     "hyd-backdrive-fast": {"cycles": 0.5},
@@ -51,6 +57,16 @@ SHORT: dict[str, dict] = {
                      "hold_s": 0.8},
     "tbvc-naive-vs-proposed": {"omega_des": "1.0", "tau_des": "5", "contact_angle_rad": 0.3,
                                "hold_s": 0.8},
+    # the limb experiments on the 2-link test chains of tests/data
+    "arm-gravity-hold": {**_ARM2, "n_configs": 1, "settle_s": 0.1, "hold_s": 0.1},
+    "arm-active-damping": {**_ARM2, "duration_s": 0.7, "start_rad": "0.5,1.5"},
+    "arm-tbvc-contact": {**_ARM2, "start_rad": "0.3,0.5", "contact_s": 0.3, "rest_s": 0.5},
+    "arm-backdrive": {**_ARM2, "start_rad": "0.3,0.5", "contact_s": 0.3, "push_s": 0.1,
+                      "resume_s": 0.6},
+    "leg-quintic": {**_LEG2, "start_rad": "0,-0.3", "to_rad": "0.8,-1.2", "move_s": 0.1,
+                    "k_pos": "4500,1000", "k_vel": "250,50"},
+    "leg-stiffness": {**_LEG2, "start_rad": "0.3,-0.6", "k_pos": "4500,1000",
+                      "k_vel": "250,50", "duration_s": 1.0},
 }
 
 
@@ -75,6 +91,8 @@ class Recorder(dict):
 
 
 def _plants(exp) -> list[str]:
+    if "plant" not in {q.name for q in exp.params}:  # a limb experiment: robot=, no plant=
+        return []
     choices = exp.param("plant").choices
     return list(choices() if callable(choices) else choices)
 

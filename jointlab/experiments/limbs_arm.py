@@ -170,7 +170,7 @@ def _backdrive_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
     moving = np.abs(w_des) > 0
     t_push = p["contact_s"] + 0.3
     release = t_push + p["push_s"] + 0.3
-    during = (t >= t_push + 0.1) & (t < t_push + p["push_s"])
+    during = (t >= t_push + min(0.1, 0.5 * p["push_s"])) & (t < t_push + p["push_s"])
     after = t >= release + 0.5
     rel = om[moving] / w_des[moving, None]
     resume = np.array([rms(r[after] - 1.0) for r in rel])

@@ -38,6 +38,9 @@ class ChainModel:
             raise JointlabError(f"{description.robot}: Pinocchio counts {self.model.nv} "
                                 f"degrees of freedom, the description {len(ids)} driven joints")
 
+    def __repr__(self) -> str:
+        return f"ChainModel({self.description.robot!r}, joints={self.description.joint_names})"
+
     @property
     def n_joints(self) -> int:
         """Number of driven joints."""
