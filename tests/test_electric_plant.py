@@ -105,9 +105,9 @@ def test_sensor_filter_and_noise_deterministic():
 
 
 def test_pure_step_compiles_with_numba_and_agrees():
-    numba = pytest.importorskip("numba")
+    fe = pytest.importorskip("jointlab.fast.electric")  # its callees compiled and bound in
     pl = _quiet()
     pl.reset(0.4, 0.2)
     x = pl.state
-    fast = numba.njit(electric_step)(pl._p, x, 1.0, 0.5, 0.01)
+    fast = fe.electric_step(pl._p, x, 1.0, 0.5, 0.01)
     np.testing.assert_allclose(fast, electric_step(pl._p, x, 1.0, 0.5, 0.01), rtol=0, atol=1e-12)
