@@ -145,11 +145,13 @@ def test_gravity_hold_and_its_mass_error():
     assert m["max_drift_mass_error_rad"] > 10 * max(m["max_drift_rad"], 1e-4)
 
 
-def test_tbvc_contact_claims():
-    r = run_experiment("arm-tbvc-contact", {**ARM, "start_rad": "0.3,0.5", "rest_s": 1.0},
-                       plots=False)
+def test_tbvc_contact_claims_and_pictures(tmp_path):
+    r = run_experiment("arm-tbvc-contact", {**ARM, "start_rad": "0.3,0.5", "rest_s": 1.0,
+                                            "contact_s": 1.0}, out_dir=tmp_path)
     assert all(c["holds"] for c in r.claims), r.claims
     assert 1.0 < r.metrics["contact_force_n"] < 140.0  # the hand does hold the arm
+    pngs = sorted(p.name for p in tmp_path.glob("*.png"))
+    assert pngs == ["arm-tbvc-contact_contact_joints.png", "arm-tbvc-contact_contact_limb.png"]
 
 
 def test_leg_stiffness_and_quintic():

@@ -94,6 +94,11 @@ class ChainModel:
             raise JointlabError(f"{self.description.robot} has no link {link!r}; links: "
                                 f"{', '.join(self._frames)}") from None
 
+    def joint_com(self, joint: str) -> np.ndarray:
+        """Centre of mass [m] of what ``joint`` carries directly (its child link and the
+        links welded to it), in the child link's frame."""
+        return np.asarray(self.model.inertias[self.model.getJointId(joint)].lever).copy()
+
     def point(self, link: str, offset: np.ndarray, theta: np.ndarray) -> np.ndarray:
         """World position [m] of the point ``offset`` [m] in ``link``'s frame at theta."""
         fid = self._frame(link)

@@ -87,6 +87,18 @@ def plot_stick_figure(lg: Log, robot: Any, path: Path, title: str, instants: int
     return save_figure(fig, path)
 
 
+def _tip(robot: Any) -> tuple[str, tuple[float, float, float]]:
+    """The end of the drawn limb: the record's hand or foot frame, else twice the last
+    link's centre of mass."""
+    for name in ("hand_tcp", "foot"):
+        f = robot.frame(name)
+        if f is not None:
+            return f[0], tuple(f[1])
+    last = robot.description.joints[-1]
+    c = 2.0 * robot.model().joint_com(last.name)
+    return last.child, (float(c[0]), float(c[1]), float(c[2]))
+
+
 def limb_plot(robot_of: Any, cases: tuple[str, ...] | None = None):
     """An experiment's ``plot``: joint traces and a stick figure of each limb log (or of
     ``cases``)."""
@@ -103,7 +115,7 @@ def limb_plot(robot_of: Any, cases: tuple[str, ...] | None = None):
                                          f"{name}: {label}, joint traces"))
             if joints == robot.joints:
                 out.append(plot_stick_figure(lg, robot, out_dir / f"{name}_{label}_limb.png",
-                                             f"{name}: {label}"))
+                                             f"{name}: {label}", tip=_tip(robot)))
         return out
 
     return plot
