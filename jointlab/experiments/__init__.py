@@ -27,6 +27,8 @@ MODULES = (
     "jointlab.experiments.tbvc",
     "jointlab.experiments.ident",
     "jointlab.experiments.ident_electric",
+    "jointlab.experiments.limbs",
+    "jointlab.experiments.limbs_arm",
 )
 
 
@@ -175,7 +177,13 @@ def _too_long(exp: Experiment, overrides: dict, params: dict, cases: list[Case],
 
 
 def simulate_case(case: Case) -> Log:
-    """Simulate one case."""
+    """Simulate one case (a limb plant in the limb loop)."""
+    if getattr(case.plant, "family", "") == "limb":
+        from jointlab.limbs.loop import simulate_limb
+
+        return simulate_limb(case.plant, case.controller, case.reference, case.duration,
+                             disturbance=case.disturbance, x0=case.x0, seed=case.seed,
+                             control_period=case.control_period, meta={"case": case.label})
     from jointlab.simulate import simulate
 
     return simulate(case.plant, case.controller, case.reference, case.duration,
