@@ -21,7 +21,8 @@ from jointlab.errors import JointlabError, check_range, shown
 from jointlab.files import check_output_dir, guard_inputs
 
 #: modules that add subcommands; missing ones are skipped
-SUBCOMMAND_MODULES = ("jointlab.ident.cli", "jointlab.hw.cli", "jointlab.sweep.cli")
+SUBCOMMAND_MODULES = ("jointlab.ident.cli", "jointlab.hw.cli", "jointlab.sweep.cli",
+                      "jointlab.tune.cli")
 
 
 #: longest line of an error message the CLI prints [characters]
@@ -133,6 +134,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     from jointlab import experiments
 
     sets = parse_sets(args.set)
+    if args.gains is not None:  # the file's gains under the --set values
+        from jointlab.tune.gains_file import apply_gains
+
+        sets = apply_gains(args.name, sets, args.gains)
     if args.robot:
         if args.key_file is not None and str(args.robot).startswith("udp://"):
             from jointlab.files import check_input
@@ -197,6 +202,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a parameter")
     p.add_argument("--out", type=Path, default=None, help="write logs, plots, metrics here")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--gains", type=input_file, default=None, metavar="FILE",
+                   help="gains file from jointlab tune (its experiment and plant must match; "
+                        "--set values override it)")
     p.add_argument("--robot", default=None, metavar="URL",
                    help="run on a robot driver instead of simulating, e.g. udp://127.0.0.1:9870 "
                         "or inproc://")

@@ -285,6 +285,15 @@ def _siso(A: np.ndarray, b: np.ndarray, c: np.ndarray, dt: float, fast: bool
     return [float(gm_db), float(pm), float(wgc) / (2 * math.pi)]
 
 
+def siso_margins(A: np.ndarray, b: np.ndarray, c: np.ndarray, dt: float
+                 ) -> tuple[float, float, float]:
+    """(gain margin [dB], phase margin [deg], gain crossover [Hz]) of the discrete loop
+    L = c (zI - A)^-1 b (period dt [s], negative feedback); inf where it never crosses."""
+    gm, pm, hz = _siso(np.asarray(A, dtype=float), np.asarray(b, dtype=float),
+                       np.asarray(c, dtype=float), float(dt), True)
+    return gm, pm, hz
+
+
 # -- the loops of a plant and a controller --------------------------------------------------
 def _loop_systems(A: np.ndarray, B: np.ndarray, C: np.ndarray, gains: Any) -> dict:
     """The loops of plant x' = A x + B u, y = C x = [theta, theta_dot, tau] under the servo
@@ -362,4 +371,4 @@ def case_margins(case: Case) -> dict[str, float]:
 
 
 __all__ = ["DEFAULT_THETA_OP", "KEYS", "case_margins", "disabled", "enabled", "loop_margins",
-           "loop_margins_control"]
+           "loop_margins_control", "siso_margins"]

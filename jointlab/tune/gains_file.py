@@ -1,0 +1,107 @@
+"""The gains file ``jointlab tune --out FILE`` writes and ``jointlab run NAME --gains FILE``
+(simulated or ``--robot``) reads.
+
+A JSON object, version ``VERSION``::
+
+    {"format": "jointlab-gains", "version": 1,
+     "experiment": "hyd-step", "plant": "hydraulic-paper",
+     "gains": {"k_pos": {"value": 21628.0, "unit": "N m/rad"}, ...},   # tuned and fixed
+     "tuned": ["k_torque", "k_od", "k_pos", "k_vel"],
+     "settings": {...},          # the other --set keys the design was made with
+     "spec": [{"metric": "t90_s", "op": "<=", "bound": 0.08, "default": false,
+               "achieved": 0.046, "slack": 0.425, "holds": true}, ...],
+     "margins": {"torque_loop_phase_margin_deg": 71.1, ...},   # null: never crosses
+     "robust": {"perturb": {"mass_scale": 0.1}, "samples": 64, "holds": true, ...} | null,
+     "created_by": "jointlab 0.1.0 tune", "wall_s": 3.1}
+
+``run --gains`` refuses a file of another experiment or plant by name, and values given
+with ``--set`` override the file's.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from jointlab import __version__, experiments
+from jointlab.errors import JointlabError, json_safe, shown
+from jointlab.files import check_input, read_error, shown_path, write_text
+from jointlab.tune.design import Outcome
+
+FORMAT = "jointlab-gains"
+VERSION = 1
+
+
+def gains_document(out: Outcome) -> dict:
+    """The gains file's content for a tune outcome."""
+    exp = experiments.get(out.experiment)
+    gains = {k: {"value": float(v), "unit": exp.param(k).unit}
+             for k, v in {**out.fixed, **out.gains}.items()}
+    settings = {k: v for k, v in out.sets.items() if k not in gains}
+    robust = None if out.robust is None else {"perturb": out.perturb, **out.robust}
+    return json_safe({"format": FORMAT, "version": VERSION, "experiment": out.experiment,
+                      "plant": out.plant, "gains": gains, "tuned": list(out.gains),
+                      "settings": settings, "spec": out.rows(), "margins": out.margins,
+                      "robust": robust, "created_by": f"jointlab {__version__} tune",
+                      "wall_s": round(out.wall_s, 3)})
+
+
+def write_gains(path: str | Path, out: Outcome) -> Path:
+    """Write the gains file of ``out`` to ``path`` (atomically)."""
+    return write_text(path, json.dumps(gains_document(out), indent=2) + "\n")
+
+
+def read_gains(path: str | Path) -> dict:
+    """A gains file, checked: format, version, experiment, plant and finite gain values."""
+    p = check_input(path, "gains file")
+    try:
+        doc = json.loads(p.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError) as e:
+        raise read_error(p, e, "gains file") from None
+    except json.JSONDecodeError as e:
+        raise JointlabError(f"gains file {shown_path(p.name)}: not JSON ({e.msg}, line "
+                            f"{e.lineno})") from None
+    name = shown_path(p.name)
+    if not isinstance(doc, dict) or doc.get("format") != FORMAT:
+        raise JointlabError(f"gains file {name}: not a jointlab gains file (format "
+                            f"{FORMAT!r} expected)")
+    if doc.get("version") != VERSION:
+        raise JointlabError(f"gains file {name}: version {shown(doc.get('version'))} is not "
+                            f"supported; this jointlab reads version {VERSION}")
+    gains = doc.get("gains")
+    if not isinstance(doc.get("experiment"), str) or not isinstance(doc.get("plant"), str) \
+            or not isinstance(gains, dict) or not gains:
+        raise JointlabError(f"gains file {name}: needs 'experiment', 'plant' and 'gains'")
+    for k, g in gains.items():
+        v = g.get("value") if isinstance(g, dict) else None
+        if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
+            raise JointlabError(f"gains file {name}: gain {shown(k)} needs a finite 'value'")
+    return doc
+
+
+def apply_gains(name: str, sets: Mapping[str, Any], path: str | Path) -> dict[str, Any]:
+    """``sets`` with the gains of the file at ``path`` under them (a --set value wins); a
+    file made for another experiment or plant is refused, naming both."""
+    doc = read_gains(path)
+    fname = shown_path(Path(path).name)
+    if doc["experiment"] != name:
+        raise JointlabError(f"gains file {fname} is for experiment {doc['experiment']!r}, "
+                            f"not {name!r}; tune {name} for its own gains")
+    exp = experiments.get(name)
+    plant = str(sets.get("plant", exp.param("plant").default)) \
+        if any(p.name == "plant" for p in exp.params) else ""
+    if doc["plant"] != plant:
+        raise JointlabError(f"gains file {fname} is for plant {doc['plant']!r}, not "
+                            f"{plant!r}; give --set plant={doc['plant']} or tune for "
+                            f"{plant!r}")
+    out = {k: g["value"] for k, g in doc["gains"].items()}
+    for k in out:
+        exp.param(k)  # a key the experiment does not take: one line naming it
+    out.update(sets)
+    return out
+
+
+__all__ = ["FORMAT", "VERSION", "apply_gains", "gains_document", "read_gains", "write_gains"]
