@@ -166,7 +166,7 @@ def tune(name: str, user_specs: Sequence[Spec], sets: Mapping[str, Any] | None =
     _search(problem, objective, init, seed, ENOUGH_SLACK)
     best = max(seen, key=lambda t: t[1])
     tradeoff = None
-    if best[1] < 0.0:
+    if min_slack(specs, best[2][0]) < 0.0:  # not met on the nominal plant
         tradeoff, found = _tradeoff(problem, specs, corners, best, seed)
         if found is not None:  # the second search met every spec after all
             best, tradeoff = found, None

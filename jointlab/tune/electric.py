@@ -34,8 +34,14 @@ import numpy as np
 
 from jointlab.control.tbvc import TBVC
 from jointlab.margins import siso_margins
-from jointlab.plants.electric import X_OM, X_TAUF, X_TH, ElectricArmar6, electric_step, \
-    initial_state
+from jointlab.plants.electric import (
+    X_OM,
+    X_TAUF,
+    X_TH,
+    ElectricArmar6,
+    electric_step,
+    initial_state,
+)
 
 #: k_d values at which the loop is checked, geometrically from kd_lo to kd_max [-]
 KD_POINTS = 5
@@ -115,7 +121,8 @@ def tbvc_margins(plant: ElectricArmar6, ctrl: TBVC, kd_lo: float,
     torque_loop_phase_margin_deg, the crossover [Hz] of the worst phase margin, and
     closed_loop_stable (1 when no k_d gives a closed-loop pole beyond 1 + ``MARGINAL``)."""
     A, B = plant_matrices(plant, theta_op, omega_op)
-    gm_slope = 0.0 if ctrl.gravity is None else float(ctrl.gravity.linearize(theta_op).theta)
+    lin = getattr(ctrl.gravity, "linearize", None)  # GravityCompensation: its slope
+    gm_slope = 0.0 if lin is None else float(lin(theta_op).theta)
     worst_gm, worst_pm, hz, stable = math.inf, math.inf, math.nan, 1.0
     lo = min(max(kd_lo, 1e-6), ctrl.kd_max)
     for k_d in np.geomspace(lo, ctrl.kd_max, KD_POINTS):

@@ -81,7 +81,7 @@ class Problem:
     def experiment(self) -> Experiment:
         return experiments.get(self.name)
 
-    def gains_of(self, x: Sequence[float]) -> dict[str, float]:
+    def gains_of(self, x: Sequence[float] | np.ndarray) -> dict[str, float]:
         """Optimiser coordinates -> {key: value}."""
         return {g.key: g.from_x(float(v)) for g, v in zip(self.gains, x, strict=True)}
 
@@ -146,20 +146,26 @@ def _is_metric(k: str, v: Any) -> bool:
 
 
 def family_of(exp: Experiment) -> str:
-    """"hydraulic" or "electric" from the experiment's keys; others cannot be tuned."""
+    """"hydraulic" or "electric" from the experiment's keys; others (and the ``ident-*``
+    experiments, whose metrics are model fits, not control performance) cannot be tuned."""
+    fam = _family(exp)
+    if fam is None:
+        tunable = [n for n in experiments.names() if _family(experiments.get(n))]
+        raise JointlabError(f"{exp.name} cannot be tuned (tune designs the gains of the "
+                            f"hydraulic stack or of TBVC's LLTC against control metrics); "
+                            f"tunable experiments: {', '.join(tunable)}")
+    return fam
+
+
+def _family(exp: Experiment) -> str | None:
     keys = {p.name for p in exp.params}
+    if exp.name.startswith("ident-"):
+        return None
     if "k_torque" in keys:
         return "hydraulic"
     if {"kp", "ki", "kd_max"} <= keys:
         return "electric"
-    tunable = [n for n in experiments.names()
-               if family_of_keys({p.name for p in experiments.get(n).params})]
-    raise JointlabError(f"{exp.name} has no controller gains tune knows (the hydraulic "
-                        f"stack or TBVC's LLTC); tunable experiments: {', '.join(tunable)}")
-
-
-def family_of_keys(keys: set[str]) -> bool:
-    return "k_torque" in keys or {"kp", "ki", "kd_max"} <= keys
+    return None
 
 
 def _bounded(exp: Experiment, key: str, default: float, lo: float | None = None,

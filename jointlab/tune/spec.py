@@ -107,15 +107,17 @@ def with_default_margins(specs: Sequence[Spec], loops: Iterable[str]) -> list[Sp
 def check_names(specs: Sequence[Spec], available: Iterable[str], experiment: str) -> None:
     """A spec on a metric the experiment does not give is a one-line error (did you mean)."""
     names = sorted(set(available))
-    seen: set[str] = set()
+    seen: set[tuple[str, str]] = set()
     for s in specs:
-        if s.metric in seen:
-            raise JointlabError(f"--spec {s.metric} given twice; give each metric once")
-        seen.add(s.metric)
+        if (s.metric, s.op) in seen:
+            raise JointlabError(f"--spec {s.metric}{s.op} given twice; give each bound once "
+                                "(a <= and a >= on one metric make a band)")
+        seen.add((s.metric, s.op))
         if s.metric not in names:
+            main = [n for n in names if not n.endswith(("_up", "_down"))]
             raise JointlabError(f"--spec {s.metric}: {experiment} has no such metric"
                                 f"{did_you_mean(s.metric, names)}; its metrics: "
-                                f"{', '.join(names)}")
+                                f"{', '.join(main)}")
 
 
 def min_slack(specs: Sequence[Spec], metrics: dict[str, float]) -> float:

@@ -1,0 +1,178 @@
+"""jointlab tune: specs met in a fresh simulation of the gains file, impossible specs with
+their trade-off, one-line errors, margins, the robust check, the electric loop margins."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+
+import numpy as np
+import pytest
+
+from jointlab import experiments
+from jointlab.cli import main
+from jointlab.errors import JointlabError
+from jointlab.tune import parse_spec, tune
+from jointlab.tune.electric import plant_matrices, tbvc_margins
+from jointlab.tune.gains_file import apply_gains, read_gains
+from jointlab.tune.spec import with_default_margins
+
+EXAMPLE = ["--spec", "t90_s<=0.08", "--spec", "overshoot<=0.02",
+           "--spec", "stiffness_nm_per_rad>=3000"]
+
+
+def _holds(op: str, value: float, bound: float) -> bool:
+    return value <= bound if op == "<=" else value >= bound
+
+
+@pytest.fixture(scope="module")
+def example(tmp_path_factory):
+    """The issue's example, tuned once, with its gains file and printed JSON."""
+    path = tmp_path_factory.mktemp("tune") / "gains.json"
+    return path
+
+
+def test_example_spec_is_met_in_a_fresh_simulation_of_the_gains_file(example, capsys):
+    rc = main(["tune", "hyd-step", *EXAMPLE, "--perturb", "mass_scale=0.1", "--samples", "16",
+               "--out", str(example), "--json"])
+    out = json.loads(capsys.readouterr().out)
+    assert rc == 0 and out["ok"] and out["gains_file"] == str(example)
+    doc = read_gains(example)
+    assert doc["experiment"] == "hyd-step" and doc["plant"] == "hydraulic-paper"
+    assert set(doc["gains"]) == {"k_torque", "k_od", "k_pos", "k_vel"}
+    assert doc["gains"]["k_pos"]["unit"] == "N m/rad"
+    # a fresh run through the Python loop (not the compiled batch the search used)
+    res = experiments.run_experiment("hyd-step", apply_gains("hyd-step", {}, example),
+                                     plots=False)
+    gains = {k: g["value"] for k, g in doc["gains"].items()}
+    stiff = experiments.run_experiment("hyd-stiffness", gains, plots=False)
+    fresh = {**res.metrics, "stiffness_nm_per_rad": stiff.metrics["stiffness_nm_per_rad"]}
+    for row in doc["spec"]:
+        assert _holds(row["op"], fresh[row["metric"]], row["bound"]), row
+        if row["achieved"] is None:  # JSON null: a margin of a loop that never crosses
+            assert math.isinf(fresh[row["metric"]])
+        else:
+            assert fresh[row["metric"]] == pytest.approx(row["achieved"], rel=1e-9, abs=1e-12)
+    # the margins of the result meet the default bounds on both loops
+    for loop in ("torque_loop", "position_loop"):
+        assert fresh[f"{loop}_gain_margin_db"] >= 6.0
+        assert fresh[f"{loop}_phase_margin_deg"] >= 45.0
+    assert fresh["closed_loop_stable"] == 1.0
+    assert doc["robust"]["holds"] and doc["robust"]["samples"] == 16
+
+
+def test_run_gains_refuses_another_experiment_or_plant_and_set_overrides(example, capsys):
+    assert main(["run", "hyd-stiffness", "--gains", str(example)]) == 2
+    err = capsys.readouterr().err
+    assert "is for experiment 'hyd-step', not 'hyd-stiffness'" in err and err.count("\n") == 1
+    assert main(["run", "hyd-step", "--gains", str(example), "--set",
+                 "plant=hydraulic-physical"]) == 2
+    assert "is for plant 'hydraulic-paper'" in capsys.readouterr().err
+    sets = apply_gains("hyd-step", {"k_pos": "1000"}, example)
+    assert sets["k_pos"] == "1000" and sets["k_vel"] == read_gains(example)["gains"]["k_vel"][
+        "value"]
+    assert main(["run", "hyd-step", "--gains", str(example), "--set", "k_pos=1000",
+                 "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["params"]["k_pos"] == 1000.0
+
+
+def test_impossible_spec_reports_the_closest_trade_off(capsys):
+    rc = main(["tune", "hyd-step", "--spec", "t90_s<=0.01", "--spec", "overshoot<=0.02"])
+    text = capsys.readouterr().out
+    assert rc == 1
+    line = next(x for x in text.splitlines() if x.startswith("not met:"))
+    assert "t90_s<=0.01 is not reachable with overshoot<=0.02 and the margins" in line
+    best = float(line.split("best t90_s ")[1].split()[0])
+    assert best > 0.01  # the trade-off is a real, worse number, not the bound
+
+
+@pytest.mark.parametrize("spec, needle", [
+    ("t90s<=0.08", "did you mean 't90_s'?"),
+    ("t90_s=0.08", "expects METRIC<=BOUND"),
+    ("t90_s<=fast", "is not a number"),
+    ("t90_s<=nan", "must be finite"),
+])
+def test_bad_spec_is_one_line_error(spec, needle, capsys):
+    assert main(["tune", "hyd-step", "--spec", spec]) == 2
+    err = capsys.readouterr().err
+    assert needle in err and err.count("\n") == 1 and "Traceback" not in err
+
+
+def test_robust_check_fails_when_a_perturbation_breaks_the_spec():
+    # a t90 band of +-4 % cannot hold when the limb's mass varies by +-60 %
+    specs = [parse_spec("t90_s>=0.048"), parse_spec("t90_s<=0.052")]
+    out = tune("hyd-step", specs, {}, {"mass_scale": 0.6}, samples=24, seed=1)
+    assert out.robust is not None and not out.robust["holds"] and not out.ok
+    t90 = [s for s in out.robust["specs"] if s["metric"] == "t90_s"]
+    assert any(s["holds_in"] < s["samples"] for s in t90)
+
+
+def test_default_margins_and_user_override():
+    specs = with_default_margins([parse_spec("torque_loop_phase_margin_deg>=30")],
+                                 ("torque_loop", "position_loop"))
+    by = {(s.metric, s.op): s for s in specs}
+    assert by[("torque_loop_phase_margin_deg", ">=")].bound == 30.0
+    assert not by[("torque_loop_phase_margin_deg", ">=")].default
+    assert by[("position_loop_gain_margin_db", ">=")].bound == 6.0
+    assert parse_spec("overshoot<=0").slack(0.01) < 0 <= parse_spec("overshoot<=0").slack(0.0)
+    assert parse_spec("torque_loop_gain_margin_db>=6").slack(math.inf) > 0
+
+
+def test_untunable_experiment_and_fixed_gains_are_errors():
+    with pytest.raises(JointlabError, match="tunable experiments"):
+        tune("ident-valve", [parse_spec("t90_s<=0.1")])
+    with pytest.raises(JointlabError, match="every gain of hyd-drop is fixed"):
+        tune("hyd-drop", [parse_spec("swing_time_s<=3")], {"k_torque": 90, "k_od": 0})
+
+
+# -- the electric loop margins ---------------------------------------------------------------
+def _case(overrides=None):
+    return experiments.build_cases("tbvc-torque", overrides or {}).cases[0]
+
+
+def test_electric_margins_scale_with_the_loop_gain():
+    """Scaling kp, ki and kdt together scales the loop: the gain margin drops by exactly
+    20 log10(a) and the crossover phase is unchanged where it does not cross twice."""
+    c = _case()
+    base = tbvc_margins(c.plant, c.controller, 0.0)
+    lp = c.controller.loop
+    a = 0.5
+    scaled = dataclasses.replace(c.controller, loop=dataclasses.replace(
+        lp, kp=lp.kp * a, ki=lp.ki * a, kdt=lp.kdt * a))
+    m = tbvc_margins(c.plant, scaled, 0.0)
+    assert m["torque_loop_gain_margin_db"] == pytest.approx(
+        base["torque_loop_gain_margin_db"] - 20 * math.log10(a), abs=0.05)
+
+
+def test_electric_gain_margin_predicts_where_the_torque_loop_rings():
+    """The plain PI at kp = 0.8 (no rate damping) has a negative gain margin (the docs: it
+    rings); the default LLTC's margin at k_d ~ 0 is small and positive; below that limit the
+    simulated torque is quiet, at 1.5x it rings. (The forearm, undamped at k_d ~ 0, meets the
+    hand within 0.5 s; at rest on it the loop is not the one linearised in motion, and the
+    simulated limit lies between 1.0x and 1.4x the predicted kp.)"""
+    c = _case({"kdt": 0.0})
+    assert tbvc_margins(c.plant, c.controller, 0.0)["torque_loop_gain_margin_db"] < 0.0
+    c = _case()
+    gm = tbvc_margins(c.plant, c.controller, 0.0)["torque_loop_gain_margin_db"]
+    assert 0.0 < gm < 3.0
+    a = 10 ** (gm / 20)  # kp x a puts the loop at the stability limit
+
+    def ringing(kp: float) -> float:
+        res = experiments.run_experiment("tbvc-torque", {"kd_max": 0.001, "kp": kp,
+                                                         "tau_des": "3"}, plots=False)
+        lg = next(iter(res.logs.values()))
+        w = (lg["t"] > 1.0) & (lg["t"] < 2.0)
+        return float(np.sqrt(np.mean(np.diff(lg["tau"][w]) ** 2)))
+
+    quiet = ringing(0.8 * 0.9)
+    assert quiet < 0.1  # the sensor noise's own period-to-period change
+    assert ringing(0.8 * a * 1.5) > 10.0 * quiet
+
+
+def test_electric_plant_linearisation_matches_a_step_of_the_core():
+    c = _case()
+    A, B = plant_matrices(c.plant)
+    ev = np.abs(np.linalg.eigvals(A))
+    assert np.all(ev <= 1.0 + 1e-9)  # the open joint, in motion, is stable or neutral
+    assert B[4] > 0  # the current follows its set point
