@@ -176,3 +176,25 @@ def test_electric_plant_linearisation_matches_a_step_of_the_core():
     ev = np.abs(np.linalg.eigvals(A))
     assert np.all(ev <= 1.0 + 1e-9)  # the open joint, in motion, is stable or neutral
     assert B[4] > 0  # the current follows its set point
+
+
+def test_electric_spec_is_met_in_a_fresh_simulation_with_its_margins(tmp_path, capsys):
+    path = tmp_path / "lltc.json"
+    rc = main(["tune", "tbvc-torque", "--spec", "velocity_rms_error_rel<=0.02",
+               "--spec", "contact_torque_error_ratio<=0.5", "--out", str(path)])
+    assert rc == 0, capsys.readouterr().out
+    doc = read_gains(path)
+    assert set(doc["tuned"]) == {"kp", "ki", "kdt", "kd_ref", "kd_max"}
+    sets = apply_gains("tbvc-torque", {}, path)
+    res = experiments.run_experiment("tbvc-torque", sets, plots=False)
+    assert res.metrics["velocity_rms_error_rel"] <= 0.02
+    assert res.metrics["contact_torque_error_ratio"] <= 0.5
+    built = experiments.build_cases("tbvc-torque", sets)
+    c = built.cases[0]
+    kd_lo = 0.5 * min(built.params["tau_des"]) / 0.3
+    m = tbvc_margins(c.plant, c.controller, kd_lo)
+    assert m["torque_loop_gain_margin_db"] >= 6.0
+    assert m["torque_loop_phase_margin_deg"] >= 45.0
+    assert m == pytest.approx(doc["margins"])
+    # the cap leaves TBVC the k_d it needs: max tau_des / omega_des
+    assert doc["gains"]["kd_max"]["value"] >= max(built.params["tau_des"]) / 0.3

@@ -6,7 +6,7 @@ them (docs/tuning.md).
 run --gains`` reads.
 """
 
-from jointlab.tune.design import Outcome, tune, verify
+from jointlab.tune.design import Outcome, tune
 from jointlab.tune.spec import Spec, parse_spec
 
-__all__ = ["Outcome", "Spec", "parse_spec", "tune", "verify"]
+__all__ = ["Outcome", "Spec", "parse_spec", "tune"]

@@ -39,6 +39,9 @@ def add_parser(sub) -> None:
                    help="seed of the search and of the Monte Carlo draws")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="hold a key (a gain given here is not tuned)")
+    p.add_argument("--generations", type=integer("--generations", 1, 1000), default=None,
+                   help="generations of the search (default 30 hydraulic, 12 electric); "
+                        "fewer for plants the compiled path does not run (~0.4 s a variant)")
     p.add_argument("--out", type=Path, default=None, metavar="GAINS.json",
                    help="write the gains file here (only when the spec is met)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -59,7 +62,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
     perturb = dict(parse_perturb(x) for x in args.perturb)
     if args.out is not None:
         check_output_file(args.out, "--out")  # before any work
-    out = tune(args.name, specs, sets, perturb, args.samples, args.seed)
+    out = tune(args.name, specs, sets, perturb, args.samples, args.seed, args.generations)
     wrote = None
     if out.ok and args.out is not None:
         wrote = write_gains(args.out, out)

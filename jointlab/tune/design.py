@@ -23,7 +23,6 @@ from typing import Any
 import numpy as np
 from scipy.optimize import differential_evolution
 
-from jointlab import experiments
 from jointlab.errors import JointlabError
 from jointlab.margins import KEYS as MARGIN_KEYS
 from jointlab.sweep import sample_variants
@@ -89,10 +88,9 @@ def _corners(problem: Problem, perturb: Mapping[str, float]) -> list[dict[str, f
 
 
 def _search(problem: Problem, objective, init: np.ndarray, seed: int,
-            enough: float | None) -> None:
+            enough: float | None, gens: int) -> None:
     """differential_evolution of ``objective(designs) -> scores`` (to maximise) from the
-    population ``init`` (optimiser coordinates, one row a design)."""
-    _, gens = SEARCH[problem.family]
+    population ``init`` (optimiser coordinates, one row a design), ``gens`` generations."""
     bounds = [(g.to_x(g.lo), g.to_x(g.hi)) for g in problem.gains]
 
     def f(x: np.ndarray) -> np.ndarray:
@@ -129,11 +127,12 @@ def _population(problem: Problem, specs: Sequence[Spec], start: dict[str, float]
 
 
 def tune(name: str, user_specs: Sequence[Spec], sets: Mapping[str, Any] | None = None,
-         perturb: Mapping[str, float] | None = None, samples: int = 64, seed: int = 0
-         ) -> Outcome:
+         perturb: Mapping[str, float] | None = None, samples: int = 64, seed: int = 0,
+         generations: int | None = None) -> Outcome:
     """Design the gains of experiment ``name`` for ``user_specs`` (plus the default margins)
     with the ``--set`` keys ``sets`` held; with ``perturb`` ({key: fraction}), robust over
-    it and checked on ``samples`` Monte Carlo draws (seed ``seed``)."""
+    it and checked on ``samples`` Monte Carlo draws (seed ``seed``). ``generations``: of
+    each search (default ``SEARCH``'s for the family)."""
     t0 = time.perf_counter()
     sets = dict(sets or {})
     perturb = dict(perturb or {})
@@ -162,12 +161,13 @@ def tune(name: str, user_specs: Sequence[Spec], sets: Mapping[str, Any] | None =
             seen.append((d, out[-1], ms))
         return out
 
+    gens = SEARCH[problem.family][1] if generations is None else int(generations)
     init = _population(problem, specs, start, seed)
-    _search(problem, objective, init, seed, ENOUGH_SLACK)
+    _search(problem, objective, init, seed, ENOUGH_SLACK, gens)
     best = max(seen, key=lambda t: t[1])
     tradeoff = None
     if min_slack(specs, best[2][0]) < 0.0:  # not met on the nominal plant
-        tradeoff, found = _tradeoff(problem, specs, corners, best, seed)
+        tradeoff, found = _tradeoff(problem, specs, corners, best, seed, gens)
         if found is not None:  # the second search met every spec after all
             best, tradeoff = found, None
     gains = best[0]
@@ -193,7 +193,7 @@ def _fmt_gains(g: Mapping[str, float]) -> str:
 
 
 def _tradeoff(problem: Problem, specs: list[Spec], corners: list[dict], best: tuple,
-              seed: int) -> tuple[str, tuple | None]:
+              seed: int, gens: int) -> tuple[str, tuple | None]:
     """The closest achievable trade-off for the spec the best design misses most: the best
     value of that metric among designs that meet every other spec (a second search from
     the best design). Returns (the sentence, a design meeting every spec if it found one)."""
@@ -212,7 +212,7 @@ def _tradeoff(problem: Problem, specs: list[Spec], corners: list[dict], best: tu
         return out
 
     init = _population(problem, specs, gains, seed + 1)
-    _search(problem, objective, init, seed + 1, None)
+    _search(problem, objective, init, seed + 1, None, gens)
     full = max(seen, key=lambda t: t[1])
     if full[1] >= 0.0:
         return "", full
@@ -244,12 +244,4 @@ def _robust(problem: Problem, specs: list[Spec], gains: dict, draws: list[dict])
             "all_hold_in": int(sum(min_slack(specs, m) >= 0.0 for m in ms)), "specs": per}
 
 
-def verify(name: str, gains: Mapping[str, float], sets: Mapping[str, Any] | None = None
-           ) -> dict[str, float]:
-    """The experiment's metrics of ``gains`` in a fresh simulation (the Python loop,
-    ``run_experiment``), with the loop margins of its margin case."""
-    res = experiments.run_experiment(name, {**dict(sets or {}), **gains}, plots=False)
-    return dict(res.metrics)
-
-
-__all__ = ["ENOUGH_SLACK", "Outcome", "PENALTY", "SEARCH", "tune", "verify"]
+__all__ = ["ENOUGH_SLACK", "Outcome", "PENALTY", "SEARCH", "tune"]
