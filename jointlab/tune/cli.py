@@ -1,6 +1,8 @@
 """``jointlab tune NAME --spec METRIC<=BOUND ... [--perturb KEY=FRACTION ...] [--samples N]
 [--seed S] [--set KEY=VALUE ...] [--out GAINS.json] [--json]``.
 
+``--json`` prints the gains file's content plus ``values`` (each gain under its column name
+with its unit, ``k_pos_nm_per_rad``), ``met``, ``ok``, ``tradeoff``, ``gains_file``.
 Exit codes: 0 the spec is met (and holds on every Monte Carlo draw); 1 it is not (the
 closest trade-off is printed; no gains file is written); 2 a usage mistake (one line).
 """
@@ -68,7 +70,9 @@ def cmd_tune(args: argparse.Namespace) -> int:
         wrote = write_gains(args.out, out)
     if args.json:
         doc = gains_document(out)
-        doc.update(met=out.met, ok=out.ok, tradeoff=out.tradeoff,
+        exp = experiments.get(args.name)
+        doc.update(values={exp.param(k).column: g["value"] for k, g in doc["gains"].items()},
+                   met=out.met, ok=out.ok, tradeoff=out.tradeoff,
                    gains_file=None if wrote is None else str(wrote), evaluations=out.evaluations)
         print(json.dumps(doc))
     else:

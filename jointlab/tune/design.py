@@ -6,8 +6,9 @@ from ``problem.Gain``), started from ``analytic_start`` and evaluated a whole po
 a time through ``batch.run_batch`` (the compiled loops). It maximises the smallest slack of
 every spec (``Spec.slack``: the distance inside its bound as a fraction of the bound), over
 the nominal plant and, with ``--perturb``, the two corners of the perturbation box (every
-key at its low and at its high end): a design with slack >= 0 meets everything, and the
-larger the smallest slack the farther it is from every bound. The Monte Carlo check then
+key at its low and at its high end; that search starts from the best designs of one on the
+nominal plant alone): a design with slack >= 0 meets everything, and the larger the
+smallest slack the farther it is from every bound. The Monte Carlo check then
 draws ``samples`` plants with ``sweep.sample_variants`` (the same draws ``jointlab sweep
 --perturb`` makes) and requires every spec on every draw.
 """
@@ -163,6 +164,18 @@ def tune(name: str, user_specs: Sequence[Spec], sets: Mapping[str, Any] | None =
 
     gens = SEARCH[problem.family][1] if generations is None else int(generations)
     init = _population(problem, specs, start, seed)
+    if len(corners) > 1:  # first on the nominal plant alone (a third of the cost) ...
+        nominal_seen: list[tuple[dict, float]] = []
+
+        def nominal_objective(designs: list[dict]) -> list[float]:
+            out = [_score(specs, ms) for ms in problem.evaluate(designs)]
+            nominal_seen.extend(zip(designs, out, strict=True))
+            return out
+
+        _search(problem, nominal_objective, init, seed, ENOUGH_SLACK, gens)
+        ranked = sorted(nominal_seen, key=lambda t: -t[1])[:len(init)]
+        init = np.array([[g.to_x(d[g.key]) for g in problem.gains] for d, _ in ranked])
+    # ... then over the corners of the perturbation box, from the best nominal designs
     _search(problem, objective, init, seed, ENOUGH_SLACK, gens)
     best = max(seen, key=lambda t: t[1])
     tradeoff = None
