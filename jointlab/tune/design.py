@@ -191,7 +191,8 @@ def tune(name: str, user_specs: Sequence[Spec], sets: Mapping[str, Any] | None =
     return Outcome(name, str(params.get("plant", "")), gains,
                    {g.key: g.unit for g in problem.gains}, problem.fixed_gains, sets, specs,
                    {s.metric: nominal.get(s.metric, math.nan) for s in specs},
-                   {k: nominal[k] for k in MARGIN_KEYS if k in nominal}, met, start, robust,
+                   {k: nominal[k] for k in MARGIN_KEYS if k in nominal
+                    and not _nan_loop(nominal, k)}, met, start, robust,
                    tradeoff, time.perf_counter() - t0, problem.evaluations, perturb)
 
 
