@@ -8,9 +8,9 @@ from typing import Any
 
 import numpy as np
 
+from jointlab.figures import save_figure
 from jointlab.limbs.loop import joint_array
 from jointlab.log import Log
-from jointlab.report import save_figure
 
 #: world axes of the two views of a stick figure: (horizontal, vertical) index pairs
 VIEWS = {"x-z (side)": (0, 2), "y-z (front)": (1, 2)}
