@@ -92,14 +92,20 @@ def _fmt(v) -> str:
 
 def _option_note(exp, key: str) -> str:
     """For a plant option that not every plant of the experiment takes: which do."""
-    from jointlab.plants import PLANTS
+    from jointlab.plants import PLANTS, PlantChoices
+    from jointlab.plants.identified import FILE_OPTIONS
 
     if key not in exp.plant_options:
         return ""
     choices = exp.param("plant").choices
     plants = choices() if callable(choices) else (choices or ())
     takes = [n for n in plants if key in PLANTS[n].option_names]
-    return "" if len(takes) == len(plants) else f" (plant option of {', '.join(takes)} only)"
+    files = isinstance(plants, PlantChoices) and \
+        key in {o.name for o in FILE_OPTIONS.get(plants.family, ())}
+    if files:
+        takes.append("model files")
+    return "" if len(takes) == len(plants) + files \
+        else f" (plant option of {', '.join(takes)} only)"
 
 
 def cmd_list(args: argparse.Namespace) -> int:
@@ -251,6 +257,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         with guard_inputs():  # no command writes over a file it read
             args = ap.parse_args(argv)
+            args.argv = list(sys.argv[1:] if argv is None else argv)  # e.g. for provenance
             return int(args.func(args) or 0)
     except JointlabError as e:
         return _error(str(e))

@@ -64,7 +64,8 @@ class Param:
         """The allowed values, in words."""
         if self.kind == "str":
             ch = self.choices() if callable(self.choices) else self.choices
-            return "one of " + ", ".join(ch or ())
+            also = getattr(ch, "also", "")  # e.g. plants: "or a model file ..."
+            return "one of " + ", ".join(ch or ()) + (f", {also}" if also else "")
         if self.kind == "bool":
             return "true or false"
         what = {"float": "a number", "int": "an integer",

@@ -21,7 +21,7 @@ from jointlab.control.torque_servo import K_OD_RANGE, K_TORQUE_RANGE
 from jointlab.errors import JointlabError
 from jointlab.experiments.spec import Experiment, Param
 from jointlab.models import GravityModel
-from jointlab.plants import make_plant, option_params, plant_names
+from jointlab.plants import make_plant, option_params, plant_choices
 from jointlab.plants.base import HydraulicPlant
 from jointlab.plants.hydraulic_paper import HydraulicPaperParams
 
@@ -29,8 +29,12 @@ from jointlab.plants.hydraulic_paper import HydraulicPaperParams
 DEFAULT_VALVE_RATIO = HydraulicPaperParams.from_paper().valve_ratio
 #: the perturbation options (plants' ``PlantSpec.options``) passed only to the true plant
 PLANT_OPTIONS = ("mass_scale", "leakage_scale", "valve_gain_scale")
-#: every plant option the hydraulic experiments offer (valve_ratio: the paper plants only)
-OFFERED_PLANT_OPTIONS = (*PLANT_OPTIONS, "valve_ratio")
+#: a model file's draw from its fit's covariance (``jointlab.plants.identified``), passed
+#: only to the true plant like the perturbations
+DRAW_OPTIONS = ("model_draw", "model_spread")
+#: every plant option the hydraulic experiments offer (valve_ratio: the paper plants only;
+#: model_draw, model_spread: model files only)
+OFFERED_PLANT_OPTIONS = (*PLANT_OPTIONS, "valve_ratio", *DRAW_OPTIONS)
 #: angles over which the controller's gravity model is fitted: those of the holds [rad]
 GRAVITY_FIT_RANGE_RAD = (-0.5, 1.3)
 
@@ -45,7 +49,7 @@ def hydraulic_params(k_od: float = 0.0, k_pos: float | None = None,
     default model; None: no gravity compensation), seed when its cases take one."""
     keys = [
         Param("plant", "hydraulic-paper", "joint model", kind="str",
-              choices=lambda: plant_names("hydraulic")),
+              choices=lambda: plant_choices("hydraulic")),
         Param("k_torque", k_torque, "torque servo gain [valve units/N m]", *K_TORQUE_RANGE),
         Param("k_od", k_od, "oil-damping feed-forward K_od [valve units/(rad/s)]",
               *K_OD_RANGE),
@@ -85,6 +89,8 @@ def _plant_kwargs(p: Mapping[str, Any], perturbed: bool) -> dict:
                     kw[k] = 1e-12  # no leakage
                 else:
                     kw[k] = p[k]
+        if p.get("model_draw", 0):
+            kw.update({k: p[k] for k in DRAW_OPTIONS})
     return kw
 
 

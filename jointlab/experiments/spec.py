@@ -116,10 +116,10 @@ class Experiment:
         for k, v in overrides.items():
             values[k] = self.param(k).parse(v)
         if self.plant_options:
-            from jointlab.plants import PLANTS
+            from jointlab.plants import plant_spec
 
             plant = values["plant"]
-            spec = PLANTS[plant]
+            spec = plant_spec(plant)
             takes = spec.option_names
             offered = [k for k in self.plant_options if k in takes]
             for k in self.plant_options:

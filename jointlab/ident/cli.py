@@ -38,6 +38,8 @@ def _model(rec, args) -> dict:
            "unstructured": {"A": ss.A.tolist(), "B": ss.B.tolist(),
                             "fit_percent": {f"{k}_pct": v for k, v in
                                             ss.fit_percent(held).items()}}}
+    if args.save is not None:
+        out["_fitted"] = (m, fit)  # for --save, once the data report is in
     if args.out is not None:
         try:
             out["artifacts"] = _bode(rec, m, args)
@@ -87,16 +89,24 @@ def _kod(rec, args) -> dict:
 
 
 def cmd_identify(args: argparse.Namespace) -> int:
-    from jointlab.files import check_input, check_output_dir, write_text
+    from jointlab.files import check_input, check_output_dir, check_output_file, write_text
     from jointlab.ident.logs import load_log
 
     check_input(args.log, "log file")
     if args.out is not None:  # before any work
         check_output_dir(args.out)
+    if args.save is not None:
+        if args.kind != "model":
+            raise JointlabError(f"--save writes a model file of --kind model, not {args.kind}")
+        check_output_file(args.save, "--save", inputs=[args.log])
     rec = load_log(args.log, valve_ratio=args.valve_ratio,
                    need_valve_ratio=args.kind != "gravity")
     out = {"model": _model, "gravity": _gravity, "kod": _kod}[args.kind](rec, args)
     out["data"] = _data(rec, args.kind)
+    if args.save is not None:
+        from jointlab.ident.model_file import save_from_cli
+
+        out["model_file"] = save_from_cli(args, out.pop("_fitted"), out)
     if args.out is not None:
         write_text(Path(args.out) / f"identify_{args.kind}.json",
                    json.dumps(json_safe(out), indent=2))
@@ -180,4 +190,7 @@ def add_parser(subparsers) -> None:
                    help="gravity: |theta_dot| below this counts as still [rad/s]")
     p.add_argument("--min-hold-s", type=number("--min-hold-s", 0.0, 1e5, lo_open=True), default=1.0,
                    help="gravity: shortest hold [s]")
+    from jointlab.ident.model_file import add_arguments
+
+    add_arguments(p)
     p.set_defaults(func=cmd_identify)

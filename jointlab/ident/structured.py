@@ -189,6 +189,10 @@ class StructuredModel:
     valve_ratio: float
     residual_std: dict
     form: str = "euler"
+    #: covariance of the parameters, rows and columns in ``PARAM_NAMES`` order (the delta
+    #: method on each row's IV covariance; the two rows are fitted apart, so parameters of
+    #: different rows are taken as uncorrelated); None where not computed
+    cov: np.ndarray | None = None
 
     @property
     def k_od_cancel(self) -> float:
@@ -307,6 +311,15 @@ def fit_structured(rec: Record, lag: int = 3, use_tau_ext: bool = True,
         stderr[k] = float(math.sqrt(max(g @ Cv[:3, :3] @ g, 0.0)))
     for k, g in gt.items():
         stderr[k] = float(math.sqrt(max(g @ Ct[:3, :3] @ g, 0.0)))
+    G = np.zeros((len(PARAM_NAMES), 6))  # d param / d (p1, p2, p3, q1, q2, q3)
+    for i, k in enumerate(PARAM_NAMES):
+        if k in gv:
+            G[i, :3] = gv[k]
+        else:
+            G[i, 3:] = gt[k]
+    C = np.zeros((6, 6))
+    C[:3, :3], C[3:, 3:] = Cv[:3, :3], Ct[:3, :3]
+    cov = G @ C @ G.T
     A = np.array([[1.0, T, 0.0], [p1, 1.0 + p2, p3], [0.0, q1, 1.0 + q2]])
     B = np.array([0.0, 0.0, q3])
     c = np.array([0.0, pv[3], qt[3]])
@@ -316,4 +329,4 @@ def fit_structured(rec: Record, lag: int = 3, use_tau_ext: bool = True,
         raise JointlabError("structured fit gave non-finite matrices")
     return StructuredModel(A, B, c, T, {k: float(v) for k, v in params.items()},
                            {k: stderr[k] for k in PARAM_NAMES}, th_op, rec.valve_ratio,
-                           {"theta_dot_rad_s": sv, "tau_nm": st}, form)
+                           {"theta_dot_rad_s": sv, "tau_nm": st}, form, 0.5 * (cov + cov.T))

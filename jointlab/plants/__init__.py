@@ -9,6 +9,7 @@ from functools import lru_cache
 from jointlab.errors import JointlabError
 from jointlab.params import Param
 from jointlab.plants.base import Plant
+from jointlab.plants.identified import FILE_OPTIONS, file_spec, is_model_file
 
 
 @dataclass(frozen=True)
@@ -57,6 +58,45 @@ def plant_names(family: str | None = None) -> list[str]:
     return [n for n, s in PLANTS.items() if family is None or s.family == family]
 
 
+class PlantChoices(tuple):
+    """The registered plant names of a family (a tuple of them) that also contain every
+    model file of that family: ``"model.json" in choices`` reads and checks the file (a bad
+    one raises its one-line error). ``also`` says so in a key's allowed values."""
+
+    family: str = ""
+    also = "or a model file FILE.json (jointlab identify --save)"
+
+    def __contains__(self, name: object) -> bool:
+        if tuple.__contains__(self, name):
+            return True
+        if not (isinstance(name, str) and is_model_file(name)):
+            return False
+        spec = plant_spec(name)
+        if spec.family != self.family:
+            raise JointlabError(f"plant file {name!r} is a {spec.family} joint; this needs a "
+                                f"{self.family} one")
+        return True
+
+
+def plant_choices(family: str) -> PlantChoices:
+    """``PlantChoices`` of ``family`` (a ``Param``'s choices for a plant key)."""
+    c = PlantChoices(plant_names(family))
+    c.family = family
+    return c
+
+
+def plant_spec(name: str) -> PlantSpec:
+    """The registered plant ``name`` or the model file ``name`` (``*.json``); unknown names
+    raise a JointlabError listing the available ones."""
+    spec = PLANTS.get(name)
+    if spec is not None:
+        return spec
+    if is_model_file(name):
+        return file_spec(name)
+    raise JointlabError(f"unknown plant {name!r}; available: {', '.join(sorted(PLANTS))}, or "
+                        "a model file FILE.json (jointlab identify --save)")
+
+
 def option_params(family: str, names: tuple[str, ...]) -> tuple[Param, ...]:
     """The ``Param`` of each option ``names`` as the first plant of ``family`` that takes it
     declares it (what an experiment of that family offers as ``--set`` keys)."""
@@ -64,18 +104,20 @@ def option_params(family: str, names: tuple[str, ...]) -> tuple[Param, ...]:
     for n in names:
         spec = next((s for s in PLANTS.values() if s.family == family and n in s.option_names),
                     None)
-        if spec is None:
+        if spec is not None:
+            out.append(spec.option(n))
+            continue
+        own = [o for o in FILE_OPTIONS.get(family, ()) if o.name == n]
+        if not own:
             raise ValueError(f"no {family} plant takes the option {n!r}")
-        out.append(spec.option(n))
+        out.append(own[0])
     return tuple(out)
 
 
 def make_plant(name: str, **options: float) -> Plant:
-    """Build plant ``name``; unknown names or option keys raise a JointlabError listing the
-    valid ones."""
-    spec = PLANTS.get(name)
-    if spec is None:
-        raise JointlabError(f"unknown plant {name!r}; available: {', '.join(sorted(PLANTS))}")
+    """Build plant ``name`` (registered, or a model file ``*.json``); unknown names or option
+    keys raise a JointlabError listing the valid ones."""
+    spec = plant_spec(name)
     bad = sorted(set(options) - set(spec.option_names))
     if bad:
         spec.option(bad[0])  # raises naming the valid ones
@@ -130,5 +172,5 @@ def _register_builtin() -> None:
 
 _register_builtin()
 
-__all__ = ["PLANTS", "Plant", "PlantSpec", "make_plant", "option_params", "plant_names",
-           "register_plant"]
+__all__ = ["PLANTS", "Plant", "PlantChoices", "PlantSpec", "make_plant", "option_params",
+           "plant_choices", "plant_names", "plant_spec", "register_plant"]
