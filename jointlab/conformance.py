@@ -26,7 +26,7 @@ import numpy as np
 from jointlab.control.base import Controller, ExplicitStateController
 from jointlab.errors import JointlabError
 from jointlab.log import unit_of
-from jointlab.plants import PLANTS, make_plant
+from jointlab.plants import make_plant, plant_spec
 from jointlab.plants.base import HydraulicPlant, Plant
 from jointlab.signals import JointState, Reference
 
@@ -56,11 +56,12 @@ def _run_plant(plant: Plant, x0: tuple[float, float], seed: int, u: np.ndarray,
 
 
 def check_plant(name: str, n: int = 300, seed: int = 0) -> None:
-    """Run the checks above on registered plant ``name`` with ``n`` periods of random
-    commands (a fraction of the safety limits' range) and external torques [N m]."""
+    """Run the checks above on plant ``name`` (registered, or a model file) with ``n``
+    periods of random commands (a fraction of the safety limits' range) and external
+    torques [N m]."""
     from jointlab.hw.safety import SafetyLimits
 
-    spec = PLANTS[name]
+    spec = plant_spec(name)
     a, b = make_plant(name), make_plant(name)
     if a.family != spec.family:
         raise ConformanceError(f"{name}: family {a.family!r}, registered as {spec.family!r}")

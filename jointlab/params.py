@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 import re
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -43,7 +43,7 @@ class Param:
     lo: float = -math.inf
     hi: float = math.inf
     kind: str = "float"  # float | int | str | bool | floats (comma-separated list)
-    choices: tuple[str, ...] | Callable[[], list[str]] | None = None
+    choices: tuple[str, ...] | Callable[[], Sequence[str]] | None = None
 
     @property
     def unit(self) -> str:

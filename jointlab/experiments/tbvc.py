@@ -37,7 +37,7 @@ from jointlab.experiments.metrics import rms
 from jointlab.experiments.spec import Case, Claim, Experiment, Param
 from jointlab.log import Log
 from jointlab.models import GravityModel
-from jointlab.plants import make_plant, option_params, plant_names
+from jointlab.plants import make_plant, option_params, plant_choices
 from jointlab.report import plot_timeseries, save_figure
 from jointlab.signals import Reference, StartState
 
@@ -71,7 +71,7 @@ def _keys(omega, tau, angle, gme=0.0, mode: str | None = "proposed",
               choices=MODES),)
     return (
         Param("plant", "electric-armar6", "joint model", kind="str",
-              choices=lambda: plant_names("electric")),
+              choices=lambda: plant_choices("electric")),
         Param("omega_des", omega, "desired velocity [rad/s]", -3.0, 3.0, kind=kind_w),
         Param("tau_des", tau, "desired torque magnitude [N m] (its sign follows omega_des)",
               0.0, 40.0, kind=kind_t),

@@ -8,7 +8,8 @@ laws of ``jointlab.control.laws`` summed in the stack's order), the hand is
 not copied. The loop keeps ``simulate``'s order of events, so a compiled run gives the same
 log as ``jointlab.simulate.simulate`` (tests check it bit for bit).
 
-Supported: plants ``HydraulicPaper`` / ``HydraulicPaperLinear`` without sensor noise; the
+Supported: plants ``HydraulicPaper`` / ``HydraulicPaperLinear`` (and the plants of model
+files, ``jointlab.plants.identified``: a ``HydraulicPaper``) without sensor noise; the
 controller ``HydraulicTorqueServo`` whose torque law is ``FeedForwardTorque``,
 ``PositionVelocity``, ``GravityCompensation`` or a ``TorqueSum`` of them (in the order
 feed-forward, position/velocity, gravity, or any two), with up to two ``OilDampingFF``;
@@ -163,13 +164,16 @@ def run_loops(kinds, pps, cps, x0s, refs, ref_idx, n_sub, tes, te_idx, hands, ha
 
 # -- Python side: turning blocks into vectors -----------------------------------------------
 def plant_vector(plant) -> tuple[int, np.ndarray]:
-    """(kind, parameter vector) of a paper plant (its own ``vector``); raises Unsupported for
-    others."""
-    if type(plant) not in (HydraulicPaper, HydraulicPaperLinear):
+    """(kind, parameter vector) of a paper plant (its own ``vector``): a ``HydraulicPaper`` or
+    ``HydraulicPaperLinear`` (or a subclass, e.g. a model file's plant) whose period is the
+    paper's core (``core``); raises Unsupported for others."""
+    core = getattr(plant, "core", None)
+    if not isinstance(plant, (HydraulicPaper, HydraulicPaperLinear)) or \
+            core not in (hp.paper_step, hp.linear_step):
         raise Unsupported(f"plant {getattr(plant, 'name', plant)!r}")
     if plant._theta_noise or plant._theta_dot_noise or plant._tau_noise:
         raise Unsupported("sensor noise")
-    return (FULL if type(plant) is HydraulicPaper else LINEAR), np.array(plant.vector)
+    return (FULL if core is hp.paper_step else LINEAR), np.array(plant.vector)
 
 
 def controller_vector(ctrl) -> np.ndarray:

@@ -58,7 +58,8 @@ def add_parser(sub) -> None:
             raise argparse.ArgumentTypeError(str(e)) from None
 
     p = sub.add_parser("serve-sim", help="serve a simulated joint over UDP, in real time")
-    p.add_argument("--plant", required=True, help="registered plant (see jointlab list)")
+    p.add_argument("--plant", required=True, help="registered plant (see jointlab list) or a "
+                   "model file FILE.json (jointlab identify --save)")
     p.add_argument("--host", default="127.0.0.1",
                    help="address to bind (default 127.0.0.1; others need --key-file)")
     p.add_argument("--port", type=port, default=9870, help="UDP port (default 9870; 0: any)")

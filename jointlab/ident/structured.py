@@ -312,11 +312,11 @@ def fit_structured(rec: Record, lag: int = 3, use_tau_ext: bool = True,
     for k, g in gt.items():
         stderr[k] = float(math.sqrt(max(g @ Ct[:3, :3] @ g, 0.0)))
     G = np.zeros((len(PARAM_NAMES), 6))  # d param / d (p1, p2, p3, q1, q2, q3)
-    for i, k in enumerate(PARAM_NAMES):
-        if k in gv:
-            G[i, :3] = gv[k]
+    for row, name in enumerate(PARAM_NAMES):
+        if name in gv:
+            G[row, :3] = gv[name]
         else:
-            G[i, 3:] = gt[k]
+            G[row, 3:] = gt[name]
     C = np.zeros((6, 6))
     C[:3, :3], C[3:, 3:] = Cv[:3, :3], Ct[:3, :3]
     cov = G @ C @ G.T

@@ -114,7 +114,7 @@ class ModelFile:
         z = np.random.default_rng(int(draw)).standard_normal(len(DRAWN))
         dev = spread * (self._root @ z)
         fields = {}
-        for (k, f), v, d in zip(DRAWN.items(), self.values, dev, strict=True):
+        for f, v, d in zip(DRAWN.values(), self.values, dev, strict=True):
             base = getattr(p, f)
             fields[f] = base * (1.0 + d / v) if v != 0.0 else base + d
         try:
@@ -251,7 +251,8 @@ def file_spec(name: str):
     def factory(model_draw: int = 0, model_spread: float = 1.0, **scales: float):
         return cls(model, model.drawn(int(model_draw), float(model_spread)).scaled(**scales))
 
-    data = model.doc.get("data") if isinstance(model.doc.get("data"), dict) else {}
+    data = model.doc.get("data")
+    data = data if isinstance(data, dict) else {}
     spec = PlantSpec(name, model.family, factory, FILE_OPTIONS[model.family],
                      f"identified ({model.structure}) from {data.get('file', '?')}")
     if key is not None:

@@ -9,6 +9,12 @@ Monte Carlo: each perturbed key is drawn uniformly in nominal * (1 +- FRACTION),
 being the ``--set`` value or the experiment's default, from ``numpy.random.default_rng(seed)``
 (one draw per sample for all keys, in the order given). With a grid too, every grid point
 gets the same samples (common random numbers).
+
+``--perturb model=K`` (a plant from a model file, ``--set plant=FILE.json``): each sample
+draws the model's parameters from the fit's covariance with the standard deviations times
+K: it gets ``model_draw`` (an integer from the same generator, after the other keys' draws)
+and ``model_spread`` = K, the plant options that make that draw
+(``jointlab.plants.identified``); ``--set model_draw=N`` reruns one sample alone.
 """
 
 from __future__ import annotations
@@ -28,6 +34,8 @@ from jointlab.errors import JointlabError, shown
 MAX_VARIANTS = 1_000_000
 #: largest Monte Carlo seed (numpy takes any non-negative integer; this is 2**63 - 1)
 MAX_SEED = 2**63 - 1
+#: ``--perturb model=K``: draw a model file's parameters from its fit (see the module doc)
+MODEL_KEY = "model"
 
 
 def parse_grid(item: str) -> tuple[str, str]:
@@ -97,7 +105,12 @@ def sample_variants(name: str, perturb: Mapping[str, float], samples: int, seed:
         raise JointlabError(f"--seed={seed} is out of range; allowed [0, 2**63 - 1]")
     exp = experiments.get(name)
     resolved = exp.resolve(dict(base or {}))
-    keys = list(perturb)
+    spread = perturb.get(MODEL_KEY)
+    if spread is not None and "model_draw" not in resolved:
+        raise JointlabError(f"--perturb {MODEL_KEY}={spread:g} draws a model file's "
+                            f"parameters: it needs --set plant=FILE.json (plant "
+                            f"{resolved.get('plant', 'of ' + name)!r} has no fit to draw from)")
+    keys = [k for k in perturb if k != MODEL_KEY]
     nominal = []
     for k in keys:
         par = exp.param(k)
@@ -119,7 +132,11 @@ def sample_variants(name: str, perturb: Mapping[str, float], samples: int, seed:
     rng = np.random.default_rng(seed)
     u = rng.uniform(-1.0, 1.0, size=(samples, len(keys)))
     vals = np.asarray(nominal) * (1.0 + u * np.asarray([perturb[k] for k in keys]))
-    return [{k: float(x) for k, x in zip(keys, row, strict=True)} for row in vals]
+    out: list[dict] = [{k: float(x) for k, x in zip(keys, row, strict=True)} for row in vals]
+    if spread is not None:  # after the uniform draws: the other keys' values stay the same
+        for row, d in zip(out, rng.integers(1, 2**31 - 1, size=samples), strict=True):
+            row.update(model_draw=int(d), model_spread=float(spread))
+    return out
 
 
 def build_variants(name: str, grid: Sequence[str] = (), perturb: Sequence[str] = (),
@@ -156,7 +173,7 @@ def build_variants(name: str, grid: Sequence[str] = (), perturb: Sequence[str] =
         if pert and samples is not None else [{}]
     points = [dict(zip(axes, combo, strict=True)) for combo in itertools.product(*axes.values())]
     variants = [{**sets, **g, **d} for g in points for d in draws]
-    return variants, list(axes) + list(pert)
+    return variants, list(axes) + [("model_draw" if k == MODEL_KEY else k) for k in pert]
 
 
 def run_sweep(name: str, variants: Sequence[Mapping[str, Any]], backend: str = "local",

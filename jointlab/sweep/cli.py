@@ -21,7 +21,9 @@ def add_parser(sub) -> None:
     p.add_argument("--grid", action="append", default=[], metavar="KEY=START:STOP:N",
                    help="a grid axis: N values from START to STOP, or KEY=V1,V2,...")
     p.add_argument("--perturb", action="append", default=[], metavar="KEY=FRACTION",
-                   help="draw KEY uniformly in nominal * (1 +- FRACTION) (needs --samples)")
+                   help="draw KEY uniformly in nominal * (1 +- FRACTION) (needs --samples); "
+                   "model=K with --set plant=FILE.json: draw the model file's parameters "
+                   "from its fit's covariance, standard deviations times K")
     p.add_argument("--samples", type=integer("--samples", 1, MAX_VARIANTS), default=None,
                    help=f"Monte Carlo samples (per grid point; at most {MAX_VARIANTS} variants "
                    "in all)")
@@ -72,7 +74,9 @@ def cmd_sweep(args: argparse.Namespace) -> int:
               f"{where}", file=sys.stderr)
         return 130
     wall = time.perf_counter() - t0
-    grid_keys = [k for k in varying if k not in {p.split("=", 1)[0] for p in args.perturb}]
+    perturbed = {p.split("=", 1)[0].strip() for p in args.perturb}
+    perturbed |= {"model_draw"} if "model" in perturbed else set()
+    grid_keys = [k for k in varying if k not in perturbed]
     paths = write_table(df, args.out, name=args.name)
     chunks.finish()
     paths += plot(df, args.name, grid_keys, args.samples is not None, args.out)
