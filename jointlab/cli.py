@@ -173,10 +173,17 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
+    from jointlab.plants import plant_choices
     from jointlab.reproduce import claim_summary, reproduce
 
+    hyd = plant_choices("hydraulic")
+    for f in args.plant:  # a bad file: one line, before any run
+        if f not in hyd:
+            raise JointlabError(f"--plant {f!r}: not a hydraulic plant; expected "
+                                f"{', '.join(hyd)}, {hyd.also}")
     check_output_dir(args.out)
-    path = reproduce(Path(args.out), progress=not args.quiet, keep_runs=args.keep_runs)
+    path = reproduce(Path(args.out), progress=not args.quiet, keep_runs=args.keep_runs,
+                     plants=tuple(args.plant))
     claims = json.loads((Path(args.out) / "claims.json").read_text())
     for line in claim_summary(claims):
         print(line)
@@ -229,6 +236,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.add_argument("--keep-runs", action="store_true",
                    help="also keep every run's logs (CSV, ~170 MB) in OUT/runs")
+    p.add_argument("--plant", action="append", default=[], metavar="PLANT",
+                   help="add a variant of every hyd-* experiment on this hydraulic plant "
+                        "(a registered one or a model file FILE.json); repeatable")
     p.set_defaults(func=cmd_reproduce)
     for mod in SUBCOMMAND_MODULES:
         try:

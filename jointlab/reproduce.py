@@ -36,7 +36,9 @@ VARIANTS = (
 )
 
 
-def _variants() -> list[tuple[str, dict, str, tuple[str, ...], str]]:
+def _variants(plants: tuple[str, ...] = ()) -> list[tuple[str, dict, str, tuple[str, ...], str]]:
+    """The runs: every experiment, ``VARIANTS``, the hyd-* ones on hydraulic-physical and
+    on each of ``plants`` (``reproduce --plant``: e.g. a model file)."""
     out: list[tuple[str, dict, str, tuple[str, ...], str]] = [
         (n, {}, "default", (), "") for n in experiments.names()]
     out += list(VARIANTS)
@@ -48,6 +50,12 @@ def _variants() -> list[tuple[str, dict, str, tuple[str, ...], str]]:
                 out.append((n, {"plant": "hydraulic-physical"}, "plant=hydraulic-physical",
                             (), "The same experiment on the physical valve/chamber/linkage "
                             "plant."))
+    for plant in plants:
+        label = f"plant={Path(plant).name}"
+        for n in experiments.names():
+            if n.startswith("hyd-") and "plant" in {p.name for p in experiments.get(n).params}:
+                out.append((n, {"plant": plant}, label, (),
+                            f"The same experiment on the plant {Path(plant).name}."))
     return out
 
 
@@ -60,10 +68,12 @@ def section_title(name: str, label: str = "default") -> str:
     return title if label == "default" else f"{title} [{label}]"
 
 
-def reproduce(out_dir: Path, progress: bool = True, keep_runs: bool = False) -> Path:
+def reproduce(out_dir: Path, progress: bool = True, keep_runs: bool = False,
+              plants: tuple[str, ...] = ()) -> Path:
     """Run everything into ``out_dir``; returns the path of index.html. The runs' logs
     (CSV, ~170 MB) go to ``out_dir/runs`` with ``keep_runs``, else to a temporary folder
-    that is removed (the report keeps the figures, metrics and claims)."""
+    that is removed (the report keeps the figures, metrics and claims). plants: extra
+    hydraulic plants (names or model files) each hyd-* experiment also runs on."""
     import contextlib
     import tempfile
 
@@ -74,7 +84,7 @@ def reproduce(out_dir: Path, progress: bool = True, keep_runs: bool = False) -> 
         raise JointlabError(f"--out {str(out_dir)!r} exists and is not a folder")
     out_dir.mkdir(parents=True, exist_ok=True)
     sections, claims = [], []
-    runs = _variants()
+    runs = _variants(plants)
     with contextlib.ExitStack() as stack:
         base = out_dir / "runs" if keep_runs else Path(stack.enter_context(
             tempfile.TemporaryDirectory(dir=out_dir, prefix=".runs-")))

@@ -198,3 +198,17 @@ def test_serve_sim_serves_the_file(made):
     fresh = res.log["fresh"] == 1
     th = res.log["theta"][fresh]
     assert math.isfinite(th[-1]) and abs(th[-1] - sim["theta"][-1]) < 2e-3
+
+
+def test_reproduce_adds_the_file_as_a_variant(made, tmp_path, capsys):
+    from jointlab.reproduce import _variants
+
+    _, model, _ = made
+    runs = [r for r in _variants((str(model),)) if r[2] == "plant=model.json"]
+    assert {r[0] for r in runs} >= {"hyd-step", "hyd-stiffness", "hyd-hard-stop", "hyd-bode"}
+    assert all(r[1] == {"plant": str(model)} for r in runs)
+    bad = tmp_path / "bad.json"
+    bad.write_text("{}")
+    assert main(["reproduce", "--plant", str(bad), "--out", str(tmp_path / "r")]) == 2
+    err = capsys.readouterr().err
+    assert "format" in err and not (tmp_path / "r").exists()

@@ -18,7 +18,7 @@ from jointlab.control.torque_servo import (
     OilDampingFF,
 )
 from jointlab.errors import JointlabError
-from jointlab.plants import PLANTS, make_plant
+from jointlab.plants import make_plant, plant_spec
 from jointlab.plants.electric import OPTION_RANGES
 from jointlab.plants.hydraulic_paper import (
     SCALE_RANGES,
@@ -84,21 +84,26 @@ def test_registry_is_covered():
 
 
 @pytest.mark.parametrize("name", sorted(SHORT))
-def test_declared_keys_are_the_keys_used(name):
+def test_declared_keys_are_the_keys_used(name, paper_model_file):
     """Build + metrics with the default plant read every key the experiment declares, and
     nothing else (an undeclared key would raise KeyError). A plant option counts as used when
-    building with any of the experiment's plants reads it (valve_ratio: the paper plants)."""
+    building with any of the experiment's plants reads it (valve_ratio: the paper plants;
+    model_draw, model_spread: a model file, drawn)."""
     exp = experiments.get(name)
     p = Recorder(exp.resolve(SHORT[name]))
     cases = exp.build(p)
     exp.metrics(p, {c.label: experiments.simulate_case(c) for c in cases})
     used = set(p.read)
-    for plant in _plants(exp):
-        q = Recorder(exp.resolve({**SHORT[name], "plant": plant}))
+    plants = _plants(exp)
+    files = [paper_model_file] if getattr(exp.param("plant").choices(), "family", "") == \
+        "hydraulic" else []
+    for plant in plants + files:
+        draw = {"model_draw": 1} if plant in files else {}
+        q = Recorder(exp.resolve({**SHORT[name], "plant": plant, **draw}))
         exp.build(q)
         used |= q.read
         # the params hold exactly the plant options that this plant takes
-        takes = set(PLANTS[plant].option_names)
+        takes = set(plant_spec(plant).option_names)
         assert set(q) & set(exp.plant_options) == takes & set(exp.plant_options), plant
     declared = {q.name for q in exp.params}
     assert used == declared, (f"declared, not read: {sorted(declared - used)}; "
