@@ -104,11 +104,20 @@ def test_robot_path_ident_valve_identifies_within_3pct_of_simulation(sim_log, tm
     mcap = tmp_path / "ident-valve_valve.mcap"
     raw, _ = read_mcap(mcap)
     assert np.isfinite(raw["theta"][0])  # the first cycle has its measurement
+    # armed without a centred-valve gap: the reset joint waited at its start for the first
+    # command, which drove its first period; the log has what the joint applied
+    fresh = np.flatnonzero(raw["fresh"] == 1)
+    assert raw["meas_time_s"][0] == 0.0 and raw["meas_time_s"][fresh[1]] == 1e-3
+    assert raw["u_applied"][fresh[1]] == raw["u"][0] != 0.0
+    assert np.all(np.diff(raw["meas_time_s"][fresh]) > 0)  # no repeat counts as fresh
+    applied = raw["u_applied"][fresh[1:]]
+    assert np.all(np.isfinite(applied)) and not np.any(applied == 0.0)
     assert raw.meta["valve_ratio"] == pytest.approx(sim_log.meta["valve_ratio"])
     assert main(["identify", str(mcap), "--json"]) == 0
     rob = json.loads(capsys.readouterr().out)
     assert rob["data"]["rows_before_first_measurement"] == 0
     assert {"stale_rows", "gaps", "missing_samples", "transitions_fitted"} <= set(rob["data"])
+    assert rob["data"]["command"].startswith("u_applied")
     sim = fit_structured(load_log(sim_log).split(0.75)[0])
     for k in COMPARED:
         assert rob["params"][k] == pytest.approx(sim.params[k], rel=0.03), k

@@ -233,8 +233,11 @@ def run_loop(driver: Driver, monitor: SafetyMonitor, reference, duration: float,
             meas = None
             if signals is not None and signals.signum is not None and not monitor.stopped:
                 monitor.trip(signals.reason, k)
+            applied = nan
             try:
                 meas = driver.read(cfg.read_wait_s)
+                held = driver.held_command()  # what drove the joint to this measurement
+                applied = nan if held is None else float(held)
                 cmd = monitor.cycle(k, meas, refs[k])
             except Exception as e:  # noqa: BLE001 - any fault in the loop stops the joint
                 monitor.trip_exception("the loop", e, k)
@@ -255,7 +258,7 @@ def run_loop(driver: Driver, monitor: SafetyMonitor, reference, duration: float,
                    cmd.tau_des if cmd is not None else nan, cmd.u if cmd is not None else nan,
                    r.theta, r.theta_dot, r.tau_ff, wake - deadline, monitor.compute_s,
                    1.0 if fresh else 0.0, 1.0 if monitor.stopped else 0.0,
-                   nan if driver.meas_time_s is None else driver.meas_time_s)
+                   nan if driver.meas_time_s is None else driver.meas_time_s, applied)
             buf[k] = row
             ran[k] = True
             if push is not None:

@@ -30,11 +30,14 @@ from jointlab.files import check_input, check_output_file
 from jointlab.log import UNITS, Log
 
 #: one row per cycle, in this order (SI units; fresh/stopped are 0 or 1; meas_time_s is the
-#: sensor time of the measurement, from the driver, NaN where it gives none)
+#: sensor time of the measurement, from the driver, NaN where it gives none; u is the
+#: command this cycle sent, u_applied the one the joint applied over the period that ended
+#: at the row's measurement, as the driver reports it: ``Driver.held_command``, on UDP the
+#: joint's own echo in its measurement)
 FIELDS = ("t", "theta", "theta_dot", "tau", "tau_des", "u", "theta_ref", "theta_dot_ref",
-          "tau_ff", "lateness_s", "compute_s", "fresh", "stopped", "meas_time_s")
+          "tau_ff", "lateness_s", "compute_s", "fresh", "stopped", "meas_time_s", "u_applied")
 HW_UNITS = {**UNITS, "lateness_s": "s", "compute_s": "s", "fresh": "0/1", "stopped": "0/1",
-            "meas_time_s": "s"}
+            "meas_time_s": "s", "u_applied": UNITS["u"]}
 TOPIC = "/joint/cycle"
 EVENT_TOPIC = "/joint/events"
 SCHEMA_NAME = "jointlab.Cycle"

@@ -4,7 +4,11 @@ It behaves like one joint on a robot's bus. Every plant period it takes the newe
 command, steps the plant (as many periods as the wall clock has passed) and sends a ``MEAS``
 packet to the controller that owns the session. It starts in its safe stop
 (``plant.safe_command()``); a session opened by ``RESET`` (put the simulated joint at a
-state) or ``ARM`` releases it; a ``STOP``, a non-finite command, or no command for
+state) or ``ARM`` releases it. After a ``RESET`` the simulated joint waits at that state
+(its clock stopped, its measurement re-sent each period) until the session's first
+command, which then drives it from the state the first measurement reported: no period
+runs on the centred valve between arming and control. A ``STOP``, a non-finite command, or
+no command for
 ``watchdog_ticks`` periods (its own watchdog) puts it back in its safe stop, latched until
 the next session.
 
@@ -155,6 +159,7 @@ class JointServer:
         self.ack_seq = 0
         self.ack_stamp = 0
         self.steps = 0
+        self.awaiting_first = False  # after a RESET: the plant waits for the first command
         self.catch_up_steps = 0
         self.max_lag_s = 0.0
         self.tick = 0
@@ -248,6 +253,7 @@ class JointServer:
             self.plant.reset(th, om, None if pkt.flags & F_HOLD else tau)
             self.steps = 0
             self.resets += 1
+            self.awaiting_first = True
         self.stopped = False
         self.u = self.plant.safe_command()
         self.ack_seq, self.ack_stamp = pkt.seq, pkt.stamp_ns
@@ -323,6 +329,7 @@ class JointServer:
             elif not self.stopped:
                 self.u = u
                 self.commands_applied += 1
+                self.awaiting_first = False
             self.ack_seq, self.ack_stamp = pkt.seq, pkt.stamp_ns
             self.last_cmd_tick = self.tick
         elif pkt.ptype == STOP:
@@ -344,6 +351,7 @@ class JointServer:
 
     def _safe_stop(self) -> None:
         self.stopped = True
+        self.awaiting_first = False
         self.u = self.plant.safe_command()
 
     def drain(self) -> int:
@@ -384,10 +392,13 @@ class JointServer:
             self.watchdog_trips += 1
             self._safe_stop()
         u = self.plant.safe_command() if self.stopped else self.u
-        self.catch_up_steps += n - 1
-        for _ in range(n):
-            meas = self.plant.step(u, 0.0)
-            self.steps += 1
+        if self.awaiting_first:  # a reset joint waits for its first command, at its start
+            meas = self.plant.measure()
+        else:
+            self.catch_up_steps += n - 1
+            for _ in range(n):
+                meas = self.plant.step(u, 0.0)
+                self.steps += 1
         if self.peer is None or not self.session:
             return
         pkt = self.enc.encode(MEAS, (meas.theta, meas.theta_dot, meas.tau,

@@ -7,7 +7,9 @@ acknowledges it (the first ``read`` returns that measurement, unless a newer one
 the loop's first cycle commands the joint); a refusal (``END``: the joint is in use by
 another controller) is a one-line error, and ``take_over=True`` takes the joint over
 instead. ``read`` drains the socket and returns the newest accepted measurement of the
-session (waiting at most ``wait_s`` for one); ``write`` sends a ``CMD`` naming the
+session (waiting at most ``wait_s`` for one; one with the sensor time of the last is a
+repeat, not a new one: a reset joint re-sends its start until its first command);
+``write`` sends a ``CMD`` naming the
 measurement it answers; ``stop`` sends ``STOP``. Packets of other sessions, malformed, stale
 or unauthenticated ones are dropped and counted (``stats()``). A measurement with a NaN or
 inf in any field is passed on with ``meas_fault`` set, so that the safety monitor stops the
@@ -248,6 +250,11 @@ class UdpDriver(Driver):
                 select.select([self.sock], [], [], left)
                 pkt = self._drain()
         if pkt is None or pkt.ptype != MEAS:
+            first, self._pending = self._pending, None
+            return first
+        if pkt.values[3] == self.meas_time_s:
+            # the same sensor time again (a reset joint re-sends its start state until its
+            # first command arrives): no new measurement
             first, self._pending = self._pending, None
             return first
         self._pending = None

@@ -7,8 +7,10 @@ and has at least ``min_samples`` rows. Every failure is a one-line JointlabError
 Robot logs (``jointlab run --robot``: MCAP, or its CSV export) have a row per executed
 cycle with the columns ``fresh`` (1: a new measurement this cycle) and ``meas_time_s`` (the
 joint's sensor time). They are read on their *fresh samples*: one sample per measurement
-(its state; the command is the last one sent before the next measurement, i.e. the one the
-joint held), placed on the joint's period grid by the sensor time. Cycles the loop skipped,
+(its state; the command is the one the joint reports it applied up to the next
+measurement, column ``u_applied`` of that measurement's row, where the log has it, else
+the last one sent before the next measurement, i.e. the one the joint held), placed on the
+joint's period grid by the sensor time. Cycles the loop skipped,
 or measurements that never came, leave gaps: ``Record.steps`` says how many joint periods
 lie between consecutive samples, the fits use only one-period transitions and the
 free-run simulations carry the state across a gap with the held command. Nothing is
@@ -205,7 +207,7 @@ def load_log(source: str | Path | Log, min_samples: int = 200,
 
 
 #: columns of a robot log that describe the cycle, not the joint (dropped from a Record)
-_CYCLE_COLS = ("fresh", "stopped", "meas_time_s", "lateness_s", "compute_s")
+_CYCLE_COLS = ("fresh", "stopped", "meas_time_s", "lateness_s", "compute_s", "u_applied")
 
 
 def _fresh_samples(name: str, cols: dict, meta: dict
@@ -254,6 +256,16 @@ def _fresh_samples(name: str, cols: dict, meta: dict
                             f"{tt[i + 1]:.6g} s)")
     out = {c: v[starts] for c, v in cols.items() if c not in _CYCLE_COLS}
     out["u"] = cols["u"][last]
+    source = "u: the last command sent before the next measurement"
+    ua = cols.get("u_applied")
+    if ua is not None and starts.size > 1:
+        # what the joint reports it applied up to the next measurement, where it says
+        nxt = ua[starts[1:]]
+        ok = np.isfinite(nxt)
+        if ok.any():
+            out["u"][:-1] = np.where(ok, nxt, out["u"][:-1])
+            source = (f"u_applied: the command the joint reports it applied (for "
+                      f"{int(ok.sum())} of {ok.size} transitions; u for the rest)")
     if "tau_des" in cols:
         out["tau_des"] = cols["tau_des"][last]
     out["t"] = tt - tt[0] + cols["t"][starts[0]]
@@ -263,7 +275,7 @@ def _fresh_samples(name: str, cols: dict, meta: dict
                "stale_rows": int(idx.size - starts.size),
                "gaps": int(gaps.sum()), "missing_samples": int(np.sum(steps - 1)),
                "longest_gap_s": float(steps.max() * dt) if steps.size else 0.0,
-               "clock": clock}
+               "clock": clock, "command": source}
     return out, steps, dropped, dt
 
 
