@@ -21,7 +21,7 @@ def _rows(n, t0=0.0):
     for k in range(n):
         t = t0 + k * 1e-3
         yield (t, math.sin(t), math.cos(t), 10.0 + k, 1.0, 2.0 * k, 0.5, 0.0, 0.0, 1e-5, 2e-6,
-               1.0, 0.0, t)
+               1.0, 0.0, t, 2.0 * (k - 1))
 
 
 def test_round_trip_with_nan_and_events(tmp_path):
