@@ -121,3 +121,25 @@ def test_robot_path_ident_valve_identifies_within_3pct_of_simulation(sim_log, tm
     sim = fit_structured(load_log(sim_log).split(0.75)[0])
     for k in COMPARED:
         assert rob["params"][k] == pytest.approx(sim.params[k], rel=0.03), k
+
+
+def test_the_applied_command_is_what_the_fit_uses(sim_log):
+    """A robot log whose sent command u is not what the joint applied (a command late on the
+    wire: the joint held the previous one, in 5 % of the periods) fits as the true record on
+    u_applied, the joint's own report, and off on u alone."""
+    n = len(sim_log)
+    rob = _robot_style(sim_log, np.array([], dtype=int), np.array([], dtype=int))
+    cols = {c: np.asarray(rob[c], dtype=float).copy() for c in rob.names}
+    applied = cols["u"][1:].copy()  # what drove the joint (the first row: the old-style one)
+    late = np.unique(np.random.default_rng(3).integers(2, n - 1, n // 20))
+    cols["u"][1:][late] = applied[late + 1]  # the log's u: the command sent, not yet applied
+    cols["u_applied"] = np.r_[np.nan, np.nan, applied[:-1]]  # reported with the next sample
+    ref = fit_structured(load_log(sim_log))
+    with_applied = load_log(Log(cols, dict(rob.meta)))
+    assert with_applied.dropped["command"].startswith("u_applied")
+    m = fit_structured(with_applied)
+    blind = fit_structured(load_log(Log({c: v for c, v in cols.items() if c != "u_applied"},
+                                        dict(rob.meta))))
+    for k in COMPARED:
+        assert m.params[k] == pytest.approx(ref.params[k], rel=1e-9), k
+    assert max(abs(blind.params[k] / ref.params[k] - 1) for k in COMPARED) > 1e-3
