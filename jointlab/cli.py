@@ -122,6 +122,7 @@ def cmd_list(args: argparse.Namespace) -> int:
     print("\nplants:")
     for n, s in PLANTS.items():
         print(f"  {n:28s} [{s.family}] {s.doc}")
+    print(f"  {'FILE.json':28s} [hydraulic] a model file: jointlab identify LOG --save FILE.json")
     return 0
 
 
