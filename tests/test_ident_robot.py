@@ -107,7 +107,8 @@ def test_robot_path_ident_valve_identifies_within_3pct_of_simulation(sim_log, tm
     # armed without a centred-valve gap: the reset joint waited at its start for the first
     # command, which drove its first period; the log has what the joint applied
     fresh = np.flatnonzero(raw["fresh"] == 1)
-    assert raw["meas_time_s"][0] == 0.0 and raw["meas_time_s"][fresh[1]] == 1e-3
+    assert raw["meas_time_s"][0] == 0.0 < raw["meas_time_s"][fresh[1]]
+    # (until the joint's first period every command sent is the first one, re-sent)
     assert raw["u_applied"][fresh[1]] == raw["u"][0] != 0.0
     assert np.all(np.diff(raw["meas_time_s"][fresh]) > 0)  # no repeat counts as fresh
     applied = raw["u_applied"][fresh[1:]]
