@@ -118,7 +118,7 @@ def test_robot_path_ident_valve_identifies_within_3pct_of_simulation(sim_log, tm
     rob = json.loads(capsys.readouterr().out)
     assert rob["data"]["rows_before_first_measurement"] == 0
     assert {"stale_rows", "gaps", "missing_samples", "transitions_fitted"} <= set(rob["data"])
-    assert rob["data"]["command"].startswith("u_applied")
+    assert rob["data"]["command_source"].startswith("u_applied")
     sim = fit_structured(load_log(sim_log).split(0.75)[0])
     for k in COMPARED:
         assert rob["params"][k] == pytest.approx(sim.params[k], rel=0.03), k
@@ -137,7 +137,7 @@ def test_the_applied_command_is_what_the_fit_uses(sim_log):
     cols["u_applied"] = np.r_[np.nan, np.nan, applied[:-1]]  # reported with the next sample
     ref = fit_structured(load_log(sim_log))
     with_applied = load_log(Log(cols, dict(rob.meta)))
-    assert with_applied.dropped["command"].startswith("u_applied")
+    assert with_applied.dropped["command_source"].startswith("u_applied")
     m = fit_structured(with_applied)
     blind = fit_structured(load_log(Log({c: v for c, v in cols.items() if c != "u_applied"},
                                         dict(rob.meta))))

@@ -275,7 +275,7 @@ def _fresh_samples(name: str, cols: dict, meta: dict
                "stale_rows": int(idx.size - starts.size),
                "gaps": int(gaps.sum()), "missing_samples": int(np.sum(steps - 1)),
                "longest_gap_s": float(steps.max() * dt) if steps.size else 0.0,
-               "clock": clock, "command": source}
+               "clock": clock, "command_source": source}
     return out, steps, dropped, dt
 
 
