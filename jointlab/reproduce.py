@@ -36,9 +36,7 @@ VARIANTS = (
 )
 
 
-def _variants(plants: tuple[str, ...] = ()) -> list[tuple[str, dict, str, tuple[str, ...], str]]:
-    """The runs: every experiment, ``VARIANTS``, the hyd-* ones on hydraulic-physical and
-    on each of ``plants`` (``reproduce --plant``: e.g. a model file)."""
+def _variants() -> list[tuple[str, dict, str, tuple[str, ...], str]]:
     out: list[tuple[str, dict, str, tuple[str, ...], str]] = [
         (n, {}, "default", (), "") for n in experiments.names()]
     out += list(VARIANTS)
@@ -50,6 +48,13 @@ def _variants(plants: tuple[str, ...] = ()) -> list[tuple[str, dict, str, tuple[
                 out.append((n, {"plant": "hydraulic-physical"}, "plant=hydraulic-physical",
                             (), "The same experiment on the physical valve/chamber/linkage "
                             "plant."))
+    return out
+
+
+def plant_variants(plants: tuple[str, ...]) -> list[tuple[str, dict, str, tuple[str, ...], str]]:
+    """``reproduce --plant``: each hyd-* experiment on each of ``plants`` (e.g. a model
+    file), as the runs of ``_variants``."""
+    out: list[tuple[str, dict, str, tuple[str, ...], str]] = []
     for plant in plants:
         label = f"plant={Path(plant).name}"
         for n in experiments.names():
@@ -84,7 +89,7 @@ def reproduce(out_dir: Path, progress: bool = True, keep_runs: bool = False,
         raise JointlabError(f"--out {str(out_dir)!r} exists and is not a folder")
     out_dir.mkdir(parents=True, exist_ok=True)
     sections, claims = [], []
-    runs = _variants(plants)
+    runs = _variants() + plant_variants(plants)
     with contextlib.ExitStack() as stack:
         base = out_dir / "runs" if keep_runs else Path(stack.enter_context(
             tempfile.TemporaryDirectory(dir=out_dir, prefix=".runs-")))

@@ -153,7 +153,7 @@ def _mcap(path):
     for k in range(50):
         t = k * 1e-3
         w.push((t, math.sin(t), math.cos(t), 10.0 + k, 1.0, 2.0 * k, 0.5, 0.0, 0.0, 1e-5, 2e-6,
-                1.0, 0.0, t))
+                1.0, 0.0, t, 2.0 * (k - 1)))
     w.close()
     return path
 

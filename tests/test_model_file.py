@@ -201,10 +201,11 @@ def test_serve_sim_serves_the_file(made):
 
 
 def test_reproduce_adds_the_file_as_a_variant(made, tmp_path, capsys):
-    from jointlab.reproduce import _variants
+    from jointlab.reproduce import plant_variants
 
     _, model, _ = made
-    runs = [r for r in _variants((str(model),)) if r[2] == "plant=model.json"]
+    runs = plant_variants((str(model),))
+    assert {r[2] for r in runs} == {"plant=model.json"}
     assert {r[0] for r in runs} >= {"hyd-step", "hyd-stiffness", "hyd-hard-stop", "hyd-bode"}
     assert all(r[1] == {"plant": str(model)} for r in runs)
     bad = tmp_path / "bad.json"
