@@ -213,3 +213,23 @@ def test_reproduce_adds_the_file_as_a_variant(made, tmp_path, capsys):
     assert main(["reproduce", "--plant", str(bad), "--out", str(tmp_path / "r")]) == 2
     err = capsys.readouterr().err
     assert "format" in err and not (tmp_path / "r").exists()
+
+
+def test_save_refuses_a_fit_that_is_no_joint(made, tmp_path):
+    """A fit whose numbers are no plant (here a negative viscous friction, A[1,1] > 1) is
+    refused with its field before anything is written."""
+    import dataclasses
+
+    from jointlab.ident.logs import load_log
+    from jointlab.ident.model_file import model_document, save_model
+    from jointlab.ident.structured import fit_structured
+
+    _, _, csv = made
+    rec = load_log(csv)
+    m = fit_structured(rec)
+    A = m.A.copy()
+    A[1, 1] = 1.001
+    doc = model_document(dataclasses.replace(m, A=A), rec, csv, {}, {}, 1.0, "test")
+    with pytest.raises(JointlabError, match=r"no plant .*plant\.d1_per_s"):
+        save_model(tmp_path / "m.json", doc)
+    assert not (tmp_path / "m.json").exists()

@@ -25,7 +25,14 @@ from jointlab.errors import JointlabError, json_safe
 from jointlab.ident.logs import Record
 from jointlab.ident.structured import PARAM_NAMES, StructuredModel, params_from_matrices
 from jointlab.plants.hydraulic_paper import PAPER_STOP_RAD, HydraulicPaperParams
-from jointlab.plants.identified import DRAWN, FORMAT, HYDRAULIC_FIELDS, VERSION, read_model_file
+from jointlab.plants.identified import (
+    DRAWN,
+    FORMAT,
+    HYDRAULIC_FIELDS,
+    VERSION,
+    model_from_document,
+    read_model_file,
+)
 
 #: units of the fitted parameters (``PARAM_NAMES``)
 PARAM_UNITS = {"inertia_kgm2": "kg m^2", "gravity_stiffness_nm_per_rad": "N m/rad",
@@ -103,16 +110,12 @@ def save_model(path: Path, doc: dict) -> Path:
     from jointlab.files import write_text
 
     text = json.dumps(doc, indent=2)
-    tmp = json.loads(text)
-    from jointlab.plants import identified
-
     try:
-        identified.STRUCTURES[tmp["structure"]](path.name, tmp)
-        identified._uncertainty(path.name, tmp)
+        model_from_document(path.name, json.loads(text))
     except JointlabError as e:
         raise JointlabError(f"--save: the fitted model is no plant ({e})") from None
     out = write_text(path, text)
-    read_model_file(out)
+    read_model_file(out)  # as every reader will see it
     return out
 
 

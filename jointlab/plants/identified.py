@@ -205,6 +205,12 @@ def read_model_file(path: str | Path) -> ModelFile:
     except json.JSONDecodeError as e:
         raise JointlabError(f"{name}: not a jointlab model file (invalid JSON at line "
                             f"{e.lineno} column {e.colno}: {e.msg})") from None
+    return model_from_document(name, doc, hashlib.sha256(raw).hexdigest())
+
+
+def model_from_document(name: str, doc: object, sha256: str = "") -> ModelFile:
+    """Check a model file's parsed JSON (``name``: the file, for the errors); the
+    ``ModelFile`` it describes."""
     if not isinstance(doc, dict):
         raise JointlabError(f"{name}: not a jointlab model file (a JSON object expected)")
     if doc.get("format") != FORMAT:
@@ -225,8 +231,7 @@ def read_model_file(path: str | Path) -> ModelFile:
                     f"{', '.join(STRUCTURES)}")
     family, params = STRUCTURES[structure](name, doc)
     values, cov = _uncertainty(name, doc)
-    return ModelFile(name, hashlib.sha256(raw).hexdigest(), doc, structure, family, params,
-                     values, cov)
+    return ModelFile(name, sha256, doc, structure, family, params, values, cov)
 
 
 _SPECS: dict = {}
@@ -264,4 +269,4 @@ def file_spec(name: str):
 
 __all__ = ["DRAWN", "FILE_OPTIONS", "FORMAT", "HYDRAULIC_FIELDS", "MODEL_DRAW", "MODEL_SPREAD",
            "VERSION", "IdentifiedHydraulic", "ModelFile", "file_spec", "is_model_file",
-           "read_model_file"]
+           "model_from_document", "read_model_file"]
