@@ -73,8 +73,8 @@ class PlantChoices(tuple):
             return False
         spec = plant_spec(name)
         if spec.family != self.family:
-            raise JointlabError(f"plant file {name!r} is a {spec.family} joint; this needs a "
-                                f"{self.family} one")
+            raise JointlabError(f"plant file {name!r} is a {spec.family} joint; this key "
+                                f"takes {self.family} plants")
         return True
 
 
