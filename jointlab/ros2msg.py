@@ -25,17 +25,20 @@ from jointlab.errors import JointlabError
 from jointlab.log import UNITS
 
 #: one joint's row, in this order (SI units; fresh/stopped are 0 or 1; meas_time_s is the
-#: sensor time of the measurement, from the driver, NaN where it gives none)
+#: sensor time of the measurement, from the driver, NaN where it gives none; u is the command
+#: this cycle sent, u_applied the one the joint applied over the period that ended at the
+#: row's measurement, as the driver reports it: ``Driver.held_command``, on UDP the joint's
+#: own echo in its measurement)
 FIELDS = ("t", "theta", "theta_dot", "tau", "tau_des", "u", "theta_ref", "theta_dot_ref",
-          "tau_ff", "lateness_s", "compute_s", "fresh", "stopped", "meas_time_s")
+          "tau_ff", "lateness_s", "compute_s", "fresh", "stopped", "meas_time_s", "u_applied")
 #: fields with one value per joint (the others: one per cycle)
 PER_JOINT = ("theta", "theta_dot", "tau", "tau_des", "u", "theta_ref", "theta_dot_ref",
-             "tau_ff")
+             "tau_ff", "u_applied")
 #: JointState's arrays and the fields they carry
 JOINT_STATE = (("position", "theta"), ("velocity", "theta_dot"), ("effort", "tau"))
 FLAGS = ("fresh", "stopped")
 HW_UNITS = {**UNITS, "lateness_s": "s", "compute_s": "s", "fresh": "0/1", "stopped": "0/1",
-            "meas_time_s": "s"}
+            "meas_time_s": "s", "u_applied": UNITS["u"]}
 
 JOINT_STATE_TOPIC = "/joint_states"
 CYCLE_TOPIC = "/jointlab/cycle"
@@ -67,6 +70,7 @@ MSGDEFS = {
                  "bool fresh  # a new measurement this cycle\n"
                  "bool stopped  # the joint is in its safe stop\n"
                  "float64 meas_time_s  # the joint's sensor time [s] (NaN: none)\n"
+                 "float64[] u_applied  # the command the joint applied [valve units or A]\n"
                  + _SEP + _HEADER),
     EVENT_TYPE: ("builtin_interfaces/Time stamp\nuint8 level\nstring name\nstring msg\n"
                  "string file\nstring function\nuint32 line\n" + _SEP
