@@ -23,6 +23,7 @@ from jointlab.ros2msg import (
     FIELDS,
     JOINT_STATE_TOPIC,
     JOINT_STATE_TYPE,
+    PER_JOINT,
     Layout,
     stamp_ns,
 )
@@ -77,7 +78,7 @@ def test_a_robot_runs_log_reads_with_rosbags_and_equals_the_run(tmp_path):
 def test_n_joints_are_arrays_and_stop_events_are_ros_logs(tmp_path):
     joints = ("hip", "knee", "ankle")
     lay = Layout(joints)
-    assert len(lay.columns) == len(FIELDS) + 8 * 2 and "theta.knee" in lay.columns
+    assert len(lay.columns) == len(FIELDS) + len(PER_JOINT) * 2 and "theta.knee" in lay.columns
     w = McapLogWriter(tmp_path / "limb.mcap", {"case": "x"}, joints=joints, flush_s=0.05)
     rows = []
     for k in range(100):
