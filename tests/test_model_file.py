@@ -233,3 +233,26 @@ def test_save_refuses_a_fit_that_is_no_joint(made, tmp_path):
     with pytest.raises(JointlabError, match=r"no plant .*plant\.d1_per_s"):
         save_model(tmp_path / "m.json", doc)
     assert not (tmp_path / "m.json").exists()
+
+
+def test_tune_designs_on_the_file_and_over_its_fit(made):
+    """``tune --set plant=FILE --perturb model=K``: the search's robust corners are draws of
+    the fit (the box corners of a scale key do not exist for a correlated fit), and the
+    Monte Carlo check draws from the same covariance; the design meets the spec in a fresh
+    run on the file."""
+    from jointlab.tune import parse_spec, tune
+    from jointlab.tune.design import MODEL_CORNER_DRAWS, _corners
+    from jointlab.tune.problem import make_problem
+
+    _, model, _ = made
+    specs = [parse_spec("t90_s<=0.08"), parse_spec("overshoot<=0.02")]
+    sets = {"plant": str(model)}
+    corners = _corners(make_problem("hyd-step", sets, set()), {"model": 1.0})
+    assert corners[0] == {} and len(corners) == 1 + MODEL_CORNER_DRAWS
+    assert all(c["model_spread"] == 1.0 and c["model_draw"] >= 1 for c in corners[1:])
+    out = tune("hyd-step", specs, sets, {"model": 1.0}, samples=8, seed=2)
+    assert out.ok and out.robust is not None and out.robust["holds"]
+    m = run_experiment("hyd-step", {"plant": str(model), **out.gains}).metrics
+    assert m["t90_s"] <= 0.08 and m["overshoot"] <= 0.02
+    with pytest.raises(JointlabError, match="needs --set plant=FILE"):
+        _corners(make_problem("hyd-step", {}, set()), {"model": 1.0})

@@ -106,7 +106,10 @@ def _print(out, wrote: Path | None, asked: Path | None) -> None:
     if hz:
         print("  crossovers: " + ", ".join(hz))
     if out.robust is not None:
-        pert = ", ".join(f"{k} +-{100 * f:g} %" for k, f in out.perturb.items())
+        from jointlab.sweep import MODEL_KEY
+
+        pert = ", ".join(f"the model file's fit x {f:g} standard deviations" if k == MODEL_KEY
+                         else f"{k} +-{100 * f:g} %" for k, f in out.perturb.items())
         r = out.robust
         print(f"robust ({r['samples']} Monte Carlo draws of {pert}): every spec holds in "
               f"{r['all_hold_in']}/{r['samples']}")

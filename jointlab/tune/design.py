@@ -26,7 +26,7 @@ from scipy.optimize import differential_evolution
 
 from jointlab.errors import JointlabError
 from jointlab.margins import KEYS as MARGIN_KEYS
-from jointlab.sweep import sample_variants
+from jointlab.sweep import MODEL_KEY, sample_variants
 from jointlab.tune.problem import COMPANION_METRICS, Problem, analytic_start, make_problem
 from jointlab.tune.spec import Spec, check_names, min_slack, with_default_margins
 
@@ -78,14 +78,29 @@ def _score(specs: Sequence[Spec], ms: Sequence[dict]) -> float:
     return max(s, -PENALTY) if not math.isnan(s) else -PENALTY
 
 
+#: draws of a model file's fit (``--perturb model=K``) that stand in for the box's corners:
+#: the fit's errors are correlated, so its "corners" are draws from the covariance
+MODEL_CORNER_DRAWS = 4
+
+
 def _corners(problem: Problem, perturb: Mapping[str, float]) -> list[dict[str, float]]:
-    """Nominal, and every perturbed key at its low end and at its high end together."""
+    """Nominal, and every perturbed key at its low end and at its high end together (with
+    ``model=K``: each of those with ``MODEL_CORNER_DRAWS`` draws of the file's fit)."""
     if not perturb:
         return [{}]
     params = problem.experiment.resolve(problem.sets)
-    lo = {k: float(params[k]) * (1.0 - f) for k, f in perturb.items()}
-    hi = {k: float(params[k]) * (1.0 + f) for k, f in perturb.items()}
-    return [{}, lo, hi]
+    box = {k: f for k, f in perturb.items() if k != MODEL_KEY}
+    lo = {k: float(params[k]) * (1.0 - f) for k, f in box.items()}
+    hi = {k: float(params[k]) * (1.0 + f) for k, f in box.items()}
+    corners: list[dict[str, float]] = [{}, lo, hi] if box else [{}]
+    spread = perturb.get(MODEL_KEY)
+    if spread is not None:
+        if "model_draw" not in params:
+            raise JointlabError(f"--perturb {MODEL_KEY}={spread:g} draws a model file's "
+                                "parameters: it needs --set plant=FILE.json")
+        corners += [{**c, "model_draw": d, "model_spread": float(spread)}
+                    for c in corners[1:] or [{}] for d in range(1, MODEL_CORNER_DRAWS + 1)]
+    return corners
 
 
 def _search(problem: Problem, objective, init: np.ndarray, seed: int,
