@@ -12,7 +12,7 @@ from pathlib import Path
 
 def add_parser(sub) -> None:
     """Add the ``sweep`` subcommand."""
-    from jointlab.cli import integer
+    from jointlab.cli import input_file, integer
     from jointlab.sweep import MAX_SEED, MAX_VARIANTS
 
     p = sub.add_parser("sweep", help="run an experiment over a grid or a Monte Carlo sample",
@@ -32,6 +32,9 @@ def add_parser(sub) -> None:
                    help=f"seed of the Monte Carlo draws (an integer in [0, {MAX_SEED}])")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="fixed override for every variant")
+    p.add_argument("--gains", type=input_file, default=None, metavar="FILE",
+                   help="gains file from jointlab tune for every variant (its experiment and "
+                   "plant must match; --set and --grid values override it)")
     p.add_argument("--backend", default="local", choices=("local", "ray"))
     p.add_argument("--address", default=None, help="Ray cluster address (--backend ray); "
                    "default: start a local Ray")
@@ -57,6 +60,10 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
     experiments.get(args.name)
     sets = parse_sets(args.set)
+    if args.gains is not None:  # the file's gains under the --set values
+        from jointlab.tune.gains_file import apply_gains
+
+        sets = apply_gains(args.name, sets, args.gains)
     variants, varying = build_variants(args.name, args.grid, args.perturb, args.samples,
                                        args.seed, sets)
     check_output_dir(args.out)  # before any work
