@@ -198,3 +198,23 @@ def test_electric_spec_is_met_in_a_fresh_simulation_with_its_margins(tmp_path, c
     assert m == pytest.approx(doc["margins"])
     # the cap leaves TBVC the k_d it needs: max tau_des / omega_des
     assert doc["gains"]["kd_max"]["value"] >= max(built.params["tau_des"]) / 0.3
+
+
+def test_sweep_gains_runs_every_variant_with_the_file(example, tmp_path, capsys):
+    """``sweep --gains FILE``: every variant has the file's gains (a --grid key wins);
+    a file of another experiment is refused in one line."""
+    import pandas as pd
+
+    gains = {k: g["value"] for k, g in read_gains(example)["gains"].items()}
+    out = tmp_path / "sw"
+    assert main(["sweep", "hyd-step", "--gains", str(example), "--grid", "k_pos=5000:6000:2",
+                 "--no-margins", "--out", str(out), "-q"]) == 0
+    df = pd.read_csv(out / "results.csv")
+    assert sorted(df["k_pos_nm_per_rad"]) == [5000.0, 6000.0]
+    ref = experiments.run_experiment("hyd-step", {**gains, "k_pos": 5000.0}, plots=False)
+    row = df[df["k_pos_nm_per_rad"] == 5000.0].iloc[0]
+    assert row["t90_s"] == pytest.approx(ref.metrics["t90_s"], rel=1e-9)
+    capsys.readouterr()
+    assert main(["sweep", "hyd-stiffness", "--gains", str(example), "--grid",
+                 "k_pos=5000:6000:2", "--out", str(tmp_path / "x")]) == 2
+    assert "not 'hyd-stiffness'" in capsys.readouterr().err
