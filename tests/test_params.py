@@ -117,8 +117,9 @@ def test_declared_keys_are_the_keys_used(name, paper_model_file):
     exp.metrics(p, {c.label: experiments.simulate_case(c) for c in cases})
     used = set(p.read)
     plants = _plants(exp)
-    files = [paper_model_file] if getattr(exp.param("plant").choices(), "family", "") == \
-        "hydraulic" else []
+    has_plant = any(q.name == "plant" for q in exp.params)  # a limb has robot= instead
+    files = [paper_model_file] if has_plant and getattr(exp.param("plant").choices(),
+                                                        "family", "") == "hydraulic" else []
     for plant in plants + files:
         draw = {"model_draw": 1} if plant in files else {}
         q = Recorder(exp.resolve({**SHORT[name], "plant": plant, **draw}))
