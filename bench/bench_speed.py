@@ -34,7 +34,9 @@ from timing import best  # bench/timing.py (this script's folder is on the path)
 def _step_case(plant: str, duration: float):
     from jointlab import experiments
 
-    built = experiments.build_cases("hyd-step", {"plant": plant, "settle_s": duration - 0.2})
+    # ideal sensors: the loops it is compared with (python-control, MuJoCo, dlsim) have none
+    built = experiments.build_cases("hyd-step", {"plant": plant, "settle_s": duration - 0.2,
+                                                 "sensing": "ideal"})
     return built.params, built.cases[0]  # the step up
 
 
@@ -61,8 +63,8 @@ def single_loop(repeat: int) -> dict:
     empty = np.zeros((0, 4))
 
     def kernel():
-        fh.run_loop(job.kind, job.plant_vec, job.ctrl_vec, job.x0.copy(), job.ref, 1, job.te,
-                    empty, out)
+        fh.run_loop(job.kind, job.plant_vec, job.ctrl_vec, job.sense_vec, job.x0.copy(), job.ref,
+                    1, job.te, empty, job.noise, out)
 
     kernel()
     t_fast = best(kernel, repeat * 20)
@@ -137,7 +139,8 @@ def single_loop(repeat: int) -> dict:
     t_dl = best(lambda: holder2.update(r=signal.dlsim(dl_sys, U, x0=X0)), repeat)
     dl_th = holder2["r"][2][:, 0]
     t_fast_l = best(lambda: fh.run_loop(job_l.kind, job_l.plant_vec, job_l.ctrl_vec,
-                                         job_l.x0.copy(), job_l.ref, 1, job_l.te, empty, out),
+                                         job_l.sense_vec, job_l.x0.copy(), job_l.ref, 1,
+                                         job_l.te, empty, job_l.noise, out),
                      repeat * 20)
 
     res.update({
@@ -214,13 +217,14 @@ def gain_batch(pairs: int, python_subset: int, repeat: int) -> dict:
         blocks.append((np.zeros(len(sel), dtype=np.int64), np.stack([j.plant_vec for j in sel]),
                        np.stack([j.ctrl_vec for j in sel]), np.stack([j.x0 for j in sel]),
                        sel[0].ref[None], np.zeros(len(sel), dtype=np.int64), sel[0].te[None],
-                       np.zeros((1, n, 4)), np.full(len(sel), -1, dtype=np.int64)))
+                       np.zeros((1, n, 4)), np.full(len(sel), -1, dtype=np.int64),
+                       np.stack([j.sense_vec for j in sel]), sel[0].noise[None]))
 
     def kernel():
         for b in blocks:
             m = len(b[0])
-            fh.run_loops(b[0], b[1], b[2], b[3].copy(), b[4], b[5], 1, b[6], b[5], b[7], b[8],
-                         out[:m], status[:m])
+            fh.run_loops(b[0], b[1], b[2], b[9], b[3].copy(), b[4], b[5], 1, b[6], b[5], b[7],
+                         b[8], b[10], b[5], out[:m], status[:m])
 
     kernel()
     t_kernel = best(kernel, repeat)

@@ -16,6 +16,7 @@ from jointlab.disturbances import NoDisturbance
 from jointlab.errors import JointlabError
 from jointlab.log import Log, unit_of
 from jointlab.plants.base import Plant
+from jointlab.sensing import sensors_for
 from jointlab.signals import Reference, Start, StartState
 
 
@@ -88,8 +89,10 @@ def simulate(plant: Plant, controller: Controller, reference, duration: float,
     reference: object with ``sample(t_array) -> Reference`` (see ``jointlab.trajectories``).
     disturbance: object with ``torque(t, state)`` [N m] and ``reset()``; default none.
     x0: initial true state (tau None -> the torque that holds the limb); default at rest at 0.
-    Row k of the log holds the measurement at t_k, the command computed from it and the
-    disturbance applied from t_k on. Raises ``Diverged`` if the state runs away.
+    Row k of the log holds the measurement the controller got at t_k (through the plant's
+    sensors, ``plant.sensing``: quantised, noisy and one period late unless ideal), the
+    command computed from it and the disturbance applied from t_k on. ``seed`` seeds the
+    plant's noise and the sensors'. Raises ``Diverged`` if the state runs away.
     """
     period, n_sub, n = time_grid(plant, duration, control_period)
     dist = disturbance if disturbance is not None else NoDisturbance()
@@ -104,6 +107,9 @@ def simulate(plant: Plant, controller: Controller, reference, duration: float,
 
     x0 = x0 or StartState(0.0, 0.0)
     meas = plant.reset(x0.theta, x0.theta_dot, x0.tau, seed=seed)
+    sensors = sensors_for(plant, n, seed)
+    if sensors is not None:
+        sensors.start(meas)
     controller.reset()
     dist.reset()
     extra_names = list(plant.signals())
@@ -115,8 +121,9 @@ def simulate(plant: Plant, controller: Controller, reference, duration: float,
     ref_list = [Reference(a, b, c, d) for a, b, c, d in
                 zip(r_th.tolist(), r_om.tolist(), r_acc.tolist(), r_ff.tolist(), strict=True)]
     for k in range(n):
-        cmd = controller.step(meas, ref_list[k])
-        theta_c[k], om_c[k], tau_c[k] = meas.theta, meas.theta_dot, meas.tau
+        seen = meas if sensors is None else sensors.read(meas)
+        cmd = controller.step(seen, ref_list[k])
+        theta_c[k], om_c[k], tau_c[k] = seen.theta, seen.theta_dot, seen.tau
         td_c[k], u_c[k] = cmd.tau_des, cmd.u
         if extra_names:
             for name, v in plant.signals().items():
@@ -135,6 +142,8 @@ def simulate(plant: Plant, controller: Controller, reference, duration: float,
                "tau_ff": np.array(r_ff), **extra}
     m = {"plant": plant.name, "command": plant.command_name, "control_period_s": period,
          "units": {k: unit_of(k) for k in columns}}
+    if sensors is not None:
+        m["sensing"] = plant.sensing.as_meta()
     if meta:
         m.update(meta)
     return Log(columns, m)

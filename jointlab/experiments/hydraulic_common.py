@@ -29,8 +29,9 @@ from jointlab.plants.hydraulic_paper import HydraulicPaperParams
 DEFAULT_VALVE_RATIO = HydraulicPaperParams.from_paper().valve_ratio
 #: the perturbation options (plants' ``PlantSpec.options``) passed only to the true plant
 PLANT_OPTIONS = ("mass_scale", "leakage_scale", "valve_gain_scale")
-#: every plant option the hydraulic experiments offer (valve_ratio: the paper plants only)
-OFFERED_PLANT_OPTIONS = (*PLANT_OPTIONS, "valve_ratio")
+#: every plant option the hydraulic experiments offer (valve_ratio: the paper plants only;
+#: sensing: realistic or ideal, ``jointlab.sensing``)
+OFFERED_PLANT_OPTIONS = (*PLANT_OPTIONS, "valve_ratio", "sensing")
 #: angles over which the controller's gravity model is fitted: those of the holds [rad]
 GRAVITY_FIT_RANGE_RAD = (-0.5, 1.3)
 
@@ -78,6 +79,8 @@ def _plant_kwargs(p: Mapping[str, Any], perturbed: bool) -> dict:
     kw: dict = {}
     if "valve_ratio" in p and p["valve_ratio"] != DEFAULT_VALVE_RATIO:
         kw["valve_ratio"] = p["valve_ratio"]
+    if p.get("sensing", "realistic") != "realistic":
+        kw["sensing"] = p["sensing"]
     if perturbed:
         for k in PLANT_OPTIONS:
             if k in p and p[k] != 1.0:

@@ -7,7 +7,10 @@ the pushing person are ``jointlab.contact.contact_torque``, compiled too. The to
 noise is drawn beforehand from the plant's own generator in the order the Python plant draws
 it, so a compiled run gives the log of ``jointlab.simulate.simulate`` (tests check 1e-12).
 
-Supported: ``ElectricArmar6`` (torque noise yes, encoder noise no); ``TBVC`` with
+The sensors (``jointlab.sensing.sample``, the plant's ``sensing`` record, noise drawn
+beforehand as ``simulate`` draws it) sit between the plant's measurement and TBVC, compiled.
+
+Supported: ``ElectricArmar6`` (torque noise yes, ``set_sensor_noise`` encoder noise no); ``TBVC`` with
 ``GravityCompensation`` or no gravity law; disturbances ``NoDisturbance``, ``TorqueSteps``,
 ``HandBlock``, ``PersonPush`` and a ``Sum`` of them. Otherwise ``Unsupported``.
 """
@@ -22,6 +25,7 @@ import numba
 import numpy as np
 
 from jointlab import contact
+from jointlab import sensing as sensing_mod
 from jointlab.control import laws
 from jointlab.control import tbvc as tb
 from jointlab.control.gravity import GravityCompensation
@@ -34,6 +38,7 @@ from jointlab.fast.jobs import (
     job_log,
     job_meta,
     plant_times,
+    sensing_arrays,
     shared_rows,
     start_job,
     time_only,
@@ -54,6 +59,9 @@ gravity_support = numba.njit(laws.gravity_support)
 tbvc_update = numba.njit(inline="always")(rebind(
     tb.tbvc_update, {"tbvc_step": tbvc_step, "torque_rate_step": torque_rate_step}))
 contact_torque = numba.njit(contact.contact_torque)
+quantise = numba.njit(sensing_mod.quantise)
+sense = numba.njit(rebind(sensing_mod.sense, {"quantise": quantise}))
+sample = numba.njit(rebind(sensing_mod.sample, {"sense": sense}))
 
 #: controller vector: TBVC's own (``jointlab.control.tbvc.TBVC.vector``, layout C_*), then
 #: whether there is a gravity law and its c_sin, c_cos, c0, c_lin
@@ -71,13 +79,14 @@ A_TORQUE, A_TH, A_OM, A_ON = 0, 0, 1, 2
 
 
 @numba.njit(cache=True)
-def run_loop(pp, cp, x0, c0, ref, n_sub, noise, tkind, tpar, tarr, out, xdiv):
+def run_loop(pp, cp, sv, x0, c0, ref, n_sub, noise, snoise, tkind, tpar, tarr, out, xdiv):
     """One TBVC loop in ``simulate``'s order of events; fills out (9, n), returns the control
     period at which it diverged (state left in xdiv) or -1.
 
     x0: the plant's state (``electric_step``'s layout); c0: the controller's initial state
     (``TBVCState``'s integral, previous torque, torque rate); ref (4, n); noise (n * n_sub):
-    torque-sensor noise per plant period [N m]; disturbance
+    torque-sensor noise per plant period [N m]; sv the sensing vector
+    (``jointlab.sensing.S_*``) and snoise (n, 3) its standard normal draws; disturbance
     terms, summed in order: tkind (m,), tpar (m, 3) = (s, k_rot, b_rot), tarr (m, n * n_sub, 3)
     = (torque, -, -) for time-only terms, (angle_h, omega_h, active) for contacts.
     """
@@ -85,10 +94,12 @@ def run_loop(pp, cp, x0, c0, ref, n_sub, noise, tkind, tpar, tarr, out, xdiv):
     s0, s1, s2 = c0[0], c0[1], c0[2]
     n = ref.shape[1]
     m = tkind.shape[0]
+    h_th, h_om, h_tau = sense(sv, x[el.X_TH], x[el.X_OM], x[el.X_TAUF], snoise[0, 0],
+                              snoise[0, 1], snoise[0, 2])
     for k in range(n):
-        th = x[el.X_TH]
-        om = x[el.X_OM]
-        tau = x[el.X_TAUF]
+        th, om, tau, h_th, h_om, h_tau = sample(sv, h_th, h_om, h_tau, x[el.X_TH], x[el.X_OM],
+                                                x[el.X_TAUF], snoise[k, 0], snoise[k, 1],
+                                                snoise[k, 2])
         tau_gm = 0.0
         if cp[G_HAS] > 0.0 and math.isfinite(th):
             tau_gm = gravity_support(cp[G_SIN], cp[G_COS], cp[G_0], cp[G_LIN], th)
@@ -126,12 +137,13 @@ def run_loop(pp, cp, x0, c0, ref, n_sub, noise, tkind, tpar, tarr, out, xdiv):
 
 
 @numba.njit(cache=True, parallel=True)
-def run_loops(pps, cps, x0s, c0s, refs, ref_idx, n_sub, noises, tkinds, tpars, tarrs, out,
-              status, xdiv):
+def run_loops(pps, cps, svs, x0s, c0s, refs, ref_idx, n_sub, noises, snoises, snoise_idx,
+              tkinds, tpars, tarrs, out, status, xdiv):
     """Many TBVC loops of equal length in parallel (prange over loops)."""
     for j in numba.prange(pps.shape[0]):
-        status[j] = run_loop(pps[j], cps[j], x0s[j], c0s[j], refs[ref_idx[j]], n_sub, noises[j],
-                             tkinds[j], tpars[j], tarrs[j], out[j], xdiv[j])
+        status[j] = run_loop(pps[j], cps[j], svs[j], x0s[j], c0s[j], refs[ref_idx[j]], n_sub,
+                             noises[j], snoises[snoise_idx[j]], tkinds[j], tpars[j], tarrs[j],
+                             out[j], xdiv[j])
 
 
 def _guard_cache() -> None:
@@ -139,7 +151,8 @@ def _guard_cache() -> None:
     from jointlab.fast import jobs as jobs_mod
     from jointlab.fast._cache import guard
 
-    guard("electric", [run_loop, run_loops], [laws, tb, el, contact, sim_mod, jobs_mod])
+    guard("electric", [run_loop, run_loops], [laws, tb, el, contact, sim_mod, jobs_mod,
+                                              sensing_mod])
 
 
 _guard_cache()
@@ -198,6 +211,8 @@ class ElectricJob:
 
     plant_vec: np.ndarray
     ctrl_vec: np.ndarray
+    sense_vec: np.ndarray  # the sensors (``jointlab.sensing.S_*``)
+    sense_noise: np.ndarray  # (n, 3) the sensors' standard normal draws
     x0: np.ndarray
     c0: np.ndarray  # the controller's initial state (integral, previous torque, rate)
     t: np.ndarray
@@ -225,7 +240,8 @@ def prepare(plant, controller, reference, duration: float, disturbance=None,
     else:
         noise = np.zeros(steps)
     c0 = np.array(controller.initial_state()[:3], dtype=float)
-    return ElectricJob(plant._p.copy(), cv, plant.state, c0, t, ref, n_sub, noise,
+    sv, snoise = sensing_arrays(plant, t.size, seed)
+    return ElectricJob(plant._p.copy(), cv, sv, snoise, plant.state, c0, t, ref, n_sub, noise,
                        _terms(disturbance, plant_times(t, n_sub, plant.dt)),
                        job_meta(plant, period, meta))
 
@@ -249,18 +265,21 @@ def run_jobs(jobs: list[ElectricJob]) -> list[Log | Diverged]:
             c = j.terms[0].size
             tk[q, :c], tp[q, :c], ta[q, :c] = j.terms
         refs, ref_idx = shared_rows([j.ref for j in sel])
+        snoises, snoise_idx = shared_rows([j.sense_noise for j in sel])
         out = np.empty((len(sel), len(OUT_COLS), n))
         status = np.empty(len(sel), np.int64)
         xdiv = np.zeros((len(sel), 2))
         if len(sel) == 1:  # one loop: no thread pool (it only costs when cores are busy)
             j = sel[0]
-            status[0] = run_loop(j.plant_vec, j.ctrl_vec, j.x0, j.c0, refs[0], n_sub, j.noise,
-                                 tk[0], tp[0], ta[0], out[0], xdiv[0])
+            status[0] = run_loop(j.plant_vec, j.ctrl_vec, j.sense_vec, j.x0, j.c0, refs[0],
+                                 n_sub, j.noise, snoises[0], tk[0], tp[0], ta[0], out[0],
+                                 xdiv[0])
         else:
             run_loops(np.stack([j.plant_vec for j in sel]), np.stack([j.ctrl_vec for j in sel]),
-                      np.stack([j.x0 for j in sel]), np.stack([j.c0 for j in sel]), refs,
-                      ref_idx, n_sub,
-                      np.stack([j.noise for j in sel]), tk, tp, ta, out, status, xdiv)
+                      np.stack([j.sense_vec for j in sel]), np.stack([j.x0 for j in sel]),
+                      np.stack([j.c0 for j in sel]), refs, ref_idx, n_sub,
+                      np.stack([j.noise for j in sel]), snoises, snoise_idx, tk, tp, ta, out,
+                      status, xdiv)
         for q, i in enumerate(idx):
             k = int(status[q])
             if k < 0:

@@ -8,7 +8,10 @@ laws of ``jointlab.control.laws`` summed in the stack's order), the hand is
 not copied. The loop keeps ``simulate``'s order of events, so a compiled run gives the same
 log as ``jointlab.simulate.simulate`` (tests check it bit for bit).
 
-Supported: plants ``HydraulicPaper`` / ``HydraulicPaperLinear`` without sensor noise; the
+The sensors (``jointlab.sensing.sample``, the plant's ``sensing`` record, noise drawn
+beforehand as ``simulate`` draws it) sit between the plant state and the stack, compiled too.
+
+Supported: plants ``HydraulicPaper`` / ``HydraulicPaperLinear`` without ``set_sensor_noise``; the
 controller ``HydraulicTorqueServo`` whose torque law is ``FeedForwardTorque``,
 ``PositionVelocity``, ``GravityCompensation`` or a ``TorqueSum`` of them (in the order
 feed-forward, position/velocity, gravity, or any two), with up to two ``OilDampingFF``;
@@ -28,6 +31,7 @@ import numba
 import numpy as np
 
 from jointlab import disturbances as dist_mod
+from jointlab import sensing as sensing_mod
 from jointlab.control import laws
 from jointlab.control import torque_servo as ts_mod
 from jointlab.control.base import FeedForwardTorque, TorqueSum
@@ -61,6 +65,7 @@ from jointlab.fast.jobs import (
     job_log,
     job_meta,
     plant_times,
+    sensing_arrays,
     shared_rows,
     start_job,
     time_only,
@@ -89,6 +94,9 @@ paper_step = numba.njit(rebind(hp.paper_step, {"free_step": free_step,
                                                "contact_step": contact_step}))
 linear_step = numba.njit(hp.linear_step)
 spring_damper = numba.njit(dist_mod.spring_damper)
+quantise = numba.njit(sensing_mod.quantise)
+sense = numba.njit(rebind(sensing_mod.sense, {"quantise": quantise}))
+sample = numba.njit(rebind(sensing_mod.sample, {"sense": sense}))
 
 #: plant kinds
 FULL, LINEAR = 0, 1
@@ -106,9 +114,11 @@ _LAW_WEIGHT = (C_WFF, C_WPV, C_WG)
 
 # -- compiled kernels -------------------------------------------------------------------------
 @numba.njit(cache=True)
-def run_loop(kind, pp, cp, x0, ref, n_sub, te, hand, out):
+def run_loop(kind, pp, cp, sv, x0, ref, n_sub, te, hand, noise, out):
     """One closed loop, ``simulate``'s order of events; fills ``out`` (7, n) (``OUT_COLS``) and
     returns the control period at which it diverged, or -1.
+
+    sv: the sensing vector (``jointlab.sensing.S_*``), noise (n, 3) its standard normal draws.
 
     ref (4, n): theta, theta_dot, theta_ddot, tau_ff per control period; te (n * n_sub): open-loop
     external torque per plant period; hand (n * n_sub, 4) or (0, 4): stiffness, damping,
@@ -120,11 +130,14 @@ def run_loop(kind, pp, cp, x0, ref, n_sub, te, hand, out):
     ts = x0[X_TS]
     n = ref.shape[1]
     has_hand = hand.shape[0] > 0
+    h_th, h_om, h_tau = sense(sv, th, om, tau, noise[0, 0], noise[0, 1], noise[0, 2])
     for k in range(n):
-        u, tau_des = servo_command(cp, th, om, tau, ref[0, k], ref[1, k], ref[3, k])
-        out[0, k] = th
-        out[1, k] = om
-        out[2, k] = tau
+        m_th, m_om, m_tau, h_th, h_om, h_tau = sample(sv, h_th, h_om, h_tau, th, om, tau,
+                                                      noise[k, 0], noise[k, 1], noise[k, 2])
+        u, tau_des = servo_command(cp, m_th, m_om, m_tau, ref[0, k], ref[1, k], ref[3, k])
+        out[0, k] = m_th
+        out[1, k] = m_om
+        out[2, k] = m_tau
         out[3, k] = tau_des
         out[4, k] = u
         out[6, k] = ts
@@ -150,15 +163,15 @@ def run_loop(kind, pp, cp, x0, ref, n_sub, te, hand, out):
 
 
 @numba.njit(cache=True, parallel=True)
-def run_loops(kinds, pps, cps, x0s, refs, ref_idx, n_sub, tes, te_idx, hands, hand_idx, out,
-              status):
+def run_loops(kinds, pps, cps, svs, x0s, refs, ref_idx, n_sub, tes, te_idx, hands, hand_idx,
+              noises, noise_idx, out, status):
     """Many closed loops of equal length in parallel (prange over loops); rows of refs /
-    tes / hands are shared through the index arrays (hand_idx -1: no hand)."""
+    tes / hands / noises are shared through the index arrays (hand_idx -1: no hand)."""
     empty = np.zeros((0, 4))
     for j in numba.prange(kinds.shape[0]):
         h = hands[hand_idx[j]] if hand_idx[j] >= 0 else empty
-        status[j] = run_loop(kinds[j], pps[j], cps[j], x0s[j], refs[ref_idx[j]], n_sub,
-                             tes[te_idx[j]], h, out[j])
+        status[j] = run_loop(kinds[j], pps[j], cps[j], svs[j], x0s[j], refs[ref_idx[j]], n_sub,
+                             tes[te_idx[j]], h, noises[noise_idx[j]], out[j])
 
 
 # -- Python side: turning blocks into vectors -----------------------------------------------
@@ -243,6 +256,8 @@ class Job:
     kind: int
     plant_vec: np.ndarray
     ctrl_vec: np.ndarray
+    sense_vec: np.ndarray  # the sensors (``jointlab.sensing.S_*``)
+    noise: np.ndarray  # (n, 3) the sensors' standard normal draws
     x0: np.ndarray  # theta, theta_dot, tau, tau_stop at the start
     t: np.ndarray  # control times [s]
     ref: np.ndarray  # (4, n): theta, theta_dot, theta_ddot, tau_ff
@@ -267,7 +282,9 @@ def prepare(plant, controller, reference, duration: float, disturbance=None,
         hand = None
     else:
         te, hand = disturbance_arrays(disturbance, tp)
-    return Job(kind, pv, cv, np.array([s.theta, s.theta_dot, s.tau, plant.signals()["tau_stop"]]),
+    sv, noise = sensing_arrays(plant, t.size, seed)
+    return Job(kind, pv, cv, sv, noise,
+               np.array([s.theta, s.theta_dot, s.tau, plant.signals()["tau_stop"]]),
                t, ref, n_sub, te, hand, job_meta(plant, period, meta))
 
 
@@ -299,17 +316,20 @@ def run_jobs(jobs: list[Job]) -> list[Log | Diverged]:
                 hand_idx[q] = c
                 c += 1
         x0s = np.stack([j.x0 for j in sel])
+        noises, noise_idx = shared_rows([j.noise for j in sel])
         out = np.empty((len(sel), len(OUT_COLS), n))
         status = np.empty(len(sel), dtype=np.int64)
         if len(sel) == 1:  # one loop: no thread pool (it only costs when cores are busy)
             j = sel[0]
-            status[0] = run_loop(j.kind, j.plant_vec, j.ctrl_vec, x0s[0], refs[0], n_sub,
-                                 tes[0], hands[0] if j.hand is not None else np.zeros((0, 4)),
-                                 out[0])
+            status[0] = run_loop(j.kind, j.plant_vec, j.ctrl_vec, j.sense_vec, x0s[0], refs[0],
+                                 n_sub, tes[0],
+                                 hands[0] if j.hand is not None else np.zeros((0, 4)),
+                                 noises[0], out[0])
         else:
             run_loops(np.array([j.kind for j in sel], dtype=np.int64),
                       np.stack([j.plant_vec for j in sel]), np.stack([j.ctrl_vec for j in sel]),
-                      x0s, refs, ref_idx, n_sub, tes, te_idx, hands, hand_idx, out, status)
+                      np.stack([j.sense_vec for j in sel]), x0s, refs, ref_idx, n_sub, tes,
+                      te_idx, hands, hand_idx, noises, noise_idx, out, status)
         for q, i in enumerate(idx):
             k = int(status[q])
             results[i] = _log(sel[q], out[q]) if k < 0 else _diverged(sel[q], k, x0s[q])
@@ -320,7 +340,8 @@ def _guard_cache() -> None:
     import jointlab.simulate as sim_mod
     from jointlab.fast._cache import guard
 
-    guard("hydraulic", [run_loop, run_loops], [laws, ts_mod, hp, dist_mod, sim_mod])
+    guard("hydraulic", [run_loop, run_loops], [laws, ts_mod, hp, dist_mod, sim_mod,
+                                               sensing_mod])
 
 
 _guard_cache()

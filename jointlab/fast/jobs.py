@@ -14,6 +14,7 @@ import numpy as np
 from jointlab.disturbances import NoDisturbance, TorqueSteps
 from jointlab.errors import JointlabError
 from jointlab.log import Log, unit_of
+from jointlab.sensing import N_NOISE, noise_sequence
 from jointlab.signals import Start, StartState
 from jointlab.simulate import time_grid
 
@@ -42,7 +43,20 @@ def plant_times(t: np.ndarray, n_sub: int, dt: float) -> np.ndarray:
 def job_meta(plant, period: float, meta: dict | None) -> dict:
     """A job's meta: the caller's, plus (under "_m") what ``simulate`` puts in its Log."""
     m = {"plant": plant.name, "command": plant.command_name, "control_period_s": period}
+    if not plant.sensing.is_ideal:
+        m["sensing"] = plant.sensing.as_meta()
     return dict(meta or {}) | {"_m": m}
+
+
+def sensing_arrays(plant, n: int, seed: int | None) -> tuple[np.ndarray, np.ndarray]:
+    """The sensing vector of ``plant.sensing`` (layout ``jointlab.sensing.S_*``) and the
+    noise draws (n, N_NOISE) ``simulate`` gives its sensors (zeros when ideal; both cached
+    read-only arrays that the variants of a batch share)."""
+    sp = plant.sensing
+    sv = cached(("sense", sp), sp.vector)
+    if sp.is_ideal:
+        return sv, cached(("sense0", n), lambda: np.zeros((n, N_NOISE)))
+    return sv, cached(("sense", n, seed), lambda: noise_sequence(n, seed))
 
 
 def job_log(t: np.ndarray, ref: np.ndarray, head: dict, tail: dict, meta: dict) -> Log:

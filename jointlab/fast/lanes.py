@@ -15,7 +15,10 @@ that period, with the exact ``paper_step`` (libm, sub-stepped). Trajectories agr
 to ~1e-10 rad where a limb chatters on a stop.
 
 Use it for throughput (gain maps, Monte Carlo of a trajectory); ``jointlab.fast.run_jobs``
-gives full, bit-identical logs.
+gives full, bit-identical logs. The sensors (``jointlab.sensing.sample``, one sensing
+vector and one noise sequence for all lanes) sit between each lane's state and its stack as
+in the exact loop; theta out is what the sensors measured, as in the logs. With sensors that
+are not ideal every block runs the general kernel (a measured angle may stray past SMALL_X).
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ import types
 import numba
 import numpy as np
 
+from jointlab import sensing as sensing_mod
 from jointlab.control import laws
 from jointlab.control import torque_servo as ts_mod
 from jointlab.control.torque_servo import (
@@ -50,6 +54,7 @@ from jointlab.fast._hints import prefetch_write
 from jointlab.fast.jobs import Unsupported
 from jointlab.plants import hydraulic_paper as hp
 from jointlab.plants.hydraulic_paper import P_A2D3, P_AK, P_B, P_D2, P_HI, P_INV_I, P_LO, P_MGL, P_T
+from jointlab.sensing import N_SENSE
 from jointlab.simulate import TAU_LIMIT, THETA_LIMIT
 
 # fdlibm: pi/2 in three parts, and the __kernel_sin / __kernel_cos polynomials on [-pi/4, pi/4]
@@ -154,6 +159,13 @@ def _cores(math_ns: types.ModuleType, tag: str) -> tuple:
     return stack, free
 
 
+#: the sensors, compiled from their one source to inline into the lane loop
+_quantise = numba.njit(inline="always")(sensing_mod.quantise)
+sense = numba.njit(inline="always")(rebind(sensing_mod.sense, {"quantise": _quantise},
+                                           "sense_lanes"))
+sample = numba.njit(inline="always")(rebind(sensing_mod.sample, {"sense": sense},
+                                            "sample_lanes"))
+
 #: the cores with any angle, and with |angle| < SMALL_X
 servo_stack, free_step = _cores(vecmath, "v")
 servo_stack_small, free_step_small = _cores(smallmath, "s")
@@ -169,27 +181,37 @@ B = 128
 _AHEAD = 4
 #: blocks a thread takes at a time
 _CHUNK = 4
-#: rows of a block's state: theta, theta_dot, tau now; the same before the step; u; hit
-_TH, _OM, _TAU, _TH0, _OM0, _TAU0, _U, _HIT = range(8)
+#: rows of a block's state: theta, theta_dot, tau now; the same before the step; u; hit;
+#: the sensors' held sample (theta, theta_dot, tau) and the measured theta of the period
+_TH, _OM, _TAU, _TH0, _OM0, _TAU0, _U, _HIT, _HTH, _HOM, _HTAU, _MTH = range(12)
+_ROWS = 12
 
 
 @numba.njit(cache=True)
-def _lanes_step(S, Pb, Cb, r_th, r_om, r_ff, e, w, small_x):
+def _lanes_step(S, Pb, Cb, r_th, r_om, r_ff, e, w, small_x, sv, n0, n1, n2):
     """One control period of a block of B lanes (the vectorised loop); S, Pb, Cb flat
     (rows of B); returns the numbers of lanes that left the free range (hard-stop contact),
     of lanes whose state or command is out of bounds (maybe diverged) and of lanes that end
     at |theta| >= small_x [rad]. w = the stack's weights (feed-forward, position/velocity,
-    gravity, K_od 1, K_od 2), the same for every lane. The period is the stack and the
-    plant's free-motion step (``servo_stack``, ``free_step``: their one source, inlined)."""
+    gravity, K_od 1, K_od 2), the same for every lane; sv the sensing vector and n0..n2 this
+    period's noise draws, the same for every lane. The period is the sensors, the stack and
+    the plant's free-motion step (``sample``, ``servo_stack``, ``free_step``: their one
+    source, inlined)."""
     n_hit = 0
     n_bad = 0
     n_big = 0
     for v in range(B):
         x, om, q = S[_TH * B + v], S[_OM * B + v], S[_TAU * B + v]
+        mx, mom, mq, hx, hom, hq = sample(sv, S[_HTH * B + v], S[_HOM * B + v],
+                                          S[_HTAU * B + v], x, om, q, n0, n1, n2)
+        S[_HTH * B + v] = hx
+        S[_HOM * B + v] = hom
+        S[_HTAU * B + v] = hq
+        S[_MTH * B + v] = mx
         u, _td = servo_stack(Cb[C_KT * B + v], w[0], w[1], w[2], Cb[C_KPOS * B + v],
                              Cb[C_KVEL * B + v], Cb[C_GS * B + v], Cb[C_GC * B + v],
                              Cb[C_G0 * B + v], Cb[C_GL * B + v], w[3], w[4], Cb[C_OD1 * B + v],
-                             Cb[C_OD2 * B + v], x, om, q, r_th, r_om, r_ff)
+                             Cb[C_OD2 * B + v], mx, mom, mq, r_th, r_om, r_ff)
         xp, wn, tn = free_step(Pb[P_T * B + v], Pb[P_INV_I * B + v], Pb[P_B * B + v],
                                Pb[P_A2D3 * B + v], Pb[P_D2 * B + v], Pb[P_AK * B + v],
                                Pb[P_MGL * B + v], x, om, q, u, e)
@@ -229,26 +251,34 @@ def _block(A, lo, m):
 
 
 @numba.njit(cache=True, parallel=True)
-def run_lanes(P, C, X0, ref, te, w, out, status):
+def run_lanes(P, C, X0, ref, te, w, sv, noise, out, status):
     """V lanes of the full paper plant under the hydraulic stack.
 
     P (N_PLANT, V) and C (N_CTRL, V): per-lane vectors, one row a parameter (layouts of
     ``jointlab.fast.hydraulic``); X0 (3, V); ref (4, n); te (n,) [N m]; w (5,): weights of
     the laws (feed-forward, position/velocity, gravity, K_od 1, K_od 2), the same for every
-    lane; out (n, V): theta; status (V,): first diverged period or -1.
+    lane; sv (N_SENSE,) and noise (n, 3): the sensors, the same for every lane; out (n, V):
+    measured theta; status (V,): first diverged period or -1.
     """
     V = P.shape[1]
     n = ref.shape[1]
+    ideal = True
+    for i in range(sv.shape[0]):
+        ideal = ideal & (sv[i] == 0.0)
     for b in numba.prange((V + B - 1) // B):
         lo = b * B
         m = min(V, lo + B) - lo
         Pb = _block(P, lo, m)
         Cb = _block(C, lo, m)
-        S = np.zeros(8 * B)
+        S = np.zeros(_ROWS * B)
         S[:3 * B] = _block(X0, lo, m)
+        for v in range(B):
+            S[_HTH * B + v], S[_HOM * B + v], S[_HTAU * B + v] = sense(
+                sv, S[_TH * B + v], S[_OM * B + v], S[_TAU * B + v], noise[0, 0], noise[0, 1],
+                noise[0, 2])
         st = np.full(m, -1)
         pcol = np.empty(P.shape[0])
-        n_big = 0
+        n_big = 0 if ideal else B  # sensors that are not ideal: the general kernel always
         for v in range(B):
             n_big += abs(S[v]) >= SMALL_X
         flat = out.reshape(-1)
@@ -256,14 +286,17 @@ def run_lanes(P, C, X0, ref, te, w, out, status):
             if k + _AHEAD < n:  # the output row a few periods on: it is written then
                 for j in range(lo, lo + m, 8):
                     prefetch_write(flat, (k + _AHEAD) * V + j)
-            out[k, lo:lo + m] = S[:m]
             e = te[k]
             if n_big == 0:
                 n_hit, n_bad, n_big = _lanes_step_small(S, Pb, Cb, ref[0, k], ref[1, k],
-                                                        ref[3, k], e, w, SMALL_X)
+                                                        ref[3, k], e, w, SMALL_X, sv,
+                                                        noise[k, 0], noise[k, 1], noise[k, 2])
             else:
                 n_hit, n_bad, n_big = _lanes_step(S, Pb, Cb, ref[0, k], ref[1, k], ref[3, k],
-                                                  e, w, SMALL_X)
+                                                  e, w, SMALL_X, sv, noise[k, 0], noise[k, 1],
+                                                  noise[k, 2])
+                n_big += B * (1 - ideal)
+            out[k, lo:lo + m] = S[_MTH * B:_MTH * B + m]
             if n_hit > 0:
                 for v in range(m):  # hard-stop contact: the exact, sub-stepped map
                     if S[_HIT * B + v] != 0.0:
@@ -302,6 +335,9 @@ def pack(jobs: list) -> tuple:
         if j.kind != fh.FULL or j.n_sub != 1 or j.hand is not None:
             raise Unsupported("lanes: full paper plant, control period = plant period, "
                               "time-only disturbance")
+        if not (np.array_equal(j.sense_vec, j0.sense_vec)
+                and np.array_equal(j.noise, j0.noise)):
+            raise Unsupported("lanes: every lane needs the same sensors and sensor noise")
         if not (np.array_equal(j.ref, j0.ref) and np.array_equal(j.te, j0.te)
                 and np.array_equal(j.ctrl_vec[_WEIGHTS], j0.ctrl_vec[_WEIGHTS])):
             raise Unsupported("lanes: every lane needs the same reference, disturbance and "
@@ -310,22 +346,24 @@ def pack(jobs: list) -> tuple:
     C = np.ascontiguousarray(np.stack([j.ctrl_vec for j in jobs]).T)
     X0 = np.ascontiguousarray(np.stack([j.x0[:3] for j in jobs]).T)
     w = np.ascontiguousarray(j0.ctrl_vec[_WEIGHTS])
-    return P, C, X0, np.ascontiguousarray(j0.ref), np.ascontiguousarray(j0.te), w
+    return (P, C, X0, np.ascontiguousarray(j0.ref), np.ascontiguousarray(j0.te), w,
+            np.ascontiguousarray(j0.sense_vec, dtype=float), np.ascontiguousarray(j0.noise))
 
 
 def simulate_lanes(jobs: list, contract: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """theta [rad] (n, V) of each prepared job (``jointlab.fast.prepare``), and each lane's
     first diverged control period (-1: none). contract: fuse multiply-adds (faster, not the
     exact loop's rounding; see ``run_lanes_fma``)."""
-    P, C, X0, ref, te, w = pack(jobs)
+    P, C, X0, ref, te, w, sv, noise = pack(jobs)
     out = np.empty((ref.shape[1], P.shape[1]))
     status = np.empty(P.shape[1], dtype=np.int64)
-    run(P, C, X0, ref, te, w, out, status, contract)
+    run(P, C, X0, ref, te, w, sv, noise, out, status, contract)
     return out, status
 
 
 def run(P: np.ndarray, C: np.ndarray, X0: np.ndarray, ref: np.ndarray, te: np.ndarray,
-        w: np.ndarray, out: np.ndarray, status: np.ndarray, contract: bool = False) -> None:
+        w: np.ndarray, sv: np.ndarray, noise: np.ndarray, out: np.ndarray, status: np.ndarray,
+        contract: bool = False) -> None:
     """``run_lanes`` (or ``run_lanes_fma``) on ``pack``'s arrays, into out (n, V) [rad] and
     status (V,), with blocks handed to the threads _CHUNK at a time: blocks in the general
     kernel or in stop contact cost more, and numba's even split then waits for the slower
@@ -334,11 +372,15 @@ def run(P: np.ndarray, C: np.ndarray, X0: np.ndarray, ref: np.ndarray, te: np.nd
     if out.shape != (n, V) or out.dtype != np.float64 or not out.flags.c_contiguous:
         raise ValueError(f"out: a C-contiguous float64 array of shape {(n, V)} (periods, "
                          f"lanes) is needed, got {out.dtype} {out.shape}")
+    if sv.shape != (N_SENSE,) or noise.shape != (n, 3):
+        raise ValueError(f"sv: shape {(N_SENSE,)}, noise: shape {(n, 3)} are needed, got "
+                         f"{sv.shape}, {noise.shape}")
     if status.shape != (V,) or status.dtype != np.int64:
         raise ValueError(f"status: an int64 array of shape {(V,)} is needed, got "
                          f"{status.dtype} {status.shape}")
     with numba.parallel_chunksize(_CHUNK):
-        (run_lanes_fma if contract else run_lanes)(P, C, X0, ref, te, w, out, status)
+        (run_lanes_fma if contract else run_lanes)(P, C, X0, ref, te, w, sv, noise, out,
+                                                   status)
 
 
 def _guard_cache() -> None:
@@ -347,7 +389,7 @@ def _guard_cache() -> None:
 
     guard("lanes", [run_lanes, run_lanes_fma, _lanes_step, _lanes_step_fma, _lanes_step_small,
                     _lanes_step_small_fma, _block, _poly, _reduce, ssin, scos,
-                    vsin, vcos], [laws, ts_mod, hp, fh, sim_mod])
+                    vsin, vcos], [laws, ts_mod, hp, fh, sim_mod, sensing_mod])
 
 
 _guard_cache()

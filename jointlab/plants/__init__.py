@@ -91,20 +91,26 @@ def _register_builtin() -> None:
         HydraulicPaperParams,
     )
 
-    hyd_options = (*SCALE_OPTIONS, VALVE_RATIO_OPTION)
+    from jointlab.sensing import SENSING_OPTION, choose
+
+    hyd_options = (*SCALE_OPTIONS, VALVE_RATIO_OPTION, SENSING_OPTION)
 
     paper = HydraulicPaperParams.from_paper()
 
-    def _params(valve_ratio: float | None = None, **scales: float) -> HydraulicPaperParams:
-        return _params_cached(valve_ratio, tuple(sorted(scales.items())))
+    def _params(valve_ratio: float | None = None, sensing: str = "realistic",
+                **scales: float) -> HydraulicPaperParams:
+        return _params_cached(valve_ratio, sensing, tuple(sorted(scales.items())))
 
     @lru_cache(maxsize=256)  # the record is frozen: cases of one variant share it
-    def _params_cached(valve_ratio: float | None, scales: tuple) -> HydraulicPaperParams:
+    def _params_cached(valve_ratio: float | None, sensing: str,
+                       scales: tuple) -> HydraulicPaperParams:
+        from dataclasses import replace
+
         p = paper
         if valve_ratio is not None:
-            from dataclasses import replace
-
             p = replace(p, valve_ratio=float(valve_ratio))
+        if sensing != "realistic":
+            p = replace(p, sensing=choose(sensing, p.sensing))
         return p.scaled(**dict(scales))
 
     def _paper(**o: float) -> Plant:

@@ -14,6 +14,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from jointlab.errors import JointlabError, check_range
+from jointlab.sensing import SensingParams
 from jointlab.signals import JointState
 
 
@@ -79,6 +80,13 @@ class Plant(ABC):
         return {}
 
     # -- sensing ---------------------------------------------------------------------
+    @property
+    def sensing(self) -> SensingParams:
+        """The sensors the loop puts between this plant's measurement and the controller
+        (``jointlab.sensing``): the parameter record's ``sensing``, else ideal."""
+        sp = getattr(getattr(self, "params", None), "sensing", None)
+        return sp if isinstance(sp, SensingParams) else SensingParams.ideal()
+
     def set_sensor_noise(self, theta_std: float = 0.0, theta_dot_std: float = 0.0,
                          tau_std: float = 0.0) -> None:
         """White Gaussian measurement noise, standard deviations in rad, rad/s, N m."""

@@ -40,6 +40,7 @@ from jointlab.errors import JointlabError, check_range
 from jointlab.params import Param
 from jointlab.plants import PlantSpec, register_plant
 from jointlab.plants.base import Plant
+from jointlab.sensing import SENSING_OPTION, SensingParams, choose
 from jointlab.signals import JointState
 
 # params array layout
@@ -54,6 +55,29 @@ GRAVITY = 9.81
 #: allowed option values [-] or [N m] (one definition: the records' checks and the options)
 OPTION_RANGES = {"mass_scale": (0.1, 10.0), "friction_scale": (0.0, 10.0),
                  "stiffness_scale": (0.1, 10.0), "torque_noise_nm": (0.0, 100.0)}
+
+#: The ARMAR-6 elbow's sensors beyond the torque sensor model in the plant (``sensing=
+#: realistic``; ideal: the plant's measurement as it is, the strain gauge's noise and filter
+#: included). Paper 001 names the strain-gauge torque sensor only; the rest are estimates.
+ARMAR6_SENSING = SensingParams(
+    theta_quantum_rad=2.0 * math.pi / 2 ** 19,
+    theta_dot_noise_rad_s=0.002,
+    tau_quantum_nm=200.0 / 2 ** 16,
+    delay_periods=1,
+    sources=(
+        ("theta_quantum_rad", "estimate: paper 001 names no position sensor; its SAC units "
+         "(ref. [11]) carry an absolute encoder at the joint output, taken as 19 bits a turn, "
+         "2 pi / 2^19 = 1.2e-5 rad"),
+        ("theta_dot_noise_rad_s", "estimate: the velocity from the motor's incremental "
+         "encoder through the 1:160 gear; one count of a 16384-count encoder per 1 ms is "
+         "0.0024 rad/s at the output, ~0.002 rad/s rms"),
+        ("tau_noise_nm", "0 here: the strain-gauge noise (torque_noise_nm, 0.05 N m) and its "
+         "200 Hz filter are the plant's own torque-sensor model, kept as they are"),
+        ("tau_quantum_nm", "paper 001 Sec. 2.1: 'a custom, strain gauge based output torque "
+         "sensor'; its resolution an estimate: a 16-bit ADC over +-100 N m, 0.003 N m"),
+        ("delay_periods", "estimate: the sensor values reach the joint controller over the "
+         "robot's bus one 1 ms cycle later"),
+    ))
 
 
 @dataclass(frozen=True)
@@ -85,6 +109,8 @@ class ElectricJointParams:
       0.05 [choices].
     dt: period of the joint controller and of ``electric_step`` [s], 1e-3; n_sub: sub-steps
       per period [-], 4 [choices: the gear mode at ~45 Hz needs h << 1 / omega].
+    sensing: encoder counts, velocity noise, torque resolution and a one-period delay on top
+      of the torque-sensor model (``ARMAR6_SENSING``, values and sources; ideal: none).
     """
 
     gear_ratio: float = 160.0
@@ -108,6 +134,7 @@ class ElectricJointParams:
     torque_noise_nm: float = 0.05
     dt: float = 1e-3
     n_sub: int = 4
+    sensing: SensingParams = ARMAR6_SENSING
 
     def __post_init__(self) -> None:
         check_range("gear_ratio", self.gear_ratio, 1.0, 1e4)
@@ -328,8 +355,11 @@ class ElectricArmar6(Plant):
 
 
 def _factory(mass_scale: float = 1.0, friction_scale: float = 1.0,
-             stiffness_scale: float = 1.0, torque_noise_nm: float | None = None) -> Plant:
+             stiffness_scale: float = 1.0, torque_noise_nm: float | None = None,
+             sensing: str = "realistic") -> Plant:
     p = ElectricJointParams().scaled(mass_scale, friction_scale, stiffness_scale)
+    if sensing != "realistic":
+        p = replace(p, sensing=choose(sensing, p.sensing))
     if torque_noise_nm is not None:
         p = replace(p, torque_noise_nm=float(check_range("torque_noise_nm", torque_noise_nm,
                                                          *OPTION_RANGES["torque_noise_nm"])))
@@ -345,6 +375,7 @@ OPTIONS = (
           *OPTION_RANGES["stiffness_scale"]),
     Param("torque_noise_nm", ElectricJointParams().torque_noise_nm, "torque sensor noise "
           "std [N m]", *OPTION_RANGES["torque_noise_nm"]),
+    SENSING_OPTION,
 )
 
 register_plant(PlantSpec("electric-armar6", "electric", _factory, OPTIONS,

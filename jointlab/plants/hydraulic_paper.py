@@ -35,6 +35,7 @@ import numpy as np
 from jointlab.errors import JointlabError, check_range
 from jointlab.params import Param
 from jointlab.plants.base import HydraulicPlant
+from jointlab.sensing import SensingParams
 from jointlab.signals import JointState
 
 #: Sampling interval of the identified model [s].
@@ -69,6 +70,30 @@ P_A, P_BV, P_XOP, P_UOP, P_EXT = 0, 9, 12, 15, 16
 N_PLANT = 17
 #: sub-steps of a period in hard-stop contact (the stop's contact period is ~13 ms)
 CONTACT_SUBSTEPS = 20
+
+#: The Sarcos hip joint's sensors (both hydraulic plants; ``sensing=realistic``). Paper 000
+#: names the load cell and the 1 kHz digital servo only; the rest are estimates, reasoned.
+SARCOS_SENSING = SensingParams(
+    theta_quantum_rad=2.0 * math.pi / 2 ** 16,
+    theta_dot_noise_rad_s=0.01,
+    tau_noise_nm=0.1,
+    tau_quantum_nm=600.0 / 2 ** 16,
+    delay_periods=1,
+    sources=(
+        ("theta_quantum_rad", "estimate: the paper does not name the angle sensor; a "
+         "research humanoid's joint angle (potentiometer through a 16-bit ADC, or a 16-bit "
+         "absolute encoder) resolves 2 pi / 2^16 = 9.6e-5 rad"),
+        ("theta_dot_noise_rad_s", "estimate: the velocity is the angle differentiated and "
+         "low-passed; one count per 1 ms period is 0.096 rad/s, a ~50 Hz first-order filter "
+         "of that backward difference leaves ~0.01 rad/s rms"),
+        ("tau_noise_nm", "paper 000 Sec. II: 'The joints contain load cells, from which a "
+         "torque can be computed'; the noise is an estimate: a strain-gauge amplifier's "
+         "~0.05 % of a +-200 N m range, 0.1 N m rms"),
+        ("tau_quantum_nm", "estimate: a 16-bit ADC over +-300 N m, 600 / 2^16 = 0.0092 N m"),
+        ("delay_periods", "paper 000 Sec. II: 'This digital servo runs at 1Khz'; a digital "
+         "servo's sample-compute-write cycle acts on the samples one period late "
+         "(estimate: one period)"),
+    ))
 
 
 def free_step(T, inv_i, b, a2d3, d2, ak, mgl, th, om, tau, u, tau_ext):
@@ -158,7 +183,8 @@ class HydraulicPaperParams:
     stop_lower_rad / stop_upper_rad: hard stops [rad] (the paper gives only the lower one;
     the upper one at 1.8 rad is our assumption, beyond the paper's 1.1 rad trajectory);
     stop_stiffness_nm_per_rad, stop_damping_nms_per_rad: the stop contact;
-    dt: period [s].
+    dt: period [s];
+    sensing: the joint's sensors (``SARCOS_SENSING``, values and sources; ideal: perfect).
     """
 
     inertia_kgm2: float
@@ -174,6 +200,7 @@ class HydraulicPaperParams:
     stop_stiffness_nm_per_rad: float = 1.0e6
     stop_damping_nms_per_rad: float = 400.0
     dt: float = PAPER_T
+    sensing: SensingParams = SARCOS_SENSING
 
     def __post_init__(self) -> None:
         check_range("inertia_kgm2", self.inertia_kgm2, 0.0, 1e4, lo_open=True)

@@ -42,6 +42,7 @@ from jointlab.plants.hydraulic_paper import (
     HydraulicPaperParams,
 )
 from jointlab.plants.hydraulic_physical_params import HydraulicPhysicalParams
+from jointlab.sensing import SENSING_OPTION, choose
 from jointlab.signals import JointState
 
 if TYPE_CHECKING:
@@ -498,13 +499,16 @@ class HydraulicPhysical(HydraulicPlant):
 
 
 def _factory(mass_scale: float = 1.0, leakage_scale: float = 1.0,
-             valve_gain_scale: float = 1.0) -> HydraulicPhysical:
-    return HydraulicPhysical(HydraulicPhysicalParams().scaled(
-        mass_scale=mass_scale, leakage_scale=leakage_scale, valve_gain_scale=valve_gain_scale))
+             valve_gain_scale: float = 1.0, sensing: str = "realistic") -> HydraulicPhysical:
+    p = HydraulicPhysicalParams().scaled(mass_scale=mass_scale, leakage_scale=leakage_scale,
+                                         valve_gain_scale=valve_gain_scale)
+    if sensing != "realistic":
+        p = replace(p, sensing=choose(sensing, p.sensing))
+    return HydraulicPhysical(p)
 
 
 register_plant(PlantSpec(
-    "hydraulic-physical", "hydraulic", _factory, SCALE_OPTIONS,
+    "hydraulic-physical", "hydraulic", _factory, (*SCALE_OPTIONS, SENSING_OPTION),
     "physical model: Moog valve, chambers, leakage, linkage a(theta), load cell, hard stop"))
 
 __all__ = ["HydraulicPhysical", "calibrated", "linear_continuous", "paper_form", "rhs",

@@ -22,9 +22,11 @@ import numpy as np
 from jointlab.errors import JointlabError, check_range
 from jointlab.plants.hydraulic_paper import (
     PAPER_STOP_RAD,
+    SARCOS_SENSING,
     SCALE_RANGES,
     HydraulicPaperParams,
 )
+from jointlab.sensing import SensingParams
 
 PSI_PA = 6894.757293168
 #: one US gallon per minute [m^3/s].
@@ -74,6 +76,8 @@ class HydraulicPhysicalParams:
     Leakage: piston_leakage_m3_per_s_pa: laminar cross-piston leakage [m^3/(s Pa)].
     Limb: inertia_kgm2, mgl_nm, viscous_nms_per_rad (defaults read off the paper's A as for
     the paper plants), coulomb_nm (joint friction), stops.
+    Sensors: sensing, the Sarcos joint's (``hydraulic_paper.SARCOS_SENSING``: angle counts,
+    load-cell noise and resolution, one-period delay; values and sources there).
     """
 
     piston_diameter_m: float = PAPER_PISTON_DIAMETER_M / 10.0
@@ -108,6 +112,7 @@ class HydraulicPhysicalParams:
     stop_stiffness_nm_per_rad: float = 1.0e6
     stop_damping_nms_per_rad: float = 400.0
     dt: float = 1e-3
+    sensing: SensingParams = SARCOS_SENSING
 
     def __post_init__(self) -> None:
         c = check_range
