@@ -10,9 +10,9 @@ it, so a compiled run gives the log of ``jointlab.simulate.simulate`` (tests che
 The sensors (``jointlab.sensing.sample``, the plant's ``sensing`` record, noise drawn
 beforehand as ``simulate`` draws it) sit between the plant's measurement and TBVC, compiled.
 
-Supported: ``ElectricArmar6`` (torque noise yes, ``set_sensor_noise`` encoder noise no); ``TBVC`` with
-``GravityCompensation`` or no gravity law; disturbances ``NoDisturbance``, ``TorqueSteps``,
-``HandBlock``, ``PersonPush`` and a ``Sum`` of them. Otherwise ``Unsupported``.
+Supported: ``ElectricArmar6`` (torque noise yes, ``set_sensor_noise`` encoder noise no);
+``TBVC`` with ``GravityCompensation`` or no gravity law; disturbances ``NoDisturbance``,
+``TorqueSteps``, ``HandBlock``, ``PersonPush`` and a ``Sum`` of them. Otherwise ``Unsupported``.
 """
 
 from __future__ import annotations

@@ -11,8 +11,8 @@ log as ``jointlab.simulate.simulate`` (tests check it bit for bit).
 The sensors (``jointlab.sensing.sample``, the plant's ``sensing`` record, noise drawn
 beforehand as ``simulate`` draws it) sit between the plant state and the stack, compiled too.
 
-Supported: plants ``HydraulicPaper`` / ``HydraulicPaperLinear`` without ``set_sensor_noise``; the
-controller ``HydraulicTorqueServo`` whose torque law is ``FeedForwardTorque``,
+Supported: plants ``HydraulicPaper`` / ``HydraulicPaperLinear`` without ``set_sensor_noise``;
+the controller ``HydraulicTorqueServo`` whose torque law is ``FeedForwardTorque``,
 ``PositionVelocity``, ``GravityCompensation`` or a ``TorqueSum`` of them (in the order
 feed-forward, position/velocity, gravity, or any two), with up to two ``OilDampingFF``;
 disturbances ``NoDisturbance``, ``TorqueSteps``, ``Hand`` and a ``Sum`` of time-only parts

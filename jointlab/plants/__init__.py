@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import Any
 
 from jointlab.errors import JointlabError
 from jointlab.params import Param
@@ -90,7 +91,6 @@ def _register_builtin() -> None:
         HydraulicPaperLinear,
         HydraulicPaperParams,
     )
-
     from jointlab.sensing import SENSING_OPTION, choose
 
     hyd_options = (*SCALE_OPTIONS, VALVE_RATIO_OPTION, SENSING_OPTION)
@@ -113,10 +113,10 @@ def _register_builtin() -> None:
             p = replace(p, sensing=choose(sensing, p.sensing))
         return p.scaled(**dict(scales))
 
-    def _paper(**o: float) -> Plant:
+    def _paper(**o: Any) -> Plant:
         return HydraulicPaper(_params(**o))
 
-    def _paper_lin(**o: float) -> Plant:
+    def _paper_lin(**o: Any) -> Plant:
         return HydraulicPaperLinear(_params(**o))
 
     register_plant(PlantSpec("hydraulic-paper", "hydraulic", _paper, hyd_options,
