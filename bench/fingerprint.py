@@ -2,12 +2,18 @@
 
     python bench/fingerprint.py OUT.json            # write this tree's fingerprint
     python bench/fingerprint.py OUT.json --compare BASE.json   # and list what moved
+    python bench/fingerprint.py OUT.json --set sensing=ideal --compare BASE.json
 
 For every run of ``jointlab reproduce`` (defaults and variants) it records each metric
 (exact, as ``float.hex``) and a SHA-256 of every log column; for a batch of variants of each
 experiment the compiled kernels can run it records the batch table (fast path, and the
 one-by-one reference), and the lanes path's theta for a grid of gains. A redesign that keeps
 every number gives the same file. Exit code 1 when ``--compare`` finds a difference.
+
+``--set KEY=VALUE`` (repeatable) adds that key to every run, batch variant and lanes case
+(an experiment that does not take the key refuses it); the batch tables then leave out its
+column, so a fingerprint with ``--set sensing=ideal`` compares with one of a tree that had
+no such key (``sensing=ideal`` must reproduce that tree's numbers bit for bit).
 """
 
 from __future__ import annotations
@@ -37,13 +43,13 @@ def _col_hash(a) -> str:
                           ).hexdigest()[:16]
 
 
-def runs() -> dict:
+def runs(extra: dict | None = None) -> dict:
     from jointlab import experiments
     from jointlab.reproduce import _variants
 
     out = {}
     for name, sets, label, _f, _n in _variants():
-        res = experiments.run_experiment(name, dict(sets), plots=False)
+        res = experiments.run_experiment(name, dict(sets) | dict(extra or {}), plots=False)
         out[f"{name}[{label}]"] = {
             "metrics": {k: _num(v) for k, v in res.metrics.items()},
             "logs": {lab: {c: _col_hash(lg[c]) for c in lg.names}
@@ -61,19 +67,22 @@ BATCHES = (
 )
 
 
-def batches() -> dict:
+def batches(extra: dict | None = None) -> dict:
     from jointlab.batch import run_batch, run_one_by_one
 
+    extra = dict(extra or {})
     out = {}
     for name, variants in BATCHES:
+        variants = [v | extra for v in variants]
         for tag, df in (("fast", run_batch(name, variants)),
                         ("slow", run_one_by_one(name, variants))):
-            cols = {c: [_num(x) for x in df[c].tolist()] for c in df.columns if c != "fast"}
+            cols = {c: [_num(x) for x in df[c].tolist()] for c in df.columns
+                    if c != "fast" and c not in extra}
             out[f"{name}:{tag}"] = cols
     return out
 
 
-def lanes() -> dict:
+def lanes(extra: dict | None = None) -> dict:
     from jointlab import experiments
     from jointlab.fast import prepare
     from jointlab.fast.lanes import simulate_lanes
@@ -82,7 +91,7 @@ def lanes() -> dict:
     for k in np.linspace(1000.0, 20000.0, 5):
         for v in np.linspace(20.0, 400.0, 5):
             c = experiments.build_cases("hyd-step", {"k_pos": float(k), "k_vel": float(v),
-                                                     "settle_s": 0.8}).cases[0]
+                                                     "settle_s": 0.8, **(extra or {})}).cases[0]
             jobs.append(prepare(c.plant, c.controller, c.reference, c.duration,
                                 c.disturbance, c.x0))
     th, status = simulate_lanes(jobs)
@@ -93,8 +102,16 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("out")
     ap.add_argument("--compare", default=None)
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="add this key to every case (repeatable)")
     a = ap.parse_args(argv)
-    fp = {"runs": runs(), "batches": batches(), "lanes": lanes()}
+    extra = {}
+    for kv in a.set:
+        k, sep, v = kv.partition("=")
+        if not sep or not k:
+            ap.error(f"--set {kv!r}: expected KEY=VALUE")
+        extra[k.strip()] = v.strip()
+    fp = {"runs": runs(extra), "batches": batches(extra), "lanes": lanes(extra)}
     with open(a.out, "w") as f:
         json.dump(fp, f, indent=1, sort_keys=True)
     if a.compare is None:

@@ -133,11 +133,12 @@ def test_bad_input_raises_jointlab_error():
 
 def test_torque_servo_holds_the_limb_against_leakage():
     """Physics: tau_des = M g l sin(theta) / DC gain holds the limb still (the closed-loop
-    gravity model) and tau settles at the servo's DC gain times tau_des."""
+    gravity model) and tau settles at the servo's DC gain times tau_des (ideal sensors: the
+    physics to 1e-6, below one angle count)."""
     from jointlab.control import HydraulicTorqueServo
     from jointlab.trajectories import TorqueProfile
 
-    plant = make_plant("hydraulic-paper")
+    plant = make_plant("hydraulic-paper", sensing="ideal")
     th = 0.7
     support = -plant.gravity_torque(th)
     gain = plant.torque_servo_dc_gain(90.0)

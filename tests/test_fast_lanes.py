@@ -85,7 +85,9 @@ def test_fused_multiply_add_lanes_round_differently_but_stay_close():
     """contract=True fuses a * b + c: free motion and the first impact stay within 1e-12 rad
     of the exact loop; a limb chattering on the stop (chaotic) amplifies the rounding
     difference to ~3e-8 rad, which is why the exact rounding is the default."""
-    variants = [{"k_od": k, "mass_scale": m} for k in (500.0, 1700.0) for m in (0.7, 1.4)] * 40
+    # ideal sensors: quantised angles absorb the last-bit differences this test looks for
+    variants = [{"k_od": k, "mass_scale": m, "sensing": "ideal"} for k in (500.0, 1700.0)
+                for m in (0.7, 1.4)] * 40
     jobs = _jobs("hyd-hard-stop", variants)
     exact = run_jobs(_jobs("hyd-hard-stop", variants))
     theta, status = simulate_lanes(jobs, contract=True)
@@ -97,7 +99,8 @@ def test_fused_multiply_add_lanes_round_differently_but_stay_close():
     assert early <= 1e-12
     assert 1e-12 < late <= 1e-7  # rounds differently (so it really fused), stays close
     assert not np.array_equal(theta, plain)
-    step = _jobs("hyd-step", [{"k_pos": k} for k in np.linspace(1000.0, 20000.0, 130)])
+    step = _jobs("hyd-step", [{"k_pos": k, "sensing": "ideal"}
+                              for k in np.linspace(1000.0, 20000.0, 130)])
     th_step, _ = simulate_lanes(step, contract=True)
     for i, r in enumerate(run_jobs(step)):
         assert np.max(np.abs(th_step[:, i] - r["theta"])) <= 1e-12
@@ -124,8 +127,10 @@ def test_blocks_switch_between_the_small_angle_and_general_kernels_exactly():
     from jointlab.fast import lanes
     from jointlab.fast._cache import rebind
 
-    variants = [{"step_rad": 0.4, "start_rad": s, "k_pos": k} for s in (0.2, 0.5, 0.8)
-                for k in np.linspace(2000.0, 12000.0, 50)]
+    # ideal sensors: with others every block takes the general kernel (a measured angle
+    # may stray past SMALL_X)
+    variants = [{"step_rad": 0.4, "start_rad": s, "k_pos": k, "sensing": "ideal"}
+                for s in (0.2, 0.5, 0.8) for k in np.linspace(2000.0, 12000.0, 50)]
     by_start: dict[float, list] = {}
     for v in variants:
         by_start.setdefault(v["start_rad"], []).append(v)

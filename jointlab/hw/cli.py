@@ -11,7 +11,7 @@ def cmd_serve_sim(args: argparse.Namespace) -> int:
     from jointlab.hw.server import serve_sim
 
     serve_sim(args.plant, args.host, args.port, load_key(args.key_file), args.duration,
-              watchdog_s=args.watchdog_ms * 1e-3)
+              watchdog_s=args.watchdog_ms * 1e-3, sensing=args.sensing)
     return 0
 
 
@@ -31,6 +31,7 @@ def add_parser(sub) -> None:
     """Add ``serve-sim`` and ``log`` to the jointlab CLI."""
     from jointlab.cli import input_file
     from jointlab.errors import JointlabError
+    from jointlab.sensing import SENSING_CHOICES
 
     def port(s: str) -> int:
         try:
@@ -69,6 +70,9 @@ def add_parser(sub) -> None:
     p.add_argument("--watchdog-ms", type=millis, default=20.0,
                    help="the joint's own watchdog: safe stop after this long without a "
                         "command [ms] (default 20; allowed [1, 60000])")
+    p.add_argument("--sensing", choices=SENSING_CHOICES, default="realistic",
+                   help="the simulated joint's sensors: realistic (the plant record's "
+                        "quantisation, noise, one-period delay; default) or ideal")
     p.set_defaults(func=cmd_serve_sim)
 
     p = sub.add_parser("log", help="hardware run logs (MCAP)")

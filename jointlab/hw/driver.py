@@ -18,6 +18,7 @@ from abc import ABC, abstractmethod
 from jointlab.disturbances import NoDisturbance
 from jointlab.errors import JointlabError
 from jointlab.plants.base import Plant
+from jointlab.sensing import SensorStream
 from jointlab.signals import JointState, Start, StartState
 
 
@@ -84,7 +85,9 @@ class InProcessDriver(Driver):
     Each ``read`` advances the plant by as many periods ``plant.dt`` as the wall clock has
     passed since ``start`` (rounded to the nearest period, so a loop waking on its deadlines
     sees exactly one step a cycle), holding the last command written, with the optional
-    disturbance torque [N m] applied every plant period.
+    disturbance torque [N m] applied every plant period. The plant's sensors
+    (``plant.sensing``, ``jointlab.sensing``) are applied here, once a plant period: this
+    driver is the simulated joint, the loop reading it adds none.
     """
 
     def __init__(self, plant: Plant, disturbance=None, max_catch_up: int = 1000) -> None:
@@ -100,10 +103,14 @@ class InProcessDriver(Driver):
         self._meas: JointState | None = None
         self._fresh = False
         self._caught_up = 0
+        self._sensors = None if plant.sensing.is_ideal else SensorStream(plant.sensing)
 
     def start(self, x0: Start | None = None, timeout_s: float = 1.0) -> float:
         x0 = x0 or StartState(0.0, 0.0)
         self._meas = self.plant.reset(x0.theta, x0.theta_dot, x0.tau)
+        if self._sensors is not None:
+            self._sensors.start(self._meas)
+            self._meas = self._sensors.read(self._meas)
         self.disturbance.reset()
         self._u = self.plant.safe_command()
         self._stopped = False
@@ -128,6 +135,8 @@ class InProcessDriver(Driver):
             t = self._steps * dt
             te = self.disturbance.torque(t, self.plant.true_state())
             self._meas = self.plant.step(u, te)
+            if self._sensors is not None:
+                self._meas = self._sensors.read(self._meas)
             self._steps += 1
         self._fresh = True
 

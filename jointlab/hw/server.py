@@ -75,6 +75,7 @@ from jointlab.hw.protocol import (
     peek_header,
 )
 from jointlab.plants.base import Plant
+from jointlab.sensing import SensorStream
 
 #: a session id offered in a CHALLENGE is good for this slot and the next [s]
 COOKIE_SLOT_S = 1.0
@@ -171,7 +172,17 @@ class JointServer:
         self.send_errors = 0
         self._budget = self.verify_budget
         self._versions_told: set = set()
-        self.plant.reset(0.0, 0.0, None)
+        # the simulated joint's sensors (``plant.sensing``): applied here, once a plant period;
+        # the client's loop reads the MEAS as a robot's sensors and adds none
+        self._sensors = None if plant.sensing.is_ideal else SensorStream(plant.sensing)
+        self._reset_plant(0.0, 0.0, None)
+
+    def _reset_plant(self, theta: float, theta_dot: float, tau: float | None) -> None:
+        """Put the simulated joint at (theta [rad], theta_dot [rad/s], tau [N m] or None: the
+        holding torque), its sensors restarted on it."""
+        meas = self.plant.reset(theta, theta_dot, tau)
+        if self._sensors is not None:
+            self._sensors.start(meas)
 
     @property
     def address(self) -> tuple[str, int]:
@@ -245,7 +256,7 @@ class JointServer:
         self._connect_owner(addr)
         if pkt.ptype == RESET:
             th, om, tau, _nonce = pkt.values
-            self.plant.reset(th, om, None if pkt.flags & F_HOLD else tau)
+            self._reset_plant(th, om, None if pkt.flags & F_HOLD else tau)
             self.steps = 0
             self.resets += 1
         self.stopped = False
@@ -387,6 +398,8 @@ class JointServer:
         self.catch_up_steps += n - 1
         for _ in range(n):
             meas = self.plant.step(u, 0.0)
+            if self._sensors is not None:
+                meas = self._sensors.read(meas)
             self.steps += 1
         if self.peer is None or not self.session:
             return
@@ -460,13 +473,13 @@ class JointServer:
 
 def serve_sim(plant_name: str, host: str = "127.0.0.1", port: int = 0,
               key: bytes | None = None, duration_s: float | None = None,
-              out=sys.stdout, watchdog_s: float = 0.02) -> dict:
+              out=sys.stdout, watchdog_s: float = 0.02, sensing: str = "realistic") -> dict:
     """``jointlab serve-sim``: build the plant, print ``listening udp://HOST:PORT``, serve,
     print the stats as one JSON line at the end. watchdog_s: safe stop after this long
-    without a command [s]."""
+    without a command [s]; sensing: the simulated sensors, realistic or ideal."""
     from jointlab.plants import make_plant
 
-    plant = make_plant(plant_name)
+    plant = make_plant(plant_name, sensing=sensing)
     check_range("watchdog_s", watchdog_s, plant.dt, 60.0)
     server = JointServer(plant, host, port, key,
                          watchdog_ticks=max(1, int(round(watchdog_s / plant.dt))),

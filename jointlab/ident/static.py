@@ -39,14 +39,31 @@ def _support(rec: Record) -> np.ndarray:
     return rec.tau + te
 
 
+def velocity_noise_rad_s(theta_dot: np.ndarray) -> float:
+    """The white-noise std of a velocity signal [rad/s], from the median absolute
+    sample-to-sample change (robust to the motion itself): 1.4826 MAD / sqrt(2)."""
+    d = np.diff(np.asarray(theta_dot, dtype=float))
+    if d.size == 0:
+        return 0.0
+    return float(1.4826 * np.median(np.abs(d)) / math.sqrt(2.0))
+
+
 def find_holds(rec: Record, still_rad_s: float = 0.01, min_hold_s: float = 1.0,
                settle_fraction: float = 0.5) -> list[tuple[int, int]]:
     """Index ranges [i0, i1) where |theta_dot| < still_rad_s [rad/s] for at least
-    min_hold_s [s]; the first settle_fraction of each is dropped (settling)."""
+    min_hold_s [s]; the first settle_fraction of each is dropped (settling). A velocity
+    whose sample-to-sample noise (``velocity_noise_rad_s``) is above still_rad_s / 10 is
+    first averaged over the window that brings it to still_rad_s / 5 (a sensor's noise
+    would otherwise break every hold)."""
     check_range("still_rad_s", still_rad_s, 0.0, 100.0, lo_open=True)
     check_range("min_hold_s", min_hold_s, 0.0, 1e5, lo_open=True)
     check_range("settle_fraction", settle_fraction, 0.0, 1.0, hi_open=True)
-    still = np.abs(rec.theta_dot) < still_rad_s
+    om = rec.theta_dot
+    sigma = velocity_noise_rad_s(om)
+    if sigma > still_rad_s / 10.0:
+        w = int(math.ceil((5.0 * sigma / still_rad_s) ** 2))
+        om = np.convolve(om, np.full(w, 1.0 / w), mode="same")
+    still = np.abs(om) < still_rad_s
     edges = np.diff(np.concatenate([[0], still.astype(int), [0]]))
     starts, ends = np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0]
     n_min = int(round(min_hold_s / rec.dt))
