@@ -17,9 +17,11 @@ TRUE = HydraulicPaperParams.from_paper()
 @pytest.fixture(scope="module")
 def paper_run():
     """30 s multisine on the valve of the paper's model held at 0.5 rad, sensor noise
-    theta 1e-4 rad and tau 0.5 N m (the issue's case)."""
+    theta 1e-4 rad and tau 0.5 N m (the issue's case); no other sensors (sensing=ideal: the
+    record's velocity noise and delay bias this fit, docs/sensing.md)."""
     return run_experiment("ident-valve", {"plant": "hydraulic-paper-linear", "duration_s": 30,
-                                          "theta_noise_rad": 1e-4, "tau_noise_nm": 0.5})
+                                          "theta_noise_rad": 1e-4, "tau_noise_nm": 0.5,
+                                          "sensing": "ideal"})
 
 
 def _truth(theta_op):
@@ -116,7 +118,8 @@ def test_unstructured_fits_for_comparison(paper_run):
 @pytest.mark.skipif("hydraulic-physical" not in plant_names(),
                     reason="physical plant not registered")
 def test_physical_plant_bode_fit_and_parameters():
-    res = run_experiment("hyd-bode", {"duration_s": 30})
+    # ideal sensors: with realistic ones the fit is biased (docs/sensing.md)
+    res = run_experiment("hyd-bode", {"duration_s": 30, "sensing": "ideal"})
     m = res.metrics
     assert res.params["plant"] == "hydraulic-physical"
     assert m["fit_percent_tau_below_10hz"] >= 90

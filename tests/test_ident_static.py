@@ -58,7 +58,8 @@ def test_kod_from_drop_within_2_pct(drop, holds):
 
 
 def test_inertia_from_noise_free_drop():
-    res = run_experiment("ident-drop", {"tau_noise_nm": 0.0, "theta_noise_rad": 0.0})
+    res = run_experiment("ident-drop", {"tau_noise_nm": 0.0, "theta_noise_rad": 0.0,
+                                        "sensing": "ideal"})
     fit = fit_inertia(load_log(res.logs["drop"]))
     assert fit.inertia_kgm2 == pytest.approx(TRUE.inertia_kgm2, rel=0.01)
     assert fit.viscous_nms_per_rad == pytest.approx(TRUE.viscous_nms_per_rad, rel=0.05)
