@@ -167,7 +167,8 @@ class Sensors:
         """Reset on the first measurement (it is also the held sample of period 0)."""
         self._k = 0
         n = self._row(0)
-        self._held = sense(self._sv, meas.theta, meas.theta_dot, meas.tau, n[0], n[1], n[2])
+        self._held = sense(self._sv, meas.theta, meas.theta_dot, meas.tau, float(n[0]),
+                           float(n[1]), float(n[2]))
 
     def _row(self, k: int):
         return self._noise[k]

@@ -50,7 +50,17 @@ def test_reproduce_writes_report(tmp_path, capsys):
     assert main(["reproduce", "--out", str(tmp_path), "-q"]) == 0
     assert (tmp_path / "index.html").exists()
     claims = json.loads((tmp_path / "claims.json").read_text())
-    assert claims and all(c["as_expected"] for c in claims if c["experiment"].startswith("hyd"))
+    # with the default realistic sensors these read the sensors' limits (docs/sensing.md):
+    # the holds' velocity noise floor and the Bode fit's bias; every other hyd claim holds
+    sensor_limited = {("hyd-gravity-hold", "max_abs_velocity_rad_s"),
+                      ("hyd-bode", "fit_percent_tau_below_10hz"),
+                      ("hyd-bode", "fit_percent_theta_dot_below_10hz"),
+                      ("hyd-bode", "max_abs_param_error_pct")}
+    hyd = [c for c in claims if c["experiment"].startswith("hyd")]
+    assert hyd and all(c["as_expected"] for c in hyd
+                       if (c["experiment"], c["metric"]) not in sensor_limited)
+    assert {(c["experiment"], c["metric"]) for c in hyd if not c["as_expected"]} \
+        == sensor_limited
     out = capsys.readouterr().out
     meant = [c for c in claims if c["expected"]]
     assert f"{sum(c['holds'] for c in meant)} of {len(meant)} hold" in out  # in the terminal

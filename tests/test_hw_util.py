@@ -17,11 +17,13 @@ def cli(*args: str) -> list[str]:
 
 
 def start_server(plant: str = "hydraulic-paper", key_file=None,
-                 watchdog_ms: float | None = None, port: int = 0
-                 ) -> tuple[subprocess.Popen, int]:
+                 watchdog_ms: float | None = None, port: int = 0,
+                 sensing: str | None = None) -> tuple[subprocess.Popen, int]:
     """A ``jointlab serve-sim`` process on loopback (``port`` 0: a free one); returns
     (process, port)."""
     args = ["serve-sim", "--plant", plant, "--port", str(port)]
+    if sensing is not None:
+        args += ["--sensing", sensing]
     if watchdog_ms is not None:
         args += ["--watchdog-ms", str(watchdog_ms)]
     if key_file is not None:

@@ -36,13 +36,14 @@ def test_step_stays_below_the_torque_the_actuator_can_give():
 def test_gravity_hold_with_the_servo_gain_taken_per_angle():
     # The paper fitted f(theta) on the servoed joint; on this plant the servo's DC gain
     # follows the moment arm, so the closed-loop model is support(theta) / gain(theta).
-    plant = make_plant("hydraulic-physical")
+    # Ideal sensors: the velocity itself (realistic ones read a 0.01 rad/s noise floor).
+    plant = make_plant("hydraulic-physical", sensing="ideal")
     th = np.linspace(-0.5, 1.3, 40)
     f = np.array([-plant.gravity_torque(x) / plant.torque_servo_dc_gain(90.0, x) for x in th])
     model = GravityModel.fit(th, f, terms=("c_sin", "c_cos", "c0", "c_lin"))
     for pos in (-0.4, 0.4, 1.2):
         ctrl = HydraulicTorqueServo(90.0, GravityCompensation(model))
         hand = Hand(hold_at(pos), stiffness=3000.0, damping=200.0, release_s=0.5)
-        lg = simulate(make_plant("hydraulic-physical"), ctrl, Hold(), 2.5, hand,
+        lg = simulate(make_plant("hydraulic-physical", sensing="ideal"), ctrl, Hold(), 2.5, hand,
                       StartState(pos, 0.0))
         assert np.abs(lg.window(0.5, np.inf)["theta_dot"]).max() < 0.01, pos

@@ -19,7 +19,8 @@ from jointlab.ident.logs import load_log
 from jointlab.ident.structured import fit_structured
 from jointlab.log import Log
 
-NOISE_FREE = {"tau_noise_nm": 0.0, "theta_noise_rad": 0.0}
+# no noise at all: the plant's own noise off and ideal sensors (the server too, below)
+NOISE_FREE = {"tau_noise_nm": 0.0, "theta_noise_rad": 0.0, "sensing": "ideal"}
 COMPARED = ("inertia_kgm2", "gravity_stiffness_nm_per_rad", "d1_per_s", "d2_per_s",
             "a2d3_nm_per_rad", "ak_nm_per_s")
 
@@ -93,7 +94,7 @@ def test_missing_valve_ratio_is_an_error_not_a_silent_one(sim_log, tmp_path, cap
 
 def test_robot_path_ident_valve_identifies_within_3pct_of_simulation(sim_log, tmp_path,
                                                                      capsys):
-    proc, port = start_server("hydraulic-paper")
+    proc, port = start_server("hydraulic-paper", sensing="ideal")
     try:
         r = subprocess.run(cli("run", "ident-valve", "--robot", f"udp://127.0.0.1:{port}",
                                "--duration", "4", "--out", str(tmp_path), "--json"),

@@ -162,13 +162,15 @@ def test_controllers_safe_on_nan_and_bad_mode():
 
 
 def test_lltc_tracks_torque_against_the_blocked_arm():
-    """Pure LLTC (no TBVC) against the hand: the measured torque reaches the set point."""
+    """Pure LLTC (no TBVC) against the hand: the measured torque reaches the set point (ideal
+    sensors: with the one-period delay of realistic sensing these delay-free gains do not,
+    docs/sensing.md)."""
     from jointlab.contact import HandBlock
     from jointlab.plants import make_plant
     from jointlab.simulate import simulate
     from jointlab.trajectories import Hold
 
-    pl = make_plant("electric-armar6", torque_noise_nm=0.0)
+    pl = make_plant("electric-armar6", torque_noise_nm=0.0, sensing="ideal")
     c = LowLevelTorqueControl(PITorqueLoop(k_ff=1 / pl.params.torque_per_amp_nm_per_a))
     lg = simulate(pl, c, Hold(tau_ff=8.0), 1.5, HandBlock(angle_rad=0.0),
                   JointState(0.0, 0.0, 0.0))

@@ -71,7 +71,7 @@ def option_params(family: str, names: tuple[str, ...]) -> tuple[Param, ...]:
     return tuple(out)
 
 
-def make_plant(name: str, **options: float) -> Plant:
+def make_plant(name: str, **options: float | str) -> Plant:
     """Build plant ``name``; unknown names or option keys raise a JointlabError listing the
     valid ones."""
     spec = PLANTS.get(name)
