@@ -23,7 +23,8 @@ from jointlab.files import check_output_dir, guard_inputs
 from jointlab.params import did_you_mean
 
 #: modules that add subcommands; missing ones are skipped
-SUBCOMMAND_MODULES = ("jointlab.ident.cli", "jointlab.hw.cli", "jointlab.sweep.cli")
+SUBCOMMAND_MODULES = ("jointlab.ident.cli", "jointlab.hw.cli", "jointlab.sweep.cli",
+                      "jointlab.tune.cli")
 
 
 #: longest line of an error message the CLI prints [characters]
@@ -94,14 +95,20 @@ def _fmt(v) -> str:
 
 def _option_note(exp, key: str) -> str:
     """For a plant option that not every plant of the experiment takes: which do."""
-    from jointlab.plants import PLANTS
+    from jointlab.plants import PLANTS, PlantChoices
+    from jointlab.plants.identified import FILE_OPTIONS
 
     if key not in exp.plant_options:
         return ""
     choices = exp.param("plant").choices
     plants = choices() if callable(choices) else (choices or ())
     takes = [n for n in plants if key in PLANTS[n].option_names]
-    return "" if len(takes) == len(plants) else f" (plant option of {', '.join(takes)} only)"
+    files = isinstance(plants, PlantChoices) and \
+        key in {o.name for o in FILE_OPTIONS.get(plants.family, ())}
+    if files:
+        takes.append("model files")
+    return "" if len(takes) == len(plants) + files \
+        else f" (plant option of {', '.join(takes)} only)"
 
 
 def cmd_list(args: argparse.Namespace) -> int:
@@ -118,6 +125,7 @@ def cmd_list(args: argparse.Namespace) -> int:
     print("\nplants:")
     for n, s in PLANTS.items():
         print(f"  {n:28s} [{s.family}] {s.doc}")
+    print(f"  {'FILE.json':28s} [hydraulic] a model file: jointlab identify LOG --save FILE.json")
     return 0
 
 
@@ -135,6 +143,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     from jointlab import experiments
 
     sets = parse_sets(args.set)
+    if args.gains is not None:  # the file's gains under the --set values
+        from jointlab.tune.gains_file import apply_gains
+
+        sets = apply_gains(args.name, sets, args.gains)
     if args.robot:
         if args.key_file is not None and str(args.robot).startswith("udp://"):
             from jointlab.files import check_input
@@ -203,10 +215,17 @@ def _print_result(res, as_json: bool) -> None:
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
+    from jointlab.plants import plant_choices
     from jointlab.reproduce import claim_summary, reproduce
 
+    hyd = plant_choices("hydraulic")
+    for f in args.plant:  # a bad file: one line, before any run
+        if f not in hyd:
+            raise JointlabError(f"--plant {f!r}: not a hydraulic plant; expected "
+                                f"{', '.join(hyd)}, {hyd.also}")
     check_output_dir(args.out)
-    path = reproduce(Path(args.out), progress=not args.quiet, keep_runs=args.keep_runs)
+    path = reproduce(Path(args.out), progress=not args.quiet, keep_runs=args.keep_runs,
+                     plants=tuple(args.plant))
     claims = json.loads((Path(args.out) / "claims.json").read_text())
     for line in claim_summary(claims):
         print(line)
@@ -258,6 +277,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a parameter")
     p.add_argument("--out", type=Path, default=None, help="write logs, plots, metrics here")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--gains", type=input_file, default=None, metavar="FILE",
+                   help="gains file from jointlab tune (its experiment and plant must match; "
+                        "--set values override it)")
     p.add_argument("--robot", default=None, metavar="URL",
                    help="run on a robot driver instead of simulating, e.g. udp://127.0.0.1:9870 "
                         "or inproc://")
@@ -289,6 +311,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.add_argument("--keep-runs", action="store_true",
                    help="also keep every run's logs (CSV, ~170 MB) in OUT/runs")
+    p.add_argument("--plant", action="append", default=[], metavar="PLANT",
+                   help="add a variant of every hyd-* experiment on this hydraulic plant "
+                        "(a registered one or a model file FILE.json); repeatable")
     p.set_defaults(func=cmd_reproduce)
     for mod in SUBCOMMAND_MODULES:
         try:
@@ -317,6 +342,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         with guard_inputs():  # no command writes over a file it read
             args = ap.parse_args(argv)
+            args.argv = list(sys.argv[1:] if argv is None else argv)  # e.g. for provenance
             return int(args.func(args) or 0)
     except JointlabError as e:
         return _error(str(e))

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 import re
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -43,7 +43,7 @@ class Param:
     lo: float = -math.inf
     hi: float = math.inf
     kind: str = "float"  # float | int | str | bool | floats (comma-separated list)
-    choices: tuple[str, ...] | Callable[[], list[str]] | None = None
+    choices: tuple[str, ...] | Callable[[], Sequence[str]] | None = None
 
     @property
     def unit(self) -> str:
@@ -64,7 +64,8 @@ class Param:
         """The allowed values, in words."""
         if self.kind == "str":
             ch = self.choices() if callable(self.choices) else self.choices
-            return "one of " + ", ".join(ch or ())
+            also = getattr(ch, "also", "")  # e.g. plants: "or a model file ..."
+            return "one of " + ", ".join(ch or ()) + (f", {also}" if also else "")
         if self.kind == "bool":
             return "true or false"
         what = {"float": "a number", "int": "an integer",

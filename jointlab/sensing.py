@@ -173,6 +173,11 @@ class Sensors:
     def _row(self, k: int):
         return self._noise[k]
 
+    @property
+    def held(self) -> JointState:
+        """The sample the controller gets next with a delay (the first one after ``start``)."""
+        return JointState(*self._held)
+
     def read(self, meas: JointState) -> JointState:
         """This period's measurement as the controller gets it."""
         n = self._row(self._k)

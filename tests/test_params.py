@@ -3,6 +3,8 @@ come from the plant; one case builder and no private keys in the params."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
 from jointlab import experiments
@@ -18,7 +20,7 @@ from jointlab.control.torque_servo import (
     OilDampingFF,
 )
 from jointlab.errors import JointlabError
-from jointlab.plants import PLANTS, make_plant
+from jointlab.plants import make_plant, plant_spec
 from jointlab.plants.electric import OPTION_RANGES
 from jointlab.plants.hydraulic_paper import (
     SCALE_RANGES,
@@ -27,6 +29,10 @@ from jointlab.plants.hydraulic_paper import (
 )
 
 #: overrides that keep each experiment's simulated time short (the test is about keys)
+_DATA = Path(__file__).parent / "data"
+_ARM2 = {"robot": str(_DATA / "two_link.urdf"),
+         "actuators": str(_DATA / "two_link_actuators.json")}
+_LEG2 = {"robot": str(_DATA / "leg.urdf"), "actuators": str(_DATA / "leg_actuators.json")}
 SHORT: dict[str, dict] = {
     "hyd-backdrive-slow": {"freq_hz": 1.0, "cycles": 0.5},
     "hyd-backdrive-fast": {"cycles": 0.5},
@@ -55,6 +61,16 @@ SHORT: dict[str, dict] = {
                      "hold_s": 0.8},
     "tbvc-naive-vs-proposed": {"omega_des": "1.0", "tau_des": "5", "contact_angle_rad": 0.3,
                                "hold_s": 0.8},
+    # the limb experiments on the 2-link test chains of tests/data
+    "arm-gravity-hold": {**_ARM2, "n_configs": 1, "settle_s": 0.1, "hold_s": 0.1},
+    "arm-active-damping": {**_ARM2, "duration_s": 0.7, "start_rad": "0.5,1.5"},
+    "arm-tbvc-contact": {**_ARM2, "start_rad": "0.3,0.5", "contact_s": 0.3, "rest_s": 0.5},
+    "arm-backdrive": {**_ARM2, "start_rad": "0.3,0.5", "contact_s": 0.3, "push_s": 0.1,
+                      "resume_s": 0.6},
+    "leg-quintic": {**_LEG2, "start_rad": "0,-0.3", "to_rad": "0.8,-1.2", "move_s": 0.1,
+                    "k_pos": "4500,1000", "k_vel": "250,50"},
+    "leg-stiffness": {**_LEG2, "start_rad": "0.3,-0.6", "k_pos": "4500,1000",
+                      "k_vel": "250,50", "duration_s": 1.0},
 }
 
 
@@ -79,6 +95,8 @@ class Recorder(dict):
 
 
 def _plants(exp) -> list[str]:
+    if "plant" not in {q.name for q in exp.params}:  # a limb experiment: robot=, no plant=
+        return []
     choices = exp.param("plant").choices
     return list(choices() if callable(choices) else choices)
 
@@ -88,21 +106,26 @@ def test_registry_is_covered():
 
 
 @pytest.mark.parametrize("name", sorted(SHORT))
-def test_declared_keys_are_the_keys_used(name):
+def test_declared_keys_are_the_keys_used(name, paper_model_file):
     """Build + metrics with the default plant read every key the experiment declares, and
     nothing else (an undeclared key would raise KeyError). A plant option counts as used when
-    building with any of the experiment's plants reads it (valve_ratio: the paper plants)."""
+    building with any of the experiment's plants reads it (valve_ratio: the paper plants;
+    model_draw, model_spread: a model file, drawn)."""
     exp = experiments.get(name)
     p = Recorder(exp.resolve(SHORT[name]))
     cases = exp.build(p)
     exp.metrics(p, {c.label: experiments.simulate_case(c) for c in cases})
     used = set(p.read)
-    for plant in _plants(exp):
-        q = Recorder(exp.resolve({**SHORT[name], "plant": plant}))
+    plants = _plants(exp)
+    files = [paper_model_file] if getattr(exp.param("plant").choices(), "family", "") == \
+        "hydraulic" else []
+    for plant in plants + files:
+        draw = {"model_draw": 1} if plant in files else {}
+        q = Recorder(exp.resolve({**SHORT[name], "plant": plant, **draw}))
         exp.build(q)
         used |= q.read
         # the params hold exactly the plant options that this plant takes
-        takes = set(PLANTS[plant].option_names)
+        takes = set(plant_spec(plant).option_names)
         assert set(q) & set(exp.plant_options) == takes & set(exp.plant_options), plant
     declared = {q.name for q in exp.params}
     assert used == declared, (f"declared, not read: {sorted(declared - used)}; "

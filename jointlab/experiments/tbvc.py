@@ -45,7 +45,7 @@ from jointlab.figures import (
 )
 from jointlab.log import Log
 from jointlab.models import GravityModel
-from jointlab.plants import make_plant, option_params, plant_names
+from jointlab.plants import make_plant, option_params, plant_choices
 from jointlab.signals import Reference, StartState
 
 FREE_SKIP_S = 0.5  # start of the free motion left out of the velocity error [s]
@@ -78,7 +78,7 @@ def _keys(omega, tau, angle, gme=0.0, mode: str | None = "proposed",
               choices=MODES),)
     return (
         Param("plant", "electric-armar6", "joint model", kind="str",
-              choices=lambda: plant_names("electric")),
+              choices=lambda: plant_choices("electric")),
         Param("omega_des", omega, "desired velocity [rad/s]", -3.0, 3.0, kind=kind_w),
         Param("tau_des", tau, "desired torque magnitude [N m] (its sign follows omega_des)",
               0.0, 40.0, kind=kind_t),

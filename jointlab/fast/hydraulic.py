@@ -11,7 +11,8 @@ log as ``jointlab.simulate.simulate`` (tests check it bit for bit).
 The sensors (``jointlab.sensing.sample``, the plant's ``sensing`` record, noise drawn
 beforehand as ``simulate`` draws it) sit between the plant state and the stack, compiled too.
 
-Supported: plants ``HydraulicPaper`` / ``HydraulicPaperLinear`` without ``set_sensor_noise``;
+Supported: plants ``HydraulicPaper`` / ``HydraulicPaperLinear`` (and the plants of model
+files, ``jointlab.plants.identified``: a ``HydraulicPaper``) without ``set_sensor_noise``;
 the controller ``HydraulicTorqueServo`` whose torque law is ``FeedForwardTorque``,
 ``PositionVelocity``, ``GravityCompensation`` or a ``TorqueSum`` of them (in the order
 feed-forward, position/velocity, gravity, or any two), with up to two ``OilDampingFF``;
@@ -176,13 +177,16 @@ def run_loops(kinds, pps, cps, svs, x0s, refs, ref_idx, n_sub, tes, te_idx, hand
 
 # -- Python side: turning blocks into vectors -----------------------------------------------
 def plant_vector(plant) -> tuple[int, np.ndarray]:
-    """(kind, parameter vector) of a paper plant (its own ``vector``); raises Unsupported for
-    others."""
-    if type(plant) not in (HydraulicPaper, HydraulicPaperLinear):
+    """(kind, parameter vector) of a paper plant (its own ``vector``): a ``HydraulicPaper`` or
+    ``HydraulicPaperLinear`` (or a subclass, e.g. a model file's plant) whose period is the
+    paper's core (``core``); raises Unsupported for others."""
+    core = getattr(plant, "core", None)
+    if not isinstance(plant, (HydraulicPaper, HydraulicPaperLinear)) or \
+            core not in (hp.paper_step, hp.linear_step):
         raise Unsupported(f"plant {getattr(plant, 'name', plant)!r}")
     if plant._theta_noise or plant._theta_dot_noise or plant._tau_noise:
         raise Unsupported("sensor noise")
-    return (FULL if type(plant) is HydraulicPaper else LINEAR), np.array(plant.vector)
+    return (FULL if core is hp.paper_step else LINEAR), np.array(plant.vector)
 
 
 def controller_vector(ctrl) -> np.ndarray:

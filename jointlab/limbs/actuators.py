@@ -1,0 +1,93 @@
+"""The actuator of each joint of a limb, typed, from an actuator map.
+
+The map's format and its checks are ``jointlab.limbs.models`` (``parse_actuator_map``,
+``load_actuator_map``: joint -> ``{family, params, source}``); this module turns each checked
+entry into the parameters of the single-joint plant whose core drives the joint:
+
+* ``electric``: ``ElectricJointParams`` (the ``link_*`` fields unused: the chain is the load);
+* ``hydraulic``: ``HydraulicPaperParams`` over ``from_paper()`` (inertia and M g l unused)
+  and the joint's viscous friction b [N m s/rad] (``viscous_nms_per_rad``, default the
+  paper's d1 I);
+* ``ideal``: a torque source behind a first-order lag (``time_constant_s`` [s],
+  ``torque_limit_nm`` [N m]); its command is the torque [N m].
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+from jointlab.errors import check_range
+from jointlab.limbs import models
+from jointlab.limbs.models import ActuatorSpec
+from jointlab.plants.electric import ElectricJointParams
+from jointlab.plants.hydraulic_paper import HydraulicPaperParams
+
+
+@dataclass(frozen=True)
+class ElectricActuator:
+    """An ARMAR-6 actuator (``ElectricJointParams``; the link fields unused)."""
+
+    params: ElectricJointParams
+    family: str = "electric"
+
+
+@dataclass(frozen=True)
+class HydraulicActuator:
+    """The paper's identified hydraulic actuator (``HydraulicPaperParams``; inertia and M g l
+    unused: the links come from the URDF) and the joint's viscous friction [N m s/rad]."""
+
+    params: HydraulicPaperParams
+    viscous_nms_per_rad: float
+    family: str = "hydraulic"
+
+
+@dataclass(frozen=True)
+class IdealActuator:
+    """A torque source: tau' = (clip(u) - tau) / time_constant_s [N m/s], |u| <= torque_limit_nm."""
+
+    time_constant_s: float = 0.002
+    torque_limit_nm: float = 100.0
+    family: str = "ideal"
+
+    def __post_init__(self) -> None:
+        for k, (lo, hi) in models.IDEAL_RANGES.items():
+            check_range(k, getattr(self, k), lo, hi)
+
+
+Actuator = ElectricActuator | HydraulicActuator | IdealActuator
+
+
+def actuator_of(spec: ActuatorSpec) -> Actuator:
+    """The typed actuator of one checked map entry."""
+    p: dict[str, Any] = dict(spec.params)
+    if spec.family == "electric":
+        if "n_sub" in p:
+            p["n_sub"] = int(p["n_sub"])
+        return ElectricActuator(ElectricJointParams(**p))
+    if spec.family == "hydraulic":
+        base = HydraulicPaperParams.from_paper()
+        b = p.pop("viscous_nms_per_rad", base.viscous_nms_per_rad)
+        return HydraulicActuator(replace(base, **p), float(b))
+    return IdealActuator(**p)
+
+
+def actuators_of(specs: Mapping[str, ActuatorSpec], joints: tuple[str, ...]
+                 ) -> tuple[Actuator, ...]:
+    """The actuators of ``joints`` in that order."""
+    return tuple(actuator_of(specs[j]) for j in joints)
+
+
+def actuator_map(data: Any, joints: tuple[str, ...], where: str) -> tuple[Actuator, ...]:
+    """The actuators of ``joints`` from a parsed map (``{"actuators": {...}}`` or the bare
+    joint -> entry object), checked by ``models.parse_actuator_map``."""
+    if isinstance(data, dict) and "actuators" in data:
+        data = data["actuators"]
+    return actuators_of(models.parse_actuator_map(data, joints, where), joints)
+
+
+def load_actuator_map(path: str | Path, joints: tuple[str, ...]) -> tuple[Actuator, ...]:
+    """The actuators of ``joints`` from the map file at ``path``."""
+    return actuators_of(models.load_actuator_map(path, joints), joints)
