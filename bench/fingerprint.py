@@ -11,7 +11,8 @@ one-by-one reference), and the lanes path's theta for a grid of gains. A redesig
 every number gives the same file. Exit code 1 when ``--compare`` finds a difference.
 
 ``--set KEY=VALUE`` (repeatable) adds that key to every run, batch variant and lanes case
-(an experiment that does not take the key refuses it); the batch tables then leave out its
+of an experiment that takes it (the limb experiments have no ``sensing`` key: their plants
+have no sensors yet, so they run as they are); the batch tables then leave out its
 column, so a fingerprint with ``--set sensing=ideal`` compares with one of a tree that had
 no such key (``sensing=ideal`` must reproduce that tree's numbers bit for bit).
 """
@@ -43,13 +44,21 @@ def _col_hash(a) -> str:
                           ).hexdigest()[:16]
 
 
+def _taken(name: str, extra: dict | None) -> dict:
+    """The keys of ``extra`` that experiment ``name`` takes."""
+    from jointlab import experiments
+
+    keys = {p.name for p in experiments.get(name).params}
+    return {k: v for k, v in (extra or {}).items() if k in keys}
+
+
 def runs(extra: dict | None = None) -> dict:
     from jointlab import experiments
     from jointlab.reproduce import _variants
 
     out = {}
     for name, sets, label, _f, _n in _variants():
-        res = experiments.run_experiment(name, dict(sets) | dict(extra or {}), plots=False)
+        res = experiments.run_experiment(name, dict(sets) | _taken(name, extra), plots=False)
         out[f"{name}[{label}]"] = {
             "metrics": {k: _num(v) for k, v in res.metrics.items()},
             "logs": {lab: {c: _col_hash(lg[c]) for c in lg.names}
@@ -73,7 +82,7 @@ def batches(extra: dict | None = None) -> dict:
     extra = dict(extra or {})
     out = {}
     for name, variants in BATCHES:
-        variants = [v | extra for v in variants]
+        variants = [v | _taken(name, extra) for v in variants]
         for tag, df in (("fast", run_batch(name, variants)),
                         ("slow", run_one_by_one(name, variants))):
             cols = {c: [_num(x) for x in df[c].tolist()] for c in df.columns

@@ -14,7 +14,8 @@ from jointlab.ident.structured import fit_structured
 def paper_model(folder: Path) -> Path:
     """Write ``folder/paper.json`` (3 s of ident-valve, the fit on all of it); its path."""
     res = run_experiment("ident-valve", {"duration_s": 3, "tau_noise_nm": 0.0,
-                                         "theta_noise_rad": 0.0}, out_dir=folder, plots=False)
+                                         "theta_noise_rad": 0.0, "sensing": "ideal"},
+                         out_dir=folder, plots=False)
     csv = folder / "ident-valve_valve.csv"
     rec = load_log(res.logs["valve"])
     m = fit_structured(rec)

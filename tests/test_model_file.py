@@ -35,7 +35,10 @@ def made(tmp_path_factory):
     """ident-valve (12 s, the experiment's sensor noise) on hydraulic-paper, identified and
     saved through the CLI: (folder, model path, CSV path)."""
     d = tmp_path_factory.mktemp("model")
-    assert main(["run", "ident-valve", "--set", "duration_s=12", "--out", str(d)]) == 0
+    # ideal sensors: the file's accuracy with the experiment's own noise (realistic sensing
+    # biases the fit, docs/sensing.md)
+    assert main(["run", "ident-valve", "--set", "duration_s=12", "--set", "sensing=ideal",
+                 "--out", str(d)]) == 0
     csv = d / "ident-valve_valve.csv"
     model = d / "model.json"
     assert main(["identify", str(csv), "--save", str(model), "--json"]) == 0

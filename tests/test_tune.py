@@ -78,7 +78,9 @@ def test_run_gains_refuses_another_experiment_or_plant_and_set_overrides(example
 
 
 def test_impossible_spec_reports_the_closest_trade_off(capsys):
-    rc = main(["tune", "hyd-step", "--spec", "t90_s<=0.01", "--spec", "overshoot<=0.02"])
+    # ideal sensors: with the realistic ones' delay the margins bind first (docs/sensing.md)
+    rc = main(["tune", "hyd-step", "--spec", "t90_s<=0.01", "--spec", "overshoot<=0.02",
+               "--set", "sensing=ideal"])
     text = capsys.readouterr().out
     assert rc == 1
     line = next(x for x in text.splitlines() if x.startswith("not met:"))
@@ -159,8 +161,11 @@ def test_electric_gain_margin_predicts_where_the_torque_loop_rings():
     a = 10 ** (gm / 20)  # kp x a puts the loop at the stability limit
 
     def ringing(kp: float) -> float:
+        # ideal sensors: the margins leave out the realistic sensors' one-period delay,
+        # with it the loop rings below the predicted limit (docs/sensing.md)
         res = experiments.run_experiment("tbvc-torque", {"kd_max": 0.001, "kp": kp,
-                                                         "tau_des": "3"}, plots=False)
+                                                         "tau_des": "3", "sensing": "ideal"},
+                                         plots=False)
         lg = next(iter(res.logs.values()))
         w = (lg["t"] > 1.0) & (lg["t"] < 2.0)
         return float(np.sqrt(np.mean(np.diff(lg["tau"][w]) ** 2)))
