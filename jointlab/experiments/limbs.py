@@ -423,6 +423,7 @@ def _quintic_build(p: dict) -> list[Case]:
     cases = [Case("limb", plant_of(p, robot), _pd_stack(robot, p, p["feedforward"]), ref, dur,
                   None, x0)]
     if p["compare_single"]:  # the paper's single hip (hyd-quintic's stack) on the hip's move
+        # (ideal sensors: the limb has none yet, so like is compared with like)
         from dataclasses import replace
 
         from jointlab.experiments import build_cases
@@ -430,7 +431,8 @@ def _quintic_build(p: dict) -> list[Case]:
         single = build_cases("hyd-quintic", {"k_pos": _gains(robot, p, "k_pos")[0],
                                              "k_vel": _gains(robot, p, "k_vel")[0],
                                              "from_rad": q0[0], "to_rad": q1[0],
-                                             "move_s": p["move_s"]}).cases[0]
+                                             "move_s": p["move_s"],
+                                             "sensing": "ideal"}).cases[0]
         cases.append(replace(single, label="single_hip", reference=single.reference.a,
                              duration=dur))
     return cases
