@@ -12,7 +12,7 @@ def cmd_serve_sim(args: argparse.Namespace) -> int:
 
     serve_sim(args.plant, args.host, args.port, load_key(args.key_file), args.duration,
               watchdog_s=args.watchdog_ms * 1e-3, live=args.live,
-              live_allow_remote=args.live_allow_remote)
+              live_allow_remote=args.live_allow_remote, sensing=args.sensing)
     return 0
 
 
@@ -32,6 +32,7 @@ def add_parser(sub) -> None:
     """Add ``serve-sim`` and ``log`` to the jointlab CLI."""
     from jointlab.cli import add_live_arguments, input_file
     from jointlab.errors import JointlabError
+    from jointlab.sensing import SENSING_CHOICES
 
     def port(s: str) -> int:
         try:
@@ -72,6 +73,9 @@ def add_parser(sub) -> None:
                    help="the joint's own watchdog: safe stop after this long without a "
                         "command [ms] (default 20; allowed [1, 60000])")
     add_live_arguments(p, "the simulated joint's state (>= 100 Hz)")
+    p.add_argument("--sensing", choices=SENSING_CHOICES, default="realistic",
+                   help="the simulated joint's sensors: realistic (the plant record's "
+                        "quantisation, noise, one-period delay; default) or ideal")
     p.set_defaults(func=cmd_serve_sim)
 
     p = sub.add_parser("log", help="hardware run logs (MCAP)")

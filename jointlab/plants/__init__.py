@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import Any
 
 from jointlab.errors import JointlabError
 from jointlab.params import Param, did_you_mean
@@ -115,7 +116,7 @@ def option_params(family: str, names: tuple[str, ...]) -> tuple[Param, ...]:
     return tuple(out)
 
 
-def make_plant(name: str, **options: float) -> Plant:
+def make_plant(name: str, **options: float | str) -> Plant:
     """Build plant ``name`` (registered, or a model file ``*.json``); unknown names or option
     keys raise a JointlabError listing the valid ones."""
     spec = plant_spec(name)
@@ -133,27 +134,32 @@ def _register_builtin() -> None:
         HydraulicPaperLinear,
         HydraulicPaperParams,
     )
+    from jointlab.sensing import SENSING_OPTION, choose
 
-    hyd_options = (*SCALE_OPTIONS, VALVE_RATIO_OPTION)
+    hyd_options = (*SCALE_OPTIONS, VALVE_RATIO_OPTION, SENSING_OPTION)
 
     paper = HydraulicPaperParams.from_paper()
 
-    def _params(valve_ratio: float | None = None, **scales: float) -> HydraulicPaperParams:
-        return _params_cached(valve_ratio, tuple(sorted(scales.items())))
+    def _params(valve_ratio: float | None = None, sensing: str = "realistic",
+                **scales: float) -> HydraulicPaperParams:
+        return _params_cached(valve_ratio, sensing, tuple(sorted(scales.items())))
 
     @lru_cache(maxsize=256)  # the record is frozen: cases of one variant share it
-    def _params_cached(valve_ratio: float | None, scales: tuple) -> HydraulicPaperParams:
+    def _params_cached(valve_ratio: float | None, sensing: str,
+                       scales: tuple) -> HydraulicPaperParams:
+        from dataclasses import replace
+
         p = paper
         if valve_ratio is not None:
-            from dataclasses import replace
-
             p = replace(p, valve_ratio=float(valve_ratio))
+        if sensing != "realistic":
+            p = replace(p, sensing=choose(sensing, p.sensing))
         return p.scaled(**dict(scales))
 
-    def _paper(**o: float) -> Plant:
+    def _paper(**o: Any) -> Plant:
         return HydraulicPaper(_params(**o))
 
-    def _paper_lin(**o: float) -> Plant:
+    def _paper_lin(**o: Any) -> Plant:
         return HydraulicPaperLinear(_params(**o))
 
     register_plant(PlantSpec("hydraulic-paper", "hydraulic", _paper, hyd_options,

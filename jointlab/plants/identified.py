@@ -29,12 +29,14 @@ from collections.abc import Callable
 from dataclasses import dataclass, replace
 from functools import cached_property
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from jointlab.errors import JointlabError, shown
 from jointlab.params import Param
 from jointlab.plants.hydraulic_paper import SCALE_OPTIONS, HydraulicPaper, HydraulicPaperParams
+from jointlab.sensing import SENSING_OPTION, choose
 
 #: the file format and the version this jointlab writes and reads
 FORMAT = "jointlab-model"
@@ -59,7 +61,8 @@ MODEL_DRAW = Param("model_draw", 0, "draw of a model file's parameters from the 
 MODEL_SPREAD = Param("model_spread", 1.0, "factor on a model file's standard deviations "
                      "for model_draw [-]", 0.0, 10.0)
 #: the options a plant loaded from a model file takes, by family
-FILE_OPTIONS = {"hydraulic": (*SCALE_OPTIONS, MODEL_DRAW, MODEL_SPREAD)}
+#: (sensing: the Sarcos joint's sensors, ``hydraulic_paper.SARCOS_SENSING``, or ideal)
+FILE_OPTIONS = {"hydraulic": (*SCALE_OPTIONS, MODEL_DRAW, MODEL_SPREAD, SENSING_OPTION)}
 
 
 def is_model_file(name: str) -> bool:
@@ -137,7 +140,7 @@ class IdentifiedHydraulic(HydraulicPaper):
 
 def _hydraulic(name: str, doc: dict) -> tuple[str, HydraulicPaperParams]:
     plant = _section(name, doc, "plant")
-    vals = {}
+    vals: dict[str, Any] = {}
     for k in HYDRAULIC_FIELDS:
         if k not in plant:
             raise _fail(name, f"plant.{k}", f"missing [{HYDRAULIC_FIELDS[k]}]")
@@ -253,8 +256,12 @@ def file_spec(name: str):
     model = read_model_file(name)
     cls = PLANT_CLASSES[model.structure]
 
-    def factory(model_draw: int = 0, model_spread: float = 1.0, **scales: float):
-        return cls(model, model.drawn(int(model_draw), float(model_spread)).scaled(**scales))
+    def factory(model_draw: int = 0, model_spread: float = 1.0, sensing: str = "realistic",
+                **scales: float):
+        p = model.drawn(int(model_draw), float(model_spread)).scaled(**scales)
+        if sensing != "realistic":
+            p = replace(p, sensing=choose(sensing, p.sensing))
+        return cls(model, p)
 
     data = model.doc.get("data")
     data = data if isinstance(data, dict) else {}
