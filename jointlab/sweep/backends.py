@@ -12,7 +12,6 @@ Rows come back in variant order, so every backend gives the same table.
 from __future__ import annotations
 
 import math
-import os
 import socket
 import sys
 from collections.abc import Callable, Mapping, Sequence
@@ -47,10 +46,6 @@ def run_chunk(name: str, start: int, variants: list[dict[str, Any]], keys: list[
                      checked=True)
 
 
-def _init_worker() -> None:
-    os.environ.setdefault("NUMBA_NUM_THREADS", "1")
-
-
 def _local(name: str, chunks: list[tuple[int, list[dict[str, Any]]]], keys: list[str], fast: bool,
            margins: bool, workers: int, address: str | None,
            finished: Callable[[int, pd.DataFrame], None]) -> list[pd.DataFrame]:
@@ -69,8 +64,11 @@ def _local(name: str, chunks: list[tuple[int, list[dict[str, Any]]]], keys: list
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
     ctx = mp.get_context("spawn")
-    pool = ProcessPoolExecutor(max_workers=min(workers, len(chunks)), mp_context=ctx,
-                               initializer=_init_worker)
+    # one thread a worker by numba.set_num_threads(1) in run_chunk, not by NUMBA_NUM_THREADS:
+    # an environment value set after numba read its config makes its next compile fail
+    # ("Cannot set NUMBA_NUM_THREADS to a different value once the threads have been
+    # launched"), which a worker hit on its first chunk after the cache was invalidated
+    pool = ProcessPoolExecutor(max_workers=min(workers, len(chunks)), mp_context=ctx)
     interrupted = False
     try:
         futs = {pool.submit(run_chunk, name, start, vs, keys, fast, margins): i
