@@ -27,6 +27,7 @@ import mujoco
 import numpy as np
 
 from jointlab.errors import JointlabError, check_range
+from jointlab.fast import limb as fl
 from jointlab.limbs.actuators import Actuator, ElectricActuator, HydraulicActuator, IdealActuator
 from jointlab.limbs.urdf import Description
 from jointlab.plants import electric as el
@@ -106,9 +107,6 @@ class LimbPlant:
         if m.nq != self.n:
             raise JointlabError(f"MuJoCo's model of {description.robot} has {m.nq} position "
                                 f"coordinates for {self.n} hinge joints")
-        #: joint order -> MuJoCo's dof order, and back
-        self._perm = self._va.tolist()
-        self._inv = [self._perm.index(v) for v in range(self.n)]
         self._elec = [i for i, a in enumerate(actuators) if isinstance(a, ElectricActuator)]
         self._hyd = [i for i, a in enumerate(actuators) if isinstance(a, HydraulicActuator)]
         self._ideal = [i for i in range(self.n) if i not in self._elec and i not in self._hyd]
@@ -116,6 +114,10 @@ class LimbPlant:
         # are Python floats (numpy scalars make each core ~5x slower; same arithmetic)
         self._pe = [a.params.to_array().tolist() for a in actuators
                     if isinstance(a, ElectricActuator)]
+        # the same as arrays for the compiled sub-steps (jointlab.fast.limb)
+        self._pe_arr = np.array(self._pe, float).reshape(len(self._elec), el.N_PARAMS)
+        self._eidx = np.array(self._elec, dtype=np.int64)
+        self._hidx = np.array(self._hyd, dtype=np.int64)
         self._ph = [a.params.vector().tolist() for a in actuators
                     if isinstance(a, HydraulicActuator)]
         self._bh = [a.viscous_nms_per_rad for a in actuators
@@ -135,6 +137,10 @@ class LimbPlant:
         self._rng = np.random.default_rng()
         self._noise = [float(actuators[i].params.torque_noise_nm)  # type: ignore[union-attr]
                        for i in self._elec]
+        self._noisy = [k for k, sd in enumerate(self._noise) if sd > 0.0]
+        self._bh_arr = np.array(self._bh, float)
+        self._base = np.zeros(self.n)
+        self._noise_buf = np.zeros(len(self._elec))
         self.reset()
 
     # -- set-up ---------------------------------------------------------------------------
@@ -163,8 +169,9 @@ class LimbPlant:
         self.data.qpos[self._qa] = th
         self.data.qvel[self._va] = om
         tq = self.gravity_torque(th) if tau is None else np.asarray(tau, float)
-        self._xe = [el.initial_state(np.asarray(p), th[i], om[i], tq[i]).tolist()
-                    for p, i in zip(self._pe, self._elec, strict=True)]
+        self._xe = np.array([el.initial_state(np.asarray(p), th[i], om[i], tq[i])
+                             for p, i in zip(self._pe, self._elec, strict=True)],
+                            float).reshape(len(self._elec), el.N_STATE)
         self._th = [float(tq[i]) for i in self._hyd]
         self._ti = {i: float(tq[i]) for i in self._ideal}
         return self.measure()
@@ -172,47 +179,31 @@ class LimbPlant:
     def step(self, u: np.ndarray, tau_ext: np.ndarray | None = None) -> JointState:
         """One period dt under the commands u and external joint torques tau_ext [N m]."""
         m, d = self.model, self.data
-        qa, va, h = self._qa, self._va, self.h
-        ext = np.zeros(self.n) if tau_ext is None else tau_ext
-        hold = np.zeros(self.n)
-        om0 = d.qvel[va].copy()
+        va = self._va
+        base = self._base
+        base[:] = 0.0
         th_next = []
         for k, i in enumerate(self._hyd):  # the torque state over the period
             p = self._ph[k]
             th_next.append(hp.free_step(p[hp.P_T], 0.0, 0.0, p[hp.P_A2D3], p[hp.P_D2],
-                                        p[hp.P_AK], 0.0, 0.0, om0[i], self._th[k],
-                                        float(u[i]), 0.0)[2])
-            hold[i] = self._th[k]
+                                        p[hp.P_AK], 0.0, 0.0, float(d.qvel[va[i]]),
+                                        self._th[k], float(u[i]), 0.0)[2])
+            base[i] = self._th[k]
         for i in self._ideal:
-            hold[i] = self._ti[i]
-        xe = self._xe
-        cur = [x[el.X_I] for x in xe]
-        thm = [x[el.X_THM] for x in xe]
-        omm = [x[el.X_OMM] for x in xe]
-        uu = np.asarray(u, float).tolist()
-        base = (hold + ext).tolist()
-        elec = list(zip(range(len(xe)), self._elec, self._pe, strict=True))
-        hyd = list(zip(self._hyd, self._bh, strict=True))
-        inv = self._inv
+            base[i] = self._ti[i]
+        if tau_ext is not None:
+            base += tau_ext
+        uu = np.asarray(u, float)
+        args = (self._pe_arr, self._eidx, self._xe, uu, self.h, self._hidx, self._bh_arr,
+                base, d.qpos, d.qvel, self._qa, va, d.qfrc_applied)
         for _ in range(self.n_sub):
-            qm, qdm = d.qpos.tolist(), d.qvel.tolist()
-            q, qd = [qm[v] for v in self._perm], [qdm[v] for v in self._perm]
-            f = base.copy()
-            for i, b in hyd:
-                f[i] -= b * qd[i]
-            for k, i, p in elec:
-                cur[k], thm[k], omm[k], tau_s = el.actuator_substep(
-                    p, h, uu[i], cur[k], thm[k], omm[k], q[i], qd[i])
-                f[i] += tau_s - el.link_friction(p, qd[i])
-            d.qfrc_applied[:] = [f[j] for j in inv]
+            fl.electric_substep(*args)
             mujoco.mj_step(m, d)
-        q, qd = d.qpos[qa], d.qvel[va]
-        for k, i in enumerate(self._elec):
-            p, x = self._pe[k], xe[k]
-            x[el.X_TH], x[el.X_OM] = q[i], qd[i]
-            x[el.X_I], x[el.X_THM], x[el.X_OMM] = cur[k], thm[k], omm[k]
-            noise = self._noise[k] * self._rng.standard_normal() if self._noise[k] > 0 else 0.0
-            x[el.X_TAUF] = el.sensor_update(p, x[el.X_TAUF], el.spring_torque(p, x), noise)
+        noise = self._noise_buf
+        for k in self._noisy:
+            noise[k] = self._noise[k] * self._rng.standard_normal()
+        fl.sensor_updates(self._pe_arr, self._eidx, self._xe, d.qpos, d.qvel, self._qa, va,
+                          noise)
         self._th = th_next
         for i in self._ideal:
             a, tmax = self._lag[i]
@@ -221,9 +212,9 @@ class LimbPlant:
 
     def _actuator_torques(self, sensed: bool) -> np.ndarray:
         tau = np.empty(self.n)
-        for k, i in enumerate(self._elec):
-            x = self._xe[k]
-            tau[i] = x[el.X_TAUF] if sensed else el.spring_torque(self._pe[k], x)
+        # spring_torque on the (P, ne) and (6, ne) transposes: every electric joint at once
+        tau[self._eidx] = (self._xe[:, el.X_TAUF] if sensed
+                           else el.spring_torque(self._pe_arr.T, self._xe.T))
         for k, i in enumerate(self._hyd):
             tau[i] = self._th[k]
         for i in self._ideal:
@@ -248,8 +239,7 @@ class LimbPlant:
     def signals(self) -> dict[str, np.ndarray]:
         """Per-joint extra signals: electric motor currents [A] (NaN for other joints)."""
         cur = np.full(self.n, math.nan)
-        for k, i in enumerate(self._elec):
-            cur[i] = self._xe[k][el.X_I]
+        cur[self._eidx] = self._xe[:, el.X_I]
         return {"current_a": cur}
 
     # -- the true robot's rigid-body quantities (for disturbances and checks) ----------------

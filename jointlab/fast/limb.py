@@ -1,0 +1,67 @@
+"""Compiled per-joint actuator sub-steps of the limb plant (``jointlab.limbs.chain``).
+
+``electric_substep`` runs one MuJoCo sub-step's actuator work for every joint at once:
+``plants.electric.actuator_substep`` and ``link_friction`` of each electric joint (compiled
+as written, the same functions the single joint calls) against the joint angles and
+velocities read from MuJoCo's state, the hydraulic joints' viscous friction, and the joint
+torques written into MuJoCo's ``qfrc_applied``. ``sensor_updates`` is the once-a-period
+``sensor_update`` of each electric joint. One call per sub-step instead of a Python loop over
+the joints; the arithmetic, and its order, are those of the Python loop it replaced.
+"""
+
+from __future__ import annotations
+
+import numba
+
+from jointlab.plants import electric as el
+
+#: the single joint's plant parts, compiled as written (inlined into the kernels)
+actuator_substep = numba.njit(inline="always")(el.actuator_substep)
+link_friction = numba.njit(inline="always")(el.link_friction)
+sensor_update = numba.njit(inline="always")(el.sensor_update)
+spring_torque = numba.njit(inline="always")(el.spring_torque)
+
+
+@numba.njit(cache=True)
+def electric_substep(pe, eidx, xe, u, h, hidx, bh, base, qpos, qvel, qa, va, qfrc):
+    """One sub-step h [s] of the actuators: the joint torques f = base [N m] (held actuator
+    torques + external torques, joint order), less b theta_dot for the hydraulic joints
+    ``hidx`` (viscous friction ``bh`` [N m s/rad]), plus tau_s - link friction of each
+    electric joint ``eidx`` (parameters ``pe`` (ne, P), state ``xe`` (ne, 6), advanced in
+    place; commands u [A], joint order); written to qfrc (MuJoCo's dof order: qfrc[va[i]])."""
+    f = base.copy()
+    for k in range(hidx.shape[0]):
+        i = hidx[k]
+        f[i] -= bh[k] * qvel[va[i]]
+    for k in range(eidx.shape[0]):
+        i = eidx[k]
+        p = pe[k]
+        th, om = qpos[qa[i]], qvel[va[i]]
+        cur, thm, omm, tau_s = actuator_substep(p, h, u[i], xe[k, el.X_I], xe[k, el.X_THM],
+                                                xe[k, el.X_OMM], th, om)
+        xe[k, el.X_I], xe[k, el.X_THM], xe[k, el.X_OMM] = cur, thm, omm
+        f[i] += tau_s - link_friction(p, om)
+    for i in range(f.shape[0]):
+        qfrc[va[i]] = f[i]
+
+
+@numba.njit(cache=True)
+def sensor_updates(pe, eidx, xe, qpos, qvel, qa, va, noise):
+    """The end of a period for each electric joint: the link's angle and velocity from MuJoCo
+    into its state, the strain gauge's reading through ``sensor_update`` (noise [N m], one
+    sample per electric joint)."""
+    for k in range(eidx.shape[0]):
+        i = eidx[k]
+        p = pe[k]
+        xe[k, el.X_TH], xe[k, el.X_OM] = qpos[qa[i]], qvel[va[i]]
+        xe[k, el.X_TAUF] = sensor_update(p, xe[k, el.X_TAUF], spring_torque(p, xe[k]),
+                                         noise[k])
+
+
+def _guard_cache() -> None:
+    from jointlab.fast._cache import guard
+
+    guard("limb", [electric_substep, sensor_updates], [el])
+
+
+_guard_cache()
