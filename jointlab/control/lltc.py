@@ -27,6 +27,7 @@ from typing import NamedTuple
 
 from jointlab.control import laws
 from jointlab.control.base import FeedForwardTorque, HoldsState, TorqueLaw
+from jointlab.control.laws import lltc_gain_scale, pi_step, torque_rate_step
 from jointlab.errors import check_range
 from jointlab.signals import Command, JointState, Reference
 
@@ -122,16 +123,31 @@ def pi_loop_update(loop: PITorqueLoop, state: LLTCState, err: float, k_d: float,
                    tau_des: float, tau: float | None) -> tuple[LLTCState, float]:
     """One period of ``loop`` from ``state`` (its parameters only are read): the torque
     ``tau`` [N m] observed (None: the rate is held), then the k_d-adaptive PI with the
-    feed-forward k_ff tau_des less the rate damping. Returns (state, i_set [A])."""
-    integ, tau_prev, rate = state
-    if tau is not None:
+    feed-forward k_ff tau_des less the rate damping. Returns (state, i_set [A]).
+    The arithmetic is ``lltc_update``'s."""
+    integ, tau_prev, rate, u = lltc_update(
+        loop.kp, loop.ki, loop.i_max, loop.dt, loop.kd_ref, loop.k_ff, loop.kdt,
+        loop.rate_alpha, state.integral_a, state.tau_prev_nm, state.rate_nm_s, err, k_d,
+        tau_des, 0.0 if tau is None else float(tau), tau is not None)
+    return LLTCState(float(integ), float(tau_prev), float(rate)), float(u)
+
+
+def lltc_update(kp, ki, i_max, dt, kd_ref, k_ff, kdt, alpha, integ, tau_prev, rate, err, k_d,
+                tau_des, tau, observe):
+    """The numeric core of one LLTC period, with explicit parameters (``PITorqueLoop``'s;
+    alpha its ``rate_alpha``) and state (integral [A], last torque [N m], rate [N m/s]):
+    if ``observe``, the torque ``tau`` [N m] updates the rate (none on the first after a
+    reset, tau_prev NaN); then the k_d-adaptive PI on ``err`` [N m] with the feed-forward
+    k_ff tau_des [N m] less the rate damping. ``pi_loop_update`` and the compiled limb
+    loop (``jointlab.fast.limb``) call it. Returns (integ, tau_prev, rate, i_set [A])."""
+    if observe:
         if math.isfinite(tau_prev):
-            rate = float(laws.torque_rate_step(rate, tau_prev, tau, loop.rate_alpha, loop.dt))
-        tau_prev = float(tau)
-    g = laws.lltc_gain_scale(k_d, loop.kd_ref)
-    u, integ = laws.pi_step(loop.kp * g, loop.ki * g, err, integ, loop.dt, loop.i_max,
-                            loop.k_ff * tau_des - loop.kdt * g * rate)
-    return LLTCState(float(integ), tau_prev, rate), float(u)
+            rate = torque_rate_step(rate, tau_prev, tau, alpha, dt)
+        tau_prev = tau
+    g = lltc_gain_scale(k_d, kd_ref)
+    u, integ = pi_step(kp * g, ki * g, err, integ, dt, i_max,
+                            k_ff * tau_des - kdt * g * rate)
+    return integ, tau_prev, rate, u
 
 
 @dataclass

@@ -7,12 +7,21 @@ velocities read from MuJoCo's state, the hydraulic joints' viscous friction, and
 torques written into MuJoCo's ``qfrc_applied``. ``sensor_updates`` is the once-a-period
 ``sensor_update`` of each electric joint. One call per sub-step instead of a Python loop over
 the joints; the arithmetic, and its order, are those of the Python loop it replaced.
+
+``lltc_joints`` and ``tbvc_joints`` are one period of every joint's torque loop: the single
+joint's ``control.lltc.lltc_update`` and ``control.tbvc.tbvc_update`` compiled as written
+(the laws they call compiled too, ``jointlab.fast.electric``'s), over (n,) arrays.
 """
 
 from __future__ import annotations
 
 import numba
 
+from jointlab.control import laws
+from jointlab.control import lltc as lltc_mod
+from jointlab.control import tbvc as tb
+from jointlab.fast import electric as fe
+from jointlab.fast._cache import rebind
 from jointlab.plants import electric as el
 
 #: the single joint's plant parts, compiled as written (inlined into the kernels)
@@ -20,6 +29,11 @@ actuator_substep = numba.njit(inline="always")(el.actuator_substep)
 link_friction = numba.njit(inline="always")(el.link_friction)
 sensor_update = numba.njit(inline="always")(el.sensor_update)
 spring_torque = numba.njit(inline="always")(el.spring_torque)
+#: the joint's LLTC period, compiled as written over the compiled laws
+lltc_update = numba.njit(inline="always")(rebind(lltc_mod.lltc_update, {
+    "torque_rate_step": fe.torque_rate_step, "lltc_gain_scale": fe._LAW_PARTS["lltc_gain_scale"],
+    "pi_step": fe._LAW_PARTS["pi_step"]}))
+tbvc_update = fe.tbvc_update
 
 
 @numba.njit(cache=True)
@@ -58,10 +72,35 @@ def sensor_updates(pe, eidx, xe, qpos, qvel, qa, va, noise):
                                          noise[k])
 
 
+@numba.njit(cache=True)
+def lltc_joints(lp, st, err, k_d, tau_des, tau, u):
+    """One LLTC period of each joint: lp (n, 8) the loops' kp, ki, i_max, dt, kd_ref, k_ff,
+    kdt, alpha; st (n, 3) their state (integral [A], last torque [N m], rate [N m/s]),
+    advanced in place; err, k_d, tau_des, tau (n,) as ``lltc_update`` takes them; the
+    current set points [A] into u."""
+    for j in range(lp.shape[0]):
+        q = lp[j]
+        st[j, 0], st[j, 1], st[j, 2], u[j] = lltc_update(
+            q[0], q[1], q[2], q[3], q[4], q[5], q[6], q[7], st[j, 0], st[j, 1], st[j, 2],
+            err[j], k_d[j], tau_des[j], tau[j], True)
+
+
+@numba.njit(cache=True)
+def tbvc_joints(cp, st, tau_gm, theta, theta_dot, tau, omega_des, tau_des, u, tau_ref, k_d):
+    """One TBVC period of each joint: cp (n, 11) the parameter vectors (``TBVC.vector``); st
+    (n, 3) the state (integral [A], last torque [N m], rate [N m/s]) advanced in place; the
+    rest (n,) as ``tbvc_update`` takes them; i_set [A], tau_ref [N m], k_d [N m s/rad] out."""
+    for j in range(cp.shape[0]):
+        st[j, 0], st[j, 1], st[j, 2], u[j], tau_ref[j], k_d[j] = tbvc_update(
+            cp[j], st[j, 0], st[j, 1], st[j, 2], tau_gm[j], theta[j], theta_dot[j], tau[j],
+            omega_des[j], tau_des[j])
+
+
 def _guard_cache() -> None:
     from jointlab.fast._cache import guard
 
-    guard("limb", [electric_substep, sensor_updates], [el])
+    guard("limb", [electric_substep, sensor_updates, lltc_joints, tbvc_joints],
+          [el, laws, lltc_mod, tb])
 
 
 _guard_cache()

@@ -18,6 +18,7 @@ references carry a leading joint axis; each joint's block sees its own scalars.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -134,32 +135,52 @@ class LimbController:
     """One controller per joint plus the chain terms their torque laws read.
 
     ``step(meas, ref)`` with (n,) fields: the terms are updated from the whole limb, then each
-    joint's controller steps on its own scalars; returns a ``Command`` of (n,) arrays.
+    joint's controller steps on its own scalars; returns a ``Command`` of (n,) arrays. When
+    every joint runs the same torque loop (all ``LowLevelTorqueControl`` or all ``TBVC``),
+    one call steps all joints (``jointlab.limbs.vector``: the blocks' own cores over the
+    joint axis, the same numbers); the loops' state then lives here, not in ``joints``.
     """
 
     joints: tuple[Controller, ...]
     terms: tuple[ChainTerm, ...] = ()
+    vectorised: bool = True
+    _vec: Any = field(default=None, init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        if self.vectorised:
+            from jointlab.limbs.vector import vector_stack
+
+            self._vec = vector_stack(self.joints)
 
     def reset(self) -> None:
         """Every joint's controller reset."""
         for c in self.joints:
             c.reset()
+        if self._vec is not None:
+            self._vec.reset()
 
     def step(self, meas: JointState, ref: Reference) -> Command:
         for t in self.terms:
             t.update(meas, ref)
+        if self._vec is not None:
+            return self._vec.step(meas, ref)
         n = len(self.joints)
         u, tau_des = np.empty(n), np.empty(n)
         th, om, tq = (np.asarray(x, float).tolist() for x in (meas.theta, meas.theta_dot,
                                                                meas.tau))
-        r = [x.tolist() if isinstance(x, np.ndarray) and x.shape == (n,) else
-             np.broadcast_to(np.asarray(x, float), (n,)).tolist()
-             for x in (ref.theta, ref.theta_dot, ref.theta_ddot, ref.tau_ff)]
+        r = joint_references(ref, n)
         for j, c in enumerate(self.joints):
             cmd = c.step(JointState(th[j], om[j], tq[j]),
                          Reference(r[0][j], r[1][j], r[2][j], r[3][j]))
             u[j], tau_des[j] = cmd.u, cmd.tau_des
         return Command(u=u, tau_des=tau_des)  # type: ignore[arg-type]
+
+
+def joint_references(ref: Reference, n: int) -> list[list[float]]:
+    """theta, theta_dot, theta_ddot, tau_ff of ``ref`` as n floats each (scalars broadcast)."""
+    return [x.tolist() if isinstance(x, np.ndarray) and x.shape == (n,) else
+            np.broadcast_to(np.asarray(x, float), (n,)).tolist()
+            for x in (ref.theta, ref.theta_dot, ref.theta_ddot, ref.tau_ff)]
 
 
 def joint_stack(actuator: Actuator, torque: TorqueLaw, dt: float, k_d: float = 0.0

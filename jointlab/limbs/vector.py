@@ -1,0 +1,176 @@
+"""All joints of a ``LimbController`` in one call: the per-joint blocks over the joint axis.
+
+``vector_stack(controllers)`` gives, when every joint runs the same torque loop, an object
+whose ``step(meas, ref)`` is the per-joint loop's ``step`` for all joints at once, with the
+same numbers:
+
+* the torque laws (``TorqueSum`` of ``JointTerm``, ``FeedForwardTorque``, ``ActiveDamping``,
+  ``PositionVelocity``, the same law type at each joint) evaluated on (n,) arrays through
+  the laws' own cores (``jointlab.control.laws``, written for floats or arrays) with the
+  per-joint parameters as arrays; any other law is evaluated joint by joint, as before;
+* the torque loops (``LowLevelTorqueControl``: ``lltc.lltc_update``; ``TBVC``:
+  ``tbvc.tbvc_update``) compiled once and run over the joints in one call
+  (``jointlab.fast.limb``).
+
+Parameters are read once, at construction (the blocks are frozen or not changed while a run
+goes); the state is preallocated and advanced in place.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+
+from jointlab.control import laws
+from jointlab.control.base import FeedForwardTorque, TorqueSum
+from jointlab.control.impedance import PositionVelocity
+from jointlab.control.lltc import LowLevelTorqueControl
+from jointlab.control.tbvc import TBVC, ActiveDamping
+from jointlab.fast import limb as fl
+from jointlab.signals import Command, JointState, Reference
+
+VectorLaw = Callable[[JointState, Reference], Any]
+
+
+def _stacked(ls: Sequence[Any]) -> VectorLaw | None:
+    """The laws ``ls`` (one per joint, all of one type) as one law over (n,) arrays, or None
+    where the type has no array form here."""
+    from jointlab.limbs.control import JointTerm
+
+    t = type(ls[0])
+    if any(type(x) is not t for x in ls):
+        return None
+    if t is JointTerm and all(x.term is ls[0].term for x in ls):
+        term, idx = ls[0].term, np.array([x.joint for x in ls])
+        return lambda m, r: term.value[idx]
+    if t is FeedForwardTorque:
+        return lambda m, r: r.tau_ff
+    if t is ActiveDamping:
+        kd = np.array([x.k_d for x in ls], float)
+        return lambda m, r: laws.active_damping(0.0, kd, m.theta_dot)
+    if t is PositionVelocity:
+        kp = np.array([x.k_pos for x in ls], float)
+        kv = np.array([x.k_vel for x in ls], float)
+        return lambda m, r: laws.position_velocity(kp, kv, r.theta, m.theta, r.theta_dot,
+                                                   m.theta_dot, r.tau_ff)
+    if t is TorqueSum and len({len(x.laws) for x in ls}) == 1:
+        parts = [_stacked([x.laws[k] for x in ls]) for k in range(len(ls[0].laws))]
+        if any(f is None for f in parts):
+            return None
+
+        def total(m: JointState, r: Reference) -> Any:
+            acc: Any = 0.0  # TorqueSum's order: 0.0 + law 1 + law 2 ...
+            for f in parts:
+                acc = acc + f(m, r)  # type: ignore[misc]
+            return acc
+        return total
+    return None
+
+
+def vector_law(ls: Sequence[Any]) -> Callable[[JointState, Reference], np.ndarray]:
+    """The torque laws ``ls`` of the n joints as one function of (n,) measurements and
+    references giving the (n,) torques [N m]: array form where ``_stacked`` has one, else each
+    joint's law on its own scalars."""
+    from jointlab.limbs.control import joint_references
+
+    n = len(ls)
+    f = _stacked(ls)
+    if f is not None:
+        g = f
+        return lambda m, r: np.array(np.broadcast_to(g(m, r), (n,)), float)
+
+    def per_joint(m: JointState, r: Reference) -> np.ndarray:
+        th, om, tq = (np.asarray(x, float).tolist() for x in (m.theta, m.theta_dot, m.tau))
+        rr = joint_references(r, n)
+        return np.array([float(law.torque(JointState(th[j], om[j], tq[j]),
+                                          Reference(rr[0][j], rr[1][j], rr[2][j], rr[3][j])))
+                         for j, law in enumerate(ls)])
+    return per_joint
+
+
+def _vec(x: Any, n: int) -> np.ndarray:
+    """x as a contiguous (n,) float array (itself when it is one already)."""
+    if type(x) is np.ndarray and x.shape == (n,) and x.dtype == np.float64 \
+            and x.flags.c_contiguous:
+        return x
+    return np.ascontiguousarray(np.broadcast_to(np.asarray(x, float), (n,)))
+
+
+def _arrays(meas: JointState, ref: Reference, n: int) -> tuple[JointState, Reference]:
+    """The measurement and the reference as (n,) float arrays (scalars broadcast)."""
+    m = JointState(_vec(meas.theta, n), _vec(meas.theta_dot, n), _vec(meas.tau, n))
+    r = Reference(_vec(ref.theta, n), _vec(ref.theta_dot, n), _vec(ref.theta_ddot, n),
+                  _vec(ref.tau_ff, n))
+    return m, r  # type: ignore[return-value]
+
+
+class LLTCJoints:
+    """n ``LowLevelTorqueControl`` blocks as one (see the module docstring)."""
+
+    def __init__(self, ctrls: Sequence[LowLevelTorqueControl]) -> None:
+        self.n = len(ctrls)
+        self.lp = np.array([[c.loop.kp, c.loop.ki, c.loop.i_max, c.loop.dt, c.loop.kd_ref,
+                             c.loop.k_ff, c.loop.kdt, c.loop.rate_alpha] for c in ctrls])
+        self.k_d = np.array([c.k_d for c in ctrls], float)
+        self.law = vector_law([c.torque for c in ctrls])
+        self.st = np.empty((self.n, 3))
+        self.reset()
+
+    def reset(self) -> None:
+        """No integral, no torque seen yet (``LLTCState()``), at every joint."""
+        self.st[:] = (0.0, math.nan, 0.0)
+
+    def step(self, meas: JointState, ref: Reference) -> Command:
+        m, r = _arrays(meas, ref, self.n)
+        tau_des = self.law(m, r)
+        u = np.empty(self.n)
+        fl.lltc_joints(self.lp, self.st, tau_des - m.tau, self.k_d, tau_des, m.tau, u)
+        bad = ~(np.isfinite(m.theta) & np.isfinite(m.theta_dot) & np.isfinite(m.tau))
+        if bad.any():  # as the block: zero current and the reset state at that joint
+            u[bad], tau_des[bad] = 0.0, 0.0
+            self.st[bad] = (0.0, math.nan, 0.0)
+        return Command(u=u, tau_des=tau_des)  # type: ignore[arg-type]
+
+
+class TBVCJoints:
+    """n ``TBVC`` blocks as one (see the module docstring); ``k_d`` [N m s/rad] holds each
+    joint's k_d of the last step."""
+
+    def __init__(self, ctrls: Sequence[TBVC]) -> None:
+        self.n = len(ctrls)
+        self.cp = np.array([c.vector() for c in ctrls])
+        grav = [c.gravity for c in ctrls]
+        self.law = None if grav[0] is None else vector_law(grav)
+        self.st = np.empty((self.n, 3))
+        self.k_d = np.zeros(self.n)
+        self.reset()
+
+    def reset(self) -> None:
+        """``TBVCState()`` at every joint."""
+        self.st[:] = (0.0, math.nan, 0.0)
+        self.k_d[:] = 0.0
+
+    def step(self, meas: JointState, ref: Reference) -> Command:
+        m, r = _arrays(meas, ref, self.n)
+        if self.law is None:
+            tau_gm = np.zeros(self.n)
+        else:
+            tau_gm = np.where(np.isfinite(m.theta), self.law(m, r), 0.0)
+        u, tau_ref = np.empty(self.n), np.empty(self.n)
+        fl.tbvc_joints(self.cp, self.st, tau_gm, m.theta, m.theta_dot, m.tau,
+                       r.theta_dot, r.tau_ff, u, tau_ref, self.k_d)
+        return Command(u=u, tau_des=tau_ref)  # type: ignore[arg-type]
+
+
+def vector_stack(ctrls: Sequence[Any]) -> LLTCJoints | TBVCJoints | None:
+    """All joints as one block if they run the same torque loop, else None (the per-joint
+    path)."""
+    if ctrls and all(type(c) is LowLevelTorqueControl for c in ctrls):
+        return LLTCJoints(ctrls)
+    if ctrls and all(type(c) is TBVC for c in ctrls) and (
+            all(c.gravity is None for c in ctrls) or all(c.gravity is not None for c in ctrls)):
+        return TBVCJoints(ctrls)
+    return None
