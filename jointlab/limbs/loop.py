@@ -183,24 +183,27 @@ def simulate_limb(plant: Any, controller: Any, reference: Any, duration: float,
     contact = np.zeros((n, 7))
     rk = [a.T.copy() for a in r]
     zero = np.zeros(nj)
+    # the log's rows and the per-period buffers bound once (no per-step look-ups)
+    l_th, l_om, l_tau, l_des, l_u, l_ext, l_cur = (q[c] for c in q)
+    te_sum = np.zeros(nj)
     for k in range(n):
         cmd = controller.step(meas, Reference(rk[0][k], rk[1][k], rk[2][k], rk[3][k]))
-        q["theta_rad"][k], q["theta_dot_rad_s"][k], q["tau_nm"][k] = (
-            meas.theta, meas.theta_dot, meas.tau)
-        q["tau_des_nm"][k], q["u"][k] = cmd.tau_des, cmd.u
-        q["current_a"][k] = plant.signals()["current_a"]
-        te_sum = np.zeros(nj)
+        l_th[k], l_om[k], l_tau[k] = meas.theta, meas.theta_dot, meas.tau
+        l_des[k], l_u[k] = cmd.tau_des, cmd.u
+        l_cur[k] = plant.signals()["current_a"]
+        te_sum[:] = 0.0
         for j in range(n_sub):
             te = zero if disturbance is None else disturbance.torque(t[k] + j * plant.dt, plant)
             te_sum += te
             meas = plant.step(cmd.u, te)
-        q["tau_ext_nm"][k] = te_sum / n_sub
+        l_ext[k] = te_sum / n_sub
         if disturbance is not None:
             contact[k, 0] = disturbance.last_force_n
             contact[k, 1:4] = disturbance.last_point
             contact[k, 4:] = disturbance.last_force
-        if not (np.all(np.abs(meas.theta) < THETA_LIMIT) and np.all(np.abs(meas.tau) < TAU_LIMIT)
-                and np.all(np.isfinite(cmd.u))):
+        # NaN fails each comparison, as in np.all(|x| < limit)
+        if not (np.abs(meas.theta).max() < THETA_LIMIT and np.abs(meas.tau).max() < TAU_LIMIT
+                and np.isfinite(cmd.u).all()):
             i = int(np.argmax(np.abs(meas.theta)))
             raise Diverged.at(float(t[k]), float(meas.theta[i]), float(meas.tau[i]))
     cols: dict[str, np.ndarray] = {"t": t}

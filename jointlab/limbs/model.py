@@ -34,6 +34,7 @@ class ChainModel:
         self._iq = np.array([j.idx_q for j in joints])
         self._iv = np.array([j.idx_v for j in joints])
         self._nq2 = np.array([j.nq == 2 for j in joints])  # continuous: (cos, sin)
+        self._any_nq2 = bool(self._nq2.any())
         if self.model.nv != len(ids):
             raise JointlabError(f"{description.robot}: Pinocchio counts {self.model.nv} "
                                 f"degrees of freedom, the description {len(ids)} driven joints")
@@ -49,6 +50,9 @@ class ChainModel:
     def _q(self, theta: np.ndarray) -> np.ndarray:
         theta = np.asarray(theta, dtype=float)
         q = np.zeros(self.model.nq)
+        if not self._any_nq2:  # revolute joints only: q is theta
+            q[self._iq] = theta
+            return q
         q[self._iq] = np.where(self._nq2, np.cos(theta), theta)
         if self._nq2.any():
             q[self._iq[self._nq2] + 1] = np.sin(theta[self._nq2])

@@ -80,7 +80,13 @@ def vector_law(ls: Sequence[Any]) -> Callable[[JointState, Reference], np.ndarra
     f = _stacked(ls)
     if f is not None:
         g = f
-        return lambda m, r: np.array(np.broadcast_to(g(m, r), (n,)), float)
+
+        def stacked(m: JointState, r: Reference) -> np.ndarray:
+            out = g(m, r)
+            if type(out) is np.ndarray and out.shape == (n,):
+                return out.copy()  # never a view of the reference or of a term
+            return np.array(np.broadcast_to(out, (n,)), float)
+        return stacked
 
     def per_joint(m: JointState, r: Reference) -> np.ndarray:
         th, om, tq = (np.asarray(x, float).tolist() for x in (m.theta, m.theta_dot, m.tau))
@@ -101,10 +107,11 @@ def _vec(x: Any, n: int) -> np.ndarray:
 
 def _arrays(meas: JointState, ref: Reference, n: int) -> tuple[JointState, Reference]:
     """The measurement and the reference as (n,) float arrays (scalars broadcast)."""
-    m = JointState(_vec(meas.theta, n), _vec(meas.theta_dot, n), _vec(meas.tau, n))
+    m = JointState(_vec(meas.theta, n), _vec(meas.theta_dot, n),  # type: ignore[arg-type]
+                   _vec(meas.tau, n))  # type: ignore[arg-type]
     r = Reference(_vec(ref.theta, n), _vec(ref.theta_dot, n), _vec(ref.theta_ddot, n),
                   _vec(ref.tau_ff, n))
-    return m, r  # type: ignore[return-value]
+    return m, r
 
 
 class LLTCJoints:

@@ -1,0 +1,88 @@
+"""The limb loop's joint-axis paths (issue 14, Speed): the compiled and array paths call the
+single joint's own cores, and give the per-joint path's numbers to the last bit."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from jointlab.control import lltc, tbvc
+from jointlab.experiments import build_cases, simulate_case
+from jointlab.fast import limb as fl
+from jointlab.limbs.control import LimbController
+from jointlab.limbs.vector import LLTCJoints, TBVCJoints, vector_stack
+from jointlab.plants import electric as el
+from jointlab.signals import JointState, Reference
+
+
+def test_limb_cores_are_compiled_not_copied():
+    """The limb's compiled sub-steps and torque loops run the single joint's functions."""
+    pairs = [(fl.actuator_substep, el.actuator_substep), (fl.link_friction, el.link_friction),
+             (fl.sensor_update, el.sensor_update), (fl.spring_torque, el.spring_torque),
+             (fl.lltc_update, lltc.lltc_update), (fl.tbvc_update, tbvc.tbvc_update)]
+    for compiled, source in pairs:
+        assert compiled.py_func.__code__ is source.__code__, source.__name__
+    # and the single joint's LLTC is that core too
+    assert "lltc_update" in lltc.pi_loop_update.__code__.co_names
+
+
+def _controller(name: str, sets: dict) -> LimbController:
+    return build_cases(name, sets).cases[0].controller
+
+
+@pytest.mark.parametrize("name,sets,kind", [
+    ("arm-gravity-hold", {"n_configs": 1}, LLTCJoints),
+    ("arm-gravity-hold", {"n_configs": 1, "k_d": 2.0}, LLTCJoints),
+    ("arm-tbvc-contact", {}, TBVCJoints),
+    ("arm-active-damping", {}, LLTCJoints)])
+def test_vector_controller_is_the_per_joint_controller_bit_for_bit(name, sets, kind):
+    """Random measurements and references (a NaN torque at one joint for a while): the
+    joint-axis controller's (u, tau_des) equal the per-joint blocks' exactly, state
+    included."""
+    vec = _controller(name, sets)
+    assert isinstance(vec._vec, kind)
+    per = LimbController(vec.joints, vec.terms, vectorised=False)
+    assert per._vec is None
+    n = len(vec.joints)
+    rng = np.random.default_rng(3)
+    vec.reset()
+    per.reset()
+    for k in range(300):
+        th, tau = rng.uniform(-1.0, 1.0, n), rng.normal(0.0, 20.0, n)
+        if 100 <= k < 110:
+            tau[n // 2] = math.nan  # a broken torque sensor: zero current, state reset, resume
+        meas = JointState(th, rng.normal(0.0, 1.0, n), tau)
+        ref = Reference(rng.uniform(-1, 1, n), rng.normal(0, 1, n), rng.normal(0, 1, n),
+                        rng.normal(0, 5, n))
+        a, b = vec.step(meas, ref), per.step(meas, ref)
+        assert np.array_equal(a.u, b.u, equal_nan=True), k
+        assert np.array_equal(a.tau_des, b.tau_des, equal_nan=True), k
+        if 100 <= k < 110:
+            assert a.u[n // 2] == 0.0 and a.tau_des[n // 2] == 0.0
+    assert np.all(np.isfinite(a.u)) and np.any(a.u != 0.0)
+
+
+def test_mixed_or_hydraulic_stacks_keep_the_per_joint_path():
+    """A limb whose joints run different loops (the hydraulic leg's servos) is stepped joint
+    by joint, and still runs."""
+    case = build_cases("leg-quintic", {}).cases[0]
+    assert vector_stack(case.controller.joints) is None
+    log = simulate_case(case)
+    assert np.all(np.isfinite(log[log.names[1]]))
+
+
+def test_limb_runs_are_the_same_with_either_controller_path():
+    """A seeded arm run through the joint-axis controller logs what the per-joint one logs."""
+    import dataclasses
+
+    case = dataclasses.replace(build_cases("arm-tbvc-contact", {}).cases[0], seed=5,
+                               duration=0.4)
+    c = case.controller
+    slow = dataclasses.replace(case, controller=LimbController(c.joints, c.terms,
+                                                               vectorised=False))
+    a, b = simulate_case(case), simulate_case(slow)
+    assert a.names == b.names
+    for col in a.names:
+        assert np.array_equal(a[col], b[col], equal_nan=True), col
