@@ -86,3 +86,21 @@ def test_limb_runs_are_the_same_with_either_controller_path():
     assert a.names == b.names
     for col in a.names:
         assert np.array_equal(a[col], b[col], equal_nan=True), col
+
+
+def test_copied_and_pickled_controllers_read_their_own_terms():
+    """A deep copy (conformance, batch runs) or a pickle (Ray) of a joint-axis controller
+    steps on its own copy of the chain terms and gives the original's commands."""
+    import copy
+    import pickle
+
+    ctrl = _controller("arm-gravity-hold", {"n_configs": 1})
+    n = len(ctrl.joints)
+    meas = JointState(np.full(n, 0.2), np.zeros(n), np.full(n, 1.0))
+    ref = Reference(np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n))
+    for other in (copy.deepcopy(ctrl), pickle.loads(pickle.dumps(ctrl))):
+        assert other.terms[0] is not ctrl.terms[0]
+        other.reset()
+        ctrl.reset()
+        a, b = other.step(meas, ref), ctrl.step(meas, ref)
+        assert np.array_equal(a.u, b.u) and np.any(a.tau_des != 0.0)

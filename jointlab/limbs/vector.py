@@ -35,66 +35,117 @@ from jointlab.signals import Command, JointState, Reference
 VectorLaw = Callable[[JointState, Reference], Any]
 
 
+class _Gather:
+    """Elements ``idx`` of a chain term's value [N m] (``JointTerm`` at every joint)."""
+
+    def __init__(self, term: Any, idx: np.ndarray) -> None:
+        self.term, self.idx = term, idx
+
+    def __call__(self, m: JointState, r: Reference) -> Any:
+        return self.term.value[self.idx]
+
+
+class _FeedForward:
+    """``FeedForwardTorque`` at every joint: ref.tau_ff [N m]."""
+
+    def __call__(self, m: JointState, r: Reference) -> Any:
+        return r.tau_ff
+
+
+class _Damping:
+    """``ActiveDamping`` at every joint: ``laws.active_damping`` with (n,) k_d."""
+
+    def __init__(self, kd: np.ndarray) -> None:
+        self.kd = kd
+
+    def __call__(self, m: JointState, r: Reference) -> Any:
+        return laws.active_damping(0.0, self.kd, m.theta_dot)
+
+
+class _PositionVelocity:
+    """``PositionVelocity`` at every joint: ``laws.position_velocity`` with (n,) gains."""
+
+    def __init__(self, kp: np.ndarray, kv: np.ndarray) -> None:
+        self.kp, self.kv = kp, kv
+
+    def __call__(self, m: JointState, r: Reference) -> Any:
+        return laws.position_velocity(self.kp, self.kv, r.theta, m.theta, r.theta_dot,
+                                      m.theta_dot, r.tau_ff)
+
+
+class _Sum:
+    """``TorqueSum`` at every joint, in its order: 0.0 + law 1 + law 2 ..."""
+
+    def __init__(self, parts: list) -> None:
+        self.parts = parts
+
+    def __call__(self, m: JointState, r: Reference) -> Any:
+        acc: Any = 0.0
+        for f in self.parts:
+            acc = acc + f(m, r)
+        return acc
+
+
 def _stacked(ls: Sequence[Any]) -> VectorLaw | None:
     """The laws ``ls`` (one per joint, all of one type) as one law over (n,) arrays, or None
-    where the type has no array form here."""
+    where the type has no array form here. (Objects, not closures: a deep copy of the
+    controller copies the terms they read.)"""
     from jointlab.limbs.control import JointTerm
 
     t = type(ls[0])
     if any(type(x) is not t for x in ls):
         return None
     if t is JointTerm and all(x.term is ls[0].term for x in ls):
-        term, idx = ls[0].term, np.array([x.joint for x in ls])
-        return lambda m, r: term.value[idx]
+        return _Gather(ls[0].term, np.array([x.joint for x in ls]))
     if t is FeedForwardTorque:
-        return lambda m, r: r.tau_ff
+        return _FeedForward()
     if t is ActiveDamping:
-        kd = np.array([x.k_d for x in ls], float)
-        return lambda m, r: laws.active_damping(0.0, kd, m.theta_dot)
+        return _Damping(np.array([x.k_d for x in ls], float))
     if t is PositionVelocity:
-        kp = np.array([x.k_pos for x in ls], float)
-        kv = np.array([x.k_vel for x in ls], float)
-        return lambda m, r: laws.position_velocity(kp, kv, r.theta, m.theta, r.theta_dot,
-                                                   m.theta_dot, r.tau_ff)
+        return _PositionVelocity(np.array([x.k_pos for x in ls], float),
+                                 np.array([x.k_vel for x in ls], float))
     if t is TorqueSum and len({len(x.laws) for x in ls}) == 1:
         parts = [_stacked([x.laws[k] for x in ls]) for k in range(len(ls[0].laws))]
-        if any(f is None for f in parts):
-            return None
-
-        def total(m: JointState, r: Reference) -> Any:
-            acc: Any = 0.0  # TorqueSum's order: 0.0 + law 1 + law 2 ...
-            for f in parts:
-                acc = acc + f(m, r)  # type: ignore[misc]
-            return acc
-        return total
+        return None if any(f is None for f in parts) else _Sum(parts)
     return None
+
+
+class _Broadcast:
+    """An array-form law's result as a fresh (n,) array [N m]."""
+
+    def __init__(self, law: VectorLaw, n: int) -> None:
+        self.law, self.n = law, n
+
+    def __call__(self, m: JointState, r: Reference) -> np.ndarray:
+        out = self.law(m, r)
+        if type(out) is np.ndarray and out.shape == (self.n,):
+            return out.copy()  # never a view of the reference or of a term
+        return np.array(np.broadcast_to(out, (self.n,)), float)
+
+
+class _PerJoint:
+    """Each joint's law on its own scalars, as the per-joint path evaluates it [N m]."""
+
+    def __init__(self, ls: Sequence[Any]) -> None:
+        self.laws = list(ls)
+
+    def __call__(self, m: JointState, r: Reference) -> np.ndarray:
+        from jointlab.limbs.control import joint_references
+
+        n = len(self.laws)
+        th, om, tq = (np.asarray(x, float).tolist() for x in (m.theta, m.theta_dot, m.tau))
+        rr = joint_references(r, n)
+        return np.array([float(law.torque(JointState(th[j], om[j], tq[j]),
+                                          Reference(rr[0][j], rr[1][j], rr[2][j], rr[3][j])))
+                         for j, law in enumerate(self.laws)])
 
 
 def vector_law(ls: Sequence[Any]) -> Callable[[JointState, Reference], np.ndarray]:
     """The torque laws ``ls`` of the n joints as one function of (n,) measurements and
     references giving the (n,) torques [N m]: array form where ``_stacked`` has one, else each
     joint's law on its own scalars."""
-    from jointlab.limbs.control import joint_references
-
-    n = len(ls)
     f = _stacked(ls)
-    if f is not None:
-        g = f
-
-        def stacked(m: JointState, r: Reference) -> np.ndarray:
-            out = g(m, r)
-            if type(out) is np.ndarray and out.shape == (n,):
-                return out.copy()  # never a view of the reference or of a term
-            return np.array(np.broadcast_to(out, (n,)), float)
-        return stacked
-
-    def per_joint(m: JointState, r: Reference) -> np.ndarray:
-        th, om, tq = (np.asarray(x, float).tolist() for x in (m.theta, m.theta_dot, m.tau))
-        rr = joint_references(r, n)
-        return np.array([float(law.torque(JointState(th[j], om[j], tq[j]),
-                                          Reference(rr[0][j], rr[1][j], rr[2][j], rr[3][j])))
-                         for j, law in enumerate(ls)])
-    return per_joint
+    return _PerJoint(ls) if f is None else _Broadcast(f, len(ls))
 
 
 def _vec(x: Any, n: int) -> np.ndarray:
