@@ -37,7 +37,7 @@ tbvc_update = fe.tbvc_update
 
 
 @numba.njit(cache=True)
-def electric_substep(pe, eidx, xe, u, h, hidx, bh, base, qpos, qvel, qa, va, qfrc):
+def electric_substep(u, pe, eidx, xe, h, hidx, bh, base, qpos, qvel, qa, va, qfrc):
     """One sub-step h [s] of the actuators: the joint torques f = base [N m] (held actuator
     torques + external torques, joint order), less b theta_dot for the hydraulic joints
     ``hidx`` (viscous friction ``bh`` [N m s/rad]), plus tau_s - link friction of each

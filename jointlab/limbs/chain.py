@@ -172,6 +172,12 @@ class LimbPlant:
         self._xe = np.array([el.initial_state(np.asarray(p), th[i], om[i], tq[i])
                              for p, i in zip(self._pe, self._elec, strict=True)],
                             float).reshape(len(self._elec), el.N_STATE)
+        # the compiled sub-step's arguments but the commands, bound once (views of MuJoCo's
+        # state arrays, which mj_step updates in place)
+        d = self.data
+        self._sub_args = (self._pe_arr, self._eidx, self._xe, self.h, self._hidx,
+                          self._bh_arr, self._base, d.qpos, d.qvel, self._qa, self._va,
+                          d.qfrc_applied)
         self._th = [float(tq[i]) for i in self._hyd]
         self._ti = {i: float(tq[i]) for i in self._ideal}
         return self.measure()
@@ -194,10 +200,9 @@ class LimbPlant:
         if tau_ext is not None:
             base += tau_ext
         uu = np.asarray(u, float)
-        args = (self._pe_arr, self._eidx, self._xe, uu, self.h, self._hidx, self._bh_arr,
-                base, d.qpos, d.qvel, self._qa, va, d.qfrc_applied)
+        args = self._sub_args
         for _ in range(self.n_sub):
-            fl.electric_substep(*args)
+            fl.electric_substep(uu, *args)
             mujoco.mj_step(m, d)
         noise = self._noise_buf
         for k in self._noisy:
@@ -224,7 +229,8 @@ class LimbPlant:
     def measure(self) -> JointState:
         """Encoders and the torque sensing of each actuator (electric: the filtered strain
         gauge; hydraulic and ideal: the torque state) as (n,) arrays."""
-        return JointState(self.data.qpos[self._qa].copy(), self.data.qvel[self._va].copy(),
+        # (indexing with the address arrays copies)
+        return JointState(self.data.qpos[self._qa], self.data.qvel[self._va],
                           self._actuator_torques(True))  # type: ignore[arg-type]
 
     def true_state(self) -> JointState:
