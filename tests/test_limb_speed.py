@@ -104,3 +104,18 @@ def test_copied_and_pickled_controllers_read_their_own_terms():
         ctrl.reset()
         a, b = other.step(meas, ref), ctrl.step(meas, ref)
         assert np.array_equal(a.u, b.u) and np.any(a.tau_des != 0.0)
+
+
+def test_loop_checks_are_numpys():
+    """The compiled divergence and finiteness checks answer as numpy's expressions do,
+    NaN and inf included."""
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        x = rng.normal(0.0, 3.0, 5)
+        y, z = rng.normal(size=5), rng.normal(size=5)
+        for bad in (math.nan, math.inf, -math.inf):
+            if rng.random() < 0.3:
+                [x, y, z][rng.integers(3)][rng.integers(5)] = bad
+        assert fl.all_below(x, 4.0) == bool(np.all(np.abs(x) < 4.0))
+        assert fl.all_below(x, math.inf) == bool(np.all(np.isfinite(x)))
+        assert fl.all_finite(x, y, z) == bool(np.all(np.isfinite(np.r_[x, y, z])))

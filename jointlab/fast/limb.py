@@ -15,6 +15,8 @@ joint's ``control.lltc.lltc_update`` and ``control.tbvc.tbvc_update`` compiled a
 
 from __future__ import annotations
 
+import math
+
 import numba
 
 from jointlab.control import laws
@@ -94,6 +96,31 @@ def tbvc_joints(cp, st, tau_gm, theta, theta_dot, tau, omega_des, tau_des, u, ta
         st[j, 0], st[j, 1], st[j, 2], u[j], tau_ref[j], k_d[j] = tbvc_update(
             cp[j], st[j, 0], st[j, 1], st[j, 2], tau_gm[j], theta[j], theta_dot[j], tau[j],
             omega_des[j], tau_des[j])
+
+
+@numba.njit(cache=True)
+def all_below(x, limit):
+    """Whether every |x| < limit (False at a NaN, as ``np.all(np.abs(x) < limit)``); the
+    limb loop's divergence check without numpy's per-call overhead."""
+    for v in x:
+        if not abs(v) < limit:
+            return False
+    return True
+
+
+@numba.njit(cache=True)
+def all_finite(a, b, c):
+    """Whether every element of a, b and c is finite."""
+    for v in a:
+        if not math.isfinite(v):
+            return False
+    for v in b:
+        if not math.isfinite(v):
+            return False
+    for v in c:
+        if not math.isfinite(v):
+            return False
+    return True
 
 
 def _guard_cache() -> None:

@@ -20,6 +20,7 @@ import numpy as np
 
 from jointlab.contact import DEFAULT_DAMPING_NS_PER_M, ISO_HAND_STIFFNESS_N_PER_M
 from jointlab.errors import JointlabError, check_range
+from jointlab.fast.limb import all_below
 from jointlab.log import Log, unit_of
 from jointlab.signals import Reference
 from jointlab.simulate import TAU_LIMIT, THETA_LIMIT, Diverged, time_grid
@@ -201,9 +202,9 @@ def simulate_limb(plant: Any, controller: Any, reference: Any, duration: float,
             contact[k, 0] = disturbance.last_force_n
             contact[k, 1:4] = disturbance.last_point
             contact[k, 4:] = disturbance.last_force
-        # NaN fails each comparison, as in np.all(|x| < limit)
-        if not (np.abs(meas.theta).max() < THETA_LIMIT and np.abs(meas.tau).max() < TAU_LIMIT
-                and np.isfinite(cmd.u).all()):
+        # NaN fails each comparison, as in np.all(|x| < limit); |u| < inf: u finite
+        if not (all_below(meas.theta, THETA_LIMIT) and all_below(meas.tau, TAU_LIMIT)
+                and all_below(np.asarray(cmd.u, float), math.inf)):
             i = int(np.argmax(np.abs(meas.theta)))
             raise Diverged.at(float(t[k]), float(meas.theta[i]), float(meas.tau[i]))
     cols: dict[str, np.ndarray] = {"t": t}

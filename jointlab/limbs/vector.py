@@ -186,8 +186,9 @@ class LLTCJoints:
         tau_des = self.law(m, r)
         u = np.empty(self.n)
         fl.lltc_joints(self.lp, self.st, tau_des - m.tau, self.k_d, tau_des, m.tau, u)
-        bad = ~(np.isfinite(m.theta) & np.isfinite(m.theta_dot) & np.isfinite(m.tau))
-        if bad.any():  # as the block: zero current and the reset state at that joint
+        if not fl.all_finite(m.theta, m.theta_dot, m.tau):
+            # as the block: zero current and the reset state at that joint
+            bad = ~(np.isfinite(m.theta) & np.isfinite(m.theta_dot) & np.isfinite(m.tau))
             u[bad], tau_des[bad] = 0.0, 0.0
             self.st[bad] = (0.0, math.nan, 0.0)
         return Command(u=u, tau_des=tau_des)  # type: ignore[arg-type]
