@@ -119,3 +119,32 @@ def test_loop_checks_are_numpys():
         assert fl.all_below(x, 4.0) == bool(np.all(np.abs(x) < 4.0))
         assert fl.all_below(x, math.inf) == bool(np.all(np.isfinite(x)))
         assert fl.all_finite(x, y, z) == bool(np.all(np.isfinite(np.r_[x, y, z])))
+
+
+def test_limb_loop_stops_on_a_non_finite_command():
+    """A controller that commands NaN at one joint stops the limb loop (Diverged), at the
+    period it happened."""
+    import dataclasses
+
+    from jointlab.simulate import Diverged
+
+    case = build_cases("arm-gravity-hold", {"n_configs": 1, "settle_s": 0.0,
+                                            "hold_s": 0.05}).cases[0]
+    inner = case.controller
+
+    class Broken:
+        k = 0
+
+        def reset(self):
+            inner.reset()
+            self.k = 0
+
+        def step(self, meas, ref):
+            cmd = inner.step(meas, ref)
+            self.k += 1
+            if self.k > 20:
+                cmd.u[3] = math.nan
+            return cmd
+
+    with pytest.raises(Diverged, match=r"0\.02"):
+        simulate_case(dataclasses.replace(case, controller=Broken()))
