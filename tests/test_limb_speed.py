@@ -121,10 +121,12 @@ def test_loop_checks_are_numpys():
         assert fl.all_finite(x, y, z) == bool(np.all(np.isfinite(np.r_[x, y, z])))
 
 
-def test_limb_loop_stops_on_a_non_finite_command():
+def test_limb_loop_stops_on_a_non_finite_command(tmp_path, monkeypatch):
     """A controller that commands NaN at one joint stops the limb loop (Diverged), at the
     period it happened."""
     import dataclasses
+
+    monkeypatch.chdir(tmp_path)  # MuJoCo writes its warning log to the working directory
 
     from jointlab.simulate import Diverged
 
