@@ -52,6 +52,19 @@ def _variants() -> list[tuple[str, dict, str, tuple[str, ...], str]]:
     return out
 
 
+def plant_variants(plants: tuple[str, ...]) -> list[tuple[str, dict, str, tuple[str, ...], str]]:
+    """``reproduce --plant``: each hyd-* experiment on each of ``plants`` (e.g. a model
+    file), as the runs of ``_variants``."""
+    out: list[tuple[str, dict, str, tuple[str, ...], str]] = []
+    for plant in plants:
+        label = f"plant={Path(plant).name}"
+        for n in experiments.names():
+            if n.startswith("hyd-") and "plant" in {p.name for p in experiments.get(n).params}:
+                out.append((n, {"plant": plant}, label, (),
+                            f"The same experiment on the plant {Path(plant).name}."))
+    return out
+
+
 def section_title(name: str, label: str = "default") -> str:
     """A report section's title: our experiment, and the paper figure it follows (by title;
     the figure is ours, made after the paper's)."""
@@ -61,10 +74,12 @@ def section_title(name: str, label: str = "default") -> str:
     return title if label == "default" else f"{title} [{label}]"
 
 
-def reproduce(out_dir: Path, progress: bool = True, keep_runs: bool = False) -> Path:
+def reproduce(out_dir: Path, progress: bool = True, keep_runs: bool = False,
+              plants: tuple[str, ...] = ()) -> Path:
     """Run everything into ``out_dir``; returns the path of index.html. The runs' logs
     (CSV, ~170 MB) go to ``out_dir/runs`` with ``keep_runs``, else to a temporary folder
-    that is removed (the report keeps the figures, metrics and claims)."""
+    that is removed (the report keeps the figures, metrics and claims). plants: extra
+    hydraulic plants (names or model files) each hyd-* experiment also runs on."""
     import contextlib
     import tempfile
 
@@ -75,7 +90,7 @@ def reproduce(out_dir: Path, progress: bool = True, keep_runs: bool = False) -> 
         raise JointlabError(f"--out {str(out_dir)!r} exists and is not a folder")
     out_dir.mkdir(parents=True, exist_ok=True)
     sections, claims = [], []
-    runs = _variants()
+    runs = _variants() + plant_variants(plants)
     with contextlib.ExitStack() as stack:
         base = out_dir / "runs" if keep_runs else Path(stack.enter_context(
             tempfile.TemporaryDirectory(dir=out_dir, prefix=".runs-")))

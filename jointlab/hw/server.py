@@ -4,7 +4,11 @@ It behaves like one joint on a robot's bus. Every plant period it takes the newe
 command, steps the plant (as many periods as the wall clock has passed) and sends a ``MEAS``
 packet to the controller that owns the session. It starts in its safe stop
 (``plant.safe_command()``); a session opened by ``RESET`` (put the simulated joint at a
-state) or ``ARM`` releases it; a ``STOP``, a non-finite command, or no command for
+state) or ``ARM`` releases it. After a ``RESET`` the simulated joint waits at that state
+(its clock stopped, its measurement re-sent each period) until the session's first
+command, which then drives it from the state the first measurement reported: no period
+runs on the centred valve between arming and control. A ``STOP``, a non-finite command, or
+no command for
 ``watchdog_ticks`` periods (its own watchdog) puts it back in its safe stop, latched until
 the next session.
 
@@ -75,6 +79,7 @@ from jointlab.hw.protocol import (
     peek_header,
 )
 from jointlab.plants.base import Plant
+from jointlab.sensing import SensorStream
 
 #: a session id offered in a CHALLENGE is good for this slot and the next [s]
 COOKIE_SLOT_S = 1.0
@@ -157,6 +162,7 @@ class JointServer:
         self.ack_seq = 0
         self.ack_stamp = 0
         self.steps = 0
+        self.awaiting_first = False  # after a RESET: the plant waits for the first command
         self.catch_up_steps = 0
         self.max_lag_s = 0.0
         self.tick = 0
@@ -173,7 +179,17 @@ class JointServer:
         self.send_errors = 0
         self._budget = self.verify_budget
         self._versions_told: set = set()
-        self.plant.reset(0.0, 0.0, None)
+        # the simulated joint's sensors (``plant.sensing``): applied here, once a plant period;
+        # the client's loop reads the MEAS as a robot's sensors and adds none
+        self._sensors = None if plant.sensing.is_ideal else SensorStream(plant.sensing)
+        self._reset_plant(0.0, 0.0, None)
+
+    def _reset_plant(self, theta: float, theta_dot: float, tau: float | None) -> None:
+        """Put the simulated joint at (theta [rad], theta_dot [rad/s], tau [N m] or None: the
+        holding torque), its sensors restarted on it."""
+        meas = self.plant.reset(theta, theta_dot, tau)
+        if self._sensors is not None:
+            self._sensors.start(meas)
 
     @property
     def address(self) -> tuple[str, int]:
@@ -247,9 +263,10 @@ class JointServer:
         self._connect_owner(addr)
         if pkt.ptype == RESET:
             th, om, tau, _nonce = pkt.values
-            self.plant.reset(th, om, None if pkt.flags & F_HOLD else tau)
+            self._reset_plant(th, om, None if pkt.flags & F_HOLD else tau)
             self.steps = 0
             self.resets += 1
+            self.awaiting_first = True
         self.stopped = False
         self.u = self.plant.safe_command()
         self.ack_seq, self.ack_stamp = pkt.seq, pkt.stamp_ns
@@ -325,6 +342,7 @@ class JointServer:
             elif not self.stopped:
                 self.u = u
                 self.commands_applied += 1
+                self.awaiting_first = False
             self.ack_seq, self.ack_stamp = pkt.seq, pkt.stamp_ns
             self.last_cmd_tick = self.tick
         elif pkt.ptype == STOP:
@@ -346,6 +364,7 @@ class JointServer:
 
     def _safe_stop(self) -> None:
         self.stopped = True
+        self.awaiting_first = False
         self.u = self.plant.safe_command()
 
     def drain(self) -> int:
@@ -386,15 +405,20 @@ class JointServer:
             self.watchdog_trips += 1
             self._safe_stop()
         u = self.plant.safe_command() if self.stopped else self.u
-        self.catch_up_steps += n - 1
-        for _ in range(n):
-            meas = self.plant.step(u, 0.0)
-            self.steps += 1
+        if self.awaiting_first:  # a reset joint waits for its first command, at its start
+            meas = self.plant.measure() if self._sensors is None else self._sensors.held
+        else:
+            self.catch_up_steps += n - 1
+            for _ in range(n):
+                meas = self.plant.step(u, 0.0)
+                if self._sensors is not None:
+                    meas = self._sensors.read(meas)
+                self.steps += 1
         if self.live is not None:  # O(1): the view's thread publishes
             t = self.steps * self.plant.dt
             self.live.push((t, meas.theta, meas.theta_dot, meas.tau, math.nan, u, math.nan,
                             math.nan, math.nan, math.nan, math.nan, 1.0,
-                            1.0 if self.stopped else 0.0, t))
+                            1.0 if self.stopped else 0.0, t, u))
         if self.peer is None or not self.session:
             return
         pkt = self.enc.encode(MEAS, (meas.theta, meas.theta_dot, meas.tau,
@@ -468,14 +492,15 @@ class JointServer:
 def serve_sim(plant_name: str, host: str = "127.0.0.1", port: int = 0,
               key: bytes | None = None, duration_s: float | None = None,
               out=sys.stdout, watchdog_s: float = 0.02, live: str | None = None,
-              live_allow_remote: bool = False) -> dict:
+              live_allow_remote: bool = False, sensing: str = "realistic") -> dict:
     """``jointlab serve-sim``: build the plant, print ``listening udp://HOST:PORT``, serve,
     print the stats as one JSON line at the end. watchdog_s: safe stop after this long
     without a command [s]; live: ``[HOST:]PORT`` of a Foxglove live view of the joint
-    (``jointlab.live``; a non-loopback host needs live_allow_remote)."""
+    (``jointlab.live``; a non-loopback host needs live_allow_remote); sensing: the simulated
+    sensors, realistic or ideal."""
     from jointlab.plants import make_plant
 
-    plant = make_plant(plant_name)
+    plant = make_plant(plant_name, sensing=sensing)
     check_range("watchdog_s", watchdog_s, plant.dt, 60.0)
     server = JointServer(plant, host, port, key,
                          watchdog_ticks=max(1, int(round(watchdog_s / plant.dt))),

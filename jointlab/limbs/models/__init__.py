@@ -243,8 +243,8 @@ def _hydraulic_check(params: dict[str, float], at: str) -> None:
                                 f"{', '.join(HYDRAULIC_KEYS)}")
     if "viscous_nms_per_rad" in params:
         check_range(f"{at} viscous_nms_per_rad", params["viscous_nms_per_rad"], 0.0, 1e4)
-    replace(HydraulicPaperParams.from_paper(),
-            **{k: v for k, v in params.items() if k != "viscous_nms_per_rad"})
+    fields: dict[str, Any] = {k: v for k, v in params.items() if k != "viscous_nms_per_rad"}
+    replace(HydraulicPaperParams.from_paper(), **fields)
 
 
 def _ideal_check(params: dict[str, float], at: str) -> None:
