@@ -37,6 +37,7 @@ from jointlab.experiments.spec import Case, Claim, Experiment, Param
 from jointlab.limbs.actuators import ElectricActuator
 from jointlab.limbs.chain import LimbPlant
 from jointlab.limbs.control import ChainGravity, JointTerm, LimbController, electric_loop
+from jointlab.limbs.lltc_design import elbow_scaled
 from jointlab.limbs.loop import JointReferences, PushingHand, joint_array
 from jointlab.limbs.model import ChainModel
 from jointlab.limbs.plots import limb_plot
@@ -52,16 +53,22 @@ TRACK_S = (0.2, 0.4)
 LATE_S = 0.6
 
 
-def _loop(a: ElectricActuator, scale: float):
-    lp = electric_loop(a, DT)
+#: the LLTC gains arm-active-damping can run: each joint's own (the actuator map's, designed
+#: by the margins) or the elbow's tuned gains scaled by N k_t on every joint
+GAINS = ("designed", "elbow-scaled")
+
+
+def _loop(a: ElectricActuator, scale: float, gains: str):
+    lp = electric_loop(a, DT) if gains == "designed" else elbow_scaled(a.params)
     return replace(lp, kp=lp.kp * scale, kdt=lp.kdt * scale)
 
 
-def _stack(description, actuators, gain_scale: float, k_d: float) -> LimbController:
+def _stack(description, actuators, gain_scale: float, k_d: float, gains: str
+           ) -> LimbController:
     """LLTC per joint (gains times gain_scale) on chain gravity + tau_ff - k_d theta_dot."""
     g = ChainGravity(ChainModel(description))
     stacks = tuple(LowLevelTorqueControl(
-        loop=_loop(a, gain_scale), k_d=k_d,
+        loop=_loop(a, gain_scale, gains), k_d=k_d,
         torque=TorqueSum((JointTerm(g, j), FeedForwardTorque(), ActiveDamping(k_d))))
         for j, a in enumerate(actuators))
     return LimbController(stacks, (g,))
@@ -74,6 +81,8 @@ def _damping_build(p: dict) -> list[Case]:
         if not isinstance(a, ElectricActuator):
             raise JointlabError(f"arm-active-damping: joint {robot.joints[j]!r} is "
                                 f"{a.family}; this experiment needs electric joints")
+    if p["gains"] not in GAINS:
+        raise JointlabError(f"gains={p['gains']!r}: allowed {', '.join(GAINS)}")
     pulse = TorqueProfile((0.0, *PULSE_S), (0.0, p["pulse_nm"], 0.0))
     dur, seed = p["duration_s"], p["seed"]
     cases = []
@@ -83,14 +92,16 @@ def _damping_build(p: dict) -> list[Case]:
         plant = LimbPlant(desc, (robot.actuators[i],), mass_scale=p["mass_scale"],
                           payload_kg=p["payload_kg"], name=f"{robot.name} ({name} alone)")
         cases.append(Case(f"locked_{name}", plant,
-                          _stack(desc, (robot.actuators[i],), p["gain_scale"], 0.0),
+                          _stack(desc, (robot.actuators[i],), p["gain_scale"], 0.0,
+                                 p["gains"]),
                           JointReferences((pulse,)), dur, None,
                           StartState(q0[i:i + 1], np.zeros(1), None),  # type: ignore
                           seed=seed))
     ref = JointReferences(tuple(pulse for _ in robot.joints))
     for label, kd in (("chain", 0.0), ("chain_damped", p["k_d"])):
         cases.append(Case(label, plant_of(p, robot),
-                          _stack(robot.description, robot.actuators, p["gain_scale"], kd),
+                          _stack(robot.description, robot.actuators, p["gain_scale"], kd,
+                                 p["gains"]),
                           ref, dur, None, StartState(q0, np.zeros_like(q0), None),  # type: ignore
                           seed=seed))
     return cases
@@ -129,7 +140,9 @@ register(Experiment(
     "arm-active-damping", "Chain oscillation with each joint's torque loop stable alone, and "
     "active damping", "001", "Sec. 2.1 (active damping)",
     (*common_params("armar6-arm"),
-     Param("gain_scale", 1.4, "LLTC gains / the tuned elbow's [-]", 0.1, 10.0),
+     Param("gains", "elbow-scaled", "LLTC gains: designed (each joint's own, the actuator "
+           "map's) or elbow-scaled (the elbow's tuned gains on every joint)", kind="str"),
+     Param("gain_scale", 1.4, "kp and kdt / the chosen gains' [-]", 0.1, 10.0),
      Param("k_d", 2.0, "active damping k_d [N m s/rad]", 0.0, 100.0),
      Param("pulse_nm", 1.0, "torque pulse on every joint [N m]", 0.0, 50.0),
      Param("duration_s", 1.5, "each run [s]", 0.7, 30.0),

@@ -32,6 +32,9 @@ class ElectricActuator:
 
     params: ElectricJointParams
     family: str = "electric"
+    #: the joint's own LLTC gains (kp [A/(N m)], ki [A/(N m s)], kdt [A s/(N m)]); None: the
+    #: elbow's scaled by N k_t
+    lltc: tuple[float, float, float] | None = None
 
 
 @dataclass(frozen=True)
@@ -66,7 +69,8 @@ def actuator_of(spec: ActuatorSpec) -> Actuator:
     if spec.family == "electric":
         if "n_sub" in p:
             p["n_sub"] = int(p["n_sub"])
-        return ElectricActuator(ElectricJointParams(**p))
+        gains = tuple(spec.lltc[k] for k in models.LLTC_KEYS) if spec.lltc else None
+        return ElectricActuator(ElectricJointParams(**p), lltc=gains)  # type: ignore[arg-type]
     if spec.family == "hydraulic":
         base = HydraulicPaperParams.from_paper()
         b = p.pop("viscous_nms_per_rad", base.viscous_nms_per_rad)

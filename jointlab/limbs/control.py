@@ -182,8 +182,13 @@ def joint_stack(actuator: Actuator, torque: TorqueLaw, dt: float, k_d: float = 0
 
 
 def electric_loop(actuator: ElectricActuator, dt: float) -> PITorqueLoop:
-    """The LLTC of an electric joint: the tuned elbow gains times (N k_t)_elbow / (N k_t)."""
+    """The LLTC of an electric joint: its own gains (the actuator map's ``lltc``), else the
+    tuned elbow gains times (N k_t)_elbow / (N k_t)."""
     p = actuator.params
+    if actuator.lltc is not None:
+        kp, ki, kdt = actuator.lltc
+        return PITorqueLoop(kp=kp, ki=ki, i_max=p.current_max_a, dt=dt,
+                            k_ff=1.0 / p.torque_per_amp_nm_per_a, kdt=kdt)
     s = DEFAULT_KFF_A_PER_NM * p.torque_per_amp_nm_per_a  # 1 for the elbow's actuator
     return PITorqueLoop(kp=DEFAULT_KP_A_PER_NM / s, ki=DEFAULT_KI_A_PER_NMS / s,
                         i_max=p.current_max_a, dt=dt, k_ff=1.0 / p.torque_per_amp_nm_per_a,

@@ -34,6 +34,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from jointlab.control.lltc import PITorqueLoop
 from jointlab.control.tbvc import TBVC
 from jointlab.margins import siso_margins
 from jointlab.plants.electric import (
@@ -61,7 +62,14 @@ def plant_matrices(plant: ElectricArmar6, theta_op: float = THETA_OP_RAD,
                    omega_op: float = OMEGA_OP_RAD_S) -> tuple[np.ndarray, np.ndarray]:
     """(A (6, 6), B (6,)) of one period of the plant about the moving operating point:
     x_next - x_op' = A (x - x_op) + B (i - i_op), x laid out as ``plants.electric.X_*``."""
-    key = (tuple(plant._p.tolist()), float(theta_op), float(omega_op))
+    return array_matrices(plant._p, theta_op, omega_op)
+
+
+def array_matrices(p: np.ndarray, theta_op: float = THETA_OP_RAD,
+                   omega_op: float = OMEGA_OP_RAD_S) -> tuple[np.ndarray, np.ndarray]:
+    """``plant_matrices`` of the parameter array ``p`` (``ElectricJointParams.to_array``
+    layout; a limb joint sets its own link inertia and M g l in it)."""
+    key = (tuple(np.asarray(p, float).tolist()), float(theta_op), float(omega_op))
     A, B = _matrices(key)
     return A.copy(), B.copy()
 
@@ -94,7 +102,13 @@ def loop_at(A: np.ndarray, B: np.ndarray, ctrl: TBVC, k_d: float, gm_slope: floa
     """The loop broken at the current set point, as (A_L, b_L, c_L) with L = c_L (zI -
     A_L)^-1 b_L and negative feedback: the plant followed by TBVC's period at ``k_d``
     [N m s/rad] (gm_slope [N m/rad]: the gravity model's slope at the operating angle)."""
-    lp = ctrl.loop
+    return lltc_loop_at(A, B, ctrl.loop, k_d, gm_slope, dt)
+
+
+def lltc_loop_at(A: np.ndarray, B: np.ndarray, lp: PITorqueLoop, k_d: float, gm_slope: float,
+                 dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``loop_at`` for the torque loop ``lp`` itself (an LLTC whose torque law holds
+    -k_d theta_dot, k_d [N m s/rad]; gm_slope [N m/rad])."""
     g = 1.0 / (1.0 + k_d / lp.kd_ref)
     a = lp.rate_alpha
     n = A.shape[0]
@@ -135,4 +149,5 @@ def tbvc_margins(plant: ElectricArmar6, ctrl: TBVC, kd_lo: float,
     return dict(zip(KEYS, (worst_gm, worst_pm, hz, stable), strict=True))
 
 
-__all__ = ["KD_POINTS", "KEYS", "loop_at", "plant_matrices", "tbvc_margins"]
+__all__ = ["KD_POINTS", "KEYS", "array_matrices", "lltc_loop_at", "loop_at", "plant_matrices",
+           "tbvc_margins"]

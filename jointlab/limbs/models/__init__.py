@@ -18,7 +18,8 @@ Record schema (``"schema": "jointlab-limb-model/1"``), SI units throughout:
 
   * ``electric``: the ARMAR-6 actuator of ``electric-armar6`` (BLDC, current loop,
     strain-wave gear, torque sensor); ``params`` override ``ElectricJointParams`` fields,
-    except the ``link_*`` load fields (the chain is the load);
+    except the ``link_*`` load fields (the chain is the load); optional ``lltc``: the
+    joint's own torque-loop gains ``{kp_a_per_nm, ki_a_per_nms, kdt_as_per_nm, source}``;
   * ``hydraulic``: the paper-000 actuator of ``hydraulic-paper``; ``params`` from
     ``HYDRAULIC_KEYS`` (the limb's inertia and M g l come from the chain);
   * ``ideal``: a torque source behind a first-order lag, ``params`` ``time_constant_s`` [s]
@@ -32,7 +33,7 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, field, fields, replace
 from functools import cache
 from pathlib import Path
 from typing import Any
@@ -54,6 +55,8 @@ HYDRAULIC_KEYS = ("d2_per_s", "a2d3_nm_per_rad", "ak_nm_per_s", "valve_ratio",
                   "viscous_nms_per_rad", "stop_stiffness_nm_per_rad", "stop_damping_nms_per_rad")
 #: the ``ideal`` family's parameters and their ranges
 IDEAL_RANGES = {"time_constant_s": (1e-5, 10.0), "torque_limit_nm": (1e-3, 1e5)}
+#: an electric joint's optional LLTC gains: kp [A/(N m)], ki [A/(N m s)], kdt [A s/(N m)]
+LLTC_KEYS = ("kp_a_per_nm", "ki_a_per_nms", "kdt_as_per_nm")
 #: ElectricJointParams fields an actuator map may not set (the chain supplies the load)
 ELECTRIC_LOAD_FIELDS = ("link_mass_kg", "link_com_m", "link_inertia_com_kgm2")
 
@@ -106,6 +109,10 @@ class ActuatorSpec:
     family: str
     params: Mapping[str, float]
     source: str
+    #: electric only: the joint's own LLTC gains (``LLTC_KEYS``) and their source; empty:
+    #: the elbow's tuned gains scaled by N k_t (``limbs.control.electric_loop``)
+    lltc: Mapping[str, float] = field(default_factory=dict)
+    lltc_source: str = ""
 
 
 @dataclass(frozen=True)
@@ -263,6 +270,27 @@ def _ideal_check(params: dict[str, float], at: str) -> None:
 _CHECKS = {"electric": _electric_check, "hydraulic": _hydraulic_check, "ideal": _ideal_check}
 
 
+def _lltc(raw: Any, family: str, at: str) -> tuple[dict[str, float], str]:
+    """An entry's optional ``lltc`` object {kp_a_per_nm, ki_a_per_nms, kdt_as_per_nm, source},
+    checked by the loop's own ranges."""
+    if raw is None:
+        return {}, ""
+    if family != "electric" or not isinstance(raw, dict):
+        raise JointlabError(f"{at}: lltc must be an object of {', '.join(LLTC_KEYS)} (electric "
+                            "joints only)")
+    for k in raw:
+        if k not in (*LLTC_KEYS, "source"):
+            raise JointlabError(f"{at}: unknown lltc key {k!r}{did_you_mean(k, LLTC_KEYS)}; "
+                                f"allowed: {', '.join(LLTC_KEYS)}, source")
+    missing = [k for k in LLTC_KEYS if k not in raw]
+    if missing:
+        raise JointlabError(f"{at}: lltc needs {', '.join(missing)}")
+    from jointlab.control.lltc import KDT_RANGE, KI_RANGE, KP_RANGE
+    gains = {k: check_range(f"{at} lltc {k}", _number(raw[k], f"{at} lltc {k}"), *r)
+             for k, r in zip(LLTC_KEYS, (KP_RANGE, KI_RANGE, KDT_RANGE), strict=True)}
+    return gains, str(raw.get("source", ""))
+
+
 def parse_actuator_map(data: Any, joint_names: tuple[str, ...], where: str = "actuator map"
                        ) -> dict[str, ActuatorSpec]:
     """The actuator map ``{joint: {family, params, source}}`` checked against the limb's joints:
@@ -288,7 +316,8 @@ def parse_actuator_map(data: Any, joint_names: tuple[str, ...], where: str = "ac
             raise JointlabError(f"{at}: params must be an object name -> number")
         params = {str(k): _number(v, f"{at} {k}") for k, v in raw.items()}
         _CHECKS[fam](params, at)
-        out[j] = ActuatorSpec(fam, params, str(a.get("source", "")))
+        gains, gsrc = _lltc(a.get("lltc"), fam, at)
+        out[j] = ActuatorSpec(fam, params, str(a.get("source", "")), gains, gsrc)
     return out
 
 
@@ -354,6 +383,6 @@ def load_model(name: str) -> LimbModel:
     return load_record(HERE / MODELS[name])
 
 
-__all__ = ["FAMILIES", "HYDRAULIC_KEYS", "IDEAL_RANGES", "MODELS", "ActuatorSpec",
+__all__ = ["FAMILIES", "HYDRAULIC_KEYS", "IDEAL_RANGES", "LLTC_KEYS", "MODELS", "ActuatorSpec",
            "FrameRecord", "JointRecord", "LimbModel", "LinkRecord", "load_actuator_map",
            "load_model", "load_record", "parse_actuator_map"]

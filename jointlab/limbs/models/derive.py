@@ -100,8 +100,10 @@ ARM_SIZES = {
                     "payload per arm, from memory)"),
 }
 #: ElectricJointParams fields scaled with the size factor s = peak torque / the elbow's
+#: (the gear damping with its stiffness: the same loss time constant D / k = 0.5 ms)
 ELECTRIC_SCALED = ("torque_constant_nm_per_a", "rotor_inertia_kgm2", "gear_stiffness_nm_per_rad",
-                   "motor_viscous_nms_per_rad", "motor_coulomb_nm", "link_viscous_nms_per_rad",
+                   "gear_damping_nms_per_rad", "motor_viscous_nms_per_rad", "motor_coulomb_nm",
+                   "link_viscous_nms_per_rad",
                    "link_coulomb_nm")
 
 
@@ -402,10 +404,37 @@ def to_urdf(rec: dict) -> str:
     return "\n".join(out) + "\n"
 
 
+def with_lltc(rec: dict, urdf_text: str) -> dict:
+    """The record with each electric joint's own LLTC gains, designed by the margins of
+    ``jointlab tune`` (``limbs.lltc_design``: the joint alone, the others locked, its link
+    inertia over random configurations inside the limits)."""
+    from jointlab.limbs.actuators import ElectricActuator, actuator_of
+    from jointlab.limbs.lltc_design import GM_MIN_DB, PM_MIN_DEG, design_lltc, inertia_range
+    from jointlab.limbs.models import parse_actuator_map
+    names = [j["name"] for j in rec["joints"]]
+    specs = parse_actuator_map(rec["actuators"], tuple(names))
+    acts = {}
+    for name, (lo, hi) in zip(names, inertia_range(urdf_text), strict=True):
+        a = actuator_of(specs[name])
+        entry = dict(rec["actuators"][name])
+        if isinstance(a, ElectricActuator):
+            d = design_lltc(a.params, (lo, hi))
+            entry["lltc"] = {
+                "kp_a_per_nm": float(d.kp), "ki_a_per_nms": float(d.ki),
+                "kdt_as_per_nm": float(d.kdt),
+                "source": f"designed by jointlab tune's margins (GM >= {GM_MIN_DB:g} dB, PM >= "
+                          f"{PM_MIN_DEG:g} deg, the joint alone with link inertia {lo:.4g} .. "
+                          f"{hi:.4g} kg m^2): GM {d.gm_db:.1f} dB PM {d.pm_deg:.1f} deg, "
+                          f"crossover {d.crossover_hz:.1f} Hz"}
+        acts[name] = entry
+    return {**rec, "actuators": acts}
+
+
 def outputs() -> dict[str, str]:
     """File name -> text of every shipped model file."""
     files = {}
-    for rec in (arm_record(), leg_record()):
+    arm = arm_record()
+    for rec in (with_lltc(arm, to_urdf(arm)), leg_record()):
         files[rec["urdf"]] = to_urdf(rec)
         files[rec["urdf"].replace(".urdf", ".json")] = json.dumps(rec, indent=1) + "\n"
     return files

@@ -1,0 +1,79 @@
+"""Per-joint LLTC gains of the shipped arm (jointlab.limbs.lltc_design) and the actuator map's
+``lltc`` key."""
+
+from __future__ import annotations
+
+import pytest
+
+from jointlab.errors import JointlabError
+from jointlab.limbs.actuators import ElectricActuator, actuator_map
+from jointlab.limbs.control import electric_loop
+from jointlab.limbs.lltc_design import (
+    GM_MIN_DB,
+    PM_MIN_DEG,
+    elbow_scaled,
+    inertia_range,
+    worst_margins,
+)
+from jointlab.limbs.robots import load_robot
+
+GAINS = {"kp_a_per_nm": 0.5, "ki_a_per_nms": 10.0, "kdt_as_per_nm": 1e-3}
+
+
+@pytest.fixture(scope="module")
+def arm():
+    robot = load_robot("armar6-arm")
+    return robot, inertia_range(robot.description.text)
+
+
+def test_every_arm_joint_meets_the_margins_with_its_record_gains(arm):
+    robot, ranges = arm
+    for name, a, rng in zip(robot.joints, robot.actuators, ranges, strict=True):
+        assert isinstance(a, ElectricActuator) and a.lltc is not None, name
+        lp = electric_loop(a, a.params.dt)
+        assert (lp.kp, lp.ki, lp.kdt) == a.lltc
+        gm, pm, _ = worst_margins(a.params, rng, lp)
+        assert gm >= GM_MIN_DB and pm >= PM_MIN_DEG, (name, gm, pm)
+        src = robot.record.actuators[name].lltc_source  # type: ignore[union-attr]
+        assert src.startswith("designed by jointlab tune's margins")
+        assert f"GM {gm:.1f} dB PM {pm:.1f} deg" in src, src
+
+
+def test_the_elbow_scaled_gains_miss_the_margins(arm):
+    """The design is needed: the elbow's own tuned LLTC has ~1 dB of gain margin (docs/tuning.md)
+    and the shoulders' scaled copies are unstable in the linear model."""
+    robot, ranges = arm
+    elbow = robot.joints.index("ArmL5_Elb1")
+    a = robot.actuators[elbow]
+    gm, pm, _ = worst_margins(a.params, ranges[elbow], elbow_scaled(a.params))  # type: ignore
+    assert gm < 2.0 and pm < 10.0
+    a0 = robot.actuators[0]
+    assert worst_margins(a0.params, ranges[0], elbow_scaled(a0.params))[0] < GM_MIN_DB  # type: ignore
+
+
+def test_inertia_range_brackets_the_single_joint_pose(arm):
+    robot, ranges = arm
+    lo, hi = ranges[robot.joints.index("ArmL5_Elb1")]
+    assert lo <= 0.2 + 1e-9 and hi >= 0.19  # 0.2 kg m^2 about the elbow (the single joint)
+    assert all(0.0 < a <= b for a, b in ranges)
+
+
+def test_lltc_in_an_actuator_map_and_its_errors():
+    joints = ("j",)
+    (a,) = actuator_map({"j": {"family": "electric", "lltc": {**GAINS, "source": "mine"}}},
+                        joints, "map")
+    assert isinstance(a, ElectricActuator) and a.lltc == (0.5, 10.0, 1e-3)
+    lp = electric_loop(a, 1e-3)
+    assert (lp.kp, lp.ki, lp.kdt) == (0.5, 10.0, 1e-3)
+    (b,) = actuator_map({"j": {"family": "electric"}}, joints, "map")
+    assert electric_loop(b, 1e-3).kp == elbow_scaled(b.params).kp  # type: ignore[union-attr]
+    bad = [({"kp": 1}, "unknown lltc key 'kp'"),
+           ({"kp_a_per_nm": 1.0}, "lltc needs ki_a_per_nms, kdt_as_per_nm"),
+           ({**GAINS, "kp_a_per_nm": -1.0}, "kp_a_per_nm"),
+           ({**GAINS, "ki_a_per_nms": float("nan")}, "finite number")]
+    for raw, msg in bad:
+        with pytest.raises(JointlabError, match=msg):
+            actuator_map({"j": {"family": "electric", "lltc": raw}}, joints, "map")
+    with pytest.raises(JointlabError, match="electric joints only"):
+        actuator_map({"j": {"family": "ideal", "lltc": GAINS, "params": {
+            "time_constant_s": 0.002, "torque_limit_nm": 5.0}}}, joints, "map")
