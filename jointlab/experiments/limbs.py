@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import functools
 import math
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -27,14 +28,15 @@ from jointlab.limbs.actuators import ElectricActuator
 from jointlab.limbs.chain import MASS_SCALE_RANGE, PAYLOAD_RANGE
 from jointlab.limbs.control import (
     ChainGravity,
+    ChainTerm,
     CoriolisFeedForward,
     InertiaFeedForward,
     JointTerm,
     LimbController,
-    electric_loop,
     joint_stack,
     servo_dc_gain,
 )
+from jointlab.limbs.lltc_design import elbow_scaled
 from jointlab.limbs.loop import GraspingHand, JointReferences, PointForce, joint_array
 from jointlab.limbs.plots import limb_plot
 from jointlab.limbs.robots import Robot, load_robot
@@ -243,7 +245,10 @@ def tbvc_parts(p: dict) -> dict:
         if not isinstance(a, ElectricActuator):
             raise JointlabError(f"{robot.name}: joint {robot.joints[j]!r} is {a.family}; "
                                 "TBVC needs electric joints")
-        stacks.append(TBVC(gravity=JointTerm(g, j), loop=electric_loop(a, DT),
+        # TBVC keeps the elbow's TBVC-tuned loop (scaled by N k_t): its k_d-adaptive gains
+        # are tuned for the k_d range of TBVC (jointlab tune); the map's lltc gains are the
+        # torque-control design at k_d = 0 (docs/limbs.md)
+        stacks.append(TBVC(gravity=JointTerm(g, j), loop=elbow_scaled(a.params),
                            kd_max=p["kd_max"]))
     tau = np.where(moving, p["tau_des_nm"], 0.0)
     ref = JointReferences(tuple(VelocityTorque(wj, tj) for wj, tj in zip(w, tau, strict=True)))
@@ -327,17 +332,40 @@ def _gains(robot: Robot, p: dict, key: str) -> np.ndarray:
     return v
 
 
+@dataclass
+class ServoCompensated(ChainTerm):
+    """A chain term divided by each joint's torque-servo DC gain (``servo_dc_gain``: the
+    controller's model of its own servo, e.g. the paper's P servo against leakage, 0.92), so
+    that the joint delivers the term's torque in steady state [N m]."""
+
+    term: ChainTerm
+    dc_gain: np.ndarray
+    value: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    def update(self, meas, ref) -> None:
+        self.term.update(meas, ref)
+        self.value = self.term.value / self.dc_gain
+
+
+#: leg-quintic's feed-forward choices besides the PD: the chain's M(q) q_ddot_ref (+ C q_dot)
+#: with g(q), or the full inverse dynamics with the servo's DC gain compensated
+FEEDFORWARDS = ("inertia", "inertia+coriolis", "inverse-dynamics")
+
+
 def _pd_stack(robot: Robot, p: dict, feedforward: str = "") -> LimbController:
     """PositionVelocity + chain gravity [+ M(q) q_ddot_ref [+ C q_dot_ref]] per joint, in
-    the joint's torque loop."""
+    the joint's torque loop; ``inverse-dynamics``: M q_ddot_ref + C q_dot_ref + g, each over
+    the joint servo's DC gain."""
     model = robot.model()
-    g = ChainGravity(model)
-    terms: list = [g]
+    terms: list = [ChainGravity(model)]
     kp, kv = _gains(robot, p, "k_pos"), _gains(robot, p, "k_vel")
-    if "inertia" in feedforward:
+    if "inertia" in feedforward or feedforward == "inverse-dynamics":
         terms.append(InertiaFeedForward(model))
-    if "coriolis" in feedforward:
+    if "coriolis" in feedforward or feedforward == "inverse-dynamics":
         terms.append(CoriolisFeedForward(model))
+    if feedforward == "inverse-dynamics":
+        dc = np.array([servo_dc_gain(a) for a in robot.actuators])
+        terms = [ServoCompensated(t, dc) for t in terms]
     stacks = []
     for j, a in enumerate(robot.actuators):
         laws: list[TorqueLaw] = [PositionVelocity(float(kp[j]), float(kv[j]))]
@@ -461,9 +489,9 @@ register(Experiment(
            kind="floats"),
      Param("to_rad", (), "end angles [rad] (empty: the record's)", -math.pi, math.pi,
            kind="floats"),
-     Param("feedforward", "inertia", "chain feed-forward besides g(q): M(q) q_ddot_ref, or "
-           "with C(q, q_dot_ref) q_dot_ref too", kind="str",
-           choices=("inertia", "inertia+coriolis")),
+     Param("feedforward", "inverse-dynamics", "chain feed-forward: g(q) + M(q) q_ddot_ref "
+           "(inertia), + C(q, q_dot_ref) q_dot_ref (inertia+coriolis), or all three over the "
+           "servo's DC gain (inverse-dynamics)", kind="str", choices=FEEDFORWARDS),
      Param("compare_single", True, "also run the single-joint hip on the hip's move",
            kind="bool")),
     _quintic_build, _quintic_metrics, limb_plot(robot_of, ("limb",)),

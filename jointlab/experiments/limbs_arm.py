@@ -140,9 +140,9 @@ register(Experiment(
     "arm-active-damping", "Chain oscillation with each joint's torque loop stable alone, and "
     "active damping", "001", "Sec. 2.1 (active damping)",
     (*common_params("armar6-arm"),
-     Param("gains", "elbow-scaled", "LLTC gains: designed (each joint's own, the actuator "
+     Param("gains", "designed", "LLTC gains: designed (each joint's own, the actuator "
            "map's) or elbow-scaled (the elbow's tuned gains on every joint)", kind="str"),
-     Param("gain_scale", 1.4, "kp and kdt / the chosen gains' [-]", 0.1, 10.0),
+     Param("gain_scale", 1.0, "kp and kdt / the chosen gains' [-]", 0.1, 10.0),
      Param("k_d", 2.0, "active damping k_d [N m s/rad]", 0.0, 100.0),
      Param("pulse_nm", 1.0, "torque pulse on every joint [N m]", 0.0, 50.0),
      Param("duration_s", 1.5, "each run [s]", 0.7, 30.0),
