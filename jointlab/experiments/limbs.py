@@ -186,7 +186,9 @@ register(Experiment(
      Param("seed", 1, "seed of the configurations [-]", 0, 2**31 - 1, kind="int"),
      Param("mass_error", 0.1, "true mass / model mass - 1 of the second run [-]", -0.5, 1.0),
      Param("settle_s", 0.3, "settling time before the check [s]", 0.0, 10.0),
-     Param("hold_s", 0.7, "checked hold [s]", 0.01, 60.0),
+     Param("hold_s", 0.5, "checked hold [s] (0.5: without sensor noise the arm is still "
+           "to 1e-4 rad/s from 0.3 s on; a longer window only samples more noise)", 0.01,
+           60.0),
      Param("k_d", 0.0, "active damping of every joint (0: gravity compensation alone) "
            "[N m s/rad]", 0.0, 100.0)),
     _hold_build, _hold_metrics, limb_plot(robot_of, ("c0", "c0_mass_error")),
