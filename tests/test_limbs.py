@@ -167,3 +167,20 @@ def test_leg_stiffness_and_quintic():
                                        "k_pos": "4500,1000", "k_vel": "250,50"}, plots=False)
     assert q.metrics["hip_to_single_error_ratio"] < 1.5
     assert q.metrics["max_tracking_error_rad"] < 0.02
+
+
+def test_leg_quintic_inverse_dynamics_over_the_servo_dc_gain():
+    """The controller's model of its own P servo (DC gain 0.92) in the feed-forward: the hip
+    tracks better than with the rigid-body terms alone, and beside the single hip."""
+    full = run_experiment("leg-quintic", {"feedforward": "inverse-dynamics"}, plots=False)
+    rigid = run_experiment("leg-quintic", {"feedforward": "inertia+coriolis",
+                                           "compare_single": False}, plots=False)
+    hip = "max_tracking_error_hip_pitch_rad"
+    assert full.metrics[hip] < 0.7 * rigid.metrics[hip]
+    assert full.metrics["hip_to_single_error_ratio"] < 1.5
+
+
+def test_active_damping_gains_choice_is_checked(capsys):
+    assert main(["run", "arm-active-damping", "--set", "gains=tuned"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "designed, elbow-scaled" in err[0]

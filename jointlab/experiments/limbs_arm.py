@@ -7,7 +7,11 @@ LLTC runs at ``gain_scale`` times the tuned gains; each is checked alone, the ot
 welded at q0 (``lock_joints``: the same URDF with fixed joints, so the joint sees M_ii(q0)
 and its gravity), then all together in the chain, then in the chain with active damping k_d
 (its torque law -k_d theta_dot and the k_d-adaptive gains of the LLTC, paper 001 Sec. 3).
-The same torque pulse excites all runs.
+The same torque pulse excites all runs. ``gains``: each joint's designed LLTC (the actuator
+map's ``lltc``) or the elbow's tuned gains scaled by N k_t on every joint (joint-by-joint
+tuning of one joint, the paper's situation). docs/limbs.md: in this model a joint in the chain
+never sees more link inertia than welded, and its loop only loses stability with more; the
+claim of a chain oscillation fails.
 """
 
 from __future__ import annotations
@@ -81,8 +85,6 @@ def _damping_build(p: dict) -> list[Case]:
         if not isinstance(a, ElectricActuator):
             raise JointlabError(f"arm-active-damping: joint {robot.joints[j]!r} is "
                                 f"{a.family}; this experiment needs electric joints")
-    if p["gains"] not in GAINS:
-        raise JointlabError(f"gains={p['gains']!r}: allowed {', '.join(GAINS)}")
     pulse = TorqueProfile((0.0, *PULSE_S), (0.0, p["pulse_nm"], 0.0))
     dur, seed = p["duration_s"], p["seed"]
     cases = []
@@ -141,7 +143,8 @@ register(Experiment(
     "active damping", "001", "Sec. 2.1 (active damping)",
     (*common_params("armar6-arm"),
      Param("gains", "designed", "LLTC gains: designed (each joint's own, the actuator "
-           "map's) or elbow-scaled (the elbow's tuned gains on every joint)", kind="str"),
+           "map's) or elbow-scaled (the elbow's tuned gains on every joint)", kind="str",
+           choices=GAINS),
      Param("gain_scale", 1.0, "kp and kdt / the chosen gains' [-]", 0.1, 10.0),
      Param("k_d", 2.0, "active damping k_d [N m s/rad]", 0.0, 100.0),
      Param("pulse_nm", 1.0, "torque pulse on every joint [N m]", 0.0, 50.0),
