@@ -77,3 +77,13 @@ def test_lltc_in_an_actuator_map_and_its_errors():
     with pytest.raises(JointlabError, match="electric joints only"):
         actuator_map({"j": {"family": "ideal", "lltc": GAINS, "params": {
             "time_constant_s": 0.002, "torque_limit_nm": 5.0}}}, joints, "map")
+
+
+def test_gear_damping_scales_with_the_gear_stiffness(arm):
+    """Same gear design at every size: the loss time constant D / k is the elbow's."""
+    robot, _ = arm
+    tc = {a.params.gear_damping_nms_per_rad / a.params.gear_stiffness_nm_per_rad  # type: ignore
+          for a in robot.actuators}
+    assert max(tc) - min(tc) < 1e-12
+    sizes = {a.params.gear_stiffness_nm_per_rad for a in robot.actuators}  # type: ignore
+    assert len(sizes) == 3  # large, medium, small
