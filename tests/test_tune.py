@@ -78,7 +78,9 @@ def test_run_gains_refuses_another_experiment_or_plant_and_set_overrides(example
 
 
 def test_impossible_spec_reports_the_closest_trade_off(capsys):
-    rc = main(["tune", "hyd-step", "--spec", "t90_s<=0.01", "--spec", "overshoot<=0.02"])
+    # ideal sensors: with the realistic ones' delay the margins bind first (docs/sensing.md)
+    rc = main(["tune", "hyd-step", "--spec", "t90_s<=0.01", "--spec", "overshoot<=0.02",
+               "--set", "sensing=ideal"])
     text = capsys.readouterr().out
     assert rc == 1
     line = next(x for x in text.splitlines() if x.startswith("not met:"))
@@ -159,8 +161,11 @@ def test_electric_gain_margin_predicts_where_the_torque_loop_rings():
     a = 10 ** (gm / 20)  # kp x a puts the loop at the stability limit
 
     def ringing(kp: float) -> float:
+        # ideal sensors: the margins leave out the realistic sensors' one-period delay,
+        # with it the loop rings below the predicted limit (docs/sensing.md)
         res = experiments.run_experiment("tbvc-torque", {"kd_max": 0.001, "kp": kp,
-                                                         "tau_des": "3"}, plots=False)
+                                                         "tau_des": "3", "sensing": "ideal"},
+                                         plots=False)
         lg = next(iter(res.logs.values()))
         w = (lg["t"] > 1.0) & (lg["t"] < 2.0)
         return float(np.sqrt(np.mean(np.diff(lg["tau"][w]) ** 2)))
@@ -198,3 +203,23 @@ def test_electric_spec_is_met_in_a_fresh_simulation_with_its_margins(tmp_path, c
     assert m == pytest.approx(doc["margins"])
     # the cap leaves TBVC the k_d it needs: max tau_des / omega_des
     assert doc["gains"]["kd_max"]["value"] >= max(built.params["tau_des"]) / 0.3
+
+
+def test_sweep_gains_runs_every_variant_with_the_file(example, tmp_path, capsys):
+    """``sweep --gains FILE``: every variant has the file's gains (a --grid key wins);
+    a file of another experiment is refused in one line."""
+    import pandas as pd
+
+    gains = {k: g["value"] for k, g in read_gains(example)["gains"].items()}
+    out = tmp_path / "sw"
+    assert main(["sweep", "hyd-step", "--gains", str(example), "--grid", "k_pos=5000:6000:2",
+                 "--no-margins", "--out", str(out), "-q"]) == 0
+    df = pd.read_csv(out / "results.csv")
+    assert sorted(df["k_pos_nm_per_rad"]) == [5000.0, 6000.0]
+    ref = experiments.run_experiment("hyd-step", {**gains, "k_pos": 5000.0}, plots=False)
+    row = df[df["k_pos_nm_per_rad"] == 5000.0].iloc[0]
+    assert row["t90_s"] == pytest.approx(ref.metrics["t90_s"], rel=1e-9)
+    capsys.readouterr()
+    assert main(["sweep", "hyd-stiffness", "--gains", str(example), "--grid",
+                 "k_pos=5000:6000:2", "--out", str(tmp_path / "x")]) == 2
+    assert "not 'hyd-stiffness'" in capsys.readouterr().err

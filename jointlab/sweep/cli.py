@@ -12,7 +12,7 @@ from pathlib import Path
 
 def add_parser(sub) -> None:
     """Add the ``sweep`` subcommand."""
-    from jointlab.cli import integer
+    from jointlab.cli import input_file, integer
     from jointlab.sweep import MAX_SEED, MAX_VARIANTS
 
     p = sub.add_parser("sweep", help="run an experiment over a grid or a Monte Carlo sample",
@@ -22,7 +22,9 @@ def add_parser(sub) -> None:
     p.add_argument("--grid", action="append", default=[], metavar="KEY=START:STOP:N",
                    help="a grid axis: N values from START to STOP, or KEY=V1,V2,...")
     p.add_argument("--perturb", action="append", default=[], metavar="KEY=FRACTION",
-                   help="draw KEY uniformly in nominal * (1 +- FRACTION) (needs --samples)")
+                   help="draw KEY uniformly in nominal * (1 +- FRACTION) (needs --samples); "
+                   "model=K with --set plant=FILE.json: draw the model file's parameters "
+                   "from its fit's covariance, standard deviations times K")
     p.add_argument("--samples", type=integer("--samples", 1, MAX_VARIANTS), default=None,
                    help=f"Monte Carlo samples (per grid point; at most {MAX_VARIANTS} variants "
                    "in all)")
@@ -30,6 +32,9 @@ def add_parser(sub) -> None:
                    help=f"seed of the Monte Carlo draws (an integer in [0, {MAX_SEED}])")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="fixed override for every variant")
+    p.add_argument("--gains", type=input_file, default=None, metavar="FILE",
+                   help="gains file from jointlab tune for every variant (its experiment and "
+                   "plant must match; --set and --grid values override it)")
     p.add_argument("--backend", default="local", choices=("local", "ray"))
     p.add_argument("--address", default=None, help="Ray cluster address (--backend ray); "
                    "default: start a local Ray")
@@ -55,6 +60,10 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
     experiments.get(args.name)
     sets = parse_sets(args.set)
+    if args.gains is not None:  # the file's gains under the --set values
+        from jointlab.tune.gains_file import apply_gains
+
+        sets = apply_gains(args.name, sets, args.gains)
     variants, varying = build_variants(args.name, args.grid, args.perturb, args.samples,
                                        args.seed, sets)
     check_output_dir(args.out)  # before any work
@@ -73,7 +82,9 @@ def cmd_sweep(args: argparse.Namespace) -> int:
               f"{where}", file=sys.stderr)
         return 130
     wall = time.perf_counter() - t0
-    grid_keys = [k for k in varying if k not in {p.split("=", 1)[0] for p in args.perturb}]
+    perturbed = {p.split("=", 1)[0].strip() for p in args.perturb}
+    perturbed |= {"model_draw"} if "model" in perturbed else set()
+    grid_keys = [k for k in varying if k not in perturbed]
     paths = write_table(df, args.out, name=args.name)
     chunks.finish()
     paths += plot(df, args.name, grid_keys, args.samples is not None, args.out)
