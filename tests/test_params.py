@@ -227,3 +227,14 @@ def test_each_range_is_one_definition(exp, key, rng, block):
         block(v)
     _both_refuse(param, block, hi * 1.001)
     _both_refuse(param, block, lo - max(abs(lo) * 1e-3, 1e-9))
+
+
+@pytest.mark.parametrize("name", sorted(n for n in SHORT if n.startswith(("arm-", "leg-"))))
+def test_limb_runs_are_repeatable(name):
+    """Every limb case seeds its sensor noise: the same keys give the same numbers (they
+    differed from run to run when the chain plant drew unseeded noise)."""
+    a = experiments.run_experiment(name, SHORT[name], plots=False).metrics
+    b = experiments.run_experiment(name, SHORT[name], plots=False).metrics
+    assert a.keys() == b.keys()
+    for k in a:
+        assert a[k] == b[k] or (a[k] != a[k] and b[k] != b[k]), (k, a[k], b[k])

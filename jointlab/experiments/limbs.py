@@ -149,11 +149,13 @@ def _hold_build(p: dict) -> list[Case]:
     cases = []
     for i, q in enumerate(_random_configs(robot, p["n_configs"], p["seed"])):
         x0 = StartState(q, np.zeros_like(q), None)
+        # the sensor noise seeded per configuration: a run is repeatable
         cases.append(Case(f"c{i}", plant_of(p, robot), _gravity_stack(robot, p["k_d"]), zero,
-                          dur, None, x0))
+                          dur, None, x0, seed=p["seed"] + i))
         cases.append(Case(f"c{i}_mass_error", plant_of(p, robot, p["mass_scale"]
                                                      * (1.0 + p["mass_error"])),
-                          _gravity_stack(robot, p["k_d"]), zero, dur, None, x0))
+                          _gravity_stack(robot, p["k_d"]), zero, dur, None, x0,
+                          seed=p["seed"] + i))
     return cases
 
 
@@ -265,7 +267,7 @@ def _tbvc_build(p: dict) -> list[Case]:
     s = tbvc_parts(p)
     hand = GraspingHand(s["link"], s["offset"], s["hand_at"], s["normal"])
     return [Case("contact", s["plant"], s["controller"], s["reference"],
-                 p["contact_s"] + p["rest_s"], hand, s["x0"])]
+                 p["contact_s"] + p["rest_s"], hand, s["x0"], seed=0)]  # repeatable noise
 
 
 def _tbvc_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
@@ -393,7 +395,8 @@ def _stiff_build(p: dict) -> list[Case]:
         link, off = _foot(robot, plant)
         x0 = StartState(q0, np.zeros_like(q0), None)  # type: ignore[arg-type]
         cases.append(Case(f"force_{axis}", plant, _pd_stack(robot, p), ref, p["duration_s"],
-                          PointForce(link, tuple(off), f, t_on_s=p["force_on_s"]), x0))
+                          PointForce(link, tuple(off), f, t_on_s=p["force_on_s"]), x0,
+                          seed=0))
     return cases
 
 
@@ -451,7 +454,7 @@ def _quintic_build(p: dict) -> list[Case]:
     x0 = StartState(q0, np.zeros_like(q0), None)  # type: ignore[arg-type]
     dur = 0.3 + p["move_s"] + 0.5
     cases = [Case("limb", plant_of(p, robot), _pd_stack(robot, p, p["feedforward"]), ref, dur,
-                  None, x0)]
+                  None, x0, seed=0)]
     if p["compare_single"]:  # the paper's single hip (hyd-quintic's stack) on the hip's move
         # (ideal sensors: the limb has none yet, so like is compared with like)
         from dataclasses import replace
