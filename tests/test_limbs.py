@@ -74,7 +74,11 @@ def test_pinocchio_and_mujoco_agree(robot):
         assert np.allclose(model.mass_matrix(q), M[np.ix_(plant._va, plant._va)], atol=1e-9)
         d.qvel[plant._va], d.qfrc_applied[plant._va] = qd, tau
         mujoco.mj_forward(m, d)
-        assert np.allclose(model.forward_dynamics(q, qd, tau), d.qacc[plant._va], atol=1e-9)
+        # the plant's MuJoCo model carries each electric joint's link damping (integrated
+        # implicitly; the actuator adds it back): the rigid body sees tau - damping qd
+        damp = m.dof_damping[plant._va]
+        assert np.allclose(model.forward_dynamics(q, qd, tau - damp * qd), d.qacc[plant._va],
+                           atol=1e-9)
 
 
 def test_point_jacobians_agree():
@@ -184,3 +188,43 @@ def test_active_damping_gains_choice_is_checked(capsys):
     assert main(["run", "arm-active-damping", "--set", "gains=tuned"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "designed, elbow-scaled" in err[0]
+
+
+def test_light_distal_links_are_integrated_stably():
+    """The wrists' link damping (h s / J ~ 5 at the arm's 5 sub-steps, explicit Euler's limit
+    2) is MuJoCo's implicit joint damping; the stiffer-damped joints only. Held at its
+    gravity currents and nudged, the open-loop arm settles instead of ringing in a limit
+    cycle of the explicit friction."""
+    from jointlab.limbs.chain import IMPLICIT_DAMPING_AT
+    from jointlab.plants import electric as el
+
+    robot = load_robot("armar6-arm")
+    plant = robot.plant()
+    m = plant.model
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    M = np.zeros((m.nv, m.nv))
+    mujoco.mj_fullM(m, d, M)
+    minv = np.diag(np.linalg.inv(M))
+    implicit = []
+    for p, i in zip(plant._pe, plant._elec, strict=True):
+        s = p[el.P_BL] + p[el.P_CL] / p[el.P_WS] + p[el.P_D]
+        stiff = plant.h * s * minv[plant._va[i]] > IMPLICIT_DAMPING_AT
+        assert m.dof_damping[plant._va[i]] == (s if stiff else 0.0)
+        if stiff:
+            implicit.append(robot.joints[i])
+    assert {"ArmL7_Wri1", "ArmL8_Wri2"} <= set(implicit) and "ArmL2_Sho1" not in implicit
+    q0 = np.array([0.2, 0.3, 0.1, 0.2, 0.8, 0.1, 0.1, 0.1])
+    qd0 = np.zeros(8)
+    qd0[6:] = 0.02  # nudge the wrists [rad/s]
+    plant.reset(q0, qd0)
+    u = plant._xe[:, el.X_I].copy()  # the currents that hold the arm [A]
+    w = []
+    for k in range(400):
+        w.append(plant.true_state().theta_dot[5:])  # the forearm rotation and the wrists
+        plant.step(u)
+    # the last 100 ms: no oscillation (peak to peak), where the explicit friction rang at
+    # 0.005-0.05 rad/s peak to peak without end (the forearm rotation even un-nudged); the
+    # nudged wrists creep on at a constant few mrad/s, open loop
+    ptp = np.ptp(np.array(w[300:]), axis=0)
+    assert ptp.max() < 1e-4, ptp

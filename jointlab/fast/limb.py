@@ -39,12 +39,14 @@ tbvc_update = fe.tbvc_update
 
 
 @numba.njit(cache=True)
-def electric_substep(u, pe, eidx, xe, h, hidx, bh, base, qpos, qvel, qa, va, qfrc):
+def electric_substep(u, pe, eidx, xe, h, hidx, bh, base, qpos, qvel, qa, va, qfrc, sd):
     """One sub-step h [s] of the actuators: the joint torques f = base [N m] (held actuator
     torques + external torques, joint order), less b theta_dot for the hydraulic joints
     ``hidx`` (viscous friction ``bh`` [N m s/rad]), plus tau_s - link friction of each
     electric joint ``eidx`` (parameters ``pe`` (ne, P), state ``xe`` (ne, 6), advanced in
-    place; commands u [A], joint order); written to qfrc (MuJoCo's dof order: qfrc[va[i]])."""
+    place; commands u [A], joint order), plus sd theta_dot (the link damping [N m s/rad] that
+    MuJoCo integrates implicitly as the joint's damping: the net torque is the actuator's);
+    written to qfrc (MuJoCo's dof order: qfrc[va[i]])."""
     f = base.copy()
     for k in range(hidx.shape[0]):
         i = hidx[k]
@@ -56,7 +58,7 @@ def electric_substep(u, pe, eidx, xe, h, hidx, bh, base, qpos, qvel, qa, va, qfr
         cur, thm, omm, tau_s = actuator_substep(p, h, u[i], xe[k, el.X_I], xe[k, el.X_THM],
                                                 xe[k, el.X_OMM], th, om)
         xe[k, el.X_I], xe[k, el.X_THM], xe[k, el.X_OMM] = cur, thm, omm
-        f[i] += tau_s - link_friction(p, om)
+        f[i] += tau_s - link_friction(p, om) + sd[k] * om
     for i in range(f.shape[0]):
         qfrc[va[i]] = f[i]
 

@@ -39,6 +39,8 @@ MASS_SCALE_RANGE = (0.1, 10.0)
 PAYLOAD_RANGE = (0.0, 50.0)
 #: fewest MuJoCo sub-steps per period (the single electric joint's n_sub)
 MIN_SUBSTEPS = 4
+#: h s / J above which a joint's link damping s is integrated implicitly (``_implicit_damping``)
+IMPLICIT_DAMPING_AT = 1.0
 #: MuJoCo compiler options for a URDF: keep every link a body (contact points on links
 #: welded by fixed joints), no visuals, inertias as given
 _COMPILER = ('<mujoco><compiler discardvisual="true" fusestatic="false" '
@@ -133,6 +135,7 @@ class LimbPlant:
                                 f"<= 0.5: n_sub >= {need}")
         self.n_sub = need if n_sub is None else int(n_sub)
         self.h = self.dt / self.n_sub
+        self._sd = self._implicit_damping(m)
         m.opt.timestep = self.h
         self._rng = np.random.default_rng()
         self._noise = [float(actuators[i].params.torque_noise_nm)  # type: ignore[union-attr]
@@ -144,6 +147,36 @@ class LimbPlant:
         self.reset()
 
     # -- set-up ---------------------------------------------------------------------------
+    def _implicit_damping(self, m: mujoco.MjModel) -> np.ndarray:
+        """The link damping [N m s/rad] of each electric joint that MuJoCo integrates
+        implicitly (set as its joint damping; the actuator adds the same back explicitly, so
+        the net torque is the actuator's). A joint's link-side damping at its steepest,
+        s = B_L + C_L / W_S (output-bearing friction) + D (the gear damping's share), is
+        explicit Euler's to integrate while h s / J <= ``IMPLICIT_DAMPING_AT``, with J the
+        link's own inertia 1 / (M^-1)_ii at the joints' zero; above it (the light distal
+        links: h s / J ~ 5 on the wrists at 5 sub-steps, explicit Euler's limit is 2) s goes
+        to MuJoCo, whose Euler integrator is implicit in joint damping: stable at any h."""
+        if m.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4 or \
+                m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_EULERDAMP:
+            raise JointlabError(f"{self.description.robot}: the limb plant needs a MuJoCo "
+                                "integrator implicit in joint damping (Euler with eulerdamp, "
+                                "implicit, implicitfast), not RK4")
+        sd = np.zeros(len(self._elec))
+        if not self._elec:
+            return sd
+        M = np.zeros((self.n, self.n))
+        d = mujoco.MjData(m)
+        mujoco.mj_forward(m, d)
+        mujoco.mj_fullM(m, d, M)
+        Minv = np.linalg.inv(M)
+        for k, (p, i) in enumerate(zip(self._pe, self._elec, strict=True)):
+            rate = (p[el.P_BL] + p[el.P_CL] / p[el.P_WS] + p[el.P_D]) \
+                * Minv[self._va[i], self._va[i]]
+            if self.h * rate > IMPLICIT_DAMPING_AT:
+                sd[k] = p[el.P_BL] + p[el.P_CL] / p[el.P_WS] + p[el.P_D]
+                m.dof_damping[self._va[i]] = sd[k]
+        return sd
+
     def _gear_modes(self, m: mujoco.MjModel) -> float:
         """The fastest electric gear mode [rad/s], sqrt(k (1/J_m + 1/J_l)) with J_l the
         joint's diagonal of M(q) at the joints' zero (the sub-step must resolve it); 0 if
@@ -177,7 +210,7 @@ class LimbPlant:
         d = self.data
         self._sub_args = (self._pe_arr, self._eidx, self._xe, self.h, self._hidx,
                           self._bh_arr, self._base, d.qpos, d.qvel, self._qa, self._va,
-                          d.qfrc_applied)
+                          d.qfrc_applied, self._sd)
         self._th = [float(tq[i]) for i in self._hyd]
         self._ti = {i: float(tq[i]) for i in self._ideal}
         return self.measure()
