@@ -55,8 +55,11 @@ MAGIC = b"JL"
 VERSION = 2
 
 MEAS, CMD, RESET, STOP, ARM, HELLO, CHALLENGE, END = 1, 2, 3, 4, 5, 6, 7, 8
+#: a limb's packets (all of its N joints in one packet; ``limb_payloads``)
+LMEAS, LCMD, LRESET, LCHALLENGE = 9, 10, 11, 12
 TYPE_NAMES = {MEAS: "MEAS", CMD: "CMD", RESET: "RESET", STOP: "STOP", ARM: "ARM",
-              HELLO: "HELLO", CHALLENGE: "CHALLENGE", END: "END"}
+              HELLO: "HELLO", CHALLENGE: "CHALLENGE", END: "END", LMEAS: "LMEAS",
+              LCMD: "LCMD", LRESET: "LRESET", LCHALLENGE: "LCHALLENGE"}
 
 #: flags
 F_AUTH = 0x01      # an HMAC-SHA256 follows the CRC
@@ -89,6 +92,39 @@ HMAC_LEN = 32
 N_FLOATS = {MEAS: 5, CMD: 1, RESET: 3, STOP: 0, ARM: 0, HELLO: 0, CHALLENGE: 0, END: 0}
 MAX_PACKET = 256
 MASK64 = (1 << 64) - 1
+#: the most joints a limb packet carries
+MAX_JOINTS = 64
+#: the float fields of a limb measurement per joint, and its contact sensor (after them)
+LIMB_MEAS_FIELDS = ("theta", "theta_dot", "tau", "applied command")
+CONTACT_FIELDS = 6
+
+
+def limb_payloads(n: int) -> tuple[dict[int, struct.Struct], dict[int, int]]:
+    """The payload layouts (and float fields checked for finiteness) of a limb of ``n``
+    joints: this module's one-joint types plus
+
+    - ``LMEAS`` ``<{4n+1}dQQ6d``: theta [rad], theta_dot [rad/s], tau [N m], the applied
+      command per joint (each n values, joint order), the plant time [s], the sequence
+      number of the last command applied and its sender stamp [ns], then the joint server's
+      contact sensor: force [N] and point [m] (world axes; NaN: it has none, not checked);
+    - ``LCMD`` ``<{n}dQ``: u per joint [command units], the measurement's sequence number;
+    - ``LRESET`` ``<{3n}dQQ``: theta, theta_dot, tau per joint, the case index (which of the
+      server's scenarios, e.g. an experiment's case with its disturbance), the client nonce;
+    - ``LCHALLENGE`` ``<QQ``: the session id offered and the number of joints served.
+    """
+    if not 1 <= int(n) <= MAX_JOINTS:
+        raise JointlabError(f"joints={n!r} is out of range; allowed [1, {MAX_JOINTS}]")
+    n = int(n)
+    layouts = {**PAYLOAD, LMEAS: struct.Struct(f"<{4 * n + 1}dQQ{CONTACT_FIELDS}d"),
+               LCMD: struct.Struct(f"<{n}dQ"), LRESET: struct.Struct(f"<{3 * n}dQQ"),
+               LCHALLENGE: struct.Struct("<QQ")}
+    floats = {**N_FLOATS, LMEAS: 4 * n + 1, LCMD: n, LRESET: 3 * n, LCHALLENGE: 0}
+    return layouts, floats
+
+
+def max_packet(payload: dict[int, struct.Struct]) -> int:
+    """The longest packet [bytes] of these layouts, signed."""
+    return HEADER.size + max(p.size for p in payload.values()) + CRC.size + HMAC_LEN
 
 #: drop reasons, in the order they are checked (``shed``: not even checked, see the server)
 DROP_REASONS = ("malformed", "version", "wrong_type", "wrong_session", "bad_crc",
@@ -114,9 +150,12 @@ def load_key(path: str | Path | None) -> bytes | None:
     return key
 
 
-def packet_size(ptype: int, authenticated: bool) -> int:
-    """Total length [bytes] of a packet of this type."""
-    return HEADER.size + PAYLOAD[ptype].size + CRC.size + (HMAC_LEN if authenticated else 0)
+def packet_size(ptype: int, authenticated: bool,
+                payload: dict[int, struct.Struct] | None = None) -> int:
+    """Total length [bytes] of a packet of this type (``payload``: the layouts, default the
+    one-joint ones)."""
+    lay = PAYLOAD if payload is None else payload
+    return HEADER.size + lay[ptype].size + CRC.size + (HMAC_LEN if authenticated else 0)
 
 
 @dataclass(frozen=True, slots=True)
@@ -139,8 +178,9 @@ class Encoder:
     """
 
     def __init__(self, key: bytes | None = None, first_seq: int | None = None,
-                 session: int = 0) -> None:
+                 session: int = 0, payload: dict[int, struct.Struct] | None = None) -> None:
         self.key = key
+        self.payload = PAYLOAD if payload is None else payload
         self.seq = time.time_ns() if first_seq is None else int(first_seq)
         self.session = int(session)
 
@@ -156,7 +196,7 @@ class Encoder:
         stamp = time.monotonic_ns() if stamp_ns is None else stamp_ns
         sess = self.session if session is None else session
         body = HEADER.pack(MAGIC, VERSION, ptype, flags, sess & MASK64, self.seq, stamp) + \
-            PAYLOAD[ptype].pack(*values)
+            self.payload[ptype].pack(*values)
         pkt = body + CRC.pack(zlib.crc32(body))
         if self.key is not None:
             pkt += hmac.digest(self.key, pkt, "sha256")
@@ -192,7 +232,7 @@ class PacketFilter:
 
     def __init__(self, allowed: tuple[int, ...], key: bytes | None = None,
                  pass_nonfinite: bool = False, session: int = 0,
-                 open_types: tuple[int, ...] = ()) -> None:
+                 open_types: tuple[int, ...] = (), joints: int | None = None) -> None:
         self.allowed = frozenset(allowed)
         self.open_types = frozenset(open_types)
         self.key = key
@@ -202,7 +242,10 @@ class PacketFilter:
         self.last_drop = ""
         self.seen_version: int | None = None
         self.counts = {"received": 0, "accepted": 0, **{r: 0 for r in DROP_REASONS}}
-        self._sizes = {t: packet_size(t, key is not None) for t in PAYLOAD}
+        #: the layouts: the one-joint ones, or with ``joints`` a limb's (``limb_payloads``)
+        self.payload, self.n_floats = (PAYLOAD, N_FLOATS) if joints is None else \
+            limb_payloads(joints)
+        self._sizes = {t: packet_size(t, key is not None, self.payload) for t in self.payload}
 
     def begin(self, session: int) -> None:
         """Accept packets of ``session`` from now on, sequence numbers counted afresh."""
@@ -221,9 +264,9 @@ class PacketFilter:
     def authentic(self, data: bytes) -> bool:
         """CRC and (with a key) HMAC of a datagram of a known type are right (not counted)."""
         head = peek_header(data)
-        if head is None or head[0] not in PAYLOAD:
+        if head is None or head[0] not in self.payload:
             return False
-        end = HEADER.size + PAYLOAD[head[0]].size
+        end = HEADER.size + self.payload[head[0]].size
         want = end + CRC.size + (HMAC_LEN if self.key is not None else 0)
         if len(data) != want or bool(head[1] & F_AUTH) != (self.key is not None):
             return False
@@ -248,8 +291,8 @@ class PacketFilter:
             self._drop("version")
             return None
         _magic, _version, ptype, flags, session, seq, stamp = HEADER.unpack_from(data, 0)
-        if ptype not in PAYLOAD or \
-                n != HEADER.size + PAYLOAD[ptype].size + CRC.size + \
+        if ptype not in self.payload or \
+                n != HEADER.size + self.payload[ptype].size + CRC.size + \
                 (HMAC_LEN if flags & F_AUTH else 0):
             self._drop("malformed")
             return None
@@ -259,7 +302,7 @@ class PacketFilter:
         if (session != self.session or not session) and ptype not in self.open_types:
             self._drop("wrong_session")  # (session 0: none is open, nothing belongs to it)
             return None
-        end = HEADER.size + PAYLOAD[ptype].size
+        end = HEADER.size + self.payload[ptype].size
         if CRC.unpack_from(data, end)[0] != zlib.crc32(memoryview(data)[:end]):
             self._drop("bad_crc")
             return None
@@ -279,8 +322,8 @@ class PacketFilter:
         if in_session and seq <= self.last_seq:
             self._drop("stale")
             return None
-        values = PAYLOAD[ptype].unpack_from(data, HEADER.size)
-        finite = all(math.isfinite(v) for v in values[:N_FLOATS[ptype]])
+        values = self.payload[ptype].unpack_from(data, HEADER.size)
+        finite = all(math.isfinite(v) for v in values[:self.n_floats[ptype]])
         if not finite:
             self._drop("nonfinite")
             if not self.pass_nonfinite:

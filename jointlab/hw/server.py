@@ -67,6 +67,8 @@ from jointlab.hw.protocol import (
     F_STOPPED,
     F_TAKEOVER,
     HELLO,
+    LCMD,
+    LRESET,
     MASK64,
     MAX_PACKET,
     MEAS,
@@ -151,6 +153,7 @@ class JointServer:
         self._secret = secrets.token_bytes(32)
         self.filter = PacketFilter((CMD, STOP, RESET, ARM, HELLO), key, pass_nonfinite=True,
                                    open_types=(HELLO, RESET, ARM))
+        self.max_packet = MAX_PACKET
         self.enc = Encoder(key)
         self.session = 0
         self.sessions_opened = 0
@@ -178,6 +181,10 @@ class JointServer:
         self.send_errors = 0
         self._budget = self.verify_budget
         self._versions_told: set = set()
+        self._initial_reset()
+
+    def _initial_reset(self) -> None:
+        """The plant's state before any session: at rest at zero, holding its weight."""
         self.plant.reset(0.0, 0.0, None)
 
     @property
@@ -228,7 +235,8 @@ class JointServer:
             self._unaccept("stale")
             self._spend(addr)
             return False
-        if pkt.ptype == RESET and not all(math.isfinite(v) for v in pkt.values[:3]):
+        if pkt.ptype in (RESET, LRESET) and not all(
+                math.isfinite(v) for v in pkt.values[:self.filter.n_floats[pkt.ptype]]):
             self._reply(END, (END_BAD_START,), addr, pkt.session)
             return False
         live = bool(self.session) and not self.stopped
@@ -250,9 +258,8 @@ class JointServer:
         self.enc.session = pkt.session
         self.peer = addr
         self._connect_owner(addr)
-        if pkt.ptype == RESET:
-            th, om, tau, _nonce = pkt.values
-            self.plant.reset(th, om, None if pkt.flags & F_HOLD else tau)
+        if pkt.ptype in (RESET, LRESET):
+            self._reset_plant(pkt)
             self.steps = 0
             self.resets += 1
             self.awaiting_first = True
@@ -261,6 +268,39 @@ class JointServer:
         self.ack_seq, self.ack_stamp = pkt.seq, pkt.stamp_ns
         self.last_cmd_tick = self.tick
         return True
+
+    # -- what a joint does (a limb server overrides these) ------------------------------
+    def _reset_plant(self, pkt: Packet) -> None:
+        """Put the plant at the state a RESET names (F_HOLD: holding its weight)."""
+        th, om, tau, _nonce = pkt.values
+        self.plant.reset(th, om, None if pkt.flags & F_HOLD else tau)
+
+    def _command(self, pkt: Packet):
+        """The command a CMD carries, or None if it is not finite (the joint stops)."""
+        u = pkt.values[0]
+        return u if math.isfinite(u) else None
+
+    def _advance(self, u, n: int):
+        """Step the plant ``n`` periods under ``u``; the last measurement."""
+        meas = None
+        for _ in range(n):
+            meas = self.plant.step(u, 0.0)
+            self.steps += 1
+        return meas
+
+    def _live_row(self, meas, u) -> tuple:
+        t = self.steps * self.plant.dt
+        return (t, meas.theta, meas.theta_dot, meas.tau, math.nan, u, math.nan, math.nan,
+                math.nan, math.nan, math.nan, 1.0, 1.0 if self.stopped else 0.0, t, u)
+
+    def _meas_packet(self, meas, u) -> bytes:
+        return self.enc.encode(MEAS, (meas.theta, meas.theta_dot, meas.tau,
+                                      self.steps * self.plant.dt, u, self.ack_seq,
+                                      self.ack_stamp), F_STOPPED if self.stopped else 0)
+
+    def _challenge(self, addr, pkt: Packet) -> None:
+        slot = int(time.monotonic() // COOKIE_SLOT_S)
+        self._reply(CHALLENGE, (self._offer(addr, pkt.session, slot),), addr, pkt.session)
 
     def _connect_owner(self, addr) -> None:
         """A socket on the server's port connected to the owner: the system hands it the
@@ -317,15 +357,14 @@ class JointServer:
         if pkt.ptype == HELLO:
             # stateless: the answer is derived, nothing is stored
             self._spend(addr)
-            slot = int(time.monotonic() // COOKIE_SLOT_S)
-            self._reply(CHALLENGE, (self._offer(addr, pkt.session, slot),), addr, pkt.session)
+            self._challenge(addr, pkt)
             return False
-        if pkt.ptype in (RESET, ARM):
+        if pkt.ptype in (RESET, ARM, LRESET):
             return self._open(pkt, addr)
         # a packet of the open session (the filter checked its id)
-        if pkt.ptype == CMD:
-            u = pkt.values[0]
-            if not math.isfinite(u):
+        if pkt.ptype in (CMD, LCMD):
+            u = self._command(pkt)
+            if u is None:
                 self.nonfinite_stops += 1
                 self._safe_stop()
             elif not self.stopped:
@@ -344,7 +383,7 @@ class JointServer:
         """A packet of a session that is not open: if it is authentic, tell its sender (once
         per budget) that this session ended, or that this server never opened it."""
         head = peek_header(data)
-        if head is None or head[0] not in (CMD, STOP) or self._budget <= 0:
+        if head is None or head[0] not in (CMD, LCMD, STOP) or self._budget <= 0:
             return
         self._spend(addr)
         if not self.filter.authentic(data):
@@ -371,9 +410,9 @@ class JointServer:
         while n < self.max_reads:
             try:
                 if owner:
-                    data, addr = sock.recv(MAX_PACKET + 1), self.peer
+                    data, addr = sock.recv(self.max_packet + 1), self.peer
                 else:
-                    data, addr = sock.recvfrom(MAX_PACKET + 1)
+                    data, addr = sock.recvfrom(self.max_packet + 1)
             except (BlockingIOError, InterruptedError):
                 return n
             except OSError:  # e.g. ICMP port unreachable reported on a UDP socket
@@ -398,19 +437,12 @@ class JointServer:
             meas = self.plant.measure()
         else:
             self.catch_up_steps += n - 1
-            for _ in range(n):
-                meas = self.plant.step(u, 0.0)
-                self.steps += 1
+            meas = self._advance(u, n)
         if self.live is not None:  # O(1): the view's thread publishes
-            t = self.steps * self.plant.dt
-            self.live.push((t, meas.theta, meas.theta_dot, meas.tau, math.nan, u, math.nan,
-                            math.nan, math.nan, math.nan, math.nan, 1.0,
-                            1.0 if self.stopped else 0.0, t, u))
+            self.live.push(self._live_row(meas, u))
         if self.peer is None or not self.session:
             return
-        pkt = self.enc.encode(MEAS, (meas.theta, meas.theta_dot, meas.tau,
-                                     self.steps * self.plant.dt, u, self.ack_seq,
-                                     self.ack_stamp), F_STOPPED if self.stopped else 0)
+        pkt = self._meas_packet(meas, u)
         try:
             self.sock.sendto(pkt, self.peer)
             self.sent += 1
