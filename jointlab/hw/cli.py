@@ -7,13 +7,66 @@ from pathlib import Path
 
 
 def cmd_serve_sim(args: argparse.Namespace) -> int:
+    from jointlab.errors import JointlabError
     from jointlab.hw.protocol import load_key
     from jointlab.hw.server import serve_sim
 
+    if (args.plant is None) == (args.robot is None):
+        raise JointlabError("serve-sim: give --plant NAME (one joint) or --robot NAME|PATH.urdf "
+                            "(a limb), not both")
+    if args.robot is None:
+        for flag, given in (("--actuators", args.actuators), ("--experiment", args.experiment),
+                            ("--set", args.set)):
+            if given:
+                raise JointlabError(f"{flag} applies to serve-sim --robot only")
+    else:
+        from jointlab.hw.limb import serve_limb
+
+        if args.live is not None:
+            raise JointlabError("--live applies to serve-sim --plant only (a limb's live view "
+                                "comes from jointlab run --robot ... --live)")
+        scenarios = limb_scenarios(args.robot, args.actuators, args.experiment, args.set)
+        serve_limb(scenarios, args.host, args.port, load_key(args.key_file), args.duration,
+                   watchdog_s=args.watchdog_ms * 1e-3, name=args.robot)
+        return 0
     serve_sim(args.plant, args.host, args.port, load_key(args.key_file), args.duration,
               watchdog_s=args.watchdog_ms * 1e-3, live=args.live,
               live_allow_remote=args.live_allow_remote)
     return 0
+
+
+def limb_scenarios(robot: str, actuators: str | None, experiment: str | None,
+                   sets: list[str] | None) -> list:
+    """What ``serve-sim --robot`` serves: the bare limb (no disturbance), or every case of
+    ``experiment`` (built with ``--set`` and this robot) with its disturbance, in the
+    experiment's order (the client's ``LRESET`` names the case by its index)."""
+    from jointlab.cli import parse_sets
+    from jointlab.errors import JointlabError
+    from jointlab.hw.limb import Scenario, is_limb
+
+    kv = parse_sets(sets)
+    if experiment is None:
+        if kv:
+            raise JointlabError("--set applies to serve-sim --robot with --experiment only")
+        from jointlab.limbs.robots import load_robot
+
+        return [Scenario("limb", load_robot(robot, actuators or "").plant())]
+    from jointlab import experiments
+
+    for key, val in (("robot", robot), ("actuators", actuators)):
+        if val and kv.get(key, val) != val:
+            raise JointlabError(f"--set {key}={kv[key]} contradicts --{key} {val}")
+        if val:
+            kv[key] = val
+    built = experiments.build_cases(experiment, kv)
+    out = []
+    for c in built.cases:
+        if not is_limb(c.plant):
+            raise JointlabError(f"{experiment}: case {c.label!r} is a single joint "
+                                f"({c.plant.name}); a limb server serves limb cases only "
+                                f"(e.g. --set compare_single=false, on both sides)")
+        out.append(Scenario(c.label, c.plant, c.disturbance))
+    return out
 
 
 def cmd_log_export(args: argparse.Namespace) -> int:
@@ -59,8 +112,17 @@ def add_parser(sub) -> None:
             raise argparse.ArgumentTypeError(str(e)) from None
 
     p = sub.add_parser("serve-sim", help="serve a simulated joint over UDP, in real time")
-    p.add_argument("--plant", required=True, help="registered plant (see jointlab list) or a "
+    p.add_argument("--plant", default=None, help="registered plant (see jointlab list) or a "
                    "model file FILE.json (jointlab identify --save)")
+    p.add_argument("--robot", default=None, help="serve a limb instead: armar6-arm, "
+                   "sarcos-leg, or PATH.urdf (with --actuators)")
+    p.add_argument("--actuators", default=None, help="with --robot PATH.urdf: the actuator "
+                   "map (JSON)")
+    p.add_argument("--experiment", default=None, help="with --robot: serve this limb "
+                   "experiment's cases, their disturbances (hands, forces) acting on the "
+                   "simulated limb here")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="with --experiment: override a parameter (as jointlab run's)")
     p.add_argument("--host", default="127.0.0.1",
                    help="address to bind (default 127.0.0.1; others need --key-file)")
     p.add_argument("--port", type=port, default=9870, help="UDP port (default 9870; 0: any)")

@@ -31,6 +31,7 @@ from jointlab.hw.driver import Driver
 from jointlab.hw.mcap_log import FIELDS
 from jointlab.hw.safety import SafetyMonitor
 from jointlab.log import Log
+from jointlab.ros2msg import Layout
 from jointlab.signals import JointState, Reference, Start
 
 
@@ -70,6 +71,25 @@ def percentiles(x: np.ndarray) -> dict[str, float]:
     p = np.percentile(x, [50, 99, 99.9])
     return {"p50_s": float(p[0]), "p99_s": float(p[1]), "p999_s": float(p[2]),
             "max_s": float(x.max())}
+
+
+#: the contact sensor's columns of a limb's rows, after its ``Layout`` columns (force [N],
+#: point [m]; the driver's ``contact``), not in the MCAP messages
+CONTACT_LOG = ("contact_fx_n", "contact_fy_n", "contact_fz_n", "contact_x_m", "contact_y_m",
+               "contact_z_m")
+
+
+def limb_row(t: float, last: JointState, cmd, r: Reference, lateness: float, compute: float,
+             fresh: bool, stopped: bool, meas_time, applied, contact) -> np.ndarray:
+    """One cycle of a limb: its ``Layout`` columns, then ``CONTACT_LOG``."""
+    n = len(np.atleast_1d(last.theta))
+    nan = np.full(n, math.nan)
+    td, u = (nan, nan) if cmd is None else (cmd.tau_des, cmd.u)
+    return np.concatenate(([t], last.theta, last.theta_dot, last.tau, td, u, r.theta,
+                           r.theta_dot, r.tau_ff,
+                           [lateness, compute, float(fresh), float(stopped),
+                            math.nan if meas_time is None else meas_time],
+                           nan if applied is None else applied, contact))
 
 
 def wait_until(deadline: float, spin_s: float) -> float:
@@ -195,13 +215,22 @@ def run_loop(driver: Driver, monitor: SafetyMonitor, reference, duration: float,
         raise JointlabError(f"duration={duration:g} s is shorter than one period {T:g} s")
     t = np.arange(n) * T
     ref = reference.sample(t)
-    arrs = [np.broadcast_to(np.asarray(getattr(ref, f), dtype=float), t.shape)
+    nj = int(getattr(driver, "n_joints", 1))  # a limb's driver: (nj,) arrays
+    shape = t.shape if nj == 1 else (nj, n)
+    arrs = [np.broadcast_to(np.asarray(getattr(ref, f), dtype=float), shape)
             for f in ("theta", "theta_dot", "theta_ddot", "tau_ff")]
     if not all(np.all(np.isfinite(a)) for a in arrs):
         raise JointlabError("reference contains NaN or inf")
-    refs = [Reference(a, b, c, d) for a, b, c, d in
-            zip(*(a.tolist() for a in arrs), strict=True)]
-    names = FIELDS
+    if nj == 1:
+        refs = [Reference(a, b, c, d) for a, b, c, d in
+                zip(*(a.tolist() for a in arrs), strict=True)]
+        names = FIELDS
+    else:
+        cols = [np.ascontiguousarray(a.T) for a in arrs]
+        refs = [Reference(*(c[k] for c in cols)) for k in range(n)]  # type: ignore[misc]
+        layout = Layout(tuple(driver.joints))  # type: ignore[attr-defined]
+        names = layout.columns + CONTACT_LOG
+        n_pushed = len(layout.columns)
     buf = np.full((n, len(names)), np.nan)
     ran = np.zeros(n, dtype=bool)
     overruns = skipped = 0
@@ -211,7 +240,8 @@ def run_loop(driver: Driver, monitor: SafetyMonitor, reference, duration: float,
     nan = math.nan
     push = logger.push if logger is not None else None
 
-    last = JointState(nan, nan, nan)  # the last measurement (held in rows without one)
+    last = JointState(nan, nan, nan) if nj == 1 else \
+        JointState(*(np.full(nj, nan) for _ in range(3)))  # type: ignore[arg-type]
     # before anything else changes: a refusal leaves the process as it was
     restore_rt = realtime.apply(cfg.rt_priority, cfg.cpus, cfg.lock_memory)
     rt = {**realtime.state(), "memory_locked": cfg.lock_memory}
@@ -234,10 +264,11 @@ def run_loop(driver: Driver, monitor: SafetyMonitor, reference, duration: float,
             if signals is not None and signals.signum is not None and not monitor.stopped:
                 monitor.trip(signals.reason, k)
             applied = nan
+            held = None
             try:
                 meas = driver.read(cfg.read_wait_s)
                 held = driver.held_command()  # what drove the joint to this measurement
-                applied = nan if held is None else float(held)
+                applied = nan if held is None else (float(held) if nj == 1 else held)
                 cmd = monitor.cycle(k, meas, refs[k])
             except Exception as e:  # noqa: BLE001 - any fault in the loop stops the joint
                 monitor.trip_exception("the loop", e, k)
@@ -253,6 +284,21 @@ def run_loop(driver: Driver, monitor: SafetyMonitor, reference, duration: float,
                 if logger is not None:
                     logger.event(k * T, monitor.reason or "stopped")
             r = refs[k]
+            if nj > 1:
+                lrow = limb_row(k * T, last, cmd, r, wake - deadline, monitor.compute_s, fresh,
+                                monitor.stopped, driver.meas_time_s,
+                                None if held is None else applied,
+                                driver.contact)  # type: ignore[attr-defined]
+                buf[k] = lrow
+                ran[k] = True
+                if push is not None:
+                    push(tuple(lrow[:n_pushed].tolist()))
+                if stop_k is not None and (k - stop_k) * T >= stop_after_stop_s:
+                    break
+                k, over, skip = next_cycle(k, time.perf_counter(), t0, T, n)
+                overruns += over
+                skipped += skip
+                continue
             row = (k * T,
                    last.theta, last.theta_dot, last.tau,
                    cmd.tau_des if cmd is not None else nan, cmd.u if cmd is not None else nan,

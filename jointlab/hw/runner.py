@@ -26,6 +26,8 @@ from pathlib import Path
 
 from jointlab.errors import JointlabError, check_range, json_safe
 from jointlab.hw.driver import Driver, InProcessDriver
+from jointlab.hw.limb import is_limb, limb_driver, sim_columns
+from jointlab.hw.limb_safety import LimbLimits, LimbSafetyMonitor, limb_limits
 from jointlab.hw.loop import LoopConfig, LoopResult, StopSignals, run_loop
 from jointlab.hw.mcap_log import McapLogWriter
 from jointlab.hw.realtime import check as realtime_check
@@ -37,9 +39,11 @@ from jointlab.ros2msg import joint_names
 EXIT_STOPPED = 1
 
 
-def make_driver(url: str, case, key_file=None, faults=None, take_over: bool = False) -> Driver:
+def make_driver(url: str, case, key_file=None, faults=None, take_over: bool = False,
+                index: int = 0) -> Driver:
     """The driver named by ``url`` for this case (inproc:// uses the case's own plant);
-    take_over: open the session even if another controller holds the joint (udp only)."""
+    take_over: open the session even if another controller holds the joint (udp only);
+    index: the case's number in its experiment (a limb server's scenario)."""
     from jointlab.hw.protocol import load_key
     from jointlab.hw.udp import UdpDriver, parse_udp_url
 
@@ -47,10 +51,28 @@ def make_driver(url: str, case, key_file=None, faults=None, take_over: bool = Fa
         for flag, given in (("--key-file", key_file is not None), ("--take-over", take_over)):
             if given:
                 raise JointlabError(f"{flag} applies to --robot udp://HOST:PORT only")
+        if is_limb(case.plant):
+            return limb_driver(url, case, index, None)
         return InProcessDriver(case.plant, case.disturbance)
+    if is_limb(case.plant):
+        return limb_driver(url, case, index, load_key(key_file), faults, take_over)
     host, port = parse_udp_url(url)
     return UdpDriver(host, port, load_key(key_file), faults=faults,
                      command_name=case.plant.command_name, take_over=take_over)
+
+
+def plant_joints(plant) -> tuple[str, ...]:
+    """The joints a plant drives (a limb's in order; a single joint: its name)."""
+    return tuple(plant.joints) if is_limb(plant) else joint_names(plant)
+
+
+def default_limits(plant, max_latency_ms: float | None = None) -> SafetyLimits | LimbLimits:
+    """The safety limits of a plant (``SafetyLimits.for_plant``; a limb: ``limb_limits``),
+    with the round-trip limit [ms] if given."""
+    loop = SafetyLimits() if is_limb(plant) else SafetyLimits.for_plant(plant)
+    if max_latency_ms is not None:
+        loop = dataclasses.replace(loop, max_round_trip_s=max_latency_ms * 1e-3)
+    return limb_limits(plant, loop) if is_limb(plant) else loop
 
 
 def plant_meta(plant) -> dict:
@@ -65,7 +87,7 @@ def plant_meta(plant) -> dict:
 
 
 def run_case(case, driver: Driver, duration: float | None = None,
-             limits: SafetyLimits | None = None, mcap_path: str | Path | None = None,
+             limits: SafetyLimits | LimbLimits | None = None, mcap_path: str | Path | None = None,
              config: LoopConfig | None = None, meta: dict | None = None,
              controller=None, realtime: dict | None = None,
              signals: StopSignals | None = None, sinks: Sequence = ()) -> LoopResult:
@@ -84,8 +106,10 @@ def run_case(case, driver: Driver, duration: float | None = None,
                                                              lo_open=True)
     period = case.control_period or case.plant.dt
     cfg = config or LoopConfig(period_s=period, **(realtime or {}))
-    lim = limits or SafetyLimits.for_plant(case.plant)
-    monitor = SafetyMonitor(controller or case.controller, driver, lim, cfg.period_s)
+    lim = limits or default_limits(case.plant)
+    ctrl = controller or case.controller
+    monitor = LimbSafetyMonitor(ctrl, driver, lim, cfg.period_s) \
+        if isinstance(lim, LimbLimits) else SafetyMonitor(ctrl, driver, lim, cfg.period_s)
     logger = None
     own = signals is None
     sig = StopSignals() if signals is None else signals
@@ -98,7 +122,7 @@ def run_case(case, driver: Driver, duration: float | None = None,
                                                    "control_period_s": cfg.period_s,
                                                    **plant_meta(case.plant),
                                                    **(meta or {})},
-                                       joints=joint_names(case.plant))
+                                       joints=plant_joints(case.plant))
                 if getattr(driver, "take_over", False):
                     logger.event(0.0, "take-over: this run took the joint over from any "
                                       "controller that held it")
@@ -116,6 +140,8 @@ def run_case(case, driver: Driver, duration: float | None = None,
         signal.raise_signal(sig.signum)  # the joint is stopped, the log closed
     if logger is not None:
         res.logger = stats
+    if is_limb(case.plant):  # the experiments' metrics read simulate_limb's columns
+        res.log.columns.update(sim_columns(res.log, case.plant.joints))
     res.log.meta.update({"case": case.label, "plant": case.plant.name,
                          **plant_meta(case.plant)})
     return res
@@ -140,17 +166,15 @@ def run_on_robot(args, sets: dict) -> int:
     t0 = time.perf_counter()
     logs, per_case = {}, []
     period = cases[0].control_period or cases[0].plant.dt
-    with StopSignals() as sig, run_sinks(args, exp.name, joint_names(cases[0].plant),
+    with StopSignals() as sig, run_sinks(args, exp.name, plant_joints(cases[0].plant),
                                          period) as sinks:
         try:
             for i, case in enumerate(cases):
                 mcap_path = out_dir / f"{exp.name}_{case.label}.mcap"
                 # only the first case takes over: the later ones follow this run's own
                 driver = make_driver(args.robot, case, getattr(args, "key_file", None),
-                                     take_over=take_over and i == 0)
-                lim = SafetyLimits.for_plant(case.plant)
-                if max_latency_ms is not None:
-                    lim = dataclasses.replace(lim, max_round_trip_s=max_latency_ms * 1e-3)
+                                     take_over=take_over and i == 0, index=i)
+                lim = default_limits(case.plant, max_latency_ms)
                 res = run_case(case, driver, getattr(args, "duration", None), limits=lim,
                                mcap_path=mcap_path,
                                meta={"experiment": exp.name, "robot": args.robot},

@@ -41,6 +41,8 @@ from jointlab.hw.protocol import (
     F_STOPPED,
     F_TAKEOVER,
     HELLO,
+    LCHALLENGE,
+    LMEAS,
     MAX_PACKET,
     MEAS,
     RESET,
@@ -109,6 +111,7 @@ class UdpDriver(Driver):
         self.sock.bind(("0.0.0.0" if not self.addr[0].startswith("127.") else "127.0.0.1", 0))
         self.sock.setblocking(False)
         self.enc = Encoder(key)
+        self.max_packet = MAX_PACKET
         # until a session is open only the answer to this driver's own nonce is accepted
         self.nonce = secrets.randbits(64) | 1
         self.session = 0
@@ -146,7 +149,7 @@ class UdpDriver(Driver):
         got: list[bytes] = []
         while len(got) < MAX_READS:
             try:
-                data, _ = self.sock.recvfrom(MAX_PACKET + 1)
+                data, _ = self.sock.recvfrom(self.max_packet + 1)
             except (BlockingIOError, InterruptedError):
                 break
             except OSError:  # ICMP port unreachable after the server died
@@ -186,6 +189,26 @@ class UdpDriver(Driver):
                 self._rtt.append(self.latency_s)
         return JointState(th, om, tau)
 
+    # -- the packets of one joint (a limb driver overrides these) -----------------------
+    def _reset_packet(self, x0: Start) -> bytes:
+        hold = x0.tau is None
+        return self.enc.encode(RESET, (x0.theta, x0.theta_dot, 0.0 if hold else x0.tau,
+                                       self.nonce),
+                               (F_HOLD if hold else 0) | (F_TAKEOVER if self.take_over else 0))
+
+    def _check_offer(self, pkt: Packet) -> None:
+        """Raise JointlabError if the joint's offer does not fit this driver."""
+
+    @staticmethod
+    def _acked(pkt: Packet) -> int:
+        """The sequence number of the last command a measurement acknowledges."""
+        return int(pkt.values[5])
+
+    @staticmethod
+    def _sensor_time(pkt: Packet) -> float:
+        """A measurement's plant time [s]."""
+        return float(pkt.values[3])
+
     def _where(self) -> str:
         return f"udp://{self.addr[0]}:{self.addr[1]}"
 
@@ -203,11 +226,7 @@ class UdpDriver(Driver):
                     data = self.enc.encode(ARM, (self.nonce,),
                                            F_TAKEOVER if self.take_over else 0)
                 else:
-                    hold = x0.tau is None
-                    data = self.enc.encode(RESET, (x0.theta, x0.theta_dot,
-                                                   0.0 if hold else x0.tau, self.nonce),
-                                           (F_HOLD if hold else 0) |
-                                           (F_TAKEOVER if self.take_over else 0))
+                    data = self._reset_packet(x0)
                 seq = self.enc.seq
                 self._send(data)
                 t_send = time.perf_counter()
@@ -217,13 +236,15 @@ class UdpDriver(Driver):
                 raise JointlabError(f"{self._where()}: {END_TEXT.get(self.ended, 'refused')}")
             if pkt is None:
                 continue
-            if pkt.ptype == CHALLENGE and not self.session:
+            if pkt.ptype in (CHALLENGE, LCHALLENGE) and not self.session:
                 # the joint offers a session: open it (a new id counts its packets afresh)
+                self._check_offer(pkt)
                 self.session = int(pkt.values[0])
                 self.enc.session = self.session
                 flt.begin(self.session)
                 t_send = -1.0  # send the RESET / ARM at once
-            elif pkt.ptype == MEAS and pkt.values[5] >= seq and not pkt.flags & F_STOPPED:
+            elif pkt.ptype in (MEAS, LMEAS) and self._acked(pkt) >= seq and \
+                    not pkt.flags & F_STOPPED:
                 # the first read returns it: the first cycle has a measurement to answer
                 self._pending = self._take(pkt)
                 self._armed = True
@@ -249,10 +270,10 @@ class UdpDriver(Driver):
                     break
                 select.select([self.sock], [], [], left)
                 pkt = self._drain()
-        if pkt is None or pkt.ptype != MEAS:
+        if pkt is None or pkt.ptype not in (MEAS, LMEAS):
             first, self._pending = self._pending, None
             return first
-        if pkt.values[3] == self.meas_time_s:
+        if self._sensor_time(pkt) == self.meas_time_s:
             # the same sensor time again (a reset joint re-sends its start state until its
             # first command arrives): no new measurement
             first, self._pending = self._pending, None
