@@ -1,0 +1,236 @@
+"""The robot path for a limb: N-joint packets, serve-sim --robot, per-joint safety, metrics."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import struct
+import subprocess
+import time
+import zlib
+
+import numpy as np
+import pytest
+from test_hw_util import cli, stop_server
+
+from jointlab import experiments
+from jointlab.errors import JointlabError
+from jointlab.hw.limb import LimbServer, LimbUdpDriver, Scenario
+from jointlab.hw.limb_safety import LimbSafetyMonitor, limb_limits
+from jointlab.hw.mcap_log import read_mcap
+from jointlab.hw.protocol import (
+    HEADER,
+    LCMD,
+    LMEAS,
+    MAGIC,
+    MEAS,
+    VERSION,
+    Encoder,
+    PacketFilter,
+    limb_payloads,
+)
+from jointlab.hw.runner import run_case
+from jointlab.hw.udp import UdpDriver
+from jointlab.signals import JointState, Reference
+
+
+def test_one_joint_packet_bytes_are_unchanged():
+    """The default encoder still writes the v2 single-joint MEAS byte for byte."""
+    vals = (0.1, -0.2, 3.0, 0.5, 7.0, 11, 12)
+    pkt = Encoder(None, first_seq=41, session=99).encode(MEAS, vals, stamp_ns=5)
+    body = HEADER.pack(MAGIC, VERSION, MEAS, 0, 99, 42, 5) + struct.pack("<5dQQ", *vals)
+    assert pkt == body + struct.pack("<I", zlib.crc32(body))
+
+
+def test_limb_packets_round_trip_signed_and_refuse_other_sizes():
+    key = b"k" * 32
+    n = 8
+    payload, _ = limb_payloads(n)
+    enc = Encoder(key, session=7, payload=payload)
+    u = np.linspace(-1.0, 1.0, n)
+    pkt = enc.encode(LCMD, (*u.tolist(), 3))
+    got = PacketFilter((LCMD,), key, session=7, joints=n).accept(pkt)
+    assert got is not None and np.array_equal(got.values[:n], u) and got.values[n] == 3
+    # a limb of another size, or a tampered byte, is dropped (counted)
+    flt2 = PacketFilter((LCMD,), key, session=7, joints=2)
+    assert flt2.accept(pkt) is None and flt2.last_drop == "malformed"
+    bad = bytearray(pkt)
+    bad[40] ^= 1
+    flt = PacketFilter((LCMD,), key, session=7, joints=n)
+    assert flt.accept(bytes(bad)) is None and flt.last_drop == "bad_crc"
+    # a NaN on one joint is counted as non-finite
+    meas = enc.encode(LMEAS, (*[0.0] * (4 * n), float("nan"), 1, 2, *[0.0] * 6))
+    fm = PacketFilter((LMEAS,), key, session=7, joints=n)
+    assert fm.accept(meas) is None and fm.last_drop == "nonfinite"
+    with pytest.raises(JointlabError, match="joints=0 is out of range"):
+        limb_payloads(0)
+
+
+def _limb_server(*args: str) -> tuple[subprocess.Popen, int]:
+    proc = subprocess.Popen(cli("serve-sim", "--port", "0", *args), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    line = proc.stdout.readline()
+    if not line.startswith("listening udp://"):
+        proc.kill()
+        raise RuntimeError(f"serve-sim did not start: {line!r} {proc.stderr.read()!r}")
+    return proc, int(line.split()[1].rsplit(":", 1)[1])
+
+
+def test_limit_on_one_joint_stops_every_joint_over_udp(tmp_path):
+    """leg-quintic's knee moves 1.2 -> 0.5 rad; with the knee's lower limit at 1.0 rad the
+    monitor stops the limb as the knee passes it: the reason names the knee, and the joint
+    server reports every joint at its safe command (zero valve)."""
+    built = experiments.build_cases("leg-quintic", {"compare_single": "false",
+                                                    "move_s": "0.5"})
+    case = built.cases[0]
+    lim = limb_limits(case.plant)
+    lim = dataclasses.replace(lim, theta_min=(lim.theta_min[0], 1.0))
+    proc, port = _limb_server("--robot", "sarcos-leg")
+    try:
+        drv = LimbUdpDriver("127.0.0.1", port, case.plant.joints)
+        res = run_case(case, drv, duration=1.2, limits=lim, mcap_path=tmp_path / "q.mcap")
+    finally:
+        stats = stop_server(proc)
+    if res.reason and res.reason.startswith(("watchdog", "sensor time jumped")):
+        pytest.skip(f"machine overloaded: {res.reason}")
+    assert res.stopped and res.reason.startswith("joint knee_pitch: theta="), res.reason
+    assert res.safety["stopped_joint"] == "knee_pitch"
+    assert stats["stopped"] and stats["stops_received"] >= 1
+    lg = res.log
+    # the knee passed its limit once, the hip never had one to pass
+    assert lg["theta.knee_pitch"][-1] < 1.0 + 0.05
+    # after the stop every joint's applied command is the safe one (the server's echo)
+    tail = lg["t"] > res.stopped_at_s + 0.01
+    assert tail.any()
+    for j in case.plant.joints:
+        assert np.all(lg[f"u_applied.{j}"][tail] == 0.0), j
+    # the MCAP log carries both joints
+    mc, _info = read_mcap(tmp_path / "q.mcap")
+    assert {"theta.hip_pitch", "theta.knee_pitch"} <= set(mc.columns)
+
+
+def test_leg_stiffness_over_udp_matches_simulation():
+    """Both cases of leg-stiffness over loopback against serve-sim --robot --experiment (the
+    foot force applied at the server): the stiffness within 5 % of the simulation's,
+    on the first attempt that kept real time (<= 5 % of cycles skipped: a skipped cycle
+    holds the command one more period, which a steady-state stiffness does not see)."""
+    sets = {"duration_s": "1.0"}
+    sim = experiments.run_experiment("leg-stiffness", sets).metrics
+    built = experiments.build_cases("leg-stiffness", sets)
+    proc, port = _limb_server("--robot", "sarcos-leg", "--experiment", "leg-stiffness",
+                              "--set", "duration_s=1.0")
+    tries = []
+    try:
+        t_end = time.perf_counter() + 8.0
+        while time.perf_counter() < t_end and len(tries) < 2:
+            logs, skip, stopped = {}, 0.0, None
+            for i, case in enumerate(built.cases):
+                drv = LimbUdpDriver("127.0.0.1", port, case.plant.joints, case=i)
+                res = run_case(case, drv)
+                stopped = stopped or res.reason
+                logs[case.label] = res.log
+                skip = max(skip, res.skipped / (res.cycles + res.skipped))
+            tries.append((round(skip, 4), stopped))
+            if stopped or skip > 0.05:
+                continue
+            ours = built.metrics(logs)
+            for k in ("stiffness_xx_measured_n_per_m", "stiffness_zz_measured_n_per_m",
+                      "stiffness_xz_measured_n_per_m", "stiffness_error_rel"):
+                assert abs(ours[k] - sim[k]) <= 0.05 * abs(sim[k]), (k, ours[k], sim[k])
+            return
+    finally:
+        stats = stop_server(proc)
+    assert stats["resets"] >= 2
+    pytest.skip(f"machine overloaded: (skipped fraction, stop) per attempt: {tries}")
+
+
+def test_driver_refuses_a_limb_of_another_size():
+    proc, port = _limb_server("--robot", "sarcos-leg")
+    try:
+        drv = LimbUdpDriver("127.0.0.1", port, ("a", "b", "c"))
+        with pytest.raises(JointlabError, match="serves 2 joints; this run drives 3"):
+            drv.start(None, timeout_s=3.0)
+        drv.close()
+        one = UdpDriver("127.0.0.1", port)  # a one-joint client gets no answer it accepts
+        with pytest.raises(JointlabError, match="no answer"):
+            one.start(None, timeout_s=0.3)
+        one.close()
+    finally:
+        stop_server(proc)
+
+
+class _Fake:
+    """A driver stub: records stops and writes."""
+
+    n_joints = 2
+    joints = ("hip_pitch", "knee_pitch")
+    meas_fault = None
+    latency_s = None
+    meas_time_s = None
+
+    def __init__(self):
+        self.stops = 0
+        self.writes = []
+
+    def held_command(self):
+        return np.zeros(2)
+
+    def joint_stopped(self):
+        return False
+
+    def stop_reason(self):
+        return None
+
+    def stop(self):
+        self.stops += 1
+
+    def write(self, u):
+        self.writes.append(np.asarray(u).copy())
+
+
+@pytest.mark.parametrize("field, value, what", [
+    ("theta_dot", 50.0, "velocity limit"), ("tau", 1e4, "torque limit"),
+    ("theta", float("nan"), "non-finite measurement")])
+def test_monitor_names_the_joint_that_broke_a_limit(field, value, what):
+    built = experiments.build_cases("leg-stiffness", {})
+    plant = built.cases[0].plant
+    drv = _Fake()
+    mon = LimbSafetyMonitor(built.cases[0].controller, drv, limb_limits(plant))
+    q = np.array([0.6, 1.2])
+    tau = plant.gravity_torque(q)
+    ref = Reference(q, np.zeros(2), np.zeros(2), np.zeros(2))
+    for k in range(3):
+        drv.meas_time_s = k * 1e-3
+        cmd = mon.cycle(k, JointState(q, np.zeros(2), tau), ref)
+        assert not mon.stopped and np.all(np.isfinite(cmd.u))
+    bad = {"theta": q.copy(), "theta_dot": np.zeros(2), "tau": tau.copy()}
+    bad[field][1] = value
+    drv.meas_time_s = 3e-3
+    cmd = mon.cycle(3, JointState(bad["theta"], bad["theta_dot"], bad["tau"]), ref)
+    assert mon.stopped and drv.stops == 1 and np.all(np.isnan(cmd.u))
+    assert mon.reason.startswith("joint knee_pitch: ") and what in mon.reason
+    rep = mon.report()
+    assert rep["stopped_joint"] == "knee_pitch"
+    json.dumps(rep)  # JSON-able
+    mon.cycle(4, JointState(q, np.zeros(2), tau), ref)  # latched
+    assert drv.stops == 2 and len(drv.writes) == 3
+
+
+def test_serve_sim_flags_are_checked():
+    for args, msg in ((("--plant", "hydraulic-paper", "--robot", "sarcos-leg"), "not both"),
+                      (("--plant", "hydraulic-paper", "--experiment", "leg-stiffness"),
+                       "--experiment applies to serve-sim --robot"),
+                      (("--robot", "sarcos-leg", "--experiment", "leg-quintic"),
+                       "case 'single_hip' is a single joint")):
+        r = subprocess.run(cli("serve-sim", "--port", "0", "--duration", "0.1", *args),
+                           capture_output=True, text=True, timeout=60)
+        assert r.returncode == 2 and msg in r.stderr and "Traceback" not in r.stderr, r.stderr
+
+
+def test_limb_server_refuses_mismatched_scenarios():
+    arm = experiments.build_cases("arm-tbvc-contact", {}).cases[0].plant
+    leg = experiments.build_cases("leg-stiffness", {}).cases[0].plant
+    with pytest.raises(JointlabError, match="drives"):
+        LimbServer([Scenario("a", leg), Scenario("b", arm)])
