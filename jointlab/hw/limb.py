@@ -119,9 +119,10 @@ class LimbServer(JointServer):
     def _reset_plant(self, pkt: Packet) -> None:
         n, v = self.n, pkt.values
         self.scenario = self.scenarios[int(v[-2])]
-        self.plant = self.scenario.plant
+        plant: Any = self.scenario.plant
+        self.plant = plant
         th, om, tau = (np.asarray(v[i * n:(i + 1) * n], float) for i in range(3))
-        self.plant.reset(th, om, None if pkt.flags & F_HOLD else tau)
+        plant.reset(th, om, None if pkt.flags & F_HOLD else tau)
         if self.scenario.disturbance is not None:
             self.scenario.disturbance.reset()
         self.contact = no_contact()
@@ -132,7 +133,8 @@ class LimbServer(JointServer):
         return u if bool(np.all(np.isfinite(u))) else None
 
     def _advance(self, u, n: int):
-        plant, dist = self.plant, self.scenario.disturbance
+        plant: Any = self.plant
+        dist = self.scenario.disturbance
         meas = None
         for _ in range(n):
             te = None if dist is None else dist.torque(self.steps * plant.dt, plant)
@@ -218,7 +220,7 @@ class LimbUdpDriver(UdpDriver):
                 self._rtt.append(self.latency_s)
         return JointState(th, om, tau)  # type: ignore[arg-type]
 
-    def write(self, u) -> None:  # type: ignore[override]
+    def write(self, u) -> None:
         u = np.asarray(u, float)
         if u.shape != (self.n_joints,) or not np.all(np.isfinite(u)):
             raise JointlabError(f"command u={u!r}: expected {self.n_joints} finite values")
@@ -318,20 +320,21 @@ class LimbInProcessDriver(InProcessDriver):
             self._caught_up += n - self.max_catch_up
             self._steps += n - self.max_catch_up
             n = self.max_catch_up
-        u = self.plant.safe_command() if self._stopped else self._u
+        plant: Any = self.plant
+        u = plant.safe_command() if self._stopped else self._u
         dist = self.limb_disturbance
         for _ in range(n):
-            te = None if dist is None else dist.torque(self._steps * self.period_s, self.plant)
-            self._meas = self.plant.step(u, te)
+            te = None if dist is None else dist.torque(self._steps * self.period_s, plant)
+            self._meas = plant.step(u, te)
             self._steps += 1
         self.contact = contact_of(dist)
         self._fresh = True
 
-    def write(self, u) -> None:  # type: ignore[override]
+    def write(self, u) -> None:
         u = np.asarray(u, float)
         if u.shape != (self.n_joints,) or not np.all(np.isfinite(u)):
             raise JointlabError(f"command u={u!r}: expected {self.n_joints} finite values")
-        self._u = u  # type: ignore[assignment]
+        self._u = u
 
 
 def serve_limb(scenarios: Sequence[Scenario], host: str = "127.0.0.1", port: int = 0,

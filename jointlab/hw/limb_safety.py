@@ -106,6 +106,11 @@ def limb_limits(plant: Any, loop: SafetyLimits | None = None) -> LimbLimits:
 class LimbSafetyMonitor(SafetyMonitor):
     """``SafetyMonitor`` over (n,) measurements and commands (see the module docstring)."""
 
+    u_last: Any
+    tau_des_last: Any
+    _om_sum: Any
+    _prev: Any
+
     def __init__(self, controller, driver, limits: LimbLimits, period_s: float = 1e-3,
                  history: int = 50) -> None:
         self.joint_limits = limits

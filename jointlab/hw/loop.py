@@ -224,10 +224,10 @@ def run_loop(driver: Driver, monitor: SafetyMonitor, reference, duration: float,
     if nj == 1:
         refs = [Reference(a, b, c, d) for a, b, c, d in
                 zip(*(a.tolist() for a in arrs), strict=True)]
-        names = FIELDS
+        names: tuple[str, ...] = FIELDS
     else:
-        cols = [np.ascontiguousarray(a.T) for a in arrs]
-        refs = [Reference(*(c[k] for c in cols)) for k in range(n)]  # type: ignore[misc]
+        ref_cols = [np.ascontiguousarray(a.T) for a in arrs]
+        refs = [Reference(*(c[k] for c in ref_cols)) for k in range(n)]
         layout = Layout(tuple(driver.joints))  # type: ignore[attr-defined]
         names = layout.columns + CONTACT_LOG
         n_pushed = len(layout.columns)

@@ -199,13 +199,11 @@ class UdpDriver(Driver):
     def _check_offer(self, pkt: Packet) -> None:
         """Raise JointlabError if the joint's offer does not fit this driver."""
 
-    @staticmethod
-    def _acked(pkt: Packet) -> int:
+    def _acked(self, pkt: Packet) -> int:
         """The sequence number of the last command a measurement acknowledges."""
         return int(pkt.values[5])
 
-    @staticmethod
-    def _sensor_time(pkt: Packet) -> float:
+    def _sensor_time(self, pkt: Packet) -> float:
         """A measurement's plant time [s]."""
         return float(pkt.values[3])
 
