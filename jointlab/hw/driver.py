@@ -25,6 +25,9 @@ class Driver(ABC):
     """One joint seen from the controller. ``period_s`` is its native update period [s]."""
 
     period_s: float = 1e-3
+    #: joints driven: 1 (scalars) or a limb's n (``jointlab.hw.limb``: (n,) arrays in
+    #: ``read``, ``write`` and ``held_command``, and ``joints`` names them)
+    n_joints: int = 1
     #: what ``u`` means, with its units
     command_name: str = "u"
     #: the sensor time [s] of the measurement ``read`` returned last (None: unknown)
