@@ -32,7 +32,7 @@ from jointlab.hw.protocol import (
 )
 from jointlab.hw.runner import run_case
 from jointlab.hw.udp import UdpDriver
-from jointlab.signals import JointState, Reference
+from jointlab.signals import JointState, Reference, StartState
 
 
 def test_one_joint_packet_bytes_are_unchanged():
@@ -153,6 +153,11 @@ def test_driver_refuses_a_limb_of_another_size():
         with pytest.raises(JointlabError, match="serves 2 joints; this run drives 3"):
             drv.start(None, timeout_s=3.0)
         drv.close()
+        q = np.array([0.6, 1.2])
+        far = LimbUdpDriver("127.0.0.1", port, ("hip_pitch", "knee_pitch"), case=5)
+        with pytest.raises(JointlabError, match="no such case"):
+            far.start(StartState(q, np.zeros(2), None), timeout_s=3.0)  # type: ignore[arg-type]
+        far.close()
         one = UdpDriver("127.0.0.1", port)  # a one-joint client gets no answer it accepts
         with pytest.raises(JointlabError, match="no answer"):
             one.start(None, timeout_s=0.3)

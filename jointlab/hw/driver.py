@@ -128,11 +128,13 @@ class InProcessDriver(Driver):
         u = self.plant.safe_command() if self._stopped else self._u
         dt = self.period_s
         for _ in range(n):
-            t = self._steps * dt
-            te = self.disturbance.torque(t, self.plant.true_state())
-            self._meas = self.plant.step(u, te)
+            self._meas = self._step_once(u, self._steps * dt)
             self._steps += 1
         self._fresh = True
+
+    def _step_once(self, u, t: float):
+        """One plant period at time t [s] under u, with the disturbance's torque."""
+        return self.plant.step(u, self.disturbance.torque(t, self.plant.true_state()))
 
     def read(self, wait_s: float = 0.0) -> JointState | None:
         self._advance()

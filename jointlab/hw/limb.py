@@ -31,7 +31,7 @@ from jointlab.hw.protocol import (
     ARM,
     CONTACT_FIELDS,
     END,
-    END_BAD_START,
+    END_BAD_CASE,
     F_HOLD,
     F_STOPPED,
     F_TAKEOVER,
@@ -73,6 +73,14 @@ def no_contact() -> np.ndarray:
     return np.full(CONTACT_FIELDS, math.nan)
 
 
+def checked_commands(u: Any, n: int) -> np.ndarray:
+    """u as (n,) finite commands; JointlabError otherwise (the monitor stops first)."""
+    a = np.asarray(u, float)
+    if a.shape != (n,) or not np.all(np.isfinite(a)):
+        raise JointlabError(f"command u={u!r}: expected {n} finite values, one per joint")
+    return a
+
+
 def contact_of(disturbance: Any) -> np.ndarray:
     """(force [N], point [m]) of a disturbance's last call; NaN without one."""
     if disturbance is None:
@@ -112,7 +120,7 @@ class LimbServer(JointServer):
 
     def _open(self, pkt: Packet, addr) -> bool:
         if pkt.ptype == LRESET and not 0 <= pkt.values[-2] < len(self.scenarios):
-            self._reply(END, (END_BAD_START,), addr, pkt.session)
+            self._reply(END, (END_BAD_CASE,), addr, pkt.session)
             return False
         return super()._open(pkt, addr)
 
@@ -221,9 +229,7 @@ class LimbUdpDriver(UdpDriver):
         return JointState(th, om, tau)  # type: ignore[arg-type]
 
     def write(self, u) -> None:
-        u = np.asarray(u, float)
-        if u.shape != (self.n_joints,) or not np.all(np.isfinite(u)):
-            raise JointlabError(f"command u={u!r}: expected {self.n_joints} finite values")
+        u = checked_commands(u, self.n_joints)
         self._send(self.enc.encode(LCMD, (*u.tolist(), self.last_seq)))
 
     def stats(self) -> dict:
@@ -309,32 +315,15 @@ class LimbInProcessDriver(InProcessDriver):
         self._t0 = time.perf_counter()
         return self._t0
 
-    def _advance(self) -> None:
-        import time
-
-        due = int(math.floor((time.perf_counter() - self._t0) / self.period_s + 0.5))
-        n = due - self._steps
-        if n <= 0:
-            return
-        if n > self.max_catch_up:
-            self._caught_up += n - self.max_catch_up
-            self._steps += n - self.max_catch_up
-            n = self.max_catch_up
+    def _step_once(self, u, t: float):
         plant: Any = self.plant
-        u = plant.safe_command() if self._stopped else self._u
         dist = self.limb_disturbance
-        for _ in range(n):
-            te = None if dist is None else dist.torque(self._steps * self.period_s, plant)
-            self._meas = plant.step(u, te)
-            self._steps += 1
+        meas = plant.step(u, None if dist is None else dist.torque(t, plant))
         self.contact = contact_of(dist)
-        self._fresh = True
+        return meas
 
     def write(self, u) -> None:
-        u = np.asarray(u, float)
-        if u.shape != (self.n_joints,) or not np.all(np.isfinite(u)):
-            raise JointlabError(f"command u={u!r}: expected {self.n_joints} finite values")
-        self._u = u
+        self._u = checked_commands(u, self.n_joints)  # type: ignore[assignment]
 
 
 def serve_limb(scenarios: Sequence[Scenario], host: str = "127.0.0.1", port: int = 0,

@@ -70,6 +70,7 @@ F_TAKEOVER = 0x08  # RESET / ARM: take the joint over from another controller's 
 #: END reason codes and what they mean to the controller
 END_BUSY, END_TAKEN_OVER, END_SHUTDOWN, END_UNKNOWN, END_REPLACED, END_BAD_START = \
     1, 2, 3, 4, 5, 6
+END_BAD_CASE = 7
 END_TEXT = {
     END_BUSY: "the joint is in use by another controller (a live session); not taking it "
               "over (--take-over does, and stops the other controller)",
@@ -79,6 +80,8 @@ END_TEXT = {
                  "of this session is applied any more",
     END_REPLACED: "this session ended: another controller has opened a session since",
     END_BAD_START: "the joint refused a non-finite start state",
+    END_BAD_CASE: "the limb server has no such case (serve-sim --experiment must name the "
+                  "experiment this run runs, with the same --set values)",
 }
 
 HEADER = struct.Struct("<2sBBB3xQQQ")
