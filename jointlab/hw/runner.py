@@ -11,6 +11,10 @@ folder), prints a summary (the last case's loop statistics and the experiment's 
 one JSON object, and exits 1 with a one-line reason if the safety monitor stopped the joint.
 SIGTERM, SIGHUP and SIGINT stop the joint (STOP sent), close the log, print one line and
 exit 128 + the signal's number.
+
+A limb experiment's cases (``jointlab.limbs`` plants) run the same way on the limb's
+drivers and safety monitor (``jointlab.hw.limb``, ``jointlab.hw.limb_safety``): all joints
+in one packet, case i asking ``serve-sim --robot ... --experiment`` for its scenario i.
 """
 
 from __future__ import annotations
