@@ -24,6 +24,10 @@ Every packet is ``header | payload | crc32 [| hmac]``, little endian, fixed leng
   - ``END`` (joint -> controller) ``<Q``: a reason code (``END_TEXT``): the joint refused or
     ended this session.
 
+  - a limb's packets (``LMEAS``, ``LCMD``, ``LRESET``, ``LCHALLENGE``: all of its N joints in
+    one packet; their layouts depend on N, see ``limb_payloads``); a receiver built for N
+    joints (``PacketFilter(..., joints=N)``) accepts them; the one-joint layouts are unchanged.
+
 * ``crc32`` (u32, zlib) over header and payload;
 * with a key, HMAC-SHA256 (32 bytes) over everything before it, and flag ``F_AUTH`` set.
 
