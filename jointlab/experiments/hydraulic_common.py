@@ -33,8 +33,9 @@ PLANT_OPTIONS = ("mass_scale", "leakage_scale", "valve_gain_scale")
 #: only to the true plant like the perturbations
 DRAW_OPTIONS = ("model_draw", "model_spread")
 #: every plant option the hydraulic experiments offer (valve_ratio: the paper plants only;
-#: model_draw, model_spread: model files only)
-OFFERED_PLANT_OPTIONS = (*PLANT_OPTIONS, "valve_ratio", *DRAW_OPTIONS)
+#: model_draw, model_spread: model files only; sensing: realistic or ideal,
+#: ``jointlab.sensing``)
+OFFERED_PLANT_OPTIONS = (*PLANT_OPTIONS, "valve_ratio", *DRAW_OPTIONS, "sensing")
 #: angles over which the controller's gravity model is fitted: those of the holds [rad]
 GRAVITY_FIT_RANGE_RAD = (-0.5, 1.3)
 
@@ -82,6 +83,8 @@ def _plant_kwargs(p: Mapping[str, Any], perturbed: bool) -> dict:
     kw: dict = {}
     if "valve_ratio" in p and p["valve_ratio"] != DEFAULT_VALVE_RATIO:
         kw["valve_ratio"] = p["valve_ratio"]
+    if p.get("sensing", "realistic") != "realistic":
+        kw["sensing"] = p["sensing"]
     if perturbed:
         for k in PLANT_OPTIONS:
             if k in p and p[k] != 1.0:

@@ -285,6 +285,7 @@ class LimbInProcessDriver(InProcessDriver):
         # (InProcessDriver's fields; its __init__ reads a single joint's plant)
         self.plant = plant
         self.disturbance = None
+        self._sensors = None  # the limb plant applies its sensing in its step
         self.period_s = float(plant.dt)
         self.max_catch_up = int(max_catch_up)
         self._u = plant.safe_command()

@@ -81,6 +81,7 @@ from jointlab.hw.protocol import (
     peek_header,
 )
 from jointlab.plants.base import Plant
+from jointlab.sensing import SensorStream
 
 #: a session id offered in a CHALLENGE is good for this slot and the next [s]
 COOKIE_SLOT_S = 1.0
@@ -181,11 +182,24 @@ class JointServer:
         self.send_errors = 0
         self._budget = self.verify_budget
         self._versions_told: set = set()
+        # the simulated joint's sensors (``plant.sensing``): applied here, once a plant period;
+        # the client's loop reads the MEAS as a robot's sensors and adds none (a limb plant
+        # applies its own sensing in its step)
+        sensing = getattr(plant, "sensing", None)
+        self._sensors = None if sensing is None or sensing.is_ideal else \
+            SensorStream(sensing)
         self._initial_reset()
 
     def _initial_reset(self) -> None:
         """The plant's state before any session: at rest at zero, holding its weight."""
-        self.plant.reset(0.0, 0.0, None)
+        self._reset_state(0.0, 0.0, None)
+
+    def _reset_state(self, theta: float, theta_dot: float, tau: float | None) -> None:
+        """Put the simulated joint at (theta [rad], theta_dot [rad/s], tau [N m] or None: the
+        holding torque), its sensors restarted on it."""
+        meas = self.plant.reset(theta, theta_dot, tau)
+        if self._sensors is not None:
+            self._sensors.start(meas)
 
     @property
     def address(self) -> tuple[str, int]:
@@ -273,7 +287,7 @@ class JointServer:
     def _reset_plant(self, pkt: Packet) -> None:
         """Put the plant at the state a RESET names (F_HOLD: holding its weight)."""
         th, om, tau, _nonce = pkt.values
-        self.plant.reset(th, om, None if pkt.flags & F_HOLD else tau)
+        self._reset_state(th, om, None if pkt.flags & F_HOLD else tau)
 
     def _command(self, pkt: Packet):
         """The command a CMD carries, or None if it is not finite (the joint stops)."""
@@ -285,6 +299,8 @@ class JointServer:
         meas = None
         for _ in range(n):
             meas = self.plant.step(u, 0.0)
+            if self._sensors is not None:
+                meas = self._sensors.read(meas)
             self.steps += 1
         return meas
 
@@ -434,7 +450,7 @@ class JointServer:
             self._safe_stop()
         u = self.plant.safe_command() if self.stopped else self.u
         if self.awaiting_first:  # a reset joint waits for its first command, at its start
-            meas = self.plant.measure()
+            meas = self.plant.measure() if self._sensors is None else self._sensors.held
         else:
             self.catch_up_steps += n - 1
             meas = self._advance(u, n)
@@ -511,14 +527,15 @@ class JointServer:
 def serve_sim(plant_name: str, host: str = "127.0.0.1", port: int = 0,
               key: bytes | None = None, duration_s: float | None = None,
               out=sys.stdout, watchdog_s: float = 0.02, live: str | None = None,
-              live_allow_remote: bool = False) -> dict:
+              live_allow_remote: bool = False, sensing: str = "realistic") -> dict:
     """``jointlab serve-sim``: build the plant, print ``listening udp://HOST:PORT``, serve,
     print the stats as one JSON line at the end. watchdog_s: safe stop after this long
     without a command [s]; live: ``[HOST:]PORT`` of a Foxglove live view of the joint
-    (``jointlab.live``; a non-loopback host needs live_allow_remote)."""
+    (``jointlab.live``; a non-loopback host needs live_allow_remote); sensing: the simulated
+    sensors, realistic or ideal."""
     from jointlab.plants import make_plant
 
-    plant = make_plant(plant_name)
+    plant = make_plant(plant_name, sensing=sensing)
     check_range("watchdog_s", watchdog_s, plant.dt, 60.0)
     server = JointServer(plant, host, port, key,
                          watchdog_ticks=max(1, int(round(watchdog_s / plant.dt))),
