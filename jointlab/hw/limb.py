@@ -73,6 +73,34 @@ def no_contact() -> np.ndarray:
     return np.full(CONTACT_FIELDS, math.nan)
 
 
+def warm_up_plant(plant: Any, steps: int = 3) -> None:
+    """Step a limb plant a few periods and reset it: its compiled cores (numba) are
+    compiled or loaded now, not in the first periods of a session (where they would stall
+    the real-time loop for tens to hundreds of ms)."""
+    plant.reset()
+    for _ in range(steps):
+        plant.step(plant.safe_command(), None)
+    plant.reset()
+
+
+def warm_up(case: Any, controller: Any) -> None:
+    """Run the controller once on the case's start (and its plant a few periods), then
+    reset both: the first real cycle finds everything compiled."""
+    x0 = case.x0
+    meas = case.plant.reset(*((None, None, None) if x0 is None else
+                              (x0.theta, x0.theta_dot, x0.tau)))
+    ref = case.reference.sample(np.zeros(1))
+    n = len(case.plant.joints)
+    r = [np.broadcast_to(np.asarray(getattr(ref, f), float), (n, 1))[:, 0].copy()
+         for f in ("theta", "theta_dot", "theta_ddot", "tau_ff")]
+    from jointlab.signals import Reference
+
+    controller.reset()
+    controller.step(meas, Reference(*r))
+    controller.reset()
+    warm_up_plant(case.plant)
+
+
 def checked_commands(u: Any, n: int) -> np.ndarray:
     """u as (n,) finite commands; JointlabError otherwise (the monitor stops first)."""
     a = np.asarray(u, float)
@@ -105,6 +133,8 @@ class LimbServer(JointServer):
                 raise JointlabError(f"scenario {s.label!r} drives {s.plant.joints}, not "
                                     f"{joints}")
         self.scenarios = list(scenarios)
+        for s in self.scenarios:
+            warm_up_plant(s.plant)
         self.scenario = self.scenarios[0]
         self.n = len(joints)
         super().__init__(self.scenario.plant, host, port, key, watchdog_ticks, max_catch_up,

@@ -30,7 +30,7 @@ from pathlib import Path
 
 from jointlab.errors import JointlabError, check_range, json_safe
 from jointlab.hw.driver import Driver, InProcessDriver
-from jointlab.hw.limb import is_limb, limb_driver, sim_columns
+from jointlab.hw.limb import is_limb, limb_driver, sim_columns, warm_up
 from jointlab.hw.limb_safety import LimbLimits, LimbSafetyMonitor, limb_limits
 from jointlab.hw.loop import LoopConfig, LoopResult, StopSignals, run_loop
 from jointlab.hw.mcap_log import McapLogWriter
@@ -112,6 +112,8 @@ def run_case(case, driver: Driver, duration: float | None = None,
     cfg = config or LoopConfig(period_s=period, **(realtime or {}))
     lim = limits or default_limits(case.plant)
     ctrl = controller or case.controller
+    if is_limb(case.plant):
+        warm_up(case, ctrl)  # compiled cores compiled now, not in the first cycles
     monitor = LimbSafetyMonitor(ctrl, driver, lim, cfg.period_s) \
         if isinstance(lim, LimbLimits) else SafetyMonitor(ctrl, driver, lim, cfg.period_s)
     logger = None
