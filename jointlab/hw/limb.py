@@ -149,8 +149,14 @@ class LimbServer(JointServer):
         self.plant.reset()
 
     def _open(self, pkt: Packet, addr) -> bool:
-        if pkt.ptype == LRESET and not 0 <= pkt.values[-2] < len(self.scenarios):
+        if pkt.ptype == LRESET and not 0 <= pkt.values[-2] < len(self.scenarios) and \
+                self._offered(addr, pkt.values[-1], pkt.session):
+            # (an id this server offered: only then is it told; anything else is dropped
+            # by JointServer._open as a replay or forgery)
             self._reply(END, (END_BAD_CASE,), addr, pkt.session)
+            return False
+        if pkt.ptype == LRESET and not 0 <= pkt.values[-2] < len(self.scenarios):
+            self._unaccept("stale")
             return False
         return super()._open(pkt, addr)
 
