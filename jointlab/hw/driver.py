@@ -26,6 +26,9 @@ class Driver(ABC):
     """One joint seen from the controller. ``period_s`` is its native update period [s]."""
 
     period_s: float = 1e-3
+    #: joints driven: 1 (scalars) or a limb's n (``jointlab.hw.limb``: (n,) arrays in
+    #: ``read``, ``write`` and ``held_command``, and ``joints`` names them)
+    n_joints: int = 1
     #: what ``u`` means, with its units
     command_name: str = "u"
     #: the sensor time [s] of the measurement ``read`` returned last (None: unknown)
@@ -132,13 +135,15 @@ class InProcessDriver(Driver):
         u = self.plant.safe_command() if self._stopped else self._u
         dt = self.period_s
         for _ in range(n):
-            t = self._steps * dt
-            te = self.disturbance.torque(t, self.plant.true_state())
-            self._meas = self.plant.step(u, te)
-            if self._sensors is not None:
-                self._meas = self._sensors.read(self._meas)
+            self._meas = self._step_once(u, self._steps * dt)
             self._steps += 1
         self._fresh = True
+
+    def _step_once(self, u, t: float):
+        """One plant period at time t [s] under u, with the disturbance's torque; the
+        measurement through the joint's sensors."""
+        meas = self.plant.step(u, self.disturbance.torque(t, self.plant.true_state()))
+        return meas if self._sensors is None else self._sensors.read(meas)
 
     def read(self, wait_s: float = 0.0) -> JointState | None:
         self._advance()
