@@ -220,7 +220,7 @@ def test_light_distal_links_are_integrated_stably():
     plant.reset(q0, qd0)
     u = plant._xe[:, el.X_I].copy()  # the currents that hold the arm [A]
     w = []
-    for k in range(400):
+    for _ in range(400):
         w.append(plant.true_state().theta_dot[5:])  # the forearm rotation and the wrists
         plant.step(u)
     # the last 100 ms: no oscillation (peak to peak), where the explicit friction rang at
