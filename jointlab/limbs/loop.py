@@ -48,15 +48,13 @@ class JointReferences:
 
 
 @dataclass
-class PointForce:
-    """A force ``force_n`` [N] (world axes) on the point ``offset`` [m] of ``link`` from
-    ``t_on_s`` to ``t_off_s`` [s]: a weight hung on the foot, a push on the hand."""
+class LinkContact:
+    """What the limb's contacts share: the point ``offset`` [m] of ``link`` (looked up in the
+    plant once per run), and the last period's force magnitude [N], point [m] and force
+    [N] (world axes) that the loop logs."""
 
     link: str
     offset: tuple[float, float, float]
-    force_n: tuple[float, float, float]
-    t_on_s: float = 0.0
-    t_off_s: float = math.inf
     last_force_n: float = field(default=0.0, init=False)
     last_point: np.ndarray = field(default_factory=lambda: np.zeros(3), init=False)
     last_force: np.ndarray = field(default_factory=lambda: np.zeros(3), init=False)
@@ -66,10 +64,24 @@ class PointForce:
         self._body = -1
         self.last_force_n = 0.0
 
-    def torque(self, t: float, plant: Any) -> np.ndarray:
+    def _point_state(self, plant: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(position [m], velocity [m/s], 3 x n Jacobian) of the contact point now."""
         if self._body < 0:
             self._body = plant.body_id(self.link)
-        x, _, J = plant.point_state(self._body, np.asarray(self.offset, float))
+        return plant.point_state(self._body, np.asarray(self.offset, float))
+
+
+@dataclass
+class PointForce(LinkContact):
+    """A force ``force_n`` [N] (world axes) on the point ``offset`` [m] of ``link`` from
+    ``t_on_s`` to ``t_off_s`` [s]: a weight hung on the foot, a push on the hand."""
+
+    force_n: tuple[float, float, float]
+    t_on_s: float = 0.0
+    t_off_s: float = math.inf
+
+    def torque(self, t: float, plant: Any) -> np.ndarray:
+        x, _, J = self._point_state(plant)
         self.last_point = x
         on = self.t_on_s <= t < self.t_off_s
         f = np.asarray(self.force_n, float) if on else np.zeros(3)
@@ -79,7 +91,7 @@ class PointForce:
 
 
 @dataclass
-class GraspingHand:
+class GraspingHand(LinkContact):
     """A hand that blocks a link: once the point ``offset`` of ``link`` crosses the plane
     through ``plane_point`` [m] with unit ``normal`` (pointing to the free side) after
     ``t_on_s`` [s], the hand holds it there: force k (anchor - x) - b v [N] and moment
@@ -87,8 +99,6 @@ class GraspingHand:
     (75 N/mm) and 300 N s/m; k_r = k r^2, b_r = b r^2 with r = ``grip_arm_m``. It lets go at
     ``release_s`` [s]. Its torques go through the true robot's 6 x n Jacobian of the point."""
 
-    link: str
-    offset: tuple[float, float, float]
     plane_point: tuple[float, float, float]
     normal: tuple[float, float, float]
     t_on_s: float = 0.0
@@ -96,11 +106,7 @@ class GraspingHand:
     stiffness_n_per_m: float = ISO_HAND_STIFFNESS_N_PER_M
     damping_ns_per_m: float = DEFAULT_DAMPING_NS_PER_M
     grip_arm_m: float = GRIP_ARM_M
-    last_force_n: float = field(default=0.0, init=False)
-    last_point: np.ndarray = field(default_factory=lambda: np.zeros(3), init=False)
-    last_force: np.ndarray = field(default_factory=lambda: np.zeros(3), init=False)
     _anchor: Any = field(default=None, init=False)
-    _body: int = field(default=-1, init=False)
 
     def __post_init__(self) -> None:
         n = np.asarray(self.normal, float)
@@ -111,16 +117,13 @@ class GraspingHand:
         check_range("grip_arm_m", self.grip_arm_m, 0.0, 0.5)
 
     def reset(self) -> None:
+        super().reset()
         self._anchor = None
-        self._body = -1
-        self.last_force_n = 0.0
 
     def torque(self, t: float, plant: Any) -> np.ndarray:
-        if self._body < 0:
-            self._body = plant.body_id(self.link)
+        x, v, Jp = self._point_state(plant)
         b = self._body
         m, d = plant.model, plant.data
-        x, v, Jp = plant.point_state(b, np.asarray(self.offset, float))
         self.last_point = x
         self.last_force = np.zeros(3)
         if t >= self.release_s or t < self.t_on_s:
@@ -223,15 +226,13 @@ def simulate_limb(plant: Any, controller: Any, reference: Any, duration: float,
 
 
 @dataclass
-class PushingHand:
+class PushingHand(LinkContact):
     """A person's hand pushing a link back: a one-sided plane contact (ISO hand stiffness
     and 300 N s/m) through ``plane_point`` [m] with unit ``normal`` (to the free side, the
     side the link comes from). From ``push_at_s`` [s] the plane moves along the normal at
     ``speed_m_s`` [m/s] for ``push_s`` [s] (against the motion), stays, and is gone from
     ``release_s`` [s] on. Force on the link: n max(0, k p + b p') for penetration p [m]."""
 
-    link: str
-    offset: tuple[float, float, float]
     plane_point: tuple[float, float, float]
     normal: tuple[float, float, float]
     push_at_s: float = 1.0
@@ -240,21 +241,11 @@ class PushingHand:
     release_s: float = 3.0
     stiffness_n_per_m: float = ISO_HAND_STIFFNESS_N_PER_M
     damping_ns_per_m: float = DEFAULT_DAMPING_NS_PER_M
-    last_force_n: float = field(default=0.0, init=False)
-    last_point: np.ndarray = field(default_factory=lambda: np.zeros(3), init=False)
-    last_force: np.ndarray = field(default_factory=lambda: np.zeros(3), init=False)
-    _body: int = field(default=-1, init=False)
-
-    def reset(self) -> None:
-        self._body = -1
-        self.last_force_n = 0.0
 
     def torque(self, t: float, plant: Any) -> np.ndarray:
         from jointlab.contact import contact_torque
 
-        if self._body < 0:
-            self._body = plant.body_id(self.link)
-        x, v, J = plant.point_state(self._body, np.asarray(self.offset, float))
+        x, v, J = self._point_state(plant)
         self.last_point = x
         self.last_force_n = 0.0
         self.last_force = np.zeros(3)
