@@ -19,7 +19,6 @@ from __future__ import annotations
 import math
 import time
 import xml.etree.ElementTree as ET
-from collections import deque
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -127,24 +126,10 @@ class LimbSafetyMonitor(SafetyMonitor):
 
     def rearm(self) -> None:
         """Clear a latched stop and the watchdog; the controller is reset."""
-        self.stopped = False
-        self.reason: str | None = None
-        self.stop_cycle: int | None = None
-        self.stop_time: float | None = None
-        self.stale = 0
-        self.t_last_fresh = time.perf_counter()
-        self.saturated = self.rate_limited = self.held = 0
-        self.compute_s = 0.0
-        self._th: deque = deque()
-        self._om: deque = deque()
-        self._om_sum = 0.0
-        self._prev = None
+        super().rearm()
         self._ring: np.ndarray | None = None
-        self._t_sensor: float | None = None
-        self._gaps = 0
-        self._slow = 0
-        self.max_latency_s = 0.0
-        self.controller.reset()
+
+    def _initial_command(self) -> None:
         held = self.driver.held_command()
         h = np.zeros(self.n) if held is None else np.asarray(held, float)
         self.u_last = np.where(np.isfinite(h), h, 0.0)

@@ -124,10 +124,7 @@ class SafetyMonitor:
         self.stop_time: float | None = None
         self.stale = 0
         self.t_last_fresh = time.perf_counter()
-        # the first command is rate-limited from what the joint is doing
-        held = self.driver.held_command()
-        self.u_last = float(held) if held is not None and math.isfinite(held) else 0.0
-        self.tau_des_last = 0.0
+        self._initial_command()
         self.saturated = 0
         self.rate_limited = 0
         self.held = 0
@@ -141,6 +138,13 @@ class SafetyMonitor:
         self._slow = 0  # measurements in a row with a round trip above the limit
         self.max_latency_s = 0.0
         self.controller.reset()
+
+    def _initial_command(self) -> None:
+        """``u_last`` and ``tau_des_last`` at (re)arming: the first command is rate-limited
+        from what the joint is doing (its held command; 0 if none)."""
+        held = self.driver.held_command()
+        self.u_last = float(held) if held is not None and math.isfinite(held) else 0.0
+        self.tau_des_last = 0.0
 
     def trip(self, reason: str, k: int | None = None) -> None:
         """Stop the joint now and latch (the first reason is kept)."""
