@@ -115,6 +115,10 @@ class InProcessDriver(Driver):
             self._sensors.start(self._meas)
             self._meas = self._sensors.read(self._meas)
         self.disturbance.reset()
+        return self._armed()
+
+    def _armed(self) -> float:
+        """The plant reset: hold its safe command, count periods from now (returned [s])."""
         self._u = self.plant.safe_command()
         self._stopped = False
         self._steps = 0

@@ -338,19 +338,11 @@ class LimbInProcessDriver(InProcessDriver):
         self.contact = contact_of(disturbance)
 
     def start(self, x0: Start | None = None, timeout_s: float = 1.0) -> float:
-        import time
-
         self._meas = self.plant.reset(*((None, None, None) if x0 is None else
                                         (x0.theta, x0.theta_dot, x0.tau)))
         if self.limb_disturbance is not None:
             self.limb_disturbance.reset()
-        self._u = self.plant.safe_command()
-        self._stopped = False
-        self._steps = 0
-        self._fresh = True
-        self.meas_time_s = None
-        self._t0 = time.perf_counter()
-        return self._t0
+        return self._armed()
 
     def _step_once(self, u, t: float):
         plant: Any = self.plant
