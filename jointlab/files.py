@@ -13,6 +13,7 @@
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import stat
 import tempfile
@@ -107,6 +108,19 @@ def read_error(path: str | Path, e: Exception, what: str = "") -> JointlabError:
     if isinstance(e, OSError):
         return JointlabError(f"{lead} cannot be read ({_why(e)})")
     return JointlabError(f"{lead}: {e}")
+
+
+def read_json(path: str | Path, what: str, encoding: str = "utf-8") -> Any:
+    """The JSON document of the file ``path`` (a ``what``: "gains file", ...); unreadable,
+    not ``encoding`` text or not JSON: a one-line JointlabError naming the file."""
+    p = Path(path)
+    try:
+        return json.loads(p.read_text(encoding=encoding))
+    except (OSError, UnicodeDecodeError) as e:
+        raise read_error(p, e, what) from None
+    except json.JSONDecodeError as e:
+        raise JointlabError(f"{what} {shown_path(p.name)}: not JSON ({e.msg}, line "
+                            f"{e.lineno})") from None
 
 
 def _probe(folder: Path, flag: str, label: str) -> None:
@@ -210,6 +224,6 @@ def write_text(path: str | Path, text: str) -> Path:
     return Path(path)
 
 
-__all__ = ["atomic_path", "atomic_write", "check_input", "check_output_dir",
+__all__ = ["atomic_path", "atomic_write", "check_input", "check_output_dir", "read_json",
            "check_output_file", "guard_inputs", "is_input", "read_error", "shown_path",
            "write_text"]

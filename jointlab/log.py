@@ -22,7 +22,7 @@ from typing import IO
 import numpy as np
 
 from jointlab.errors import JointlabError
-from jointlab.files import atomic_write, check_input, read_error
+from jointlab.files import atomic_write, check_input, read_error, read_json
 
 #: units of the standard columns
 UNITS = {
@@ -210,13 +210,7 @@ class Log:
 
 def _read_sidecar(path: Path) -> dict:
     """The ``meta`` of a log's sidecar JSON; a broken one raises a one-line JointlabError."""
-    try:
-        side = json.loads(path.read_text(encoding="utf-8-sig"))
-    except (OSError, UnicodeDecodeError) as e:
-        raise read_error(path, e, "log metadata file") from None
-    except json.JSONDecodeError as e:
-        raise JointlabError(f"log metadata file {path.name!r}: not JSON ({e.msg}, line "
-                            f"{e.lineno})") from None
+    side = read_json(path, "log metadata file", encoding="utf-8-sig")
     meta = side.get("meta", {}) if isinstance(side, dict) else None
     if not isinstance(meta, dict):
         raise JointlabError(f"log metadata file {path.name!r}: expected an object with "

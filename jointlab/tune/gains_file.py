@@ -28,7 +28,7 @@ from typing import Any
 
 from jointlab import __version__, experiments
 from jointlab.errors import JointlabError, json_safe, shown
-from jointlab.files import check_input, read_error, shown_path, write_text
+from jointlab.files import check_input, read_json, shown_path, write_text
 from jointlab.tune.design import Outcome
 
 FORMAT = "jointlab-gains"
@@ -57,13 +57,7 @@ def write_gains(path: str | Path, out: Outcome) -> Path:
 def read_gains(path: str | Path) -> dict:
     """A gains file, checked: format, version, experiment, plant and finite gain values."""
     p = check_input(path, "gains file")
-    try:
-        doc = json.loads(p.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError) as e:
-        raise read_error(p, e, "gains file") from None
-    except json.JSONDecodeError as e:
-        raise JointlabError(f"gains file {shown_path(p.name)}: not JSON ({e.msg}, line "
-                            f"{e.lineno})") from None
+    doc = read_json(p, "gains file")
     name = shown_path(p.name)
     if not isinstance(doc, dict) or doc.get("format") != FORMAT:
         raise JointlabError(f"gains file {name}: not a jointlab gains file (format "

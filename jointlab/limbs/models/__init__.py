@@ -30,7 +30,6 @@ Record schema (``"schema": "jointlab-limb-model/1"``), SI units throughout:
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields, replace
@@ -41,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from jointlab.errors import JointlabError, check_range, shown
-from jointlab.files import check_input, read_error, shown_path
+from jointlab.files import check_input, read_json, shown_path
 from jointlab.params import did_you_mean
 
 HERE = Path(__file__).resolve().parent
@@ -323,13 +322,7 @@ def parse_actuator_map(data: Any, joint_names: tuple[str, ...], where: str = "ac
 
 def _read_json(path: Path, what: str) -> Any:
     check_input(path, what)
-    try:
-        return json.loads(path.read_text(encoding="utf-8"))
-    except json.JSONDecodeError as e:
-        raise JointlabError(f"{what} {shown_path(path.name)}: not JSON ({e.msg}, line "
-                            f"{e.lineno})") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise read_error(path, e, what) from None
+    return read_json(path, what)
 
 
 def load_actuator_map(path: str | Path, joint_names: tuple[str, ...]) -> dict[str, ActuatorSpec]:
