@@ -1,0 +1,482 @@
+"""Compiled rigid-body dynamics of a tree of hinge joints that reproduce MuJoCo's Euler step.
+
+``chain_from_mujoco(m)`` reads a compiled ``mujoco.MjModel`` into a ``Chain`` (a NamedTuple
+of arrays, which numba reads as a tuple); the ``@njit`` functions below compute, in MuJoCo's
+conventions and units (rad, rad/s, m, kg, N m, s):
+
+* ``kinematics``: each MuJoCo body's world position, rotation matrix, quaternion and centre
+  of mass (``data.xpos``, ``xmat``, ``xquat``, ``xipos``);
+* ``mass_matrix`` (CRBA, armature on the diagonal: ``mj_fullM``), ``bias`` (RNEA with
+  qdd = 0: ``qfrc_bias``), ``gravity`` (O(n): Pinocchio's ``computeGeneralizedGravity``);
+* ``euler_step``: one ``mj_step`` of the Euler integrator, implicit in ``dof_damping``
+  (eulerdamp) for a constraint-free model; it returns True when a limited joint starts the
+  step outside its range (MuJoCo's limit constraint would act; it is not modelled here);
+* ``point_state``: a body point's world position, velocity, ``mj_jac`` Jacobians and the
+  body's ``xquat`` / ``xmat``.
+
+Formulation: world-frame spatial algebra about the world origin. Spatial velocities of
+bodies add along the tree without transforms, composite inertias add as 10 numbers, and each
+entry of M is one 6-vector dot product, so kinematics + CRBA + RNEA is ~O(n^2) of cheap
+scalar work; M + h diag(damping) is then factored by a dense Cholesky (n ~ 10: the tree's
+sparsity saves little) and one solve gives qdd. ABA with h*damping added to each joint's
+inertia would be O(n) but needs 6x6 articulated inertias per body, more work than CRBA's
+scalar products at n <= ~10, and would give no mass matrix for the controller.
+
+Assumptions (checked by ``chain_from_mujoco``): every joint is a hinge, so nq == nv and dof
+i is joint i (MuJoCo numbers joints body by body in tree order, the joints of one body in
+file order); the Euler integrator; nothing else acts: no contacts, equality constraints,
+tendons, actuators, joint stiffness, friction loss, gravity compensation or fluid forces.
+Joint limits are only flagged. ``mj_checkPos`` / ``mj_checkVel`` (reset on a huge or NaN
+state) are not reproduced.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import mujoco
+import numba
+import numpy as np
+
+from jointlab.errors import JointlabError
+
+
+class Chain(NamedTuple):
+    """A tree of n hinge links (MuJoCo's joint order; a parent precedes its children) and
+    the frame table of MuJoCo's bodies. Link frames are MuJoCo's body frames (for a body
+    with several joints: one link per joint, the earlier ones massless)."""
+
+    parent: np.ndarray    # (n,) parent link, -1: the world
+    pa: np.ndarray        # (n, 3) joint anchor in the parent link frame [m]
+    axp: np.ndarray       # (n, 3) joint axis in the parent link frame (unit)
+    k0: np.ndarray        # (n, 3, 3) rotation to the parent frame = c k0 + s k1 + k2 ...
+    k1: np.ndarray        # ... at the angle q - qpos0 [rad] (Rodrigues, pre-multiplied)
+    k2: np.ndarray
+    qrot: np.ndarray      # (n, 4) fixed rotation to the parent link before the joint
+    axis: np.ndarray      # (n, 3) joint axis in the link frame (unit)
+    anchor: np.ndarray    # (n, 3) joint anchor in the link frame [m] (jnt_pos)
+    qpos0: np.ndarray     # (n,) joint reference [rad]
+    mass: np.ndarray      # (n,) link mass with its welded bodies [kg]
+    com: np.ndarray       # (n, 3) its centre of mass in the link frame [m]
+    inertia: np.ndarray   # (n, 3, 3) its inertia about the com, link axes [kg m^2]
+    armature: np.ndarray  # (n,) [kg m^2]
+    damping: np.ndarray   # (n,) dof damping [N m s/rad]
+    implicit: np.ndarray  # (n,) the damping Euler integrates implicitly (eulerdamp) [N m s/rad]
+    limited: np.ndarray   # (n,) 1 where MuJoCo's limit constraint acts
+    lo: np.ndarray        # (n,) joint range [rad]
+    hi: np.ndarray
+    gravity: np.ndarray   # (3,) [m/s^2]
+    body_link: np.ndarray  # (nbody,) the link each MuJoCo body is welded to, -1: the world
+    body_pos: np.ndarray   # (nbody, 3) its origin in that link's frame (world frame if -1) [m]
+    body_rot: np.ndarray   # (nbody, 3, 3) its rotation relative to that frame
+    body_quat: np.ndarray  # (nbody, 4) the same as a quaternion (w, x, y, z)
+
+
+class Work(NamedTuple):
+    """Work arrays of one chain (``make_work``): link frames, spatial quantities, M."""
+
+    R: np.ndarray    # (n, 3, 3) link rotations (world)
+    p: np.ndarray    # (n, 3) link origins [m]
+    q4: np.ndarray   # (n, 4) link quaternions
+    z: np.ndarray    # (n, 6) joint motion axes about the world origin (axis, anchor x axis)
+    bI: np.ndarray   # (n, 10) body inertia about the origin: m, m c (3), I_O (xx yy zz xy xz yz)
+    cI: np.ndarray   # (n, 10) composite inertia, same layout
+    v: np.ndarray    # (n, 6) spatial velocities
+    a: np.ndarray    # (n, 6) spatial accelerations (gravity as the base's)
+    f: np.ndarray    # (n, 6) spatial forces (moment about the origin, force)
+    M: np.ndarray    # (n, n)
+    f1: np.ndarray   # (n,) right-hand side, then qdd
+    B: np.ndarray    # (3, 3) scratch
+    T: np.ndarray    # (3, 3) scratch
+    t8: np.ndarray   # (8,) scratch
+
+
+def _quat_mat(q: np.ndarray) -> np.ndarray:
+    r = np.zeros(9)
+    mujoco.mju_quat2Mat(r, np.asarray(q, float))
+    return r.reshape(3, 3)
+
+
+def chain_from_mujoco(m: mujoco.MjModel) -> Chain:
+    """The ``Chain`` of a compiled MjModel (its current masses, options and damping); a
+    JointlabError names what the compiled dynamics do not model."""
+    bad = [m.joint(j).name or f"#{j}" for j in range(m.njnt)
+           if m.jnt_type[j] != mujoco.mjtJoint.mjJNT_HINGE]
+    if bad:
+        raise JointlabError(f"joint {bad[0]!r} is not a hinge; the compiled rigid-body "
+                            "dynamics (jointlab.fast.rbd) take hinge joints only")
+    n = m.njnt
+    if m.nq != n or m.nv != n or any(m.jnt_dofadr[j] != j or m.jnt_qposadr[j] != j
+                                     for j in range(n)):
+        raise JointlabError(f"nq={m.nq}, nv={m.nv} for {n} hinge joints: expected dof i = "
+                            "joint i")
+    if m.opt.integrator != mujoco.mjtIntegrator.mjINT_EULER:
+        raise JointlabError(f"integrator={m.opt.integrator}: the compiled step reproduces "
+                            "MuJoCo's Euler integrator only")
+    off = [name for name, v in (
+        ("joint stiffness", np.any(m.jnt_stiffness)), ("friction loss", np.any(
+            m.dof_frictionloss)), ("equality constraints", m.neq), ("tendons", m.ntendon),
+        ("actuators", m.nu), ("gravity compensation", np.any(m.body_gravcomp)),
+        ("fluid forces", m.opt.density or m.opt.viscosity or np.any(m.opt.wind)),
+        ("contacts", not m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONTACT and
+         np.any(m.geom_contype | m.geom_conaffinity))) if v]
+    if off:
+        raise JointlabError(f"the model has {', '.join(off)}; the compiled rigid-body "
+                            "dynamics model none")
+    dis = int(m.opt.disableflags)
+    link = np.full(m.nbody, -1, np.int64)
+    bpos, brot = np.zeros((m.nbody, 3)), np.tile(np.eye(3), (m.nbody, 1, 1))
+    bquat = np.tile([1.0, 0, 0, 0], (m.nbody, 1))
+    parent, pos, rot, quat = [], [], [], []
+    for b in range(1, m.nbody):
+        pb = m.body_parentid[b]  # the body's pose in its parent's link frame
+        q_rel = np.zeros(4)
+        mujoco.mju_mulQuat(q_rel, bquat[pb], m.body_quat[b])
+        p_rel, r_rel, lk = bpos[pb] + brot[pb] @ m.body_pos[b], _quat_mat(q_rel), link[pb]
+        for k in range(m.body_jntnum[b]):
+            j = m.body_jntadr[b] + k
+            parent.append(lk)
+            pos.append(p_rel), rot.append(r_rel), quat.append(q_rel)
+            p_rel, r_rel, q_rel, lk = np.zeros(3), np.eye(3), np.array([1.0, 0, 0, 0]), j
+        link[b], bpos[b], brot[b], bquat[b] = lk, p_rel, r_rel, q_rel
+    mass, com, inertia = np.zeros(n), np.zeros((n, 3)), np.zeros((n, 3, 3))
+    for i in range(n):  # each link with the bodies welded to it (parallel axes)
+        bodies = [b for b in range(1, m.nbody) if link[b] == i and m.body_mass[b] > 0.0]
+        mb = m.body_mass[bodies]
+        cb = np.array([bpos[b] + brot[b] @ m.body_ipos[b] for b in bodies]).reshape(-1, 3)
+        mass[i] = mb.sum()
+        com[i] = mb @ cb / mass[i] if bodies else 0.0
+        for b, mk, ck in zip(bodies, mb, cb, strict=True):
+            rb, d = brot[b] @ _quat_mat(m.body_iquat[b]), ck - com[i]
+            inertia[i] += rb @ np.diag(m.body_inertia[b]) @ rb.T + mk * (d @ d * np.eye(3)
+                                                                         - np.outer(d, d))
+    axis, anchor = m.jnt_axis / np.linalg.norm(m.jnt_axis, axis=1)[:, None], m.jnt_pos.copy()
+    rot_a = np.array(rot).reshape(n, 3, 3)
+    k0, k1, k2 = np.zeros((n, 3, 3)), np.zeros((n, 3, 3)), np.zeros((n, 3, 3))
+    for i in range(n):
+        a = axis[i]
+        ax = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+        k0[i], k1[i], k2[i] = rot_a[i] @ (np.eye(3) - np.outer(a, a)), rot_a[i] @ ax, \
+            rot_a[i] @ np.outer(a, a)
+    damping = np.zeros(n) if dis & mujoco.mjtDisableBit.mjDSBL_DAMPER else m.dof_damping.copy()
+    limited = (m.jnt_limited.astype(np.int64) if not dis & mujoco.mjtDisableBit.mjDSBL_LIMIT
+               else np.zeros(n, np.int64))
+    grav = np.zeros(3) if dis & mujoco.mjtDisableBit.mjDSBL_GRAVITY else m.opt.gravity.copy()
+    c = np.ascontiguousarray
+    return Chain(c(parent, np.int64).reshape(n), c(np.array(pos).reshape(n, 3) + np.einsum(
+        "nij,nj->ni", rot_a, anchor)), c(np.einsum("nij,nj->ni", rot_a, axis)), k0, k1, k2,
+        c(np.array(quat).reshape(n, 4)), c(axis), c(anchor), m.qpos0.copy(), mass, com,
+        inertia, m.dof_armature.copy(), damping,
+        np.zeros(n) if dis & mujoco.mjtDisableBit.mjDSBL_EULERDAMP else damping.copy(),
+        limited, m.jnt_range[:, 0].copy(), m.jnt_range[:, 1].copy(), grav, link, bpos,
+        c(brot), c(bquat))
+
+
+def make_work(ch: Chain) -> Work:
+    """Work arrays for the functions below (allocate once per chain)."""
+    n = ch.parent.shape[0]
+    return Work(np.zeros((n, 3, 3)), np.zeros((n, 3)), np.zeros((n, 4)), np.zeros((n, 6)),
+                np.zeros((n, 10)), np.zeros((n, 10)), np.zeros((n, 6)), np.zeros((n, 6)),
+                np.zeros((n, 6)), np.zeros((n, n)), np.zeros(n), np.zeros((3, 3)),
+                np.zeros((3, 3)), np.zeros(8))
+
+
+@numba.njit(cache=True, inline="always")
+def _cross(a0, a1, a2, b0, b1, b2):
+    return a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
+
+
+@numba.njit(cache=True, inline="always")
+def _qmul(a, b, out):
+    out[0] = a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3]
+    out[1] = a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2]
+    out[2] = a[0] * b[2] - a[1] * b[3] + a[2] * b[0] + a[3] * b[1]
+    out[3] = a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0]
+
+
+@numba.njit(cache=True)
+def _frames(ch, q, w, inertia, quat):
+    """Link frames (w.R, w.p), joint axes w.z; with ``inertia`` each body's spatial
+    inertia about the world origin (w.bI); with ``quat`` the link quaternions (w.q4)."""
+    R, p, z, bI, B, T = w.R, w.p, w.z, w.bI, w.B, w.T
+    for i in range(ch.parent.shape[0]):
+        th = q[i] - ch.qpos0[i]
+        c, s = math.cos(th), math.sin(th)
+        k = ch.parent[i]
+        for r in range(3):
+            for col in range(3):
+                B[r, col] = c * ch.k0[i, r, col] + s * ch.k1[i, r, col] + ch.k2[i, r, col]
+        for r in range(3):
+            if k >= 0:
+                pr0, pr1, pr2 = R[k, r, 0], R[k, r, 1], R[k, r, 2]
+                o = p[k, r] + pr0 * ch.pa[i, 0] + pr1 * ch.pa[i, 1] + pr2 * ch.pa[i, 2]
+                z[i, r] = pr0 * ch.axp[i, 0] + pr1 * ch.axp[i, 1] + pr2 * ch.axp[i, 2]
+            else:
+                pr0, pr1, pr2 = (1.0 if r == 0 else 0.0), (1.0 if r == 1 else 0.0), \
+                    (1.0 if r == 2 else 0.0)
+                o = ch.pa[i, r]
+                z[i, r] = ch.axp[i, r]
+            for col in range(3):
+                R[i, r, col] = pr0 * B[0, col] + pr1 * B[1, col] + pr2 * B[2, col]
+            p[i, r] = o - (R[i, r, 0] * ch.anchor[i, 0] + R[i, r, 1] * ch.anchor[i, 1]
+                           + R[i, r, 2] * ch.anchor[i, 2])
+            z[i, 3 + r] = o  # the anchor, until the cross product below
+        z[i, 3], z[i, 4], z[i, 5] = _cross(z[i, 3], z[i, 4], z[i, 5], z[i, 0], z[i, 1], z[i, 2])
+        if quat:
+            sh = math.sin(0.5 * th)
+            jq, t4 = w.t8[:4], w.t8[4:]
+            jq[0] = math.cos(0.5 * th)
+            for r in range(3):
+                jq[1 + r] = sh * ch.axis[i, r]
+            _qmul(ch.qrot[i], jq, t4)
+            if k >= 0:
+                _qmul(w.q4[k], t4, w.q4[i])
+            else:
+                w.q4[i] = t4
+            nq = math.sqrt(w.q4[i, 0] ** 2 + w.q4[i, 1] ** 2 + w.q4[i, 2] ** 2 + w.q4[i, 3] ** 2)
+            for r in range(4):
+                w.q4[i, r] /= nq
+        if inertia:
+            m = ch.mass[i]
+            c0, c1, c2 = _point(R, p, i, ch.com[i])
+            for r in range(3):  # T = R I_c, then R I_c R^T (symmetric)
+                for col in range(3):
+                    T[r, col] = (R[i, r, 0] * ch.inertia[i, 0, col] + R[i, r, 1]
+                                 * ch.inertia[i, 1, col] + R[i, r, 2] * ch.inertia[i, 2, col])
+            cc = c0 * c0 + c1 * c1 + c2 * c2
+            bI[i, 0], bI[i, 1], bI[i, 2], bI[i, 3] = m, m * c0, m * c1, m * c2
+            bI[i, 4] = _rrt(T, R, i, 0, 0) + m * (cc - c0 * c0)
+            bI[i, 5] = _rrt(T, R, i, 1, 1) + m * (cc - c1 * c1)
+            bI[i, 6] = _rrt(T, R, i, 2, 2) + m * (cc - c2 * c2)
+            bI[i, 7] = _rrt(T, R, i, 0, 1) - m * c0 * c1
+            bI[i, 8] = _rrt(T, R, i, 0, 2) - m * c0 * c2
+            bI[i, 9] = _rrt(T, R, i, 1, 2) - m * c1 * c2
+
+
+@numba.njit(cache=True, inline="always")
+def _rrt(T, R, i, r, col):
+    return T[r, 0] * R[i, col, 0] + T[r, 1] * R[i, col, 1] + T[r, 2] * R[i, col, 2]
+
+
+@numba.njit(cache=True, inline="always")
+def _point(R, p, i, x):
+    """World position of the point x (frame i's coordinates) of frame (R[i], p[i])."""
+    return (p[i, 0] + R[i, 0, 0] * x[0] + R[i, 0, 1] * x[1] + R[i, 0, 2] * x[2],
+            p[i, 1] + R[i, 1, 0] * x[0] + R[i, 1, 1] * x[1] + R[i, 1, 2] * x[2],
+            p[i, 2] + R[i, 2, 0] * x[0] + R[i, 2, 1] * x[1] + R[i, 2, 2] * x[2])
+
+
+@numba.njit(cache=True, inline="always")
+def _apply(sI, i, w0, w1, w2, u0, u1, u2):
+    """Spatial inertia row sI[i] times the motion (w, u): (I_O w + h x u, m u - h x w)."""
+    m, h0, h1, h2 = sI[i, 0], sI[i, 1], sI[i, 2], sI[i, 3]
+    x0, x1, x2 = _cross(h0, h1, h2, u0, u1, u2)
+    y0, y1, y2 = _cross(h0, h1, h2, w0, w1, w2)
+    return (sI[i, 4] * w0 + sI[i, 7] * w1 + sI[i, 8] * w2 + x0,
+            sI[i, 7] * w0 + sI[i, 5] * w1 + sI[i, 9] * w2 + x1,
+            sI[i, 8] * w0 + sI[i, 9] * w1 + sI[i, 6] * w2 + x2,
+            m * u0 - y0, m * u1 - y1, m * u2 - y2)
+
+
+@numba.njit(cache=True)
+def _crba(ch, w, M):
+    """M (armature on the diagonal) from the frames and body inertias in w."""
+    n = ch.parent.shape[0]
+    cI, z = w.cI, w.z
+    cI[:] = w.bI
+    for i in range(n - 1, -1, -1):
+        k = ch.parent[i]
+        if k >= 0:
+            cI[k] += cI[i]
+    M[:] = 0.0
+    for i in range(n):
+        f0, f1, f2, f3, f4, f5 = _apply(cI, i, z[i, 0], z[i, 1], z[i, 2], z[i, 3], z[i, 4],
+                                        z[i, 5])
+        j = i
+        while j >= 0:
+            e = (z[j, 0] * f0 + z[j, 1] * f1 + z[j, 2] * f2 + z[j, 3] * f3 + z[j, 4] * f4
+                 + z[j, 5] * f5)
+            M[i, j] = e
+            M[j, i] = e
+            j = ch.parent[j]
+        M[i, i] += ch.armature[i]
+
+
+@numba.njit(cache=True)
+def _rnea(ch, qd, w, c):
+    """c = C(q, qd) qd + g(q) (RNEA, qdd = 0) from the frames and body inertias in w."""
+    n = ch.parent.shape[0]
+    z, v, a, f = w.z, w.v, w.a, w.f
+    for i in range(n):
+        k = ch.parent[i]
+        s = qd[i]
+        for r in range(6):
+            sv = z[i, r] * s
+            v[i, r] = (v[k, r] if k >= 0 else 0.0) + sv
+            a[i, r] = a[k, r] if k >= 0 else (-ch.gravity[r - 3] if r >= 3 else 0.0)
+        # a_i += v_i x (S_i qd_i) (motion cross product)
+        w0, w1, w2 = v[i, 0], v[i, 1], v[i, 2]
+        x0, x1, x2 = _cross(w0, w1, w2, z[i, 0] * s, z[i, 1] * s, z[i, 2] * s)
+        y0, y1, y2 = _cross(w0, w1, w2, z[i, 3] * s, z[i, 4] * s, z[i, 5] * s)
+        u0, u1, u2 = _cross(v[i, 3], v[i, 4], v[i, 5], z[i, 0] * s, z[i, 1] * s, z[i, 2] * s)
+        a[i, 0] += x0
+        a[i, 1] += x1
+        a[i, 2] += x2
+        a[i, 3] += y0 + u0
+        a[i, 4] += y1 + u1
+        a[i, 5] += y2 + u2
+        # f_i = I a_i + v_i x* (I v_i)
+        g0, g1, g2, g3, g4, g5 = _apply(w.bI, i, a[i, 0], a[i, 1], a[i, 2], a[i, 3], a[i, 4],
+                                        a[i, 5])
+        h0, h1, h2, h3, h4, h5 = _apply(w.bI, i, w0, w1, w2, v[i, 3], v[i, 4], v[i, 5])
+        n0, n1, n2 = _cross(w0, w1, w2, h0, h1, h2)
+        m0, m1, m2 = _cross(v[i, 3], v[i, 4], v[i, 5], h3, h4, h5)
+        l0, l1, l2 = _cross(w0, w1, w2, h3, h4, h5)
+        f[i, 0], f[i, 1], f[i, 2] = g0 + n0 + m0, g1 + n1 + m1, g2 + n2 + m2
+        f[i, 3], f[i, 4], f[i, 5] = g3 + l0, g4 + l1, g5 + l2
+    for i in range(n - 1, -1, -1):
+        c[i] = (z[i, 0] * f[i, 0] + z[i, 1] * f[i, 1] + z[i, 2] * f[i, 2] + z[i, 3] * f[i, 3]
+                + z[i, 4] * f[i, 4] + z[i, 5] * f[i, 5])
+        k = ch.parent[i]
+        if k >= 0:
+            f[k] += f[i]
+
+
+@numba.njit(cache=True)
+def kinematics(ch, q, w, xpos, xmat, xquat, xipos):
+    """World position [m], rotation matrix (3, 3) and quaternion (w, x, y, z) of every
+    MuJoCo body (``data.xpos``, ``xmat``, ``xquat``; the world body 0 too) and each moving
+    link's centre of mass [m] with its welded bodies (xipos (n, 3), link order) at q [rad]."""
+    _frames(ch, q, w, False, True)
+    for b in range(ch.body_link.shape[0]):
+        _body(ch, w, b, xpos[b], xmat[b], xquat[b])
+    for i in range(ch.parent.shape[0]):
+        xipos[i, 0], xipos[i, 1], xipos[i, 2] = _point(w.R, w.p, i, ch.com[i])
+
+
+@numba.njit(cache=True)
+def _body(ch, w, b, x, rot, quat):
+    """World origin x, rotation and quaternion of MuJoCo body b from the link frames."""
+    k = ch.body_link[b]
+    if k < 0:
+        x[:] = ch.body_pos[b]
+        rot[:] = ch.body_rot[b]
+        quat[:] = ch.body_quat[b]
+        return k
+    x[0], x[1], x[2] = _point(w.R, w.p, k, ch.body_pos[b])
+    for r in range(3):
+        for col in range(3):
+            rot[r, col] = (w.R[k, r, 0] * ch.body_rot[b, 0, col] + w.R[k, r, 1]
+                           * ch.body_rot[b, 1, col] + w.R[k, r, 2] * ch.body_rot[b, 2, col])
+    _qmul(w.q4[k], ch.body_quat[b], quat)
+    nq = math.sqrt(quat[0] ** 2 + quat[1] ** 2 + quat[2] ** 2 + quat[3] ** 2)
+    for r in range(4):
+        quat[r] /= nq
+    return k
+
+
+@numba.njit(cache=True)
+def mass_matrix(ch, q, w, M):
+    """M(q) [kg m^2] (n, n) with the armature on its diagonal (``mj_fullM``), q [rad]."""
+    _frames(ch, q, w, True, False)
+    _crba(ch, w, M)
+
+
+@numba.njit(cache=True)
+def bias(ch, q, qd, w, c):
+    """c = C(q, qd) qd + g(q) [N m] (MuJoCo's ``qfrc_bias``), q [rad], qd [rad/s]."""
+    _frames(ch, q, w, True, False)
+    _rnea(ch, qd, w, c)
+
+
+@numba.njit(cache=True)
+def gravity(ch, q, w, g):
+    """g(q) [N m]: the joint torques that hold the chain still at q [rad] (O(n))."""
+    _frames(ch, q, w, False, False)
+    cI, z, n = w.cI, w.z, ch.parent.shape[0]
+    for i in range(n):  # mass and first moment (world) of each link
+        cI[i, 0] = ch.mass[i]
+        c0, c1, c2 = _point(w.R, w.p, i, ch.com[i])
+        cI[i, 1], cI[i, 2], cI[i, 3] = ch.mass[i] * c0, ch.mass[i] * c1, ch.mass[i] * c2
+    for i in range(n - 1, -1, -1):
+        k = ch.parent[i]
+        if k >= 0:
+            cI[k, :4] += cI[i, :4]
+        gx, gy, gz = ch.gravity[0], ch.gravity[1], ch.gravity[2]
+        t0, t1, t2 = _cross(cI[i, 1], cI[i, 2], cI[i, 3], gx, gy, gz)
+        m = cI[i, 0]
+        g[i] = -(z[i, 0] * t0 + z[i, 1] * t1 + z[i, 2] * t2) \
+            - m * (z[i, 3] * gx + z[i, 4] * gy + z[i, 5] * gz)
+
+
+@numba.njit(cache=True)
+def euler_step(ch, q, qd, qfrc_applied, h, w):
+    """One MuJoCo Euler sub-step h [s] in place on q [rad], qd [rad/s] under the joint
+    torques qfrc_applied [N m]: qdd = (M + h diag(d))^-1 (tau - d qd - c) with d the dof
+    damping (implicit with eulerdamp; explicit, d = 0 in M, without), qd += h qdd,
+    q += h qd. Returns True when a limited joint starts outside its range (MuJoCo's limit
+    constraint then acts, which this step does not model)."""
+    n = ch.parent.shape[0]
+    out = False
+    for i in range(n):
+        if ch.limited[i] and (q[i] < ch.lo[i] or q[i] > ch.hi[i]):
+            out = True
+    _frames(ch, q, w, True, False)
+    _crba(ch, w, w.M)
+    x, L = w.f1, w.M
+    _rnea(ch, qd, w, x)
+    for i in range(n):
+        x[i] = qfrc_applied[i] - ch.damping[i] * qd[i] - x[i]
+        L[i, i] += h * ch.implicit[i]
+    for j in range(n):  # Cholesky in place (lower), then L L^T qdd = x
+        s = L[j, j]
+        for k in range(j):
+            s -= L[j, k] * L[j, k]
+        d = math.sqrt(s)
+        L[j, j] = d
+        for i in range(j + 1, n):
+            s = L[i, j]
+            for k in range(j):
+                s -= L[i, k] * L[j, k]
+            L[i, j] = s / d
+    for i in range(n):
+        s = x[i]
+        for k in range(i):
+            s -= L[i, k] * x[k]
+        x[i] = s / L[i, i]
+    for i in range(n - 1, -1, -1):
+        s = x[i]
+        for k in range(i + 1, n):
+            s -= L[k, i] * x[k]
+        x[i] = s / L[i, i]
+    for i in range(n):
+        qd[i] += h * x[i]
+        q[i] += h * qd[i]
+    return out
+
+
+@numba.njit(cache=True)
+def point_state(ch, q, qd, body, offset, w, jacp, jacr, quat, rot):
+    """The world position [m] and velocity [m/s] of the point ``offset`` [m] (body frame)
+    of MuJoCo body ``body``, as a tuple; fills its 3 x n translational [m/rad] and
+    rotational [1] Jacobians (world axes, ``mj_jac``), the body's quaternion (w, x, y, z)
+    and rotation matrix (``data.xquat``, ``xmat``)."""
+    _frames(ch, q, w, False, True)
+    x, v = np.empty(3), np.zeros(3)
+    k = _body(ch, w, body, x, rot, quat)
+    for r in range(3):
+        x[r] += rot[r, 0] * offset[0] + rot[r, 1] * offset[1] + rot[r, 2] * offset[2]
+    jacp[:] = 0.0
+    jacr[:] = 0.0
+    j = k
+    while j >= 0:  # the joints on the body's path to the world
+        zj = w.z[j]
+        # anchor x axis = zj[3:], so axis x (x - anchor) = axis x x + zj[3:]
+        c0, c1, c2 = _cross(zj[0], zj[1], zj[2], x[0], x[1], x[2])
+        jacp[0, j], jacp[1, j], jacp[2, j] = c0 + zj[3], c1 + zj[4], c2 + zj[5]
+        jacr[0, j], jacr[1, j], jacr[2, j] = zj[0], zj[1], zj[2]
+        for r in range(3):
+            v[r] += jacp[r, j] * qd[j]
+        j = ch.parent[j]
+    return x, v
