@@ -195,7 +195,7 @@ def _qmul(a, b, out):
     out[3] = a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _frames(ch, q, w, inertia, quat):
     """Link frames (w.R, w.p), joint axes w.z; with ``inertia`` each body's spatial
     inertia about the world origin (w.bI); with ``quat`` the link quaternions (w.q4)."""
@@ -279,17 +279,21 @@ def _apply(sI, i, w0, w1, w2, u0, u1, u2):
             m * u0 - y0, m * u1 - y1, m * u2 - y2)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _crba(ch, w, M):
     """M (armature on the diagonal) from the frames and body inertias in w."""
     n = ch.parent.shape[0]
     cI, z = w.cI, w.z
-    cI[:] = w.bI
+    for i in range(n - 1, -1, -1):
+        for r in range(10):
+            cI[i, r] = w.bI[i, r]
     for i in range(n - 1, -1, -1):
         k = ch.parent[i]
         if k >= 0:
-            cI[k] += cI[i]
-    M[:] = 0.0
+            for r in range(10):
+                cI[k, r] += cI[i, r]
+        for j in range(n):
+            M[i, j] = 0.0
     for i in range(n):
         f0, f1, f2, f3, f4, f5 = _apply(cI, i, z[i, 0], z[i, 1], z[i, 2], z[i, 3], z[i, 4],
                                         z[i, 5])
@@ -303,7 +307,7 @@ def _crba(ch, w, M):
         M[i, i] += ch.armature[i]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _rnea(ch, qd, w, c):
     """c = C(q, qd) qd + g(q) (RNEA, qdd = 0) from the frames and body inertias in w."""
     n = ch.parent.shape[0]
@@ -340,7 +344,8 @@ def _rnea(ch, qd, w, c):
                 + z[i, 4] * f[i, 4] + z[i, 5] * f[i, 5])
         k = ch.parent[i]
         if k >= 0:
-            f[k] += f[i]
+            for r in range(6):
+                f[k, r] += f[i, r]
 
 
 @numba.njit(cache=True)
@@ -402,7 +407,8 @@ def gravity(ch, q, w, g):
     for i in range(n - 1, -1, -1):
         k = ch.parent[i]
         if k >= 0:
-            cI[k, :4] += cI[i, :4]
+            for r in range(4):
+                cI[k, r] += cI[i, r]
         gx, gy, gz = ch.gravity[0], ch.gravity[1], ch.gravity[2]
         t0, t1, t2 = _cross(cI[i, 1], cI[i, 2], cI[i, 3], gx, gy, gz)
         m = cI[i, 0]
