@@ -430,34 +430,33 @@ def euler_step(ch, q, qd, qfrc_applied, h, w):
             out = True
     _frames(ch, q, w, True, False)
     _crba(ch, w, w.M)
-    x, L = w.f1, w.M
-    _rnea(ch, qd, w, x)
+    _rnea(ch, qd, w, w.f1)
     for i in range(n):
-        x[i] = qfrc_applied[i] - ch.damping[i] * qd[i] - x[i]
-        L[i, i] += h * ch.implicit[i]
+        w.f1[i] = qfrc_applied[i] - ch.damping[i] * qd[i] - w.f1[i]
+        w.M[i, i] += h * ch.implicit[i]
     for j in range(n):  # Cholesky in place (lower), then L L^T qdd = x
-        s = L[j, j]
+        s = w.M[j, j]
         for k in range(j):
-            s -= L[j, k] * L[j, k]
+            s -= w.M[j, k] * w.M[j, k]
         d = math.sqrt(s)
-        L[j, j] = d
+        w.M[j, j] = d
         for i in range(j + 1, n):
-            s = L[i, j]
+            s = w.M[i, j]
             for k in range(j):
-                s -= L[i, k] * L[j, k]
-            L[i, j] = s / d
+                s -= w.M[i, k] * w.M[j, k]
+            w.M[i, j] = s / d
     for i in range(n):
-        s = x[i]
+        s = w.f1[i]
         for k in range(i):
-            s -= L[i, k] * x[k]
-        x[i] = s / L[i, i]
+            s -= w.M[i, k] * w.f1[k]
+        w.f1[i] = s / w.M[i, i]
     for i in range(n - 1, -1, -1):
-        s = x[i]
+        s = w.f1[i]
         for k in range(i + 1, n):
-            s -= L[k, i] * x[k]
-        x[i] = s / L[i, i]
+            s -= w.M[k, i] * w.f1[k]
+        w.f1[i] = s / w.M[i, i]
     for i in range(n):
-        qd[i] += h * x[i]
+        qd[i] += h * w.f1[i]
         q[i] += h * qd[i]
     return out
 
