@@ -128,7 +128,10 @@ def chain_from_mujoco(m: mujoco.MjModel) -> Chain:
     link = np.full(m.nbody, -1, np.int64)
     bpos, brot = np.zeros((m.nbody, 3)), np.tile(np.eye(3), (m.nbody, 1, 1))
     bquat = np.tile([1.0, 0, 0, 0], (m.nbody, 1))
-    parent, pos, rot, quat = [], [], [], []
+    parent: list = []
+    pos: list = []
+    rot: list = []
+    quat: list = []
     for b in range(1, m.nbody):
         pb = m.body_parentid[b]  # the body's pose in its parent's link frame
         q_rel = np.zeros(4)
@@ -136,8 +139,8 @@ def chain_from_mujoco(m: mujoco.MjModel) -> Chain:
         p_rel, r_rel, lk = bpos[pb] + brot[pb] @ m.body_pos[b], _quat_mat(q_rel), link[pb]
         for k in range(m.body_jntnum[b]):
             j = m.body_jntadr[b] + k
-            parent.append(lk)
-            pos.append(p_rel), rot.append(r_rel), quat.append(q_rel)
+            for lst, val in ((parent, lk), (pos, p_rel), (rot, r_rel), (quat, q_rel)):
+                lst.append(val)
             p_rel, r_rel, q_rel, lk = np.zeros(3), np.eye(3), np.array([1.0, 0, 0, 0]), j
         link[b], bpos[b], brot[b], bquat[b] = lk, p_rel, r_rel, q_rel
     mass, com, inertia = np.zeros(n), np.zeros((n, 3)), np.zeros((n, 3, 3))
