@@ -41,14 +41,16 @@ TREE = """<mujoco><option gravity="0.3 -1 -9.81"/>
 
 def _models():
     """(label, MjModel, description or None) of every shipped model: nominal, the plant
-    with mass_scale and payload (its dof damping set), a locked joint, and an armature."""
+    with mass_scale and payload (its dof damping set), a locked joint, armature and
+    damping on every dof; and the MJCF tree."""
     out = []
     for name in MODELS:
         robot = load_robot(name)
         desc = robot.description
         out.append((f"{name}-nominal", compile_mujoco(desc), desc))
         out.append((f"{name}-plant", robot.plant(mass_scale=1.7, payload_kg=2.0).model, None))
-        locked = lock_joints(desc, {desc.joint_names[0]: 0.3})
+        # a joint mid-chain welded: its child's mass merges into the moving link above
+        locked = lock_joints(desc, {desc.joint_names[len(desc.joints) // 2]: 0.3})
         out.append((f"{name}-locked", compile_mujoco(locked), locked))
         m = compile_mujoco(desc)
         m.dof_armature[:] = np.linspace(0.01, 0.2, m.nv)
@@ -108,7 +110,8 @@ def test_dynamics_and_points_equal_mujoco(label, m, desc):
         jp, jr, quat, rot = np.zeros((3, n)), np.zeros((3, n)), np.zeros(4), np.zeros((3, 3))
         for b in range(m.nbody):
             off = rng.normal(0.0, 0.1, 3)
-            x, v = rbd.point_state(ch, q, qd, b, off, w, jp, jr, quat, rot)
+            x, v = np.zeros(3), np.zeros(3)
+            rbd.point_state(ch, q, qd, b, off, w, x, v, jp, jr, quat, rot)
             x0 = d.xpos[b] + d.xmat[b].reshape(3, 3) @ off
             jp0, jr0 = np.zeros((3, n)), np.zeros((3, n))
             mujoco.mj_jac(m, d, jp0, jr0, x0, b)
@@ -147,7 +150,8 @@ def test_nominal_equals_pinocchio(label, m, desc):
         jp, jr, quat, rot = np.zeros((3, n)), np.zeros((3, n)), np.zeros(4), np.zeros((3, 3))
         for b in range(1, m.nbody):
             link, off = m.body(b).name, rng.normal(0.0, 0.1, 3)
-            x, _v = rbd.point_state(ch, q, qd, b, off, w, jp, jr, quat, rot)
+            x, v = np.zeros(3), np.zeros(3)
+            rbd.point_state(ch, q, qd, b, off, w, x, v, jp, jr, quat, rot)
             _close(x, pin.point(link, off, q), f"{label} {link} point")
             if n > 1:  # ChainModel.jacobian fails on a one-joint model (IndexError)
                 _close(jp, pin.jacobian(link, off, q), f"{label} {link} jacobian")

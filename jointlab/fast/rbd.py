@@ -19,8 +19,9 @@ bodies add along the tree without transforms, composite inertias add as 10 numbe
 entry of M is one 6-vector dot product, so kinematics + CRBA + RNEA is ~O(n^2) of cheap
 scalar work; M + h diag(damping) is then factored by a dense Cholesky (n ~ 10: the tree's
 sparsity saves little) and one solve gives qdd. ABA with h*damping added to each joint's
-inertia would be O(n) but needs 6x6 articulated inertias per body, more work than CRBA's
-scalar products at n <= ~10, and would give no mass matrix for the controller.
+inertia would be O(n) but needs a 6x6 articulated inertia per body (a rank-1 update each);
+at n <= ~10 that is likely no faster (not measured: ABA was not written) and gives no mass
+matrix for the controller.
 
 Assumptions (checked by ``chain_from_mujoco``): every joint is a hinge, so nq == nv and dof
 i is joint i (MuJoCo numbers joints body by body in tree order, the joints of one body in
@@ -465,16 +466,16 @@ def euler_step(ch, q, qd, qfrc_applied, h, w):
 
 
 @numba.njit(cache=True)
-def point_state(ch, q, qd, body, offset, w, jacp, jacr, quat, rot):
-    """The world position [m] and velocity [m/s] of the point ``offset`` [m] (body frame)
-    of MuJoCo body ``body``, as a tuple; fills its 3 x n translational [m/rad] and
-    rotational [1] Jacobians (world axes, ``mj_jac``), the body's quaternion (w, x, y, z)
-    and rotation matrix (``data.xquat``, ``xmat``)."""
+def point_state(ch, q, qd, body, offset, w, x, v, jacp, jacr, quat, rot):
+    """Fill x, v: the world position [m] and velocity [m/s] of the point ``offset`` [m]
+    (body frame) of MuJoCo body ``body``, its 3 x n translational [m/rad] and rotational
+    [1] Jacobians (world axes, ``mj_jac``), the body's quaternion (w, x, y, z) and rotation
+    matrix (``data.xquat``, ``xmat``) at q [rad], qd [rad/s]."""
     _frames(ch, q, w, False, True)
-    x, v = np.empty(3), np.zeros(3)
     k = _body(ch, w, body, x, rot, quat)
     for r in range(3):
         x[r] += rot[r, 0] * offset[0] + rot[r, 1] * offset[1] + rot[r, 2] * offset[2]
+        v[r] = 0.0
     jacp[:] = 0.0
     jacr[:] = 0.0
     j = k
@@ -487,4 +488,3 @@ def point_state(ch, q, qd, body, offset, w, jacp, jacr, quat, rot):
         for r in range(3):
             v[r] += jacp[r, j] * qd[j]
         j = ch.parent[j]
-    return x, v
