@@ -90,7 +90,6 @@ class Work(NamedTuple):
     f1: np.ndarray   # (n,) right-hand side, then qdd
     B: np.ndarray    # (3, 3) scratch
     T: np.ndarray    # (3, 3) scratch
-    t8: np.ndarray   # (8,) scratch
 
 
 def _quat_mat(q: np.ndarray) -> np.ndarray:
@@ -183,7 +182,7 @@ def make_work(ch: Chain) -> Work:
     return Work(np.zeros((n, 3, 3)), np.zeros((n, 3)), np.zeros((n, 4)), np.zeros((n, 6)),
                 np.zeros((n, 10)), np.zeros((n, 10)), np.zeros((n, 6)), np.zeros((n, 6)),
                 np.zeros((n, 6)), np.zeros((n, n)), np.zeros(n), np.zeros((3, 3)),
-                np.zeros((3, 3)), np.zeros(8))
+                np.zeros((3, 3)))
 
 
 @numba.njit(cache=True, inline="always")
@@ -192,11 +191,14 @@ def _cross(a0, a1, a2, b0, b1, b2):
 
 
 @numba.njit(cache=True, inline="always")
-def _qmul(a, b, out):
-    out[0] = a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3]
-    out[1] = a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2]
-    out[2] = a[0] * b[2] - a[1] * b[3] + a[2] * b[0] + a[3] * b[1]
-    out[3] = a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0]
+def _qmul(a0, a1, a2, a3, b0, b1, b2, b3):
+    """The quaternion product a b (w, x, y, z), normalised (as MuJoCo keeps xquat)."""
+    c0 = a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3
+    c1 = a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2
+    c2 = a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1
+    c3 = a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0
+    s = 1.0 / math.sqrt(c0 * c0 + c1 * c1 + c2 * c2 + c3 * c3)
+    return c0 * s, c1 * s, c2 * s, c3 * s
 
 
 @numba.njit(cache=True, inline="always")
@@ -204,50 +206,49 @@ def _frames(ch, q, w, inertia, quat):
     """Link frames (w.R, w.p), joint axes w.z; with ``inertia`` each body's spatial
     inertia about the world origin (w.bI); with ``quat`` the link quaternions (w.q4)."""
     R, p, z, bI, B, T = w.R, w.p, w.z, w.bI, w.B, w.T
-    for i in range(ch.parent.shape[0]):
-        th = q[i] - ch.qpos0[i]
+    # the arrays as locals: bound once, not per access inside the loops
+    anchor, axis, axp, com, inert = ch.anchor, ch.axis, ch.axp, ch.com, ch.inertia
+    k0, k1, k2, mass, pa, parent, qpos0, qrot = (ch.k0, ch.k1, ch.k2, ch.mass, ch.pa,
+                                                 ch.parent, ch.qpos0, ch.qrot)
+    for i in range(parent.shape[0]):
+        th = q[i] - qpos0[i]
         c, s = math.cos(th), math.sin(th)
-        k = ch.parent[i]
+        k = parent[i]
         for r in range(3):
             for col in range(3):
-                B[r, col] = c * ch.k0[i, r, col] + s * ch.k1[i, r, col] + ch.k2[i, r, col]
+                B[r, col] = c * k0[i, r, col] + s * k1[i, r, col] + k2[i, r, col]
         for r in range(3):
             if k >= 0:
                 pr0, pr1, pr2 = R[k, r, 0], R[k, r, 1], R[k, r, 2]
-                o = p[k, r] + pr0 * ch.pa[i, 0] + pr1 * ch.pa[i, 1] + pr2 * ch.pa[i, 2]
-                z[i, r] = pr0 * ch.axp[i, 0] + pr1 * ch.axp[i, 1] + pr2 * ch.axp[i, 2]
+                o = p[k, r] + pr0 * pa[i, 0] + pr1 * pa[i, 1] + pr2 * pa[i, 2]
+                z[i, r] = pr0 * axp[i, 0] + pr1 * axp[i, 1] + pr2 * axp[i, 2]
             else:
                 pr0, pr1, pr2 = (1.0 if r == 0 else 0.0), (1.0 if r == 1 else 0.0), \
                     (1.0 if r == 2 else 0.0)
-                o = ch.pa[i, r]
-                z[i, r] = ch.axp[i, r]
+                o = pa[i, r]
+                z[i, r] = axp[i, r]
             for col in range(3):
                 R[i, r, col] = pr0 * B[0, col] + pr1 * B[1, col] + pr2 * B[2, col]
-            p[i, r] = o - (R[i, r, 0] * ch.anchor[i, 0] + R[i, r, 1] * ch.anchor[i, 1]
-                           + R[i, r, 2] * ch.anchor[i, 2])
+            p[i, r] = o - (R[i, r, 0] * anchor[i, 0] + R[i, r, 1] * anchor[i, 1]
+                           + R[i, r, 2] * anchor[i, 2])
             z[i, 3 + r] = o  # the anchor, until the cross product below
         z[i, 3], z[i, 4], z[i, 5] = _cross(z[i, 3], z[i, 4], z[i, 5], z[i, 0], z[i, 1], z[i, 2])
         if quat:
-            sh = math.sin(0.5 * th)
-            jq, t4 = w.t8[:4], w.t8[4:]
-            jq[0] = math.cos(0.5 * th)
-            for r in range(3):
-                jq[1 + r] = sh * ch.axis[i, r]
-            _qmul(ch.qrot[i], jq, t4)
+            ch_, sh = math.cos(0.5 * th), math.sin(0.5 * th)
+            r0, r1, r2, r3 = qrot[i, 0], qrot[i, 1], qrot[i, 2], qrot[i, 3]
+            t0, t1, t2, t3 = _qmul(r0, r1, r2, r3, ch_, sh * axis[i, 0],
+                                   sh * axis[i, 1], sh * axis[i, 2])
             if k >= 0:
-                _qmul(w.q4[k], t4, w.q4[i])
-            else:
-                w.q4[i] = t4
-            nq = math.sqrt(w.q4[i, 0] ** 2 + w.q4[i, 1] ** 2 + w.q4[i, 2] ** 2 + w.q4[i, 3] ** 2)
-            for r in range(4):
-                w.q4[i, r] /= nq
+                t0, t1, t2, t3 = _qmul(w.q4[k, 0], w.q4[k, 1], w.q4[k, 2], w.q4[k, 3],
+                                       t0, t1, t2, t3)
+            w.q4[i, 0], w.q4[i, 1], w.q4[i, 2], w.q4[i, 3] = t0, t1, t2, t3
         if inertia:
-            m = ch.mass[i]
-            c0, c1, c2 = _point(R, p, i, ch.com[i])
+            m = mass[i]
+            c0, c1, c2 = _point(R, p, i, com[i, 0], com[i, 1], com[i, 2])
             for r in range(3):  # T = R I_c, then R I_c R^T (symmetric)
                 for col in range(3):
-                    T[r, col] = (R[i, r, 0] * ch.inertia[i, 0, col] + R[i, r, 1]
-                                 * ch.inertia[i, 1, col] + R[i, r, 2] * ch.inertia[i, 2, col])
+                    T[r, col] = (R[i, r, 0] * inert[i, 0, col] + R[i, r, 1]
+                                 * inert[i, 1, col] + R[i, r, 2] * inert[i, 2, col])
             cc = c0 * c0 + c1 * c1 + c2 * c2
             bI[i, 0], bI[i, 1], bI[i, 2], bI[i, 3] = m, m * c0, m * c1, m * c2
             bI[i, 4] = _rrt(T, R, i, 0, 0) + m * (cc - c0 * c0)
@@ -264,11 +265,11 @@ def _rrt(T, R, i, r, col):
 
 
 @numba.njit(cache=True, inline="always")
-def _point(R, p, i, x):
+def _point(R, p, i, x0, x1, x2):
     """World position of the point x (frame i's coordinates) of frame (R[i], p[i])."""
-    return (p[i, 0] + R[i, 0, 0] * x[0] + R[i, 0, 1] * x[1] + R[i, 0, 2] * x[2],
-            p[i, 1] + R[i, 1, 0] * x[0] + R[i, 1, 1] * x[1] + R[i, 1, 2] * x[2],
-            p[i, 2] + R[i, 2, 0] * x[0] + R[i, 2, 1] * x[1] + R[i, 2, 2] * x[2])
+    return (p[i, 0] + R[i, 0, 0] * x0 + R[i, 0, 1] * x1 + R[i, 0, 2] * x2,
+            p[i, 1] + R[i, 1, 0] * x0 + R[i, 1, 1] * x1 + R[i, 1, 2] * x2,
+            p[i, 2] + R[i, 2, 0] * x0 + R[i, 2, 1] * x1 + R[i, 2, 2] * x2)
 
 
 @numba.njit(cache=True, inline="always")
@@ -361,10 +362,11 @@ def kinematics(ch, q, w, xpos, xmat, xquat, xipos):
     for b in range(ch.body_link.shape[0]):
         _body(ch, w, b, xpos[b], xmat[b], xquat[b])
     for i in range(ch.parent.shape[0]):
-        xipos[i, 0], xipos[i, 1], xipos[i, 2] = _point(w.R, w.p, i, ch.com[i])
+        xipos[i, 0], xipos[i, 1], xipos[i, 2] = _point(w.R, w.p, i, ch.com[i, 0], ch.com[i, 1],
+                                                       ch.com[i, 2])
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _body(ch, w, b, x, rot, quat):
     """World origin x, rotation and quaternion of MuJoCo body b from the link frames."""
     k = ch.body_link[b]
@@ -373,15 +375,15 @@ def _body(ch, w, b, x, rot, quat):
         rot[:] = ch.body_rot[b]
         quat[:] = ch.body_quat[b]
         return k
-    x[0], x[1], x[2] = _point(w.R, w.p, k, ch.body_pos[b])
+    bp = ch.body_pos
+    x[0], x[1], x[2] = _point(w.R, w.p, k, bp[b, 0], bp[b, 1], bp[b, 2])
     for r in range(3):
         for col in range(3):
             rot[r, col] = (w.R[k, r, 0] * ch.body_rot[b, 0, col] + w.R[k, r, 1]
                            * ch.body_rot[b, 1, col] + w.R[k, r, 2] * ch.body_rot[b, 2, col])
-    _qmul(w.q4[k], ch.body_quat[b], quat)
-    nq = math.sqrt(quat[0] ** 2 + quat[1] ** 2 + quat[2] ** 2 + quat[3] ** 2)
-    for r in range(4):
-        quat[r] /= nq
+    bq = ch.body_quat[b]
+    quat[0], quat[1], quat[2], quat[3] = _qmul(w.q4[k, 0], w.q4[k, 1], w.q4[k, 2], w.q4[k, 3],
+                                               bq[0], bq[1], bq[2], bq[3])
     return k
 
 
@@ -403,10 +405,10 @@ def bias(ch, q, qd, w, c):
 def gravity(ch, q, w, g):
     """g(q) [N m]: the joint torques that hold the chain still at q [rad] (O(n))."""
     _frames(ch, q, w, False, False)
-    cI, z, n = w.cI, w.z, ch.parent.shape[0]
+    cI, z, n, com = w.cI, w.z, ch.parent.shape[0], ch.com
     for i in range(n):  # mass and first moment (world) of each link
         cI[i, 0] = ch.mass[i]
-        c0, c1, c2 = _point(w.R, w.p, i, ch.com[i])
+        c0, c1, c2 = _point(w.R, w.p, i, com[i, 0], com[i, 1], com[i, 2])
         cI[i, 1], cI[i, 2], cI[i, 3] = ch.mass[i] * c0, ch.mass[i] * c1, ch.mass[i] * c2
     for i in range(n - 1, -1, -1):
         k = ch.parent[i]
@@ -476,15 +478,17 @@ def point_state(ch, q, qd, body, offset, w, x, v, jacp, jacr, quat, rot):
     for r in range(3):
         x[r] += rot[r, 0] * offset[0] + rot[r, 1] * offset[1] + rot[r, 2] * offset[2]
         v[r] = 0.0
-    jacp[:] = 0.0
-    jacr[:] = 0.0
+    for r in range(3):
+        for j in range(jacp.shape[1]):
+            jacp[r, j] = 0.0
+            jacr[r, j] = 0.0
     j = k
     while j >= 0:  # the joints on the body's path to the world
-        zj = w.z[j]
-        # anchor x axis = zj[3:], so axis x (x - anchor) = axis x x + zj[3:]
-        c0, c1, c2 = _cross(zj[0], zj[1], zj[2], x[0], x[1], x[2])
-        jacp[0, j], jacp[1, j], jacp[2, j] = c0 + zj[3], c1 + zj[4], c2 + zj[5]
-        jacr[0, j], jacr[1, j], jacr[2, j] = zj[0], zj[1], zj[2]
+        z = w.z
+        # z[j, 3:] = anchor x axis, so axis x (x - anchor) = axis x x + z[j, 3:]
+        c0, c1, c2 = _cross(z[j, 0], z[j, 1], z[j, 2], x[0], x[1], x[2])
+        jacp[0, j], jacp[1, j], jacp[2, j] = c0 + z[j, 3], c1 + z[j, 4], c2 + z[j, 5]
+        jacr[0, j], jacr[1, j], jacr[2, j] = z[j, 0], z[j, 1], z[j, 2]
         for r in range(3):
             v[r] += jacp[r, j] * qd[j]
         j = ch.parent[j]
