@@ -57,6 +57,11 @@ def _models():
         m.dof_damping[:] = np.linspace(0.5, 5.0, m.nv)
         out.append((f"{name}-armature-damping", m, None))
     out.append(("mjcf-tree", mujoco.MjModel.from_xml_string(TREE), None))
+    for flags in ('eulerdamp="disable"', 'gravity="disable" damper="disable"'):
+        xml = TREE.replace('<option gravity="0.3 -1 -9.81"/>',
+                           f'<option gravity="0.3 -1 -9.81"><flag {flags}/></option>')
+        out.append((f"mjcf-tree-{flags.split('=')[0]}", mujoco.MjModel.from_xml_string(xml),
+                    None))
     return out
 
 
