@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import functools
 import math
+import weakref
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -68,9 +69,26 @@ def common_params(robot: str) -> tuple[Param, ...]:
                   "[kg]", *PAYLOAD_RANGE))
 
 
+#: the plants ``plant_of`` built that are still alive, by (robot, actuators, mass scale,
+#: payload): what the metrics ask of the true robot (g(q), points) comes from the plant the
+#: case ran (its rigid-body queries use their own MjData, never the run's state)
+_BUILT: weakref.WeakValueDictionary = weakref.WeakValueDictionary()
+
+
 def plant_of(p: dict, robot: Robot, mass_scale: float | None = None):
-    return robot.plant(mass_scale=p["mass_scale"] if mass_scale is None else mass_scale,
-                       payload_kg=p["payload_kg"])
+    """The true robot of a case: the description with the keys' mass scale and payload."""
+    ms = p["mass_scale"] if mass_scale is None else mass_scale
+    plant = robot.plant(mass_scale=ms, payload_kg=p["payload_kg"])
+    _BUILT[(p["robot"], p["actuators"], ms, p["payload_kg"])] = plant
+    return plant
+
+
+def true_plant(p: dict, robot: Robot, mass_scale: float | None = None):
+    """The true robot for a metric: the plant a case of these keys was built with, while
+    it is alive, else a new one (the same model)."""
+    ms = p["mass_scale"] if mass_scale is None else mass_scale
+    plant = _BUILT.get((p["robot"], p["actuators"], ms, p["payload_kg"]))
+    return plant if plant is not None else plant_of(p, robot, mass_scale)
 
 
 #: experiment settings of the shipped robots (a user's URDF: zeros, and --set keys)
@@ -284,7 +302,7 @@ def _tbvc_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
     err = np.array([rms(om[i, free] - w_des[i]) / abs(w_des[i]) if moving[i] else 0.0
                     for i in range(len(J))])
     rest = t >= t[-1] - 0.3
-    plant = plant_of(p, robot)
+    plant = true_plant(p, robot)
     th = joint_array(lg, J, "theta_rad")[:, rest].mean(axis=1)
     expected = plant.gravity_torque(th) + np.where(moving, p["tau_des_nm"], 0.0)
     tau = joint_array(lg, J, "tau_nm")[:, rest].mean(axis=1)
@@ -413,7 +431,7 @@ def _stiff_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
     K_meas = np.linalg.inv(C)
     lg = logs["force_x"]
     q = joint_array(lg, robot.joints, "theta_rad")[:, lg["t"] < p["force_on_s"]].mean(axis=1)
-    plant = plant_of(p, robot)
+    plant = true_plant(p, robot)
     link, off = _foot(robot, plant)
     Jf = robot.model().jacobian(link, off, q)[[0, 2]]
     k_joint = _gains(robot, p, "k_pos") * np.array([servo_dc_gain(a) for a in robot.actuators])

@@ -2,7 +2,8 @@
 
 ``simulate_fast`` is a drop-in for ``simulate`` on the loops it supports (the paper's
 hydraulic plants with the hydraulic stack: ``jointlab.fast.hydraulic``; the ARMAR-6 elbow
-with TBVC: ``jointlab.fast.electric``) and raises ``Unsupported`` otherwise; ``prepare`` +
+with TBVC: ``jointlab.fast.electric``; a limb of electric joints under TBVC or LLTC with chain
+gravity: ``jointlab.fast.limb_loop``) and raises ``Unsupported`` otherwise; ``prepare`` +
 ``run_jobs`` run many loops in parallel.
 """
 
@@ -27,6 +28,10 @@ def prepare(plant, controller, reference, duration, disturbance=None, x0=None,
     """One loop as arrays (see ``simulate``'s arguments); raises Unsupported for loops the
     compiled paths do not know, JointlabError for bad input."""
     args = (plant, controller, reference, duration, disturbance, x0, control_period, seed, meta)
+    if plant.family == "limb":
+        from jointlab.fast import limb_loop
+
+        return limb_loop.prepare(*args)
     if plant.family == "electric":
         return _electric().prepare(*args)
     return hydraulic.prepare(*args)
@@ -35,10 +40,14 @@ def prepare(plant, controller, reference, duration, disturbance=None, x0=None,
 def run_jobs(jobs: list) -> list:
     """Run prepared jobs (any mix of families); a Log each, or the Diverged ``simulate``
     would raise."""
+    from jointlab.fast import limb_loop
+
     out: list = [None] * len(jobs)
     hyd = [i for i, j in enumerate(jobs) if isinstance(j, Job)]
-    ele = [i for i, j in enumerate(jobs) if not isinstance(j, Job)]
-    for idx, runner in ((hyd, hydraulic.run_jobs), (ele, lambda js: _electric().run_jobs(js))):
+    limb = [i for i, j in enumerate(jobs) if isinstance(j, limb_loop.LimbJob)]
+    ele = [i for i, j in enumerate(jobs) if not isinstance(j, (Job, limb_loop.LimbJob))]
+    for idx, runner in ((hyd, hydraulic.run_jobs), (ele, lambda js: _electric().run_jobs(js)),
+                        (limb, limb_loop.run_jobs)):
         if idx:
             for i, r in zip(idx, runner([jobs[i] for i in idx]), strict=True):
                 out[i] = r

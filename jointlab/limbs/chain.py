@@ -20,6 +20,8 @@ from its description (``mass_scale``, ``payload_kg``): the controller's model do
 
 from __future__ import annotations
 
+import copy
+import functools
 import math
 import re
 
@@ -49,15 +51,20 @@ _COMPILER = ('<mujoco><compiler discardvisual="true" fusestatic="false" '
 
 def compile_mujoco(description: Description) -> mujoco.MjModel:
     """The description compiled by MuJoCo (errors as one line naming the file). A URDF
-    without its own ``<mujoco>`` block gets ``_COMPILER``'s options."""
-    text = description.text
+    without its own ``<mujoco>`` block gets ``_COMPILER``'s options. A fresh copy each call
+    (the compile is cached per text: a sweep builds one plant per variant)."""
+    return copy.copy(_compiled(description.robot, description.text))
+
+
+@functools.lru_cache(maxsize=16)
+def _compiled(robot: str, text: str) -> mujoco.MjModel:
     if "<mujoco" not in text:
         text = re.sub(r"(<robot\b[^>]*>)", r"\1" + _COMPILER, text, count=1)
     try:
         return mujoco.MjModel.from_xml_string(text)
     except ValueError as e:
         msg = " ".join(str(e).split())
-        raise JointlabError(f"MuJoCo cannot compile {description.robot}: {msg}") from None
+        raise JointlabError(f"MuJoCo cannot compile {robot}: {msg}") from None
 
 
 class LimbPlant:
@@ -98,8 +105,12 @@ class LimbPlant:
             d2 = float(c @ c) * mb * payload_kg / tot  # parallel axes, both about the new com
             m.body_inertia[b] += d2  # an upper bound on the added inertia (isotropic)
             m.body_mass[b] = tot
-        mujoco.mj_setConst(m, mujoco.MjData(m))
-        self.model, self.data = m, mujoco.MjData(m)
+        d = mujoco.MjData(m)
+        mujoco.mj_setConst(m, d)
+        mujoco.mj_resetData(m, d)
+        self.model, self.data = m, d
+        #: a second MjData for the rigid-body queries (g(q), points): never the state's
+        self._scratch = mujoco.MjData(m)
         jid = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, j) for j in self.joints]
         if min(jid) < 0 or m.nv != self.n:
             raise JointlabError(f"MuJoCo's model of {description.robot} has {m.nv} degrees "
@@ -127,7 +138,8 @@ class LimbPlant:
         ideal = {i: a for i, a in enumerate(actuators) if isinstance(a, IdealActuator)}
         self._lag = {i: (1.0 - math.exp(-self.dt / a.time_constant_s), a.torque_limit_nm)
                      for i, a in ideal.items()}
-        w = self._gear_modes(m)
+        M0 = self._mass_matrix_at_zero(m)
+        w = self._gear_modes(M0)
         need = max(MIN_SUBSTEPS, math.ceil(w * self.dt / 0.5))
         if n_sub is not None and n_sub < need:
             raise JointlabError(f"n_sub={n_sub}: the sub-step {self.dt / n_sub:g} s is too long "
@@ -135,7 +147,7 @@ class LimbPlant:
                                 f"<= 0.5: n_sub >= {need}")
         self.n_sub = need if n_sub is None else int(n_sub)
         self.h = self.dt / self.n_sub
-        self._sd = self._implicit_damping(m)
+        self._sd = self._implicit_damping(m, M0)
         m.opt.timestep = self.h
         self._rng = np.random.default_rng()
         self._noise = [float(actuators[i].params.torque_noise_nm)  # type: ignore[union-attr]
@@ -147,7 +159,14 @@ class LimbPlant:
         self.reset()
 
     # -- set-up ---------------------------------------------------------------------------
-    def _implicit_damping(self, m: mujoco.MjModel) -> np.ndarray:
+    def _mass_matrix_at_zero(self, m: mujoco.MjModel) -> np.ndarray:
+        """M at the joints' zero (qpos0) [kg m^2], MuJoCo's dof order."""
+        M = np.zeros((self.n, self.n))
+        mujoco.mj_forward(m, self._scratch)
+        mujoco.mj_fullM(m, self._scratch, M)
+        return M
+
+    def _implicit_damping(self, m: mujoco.MjModel, M: np.ndarray) -> np.ndarray:
         """The link damping [N m s/rad] of each electric joint that MuJoCo integrates
         implicitly (set as its joint damping; the actuator adds the same back explicitly, so
         the net torque is the actuator's). A joint's link-side damping at its steepest,
@@ -164,10 +183,6 @@ class LimbPlant:
         sd = np.zeros(len(self._elec))
         if not self._elec:
             return sd
-        M = np.zeros((self.n, self.n))
-        d = mujoco.MjData(m)
-        mujoco.mj_forward(m, d)
-        mujoco.mj_fullM(m, d, M)
         Minv = np.linalg.inv(M)
         for k, (p, i) in enumerate(zip(self._pe, self._elec, strict=True)):
             rate = (p[el.P_BL] + p[el.P_CL] / p[el.P_WS] + p[el.P_D]) \
@@ -177,16 +192,12 @@ class LimbPlant:
                 m.dof_damping[self._va[i]] = sd[k]
         return sd
 
-    def _gear_modes(self, m: mujoco.MjModel) -> float:
+    def _gear_modes(self, M: np.ndarray) -> float:
         """The fastest electric gear mode [rad/s], sqrt(k (1/J_m + 1/J_l)) with J_l the
-        joint's diagonal of M(q) at the joints' zero (the sub-step must resolve it); 0 if
-        no joint is electric."""
+        joint's diagonal of M (M(q) at the joints' zero: the sub-step must resolve it); 0
+        if no joint is electric."""
         if not self._elec:
             return 0.0
-        M = np.zeros((self.n, self.n))
-        d = mujoco.MjData(m)
-        mujoco.mj_forward(m, d)
-        mujoco.mj_fullM(m, d, M)
         return max(math.sqrt(p[el.P_K] * (1.0 / p[el.P_JM] + 1.0 / M[self._va[i], self._va[i]]))
                    for p, i in zip(self._pe, self._elec, strict=True))
 
@@ -284,8 +295,9 @@ class LimbPlant:
     # -- the true robot's rigid-body quantities (for disturbances and checks) ----------------
     def gravity_torque(self, theta: np.ndarray) -> np.ndarray:
         """The true robot's g(q) [N m] (MuJoCo's bias force at rest)."""
-        d = mujoco.MjData(self.model)
+        d = self._scratch
         d.qpos[self._qa] = theta
+        d.qvel[:] = 0.0
         mujoco.mj_forward(self.model, d)
         return d.qfrc_bias[self._va].copy()
 
@@ -313,7 +325,7 @@ class LimbPlant:
 
     def point(self, body: int, offset: np.ndarray, theta: np.ndarray) -> np.ndarray:
         """World position [m] of that point at theta [rad] (the current state is kept)."""
-        d = mujoco.MjData(self.model)
+        d = self._scratch
         d.qpos[self._qa] = theta
         mujoco.mj_kinematics(self.model, d)
         return d.xpos[body] + d.xmat[body].reshape(3, 3) @ offset

@@ -28,6 +28,11 @@ from jointlab.simulate import TAU_LIMIT, THETA_LIMIT, Diverged, time_grid
 #: the contact columns of a limb log: |F| [N], the point [m], F [N] (world axes)
 CONTACT_COLUMNS = ("contact_force_n", "contact_x_m", "contact_y_m", "contact_z_m",
                    "contact_fx_n", "contact_fy_n", "contact_fz_n")
+#: the per-joint quantities of a limb log, in column order (``simulate_limb``)
+JOINT_QUANTITIES = ("theta_rad", "theta_dot_rad_s", "tau_nm", "tau_des_nm", "u", "tau_ext_nm",
+                    "current_a")
+
+
 #: the hand's rotational stiffness [N m/rad] and damping [N m s/rad]: the ISO hand's
 #: linear ones times (0.04 m)^2, a grip 4 cm either side of the contact (our choice)
 GRIP_ARM_M = 0.04
@@ -182,8 +187,7 @@ def simulate_limb(plant: Any, controller: Any, reference: Any, duration: float,
     controller.reset()
     if disturbance is not None:
         disturbance.reset()
-    q = {k: np.empty((n, nj)) for k in ("theta_rad", "theta_dot_rad_s", "tau_nm",
-                                         "tau_des_nm", "u", "tau_ext_nm", "current_a")}
+    q = {k: np.empty((n, nj)) for k in JOINT_QUANTITIES}
     contact = np.zeros((n, 7))
     rk = [a.T.copy() for a in r]
     zero = np.zeros(nj)
@@ -210,10 +214,18 @@ def simulate_limb(plant: Any, controller: Any, reference: Any, duration: float,
                 and all_below(np.asarray(cmd.u, float), math.inf)):
             i = int(np.argmax(np.abs(meas.theta)))
             raise Diverged.at(float(t[k]), float(meas.theta[i]), float(meas.tau[i]))
+    return limb_log(plant, t, period, r, q, contact, meta)
+
+
+def limb_log(plant: Any, t: np.ndarray, period: float, r: list[np.ndarray],
+             q: dict[str, np.ndarray], contact: np.ndarray, meta: dict | None) -> Log:
+    """The Log of a limb run: t [s]; per joint the ``JOINT_QUANTITIES`` of ``q`` ((n, nj)
+    arrays) and the references r[0], r[1] ((nj, n): theta [rad], theta_dot [rad/s]); the
+    contact's ``CONTACT_COLUMNS`` ((n, 7)); meta (the plant, joints, period, units)."""
     cols: dict[str, np.ndarray] = {"t": t}
     for i, jn in enumerate(plant.joints):
-        for name, arr in q.items():
-            cols[f"{jn}_{name}"] = arr[:, i].copy()
+        for name in JOINT_QUANTITIES:
+            cols[f"{jn}_{name}"] = q[name][:, i].copy()
         cols[f"{jn}_theta_ref_rad"] = r[0][i].copy()
         cols[f"{jn}_theta_dot_ref_rad_s"] = r[1][i].copy()
     for i, c in enumerate(CONTACT_COLUMNS):

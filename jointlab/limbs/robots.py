@@ -7,6 +7,7 @@ the URDF and its parameter record with the ``actuators`` map).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import Any
 
@@ -42,8 +43,9 @@ class Robot:
         return LimbPlant(self.description, self.actuators, name=self.name, **options)
 
     def model(self) -> ChainModel:
-        """The controller's model: Pinocchio on the nominal description."""
-        return ChainModel(self.description)
+        """The controller's model: Pinocchio on the nominal description (one per
+        description: its queries keep no state between calls, so cases share it)."""
+        return _chain_model(self.description)
 
     def frame(self, name: str) -> tuple[str, tuple[float, float, float]] | None:
         """A named point of the record (``frames``): (its link, offset [m]); None if none."""
@@ -51,6 +53,11 @@ class Robot:
             if f.name == name:
                 return f.parent, f.origin_m
         return None
+
+
+@functools.lru_cache(maxsize=16)
+def _chain_model(description: Description) -> ChainModel:
+    return ChainModel(description)
 
 
 def load_robot(robot: str, actuators: str = "") -> Robot:
