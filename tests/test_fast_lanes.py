@@ -10,7 +10,7 @@ import pytest
 import jointlab.experiments.hydraulic  # noqa: F401
 from jointlab import experiments
 from jointlab.fast import Unsupported, prepare, run_jobs
-from jointlab.fast.lanes import simulate_lanes, vcos, vsin
+from jointlab.fast.lanes import simulate_lanes, vcos, vsin, vsincos
 from jointlab.simulate import Diverged
 
 
@@ -20,6 +20,9 @@ def test_sin_cos_within_one_ulp_of_libm():
     for f, ref in ((vsin, math.sin), (vcos, math.cos)):
         err = max(abs(f(x) - ref(x)) / math.ulp(max(abs(ref(x)), 1e-300)) for x in xs)
         assert err <= 1.0, f.__name__
+    # the pair from one reduction (the chain dynamics' frames): the same bits as each alone
+    for x in xs[::7]:
+        assert vsincos(x) == (vsin(x), vcos(x)), x
 
 
 def _jobs(name: str, variants: list[dict]):

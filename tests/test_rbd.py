@@ -232,3 +232,18 @@ def test_collision_geoms_are_refused():
     xml = TREE.replace('<joint name="d"', '<geom size="0.05"/><joint name="d"')
     with pytest.raises(JointlabError, match="contacts"):
         rbd.chain_from_mujoco(mujoco.MjModel.from_xml_string(xml))
+
+
+def test_same_kinematics_is_mass_blind():
+    """A robot and its model with other masses share frames (the compiled limb loop then
+    computes them once a period); a locked joint changes them."""
+    from jointlab.limbs.urdf import lock_joints
+
+    r = load_robot("armar6-arm")
+    a = rbd.chain_from_mujoco(r.plant().model)
+    b = rbd.chain_from_mujoco(r.plant(mass_scale=1.7, payload_kg=2.0).model)
+    assert rbd.same_kinematics(a, b)
+    assert not np.array_equal(a.mass, b.mass)
+    locked = lock_joints(r.description, {r.joints[2]: 0.3})
+    c = rbd.chain_from_mujoco(compile_mujoco(locked))
+    assert not rbd.same_kinematics(a, c)

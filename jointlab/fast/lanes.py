@@ -117,6 +117,16 @@ def vcos(x):
     return -a if q >= 2.0 else a
 
 
+@numba.njit(cache=True, inline="always")
+def vsincos(x):
+    """(sin(x), cos(x)) from one range reduction, branch-free; |x| up to ~1e5 rad."""
+    s, c, q = _reduce(x)
+    odd = (q == 1.0) | (q == 3.0)
+    a = c if odd else s
+    b = -s if odd else c
+    return (-a if q >= 2.0 else a), (-b if q >= 2.0 else b)
+
+
 #: |x| [rad] below which sin / cos need no range reduction (just under pi/4): there the
 #: reduction above is the identity (k = 0), so ``ssin`` / ``scos`` give the same bits
 SMALL_X = 0.78

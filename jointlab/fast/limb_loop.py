@@ -78,17 +78,19 @@ def _quat_sub(qa, qb, out):
 
 
 @numba.njit(cache=True)
-def _disturbance(dk, dp, body, t, ch, w, q, qd, wk, anchor, te, crow):
+def _disturbance(dk, dp, off, body, t, ch, w, q, qd, wk, anchor, anchor_q, te, crow):
     """One period's joint torques te [N m] of the disturbance (``LinkContact.torque``) from
-    the true state; crow: |F| [N], the point [m], F [N]. anchor (8,): GraspingHand's grasp
-    (flag, point (3), quaternion (4))."""
+    the true state (its frames in w: ``rbd.frames``); crow: |F| [N], the point [m], F [N].
+    off: the point in the body [m]; anchor (4,): GraspingHand's grasp (flag, point [m]),
+    anchor_q its body's quaternion then. (No slices or allocations here: each costs the
+    period ~0.1-0.4 us in numba.)"""
     n = q.shape[0]
     for i in range(n):
         te[i] = 0.0
     if dk == D_NONE:
         return
-    x, v, Jp, Jr, quat, R = wk
-    rbd.point_state(ch, q, qd, body, dp[P_OFF:P_OFF + 3], w, x, v, Jp, Jr, quat, R)
+    x, v, Jp, Jr, quat, R, f, wv, phb, mom = wk
+    rbd.point_at_frames(ch, qd, body, off, w, x, v, Jp, Jr, quat, R)
     crow[1], crow[2], crow[3] = x[0], x[1], x[2]
     crow[0] = 0.0
     crow[4], crow[5], crow[6] = 0.0, 0.0, 0.0
@@ -113,22 +115,20 @@ def _disturbance(dk, dp, body, t, ch, w, q, qd, wk, anchor, te, crow):
             if d > 0.0:
                 return
             anchor[0] = 1.0
-            anchor[1:4] = x
-            anchor[4:8] = quat
-        f = np.empty(3)
+            for a in range(3):
+                anchor[1 + a] = x[a]
+            for a in range(4):
+                anchor_q[a] = quat[a]
         for a in range(3):
             f[a] = k * (anchor[1 + a] - x[a]) - c * v[a]
-        w = np.zeros(3)
-        for a in range(3):
+            wv[a] = 0.0
             for i in range(n):
-                w[a] += Jr[a, i] * qd[i]
-        phb = np.empty(3)
-        _quat_sub(quat, anchor[4:8], phb)
+                wv[a] += Jr[a, i] * qd[i]
+        _quat_sub(quat, anchor_q, phb)
         r2 = dp[P_GRIP] ** 2
-        mom = np.empty(3)
         for a in range(3):
             ph = R[a, 0] * phb[0] + R[a, 1] * phb[1] + R[a, 2] * phb[2]
-            mom[a] = -k * r2 * ph - c * r2 * w[a]
+            mom[a] = -k * r2 * ph - c * r2 * wv[a]
         crow[0] = math.sqrt(f[0] * f[0] + f[1] * f[1] + f[2] * f[2])
         crow[4], crow[5], crow[6] = f[0], f[1], f[2]
         for i in range(n):
@@ -153,14 +153,26 @@ def _disturbance(dk, dp, body, t, ch, w, q, qd, wk, anchor, te, crow):
         te[i] = Jp[0, i] * (fm * n0) + Jp[1, i] * (fm * n1) + Jp[2, i] * (fm * n2)
 
 
+@numba.njit(cache=True, inline="always")
+def _gravity(nom, wn, same_kin, q, w, g):
+    """The controller's g(q) [N m]: on the frames in w when its model has the plant's
+    kinematics, else its own."""
+    if same_kin:
+        rbd.gravity_at_frames(nom, w, g)
+    else:
+        rbd.gravity(nom, q, wn, g)
+
+
 @numba.njit(cache=True, nogil=True)
-def run_limb(ch, w, nom, wn, pe, eidx, xe, h, n_sub, sd, noise, ckind, lp, cp, st, kd_lltc, parts,
-             kd_law, has_grav, ref, nsc, dt, t, dk, dp, body, q, qd, out, crow_out, xdiv):
+def run_limb(ch, w, nom, wn, same_kin, pe, eidx, xe, h, n_sub, sd, noise, ckind, lp, cp, st,
+             kd_lltc, parts, kd_law, has_grav, ref, nsc, dt, t, dk, dp, body, q, qd, out,
+             crow_out, xdiv):
     """One limb run in ``simulate_limb``'s order of events; returns OK, STOP_ENGAGED or the
     period at which it diverged (the joint's theta [rad], tau [N m] in xdiv).
 
     ch / nom: the true robot's and the controller's chains (``rbd.Chain``, their work
-    arrays w / wn); pe, eidx, xe, h,
+    arrays w / wn; same_kin: the two have the same kinematics, so the controller's g(q)
+    is computed on the plant's frames of the period, ``rbd.gravity_at_frames``); pe, eidx, xe, h,
     n_sub, sd: the electric joints as ``LimbPlant`` holds them (xe advanced in place);
     noise (n * nsc, ne) [N m]; ckind C_LLTC (lp (nj, 8), kd_lltc, parts codes, kd_law) or
     C_TBVC (cp (nj, 11), has_grav), st (nj, 3) the loops' state; ref (4, n, nj); t (n,) [s];
@@ -184,21 +196,31 @@ def run_limb(ch, w, nom, wn, pe, eidx, xe, h, n_sub, sd, noise, ckind, lp, cp, s
     err = np.empty(nj)
     kd_out = np.zeros(nj)
     crow = np.zeros(7)
-    anchor = np.zeros(8)
+    anchor, anchor_q = np.zeros(4), np.zeros(4)
+    om_ref, tau_ff, nrow = np.zeros(nj), np.zeros(nj), np.zeros(ne)
+    off = np.empty(3)
+    for i in range(3):
+        off[i] = dp[P_OFF + i]
     wk = (np.zeros(3), np.zeros(3), np.zeros((3, nj)), np.zeros((3, nj)), np.zeros(4),
-          np.zeros((3, 3)))
+          np.zeros((3, 3)), np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3))
     for i in range(nj):
         tau[i] = 0.0
     for e in range(ne):
         tau[eidx[e]] = xe[e, el.X_TAUF]
     for k in range(n):
         # the controller on the last measurement (q, qd, the sensed torques)
+        # the frames of the state at the period's start: the controller's g(q) (the true
+        # angles are what it measures), the contact, the first sub-step all read them
+        rbd.frames(ch, q, w)
+        fresh = True
         if ckind == C_TBVC:
             if has_grav:
-                rbd.gravity(nom, q, wn, g)
-            fl.tbvc_joints(cp, st, g, q, qd, tau, ref[1, k], ref[3, k], u, tau_des, kd_out)
+                _gravity(nom, wn, same_kin, q, w, g)
+            for j in range(nj):
+                om_ref[j], tau_ff[j] = ref[1, k, j], ref[3, k, j]
+            fl.tbvc_joints(cp, st, g, q, qd, tau, om_ref, tau_ff, u, tau_des, kd_out)
         else:
-            rbd.gravity(nom, q, wn, g)
+            _gravity(nom, wn, same_kin, q, w, g)
             for j in range(nj):
                 acc = 0.0
                 for p in parts:
@@ -211,30 +233,41 @@ def run_limb(ch, w, nom, wn, pe, eidx, xe, h, n_sub, sd, noise, ckind, lp, cp, s
                 tau_des[j] = acc
                 err[j] = acc - tau[j]
             fl.lltc_joints(lp, st, err, kd_lltc, tau_des, tau, u)
-        row = out[k]
-        for j in range(nj):
-            row[Q_TH, j], row[Q_OM, j], row[Q_TAU, j] = q[j], qd[j], tau[j]
-            row[Q_DES, j], row[Q_U, j] = tau_des[j], u[j]
-            row[Q_CUR, j] = math.nan
+        for j in range(nj):  # (no row views: each costs the period ~0.1 us)
+            out[k, Q_TH, j], out[k, Q_OM, j], out[k, Q_TAU, j] = q[j], qd[j], tau[j]
+            out[k, Q_DES, j], out[k, Q_U, j] = tau_des[j], u[j]
+            out[k, Q_CUR, j] = math.nan
         for e in range(ne):
-            row[Q_CUR, eidx[e]] = xe[e, el.X_I]
-        te_sum[:] = 0.0
+            out[k, Q_CUR, eidx[e]] = xe[e, el.X_I]
+        for j in range(nj):
+            te_sum[j] = 0.0
         for s in range(nsc):
-            _disturbance(dk, dp, body, t[k] + s * dt, ch, w, q, qd, wk, anchor, te, crow)
+            if not fresh:
+                rbd.frames(ch, q, w)
+            _disturbance(dk, dp, off, body, t[k] + s * dt, ch, w, q, qd, wk, anchor, anchor_q,
+                         te, crow)
             for j in range(nj):
                 te_sum[j] += te[j]
                 base[j] = 0.0 + te[j]
             for _ in range(n_sub):
                 fl.electric_substep(u, pe, eidx, xe, h, hidx, bh, base, q, qd, qa, qa, qfrc,
                                     sd)
-                if rbd.euler_step(ch, q, qd, qfrc, h, w):
+                if fresh:  # the frames are those of q
+                    stop = rbd.euler_step_at_frames(ch, q, qd, qfrc, h, w)
+                    fresh = False
+                else:
+                    stop = rbd.euler_step(ch, q, qd, qfrc, h, w)
+                if stop:
                     return STOP_ENGAGED
-            fl.sensor_updates(pe, eidx, xe, q, qd, qa, qa, noise[k * nsc + s])
+            for e in range(ne):
+                nrow[e] = noise[k * nsc + s, e]
+            fl.sensor_updates(pe, eidx, xe, q, qd, qa, qa, nrow)
             for e in range(ne):
                 tau[eidx[e]] = xe[e, el.X_TAUF]
         for j in range(nj):
-            row[Q_EXT, j] = te_sum[j] / nsc
-        crow_out[k] = crow
+            out[k, Q_EXT, j] = te_sum[j] / nsc
+        for j in range(7):
+            crow_out[k, j] = crow[j]
         if not (fl.all_below(q, THETA_LIMIT) and fl.all_below(tau, TAU_LIMIT)
                 and fl.all_below(u, math.inf)):
             i = 0
@@ -413,7 +446,8 @@ def prepare(plant, controller, reference, duration: float, disturbance=None, x0=
         noise[:, plant._noisy] = sdv * z
     q = plant.data.qpos.copy()
     qd = plant.data.qvel.copy()
-    args = (ch, rbd.make_work(ch), nom, rbd.make_work(nom), plant._pe_arr, plant._eidx,
+    args = (ch, rbd.make_work(ch), nom, rbd.make_work(nom), rbd.same_kinematics(ch, nom),
+            plant._pe_arr, plant._eidx,
             plant._xe.copy(), plant.h, plant.n_sub, plant._sd, noise, kind, lp, cp, st,
             kd_lltc, parts, kd_law, has_grav, ref, nsc, plant.dt, t, dk, dp, body, q, qd)
     return LimbJob(args, plant, t, period, [ra[0], ra[1]], meta,

@@ -41,6 +41,7 @@ import numba
 import numpy as np
 
 from jointlab.errors import JointlabError
+from jointlab.fast.lanes import vsincos
 
 
 class Chain(NamedTuple):
@@ -176,6 +177,17 @@ def chain_from_mujoco(m: mujoco.MjModel) -> Chain:
         c(brot), c(bquat))
 
 
+#: the fields of a Chain that fix its frames (kinematics), not its masses or damping
+KINEMATIC_FIELDS = ("parent", "pa", "axp", "k0", "k1", "k2", "qrot", "axis", "anchor", "qpos0",
+                    "body_link", "body_pos", "body_rot", "body_quat")
+
+
+def same_kinematics(a: Chain, b: Chain) -> bool:
+    """Whether two chains have the same frames at every q (a robot and its model with other
+    masses): then one ``frames`` serves both."""
+    return all(np.array_equal(getattr(a, f), getattr(b, f)) for f in KINEMATIC_FIELDS)
+
+
 def make_work(ch: Chain) -> Work:
     """Work arrays for the functions below (allocate once per chain)."""
     n = ch.parent.shape[0]
@@ -212,7 +224,7 @@ def _frames(ch, q, w, inertia, quat):
                                                  ch.parent, ch.qpos0, ch.qrot)
     for i in range(parent.shape[0]):
         th = q[i] - qpos0[i]
-        c, s = math.cos(th), math.sin(th)
+        s, c = vsincos(th)
         k = parent[i]
         for r in range(3):
             for col in range(3):
@@ -234,7 +246,7 @@ def _frames(ch, q, w, inertia, quat):
             z[i, 3 + r] = o  # the anchor, until the cross product below
         z[i, 3], z[i, 4], z[i, 5] = _cross(z[i, 3], z[i, 4], z[i, 5], z[i, 0], z[i, 1], z[i, 2])
         if quat:
-            ch_, sh = math.cos(0.5 * th), math.sin(0.5 * th)
+            sh, ch_ = vsincos(0.5 * th)
             r0, r1, r2, r3 = qrot[i, 0], qrot[i, 1], qrot[i, 2], qrot[i, 3]
             t0, t1, t2, t3 = _qmul(r0, r1, r2, r3, ch_, sh * axis[i, 0],
                                    sh * axis[i, 1], sh * axis[i, 2])
@@ -368,22 +380,27 @@ def kinematics(ch, q, w, xpos, xmat, xquat, xipos):
 
 @numba.njit(cache=True, inline="always")
 def _body(ch, w, b, x, rot, quat):
-    """World origin x, rotation and quaternion of MuJoCo body b from the link frames."""
+    """World origin x, rotation and quaternion of MuJoCo body b from the link frames
+    (scalar reads and one exit: slice copies or views here cost ~0.2-0.4 us a call)."""
     k = ch.body_link[b]
-    if k < 0:
-        x[:] = ch.body_pos[b]
-        rot[:] = ch.body_rot[b]
-        quat[:] = ch.body_quat[b]
-        return k
-    bp = ch.body_pos
-    x[0], x[1], x[2] = _point(w.R, w.p, k, bp[b, 0], bp[b, 1], bp[b, 2])
-    for r in range(3):
-        for col in range(3):
-            rot[r, col] = (w.R[k, r, 0] * ch.body_rot[b, 0, col] + w.R[k, r, 1]
-                           * ch.body_rot[b, 1, col] + w.R[k, r, 2] * ch.body_rot[b, 2, col])
-    bq = ch.body_quat[b]
-    quat[0], quat[1], quat[2], quat[3] = _qmul(w.q4[k, 0], w.q4[k, 1], w.q4[k, 2], w.q4[k, 3],
-                                               bq[0], bq[1], bq[2], bq[3])
+    if k >= 0:
+        R, p = w.R, w.p
+        b0, b1, b2 = ch.body_pos[b, 0], ch.body_pos[b, 1], ch.body_pos[b, 2]
+        for r in range(3):
+            x[r] = p[k, r] + R[k, r, 0] * b0 + R[k, r, 1] * b1 + R[k, r, 2] * b2
+            for col in range(3):
+                rot[r, col] = (R[k, r, 0] * ch.body_rot[b, 0, col] + R[k, r, 1]
+                               * ch.body_rot[b, 1, col] + R[k, r, 2] * ch.body_rot[b, 2, col])
+        quat[0], quat[1], quat[2], quat[3] = _qmul(
+            w.q4[k, 0], w.q4[k, 1], w.q4[k, 2], w.q4[k, 3], ch.body_quat[b, 0],
+            ch.body_quat[b, 1], ch.body_quat[b, 2], ch.body_quat[b, 3])
+    else:
+        for r in range(3):
+            x[r] = ch.body_pos[b, r]
+            for col in range(3):
+                rot[r, col] = ch.body_rot[b, r, col]
+        for r in range(4):
+            quat[r] = ch.body_quat[b, r]
     return k
 
 
@@ -401,10 +418,25 @@ def bias(ch, q, qd, w, c):
     _rnea(ch, qd, w, c)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def gravity(ch, q, w, g):
     """g(q) [N m]: the joint torques that hold the chain still at q [rad] (O(n))."""
     _frames(ch, q, w, False, False)
+    gravity_at_frames(ch, w, g)
+
+
+@numba.njit(cache=True, inline="always")
+def frames(ch, q, w):
+    """Everything the ``*_at_frames`` functions read, at q [rad]: the link frames and axes,
+    the bodies' spatial inertias and the link quaternions, into w."""
+    _frames(ch, q, w, True, True)
+
+
+@numba.njit(cache=True, inline="always")
+def gravity_at_frames(ch, w, g):
+    """g(q) [N m] from the frames in w (``frames`` at q), the masses of ch: ch may be
+    another chain of the same kinematics (the controller's model of the robot whose frames
+    w holds; w.cI is overwritten)."""
     cI, z, n, com = w.cI, w.z, ch.parent.shape[0], ch.com
     for i in range(n):  # mass and first moment (world) of each link
         cI[i, 0] = ch.mass[i]
@@ -422,58 +454,77 @@ def gravity(ch, q, w, g):
             - m * (z[i, 3] * gx + z[i, 4] * gy + z[i, 5] * gz)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def euler_step(ch, q, qd, qfrc_applied, h, w):
     """One MuJoCo Euler sub-step h [s] in place on q [rad], qd [rad/s] under the joint
     torques qfrc_applied [N m]: qdd = (M + h diag(d))^-1 (tau - d qd - c) with d the dof
     damping (implicit with eulerdamp; explicit, d = 0 in M, without), qd += h qdd,
     q += h qd. Returns True when a limited joint starts outside its range (MuJoCo's limit
     constraint then acts, which this step does not model)."""
+    _frames(ch, q, w, True, False)
+    return _step(ch, q, qd, qfrc_applied, h, w)
+
+
+@numba.njit(cache=True, inline="always")
+def euler_step_at_frames(ch, q, qd, qfrc_applied, h, w):
+    """``euler_step`` with the frames and inertias in w already those of q (``frames``)."""
+    return _step(ch, q, qd, qfrc_applied, h, w)
+
+
+@numba.njit(cache=True, inline="always")
+def _step(ch, q, qd, qfrc_applied, h, w):
     n = ch.parent.shape[0]
     out = False
     for i in range(n):
         if ch.limited[i] and (q[i] < ch.lo[i] or q[i] > ch.hi[i]):
             out = True
-    _frames(ch, q, w, True, False)
     _crba(ch, w, w.M)
     _rnea(ch, qd, w, w.f1)
     for i in range(n):
         w.f1[i] = qfrc_applied[i] - ch.damping[i] * qd[i] - w.f1[i]
         w.M[i, i] += h * ch.implicit[i]
-    for j in range(n):  # Cholesky in place (lower), then L L^T qdd = x
-        s = w.M[j, j]
+    # L D L^T in place (unit L below the diagonal, 1 / D on it), then the two solves
+    for j in range(n):
+        d = w.M[j, j]
         for k in range(j):
-            s -= w.M[j, k] * w.M[j, k]
-        d = math.sqrt(s)
-        w.M[j, j] = d
+            d -= w.M[j, k] * w.M[k, j]  # L_jk (L_jk D_k): M[k, j] holds L_jk D_k
+        dinv = 1.0 / d
+        w.M[j, j] = dinv
         for i in range(j + 1, n):
             s = w.M[i, j]
             for k in range(j):
-                s -= w.M[i, k] * w.M[j, k]
-            w.M[i, j] = s / d
+                s -= w.M[i, k] * w.M[k, j]
+            w.M[j, i] = s  # L_ij D_j, kept above the diagonal
+            w.M[i, j] = s * dinv
     for i in range(n):
         s = w.f1[i]
         for k in range(i):
             s -= w.M[i, k] * w.f1[k]
-        w.f1[i] = s / w.M[i, i]
+        w.f1[i] = s
     for i in range(n - 1, -1, -1):
-        s = w.f1[i]
+        s = w.f1[i] * w.M[i, i]
         for k in range(i + 1, n):
             s -= w.M[k, i] * w.f1[k]
-        w.f1[i] = s / w.M[i, i]
+        w.f1[i] = s
     for i in range(n):
         qd[i] += h * w.f1[i]
         q[i] += h * qd[i]
     return out
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def point_state(ch, q, qd, body, offset, w, x, v, jacp, jacr, quat, rot):
     """Fill x, v: the world position [m] and velocity [m/s] of the point ``offset`` [m]
     (body frame) of MuJoCo body ``body``, its 3 x n translational [m/rad] and rotational
     [1] Jacobians (world axes, ``mj_jac``), the body's quaternion (w, x, y, z) and rotation
     matrix (``data.xquat``, ``xmat``) at q [rad], qd [rad/s]."""
     _frames(ch, q, w, False, True)
+    point_at_frames(ch, qd, body, offset, w, x, v, jacp, jacr, quat, rot)
+
+
+@numba.njit(cache=True, inline="always")
+def point_at_frames(ch, qd, body, offset, w, x, v, jacp, jacr, quat, rot):
+    """``point_state`` from the frames and quaternions in w (``frames``)."""
     k = _body(ch, w, body, x, rot, quat)
     for r in range(3):
         x[r] += rot[r, 0] * offset[0] + rot[r, 1] * offset[1] + rot[r, 2] * offset[2]
