@@ -6,7 +6,10 @@ armar6-arm, its 8 electric actuators (gear compliance sub-stepped), every joint 
 the chain gravity, the hand grasping the forearm (``arm-tbvc-contact``). Real-time factors
 (simulated s / wall s, best of N, one core: numba's threads set to 1) of:
 
-* ``compiled``: ``jointlab.fast.limb_loop`` (``rbd``'s chain dynamics in the kernel);
+* ``compiled kernel``: ``jointlab.fast.limb_loop.run_limb`` alone (``rbd``'s chain dynamics
+  in the kernel), the run prepared beforehand;
+* ``compiled run``: the same with ``prepare`` (plant reset, chain arrays, noise, reference)
+  and the Log: what ``jointlab sweep`` pays a case;
 * ``python loop``: ``simulate_limb``, MuJoCo's ``mj_step`` + the controller in Python (its
   TBVC cores compiled, the joints in one call);
 * ``python loop, per-joint controller``: the same with each joint's TBVC block stepped in
@@ -55,6 +58,25 @@ def _compiled(case):
     job = limb_loop.prepare(case.plant, case.controller, case.reference, case.duration,
                             case.disturbance, case.x0, None, case.seed, {"case": case.label})
     return limb_loop.run_job(job)
+
+
+def _kernel(case):
+    """A function running the prepared kernel once, on fresh copies of the state it
+    advances."""
+    from jointlab.fast import limb_loop
+
+    job = limb_loop.prepare(case.plant, case.controller, case.reference, case.duration,
+                            case.disturbance, case.x0, None, case.seed, {"case": case.label})
+    a = job.args
+    moving = [i for i, x in enumerate(a) if isinstance(x, np.ndarray) and x.flags.writeable
+              and x.ndim >= 1 and x.size and x.dtype == float]
+    n, nj = job.t.size, case.plant.n
+    out, crow, xdiv = np.empty((n, 7, nj)), np.zeros((n, 7)), np.zeros(2)
+
+    def run():
+        aa = [x.copy() if i in moving else x for i, x in enumerate(a)]
+        return limb_loop.run_limb(*aa, out, crow, xdiv)
+    return run
 
 
 def _best(fn, repeat: int) -> float:
@@ -132,7 +154,10 @@ def main(argv: list[str] | None = None) -> None:
               if c.endswith("_theta_rad"))
     _python(per_joint)
     s = a.seconds
-    rows = {"compiled": s / _best(lambda: _compiled(case), a.repeat),
+    kern = _kernel(case)
+    kern()
+    rows = {"compiled kernel": s / _best(kern, a.repeat),
+            "compiled run": s / _best(lambda: _compiled(case), a.repeat),
             "python loop": s / _best(lambda: _python(case), a.repeat),
             "python loop, per-joint controller": s / _best(lambda: _python(per_joint),
                                                            a.repeat),
@@ -142,7 +167,8 @@ def main(argv: list[str] | None = None) -> None:
           f"{case.plant.n_sub} sub-steps of {case.plant.h * 1e6:g} us a 1 ms period, "
           f"{s:g} s simulated, best of {a.repeat}, one core:")
     for k, v in rows.items():
-        print(f"  {k:36s} real_time_factor {v:8.1f}x   compiled / this {rows['compiled'] / v:6.1f}")
+        print(f"  {k:36s} real_time_factor {v:8.1f}x   kernel / this "
+              f"{rows['compiled kernel'] / v:5.1f}   run / this {rows['compiled run'] / v:5.1f}")
     print(f"  chain sub-step: rbd.euler_step {us_rbd:.3f} us, mj_step {us_mj:.3f} us "
           f"(x{us_mj / us_rbd:.1f})")
     print(f"  compiled vs python loop: largest angle gap {gap:.2e} rad")
