@@ -77,10 +77,16 @@ def test_other_robots_gains_and_set_points(sets):
 
 
 def test_backdrive_pushing_hand_matches():
-    (case,) = _cases("arm-backdrive", {"contact_s": 0.4, "push_s": 0.3, "resume_s": 0.6})
+    sets = {"contact_s": 0.4, "push_s": 0.3, "resume_s": 0.6}
+    built = experiments.build_cases("arm-backdrive", sets)
+    (case,) = built.cases
     a, b = _python(case), _compiled(case)
     assert_same_log(a, b)
     assert b["contact_force_n"].max() > 1.0
+    # a robot-path log has no contact reading in its first row: the metric is the same
+    want = built.metrics({"backdrive": b})["contact_force_n"]
+    b["contact_force_n"][0] = math.nan
+    assert built.metrics({"backdrive": b})["contact_force_n"] == want
 
 
 def test_lltc_gravity_hold_with_damping_and_noise():

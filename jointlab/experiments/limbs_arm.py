@@ -192,7 +192,8 @@ def _backdrive_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
     resume = np.array([rms(r[after] - 1.0) for r in rel])
     return {"min_velocity_rel": float(rel[:, during].mean(axis=1).min()),
             "velocity_rms_error_rel": float(resume.max()),
-            "contact_force_n": float(lg["contact_force_n"].max()),
+            # (nanmax: a robot-path log has no contact reading before its first measurement)
+            "contact_force_n": float(np.nanmax(lg["contact_force_n"])),
             **per_joint(robot, "velocity_during_push", "rel",
                         np.where(moving, om[:, during].mean(axis=1)
                                  / np.where(moving, w_des, 1.0), 0.0))}
