@@ -93,7 +93,7 @@ def _slow(name: str, index: int, keys: Sequence[str], overrides: Mapping,
 
 
 def _run_chunk(name: str, items: list[tuple[int, Mapping]], keys: Sequence[str],
-               fast: bool) -> list[dict]:
+               fast: bool, on_fallback: Callable[[str, str], None]) -> list[dict]:
     from jointlab.fast import Unsupported, prepare, run_jobs
 
     exp = experiments.get(name)
@@ -109,7 +109,7 @@ def _run_chunk(name: str, items: list[tuple[int, Mapping]], keys: Sequence[str],
                                 c.disturbance, c.x0, c.control_period, c.seed,
                                 {"case": c.label}) for c in built.cases]
             except Unsupported as e:  # runs in Python below, from the cases just built
-                _say_fallback(name, str(e))
+                on_fallback(name, str(e))
             except JointlabError as e:  # a build error: the row gets the resolved params
                 rows[index] = _row(name, index, keys, exp.resolve(ov), None, str(e), False,
                                    True)
@@ -139,7 +139,7 @@ def _run_chunk(name: str, items: list[tuple[int, Mapping]], keys: Sequence[str],
 _SAID: set[tuple[str, str]] = set()
 
 
-def _say_fallback(name: str, reason: str) -> None:
+def say_fallback(name: str, reason: str) -> None:
     """Say once per process and reason that variants of ``name`` run in Python (the
     compiled path has no form of a block), so that a slow batch is never a silent one."""
     if (name, reason) not in _SAID:
@@ -158,8 +158,8 @@ def variant_keys(variants: Sequence[Mapping[str, Any]]) -> list[str]:
 
 def run_batch(name: str, variants: Sequence[Mapping[str, Any]], *, fast: bool = True,
               margins: bool = True, start_index: int = 0, keys: Sequence[str] | None = None,
-              progress: Callable[[int], None] | None = None, checked: bool = False
-              ) -> pd.DataFrame:
+              progress: Callable[[int], None] | None = None, checked: bool = False,
+              on_fallback: Callable[[str, str], None] | None = None) -> pd.DataFrame:
     """Metrics of each variant (``--set`` overrides) of experiment ``name`` as a DataFrame.
 
     Columns: ``variant`` (start_index + position), the variant keys, the metrics (SI units in
@@ -169,7 +169,10 @@ def run_batch(name: str, variants: Sequence[Mapping[str, Any]], *, fast: bool = 
     ~10 ms a variant with python-control) for large Monte Carlo runs. Every variant is
     checked before anything runs: a bad key or value raises a JointlabError naming it.
     ``progress(n)`` is called after each chunk of n; ``checked=True`` skips the up-front check
-    (the caller did it).
+    (the caller did it). ``on_fallback(name, reason)`` is called for each variant the
+    compiled path does not take (default ``say_fallback``: once per process and reason on
+    the ``jointlab.batch`` logger; a sweep's workers hand the reasons to the caller's
+    process instead, which says each once).
     """
     exp = experiments.get(name)
     variants = list(variants)
@@ -177,14 +180,15 @@ def run_batch(name: str, variants: Sequence[Mapping[str, Any]], *, fast: bool = 
         for v in variants:
             exp.resolve(v)
     keys = list(keys) if keys is not None else variant_keys(variants)
+    said = say_fallback if on_fallback is None else on_fallback
     rows: list[dict] = []
     for s in range(0, len(variants), CHUNK):
         items = [(start_index + s + i, v) for i, v in enumerate(variants[s:s + CHUNK])]
         if margins:
-            rows += _run_chunk(name, items, keys, fast)
+            rows += _run_chunk(name, items, keys, fast, said)
         else:
             with no_margins():
-                rows += _run_chunk(name, items, keys, fast)
+                rows += _run_chunk(name, items, keys, fast, said)
         if progress is not None:
             progress(len(items))
     return table(rows, name, keys)
@@ -213,4 +217,5 @@ def run_one_by_one(name: str, variants: Sequence[Mapping[str, Any]]) -> pd.DataF
     return table(rows, name, keys)
 
 
-__all__ = ["CHUNK", "claim_columns", "run_batch", "run_one_by_one", "table", "variant_keys"]
+__all__ = ["CHUNK", "claim_columns", "run_batch", "run_one_by_one", "say_fallback", "table",
+           "variant_keys"]

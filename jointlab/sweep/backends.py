@@ -34,21 +34,29 @@ def chunk_bounds(n: int, chunk_size: int | None, workers: int) -> list[tuple[int
 
 
 def run_chunk(name: str, start: int, variants: list[dict[str, Any]], keys: list[str],
-              fast: bool,
-              margins: bool) -> pd.DataFrame:
-    """One chunk in a worker: its part of the ``run_batch`` table."""
+              fast: bool, margins: bool) -> tuple[pd.DataFrame, list[str]]:
+    """One chunk in a worker: its part of the ``run_batch`` table, and the reasons some of
+    its variants ran in Python (the caller says each once: a worker's own log line would
+    come once per worker locally and never from a Ray node)."""
     import numba
 
     from jointlab.batch import run_batch
 
     numba.set_num_threads(1)
-    return run_batch(name, variants, fast=fast, margins=margins, start_index=start, keys=keys,
-                     checked=True)
+    reasons: list[str] = []
+
+    def note(_name: str, reason: str) -> None:
+        if reason not in reasons:
+            reasons.append(reason)
+
+    df = run_batch(name, variants, fast=fast, margins=margins, start_index=start, keys=keys,
+                   checked=True, on_fallback=note)
+    return df, reasons
 
 
 def _local(name: str, chunks: list[tuple[int, list[dict[str, Any]]]], keys: list[str], fast: bool,
            margins: bool, workers: int, address: str | None,
-           finished: Callable[[int, pd.DataFrame], None]) -> list[pd.DataFrame]:
+           finished: Callable[[int, pd.DataFrame, list[str]], None]) -> list[pd.DataFrame]:
     if address is not None:
         raise JointlabError("--address is for --backend ray")
     out: dict[int, pd.DataFrame] = {}
@@ -57,8 +65,8 @@ def _local(name: str, chunks: list[tuple[int, list[dict[str, Any]]]], keys: list
 
         for i, (start, vs) in enumerate(chunks):
             out[i] = batch.run_batch(name, vs, fast=fast, margins=margins, start_index=start,
-                                     keys=keys, checked=True)
-            finished(i, out[i])
+                                     keys=keys, checked=True)  # says its fallbacks itself
+            finished(i, out[i], [])
         return [out[i] for i in range(len(chunks))]
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -75,8 +83,8 @@ def _local(name: str, chunks: list[tuple[int, list[dict[str, Any]]]], keys: list
                 for i, (start, vs) in enumerate(chunks)}
         for f in as_completed(futs):
             i = futs[f]
-            out[i] = f.result()
-            finished(i, out[i])
+            out[i], reasons = f.result()
+            finished(i, out[i], reasons)
     except KeyboardInterrupt:
         interrupted = True
         raise
@@ -109,7 +117,7 @@ def _probe(address: str, timeout_s: float = 3.0) -> None:
 
 def _ray(name: str, chunks: list[tuple[int, list[dict[str, Any]]]], keys: list[str], fast: bool,
          margins: bool, workers: int, address: str | None,
-         finished: Callable[[int, pd.DataFrame], None]) -> list[pd.DataFrame]:
+         finished: Callable[[int, pd.DataFrame, list[str]], None]) -> list[pd.DataFrame]:
     try:
         import ray
     except ModuleNotFoundError:
@@ -139,8 +147,8 @@ def _ray(name: str, chunks: list[tuple[int, list[dict[str, Any]]]], keys: list[s
             done, pending = ray.wait(pending, num_returns=1)
             for r in done:
                 i = index[r]
-                out[i] = ray.get(r)
-                finished(i, out[i])
+                out[i], reasons = ray.get(r)
+                finished(i, out[i], reasons)
         return [out[i] for i in range(len(chunks))]
     finally:
         if started:
@@ -156,7 +164,7 @@ def run_backend(backend: str, name: str, variants: Sequence[Mapping[str, Any]], 
     ``on_chunk(table)`` is called with each chunk's table as it completes (e.g. to write it:
     an interrupted sweep then keeps every completed chunk)."""
     from jointlab import experiments
-    from jointlab.batch import variant_keys
+    from jointlab.batch import say_fallback, variant_keys
 
     if backend not in BACKENDS:
         raise JointlabError(f"unknown backend {backend!r}; available: {', '.join(BACKENDS)}")
@@ -173,7 +181,9 @@ def run_backend(backend: str, name: str, variants: Sequence[Mapping[str, Any]], 
 
     bar = tqdm(total=len(vs), unit="variant", disable=not progress, file=sys.stderr,
                desc=f"{name} [{backend}]")
-    def done(i: int, part: pd.DataFrame) -> None:
+    def done(i: int, part: pd.DataFrame, fallbacks: list[str]) -> None:
+        for reason in fallbacks:  # once per reason in this process, whichever worker ran it
+            say_fallback(name, reason)
         bar.update(len(chunks[i][1]))
         if on_chunk is not None:
             on_chunk(part)
