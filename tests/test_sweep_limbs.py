@@ -1,0 +1,115 @@
+"""Sweeps of the limb experiments: local processes, Ray and the Python loop give one table;
+the CLI writes it; the leg (hydraulic joints) runs in Python and says so."""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+import pandas as pd
+import pytest
+
+import jointlab.experiments.limbs  # noqa: F401
+from jointlab import batch
+from jointlab.cli import main
+from jointlab.sweep import build_variants, run_sweep
+
+ARM = "arm-tbvc-contact"
+#: short arm runs (1 s) for the backend checks
+SHORT = {"contact_s": 0.5, "rest_s": 0.5}
+#: the 2 s runs of bench/bench_limb_sweep.py and docs/speed.md
+TWO_S = {"contact_s": 1.5, "rest_s": 0.5, "kd_max": 20.0}
+LEG = {"duration_s": 1.0}
+
+
+def _arm_variants() -> tuple[list[dict], list[str]]:
+    return build_variants(ARM, ["payload_kg=0:0.4:2"], ["mass_scale=0.1"], samples=2, seed=3,
+                          sets=SHORT)
+
+
+@pytest.fixture(scope="module")
+def local_table() -> pd.DataFrame:
+    vs, keys = _arm_variants()
+    return run_sweep(ARM, vs, backend="local", workers=2, chunk_size=2, keys=keys,
+                     margins=False)
+
+
+def test_arm_sweep_on_local_workers_is_the_python_loop(local_table):
+    """Compiled in two worker processes vs the Python loop (MuJoCo + Pinocchio) one by one:
+    every metric within rtol 1e-9 (the kernel's chain sums differ in the last bits)."""
+    vs, keys = _arm_variants()
+    slow = run_sweep(ARM, vs, backend="local", workers=1, keys=keys, margins=False, fast=False)
+    assert local_table["fast"].all() and not slow["fast"].any()
+    assert not local_table["diverged"].any() and (local_table["error"] == "").all()
+    assert len(local_table) == 4 and local_table["variant"].tolist() == [0, 1, 2, 3]
+    num = [c for c in local_table.columns if local_table[c].dtype == float
+           and c not in keys]
+    assert len(num) > 20  # the per-joint metrics are there
+    np.testing.assert_allclose(local_table[num].to_numpy(), slow[num].to_numpy(), rtol=1e-9,
+                               atol=1e-12)
+    rest = [c for c in local_table.columns if c not in num and c != "fast"]
+    pd.testing.assert_frame_equal(local_table[rest], slow[rest], check_exact=True)
+    # the variants differ: the table is not one run repeated
+    assert local_table["contact_torque_error_nm"].nunique() == 4
+
+
+def test_ray_gives_the_local_table_and_passes_on_the_leg_fallback(local_table, monkeypatch,
+                                                                  caplog):
+    """On a private local Ray: the arm's table equals the local processes' exactly; a leg
+    sweep runs in Python on the Ray workers and the caller says so (Ray's own worker logs
+    are not forwarded)."""
+    ray = pytest.importorskip("ray")
+    monkeypatch.setenv("RAY_ADDRESS", "127.0.0.1:1")  # never join another Ray
+    vs, keys = _arm_variants()
+    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        remote = run_sweep(ARM, vs, backend="ray", chunk_size=2, keys=keys, margins=False)
+        batch._SAID.clear()
+        with caplog.at_level(logging.WARNING, logger="jointlab.batch"):
+            leg = run_sweep("leg-stiffness", [{**LEG, "force_n": 20.0}], backend="ray",
+                            chunk_size=1, margins=False)
+    finally:
+        ray.shutdown()
+    pd.testing.assert_frame_equal(remote, local_table, check_exact=True)
+    said = [r.getMessage() for r in caplog.records if r.name == "jointlab.batch"]
+    assert len(said) == 1 and "hydraulic" in said[0] and "fast = False" in said[0]
+    assert not leg["fast"].any() and (leg["error"] == "").all()
+
+
+def test_leg_sweep_falls_back_to_python_said_once(caplog):
+    """Two local workers each run a leg variant in Python: one warning, not one a worker."""
+    batch._SAID.clear()
+    vs = [{**LEG, "force_n": f} for f in (10.0, 30.0)]
+    with caplog.at_level(logging.WARNING, logger="jointlab.batch"):
+        df = run_sweep("leg-stiffness", vs, backend="local", workers=2, chunk_size=1,
+                       margins=False)
+    said = [r.getMessage() for r in caplog.records if r.name == "jointlab.batch"]
+    assert len(said) == 1 and "leg-stiffness" in said[0] and "hydraulic" in said[0]
+    assert not df["fast"].any() and not df["diverged"].any()
+    assert df["stiffness_error_rel"].notna().all()
+
+
+def test_cli_sweep_of_the_arm_writes_the_batch_table(tmp_path, capsys):
+    """``jointlab sweep arm-tbvc-contact`` (2 s runs, a kd_max grid and a mass Monte Carlo):
+    its table is run_batch's for the same variants, compiled, with the claims; at nominal
+    the 2 s keys hold every claim."""
+    out = tmp_path / "arm"
+    argv = ["sweep", ARM, "--grid", "kd_max=20,40", "--perturb", "mass_scale=0.02",
+            "--samples", "2", "--seed", "5", "--no-margins", "--out", str(out), "-q"]
+    for k, v in TWO_S.items():
+        if k != "kd_max":
+            argv += ["--set", f"{k}={v:g}"]
+    assert main(argv) == 0
+    df = pd.read_parquet(out / "results.parquet")
+    vs, keys = build_variants(ARM, ["kd_max=20,40"], ["mass_scale=0.02"], 2, 5,
+                              {k: v for k, v in TWO_S.items() if k != "kd_max"})
+    ref = batch.run_batch(ARM, vs, margins=False, keys=keys)
+    assert len(df) == 4 and df["fast"].all()
+    np.testing.assert_array_equal(df["contact_force_n"], ref["contact_force_n"])
+    np.testing.assert_array_equal(df["velocity_rms_error_rel"], ref["velocity_rms_error_rel"])
+    assert {"claim_velocity_rms_error_rel", "claim_contact_force_n", "claims_hold"} <= set(df)
+    text = capsys.readouterr().out
+    assert "4 variants on local" in text and "claim contact_force_n" in text
+    nominal = batch.run_batch(ARM, [TWO_S], margins=False).iloc[0]
+    assert nominal["fast"] and nominal["claims_hold"], nominal.filter(like="claim")
+    assert nominal["contact_time_s"] < TWO_S["contact_s"] + 0.2  # the hand was met
