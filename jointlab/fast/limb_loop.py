@@ -314,7 +314,7 @@ def _controller(controller, nj: int) -> tuple:
     vec, terms = controller._vec, tuple(controller.terms)
     if terms and not (len(terms) == 1 and type(terms[0]) is ChainGravity):
         raise Unsupported(f"chain terms {[type(x).__name__ for x in terms]}")
-    desc = terms[0].model.description if terms else None
+    desc = terms[0].model.description if terms else None  # type: ignore[attr-defined]
     z1 = np.zeros(nj)
     if type(vec) is TBVCJoints:
         if vec.law is not None and not (type(vec.law) is _Broadcast
@@ -386,7 +386,7 @@ def prepare(plant, controller, reference, duration: float, disturbance=None, x0=
         raise Unsupported("a joint order other than MuJoCo's")
     kind, lp, cp, _, kd_lltc, parts, kd_law, has_grav, desc = _controller(controller, nj)
     dk, dp, body = _disturbance_arrays(disturbance, plant)
-    period, nsc, n = time_grid(plant, duration, control_period)
+    period, nsc, n = time_grid(plant, duration, control_period)  # type: ignore[arg-type]
     t = np.arange(n) * period
     r = reference.sample(t)
     ra = [np.broadcast_to(np.asarray(a, float), (nj, n)) for a in
@@ -430,7 +430,7 @@ def run_job(job: LimbJob) -> Log | Diverged:
     out = np.empty((n, len(JOINT_QUANTITIES), nj))
     crow = np.zeros((n, 7))
     xdiv = np.zeros(2)
-    status = run_limb(*job.args, out, crow, xdiv)
+    status = run_limb(*job.args, out, crow, xdiv)  # type: ignore[call-arg]
     if status == STOP_ENGAGED:
         p, c, ref, dur, dist, x0, cp, seed, meta = job.python
         try:

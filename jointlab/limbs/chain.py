@@ -24,6 +24,7 @@ import copy
 import functools
 import math
 import re
+import threading
 
 import mujoco
 import numpy as np
@@ -65,6 +66,24 @@ def _compiled(robot: str, text: str) -> mujoco.MjModel:
     except ValueError as e:
         msg = " ".join(str(e).split())
         raise JointlabError(f"MuJoCo cannot compile {robot}: {msg}") from None
+
+
+_SCRATCH = threading.local()
+
+
+def _scratch_data(description: Description, m: mujoco.MjModel) -> mujoco.MjData:
+    """The MjData of the rigid-body queries for the plants of one description, one per
+    thread (allocating MuJoCo's arena, 13 MB for the arm, cost a sweep 0.45 ms a plant). A
+    copy of one compile has that compile's sizes whatever its masses; each query sets every
+    input it reads (qpos, qvel) and copies its result out, so plants can share it."""
+    cache = _SCRATCH.__dict__.setdefault("data", {})
+    key = (description.robot, description.text)
+    d = cache.get(key)
+    if d is None:
+        if len(cache) >= 16:
+            cache.clear()
+        d = cache[key] = mujoco.MjData(m)
+    return d
 
 
 class LimbPlant:
@@ -109,8 +128,6 @@ class LimbPlant:
         mujoco.mj_setConst(m, d)
         mujoco.mj_resetData(m, d)
         self.model, self.data = m, d
-        #: a second MjData for the rigid-body queries (g(q), points): never the state's
-        self._scratch = mujoco.MjData(m)
         jid = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, j) for j in self.joints]
         if min(jid) < 0 or m.nv != self.n:
             raise JointlabError(f"MuJoCo's model of {description.robot} has {m.nv} degrees "
@@ -158,10 +175,17 @@ class LimbPlant:
         self._noise_buf = np.zeros(len(self._elec))
         self.reset()
 
+    @property
+    def _scratch(self) -> mujoco.MjData:
+        """A second MjData for the rigid-body queries (g(q), points): never the state's
+        (``_scratch_data``: shared by this thread's plants of the description)."""
+        return _scratch_data(self.description, self.model)
+
     # -- set-up ---------------------------------------------------------------------------
     def _mass_matrix_at_zero(self, m: mujoco.MjModel) -> np.ndarray:
         """M at the joints' zero (qpos0) [kg m^2], MuJoCo's dof order."""
         M = np.zeros((self.n, self.n))
+        self._scratch.qpos[:] = m.qpos0
         mujoco.mj_forward(m, self._scratch)
         mujoco.mj_fullM(m, self._scratch, M)
         return M

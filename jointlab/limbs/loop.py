@@ -11,6 +11,7 @@ and the contact's ``CONTACT_COLUMNS`` (|F|, the point, F).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -221,20 +222,33 @@ def limb_log(plant: Any, t: np.ndarray, period: float, r: list[np.ndarray],
              q: dict[str, np.ndarray], contact: np.ndarray, meta: dict | None) -> Log:
     """The Log of a limb run: t [s]; per joint the ``JOINT_QUANTITIES`` of ``q`` ((n, nj)
     arrays) and the references r[0], r[1] ((nj, n): theta [rad], theta_dot [rad/s]); the
-    contact's ``CONTACT_COLUMNS`` ((n, 7)); meta (the plant, joints, period, units)."""
+    contact's ``CONTACT_COLUMNS`` ((n, 7)); meta (the plant, joints, period, units). The
+    columns but t are rows of one contiguous array (one copy of the run's arrays)."""
+    names, units = _log_layout(tuple(plant.joints))
+    nj, nq = plant.n, len(JOINT_QUANTITIES) + 2
+    block = np.empty((nj * nq + len(CONTACT_COLUMNS), len(t)))
+    per_joint = block[:nj * nq].reshape(nj, nq, len(t))
+    for k, name in enumerate(JOINT_QUANTITIES):
+        per_joint[:, k, :] = q[name].T
+    per_joint[:, nq - 2, :] = r[0]
+    per_joint[:, nq - 1, :] = r[1]
+    block[nj * nq:] = contact.T
     cols: dict[str, np.ndarray] = {"t": t}
-    for i, jn in enumerate(plant.joints):
-        for name in JOINT_QUANTITIES:
-            cols[f"{jn}_{name}"] = q[name][:, i].copy()
-        cols[f"{jn}_theta_ref_rad"] = r[0][i].copy()
-        cols[f"{jn}_theta_dot_ref_rad_s"] = r[1][i].copy()
-    for i, c in enumerate(CONTACT_COLUMNS):
-        cols[c] = contact[:, i].copy()
+    cols.update(zip(names, block, strict=True))
     m = {"plant": plant.name, "joints": list(plant.joints), "command": "per joint",
-         "control_period_s": period, "units": {k: unit_of(k) for k in cols}}
+         "control_period_s": period, "units": dict(units)}
     if meta:
         m.update(meta)
     return Log(cols, m)
+
+
+@functools.lru_cache(maxsize=32)
+def _log_layout(joints: tuple[str, ...]) -> tuple[tuple[str, ...], dict[str, str]]:
+    """A limb log's column names after t (``limb_log``'s order) and every column's unit."""
+    names = tuple(f"{jn}_{name}" for jn in joints
+                  for name in (*JOINT_QUANTITIES, "theta_ref_rad", "theta_dot_ref_rad_s"))
+    names += CONTACT_COLUMNS
+    return names, {k: unit_of(k) for k in ("t", *names)}
 
 
 @dataclass
