@@ -95,6 +95,7 @@ def _slow(name: str, index: int, keys: Sequence[str], overrides: Mapping,
 def _run_chunk(name: str, items: list[tuple[int, Mapping]], keys: Sequence[str],
                fast: bool, on_fallback: Callable[[str, str], None]) -> list[dict]:
     from jointlab.fast import Unsupported, prepare, run_jobs
+    from jointlab.fast.limb_loop import RERAN, LimbJob
 
     exp = experiments.get(name)
     rows: dict[int, dict] = {}
@@ -123,16 +124,19 @@ def _run_chunk(name: str, items: list[tuple[int, Mapping]], keys: Sequence[str],
     for index, built, start, n in pending:
         params = built.params
         res = results[start:start + n]
+        compiled = not any(isinstance(j, LimbJob) and j.reran for j in jobs[start:start + n])
+        if not compiled:
+            on_fallback(name, RERAN)
         bad = next((r for r in res if isinstance(r, Diverged)), None)
         if bad is not None:
-            rows[index] = _row(name, index, keys, params, None, str(bad), True, True)
+            rows[index] = _row(name, index, keys, params, None, str(bad), True, compiled)
             continue
         try:
             m = built.metrics(dict(zip([c.label for c in built.cases], res, strict=True)))
         except JointlabError as e:
-            rows[index] = _row(name, index, keys, params, None, str(e), False, True)
+            rows[index] = _row(name, index, keys, params, None, str(e), False, compiled)
             continue
-        rows[index] = _row(name, index, keys, params, m, "", False, True)
+        rows[index] = _row(name, index, keys, params, m, "", False, compiled)
     return [rows[i] for i, _ in items]
 
 

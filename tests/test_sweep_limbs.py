@@ -113,3 +113,19 @@ def test_cli_sweep_of_the_arm_writes_the_batch_table(tmp_path, capsys):
     nominal = batch.run_batch(ARM, [TWO_S], margins=False).iloc[0]
     assert nominal["fast"] and nominal["claims_hold"], nominal.filter(like="claim")
     assert nominal["contact_time_s"] < TWO_S["contact_s"] + 0.2  # the hand was met
+
+
+def test_a_run_that_meets_a_joint_limit_is_a_python_row(caplog):
+    """The elbow driven into its upper limit: the kernel hands the run to MuJoCo, and the
+    row says fast = False (with the reason once) and equals the Python loop's."""
+    batch._SAID.clear()
+    into_limit = {"contact_s": 1.0, "rest_s": 0.5, "moving": "ArmL5_Elb1",
+                  "start_rad": (0.0, 0.4, 0.3, 0.0, 2.4, 0.0, 0.0, 0.0)}
+    with caplog.at_level(logging.WARNING, logger="jointlab.batch"):
+        df = batch.run_batch(ARM, [into_limit, SHORT], margins=False)
+    said = [r.getMessage() for r in caplog.records if r.name == "jointlab.batch"]
+    assert len(said) == 1 and "joint limit" in said[0]
+    assert df["fast"].tolist() == [False, True]
+    slow = batch.run_one_by_one(ARM, [into_limit, SHORT])
+    pd.testing.assert_frame_equal(df.iloc[:1].drop(columns="fast"),
+                                  slow.iloc[:1].drop(columns="fast"), check_exact=True)

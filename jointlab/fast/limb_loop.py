@@ -57,6 +57,8 @@ Q_TH, Q_OM, Q_TAU, Q_DES, Q_U, Q_EXT, Q_CUR = range(7)
 #: the kernel's outcome: ran through, or a joint passed its limit at a period (rerun in
 #: Python); a period >= 0 is where it diverged
 OK, STOP_ENGAGED = -1, -2
+#: the batch's fallback reason for a run that met a limit (``run_job``)
+RERAN = "a joint limit of the URDF met in the run (MuJoCo's limit constraint)"
 
 
 @numba.njit(cache=True, inline="always")
@@ -268,6 +270,7 @@ class LimbJob:
     ref: list[np.ndarray]  # theta, theta_dot references (nj, n)
     meta: dict | None
     python: tuple  # simulate_limb's arguments, for a run that meets a stop
+    reran: bool = False  # set by run_job: the run met a joint limit and ran in Python
 
 
 _NOMINAL: dict[str, Any] = {}
@@ -432,6 +435,7 @@ def run_job(job: LimbJob) -> Log | Diverged:
     xdiv = np.zeros(2)
     status = run_limb(*job.args, out, crow, xdiv)  # type: ignore[call-arg]
     if status == STOP_ENGAGED:
+        job.reran = True
         p, c, ref, dur, dist, x0, cp, seed, meta = job.python
         try:
             return simulate_limb(p, c, ref, dur, disturbance=dist, x0=x0, control_period=cp,
