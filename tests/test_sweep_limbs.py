@@ -129,3 +129,35 @@ def test_a_run_that_meets_a_joint_limit_is_a_python_row(caplog):
     slow = batch.run_one_by_one(ARM, [into_limit, SHORT])
     pd.testing.assert_frame_equal(df.iloc[:1].drop(columns="fast"),
                                   slow.iloc[:1].drop(columns="fast"), check_exact=True)
+
+
+def test_plants_of_one_description_share_a_scratch_but_not_its_state():
+    """A sweep's plants share one scratch MjData per thread for their rigid-body queries:
+    each query sets what it reads, so a plant's g(q) and M at zero are its own whatever the
+    queries before it; another thread gets its own scratch."""
+    import threading
+
+    import mujoco
+
+    from jointlab import experiments
+    from jointlab.experiments.limbs import robot_of
+
+    robot = robot_of(experiments.get(ARM).resolve({}))
+    a = robot.plant(mass_scale=1.0)
+    q = np.linspace(-0.6, 0.6, a.n)
+    g1 = a.gravity_torque(q)
+    b = robot.plant(mass_scale=2.0)  # built after a query left the scratch at q
+    assert a._scratch is b._scratch
+    np.testing.assert_allclose(b.gravity_torque(q), 2.0 * g1, rtol=1e-12, atol=1e-12)
+    assert np.array_equal(a.gravity_torque(q), g1)
+    a.gravity_torque(-q)
+    own = mujoco.MjData(b.model)  # M at qpos0 on a fresh MjData of b's own model
+    mujoco.mj_forward(b.model, own)
+    M = np.zeros((b.n, b.n))
+    mujoco.mj_fullM(b.model, own, M)
+    assert np.array_equal(b._mass_matrix_at_zero(b.model), M)
+    other: list = []
+    t = threading.Thread(target=lambda: other.append(a._scratch))
+    t.start()
+    t.join()
+    assert other[0] is not a._scratch
