@@ -57,6 +57,8 @@ Q_TH, Q_OM, Q_TAU, Q_DES, Q_U, Q_EXT, Q_CUR = range(7)
 #: the kernel's outcome: ran through, or a joint passed its limit at a period (rerun in
 #: Python); a period >= 0 is where it diverged
 OK, STOP_ENGAGED = -1, -2
+#: the batch's fallback reason for a run that met a limit (``run_job``)
+RERAN = "a joint limit of the URDF met in the run (MuJoCo's limit constraint)"
 
 
 @numba.njit(cache=True, inline="always")
@@ -301,6 +303,7 @@ class LimbJob:
     ref: list[np.ndarray]  # theta, theta_dot references (nj, n)
     meta: dict | None
     python: tuple  # simulate_limb's arguments, for a run that meets a stop
+    reran: bool = False  # set by run_job: the run met a joint limit and ran in Python
 
 
 _NOMINAL: dict[str, Any] = {}
@@ -347,7 +350,7 @@ def _controller(controller, nj: int) -> tuple:
     vec, terms = controller._vec, tuple(controller.terms)
     if terms and not (len(terms) == 1 and type(terms[0]) is ChainGravity):
         raise Unsupported(f"chain terms {[type(x).__name__ for x in terms]}")
-    desc = terms[0].model.description if terms else None
+    desc = terms[0].model.description if terms else None  # type: ignore[attr-defined]
     z1 = np.zeros(nj)
     if type(vec) is TBVCJoints:
         if vec.law is not None and not (type(vec.law) is _Broadcast
@@ -419,7 +422,7 @@ def prepare(plant, controller, reference, duration: float, disturbance=None, x0=
         raise Unsupported("a joint order other than MuJoCo's")
     kind, lp, cp, _, kd_lltc, parts, kd_law, has_grav, desc = _controller(controller, nj)
     dk, dp, body = _disturbance_arrays(disturbance, plant)
-    period, nsc, n = time_grid(plant, duration, control_period)
+    period, nsc, n = time_grid(plant, duration, control_period)  # type: ignore[arg-type]
     t = np.arange(n) * period
     r = reference.sample(t)
     ra = [np.broadcast_to(np.asarray(a, float), (nj, n)) for a in
@@ -464,8 +467,9 @@ def run_job(job: LimbJob) -> Log | Diverged:
     out = np.empty((n, len(JOINT_QUANTITIES), nj))
     crow = np.zeros((n, 7))
     xdiv = np.zeros(2)
-    status = run_limb(*job.args, out, crow, xdiv)
+    status = run_limb(*job.args, out, crow, xdiv)  # type: ignore[call-arg]
     if status == STOP_ENGAGED:
+        job.reran = True
         p, c, ref, dur, dist, x0, cp, seed, meta = job.python
         try:
             return simulate_limb(p, c, ref, dur, disturbance=dist, x0=x0, control_period=cp,
