@@ -228,3 +228,22 @@ def test_light_distal_links_are_integrated_stably():
     # nudged wrists creep on at a constant few mrad/s, open loop
     ptp = np.ptp(np.array(w[300:]), axis=0)
     assert ptp.max() < 1e-4, ptp
+
+
+def test_the_limb_arena_holds_every_limit_at_once():
+    """``chain.ARENA`` (1 MB instead of MuJoCo's 13.6 MB default): the arm driven past every
+    joint limit at once steps without a MuJoCo warning (no arena overflow)."""
+    import mujoco
+
+    from jointlab.limbs.chain import ARENA
+    from jointlab.limbs.robots import load_robot
+
+    m = load_robot("armar6-arm").plant().model
+    assert ARENA == "1M" and m.narena == 2**20  # applied (MuJoCo: 13.6 MB)
+    d = mujoco.MjData(m)
+    d.qpos[:] = m.jnt_range[:, 1] + 0.01
+    d.qvel[:] = 5.0
+    for _ in range(100):
+        mujoco.mj_step(m, d)
+    assert d.nefc == m.njnt
+    assert all(w.number == 0 for w in d.warning)

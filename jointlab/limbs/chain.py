@@ -57,10 +57,19 @@ def compile_mujoco(description: Description) -> mujoco.MjModel:
     return copy.copy(_compiled(description.robot, description.text))
 
 
+#: MuJoCo's arena for a limb's MjData, unless its URDF sizes it: with MuJoCo's default (13.6
+#: MB for the arm) a sweep chunk of 256 arm plants held ~3.5 GB; a limb with its joint limits
+#: needs a few kB (the arm driven past every limit at once: tests/test_limbs.py)
+ARENA = "1M"
+
+
 @functools.lru_cache(maxsize=16)
 def _compiled(robot: str, text: str) -> mujoco.MjModel:
     if "<mujoco" not in text:
         text = re.sub(r"(<robot\b[^>]*>)", r"\1" + _COMPILER, text, count=1)
+    if "<size" not in text:  # into the (first) <mujoco> block
+        text = re.sub(r"(<mujoco\b[^>]*>)", r'\1<size memory="' + ARENA + '"/>', text,
+                      count=1)
     try:
         return mujoco.MjModel.from_xml_string(text)
     except ValueError as e:
