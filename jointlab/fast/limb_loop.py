@@ -92,10 +92,22 @@ def _disturbance(dk, dp, off, body, t, ch, w, q, qd, wk, anchor, anchor_q, te, c
     if dk == D_NONE:
         return
     x, v, Jp, Jr, quat, R, f, wv, phb, mom = wk
-    rbd.point_at_frames(ch, qd, body, off, w, x, v, Jp, Jr, quat, R)
-    crow[1], crow[2], crow[3] = x[0], x[1], x[2]
     crow[0] = 0.0
     crow[4], crow[5], crow[6] = 0.0, 0.0, 0.0
+    if dk == D_GRASP:  # the hand's point alone until it holds (its plane test)
+        rbd.point_position_at_frames(ch, body, off, w, x, R)
+        crow[1], crow[2], crow[3] = x[0], x[1], x[2]
+        if t >= dp[P_REL] or t < dp[P_TON2]:
+            return
+        if anchor[0] == 0.0 and ((x[0] - dp[P_PLANE]) * dp[P_NORMAL]
+                                 + (x[1] - dp[P_PLANE + 1]) * dp[P_NORMAL + 1]
+                                 + (x[2] - dp[P_PLANE + 2]) * dp[P_NORMAL + 2]) > 0.0:
+            return
+        rbd.link_quaternions(ch, q, w)
+        rbd.point_at_frames(ch, qd, body, off, w, x, v, Jp, Jr, quat, R)
+    else:
+        rbd.point_velocity_at_frames(ch, qd, body, off, w, x, v, Jp, Jr, R)
+    crow[1], crow[2], crow[3] = x[0], x[1], x[2]
     if dk == D_POINT:
         if dp[P_TON] <= t < dp[P_TOFF]:
             f0, f1, f2 = dp[P_F], dp[P_F + 1], dp[P_F + 2]
@@ -108,14 +120,8 @@ def _disturbance(dk, dp, off, body, t, ch, w, q, qd, wk, anchor, anchor_q, te, c
         return
     n0, n1, n2 = dp[P_NORMAL], dp[P_NORMAL + 1], dp[P_NORMAL + 2]
     k, c = dp[P_K], dp[P_B]
-    if dk == D_GRASP:
-        if t >= dp[P_REL] or t < dp[P_TON2]:
-            return
+    if dk == D_GRASP:  # active (tested above)
         if anchor[0] == 0.0:
-            d = ((x[0] - dp[P_PLANE]) * n0 + (x[1] - dp[P_PLANE + 1]) * n1
-                 + (x[2] - dp[P_PLANE + 2]) * n2)
-            if d > 0.0:
-                return
             anchor[0] = 1.0
             for a in range(3):
                 anchor[1 + a] = x[a]
@@ -213,7 +219,7 @@ def run_limb(ch, w, nom, wn, same_kin, pe, eidx, xe, h, n_sub, sd, noise, ckind,
         # the controller on the last measurement (q, qd, the sensed torques)
         # the frames of the state at the period's start: the controller's g(q) (the true
         # angles are what it measures), the contact, the first sub-step all read them
-        rbd.frames(ch, q, w)
+        rbd.frames(ch, q, w, False)
         fresh = True
         if ckind == C_TBVC:
             if has_grav:
@@ -245,7 +251,7 @@ def run_limb(ch, w, nom, wn, same_kin, pe, eidx, xe, h, n_sub, sd, noise, ckind,
             te_sum[j] = 0.0
         for s in range(nsc):
             if not fresh:
-                rbd.frames(ch, q, w)
+                rbd.frames(ch, q, w, False)
             _disturbance(dk, dp, off, body, t[k] + s * dt, ch, w, q, qd, wk, anchor, anchor_q,
                          te, crow)
             for j in range(nj):

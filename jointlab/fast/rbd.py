@@ -214,14 +214,33 @@ def _qmul(a0, a1, a2, a3, b0, b1, b2, b3):
 
 
 @numba.njit(cache=True, inline="always")
+def _link_quat(ch, w, i, th):
+    """Link i's world quaternion w.q4[i] (its parent's done) at its angle th - qpos0 [rad]."""
+    sh, ch_ = vsincos(0.5 * th)
+    axis, qrot, k = ch.axis, ch.qrot, ch.parent[i]
+    t0, t1, t2, t3 = _qmul(qrot[i, 0], qrot[i, 1], qrot[i, 2], qrot[i, 3], ch_,
+                           sh * axis[i, 0], sh * axis[i, 1], sh * axis[i, 2])
+    if k >= 0:
+        t0, t1, t2, t3 = _qmul(w.q4[k, 0], w.q4[k, 1], w.q4[k, 2], w.q4[k, 3], t0, t1, t2, t3)
+    w.q4[i, 0], w.q4[i, 1], w.q4[i, 2], w.q4[i, 3] = t0, t1, t2, t3
+
+
+@numba.njit(cache=True, inline="always")
+def link_quaternions(ch, q, w):
+    """The links' world quaternions w.q4 at q [rad] (``frames(..., False)`` leaves them)."""
+    for i in range(ch.parent.shape[0]):
+        _link_quat(ch, w, i, q[i] - ch.qpos0[i])
+
+
+@numba.njit(cache=True, inline="always")
 def _frames(ch, q, w, inertia, quat):
     """Link frames (w.R, w.p), joint axes w.z; with ``inertia`` each body's spatial
     inertia about the world origin (w.bI); with ``quat`` the link quaternions (w.q4)."""
     R, p, z, bI, B, T = w.R, w.p, w.z, w.bI, w.B, w.T
     # the arrays as locals: bound once, not per access inside the loops
-    anchor, axis, axp, com, inert = ch.anchor, ch.axis, ch.axp, ch.com, ch.inertia
-    k0, k1, k2, mass, pa, parent, qpos0, qrot = (ch.k0, ch.k1, ch.k2, ch.mass, ch.pa,
-                                                 ch.parent, ch.qpos0, ch.qrot)
+    anchor, axp, com, inert = ch.anchor, ch.axp, ch.com, ch.inertia
+    k0, k1, k2, mass, pa, parent, qpos0 = (ch.k0, ch.k1, ch.k2, ch.mass, ch.pa, ch.parent,
+                                           ch.qpos0)
     for i in range(parent.shape[0]):
         th = q[i] - qpos0[i]
         s, c = vsincos(th)
@@ -246,14 +265,7 @@ def _frames(ch, q, w, inertia, quat):
             z[i, 3 + r] = o  # the anchor, until the cross product below
         z[i, 3], z[i, 4], z[i, 5] = _cross(z[i, 3], z[i, 4], z[i, 5], z[i, 0], z[i, 1], z[i, 2])
         if quat:
-            sh, ch_ = vsincos(0.5 * th)
-            r0, r1, r2, r3 = qrot[i, 0], qrot[i, 1], qrot[i, 2], qrot[i, 3]
-            t0, t1, t2, t3 = _qmul(r0, r1, r2, r3, ch_, sh * axis[i, 0],
-                                   sh * axis[i, 1], sh * axis[i, 2])
-            if k >= 0:
-                t0, t1, t2, t3 = _qmul(w.q4[k, 0], w.q4[k, 1], w.q4[k, 2], w.q4[k, 3],
-                                       t0, t1, t2, t3)
-            w.q4[i, 0], w.q4[i, 1], w.q4[i, 2], w.q4[i, 3] = t0, t1, t2, t3
+            _link_quat(ch, w, i, th)
         if inertia:
             m = mass[i]
             c0, c1, c2 = _point(R, p, i, com[i, 0], com[i, 1], com[i, 2])
@@ -426,10 +438,11 @@ def gravity(ch, q, w, g):
 
 
 @numba.njit(cache=True, inline="always")
-def frames(ch, q, w):
-    """Everything the ``*_at_frames`` functions read, at q [rad]: the link frames and axes,
-    the bodies' spatial inertias and the link quaternions, into w."""
-    _frames(ch, q, w, True, True)
+def frames(ch, q, w, quat):
+    """What the ``*_at_frames`` functions read, at q [rad]: the link frames and axes, the
+    bodies' spatial inertias and, with ``quat``, the link quaternions (else
+    ``link_quaternions`` adds them when a body's quaternion is wanted), into w."""
+    _frames(ch, q, w, True, quat)
 
 
 @numba.njit(cache=True, inline="always")
@@ -523,11 +536,50 @@ def point_state(ch, q, qd, body, offset, w, x, v, jacp, jacr, quat, rot):
 
 
 @numba.njit(cache=True, inline="always")
+def point_position_at_frames(ch, body, offset, w, x, rot):
+    """The world position x [m] of the point ``offset`` [m] of MuJoCo body ``body`` and the
+    body's rotation, from the link frames in w (no quaternions, velocity or Jacobians)."""
+    k = ch.body_link[body]
+    if k >= 0:
+        R, p = w.R, w.p
+        b0, b1, b2 = ch.body_pos[body, 0], ch.body_pos[body, 1], ch.body_pos[body, 2]
+        for r in range(3):
+            for col in range(3):
+                rot[r, col] = (R[k, r, 0] * ch.body_rot[body, 0, col] + R[k, r, 1]
+                               * ch.body_rot[body, 1, col] + R[k, r, 2]
+                               * ch.body_rot[body, 2, col])
+            x[r] = p[k, r] + R[k, r, 0] * b0 + R[k, r, 1] * b1 + R[k, r, 2] * b2
+    else:
+        for r in range(3):
+            x[r] = ch.body_pos[body, r]
+            for col in range(3):
+                rot[r, col] = ch.body_rot[body, r, col]
+    for r in range(3):
+        x[r] += rot[r, 0] * offset[0] + rot[r, 1] * offset[1] + rot[r, 2] * offset[2]
+
+
+@numba.njit(cache=True, inline="always")
 def point_at_frames(ch, qd, body, offset, w, x, v, jacp, jacr, quat, rot):
     """``point_state`` from the frames and quaternions in w (``frames``)."""
     k = _body(ch, w, body, x, rot, quat)
     for r in range(3):
         x[r] += rot[r, 0] * offset[0] + rot[r, 1] * offset[1] + rot[r, 2] * offset[2]
+    _point_jacobian(ch, qd, k, w, x, v, jacp, jacr)
+
+
+@numba.njit(cache=True, inline="always")
+def point_velocity_at_frames(ch, qd, body, offset, w, x, v, jacp, jacr, rot):
+    """``point_at_frames`` without the body's quaternion (which needs ``link_quaternions``):
+    x [m], v [m/s], the Jacobians and the body's rotation."""
+    point_position_at_frames(ch, body, offset, w, x, rot)
+    _point_jacobian(ch, qd, ch.body_link[body], w, x, v, jacp, jacr)
+
+
+@numba.njit(cache=True, inline="always")
+def _point_jacobian(ch, qd, k, w, x, v, jacp, jacr):
+    """The ``mj_jac`` Jacobians of the world point x [m] of link k's subtree, and its
+    velocity v [m/s] at qd [rad/s]."""
+    for r in range(3):
         v[r] = 0.0
     for r in range(3):
         for j in range(jacp.shape[1]):
