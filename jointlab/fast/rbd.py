@@ -225,7 +225,7 @@ def _link_quat(ch, w, i, th):
     w.q4[i, 0], w.q4[i, 1], w.q4[i, 2], w.q4[i, 3] = t0, t1, t2, t3
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def link_quaternions(ch, q, w):
     """The links' world quaternions w.q4 at q [rad] (``frames(..., False)`` leaves them)."""
     for i in range(ch.parent.shape[0]):
@@ -430,14 +430,14 @@ def bias(ch, q, qd, w, c):
     _rnea(ch, qd, w, c)
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def gravity(ch, q, w, g):
     """g(q) [N m]: the joint torques that hold the chain still at q [rad] (O(n))."""
     _frames(ch, q, w, False, False)
     gravity_at_frames(ch, w, g)
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def frames(ch, q, w, quat):
     """What the ``*_at_frames`` functions read, at q [rad]: the link frames and axes, the
     bodies' spatial inertias and, with ``quat``, the link quaternions (else
@@ -445,7 +445,7 @@ def frames(ch, q, w, quat):
     _frames(ch, q, w, True, quat)
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def gravity_at_frames(ch, w, g):
     """g(q) [N m] from the frames in w (``frames`` at q), the masses of ch: ch may be
     another chain of the same kinematics (the controller's model of the robot whose frames
@@ -467,7 +467,7 @@ def gravity_at_frames(ch, w, g):
             - m * (z[i, 3] * gx + z[i, 4] * gy + z[i, 5] * gz)
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def euler_step(ch, q, qd, qfrc_applied, h, w):
     """One MuJoCo Euler sub-step h [s] in place on q [rad], qd [rad/s] under the joint
     torques qfrc_applied [N m]: qdd = (M + h diag(d))^-1 (tau - d qd - c) with d the dof
@@ -478,9 +478,12 @@ def euler_step(ch, q, qd, qfrc_applied, h, w):
     return _step(ch, q, qd, qfrc_applied, h, w)
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def euler_step_at_frames(ch, q, qd, qfrc_applied, h, w):
-    """``euler_step`` with the frames and inertias in w already those of q (``frames``)."""
+    """``euler_step`` with the frames and inertias in w already those of q (``frames``).
+    (The public functions are compiled on their own and called by the limb kernel:
+    inlined into it, the kernel took ~47 s to compile cold instead of ~28 s, and ran ~5 %
+    slower.)"""
     return _step(ch, q, qd, qfrc_applied, h, w)
 
 
@@ -525,7 +528,7 @@ def _step(ch, q, qd, qfrc_applied, h, w):
     return out
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def point_state(ch, q, qd, body, offset, w, x, v, jacp, jacr, quat, rot):
     """Fill x, v: the world position [m] and velocity [m/s] of the point ``offset`` [m]
     (body frame) of MuJoCo body ``body``, its 3 x n translational [m/rad] and rotational
@@ -535,7 +538,7 @@ def point_state(ch, q, qd, body, offset, w, x, v, jacp, jacr, quat, rot):
     point_at_frames(ch, qd, body, offset, w, x, v, jacp, jacr, quat, rot)
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def point_position_at_frames(ch, body, offset, w, x, rot):
     """The world position x [m] of the point ``offset`` [m] of MuJoCo body ``body`` and the
     body's rotation, from the link frames in w (no quaternions, velocity or Jacobians)."""
@@ -558,7 +561,7 @@ def point_position_at_frames(ch, body, offset, w, x, rot):
         x[r] += rot[r, 0] * offset[0] + rot[r, 1] * offset[1] + rot[r, 2] * offset[2]
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def point_at_frames(ch, qd, body, offset, w, x, v, jacp, jacr, quat, rot):
     """``point_state`` from the frames and quaternions in w (``frames``)."""
     k = _body(ch, w, body, x, rot, quat)
@@ -567,7 +570,7 @@ def point_at_frames(ch, qd, body, offset, w, x, v, jacp, jacr, quat, rot):
     _point_jacobian(ch, qd, k, w, x, v, jacp, jacr)
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def point_velocity_at_frames(ch, qd, body, offset, w, x, v, jacp, jacr, rot):
     """``point_at_frames`` without the body's quaternion (which needs ``link_quaternions``):
     x [m], v [m/s], the Jacobians and the body's rotation."""
