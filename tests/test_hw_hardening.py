@@ -184,14 +184,17 @@ def test_the_owner_stops_with_the_reason_when_taken_over():
     res = {}
 
     def owner() -> None:
-        res["owner"] = run_case(case, UdpDriver("127.0.0.1", port), 1.0)
+        # a run longer than the taker's handshake may take: the owner ends at the takeover
+        res["owner"] = run_case(case, UdpDriver("127.0.0.1", port), 6.0)
 
     th = threading.Thread(target=owner)
     try:
         th.start()
         time.sleep(0.4)
         taker = UdpDriver("127.0.0.1", port, take_over=True)
-        taker.start(case.x0)
+        # (the handshake is not what is tested: in a full CI run on 2 cores it once took
+        # more than the default 1 s, the owner's loop thread sharing this process)
+        taker.start(case.x0, timeout_s=5.0)
         taker.stop()
         taker.close()
         th.join(10)
