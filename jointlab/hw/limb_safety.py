@@ -147,6 +147,9 @@ class LimbSafetyMonitor(SafetyMonitor):
         return self._stop(k, meas, f"joint {self.joints[j]}: {what}; every joint of the limb "
                                    f"was put in its safe stop")
 
+    _DRIVEN = "the limb"
+    _ALL_STOPPED = "every joint was stopped"
+
     def _nan(self) -> Command:
         nan = np.full(self.n, math.nan)
         return Command(nan, nan)  # type: ignore[arg-type]
@@ -154,30 +157,10 @@ class LimbSafetyMonitor(SafetyMonitor):
     def cycle(self, k: int, meas: JointState | None, ref: Reference) -> Command:
         """Check, compute, limit and write one cycle's (n,) commands."""
         lim, L = self.limits, self._lim
-        self.compute_s = 0.0
-        if self.stopped:
-            self._record(k, meas, "stopped")
-            self.driver.stop()
-            return self._nan()
-        if self.driver.joint_stopped():
-            self._stop(k, meas, self.driver.stop_reason() or
-                       "the limb reports its safe stop (its own watchdog or a stop request)")
-            return self._nan()
-        if meas is None:
-            self.stale += 1
-            late = time.perf_counter() - self.t_last_fresh
-            if not (self.stale <= lim.watchdog_cycles and
-                    late <= (lim.watchdog_cycles + 1.5) * self.period_s):
-                self.trip(f"watchdog: no measurement for {self.stale} cycles "
-                          f"({late * 1e3:.1f} ms); every joint was stopped", k)
-                self._record(k, meas, "watchdog")
-                return self._nan()
-            self.held += 1
-            self.driver.write(self.u_last)
-            self._record(k, meas, "held")
-            return Command(self.u_last, self.tau_des_last)
-        self.stale = 0
-        self.t_last_fresh = time.perf_counter()
+        gated = self._gate(k, meas)
+        if gated is not None:
+            return gated
+        assert meas is not None
         th, om, tau = (np.asarray(x, float) for x in (meas.theta, meas.theta_dot, meas.tau))
         t_meas = self.driver.meas_time_s
         t = k * self.period_s if t_meas is None else t_meas
@@ -188,62 +171,54 @@ class LimbSafetyMonitor(SafetyMonitor):
             and not self.driver.meas_fault and math.isfinite(t)
         if not ok:
             if th.shape != (self.n,) or om.shape != (self.n,) or tau.shape != (self.n,):
-                self._stop(k, meas, f"measurement of {th.size} joints for {self.n}")
-                return self._nan()
+                return self._stop(k, meas, f"measurement of {th.size} joints for {self.n}")
             j = self._first(~(np.isfinite(th) & np.isfinite(om) & np.isfinite(tau)))
             if j is not None:
-                self._joint_stop(k, meas, j, f"non-finite measurement (theta={th[j]!r}, "
-                                             f"theta_dot={om[j]!r}, tau={tau[j]!r})")
-                return self._nan()
+                return self._joint_stop(k, meas, j, f"non-finite measurement (theta={th[j]!r}, "
+                                                    f"theta_dot={om[j]!r}, tau={tau[j]!r})")
             if self.driver.meas_fault:
-                self._stop(k, meas, f"bad measurement: {self.driver.meas_fault}")
-                return self._nan()
+                return self._stop(k, meas, f"bad measurement: {self.driver.meas_fault}")
             if not math.isfinite(t):
-                self._stop(k, meas, f"non-finite sensor time {t!r} s in the measurement")
-                return self._nan()
+                return self._stop(k, meas, f"non-finite sensor time {t!r} s in the measurement")
             j = self._first(~((L["theta_min"] <= th) & (th <= L["theta_max"])))
             if j is not None:
-                self._joint_stop(k, meas, j, f"theta={th[j]:.4g} rad outside the position limits "
-                                             f"[{L['theta_min'][j]:g}, {L['theta_max'][j]:g}] rad")
-                return self._nan()
+                return self._joint_stop(k, meas, j, f"theta={th[j]:.4g} rad outside the "
+                                                    f"position limits [{L['theta_min'][j]:g}, "
+                                                    f"{L['theta_max'][j]:g}] rad")
             j = self._first(~(np.abs(om) <= L["theta_dot_max"]))
             if j is not None:
-                self._joint_stop(k, meas, j, f"|theta_dot|={abs(om[j]):.4g} rad/s above the "
-                                             f"velocity limit {L['theta_dot_max'][j]:g} rad/s")
-                return self._nan()
+                return self._joint_stop(k, meas, j, f"|theta_dot|={abs(om[j]):.4g} rad/s above "
+                                                    f"the velocity limit "
+                                                    f"{L['theta_dot_max'][j]:g} rad/s")
             j = self._first(~(np.abs(tau) <= L["tau_max"]))
             if j is not None:
-                self._joint_stop(k, meas, j, f"|tau|={abs(tau[j]):.4g} N m above the torque "
-                                             f"limit {L['tau_max'][j]:g} N m")
-                return self._nan()
-            self._stop(k, meas, "measurement outside the limits")  # (not reached)
-            return self._nan()
+                return self._joint_stop(k, meas, j, f"|tau|={abs(tau[j]):.4g} N m above the torque "
+                                                    f"limit {L['tau_max'][j]:g} N m")
+            return self._stop(k, meas, "measurement outside the limits")  # (not reached)
         lat = self.driver.latency_s
         if lat is not None:
             self.max_latency_s = max(self.max_latency_s, lat)
             self._slow = self._slow + 1 if not lat <= lim.max_round_trip_s else 0
             if self._slow >= lim.latency_samples:
-                self._stop(k, meas, f"round trip {lat * 1e3:.2f} ms above the latency limit "
-                                    f"{lim.max_round_trip_s * 1e3:g} ms on {self._slow} "
-                                    f"measurements in a row")
-                return self._nan()
+                return self._stop(k, meas, f"round trip {lat * 1e3:.2f} ms above the latency "
+                                           f"limit {lim.max_round_trip_s * 1e3:g} ms on "
+                                           f"{self._slow} "
+                                           f"measurements in a row")
         if self._t_sensor is not None and not t > self._t_sensor:
-            self._stop(k, meas, f"sensor time did not advance ({t!r} s after "
-                                f"{self._t_sensor!r} s): a stuck or replayed measurement")
-            return self._nan()
+            return self._stop(k, meas, f"sensor time did not advance ({t!r} s after "
+                                       f"{self._t_sensor!r} s): a stuck or replayed measurement")
         self._t_sensor = t
         if lim.consistency_cycles:
             err = self._consistency_n(th, om, t)
             if not bool(np.all(err <= lim.consistency_tol_rad)):
                 j = int(np.argmax(~(err <= lim.consistency_tol_rad)))
-                self._joint_stop(k, meas, j, f"sensor inconsistency: theta moved {err[j]:.3g} "
-                                             f"rad other than the integral of theta_dot "
-                                             f"(stuck or failed sensor)")
-                return self._nan()
+                return self._joint_stop(k, meas, j, f"sensor inconsistency: theta moved "
+                                                    f"{err[j]:.3g} rad other than the integral "
+                                                    f"of theta_dot "
+                                                    f"(stuck or failed sensor)")
             if self._gaps >= MAX_GAPS_IN_ROW:
-                self._stop(k, meas, f"sensor time jumped by more than {MAX_GAP_PERIODS:g} "
-                                    f"periods on {self._gaps} measurements in a row")
-                return self._nan()
+                return self._stop(k, meas, f"sensor time jumped by more than {MAX_GAP_PERIODS:g} "
+                                           f"periods on {self._gaps} measurements in a row")
         t0 = time.perf_counter()
         try:
             cmd = self.controller.step(JointState(th, om, tau), ref)  # type: ignore[arg-type]
@@ -257,9 +232,8 @@ class LimbSafetyMonitor(SafetyMonitor):
             self.compute_s = time.perf_counter() - t0
         j = self._first(~(np.isfinite(u) & np.isfinite(tau_des)))
         if j is not None:
-            self._joint_stop(k, meas, j, f"non-finite command (u={u[j]!r}, "
-                                         f"tau_des={tau_des[j]!r})")
-            return self._nan()
+            return self._joint_stop(k, meas, j, f"non-finite command (u={u[j]!r}, "
+                                                f"tau_des={tau_des[j]!r})")
         sat = np.minimum(np.maximum(u, self._u_lo), self._u_hi)
         if not np.array_equal(sat, u):
             self.saturated += 1

@@ -171,31 +171,10 @@ class SafetyMonitor:
         """Check, compute, limit and write one cycle's command; returns what was written
         (u NaN while stopped: the driver is in its safe stop)."""
         lim = self.limits
-        self.compute_s = 0.0
-        if self.stopped:
-            self._record(k, meas, "stopped")
-            self.driver.stop()
-            return Command(math.nan, math.nan)
-        if self.driver.joint_stopped():
-            return self._stop(k, meas, self.driver.stop_reason() or
-                              "the joint reports its safe stop (its own watchdog or a stop "
-                              "request)")
-        if meas is None:
-            # (the consistency window goes on: the sensor time says how long the gap was)
-            self.stale += 1
-            late = time.perf_counter() - self.t_last_fresh
-            if not (self.stale <= lim.watchdog_cycles and
-                    late <= (lim.watchdog_cycles + 1.5) * self.period_s):
-                self.trip(f"watchdog: no measurement for {self.stale} cycles "
-                          f"({late * 1e3:.1f} ms); the joint was stopped", k)
-                self._record(k, meas, "watchdog")
-                return Command(math.nan, math.nan)
-            self.held += 1
-            self.driver.write(self.u_last)
-            self._record(k, meas, "held")
-            return Command(self.u_last, self.tau_des_last)
-        self.stale = 0
-        self.t_last_fresh = time.perf_counter()
+        gated = self._gate(k, meas)
+        if gated is not None:
+            return gated
+        assert meas is not None
         th, om, tau = meas.theta, meas.theta_dot, meas.tau
         if not (math.isfinite(th) and math.isfinite(om) and math.isfinite(tau)):
             return self._stop(k, meas, f"non-finite measurement (theta={th!r}, "
@@ -265,10 +244,50 @@ class SafetyMonitor:
         self._record(k, meas, "")
         return Command(u, tau_des)
 
+    #: what the joint server drives and what a stop does, in the stop reasons
+    _DRIVEN = "the joint"
+    _ALL_STOPPED = "the joint was stopped"
+
+    def _gate(self, k: int, meas: JointState | None) -> Command | None:
+        """The start of a cycle: the command while stopped, on the driver's own stop, or
+        without a measurement (the held command, or the watchdog's stop); None with a fresh
+        measurement, which the cycle then checks."""
+        lim = self.limits
+        self.compute_s = 0.0
+        if self.stopped:
+            self._record(k, meas, "stopped")
+            self.driver.stop()
+            return self._nan()
+        if self.driver.joint_stopped():
+            return self._stop(k, meas, self.driver.stop_reason() or
+                              f"{self._DRIVEN} reports its safe stop (its own watchdog or a "
+                              "stop request)")
+        if meas is None:
+            # (the consistency window goes on: the sensor time says how long the gap was)
+            self.stale += 1
+            late = time.perf_counter() - self.t_last_fresh
+            if not (self.stale <= lim.watchdog_cycles and
+                    late <= (lim.watchdog_cycles + 1.5) * self.period_s):
+                self.trip(f"watchdog: no measurement for {self.stale} cycles "
+                          f"({late * 1e3:.1f} ms); {self._ALL_STOPPED}", k)
+                self._record(k, meas, "watchdog")
+                return self._nan()
+            self.held += 1
+            self.driver.write(self.u_last)
+            self._record(k, meas, "held")
+            return Command(self.u_last, self.tau_des_last)
+        self.stale = 0
+        self.t_last_fresh = time.perf_counter()
+        return None
+
+    def _nan(self) -> Command:
+        """The command of a stopped joint: NaN (the driver is in its safe stop)."""
+        return Command(math.nan, math.nan)
+
     def _stop(self, k: int, meas, reason: str) -> Command:
         self.trip(reason, k)
         self._record(k, meas, "stop")
-        return Command(math.nan, math.nan)
+        return self._nan()
 
     def _consistency(self, th: float, om: float, t: float) -> float:
         """|theta change - integral of theta_dot| over the last n intervals [rad].
