@@ -391,9 +391,10 @@ def kinematics(ch, q, w, xpos, xmat, xquat, xipos):
 
 
 @numba.njit(cache=True, inline="always")
-def _body(ch, w, b, x, rot, quat):
-    """World origin x, rotation and quaternion of MuJoCo body b from the link frames
-    (scalar reads and one exit: slice copies or views here cost ~0.2-0.4 us a call)."""
+def _body_frame(ch, w, b, x, rot):
+    """World origin x [m] and rotation of MuJoCo body b from the link frames in w; returns
+    its link (-1: welded to the world). (Scalar reads and one exit: slice copies or views
+    here cost ~0.2-0.4 us a call.)"""
     k = ch.body_link[b]
     if k >= 0:
         R, p = w.R, w.p
@@ -403,14 +404,23 @@ def _body(ch, w, b, x, rot, quat):
             for col in range(3):
                 rot[r, col] = (R[k, r, 0] * ch.body_rot[b, 0, col] + R[k, r, 1]
                                * ch.body_rot[b, 1, col] + R[k, r, 2] * ch.body_rot[b, 2, col])
-        quat[0], quat[1], quat[2], quat[3] = _qmul(
-            w.q4[k, 0], w.q4[k, 1], w.q4[k, 2], w.q4[k, 3], ch.body_quat[b, 0],
-            ch.body_quat[b, 1], ch.body_quat[b, 2], ch.body_quat[b, 3])
     else:
         for r in range(3):
             x[r] = ch.body_pos[b, r]
             for col in range(3):
                 rot[r, col] = ch.body_rot[b, r, col]
+    return k
+
+
+@numba.njit(cache=True, inline="always")
+def _body(ch, w, b, x, rot, quat):
+    """``_body_frame`` and the body's quaternion (from the link quaternions in w)."""
+    k = _body_frame(ch, w, b, x, rot)
+    if k >= 0:
+        quat[0], quat[1], quat[2], quat[3] = _qmul(
+            w.q4[k, 0], w.q4[k, 1], w.q4[k, 2], w.q4[k, 3], ch.body_quat[b, 0],
+            ch.body_quat[b, 1], ch.body_quat[b, 2], ch.body_quat[b, 3])
+    else:
         for r in range(4):
             quat[r] = ch.body_quat[b, r]
     return k
@@ -542,21 +552,7 @@ def point_state(ch, q, qd, body, offset, w, x, v, jacp, jacr, quat, rot):
 def point_position_at_frames(ch, body, offset, w, x, rot):
     """The world position x [m] of the point ``offset`` [m] of MuJoCo body ``body`` and the
     body's rotation, from the link frames in w (no quaternions, velocity or Jacobians)."""
-    k = ch.body_link[body]
-    if k >= 0:
-        R, p = w.R, w.p
-        b0, b1, b2 = ch.body_pos[body, 0], ch.body_pos[body, 1], ch.body_pos[body, 2]
-        for r in range(3):
-            for col in range(3):
-                rot[r, col] = (R[k, r, 0] * ch.body_rot[body, 0, col] + R[k, r, 1]
-                               * ch.body_rot[body, 1, col] + R[k, r, 2]
-                               * ch.body_rot[body, 2, col])
-            x[r] = p[k, r] + R[k, r, 0] * b0 + R[k, r, 1] * b1 + R[k, r, 2] * b2
-    else:
-        for r in range(3):
-            x[r] = ch.body_pos[body, r]
-            for col in range(3):
-                rot[r, col] = ch.body_rot[body, r, col]
+    _body_frame(ch, w, body, x, rot)
     for r in range(3):
         x[r] += rot[r, 0] * offset[0] + rot[r, 1] * offset[1] + rot[r, 2] * offset[2]
 
