@@ -37,7 +37,7 @@ from jointlab.fast.electric import contact_torque
 from jointlab.fast.jobs import Unsupported
 from jointlab.log import Log
 from jointlab.plants import electric as el
-from jointlab.simulate import TAU_LIMIT, THETA_LIMIT, Diverged, time_grid
+from jointlab.simulate import TAU_LIMIT, THETA_LIMIT, Diverged
 
 #: controller kinds and the parts of an LLTC torque sum, in the kernel's codes
 C_LLTC, C_TBVC = 0, 1
@@ -428,21 +428,12 @@ def prepare(plant, controller, reference, duration: float, disturbance=None, x0=
         raise Unsupported("a joint order other than MuJoCo's")
     kind, lp, cp, _, kd_lltc, parts, kd_law, has_grav, desc = _controller(controller, nj)
     dk, dp, body = _disturbance_arrays(disturbance, plant)
-    period, nsc, n = time_grid(plant, duration, control_period)  # type: ignore[arg-type]
-    t = np.arange(n) * period
-    r = reference.sample(t)
-    ra = [np.broadcast_to(np.asarray(a, float), (nj, n)) for a in
-          (r.theta, r.theta_dot, r.theta_ddot, r.tau_ff)]
-    if not all(np.all(np.isfinite(a)) for a in ra):
-        from jointlab.errors import JointlabError
+    from jointlab.limbs.loop import start_limb
 
-        raise JointlabError("reference contains NaN or inf")
+    period, nsc, t, ra, _ = start_limb(plant, controller, reference, duration, disturbance,
+                                       x0, control_period, seed)
+    n = t.size
     ref = np.ascontiguousarray(np.stack(ra).transpose(0, 2, 1))
-    plant.reset(None if x0 is None else x0.theta, None if x0 is None else x0.theta_dot,
-                None if x0 is None else x0.tau, seed=seed)
-    controller.reset()
-    if disturbance is not None:
-        disturbance.reset()
     st = controller._vec.st.copy()
     ch = rbd.chain_from_mujoco(plant.model)
     nom = ch if desc is None else _nominal_chain(desc)

@@ -167,13 +167,15 @@ def joint_array(log: Log, joints: tuple[str, ...], quantity: str) -> np.ndarray:
     return np.array([log[c] for c in joint_columns(joints, quantity)])
 
 
-def simulate_limb(plant: Any, controller: Any, reference: Any, duration: float,
-                  disturbance: Any = None, x0: Any = None,
-                  control_period: float | None = None, seed: int | None = None,
-                  meta: dict | None = None) -> Log:
-    """Run ``controller`` (a ``LimbController``) on ``plant`` (a ``LimbPlant``) for
-    ``duration`` [s]; x0: a ``JointState`` of (n,) arrays (tau None: held by gravity) or
-    None (zeros). Returns the Log (columns in the module docstring)."""
+def start_limb(plant: Any, controller: Any, reference: Any, duration: float,
+               disturbance: Any = None, x0: Any = None, control_period: float | None = None,
+               seed: int | None = None) -> tuple[float, int, np.ndarray, list[np.ndarray], Any]:
+    """The start of a limb run (``simulate_limb``'s arguments), for every loop that runs
+    one: the checked time grid, the reference sampled (refused with NaN or inf), the plant
+    reset to x0 with the seed, the controller and the disturbance reset. Returns (control
+    period [s], plant periods a control period, t (n,) [s], the reference's theta [rad],
+    theta_dot [rad/s], theta_ddot [rad/s^2], tau_ff [N m] as (nj, n) arrays, the plant's
+    first measurement)."""
     period, n_sub, n = time_grid(plant, duration, control_period)
     t = np.arange(n) * period
     ref = reference.sample(t)
@@ -188,6 +190,19 @@ def simulate_limb(plant: Any, controller: Any, reference: Any, duration: float,
     controller.reset()
     if disturbance is not None:
         disturbance.reset()
+    return period, n_sub, t, r, meas
+
+
+def simulate_limb(plant: Any, controller: Any, reference: Any, duration: float,
+                  disturbance: Any = None, x0: Any = None,
+                  control_period: float | None = None, seed: int | None = None,
+                  meta: dict | None = None) -> Log:
+    """Run ``controller`` (a ``LimbController``) on ``plant`` (a ``LimbPlant``) for
+    ``duration`` [s]; x0: a ``JointState`` of (n,) arrays (tau None: held by gravity) or
+    None (zeros). Returns the Log (columns in the module docstring)."""
+    period, n_sub, t, r, meas = start_limb(plant, controller, reference, duration,
+                                            disturbance, x0, control_period, seed)
+    n, nj = t.size, plant.n
     q = {k: np.empty((n, nj)) for k in JOINT_QUANTITIES}
     contact = np.zeros((n, 7))
     rk = [a.T.copy() for a in r]
