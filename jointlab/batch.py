@@ -95,7 +95,6 @@ def _slow(name: str, index: int, keys: Sequence[str], overrides: Mapping,
 def _run_chunk(name: str, items: list[tuple[int, Mapping]], keys: Sequence[str],
                fast: bool, on_fallback: Callable[[str, str], None]) -> list[dict]:
     from jointlab.fast import Unsupported, prepare, run_jobs
-    from jointlab.fast.limb_loop import RERAN, LimbJob
 
     exp = experiments.get(name)
     rows: dict[int, dict] = {}
@@ -124,9 +123,11 @@ def _run_chunk(name: str, items: list[tuple[int, Mapping]], keys: Sequence[str],
     for index, built, start, n in pending:
         params = built.params
         res = results[start:start + n]
-        compiled = not any(isinstance(j, LimbJob) and j.reran for j in jobs[start:start + n])
-        if not compiled:
-            on_fallback(name, RERAN)
+        # a compiled job that ran in Python after all says why (``reran``)
+        reran = next((j.reran for j in jobs[start:start + n] if getattr(j, "reran", "")), "")
+        compiled = not reran
+        if reran:
+            on_fallback(name, reran)
         bad = next((r for r in res if isinstance(r, Diverged)), None)
         if bad is not None:
             rows[index] = _row(name, index, keys, params, None, str(bad), True, compiled)

@@ -9,6 +9,9 @@ gravity: ``jointlab.fast.limb_loop``) and raises ``Unsupported`` otherwise; ``pr
 
 from __future__ import annotations
 
+import sys
+from typing import Any
+
 from jointlab.fast import hydraulic
 from jointlab.fast.hydraulic import Job
 from jointlab.fast.jobs import Unsupported
@@ -40,14 +43,16 @@ def prepare(plant, controller, reference, duration, disturbance=None, x0=None,
 def run_jobs(jobs: list) -> list:
     """Run prepared jobs (any mix of families); a Log each, or the Diverged ``simulate``
     would raise."""
-    from jointlab.fast import limb_loop
-
+    # a limb job exists only once prepare imported limb_loop: no import (its numba cache
+    # check) for the single-joint batches
+    ll: Any = sys.modules.get("jointlab.fast.limb_loop")
+    limb_job = () if ll is None else ll.LimbJob
     out: list = [None] * len(jobs)
     hyd = [i for i, j in enumerate(jobs) if isinstance(j, Job)]
-    limb = [i for i, j in enumerate(jobs) if isinstance(j, limb_loop.LimbJob)]
-    ele = [i for i, j in enumerate(jobs) if not isinstance(j, (Job, limb_loop.LimbJob))]
+    limb = [i for i, j in enumerate(jobs) if isinstance(j, limb_job)]
+    ele = [i for i, j in enumerate(jobs) if not isinstance(j, (Job, limb_job))]
     for idx, runner in ((hyd, hydraulic.run_jobs), (ele, lambda js: _electric().run_jobs(js)),
-                        (limb, limb_loop.run_jobs)):
+                        (limb, lambda js: ll.run_jobs(js))):
         if idx:
             for i, r in zip(idx, runner([jobs[i] for i in idx]), strict=True):
                 out[i] = r

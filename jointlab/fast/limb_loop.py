@@ -309,7 +309,9 @@ class LimbJob:
     ref: list[np.ndarray]  # theta, theta_dot references (nj, n)
     meta: dict | None
     python: tuple  # simulate_limb's arguments, for a run that meets a stop
-    reran: bool = False  # set by run_job: the run met a joint limit and ran in Python
+    #: set by run_job when the run ran in Python after all: why (a batch row then says
+    #: fast = False and the reason, ``jointlab.batch``); "" while compiled
+    reran: str = ""
 
 
 _NOMINAL: dict[str, Any] = {}
@@ -466,7 +468,7 @@ def run_job(job: LimbJob) -> Log | Diverged:
     xdiv = np.zeros(2)
     status = run_limb(*job.args, out, crow, xdiv)  # type: ignore[call-arg]
     if status == STOP_ENGAGED:
-        job.reran = True
+        job.reran = RERAN
         p, c, ref, dur, dist, x0, cp, seed, meta = job.python
         try:
             return simulate_limb(p, c, ref, dur, disturbance=dist, x0=x0, control_period=cp,
