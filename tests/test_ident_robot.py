@@ -92,15 +92,25 @@ def test_missing_valve_ratio_is_an_error_not_a_silent_one(sim_log, tmp_path, cap
     assert d["data"]["uniform"] is True
 
 
+#: the monitor's stops that a stall of the machine running client and server causes
+STALL_STOPS = ("sensor time jumped", "round trip", "watchdog:")
+
+
 def test_robot_path_ident_valve_identifies_within_3pct_of_simulation(sim_log, tmp_path,
                                                                      capsys):
-    proc, port = start_server("hydraulic-paper", sensing="ideal")
-    try:
-        r = subprocess.run(cli("run", "ident-valve", "--robot", f"udp://127.0.0.1:{port}",
-                               "--duration", "4", "--out", str(tmp_path), "--json"),
-                           capture_output=True, text=True, timeout=60)
-    finally:
-        stop_server(proc)
+    for attempt in range(2):
+        proc, port = start_server("hydraulic-paper", sensing="ideal")
+        try:
+            r = subprocess.run(cli("run", "ident-valve", "--robot",
+                                   f"udp://127.0.0.1:{port}", "--duration", "4", "--out",
+                                   str(tmp_path), "--json"),
+                               capture_output=True, text=True, timeout=60)
+        finally:
+            stop_server(proc)
+        # a stall of this shared machine (the monitor stops the loop on its timing checks,
+        # as it must) gets one more attempt; any other stop fails at once
+        if r.returncode == 0 or not any(w in r.stderr for w in STALL_STOPS) or attempt:
+            break
     assert r.returncode == 0, r.stderr
     mcap = tmp_path / "ident-valve_valve.mcap"
     raw, _ = read_mcap(mcap)
