@@ -192,8 +192,9 @@ def test_the_owner_stops_with_the_reason_when_taken_over():
         th.start()
         time.sleep(0.4)
         taker = UdpDriver("127.0.0.1", port, take_over=True)
-        # (the handshake is not what is tested: in a full CI run on 2 cores it once took
-        # more than the default 1 s, the owner's loop thread sharing this process)
+        # (the handshake is not what is tested: on a loaded 2-core CI machine the owner's
+        # session may open after the taker's CHALLENGE, which voids the taker's offer; the
+        # driver then asks again, see test_an_offer_voided_by_another_controller_...)
         taker.start(case.x0, timeout_s=5.0)
         taker.stop()
         taker.close()
@@ -203,6 +204,48 @@ def test_the_owner_stops_with_the_reason_when_taken_over():
     r = res["owner"]
     assert r.stopped and "taken over" in r.reason, r.reason
     assert r.log["stopped"][-1] == 1
+
+
+class Overtaken(UdpDriver):
+    """A driver whose offer goes void at once: as it gets its CHALLENGE, another controller
+    (``other``) opens a session first, as a second controller can on a stalled machine."""
+
+    def __init__(self, other: UdpDriver, *a, **kw) -> None:
+        super().__init__(*a, **kw)
+        self.other: UdpDriver | None = other
+
+    def _check_offer(self, pkt) -> None:
+        if self.other is not None:
+            other, self.other = self.other, None
+            other.start(up_case().x0, timeout_s=5.0)
+
+
+@pytest.mark.parametrize("take_over", [False, True])
+def test_an_offer_voided_by_another_controller_is_asked_for_again(take_over):
+    """A session opened between a client's CHALLENGE and its RESET voids the client's offer:
+    the client asks again instead of resending the void one until its time-out, so it is
+    told the joint is busy (or takes it over), in well under the time-out."""
+    proc, port = serve(watchdog_ms=10_000)
+    first = UdpDriver("127.0.0.1", port)
+    late = Overtaken(first, "127.0.0.1", port, take_over=take_over)
+    try:
+        t0 = time.perf_counter()
+        if take_over:
+            late.start(up_case().x0, timeout_s=8.0)
+            t_end = time.time() + 2.0
+            while first.ended is None and time.time() < t_end:
+                first.read(0.01)
+            assert "taken over" in (first.stop_reason() or "")
+        else:
+            with pytest.raises(JointlabError, match="in use by another controller"):
+                late.start(up_case().x0, timeout_s=8.0)
+        assert late.offers_void >= 1 and time.perf_counter() - t0 < 6.0
+        late.stop()
+    finally:
+        late.close()
+        first.close()
+        stats, _ = finish(proc)
+    assert stats["sessions"] == 1 + take_over and stats["refused"] == (not take_over)
 
 
 # -- 3. finiteness everywhere; no check switched off by its inputs -------------------------

@@ -109,6 +109,26 @@ def test_a_session_opens_only_with_an_offered_id():
         server.close()
 
 
+def test_the_owner_opening_again_replaces_its_session():
+    """The owner's own address asking afresh (its first measurement was slow) is not a
+    second controller: its new session replaces the old one, which is then void."""
+    server = JointServer(make_plant("hydraulic-paper"))
+    c = Client()
+    try:
+        c.open(server)
+        old = c.enc.session
+        assert server.handle(c.enc.encode(CMD, (7.0, 0)), c.addr)
+        c.open(server)
+        assert server.session == c.enc.session != old and server.refused == 0
+        assert server.resets == 2 and server.takeovers == 0
+        # the old session's commands are of no session now: not applied
+        stale = Encoder(session=old, first_seq=10_000).encode(CMD, (9.0, 0))
+        assert not server.handle(stale, c.addr) and server.u != 9.0
+    finally:
+        c.close()
+        server.close()
+
+
 def test_only_strictly_newer_sequence_numbers():
     enc, flt = Encoder(first_seq=100, session=9), PacketFilter((CMD,), session=9)
     a, b = enc.encode(CMD, (1.0, 0)), enc.encode(CMD, (2.0, 0))

@@ -19,7 +19,10 @@ open session are acted on, so nothing recorded in an earlier session or before a
 ever applied. One controller owns the joint: while its session is live (not stopped), a
 second controller's ``RESET`` / ``ARM`` is refused (``END`` with ``END_BUSY``) and the owner
 keeps running, unless it asks to take over (``F_TAKEOVER``): then the old owner gets ``END``
-(``END_TAKEN_OVER``) and the takeover is printed and counted.
+(``END_TAKEN_OVER``) and the takeover is printed and counted. The owner's own address
+opening again replaces its session (a client that asked afresh because its first
+measurement was slow). Opening a session voids every offer made before, so a client whose
+offer went void meanwhile gets no answer to its ``RESET`` / ``ARM`` and asks again.
 
 Availability: the owner's packets arrive on a socket of their own (one connected to the
 owner's address on the same port, where the system allows it: Linux's SO_REUSEPORT), read
@@ -253,7 +256,9 @@ class JointServer:
                 math.isfinite(v) for v in pkt.values[:self.filter.n_floats[pkt.ptype]]):
             self._reply(END, (END_BAD_START,), addr, pkt.session)
             return False
-        live = bool(self.session) and not self.stopped
+        # the owner's own address opening again is the owner (its socket holds that port):
+        # it asked afresh when its first measurement was slow, so it replaces its session
+        live = bool(self.session) and not self.stopped and addr != self.peer
         if live and not pkt.flags & F_TAKEOVER:
             self.refused += 1
             self._reply(END, (END_BUSY,), addr, pkt.session)

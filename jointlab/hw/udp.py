@@ -4,7 +4,9 @@
 session id (``CHALLENGE``), then ``RESET`` (put the simulated joint at x0) or ``ARM`` (x0
 None: a real joint starts where it is) naming that id until a measurement of the session
 acknowledges it (the first ``read`` returns that measurement, unless a newer one came, so
-the loop's first cycle commands the joint); a refusal (``END``: the joint is in use by
+the loop's first cycle commands the joint; with no such measurement within ``OFFER_WAIT_S``
+the offer went void, e.g. another controller opened a session in between, and it sends
+``HELLO`` again); a refusal (``END``: the joint is in use by
 another controller) is a one-line error, and ``take_over=True`` takes the joint over
 instead. ``read`` drains the socket and returns the newest accepted measurement of the
 session (waiting at most ``wait_s`` for one; one with the sensor time of the last is a
@@ -76,6 +78,8 @@ def parse_udp_url(url: str) -> tuple[str, int]:
 #: datagrams read per ``read`` at most (the joint sends one a period): a flood cannot hold
 #: the loop past its deadline; what is left waits for the next cycle
 MAX_READS = 256
+# how long start waits for a measurement of an offered session before asking afresh [s]
+OFFER_WAIT_S = 0.5
 #: names of the MEAS payload's float fields, for the reason of a stop
 MEAS_FIELDS = ("theta", "theta_dot", "tau", "plant time", "applied command")
 
@@ -126,6 +130,7 @@ class UdpDriver(Driver):
         self.applied_u: float | None = None
         self.sent = 0
         self.send_errors = 0
+        self.offers_void = 0  # session offers that went void before they opened (start)
         self._armed = False
         self._pending: JointState | None = None  # the start's measurement, until read
         self._rtt: list[float] = []
@@ -216,8 +221,18 @@ class UdpDriver(Driver):
         seq = -1
         t_send = -1.0
         flt = self.filter
+        t_offer = 0.0
         while time.perf_counter() < t_end:
-            if time.perf_counter() - t_send > 0.05:
+            now = time.perf_counter()
+            if self.session and now - t_offer > OFFER_WAIT_S:
+                # no measurement of the offered session: the offer went void before our
+                # RESET / ARM arrived (another controller opened a session in between, or
+                # its time slot ran out on a stalled machine); ask for a new one
+                self.session = 0
+                flt.begin(self.nonce)
+                self.offers_void += 1
+                t_send = -1.0
+            if now - t_send > 0.05:
                 if not self.session:
                     data = self.enc.encode(HELLO, session=self.nonce)
                 elif x0 is None:
@@ -240,6 +255,7 @@ class UdpDriver(Driver):
                 self.session = int(pkt.values[0])
                 self.enc.session = self.session
                 flt.begin(self.session)
+                t_offer = time.perf_counter()
                 t_send = -1.0  # send the RESET / ARM at once
             elif pkt.ptype in (MEAS, LMEAS) and self._acked(pkt) >= seq and \
                     not pkt.flags & F_STOPPED:
