@@ -223,6 +223,26 @@ def test_monitor_names_the_joint_that_broke_a_limit(field, value, what):
     assert drv.stops == 2 and len(drv.writes) == 3
 
 
+@pytest.mark.parametrize("latencies, what", [
+    ((1e-3, float("nan")), "non-finite round trip"),
+    ((1e-3,) + (9e-3,) * 5, "the loop would lose its stability margins")])
+def test_limb_monitor_times_its_loop_as_the_joint_does(latencies, what):
+    """The limb's round-trip check is the single joint's: a non-finite round trip stops at
+    once (not counted as one slow sample), a slow loop after ``latency_samples``."""
+    built = experiments.build_cases("leg-stiffness", {})
+    plant = built.cases[0].plant
+    drv = _Fake()
+    mon = LimbSafetyMonitor(built.cases[0].controller, drv, limb_limits(plant))
+    q = np.array([0.6, 1.2])
+    tau = plant.gravity_torque(q)
+    ref = Reference(q, np.zeros(2), np.zeros(2), np.zeros(2))
+    for k, lat in enumerate(latencies):
+        drv.meas_time_s, drv.latency_s = k * 1e-3, lat
+        mon.cycle(k, JointState(q, np.zeros(2), tau), ref)
+        assert mon.stopped == (k == len(latencies) - 1), (k, mon.reason)
+    assert what in mon.reason and drv.stops == 1
+
+
 def test_serve_sim_flags_are_checked():
     for args, msg in ((("--plant", "hydraulic-paper", "--robot", "sarcos-leg"), "not both"),
                       (("--plant", "hydraulic-paper", "--experiment", "leg-stiffness"),

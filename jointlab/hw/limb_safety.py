@@ -195,19 +195,9 @@ class LimbSafetyMonitor(SafetyMonitor):
                 return self._joint_stop(k, meas, j, f"|tau|={abs(tau[j]):.4g} N m above the torque "
                                                     f"limit {L['tau_max'][j]:g} N m")
             return self._stop(k, meas, "measurement outside the limits")  # (not reached)
-        lat = self.driver.latency_s
-        if lat is not None:
-            self.max_latency_s = max(self.max_latency_s, lat)
-            self._slow = self._slow + 1 if not lat <= lim.max_round_trip_s else 0
-            if self._slow >= lim.latency_samples:
-                return self._stop(k, meas, f"round trip {lat * 1e3:.2f} ms above the latency "
-                                           f"limit {lim.max_round_trip_s * 1e3:g} ms on "
-                                           f"{self._slow} "
-                                           f"measurements in a row")
-        if self._t_sensor is not None and not t > self._t_sensor:
-            return self._stop(k, meas, f"sensor time did not advance ({t!r} s after "
-                                       f"{self._t_sensor!r} s): a stuck or replayed measurement")
-        self._t_sensor = t
+        timing = self._timing(k, meas, t)
+        if timing is not None:
+            return timing
         if lim.consistency_cycles:
             err = self._consistency_n(th, om, t)
             if not bool(np.all(err <= lim.consistency_tol_rad)):
@@ -217,8 +207,7 @@ class LimbSafetyMonitor(SafetyMonitor):
                                                     f"of theta_dot "
                                                     f"(stuck or failed sensor)")
             if self._gaps >= MAX_GAPS_IN_ROW:
-                return self._stop(k, meas, f"sensor time jumped by more than {MAX_GAP_PERIODS:g} "
-                                           f"periods on {self._gaps} measurements in a row")
+                return self._gap_stop(k, meas)
         t0 = time.perf_counter()
         try:
             cmd = self.controller.step(JointState(th, om, tau), ref)  # type: ignore[arg-type]

@@ -167,6 +167,34 @@ class SafetyMonitor:
         self.trip(f"exception in {where}: {type(exc).__name__}: {exc}{at}", k)
 
     # -- one cycle ---------------------------------------------------------------------
+    def _timing(self, k: int, meas, t: float):
+        """The loop's timing checks of one measurement at sensor time ``t`` [s]: the round
+        trip (non-finite: a stop at once; above the limit on ``latency_samples`` in a row)
+        and the sensor time advancing; the stop's command, or None."""
+        lim = self.limits
+        lat = self.driver.latency_s
+        if lat is not None:
+            if not math.isfinite(lat):
+                return self._stop(k, meas, f"non-finite round trip {lat!r} s")
+            self.max_latency_s = max(self.max_latency_s, lat)
+            self._slow = self._slow + 1 if lat > lim.max_round_trip_s else 0
+            if self._slow >= lim.latency_samples:
+                return self._stop(k, meas, f"round trip {lat * 1e3:.2f} ms above the latency "
+                                           f"limit {lim.max_round_trip_s * 1e3:g} ms on "
+                                           f"{self._slow} measurements in a row: the loop "
+                                           f"would lose its stability margins")
+        if self._t_sensor is not None and not t > self._t_sensor:
+            return self._stop(k, meas, f"sensor time did not advance ({t!r} s after "
+                                       f"{self._t_sensor!r} s): a stuck or replayed "
+                                       f"measurement")
+        self._t_sensor = t
+        return None
+
+    def _gap_stop(self, k: int, meas):
+        return self._stop(k, meas, f"sensor time jumped by more than {MAX_GAP_PERIODS:g} "
+                                   f"periods on {self._gaps} measurements in a row: the "
+                                   f"consistency check cannot run")
+
     def cycle(self, k: int, meas: JointState | None, ref: Reference) -> Command:
         """Check, compute, limit and write one cycle's command; returns what was written
         (u NaN while stopped: the driver is in its safe stop)."""
@@ -192,22 +220,9 @@ class SafetyMonitor:
         if not abs(om) <= lim.theta_dot_max:
             return self._stop(k, meas, f"|theta_dot|={abs(om):.4g} rad/s above the velocity "
                                        f"limit {lim.theta_dot_max:g} rad/s")
-        lat = self.driver.latency_s
-        if lat is not None:
-            if not math.isfinite(lat):
-                return self._stop(k, meas, f"non-finite round trip {lat!r} s")
-            self.max_latency_s = max(self.max_latency_s, lat)
-            self._slow = self._slow + 1 if lat > lim.max_round_trip_s else 0
-            if self._slow >= lim.latency_samples:
-                return self._stop(k, meas, f"round trip {lat * 1e3:.2f} ms above the latency "
-                                           f"limit {lim.max_round_trip_s * 1e3:g} ms on "
-                                           f"{self._slow} measurements in a row: the loop "
-                                           f"would lose its stability margins")
-        if self._t_sensor is not None and not t > self._t_sensor:
-            return self._stop(k, meas, f"sensor time did not advance ({t!r} s after "
-                                       f"{self._t_sensor!r} s): a stuck or replayed "
-                                       f"measurement")
-        self._t_sensor = t
+        timing = self._timing(k, meas, t)
+        if timing is not None:
+            return timing
         if lim.consistency_cycles:
             err = self._consistency(th, om, t)
             if not err <= lim.consistency_tol_rad:
@@ -216,10 +231,7 @@ class SafetyMonitor:
                                            f"{lim.consistency_cycles} cycles (stuck or failed "
                                            f"sensor)")
             if self._gaps >= MAX_GAPS_IN_ROW:
-                return self._stop(k, meas, f"sensor time jumped by more than "
-                                           f"{MAX_GAP_PERIODS:g} periods on {self._gaps} "
-                                           f"measurements in a row: the consistency check "
-                                           f"cannot run")
+                return self._gap_stop(k, meas)
         t0 = time.perf_counter()
         try:
             cmd = self.controller.step(meas, ref)
