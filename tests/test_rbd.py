@@ -158,8 +158,7 @@ def test_nominal_equals_pinocchio(label, m, desc):
             x, v = np.zeros(3), np.zeros(3)
             rbd.point_state(ch, q, qd, b, off, w, x, v, jp, jr, quat, rot)
             _close(x, pin.point(link, off, q), f"{label} {link} point")
-            if n > 1:  # ChainModel.jacobian fails on a one-joint model (IndexError)
-                _close(jp, pin.jacobian(link, off, q), f"{label} {link} jacobian")
+            _close(jp, pin.jacobian(link, off, q), f"{label} {link} jacobian")
 
 
 def _hold_run(m, steps, seed=3):

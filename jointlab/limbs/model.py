@@ -116,7 +116,9 @@ class ChainModel:
         q = self._q(theta)
         pin.computeJointJacobians(self.model, self.data, q)
         pin.framesForwardKinematics(self.model, self.data, q)
-        J = pin.getFrameJacobian(self.model, self.data, fid, pin.LOCAL_WORLD_ALIGNED)
+        # (6, nv); Pinocchio hands a one-dof model's as a vector
+        J = np.asarray(pin.getFrameJacobian(self.model, self.data, fid,
+                                            pin.LOCAL_WORLD_ALIGNED)).reshape(6, self.model.nv)
         oMf = self.data.oMf[fid]
         r = oMf.rotation @ np.asarray(offset, float)  # frame origin -> point, world axes
         Jv, Jw = J[:3], J[3:]
