@@ -81,6 +81,22 @@ def test_full_queue_drops_and_counts_instead_of_blocking(tmp_path):
     assert w.close()["rows_written"] == 100
 
 
+def test_a_row_of_the_wrong_length_is_refused_where_it_is_pushed(tmp_path):
+    """The loop's caller hears of it at once; the rows before and after are all written."""
+    w = McapLogWriter(tmp_path / "w.mcap", flush_s=0.05)
+    rows = list(_rows(20))
+    for r in rows[:10]:
+        assert w.push(r)
+    for bad in (rows[10][:-1], rows[10] + (0.0,)):
+        with pytest.raises(JointlabError, match=f"row of {len(bad)} fields for the 15"):
+            w.push(bad)
+    for r in rows[10:]:
+        assert w.push(r)
+    stats = w.close()
+    assert stats["rows_written"] == 20 and stats["error"] is None
+    assert len(read_mcap(tmp_path / "w.mcap")[0]) == 20
+
+
 def test_read_errors(tmp_path):
     with pytest.raises(JointlabError, match="does not exist"):
         read_mcap(tmp_path / "none.mcap")

@@ -56,6 +56,7 @@ class McapLogWriter:
         from mcap.writer import CompressionType, Writer
 
         self.layout = Layout(tuple(joints))
+        self._width = len(self.layout.columns)
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.queue_max = int(queue_max)
@@ -92,7 +93,12 @@ class McapLogWriter:
 
     # -- called from the loop: O(1), never blocks ------------------------------------------
     def push(self, row: tuple) -> bool:
-        """Queue one row (``len(fields)`` floats); False (and counted) if the queue is full."""
+        """Queue one row (``len(fields)`` floats); False (and counted) if the queue is full.
+        A row of another length is refused here (JointlabError), where its caller is, not
+        found by the writer thread, which would then write nothing more."""
+        if len(row) != self._width:
+            raise JointlabError(f"log row of {len(row)} fields for the {self._width} of "
+                                f"this log ({', '.join(self.layout.columns[:3])}, ...)")
         if len(self._q) >= self.queue_max:
             self.dropped += 1
             return False
