@@ -166,6 +166,28 @@ def test_a_bad_model_file_is_one_line_naming_the_field(made, tmp_path, capsys, l
     assert len(err.splitlines()) == 1 and field in err and "Traceback" not in err, err
 
 
+def test_the_gravity_fit_follows_a_rewritten_file(made, tmp_path):
+    """The controller's gravity fit is cached per model file state, not per name: a file
+    rewritten with twice the gravity moment gets a fit of twice the torque."""
+    import os
+
+    from jointlab.experiments.hydraulic_common import gravity_model
+
+    _, model, _ = made
+    path = tmp_path / "m.json"
+    doc = json.loads(model.read_text())
+    path.write_text(json.dumps(doc))
+    p = experiments.get("hyd-step").resolve({"plant": str(path)})
+    before = gravity_model(p)
+    doc["plant"]["mgl_nm"] *= 2.0
+    path.write_text(json.dumps(doc))
+    st = path.stat()
+    os.utime(path, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000))  # a coarse clock
+    after = gravity_model(p)
+    th = np.linspace(-0.5, 1.0, 7)
+    np.testing.assert_allclose(after(th), 2.0 * before(th), rtol=1e-6)
+
+
 def test_corrupt_and_missing_files(made, tmp_path, capsys):
     cut = tmp_path / "cut.json"
     cut.write_text('{"format": "jointlab-model", "version": 1, "plant": {')

@@ -24,6 +24,7 @@ from jointlab.models import GravityModel
 from jointlab.plants import make_plant, option_params, plant_choices
 from jointlab.plants.base import HydraulicPlant
 from jointlab.plants.hydraulic_paper import HydraulicPaperParams
+from jointlab.plants.identified import file_state, is_model_file
 
 #: the conversion of controller to model valve units, derived from the paper's numbers
 DEFAULT_VALVE_RATIO = HydraulicPaperParams.from_paper().valve_ratio
@@ -123,13 +124,17 @@ def gravity_model(p: dict) -> GravityModel | None:
     if mode == "none":
         return None
     options = tuple(sorted(_plant_kwargs(p, perturbed=False).items()))
-    model = _fit_gravity(p["plant"], options, float(p["k_torque"]), mode)
+    # a model file's fit is keyed by its content's state too: a rewritten file is refitted
+    state = file_state(p["plant"]) if is_model_file(p["plant"]) else None
+    model = _fit_gravity(p["plant"], state, options, float(p["k_torque"]), mode)
     return model.scaled(1.0 + p["gravity_model_error"])
 
 
 @lru_cache(maxsize=512)
-def _fit_gravity(plant: str, options: tuple, k_torque: float, mode: str) -> GravityModel:
-    """The fit behind ``gravity_model`` (cached: batches rebuild it for every variant)."""
+def _fit_gravity(plant: str, state: tuple | None, options: tuple, k_torque: float,
+                 mode: str) -> GravityModel:
+    """The fit behind ``gravity_model`` (cached: batches rebuild it for every variant; state:
+    the model file's, part of the key only)."""
     nominal = make_plant(plant, **dict(options))
     th = np.linspace(*GRAVITY_FIT_RANGE_RAD, 60)
     support = np.array([-nominal.gravity_torque(float(x)) for x in th])

@@ -240,17 +240,23 @@ def model_from_document(name: str, doc: object, sha256: str = "") -> ModelFile:
 _SPECS: dict = {}
 
 
+def file_state(name: str) -> tuple | None:
+    """What identifies model file ``name``'s content for a cache: (path, name, size, time of
+    the last change [ns]); None if it cannot be read."""
+    p = Path(name)
+    try:
+        st = p.stat()
+    except OSError:
+        return None
+    return (str(p.resolve()), name, st.st_size, st.st_mtime_ns)
+
+
 def file_spec(name: str):
     """The ``PlantSpec`` of model file ``name`` (read once per file state: path, size and
     modification time)."""
     from jointlab.plants import PlantSpec
 
-    p = Path(name)
-    try:
-        st = p.stat()
-        key = (str(p.resolve()), name, st.st_size, st.st_mtime_ns)
-    except OSError:
-        key = None
+    key = file_state(name)
     if key is not None and key in _SPECS:
         return _SPECS[key]
     model = read_model_file(name)
