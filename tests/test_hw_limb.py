@@ -195,17 +195,23 @@ class _Fake:
         self.writes.append(np.asarray(u).copy())
 
 
-@pytest.mark.parametrize("field, value, what", [
-    ("theta_dot", 50.0, "velocity limit"), ("tau", 1e4, "torque limit"),
-    ("theta", float("nan"), "non-finite measurement")])
-def test_monitor_names_the_joint_that_broke_a_limit(field, value, what):
+def _leg_monitor():
+    """The leg's monitor on a fake driver, holding still at q: (driver, monitor, q [rad],
+    gravity torque [N m], reference)."""
     built = experiments.build_cases("leg-stiffness", {})
     plant = built.cases[0].plant
     drv = _Fake()
     mon = LimbSafetyMonitor(built.cases[0].controller, drv, limb_limits(plant))
     q = np.array([0.6, 1.2])
-    tau = plant.gravity_torque(q)
     ref = Reference(q, np.zeros(2), np.zeros(2), np.zeros(2))
+    return drv, mon, q, plant.gravity_torque(q), ref
+
+
+@pytest.mark.parametrize("field, value, what", [
+    ("theta_dot", 50.0, "velocity limit"), ("tau", 1e4, "torque limit"),
+    ("theta", float("nan"), "non-finite measurement")])
+def test_monitor_names_the_joint_that_broke_a_limit(field, value, what):
+    drv, mon, q, tau, ref = _leg_monitor()
     for k in range(3):
         drv.meas_time_s = k * 1e-3
         cmd = mon.cycle(k, JointState(q, np.zeros(2), tau), ref)
@@ -229,13 +235,7 @@ def test_monitor_names_the_joint_that_broke_a_limit(field, value, what):
 def test_limb_monitor_times_its_loop_as_the_joint_does(latencies, what):
     """The limb's round-trip check is the single joint's: a non-finite round trip stops at
     once (not counted as one slow sample), a slow loop after ``latency_samples``."""
-    built = experiments.build_cases("leg-stiffness", {})
-    plant = built.cases[0].plant
-    drv = _Fake()
-    mon = LimbSafetyMonitor(built.cases[0].controller, drv, limb_limits(plant))
-    q = np.array([0.6, 1.2])
-    tau = plant.gravity_torque(q)
-    ref = Reference(q, np.zeros(2), np.zeros(2), np.zeros(2))
+    drv, mon, q, tau, ref = _leg_monitor()
     for k, lat in enumerate(latencies):
         drv.meas_time_s, drv.latency_s = k * 1e-3, lat
         mon.cycle(k, JointState(q, np.zeros(2), tau), ref)
