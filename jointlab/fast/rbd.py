@@ -44,6 +44,13 @@ from jointlab.errors import JointlabError
 from jointlab.fast.lanes import vsincos
 
 
+#: the compiled public functions: they allocate nothing, so they are compiled without
+#: numba's runtime (NRT), whose reference counting of each array read from the Chain and
+#: Work tuples (a locked atomic increment and decrement per array, ~30-110 a call) cost a
+#: sub-step ~0.15-0.5 us; the kernel calls them with its own (counted) arrays
+_nonrt = numba.njit(cache=True, _nrt=False)
+
+
 class Chain(NamedTuple):
     """A tree of n hinge links (MuJoCo's joint order; a parent precedes its children) and
     the frame table of MuJoCo's bodies. Link frames are MuJoCo's body frames (for a body
@@ -89,6 +96,9 @@ class Work(NamedTuple):
     f: np.ndarray    # (n, 6) spatial forces (moment about the origin, force)
     M: np.ndarray    # (n, n)
     f1: np.ndarray   # (n,) right-hand side, then qdd
+    IA: np.ndarray   # (n, 21) articulated inertias (``_step``: [[A, B], [B^T, C]], A and C
+    #                  as xx yy zz xy xz yz, B row-major)
+    U: np.ndarray    # (n, 7) IA S of each joint, then 1 / D
     B: np.ndarray    # (3, 3) scratch
     T: np.ndarray    # (3, 3) scratch
 
@@ -193,8 +203,8 @@ def make_work(ch: Chain) -> Work:
     n = ch.parent.shape[0]
     return Work(np.zeros((n, 3, 3)), np.zeros((n, 3)), np.zeros((n, 4)), np.zeros((n, 6)),
                 np.zeros((n, 10)), np.zeros((n, 10)), np.zeros((n, 6)), np.zeros((n, 6)),
-                np.zeros((n, 6)), np.zeros((n, n)), np.zeros(n), np.zeros((3, 3)),
-                np.zeros((3, 3)))
+                np.zeros((n, 6)), np.zeros((n, n)), np.zeros(n), np.zeros((n, 21)),
+                np.zeros((n, 7)), np.zeros((3, 3)), np.zeros((3, 3)))
 
 
 @numba.njit(cache=True, inline="always")
@@ -225,7 +235,7 @@ def _link_quat(ch, w, i, th):
     w.q4[i, 0], w.q4[i, 1], w.q4[i, 2], w.q4[i, 3] = t0, t1, t2, t3
 
 
-@numba.njit(cache=True)
+@_nonrt
 def link_quaternions(ch, q, w):
     """The links' world quaternions w.q4 at q [rad] (``frames(..., False)`` leaves them)."""
     for i in range(ch.parent.shape[0]):
@@ -377,7 +387,7 @@ def _rnea(ch, qd, w, c):
                 f[k, r] += f[i, r]
 
 
-@numba.njit(cache=True)
+@_nonrt
 def kinematics(ch, q, w, xpos, xmat, xquat, xipos):
     """World position [m], rotation matrix (3, 3) and quaternion (w, x, y, z) of every
     MuJoCo body (``data.xpos``, ``xmat``, ``xquat``; the world body 0 too) and each moving
@@ -426,28 +436,28 @@ def _body(ch, w, b, x, rot, quat):
     return k
 
 
-@numba.njit(cache=True)
+@_nonrt
 def mass_matrix(ch, q, w, M):
     """M(q) [kg m^2] (n, n) with the armature on its diagonal (``mj_fullM``), q [rad]."""
     _frames(ch, q, w, True, False)
     _crba(ch, w, M)
 
 
-@numba.njit(cache=True)
+@_nonrt
 def bias(ch, q, qd, w, c):
     """c = C(q, qd) qd + g(q) [N m] (MuJoCo's ``qfrc_bias``), q [rad], qd [rad/s]."""
     _frames(ch, q, w, True, False)
     _rnea(ch, qd, w, c)
 
 
-@numba.njit(cache=True)
+@_nonrt
 def gravity(ch, q, w, g):
     """g(q) [N m]: the joint torques that hold the chain still at q [rad] (O(n))."""
     _frames(ch, q, w, False, False)
     gravity_at_frames(ch, w, g)
 
 
-@numba.njit(cache=True)
+@_nonrt
 def frames(ch, q, w, quat):
     """What the ``*_at_frames`` functions read, at q [rad]: the link frames and axes, the
     bodies' spatial inertias and, with ``quat``, the link quaternions (else
@@ -455,7 +465,7 @@ def frames(ch, q, w, quat):
     _frames(ch, q, w, True, quat)
 
 
-@numba.njit(cache=True)
+@_nonrt
 def gravity_at_frames(ch, w, g):
     """g(q) [N m] from the frames in w (``frames`` at q), the masses of ch: ch may be
     another chain of the same kinematics (the controller's model of the robot whose frames
@@ -477,7 +487,7 @@ def gravity_at_frames(ch, w, g):
             - m * (z[i, 3] * gx + z[i, 4] * gy + z[i, 5] * gz)
 
 
-@numba.njit(cache=True)
+@_nonrt
 def euler_step(ch, q, qd, qfrc_applied, h, w):
     """One MuJoCo Euler sub-step h [s] in place on q [rad], qd [rad/s] under the joint
     torques qfrc_applied [N m]: qdd = (M + h diag(d))^-1 (tau - d qd - c) with d the dof
@@ -488,7 +498,7 @@ def euler_step(ch, q, qd, qfrc_applied, h, w):
     return _step(ch, q, qd, qfrc_applied, h, w)
 
 
-@numba.njit(cache=True)
+@_nonrt
 def euler_step_at_frames(ch, q, qd, qfrc_applied, h, w):
     """``euler_step`` with the frames and inertias in w already those of q (``frames``).
     (The public functions are compiled on their own and called by the limb kernel:
@@ -498,47 +508,144 @@ def euler_step_at_frames(ch, q, qd, qfrc_applied, h, w):
 
 
 @numba.njit(cache=True, inline="always")
+def _sym6(a0, a1, a2, a3, a4, a5, b0, b1, b2, b3, b4, b5, b6, b7, b8, c0, c1, c2, c3, c4, c5,
+          x0, x1, x2, x3, x4, x5):
+    """[[A, B], [B^T, C]] x (A, C symmetric: xx yy zz xy xz yz; B row-major) for the
+    motion x (``_step``'s articulated inertias)."""
+    return (a0 * x0 + a3 * x1 + a4 * x2 + b0 * x3 + b1 * x4 + b2 * x5,
+            a3 * x0 + a1 * x1 + a5 * x2 + b3 * x3 + b4 * x4 + b5 * x5,
+            a4 * x0 + a5 * x1 + a2 * x2 + b6 * x3 + b7 * x4 + b8 * x5,
+            b0 * x0 + b3 * x1 + b6 * x2 + c0 * x3 + c3 * x4 + c4 * x5,
+            b1 * x0 + b4 * x1 + b7 * x2 + c3 * x3 + c1 * x4 + c5 * x5,
+            b2 * x0 + b5 * x1 + b8 * x2 + c4 * x3 + c5 * x4 + c2 * x5)
+
+
+@numba.njit(cache=True, inline="always")
 def _step(ch, q, qd, qfrc_applied, h, w):
+    """The Euler sub-step by the articulated-body algorithm (world frame, about the
+    origin): each joint's inertia armature + h implicit damping in its D, which solves
+    (M + h diag(implicit)) qdd = tau - d qd - c exactly in exact arithmetic, O(n)."""
     n = ch.parent.shape[0]
     out = False
     for i in range(n):
         if ch.limited[i] and (q[i] < ch.lo[i] or q[i] > ch.hi[i]):
             out = True
-    _crba(ch, w, w.M)
-    _rnea(ch, qd, w, w.f1)
-    for i in range(n):
-        w.f1[i] = qfrc_applied[i] - ch.damping[i] * qd[i] - w.f1[i]
-        w.M[i, i] += h * ch.implicit[i]
-    # L D L^T in place (unit L below the diagonal, 1 / D on it), then the two solves
-    for j in range(n):
-        d = w.M[j, j]
-        for k in range(j):
-            d -= w.M[j, k] * w.M[k, j]  # L_jk (L_jk D_k): M[k, j] holds L_jk D_k
+    z, v, c, pA, IA, U, bI = w.z, w.v, w.a, w.f, w.IA, w.U, w.bI
+    du = w.f1
+    parent, gvec = ch.parent, ch.gravity
+    for i in range(n):  # velocities, velocity-product accelerations c, bias forces pA
+        k = parent[i]
+        s = qd[i]
+        s0, s1, s2, s3, s4, s5 = (z[i, 0] * s, z[i, 1] * s, z[i, 2] * s, z[i, 3] * s,
+                                  z[i, 4] * s, z[i, 5] * s)
+        if k >= 0:
+            w0, w1, w2 = v[k, 0] + s0, v[k, 1] + s1, v[k, 2] + s2
+            u0, u1, u2 = v[k, 3] + s3, v[k, 4] + s4, v[k, 5] + s5
+        else:
+            w0, w1, w2, u0, u1, u2 = s0, s1, s2, s3, s4, s5
+        v[i, 0], v[i, 1], v[i, 2], v[i, 3], v[i, 4], v[i, 5] = w0, w1, w2, u0, u1, u2
+        x0, x1, x2 = _cross(w0, w1, w2, s0, s1, s2)
+        y0, y1, y2 = _cross(w0, w1, w2, s3, s4, s5)
+        e0, e1, e2 = _cross(u0, u1, u2, s0, s1, s2)
+        c[i, 0], c[i, 1], c[i, 2] = x0, x1, x2
+        c[i, 3], c[i, 4], c[i, 5] = y0 + e0, y1 + e1, y2 + e2
+        h0, h1, h2, h3, h4, h5 = _apply(bI, i, w0, w1, w2, u0, u1, u2)
+        n0, n1, n2 = _cross(w0, w1, w2, h0, h1, h2)
+        m0, m1, m2 = _cross(u0, u1, u2, h3, h4, h5)
+        l0, l1, l2 = _cross(w0, w1, w2, h3, h4, h5)
+        pA[i, 0], pA[i, 1], pA[i, 2] = n0 + m0, n1 + m1, n2 + m2
+        pA[i, 3], pA[i, 4], pA[i, 5] = l0, l1, l2
+        m, hx, hy, hz = bI[i, 0], bI[i, 1], bI[i, 2], bI[i, 3]
+        # IA_i = [[I_O, [h]x], [[h]x^T, m 1]]: 6 + 9 + 6 numbers
+        IA[i, 0], IA[i, 1], IA[i, 2], IA[i, 3], IA[i, 4], IA[i, 5] = bI[i, 4], bI[i, 5], bI[i, 6], bI[i, 7], \
+            bI[i, 8], bI[i, 9]
+        IA[i, 6], IA[i, 7], IA[i, 8] = 0.0, -hz, hy
+        IA[i, 9], IA[i, 10], IA[i, 11] = hz, 0.0, -hx
+        IA[i, 12], IA[i, 13], IA[i, 14] = -hy, hx, 0.0
+        IA[i, 15], IA[i, 16], IA[i, 17], IA[i, 18], IA[i, 19], IA[i, 20] = m, m, m, 0.0, 0.0, 0.0
+    for i in range(n - 1, -1, -1):  # articulated inertias and bias forces, tip to root
+        # IA_i in registers (scalars: views or repeated array reads cost here)
+        A0, A1, A2, A3, A4, A5 = IA[i, 0], IA[i, 1], IA[i, 2], IA[i, 3], IA[i, 4], IA[i, 5]
+        B0, B1, B2, B3, B4 = IA[i, 6], IA[i, 7], IA[i, 8], IA[i, 9], IA[i, 10]
+        B5, B6, B7, B8 = IA[i, 11], IA[i, 12], IA[i, 13], IA[i, 14]
+        C0, C1, C2, C3, C4, C5 = (IA[i, 15], IA[i, 16], IA[i, 17], IA[i, 18], IA[i, 19],
+                                  IA[i, 20])
+        z0, z1, z2, z3, z4, z5 = z[i, 0], z[i, 1], z[i, 2], z[i, 3], z[i, 4], z[i, 5]
+        g0, g1, g2, g3, g4, g5 = _sym6(A0, A1, A2, A3, A4, A5, B0, B1, B2, B3, B4, B5, B6,
+                                       B7, B8, C0, C1, C2, C3, C4, C5,
+                                       z0, z1, z2, z3, z4, z5)
+        d = (z0 * g0 + z1 * g1 + z2 * g2 + z3 * g3 + z4 * g4 + z5 * g5 + ch.armature[i]
+             + h * ch.implicit[i])
         dinv = 1.0 / d
-        w.M[j, j] = dinv
-        for i in range(j + 1, n):
-            s = w.M[i, j]
-            for k in range(j):
-                s -= w.M[i, k] * w.M[k, j]
-            w.M[j, i] = s  # L_ij D_j, kept above the diagonal
-            w.M[i, j] = s * dinv
+        ui = (qfrc_applied[i] - ch.damping[i] * qd[i]
+              - (z0 * pA[i, 0] + z1 * pA[i, 1] + z2 * pA[i, 2] + z3 * pA[i, 3]
+                 + z4 * pA[i, 4] + z5 * pA[i, 5]))
+        U[i, 0], U[i, 1], U[i, 2], U[i, 3], U[i, 4], U[i, 5] = g0, g1, g2, g3, g4, g5
+        U[i, 6], du[i] = dinv, ui
+        k = parent[i]
+        if k < 0:
+            continue
+        e0, e1, e2, e3, e4, e5 = g0 * dinv, g1 * dinv, g2 * dinv, g3 * dinv, g4 * dinv, \
+            g5 * dinv
+        # I^a = IA - U U^T / D, added to the parent's
+        A0, A1, A2, A3, A4, A5 = (A0 - e0 * g0, A1 - e1 * g1, A2 - e2 * g2, A3 - e0 * g1,
+                                  A4 - e0 * g2, A5 - e1 * g2)
+        B0, B1, B2, B3, B4 = (B0 - e0 * g3, B1 - e0 * g4, B2 - e0 * g5, B3 - e1 * g3,
+                              B4 - e1 * g4)
+        B5, B6, B7, B8 = B5 - e1 * g5, B6 - e2 * g3, B7 - e2 * g4, B8 - e2 * g5
+        C0, C1, C2, C3, C4, C5 = (C0 - e3 * g3, C1 - e4 * g4, C2 - e5 * g5, C3 - e3 * g4,
+                                  C4 - e3 * g5, C5 - e4 * g5)
+        IA[k, 0] += A0
+        IA[k, 1] += A1
+        IA[k, 2] += A2
+        IA[k, 3] += A3
+        IA[k, 4] += A4
+        IA[k, 5] += A5
+        IA[k, 6] += B0
+        IA[k, 7] += B1
+        IA[k, 8] += B2
+        IA[k, 9] += B3
+        IA[k, 10] += B4
+        IA[k, 11] += B5
+        IA[k, 12] += B6
+        IA[k, 13] += B7
+        IA[k, 14] += B8
+        IA[k, 15] += C0
+        IA[k, 16] += C1
+        IA[k, 17] += C2
+        IA[k, 18] += C3
+        IA[k, 19] += C4
+        IA[k, 20] += C5
+        p0, p1, p2, p3, p4, p5 = _sym6(A0, A1, A2, A3, A4, A5, B0, B1, B2, B3, B4, B5, B6,
+                                       B7, B8, C0, C1, C2, C3, C4, C5, c[i, 0], c[i, 1],
+                                       c[i, 2], c[i, 3], c[i, 4], c[i, 5])
+        pA[k, 0] += pA[i, 0] + p0 + e0 * ui
+        pA[k, 1] += pA[i, 1] + p1 + e1 * ui
+        pA[k, 2] += pA[i, 2] + p2 + e2 * ui
+        pA[k, 3] += pA[i, 3] + p3 + e3 * ui
+        pA[k, 4] += pA[i, 4] + p4 + e4 * ui
+        pA[k, 5] += pA[i, 5] + p5 + e5 * ui
+    a = w.a  # accelerations, root to tip (c is overwritten by a: a_i = a_k + c_i + S qdd)
     for i in range(n):
-        s = w.f1[i]
-        for k in range(i):
-            s -= w.M[i, k] * w.f1[k]
-        w.f1[i] = s
-    for i in range(n - 1, -1, -1):
-        s = w.f1[i] * w.M[i, i]
-        for k in range(i + 1, n):
-            s -= w.M[k, i] * w.f1[k]
-        w.f1[i] = s
+        k = parent[i]
+        if k >= 0:
+            b0, b1, b2 = a[k, 0] + c[i, 0], a[k, 1] + c[i, 1], a[k, 2] + c[i, 2]
+            b3, b4, b5 = a[k, 3] + c[i, 3], a[k, 4] + c[i, 4], a[k, 5] + c[i, 5]
+        else:
+            b0, b1, b2 = c[i, 0], c[i, 1], c[i, 2]
+            b3, b4, b5 = c[i, 3] - gvec[0], c[i, 4] - gvec[1], c[i, 5] - gvec[2]
+        qdd = (du[i] - (U[i, 0] * b0 + U[i, 1] * b1 + U[i, 2] * b2 + U[i, 3] * b3
+                        + U[i, 4] * b4 + U[i, 5] * b5)) * U[i, 6]
+        a[i, 0], a[i, 1], a[i, 2] = b0 + z[i, 0] * qdd, b1 + z[i, 1] * qdd, b2 + z[i, 2] * qdd
+        a[i, 3], a[i, 4], a[i, 5] = b3 + z[i, 3] * qdd, b4 + z[i, 4] * qdd, b5 + z[i, 5] * qdd
+        du[i] = qdd
     for i in range(n):
-        qd[i] += h * w.f1[i]
+        qd[i] += h * du[i]
         q[i] += h * qd[i]
     return out
 
 
-@numba.njit(cache=True)
+@_nonrt
 def point_state(ch, q, qd, body, offset, w, x, v, jacp, jacr, quat, rot):
     """Fill x, v: the world position [m] and velocity [m/s] of the point ``offset`` [m]
     (body frame) of MuJoCo body ``body``, its 3 x n translational [m/rad] and rotational
@@ -548,7 +655,7 @@ def point_state(ch, q, qd, body, offset, w, x, v, jacp, jacr, quat, rot):
     point_at_frames(ch, qd, body, offset, w, x, v, jacp, jacr, quat, rot)
 
 
-@numba.njit(cache=True)
+@_nonrt
 def point_position_at_frames(ch, body, offset, w, x, rot):
     """The world position x [m] of the point ``offset`` [m] of MuJoCo body ``body`` and the
     body's rotation, from the link frames in w (no quaternions, velocity or Jacobians)."""
@@ -557,7 +664,7 @@ def point_position_at_frames(ch, body, offset, w, x, rot):
         x[r] += rot[r, 0] * offset[0] + rot[r, 1] * offset[1] + rot[r, 2] * offset[2]
 
 
-@numba.njit(cache=True)
+@_nonrt
 def point_at_frames(ch, qd, body, offset, w, x, v, jacp, jacr, quat, rot):
     """``point_state`` from the frames and quaternions in w (``frames``)."""
     k = _body(ch, w, body, x, rot, quat)
@@ -566,7 +673,7 @@ def point_at_frames(ch, qd, body, offset, w, x, v, jacp, jacr, quat, rot):
     _point_jacobian(ch, qd, k, w, x, v, jacp, jacr)
 
 
-@numba.njit(cache=True)
+@_nonrt
 def point_velocity_at_frames(ch, qd, body, offset, w, x, v, jacp, jacr, rot):
     """``point_at_frames`` without the body's quaternion (which needs ``link_quaternions``):
     x [m], v [m/s], the Jacobians and the body's rotation."""
