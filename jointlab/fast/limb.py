@@ -38,7 +38,7 @@ lltc_update = numba.njit(inline="always")(rebind(lltc_mod.lltc_update, {
 tbvc_update = fe.tbvc_update
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def electric_substep(u, pe, eidx, xe, h, hidx, bh, base, qpos, qvel, qa, va, qfrc, sd):
     """One sub-step h [s] of the actuators: the joint torques f = base [N m] (held actuator
     torques + external torques, joint order), less b theta_dot for the hydraulic joints
@@ -47,10 +47,11 @@ def electric_substep(u, pe, eidx, xe, h, hidx, bh, base, qpos, qvel, qa, va, qfr
     place; commands u [A], joint order), plus sd theta_dot (the link damping [N m s/rad] that
     MuJoCo integrates implicitly as the joint's damping: the net torque is the actuator's);
     written to qfrc (MuJoCo's dof order: qfrc[va[i]])."""
-    f = base.copy()
+    for i in range(base.shape[0]):  # (va is a permutation: no copy of base needed)
+        qfrc[va[i]] = base[i]
     for k in range(hidx.shape[0]):
         i = hidx[k]
-        f[i] -= bh[k] * qvel[va[i]]
+        qfrc[va[i]] -= bh[k] * qvel[va[i]]
     for k in range(eidx.shape[0]):
         i = eidx[k]
         p = pe[k]
@@ -58,12 +59,10 @@ def electric_substep(u, pe, eidx, xe, h, hidx, bh, base, qpos, qvel, qa, va, qfr
         cur, thm, omm, tau_s = actuator_substep(p, h, u[i], xe[k, el.X_I], xe[k, el.X_THM],
                                                 xe[k, el.X_OMM], th, om)
         xe[k, el.X_I], xe[k, el.X_THM], xe[k, el.X_OMM] = cur, thm, omm
-        f[i] += tau_s - link_friction(p, om) + sd[k] * om
-    for i in range(f.shape[0]):
-        qfrc[va[i]] = f[i]
+        qfrc[va[i]] += tau_s - link_friction(p, om) + sd[k] * om
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def sensor_updates(pe, eidx, xe, qpos, qvel, qa, va, noise):
     """The end of a period for each electric joint: the link's angle and velocity from MuJoCo
     into its state, the strain gauge's reading through ``sensor_update`` (noise [N m], one
@@ -76,7 +75,7 @@ def sensor_updates(pe, eidx, xe, qpos, qvel, qa, va, noise):
                                          noise[k])
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def lltc_joints(lp, st, err, k_d, tau_des, tau, u):
     """One LLTC period of each joint: lp (n, 8) the loops' kp, ki, i_max, dt, kd_ref, k_ff,
     kdt, alpha; st (n, 3) their state (integral [A], last torque [N m], rate [N m/s]),
@@ -89,7 +88,7 @@ def lltc_joints(lp, st, err, k_d, tau_des, tau, u):
             err[j], k_d[j], tau_des[j], tau[j], True)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def tbvc_joints(cp, st, tau_gm, theta, theta_dot, tau, omega_des, tau_des, u, tau_ref, k_d):
     """One TBVC period of each joint: cp (n, 11) the parameter vectors (``TBVC.vector``); st
     (n, 3) the state (integral [A], last torque [N m], rate [N m/s]) advanced in place; the
@@ -100,7 +99,7 @@ def tbvc_joints(cp, st, tau_gm, theta, theta_dot, tau, omega_des, tau_des, u, ta
             omega_des[j], tau_des[j])
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def all_below(x, limit):
     """Whether every |x| < limit (False at a NaN, as ``np.all(np.abs(x) < limit)``); the
     limb loop's divergence check without numpy's per-call overhead."""

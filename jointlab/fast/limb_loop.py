@@ -79,7 +79,7 @@ def _quat_sub(qa, qb, out):
     out[0], out[1], out[2] = ax * a, ay * a, az * a
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def _disturbance(dk, dp, off, body, t, ch, w, q, qd, wk, anchor, anchor_q, te, crow):
     """One period's joint torques te [N m] of the disturbance (``LinkContact.torque``) from
     the true state (its frames in w: ``rbd.frames``); crow: |F| [N], the point [m], F [N].
