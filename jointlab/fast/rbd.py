@@ -99,8 +99,6 @@ class Work(NamedTuple):
     IA: np.ndarray   # (n, 21) articulated inertias (``_step``: [[A, B], [B^T, C]], A and C
     #                  as xx yy zz xy xz yz, B row-major)
     U: np.ndarray    # (n, 7) IA S of each joint, then 1 / D
-    B: np.ndarray    # (3, 3) scratch
-    T: np.ndarray    # (3, 3) scratch
 
 
 def _quat_mat(q: np.ndarray) -> np.ndarray:
@@ -204,7 +202,7 @@ def make_work(ch: Chain) -> Work:
     return Work(np.zeros((n, 3, 3)), np.zeros((n, 3)), np.zeros((n, 4)), np.zeros((n, 6)),
                 np.zeros((n, 10)), np.zeros((n, 10)), np.zeros((n, 6)), np.zeros((n, 6)),
                 np.zeros((n, 6)), np.zeros((n, n)), np.zeros(n), np.zeros((n, 21)),
-                np.zeros((n, 7)), np.zeros((3, 3)), np.zeros((3, 3)))
+                np.zeros((n, 7)))
 
 
 @numba.njit(cache=True, inline="always")
@@ -245,8 +243,9 @@ def link_quaternions(ch, q, w):
 @numba.njit(cache=True, inline="always")
 def _frames(ch, q, w, inertia, quat):
     """Link frames (w.R, w.p), joint axes w.z; with ``inertia`` each body's spatial
-    inertia about the world origin (w.bI); with ``quat`` the link quaternions (w.q4)."""
-    R, p, z, bI, B, T = w.R, w.p, w.z, w.bI, w.B, w.T
+    inertia about the world origin (w.bI); with ``quat`` the link quaternions (w.q4).
+    (Each link's rotation in scalars, not written to w and read back.)"""
+    R, p, z, bI = w.R, w.p, w.z, w.bI
     # the arrays as locals: bound once, not per access inside the loops
     anchor, axp, com, inert = ch.anchor, ch.axp, ch.com, ch.inertia
     k0, k1, k2, mass, pa, parent, qpos0 = (ch.k0, ch.k1, ch.k2, ch.mass, ch.pa, ch.parent,
@@ -255,47 +254,79 @@ def _frames(ch, q, w, inertia, quat):
         th = q[i] - qpos0[i]
         s, c = vsincos(th)
         k = parent[i]
-        for r in range(3):
-            for col in range(3):
-                B[r, col] = c * k0[i, r, col] + s * k1[i, r, col] + k2[i, r, col]
-        for r in range(3):
-            if k >= 0:
-                pr0, pr1, pr2 = R[k, r, 0], R[k, r, 1], R[k, r, 2]
-                o = p[k, r] + pr0 * pa[i, 0] + pr1 * pa[i, 1] + pr2 * pa[i, 2]
-                z[i, r] = pr0 * axp[i, 0] + pr1 * axp[i, 1] + pr2 * axp[i, 2]
-            else:
-                pr0, pr1, pr2 = (1.0 if r == 0 else 0.0), (1.0 if r == 1 else 0.0), \
-                    (1.0 if r == 2 else 0.0)
-                o = pa[i, r]
-                z[i, r] = axp[i, r]
-            for col in range(3):
-                R[i, r, col] = pr0 * B[0, col] + pr1 * B[1, col] + pr2 * B[2, col]
-            p[i, r] = o - (R[i, r, 0] * anchor[i, 0] + R[i, r, 1] * anchor[i, 1]
-                           + R[i, r, 2] * anchor[i, 2])
-            z[i, 3 + r] = o  # the anchor, until the cross product below
-        z[i, 3], z[i, 4], z[i, 5] = _cross(z[i, 3], z[i, 4], z[i, 5], z[i, 0], z[i, 1], z[i, 2])
+        # B: the joint's rotation to the parent frame; R_i = R_k B
+        b00 = c * k0[i, 0, 0] + s * k1[i, 0, 0] + k2[i, 0, 0]
+        b01 = c * k0[i, 0, 1] + s * k1[i, 0, 1] + k2[i, 0, 1]
+        b02 = c * k0[i, 0, 2] + s * k1[i, 0, 2] + k2[i, 0, 2]
+        b10 = c * k0[i, 1, 0] + s * k1[i, 1, 0] + k2[i, 1, 0]
+        b11 = c * k0[i, 1, 1] + s * k1[i, 1, 1] + k2[i, 1, 1]
+        b12 = c * k0[i, 1, 2] + s * k1[i, 1, 2] + k2[i, 1, 2]
+        b20 = c * k0[i, 2, 0] + s * k1[i, 2, 0] + k2[i, 2, 0]
+        b21 = c * k0[i, 2, 1] + s * k1[i, 2, 1] + k2[i, 2, 1]
+        b22 = c * k0[i, 2, 2] + s * k1[i, 2, 2] + k2[i, 2, 2]
+        a0, a1, a2 = axp[i, 0], axp[i, 1], axp[i, 2]
+        e0, e1, e2 = pa[i, 0], pa[i, 1], pa[i, 2]
+        if k >= 0:
+            p00, p01, p02 = R[k, 0, 0], R[k, 0, 1], R[k, 0, 2]
+            p10, p11, p12 = R[k, 1, 0], R[k, 1, 1], R[k, 1, 2]
+            p20, p21, p22 = R[k, 2, 0], R[k, 2, 1], R[k, 2, 2]
+            o0 = p[k, 0] + p00 * e0 + p01 * e1 + p02 * e2
+            o1 = p[k, 1] + p10 * e0 + p11 * e1 + p12 * e2
+            o2 = p[k, 2] + p20 * e0 + p21 * e1 + p22 * e2
+            x0 = p00 * a0 + p01 * a1 + p02 * a2
+            x1 = p10 * a0 + p11 * a1 + p12 * a2
+            x2 = p20 * a0 + p21 * a1 + p22 * a2
+            r00 = p00 * b00 + p01 * b10 + p02 * b20
+            r01 = p00 * b01 + p01 * b11 + p02 * b21
+            r02 = p00 * b02 + p01 * b12 + p02 * b22
+            r10 = p10 * b00 + p11 * b10 + p12 * b20
+            r11 = p10 * b01 + p11 * b11 + p12 * b21
+            r12 = p10 * b02 + p11 * b12 + p12 * b22
+            r20 = p20 * b00 + p21 * b10 + p22 * b20
+            r21 = p20 * b01 + p21 * b11 + p22 * b21
+            r22 = p20 * b02 + p21 * b12 + p22 * b22
+        else:
+            o0, o1, o2, x0, x1, x2 = e0, e1, e2, a0, a1, a2
+            r00, r01, r02, r10, r11, r12 = b00, b01, b02, b10, b11, b12
+            r20, r21, r22 = b20, b21, b22
+        R[i, 0, 0], R[i, 0, 1], R[i, 0, 2] = r00, r01, r02
+        R[i, 1, 0], R[i, 1, 1], R[i, 1, 2] = r10, r11, r12
+        R[i, 2, 0], R[i, 2, 1], R[i, 2, 2] = r20, r21, r22
+        n0, n1, n2 = anchor[i, 0], anchor[i, 1], anchor[i, 2]
+        p0 = o0 - (r00 * n0 + r01 * n1 + r02 * n2)
+        p1 = o1 - (r10 * n0 + r11 * n1 + r12 * n2)
+        p2 = o2 - (r20 * n0 + r21 * n1 + r22 * n2)
+        p[i, 0], p[i, 1], p[i, 2] = p0, p1, p2
+        z[i, 0], z[i, 1], z[i, 2] = x0, x1, x2
+        z[i, 3], z[i, 4], z[i, 5] = _cross(o0, o1, o2, x0, x1, x2)  # anchor x axis
         if quat:
             _link_quat(ch, w, i, th)
         if inertia:
             m = mass[i]
-            c0, c1, c2 = _point(R, p, i, com[i, 0], com[i, 1], com[i, 2])
-            for r in range(3):  # T = R I_c, then R I_c R^T (symmetric)
-                for col in range(3):
-                    T[r, col] = (R[i, r, 0] * inert[i, 0, col] + R[i, r, 1]
-                                 * inert[i, 1, col] + R[i, r, 2] * inert[i, 2, col])
+            d0, d1, d2 = com[i, 0], com[i, 1], com[i, 2]
+            c0 = p0 + r00 * d0 + r01 * d1 + r02 * d2
+            c1 = p1 + r10 * d0 + r11 * d1 + r12 * d2
+            c2 = p2 + r20 * d0 + r21 * d1 + r22 * d2
+            j00, j11, j22 = inert[i, 0, 0], inert[i, 1, 1], inert[i, 2, 2]
+            j01, j02, j12 = inert[i, 0, 1], inert[i, 0, 2], inert[i, 1, 2]
+            # T = R I_c, then R I_c R^T (symmetric)
+            t00 = r00 * j00 + r01 * j01 + r02 * j02
+            t01 = r00 * j01 + r01 * j11 + r02 * j12
+            t02 = r00 * j02 + r01 * j12 + r02 * j22
+            t10 = r10 * j00 + r11 * j01 + r12 * j02
+            t11 = r10 * j01 + r11 * j11 + r12 * j12
+            t12 = r10 * j02 + r11 * j12 + r12 * j22
+            t20 = r20 * j00 + r21 * j01 + r22 * j02
+            t21 = r20 * j01 + r21 * j11 + r22 * j12
+            t22 = r20 * j02 + r21 * j12 + r22 * j22
             cc = c0 * c0 + c1 * c1 + c2 * c2
             bI[i, 0], bI[i, 1], bI[i, 2], bI[i, 3] = m, m * c0, m * c1, m * c2
-            bI[i, 4] = _rrt(T, R, i, 0, 0) + m * (cc - c0 * c0)
-            bI[i, 5] = _rrt(T, R, i, 1, 1) + m * (cc - c1 * c1)
-            bI[i, 6] = _rrt(T, R, i, 2, 2) + m * (cc - c2 * c2)
-            bI[i, 7] = _rrt(T, R, i, 0, 1) - m * c0 * c1
-            bI[i, 8] = _rrt(T, R, i, 0, 2) - m * c0 * c2
-            bI[i, 9] = _rrt(T, R, i, 1, 2) - m * c1 * c2
-
-
-@numba.njit(cache=True, inline="always")
-def _rrt(T, R, i, r, col):
-    return T[r, 0] * R[i, col, 0] + T[r, 1] * R[i, col, 1] + T[r, 2] * R[i, col, 2]
+            bI[i, 4] = t00 * r00 + t01 * r01 + t02 * r02 + m * (cc - c0 * c0)
+            bI[i, 5] = t10 * r10 + t11 * r11 + t12 * r12 + m * (cc - c1 * c1)
+            bI[i, 6] = t20 * r20 + t21 * r21 + t22 * r22 + m * (cc - c2 * c2)
+            bI[i, 7] = t00 * r10 + t01 * r11 + t02 * r12 - m * c0 * c1
+            bI[i, 8] = t00 * r20 + t01 * r21 + t02 * r22 - m * c0 * c2
+            bI[i, 9] = t10 * r20 + t11 * r21 + t12 * r22 - m * c1 * c2
 
 
 @numba.njit(cache=True, inline="always")
