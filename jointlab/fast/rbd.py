@@ -48,7 +48,7 @@ from jointlab.fast.lanes import vsincos
 #: numba's runtime (NRT), whose reference counting of each array read from the Chain and
 #: Work tuples (a locked atomic increment and decrement per array, ~30-110 a call) cost a
 #: sub-step ~0.15-0.5 us; the kernel calls them with its own (counted) arrays
-_nonrt = numba.njit(cache=True, _nrt=False)
+_nonrt = numba.njit(cache=True, _nrt=False, fastmath={"contract"})
 
 
 class Chain(NamedTuple):
