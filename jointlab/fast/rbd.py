@@ -99,6 +99,7 @@ class Work(NamedTuple):
     IA: np.ndarray   # (n, 21) articulated inertias (``_step``: [[A, B], [B^T, C]], A and C
     #                  as xx yy zz xy xz yz, B row-major)
     U: np.ndarray    # (n, 7) IA S of each joint, then 1 / D
+    sc: np.ndarray   # (2, n) sin, cos of each joint's angle q - qpos0
 
 
 def _quat_mat(q: np.ndarray) -> np.ndarray:
@@ -202,7 +203,7 @@ def make_work(ch: Chain) -> Work:
     return Work(np.zeros((n, 3, 3)), np.zeros((n, 3)), np.zeros((n, 4)), np.zeros((n, 6)),
                 np.zeros((n, 10)), np.zeros((n, 10)), np.zeros((n, 6)), np.zeros((n, 6)),
                 np.zeros((n, 6)), np.zeros((n, n)), np.zeros(n), np.zeros((n, 21)),
-                np.zeros((n, 7)))
+                np.zeros((n, 7)), np.zeros((2, n)))
 
 
 @numba.njit(cache=True, inline="always")
@@ -250,9 +251,13 @@ def _frames(ch, q, w, inertia, quat):
     anchor, axp, com, inert = ch.anchor, ch.axp, ch.com, ch.inertia
     k0, k1, k2, mass, pa, parent, qpos0 = (ch.k0, ch.k1, ch.k2, ch.mass, ch.pa, ch.parent,
                                            ch.qpos0)
-    for i in range(parent.shape[0]):
-        th = q[i] - qpos0[i]
-        s, c = vsincos(th)
+    sc = w.sc
+    n = parent.shape[0]
+    for i in range(n):  # apart from the chain's loop: vectorised (8 at once ~0.01 us)
+        s, c = vsincos(q[i] - qpos0[i])
+        sc[0, i], sc[1, i] = s, c
+    for i in range(n):
+        s, c = sc[0, i], sc[1, i]
         k = parent[i]
         # B: the joint's rotation to the parent frame; R_i = R_k B
         b00 = c * k0[i, 0, 0] + s * k1[i, 0, 0] + k2[i, 0, 0]
@@ -300,7 +305,7 @@ def _frames(ch, q, w, inertia, quat):
         z[i, 0], z[i, 1], z[i, 2] = x0, x1, x2
         z[i, 3], z[i, 4], z[i, 5] = _cross(o0, o1, o2, x0, x1, x2)  # anchor x axis
         if quat:
-            _link_quat(ch, w, i, th)
+            _link_quat(ch, w, i, q[i] - qpos0[i])
         if inertia:
             m = mass[i]
             d0, d1, d2 = com[i, 0], com[i, 1], com[i, 2]
@@ -543,12 +548,12 @@ def _sym6(a0, a1, a2, a3, a4, a5, b0, b1, b2, b3, b4, b5, b6, b7, b8, c0, c1, c2
           x0, x1, x2, x3, x4, x5):
     """[[A, B], [B^T, C]] x (A, C symmetric: xx yy zz xy xz yz; B row-major) for the
     motion x (``_step``'s articulated inertias)."""
-    return (a0 * x0 + a3 * x1 + a4 * x2 + b0 * x3 + b1 * x4 + b2 * x5,
-            a3 * x0 + a1 * x1 + a5 * x2 + b3 * x3 + b4 * x4 + b5 * x5,
-            a4 * x0 + a5 * x1 + a2 * x2 + b6 * x3 + b7 * x4 + b8 * x5,
-            b0 * x0 + b3 * x1 + b6 * x2 + c0 * x3 + c3 * x4 + c4 * x5,
-            b1 * x0 + b4 * x1 + b7 * x2 + c3 * x3 + c1 * x4 + c5 * x5,
-            b2 * x0 + b5 * x1 + b8 * x2 + c4 * x3 + c5 * x4 + c2 * x5)
+    return ((a0 * x0 + a3 * x1 + a4 * x2) + (b0 * x3 + b1 * x4 + b2 * x5),
+            (a3 * x0 + a1 * x1 + a5 * x2) + (b3 * x3 + b4 * x4 + b5 * x5),
+            (a4 * x0 + a5 * x1 + a2 * x2) + (b6 * x3 + b7 * x4 + b8 * x5),
+            (b0 * x0 + b3 * x1 + b6 * x2) + (c0 * x3 + c3 * x4 + c4 * x5),
+            (b1 * x0 + b4 * x1 + b7 * x2) + (c3 * x3 + c1 * x4 + c5 * x5),
+            (b2 * x0 + b5 * x1 + b8 * x2) + (c4 * x3 + c5 * x4 + c2 * x5))
 
 
 @numba.njit(cache=True, inline="always")
@@ -605,8 +610,8 @@ def _step(ch, q, qd, qfrc_applied, h, w):
         g0, g1, g2, g3, g4, g5 = _sym6(A0, A1, A2, A3, A4, A5, B0, B1, B2, B3, B4, B5, B6,
                                        B7, B8, C0, C1, C2, C3, C4, C5,
                                        z0, z1, z2, z3, z4, z5)
-        d = (z0 * g0 + z1 * g1 + z2 * g2 + z3 * g3 + z4 * g4 + z5 * g5 + ch.armature[i]
-             + h * ch.implicit[i])
+        d = ((z0 * g0 + z1 * g1 + z2 * g2) + (z3 * g3 + z4 * g4 + z5 * g5)
+             + (ch.armature[i] + h * ch.implicit[i]))
         dinv = 1.0 / d
         ui = (qfrc_applied[i] - ch.damping[i] * qd[i]
               - (z0 * pA[i, 0] + z1 * pA[i, 1] + z2 * pA[i, 2] + z3 * pA[i, 3]
@@ -665,8 +670,8 @@ def _step(ch, q, qd, qfrc_applied, h, w):
         else:
             b0, b1, b2 = c[i, 0], c[i, 1], c[i, 2]
             b3, b4, b5 = c[i, 3] - gvec[0], c[i, 4] - gvec[1], c[i, 5] - gvec[2]
-        qdd = (du[i] - (U[i, 0] * b0 + U[i, 1] * b1 + U[i, 2] * b2 + U[i, 3] * b3
-                        + U[i, 4] * b4 + U[i, 5] * b5)) * U[i, 6]
+        qdd = (du[i] - (U[i, 0] * b0 + U[i, 1] * b1 + U[i, 2] * b2)
+               - (U[i, 3] * b3 + U[i, 4] * b4 + U[i, 5] * b5)) * U[i, 6]
         a[i, 0], a[i, 1], a[i, 2] = b0 + z[i, 0] * qdd, b1 + z[i, 1] * qdd, b2 + z[i, 2] * qdd
         a[i, 3], a[i, 4], a[i, 5] = b3 + z[i, 3] * qdd, b4 + z[i, 4] * qdd, b5 + z[i, 5] * qdd
         du[i] = qdd
