@@ -215,6 +215,24 @@ def run_limb(ch, w, nom, wn, same_kin, pe, eidx, xe, h, n_sub, sd, noise, ckind,
         tau[i] = 0.0
     for e in range(ne):
         tau[eidx[e]] = xe[e, el.X_TAUF]
+    sw = (qa, hidx, bh, qfrc, base, te, te_sum, g, u, tau_des, tau, err, kd_out, crow,
+          anchor, anchor_q, om_ref, tau_ff, nrow, off)
+    return _periods(ch, w, nom, wn, same_kin, pe, eidx, xe, h, n_sub, sd, noise, ckind, lp,
+                    cp, st, kd_lltc, parts, kd_law, has_grav, ref, nsc, dt, t, dk, dp, body,
+                    q, qd, out, crow_out, xdiv, sw, wk)
+
+
+@numba.njit(cache=True, nogil=True, _nrt=False)
+def _periods(ch, w, nom, wn, same_kin, pe, eidx, xe, h, n_sub, sd, noise, ckind, lp, cp, st,
+             kd_lltc, parts, kd_law, has_grav, ref, nsc, dt, t, dk, dp, body, q, qd, out,
+             crow_out, xdiv, sw, wk):
+    """``run_limb``'s periods on its work arrays sw and wk (they allocate nothing, so
+    compiled without numba's runtime: no reference counts on the arrays in the loop)."""
+    (qa, hidx, bh, qfrc, base, te, te_sum, g, u, tau_des, tau, err, kd_out, crow, anchor,
+     anchor_q, om_ref, tau_ff, nrow, off) = sw
+    n = t.shape[0]
+    nj = q.shape[0]
+    ne = eidx.shape[0]
     for k in range(n):
         # the controller on the last measurement (q, qd, the sensed torques)
         # the frames of the state at the period's start: the controller's g(q) (the true
@@ -292,7 +310,7 @@ def _guard_cache() -> None:
     from jointlab import simulate as sim_mod
     from jointlab.fast._cache import guard
 
-    guard("limb_loop", [run_limb], [el, fl, rbd, sim_mod, contact_mod])
+    guard("limb_loop", [run_limb, _periods], [el, fl, rbd, sim_mod, contact_mod])
 
 
 _guard_cache()
