@@ -187,7 +187,6 @@ def run_limb(ch, w, nom, wn, same_kin, pe, eidx, xe, h, n_sub, sd, noise, ckind,
     dk, dp, body the disturbance; q, qd (nj,) the true state; out (n, 7, nj); crow_out
     (n, 7) the contact columns.
     """
-    n = t.shape[0]
     nj = q.shape[0]
     ne = eidx.shape[0]
     qa = np.arange(nj)

@@ -43,7 +43,6 @@ import numpy as np
 from jointlab.errors import JointlabError
 from jointlab.fast.lanes import vsincos
 
-
 #: the compiled public functions: they allocate nothing, so they are compiled without
 #: numba's runtime (NRT), whose reference counting of each array read from the Chain and
 #: Work tuples (a locked atomic increment and decrement per array, ~30-110 a call) cost a
@@ -593,8 +592,8 @@ def _step(ch, q, qd, qfrc_applied, h, w):
         pA[i, 3], pA[i, 4], pA[i, 5] = l0, l1, l2
         m, hx, hy, hz = bI[i, 0], bI[i, 1], bI[i, 2], bI[i, 3]
         # IA_i = [[I_O, [h]x], [[h]x^T, m 1]]: 6 + 9 + 6 numbers
-        IA[i, 0], IA[i, 1], IA[i, 2], IA[i, 3], IA[i, 4], IA[i, 5] = bI[i, 4], bI[i, 5], bI[i, 6], bI[i, 7], \
-            bI[i, 8], bI[i, 9]
+        IA[i, 0], IA[i, 1], IA[i, 2] = bI[i, 4], bI[i, 5], bI[i, 6]
+        IA[i, 3], IA[i, 4], IA[i, 5] = bI[i, 7], bI[i, 8], bI[i, 9]
         IA[i, 6], IA[i, 7], IA[i, 8] = 0.0, -hz, hy
         IA[i, 9], IA[i, 10], IA[i, 11] = hz, 0.0, -hx
         IA[i, 12], IA[i, 13], IA[i, 14] = -hy, hx, 0.0
