@@ -12,6 +12,9 @@ import hashlib
 import types
 from pathlib import Path
 from types import ModuleType
+from typing import Any
+
+import numba
 
 
 def rebind(fn, deps: dict, name: str | None = None):
@@ -23,6 +26,15 @@ def rebind(fn, deps: dict, name: str | None = None):
     if name is not None:
         f.__qualname__ = name
     return f
+
+
+def njit_nonrt(**options: Any) -> Any:
+    """``numba.njit(cache=True, **options)`` without numba's runtime (NRT), for a compiled
+    function that allocates nothing: its reference counting of each array it reads from a
+    tuple or takes a view of (a locked atomic increment and decrement each) is then gone.
+    (Arrays passed in are borrowed either way; such a function cannot allocate.)"""
+    opts: dict[str, Any] = {"cache": True, "_nrt": False, **options}
+    return numba.njit(**opts)
 
 
 def guard(tag: str, dispatchers: list, modules: list[ModuleType]) -> None:

@@ -23,7 +23,7 @@ from jointlab.control import laws
 from jointlab.control import lltc as lltc_mod
 from jointlab.control import tbvc as tb
 from jointlab.fast import electric as fe
-from jointlab.fast._cache import rebind
+from jointlab.fast._cache import njit_nonrt, rebind
 from jointlab.plants import electric as el
 
 #: the single joint's plant parts, compiled as written (inlined into the kernels)
@@ -38,7 +38,7 @@ lltc_update = numba.njit(inline="always")(rebind(lltc_mod.lltc_update, {
 tbvc_update = fe.tbvc_update
 
 
-@numba.njit(cache=True, _nrt=False)
+@njit_nonrt()
 def electric_substep(u, pe, eidx, xe, h, hidx, bh, base, qpos, qvel, qa, va, qfrc, sd):
     """One sub-step h [s] of the actuators: the joint torques f = base [N m] (held actuator
     torques + external torques, joint order), less b theta_dot for the hydraulic joints
@@ -62,7 +62,7 @@ def electric_substep(u, pe, eidx, xe, h, hidx, bh, base, qpos, qvel, qa, va, qfr
         qfrc[va[i]] += tau_s - link_friction(p, om) + sd[k] * om
 
 
-@numba.njit(cache=True, _nrt=False)
+@njit_nonrt()
 def sensor_updates(pe, eidx, xe, qpos, qvel, qa, va, noise):
     """The end of a period for each electric joint: the link's angle and velocity from MuJoCo
     into its state, the strain gauge's reading through ``sensor_update`` (noise [N m], one
@@ -75,7 +75,7 @@ def sensor_updates(pe, eidx, xe, qpos, qvel, qa, va, noise):
                                          noise[k])
 
 
-@numba.njit(cache=True, _nrt=False)
+@njit_nonrt()
 def lltc_joints(lp, st, err, k_d, tau_des, tau, u):
     """One LLTC period of each joint: lp (n, 8) the loops' kp, ki, i_max, dt, kd_ref, k_ff,
     kdt, alpha; st (n, 3) their state (integral [A], last torque [N m], rate [N m/s]),
@@ -88,7 +88,7 @@ def lltc_joints(lp, st, err, k_d, tau_des, tau, u):
             err[j], k_d[j], tau_des[j], tau[j], True)
 
 
-@numba.njit(cache=True, _nrt=False)
+@njit_nonrt()
 def tbvc_joints(cp, st, tau_gm, theta, theta_dot, tau, omega_des, tau_des, u, tau_ref, k_d):
     """One TBVC period of each joint: cp (n, 11) the parameter vectors (``TBVC.vector``); st
     (n, 3) the state (integral [A], last torque [N m], rate [N m/s]) advanced in place; the
@@ -99,7 +99,7 @@ def tbvc_joints(cp, st, tau_gm, theta, theta_dot, tau, omega_des, tau_des, u, ta
             omega_des[j], tau_des[j])
 
 
-@numba.njit(cache=True, _nrt=False)
+@njit_nonrt()
 def all_below(x, limit):
     """Whether every |x| < limit (False at a NaN, as ``np.all(np.abs(x) < limit)``); the
     limb loop's divergence check without numpy's per-call overhead."""

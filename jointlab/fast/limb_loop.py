@@ -33,6 +33,7 @@ import numpy as np
 
 from jointlab.fast import limb as fl
 from jointlab.fast import rbd
+from jointlab.fast._cache import njit_nonrt
 from jointlab.fast.electric import contact_torque
 from jointlab.fast.jobs import Unsupported
 from jointlab.log import Log
@@ -79,7 +80,7 @@ def _quat_sub(qa, qb, out):
     out[0], out[1], out[2] = ax * a, ay * a, az * a
 
 
-@numba.njit(cache=True, _nrt=False)
+@njit_nonrt()
 def _disturbance(dk, dp, off, body, t, ch, w, q, qd, wk, anchor, anchor_q, te, crow):
     """One period's joint torques te [N m] of the disturbance (``LinkContact.torque``) from
     the true state (its frames in w: ``rbd.frames``); crow: |F| [N], the point [m], F [N].
@@ -221,7 +222,7 @@ def run_limb(ch, w, nom, wn, same_kin, pe, eidx, xe, h, n_sub, sd, noise, ckind,
                     q, qd, out, crow_out, xdiv, sw, wk)
 
 
-@numba.njit(cache=True, nogil=True, _nrt=False)
+@njit_nonrt(nogil=True)
 def _periods(ch, w, nom, wn, same_kin, pe, eidx, xe, h, n_sub, sd, noise, ckind, lp, cp, st,
              kd_lltc, parts, kd_law, has_grav, ref, nsc, dt, t, dk, dp, body, q, qd, out,
              crow_out, xdiv, sw, wk):

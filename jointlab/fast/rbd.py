@@ -1,8 +1,8 @@
 """Compiled rigid-body dynamics of a tree of hinge joints that reproduce MuJoCo's Euler step.
 
-``chain_from_mujoco(m)`` reads a compiled ``mujoco.MjModel`` into a ``Chain`` (a NamedTuple
-of arrays, which numba reads as a tuple); the ``@njit`` functions below compute, in MuJoCo's
-conventions and units (rad, rad/s, m, kg, N m, s):
+``chain_from_mujoco(m)`` (``jointlab.fast.rbd_chain``) reads a compiled ``mujoco.MjModel``
+into a ``Chain`` (a NamedTuple of arrays, which numba reads as a tuple); the ``@njit``
+functions below compute, in MuJoCo's conventions and units (rad, rad/s, m, kg, N m, s):
 
 * ``kinematics``: each MuJoCo body's world position, rotation matrix, quaternion and centre
   of mass (``data.xpos``, ``xmat``, ``xquat``, ``xipos``);
@@ -16,12 +16,17 @@ conventions and units (rad, rad/s, m, kg, N m, s):
 
 Formulation: world-frame spatial algebra about the world origin. Spatial velocities of
 bodies add along the tree without transforms, composite inertias add as 10 numbers, and each
-entry of M is one 6-vector dot product, so kinematics + CRBA + RNEA is ~O(n^2) of cheap
-scalar work; M + h diag(damping) is then factored by a dense Cholesky (n ~ 10: the tree's
-sparsity saves little) and one solve gives qdd. ABA with h*damping added to each joint's
-inertia would be O(n) but needs a 6x6 articulated inertia per body (a rank-1 update each);
-at n <= ~10 that is likely no faster (not measured: ABA was not written) and gives no mass
-matrix for the controller.
+entry of M is one 6-vector dot product (CRBA, for ``mass_matrix``). The Euler step solves
+(M + h diag(damping)) qdd = tau - d qd - c by the articulated-body algorithm instead, with
+armature + h * damping in each joint's D (exactly that system in exact arithmetic, O(n), no M
+and no factorisation): at n = 8 it ran 5-9 % faster in the limb kernel than CRBA + RNEA +
+L D L^T (the backward pass's chain of divisions is its critical path).
+
+Compilation: the public functions allocate nothing and are compiled without numba's runtime
+(``_nonrt``; with it, each array read from the Chain / Work tuples was reference-counted by
+a locked atomic, ~0.2-0.5 us a sub-step) and with fused multiply-adds (``fastmath`` contract
+only: NaN and inf semantics kept). The joints' sin / cos are taken in their own loop ahead
+of the chain's, where they vectorise.
 
 Assumptions (checked by ``chain_from_mujoco``): every joint is a hinge, so nq == nv and dof
 i is joint i (MuJoCo numbers joints body by body in tree order, the joints of one body in
@@ -34,175 +39,25 @@ state) are not reproduced.
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
 
-import mujoco
 import numba
-import numpy as np
 
-from jointlab.errors import JointlabError
+from jointlab.fast._cache import njit_nonrt
 from jointlab.fast.lanes import vsincos
+from jointlab.fast.rbd_chain import (  # noqa: F401 (rbd's interface)
+    KINEMATIC_FIELDS,
+    Chain,
+    Work,
+    chain_from_mujoco,
+    make_work,
+    same_kinematics,
+)
 
 #: the compiled public functions: they allocate nothing, so they are compiled without
 #: numba's runtime (NRT), whose reference counting of each array read from the Chain and
-#: Work tuples (a locked atomic increment and decrement per array, ~30-110 a call) cost a
-#: sub-step ~0.15-0.5 us; the kernel calls them with its own (counted) arrays
-_nonrt = numba.njit(cache=True, _nrt=False, fastmath={"contract"})
-
-
-class Chain(NamedTuple):
-    """A tree of n hinge links (MuJoCo's joint order; a parent precedes its children) and
-    the frame table of MuJoCo's bodies. Link frames are MuJoCo's body frames (for a body
-    with several joints: one link per joint, the earlier ones massless)."""
-
-    parent: np.ndarray    # (n,) parent link, -1: the world
-    pa: np.ndarray        # (n, 3) joint anchor in the parent link frame [m]
-    axp: np.ndarray       # (n, 3) joint axis in the parent link frame (unit)
-    k0: np.ndarray        # (n, 3, 3) rotation to the parent frame = c k0 + s k1 + k2 ...
-    k1: np.ndarray        # ... at the angle q - qpos0 [rad] (Rodrigues, pre-multiplied)
-    k2: np.ndarray
-    qrot: np.ndarray      # (n, 4) fixed rotation to the parent link before the joint
-    axis: np.ndarray      # (n, 3) joint axis in the link frame (unit)
-    anchor: np.ndarray    # (n, 3) joint anchor in the link frame [m] (jnt_pos)
-    qpos0: np.ndarray     # (n,) joint reference [rad]
-    mass: np.ndarray      # (n,) link mass with its welded bodies [kg]
-    com: np.ndarray       # (n, 3) its centre of mass in the link frame [m]
-    inertia: np.ndarray   # (n, 3, 3) its inertia about the com, link axes [kg m^2]
-    armature: np.ndarray  # (n,) [kg m^2]
-    damping: np.ndarray   # (n,) dof damping [N m s/rad]
-    implicit: np.ndarray  # (n,) the damping Euler integrates implicitly (eulerdamp) [N m s/rad]
-    limited: np.ndarray   # (n,) 1 where MuJoCo's limit constraint acts
-    lo: np.ndarray        # (n,) joint range [rad]
-    hi: np.ndarray
-    gravity: np.ndarray   # (3,) [m/s^2]
-    body_link: np.ndarray  # (nbody,) the link each MuJoCo body is welded to, -1: the world
-    body_pos: np.ndarray   # (nbody, 3) its origin in that link's frame (world frame if -1) [m]
-    body_rot: np.ndarray   # (nbody, 3, 3) its rotation relative to that frame
-    body_quat: np.ndarray  # (nbody, 4) the same as a quaternion (w, x, y, z)
-
-
-class Work(NamedTuple):
-    """Work arrays of one chain (``make_work``): link frames, spatial quantities, M."""
-
-    R: np.ndarray    # (n, 3, 3) link rotations (world)
-    p: np.ndarray    # (n, 3) link origins [m]
-    q4: np.ndarray   # (n, 4) link quaternions
-    z: np.ndarray    # (n, 6) joint motion axes about the world origin (axis, anchor x axis)
-    bI: np.ndarray   # (n, 10) body inertia about the origin: m, m c (3), I_O (xx yy zz xy xz yz)
-    cI: np.ndarray   # (n, 10) composite inertia, same layout
-    v: np.ndarray    # (n, 6) spatial velocities
-    a: np.ndarray    # (n, 6) spatial accelerations (gravity as the base's)
-    f: np.ndarray    # (n, 6) spatial forces (moment about the origin, force)
-    M: np.ndarray    # (n, n)
-    f1: np.ndarray   # (n,) right-hand side, then qdd
-    IA: np.ndarray   # (n, 21) articulated inertias (``_step``: [[A, B], [B^T, C]], A and C
-    #                  as xx yy zz xy xz yz, B row-major)
-    U: np.ndarray    # (n, 7) IA S of each joint, then 1 / D
-    sc: np.ndarray   # (2, n) sin, cos of each joint's angle q - qpos0
-
-
-def _quat_mat(q: np.ndarray) -> np.ndarray:
-    r = np.zeros(9)
-    mujoco.mju_quat2Mat(r, np.asarray(q, float))
-    return r.reshape(3, 3)
-
-
-def chain_from_mujoco(m: mujoco.MjModel) -> Chain:
-    """The ``Chain`` of a compiled MjModel (its current masses, options and damping); a
-    JointlabError names what the compiled dynamics do not model."""
-    bad = [m.joint(j).name or f"#{j}" for j in range(m.njnt)
-           if m.jnt_type[j] != mujoco.mjtJoint.mjJNT_HINGE]
-    if bad:
-        raise JointlabError(f"joint {bad[0]!r} is not a hinge; the compiled rigid-body "
-                            "dynamics (jointlab.fast.rbd) take hinge joints only")
-    n = m.njnt
-    if m.nq != n or m.nv != n or any(m.jnt_dofadr[j] != j or m.jnt_qposadr[j] != j
-                                     for j in range(n)):
-        raise JointlabError(f"nq={m.nq}, nv={m.nv} for {n} hinge joints: expected dof i = "
-                            "joint i")
-    if m.opt.integrator != mujoco.mjtIntegrator.mjINT_EULER:
-        raise JointlabError(f"integrator={m.opt.integrator}: the compiled step reproduces "
-                            "MuJoCo's Euler integrator only")
-    off = [name for name, v in (
-        ("joint stiffness", np.any(m.jnt_stiffness)), ("friction loss", np.any(
-            m.dof_frictionloss)), ("equality constraints", m.neq), ("tendons", m.ntendon),
-        ("actuators", m.nu), ("gravity compensation", np.any(m.body_gravcomp)),
-        ("fluid forces", m.opt.density or m.opt.viscosity or np.any(m.opt.wind)),
-        ("contacts", not m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONTACT and
-         np.any(m.geom_contype | m.geom_conaffinity))) if v]
-    if off:
-        raise JointlabError(f"the model has {', '.join(off)}; the compiled rigid-body "
-                            "dynamics model none")
-    dis = int(m.opt.disableflags)
-    link = np.full(m.nbody, -1, np.int64)
-    bpos, brot = np.zeros((m.nbody, 3)), np.tile(np.eye(3), (m.nbody, 1, 1))
-    bquat = np.tile([1.0, 0, 0, 0], (m.nbody, 1))
-    parent: list = []
-    pos: list = []
-    rot: list = []
-    quat: list = []
-    for b in range(1, m.nbody):
-        pb = m.body_parentid[b]  # the body's pose in its parent's link frame
-        q_rel = np.zeros(4)
-        mujoco.mju_mulQuat(q_rel, bquat[pb], m.body_quat[b])
-        p_rel, r_rel, lk = bpos[pb] + brot[pb] @ m.body_pos[b], _quat_mat(q_rel), link[pb]
-        for k in range(m.body_jntnum[b]):
-            j = m.body_jntadr[b] + k
-            for lst, val in ((parent, lk), (pos, p_rel), (rot, r_rel), (quat, q_rel)):
-                lst.append(val)
-            p_rel, r_rel, q_rel, lk = np.zeros(3), np.eye(3), np.array([1.0, 0, 0, 0]), j
-        link[b], bpos[b], brot[b], bquat[b] = lk, p_rel, r_rel, q_rel
-    mass, com, inertia = np.zeros(n), np.zeros((n, 3)), np.zeros((n, 3, 3))
-    for i in range(n):  # each link with the bodies welded to it (parallel axes)
-        bodies = [b for b in range(1, m.nbody) if link[b] == i and m.body_mass[b] > 0.0]
-        mb = m.body_mass[bodies]
-        cb = np.array([bpos[b] + brot[b] @ m.body_ipos[b] for b in bodies]).reshape(-1, 3)
-        mass[i] = mb.sum()
-        com[i] = mb @ cb / mass[i] if bodies else 0.0
-        for b, mk, ck in zip(bodies, mb, cb, strict=True):
-            rb, d = brot[b] @ _quat_mat(m.body_iquat[b]), ck - com[i]
-            inertia[i] += rb @ np.diag(m.body_inertia[b]) @ rb.T + mk * (d @ d * np.eye(3)
-                                                                         - np.outer(d, d))
-    axis, anchor = m.jnt_axis / np.linalg.norm(m.jnt_axis, axis=1)[:, None], m.jnt_pos.copy()
-    rot_a = np.array(rot).reshape(n, 3, 3)
-    k0, k1, k2 = np.zeros((n, 3, 3)), np.zeros((n, 3, 3)), np.zeros((n, 3, 3))
-    for i in range(n):
-        a = axis[i]
-        ax = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
-        k0[i], k1[i], k2[i] = rot_a[i] @ (np.eye(3) - np.outer(a, a)), rot_a[i] @ ax, \
-            rot_a[i] @ np.outer(a, a)
-    damping = np.zeros(n) if dis & mujoco.mjtDisableBit.mjDSBL_DAMPER else m.dof_damping.copy()
-    limited = (m.jnt_limited.astype(np.int64) if not dis & mujoco.mjtDisableBit.mjDSBL_LIMIT
-               else np.zeros(n, np.int64))
-    grav = np.zeros(3) if dis & mujoco.mjtDisableBit.mjDSBL_GRAVITY else m.opt.gravity.copy()
-    c = np.ascontiguousarray
-    return Chain(c(parent, np.int64).reshape(n), c(np.array(pos).reshape(n, 3) + np.einsum(
-        "nij,nj->ni", rot_a, anchor)), c(np.einsum("nij,nj->ni", rot_a, axis)), k0, k1, k2,
-        c(np.array(quat).reshape(n, 4)), c(axis), c(anchor), m.qpos0.copy(), mass, com,
-        inertia, m.dof_armature.copy(), damping,
-        np.zeros(n) if dis & mujoco.mjtDisableBit.mjDSBL_EULERDAMP else damping.copy(),
-        limited, m.jnt_range[:, 0].copy(), m.jnt_range[:, 1].copy(), grav, link, bpos,
-        c(brot), c(bquat))
-
-
-#: the fields of a Chain that fix its frames (kinematics), not its masses or damping
-KINEMATIC_FIELDS = ("parent", "pa", "axp", "k0", "k1", "k2", "qrot", "axis", "anchor", "qpos0",
-                    "body_link", "body_pos", "body_rot", "body_quat")
-
-
-def same_kinematics(a: Chain, b: Chain) -> bool:
-    """Whether two chains have the same frames at every q (a robot and its model with other
-    masses): then one ``frames`` serves both."""
-    return all(np.array_equal(getattr(a, f), getattr(b, f)) for f in KINEMATIC_FIELDS)
-
-
-def make_work(ch: Chain) -> Work:
-    """Work arrays for the functions below (allocate once per chain)."""
-    n = ch.parent.shape[0]
-    return Work(np.zeros((n, 3, 3)), np.zeros((n, 3)), np.zeros((n, 4)), np.zeros((n, 6)),
-                np.zeros((n, 10)), np.zeros((n, 10)), np.zeros((n, 6)), np.zeros((n, 6)),
-                np.zeros((n, 6)), np.zeros((n, n)), np.zeros(n), np.zeros((n, 21)),
-                np.zeros((n, 7)), np.zeros((2, n)))
+#: Work tuples (~30-110 locked atomics a call) cost a sub-step ~0.15-0.5 us; with fused
+#: multiply-adds (contract only: NaN and inf kept)
+_nonrt = njit_nonrt(fastmath={"contract"})
 
 
 @numba.njit(cache=True, inline="always")
