@@ -188,6 +188,7 @@ def run_limb(ch, w, nom, wn, same_kin, pe, eidx, xe, h, n_sub, sd, noise, ckind,
     dk, dp, body the disturbance; q, qd (nj,) the true state; out (n, 7, nj); crow_out
     (n, 7) the contact columns.
     """
+    n = t.shape[0]
     nj = q.shape[0]
     ne = eidx.shape[0]
     qa = np.arange(nj)
@@ -215,21 +216,25 @@ def run_limb(ch, w, nom, wn, same_kin, pe, eidx, xe, h, n_sub, sd, noise, ckind,
         tau[i] = 0.0
     for e in range(ne):
         tau[eidx[e]] = xe[e, el.X_TAUF]
+    ts = np.empty(n * nsc)  # each sub-period's start [s], as simulate_limb adds it
+    for k in range(n):
+        for s in range(nsc):
+            ts[k * nsc + s] = t[k] + s * dt
     sw = (qa, hidx, bh, qfrc, base, te, te_sum, g, u, tau_des, tau, err, kd_out, crow,
-          anchor, anchor_q, om_ref, tau_ff, nrow, off)
+          anchor, anchor_q, om_ref, tau_ff, nrow, off, ts)
     return _periods(ch, w, nom, wn, same_kin, pe, eidx, xe, h, n_sub, sd, noise, ckind, lp,
                     cp, st, kd_lltc, parts, kd_law, has_grav, ref, nsc, dt, t, dk, dp, body,
                     q, qd, out, crow_out, xdiv, sw, wk)
 
 
-@njit_nonrt(nogil=True)
+@njit_nonrt(nogil=True, fastmath={"contract"})
 def _periods(ch, w, nom, wn, same_kin, pe, eidx, xe, h, n_sub, sd, noise, ckind, lp, cp, st,
              kd_lltc, parts, kd_law, has_grav, ref, nsc, dt, t, dk, dp, body, q, qd, out,
              crow_out, xdiv, sw, wk):
     """``run_limb``'s periods on its work arrays sw and wk (they allocate nothing, so
     compiled without numba's runtime: no reference counts on the arrays in the loop)."""
     (qa, hidx, bh, qfrc, base, te, te_sum, g, u, tau_des, tau, err, kd_out, crow, anchor,
-     anchor_q, om_ref, tau_ff, nrow, off) = sw
+     anchor_q, om_ref, tau_ff, nrow, off, ts) = sw
     n = t.shape[0]
     nj = q.shape[0]
     ne = eidx.shape[0]
@@ -270,7 +275,7 @@ def _periods(ch, w, nom, wn, same_kin, pe, eidx, xe, h, n_sub, sd, noise, ckind,
         for s in range(nsc):
             if not fresh:
                 rbd.frames(ch, q, w, False)
-            _disturbance(dk, dp, off, body, t[k] + s * dt, ch, w, q, qd, wk, anchor, anchor_q,
+            _disturbance(dk, dp, off, body, ts[k * nsc + s], ch, w, q, qd, wk, anchor, anchor_q,
                          te, crow)
             for j in range(nj):
                 te_sum[j] += te[j]
@@ -278,11 +283,10 @@ def _periods(ch, w, nom, wn, same_kin, pe, eidx, xe, h, n_sub, sd, noise, ckind,
             for _ in range(n_sub):
                 fl.electric_substep(u, pe, eidx, xe, h, hidx, bh, base, q, qd, qa, qa, qfrc,
                                     sd)
-                if fresh:  # the frames are those of q
-                    stop = rbd.euler_step_at_frames(ch, q, qd, qfrc, h, w)
-                    fresh = False
-                else:
-                    stop = rbd.euler_step(ch, q, qd, qfrc, h, w)
+                if not fresh:  # else the frames are those of q
+                    rbd._frames(ch, q, w, True, False)
+                fresh = False
+                stop = rbd._step(ch, q, qd, qfrc, h, w)
                 if stop:
                     return STOP_ENGAGED
             for e in range(ne):
