@@ -242,7 +242,7 @@ def _periods(ch, w, nom, wn, same_kin, pe, eidx, xe, h, n_sub, sd, noise, ckind,
         # the controller on the last measurement (q, qd, the sensed torques)
         # the frames of the state at the period's start: the controller's g(q) (the true
         # angles are what it measures), the contact, the first sub-step all read them
-        rbd.frames(ch, q, w, False)
+        rbd._frames(ch, q, w, True, False)
         fresh = True
         if ckind == C_TBVC:
             if has_grav:
@@ -274,7 +274,7 @@ def _periods(ch, w, nom, wn, same_kin, pe, eidx, xe, h, n_sub, sd, noise, ckind,
             te_sum[j] = 0.0
         for s in range(nsc):
             if not fresh:
-                rbd.frames(ch, q, w, False)
+                rbd._frames(ch, q, w, True, False)
             _disturbance(dk, dp, off, body, ts[k * nsc + s], ch, w, q, qd, wk, anchor, anchor_q,
                          te, crow)
             for j in range(nj):
