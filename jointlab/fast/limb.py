@@ -75,7 +75,9 @@ def sensor_updates(pe, eidx, xe, qpos, qvel, qa, va, noise):
                                          noise[k])
 
 
-@njit_nonrt()
+# (not njit_nonrt: so compiled, its currents differed in the last bits from the per-joint
+# blocks' in tests/test_limb_speed.py's bit-for-bit test; not understood)
+@numba.njit(cache=True)
 def lltc_joints(lp, st, err, k_d, tau_des, tau, u):
     """One LLTC period of each joint: lp (n, 8) the loops' kp, ki, i_max, dt, kd_ref, k_ff,
     kdt, alpha; st (n, 3) their state (integral [A], last torque [N m], rate [N m/s]),

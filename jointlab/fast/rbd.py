@@ -391,9 +391,9 @@ def euler_step(ch, q, qd, qfrc_applied, h, w):
 @_nonrt
 def euler_step_at_frames(ch, q, qd, qfrc_applied, h, w):
     """``euler_step`` with the frames and inertias in w already those of q (``frames``).
-    (The public functions are compiled on their own and called by the limb kernel:
-    inlined into it, the kernel took ~47 s to compile cold instead of ~28 s, and ran ~5 %
-    slower.)"""
+    (The limb kernel inlines ``_frames`` and ``_step`` themselves: without numba's runtime
+    that was ~8 % faster than these calls, and compiles cold in ~28 s as before; with it,
+    inlining everything had cost ~47 s and ~5 %.)"""
     return _step(ch, q, qd, qfrc_applied, h, w)
 
 
