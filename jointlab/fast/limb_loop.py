@@ -227,7 +227,7 @@ def run_limb(ch, w, nom, wn, same_kin, pe, eidx, xe, h, n_sub, sd, noise, ckind,
                     q, qd, out, crow_out, xdiv, sw, wk)
 
 
-@njit_nonrt(nogil=True, fastmath={"contract"})
+@njit_nonrt(nogil=True)
 def _periods(ch, w, nom, wn, same_kin, pe, eidx, xe, h, n_sub, sd, noise, ckind, lp, cp, st,
              kd_lltc, parts, kd_law, has_grav, ref, nsc, dt, t, dk, dp, body, q, qd, out,
              crow_out, xdiv, sw, wk):

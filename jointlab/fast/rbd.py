@@ -57,7 +57,7 @@ from jointlab.fast.rbd_chain import (  # noqa: F401 (rbd's interface)
 #: numba's runtime (NRT), whose reference counting of each array read from the Chain and
 #: Work tuples (~30-110 locked atomics a call) cost a sub-step ~0.15-0.5 us; with fused
 #: multiply-adds (contract only: NaN and inf kept)
-_nonrt = njit_nonrt(fastmath={"contract"})
+_nonrt = njit_nonrt()
 
 
 @numba.njit(cache=True, inline="always")
