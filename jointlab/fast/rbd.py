@@ -24,9 +24,10 @@ L D L^T (the backward pass's chain of divisions is its critical path).
 
 Compilation: the public functions allocate nothing and are compiled without numba's runtime
 (``_nonrt``; with it, each array read from the Chain / Work tuples was reference-counted by
-a locked atomic, ~0.2-0.5 us a sub-step) and with fused multiply-adds (``fastmath`` contract
-only: NaN and inf semantics kept). The joints' sin / cos are taken in their own loop ahead
-of the chain's, where they vectorise.
+a locked atomic, ~0.2-0.5 us a sub-step). No fastmath: fused multiply-adds (contract) gave
+~10 %, but which products LLVM fuses follows the code around them, so the limb kernel's last
+bits then depended on what numba had compiled or cached before. The joints' sin / cos are
+taken in their own loop ahead of the chain's, where they vectorise.
 
 Assumptions (checked by ``chain_from_mujoco``): every joint is a hinge, so nq == nv and dof
 i is joint i (MuJoCo numbers joints body by body in tree order, the joints of one body in
@@ -55,8 +56,7 @@ from jointlab.fast.rbd_chain import (  # noqa: F401 (rbd's interface)
 
 #: the compiled public functions: they allocate nothing, so they are compiled without
 #: numba's runtime (NRT), whose reference counting of each array read from the Chain and
-#: Work tuples (~30-110 locked atomics a call) cost a sub-step ~0.15-0.5 us; with fused
-#: multiply-adds (contract only: NaN and inf kept)
+#: Work tuples (~30-110 locked atomics a call) cost a sub-step ~0.15-0.5 us
 _nonrt = njit_nonrt()
 
 
