@@ -188,7 +188,6 @@ def run_limb(ch, w, nom, wn, same_kin, pe, eidx, xe, h, n_sub, sd, noise, ckind,
     dk, dp, body the disturbance; q, qd (nj,) the true state; out (n, 7, nj); crow_out
     (n, 7) the contact columns.
     """
-    n = t.shape[0]
     nj = q.shape[0]
     ne = eidx.shape[0]
     qa = np.arange(nj)
@@ -216,12 +215,8 @@ def run_limb(ch, w, nom, wn, same_kin, pe, eidx, xe, h, n_sub, sd, noise, ckind,
         tau[i] = 0.0
     for e in range(ne):
         tau[eidx[e]] = xe[e, el.X_TAUF]
-    ts = np.empty(n * nsc)  # each sub-period's start [s], as simulate_limb adds it
-    for k in range(n):
-        for s in range(nsc):
-            ts[k * nsc + s] = t[k] + s * dt
     sw = (qa, hidx, bh, qfrc, base, te, te_sum, g, u, tau_des, tau, err, kd_out, crow,
-          anchor, anchor_q, om_ref, tau_ff, nrow, off, ts)
+          anchor, anchor_q, om_ref, tau_ff, nrow, off)
     return _periods(ch, w, nom, wn, same_kin, pe, eidx, xe, h, n_sub, sd, noise, ckind, lp,
                     cp, st, kd_lltc, parts, kd_law, has_grav, ref, nsc, dt, t, dk, dp, body,
                     q, qd, out, crow_out, xdiv, sw, wk)
@@ -234,7 +229,7 @@ def _periods(ch, w, nom, wn, same_kin, pe, eidx, xe, h, n_sub, sd, noise, ckind,
     """``run_limb``'s periods on its work arrays sw and wk (they allocate nothing, so
     compiled without numba's runtime: no reference counts on the arrays in the loop)."""
     (qa, hidx, bh, qfrc, base, te, te_sum, g, u, tau_des, tau, err, kd_out, crow, anchor,
-     anchor_q, om_ref, tau_ff, nrow, off, ts) = sw
+     anchor_q, om_ref, tau_ff, nrow, off) = sw
     n = t.shape[0]
     nj = q.shape[0]
     ne = eidx.shape[0]
@@ -275,7 +270,7 @@ def _periods(ch, w, nom, wn, same_kin, pe, eidx, xe, h, n_sub, sd, noise, ckind,
         for s in range(nsc):
             if not fresh:
                 rbd._frames(ch, q, w, True, False)
-            _disturbance(dk, dp, off, body, ts[k * nsc + s], ch, w, q, qd, wk, anchor, anchor_q,
+            _disturbance(dk, dp, off, body, t[k] + s * dt, ch, w, q, qd, wk, anchor, anchor_q,
                          te, crow)
             for j in range(nj):
                 te_sum[j] += te[j]
