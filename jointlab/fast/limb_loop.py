@@ -33,6 +33,7 @@ import numpy as np
 
 from jointlab.fast import limb as fl
 from jointlab.fast import rbd
+from jointlab.fast._cache import njit_nonrt
 from jointlab.fast.electric import contact_torque
 from jointlab.fast.jobs import Unsupported
 from jointlab.log import Log
@@ -79,7 +80,7 @@ def _quat_sub(qa, qb, out):
     out[0], out[1], out[2] = ax * a, ay * a, az * a
 
 
-@numba.njit(cache=True)
+@njit_nonrt()
 def _disturbance(dk, dp, off, body, t, ch, w, q, qd, wk, anchor, anchor_q, te, crow):
     """One period's joint torques te [N m] of the disturbance (``LinkContact.torque``) from
     the true state (its frames in w: ``rbd.frames``); crow: |F| [N], the point [m], F [N].
@@ -187,7 +188,6 @@ def run_limb(ch, w, nom, wn, same_kin, pe, eidx, xe, h, n_sub, sd, noise, ckind,
     dk, dp, body the disturbance; q, qd (nj,) the true state; out (n, 7, nj); crow_out
     (n, 7) the contact columns.
     """
-    n = t.shape[0]
     nj = q.shape[0]
     ne = eidx.shape[0]
     qa = np.arange(nj)
@@ -215,11 +215,29 @@ def run_limb(ch, w, nom, wn, same_kin, pe, eidx, xe, h, n_sub, sd, noise, ckind,
         tau[i] = 0.0
     for e in range(ne):
         tau[eidx[e]] = xe[e, el.X_TAUF]
+    sw = (qa, hidx, bh, qfrc, base, te, te_sum, g, u, tau_des, tau, err, kd_out, crow,
+          anchor, anchor_q, om_ref, tau_ff, nrow, off)
+    return _periods(ch, w, nom, wn, same_kin, pe, eidx, xe, h, n_sub, sd, noise, ckind, lp,
+                    cp, st, kd_lltc, parts, kd_law, has_grav, ref, nsc, dt, t, dk, dp, body,
+                    q, qd, out, crow_out, xdiv, sw, wk)
+
+
+@njit_nonrt(nogil=True)
+def _periods(ch, w, nom, wn, same_kin, pe, eidx, xe, h, n_sub, sd, noise, ckind, lp, cp, st,
+             kd_lltc, parts, kd_law, has_grav, ref, nsc, dt, t, dk, dp, body, q, qd, out,
+             crow_out, xdiv, sw, wk):
+    """``run_limb``'s periods on its work arrays sw and wk (they allocate nothing, so
+    compiled without numba's runtime: no reference counts on the arrays in the loop)."""
+    (qa, hidx, bh, qfrc, base, te, te_sum, g, u, tau_des, tau, err, kd_out, crow, anchor,
+     anchor_q, om_ref, tau_ff, nrow, off) = sw
+    n = t.shape[0]
+    nj = q.shape[0]
+    ne = eidx.shape[0]
     for k in range(n):
         # the controller on the last measurement (q, qd, the sensed torques)
         # the frames of the state at the period's start: the controller's g(q) (the true
         # angles are what it measures), the contact, the first sub-step all read them
-        rbd.frames(ch, q, w, False)
+        rbd._frames(ch, q, w, True, False)
         fresh = True
         if ckind == C_TBVC:
             if has_grav:
@@ -251,7 +269,7 @@ def run_limb(ch, w, nom, wn, same_kin, pe, eidx, xe, h, n_sub, sd, noise, ckind,
             te_sum[j] = 0.0
         for s in range(nsc):
             if not fresh:
-                rbd.frames(ch, q, w, False)
+                rbd._frames(ch, q, w, True, False)
             _disturbance(dk, dp, off, body, t[k] + s * dt, ch, w, q, qd, wk, anchor, anchor_q,
                          te, crow)
             for j in range(nj):
@@ -260,11 +278,10 @@ def run_limb(ch, w, nom, wn, same_kin, pe, eidx, xe, h, n_sub, sd, noise, ckind,
             for _ in range(n_sub):
                 fl.electric_substep(u, pe, eidx, xe, h, hidx, bh, base, q, qd, qa, qa, qfrc,
                                     sd)
-                if fresh:  # the frames are those of q
-                    stop = rbd.euler_step_at_frames(ch, q, qd, qfrc, h, w)
-                    fresh = False
-                else:
-                    stop = rbd.euler_step(ch, q, qd, qfrc, h, w)
+                if not fresh:  # else the frames are those of q
+                    rbd._frames(ch, q, w, True, False)
+                fresh = False
+                stop = rbd._step(ch, q, qd, qfrc, h, w)
                 if stop:
                     return STOP_ENGAGED
             for e in range(ne):
@@ -292,7 +309,7 @@ def _guard_cache() -> None:
     from jointlab import simulate as sim_mod
     from jointlab.fast._cache import guard
 
-    guard("limb_loop", [run_limb], [el, fl, rbd, sim_mod, contact_mod])
+    guard("limb_loop", [run_limb, _periods], [el, fl, rbd, sim_mod, contact_mod])
 
 
 _guard_cache()

@@ -1,8 +1,8 @@
 """Compiled rigid-body dynamics of a tree of hinge joints that reproduce MuJoCo's Euler step.
 
-``chain_from_mujoco(m)`` reads a compiled ``mujoco.MjModel`` into a ``Chain`` (a NamedTuple
-of arrays, which numba reads as a tuple); the ``@njit`` functions below compute, in MuJoCo's
-conventions and units (rad, rad/s, m, kg, N m, s):
+``chain_from_mujoco(m)`` (``jointlab.fast.rbd_chain``) reads a compiled ``mujoco.MjModel``
+into a ``Chain`` (a NamedTuple of arrays, which numba reads as a tuple); the ``@njit``
+functions below compute, in MuJoCo's conventions and units (rad, rad/s, m, kg, N m, s):
 
 * ``kinematics``: each MuJoCo body's world position, rotation matrix, quaternion and centre
   of mass (``data.xpos``, ``xmat``, ``xquat``, ``xipos``);
@@ -16,12 +16,18 @@ conventions and units (rad, rad/s, m, kg, N m, s):
 
 Formulation: world-frame spatial algebra about the world origin. Spatial velocities of
 bodies add along the tree without transforms, composite inertias add as 10 numbers, and each
-entry of M is one 6-vector dot product, so kinematics + CRBA + RNEA is ~O(n^2) of cheap
-scalar work; M + h diag(damping) is then factored by a dense Cholesky (n ~ 10: the tree's
-sparsity saves little) and one solve gives qdd. ABA with h*damping added to each joint's
-inertia would be O(n) but needs a 6x6 articulated inertia per body (a rank-1 update each);
-at n <= ~10 that is likely no faster (not measured: ABA was not written) and gives no mass
-matrix for the controller.
+entry of M is one 6-vector dot product (CRBA, for ``mass_matrix``). The Euler step solves
+(M + h diag(damping)) qdd = tau - d qd - c by the articulated-body algorithm instead, with
+armature + h * damping in each joint's D (exactly that system in exact arithmetic, O(n), no M
+and no factorisation): at n = 8 it ran 5-9 % faster in the limb kernel than CRBA + RNEA +
+L D L^T (the backward pass's chain of divisions is its critical path).
+
+Compilation: the public functions allocate nothing and are compiled without numba's runtime
+(``_nonrt``; with it, each array read from the Chain / Work tuples was reference-counted by
+a locked atomic, ~0.2-0.5 us a sub-step). No fastmath: fused multiply-adds (contract) gave
+~10 %, but which products LLVM fuses follows the code around them, so the limb kernel's last
+bits then depended on what numba had compiled or cached before. The joints' sin / cos are
+taken in their own loop ahead of the chain's, where they vectorise.
 
 Assumptions (checked by ``chain_from_mujoco``): every joint is a hinge, so nq == nv and dof
 i is joint i (MuJoCo numbers joints body by body in tree order, the joints of one body in
@@ -34,167 +40,24 @@ state) are not reproduced.
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
 
-import mujoco
 import numba
-import numpy as np
 
-from jointlab.errors import JointlabError
+from jointlab.fast._cache import njit_nonrt
 from jointlab.fast.lanes import vsincos
+from jointlab.fast.rbd_chain import (  # noqa: F401 (rbd's interface)
+    KINEMATIC_FIELDS,
+    Chain,
+    Work,
+    chain_from_mujoco,
+    make_work,
+    same_kinematics,
+)
 
-
-class Chain(NamedTuple):
-    """A tree of n hinge links (MuJoCo's joint order; a parent precedes its children) and
-    the frame table of MuJoCo's bodies. Link frames are MuJoCo's body frames (for a body
-    with several joints: one link per joint, the earlier ones massless)."""
-
-    parent: np.ndarray    # (n,) parent link, -1: the world
-    pa: np.ndarray        # (n, 3) joint anchor in the parent link frame [m]
-    axp: np.ndarray       # (n, 3) joint axis in the parent link frame (unit)
-    k0: np.ndarray        # (n, 3, 3) rotation to the parent frame = c k0 + s k1 + k2 ...
-    k1: np.ndarray        # ... at the angle q - qpos0 [rad] (Rodrigues, pre-multiplied)
-    k2: np.ndarray
-    qrot: np.ndarray      # (n, 4) fixed rotation to the parent link before the joint
-    axis: np.ndarray      # (n, 3) joint axis in the link frame (unit)
-    anchor: np.ndarray    # (n, 3) joint anchor in the link frame [m] (jnt_pos)
-    qpos0: np.ndarray     # (n,) joint reference [rad]
-    mass: np.ndarray      # (n,) link mass with its welded bodies [kg]
-    com: np.ndarray       # (n, 3) its centre of mass in the link frame [m]
-    inertia: np.ndarray   # (n, 3, 3) its inertia about the com, link axes [kg m^2]
-    armature: np.ndarray  # (n,) [kg m^2]
-    damping: np.ndarray   # (n,) dof damping [N m s/rad]
-    implicit: np.ndarray  # (n,) the damping Euler integrates implicitly (eulerdamp) [N m s/rad]
-    limited: np.ndarray   # (n,) 1 where MuJoCo's limit constraint acts
-    lo: np.ndarray        # (n,) joint range [rad]
-    hi: np.ndarray
-    gravity: np.ndarray   # (3,) [m/s^2]
-    body_link: np.ndarray  # (nbody,) the link each MuJoCo body is welded to, -1: the world
-    body_pos: np.ndarray   # (nbody, 3) its origin in that link's frame (world frame if -1) [m]
-    body_rot: np.ndarray   # (nbody, 3, 3) its rotation relative to that frame
-    body_quat: np.ndarray  # (nbody, 4) the same as a quaternion (w, x, y, z)
-
-
-class Work(NamedTuple):
-    """Work arrays of one chain (``make_work``): link frames, spatial quantities, M."""
-
-    R: np.ndarray    # (n, 3, 3) link rotations (world)
-    p: np.ndarray    # (n, 3) link origins [m]
-    q4: np.ndarray   # (n, 4) link quaternions
-    z: np.ndarray    # (n, 6) joint motion axes about the world origin (axis, anchor x axis)
-    bI: np.ndarray   # (n, 10) body inertia about the origin: m, m c (3), I_O (xx yy zz xy xz yz)
-    cI: np.ndarray   # (n, 10) composite inertia, same layout
-    v: np.ndarray    # (n, 6) spatial velocities
-    a: np.ndarray    # (n, 6) spatial accelerations (gravity as the base's)
-    f: np.ndarray    # (n, 6) spatial forces (moment about the origin, force)
-    M: np.ndarray    # (n, n)
-    f1: np.ndarray   # (n,) right-hand side, then qdd
-    B: np.ndarray    # (3, 3) scratch
-    T: np.ndarray    # (3, 3) scratch
-
-
-def _quat_mat(q: np.ndarray) -> np.ndarray:
-    r = np.zeros(9)
-    mujoco.mju_quat2Mat(r, np.asarray(q, float))
-    return r.reshape(3, 3)
-
-
-def chain_from_mujoco(m: mujoco.MjModel) -> Chain:
-    """The ``Chain`` of a compiled MjModel (its current masses, options and damping); a
-    JointlabError names what the compiled dynamics do not model."""
-    bad = [m.joint(j).name or f"#{j}" for j in range(m.njnt)
-           if m.jnt_type[j] != mujoco.mjtJoint.mjJNT_HINGE]
-    if bad:
-        raise JointlabError(f"joint {bad[0]!r} is not a hinge; the compiled rigid-body "
-                            "dynamics (jointlab.fast.rbd) take hinge joints only")
-    n = m.njnt
-    if m.nq != n or m.nv != n or any(m.jnt_dofadr[j] != j or m.jnt_qposadr[j] != j
-                                     for j in range(n)):
-        raise JointlabError(f"nq={m.nq}, nv={m.nv} for {n} hinge joints: expected dof i = "
-                            "joint i")
-    if m.opt.integrator != mujoco.mjtIntegrator.mjINT_EULER:
-        raise JointlabError(f"integrator={m.opt.integrator}: the compiled step reproduces "
-                            "MuJoCo's Euler integrator only")
-    off = [name for name, v in (
-        ("joint stiffness", np.any(m.jnt_stiffness)), ("friction loss", np.any(
-            m.dof_frictionloss)), ("equality constraints", m.neq), ("tendons", m.ntendon),
-        ("actuators", m.nu), ("gravity compensation", np.any(m.body_gravcomp)),
-        ("fluid forces", m.opt.density or m.opt.viscosity or np.any(m.opt.wind)),
-        ("contacts", not m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONTACT and
-         np.any(m.geom_contype | m.geom_conaffinity))) if v]
-    if off:
-        raise JointlabError(f"the model has {', '.join(off)}; the compiled rigid-body "
-                            "dynamics model none")
-    dis = int(m.opt.disableflags)
-    link = np.full(m.nbody, -1, np.int64)
-    bpos, brot = np.zeros((m.nbody, 3)), np.tile(np.eye(3), (m.nbody, 1, 1))
-    bquat = np.tile([1.0, 0, 0, 0], (m.nbody, 1))
-    parent: list = []
-    pos: list = []
-    rot: list = []
-    quat: list = []
-    for b in range(1, m.nbody):
-        pb = m.body_parentid[b]  # the body's pose in its parent's link frame
-        q_rel = np.zeros(4)
-        mujoco.mju_mulQuat(q_rel, bquat[pb], m.body_quat[b])
-        p_rel, r_rel, lk = bpos[pb] + brot[pb] @ m.body_pos[b], _quat_mat(q_rel), link[pb]
-        for k in range(m.body_jntnum[b]):
-            j = m.body_jntadr[b] + k
-            for lst, val in ((parent, lk), (pos, p_rel), (rot, r_rel), (quat, q_rel)):
-                lst.append(val)
-            p_rel, r_rel, q_rel, lk = np.zeros(3), np.eye(3), np.array([1.0, 0, 0, 0]), j
-        link[b], bpos[b], brot[b], bquat[b] = lk, p_rel, r_rel, q_rel
-    mass, com, inertia = np.zeros(n), np.zeros((n, 3)), np.zeros((n, 3, 3))
-    for i in range(n):  # each link with the bodies welded to it (parallel axes)
-        bodies = [b for b in range(1, m.nbody) if link[b] == i and m.body_mass[b] > 0.0]
-        mb = m.body_mass[bodies]
-        cb = np.array([bpos[b] + brot[b] @ m.body_ipos[b] for b in bodies]).reshape(-1, 3)
-        mass[i] = mb.sum()
-        com[i] = mb @ cb / mass[i] if bodies else 0.0
-        for b, mk, ck in zip(bodies, mb, cb, strict=True):
-            rb, d = brot[b] @ _quat_mat(m.body_iquat[b]), ck - com[i]
-            inertia[i] += rb @ np.diag(m.body_inertia[b]) @ rb.T + mk * (d @ d * np.eye(3)
-                                                                         - np.outer(d, d))
-    axis, anchor = m.jnt_axis / np.linalg.norm(m.jnt_axis, axis=1)[:, None], m.jnt_pos.copy()
-    rot_a = np.array(rot).reshape(n, 3, 3)
-    k0, k1, k2 = np.zeros((n, 3, 3)), np.zeros((n, 3, 3)), np.zeros((n, 3, 3))
-    for i in range(n):
-        a = axis[i]
-        ax = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
-        k0[i], k1[i], k2[i] = rot_a[i] @ (np.eye(3) - np.outer(a, a)), rot_a[i] @ ax, \
-            rot_a[i] @ np.outer(a, a)
-    damping = np.zeros(n) if dis & mujoco.mjtDisableBit.mjDSBL_DAMPER else m.dof_damping.copy()
-    limited = (m.jnt_limited.astype(np.int64) if not dis & mujoco.mjtDisableBit.mjDSBL_LIMIT
-               else np.zeros(n, np.int64))
-    grav = np.zeros(3) if dis & mujoco.mjtDisableBit.mjDSBL_GRAVITY else m.opt.gravity.copy()
-    c = np.ascontiguousarray
-    return Chain(c(parent, np.int64).reshape(n), c(np.array(pos).reshape(n, 3) + np.einsum(
-        "nij,nj->ni", rot_a, anchor)), c(np.einsum("nij,nj->ni", rot_a, axis)), k0, k1, k2,
-        c(np.array(quat).reshape(n, 4)), c(axis), c(anchor), m.qpos0.copy(), mass, com,
-        inertia, m.dof_armature.copy(), damping,
-        np.zeros(n) if dis & mujoco.mjtDisableBit.mjDSBL_EULERDAMP else damping.copy(),
-        limited, m.jnt_range[:, 0].copy(), m.jnt_range[:, 1].copy(), grav, link, bpos,
-        c(brot), c(bquat))
-
-
-#: the fields of a Chain that fix its frames (kinematics), not its masses or damping
-KINEMATIC_FIELDS = ("parent", "pa", "axp", "k0", "k1", "k2", "qrot", "axis", "anchor", "qpos0",
-                    "body_link", "body_pos", "body_rot", "body_quat")
-
-
-def same_kinematics(a: Chain, b: Chain) -> bool:
-    """Whether two chains have the same frames at every q (a robot and its model with other
-    masses): then one ``frames`` serves both."""
-    return all(np.array_equal(getattr(a, f), getattr(b, f)) for f in KINEMATIC_FIELDS)
-
-
-def make_work(ch: Chain) -> Work:
-    """Work arrays for the functions below (allocate once per chain)."""
-    n = ch.parent.shape[0]
-    return Work(np.zeros((n, 3, 3)), np.zeros((n, 3)), np.zeros((n, 4)), np.zeros((n, 6)),
-                np.zeros((n, 10)), np.zeros((n, 10)), np.zeros((n, 6)), np.zeros((n, 6)),
-                np.zeros((n, 6)), np.zeros((n, n)), np.zeros(n), np.zeros((3, 3)),
-                np.zeros((3, 3)))
+#: the compiled public functions: they allocate nothing, so they are compiled without
+#: numba's runtime (NRT), whose reference counting of each array read from the Chain and
+#: Work tuples (~30-110 locked atomics a call) cost a sub-step ~0.15-0.5 us
+_nonrt = njit_nonrt()
 
 
 @numba.njit(cache=True, inline="always")
@@ -225,7 +88,7 @@ def _link_quat(ch, w, i, th):
     w.q4[i, 0], w.q4[i, 1], w.q4[i, 2], w.q4[i, 3] = t0, t1, t2, t3
 
 
-@numba.njit(cache=True)
+@_nonrt
 def link_quaternions(ch, q, w):
     """The links' world quaternions w.q4 at q [rad] (``frames(..., False)`` leaves them)."""
     for i in range(ch.parent.shape[0]):
@@ -235,57 +98,94 @@ def link_quaternions(ch, q, w):
 @numba.njit(cache=True, inline="always")
 def _frames(ch, q, w, inertia, quat):
     """Link frames (w.R, w.p), joint axes w.z; with ``inertia`` each body's spatial
-    inertia about the world origin (w.bI); with ``quat`` the link quaternions (w.q4)."""
-    R, p, z, bI, B, T = w.R, w.p, w.z, w.bI, w.B, w.T
+    inertia about the world origin (w.bI); with ``quat`` the link quaternions (w.q4).
+    (Each link's rotation in scalars, not written to w and read back.)"""
+    R, p, z, bI = w.R, w.p, w.z, w.bI
     # the arrays as locals: bound once, not per access inside the loops
     anchor, axp, com, inert = ch.anchor, ch.axp, ch.com, ch.inertia
     k0, k1, k2, mass, pa, parent, qpos0 = (ch.k0, ch.k1, ch.k2, ch.mass, ch.pa, ch.parent,
                                            ch.qpos0)
-    for i in range(parent.shape[0]):
-        th = q[i] - qpos0[i]
-        s, c = vsincos(th)
+    sc = w.sc
+    n = parent.shape[0]
+    for i in range(n):  # apart from the chain's loop: vectorised (8 at once ~0.01 us)
+        s, c = vsincos(q[i] - qpos0[i])
+        sc[0, i], sc[1, i] = s, c
+    for i in range(n):
+        s, c = sc[0, i], sc[1, i]
         k = parent[i]
-        for r in range(3):
-            for col in range(3):
-                B[r, col] = c * k0[i, r, col] + s * k1[i, r, col] + k2[i, r, col]
-        for r in range(3):
-            if k >= 0:
-                pr0, pr1, pr2 = R[k, r, 0], R[k, r, 1], R[k, r, 2]
-                o = p[k, r] + pr0 * pa[i, 0] + pr1 * pa[i, 1] + pr2 * pa[i, 2]
-                z[i, r] = pr0 * axp[i, 0] + pr1 * axp[i, 1] + pr2 * axp[i, 2]
-            else:
-                pr0, pr1, pr2 = (1.0 if r == 0 else 0.0), (1.0 if r == 1 else 0.0), \
-                    (1.0 if r == 2 else 0.0)
-                o = pa[i, r]
-                z[i, r] = axp[i, r]
-            for col in range(3):
-                R[i, r, col] = pr0 * B[0, col] + pr1 * B[1, col] + pr2 * B[2, col]
-            p[i, r] = o - (R[i, r, 0] * anchor[i, 0] + R[i, r, 1] * anchor[i, 1]
-                           + R[i, r, 2] * anchor[i, 2])
-            z[i, 3 + r] = o  # the anchor, until the cross product below
-        z[i, 3], z[i, 4], z[i, 5] = _cross(z[i, 3], z[i, 4], z[i, 5], z[i, 0], z[i, 1], z[i, 2])
+        # B: the joint's rotation to the parent frame; R_i = R_k B
+        b00 = c * k0[i, 0, 0] + s * k1[i, 0, 0] + k2[i, 0, 0]
+        b01 = c * k0[i, 0, 1] + s * k1[i, 0, 1] + k2[i, 0, 1]
+        b02 = c * k0[i, 0, 2] + s * k1[i, 0, 2] + k2[i, 0, 2]
+        b10 = c * k0[i, 1, 0] + s * k1[i, 1, 0] + k2[i, 1, 0]
+        b11 = c * k0[i, 1, 1] + s * k1[i, 1, 1] + k2[i, 1, 1]
+        b12 = c * k0[i, 1, 2] + s * k1[i, 1, 2] + k2[i, 1, 2]
+        b20 = c * k0[i, 2, 0] + s * k1[i, 2, 0] + k2[i, 2, 0]
+        b21 = c * k0[i, 2, 1] + s * k1[i, 2, 1] + k2[i, 2, 1]
+        b22 = c * k0[i, 2, 2] + s * k1[i, 2, 2] + k2[i, 2, 2]
+        a0, a1, a2 = axp[i, 0], axp[i, 1], axp[i, 2]
+        e0, e1, e2 = pa[i, 0], pa[i, 1], pa[i, 2]
+        if k >= 0:
+            p00, p01, p02 = R[k, 0, 0], R[k, 0, 1], R[k, 0, 2]
+            p10, p11, p12 = R[k, 1, 0], R[k, 1, 1], R[k, 1, 2]
+            p20, p21, p22 = R[k, 2, 0], R[k, 2, 1], R[k, 2, 2]
+            o0 = p[k, 0] + p00 * e0 + p01 * e1 + p02 * e2
+            o1 = p[k, 1] + p10 * e0 + p11 * e1 + p12 * e2
+            o2 = p[k, 2] + p20 * e0 + p21 * e1 + p22 * e2
+            x0 = p00 * a0 + p01 * a1 + p02 * a2
+            x1 = p10 * a0 + p11 * a1 + p12 * a2
+            x2 = p20 * a0 + p21 * a1 + p22 * a2
+            r00 = p00 * b00 + p01 * b10 + p02 * b20
+            r01 = p00 * b01 + p01 * b11 + p02 * b21
+            r02 = p00 * b02 + p01 * b12 + p02 * b22
+            r10 = p10 * b00 + p11 * b10 + p12 * b20
+            r11 = p10 * b01 + p11 * b11 + p12 * b21
+            r12 = p10 * b02 + p11 * b12 + p12 * b22
+            r20 = p20 * b00 + p21 * b10 + p22 * b20
+            r21 = p20 * b01 + p21 * b11 + p22 * b21
+            r22 = p20 * b02 + p21 * b12 + p22 * b22
+        else:
+            o0, o1, o2, x0, x1, x2 = e0, e1, e2, a0, a1, a2
+            r00, r01, r02, r10, r11, r12 = b00, b01, b02, b10, b11, b12
+            r20, r21, r22 = b20, b21, b22
+        R[i, 0, 0], R[i, 0, 1], R[i, 0, 2] = r00, r01, r02
+        R[i, 1, 0], R[i, 1, 1], R[i, 1, 2] = r10, r11, r12
+        R[i, 2, 0], R[i, 2, 1], R[i, 2, 2] = r20, r21, r22
+        n0, n1, n2 = anchor[i, 0], anchor[i, 1], anchor[i, 2]
+        p0 = o0 - (r00 * n0 + r01 * n1 + r02 * n2)
+        p1 = o1 - (r10 * n0 + r11 * n1 + r12 * n2)
+        p2 = o2 - (r20 * n0 + r21 * n1 + r22 * n2)
+        p[i, 0], p[i, 1], p[i, 2] = p0, p1, p2
+        z[i, 0], z[i, 1], z[i, 2] = x0, x1, x2
+        z[i, 3], z[i, 4], z[i, 5] = _cross(o0, o1, o2, x0, x1, x2)  # anchor x axis
         if quat:
-            _link_quat(ch, w, i, th)
+            _link_quat(ch, w, i, q[i] - qpos0[i])
         if inertia:
             m = mass[i]
-            c0, c1, c2 = _point(R, p, i, com[i, 0], com[i, 1], com[i, 2])
-            for r in range(3):  # T = R I_c, then R I_c R^T (symmetric)
-                for col in range(3):
-                    T[r, col] = (R[i, r, 0] * inert[i, 0, col] + R[i, r, 1]
-                                 * inert[i, 1, col] + R[i, r, 2] * inert[i, 2, col])
+            d0, d1, d2 = com[i, 0], com[i, 1], com[i, 2]
+            c0 = p0 + r00 * d0 + r01 * d1 + r02 * d2
+            c1 = p1 + r10 * d0 + r11 * d1 + r12 * d2
+            c2 = p2 + r20 * d0 + r21 * d1 + r22 * d2
+            j00, j11, j22 = inert[i, 0, 0], inert[i, 1, 1], inert[i, 2, 2]
+            j01, j02, j12 = inert[i, 0, 1], inert[i, 0, 2], inert[i, 1, 2]
+            # T = R I_c, then R I_c R^T (symmetric)
+            t00 = r00 * j00 + r01 * j01 + r02 * j02
+            t01 = r00 * j01 + r01 * j11 + r02 * j12
+            t02 = r00 * j02 + r01 * j12 + r02 * j22
+            t10 = r10 * j00 + r11 * j01 + r12 * j02
+            t11 = r10 * j01 + r11 * j11 + r12 * j12
+            t12 = r10 * j02 + r11 * j12 + r12 * j22
+            t20 = r20 * j00 + r21 * j01 + r22 * j02
+            t21 = r20 * j01 + r21 * j11 + r22 * j12
+            t22 = r20 * j02 + r21 * j12 + r22 * j22
             cc = c0 * c0 + c1 * c1 + c2 * c2
             bI[i, 0], bI[i, 1], bI[i, 2], bI[i, 3] = m, m * c0, m * c1, m * c2
-            bI[i, 4] = _rrt(T, R, i, 0, 0) + m * (cc - c0 * c0)
-            bI[i, 5] = _rrt(T, R, i, 1, 1) + m * (cc - c1 * c1)
-            bI[i, 6] = _rrt(T, R, i, 2, 2) + m * (cc - c2 * c2)
-            bI[i, 7] = _rrt(T, R, i, 0, 1) - m * c0 * c1
-            bI[i, 8] = _rrt(T, R, i, 0, 2) - m * c0 * c2
-            bI[i, 9] = _rrt(T, R, i, 1, 2) - m * c1 * c2
-
-
-@numba.njit(cache=True, inline="always")
-def _rrt(T, R, i, r, col):
-    return T[r, 0] * R[i, col, 0] + T[r, 1] * R[i, col, 1] + T[r, 2] * R[i, col, 2]
+            bI[i, 4] = t00 * r00 + t01 * r01 + t02 * r02 + m * (cc - c0 * c0)
+            bI[i, 5] = t10 * r10 + t11 * r11 + t12 * r12 + m * (cc - c1 * c1)
+            bI[i, 6] = t20 * r20 + t21 * r21 + t22 * r22 + m * (cc - c2 * c2)
+            bI[i, 7] = t00 * r10 + t01 * r11 + t02 * r12 - m * c0 * c1
+            bI[i, 8] = t00 * r20 + t01 * r21 + t02 * r22 - m * c0 * c2
+            bI[i, 9] = t10 * r20 + t11 * r21 + t12 * r22 - m * c1 * c2
 
 
 @numba.njit(cache=True, inline="always")
@@ -377,7 +277,7 @@ def _rnea(ch, qd, w, c):
                 f[k, r] += f[i, r]
 
 
-@numba.njit(cache=True)
+@_nonrt
 def kinematics(ch, q, w, xpos, xmat, xquat, xipos):
     """World position [m], rotation matrix (3, 3) and quaternion (w, x, y, z) of every
     MuJoCo body (``data.xpos``, ``xmat``, ``xquat``; the world body 0 too) and each moving
@@ -426,28 +326,28 @@ def _body(ch, w, b, x, rot, quat):
     return k
 
 
-@numba.njit(cache=True)
+@_nonrt
 def mass_matrix(ch, q, w, M):
     """M(q) [kg m^2] (n, n) with the armature on its diagonal (``mj_fullM``), q [rad]."""
     _frames(ch, q, w, True, False)
     _crba(ch, w, M)
 
 
-@numba.njit(cache=True)
+@_nonrt
 def bias(ch, q, qd, w, c):
     """c = C(q, qd) qd + g(q) [N m] (MuJoCo's ``qfrc_bias``), q [rad], qd [rad/s]."""
     _frames(ch, q, w, True, False)
     _rnea(ch, qd, w, c)
 
 
-@numba.njit(cache=True)
+@_nonrt
 def gravity(ch, q, w, g):
     """g(q) [N m]: the joint torques that hold the chain still at q [rad] (O(n))."""
     _frames(ch, q, w, False, False)
     gravity_at_frames(ch, w, g)
 
 
-@numba.njit(cache=True)
+@_nonrt
 def frames(ch, q, w, quat):
     """What the ``*_at_frames`` functions read, at q [rad]: the link frames and axes, the
     bodies' spatial inertias and, with ``quat``, the link quaternions (else
@@ -455,7 +355,7 @@ def frames(ch, q, w, quat):
     _frames(ch, q, w, True, quat)
 
 
-@numba.njit(cache=True)
+@_nonrt
 def gravity_at_frames(ch, w, g):
     """g(q) [N m] from the frames in w (``frames`` at q), the masses of ch: ch may be
     another chain of the same kinematics (the controller's model of the robot whose frames
@@ -477,7 +377,7 @@ def gravity_at_frames(ch, w, g):
             - m * (z[i, 3] * gx + z[i, 4] * gy + z[i, 5] * gz)
 
 
-@numba.njit(cache=True)
+@_nonrt
 def euler_step(ch, q, qd, qfrc_applied, h, w):
     """One MuJoCo Euler sub-step h [s] in place on q [rad], qd [rad/s] under the joint
     torques qfrc_applied [N m]: qdd = (M + h diag(d))^-1 (tau - d qd - c) with d the dof
@@ -488,57 +388,154 @@ def euler_step(ch, q, qd, qfrc_applied, h, w):
     return _step(ch, q, qd, qfrc_applied, h, w)
 
 
-@numba.njit(cache=True)
+@_nonrt
 def euler_step_at_frames(ch, q, qd, qfrc_applied, h, w):
     """``euler_step`` with the frames and inertias in w already those of q (``frames``).
-    (The public functions are compiled on their own and called by the limb kernel:
-    inlined into it, the kernel took ~47 s to compile cold instead of ~28 s, and ran ~5 %
-    slower.)"""
+    (The limb kernel inlines ``_frames`` and ``_step`` themselves: without numba's runtime
+    that was ~8 % faster than these calls, and compiles cold in ~28 s as before; with it,
+    inlining everything had cost ~47 s and ~5 %.)"""
     return _step(ch, q, qd, qfrc_applied, h, w)
 
 
 @numba.njit(cache=True, inline="always")
+def _sym6(a0, a1, a2, a3, a4, a5, b0, b1, b2, b3, b4, b5, b6, b7, b8, c0, c1, c2, c3, c4, c5,
+          x0, x1, x2, x3, x4, x5):
+    """[[A, B], [B^T, C]] x (A, C symmetric: xx yy zz xy xz yz; B row-major) for the
+    motion x (``_step``'s articulated inertias)."""
+    return ((a0 * x0 + a3 * x1 + a4 * x2) + (b0 * x3 + b1 * x4 + b2 * x5),
+            (a3 * x0 + a1 * x1 + a5 * x2) + (b3 * x3 + b4 * x4 + b5 * x5),
+            (a4 * x0 + a5 * x1 + a2 * x2) + (b6 * x3 + b7 * x4 + b8 * x5),
+            (b0 * x0 + b3 * x1 + b6 * x2) + (c0 * x3 + c3 * x4 + c4 * x5),
+            (b1 * x0 + b4 * x1 + b7 * x2) + (c3 * x3 + c1 * x4 + c5 * x5),
+            (b2 * x0 + b5 * x1 + b8 * x2) + (c4 * x3 + c5 * x4 + c2 * x5))
+
+
+@numba.njit(cache=True, inline="always")
 def _step(ch, q, qd, qfrc_applied, h, w):
+    """The Euler sub-step by the articulated-body algorithm (world frame, about the
+    origin): each joint's inertia armature + h implicit damping in its D, which solves
+    (M + h diag(implicit)) qdd = tau - d qd - c exactly in exact arithmetic, O(n)."""
     n = ch.parent.shape[0]
     out = False
     for i in range(n):
         if ch.limited[i] and (q[i] < ch.lo[i] or q[i] > ch.hi[i]):
             out = True
-    _crba(ch, w, w.M)
-    _rnea(ch, qd, w, w.f1)
-    for i in range(n):
-        w.f1[i] = qfrc_applied[i] - ch.damping[i] * qd[i] - w.f1[i]
-        w.M[i, i] += h * ch.implicit[i]
-    # L D L^T in place (unit L below the diagonal, 1 / D on it), then the two solves
-    for j in range(n):
-        d = w.M[j, j]
-        for k in range(j):
-            d -= w.M[j, k] * w.M[k, j]  # L_jk (L_jk D_k): M[k, j] holds L_jk D_k
+    z, v, c, pA, IA, U, bI = w.z, w.v, w.a, w.f, w.IA, w.U, w.bI
+    du = w.f1
+    parent, gvec = ch.parent, ch.gravity
+    for i in range(n):  # velocities, velocity-product accelerations c, bias forces pA
+        k = parent[i]
+        s = qd[i]
+        s0, s1, s2, s3, s4, s5 = (z[i, 0] * s, z[i, 1] * s, z[i, 2] * s, z[i, 3] * s,
+                                  z[i, 4] * s, z[i, 5] * s)
+        if k >= 0:
+            w0, w1, w2 = v[k, 0] + s0, v[k, 1] + s1, v[k, 2] + s2
+            u0, u1, u2 = v[k, 3] + s3, v[k, 4] + s4, v[k, 5] + s5
+        else:
+            w0, w1, w2, u0, u1, u2 = s0, s1, s2, s3, s4, s5
+        v[i, 0], v[i, 1], v[i, 2], v[i, 3], v[i, 4], v[i, 5] = w0, w1, w2, u0, u1, u2
+        x0, x1, x2 = _cross(w0, w1, w2, s0, s1, s2)
+        y0, y1, y2 = _cross(w0, w1, w2, s3, s4, s5)
+        e0, e1, e2 = _cross(u0, u1, u2, s0, s1, s2)
+        c[i, 0], c[i, 1], c[i, 2] = x0, x1, x2
+        c[i, 3], c[i, 4], c[i, 5] = y0 + e0, y1 + e1, y2 + e2
+        h0, h1, h2, h3, h4, h5 = _apply(bI, i, w0, w1, w2, u0, u1, u2)
+        n0, n1, n2 = _cross(w0, w1, w2, h0, h1, h2)
+        m0, m1, m2 = _cross(u0, u1, u2, h3, h4, h5)
+        l0, l1, l2 = _cross(w0, w1, w2, h3, h4, h5)
+        pA[i, 0], pA[i, 1], pA[i, 2] = n0 + m0, n1 + m1, n2 + m2
+        pA[i, 3], pA[i, 4], pA[i, 5] = l0, l1, l2
+        m, hx, hy, hz = bI[i, 0], bI[i, 1], bI[i, 2], bI[i, 3]
+        # IA_i = [[I_O, [h]x], [[h]x^T, m 1]]: 6 + 9 + 6 numbers
+        IA[i, 0], IA[i, 1], IA[i, 2] = bI[i, 4], bI[i, 5], bI[i, 6]
+        IA[i, 3], IA[i, 4], IA[i, 5] = bI[i, 7], bI[i, 8], bI[i, 9]
+        IA[i, 6], IA[i, 7], IA[i, 8] = 0.0, -hz, hy
+        IA[i, 9], IA[i, 10], IA[i, 11] = hz, 0.0, -hx
+        IA[i, 12], IA[i, 13], IA[i, 14] = -hy, hx, 0.0
+        IA[i, 15], IA[i, 16], IA[i, 17], IA[i, 18], IA[i, 19], IA[i, 20] = m, m, m, 0.0, 0.0, 0.0
+    for i in range(n - 1, -1, -1):  # articulated inertias and bias forces, tip to root
+        # IA_i in registers (scalars: views or repeated array reads cost here)
+        A0, A1, A2, A3, A4, A5 = IA[i, 0], IA[i, 1], IA[i, 2], IA[i, 3], IA[i, 4], IA[i, 5]
+        B0, B1, B2, B3, B4 = IA[i, 6], IA[i, 7], IA[i, 8], IA[i, 9], IA[i, 10]
+        B5, B6, B7, B8 = IA[i, 11], IA[i, 12], IA[i, 13], IA[i, 14]
+        C0, C1, C2, C3, C4, C5 = (IA[i, 15], IA[i, 16], IA[i, 17], IA[i, 18], IA[i, 19],
+                                  IA[i, 20])
+        z0, z1, z2, z3, z4, z5 = z[i, 0], z[i, 1], z[i, 2], z[i, 3], z[i, 4], z[i, 5]
+        g0, g1, g2, g3, g4, g5 = _sym6(A0, A1, A2, A3, A4, A5, B0, B1, B2, B3, B4, B5, B6,
+                                       B7, B8, C0, C1, C2, C3, C4, C5,
+                                       z0, z1, z2, z3, z4, z5)
+        d = ((z0 * g0 + z1 * g1 + z2 * g2) + (z3 * g3 + z4 * g4 + z5 * g5)
+             + (ch.armature[i] + h * ch.implicit[i]))
         dinv = 1.0 / d
-        w.M[j, j] = dinv
-        for i in range(j + 1, n):
-            s = w.M[i, j]
-            for k in range(j):
-                s -= w.M[i, k] * w.M[k, j]
-            w.M[j, i] = s  # L_ij D_j, kept above the diagonal
-            w.M[i, j] = s * dinv
+        ui = (qfrc_applied[i] - ch.damping[i] * qd[i]
+              - (z0 * pA[i, 0] + z1 * pA[i, 1] + z2 * pA[i, 2] + z3 * pA[i, 3]
+                 + z4 * pA[i, 4] + z5 * pA[i, 5]))
+        U[i, 0], U[i, 1], U[i, 2], U[i, 3], U[i, 4], U[i, 5] = g0, g1, g2, g3, g4, g5
+        U[i, 6], du[i] = dinv, ui
+        k = parent[i]
+        if k < 0:
+            continue
+        e0, e1, e2, e3, e4, e5 = g0 * dinv, g1 * dinv, g2 * dinv, g3 * dinv, g4 * dinv, \
+            g5 * dinv
+        # I^a = IA - U U^T / D, added to the parent's
+        A0, A1, A2, A3, A4, A5 = (A0 - e0 * g0, A1 - e1 * g1, A2 - e2 * g2, A3 - e0 * g1,
+                                  A4 - e0 * g2, A5 - e1 * g2)
+        B0, B1, B2, B3, B4 = (B0 - e0 * g3, B1 - e0 * g4, B2 - e0 * g5, B3 - e1 * g3,
+                              B4 - e1 * g4)
+        B5, B6, B7, B8 = B5 - e1 * g5, B6 - e2 * g3, B7 - e2 * g4, B8 - e2 * g5
+        C0, C1, C2, C3, C4, C5 = (C0 - e3 * g3, C1 - e4 * g4, C2 - e5 * g5, C3 - e3 * g4,
+                                  C4 - e3 * g5, C5 - e4 * g5)
+        IA[k, 0] += A0
+        IA[k, 1] += A1
+        IA[k, 2] += A2
+        IA[k, 3] += A3
+        IA[k, 4] += A4
+        IA[k, 5] += A5
+        IA[k, 6] += B0
+        IA[k, 7] += B1
+        IA[k, 8] += B2
+        IA[k, 9] += B3
+        IA[k, 10] += B4
+        IA[k, 11] += B5
+        IA[k, 12] += B6
+        IA[k, 13] += B7
+        IA[k, 14] += B8
+        IA[k, 15] += C0
+        IA[k, 16] += C1
+        IA[k, 17] += C2
+        IA[k, 18] += C3
+        IA[k, 19] += C4
+        IA[k, 20] += C5
+        p0, p1, p2, p3, p4, p5 = _sym6(A0, A1, A2, A3, A4, A5, B0, B1, B2, B3, B4, B5, B6,
+                                       B7, B8, C0, C1, C2, C3, C4, C5, c[i, 0], c[i, 1],
+                                       c[i, 2], c[i, 3], c[i, 4], c[i, 5])
+        pA[k, 0] += pA[i, 0] + p0 + e0 * ui
+        pA[k, 1] += pA[i, 1] + p1 + e1 * ui
+        pA[k, 2] += pA[i, 2] + p2 + e2 * ui
+        pA[k, 3] += pA[i, 3] + p3 + e3 * ui
+        pA[k, 4] += pA[i, 4] + p4 + e4 * ui
+        pA[k, 5] += pA[i, 5] + p5 + e5 * ui
+    a = w.a  # accelerations, root to tip (c is overwritten by a: a_i = a_k + c_i + S qdd)
     for i in range(n):
-        s = w.f1[i]
-        for k in range(i):
-            s -= w.M[i, k] * w.f1[k]
-        w.f1[i] = s
-    for i in range(n - 1, -1, -1):
-        s = w.f1[i] * w.M[i, i]
-        for k in range(i + 1, n):
-            s -= w.M[k, i] * w.f1[k]
-        w.f1[i] = s
+        k = parent[i]
+        if k >= 0:
+            b0, b1, b2 = a[k, 0] + c[i, 0], a[k, 1] + c[i, 1], a[k, 2] + c[i, 2]
+            b3, b4, b5 = a[k, 3] + c[i, 3], a[k, 4] + c[i, 4], a[k, 5] + c[i, 5]
+        else:
+            b0, b1, b2 = c[i, 0], c[i, 1], c[i, 2]
+            b3, b4, b5 = c[i, 3] - gvec[0], c[i, 4] - gvec[1], c[i, 5] - gvec[2]
+        qdd = (du[i] - (U[i, 0] * b0 + U[i, 1] * b1 + U[i, 2] * b2)
+               - (U[i, 3] * b3 + U[i, 4] * b4 + U[i, 5] * b5)) * U[i, 6]
+        a[i, 0], a[i, 1], a[i, 2] = b0 + z[i, 0] * qdd, b1 + z[i, 1] * qdd, b2 + z[i, 2] * qdd
+        a[i, 3], a[i, 4], a[i, 5] = b3 + z[i, 3] * qdd, b4 + z[i, 4] * qdd, b5 + z[i, 5] * qdd
+        du[i] = qdd
     for i in range(n):
-        qd[i] += h * w.f1[i]
+        qd[i] += h * du[i]
         q[i] += h * qd[i]
     return out
 
 
-@numba.njit(cache=True)
+@_nonrt
 def point_state(ch, q, qd, body, offset, w, x, v, jacp, jacr, quat, rot):
     """Fill x, v: the world position [m] and velocity [m/s] of the point ``offset`` [m]
     (body frame) of MuJoCo body ``body``, its 3 x n translational [m/rad] and rotational
@@ -548,7 +545,7 @@ def point_state(ch, q, qd, body, offset, w, x, v, jacp, jacr, quat, rot):
     point_at_frames(ch, qd, body, offset, w, x, v, jacp, jacr, quat, rot)
 
 
-@numba.njit(cache=True)
+@_nonrt
 def point_position_at_frames(ch, body, offset, w, x, rot):
     """The world position x [m] of the point ``offset`` [m] of MuJoCo body ``body`` and the
     body's rotation, from the link frames in w (no quaternions, velocity or Jacobians)."""
@@ -557,7 +554,7 @@ def point_position_at_frames(ch, body, offset, w, x, rot):
         x[r] += rot[r, 0] * offset[0] + rot[r, 1] * offset[1] + rot[r, 2] * offset[2]
 
 
-@numba.njit(cache=True)
+@_nonrt
 def point_at_frames(ch, qd, body, offset, w, x, v, jacp, jacr, quat, rot):
     """``point_state`` from the frames and quaternions in w (``frames``)."""
     k = _body(ch, w, body, x, rot, quat)
@@ -566,7 +563,7 @@ def point_at_frames(ch, qd, body, offset, w, x, v, jacp, jacr, quat, rot):
     _point_jacobian(ch, qd, k, w, x, v, jacp, jacr)
 
 
-@numba.njit(cache=True)
+@_nonrt
 def point_velocity_at_frames(ch, qd, body, offset, w, x, v, jacp, jacr, rot):
     """``point_at_frames`` without the body's quaternion (which needs ``link_quaternions``):
     x [m], v [m/s], the Jacobians and the body's rotation."""
