@@ -11,9 +11,9 @@ histograms, summary). Default N = 10,000 on 2 local workers.
 
 Then, in this process, the per-variant breakdown over ``--breakdown`` variants (default 100)
 of the same sweep: ``build_cases`` (plant, controller, hand), ``prepare`` (the kernel's
-arguments, the reference sampled, the sensor noise drawn), ``kernel`` (``run_limb``),
-``log`` (``limb_log``: the Log's columns), ``metrics`` (the experiment's metrics) and
-``row`` (the table row with its claims) [ms per variant].
+arguments, the reference sampled, the sensor noise drawn), ``kernel`` (``run_limb``,
+writing into the Log's rows), ``log`` (``block_log``: the Log around them), ``metrics``
+(the experiment's metrics) and ``row`` (the table row with its claims) [ms per variant].
 """
 
 from __future__ import annotations
@@ -71,7 +71,7 @@ def breakdown(n: int) -> dict:
 
     from jointlab import batch, experiments
     from jointlab.fast import limb_loop
-    from jointlab.limbs.loop import JOINT_QUANTITIES, limb_log
+    from jointlab.limbs.loop import block_log, log_block
     from jointlab.sweep import build_variants
 
     numba.set_num_threads(1)
@@ -88,19 +88,15 @@ def breakdown(n: int) -> dict:
                                   c.disturbance, c.x0, c.control_period, c.seed,
                                   {"case": c.label}) for c in built.cases]
         tick.append(time.perf_counter())
-        outs = []
-        for j in jobs:  # run_job's steps, timed apart
-            nt, nj = j.t.size, j.plant.n
-            out = np.empty((nt, len(JOINT_QUANTITIES), nj))
-            crow, xdiv = np.zeros((nt, 7)), np.zeros(2)
-            if limb_loop.run_limb(*j.args, out, crow, xdiv) != limb_loop.OK:
+        blocks = []
+        for j in jobs:  # run_job's steps, timed apart (the kernel writes the Log's rows)
+            block, out, crow = log_block(j.plant.n, j.t.size)
+            if limb_loop.run_limb(*j.args, out, crow, np.zeros(2)) != limb_loop.OK:
                 raise SystemExit("a breakdown variant left the kernel's path")
-            outs.append((out, crow))
+            blocks.append(block)
         tick.append(time.perf_counter())
-        logs = {c.label: limb_log(j.plant, j.t, j.period, j.ref,
-                                  {q: out[:, k, :] for k, q in enumerate(JOINT_QUANTITIES)},
-                                  crow, j.meta)
-                for c, j, (out, crow) in zip(built.cases, jobs, outs, strict=True)}
+        logs = {c.label: block_log(j.plant, j.t, j.period, j.ref, block, j.meta)
+                for c, j, block in zip(built.cases, jobs, blocks, strict=True)}
         tick.append(time.perf_counter())
         m = built.metrics(logs)
         tick.append(time.perf_counter())

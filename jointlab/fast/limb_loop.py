@@ -23,7 +23,6 @@ MuJoCo's limit constraint acts, which the kernel does not model) is rerun in Pyt
 
 from __future__ import annotations
 
-import copy
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -35,6 +34,7 @@ from jointlab.fast import limb as fl
 from jointlab.fast import rbd
 from jointlab.fast.electric import contact_torque
 from jointlab.fast.jobs import Unsupported
+from jointlab.fast.limb_chain import chain_of, same_kinematics
 from jointlab.log import Log
 from jointlab.plants import electric as el
 from jointlab.simulate import TAU_LIMIT, THETA_LIMIT, Diverged
@@ -413,6 +413,24 @@ def _disturbance_arrays(dist, plant) -> tuple[int, np.ndarray, int]:
     return dk, dp, plant.body_id(dist.link)
 
 
+def _noise(plant, rows: int) -> np.ndarray:
+    """(rows, electric joints) torque-sensor noise [N m]: the draws the plant would make, in
+    its order, from a copy of its generator."""
+    ne = len(plant._elec)
+    if not plant._noisy:
+        return np.zeros((rows, ne))
+    bits = plant._rng.bit_generator  # a copy of the generator (its state; deepcopy: 3x)
+    rng = np.random.Generator(type(bits)(0))
+    rng.bit_generator.state = bits.state
+    z = rng.standard_normal((rows, len(plant._noisy)))
+    sdv = np.array([plant._noise[k] for k in plant._noisy])
+    if plant._noisy == list(range(ne)):  # every joint noisy: the product is the array
+        return sdv * z
+    noise = np.zeros((rows, ne))
+    noise[:, plant._noisy] = sdv * z
+    return noise
+
+
 def prepare(plant, controller, reference, duration: float, disturbance=None, x0=None,
             control_period: float | None = None, seed: int | None = None,
             meta: dict | None = None) -> LimbJob:
@@ -437,18 +455,12 @@ def prepare(plant, controller, reference, duration: float, disturbance=None, x0=
     n = t.size
     ref = np.ascontiguousarray(np.stack(ra).transpose(0, 2, 1))
     st = controller._vec.st.copy()
-    ch = rbd.chain_from_mujoco(plant.model)
+    ch, key = chain_of(plant.model)  # the structure cached per model structure
     nom = ch if desc is None else _nominal_chain(desc)
-    ne = len(plant._elec)
-    noise = np.zeros((n * nsc, ne))
-    if plant._noisy:
-        rng = copy.deepcopy(plant._rng)
-        z = rng.standard_normal((n * nsc, len(plant._noisy)))
-        sdv = np.array([plant._noise[k] for k in plant._noisy])
-        noise[:, plant._noisy] = sdv * z
-    q = plant.data.qpos.copy()
-    qd = plant.data.qvel.copy()
-    args = (ch, rbd.make_work(ch), nom, rbd.make_work(nom), rbd.same_kinematics(ch, nom),
+    same_kin = same_kinematics(ch, key, nom, None if desc is None else desc.text)
+    noise = _noise(plant, n * nsc)
+    q, qd = plant.state_vectors()
+    args = (ch, rbd.make_work(ch), nom, rbd.make_work(nom), same_kin,
             plant._pe_arr, plant._eidx,
             plant._xe.copy(), plant.h, plant.n_sub, plant._sd, noise, kind, lp, cp, st,
             kd_lltc, parts, kd_law, has_grav, ref, nsc, plant.dt, t, dk, dp, body, q, qd)
@@ -460,11 +472,10 @@ def prepare(plant, controller, reference, duration: float, disturbance=None, x0=
 def run_job(job: LimbJob) -> Log | Diverged:
     """One prepared limb run: its Log, or the Diverged ``simulate_limb`` raises. A run that
     meets a joint limit is run by ``simulate_limb`` (MuJoCo's limit constraint)."""
-    from jointlab.limbs.loop import JOINT_QUANTITIES, limb_log, simulate_limb
+    from jointlab.limbs.loop import block_log, log_block, simulate_limb
 
-    n, nj = job.t.size, job.plant.n
-    out = np.empty((n, len(JOINT_QUANTITIES), nj))
-    crow = np.zeros((n, 7))
+    # the kernel writes the run into the Log's own rows (views in its layout: no copy)
+    block, out, crow = log_block(job.plant.n, job.t.size)
     xdiv = np.zeros(2)
     status = run_limb(*job.args, out, crow, xdiv)  # type: ignore[call-arg]
     if status == STOP_ENGAGED:
@@ -477,8 +488,7 @@ def run_job(job: LimbJob) -> Log | Diverged:
             return e
     if status >= 0:
         return Diverged.at(float(job.t[status]), float(xdiv[0]), float(xdiv[1]))
-    q = {name: out[:, i, :] for i, name in enumerate(JOINT_QUANTITIES)}
-    return limb_log(job.plant, job.t, job.period, job.ref, q, crow, job.meta)
+    return block_log(job.plant, job.t, job.period, job.ref, block, job.meta)
 
 
 def run_jobs(jobs: list[LimbJob]) -> list[Log | Diverged]:

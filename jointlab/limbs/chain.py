@@ -133,10 +133,12 @@ class LimbPlant:
             d2 = float(c @ c) * mb * payload_kg / tot  # parallel axes, both about the new com
             m.body_inertia[b] += d2  # an upper bound on the added inertia (isotropic)
             m.body_mass[b] = tot
-        d = mujoco.MjData(m)
-        mujoco.mj_setConst(m, d)
-        mujoco.mj_resetData(m, d)
-        self.model, self.data = m, d
+        # MuJoCo's derived constants of these masses, on the shared scratch (reset: as a
+        # fresh MjData); the state's own MjData is made on first use (``data``): a compiled
+        # run reads the reset state alone, and making one costs a sweep ~0.4 ms a plant
+        self.model, self._data = m, None
+        mujoco.mj_resetData(m, self._scratch)
+        mujoco.mj_setConst(m, self._scratch)
         jid = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, j) for j in self.joints]
         if min(jid) < 0 or m.nv != self.n:
             raise JointlabError(f"MuJoCo's model of {description.robot} has {m.nv} degrees "
@@ -183,6 +185,32 @@ class LimbPlant:
         self._base = np.zeros(self.n)
         self._noise_buf = np.zeros(len(self._elec))
         self.reset()
+
+    @property
+    def data(self) -> mujoco.MjData:
+        """MuJoCo's state of the plant (the MjData that ``step`` advances), made on first use
+        and put in the last reset's state."""
+        d = self._data
+        if d is None:
+            d = self._data = mujoco.MjData(self.model)
+            self._load(d)
+        return d
+
+    def state_vectors(self) -> tuple[np.ndarray, np.ndarray]:
+        """MuJoCo's qpos [rad] and qvel [rad/s] now (copies; no MjData made before a step)."""
+        q, v = (self._start if self._data is None else (self._data.qpos, self._data.qvel))
+        return q.copy(), v.copy()
+
+    def _load(self, d: mujoco.MjData) -> None:
+        """Put d in the last reset's state (``mj_resetData``, then the joints' angles and
+        velocities) and bind the compiled sub-step's arguments to its arrays."""
+        mujoco.mj_resetData(self.model, d)
+        d.qpos[:], d.qvel[:] = self._start
+        # the compiled sub-step's arguments but the commands, bound once (views of MuJoCo's
+        # state arrays, which mj_step updates in place)
+        self._sub_args = (self._pe_arr, self._eidx, self._xe, self.h, self._hidx,
+                          self._bh_arr, self._base, d.qpos, d.qvel, self._qa, self._va,
+                          d.qfrc_applied, self._sd)
 
     @property
     def _scratch(self) -> mujoco.MjData:
@@ -242,19 +270,16 @@ class LimbPlant:
         self._rng = np.random.default_rng(seed)
         th = np.zeros(self.n) if theta is None else np.asarray(theta, float).copy()
         om = np.zeros(self.n) if theta_dot is None else np.asarray(theta_dot, float).copy()
-        mujoco.mj_resetData(self.model, self.data)
-        self.data.qpos[self._qa] = th
-        self.data.qvel[self._va] = om
+        qpos, qvel = self.model.qpos0.copy(), np.zeros(self.model.nv)  # mj_resetData's
+        qpos[self._qa] = th
+        qvel[self._va] = om
+        self._start = (qpos, qvel)
         tq = self.gravity_torque(th) if tau is None else np.asarray(tau, float)
         self._xe = np.array([el.initial_state(np.asarray(p), th[i], om[i], tq[i])
                              for p, i in zip(self._pe, self._elec, strict=True)],
                             float).reshape(len(self._elec), el.N_STATE)
-        # the compiled sub-step's arguments but the commands, bound once (views of MuJoCo's
-        # state arrays, which mj_step updates in place)
-        d = self.data
-        self._sub_args = (self._pe_arr, self._eidx, self._xe, self.h, self._hidx,
-                          self._bh_arr, self._base, d.qpos, d.qvel, self._qa, self._va,
-                          d.qfrc_applied, self._sd)
+        if self._data is not None:
+            self._load(self._data)
         self._th = [float(tq[i]) for i in self._hyd]
         self._ti = {i: float(tq[i]) for i in self._ideal}
         return self.measure()
@@ -307,12 +332,14 @@ class LimbPlant:
         """Encoders and the torque sensing of each actuator (electric: the filtered strain
         gauge; hydraulic and ideal: the torque state) as (n,) arrays."""
         # (indexing with the address arrays copies)
-        return JointState(self.data.qpos[self._qa], self.data.qvel[self._va],
+        q, v = self._start if self._data is None else (self._data.qpos, self._data.qvel)
+        return JointState(q[self._qa], v[self._va],
                           self._actuator_torques(True))  # type: ignore[arg-type]
 
     def true_state(self) -> JointState:
         """The true angles [rad], velocities [rad/s] and actuator torques [N m]."""
-        return JointState(self.data.qpos[self._qa].copy(), self.data.qvel[self._va].copy(),
+        q, v = self._start if self._data is None else (self._data.qpos, self._data.qvel)
+        return JointState(q[self._qa].copy(), v[self._va].copy(),
                           self._actuator_torques(False))  # type: ignore[arg-type]
 
     def safe_command(self) -> np.ndarray:

@@ -49,8 +49,13 @@ class JointReferences:
     def sample(self, t: np.ndarray) -> Reference:
         s = [r.sample(t) for r in self.refs]
         z = np.zeros_like(np.asarray(t, float))
-        return Reference(*(np.array([np.asarray(getattr(x, f), float) + z for x in s])
-                           for f in ("theta", "theta_dot", "theta_ddot", "tau_ff")))
+        out = []
+        for f in ("theta", "theta_dot", "theta_ddot", "tau_ff"):
+            a = np.empty((len(s), *z.shape))
+            for i, x in enumerate(s):  # x + 0 into its row (a scalar broadcast over t)
+                np.add(np.asarray(getattr(x, f), float), z, out=a[i])
+            out.append(a)
+        return Reference(*out)
 
 
 @dataclass
@@ -239,15 +244,35 @@ def limb_log(plant: Any, t: np.ndarray, period: float, r: list[np.ndarray],
     arrays) and the references r[0], r[1] ((nj, n): theta [rad], theta_dot [rad/s]); the
     contact's ``CONTACT_COLUMNS`` ((n, 7)); meta (the plant, joints, period, units). The
     columns but t are rows of one contiguous array (one copy of the run's arrays)."""
+    block, per_joint, crow = log_block(plant.n, len(t))
+    for k, name in enumerate(JOINT_QUANTITIES):
+        per_joint[:, k, :] = q[name]
+    crow[:] = contact
+    return block_log(plant, t, period, r, block, meta)
+
+
+def log_block(nj: int, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The rows of a limb Log's columns but t, (nj * 9 + 7, n) (``limb_log``'s order), and
+    two views of it in a loop's layout: the ``JOINT_QUANTITIES`` (n, 7, nj) and the contact
+    columns (n, 7), zeros. A loop that writes its run into them gives ``block_log`` its Log
+    without a copy."""
+    nq = len(JOINT_QUANTITIES) + 2
+    block = np.empty((nj * nq + len(CONTACT_COLUMNS), n))
+    block[nj * nq:] = 0.0
+    joints = block[:nj * nq].reshape(nj, nq, n)[:, :len(JOINT_QUANTITIES), :]
+    return block, joints.transpose(2, 1, 0), block[nj * nq:].T
+
+
+def block_log(plant: Any, t: np.ndarray, period: float, r: list[np.ndarray],
+              block: np.ndarray, meta: dict | None) -> Log:
+    """The Log of a limb run whose joint quantities and contact columns are in ``block``
+    (``log_block``); the references r[0], r[1] ((nj, n): theta [rad], theta_dot [rad/s])
+    go into their rows here."""
     names, units = _log_layout(tuple(plant.joints))
     nj, nq = plant.n, len(JOINT_QUANTITIES) + 2
-    block = np.empty((nj * nq + len(CONTACT_COLUMNS), len(t)))
     per_joint = block[:nj * nq].reshape(nj, nq, len(t))
-    for k, name in enumerate(JOINT_QUANTITIES):
-        per_joint[:, k, :] = q[name].T
     per_joint[:, nq - 2, :] = r[0]
     per_joint[:, nq - 1, :] = r[1]
-    block[nj * nq:] = contact.T
     cols: dict[str, np.ndarray] = {"t": t}
     cols.update(zip(names, block, strict=True))
     m = {"plant": plant.name, "joints": list(plant.joints), "command": "per joint",
