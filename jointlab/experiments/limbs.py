@@ -38,7 +38,13 @@ from jointlab.limbs.control import (
     servo_dc_gain,
 )
 from jointlab.limbs.lltc_design import elbow_scaled
-from jointlab.limbs.loop import GraspingHand, JointReferences, PointForce, joint_array
+from jointlab.limbs.loop import (
+    GraspingHand,
+    JointReferences,
+    PointForce,
+    joint_array,
+    joint_columns,
+)
 from jointlab.limbs.plots import limb_plot
 from jointlab.limbs.robots import Robot, load_robot
 from jointlab.log import Log
@@ -288,21 +294,28 @@ def _tbvc_build(p: dict) -> list[Case]:
                  p["contact_s"] + p["rest_s"], hand, s["x0"], seed=0)]  # repeatable noise
 
 
+def _rows(lg: Log, joints: tuple[str, ...], quantity: str, mask: np.ndarray) -> np.ndarray:
+    """The values of ``joint_array(lg, joints, quantity)[:, mask]``, copying only the masked
+    samples (not its memory layout: for order-free reductions such as max)."""
+    return np.array([lg[c][mask] for c in joint_columns(joints, quantity)])
+
+
 def _tbvc_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
     robot = robot_of(p)
     J = robot.joints
     lg = logs["contact"]
     t = lg["t"]
-    om = joint_array(lg, J, "theta_dot_rad_s")
-    w_des = joint_array(lg, J, "theta_dot_ref_rad_s")[:, 0]
+    om = joint_columns(J, "theta_dot_rad_s")
+    w_des = np.array([lg[c][0] for c in joint_columns(J, "theta_dot_ref_rad_s")])
     moving = np.abs(w_des) > 0
     touch = np.nonzero(lg["contact_force_n"] > 0)[0]
     t_touch = t[touch[0]] if touch.size else t[-1]
     free = (t >= 0.5 * p["contact_s"]) & (t < min(t_touch, p["contact_s"]) - 0.05)
-    err = np.array([rms(om[i, free] - w_des[i]) / abs(w_des[i]) if moving[i] else 0.0
+    err = np.array([rms(lg[om[i]][free] - w_des[i]) / abs(w_des[i]) if moving[i] else 0.0
                     for i in range(len(J))])
     rest = t >= t[-1] - 0.3
     plant = true_plant(p, robot)
+    # (the means on joint_array's own layout: their sums in its order)
     th = joint_array(lg, J, "theta_rad")[:, rest].mean(axis=1)
     expected = plant.gravity_torque(th) + np.where(moving, p["tau_des_nm"], 0.0)
     tau = joint_array(lg, J, "tau_nm")[:, rest].mean(axis=1)
@@ -312,7 +325,7 @@ def _tbvc_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
            "contact_torque_error_nm": float(tq_err.max()),
            "contact_torque_error_frac_of_tolerance": float((tq_err / tol).max()),
            "contact_force_n": float(lg["contact_force_n"][rest].mean()),
-           "max_abs_velocity_rad_s": float(np.abs(om[:, rest]).max()),
+           "max_abs_velocity_rad_s": float(np.abs(_rows(lg, J, "theta_dot_rad_s", rest)).max()),
            "contact_time_s": float(t_touch)}
     out.update(per_joint(robot, "velocity_rms_error", "rel", err))
     out.update(per_joint(robot, "contact_torque_error", "nm", tq_err))
