@@ -196,9 +196,14 @@ class LimbPlant:
             self._load(d)
         return d
 
+    def _state(self) -> tuple[np.ndarray, np.ndarray]:
+        """MuJoCo's qpos [rad] and qvel [rad/s] now: the MjData's, or the reset state's
+        before there is one (no copies)."""
+        return self._start if self._data is None else (self._data.qpos, self._data.qvel)
+
     def state_vectors(self) -> tuple[np.ndarray, np.ndarray]:
         """MuJoCo's qpos [rad] and qvel [rad/s] now (copies; no MjData made before a step)."""
-        q, v = (self._start if self._data is None else (self._data.qpos, self._data.qvel))
+        q, v = self._state()
         return q.copy(), v.copy()
 
     def _load(self, d: mujoco.MjData) -> None:
@@ -332,13 +337,13 @@ class LimbPlant:
         """Encoders and the torque sensing of each actuator (electric: the filtered strain
         gauge; hydraulic and ideal: the torque state) as (n,) arrays."""
         # (indexing with the address arrays copies)
-        q, v = self._start if self._data is None else (self._data.qpos, self._data.qvel)
+        q, v = self._state()
         return JointState(q[self._qa], v[self._va],
                           self._actuator_torques(True))  # type: ignore[arg-type]
 
     def true_state(self) -> JointState:
         """The true angles [rad], velocities [rad/s] and actuator torques [N m]."""
-        q, v = self._start if self._data is None else (self._data.qpos, self._data.qvel)
+        q, v = self._state()
         return JointState(q[self._qa].copy(), v[self._va].copy(),
                           self._actuator_torques(False))  # type: ignore[arg-type]
 
