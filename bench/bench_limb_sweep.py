@@ -13,7 +13,8 @@ Then, in this process, the per-variant breakdown over ``--breakdown`` variants (
 of the same sweep: ``build_cases`` (plant, controller, hand), ``prepare`` (the kernel's
 arguments, the reference sampled, the sensor noise drawn), ``kernel`` (``run_limb``,
 writing into the Log's rows), ``log`` (``block_log``: the Log around them), ``metrics``
-(the experiment's metrics) and ``row`` (the table row with its claims) [ms per variant].
+(the experiment's metrics) and ``row`` (the table row with its claims) [ms per variant];
+``python``: all of it but the kernel.
 """
 
 from __future__ import annotations
@@ -107,6 +108,7 @@ def breakdown(n: int) -> dict:
                 acc[s] += b - a
     per = {f"{s}_ms": 1e3 * acc[s] / n for s in stages}
     per["total_ms"] = sum(per.values())
+    per["python_ms"] = per["total_ms"] - per["kernel_ms"]  # all but the kernel
     return per
 
 
