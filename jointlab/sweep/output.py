@@ -226,7 +226,10 @@ def plot(df: pd.DataFrame, name: str, grid_keys: list[str], sampled: bool,
         for ax, m in zip(fig.axes, metrics, strict=False):
             x = df[m].to_numpy()
             x = x[np.isfinite(x)]
-            ax.hist(x, bins=min(60, max(5, int(np.sqrt(len(x))))), color="tab:blue")
+            # one filled outline, not a rectangle a bin (the same histogram; the 60 bars of
+            # each of the arm's 22 panels were half of a 10,000-run sweep's 6 s of figures)
+            ax.hist(x, bins=min(60, max(5, int(np.sqrt(len(x))))), color="tab:blue",
+                    histtype="stepfilled")
             for c in claims.get(m, []):
                 draw_claim(ax, c, axis="x", text=f"claim {c.bounds()}")
             lim = _limit(m)
