@@ -92,6 +92,25 @@ def _slow(name: str, index: int, keys: Sequence[str], overrides: Mapping,
     return _row(name, index, keys, built.params, res.metrics, "", False, False)
 
 
+def _fast_row(name: str, index: int, keys: Sequence[str], built: experiments.Built,
+              jobs: list, res: list, on_fallback: Callable[[str, str], None]) -> dict:
+    """The row of a variant whose compiled jobs gave ``res`` (a Log or Diverged each)."""
+    params = built.params
+    # a compiled job that ran in Python after all says why (``reran``)
+    reran = next((j.reran for j in jobs if getattr(j, "reran", "")), "")
+    compiled = not reran
+    if reran:
+        on_fallback(name, reran)
+    bad = next((r for r in res if isinstance(r, Diverged)), None)
+    if bad is not None:
+        return _row(name, index, keys, params, None, str(bad), True, compiled)
+    try:
+        m = built.metrics(dict(zip([c.label for c in built.cases], res, strict=True)))
+    except JointlabError as e:
+        return _row(name, index, keys, params, None, str(e), False, compiled)
+    return _row(name, index, keys, params, m, "", False, compiled)
+
+
 def _run_chunk(name: str, items: list[tuple[int, Mapping]], keys: Sequence[str],
                fast: bool, on_fallback: Callable[[str, str], None]) -> list[dict]:
     from jointlab.fast import Unsupported, prepare, run_jobs
@@ -115,29 +134,19 @@ def _run_chunk(name: str, items: list[tuple[int, Mapping]], keys: Sequence[str],
                                    True)
                 continue
             else:
-                pending.append((index, built, len(jobs), len(mine)))
-                jobs += mine
+                if mine and all(getattr(j, "run_alone", False) for j in mine):
+                    # (limb runs) at once: the chunk never holds all its Logs
+                    rows[index] = _fast_row(name, index, keys, built, mine, run_jobs(mine),
+                                            on_fallback)
+                else:  # run with the chunk's others (in parallel)
+                    pending.append((index, built, len(jobs), len(mine)))
+                    jobs += mine
                 continue
         rows[index] = _slow(name, index, keys, ov, built)
     results = run_jobs(jobs) if jobs else []
     for index, built, start, n in pending:
-        params = built.params
-        res = results[start:start + n]
-        # a compiled job that ran in Python after all says why (``reran``)
-        reran = next((j.reran for j in jobs[start:start + n] if getattr(j, "reran", "")), "")
-        compiled = not reran
-        if reran:
-            on_fallback(name, reran)
-        bad = next((r for r in res if isinstance(r, Diverged)), None)
-        if bad is not None:
-            rows[index] = _row(name, index, keys, params, None, str(bad), True, compiled)
-            continue
-        try:
-            m = built.metrics(dict(zip([c.label for c in built.cases], res, strict=True)))
-        except JointlabError as e:
-            rows[index] = _row(name, index, keys, params, None, str(e), False, compiled)
-            continue
-        rows[index] = _row(name, index, keys, params, m, "", False, compiled)
+        rows[index] = _fast_row(name, index, keys, built, jobs[start:start + n],
+                                results[start:start + n], on_fallback)
     return [rows[i] for i, _ in items]
 
 

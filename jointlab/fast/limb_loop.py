@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import numba
 import numpy as np
@@ -312,6 +312,9 @@ class LimbJob:
     #: set by run_job when the run ran in Python after all: why (a batch row then says
     #: fast = False and the reason, ``jointlab.batch``); "" while compiled
     reran: str = ""
+    #: a limb run gains nothing from running beside others (one kernel call each): a batch
+    #: runs it as soon as it is prepared, and reads its metrics while its Log is in cache
+    run_alone: ClassVar[bool] = True
 
 
 _NOMINAL: dict[str, Any] = {}
