@@ -144,3 +144,35 @@ def test_guided_chunks_cover_the_variants_largest_first(n, workers):
     assert chunk_bounds(n, 7, workers) == [(s, min(n, s + 7)) for s in range(0, n, 7)]
     with pytest.raises(JointlabError, match="chunk_size"):
         chunk_bounds(n, 0, workers)
+
+
+def _model_arrays(m: mujoco.MjModel) -> dict[str, np.ndarray]:
+    out = {}
+    for name in dir(m):
+        if name.startswith("_"):
+            continue
+        v = getattr(m, name, None)
+        if isinstance(v, np.ndarray):
+            out[name] = v.copy()
+    out["timestep"] = np.array(m.opt.timestep)
+    return out
+
+
+def test_a_plants_query_model_is_its_own_model_in_every_array(robot):
+    """Before its own MjModel exists, a plant's queries run on this thread's copy of the
+    compile with its masses loaded (derived constants by mj_setConst): every array of that
+    copy equals the plant's own MjModel once made, also after another plant's masses were
+    loaded in between; g(q) is the same from both."""
+    a = robot.plant(mass_scale=0.87, payload_kg=1.2)
+    b = robot.plant(mass_scale=1.19)
+    q = np.linspace(-0.5, 0.5, a.n)
+    ga = a.gravity_torque(q)  # on the query model (a's masses loaded again after b's)
+    shared = _model_arrays(a._query_model())
+    assert a._model is None
+    own = _model_arrays(a.model)
+    assert shared.keys() == own.keys()
+    for k in own:
+        assert np.array_equal(shared[k], own[k], equal_nan=True), k
+    assert np.array_equal(a.gravity_torque(q), ga)  # now on its own model
+    assert not np.array_equal(b.gravity_torque(q), ga)
+    assert b._model is None and b._data is None

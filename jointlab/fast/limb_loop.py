@@ -458,7 +458,9 @@ def prepare(plant, controller, reference, duration: float, disturbance=None, x0=
     n = t.size
     ref = np.ascontiguousarray(np.stack(ra).transpose(0, 2, 1))
     st = controller._vec.st.copy()
-    ch, key = chain_of(plant.model)  # the structure cached per model structure
+    # the structure cached per model structure; the masses from the plant's query model
+    # (its own MjModel is not made for a compiled run)
+    ch, key = chain_of(plant._query_model())
     nom = ch if desc is None else _nominal_chain(desc)
     same_kin = same_kinematics(ch, key, nom, None if desc is None else desc.text)
     noise = _noise(plant, n * nsc)

@@ -78,6 +78,8 @@ def _compiled(robot: str, text: str) -> mujoco.MjModel:
 
 
 _SCRATCH = threading.local()
+#: per thread and description: a copy of the compile and the plant whose masses it holds
+_QUERY = threading.local()
 
 
 def _scratch_data(description: Description, m: mujoco.MjModel) -> mujoco.MjData:
@@ -121,24 +123,27 @@ class LimbPlant:
         self.joints = description.joint_names
         self.n = len(self.joints)
         self.dt = float(dt)
-        m = compile_mujoco(description)
+        # the plant's own MjModel and MjData are made on first use (``model``, ``data``):
+        # until then its masses, inertias and damping are arrays that the rigid-body queries
+        # load into this thread's copy of the compile (``_query_model``); a compiled run needs
+        # no more (making the two cost a sweep ~0.6 ms a plant)
+        m = self._compiled = _compiled(description.robot, description.text)  # never written
+        self._model: mujoco.MjModel | None = None
+        self._data: mujoco.MjData | None = None
         self.body_mass_nominal = m.body_mass.copy()
-        m.body_mass[:] *= mass_scale
-        m.body_inertia[:] *= mass_scale
+        mass, inertia, ipos = m.body_mass * mass_scale, m.body_inertia * mass_scale, \
+            m.body_ipos.copy()
         if payload_kg > 0.0:  # a point mass at the last link's frame origin
             b = m.jnt_bodyid[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, self.joints[-1])]
-            mb, c = m.body_mass[b], m.body_ipos[b].copy()
+            mb, c = mass[b], ipos[b].copy()
             tot = mb + payload_kg
-            m.body_ipos[b] = c * mb / tot
+            ipos[b] = c * mb / tot
             d2 = float(c @ c) * mb * payload_kg / tot  # parallel axes, both about the new com
-            m.body_inertia[b] += d2  # an upper bound on the added inertia (isotropic)
-            m.body_mass[b] = tot
-        # MuJoCo's derived constants of these masses, on the shared scratch (reset: as a
-        # fresh MjData); the state's own MjData is made on first use (``data``): a compiled
-        # run reads the reset state alone, and making one costs a sweep ~0.4 ms a plant
-        self.model, self._data = m, None
-        mujoco.mj_resetData(m, self._scratch)
-        mujoco.mj_setConst(m, self._scratch)
+            inertia[b] += d2  # an upper bound on the added inertia (isotropic)
+            mass[b] = tot
+        self._masses = (mass, inertia, ipos)
+        self._damping, self._timestep = m.dof_damping.copy(), float(m.opt.timestep)
+        self._token = object()  # which plant's masses a thread's query model holds
         jid = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, j) for j in self.joints]
         if min(jid) < 0 or m.nv != self.n:
             raise JointlabError(f"MuJoCo's model of {description.robot} has {m.nv} degrees "
@@ -166,7 +171,7 @@ class LimbPlant:
         ideal = {i: a for i, a in enumerate(actuators) if isinstance(a, IdealActuator)}
         self._lag = {i: (1.0 - math.exp(-self.dt / a.time_constant_s), a.torque_limit_nm)
                      for i, a in ideal.items()}
-        M0 = self._mass_matrix_at_zero(m)
+        M0 = self._mass_matrix_at_zero(self._query_model())
         w = self._gear_modes(M0)
         need = max(MIN_SUBSTEPS, math.ceil(w * self.dt / 0.5))
         if n_sub is not None and n_sub < need:
@@ -176,7 +181,8 @@ class LimbPlant:
         self.n_sub = need if n_sub is None else int(n_sub)
         self.h = self.dt / self.n_sub
         self._sd = self._implicit_damping(m, M0)
-        m.opt.timestep = self.h
+        self._timestep = self.h
+        self._token = object()  # the final damping and time step: loaded on the next query
         self._rng = np.random.default_rng()
         self._noise = [float(actuators[i].params.torque_noise_nm)  # type: ignore[union-attr]
                        for i in self._elec]
@@ -185,6 +191,47 @@ class LimbPlant:
         self._base = np.zeros(self.n)
         self._noise_buf = np.zeros(len(self._elec))
         self.reset()
+
+    def _key(self) -> tuple[str, str]:
+        return (self.description.robot, self.description.text)
+
+    def _load_masses(self, m: mujoco.MjModel) -> None:
+        """Put this plant's masses, inertias and damping into m, a copy of the compile, with
+        MuJoCo's derived constants of them (``mj_setConst`` before the damping and the time
+        step are set, as they were set on the plant's own model)."""
+        mass, inertia, ipos = self._masses
+        m.body_mass[:], m.body_inertia[:], m.body_ipos[:] = mass, inertia, ipos
+        m.dof_damping[:], m.opt.timestep = self._compiled.dof_damping, self._compiled.opt.timestep
+        mujoco.mj_resetData(m, self._scratch)  # the scratch as a fresh MjData
+        mujoco.mj_setConst(m, self._scratch)
+        m.dof_damping[:], m.opt.timestep = self._damping, self._timestep
+
+    @property
+    def model(self) -> mujoco.MjModel:
+        """The true robot's MjModel (the description's compile with this plant's masses and
+        damping; made on first use, then the plant's own: the queries read it from then on)."""
+        if self._model is None:
+            m = copy.copy(self._compiled)
+            self._load_masses(m)
+            self._model = m
+        return self._model
+
+    def _query_model(self) -> mujoco.MjModel:
+        """The MjModel of this plant's rigid-body queries: its own once made, else this
+        thread's copy of the compile with this plant's masses loaded (``_load_masses``,
+        again only when another plant's were loaded since)."""
+        if self._model is not None:
+            return self._model
+        models = _QUERY.__dict__.setdefault("models", {})
+        entry = models.get(self._key())
+        if entry is None:
+            if len(models) >= 16:
+                models.clear()
+            entry = models[self._key()] = [copy.copy(self._compiled), None]
+        if entry[1] is not self._token:
+            self._load_masses(entry[0])
+            entry[1] = self._token
+        return entry[0]
 
     @property
     def data(self) -> mujoco.MjData:
@@ -221,7 +268,7 @@ class LimbPlant:
     def _scratch(self) -> mujoco.MjData:
         """A second MjData for the rigid-body queries (g(q), points): never the state's
         (``_scratch_data``: shared by this thread's plants of the description)."""
-        return _scratch_data(self.description, self.model)
+        return _scratch_data(self.description, self._compiled)
 
     # -- set-up ---------------------------------------------------------------------------
     def _mass_matrix_at_zero(self, m: mujoco.MjModel) -> np.ndarray:
@@ -255,7 +302,7 @@ class LimbPlant:
                 * Minv[self._va[i], self._va[i]]
             if self.h * rate > IMPLICIT_DAMPING_AT:
                 sd[k] = p[el.P_BL] + p[el.P_CL] / p[el.P_WS] + p[el.P_D]
-                m.dof_damping[self._va[i]] = sd[k]
+                self._damping[self._va[i]] = sd[k]
         return sd
 
     def _gear_modes(self, M: np.ndarray) -> float:
@@ -275,7 +322,7 @@ class LimbPlant:
         self._rng = np.random.default_rng(seed)
         th = np.zeros(self.n) if theta is None else np.asarray(theta, float).copy()
         om = np.zeros(self.n) if theta_dot is None else np.asarray(theta_dot, float).copy()
-        qpos, qvel = self.model.qpos0.copy(), np.zeros(self.model.nv)  # mj_resetData's
+        qpos, qvel = self._compiled.qpos0.copy(), np.zeros(self._compiled.nv)  # mj_resetData's
         qpos[self._qa] = th
         qvel[self._va] = om
         self._start = (qpos, qvel)
@@ -360,17 +407,19 @@ class LimbPlant:
     # -- the true robot's rigid-body quantities (for disturbances and checks) ----------------
     def gravity_torque(self, theta: np.ndarray) -> np.ndarray:
         """The true robot's g(q) [N m] (MuJoCo's bias force at rest)."""
+        m = self._query_model()  # (first: loading masses resets the scratch)
         d = self._scratch
         d.qpos[self._qa] = theta
         d.qvel[:] = 0.0
-        mujoco.mj_forward(self.model, d)
+        mujoco.mj_forward(m, d)
         return d.qfrc_bias[self._va].copy()
 
     def body_id(self, link: str) -> int:
         """MuJoCo's id of the body ``link`` (a JointlabError listing the bodies if none)."""
-        b = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, link)
+        m = self._compiled  # (names and ids: the compile's)
+        b = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, link)
         if b < 0:
-            names = [self.model.body(i).name for i in range(1, self.model.nbody)]
+            names = [m.body(i).name for i in range(1, m.nbody)]
             raise JointlabError(f"{self.description.robot} has no link {link!r}; links: "
                                 f"{', '.join(names)}")
         return b
@@ -390,9 +439,10 @@ class LimbPlant:
 
     def point(self, body: int, offset: np.ndarray, theta: np.ndarray) -> np.ndarray:
         """World position [m] of that point at theta [rad] (the current state is kept)."""
+        m = self._query_model()  # (first: loading masses resets the scratch)
         d = self._scratch
         d.qpos[self._qa] = theta
-        mujoco.mj_kinematics(self.model, d)
+        mujoco.mj_kinematics(m, d)
         return d.xpos[body] + d.xmat[body].reshape(3, 3) @ offset
 
     def upstream(self, link: str) -> np.ndarray:
@@ -401,11 +451,12 @@ class LimbPlant:
         path = set()
         while b > 0:
             path.add(b)
-            b = int(self.model.body_parentid[b])
-        jb = [int(self.model.jnt_bodyid[mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_JOINT,
+            b = int(self._compiled.body_parentid[b])
+        m = self._compiled
+        jb = [int(m.jnt_bodyid[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT,
                                                           j)]) for j in self.joints]
         return np.array([x in path for x in jb])
 
     def link_com(self, link: str) -> np.ndarray:
         """The centre of mass of ``link`` in its own frame [m] (the description's)."""
-        return self.model.body_ipos[self.body_id(link)].copy()
+        return self._query_model().body_ipos[self.body_id(link)].copy()
