@@ -211,7 +211,7 @@ class LimbPlant:
         """The true robot's MjModel (the description's compile with this plant's masses and
         damping; made on first use, then the plant's own: the queries read it from then on)."""
         if self._model is None:
-            m = copy.copy(self._compiled)
+            m = compile_mujoco(self.description)
             self._load_masses(m)
             self._model = m
         return self._model
@@ -227,7 +227,7 @@ class LimbPlant:
         if entry is None:
             if len(models) >= 16:
                 models.clear()
-            entry = models[self._key()] = [copy.copy(self._compiled), None]
+            entry = models[self._key()] = [compile_mujoco(self.description), None]
         if entry[1] is not self._token:
             self._load_masses(entry[0])
             entry[1] = self._token
