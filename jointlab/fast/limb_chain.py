@@ -20,6 +20,7 @@ import mujoco
 import numpy as np
 
 from jointlab.fast import rbd
+from jointlab.fast.rbd_chain import inertia_axes, link_masses
 
 #: the MjModel arrays and scalars that fix a chain's structure (all that
 #: ``rbd.chain_from_mujoco`` reads but the masses and the damping)
@@ -37,14 +38,12 @@ MAX_STRUCTURES = 32
 
 
 class _Structure:
-    """What a chain's masses need of its structure: per link the bodies welded to it, each
-    body's frame in its link (``Chain.body_pos`` / ``body_rot``) and its inertia frame."""
+    """What a chain's masses need of its structure: the chain (its frame table) and each
+    body's inertia axes in its link."""
 
     def __init__(self, m: mujoco.MjModel, ch: rbd.Chain) -> None:
         self.base = ch
-        self.bodies = [[b for b in range(1, m.nbody) if ch.body_link[b] == i]
-                       for i in range(m.njnt)]
-        self.rb = [ch.body_rot[b] @ rbd._quat_mat(m.body_iquat[b]) for b in range(m.nbody)]
+        self.rb = inertia_axes(m, ch.body_rot)
         dis = int(m.opt.disableflags)
         self.no_damper = bool(dis & mujoco.mjtDisableBit.mjDSBL_DAMPER)
         self.no_eulerdamp = bool(dis & mujoco.mjtDisableBit.mjDSBL_EULERDAMP)
@@ -80,19 +79,9 @@ def chain_of(m: mujoco.MjModel) -> tuple[rbd.Chain, tuple]:
     inertias [kg m^2] and damping [N m s/rad] from m each call."""
     key, s = _entry(m)
     n = m.njnt
-    bm, bpos, brot = m.body_mass, s.base.body_pos, s.base.body_rot
-    # chain_from_mujoco's operations, in its order (bit for bit the same chain)
-    mass, com, inertia = np.zeros(n), np.zeros((n, 3)), np.zeros((n, 3, 3))
-    for i in range(n):
-        bodies = [b for b in s.bodies[i] if bm[b] > 0.0]
-        mb = bm[bodies]
-        cb = np.array([bpos[b] + brot[b] @ m.body_ipos[b] for b in bodies]).reshape(-1, 3)
-        mass[i] = mb.sum()
-        com[i] = mb @ cb / mass[i] if bodies else 0.0
-        for b, mk, ck in zip(bodies, mb, cb, strict=True):
-            rb, d = s.rb[b], ck - com[i]
-            inertia[i] += rb @ np.diag(m.body_inertia[b]) @ rb.T + mk * (d @ d * np.eye(3)
-                                                                         - np.outer(d, d))
+    # chain_from_mujoco's own function (bit for bit the same chain)
+    mass, com, inertia = link_masses(m, s.base.body_link, s.base.body_pos, s.base.body_rot,
+                                     s.rb)
     damping = np.zeros(n) if s.no_damper else m.dof_damping.copy()
     implicit = np.zeros(n) if s.no_eulerdamp else damping.copy()
     own = {f: getattr(s.base, f).copy() for f in _SHARED}  # a job's arrays are its own

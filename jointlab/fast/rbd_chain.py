@@ -118,17 +118,7 @@ def chain_from_mujoco(m: mujoco.MjModel) -> Chain:
                 lst.append(val)
             p_rel, r_rel, q_rel, lk = np.zeros(3), np.eye(3), np.array([1.0, 0, 0, 0]), j
         link[b], bpos[b], brot[b], bquat[b] = lk, p_rel, r_rel, q_rel
-    mass, com, inertia = np.zeros(n), np.zeros((n, 3)), np.zeros((n, 3, 3))
-    for i in range(n):  # each link with the bodies welded to it (parallel axes)
-        bodies = [b for b in range(1, m.nbody) if link[b] == i and m.body_mass[b] > 0.0]
-        mb = m.body_mass[bodies]
-        cb = np.array([bpos[b] + brot[b] @ m.body_ipos[b] for b in bodies]).reshape(-1, 3)
-        mass[i] = mb.sum()
-        com[i] = mb @ cb / mass[i] if bodies else 0.0
-        for b, mk, ck in zip(bodies, mb, cb, strict=True):
-            rb, d = brot[b] @ _quat_mat(m.body_iquat[b]), ck - com[i]
-            inertia[i] += rb @ np.diag(m.body_inertia[b]) @ rb.T + mk * (d @ d * np.eye(3)
-                                                                         - np.outer(d, d))
+    mass, com, inertia = link_masses(m, link, bpos, brot)
     axis, anchor = m.jnt_axis / np.linalg.norm(m.jnt_axis, axis=1)[:, None], m.jnt_pos.copy()
     rot_a = np.array(rot).reshape(n, 3, 3)
     k0, k1, k2 = np.zeros((n, 3, 3)), np.zeros((n, 3, 3)), np.zeros((n, 3, 3))
@@ -149,6 +139,33 @@ def chain_from_mujoco(m: mujoco.MjModel) -> Chain:
         np.zeros(n) if dis & mujoco.mjtDisableBit.mjDSBL_EULERDAMP else damping.copy(),
         limited, m.jnt_range[:, 0].copy(), m.jnt_range[:, 1].copy(), grav, link, bpos,
         c(brot), c(bquat))
+
+
+def link_masses(m: mujoco.MjModel, link: np.ndarray, bpos: np.ndarray, brot: np.ndarray,
+                rb: list | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each link's mass [kg], centre of mass [m] and inertia about it [kg m^2] (link axes)
+    with the bodies welded to it (parallel axes), from m's current masses; link, bpos, brot:
+    the chain's frame table (``Chain.body_link``, ``body_pos``, ``body_rot``); rb: each
+    body's inertia axes in its link (``inertia_axes``), if already at hand."""
+    n = m.njnt
+    rb = inertia_axes(m, brot) if rb is None else rb
+    mass, com, inertia = np.zeros(n), np.zeros((n, 3)), np.zeros((n, 3, 3))
+    for i in range(n):
+        bodies = [b for b in range(1, m.nbody) if link[b] == i and m.body_mass[b] > 0.0]
+        mb = m.body_mass[bodies]
+        cb = np.array([bpos[b] + brot[b] @ m.body_ipos[b] for b in bodies]).reshape(-1, 3)
+        mass[i] = mb.sum()
+        com[i] = mb @ cb / mass[i] if bodies else 0.0
+        for b, mk, ck in zip(bodies, mb, cb, strict=True):
+            d = ck - com[i]
+            inertia[i] += rb[b] @ np.diag(m.body_inertia[b]) @ rb[b].T + mk * (
+                d @ d * np.eye(3) - np.outer(d, d))
+    return mass, com, inertia
+
+
+def inertia_axes(m: mujoco.MjModel, brot: np.ndarray) -> list:
+    """Each MuJoCo body's principal inertia axes in its link's frame (rotation matrices)."""
+    return [brot[b] @ _quat_mat(m.body_iquat[b]) for b in range(m.nbody)]
 
 
 #: the fields of a Chain that fix its frames (kinematics), not its masses or damping
