@@ -246,3 +246,20 @@ def test_same_kinematics_is_mass_blind():
     locked = lock_joints(r.description, {r.joints[2]: 0.3})
     c = rbd.chain_from_mujoco(compile_mujoco(locked))
     assert not rbd.same_kinematics(a, c)
+
+
+def test_fma_rounds_once():
+    """``fast._hints.fma`` is a fused multiply-add (one rounding), not a product then a sum:
+    (1 + 2^-30)(1 - 2^-30) - 1 = -2^-60 exactly, which a rounded product loses."""
+    import numba
+
+    from jointlab.fast._hints import fma
+
+    f = numba.njit(lambda a, b, c: fma(a, b, c))
+    a, b = 1.0 + 2.0 ** -30, 1.0 - 2.0 ** -30
+    assert a * b - 1.0 == 0.0  # the unfused answer
+    assert f(a, b, -1.0) == -(2.0 ** -60)
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(3, 200))
+    got = np.array([f(*col) for col in x.T])
+    assert np.allclose(got, x[0] * x[1] + x[2], rtol=1e-15, atol=1e-15)

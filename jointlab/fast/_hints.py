@@ -26,3 +26,21 @@ def prefetch_write(typingctx, arr, idx):
         return context.get_dummy_value()
 
     return types.void(arr, idx), codegen
+
+
+@intrinsic
+def fma(typingctx, a, b, c):
+    """a * b + c rounded once (LLVM's ``llvm.fma.f64``): explicit, so the same in every
+    build, unlike contractions that fastmath leaves to the compiler [float64]."""
+    if not all(isinstance(x, types.Float) for x in (a, b, c)):
+        return None
+
+    def codegen(context, builder, sig, args):
+        f64 = ir.DoubleType()
+        fn = cgutils.get_or_insert_function(builder.module,
+                                            ir.FunctionType(f64, [f64, f64, f64]),
+                                            "llvm.fma.f64")
+        return builder.call(fn, [builder.fpext(x, f64) if x.type != f64 else x
+                                 for x in args])
+
+    return types.float64(types.float64, types.float64, types.float64), codegen

@@ -26,7 +26,10 @@ Compilation: the public functions allocate nothing and are compiled without numb
 (``_nonrt``; with it, each array read from the Chain / Work tuples was reference-counted by
 a locked atomic, ~0.2-0.5 us a sub-step). No fastmath: fused multiply-adds (contract) gave
 ~10 %, but which products LLVM fuses follows the code around them, so the limb kernel's last
-bits then depended on what numba had compiled or cached before. The joints' sin / cos are
+bits then depended on what numba had compiled or cached before. Instead, the articulated
+inertias (``_sym6`` and the rank-1 update on ABA's critical path) use explicit fused
+multiply-adds (``fast._hints.fma``, ``llvm.fma.f64``: one rounding, written where it is, so
+the same bits in every build), ~10 % of the limb kernel's period. The joints' sin / cos are
 taken in their own loop ahead of the chain's, where they vectorise.
 
 Assumptions (checked by ``chain_from_mujoco``): every joint is a hinge, so nq == nv and dof
@@ -44,6 +47,7 @@ import math
 import numba
 
 from jointlab.fast._cache import njit_nonrt
+from jointlab.fast._hints import fma
 from jointlab.fast.lanes import vsincos
 from jointlab.fast.rbd_chain import (  # noqa: F401 (rbd's interface)
     KINEMATIC_FIELDS,
@@ -402,12 +406,12 @@ def _sym6(a0, a1, a2, a3, a4, a5, b0, b1, b2, b3, b4, b5, b6, b7, b8, c0, c1, c2
           x0, x1, x2, x3, x4, x5):
     """[[A, B], [B^T, C]] x (A, C symmetric: xx yy zz xy xz yz; B row-major) for the
     motion x (``_step``'s articulated inertias)."""
-    return ((a0 * x0 + a3 * x1 + a4 * x2) + (b0 * x3 + b1 * x4 + b2 * x5),
-            (a3 * x0 + a1 * x1 + a5 * x2) + (b3 * x3 + b4 * x4 + b5 * x5),
-            (a4 * x0 + a5 * x1 + a2 * x2) + (b6 * x3 + b7 * x4 + b8 * x5),
-            (b0 * x0 + b3 * x1 + b6 * x2) + (c0 * x3 + c3 * x4 + c4 * x5),
-            (b1 * x0 + b4 * x1 + b7 * x2) + (c3 * x3 + c1 * x4 + c5 * x5),
-            (b2 * x0 + b5 * x1 + b8 * x2) + (c4 * x3 + c5 * x4 + c2 * x5))
+    return (fma(a0, x0, fma(a3, x1, a4 * x2)) + fma(b0, x3, fma(b1, x4, b2 * x5)),
+            fma(a3, x0, fma(a1, x1, a5 * x2)) + fma(b3, x3, fma(b4, x4, b5 * x5)),
+            fma(a4, x0, fma(a5, x1, a2 * x2)) + fma(b6, x3, fma(b7, x4, b8 * x5)),
+            fma(b0, x0, fma(b3, x1, b6 * x2)) + fma(c0, x3, fma(c3, x4, c4 * x5)),
+            fma(b1, x0, fma(b4, x1, b7 * x2)) + fma(c3, x3, fma(c1, x4, c5 * x5)),
+            fma(b2, x0, fma(b5, x1, b8 * x2)) + fma(c4, x3, fma(c5, x4, c2 * x5)))
 
 
 @numba.njit(cache=True, inline="always")
@@ -478,13 +482,13 @@ def _step(ch, q, qd, qfrc_applied, h, w):
         e0, e1, e2, e3, e4, e5 = g0 * dinv, g1 * dinv, g2 * dinv, g3 * dinv, g4 * dinv, \
             g5 * dinv
         # I^a = IA - U U^T / D, added to the parent's
-        A0, A1, A2, A3, A4, A5 = (A0 - e0 * g0, A1 - e1 * g1, A2 - e2 * g2, A3 - e0 * g1,
-                                  A4 - e0 * g2, A5 - e1 * g2)
-        B0, B1, B2, B3, B4 = (B0 - e0 * g3, B1 - e0 * g4, B2 - e0 * g5, B3 - e1 * g3,
-                              B4 - e1 * g4)
-        B5, B6, B7, B8 = B5 - e1 * g5, B6 - e2 * g3, B7 - e2 * g4, B8 - e2 * g5
-        C0, C1, C2, C3, C4, C5 = (C0 - e3 * g3, C1 - e4 * g4, C2 - e5 * g5, C3 - e3 * g4,
-                                  C4 - e3 * g5, C5 - e4 * g5)
+        A0, A1, A2 = fma(-e0, g0, A0), fma(-e1, g1, A1), fma(-e2, g2, A2)
+        A3, A4, A5 = fma(-e0, g1, A3), fma(-e0, g2, A4), fma(-e1, g2, A5)
+        B0, B1, B2 = fma(-e0, g3, B0), fma(-e0, g4, B1), fma(-e0, g5, B2)
+        B3, B4, B5 = fma(-e1, g3, B3), fma(-e1, g4, B4), fma(-e1, g5, B5)
+        B6, B7, B8 = fma(-e2, g3, B6), fma(-e2, g4, B7), fma(-e2, g5, B8)
+        C0, C1, C2 = fma(-e3, g3, C0), fma(-e4, g4, C1), fma(-e5, g5, C2)
+        C3, C4, C5 = fma(-e3, g4, C3), fma(-e3, g5, C4), fma(-e4, g5, C5)
         IA[k, 0] += A0
         IA[k, 1] += A1
         IA[k, 2] += A2
