@@ -33,8 +33,21 @@ def njit_nonrt(**options: Any) -> Any:
     function that allocates nothing: its reference counting of each array it reads from a
     tuple or takes a view of (a locked atomic increment and decrement each) is then gone.
     (Arrays passed in are borrowed either way; such a function cannot allocate.)"""
-    opts: dict[str, Any] = {"cache": True, "_nrt": False, **options}
+    opts: dict[str, Any] = {"cache": True, **_NO_NRT, **options}
     return numba.njit(**opts)
+
+
+def _no_nrt() -> dict[str, Any]:
+    """numba's (internal) option that compiles without its runtime, where this numba has it;
+    else nothing: the same functions, with reference counting (slower, the same numbers)."""
+    try:
+        from numba.core.options import DefaultOptions
+    except ImportError:
+        return {}
+    return {"_nrt": False} if hasattr(DefaultOptions, "_nrt") else {}
+
+
+_NO_NRT = _no_nrt()
 
 
 def guard(tag: str, dispatchers: list, modules: list[ModuleType]) -> None:
