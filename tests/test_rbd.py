@@ -133,6 +133,51 @@ def test_dynamics_and_points_equal_mujoco(label, m, desc):
         _close(qd1 - qd, d.qvel - qd, f"{label} step qd")
 
 
+@pytest.mark.parametrize("label,m,desc", MODELS_ALL, ids=IDS)
+def test_the_at_frames_functions_equal_mujoco(label, m, desc):
+    """``frames`` once, then g(q), the point, its velocity and Jacobians read from it (what
+    the limb kernel does a period) equal MuJoCo's, with and without quaternions in frames."""
+    ch = rbd.chain_from_mujoco(m)
+    w = rbd.make_work(ch)
+    rng = np.random.default_rng(11)
+    n = m.nv
+    for quat_in_frames in (False, True):
+        q, qd, _ = _state(m, rng)
+        d = mujoco.MjData(m)
+        d.qpos[:], d.qvel[:] = q, qd
+        mujoco.mj_forward(m, d)
+        d0 = mujoco.MjData(m)
+        d0.qpos[:] = q
+        mujoco.mj_forward(m, d0)
+        rbd.frames(ch, q, w, quat_in_frames)
+        g = np.zeros(n)
+        rbd.gravity_at_frames(ch, w, g)
+        _close(g, d0.qfrc_bias, f"{label} gravity at frames")
+        if not quat_in_frames:
+            rbd.link_quaternions(ch, q, w)
+        jp, jr, quat, rot = np.zeros((3, n)), np.zeros((3, n)), np.zeros(4), np.zeros((3, 3))
+        for b in range(m.nbody):
+            off = rng.normal(0.0, 0.1, 3)
+            x0 = d.xpos[b] + d.xmat[b].reshape(3, 3) @ off
+            jp0, jr0 = np.zeros((3, n)), np.zeros((3, n))
+            mujoco.mj_jac(m, d, jp0, jr0, x0, b)
+            x, v = np.zeros(3), np.zeros(3)
+            rbd.point_position_at_frames(ch, b, off, w, x, rot)
+            _close(x, x0, f"{label} body {b} position at frames")
+            _close(rot.ravel(), d.xmat[b], f"{label} body {b} xmat at frames")
+            x, v = np.zeros(3), np.zeros(3)
+            rbd.point_velocity_at_frames(ch, qd, b, off, w, x, v, jp, jr, rot)
+            for got, ref, what in ((x, x0, "point"), (v, jp0 @ qd, "velocity"),
+                                   (jp, jp0, "jacp"), (jr, jr0, "jacr")):
+                _close(got, ref, f"{label} body {b} {what} (velocity at frames)")
+            x, v = np.zeros(3), np.zeros(3)
+            rbd.point_at_frames(ch, qd, b, off, w, x, v, jp, jr, quat, rot)
+            for got, ref, what in ((x, x0, "point"), (v, jp0 @ qd, "velocity"),
+                                   (jp, jp0, "jacp"), (jr, jr0, "jacr"),
+                                   (quat, d.xquat[b], "xquat")):
+                _close(got, ref, f"{label} body {b} {what} (at frames)")
+
+
 @pytest.mark.parametrize("label,m,desc", [x for x in MODELS_ALL if x[2] is not None],
                          ids=[x[0] for x in MODELS_ALL if x[2] is not None])
 def test_nominal_equals_pinocchio(label, m, desc):

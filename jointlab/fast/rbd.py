@@ -387,17 +387,9 @@ def euler_step(ch, q, qd, qfrc_applied, h, w):
     torques qfrc_applied [N m]: qdd = (M + h diag(d))^-1 (tau - d qd - c) with d the dof
     damping (implicit with eulerdamp; explicit, d = 0 in M, without), qd += h qdd,
     q += h qd. Returns True when a limited joint starts outside its range (MuJoCo's limit
-    constraint then acts, which this step does not model)."""
+    constraint then acts, which this step does not model). (The limb kernel inlines
+    ``_frames`` and ``_step`` themselves: without numba's runtime ~8 % faster than calls.)"""
     _frames(ch, q, w, True, False)
-    return _step(ch, q, qd, qfrc_applied, h, w)
-
-
-@_nonrt
-def euler_step_at_frames(ch, q, qd, qfrc_applied, h, w):
-    """``euler_step`` with the frames and inertias in w already those of q (``frames``).
-    (The limb kernel inlines ``_frames`` and ``_step`` themselves: without numba's runtime
-    that was ~8 % faster than these calls, and compiles cold in ~28 s as before; with it,
-    inlining everything had cost ~47 s and ~5 %.)"""
     return _step(ch, q, qd, qfrc_applied, h, w)
 
 
