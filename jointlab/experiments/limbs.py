@@ -296,7 +296,8 @@ def _tbvc_build(p: dict) -> list[Case]:
 
 def _rows(lg: Log, joints: tuple[str, ...], quantity: str, mask: np.ndarray) -> np.ndarray:
     """The values of ``joint_array(lg, joints, quantity)[:, mask]``, copying only the masked
-    samples (not its memory layout: for order-free reductions such as max)."""
+    samples (each row the same values; not its memory layout: for reductions row by row
+    or free of order, such as max)."""
     return np.array([lg[c][mask] for c in joint_columns(joints, quantity)])
 
 
@@ -305,13 +306,13 @@ def _tbvc_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
     J = robot.joints
     lg = logs["contact"]
     t = lg["t"]
-    om = joint_columns(J, "theta_dot_rad_s")
     w_des = np.array([lg[c][0] for c in joint_columns(J, "theta_dot_ref_rad_s")])
     moving = np.abs(w_des) > 0
     touch = np.nonzero(lg["contact_force_n"] > 0)[0]
     t_touch = t[touch[0]] if touch.size else t[-1]
     free = (t >= 0.5 * p["contact_s"]) & (t < min(t_touch, p["contact_s"]) - 0.05)
-    err = np.array([rms(lg[om[i]][free] - w_des[i]) / abs(w_des[i]) if moving[i] else 0.0
+    om = _rows(lg, J, "theta_dot_rad_s", free)
+    err = np.array([rms(om[i] - w_des[i]) / abs(w_des[i]) if moving[i] else 0.0
                     for i in range(len(J))])
     rest = t >= t[-1] - 0.3
     plant = true_plant(p, robot)

@@ -448,13 +448,13 @@ class LimbPlant:
     def upstream(self, link: str) -> np.ndarray:
         """(n,) bools: the joints that move ``link`` (on its path to the world)."""
         b = self.body_id(link)
+        m = self._compiled
         path = set()
         while b > 0:
             path.add(b)
-            b = int(self._compiled.body_parentid[b])
-        m = self._compiled
-        jb = [int(m.jnt_bodyid[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT,
-                                                          j)]) for j in self.joints]
+            b = int(m.body_parentid[b])
+        jb = [int(m.jnt_bodyid[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, j)])
+              for j in self.joints]
         return np.array([x in path for x in jb])
 
     def link_com(self, link: str) -> np.ndarray:
