@@ -462,6 +462,8 @@ def prepare(plant, controller, reference, duration: float, disturbance=None, x0=
         raise Unsupported(f"plant {getattr(plant, 'name', plant)!r}")
     if plant._hyd or plant._ideal:
         raise Unsupported("hydraulic or ideal limb joints")
+    if plant.description.springs:
+        raise Unsupported("passive (spring) joints")
     nj = plant.n
     if not (np.array_equal(plant._qa, np.arange(nj)) and np.array_equal(plant._va,
                                                                          np.arange(nj))):

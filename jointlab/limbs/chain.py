@@ -54,7 +54,7 @@ def compile_mujoco(description: Description) -> mujoco.MjModel:
     """The description compiled by MuJoCo (errors as one line naming the file). A URDF
     without its own ``<mujoco>`` block gets ``_COMPILER``'s options. A fresh copy each call
     (the compile is cached per text: a sweep builds one plant per variant)."""
-    return copy.copy(_compiled(description.robot, description.text))
+    return copy.copy(_compiled(description.robot, description.text, description.springs))
 
 
 #: MuJoCo's arena for a limb's MjData, unless its URDF sizes it: with MuJoCo's default (13.6
@@ -64,17 +64,24 @@ ARENA = "1M"
 
 
 @functools.lru_cache(maxsize=16)
-def _compiled(robot: str, text: str) -> mujoco.MjModel:
+def _compiled(robot: str, text: str, springs: tuple[tuple[str, float], ...] = ()
+              ) -> mujoco.MjModel:
     if "<mujoco" not in text:
         text = re.sub(r"(<robot\b[^>]*>)", r"\1" + _COMPILER, text, count=1)
     if "<size" not in text:  # into the (first) <mujoco> block
         text = re.sub(r"(<mujoco\b[^>]*>)", r'\1<size memory="' + ARENA + '"/>', text,
                       count=1)
     try:
-        return mujoco.MjModel.from_xml_string(text)
+        m = mujoco.MjModel.from_xml_string(text)
     except ValueError as e:
         msg = " ".join(str(e).split())
         raise JointlabError(f"MuJoCo cannot compile {robot}: {msg}") from None
+    for name, k in springs:  # passive joints: MuJoCo's spring about qpos0 (URDF has none)
+        j = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name)
+        if j < 0:
+            raise JointlabError(f"{robot}: no joint {name!r} for a spring")
+        m.jnt_stiffness[j] = float(k)
+    return m
 
 
 _SCRATCH = threading.local()
@@ -127,7 +134,8 @@ class LimbPlant:
         # until then its masses, inertias and damping are arrays that the rigid-body queries
         # load into this thread's copy of the compile (``_query_model``); a compiled run needs
         # no more (making the two cost a sweep ~0.6 ms a plant)
-        m = self._compiled = _compiled(description.robot, description.text)  # never written
+        m = self._compiled = _compiled(description.robot, description.text,
+                                       description.springs)  # never written
         self._model: mujoco.MjModel | None = None
         self._data: mujoco.MjData | None = None
         self.body_mass_nominal = m.body_mass.copy()
@@ -145,14 +153,17 @@ class LimbPlant:
         self._damping, self._timestep = m.dof_damping.copy(), float(m.opt.timestep)
         self._token = object()  # which plant's masses a thread's query model holds
         jid = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, j) for j in self.joints]
-        if min(jid) < 0 or m.nv != self.n:
+        # the passive joints (``Description.springs``): MuJoCo's own, no actuator
+        n_passive = len(description.springs)
+        if min(jid) < 0 or m.nv != self.n + n_passive:
             raise JointlabError(f"MuJoCo's model of {description.robot} has {m.nv} degrees "
-                                f"of freedom for {self.n} driven joints")
+                                f"of freedom for {self.n} driven joints and {n_passive} "
+                                "passive ones")
         self._qa = np.array([m.jnt_qposadr[i] for i in jid])
         self._va = np.array([m.jnt_dofadr[i] for i in jid])
-        if m.nq != self.n:
+        if m.nq != m.nv:
             raise JointlabError(f"MuJoCo's model of {description.robot} has {m.nq} position "
-                                f"coordinates for {self.n} hinge joints")
+                                f"coordinates for {m.nv} hinge joints")
         self._elec = [i for i, a in enumerate(actuators) if isinstance(a, ElectricActuator)]
         self._hyd = [i for i, a in enumerate(actuators) if isinstance(a, HydraulicActuator)]
         self._ideal = [i for i in range(self.n) if i not in self._elec and i not in self._hyd]
@@ -272,8 +283,9 @@ class LimbPlant:
 
     # -- set-up ---------------------------------------------------------------------------
     def _mass_matrix_at_zero(self, m: mujoco.MjModel) -> np.ndarray:
-        """M at the joints' zero (qpos0) [kg m^2], MuJoCo's dof order."""
-        M = np.zeros((self.n, self.n))
+        """M at the joints' zero (qpos0) [kg m^2], MuJoCo's dof order (passive joints
+        included)."""
+        M = np.zeros((m.nv, m.nv))
         self._scratch.qpos[:] = m.qpos0
         mujoco.mj_forward(m, self._scratch)
         mujoco.mj_fullM(m, self._scratch, M)

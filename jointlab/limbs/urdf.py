@@ -38,12 +38,18 @@ class JointInfo:
 
 @dataclass(frozen=True)
 class Description:
-    """A checked URDF: its path, robot name, driven joints in file order and the XML text."""
+    """A checked URDF: its path, robot name, driven joints in file order and the XML text.
+
+    ``springs``: passive joints of the text that no actuator drives, (name, stiffness
+    [N m/rad]) each (their damping is the URDF's ``<dynamics damping>``); the limb plant
+    gives MuJoCo the stiffness (e.g. a compliant mounting, ``limbs.oscillation.mounted``).
+    """
 
     path: Path
     robot: str
     joints: tuple[JointInfo, ...]
     text: str
+    springs: tuple[tuple[str, float], ...] = ()
 
     @property
     def joint_names(self) -> tuple[str, ...]:
@@ -163,4 +169,5 @@ def lock_joints(description: Description, theta: dict[str, float]) -> Descriptio
                 el.remove(sub)
     text = ET.tostring(root, encoding="unicode")
     joints = tuple(j for j in description.joints if j.name not in theta)
-    return Description(description.path, description.robot, joints, text)
+    return Description(description.path, description.robot, joints, text,
+                       description.springs)
