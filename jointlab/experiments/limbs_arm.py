@@ -1,17 +1,20 @@
-"""Arm experiments on the chain's own dynamics (issue 14): active damping and back-driving.
+"""Arm experiments on the chain's own dynamics (issue 14, 21): active damping and back-driving.
 
 ``arm-active-damping`` tests the ARMAR-6 paper's reason for active damping: "torque control in
 a kinematic chain where all the joints along the chain influence each other can lead to
-oscillations even if each joint-level torque controller on its own is stable". Each joint's
-LLTC runs at ``gain_scale`` times the tuned gains; each is checked alone, the other joints
-welded at q0 (``lock_joints``: the same URDF with fixed joints, so the joint sees M_ii(q0)
-and its gravity), then all together in the chain, then in the chain with active damping k_d
-(its torque law -k_d theta_dot and the k_d-adaptive gains of the LLTC, paper 001 Sec. 3).
-The same torque pulse excites all runs. ``gains``: each joint's designed LLTC (the actuator
-map's ``lltc``) or the elbow's tuned gains scaled by N k_t on every joint (joint-by-joint
-tuning of one joint, the paper's situation). docs/limbs.md: in this model a joint in the chain
-never sees more link inertia than welded, and its loop only loses stability with more; the
-claim of a chain oscillation fails.
+oscillations even if each joint-level torque controller on its own is stable", and that active
+damping suppresses them. The arm stands on a compliant mounting (its torso and platform: a
+body on a spring-damper joint at the arm's root, ``limbs.oscillation.ARMAR6_MOUNT``, a
+labelled estimate; ``mount_stiffness_nm_per_rad=0``: a rigid base). Each joint's LLTC runs at
+``gain_scale`` times its gains; each joint is checked alone (the other joints welded at q0,
+``lock_joints``; the mounting kept: it is the robot's), then the chain, then the chain with
+active damping. The ONLY difference between "chain" and "chain_damped" is the torque law's
+-k_d theta_dot: the LLTC gains are the same (its k_d-adaptive scale is left at k_d = 0; the
+controllers' parameters are asserted equal in tests/test_active_damping.py). The oscillation
+is measured as itself: the rms of each joint's velocity and torque error inside the band
+``band_lo_hz`` .. ``band_hi_hz`` after the pulse (``oscillation.band_rms``), besides the
+linearised closed loop's poles (``oscillation.chain_poles`` / ``joint_poles``: Coulomb terms
+off). docs/limbs.md has the evidence; the claims hold or fail as the physics gives them.
 """
 
 from __future__ import annotations
@@ -30,7 +33,6 @@ from jointlab.experiments.limbs import (
     DT,
     common_params,
     per_joint,
-    plant_of,
     robot_of,
     start_angles,
     tbvc_params,
@@ -38,6 +40,7 @@ from jointlab.experiments.limbs import (
 )
 from jointlab.experiments.metrics import rms
 from jointlab.experiments.spec import Case, Claim, Experiment, Param
+from jointlab.limbs import oscillation as osc
 from jointlab.limbs.actuators import ElectricActuator
 from jointlab.limbs.chain import LimbPlant
 from jointlab.limbs.control import ChainGravity, JointTerm, LimbController, electric_loop
@@ -45,7 +48,7 @@ from jointlab.limbs.lltc_design import elbow_scaled
 from jointlab.limbs.loop import JointReferences, PushingHand, joint_array
 from jointlab.limbs.model import ChainModel
 from jointlab.limbs.plots import limb_plot
-from jointlab.limbs.urdf import lock_joints
+from jointlab.limbs.urdf import Description, lock_joints
 from jointlab.log import Log
 from jointlab.signals import StartState
 from jointlab.trajectories import TorqueProfile
@@ -54,7 +57,10 @@ from jointlab.trajectories import TorqueProfile
 #: ring-down, oscillation after it
 PULSE_S = (0.2, 0.25)
 TRACK_S = (0.2, 0.4)
-LATE_S = 0.6
+LATE_S = 0.4
+#: the trend taken off a window before its band rms: a cubic (the free joints' drift after
+#: the pulse, slowed by friction, is smooth; a mode of >= 3 Hz has >= 3 periods in the window)
+DETREND = 3
 
 
 #: the LLTC gains arm-active-damping can run: each joint's own (the actuator map's, designed
@@ -62,48 +68,76 @@ LATE_S = 0.6
 GAINS = ("designed", "elbow-scaled")
 
 
-def _loop(a: ElectricActuator, scale: float, gains: str):
+def damping_loop(a: ElectricActuator, scale: float, gains: str):
+    """A joint's LLTC in arm-active-damping: its designed gains or the elbow-scaled ones,
+    kp, ki and kdt times ``scale`` (the loop's shape kept, its gain moved)."""
     lp = electric_loop(a, DT) if gains == "designed" else elbow_scaled(a.params)
-    return replace(lp, kp=lp.kp * scale, kdt=lp.kdt * scale)
+    return replace(lp, kp=lp.kp * scale, ki=lp.ki * scale, kdt=lp.kdt * scale)
 
 
-def _stack(description, actuators, gain_scale: float, k_d: float, gains: str
-           ) -> LimbController:
-    """LLTC per joint (gains times gain_scale) on chain gravity + tau_ff - k_d theta_dot."""
-    g = ChainGravity(ChainModel(description))
+def damping_stack(model_description: Description, actuators, gain_scale: float, k_d: float,
+                  gains: str) -> LimbController:
+    """LLTC per joint (gains times gain_scale, never changed by k_d) on the controller's
+    chain gravity + tau_ff - k_d theta_dot (k_d [N m s/rad])."""
+    g = ChainGravity(ChainModel(model_description))
     stacks = tuple(LowLevelTorqueControl(
-        loop=_loop(a, gain_scale, gains), k_d=k_d,
+        loop=damping_loop(a, gain_scale, gains), k_d=0.0,
         torque=TorqueSum((JointTerm(g, j), FeedForwardTorque(), ActiveDamping(k_d))))
         for j, a in enumerate(actuators))
     return LimbController(stacks, (g,))
 
 
+def mount_of(p: dict) -> osc.Mount | None:
+    """The arm's mounting of these keys (None: a rigid base)."""
+    if p["mount_stiffness_nm_per_rad"] == 0.0:
+        return None
+    return osc.Mount(p["mount_stiffness_nm_per_rad"], p["mount_inertia_kgm2"],
+                     p["mount_damping_ratio"], osc.ARMAR6_MOUNT.axis, osc.ARMAR6_MOUNT.source)
+
+
+def _descriptions(p: dict, q0: np.ndarray) -> tuple[Description, Description]:
+    """(the true robot's description, mounted if so; the controller's, rigid)."""
+    robot = robot_of(p)
+    m = mount_of(p)
+    true = robot.description if m is None else osc.mounted(robot.description, m, q0)
+    return true, robot.description
+
+
+def _band(p: dict) -> tuple[float, float]:
+    lo, hi = p["band_lo_hz"], p["band_hi_hz"]
+    if not lo < hi:
+        raise JointlabError(f"band_lo_hz={lo:g} must be below band_hi_hz={hi:g} [Hz]")
+    return lo, hi
+
+
 def _damping_build(p: dict) -> list[Case]:
     robot = robot_of(p)
     q0 = start_angles(robot, p)
+    _band(p)
     for j, a in enumerate(robot.actuators):
         if not isinstance(a, ElectricActuator):
             raise JointlabError(f"arm-active-damping: joint {robot.joints[j]!r} is "
                                 f"{a.family}; this experiment needs electric joints")
+    true, nominal = _descriptions(p, q0)
     pulse = TorqueProfile((0.0, *PULSE_S), (0.0, p["pulse_nm"], 0.0))
     dur, seed = p["duration_s"], p["seed"]
+    opts = {"mass_scale": p["mass_scale"], "payload_kg": p["payload_kg"]}
     cases = []
     for i, name in enumerate(robot.joints):  # each joint alone, the others welded at q0
-        desc = lock_joints(robot.description, {j: float(q0[k]) for k, j in
-                                               enumerate(robot.joints) if k != i})
-        plant = LimbPlant(desc, (robot.actuators[i],), mass_scale=p["mass_scale"],
-                          payload_kg=p["payload_kg"], name=f"{robot.name} ({name} alone)")
+        weld = {j: float(q0[k]) for k, j in enumerate(robot.joints) if k != i}
+        plant = LimbPlant(lock_joints(true, weld), (robot.actuators[i],),
+                          name=f"{robot.name} ({name} alone)", **opts)
         cases.append(Case(f"locked_{name}", plant,
-                          _stack(desc, (robot.actuators[i],), p["gain_scale"], 0.0,
-                                 p["gains"]),
+                          damping_stack(lock_joints(nominal, weld), (robot.actuators[i],),
+                                        p["gain_scale"], 0.0, p["gains"]),
                           JointReferences((pulse,)), dur, None,
                           StartState(q0[i:i + 1], np.zeros(1), None),  # type: ignore
                           seed=seed))
     ref = JointReferences(tuple(pulse for _ in robot.joints))
     for label, kd in (("chain", 0.0), ("chain_damped", p["k_d"])):
-        cases.append(Case(label, plant_of(p, robot),
-                          _stack(robot.description, robot.actuators, p["gain_scale"], kd,
-                                 p["gains"]),
+        cases.append(Case(label, LimbPlant(true, robot.actuators, name=robot.name, **opts),
+                          damping_stack(nominal, robot.actuators, p["gain_scale"], kd,
+                                        p["gains"]),
                           ref, dur, None, StartState(q0, np.zeros_like(q0), None),  # type: ignore
                           seed=seed))
     return cases
@@ -117,53 +151,119 @@ def _err(lg: Log, joints, lo: float, hi: float) -> np.ndarray:
     return np.array([rms(x[w]) for x in e])
 
 
+def band_amplitudes(lg: Log, joints, t0: float, band: tuple[float, float]
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """Per joint from t0 [s] on: the band rms (``oscillation.band_rms``) of the velocity
+    [rad/s] and of the torque error tau - tau_des [N m]."""
+    t = lg["t"]
+    w = t >= t0
+    om = joint_array(lg, joints, "theta_dot_rad_s")
+    e = joint_array(lg, joints, "tau_nm") - joint_array(lg, joints, "tau_des_nm")
+    return (np.array([osc.band_rms(x[w], DT, band, DETREND) for x in om]),
+            np.array([osc.band_rms(x[w], DT, band, DETREND) for x in e]))
+
+
+def _linear(p: dict) -> dict[str, float]:
+    """The linearised closed loop (Coulomb terms off, no noise): the chain's least-damped
+    oscillatory pole without and with k_d, and the worst joint alone."""
+    robot = robot_of(p)
+    q0 = start_angles(robot, p)
+    true, nominal = _descriptions(p, q0)
+    loops = tuple(damping_loop(a, p["gain_scale"], p["gains"]) for a in robot.actuators)
+    out: dict[str, float] = {}
+    for tag, kd in (("chain", 0.0), ("damped", p["k_d"])):
+        pc = osc.chain_poles(true, robot.actuators, loops, q0, kd, model_description=nominal)
+        out[f"linear_{tag}_pole_abs"] = pc.osc_abs
+        out[f"linear_{tag}_pole_hz"] = pc.osc_hz
+        out[f"linear_{tag}_pole_damping_ratio"] = pc.osc_zeta
+    alone = osc.joint_poles(true, robot.actuators, loops, q0, 0.0, model_description=nominal)
+    worst = max(alone, key=lambda x: x.osc_abs)
+    out["linear_locked_pole_abs"] = worst.osc_abs
+    out["linear_locked_pole_hz"] = worst.osc_hz
+    out.update(per_joint(robot, "linear_locked_pole_abs", "", [x.osc_abs for x in alone]))
+    return {k.rstrip("_"): v for k, v in out.items()}
+
+
 def _damping_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
     robot = robot_of(p)
     J = robot.joints
-    end = p["duration_s"]
-    locked_osc = np.concatenate([_err(logs[f"locked_{j}"], (j,), LATE_S, end) for j in J])
+    band = _band(p)
+    t0 = LATE_S
+    lv, le = zip(*(band_amplitudes(logs[f"locked_{j}"], (j,), t0, band) for j in J),
+                 strict=True)
+    locked_v, locked_e = np.concatenate(lv), np.concatenate(le)
+    chain_v, chain_e = band_amplitudes(logs["chain"], J, t0, band)
+    damped_v, damped_e = band_amplitudes(logs["chain_damped"], J, t0, band)
     locked_trk = np.concatenate([_err(logs[f"locked_{j}"], (j,), *TRACK_S) for j in J])
-    chain_osc = _err(logs["chain"], J, LATE_S, end)
-    damped_osc = _err(logs["chain_damped"], J, LATE_S, end)
     damped_trk = _err(logs["chain_damped"], J, *TRACK_S)
-    out = {"locked_oscillation_nm": float(locked_osc.max()),
-           "chain_oscillation_nm": float(chain_osc.max()),
-           "damped_oscillation_nm": float(damped_osc.max()),
-           "chain_to_locked_oscillation_ratio": float(chain_osc.max() / locked_osc.max()),
-           "oscillation_reduction_ratio": float(chain_osc.max() / damped_osc.max()),
+    tiny = 1e-12
+    out = {"band_lo_hz": band[0], "band_hi_hz": band[1],
+           "locked_band_velocity_rad_s": float(locked_v.max()),
+           "chain_band_velocity_rad_s": float(chain_v.max()),
+           "damped_band_velocity_rad_s": float(damped_v.max()),
+           "locked_band_torque_error_nm": float(locked_e.max()),
+           "chain_band_torque_error_nm": float(chain_e.max()),
+           "damped_band_torque_error_nm": float(damped_e.max()),
+           "chain_to_locked_oscillation_ratio": float(chain_v.max()
+                                                      / max(locked_v.max(), tiny)),
+           "oscillation_reduction_ratio": float(chain_v.max() / max(damped_v.max(), tiny)),
+           "torque_error_reduction_ratio": float(chain_e.max() / max(damped_e.max(), tiny)),
            "tracking_ratio_to_locked": float((damped_trk / locked_trk).max())}
-    out.update(per_joint(robot, "locked_oscillation", "nm", locked_osc))
-    out.update(per_joint(robot, "chain_oscillation", "nm", chain_osc))
-    out.update(per_joint(robot, "damped_oscillation", "nm", damped_osc))
+    out.update(per_joint(robot, "locked_band_velocity", "rad_s", locked_v))
+    out.update(per_joint(robot, "chain_band_velocity", "rad_s", chain_v))
+    out.update(per_joint(robot, "damped_band_velocity", "rad_s", damped_v))
+    out.update(per_joint(robot, "chain_band_torque_error", "nm", chain_e))
+    out.update(per_joint(robot, "damped_band_torque_error", "nm", damped_e))
+    if p["linear"]:
+        out.update(_linear(p))
+        out["linear_locked_stable"] = float(out["linear_locked_pole_abs"] < 1.0)
     return out
 
 
 register(Experiment(
     "arm-active-damping", "Chain oscillation with each joint's torque loop stable alone, and "
-    "active damping", "001", "Sec. 2.1 (active damping)",
+    "active damping (the velocity term the only change)", "001", "Sec. 2.1 (active damping)",
     (*common_params("armar6-arm"),
      Param("gains", "designed", "LLTC gains: designed (each joint's own, the actuator "
            "map's) or elbow-scaled (the elbow's tuned gains on every joint)", kind="str",
            choices=GAINS),
-     Param("gain_scale", 1.0, "kp and kdt / the chosen gains' [-]", 0.1, 10.0),
-     Param("k_d", 2.0, "active damping k_d [N m s/rad]", 0.0, 100.0),
+     Param("gain_scale", 1.0, "kp, ki and kdt / the chosen gains' [-]", 0.1, 10.0),
+     Param("k_d", 2.0, "active damping k_d of the damped chain [N m s/rad]", 0.0, 100.0),
+     Param("mount_stiffness_nm_per_rad", osc.ARMAR6_MOUNT.stiffness_nm_per_rad,
+           "the arm's mounting (torso/platform twist about the vertical, a labelled "
+           "estimate) [N m/rad]; 0: a rigid base", 0.0, 1e7),
+     Param("mount_inertia_kgm2", osc.ARMAR6_MOUNT.inertia_kgm2, "the mounting's inertia about "
+           "its axis (estimate) [kg m^2]", 1e-3, 100.0),
+     Param("mount_damping_ratio", osc.ARMAR6_MOUNT.damping_ratio, "the mounting's damping, "
+           "of critical with the arm at its start pose (estimate) [-]", 0.0, 2.0),
+     Param("band_lo_hz", 3.0, "oscillation band, lower edge [Hz] (above the drift after the "
+           "pulse; the mounting's modes are 4-8 Hz)", 0.0, 499.0),
+     Param("band_hi_hz", 100.0, "oscillation band, upper edge [Hz] (the gear-coupling modes "
+           "of the chain are 40-110 Hz; the strain-gauge noise and the distal 500 Hz jitter "
+           "above are left out)", 1.0, 500.0),
      Param("pulse_nm", 1.0, "torque pulse on every joint [N m]", 0.0, 50.0),
      Param("duration_s", 1.5, "each run [s]", 0.7, 30.0),
+     Param("linear", 1, "also the linearised closed loop's poles (1) or not (0) [-]", 0, 1,
+           kind="int"),
      Param("seed", 1, "sensor noise seed [-]", 0, 2**31 - 1, kind="int"),
      Param("start_rad", (), "configuration [rad] (empty: the record's)", -np.pi, np.pi,
            kind="floats")),
     _damping_build, _damping_metrics, limb_plot(robot_of, ("chain", "chain_damped")),
-    (Claim("locked_oscillation_nm", "each joint-level torque controller on its own is stable "
-           "(with the others locked: torque error after the pulse at the noise level, "
-           "<= 0.1 N m rms)", None, hi=0.1),
+    (Claim("linear_locked_pole_abs", "each joint-level torque controller on its own is stable "
+           "(the others welded: every closed-loop pole of the linearised loop inside |z| = 1)",
+           None, hi=1.0),
      Claim("chain_to_locked_oscillation_ratio", "torque control in a kinematic chain ... can "
-           "lead to oscillations (the chain's error >= 5 x the locked joints')", None, lo=5.0),
-     Claim("oscillation_reduction_ratio", "active damping suppresses them (>= 5 x less)", None,
+           "lead to oscillations (the chain's band velocity >= 5 x the locked joints')", None,
            lo=5.0),
+     Claim("oscillation_reduction_ratio", "active damping suppresses them (band velocity >= "
+           "5 x less with k_d, the gains unchanged)", None, lo=5.0),
      Claim("tracking_ratio_to_locked", "torque tracking over the pulse stays within 10 % of "
            "the single-joint loop's", None, hi=1.1)),
-    description="Oscillation: rms of tau - tau_des after the pulse (worst joint); tracking: "
-                "its rms over the pulse and 150 ms after."))
+    description="Oscillation: the rms inside [band_lo_hz, band_hi_hz] of each joint's "
+                "velocity and torque error from 0.4 s on (the pulse ends at 0.25 s; worst "
+                "joint); tracking: the rms of the torque error over the pulse and 150 ms "
+                "after. linear_*: the linearised closed loop's least-damped oscillatory "
+                "pole (Coulomb terms off)."))
 
 
 # -- arm-backdrive ---------------------------------------------------------------------------------

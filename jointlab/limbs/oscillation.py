@@ -44,10 +44,18 @@ _XE = (el.X_THM, el.X_OMM, el.X_I, el.X_TAUF)
 
 
 # -- band amplitude ---------------------------------------------------------------------------
-def band_rms(x: np.ndarray, dt: float, band_hz: tuple[float, float]) -> float:
+def _detrended(x: np.ndarray, degree: int) -> np.ndarray:
+    t = np.linspace(-1.0, 1.0, x.size)
+    return x - np.polynomial.polynomial.polyval(
+        t, np.polynomial.polynomial.polyfit(t, x, degree))
+
+
+def band_rms(x: np.ndarray, dt: float, band_hz: tuple[float, float], detrend: int = 1
+             ) -> float:
     """The rms of ``x``'s content between band_hz = (lo, hi) [Hz] (sampled every dt [s]):
-    the window linearly detrended (a drift is not an oscillation), its FFT, and Parseval over
-    the bins with lo <= f <= hi. A sinusoid of amplitude A in the band reads A / sqrt(2)."""
+    the window less its polynomial trend of degree ``detrend`` (a drift is not an
+    oscillation; 1: a line), its FFT, and Parseval over the bins with lo <= f <= hi. A
+    sinusoid of amplitude A in the band, several periods long, reads A / sqrt(2)."""
     x = np.asarray(x, float)
     check_range("dt", dt, 0.0, 1.0, lo_open=True)
     lo, hi = float(band_hz[0]), float(band_hz[1])
@@ -57,9 +65,10 @@ def band_rms(x: np.ndarray, dt: float, band_hz: tuple[float, float]) -> float:
         raise JointlabError(f"band_rms: a window of {x.size} samples; need >= 8")
     if not np.all(np.isfinite(x)):
         raise JointlabError("band_rms: the signal has non-finite samples")
+    if not 0 <= detrend <= 5:
+        raise JointlabError(f"detrend={detrend}: the trend's degree must be in [0, 5]")
     n = x.size
-    t = np.arange(n)
-    x = x - np.polyval(np.polyfit(t, x, 1), t)
+    x = _detrended(x, detrend)
     X = np.fft.rfft(x)
     f = np.fft.rfftfreq(n, dt)
     w = np.where((f >= lo) & (f <= hi), 2.0, 0.0)
@@ -69,11 +78,10 @@ def band_rms(x: np.ndarray, dt: float, band_hz: tuple[float, float]) -> float:
     return float(math.sqrt(float(np.sum(w * np.abs(X) ** 2)) / n ** 2))
 
 
-def peak_hz(x: np.ndarray, dt: float, band_hz: tuple[float, float]) -> float:
+def peak_hz(x: np.ndarray, dt: float, band_hz: tuple[float, float], detrend: int = 1
+            ) -> float:
     """The frequency [Hz] of the largest FFT bin of the detrended ``x`` inside band_hz."""
-    x = np.asarray(x, float)
-    t = np.arange(x.size)
-    x = x - np.polyval(np.polyfit(t, x, 1), t)
+    x = _detrended(np.asarray(x, float), detrend)
     X = np.abs(np.fft.rfft(x))
     f = np.fft.rfftfreq(x.size, dt)
     m = (f >= band_hz[0]) & (f <= band_hz[1])
@@ -353,7 +361,7 @@ def joint_poles(description: Description, actuators: tuple[Actuator, ...],
     names = description.joint_names
     mdesc = description if model_description is None else model_description
     out = []
-    for i, name in enumerate(names):
+    for i in range(len(names)):
         weld = {j: float(q0[k]) for k, j in enumerate(names) if k != i}
         out.append(chain_poles(lock_joints(description, weld), (actuators[i],),
                                (loops[i],), q0[i:i + 1], k_d,
@@ -374,9 +382,9 @@ def two_link(l1_m: float = 0.4, m1_kg: float = 3.0, l2_m: float = 0.4, m2_kg: fl
     for k, v in (("m1_kg", m1_kg), ("m2_kg", m2_kg)):
         check_range(k, v, 0.0, 1e3, lo_open=True)
 
-    def link(nm: str, m: float, l: float) -> str:
-        i = m * l * l / 12.0
-        return (f'<link name="{nm}"><inertial><origin xyz="{l / 2!r} 0 0" rpy="0 0 0"/>'
+    def link(nm: str, m: float, ln: float) -> str:
+        i = m * ln * ln / 12.0
+        return (f'<link name="{nm}"><inertial><origin xyz="{ln / 2!r} 0 0" rpy="0 0 0"/>'
                 f'<mass value="{m!r}"/><inertia ixx="{1e-4 * m!r}" iyy="{i!r}" izz="{i!r}" '
                 'ixy="0" ixz="0" iyz="0"/></inertial></link>')
 
