@@ -103,6 +103,15 @@ def _descriptions(p: dict, q0: np.ndarray) -> tuple[Description, Description]:
     return true, robot.description
 
 
+def pulse_torques(description: Description, q0: np.ndarray, kick_rad_s: float) -> np.ndarray:
+    """Per joint the pulse [N m] that gives its link, alone, the velocity ``kick_rad_s``
+    [rad/s] over the pulse: kick M_ii(q0) / (pulse length). One torque for every joint
+    would send the light distal links swinging (1 N m for 50 ms on the 0.0007 kg m^2 wrist:
+    0.47 rad at 3 rad/s), a motion k_d damps but no oscillation."""
+    M = ChainModel(description).mass_matrix(np.asarray(q0, float))
+    return kick_rad_s * np.diag(M) / (PULSE_S[1] - PULSE_S[0])
+
+
 def _band(p: dict) -> tuple[float, float]:
     lo, hi = p["band_lo_hz"], p["band_hi_hz"]
     if not lo < hi:
@@ -119,7 +128,8 @@ def _damping_build(p: dict) -> list[Case]:
             raise JointlabError(f"arm-active-damping: joint {robot.joints[j]!r} is "
                                 f"{a.family}; this experiment needs electric joints")
     true, nominal = _descriptions(p, q0)
-    pulse = TorqueProfile((0.0, *PULSE_S), (0.0, p["pulse_nm"], 0.0))
+    tau = pulse_torques(nominal, q0, p["pulse_rad_s"])
+    pulses = [TorqueProfile((0.0, *PULSE_S), (0.0, float(x), 0.0)) for x in tau]
     dur, seed = p["duration_s"], p["seed"]
     opts = {"mass_scale": p["mass_scale"], "payload_kg": p["payload_kg"]}
     cases = []
@@ -130,10 +140,10 @@ def _damping_build(p: dict) -> list[Case]:
         cases.append(Case(f"locked_{name}", plant,
                           damping_stack(lock_joints(nominal, weld), (robot.actuators[i],),
                                         p["gain_scale"], 0.0, p["gains"]),
-                          JointReferences((pulse,)), dur, None,
+                          JointReferences((pulses[i],)), dur, None,
                           StartState(q0[i:i + 1], np.zeros(1), None),  # type: ignore
                           seed=seed))
-    ref = JointReferences(tuple(pulse for _ in robot.joints))
+    ref = JointReferences(tuple(pulses))
     for label, kd in (("chain", 0.0), ("chain_damped", p["k_d"])):
         cases.append(Case(label, LimbPlant(true, robot.actuators, name=robot.name, **opts),
                           damping_stack(nominal, robot.actuators, p["gain_scale"], kd,
@@ -241,7 +251,8 @@ register(Experiment(
      Param("band_hi_hz", 100.0, "oscillation band, upper edge [Hz] (the gear-coupling modes "
            "of the chain are 40-110 Hz; the strain-gauge noise and the distal 500 Hz jitter "
            "above are left out)", 1.0, 500.0),
-     Param("pulse_nm", 1.0, "torque pulse on every joint [N m]", 0.0, 50.0),
+     Param("pulse_rad_s", 0.2, "the torque pulse on every joint, as the velocity it gives "
+           "the joint's link alone: tau = pulse_rad_s M_ii(q0) / 0.05 s [rad/s]", 0.0, 10.0),
      Param("duration_s", 1.5, "each run [s]", 0.7, 30.0),
      Param("linear", 1, "also the linearised closed loop's poles (1) or not (0) [-]", 0, 1,
            kind="int"),
