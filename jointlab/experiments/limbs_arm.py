@@ -179,7 +179,8 @@ def _linear(p: dict) -> dict[str, float]:
     robot = robot_of(p)
     q0 = start_angles(robot, p)
     true, nominal = _descriptions(p, q0)
-    loops = tuple(damping_loop(a, p["gain_scale"], p["gains"]) for a in robot.actuators)
+    loops = tuple(damping_loop(a, p["gain_scale"], p["gains"]) for a in robot.actuators
+                  if isinstance(a, ElectricActuator))  # (the build refused any other)
     out: dict[str, float] = {}
     for tag, kd in (("chain", 0.0), ("damped", p["k_d"])):
         pc = osc.chain_poles(true, robot.actuators, loops, q0, kd, model_description=nominal)
