@@ -190,3 +190,22 @@ def test_mounting_is_a_passive_spring_damper_with_the_stated_damping_ratio():
         osc.closed_loop_matrix(md, (MEDIUM, MEDIUM), tuple(_pi(s) for s in SCALES), Q0)
     with pytest.raises(JointlabError, match="mount_stiffness"):
         osc.Mount(0.0, 0.5, 0.02)
+
+
+def test_the_experiment_sees_the_counterexample_oscillate_and_k_d_not_damp_it():
+    """arm-active-damping on the two-link counterexample (tests/data: its gains in the map,
+    no sensor noise, no Coulomb terms, a rigid base): the band metric finds the chain's mode
+    growing where each joint alone rings down, and the velocity term makes it worse."""
+    from pathlib import Path
+
+    from jointlab.experiments import run_experiment
+
+    data = Path(__file__).parent / "data"
+    res = run_experiment("arm-active-damping", {
+        "robot": str(data / "chain_oscillation.urdf"),
+        "actuators": str(data / "chain_oscillation_actuators.json"),
+        "mount_stiffness_nm_per_rad": 0.0, "start_rad": "0,0", "duration_s": 0.9,
+        "linear": 0}, plots=False)
+    m = res.metrics
+    assert m["chain_to_locked_oscillation_ratio"] > 3.0
+    assert m["oscillation_reduction_ratio"] < 1.0
