@@ -207,6 +207,7 @@ def _damping_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
     damped_v, damped_e = band_amplitudes(logs["chain_damped"], J, t0, band)
     locked_trk = np.concatenate([_err(logs[f"locked_{j}"], (j,), *TRACK_S) for j in J])
     damped_trk = _err(logs["chain_damped"], J, *TRACK_S)
+    chain_trk = _err(logs["chain"], J, *TRACK_S)
     tiny = 1e-12
     out = {"band_lo_hz": band[0], "band_hi_hz": band[1],
            "locked_band_velocity_rad_s": float(locked_v.max()),
@@ -219,12 +220,15 @@ def _damping_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
                                                       / max(locked_v.max(), tiny)),
            "oscillation_reduction_ratio": float(chain_v.max() / max(damped_v.max(), tiny)),
            "torque_error_reduction_ratio": float(chain_e.max() / max(damped_e.max(), tiny)),
-           "tracking_ratio_to_locked": float((damped_trk / locked_trk).max())}
+           "tracking_ratio_to_locked": float((damped_trk / locked_trk).max()),
+           "chain_tracking_ratio_to_locked": float((chain_trk / locked_trk).max())}
     out.update(per_joint(robot, "locked_band_velocity", "rad_s", locked_v))
     out.update(per_joint(robot, "chain_band_velocity", "rad_s", chain_v))
     out.update(per_joint(robot, "damped_band_velocity", "rad_s", damped_v))
     out.update(per_joint(robot, "chain_band_torque_error", "nm", chain_e))
     out.update(per_joint(robot, "damped_band_torque_error", "nm", damped_e))
+    out.update(per_joint(robot, "tracking_ratio_to_locked", "", damped_trk / locked_trk))
+    out = {k.rstrip("_"): v for k, v in out.items()}
     if p["linear"]:
         out.update(_linear(p))
         out["linear_locked_stable"] = float(out["linear_locked_pole_abs"] < 1.0)
