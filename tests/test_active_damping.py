@@ -11,7 +11,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from jointlab.control.lltc import DEFAULT_KI_A_PER_NMS, DEFAULT_KP_A_PER_NM, PITorqueLoop
+from jointlab.control.lltc import PITorqueLoop
 from jointlab.control.tbvc import ActiveDamping
 from jointlab.errors import JointlabError
 from jointlab.experiments import build_cases
@@ -25,10 +25,15 @@ DT = 1e-3
 MEDIUM = ElectricActuator(ElectricJointParams())
 
 
+#: the elbow's PI as tuned when the counterexample was found, kp [A/(N m)], ki [A/(N m s)]
+#: (numbers, not the library's defaults: those may be redesigned)
+KP, KI = 0.8, 16.0
+
+
 def _pi(scale: float) -> PITorqueLoop:
-    """The elbow's tuned PI (no rate damping) times ``scale``."""
-    return PITorqueLoop(kp=DEFAULT_KP_A_PER_NM * scale, ki=DEFAULT_KI_A_PER_NMS * scale,
-                        kdt=0.0, i_max=6.0, dt=DT, k_ff=1.0 / (160 * 0.07))
+    """That PI (no rate damping) times ``scale``."""
+    return PITorqueLoop(kp=KP * scale, ki=KI * scale, kdt=0.0, i_max=6.0, dt=DT,
+                        k_ff=1.0 / (160 * 0.07))
 
 
 # -- arm-active-damping: the velocity term is the only change ---------------------------------
