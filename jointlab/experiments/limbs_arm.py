@@ -144,11 +144,14 @@ def _damping_build(p: dict) -> list[Case]:
                           StartState(q0[i:i + 1], np.zeros(1), None),  # type: ignore
                           seed=seed))
     ref = JointReferences(tuple(pulses))
-    for label, kd in (("chain", 0.0), ("chain_damped", p["k_d"])):
+    quiet = JointReferences(tuple(TorqueProfile((0.0, 1.0), (0.0, 0.0)) for _ in pulses))
+    # chain_quiet: no pulse, the same noise seed: each joint's floor of the band metric
+    for label, kd, r in (("chain", 0.0, ref), ("chain_damped", p["k_d"], ref),
+                         ("chain_quiet", 0.0, quiet)):
         cases.append(Case(label, LimbPlant(true, robot.actuators, name=robot.name, **opts),
                           damping_stack(nominal, robot.actuators, p["gain_scale"], kd,
                                         p["gains"]),
-                          ref, dur, None, StartState(q0, np.zeros_like(q0), None),  # type: ignore
+                          r, dur, None, StartState(q0, np.zeros_like(q0), None),  # type: ignore
                           seed=seed))
     return cases
 
@@ -205,30 +208,47 @@ def _damping_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
     locked_v, locked_e = np.concatenate(lv), np.concatenate(le)
     chain_v, chain_e = band_amplitudes(logs["chain"], J, t0, band)
     damped_v, damped_e = band_amplitudes(logs["chain_damped"], J, t0, band)
+    floor_v, floor_e = band_amplitudes(logs["chain_quiet"], J, t0, band)
+    tiny = 1e-12
+    # the joint whose band velocity in the chain stands highest above its own floor (the
+    # joints' floors differ 100 x: a worst-joint maximum would read the wrists' noise)
+    k = int(np.argmax(chain_v / np.maximum(floor_v, tiny)))
+    # tracking over the pulse, on the joints whose pulse is >= 10 x their sensor noise (the
+    # others' error over the pulse is the noise; none such: every joint)
+    q0 = start_angles(robot, p)
+    tau = pulse_torques(robot.description, q0, p["pulse_rad_s"])
+    noise = np.array([a.params.torque_noise_nm for a in robot.actuators
+                      if isinstance(a, ElectricActuator)])
+    sig = tau >= 10.0 * noise
+    sig = sig if sig.any() else np.ones_like(sig)
     locked_trk = np.concatenate([_err(logs[f"locked_{j}"], (j,), *TRACK_S) for j in J])
     damped_trk = _err(logs["chain_damped"], J, *TRACK_S)
     chain_trk = _err(logs["chain"], J, *TRACK_S)
-    tiny = 1e-12
     out = {"band_lo_hz": band[0], "band_hi_hz": band[1],
-           "locked_band_velocity_rad_s": float(locked_v.max()),
-           "chain_band_velocity_rad_s": float(chain_v.max()),
-           "damped_band_velocity_rad_s": float(damped_v.max()),
-           "locked_band_torque_error_nm": float(locked_e.max()),
-           "chain_band_torque_error_nm": float(chain_e.max()),
-           "damped_band_torque_error_nm": float(damped_e.max()),
-           "chain_to_locked_oscillation_ratio": float(chain_v.max()
-                                                      / max(locked_v.max(), tiny)),
-           "oscillation_reduction_ratio": float(chain_v.max() / max(damped_v.max(), tiny)),
-           "torque_error_reduction_ratio": float(chain_e.max() / max(damped_e.max(), tiny)),
-           "tracking_ratio_to_locked": float((damped_trk / locked_trk).max()),
-           "chain_tracking_ratio_to_locked": float((chain_trk / locked_trk).max())}
+           "oscillation_joint": float(k),
+           "locked_band_velocity_rad_s": float(locked_v[k]),
+           "chain_band_velocity_rad_s": float(chain_v[k]),
+           "damped_band_velocity_rad_s": float(damped_v[k]),
+           "floor_band_velocity_rad_s": float(floor_v[k]),
+           "chain_band_velocity_to_floor": float(chain_v[k] / max(floor_v[k], tiny)),
+           "locked_band_torque_error_nm": float(locked_e[k]),
+           "chain_band_torque_error_nm": float(chain_e[k]),
+           "damped_band_torque_error_nm": float(damped_e[k]),
+           "floor_band_torque_error_nm": float(floor_e[k]),
+           "chain_to_locked_oscillation_ratio": float(chain_v[k] / max(locked_v[k], tiny)),
+           "oscillation_reduction_ratio": float(chain_v[k] / max(damped_v[k], tiny)),
+           "torque_error_reduction_ratio": float(chain_e[k] / max(damped_e[k], tiny)),
+           "tracking_ratio_to_locked": float((damped_trk / locked_trk)[sig].max()),
+           "chain_tracking_ratio_to_locked": float((chain_trk / locked_trk)[sig].max()),
+           "tracking_joints": float(sig.sum())}
     out.update(per_joint(robot, "locked_band_velocity", "rad_s", locked_v))
     out.update(per_joint(robot, "chain_band_velocity", "rad_s", chain_v))
     out.update(per_joint(robot, "damped_band_velocity", "rad_s", damped_v))
+    out.update(per_joint(robot, "floor_band_velocity", "rad_s", floor_v))
     out.update(per_joint(robot, "chain_band_torque_error", "nm", chain_e))
     out.update(per_joint(robot, "damped_band_torque_error", "nm", damped_e))
     out.update(per_joint(robot, "tracking_ratio_to_locked", "", damped_trk / locked_trk))
-    out = {k.rstrip("_"): v for k, v in out.items()}
+    out = {key.rstrip("_"): v for key, v in out.items()}
     if p["linear"]:
         out.update(_linear(p))
         out["linear_locked_stable"] = float(out["linear_locked_pole_abs"] < 1.0)
@@ -276,9 +296,11 @@ register(Experiment(
      Claim("tracking_ratio_to_locked", "torque tracking over the pulse stays within 10 % of "
            "the single-joint loop's", None, hi=1.1)),
     description="Oscillation: the rms inside [band_lo_hz, band_hi_hz] of each joint's "
-                "velocity and torque error from 0.4 s on (the pulse ends at 0.25 s; worst "
-                "joint); tracking: the rms of the torque error over the pulse and 150 ms "
-                "after. linear_*: the linearised closed loop's least-damped oscillatory "
+                "velocity and torque error from 0.4 s on (the pulse ends at 0.25 s), at the "
+                "joint that stands highest above its floor (floor_*: the chain without the "
+                "pulse, the same noise); tracking: the rms of the torque error over the "
+                "pulse and 150 ms after, on the joints whose pulse is >= 10 x their sensor "
+                "noise. linear_*: the linearised closed loop's least-damped oscillatory "
                 "pole (Coulomb terms off)."))
 
 
