@@ -61,6 +61,8 @@ LATE_S = 0.4
 #: the trend taken off a window before its band rms: a cubic (the free joints' drift after
 #: the pulse, slowed by friction, is smooth; a mode of >= 3 Hz has >= 3 periods in the window)
 DETREND = 3
+#: chain_band_velocity_to_floor's cap (no floor: a noise-free run) [-]
+FLOOR_RATIO_CAP = 1e6
 
 
 #: the LLTC gains arm-active-damping can run: each joint's own (the actuator map's, designed
@@ -230,7 +232,9 @@ def _damping_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
            "chain_band_velocity_rad_s": float(chain_v[k]),
            "damped_band_velocity_rad_s": float(damped_v[k]),
            "floor_band_velocity_rad_s": float(floor_v[k]),
-           "chain_band_velocity_to_floor": float(chain_v[k] / max(floor_v[k], tiny)),
+           # (capped: a run without sensor noise has no floor)
+           "chain_band_velocity_to_floor": float(min(chain_v[k] / max(floor_v[k], tiny),
+                                                     FLOOR_RATIO_CAP)),
            "locked_band_torque_error_nm": float(locked_e[k]),
            "chain_band_torque_error_nm": float(chain_e[k]),
            "damped_band_torque_error_nm": float(damped_e[k]),
