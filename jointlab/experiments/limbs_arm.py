@@ -133,7 +133,8 @@ def _damping_build(p: dict) -> list[Case]:
     tau = pulse_torques(nominal, q0, p["pulse_rad_s"])
     pulses = [TorqueProfile((0.0, *PULSE_S), (0.0, float(x), 0.0)) for x in tau]
     dur, seed = p["duration_s"], p["seed"]
-    opts = {"mass_scale": p["mass_scale"], "payload_kg": p["payload_kg"]}
+    opts = {"mass_scale": p["mass_scale"], "payload_kg": p["payload_kg"],
+            "n_sub": p["n_sub"] or None}
     cases = []
     for i, name in enumerate(robot.joints):  # each joint alone, the others welded at q0
         weld = {j: float(q0[k]) for k, j in enumerate(robot.joints) if k != i}
@@ -188,11 +189,13 @@ def _linear(p: dict) -> dict[str, float]:
                   if isinstance(a, ElectricActuator))  # (the build refused any other)
     out: dict[str, float] = {}
     for tag, kd in (("chain", 0.0), ("damped", p["k_d"])):
-        pc = osc.chain_poles(true, robot.actuators, loops, q0, kd, model_description=nominal)
+        pc = osc.chain_poles(true, robot.actuators, loops, q0, kd, model_description=nominal,
+                             n_sub=p["n_sub"] or None)
         out[f"linear_{tag}_pole_abs"] = pc.osc_abs
         out[f"linear_{tag}_pole_hz"] = pc.osc_hz
         out[f"linear_{tag}_pole_damping_ratio"] = pc.osc_zeta
-    alone = osc.joint_poles(true, robot.actuators, loops, q0, 0.0, model_description=nominal)
+    alone = osc.joint_poles(true, robot.actuators, loops, q0, 0.0, model_description=nominal,
+                            n_sub=p["n_sub"] or None)
     worst = max(alone, key=lambda x: x.osc_abs)
     out["linear_locked_pole_abs"] = worst.osc_abs
     out["linear_locked_pole_hz"] = worst.osc_hz
@@ -283,6 +286,9 @@ register(Experiment(
      Param("pulse_rad_s", 0.2, "the torque pulse on every joint, as the velocity it gives "
            "the joint's link alone: tau = pulse_rad_s M_ii(q0) / 0.05 s [rad/s]", 0.0, 10.0),
      Param("duration_s", 1.5, "each run [s]", 0.7, 30.0),
+     Param("n_sub", 0, "MuJoCo sub-steps per period of every plant and of the linear model "
+           "(0: the plant's rule; a gear-frequency mode needs more, docs/limbs.md) [-]", 0,
+           1000, kind="int"),
      Param("linear", 1, "also the linearised closed loop's poles (1) or not (0) [-]", 0, 1,
            kind="int"),
      Param("seed", 1, "sensor noise seed [-]", 0, 2**31 - 1, kind="int"),
