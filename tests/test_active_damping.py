@@ -225,3 +225,12 @@ def test_the_experiment_sees_the_counterexample_oscillate_and_k_d_not_damp_it():
     m = res.metrics
     assert m["chain_to_locked_oscillation_ratio"] > 3.0
     assert m["oscillation_reduction_ratio"] < 1.0
+
+
+def test_a_band_upside_down_is_one_line_error(capsys):
+    from jointlab.cli import main
+
+    assert main(["run", "arm-active-damping", "--set", "band_lo_hz=50", "--set",
+                 "band_hi_hz=10"]) == 2
+    err = capsys.readouterr().err
+    assert "band_lo_hz=50" in err and "Traceback" not in err

@@ -289,8 +289,8 @@ register(Experiment(
      Param("n_sub", 0, "MuJoCo sub-steps per period of every plant and of the linear model "
            "(0: the plant's rule; a gear-frequency mode needs more, docs/limbs.md) [-]", 0,
            1000, kind="int"),
-     Param("linear", 1, "also the linearised closed loop's poles (1) or not (0) [-]", 0, 1,
-           kind="int"),
+     Param("linear", 1, "also the linearised closed loop's poles (1) or not (0: the claim "
+           "on the joints alone then has no metric) [-]", 0, 1, kind="int"),
      Param("seed", 1, "sensor noise seed [-]", 0, 2**31 - 1, kind="int"),
      Param("start_rad", (), "configuration [rad] (empty: the record's)", -np.pi, np.pi,
            kind="floats")),
