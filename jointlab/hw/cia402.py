@@ -441,8 +441,8 @@ def check_device(access: ObjectAccess) -> None:
 def configure_cst(access: ObjectAccess, period_s: float) -> None:
     """The drive's set-up before enabling: CST mode, zero target torque, the quick stop
     option (2: stop, then switch on disabled) and the cycle period (0x1006) [s]."""
-    access.write(OD.TARGET_TORQUE, 0)
     access.write(OD.MODE, MODE_CST)
+    access.write(OD.TARGET_TORQUE, 0)
     access.write(OD.QUICK_STOP_OPTION, 2)
     access.write(OD.CYCLE_PERIOD, int(round(period_s * 1e6)))
     shown = access.read(OD.MODE_DISPLAY)

@@ -58,6 +58,17 @@ def make_driver(url: str, case, key_file=None, faults=None, take_over: bool = Fa
         if is_limb(case.plant):
             return limb_driver(url, case, index, None)
         return InProcessDriver(case.plant, case.disturbance)
+    if url.startswith(("canopen://", "mit://")):
+        for flag, given in (("--key-file", key_file is not None), ("--take-over", take_over)):
+            if given:
+                raise JointlabError(f"{flag} applies to --robot udp://HOST:PORT only")
+        if is_limb(case.plant):
+            raise JointlabError(f"--robot {url}: a CAN bus drives one joint; "
+                                f"{case.plant.name} is a limb")
+        from jointlab.hw import canopen_driver, mit_can
+
+        mod = canopen_driver if url.startswith("canopen://") else mit_can
+        return mod.driver_for(url, case)
     if is_limb(case.plant):
         return limb_driver(url, case, index, load_key(key_file), faults, take_over)
     host, port = parse_udp_url(url)

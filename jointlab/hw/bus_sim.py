@@ -1,0 +1,427 @@
+"""Simulated devices on a CAN bus: a CiA 402 drive (CANopen) and an MIT-protocol actuator.
+
+Each wraps any jointlab plant (with its sensors, ``plant.sensing``, applied here once, as the
+joint server does) and is stepped by the bus, not by a clock, so a run on python-can's
+in-process ``virtual`` bus is deterministic:
+
+* ``SimCia402Drive``: a ``canopen.LocalNode`` with the object dictionary of the shipped EDS
+  (``jointlab/hw/data/sim_drive.eds``): SDO server, NMT, heartbeat producer and consumer,
+  EMCY producer, the CiA 402 state machine (``cia402.DriveStateMachine``) and a PDO engine
+  that follows the mapping the master wrote into 0x1400-0x1A01. Every SYNC steps the plant
+  one period under the target torque received before it (RPDO, applied on receipt), then
+  sends the synchronous TPDOs with the new measurement. Until the first target after the
+  drive is enabled its clock stands (the measurement at its start state is re-sent), as the
+  UDP joint server waits for its first command. Outside OPERATION_ENABLED the plant runs on
+  its safe command (``Plant.safe_command``: zero current, a centred valve). A SYNC lost for
+  ``sync_timeout_s`` or the master's heartbeat for its consumer time (0x1016) faults the
+  drive (EMCY 0x8100 / 0x8130, torque off).
+* ``SimMitActuator``: the MIT mini-cheetah frames (``jointlab.hw.mit_can``): enter / exit
+  motor mode, zero position; each command frame steps the plant one period under
+  ``kp (p_des - p) + kd (v_des - v) + t_ff`` and is answered by one reply frame.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+import threading
+import time
+from importlib import resources
+from pathlib import Path
+
+from jointlab.disturbances import NoDisturbance
+from jointlab.hw import cia402
+from jointlab.hw.cia402 import OD, State, Units
+from jointlab.sensing import SensorStream
+from jointlab.signals import JointState
+
+#: EMCY codes the simulated drive sends (CiA 301)
+EMCY_SYNC_LOST = 0x8100
+EMCY_HEARTBEAT = 0x8130
+EMCY_GENERIC = 0x1000
+
+_FMT = {1: "?", 2: "b", 3: "h", 4: "i", 5: "B", 6: "H", 7: "I"}
+
+
+def pumped_network(bus, peers: tuple = ()):
+    """A ``canopen.Network`` on ``bus`` without a receive thread: ``pump()`` delivers every
+    frame its bus holds, in order, in the calling thread. With ``peers`` (other pumped
+    networks on the same in-process bus) each ``send_message`` first lets the peers take
+    the frame (and answer it), then takes their answers: a master and a simulated device in
+    lockstep, one thread, deterministic whatever the machine's load."""
+    import canopen
+
+    class _Pumped(canopen.Network):
+        def pump(self) -> int:
+            if self._pumping:
+                return 0
+            self._pumping = True
+            n = 0
+            try:
+                while True:
+                    msg = self.bus.recv(0)
+                    if msg is None:
+                        return n
+                    if not (msg.is_error_frame or msg.is_remote_frame):
+                        self.notify(msg.arbitration_id, msg.data, msg.timestamp)
+                        n += 1
+            finally:
+                self._pumping = False
+
+        def send_message(self, can_id: int, data: bytes, remote: bool = False) -> None:
+            super().send_message(can_id, data, remote)
+            for p in self._peers:
+                p.pump()
+            if self._peers:
+                self.pump()
+
+        def disconnect(self) -> None:
+            if self.bus is not None:
+                self.bus.shutdown()
+            self.bus = None
+
+    net = _Pumped(bus)
+    net._pumping = False
+    net._peers = tuple(peers)
+    return net
+
+
+def lockstep_pair(channel: str):
+    """(master network, device network) on python-can's in-process virtual bus ``channel``,
+    pumped in lockstep (``pumped_network``)."""
+    import can
+
+    dev = pumped_network(can.Bus(interface="virtual", channel=channel))
+    master = pumped_network(can.Bus(interface="virtual", channel=channel), peers=(dev,))
+    return master, dev
+
+
+def default_eds() -> Path:
+    """The shipped EDS of the simulated drive."""
+    return Path(str(resources.files("jointlab.hw") / "data" / "sim_drive.eds"))
+
+
+def sim_units(plant) -> Units:
+    """The simulated drive's units for ``plant``: the bus resolves at least what the plant's
+    sensors do. Position: increments a revolution = 2 pi / the angle quantum where that is
+    a whole number (2^16 for the hydraulic hip, 2^19 for the ARMAR-6 elbow: the bus then
+    carries the sensor's counts exactly), else 2^20; gear 1 (the encoder at the joint).
+    Torque: the rated torque [mN m, a whole number] is 1000 x the torque quantum (or 10 N m),
+    so one per-mille is one sensor count (to 1e-4) and +-32767 per-mille spans ~+-300 N m /
+    +-100 N m. Command: its range (``command_limits``, else +-5e4) over +-32000 per-mille."""
+    q = float(plant.sensing.theta_quantum_rad)
+    n = 2.0 * math.pi / q if q > 0 else 0.0
+    inc = int(round(n)) if n > 0 and abs(n - round(n)) < 1e-6 * n else 2 ** 20
+    tq = float(plant.sensing.tau_quantum_nm)
+    rated_mnm = max(1, int(math.floor(tq * 1e6))) if tq > 0 else 10000
+    lim = plant.command_limits() if hasattr(plant, "command_limits") else None
+    umax = max(abs(lim[0]), abs(lim[1])) if lim else 5.0e4
+    rated_ma = max(1, int(math.ceil(umax * 1e6 / 32000.0)))
+    return Units(increments_per_rev=inc, gear_ratio=1.0, rated_torque_nm=rated_mnm / 1000.0,
+                 rated_command=rated_ma / 1000.0, max_per_mille=32767)
+
+
+class _PlantClock:
+    """The plant stepped one period at a time, its disturbance and sensors applied."""
+
+    def __init__(self, plant, disturbance=None) -> None:
+        self.plant = plant
+        self.disturbance = disturbance if disturbance is not None else NoDisturbance()
+        self.sensors = None if plant.sensing.is_ideal else SensorStream(plant.sensing)
+        self.steps = 0
+        self.meas = JointState(0.0, 0.0, 0.0)
+
+    def reset(self, theta: float, theta_dot: float, tau: float | None) -> JointState:
+        self.meas = self.plant.reset(theta, theta_dot, tau)
+        if self.sensors is not None:
+            self.sensors.start(self.meas)
+            self.meas = self.sensors.read(self.meas)
+        self.disturbance.reset()
+        self.steps = 0
+        return self.meas
+
+    def step(self, u: float) -> JointState:
+        t = self.steps * self.plant.dt
+        meas = self.plant.step(u, self.disturbance.torque(t, self.plant.true_state()))
+        self.meas = meas if self.sensors is None else self.sensors.read(meas)
+        self.steps += 1
+        return self.meas
+
+
+class SimCia402Drive:
+    """A simulated CiA 402 drive on a ``canopen.Network`` (see the module docstring).
+
+    x0: the start state (theta [rad], theta_dot [rad/s], tau [N m] or None: holding its
+    weight); sync_timeout_s: the drive's SYNC watchdog [s] (0: off).
+    """
+
+    def __init__(self, plant, network, node_id: int = 1, eds: str | Path | None = None,
+                 disturbance=None, x0=None, sync_timeout_s: float = 0.02,
+                 units: Units | None = None) -> None:
+        import canopen
+
+        self.network = network
+        self.node_id = int(node_id)
+        self.clock = _PlantClock(plant, disturbance)
+        self.plant = plant
+        self.units = units or sim_units(plant)
+        self.sm = cia402.DriveStateMachine()
+        self.sync_timeout_s = float(sync_timeout_s)
+        self.node = canopen.LocalNode(self.node_id, canopen.import_od(
+            str(eds or default_eds()), self.node_id))
+        self._lock = threading.RLock()
+        self.counters = {"syncs": 0, "steps": 0, "rpdo": 0, "tpdo": 0, "rpdo_malformed": 0,
+                         "rpdo_out_of_range": 0, "refused_commands": 0, "emcy": 0}
+        self.mode = 0
+        self.target = 0           # target torque [per mille]
+        self.error_code = 0
+        self.fault_reason: str | None = None
+        self._commanded = False   # a target arrived since enabling: the clock runs
+        self._started = False     # the plant has run (its clock never stops again)
+        self._t_sync: float | None = None
+        self._t_master_hb: float | None = None
+        self._rpdo: dict[int, list] = {}
+        self._tpdo: list = []
+        self._pdo_dirty = True
+        self.heartbeat_enabled = True
+        x = x0 if x0 is not None else None
+        self.clock.reset(x.theta if x else 0.0, x.theta_dot if x else 0.0,
+                         x.tau if x else None)
+        self._init_od()
+        network.add_node(self.node)
+        self.node.add_read_callback(self._on_read)
+        self.node.add_write_callback(self._on_write)
+        network.subscribe(0x80, self._on_sync)
+        self._stop = threading.Event()
+        self._watch = threading.Thread(target=self._watchdog, name="sim-cia402-watchdog",
+                                       daemon=True)
+        self._watch.start()
+        self.node.nmt.state = "PRE-OPERATIONAL"
+        network.send_message(0x700 + self.node_id, bytes([0]))  # boot-up
+
+    # -- the object dictionary -------------------------------------------------------------
+    def _set(self, obj: cia402.Obj, value: int) -> None:
+        self.node.data_store.setdefault(obj.index, {})[obj.sub] = obj.pack(value)
+
+    def _get(self, index: int, sub: int) -> int:
+        obj = self.node._find_object(index, sub)
+        return int(struct.unpack("<" + _FMT[obj.data_type],
+                                 self.node.get_data(index, sub))[0])
+
+    def _init_od(self) -> None:
+        u = self.units
+        frac = _fraction(u.increments_per_rev)
+        self._set(OD.ENCODER_INCREMENTS, frac[0])
+        self._set(OD.ENCODER_REVS, frac[1])
+        g = _fraction(u.gear_ratio)
+        self._set(OD.GEAR_MOTOR_REVS, g[0])
+        self._set(OD.GEAR_SHAFT_REVS, g[1])
+        self._set(OD.RATED_TORQUE, int(round(u.rated_torque_nm * 1000)))
+        self._set(OD.RATED_CURRENT, int(round(u.rated_command * 1000)))
+        self._set(OD.MAX_TORQUE, u.max_per_mille)
+
+    def _on_read(self, index: int, subindex: int, od) -> int | None:
+        """SDO reads of the live objects."""
+        with self._lock:
+            live = {OD.STATUSWORD.index: self.sm.statusword,
+                    OD.MODE_DISPLAY.index: self.mode,
+                    OD.ERROR_CODE.index: self.error_code,
+                    OD.ERROR_REGISTER.index: 1 if self.error_code else 0}
+            if index in live:
+                return live[index]
+            if index in (OD.POSITION_ACTUAL.index, OD.VELOCITY_ACTUAL.index,
+                         OD.TORQUE_ACTUAL.index):
+                return self._actual()[index]
+        return None
+
+    def _on_write(self, index: int, subindex: int, od, data: bytes) -> None:
+        """SDO writes (also what the PDO engine stores)."""
+        with self._lock:
+            if index == OD.CONTROLWORD.index:
+                self._controlword(OD.CONTROLWORD.unpack(data))
+            elif index == OD.MODE.index:
+                self.mode = OD.MODE.unpack(data)
+            elif index == OD.TARGET_TORQUE.index:
+                self._target(OD.TARGET_TORQUE.unpack(data))
+            elif 0x1400 <= index <= 0x1BFF:
+                self._pdo_dirty = True
+            elif index == OD.CONSUMER_HEARTBEAT.index:
+                self._t_master_hb = None
+                self._subscribe_master_hb(OD.CONSUMER_HEARTBEAT.unpack(data))
+
+    # -- the drive ----------------------------------------------------------------------
+    def _controlword(self, cw: int) -> None:
+        before = self.sm.state
+        after = self.sm.command(cw)
+        self.counters["refused_commands"] = self.sm.refused
+        if after is State.OPERATION_ENABLED and before is not State.OPERATION_ENABLED:
+            self._commanded = self._started  # a fresh enable waits for its first target
+        if before is State.FAULT and after is not State.FAULT:
+            self.error_code = 0
+            self.fault_reason = None
+            self.node.emcy.reset()
+
+    def _target(self, per_mille: int) -> None:
+        if abs(per_mille) > self.units.max_per_mille or self.mode != cia402.MODE_CST:
+            self.counters["rpdo_out_of_range"] += 1  # refused: the last target stays
+            return
+        self.target = per_mille
+        if self.sm.torque_enabled:
+            self._commanded = True
+
+    def fault(self, code: int = EMCY_GENERIC, reason: str = "injected fault") -> None:
+        """A drive fault: torque off, FAULT, EMCY ``code`` sent."""
+        with self._lock:
+            if self.sm.state is State.FAULT:
+                return
+            self.sm.fault()
+            self.error_code = int(code)
+            self.fault_reason = reason
+            self.counters["emcy"] += 1
+        self.node.emcy.send(int(code), 1)
+
+    def force_state(self, state: State) -> None:
+        """Put the drive in ``state`` on its own (e.g. its safe torque off input)."""
+        with self._lock:
+            self.sm.state = state
+
+    def _actual(self) -> dict[int, int]:
+        m, u = self.clock.meas, self.units
+        return {OD.POSITION_ACTUAL.index: u.position_counts(m.theta),
+                OD.VELOCITY_ACTUAL.index: u.velocity_counts(m.theta_dot),
+                OD.TORQUE_ACTUAL.index: max(-32768, min(32767, int(round(
+                    m.tau / u.nm_per_mille))))}
+
+    # -- PDOs ---------------------------------------------------------------------------
+    def _entries(self, map_index: int) -> list[tuple[int, int, str]]:
+        n = self._get(map_index, 0)
+        out = []
+        for i in range(1, n + 1):
+            e = self._get(map_index, i)
+            idx, sub, bits = e >> 16, (e >> 8) & 0xFF, e & 0xFF
+            obj = self.node._find_object(idx, sub)
+            fmt = _FMT[obj.data_type]
+            if 8 * struct.calcsize("<" + fmt) != bits:
+                raise ValueError(f"mapping 0x{e:08X}: 0x{idx:04X} is not {bits} bits")
+            out.append((idx, sub, fmt))
+        return out
+
+    def _load_pdos(self) -> None:
+        for cob in self._rpdo:
+            self.network.unsubscribe(cob, self._on_rpdo)
+        self._rpdo, self._tpdo = {}, []
+        for i in range(4):
+            if 0x1400 + i in self.node.object_dictionary:
+                cob = self._get(0x1400 + i, 1)
+                if not cob & 0x80000000:
+                    ent = self._entries(0x1600 + i)
+                    self._rpdo[cob & 0x7FF] = [ent, struct.Struct(
+                        "<" + "".join(f for _, _, f in ent))]
+            if 0x1800 + i in self.node.object_dictionary:
+                cob = self._get(0x1800 + i, 1)
+                if not cob & 0x80000000:
+                    ent = self._entries(0x1A00 + i)
+                    self._tpdo.append((cob & 0x7FF, self._get(0x1800 + i, 2), ent,
+                                       struct.Struct("<" + "".join(f for _, _, f in ent))))
+        for cob in self._rpdo:
+            self.network.subscribe(cob, self._on_rpdo)
+        self._pdo_dirty = False
+
+    def _operational(self) -> bool:
+        if self.node.nmt.state != "OPERATIONAL":
+            return False
+        if self._pdo_dirty:
+            self._load_pdos()
+        return True
+
+    def _on_rpdo(self, can_id: int, data, timestamp: float) -> None:
+        with self._lock:
+            if not self._operational() or can_id not in self._rpdo:
+                return
+            ent, st = self._rpdo[can_id]
+            if len(data) != st.size:
+                self.counters["rpdo_malformed"] += 1
+                return
+            self.counters["rpdo"] += 1
+            for (idx, _sub, _f), v in zip(ent, st.unpack(bytes(data)), strict=True):
+                if idx == OD.CONTROLWORD.index:
+                    self._controlword(v)
+                elif idx == OD.TARGET_TORQUE.index:
+                    self._target(v)
+
+    def _on_sync(self, can_id: int, data, timestamp: float) -> None:
+        with self._lock:
+            self._t_sync = time.perf_counter()
+            self.counters["syncs"] += 1
+            if not self._operational():
+                return
+            if self.sm.torque_enabled and self._commanded:
+                self.clock.step(self.units.command(self.target))
+                self._started = True
+                self.counters["steps"] += 1
+            elif self._started and not self.sm.torque_enabled:
+                self.clock.step(self.plant.safe_command())  # the joint goes on moving
+                self.counters["steps"] += 1
+            frames = self._tpdo_frames()
+        for cob, payload in frames:
+            self.network.send_message(cob, payload)
+
+    def _tpdo_frames(self) -> list[tuple[int, bytes]]:
+        act = self._actual()
+        values = {OD.STATUSWORD.index: self.sm.statusword, OD.MODE_DISPLAY.index: self.mode,
+                  OD.ERROR_CODE.index: self.error_code, **act}
+        out = []
+        n = self.counters["syncs"]
+        for cob, ttype, ent, st in self._tpdo:
+            if 1 <= ttype <= 240 and n % ttype == 0:
+                out.append((cob, st.pack(*(values.get(idx, 0) for idx, _s, _f in ent))))
+                self.counters["tpdo"] += 1
+        return out
+
+    # -- supervision ---------------------------------------------------------------------
+    def _subscribe_master_hb(self, entry: int) -> None:
+        self._hb_node, self._hb_ms = (entry >> 16) & 0x7F, entry & 0xFFFF
+        if self._hb_ms:
+            self.network.subscribe(0x700 + self._hb_node, self._on_master_hb)
+
+    def _on_master_hb(self, can_id: int, data, timestamp: float) -> None:
+        self._t_master_hb = time.perf_counter()
+
+    def _watchdog(self) -> None:
+        while not self._stop.wait(1e-3):
+            now = time.perf_counter()
+            with self._lock:
+                if not self.sm.torque_enabled:
+                    continue
+                ts, th = self._t_sync, self._t_master_hb
+                hb_ms = getattr(self, "_hb_ms", 0)
+            if self.sync_timeout_s and ts is not None and now - ts > self.sync_timeout_s:
+                self.fault(EMCY_SYNC_LOST, f"SYNC lost for {(now - ts) * 1e3:.1f} ms")
+            elif hb_ms and th is not None and now - th > hb_ms * 1e-3:
+                self.fault(EMCY_HEARTBEAT, f"master heartbeat lost for "
+                                           f"{(now - th) * 1e3:.1f} ms")
+
+    def stop_heartbeat(self) -> None:
+        """Stop producing heartbeats (a test's broken drive)."""
+        self.node.nmt.stop_heartbeat()
+        self.heartbeat_enabled = False
+
+    def stats(self) -> dict:
+        with self._lock:
+            return {**self.counters, "state": self.sm.state.value, "plant": self.plant.name}
+
+    def close(self) -> None:
+        self._stop.set()
+        self._watch.join(1.0)
+        self.node.nmt.stop_heartbeat()
+        self.network.unsubscribe(0x80, self._on_sync)
+        for cob in self._rpdo:
+            self.network.unsubscribe(cob, self._on_rpdo)
+
+
+def _fraction(x: float) -> tuple[int, int]:
+    """x as a ratio of two whole numbers (numerator, denominator <= 10^6)."""
+    from fractions import Fraction
+
+    f = Fraction(x).limit_denominator(10 ** 6)
+    return int(f.numerator), int(f.denominator)

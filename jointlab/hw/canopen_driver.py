@@ -1,0 +1,483 @@
+"""A CiA 402 drive over CANopen behind the ``Driver`` interface (``canopen`` over ``python-can``).
+
+``--robot canopen://INTERFACE/CHANNEL?node=N[&eds=FILE][&bitrate=B][&joint=FILE]
+[&fault_reset=1][&sim=1]``, e.g. ``canopen://socketcan/can0?node=3&eds=drive.eds``,
+``canopen://virtual/jl?node=1&sim=1`` (a simulated drive on the in-process bus, with the
+case's plant and disturbance), ``canopen://udp_multicast/239.74.108.1?node=1`` (a
+``serve-sim --bus`` drive in another process).
+
+At ``start`` (all confirmed SDO transfers, before any torque): the node answers (0x1000 is
+a CiA 402 drive offering CST, 0x6502), NMT pre-operational; the units from the drive's
+objects or a joint file (``cia402.Units``); CST mode, zero target torque, quick stop
+option 2, the cycle period (0x1006); the PDO mapping (TPDO1 statusword, position actual,
+torque actual; TPDO2 velocity actual; both synchronous, every SYNC; RPDO1 controlword,
+target torque, applied on receipt); heartbeat: the drive produces every
+``heartbeat_ms`` and consumes the master's (0x1016, 3 x that); NMT operational; then the
+state machine: shutdown -> switch on -> enable operation (a drive in FAULT is reset only
+with ``fault_reset``); then one SYNC and the drive's answer: the first measurement.
+
+Each cycle ``read`` sends SYNC (the drive samples and steps on it) and waits for both
+TPDOs answering it; ``write`` sends RPDO1 (enable operation, the command in per-mille).
+``stop`` sends quick stop (the drive's safe stop: torque off, then switch on disabled,
+latched: the whole enable sequence is needed again). ``joint_stopped`` / ``stop_reason``
+report, for the safety monitor, a drive fault (statusword), an EMCY, the drive's heartbeat
+lost for ``3 x heartbeat_ms`` or reporting another NMT state, a state the driver did not ask
+for: the monitor stops the joint with that reason, which lands in the MCAP log.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+import urllib.parse
+from dataclasses import dataclass
+from pathlib import Path
+
+from jointlab.errors import JointlabError
+from jointlab.hw import cia402
+from jointlab.hw.cia402 import OD, State, Units
+from jointlab.hw.driver import Driver
+from jointlab.signals import JointState
+
+#: the master's own node id (its heartbeat's COB-ID is 0x700 + this)
+MASTER_ID = 0x7F
+INTERFACES = ("virtual", "socketcan", "udp_multicast", "pcan", "kvaser", "slcan", "ixxat",
+              "vector", "gs_usb", "seeedstudio", "serial")
+
+
+@dataclass(frozen=True)
+class BusUrl:
+    """A parsed ``canopen://`` or ``mit://`` URL (see the module docstring)."""
+
+    scheme: str
+    interface: str
+    channel: str
+    node: int
+    eds: str | None = None
+    bitrate: int | None = None
+    joint: str | None = None
+    fault_reset: bool = False
+    sim: bool = False
+    query: tuple[tuple[str, str], ...] = ()
+
+    def get(self, key: str, default: str | None = None) -> str | None:
+        return dict(self.query).get(key, default)
+
+    def bus_kwargs(self) -> dict:
+        kw: dict = {"interface": self.interface, "channel": self.channel}
+        if self.bitrate is not None:
+            kw["bitrate"] = self.bitrate
+        if self.interface == "virtual":
+            kw["receive_own_messages"] = False
+        return kw
+
+
+def parse_bus_url(url: str, scheme: str = "canopen", extra: tuple[str, ...] = ()) -> BusUrl:
+    """``SCHEME://INTERFACE/CHANNEL?node=N&...``; a bad part is a JointlabError naming it."""
+    u = urllib.parse.urlsplit(url)
+    if u.scheme != scheme:
+        raise JointlabError(f"--robot {url!r}: expected {scheme}://INTERFACE/CHANNEL?node=N")
+    iface, chan = u.netloc, u.path.lstrip("/")
+    if iface not in INTERFACES:
+        raise JointlabError(f"--robot {url!r}: interface {iface!r} unknown; one of "
+                            f"{', '.join(INTERFACES)}")
+    if not chan:
+        raise JointlabError(f"--robot {url!r}: no channel (e.g. {scheme}://socketcan/can0)")
+    try:
+        q = urllib.parse.parse_qsl(u.query, strict_parsing=bool(u.query))
+    except ValueError:
+        raise JointlabError(f"--robot {url!r}: bad query {u.query!r}") from None
+    known = {"node", "eds", "bitrate", "joint", "fault_reset", "sim", *extra}
+    bad = sorted({k for k, _ in q} - known)
+    if bad:
+        raise JointlabError(f"--robot {url!r}: unknown parameter {bad[0]!r}; allowed: "
+                            f"{', '.join(sorted(known))}")
+    d = dict(q)
+    node = _int_in(url, "node", d.get("node"), 1, 127)
+    bitrate = _int_in(url, "bitrate", d["bitrate"], 10_000, 1_000_000) \
+        if "bitrate" in d else None
+    for key in ("eds", "joint"):
+        if key in d and not Path(d[key]).is_file():
+            raise JointlabError(f"--robot {url!r}: {key} file {d[key]!r} not found")
+    flags = {}
+    for key in ("fault_reset", "sim"):
+        v = d.get(key, "0").lower()
+        if v not in ("0", "1", "true", "false"):
+            raise JointlabError(f"--robot {url!r}: {key}={v!r}; allowed 0, 1, true, false")
+        flags[key] = v in ("1", "true")
+    if flags["sim"] and iface != "virtual":
+        raise JointlabError(f"--robot {url!r}: sim=1 runs a simulated device in this process, "
+                            f"on the in-process bus only (virtual); for another bus start "
+                            f"jointlab serve-sim --bus ...")
+    return BusUrl(scheme, iface, chan, node, d.get("eds"), bitrate, d.get("joint"),
+                  flags["fault_reset"], flags["sim"], tuple(q))
+
+
+def _int_in(url: str, key: str, value: str | None, lo: int, hi: int) -> int:
+    if value is None:
+        raise JointlabError(f"--robot {url!r}: needs {key}=N (allowed [{lo}, {hi}])")
+    try:
+        n = int(value, 0)
+    except ValueError:
+        n = lo - 1
+    if not lo <= n <= hi:
+        raise JointlabError(f"--robot {url!r}: {key}={value!r} outside [{lo}, {hi}]")
+    return n
+
+
+def open_network(url: BusUrl):
+    """A connected ``canopen.Network`` on the URL's bus (a one-line error if it fails)."""
+    import can
+    import canopen
+
+    net = canopen.Network()
+    try:
+        net.connect(**url.bus_kwargs())
+    except (can.CanError, OSError, ValueError, ImportError) as e:
+        raise JointlabError(f"cannot open CAN bus {url.interface}/{url.channel}: {e}") from None
+    return net
+
+
+class _Sdo:
+    """``cia402.ObjectAccess`` over a CANopen SDO client."""
+
+    def __init__(self, node) -> None:
+        self.node = node
+
+    def read(self, obj: cia402.Obj) -> int:
+        return obj.unpack(self.node.sdo.upload(obj.index, obj.sub))
+
+    def write(self, obj: cia402.Obj, value: int) -> None:
+        self.node.sdo.download(obj.index, obj.sub, obj.pack(value))
+
+
+class Cia402Driver(Driver):
+    """One joint behind a CiA 402 drive (see the module docstring).
+
+    network: a connected ``canopen.Network`` (``open_network``); eds: the drive's EDS/DCF
+    (default: the simulated drive's); units: override the drive's own (a joint file);
+    period_s: the control period = the SYNC period [s]; heartbeat_ms: the drive's heartbeat
+    period [ms]; sync_wait_s: how long ``read`` waits for the TPDOs answering its SYNC [s].
+    """
+
+    def __init__(self, network, node_id: int, eds: str | Path | None = None,
+                 units: Units | None = None, joint_file: str | None = None,
+                 period_s: float = 1e-3, command_name: str = "target torque [command units]",
+                 fault_reset: bool = False, heartbeat_ms: int = 50,
+                 sync_wait_s: float | None = None, sdo_timeout_s: float = 0.5,
+                 own_network: bool = False) -> None:
+        from jointlab.hw.bus_sim import default_eds
+
+        self.network = network
+        self.node_id = int(node_id)
+        self.eds = str(eds or default_eds())
+        self.units: Units | None = units
+        self.joint_file = joint_file
+        self.period_s = float(period_s)
+        self.command_name = command_name
+        self.fault_reset = bool(fault_reset)
+        self.heartbeat_ms = int(heartbeat_ms)
+        self.sync_wait_s = 0.8 * self.period_s if sync_wait_s is None else float(sync_wait_s)
+        self.own_network = own_network
+        self.node = network.add_node(self.node_id, self.eds)
+        self.node.sdo.RESPONSE_TIMEOUT = float(sdo_timeout_s)
+        self.sdo = _Sdo(self.node)
+        self._cv = threading.Condition()
+        self._t1 = self._t2 = None  # newest TPDO1 (sw, pos, torque), TPDO2 (vel)
+        self._n1 = self._n2 = 0     # TPDOs received
+        self._taken = 0             # TPDO1 count of the last measurement read
+        self._syncs = 0
+        self._pending: JointState | None = None
+        self._st1 = cia402.pdo_struct(cia402.TPDO_MAP[0])
+        self._st2 = cia402.pdo_struct(cia402.TPDO_MAP[1])
+        self._rst = cia402.pdo_struct(cia402.RPDO_MAP[0])
+        self._cw = int(cia402.Controlword.ENABLE_OPERATION)
+        self._held_pm = 0
+        self._stopping = False
+        self._reason: str | None = None
+        self._hb_t: float | None = None
+        self._hb_state = 0
+        self._hb_task = None
+        self.sync_enabled = True  # tests: a broken SYNC producer
+        self.counters = {"syncs": 0, "tpdo": 0, "tpdo_malformed": 0, "rpdo": 0, "emcy": 0,
+                         "measurements": 0, "late": 0, "heartbeats": 0}
+        self.statusword = 0
+        self.state: State | None = None
+        self.emcy: list[tuple[int, int]] = []
+        self.latency_s = None
+        self.on_close: list = []  # called after the bus is released (a simulated drive)
+        self.sim = None
+
+    # -- set-up -------------------------------------------------------------------------
+    def _subscribe(self) -> None:
+        n = self.node_id
+        self.network.subscribe(0x180 + n, self._on_tpdo1)
+        self.network.subscribe(0x280 + n, self._on_tpdo2)
+        self.network.subscribe(0x80 + n, self._on_emcy)
+        self.network.subscribe(0x700 + n, self._on_heartbeat)
+
+    def _map_pdos(self) -> None:
+        n, w = self.node_id, self.sdo.write
+        for i, objs in enumerate(cia402.TPDO_MAP):
+            comm, mp, cob = 0x1800 + i, 0x1A00 + i, (0x180 + 0x100 * i) + n
+            w(cia402.Obj(comm, 1, "I", ""), 0x80000000 | cob)  # disable while mapping
+            w(cia402.Obj(mp, 0, "B", ""), 0)
+            for k, o in enumerate(objs, 1):
+                w(cia402.Obj(mp, k, "I", ""), cia402.mapping_entry(o))
+            w(cia402.Obj(mp, 0, "B", ""), len(objs))
+            w(cia402.Obj(comm, 2, "B", ""), 1)                   # synchronous, every SYNC
+            w(cia402.Obj(comm, 1, "I", ""), cob)
+        for i in range(2, 4):  # any further TPDO the drive has: off
+            if 0x1800 + i in self.node.object_dictionary:
+                w(cia402.Obj(0x1800 + i, 1, "I", ""), 0x80000000 | (0x180 + 0x100 * i + n))
+        for i, objs in enumerate(cia402.RPDO_MAP):
+            comm, mp, cob = 0x1400 + i, 0x1600 + i, (0x200 + 0x100 * i) + n
+            w(cia402.Obj(comm, 1, "I", ""), 0x80000000 | cob)
+            w(cia402.Obj(mp, 0, "B", ""), 0)
+            for k, o in enumerate(objs, 1):
+                w(cia402.Obj(mp, k, "I", ""), cia402.mapping_entry(o))
+            w(cia402.Obj(mp, 0, "B", ""), len(objs))
+            w(cia402.Obj(comm, 2, "B", ""), 255)                 # applied on receipt
+            w(cia402.Obj(comm, 1, "I", ""), cob)
+
+    def _heartbeats(self) -> None:
+        self.sdo.write(OD.PRODUCER_HEARTBEAT, self.heartbeat_ms)
+        self.sdo.write(OD.CONSUMER_HEARTBEAT, (MASTER_ID << 16) | 3 * self.heartbeat_ms)
+        self._hb_task = self.network.send_periodic(0x700 + MASTER_ID, bytes([5]),
+                                                   self.heartbeat_ms / 1000.0)
+
+    def _enable(self, deadline: float) -> None:
+        """shutdown -> switch on -> enable operation, each confirmed by the statusword."""
+        while True:
+            sw = self.sdo.read(OD.STATUSWORD)
+            st = cia402.decode_state(sw)
+            cw = cia402.next_command(st, self.fault_reset)
+            if cw is None:
+                return
+            if time.perf_counter() > deadline:
+                raise JointlabError(f"CiA 402 node {self.node_id}: still "
+                                    f"{st.value if st else hex(sw)} after the enable sequence")
+            self.sdo.write(OD.CONTROLWORD, cw)
+            if cw == cia402.Controlword.FAULT_RESET:
+                self.sdo.write(OD.CONTROLWORD, 0)  # the next reset needs a new edge
+
+    def start(self, x0=None, timeout_s: float = 1.0) -> float:
+        import canopen
+
+        deadline = time.perf_counter() + max(timeout_s, 2.0)
+        self._subscribe()
+        try:
+            self.node.nmt.send_command(0x80)  # pre-operational
+            cia402.check_device(self.sdo)
+            base = Units.from_od(self.sdo)
+            if self.joint_file:
+                self.units = Units.from_file(self.joint_file, base)
+            elif self.units is None:
+                self.units = base
+            cia402.configure_cst(self.sdo, self.period_s)
+            self._map_pdos()
+            self._heartbeats()
+            self.node.nmt.send_command(0x01)  # operational
+            self._enable(deadline)
+        except canopen.SdoCommunicationError as e:
+            raise JointlabError(f"CiA 402 node {self.node_id} does not answer on the bus "
+                                f"({e}): is the drive powered, the node id and bitrate "
+                                f"right (or serve-sim --bus running)?") from None
+        except canopen.SdoAbortedError as e:
+            raise JointlabError(f"CiA 402 node {self.node_id} refused its set-up: {e}") \
+                from None
+        self._held_pm = 0
+        self._send_rpdo(self._cw, 0)
+        t_end = time.perf_counter() + timeout_s
+        while time.perf_counter() < t_end:
+            m = self._sync_read(min(0.05, timeout_s))
+            if m is not None:
+                self._pending = m
+                return time.perf_counter()
+        raise JointlabError(f"CiA 402 node {self.node_id}: no process data after SYNC")
+
+    # -- bus callbacks (the network's receive thread) ------------------------------------
+    def _on_tpdo1(self, can_id: int, data, timestamp: float) -> None:
+        if len(data) != self._st1.size:
+            self.counters["tpdo_malformed"] += 1
+            return
+        with self._cv:
+            self._t1 = self._st1.unpack(bytes(data))
+            self._n1 += 1
+            self.counters["tpdo"] += 1
+            self._cv.notify_all()
+
+    def _on_tpdo2(self, can_id: int, data, timestamp: float) -> None:
+        if len(data) != self._st2.size:
+            self.counters["tpdo_malformed"] += 1
+            return
+        with self._cv:
+            self._t2 = self._st2.unpack(bytes(data))
+            self._n2 += 1
+            self.counters["tpdo"] += 1
+            self._cv.notify_all()
+
+    def _on_emcy(self, can_id: int, data, timestamp: float) -> None:
+        if len(data) != 8:
+            return
+        code, reg = int.from_bytes(bytes(data[:2]), "little"), data[2]
+        self.counters["emcy"] += 1
+        if code != 0:  # 0: error reset / no error
+            self.emcy.append((code, reg))
+            if self._reason is None:
+                import canopen.emcy
+
+                desc = canopen.emcy.EmcyError(code, reg, bytes(data[3:]), timestamp).get_desc()
+                self._reason = (f"EMCY 0x{code:04X} ({desc}) from CiA 402 node "
+                                f"{self.node_id}")
+
+    def _on_heartbeat(self, can_id: int, data, timestamp: float) -> None:
+        if len(data) < 1:
+            return
+        self._hb_t = time.perf_counter()
+        self._hb_state = data[0] & 0x7F
+        self.counters["heartbeats"] += 1
+
+    # -- the cycle ----------------------------------------------------------------------
+    def _send_sync(self) -> None:
+        if self.sync_enabled:
+            self.network.send_message(0x80, b"")
+        self._syncs += 1
+        self.counters["syncs"] += 1
+
+    def _sync_read(self, wait_s: float) -> JointState | None:
+        self._send_sync()
+        return self._wait_measurement(self._syncs, wait_s)
+
+    def _wait_measurement(self, n: int, wait_s: float) -> JointState | None:
+        t_end = time.perf_counter() + wait_s
+        pump = getattr(self.network, "pump", None)  # a lockstep in-process bus
+        with self._cv:
+            while not (self._n1 >= n and self._n2 >= n):
+                left = t_end - time.perf_counter()
+                if left <= 0:
+                    break
+                if pump is not None:
+                    self._cv.release()
+                    try:
+                        pump()
+                    finally:
+                        self._cv.acquire()
+                    if not (self._n1 >= n and self._n2 >= n):
+                        self._cv.wait(min(left, 1e-4))
+                else:
+                    self._cv.wait(left)
+            if self._n1 <= self._taken or self._t1 is None or self._t2 is None:
+                return None
+            if not (self._n1 >= n and self._n2 >= n):
+                self.counters["late"] += 1
+            (sw, pos, tq), (vel,) = self._t1, self._t2
+            self._taken = self._n1
+        u = self.units
+        assert u is not None
+        self.statusword = sw
+        self.state = cia402.decode_state(sw)
+        self.meas_time_s = (self._taken - 1) * self.period_s
+        self.counters["measurements"] += 1
+        return JointState(u.position_rad(pos), u.velocity_rad_s(vel), u.torque_nm(tq))
+
+    def read(self, wait_s: float = 0.0) -> JointState | None:
+        if self._pending is not None:
+            m, self._pending = self._pending, None
+            return m
+        return self._sync_read(max(wait_s, self.sync_wait_s))
+
+    def _send_rpdo(self, cw: int, per_mille: int) -> None:
+        self.network.send_message(0x200 + self.node_id, self._rst.pack(cw, per_mille))
+        self.counters["rpdo"] += 1
+
+    def write(self, u: float) -> None:
+        assert self.units is not None
+        pm = self.units.command_per_mille_of(u)
+        self._send_rpdo(self._cw, pm)
+        self._held_pm = pm
+
+    def stop(self) -> None:
+        """Quick stop (the drive's safe stop) with zero target torque, re-sent each call."""
+        self._stopping = True
+        self._held_pm = 0
+        if self.network.bus is not None:
+            self._send_rpdo(int(cia402.Controlword.QUICK_STOP), 0)
+
+    def _check(self) -> str | None:
+        if self._reason is not None:
+            return self._reason
+        st, sw = self.state, self.statusword
+        if st is State.FAULT or st is State.FAULT_REACTION_ACTIVE:
+            return f"CiA 402 node {self.node_id} reports a fault (statusword 0x{sw:04X})"
+        if st is not State.OPERATION_ENABLED and self._n1:
+            return (f"CiA 402 node {self.node_id} is in "
+                    f"{st.value if st else f'an undefined state (0x{sw:04X})'}, not the "
+                    f"operation enabled the driver asked for")
+        if self._hb_t is not None:
+            age = time.perf_counter() - self._hb_t
+            if age > 3 * self.heartbeat_ms * 1e-3:
+                return (f"heartbeat of CiA 402 node {self.node_id} lost "
+                        f"({age * 1e3:.0f} ms, limit {3 * self.heartbeat_ms} ms)")
+            if self._hb_state != 5:
+                return f"CiA 402 node {self.node_id} left NMT operational " \
+                       f"(heartbeat state {self._hb_state})"
+        return None
+
+    def joint_stopped(self) -> bool:
+        if self._stopping:
+            return True
+        r = self._check()
+        if r is not None and self._reason is None:
+            self._reason = r
+        return r is not None
+
+    def stop_reason(self) -> str | None:
+        return self._reason
+
+    def held_command(self) -> float | None:
+        return None if self.units is None else self.units.command(self._held_pm)
+
+    def stats(self) -> dict:
+        return {**self.counters, "node": self.node_id,
+                "state": self.state.value if self.state else None,
+                "statusword": self.statusword, "emcy": [hex(c) for c, _ in self.emcy]}
+
+    def close(self) -> None:
+        if self._hb_task is not None:
+            self._hb_task.stop()
+            self._hb_task = None
+        n = self.node_id
+        for cob, cb in ((0x180 + n, self._on_tpdo1), (0x280 + n, self._on_tpdo2),
+                        (0x80 + n, self._on_emcy), (0x700 + n, self._on_heartbeat)):
+            self.network.unsubscribe(cob, cb)
+        if self.own_network:
+            self.network.disconnect()
+        for f in self.on_close:
+            f()
+        self.on_close = []
+
+
+
+_channels = iter(range(1, 1 << 30))
+
+
+def driver_for(url: str, case) -> Cia402Driver:
+    """``--robot canopen://...`` for one experiment case: on ``sim=1`` a simulated drive
+    with the case's plant, start state and disturbance on a fresh in-process bus, in
+    lockstep with this driver (closed with it); else the drive on the named bus."""
+    from jointlab.hw.bus_sim import SimCia402Drive, lockstep_pair
+
+    b = parse_bus_url(url)
+    period = case.control_period or case.plant.dt
+    kw = dict(eds=b.eds, joint_file=b.joint, period_s=period,
+              command_name=case.plant.command_name, fault_reset=b.fault_reset)
+    if not b.sim:
+        return Cia402Driver(open_network(b), b.node, own_network=True, **kw)
+    master, dev = lockstep_pair(f"jointlab-{b.channel}-{next(_channels)}")
+    sim = SimCia402Drive(case.plant, dev, b.node, b.eds, case.disturbance, case.x0)
+    drv = Cia402Driver(master, b.node, own_network=True, **kw)
+    drv.on_close.append(sim.close)
+    drv.on_close.append(dev.disconnect)
+    drv.sim = sim
+    return drv
