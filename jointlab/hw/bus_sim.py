@@ -86,13 +86,61 @@ def pumped_network(bus, peers: tuple = ()):
     return net
 
 
-def lockstep_pair(channel: str):
-    """(master network, device network) on python-can's in-process virtual bus ``channel``,
-    pumped in lockstep (``pumped_network``)."""
-    import can
+class LockstepCanBus:
+    """One end of an in-process CAN bus for lockstep runs: ``send`` appends the frame to
+    every other end's queue (in order, no copy: python-can's ``virtual`` bus deep-copies
+    every frame, ~0.1 ms each on a loaded 2-core VM, more than four frames a 1 ms cycle
+    allow); ``recv`` takes the oldest. The subset of ``can.BusABC`` that ``canopen`` and
+    the MIT driver use."""
 
-    dev = pumped_network(can.Bus(interface="virtual", channel=channel))
-    master = pumped_network(can.Bus(interface="virtual", channel=channel), peers=(dev,))
+    def __init__(self, channel: str, _peers: dict | None = None) -> None:
+        import collections
+
+        self.channel_info = f"jointlab lockstep bus {channel}"
+        self._q: collections.deque = collections.deque()
+        self._ends = _LOCKSTEP.setdefault(channel, [])
+        self._ends.append(self)
+        self._channel = channel
+
+    def send(self, msg, timeout: float | None = None) -> None:
+        for end in self._ends:
+            if end is not self:
+                end._q.append(msg)
+
+    def recv(self, timeout: float | None = None):
+        try:
+            return self._q.popleft()
+        except IndexError:
+            pass
+        if timeout:
+            t_end = time.perf_counter() + timeout
+            while time.perf_counter() < t_end:
+                time.sleep(5e-5)
+                if self._q:
+                    return self._q.popleft()
+        return None
+
+    def send_periodic(self, msgs, period: float, duration: float | None = None,
+                      store_task: bool = True, **kwargs):
+        from can.broadcastmanager import ThreadBasedCyclicSendTask
+
+        return ThreadBasedCyclicSendTask(self, threading.Lock(), msgs, period, duration)
+
+    def shutdown(self) -> None:
+        if self in self._ends:
+            self._ends.remove(self)
+        if not self._ends:
+            _LOCKSTEP.pop(self._channel, None)
+
+
+_LOCKSTEP: dict[str, list] = {}
+
+
+def lockstep_pair(channel: str):
+    """(master network, device network) on one in-process ``LockstepCanBus`` ``channel``,
+    pumped in lockstep (``pumped_network``)."""
+    dev = pumped_network(LockstepCanBus(channel))
+    master = pumped_network(LockstepCanBus(channel), peers=(dev,))
     return master, dev
 
 
@@ -108,7 +156,8 @@ def sim_units(plant) -> Units:
     carries the sensor's counts exactly), else 2^20; gear 1 (the encoder at the joint).
     Torque: the rated torque [mN m, a whole number] is 1000 x the torque quantum (or 10 N m),
     so one per-mille is one sensor count (to 1e-4) and +-32767 per-mille spans ~+-300 N m /
-    +-100 N m. Command: its range (``command_limits``, else +-5e4) over +-32000 per-mille."""
+    +-100 N m. Velocity in milli-increments per second (velocity factor 1000, 0x6096).
+    Command: its range (``command_limits``, else +-5e4) over +-32000 per-mille."""
     q = float(plant.sensing.theta_quantum_rad)
     n = 2.0 * math.pi / q if q > 0 else 0.0
     inc = int(round(n)) if n > 0 and abs(n - round(n)) < 1e-6 * n else 2 ** 20
@@ -118,7 +167,7 @@ def sim_units(plant) -> Units:
     umax = max(abs(lim[0]), abs(lim[1])) if lim else 5.0e4
     rated_ma = max(1, int(math.ceil(umax * 1e6 / 32000.0)))
     return Units(increments_per_rev=inc, gear_ratio=1.0, rated_torque_nm=rated_mnm / 1000.0,
-                 rated_command=rated_ma / 1000.0, max_per_mille=32767)
+                 rated_command=rated_ma / 1000.0, max_per_mille=32767, velocity_scale=1000.0)
 
 
 class _PlantClock:
@@ -184,6 +233,7 @@ class SimCia402Drive:
         self._tpdo: list = []
         self._pdo_dirty = True
         self.heartbeat_enabled = True
+        self.supervise = True  # the wall-clock watchdogs (SYNC, the master's heartbeat)
         x = x0 if x0 is not None else None
         self.clock.reset(x.theta if x else 0.0, x.theta_dot if x else 0.0,
                          x.tau if x else None)
@@ -219,6 +269,9 @@ class SimCia402Drive:
         self._set(OD.RATED_TORQUE, int(round(u.rated_torque_nm * 1000)))
         self._set(OD.RATED_CURRENT, int(round(u.rated_command * 1000)))
         self._set(OD.MAX_TORQUE, u.max_per_mille)
+        vf = _fraction(u.velocity_scale)
+        self._set(OD.VELOCITY_FACTOR_NUM, vf[0])
+        self._set(OD.VELOCITY_FACTOR_DIV, vf[1])
 
     def _on_read(self, index: int, subindex: int, od) -> int | None:
         """SDO reads of the live objects."""
@@ -391,7 +444,7 @@ class SimCia402Drive:
         while not self._stop.wait(1e-3):
             now = time.perf_counter()
             with self._lock:
-                if not self.sm.torque_enabled:
+                if not (self.sm.torque_enabled and self.supervise):
                     continue
                 ts, th = self._t_sync, self._t_master_hb
                 hb_ms = getattr(self, "_hb_ms", 0)
@@ -425,3 +478,207 @@ def _fraction(x: float) -> tuple[int, int]:
 
     f = Fraction(x).limit_denominator(10 ** 6)
     return int(f.numerator), int(f.denominator)
+
+
+def sim_mit_ranges(plant):
+    """The simulated MIT actuator's ranges for ``plant``: position +-pi rad, velocity +-4
+    rad/s, the command's t_ff over the plant's command range (``command_limits``, else
+    +-5e4; the t field carries the command: command_per_t = 1), the reply's torque over
+    +-300 N m (hydraulic) / +-100 N m (else), the sensor ranges of the plants' records."""
+    from jointlab.hw.mit_can import MitRanges
+    from jointlab.plants.base import HydraulicPlant
+
+    lim = plant.command_limits() if hasattr(plant, "command_limits") else None
+    umax = max(abs(lim[0]), abs(lim[1])) if lim else 5.0e4
+    tau = 300.0 if isinstance(plant, HydraulicPlant) else 100.0
+    return MitRanges(p_max=math.pi, v_max=4.0, kp_max=500.0, kd_max=5.0, t_max=float(umax),
+                     tau_max=tau, command_per_t=1.0)
+
+
+class SimMitActuator:
+    """A simulated MIT-protocol actuator on a python-can bus (see the module docstring).
+
+    Each command frame (in motor mode) steps the plant one period under
+    ``kp (p_des - p) + kd (v_des - v) + t_ff * command_per_t`` (p, v: the last measurement)
+    and is answered with the new measurement; enter motor mode answers the present one
+    (the clock starts with the first command); exit motor mode (and ``timeout_s`` without a
+    command) puts it on its safe command, and every frame but enter is then ignored.
+    Frames of another length are dropped and counted. threaded: serve the bus from a
+    thread (another process's driver); else ``pump()`` (lockstep in-process).
+    """
+
+    def __init__(self, plant, bus, node: int = 1, master: int = 0, ranges=None,
+                 disturbance=None, x0=None, timeout_s: float = 0.02,
+                 threaded: bool = True) -> None:
+        from jointlab.hw.mit_can import MitRanges
+
+        self.plant = plant
+        self.bus = bus
+        self.node = int(node)
+        self.master = int(master)
+        self.ranges = ranges or MitRanges()
+        self.clock = _PlantClock(plant, disturbance)
+        self.timeout_s = float(timeout_s)
+        self.motor_mode = False
+        self.supervise = True  # the wall-clock CAN timeout
+        self._started = False
+        self._offset = 0.0
+        self._t_cmd: float | None = None
+        self._lock = threading.RLock()
+        self.counters = {"commands": 0, "steps": 0, "replies": 0, "malformed": 0,
+                         "ignored": 0, "timeouts": 0}
+        x = x0
+        self.clock.reset(x.theta if x else 0.0, x.theta_dot if x else 0.0, x.tau if x else None)
+        self._stop = threading.Event()
+        self._threads = [threading.Thread(target=self._watchdog, daemon=True,
+                                          name="sim-mit-watchdog")]
+        if threaded:
+            self._threads.append(threading.Thread(target=self._serve, daemon=True,
+                                                  name="sim-mit-rx"))
+        for t in self._threads:
+            t.start()
+
+    def _reply(self) -> None:
+        from jointlab.hw.mit_can import _message, pack_reply
+
+        m = self.clock.meas
+        self.bus.send(_message(self.master, pack_reply(self.ranges, self.node,
+                                                       m.theta - self._offset, m.theta_dot,
+                                                       m.tau)))
+        self.counters["replies"] += 1
+
+    def handle(self, can_id: int, data: bytes) -> None:
+        """One frame from the bus."""
+        from jointlab.hw.mit_can import ENTER, EXIT, ZERO, unpack_command
+
+        if can_id != self.node:
+            return
+        with self._lock:
+            if len(data) != 8:
+                self.counters["malformed"] += 1
+                return
+            if data == ENTER:
+                self.motor_mode = True
+                self._t_cmd = time.perf_counter()
+                self._reply()
+                return
+            if data == EXIT:
+                self.motor_mode = False
+                self._reply()
+                return
+            if data == ZERO:
+                if not self.motor_mode:
+                    self._offset = self.clock.meas.theta
+                else:
+                    self.counters["ignored"] += 1  # zeroing while driving: refused
+                return
+            if not self.motor_mode:
+                self.counters["ignored"] += 1
+                return
+            p, v, kp, kd, t = unpack_command(self.ranges, data)
+            self.counters["commands"] += 1
+            self._t_cmd = time.perf_counter()
+            m = self.clock.meas
+            u = kp * (p - (m.theta - self._offset)) + kd * (v - m.theta_dot) \
+                + t * self.ranges.command_per_t
+            self.clock.step(u)
+            self._started = True
+            self.counters["steps"] += 1
+            self._reply()
+
+    def pump(self) -> None:
+        while True:
+            msg = self.bus.recv(0.0)
+            if msg is None:
+                return
+            if not (msg.is_error_frame or msg.is_remote_frame):
+                self.handle(msg.arbitration_id, bytes(msg.data))
+
+    def _serve(self) -> None:
+        while not self._stop.is_set():
+            msg = self.bus.recv(0.01)
+            if msg is not None and not (msg.is_error_frame or msg.is_remote_frame):
+                self.handle(msg.arbitration_id, bytes(msg.data))
+
+    def _watchdog(self) -> None:
+        while not self._stop.wait(1e-3):
+            with self._lock:
+                t = self._t_cmd
+                if self.supervise and self.motor_mode and t is not None and \
+                        time.perf_counter() - t > self.timeout_s:
+                    self.motor_mode = False  # the firmware's CAN timeout: motor off
+                    self.counters["timeouts"] += 1
+
+    def stats(self) -> dict:
+        return {**self.counters, "motor_mode": self.motor_mode, "plant": self.plant.name}
+
+    def close(self) -> None:
+        self._stop.set()
+        for t in self._threads:
+            t.join(1.0)
+        self.bus.shutdown()
+
+
+def run_lockstep(case, driver, limits=None, duration: float | None = None,
+                 stop_after_stop_s: float = 0.05, wall_clock_watchdogs: bool = False):
+    """Run one case's controller, through the safety monitor, against a lockstep simulated
+    device's ``driver``, one cycle after the other as fast as the machine goes (no
+    deadlines: the device's clock is the bus's, one period per SYNC / command frame). The
+    cycle is the real-time loop's (``read``, ``SafetyMonitor.cycle``, the same log columns,
+    the stop re-sent for ``stop_after_stop_s`` of cycles), so the run is deterministic on a
+    loaded machine. The wall-clock watchdogs of the simulated device (SYNC lost, the
+    master's heartbeat, the MIT CAN timeout) and the driver's heartbeat check are off unless
+    ``wall_clock_watchdogs``: a stall of this machine is not a lost frame when the bus's
+    clock is the cycle count. Returns (Log, the monitor's report)."""
+    import numpy as np
+
+    from jointlab.hw.mcap_log import FIELDS
+    from jointlab.hw.safety import SafetyLimits, SafetyMonitor
+    from jointlab.log import Log
+    from jointlab.signals import Reference
+
+    period = case.control_period or case.plant.dt
+    dur = case.duration if duration is None else float(duration)
+    n = int(round(dur / period))
+    t = np.arange(n) * period
+    ref = case.reference.sample(t)
+    arrs = [np.broadcast_to(np.asarray(getattr(ref, f), dtype=float), t.shape).tolist()
+            for f in ("theta", "theta_dot", "theta_ddot", "tau_ff")]
+    mon = SafetyMonitor(case.controller, driver, limits or SafetyLimits.for_plant(case.plant),
+                        period)
+    rows = []
+    stop_k = None
+    nan = math.nan
+    last = JointState(nan, nan, nan)
+    sim = getattr(driver, "sim", None)
+    if not wall_clock_watchdogs:  # the bus's time is not the wall clock's here
+        driver.supervise_heartbeat = False
+        if sim is not None:
+            sim.supervise = False
+    try:
+        driver.start(case.x0)
+        mon.rearm()
+        for k in range(n):
+            r = Reference(arrs[0][k], arrs[1][k], arrs[2][k], arrs[3][k])
+            meas = driver.read(0.0)
+            held = driver.held_command()
+            cmd = mon.cycle(k, meas, r)
+            if meas is not None:
+                last = meas
+            if mon.stopped and stop_k is None:
+                stop_k = k
+            rows.append((k * period, last.theta, last.theta_dot, last.tau, cmd.tau_des, cmd.u,
+                         r.theta, r.theta_dot, r.tau_ff, 0.0, mon.compute_s,
+                         1.0 if meas is not None else 0.0, 1.0 if mon.stopped else 0.0,
+                         nan if driver.meas_time_s is None else driver.meas_time_s,
+                         nan if held is None else float(held)))
+            if stop_k is not None and (k - stop_k) * period >= stop_after_stop_s:
+                break
+    finally:
+        driver.stop()
+        driver.close()
+    a = np.array(rows, dtype=float).reshape(-1, len(FIELDS))
+    log = Log({f: a[:, i].copy() for i, f in enumerate(FIELDS)},
+              {"driver": type(driver).__name__, "control_period_s": period,
+               "case": case.label, "plant": case.plant.name})
+    return log, mon.report()

@@ -199,6 +199,7 @@ class Cia402Driver(Driver):
         self._hb_state = 0
         self._hb_task = None
         self.sync_enabled = True  # tests: a broken SYNC producer
+        self.supervise_heartbeat = True
         self.counters = {"syncs": 0, "tpdo": 0, "tpdo_malformed": 0, "rpdo": 0, "emcy": 0,
                          "measurements": 0, "late": 0, "heartbeats": 0}
         self.statusword = 0
@@ -246,6 +247,21 @@ class Cia402Driver(Driver):
         self._hb_task = self.network.send_periodic(0x700 + MASTER_ID, bytes([5]),
                                                    self.heartbeat_ms / 1000.0)
 
+    def _await_operational(self, deadline: float) -> None:
+        """Wait for the drive's heartbeat to report NMT operational (its producer time at
+        most, ``3 x heartbeat_ms``)."""
+        self._hb_state = 0
+        t_end = min(deadline, time.perf_counter() + 3 * self.heartbeat_ms * 1e-3)
+        pump = getattr(self.network, "pump", None)
+        while self._hb_state != 5:
+            if time.perf_counter() > t_end:
+                raise JointlabError(f"CiA 402 node {self.node_id}: no heartbeat in NMT "
+                                    f"operational within {3 * self.heartbeat_ms} ms of the "
+                                    f"start command")
+            if pump is not None:
+                pump()
+            time.sleep(2e-4)
+
     def _enable(self, deadline: float) -> None:
         """shutdown -> switch on -> enable operation, each confirmed by the statusword."""
         while True:
@@ -278,6 +294,7 @@ class Cia402Driver(Driver):
             self._map_pdos()
             self._heartbeats()
             self.node.nmt.send_command(0x01)  # operational
+            self._await_operational(deadline)
             self._enable(deadline)
         except canopen.SdoCommunicationError as e:
             raise JointlabError(f"CiA 402 node {self.node_id} does not answer on the bus "
@@ -414,7 +431,7 @@ class Cia402Driver(Driver):
             return (f"CiA 402 node {self.node_id} is in "
                     f"{st.value if st else f'an undefined state (0x{sw:04X})'}, not the "
                     f"operation enabled the driver asked for")
-        if self._hb_t is not None:
+        if self._hb_t is not None and self.supervise_heartbeat:
             age = time.perf_counter() - self._hb_t
             if age > 3 * self.heartbeat_ms * 1e-3:
                 return (f"heartbeat of CiA 402 node {self.node_id} lost "

@@ -75,7 +75,7 @@ class OD:
     MODE = Obj(0x6060, 0, "b", "modes of operation")
     MODE_DISPLAY = Obj(0x6061, 0, "b", "modes of operation display")
     POSITION_ACTUAL = Obj(0x6064, 0, "i", "position actual value [inc]")
-    VELOCITY_ACTUAL = Obj(0x606C, 0, "i", "velocity actual value [inc/s]")
+    VELOCITY_ACTUAL = Obj(0x606C, 0, "i", "velocity actual value [velocity units]")
     TARGET_TORQUE = Obj(0x6071, 0, "h", "target torque [per mille of rated]")
     MAX_TORQUE = Obj(0x6072, 0, "H", "max torque [per mille of rated]")
     RATED_CURRENT = Obj(0x6075, 0, "I", "motor rated current [mA]")
@@ -85,6 +85,8 @@ class OD:
     ENCODER_REVS = Obj(0x608F, 2, "I", "position encoder resolution: motor revolutions")
     GEAR_MOTOR_REVS = Obj(0x6091, 1, "I", "gear ratio: motor revolutions")
     GEAR_SHAFT_REVS = Obj(0x6091, 2, "I", "gear ratio: shaft revolutions")
+    VELOCITY_FACTOR_NUM = Obj(0x6096, 1, "I", "velocity factor: numerator")
+    VELOCITY_FACTOR_DIV = Obj(0x6096, 2, "I", "velocity factor: divisor")
     SUPPORTED_MODES = Obj(0x6502, 0, "I", "supported drive modes")
 
 
@@ -314,7 +316,9 @@ class Units:
     rated_torque_nm: the motor's rated torque [N m] (0x6076 / 1000), the torque per-mille's
     reference (the joint's torque is the motor's times gear_ratio);
     rated_command: the command [command units] at 1000 per-mille of target torque (for a
-    motor current, its rated current 0x6075 / 1000 [A]); max_per_mille: 0x6072.
+    motor current, its rated current 0x6075 / 1000 [A]); max_per_mille: 0x6072;
+    velocity_scale: velocity units per increment/s (the factor group's velocity factor
+    0x6096 1 / 2; e.g. 1000: the velocity in milli-increments per second).
     """
 
     increments_per_rev: float
@@ -322,9 +326,11 @@ class Units:
     rated_torque_nm: float = 1.0
     rated_command: float = 1.0
     max_per_mille: int = 32767
+    velocity_scale: float = 1.0
 
     def __post_init__(self) -> None:
-        for name in ("increments_per_rev", "gear_ratio", "rated_torque_nm", "rated_command"):
+        for name in ("increments_per_rev", "gear_ratio", "rated_torque_nm", "rated_command",
+                     "velocity_scale"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise JointlabError(f"{name}={v!r}: must be a finite number > 0")
@@ -351,7 +357,7 @@ class Units:
         return counts * self.rad_per_count
 
     def velocity_rad_s(self, counts_s: int) -> float:
-        return counts_s * self.rad_per_count
+        return counts_s * (self.rad_per_count / self.velocity_scale)
 
     def torque_nm(self, per_mille: int) -> float:
         return per_mille * self.nm_per_mille
@@ -364,7 +370,8 @@ class Units:
         return _to_int("position", theta_rad / self.rad_per_count, -2**31, 2**31 - 1)
 
     def velocity_counts(self, theta_dot_rad_s: float) -> int:
-        return _to_int("velocity", theta_dot_rad_s / self.rad_per_count, -2**31, 2**31 - 1)
+        return _to_int("velocity", theta_dot_rad_s / (self.rad_per_count / self.velocity_scale),
+                       -2**31, 2**31 - 1)
 
     def torque_per_mille(self, tau_nm: float) -> int:
         return _to_int("torque", tau_nm / self.nm_per_mille, -32768, 32767)
@@ -387,7 +394,9 @@ class Units:
         return cls(increments_per_rev=inc / revs, gear_ratio=gm / gs,
                    rated_torque_nm=read.read(OD.RATED_TORQUE) / 1000.0,
                    rated_command=read.read(OD.RATED_CURRENT) / 1000.0,
-                   max_per_mille=read.read(OD.MAX_TORQUE))
+                   max_per_mille=read.read(OD.MAX_TORQUE),
+                   velocity_scale=read.read(OD.VELOCITY_FACTOR_NUM)
+                   / max(1, read.read(OD.VELOCITY_FACTOR_DIV)))
 
     @classmethod
     def from_file(cls, path: str | Path, base: Units | None = None) -> Units:
