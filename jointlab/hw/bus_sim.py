@@ -52,13 +52,16 @@ def pumped_network(bus, peers: tuple = ()):
     import canopen
 
     class _Pumped(canopen.Network):
+        _pumping: bool = False
+        _peers: tuple = ()
+
         def pump(self) -> int:
             if self._pumping:
                 return 0
             self._pumping = True
             n = 0
             try:
-                while True:
+                while self.bus is not None:
                     msg = self.bus.recv(0)
                     if msg is None:
                         return n
@@ -67,6 +70,7 @@ def pumped_network(bus, peers: tuple = ()):
                         n += 1
             finally:
                 self._pumping = False
+            return n
 
         def send_message(self, can_id: int, data: bytes, remote: bool = False) -> None:
             super().send_message(can_id, data, remote)
@@ -124,7 +128,8 @@ class LockstepCanBus:
                       store_task: bool = True, **kwargs):
         from can.broadcastmanager import ThreadBasedCyclicSendTask
 
-        return ThreadBasedCyclicSendTask(self, threading.Lock(), msgs, period, duration)
+        return ThreadBasedCyclicSendTask(self, threading.Lock(), msgs,  # type: ignore[arg-type]
+                                         period, duration)
 
     def shutdown(self) -> None:
         if self in self._ends:
@@ -154,15 +159,21 @@ def sim_units(plant) -> Units:
     sensors do. Position: increments a revolution = 2 pi / the angle quantum where that is
     a whole number (2^16 for the hydraulic hip, 2^19 for the ARMAR-6 elbow: the bus then
     carries the sensor's counts exactly), else 2^20; gear 1 (the encoder at the joint).
-    Torque: the rated torque [mN m, a whole number] is 1000 x the torque quantum (or 10 N m),
-    so one per-mille is one sensor count (to 1e-4) and +-32767 per-mille spans ~+-300 N m /
-    +-100 N m. Velocity in milli-increments per second (velocity factor 1000, 0x6096).
+    Torque: one per-mille is the fewest whole sensor counts (to 1e-4; the rated torque in
+    mN m is a whole number) for +-32767 per-mille to span +-600 N m (hydraulic: the hip's
+    step asks up to 392 N m) / +-100 N m (else): 2 counts (0.0183 N m) for the hip, 1
+    (0.0031 N m) for the elbow; 20 N m rated without a quantum. Velocity in
+    milli-increments per second (velocity factor 1000, 0x6096).
     Command: its range (``command_limits``, else +-5e4) over +-32000 per-mille."""
     q = float(plant.sensing.theta_quantum_rad)
     n = 2.0 * math.pi / q if q > 0 else 0.0
     inc = int(round(n)) if n > 0 and abs(n - round(n)) < 1e-6 * n else 2 ** 20
+    from jointlab.plants.base import HydraulicPlant
+
     tq = float(plant.sensing.tau_quantum_nm)
-    rated_mnm = max(1, int(math.floor(tq * 1e6))) if tq > 0 else 10000
+    span = 600.0 if isinstance(plant, HydraulicPlant) else 100.0  # |tau| it must carry [N m]
+    counts = max(1, math.ceil(span / (32767 * tq))) if tq > 0 else 1
+    rated_mnm = max(1, int(math.floor(counts * tq * 1e6))) if tq > 0 else 20000
     lim = plant.command_limits() if hasattr(plant, "command_limits") else None
     umax = max(abs(lim[0]), abs(lim[1])) if lim else 5.0e4
     rated_ma = max(1, int(math.ceil(umax * 1e6 / 32000.0)))
@@ -179,6 +190,7 @@ class _PlantClock:
         self.sensors = None if plant.sensing.is_ideal else SensorStream(plant.sensing)
         self.steps = 0
         self.meas = JointState(0.0, 0.0, 0.0)
+        self.tau_ext: list[float] = []  # the disturbance torque of each step [N m]
 
     def reset(self, theta: float, theta_dot: float, tau: float | None) -> JointState:
         self.meas = self.plant.reset(theta, theta_dot, tau)
@@ -187,11 +199,14 @@ class _PlantClock:
             self.meas = self.sensors.read(self.meas)
         self.disturbance.reset()
         self.steps = 0
+        self.tau_ext = []
         return self.meas
 
     def step(self, u: float) -> JointState:
         t = self.steps * self.plant.dt
-        meas = self.plant.step(u, self.disturbance.torque(t, self.plant.true_state()))
+        te = self.disturbance.torque(t, self.plant.true_state())
+        self.tau_ext.append(te)
+        meas = self.plant.step(u, te)
         self.meas = meas if self.sensors is None else self.sensors.read(meas)
         self.steps += 1
         return self.meas
@@ -484,13 +499,13 @@ def sim_mit_ranges(plant):
     """The simulated MIT actuator's ranges for ``plant``: position +-pi rad, velocity +-4
     rad/s, the command's t_ff over the plant's command range (``command_limits``, else
     +-5e4; the t field carries the command: command_per_t = 1), the reply's torque over
-    +-300 N m (hydraulic) / +-100 N m (else), the sensor ranges of the plants' records."""
+    +-600 N m (hydraulic: the hip's step asks up to 392 N m) / +-100 N m (else)."""
     from jointlab.hw.mit_can import MitRanges
     from jointlab.plants.base import HydraulicPlant
 
     lim = plant.command_limits() if hasattr(plant, "command_limits") else None
     umax = max(abs(lim[0]), abs(lim[1])) if lim else 5.0e4
-    tau = 300.0 if isinstance(plant, HydraulicPlant) else 100.0
+    tau = 600.0 if isinstance(plant, HydraulicPlant) else 100.0
     return MitRanges(p_max=math.pi, v_max=4.0, kp_max=500.0, kd_max=5.0, t_max=float(umax),
                      tau_max=tau, command_per_t=1.0)
 
@@ -678,7 +693,13 @@ def run_lockstep(case, driver, limits=None, duration: float | None = None,
         driver.stop()
         driver.close()
     a = np.array(rows, dtype=float).reshape(-1, len(FIELDS))
-    log = Log({f: a[:, i].copy() for i, f in enumerate(FIELDS)},
+    cols = {f: a[:, i].copy() for i, f in enumerate(FIELDS)}
+    if sim is not None:  # step j ran under row j's command (as ``simulate``'s tau_ext)
+        te = np.full(len(a), nan)
+        h = np.asarray(sim.clock.tau_ext[:len(a)], dtype=float)
+        te[:len(h)] = h
+        cols["tau_ext"] = te
+    log = Log(cols,
               {"driver": type(driver).__name__, "control_period_s": period,
                "case": case.label, "plant": case.plant.name})
     return log, mon.report()

@@ -183,7 +183,8 @@ class Cia402Driver(Driver):
         self.node.sdo.RESPONSE_TIMEOUT = float(sdo_timeout_s)
         self.sdo = _Sdo(self.node)
         self._cv = threading.Condition()
-        self._t1 = self._t2 = None  # newest TPDO1 (sw, pos, torque), TPDO2 (vel)
+        self._t1: tuple | None = None  # newest TPDO1 (sw, pos, torque)
+        self._t2: tuple | None = None  # newest TPDO2 (vel)
         self._n1 = self._n2 = 0     # TPDOs received
         self._taken = 0             # TPDO1 count of the last measurement read
         self._syncs = 0
@@ -201,13 +202,13 @@ class Cia402Driver(Driver):
         self.sync_enabled = True  # tests: a broken SYNC producer
         self.supervise_heartbeat = True
         self.counters = {"syncs": 0, "tpdo": 0, "tpdo_malformed": 0, "rpdo": 0, "emcy": 0,
-                         "measurements": 0, "late": 0, "heartbeats": 0}
+                         "measurements": 0, "late": 0, "heartbeats": 0, "at_range_end": 0}
         self.statusword = 0
         self.state: State | None = None
         self.emcy: list[tuple[int, int]] = []
         self.latency_s = None
         self.on_close: list = []  # called after the bus is released (a simulated drive)
-        self.sim = None
+        self.sim: object | None = None
 
     # -- set-up -------------------------------------------------------------------------
     def _subscribe(self) -> None:
@@ -394,6 +395,11 @@ class Cia402Driver(Driver):
         assert u is not None
         self.statusword = sw
         self.state = cia402.decode_state(sw)
+        self.meas_fault = None
+        if tq in (-32768, 32767):
+            self.counters["at_range_end"] += 1
+            self.meas_fault = (f"CiA 402 node {self.node_id}: torque actual at the end of its "
+                               f"range ({tq} per mille; the true value may be beyond)")
         self.meas_time_s = (self._taken - 1) * self.period_s
         self.counters["measurements"] += 1
         return JointState(u.position_rad(pos), u.velocity_rad_s(vel), u.torque_nm(tq))

@@ -159,14 +159,14 @@ class MitDriver(Driver):
         self._held = 0.0
         self._stopped = False
         self.on_close: list = []
-        self.sim = None
+        self.sim: object | None = None
         self.supervise_heartbeat = False  # the MIT protocol has none
         self.counters = {"commands": 0, "replies": 0, "malformed": 0, "other_node": 0,
                          "saturated": 0, "at_range_end": 0, "late": 0}
 
     def _recv_reply(self, until: float) -> JointState | None:
         """The newest reply of this node before ``until`` (perf_counter s), or None."""
-        newest = None
+        newest: JointState | None = None
         while True:
             left = until - time.perf_counter()
             msg = self.bus.recv(max(0.0, left) if newest is None else 0.0)
@@ -215,8 +215,8 @@ class MitDriver(Driver):
 
     def read(self, wait_s: float = 0.0) -> JointState | None:
         if self._pending is not None:
-            m, self._pending = self._pending, None
-            return m
+            first, self._pending = self._pending, None
+            return first
         n0 = self._replies
         m = self._recv_reply(time.perf_counter() + max(wait_s, self.reply_wait_s))
         if m is not None and self._replies - n0 > 1:
@@ -296,8 +296,8 @@ def driver_for(url: str, case) -> MitDriver:
         ch = f"jointlab-mit-{b.channel}-{next(_channels)}"
         sim = SimMitActuator(case.plant, LockstepCanBus(ch), b.node, master, ranges,
                              case.disturbance, case.x0, threaded=False)
-        bus = LockstepBus(LockstepCanBus(ch), (sim,))
-        drv = MitDriver(bus, b.node, ranges, master, period, case.plant.command_name)
+        lock = LockstepBus(LockstepCanBus(ch), (sim,))
+        drv = MitDriver(lock, b.node, ranges, master, period, case.plant.command_name)
         drv.sim = sim
         drv.on_close.append(sim.close)
         return drv
