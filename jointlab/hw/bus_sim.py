@@ -689,6 +689,8 @@ def run_lockstep(case, driver, limits=None, duration: float | None = None,
                          nan if held is None else float(held)))
             if stop_k is not None and (k - stop_k) * period >= stop_after_stop_s:
                 break
+        if stop_k is None and getattr(driver, "steps_on_sync", False):
+            driver.read(0.0)  # the last command's period (``simulate`` runs it too)
     finally:
         driver.stop()
         driver.close()

@@ -41,6 +41,14 @@ from jointlab.signals import JointState
 
 #: the master's own node id (its heartbeat's COB-ID is 0x700 + this)
 MASTER_ID = 0x7F
+#: CiA 301 / 402 EMCY codes named more precisely than canopen's classes
+EMCY_NAMES = {0x8100: "communication: SYNC lost", 0x8110: "CAN overrun",
+              0x8120: "CAN error passive", 0x8130: "heartbeat / life guard error",
+              0x8140: "recovered from bus off", 0x8210: "PDO length error",
+              0x2310: "continuous over-current", 0x3210: "DC link over-voltage",
+              0x3220: "DC link under-voltage", 0x4210: "excess temperature, device",
+              0x5441: "safe torque off", 0x7305: "incremental sensor fault",
+              0x8611: "following error", 0xFF00: "device specific"}
 INTERFACES = ("virtual", "socketcan", "udp_multicast", "pcan", "kvaser", "slcan", "ixxat",
               "vector", "gs_usb", "seeedstudio", "serial")
 
@@ -154,11 +162,16 @@ class _Sdo:
 class Cia402Driver(Driver):
     """One joint behind a CiA 402 drive (see the module docstring).
 
+    (``steps_on_sync``: the drive applies a command over the period that ends at the next
+    SYNC, which the next ``read`` sends.)
+
     network: a connected ``canopen.Network`` (``open_network``); eds: the drive's EDS/DCF
     (default: the simulated drive's); units: override the drive's own (a joint file);
     period_s: the control period = the SYNC period [s]; heartbeat_ms: the drive's heartbeat
     period [ms]; sync_wait_s: how long ``read`` waits for the TPDOs answering its SYNC [s].
     """
+
+    steps_on_sync = True
 
     def __init__(self, network, node_id: int, eds: str | Path | None = None,
                  units: Units | None = None, joint_file: str | None = None,
@@ -345,7 +358,8 @@ class Cia402Driver(Driver):
             if self._reason is None:
                 import canopen.emcy
 
-                desc = canopen.emcy.EmcyError(code, reg, bytes(data[3:]), timestamp).get_desc()
+                desc = EMCY_NAMES.get(code) or canopen.emcy.EmcyError(
+                    code, reg, bytes(data[3:]), timestamp).get_desc()
                 self._reason = (f"EMCY 0x{code:04X} ({desc}) from CiA 402 node "
                                 f"{self.node_id}")
 

@@ -1,0 +1,480 @@
+"""CiA 402 over CANopen: the state machine, the units, the driver against the simulated drive
+on an in-process bus (lockstep: deterministic on a loaded machine), faults, malformed frames,
+and hyd-step / tbvc-torque through the drive against the simulation."""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import json
+import math
+import time
+
+import numpy as np
+import pytest
+
+pytest.importorskip("canopen")
+pytest.importorskip("can")
+
+from jointlab import experiments  # noqa: E402
+from jointlab.errors import JointlabError  # noqa: E402
+from jointlab.experiments import simulate_case  # noqa: E402
+from jointlab.hw import cia402  # noqa: E402
+from jointlab.hw.bus_sim import (  # noqa: E402
+    EMCY_HEARTBEAT,
+    EMCY_SYNC_LOST,
+    SimCia402Drive,
+    lockstep_pair,
+    run_lockstep,
+    sim_units,
+)
+from jointlab.hw.canopen_driver import Cia402Driver, driver_for, parse_bus_url  # noqa: E402
+from jointlab.hw.cia402 import OD, Controlword, DriveStateMachine, State, Units  # noqa: E402
+from jointlab.hw.safety import SafetyLimits, SafetyMonitor  # noqa: E402
+from jointlab.signals import Reference  # noqa: E402
+
+_n = itertools.count()
+
+
+def hyd_case(i: int = 0):
+    return experiments.build_cases("hyd-step", {}).cases[i]
+
+
+def pair(case, units: Units | None = None, heartbeat_ms: int = 50, wall_clock: bool = False,
+         **sim_kw):
+    """(driver, sim) on a fresh lockstep bus; wall_clock: with the wall-clock watchdogs
+    (the drive's SYNC and master-heartbeat watchdogs, the driver's heartbeat check), which a
+    stall of this shared machine can trip on its own."""
+    master, dev = lockstep_pair(f"test-cia402-{next(_n)}")
+    sim = SimCia402Drive(case.plant, dev, 3, disturbance=case.disturbance, x0=case.x0,
+                         units=units, **sim_kw)
+    drv = Cia402Driver(master, 3, heartbeat_ms=heartbeat_ms, own_network=True,
+                       command_name=case.plant.command_name)
+    drv.sim = sim
+    drv.on_close += [sim.close, dev.disconnect]
+    sim.supervise = drv.supervise_heartbeat = wall_clock
+    return drv, sim
+
+
+def attempts(run, tries: int = 3):
+    """run() -> (stop cycle, reason, injection cycle, ...) until the stop came after the
+    injection (a stall of this machine can trip a wall-clock watchdog before it)."""
+    for _ in range(tries):
+        res = run()
+        if res[2] is not None and res[0] is not None and res[0] >= res[2]:
+            return res
+    pytest.skip(f"machine stalls tripped the watchdogs before the fault in {tries} tries: "
+                f"{res[1]}")
+
+
+# -- the state machine ------------------------------------------------------------------
+
+def test_statusword_decodes_every_state_and_rejects_undefined_patterns():
+    for st in State:
+        for extra in (0, cia402.SW_VOLTAGE_ENABLED | cia402.SW_REMOTE, 0xFF90):
+            assert cia402.decode_state(cia402.statusword_of(st, extra)) is st
+    assert cia402.decode_state(0x0001) is None  # ready bit alone: no CiA 402 state
+    assert cia402.decode_command(0x0F) == "enable operation"
+    assert cia402.decode_command(0x8F) == "fault reset"
+    assert cia402.decode_command(0x0B) == "quick stop"
+
+
+def test_enable_sequence_and_refusals():
+    sm = DriveStateMachine()
+    assert sm.state is State.SWITCH_ON_DISABLED and not sm.torque_enabled
+    assert sm.command(Controlword.ENABLE_OPERATION) is State.SWITCH_ON_DISABLED  # refused
+    assert sm.command(Controlword.SWITCH_ON) is State.SWITCH_ON_DISABLED        # refused
+    assert sm.refused == 2
+    path = []
+    st = sm.state
+    while (cw := cia402.next_command(st)) is not None:
+        st = sm.command(cw)
+        path.append((Controlword(cw).name, st))
+    assert path == [("SHUTDOWN", State.READY_TO_SWITCH_ON),
+                    ("SWITCH_ON", State.SWITCHED_ON),
+                    ("ENABLE_OPERATION", State.OPERATION_ENABLED)]
+    assert sm.torque_enabled
+    # quick stop (option 2): torque off, then switch on disabled, latched
+    assert sm.command(Controlword.QUICK_STOP) is State.SWITCH_ON_DISABLED
+    assert sm.command(Controlword.ENABLE_OPERATION) is State.SWITCH_ON_DISABLED
+    # option 6: stays in quick stop active until enable operation
+    sm6 = DriveStateMachine(quick_stop_option=6)
+    for cw in (Controlword.SHUTDOWN, Controlword.SWITCH_ON, Controlword.ENABLE_OPERATION,
+               Controlword.QUICK_STOP):
+        sm6.command(cw)
+    assert sm6.state is State.QUICK_STOP_ACTIVE and not sm6.torque_enabled
+    assert sm6.command(Controlword.ENABLE_OPERATION) is State.OPERATION_ENABLED
+
+
+def test_fault_is_reset_only_on_request_and_on_a_rising_edge():
+    sm = DriveStateMachine()
+    for cw in (Controlword.SHUTDOWN, Controlword.SWITCH_ON, Controlword.ENABLE_OPERATION):
+        sm.command(cw)
+    sm.fault()
+    assert sm.state is State.FAULT and not sm.torque_enabled
+    for cw in (Controlword.SHUTDOWN, Controlword.ENABLE_OPERATION):
+        assert sm.command(cw) is State.FAULT
+    with pytest.raises(JointlabError, match="reset only on request"):
+        cia402.next_command(State.FAULT)
+    assert cia402.next_command(State.FAULT, fault_reset=True) == Controlword.FAULT_RESET
+    sm.command(0x80)
+    assert sm.state is State.SWITCH_ON_DISABLED
+    sm.fault()
+    assert sm.command(0x80) is State.FAULT  # bit 7 held high: no new edge
+    sm.command(0x00)
+    assert sm.command(0x80) is State.SWITCH_ON_DISABLED
+
+
+# -- units ------------------------------------------------------------------------------
+
+def test_units_round_trip_exactly_on_their_grid():
+    u = Units(increments_per_rev=16384, gear_ratio=160, rated_torque_nm=0.5,
+              rated_command=12.0, max_per_mille=3000, velocity_scale=1000)
+    for n in (0, 1, -1, 12345, -2**31, 2**31 - 1):
+        assert u.position_counts(u.position_rad(n)) == n
+        assert u.velocity_counts(u.velocity_rad_s(n)) == n
+    for n in (0, 1, -1, 999, -32768, 32767):
+        assert u.torque_per_mille(u.torque_nm(n)) == n
+    for n in (0, 1, -1, 2999, -3000):
+        assert u.command_per_mille_of(u.command(n)) == n
+    # the declared conversions: one joint revolution, the joint's torque through the gear
+    assert u.position_rad(16384 * 160) == pytest.approx(2 * math.pi, rel=1e-15)
+    assert u.torque_nm(1000) == pytest.approx(0.5 * 160)
+    assert u.command(1000) == pytest.approx(12.0)
+    assert u.command_per_mille_of(1e9) == 3000 and u.command_per_mille_of(-1e9) == -3000
+    with pytest.raises(JointlabError, match="not finite"):
+        u.command_per_mille_of(math.nan)
+    with pytest.raises(JointlabError, match="outside the object's range"):
+        u.torque_per_mille(1e6)
+    with pytest.raises(JointlabError, match="gear_ratio"):
+        Units(increments_per_rev=10, gear_ratio=0.0)
+
+
+def test_joint_file_overrides_the_drive_and_names_bad_keys(tmp_path):
+    base = Units(increments_per_rev=4096, rated_torque_nm=1.0)
+    f = tmp_path / "joint.json"
+    f.write_text(json.dumps({"gear_ratio": 100, "rated_command": 10.0}))
+    u = Units.from_file(f, base)
+    assert (u.increments_per_rev, u.gear_ratio, u.rated_command) == (4096, 100, 10.0)
+    f.write_text(json.dumps({"gear": 100}))
+    with pytest.raises(JointlabError, match="unknown keys.*gear.*allowed"):
+        Units.from_file(f, base)
+
+
+def test_url_parsing_errors_name_the_part():
+    b = parse_bus_url("canopen://socketcan/can0?node=3&bitrate=1000000&fault_reset=1")
+    assert (b.interface, b.channel, b.node, b.bitrate, b.fault_reset, b.sim) == \
+        ("socketcan", "can0", 3, 1_000_000, True, False)
+    for url, msg in (("canopen://nosuch/can0?node=1", "interface 'nosuch'"),
+                     ("canopen://socketcan/can0?node=0", r"node='0' outside \[1, 127\]"),
+                     ("canopen://socketcan/can0", "needs node=N"),
+                     ("canopen://socketcan/can0?node=1&speed=5", "unknown parameter 'speed'"),
+                     ("canopen://socketcan/can0?node=1&sim=1", "in-process bus only"),
+                     ("canopen://socketcan/can0?node=1&eds=/nonexistent.eds", "not found"),
+                     ("udp://socketcan/can0?node=1", "expected canopen://")):
+        with pytest.raises(JointlabError, match=msg):
+            parse_bus_url(url)
+
+
+# -- the driver against the simulated drive ------------------------------------------------
+
+def test_sdo_setup_maps_the_pdos_and_enables_cst():
+    drv, sim = pair(hyd_case())
+    try:
+        drv.start()
+        g = sim._get
+        assert sim.mode == cia402.MODE_CST and g(OD.CYCLE_PERIOD.index, 0) == 1000
+        for i, objs in enumerate(cia402.TPDO_MAP):
+            assert g(0x1A00 + i, 0) == len(objs)
+            assert [g(0x1A00 + i, k + 1) for k in range(len(objs))] == \
+                [cia402.mapping_entry(o) for o in objs]
+            assert g(0x1800 + i, 2) == 1  # synchronous, every SYNC
+        assert [g(0x1600, k + 1) for k in range(2)] == \
+            [cia402.mapping_entry(o) for o in cia402.RPDO_MAP[0]]
+        assert g(OD.PRODUCER_HEARTBEAT.index, 0) == 50
+        assert sim.sm.state is State.OPERATION_ENABLED and sim.node.nmt.state == "OPERATIONAL"
+        assert drv.units == sim.units  # read back from the drive's own objects
+    finally:
+        drv.stop()
+        drv.close()
+
+
+def test_pdo_values_and_units_round_trip_exactly():
+    case = hyd_case()
+    drv, sim = pair(case)
+    try:
+        drv.start()
+        u = drv.units
+        assert u is not None
+        for k in range(30):
+            m = drv.read()
+            assert m is not None
+            truth = sim.clock.meas  # what the drive's sensors read at this SYNC
+            # the hip's angle is on its sensor's 2^16 grid: the bus carries it exactly
+            assert m.theta == truth.theta
+            assert m.theta_dot == u.velocity_rad_s(u.velocity_counts(truth.theta_dot))
+            assert abs(m.theta_dot - truth.theta_dot) <= 0.5 * u.rad_per_count / 1000
+            assert m.tau == u.torque_nm(u.torque_per_mille(truth.tau))
+            assert drv.meas_time_s == pytest.approx(k * 1e-3, abs=1e-12)
+            cmd = 100.0 * k - 1234.567
+            drv.write(cmd)
+            # the drive applies exactly the command the driver reports as held
+            assert sim.units.command(sim.target) == drv.held_command()
+            assert abs(drv.held_command() - cmd) <= 0.5 * u.command_per_mille
+        assert sim.counters["steps"] == 29  # one plant period per SYNC after the first target
+    finally:
+        drv.stop()
+        drv.close()
+
+
+def test_a_drive_in_fault_is_reset_only_on_request():
+    case = hyd_case()
+    drv, sim = pair(case)
+    sim.sm.state = State.FAULT
+    try:
+        with pytest.raises(JointlabError, match="reset only on request"):
+            drv.start()
+    finally:
+        drv.close()
+    drv, sim = pair(case)
+    sim.sm.state = State.FAULT
+    drv.fault_reset = True
+    try:
+        drv.start()
+        assert sim.sm.state is State.OPERATION_ENABLED
+    finally:
+        drv.stop()
+        drv.close()
+
+
+def test_malformed_and_out_of_range_frames_are_dropped_and_counted():
+    case = hyd_case()
+    drv, sim = pair(case, units=dataclasses.replace(sim_units(case.plant), max_per_mille=30000))
+    try:
+        drv.start()
+        m0 = drv.read()
+        sim.network.send_message(0x183, b"\x01\x02\x03")  # a TPDO1 of 3 bytes
+        m1 = drv.read()
+        assert drv.counters["tpdo_malformed"] == 1 and m1 is not None
+        assert m1.theta == m0.theta  # the good frames still arrive
+        net = drv.network
+        net.send_message(0x203, b"\x0f\x00\x10")          # an RPDO of 3 bytes
+        assert sim.counters["rpdo_malformed"] == 1
+        drv.write(5000.0)
+        held = sim.target
+        net.send_message(0x203, cia402.pdo_struct(cia402.RPDO_MAP[0]).pack(0x0F, 31000))
+        assert sim.counters["rpdo_out_of_range"] == 1 and sim.target == held
+        drv.write(1e9)  # saturated by the driver to the drive's max torque
+        assert sim.target == 30000
+    finally:
+        drv.stop()
+        drv.close()
+
+
+def test_quick_stop_is_the_safe_stop_and_latches():
+    case = hyd_case()
+    drv, sim = pair(case)
+    try:
+        drv.start()
+        drv.read()
+        drv.write(3000.0)
+        drv.read()
+        drv.stop()
+        assert sim.sm.state is State.SWITCH_ON_DISABLED and sim.target == 0
+        drv.read()
+        assert drv.joint_stopped() and drv.held_command() == 0.0
+        steps = sim.counters["steps"]
+        drv.write(3000.0)  # a command after the stop does not re-enable the drive
+        drv.read()
+        assert sim.sm.state is State.SWITCH_ON_DISABLED
+        assert sim.counters["steps"] == steps + 1  # the joint goes on, on its safe command
+    finally:
+        drv.close()
+
+
+def paced(drv, case, inject, n: int = 1500, lim: SafetyLimits | None = None):
+    """Cycles at the control period (sleeping to each deadline) through the safety monitor
+    holding the start angle; ``inject(k)`` before each; returns (stop cycle, reason, cycle
+    of the injection, monitor)."""
+    mon = SafetyMonitor(case.controller, drv, lim or SafetyLimits.for_plant(case.plant),
+                        1e-3)
+    ref = Reference(case.x0.theta, 0.0, 0.0, 0.0)
+    drv.start(case.x0)
+    mon.rearm()
+    t0 = time.perf_counter()
+    at = None
+    try:
+        for k in range(n):
+            dt = t0 + k * 1e-3 - time.perf_counter()
+            if dt > 0:
+                time.sleep(dt)
+            if inject(k):
+                at = k
+            mon.cycle(k, drv.read(), ref)
+            if mon.stopped:
+                return k, mon.reason, at, mon
+    finally:
+        drv.stop()
+        drv.close()
+    return None, None, at, mon
+
+
+@pytest.mark.parametrize("fault", ["drive_fault", "emcy", "unexpected_state"])
+def test_drive_faults_stop_the_joint_in_the_cycle_they_show(fault):
+    """A drive fault (statusword and EMCY), an EMCY alone, a state the driver did not ask
+    for: the safety monitor stops the joint in the first cycle after (the SYNC of that cycle
+    brings the frames): bound 1 cycle, on the lockstep bus exactly that cycle."""
+    case = hyd_case()
+    drv, sim = pair(case)
+
+    def inject(k):
+        if k != 100:
+            return False
+        if fault == "drive_fault":
+            sim.fault(0x2310, "over-current")
+        elif fault == "emcy":
+            sim.node.emcy.send(0x4210, 0x08)
+        else:
+            sim.force_state(State.SWITCH_ON_DISABLED)  # e.g. its safe torque off input
+        return True
+
+    k, reason, at, mon = paced(drv, case, inject, n=300)
+    assert at == 100 and k is not None and 0 <= k - at <= 1, (k, reason)
+    want = {"drive_fault": "EMCY 0x2310 (continuous over-current)",
+            "emcy": "EMCY 0x4210 (excess temperature",
+            "unexpected_state": "switch on disabled, not the operation enabled"}[fault]
+    assert want in reason
+    assert sim.sm.state in (State.FAULT, State.SWITCH_ON_DISABLED)  # no torque either way
+
+
+def test_lost_sync_faults_the_drive_and_stops_the_joint():
+    """The master's SYNC stops (a broken transmitter): the drive's SYNC watchdog (20 ms)
+    faults it (EMCY 0x8100), and the loop's own watchdog (20 cycles without a measurement)
+    is there too; whichever comes first stops the joint. Bound: 20 ms + 1 cycle, counted
+    by the watchdog that fired (a stall of this machine only makes it later)."""
+    case = hyd_case()
+    box: dict = {}
+
+    def run():
+        drv, sim = box["drv"], box["sim"] = pair(case, wall_clock=True)
+
+        def inject(k):
+            if k == 50:
+                drv.sync_enabled = False
+                return True
+            return False
+
+        return paced(drv, case, inject, n=1000)
+
+    k, reason, at, mon = attempts(run)
+    sim = box["sim"]
+    assert k is not None and reason is not None
+    assert ("SYNC lost" in reason or "watchdog: no measurement" in reason), reason
+    # not before either watchdog's time (both hold 20 ms), as each measured it
+    if "SYNC lost" in reason:
+        assert sim.fault_reason is not None and sim.error_code == EMCY_SYNC_LOST
+        gap = float(sim.fault_reason.split("for ")[1].split(" ms")[0])
+    else:
+        gap = float(reason.split("cycles (")[1].split(" ms")[0])
+    assert gap >= 20.0
+
+
+def test_lost_heartbeat_stops_the_joint():
+    """The drive's heartbeat stops (its CANopen stack hung): the driver stops the joint once
+    the last heartbeat is 3 producer periods old (150 ms at 50 ms), reported in the reason;
+    the drive's own heartbeat consumer of the master (3 x 50 ms) is not involved."""
+    case = hyd_case()
+    box: dict = {}
+
+    def run():
+        drv, sim = box["drv"], box["sim"] = pair(case, wall_clock=True)
+        sim.sync_timeout_s = 0.0  # this test is about the heartbeat alone
+
+        def inject(k):
+            if k == 30:
+                sim.stop_heartbeat()
+                return True
+            return False
+
+        return paced(drv, case, inject, n=2000)
+
+    k, reason, at, mon = attempts(run)
+    sim = box["sim"]
+    assert k is not None and "heartbeat of CiA 402 node 3 lost" in reason, reason
+    age = float(reason.split("lost (")[1].split(" ms")[0])
+    assert 150 <= age  # not before the consumer time
+    assert sim.counters["emcy"] == 0
+
+
+def test_master_heartbeat_lost_faults_the_drive():
+    """The master stops (its heartbeat, SYNC and commands end): the drive's consumer of the
+    master's heartbeat (0x1016, 150 ms) or its SYNC watchdog (20 ms) faults it: torque off
+    without the master's help."""
+    case = hyd_case()
+    drv, sim = pair(case, wall_clock=True)
+    drv.start(case.x0)
+    drv.read()
+    drv.write(0.0)
+    drv.read()
+    drv.sync_enabled = False
+    drv._hb_task.stop()
+    t_end = time.perf_counter() + 5.0
+    while sim.sm.state is not State.FAULT and time.perf_counter() < t_end:
+        time.sleep(0.005)
+    assert sim.sm.state is State.FAULT and sim.error_code in (EMCY_SYNC_LOST, EMCY_HEARTBEAT)
+    drv._hb_task = None
+    drv.close()
+
+
+# -- the experiments through the drive ----------------------------------------------------
+
+def _compare(name: str, sets: dict | None = None):
+    built = experiments.build_cases(name, sets or {})
+    sim = built.experiment.metrics(built.params,
+                                   {c.label: simulate_case(c) for c in built.cases})
+    logs = {}
+    for c in experiments.build_cases(name, sets or {}).cases:
+        url = f"canopen://virtual/t{next(_n)}?node=1&sim=1"
+        log, rep = run_lockstep(c, driver_for(url, c))
+        assert not rep["stopped"], rep["reason"]
+        logs[c.label] = log
+    return sim, built.experiment.metrics(built.params, logs)
+
+
+def test_hyd_step_through_the_drive_is_the_simulation():
+    sim, bus = _compare("hyd-step")
+    for k in ("t90_s", "overshoot", "settling_time_s", "steady_error_rad"):
+        assert bus[k] == pytest.approx(sim[k], rel=0.05), k
+
+
+#: tbvc-torque's middle case (5 N m at rest on the hand), held 1 s (of 1.5): 5050 cycles
+TBVC = {"tau_des": "5", "hold_s": "1.0"}
+
+
+def test_tbvc_torque_through_the_drive_is_the_simulation():
+    sim, bus = _compare("tbvc-torque", TBVC)
+    for k in ("velocity_rms_error_rel", "contact_force_n", "peak_contact_force_n", "max_kd",
+              "contact_torque_nm", "contact_time_s",
+              "contact_excess_torque_nm", "contact_velocity_rad_s"):
+        assert bus[k] == pytest.approx(sim[k], rel=0.05), k
+    # contact_torque_error_ratio (2e-5..2e-4 of the set point) is below one torque count of
+    # the bus (0.003 N m of 5 N m) and is not compared
+
+
+def test_run_cli_against_the_simulated_drive_writes_a_robot_log(tmp_path, capsys):
+    """``jointlab run hyd-step --robot canopen://virtual/...&sim=1``: the real-time loop
+    (on this shared machine it may skip cycles or be stopped by a watchdog: then with its
+    reason); the log reads as every robot log."""
+    from jointlab.cli import main
+    from jointlab.hw.mcap_log import read_mcap
+
+    rc = main(["run", "hyd-step", "--robot", "canopen://virtual/cli?node=2&sim=1",
+               "--duration", "0.3", "--json", "--out", str(tmp_path), "-q"])
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert rc in (0, 1)
+    assert out["driver"]["node"] == 2 and out["driver"]["syncs"] >= 1
+    log, info = read_mcap(tmp_path / "hyd-step_up.mcap")
+    assert info["complete"] and len(log["t"]) == out["cases"][0]["cycles"]
+    assert np.all(np.isfinite(log["theta"]))
+    if rc == 1:
+        assert out["reason"] and (tmp_path / f"hyd-step_{out['case']}.stop.json").exists()
