@@ -18,10 +18,13 @@ from jointlab import experiments  # noqa: E402
 from jointlab.errors import JointlabError  # noqa: E402
 from jointlab.experiments import simulate_case  # noqa: E402
 from jointlab.hw import mit_can  # noqa: E402
-from jointlab.hw.bus_sim import LockstepCanBus, SimMitActuator, run_lockstep, \
-    sim_mit_ranges  # noqa: E402
+from jointlab.hw.bus_sim import (
+    LockstepCanBus,
+    SimMitActuator,
+    run_lockstep,
+    sim_mit_ranges,  # noqa: E402
+)
 from jointlab.hw.mit_can import (  # noqa: E402
-    ENTER,
     EXIT,
     ZERO,
     LockstepBus,
