@@ -478,3 +478,63 @@ def test_run_cli_against_the_simulated_drive_writes_a_robot_log(tmp_path, capsys
     assert np.all(np.isfinite(log["theta"]))
     if rc == 1:
         assert out["reason"] and (tmp_path / f"hyd-step_{out['case']}.stop.json").exists()
+
+
+def _serve(url: str, plant: str, start_rad: float):
+    import io
+    import threading
+
+    from jointlab.hw.bus_sim import serve_bus
+
+    stop, out = threading.Event(), io.StringIO()
+    th = threading.Thread(target=serve_bus, args=(url, plant, 30.0, "realistic", start_rad,
+                                                  out, stop), daemon=True)
+    th.start()
+    t_end = time.perf_counter() + 10
+    while "listening" not in out.getvalue() and time.perf_counter() < t_end:
+        time.sleep(0.01)
+    return stop, th, out
+
+
+@pytest.mark.parametrize("scheme", ["canopen", "mit"])
+def test_serve_bus_drives_a_client_through_receive_threads(scheme):
+    """``serve-sim --bus``'s device served from its own receive threads (as in another
+    process), the driver opening the bus itself: python-can's virtual bus here (another
+    process needs udp_multicast or vcan). Not lockstep: no timing asserted, only that the
+    joint is enabled, answers every cycle it can and stops."""
+    from jointlab.hw import mit_can
+
+    case = hyd_case()
+    ch = f"serve-{scheme}-{next(_n)}"
+    stop, th, out = _serve(f"{scheme}://virtual/{ch}?node=6", "hydraulic-paper", 0.5)
+    try:
+        url = f"{scheme}://virtual/{ch}?node=6"
+        if scheme == "mit":  # the served ranges, as serve-sim prints them
+            url += "&" + out.getvalue().split(" ranges ")[1].split()[0]
+        drv = driver_for(url, case) if scheme == "canopen" else mit_can.driver_for(url, case)
+        drv.start(timeout_s=5.0)
+        got = 0
+        for _ in range(100):
+            m = drv.read(0.005)
+            if m is not None:
+                got += 1
+                assert abs(m.theta - 0.5) < 0.05
+            drv.write(0.0)
+        drv.stop()
+        drv.close()
+        assert got >= 50
+    finally:
+        stop.set()
+        th.join(10)
+    stats = json.loads(out.getvalue().strip().splitlines()[-1])
+    assert stats["plant"] == "hydraulic-paper" and stats["steps"] >= 50
+
+
+def test_serve_sim_bus_errors_are_one_line(capsys):
+    from jointlab.cli import main
+
+    assert main(["serve-sim", "--bus", "canopen://virtual/x?node=1"]) == 2
+    assert "give --plant NAME" in capsys.readouterr().err
+    assert main(["serve-sim", "--plant", "hydraulic-paper", "--bus",
+                 "canopen://nosuch/x?node=1"]) == 2
+    assert "--bus 'canopen://nosuch/x?node=1': interface 'nosuch'" in capsys.readouterr().err

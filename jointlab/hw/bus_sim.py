@@ -705,3 +705,72 @@ def run_lockstep(case, driver, limits=None, duration: float | None = None,
               {"driver": type(driver).__name__, "control_period_s": period,
                "case": case.label, "plant": case.plant.name})
     return log, mon.report()
+
+
+def serve_bus(url: str, plant_name: str, duration_s: float | None = None,
+              sensing: str = "realistic", start_rad: float = 0.0, out=None,
+              stop: threading.Event | None = None) -> dict:
+    """``jointlab serve-sim --plant NAME --bus URL``: a simulated CiA 402 drive
+    (``canopen://INTERFACE/CHANNEL?node=N[&eds=FILE]``) or MIT actuator
+    (``mit://...?node=N[&master=M][&ranges]``) on a bus other processes reach (python-can's
+    ``udp_multicast``, SocketCAN ``vcan``; ``virtual`` reaches this process's threads only).
+    The joint starts at ``start_rad`` [rad], at rest, holding its weight, and stays where
+    the last client left it (as a real joint). Prints ``listening URL ...`` (an MIT
+    actuator: with its ranges, ``ranges p_max=..&v_max=..``, which the client's URL must
+    repeat: they are the firmware's constants, not on the wire), serves until
+    ``duration_s`` [s], SIGTERM / SIGINT or ``stop``, then prints its counters as one JSON
+    line and returns them."""
+    import json
+    import signal
+    import sys
+
+    import can
+
+    from jointlab.errors import JointlabError
+    from jointlab.hw.canopen_driver import open_network, parse_bus_url
+    from jointlab.hw.mit_can import ranges_from
+    from jointlab.plants import make_plant
+    from jointlab.signals import StartState
+
+    out = out if out is not None else sys.stdout
+    plant = make_plant(plant_name, sensing=sensing)
+    x0 = StartState(float(start_rad), 0.0)
+    ev = stop or threading.Event()
+    old = {}
+    if threading.current_thread() is threading.main_thread():
+        for s in (signal.SIGTERM, signal.SIGINT):
+            old[s] = signal.signal(s, lambda *_: ev.set())
+    try:
+        note = ""
+        if url.startswith("canopen://"):
+            b = parse_bus_url(url, flag="--bus")
+            net = open_network(b)
+            dev: SimCia402Drive | SimMitActuator = SimCia402Drive(plant, net, b.node, b.eds,
+                                                                  x0=x0)
+            closers = [dev.close, net.disconnect]
+        elif url.startswith("mit://"):
+            from jointlab.hw.mit_can import _RANGE_KEYS
+
+            b = parse_bus_url(url, "mit", extra=("master", *_RANGE_KEYS), flag="--bus")
+            try:
+                bus = can.Bus(**b.bus_kwargs())
+            except (can.CanError, OSError, ValueError, ImportError) as e:
+                raise JointlabError(f"cannot open CAN bus {b.interface}/{b.channel}: {e}") \
+                    from None
+            rg = ranges_from(b, sim_mit_ranges(plant))
+            dev = SimMitActuator(plant, bus, b.node, int(b.get("master", "0") or 0), rg, x0=x0)
+            closers = [dev.close]
+            note = " ranges " + "&".join(f"{k}={getattr(rg, k):.17g}" for k in _RANGE_KEYS)
+        else:
+            raise JointlabError(f"--bus {url!r}: expected canopen://... or mit://...")
+        print(f"listening {url} plant={plant_name} sensing={sensing}{note}", file=out,
+              flush=True)
+        ev.wait(duration_s)
+        stats = dev.stats()
+        for c in closers:
+            c()
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+    print(json.dumps(stats), file=out, flush=True)
+    return stats

@@ -80,56 +80,59 @@ class BusUrl:
         return kw
 
 
-def parse_bus_url(url: str, scheme: str = "canopen", extra: tuple[str, ...] = ()) -> BusUrl:
-    """``SCHEME://INTERFACE/CHANNEL?node=N&...``; a bad part is a JointlabError naming it."""
+def parse_bus_url(url: str, scheme: str = "canopen", extra: tuple[str, ...] = (),
+                  flag: str = "--robot") -> BusUrl:
+    """``SCHEME://INTERFACE/CHANNEL?node=N&...``; a bad part is a JointlabError naming it
+    (and the option ``flag`` it came with)."""
     u = urllib.parse.urlsplit(url)
     if u.scheme != scheme:
-        raise JointlabError(f"--robot {url!r}: expected {scheme}://INTERFACE/CHANNEL?node=N")
+        raise JointlabError(f"{flag} {url!r}: expected {scheme}://INTERFACE/CHANNEL?node=N")
     iface, chan = u.netloc, u.path.lstrip("/")
     if iface not in INTERFACES:
-        raise JointlabError(f"--robot {url!r}: interface {iface!r} unknown; one of "
+        raise JointlabError(f"{flag} {url!r}: interface {iface!r} unknown; one of "
                             f"{', '.join(INTERFACES)}")
     if not chan:
-        raise JointlabError(f"--robot {url!r}: no channel (e.g. {scheme}://socketcan/can0)")
+        raise JointlabError(f"{flag} {url!r}: no channel (e.g. {scheme}://socketcan/can0)")
     try:
         q = urllib.parse.parse_qsl(u.query, strict_parsing=bool(u.query))
     except ValueError:
-        raise JointlabError(f"--robot {url!r}: bad query {u.query!r}") from None
+        raise JointlabError(f"{flag} {url!r}: bad query {u.query!r}") from None
     known = {"node", "eds", "bitrate", "joint", "fault_reset", "sim", *extra}
     bad = sorted({k for k, _ in q} - known)
     if bad:
-        raise JointlabError(f"--robot {url!r}: unknown parameter {bad[0]!r}; allowed: "
+        raise JointlabError(f"{flag} {url!r}: unknown parameter {bad[0]!r}; allowed: "
                             f"{', '.join(sorted(known))}")
     d = dict(q)
-    node = _int_in(url, "node", d.get("node"), 1, 127)
-    bitrate = _int_in(url, "bitrate", d["bitrate"], 10_000, 1_000_000) \
+    node = _int_in(url, "node", d.get("node"), 1, 127, flag)
+    bitrate = _int_in(url, "bitrate", d["bitrate"], 10_000, 1_000_000, flag) \
         if "bitrate" in d else None
     for key in ("eds", "joint"):
         if key in d and not Path(d[key]).is_file():
-            raise JointlabError(f"--robot {url!r}: {key} file {d[key]!r} not found")
+            raise JointlabError(f"{flag} {url!r}: {key} file {d[key]!r} not found")
     flags = {}
     for key in ("fault_reset", "sim"):
         v = d.get(key, "0").lower()
         if v not in ("0", "1", "true", "false"):
-            raise JointlabError(f"--robot {url!r}: {key}={v!r}; allowed 0, 1, true, false")
+            raise JointlabError(f"{flag} {url!r}: {key}={v!r}; allowed 0, 1, true, false")
         flags[key] = v in ("1", "true")
     if flags["sim"] and iface != "virtual":
-        raise JointlabError(f"--robot {url!r}: sim=1 runs a simulated device in this process, "
+        raise JointlabError(f"{flag} {url!r}: sim=1 runs a simulated device in this process, "
                             f"on the in-process bus only (virtual); for another bus start "
                             f"jointlab serve-sim --bus ...")
     return BusUrl(scheme, iface, chan, node, d.get("eds"), bitrate, d.get("joint"),
                   flags["fault_reset"], flags["sim"], tuple(q))
 
 
-def _int_in(url: str, key: str, value: str | None, lo: int, hi: int) -> int:
+def _int_in(url: str, key: str, value: str | None, lo: int, hi: int,
+            flag: str = "--robot") -> int:
     if value is None:
-        raise JointlabError(f"--robot {url!r}: needs {key}=N (allowed [{lo}, {hi}])")
+        raise JointlabError(f"{flag} {url!r}: needs {key}=N (allowed [{lo}, {hi}])")
     try:
         n = int(value, 0)
     except ValueError:
         n = lo - 1
     if not lo <= n <= hi:
-        raise JointlabError(f"--robot {url!r}: {key}={value!r} outside [{lo}, {hi}]")
+        raise JointlabError(f"{flag} {url!r}: {key}={value!r} outside [{lo}, {hi}]")
     return n
 
 

@@ -11,6 +11,13 @@ def cmd_serve_sim(args: argparse.Namespace) -> int:
     from jointlab.hw.protocol import load_key
     from jointlab.hw.server import serve_sim
 
+    if getattr(args, "bus", None) is not None:  # a simulated device on a CAN bus
+        from jointlab.hw.bus_sim import serve_bus
+
+        if args.plant is None or args.robot is not None:
+            raise JointlabError("serve-sim --bus URL serves one joint: give --plant NAME")
+        serve_bus(args.bus, args.plant, args.duration, args.sensing, args.start_rad)
+        return 0
     if (args.plant is None) == (args.robot is None):
         raise JointlabError("serve-sim: give --plant NAME (one joint) or --robot NAME|PATH.urdf "
                             "(a limb), not both")
@@ -138,6 +145,14 @@ def add_parser(sub) -> None:
     p.add_argument("--sensing", choices=SENSING_CHOICES, default="realistic",
                    help="the simulated joint's sensors: realistic (the plant record's "
                         "quantisation, noise, one-period delay; default) or ideal")
+    p.add_argument("--bus", default=None, metavar="URL",
+                   help="serve the plant as a simulated device on a CAN bus instead of UDP: "
+                        "canopen://INTERFACE/CHANNEL?node=N (a CiA 402 drive) or "
+                        "mit://INTERFACE/CHANNEL?node=N (an MIT-protocol actuator), e.g. "
+                        "canopen://udp_multicast/239.74.163.2?node=1 or "
+                        "canopen://socketcan/vcan0?node=1")
+    p.add_argument("--start-rad", type=float, default=0.0,
+                   help="with --bus: the joint's start angle [rad] (default 0)")
     p.set_defaults(func=cmd_serve_sim)
 
     p = sub.add_parser("log", help="hardware run logs (MCAP)")
