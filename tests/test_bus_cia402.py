@@ -538,3 +538,37 @@ def test_serve_sim_bus_errors_are_one_line(capsys):
     assert main(["serve-sim", "--plant", "hydraulic-paper", "--bus",
                  "canopen://nosuch/x?node=1"]) == 2
     assert "--bus 'canopen://nosuch/x?node=1': interface 'nosuch'" in capsys.readouterr().err
+
+
+def test_a_drive_fault_in_a_real_time_run_lands_in_the_mcap_log(tmp_path):
+    """``run_case`` (the real-time loop) on the simulated drive: an over-current fault of the
+    drive at cycle 60 stops the joint through the safety monitor, with the EMCY's reason, in
+    the summary and as an event of the MCAP log."""
+    from jointlab.hw.mcap_log import read_mcap
+    from jointlab.hw.runner import run_case
+
+    case = hyd_case()
+    drv = driver_for(f"canopen://virtual/rt{next(_n)}?node=2&sim=1", case)
+    sim = drv.sim
+    sim.supervise = drv.supervise_heartbeat = False  # a stall here is not the fault tested
+
+    class FaultAt:
+        def __init__(self, inner):
+            self.inner, self.k = inner, 0
+
+        def reset(self):
+            self.inner.reset()
+            self.k = 0
+
+        def step(self, meas, ref):
+            self.k += 1
+            if self.k == 60:
+                sim.fault(0x2310, "over-current")
+            return self.inner.step(meas, ref)
+
+    res = run_case(case, drv, 0.4, mcap_path=tmp_path / "f.mcap",
+                   controller=FaultAt(case.controller))
+    assert res.stopped and res.reason.startswith("EMCY 0x2310 (continuous over-current)")
+    log, info = read_mcap(tmp_path / "f.mcap")
+    assert info["complete"] and any(e["text"] == res.reason for e in info["events"])
+    assert res.driver["state"] == "fault" and res.driver["emcy"] == ["0x2310"]
