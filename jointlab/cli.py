@@ -281,8 +281,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="gains file from jointlab tune (its experiment and plant must match; "
                         "--set values override it)")
     p.add_argument("--robot", default=None, metavar="URL",
-                   help="run on a robot driver instead of simulating, e.g. udp://127.0.0.1:9870 "
-                        "or inproc://")
+                   help="run on a robot driver instead of simulating, e.g. udp://127.0.0.1:9870, "
+                        "inproc://, canopen://socketcan/can0?node=3 (a CiA 402 drive), "
+                        "mit://socketcan/can0?node=1 (an MIT-protocol actuator); "
+                        "...virtual/sim?node=1&sim=1: a simulated one in this process")
     p.add_argument("--key-file", default=None, type=Path, help="HMAC key for --robot udp://")
     p.add_argument("--take-over", action="store_true",
                    help="with --robot udp://: take the joint from another controller that "

@@ -4,7 +4,10 @@ Each of the experiment's cases (run one after the other) gives the controller, t
 reference, the duration and, for the simulated joints, the plant and start state.
 ``--robot inproc://`` runs that plant in this process (with the case's disturbance);
 ``--robot udp://HOST:PORT`` talks to a joint server (``jointlab serve-sim`` or a robot's),
-HMAC-signed with ``--key-file``; ``--take-over`` takes the joint from another controller's
+HMAC-signed with ``--key-file``; ``--robot canopen://...`` a CiA 402 drive over CANopen
+(``jointlab.hw.canopen_driver``), ``--robot mit://...`` an MIT-protocol actuator
+(``jointlab.hw.mit_can``), each also simulated in this process with ``&sim=1``;
+``--take-over`` takes the joint from another controller's
 live session (which is then stopped), ``--max-latency-ms`` sets the round-trip limit. The
 run streams its log to ``NAME_LABEL.mcap`` per case (in ``--out``, default the current
 folder), prints a summary (the last case's loop statistics and the experiment's metrics) or
