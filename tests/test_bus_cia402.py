@@ -247,7 +247,7 @@ def test_a_drive_in_fault_is_reset_only_on_request():
         drv.close()
 
 
-def test_malformed_and_out_of_range_frames_are_dropped_and_counted():
+def test_malformed_lost_and_out_of_range_frames_are_dropped_and_counted():
     case = hyd_case()
     drv, sim = pair(case, units=dataclasses.replace(sim_units(case.plant), max_per_mille=30000))
     try:
@@ -257,6 +257,10 @@ def test_malformed_and_out_of_range_frames_are_dropped_and_counted():
         m1 = drv.read()
         assert drv.counters["tpdo_malformed"] == 1 and m1 is not None
         assert m1.theta == m0.theta  # the good frames still arrive
+        sim.drop_tpdo[0x283] = 1  # one TPDO2 lost on the wire: that cycle has none
+        assert drv.read() is None and drv.counters["incomplete"] == 1
+        m2 = drv.read()  # the next SYNC's answer is whole again
+        assert m2 is not None and drv.meas_time_s == pytest.approx(3e-3)
         net = drv.network
         net.send_message(0x203, b"\x0f\x00\x10")          # an RPDO of 3 bytes
         assert sim.counters["rpdo_malformed"] == 1

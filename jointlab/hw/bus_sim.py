@@ -248,6 +248,7 @@ class SimCia402Drive:
         self._tpdo: list = []
         self._pdo_dirty = True
         self.heartbeat_enabled = True
+        self.drop_tpdo: dict[int, int] = {}  # tests: COB-ID -> how many of its frames to lose
         self.supervise = True  # the wall-clock watchdogs (SYNC, the master's heartbeat)
         x = x0 if x0 is not None else None
         self.clock.reset(x.theta if x else 0.0, x.theta_dot if x else 0.0,
@@ -432,6 +433,9 @@ class SimCia402Drive:
                 self.counters["steps"] += 1
             frames = self._tpdo_frames()
         for cob, payload in frames:
+            if self.drop_tpdo.get(cob, 0) > 0:
+                self.drop_tpdo[cob] -= 1
+                continue
             self.network.send_message(cob, payload)
 
     def _tpdo_frames(self) -> list[tuple[int, bytes]]:

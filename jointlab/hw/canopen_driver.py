@@ -17,7 +17,8 @@ state machine: shutdown -> switch on -> enable operation (a drive in FAULT is re
 with ``fault_reset``); then one SYNC and the drive's answer: the first measurement.
 
 Each cycle ``read`` sends SYNC (the drive samples and steps on it) and waits for both
-TPDOs answering it; ``write`` sends RPDO1 (enable operation, the command in per-mille).
+TPDOs answering it (a TPDO lost or late makes that cycle's read None: the loop holds the
+command, its watchdog counts; the next SYNC's answer is paired afresh); ``write`` sends RPDO1 (enable operation, the command in per-mille).
 ``stop`` sends quick stop (the drive's safe stop: torque off, then switch on disabled,
 latched: the whole enable sequence is needed again). ``joint_stopped`` / ``stop_reason``
 report, for the safety monitor, a drive fault (statusword), an EMCY, the drive's heartbeat
@@ -202,7 +203,10 @@ class Cia402Driver(Driver):
         self._t1: tuple | None = None  # newest TPDO1 (sw, pos, torque)
         self._t2: tuple | None = None  # newest TPDO2 (vel)
         self._n1 = self._n2 = 0     # TPDOs received
-        self._taken = 0             # TPDO1 count of the last measurement read
+        # the SYNC each newest TPDO answers: the number of SYNCs sent when it arrived (CAN
+        # keeps a sender's frames in order, the drive answers each SYNC at once)
+        self._tag1 = self._tag2 = 0
+        self._taken = 0             # the SYNC of the last measurement read
         self._syncs = 0
         self._pending: JointState | None = None
         self._st1 = cia402.pdo_struct(cia402.TPDO_MAP[0])
@@ -218,7 +222,7 @@ class Cia402Driver(Driver):
         self.sync_enabled = True  # tests: a broken SYNC producer
         self.supervise_heartbeat = True
         self.counters = {"syncs": 0, "tpdo": 0, "tpdo_malformed": 0, "rpdo": 0, "emcy": 0,
-                         "measurements": 0, "late": 0, "heartbeats": 0, "at_range_end": 0}
+                         "measurements": 0, "incomplete": 0, "heartbeats": 0, "at_range_end": 0}
         self.statusword = 0
         self.state: State | None = None
         self.emcy: list[tuple[int, int]] = []
@@ -338,6 +342,7 @@ class Cia402Driver(Driver):
         with self._cv:
             self._t1 = self._st1.unpack(bytes(data))
             self._n1 += 1
+            self._tag1 = self._syncs
             self.counters["tpdo"] += 1
             self._cv.notify_all()
 
@@ -348,6 +353,7 @@ class Cia402Driver(Driver):
         with self._cv:
             self._t2 = self._st2.unpack(bytes(data))
             self._n2 += 1
+            self._tag2 = self._syncs
             self.counters["tpdo"] += 1
             self._cv.notify_all()
 
@@ -375,20 +381,26 @@ class Cia402Driver(Driver):
 
     # -- the cycle ----------------------------------------------------------------------
     def _send_sync(self) -> None:
+        self._syncs += 1  # first: on a lockstep bus the answer arrives inside send
+        self.counters["syncs"] += 1
         if self.sync_enabled:
             self.network.send_message(0x80, b"")
-        self._syncs += 1
-        self.counters["syncs"] += 1
 
     def _sync_read(self, wait_s: float) -> JointState | None:
         self._send_sync()
         return self._wait_measurement(self._syncs, wait_s)
 
+    def _complete(self, n: int) -> bool:
+        return self._tag1 == n and self._tag2 == n
+
     def _wait_measurement(self, n: int, wait_s: float) -> JointState | None:
+        """Both TPDOs answering SYNC n, waiting at most wait_s [s]; None if either did not
+        come (lost, late or malformed: counted ``incomplete``; the loop holds the command
+        and its watchdog counts)."""
         t_end = time.perf_counter() + wait_s
         pump = getattr(self.network, "pump", None)  # a lockstep in-process bus
         with self._cv:
-            while not (self._n1 >= n and self._n2 >= n):
+            while not self._complete(n):
                 left = t_end - time.perf_counter()
                 if left <= 0:
                     break
@@ -398,16 +410,15 @@ class Cia402Driver(Driver):
                         pump()
                     finally:
                         self._cv.acquire()
-                    if not (self._n1 >= n and self._n2 >= n):
+                    if not self._complete(n):
                         self._cv.wait(min(left, 1e-4))
                 else:
                     self._cv.wait(left)
-            if self._n1 <= self._taken or self._t1 is None or self._t2 is None:
+            if not self._complete(n) or self._t1 is None or self._t2 is None:
+                self.counters["incomplete"] += 1
                 return None
-            if not (self._n1 >= n and self._n2 >= n):
-                self.counters["late"] += 1
             (sw, pos, tq), (vel,) = self._t1, self._t2
-            self._taken = self._n1
+            self._taken = n
         u = self.units
         assert u is not None
         self.statusword = sw
