@@ -18,7 +18,8 @@ with ``fault_reset``); then one SYNC and the drive's answer: the first measureme
 
 Each cycle ``read`` sends SYNC (the drive samples and steps on it) and waits for both
 TPDOs answering it (a TPDO lost or late makes that cycle's read None: the loop holds the
-command, its watchdog counts; the next SYNC's answer is paired afresh); ``write`` sends RPDO1 (enable operation, the command in per-mille).
+command, its watchdog counts; the next SYNC's answer is paired afresh); ``write`` sends
+RPDO1 (enable operation, the command in per-mille).
 ``stop`` sends quick stop (the drive's safe stop: torque off, then switch on disabled,
 latched: the whole enable sequence is needed again). ``joint_stopped`` / ``stop_reason``
 report, for the safety monitor, a drive fault (statusword), an EMCY, the drive's heartbeat
