@@ -491,9 +491,12 @@ class Cia402Driver(Driver):
         return None if self.units is None else self.units.command(self._held_pm)
 
     def stats(self) -> dict:
-        return {**self.counters, "node": self.node_id,
-                "state": self.state.value if self.state else None,
-                "statusword": self.statusword, "emcy": [hex(c) for c, _ in self.emcy]}
+        out = {**self.counters, "node": self.node_id,
+               "state": self.state.value if self.state else None,
+               "statusword": self.statusword, "emcy": [hex(c) for c, _ in self.emcy]}
+        if self.sim is not None:  # sim=1: the simulated drive's own counters
+            out["device"] = self.sim.stats()  # type: ignore[attr-defined]
+        return out
 
     def close(self) -> None:
         if self._hb_task is not None:

@@ -249,7 +249,10 @@ class MitDriver(Driver):
         return self._held
 
     def stats(self) -> dict:
-        return {**self.counters, "node": self.node}
+        out = {**self.counters, "node": self.node}
+        if self.sim is not None:  # sim=1: the simulated actuator's own counters
+            out["device"] = self.sim.stats()  # type: ignore[attr-defined]
+        return out
 
     def close(self) -> None:
         self.bus.shutdown()
