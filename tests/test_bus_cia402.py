@@ -576,3 +576,76 @@ def test_a_drive_fault_in_a_real_time_run_lands_in_the_mcap_log(tmp_path):
     log, info = read_mcap(tmp_path / "f.mcap")
     assert info["complete"] and any(e["text"] == res.reason for e in info["events"])
     assert res.driver["state"] == "fault" and res.driver["emcy"] == ["0x2310"]
+
+
+def test_no_device_on_the_bus_is_a_one_line_error(capsys):
+    """Nothing answers on the bus: exit 2 with what to check, within the SDO timeout."""
+    from jointlab.cli import main
+
+    for url, msg in (("canopen://virtual/empty?node=5", "CiA 402 node 5 does not answer"),
+                     ("mit://virtual/empty?node=5", "MIT actuator 5 does not answer")):
+        assert main(["run", "hyd-step", "--robot", url, "--duration", "0.1", "-q"]) == 2
+        assert msg in capsys.readouterr().err
+
+
+def test_serve_sim_bus_ends_on_sigterm_with_its_counters():
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
+    p = subprocess.Popen([sys.executable, "-m", "jointlab.cli", "serve-sim", "--plant",
+                          "hydraulic-paper", "--bus", "canopen://virtual/term?node=1",
+                          "--duration", "60"], stdout=subprocess.PIPE, text=True, env=env)
+    try:
+        assert p.stdout is not None
+        line = p.stdout.readline()
+        assert line.startswith("listening canopen://virtual/term?node=1 plant=hydraulic-paper")
+        p.send_signal(signal.SIGTERM)
+        out, _ = p.communicate(timeout=30)
+    finally:
+        p.kill()
+    assert p.returncode == 0
+    stats = json.loads(out.strip().splitlines()[-1])
+    assert stats["syncs"] == 0 and stats["state"] == "switch on disabled"
+
+
+@pytest.mark.parametrize("scheme", ["canopen", "mit"])
+def test_serve_sim_bus_across_processes_on_vcan(scheme):
+    """``serve-sim --bus`` in another process, on SocketCAN vcan0 where the machine has it
+    (``ip link add dev vcan0 type vcan``); skipped otherwise (the in-process buses above
+    are what runs everywhere)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    if not Path("/sys/class/net/vcan0").exists():
+        pytest.skip("no SocketCAN vcan0 on this machine")
+    from jointlab.hw import mit_can
+
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
+    url = f"{scheme}://socketcan/vcan0?node=9"
+    p = subprocess.Popen([sys.executable, "-m", "jointlab.cli", "serve-sim", "--plant",
+                          "hydraulic-paper", "--bus", url, "--start-rad", "0.5",
+                          "--duration", "60"], stdout=subprocess.PIPE, text=True, env=env)
+    try:
+        assert p.stdout is not None
+        line = p.stdout.readline()
+        assert line.startswith("listening")
+        case = hyd_case()
+        if scheme == "mit":
+            url += "&" + line.split(" ranges ")[1].split()[0]
+        drv = driver_for(url, case) if scheme == "canopen" else mit_can.driver_for(url, case)
+        drv.start(timeout_s=5.0)
+        got = sum(1 for _ in range(200) if (drv.read(0.005), drv.write(0.0))[0] is not None)
+        drv.stop()
+        drv.close()
+        assert got >= 100
+        p.send_signal(signal.SIGTERM)
+        out, _ = p.communicate(timeout=30)
+    finally:
+        p.kill()
+    assert json.loads(out.strip().splitlines()[-1])["steps"] >= 100
