@@ -578,13 +578,14 @@ def test_a_drive_fault_in_a_real_time_run_lands_in_the_mcap_log(tmp_path):
     assert res.driver["state"] == "fault" and res.driver["emcy"] == ["0x2310"]
 
 
-def test_no_device_on_the_bus_is_a_one_line_error(capsys):
+def test_no_device_on_the_bus_is_a_one_line_error(capsys, tmp_path):
     """Nothing answers on the bus: exit 2 with what to check, within the SDO timeout."""
     from jointlab.cli import main
 
     for url, msg in (("canopen://virtual/empty?node=5", "CiA 402 node 5 does not answer"),
                      ("mit://virtual/empty?node=5", "MIT actuator 5 does not answer")):
-        assert main(["run", "hyd-step", "--robot", url, "--duration", "0.1", "-q"]) == 2
+        assert main(["run", "hyd-step", "--robot", url, "--duration", "0.1", "-q",
+                     "--out", str(tmp_path)]) == 2
         assert msg in capsys.readouterr().err
 
 
