@@ -161,6 +161,40 @@ def test_joint_file_overrides_the_drive_and_names_bad_keys(tmp_path):
         Units.from_file(f, base)
 
 
+class FakeOD:
+    """An ``ObjectAccess`` over a dict {(index, sub): value}; what is missing is missing."""
+
+    def __init__(self, values: dict) -> None:
+        self.values, self.reads = values, []
+
+    def read(self, obj):
+        self.reads.append((obj.index, obj.sub))
+        if (obj.index, obj.sub) not in self.values:
+            raise cia402.NoSuchObject(f"0x{obj.index:04X}")
+        return self.values[(obj.index, obj.sub)]
+
+    def write(self, obj, value):
+        self.values[(obj.index, obj.sub)] = value
+
+
+def test_units_from_the_objects_optional_ones_defaulted_required_ones_named():
+    od = {(0x608F, 1): 4096, (0x608F, 2): 1, (0x6091, 1): 160, (0x6091, 2): 1,
+          (0x6076, 0): 250, (0x6075, 0): 6000}
+    u = Units.from_od(FakeOD(od))  # no 0x6072, no 0x6096: their defaults
+    assert (u.increments_per_rev, u.gear_ratio, u.rated_torque_nm, u.rated_command,
+            u.max_per_mille, u.velocity_scale) == (4096, 160, 0.25, 6.0, 32767, 1.0)
+    del od[(0x6075, 0)]
+    with pytest.raises(JointlabError, match="no 0x6075.*give rated_command in a joint file"):
+        Units.from_od(FakeOD(od))
+    fake = FakeOD(od)
+    u = Units.from_od(fake, {"rated_command": 2.5, "gear_ratio": 100})
+    assert u.rated_command == 2.5 and u.gear_ratio == 100
+    assert (0x6075, 0) not in fake.reads and (0x6091, 1) not in fake.reads  # not read
+    od[(0x6091, 2)] = 0
+    with pytest.raises(JointlabError, match="gear ratio.*has a zero: give gear_ratio"):
+        Units.from_od(FakeOD(od))
+
+
 def test_url_parsing_errors_name_the_part():
     b = parse_bus_url("canopen://socketcan/can0?node=3&bitrate=1000000&fault_reset=1")
     assert (b.interface, b.channel, b.node, b.bitrate, b.fault_reset, b.sim) == \

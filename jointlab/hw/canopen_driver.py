@@ -158,7 +158,14 @@ class _Sdo:
         self.node = node
 
     def read(self, obj: cia402.Obj) -> int:
-        return obj.unpack(self.node.sdo.upload(obj.index, obj.sub))
+        import canopen
+
+        try:
+            return obj.unpack(self.node.sdo.upload(obj.index, obj.sub))
+        except canopen.SdoAbortedError as e:
+            if e.code in (0x06020000, 0x06090011):
+                raise cia402.NoSuchObject(f"no object 0x{obj.index:04X}:{obj.sub}") from None
+            raise
 
     def write(self, obj: cia402.Obj, value: int) -> None:
         self.node.sdo.download(obj.index, obj.sub, obj.pack(value))
@@ -307,11 +314,9 @@ class Cia402Driver(Driver):
         try:
             self.node.nmt.send_command(0x80)  # pre-operational
             cia402.check_device(self.sdo)
-            base = Units.from_od(self.sdo)
-            if self.joint_file:
-                self.units = Units.from_file(self.joint_file, base)
-            elif self.units is None:
-                self.units = base
+            if self.units is None:  # the joint file's keys, the rest from the drive
+                over = cia402.read_joint_file(self.joint_file) if self.joint_file else None
+                self.units = Units.from_od(self.sdo, over)
             cia402.configure_cst(self.sdo, self.period_s)
             self._map_pdos()
             self._heartbeats()

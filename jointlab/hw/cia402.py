@@ -384,38 +384,66 @@ class Units:
         return max(-m, min(m, int(round(u / self.command_per_mille))))
 
     @classmethod
-    def from_od(cls, read: ObjectAccess) -> Units:
-        """From the drive's own objects (0x608F, 0x6091, 0x6076, 0x6075, 0x6072)."""
-        inc, revs = read.read(OD.ENCODER_INCREMENTS), read.read(OD.ENCODER_REVS)
-        gm, gs = read.read(OD.GEAR_MOTOR_REVS), read.read(OD.GEAR_SHAFT_REVS)
-        if not (inc > 0 and revs > 0 and gm > 0 and gs > 0):
-            raise JointlabError(f"the drive's encoder resolution {inc}/{revs} or gear ratio "
-                                f"{gm}/{gs} (0x608F, 0x6091) has a zero: give a joint file")
-        return cls(increments_per_rev=inc / revs, gear_ratio=gm / gs,
-                   rated_torque_nm=read.read(OD.RATED_TORQUE) / 1000.0,
-                   rated_command=read.read(OD.RATED_CURRENT) / 1000.0,
-                   max_per_mille=read.read(OD.MAX_TORQUE),
-                   velocity_scale=read.read(OD.VELOCITY_FACTOR_NUM)
-                   / max(1, read.read(OD.VELOCITY_FACTOR_DIV)))
+    def from_od(cls, access: ObjectAccess, overrides: dict | None = None) -> Units:
+        """From the drive's own objects (0x608F, 0x6091, 0x6076, 0x6075; 0x6072 and the
+        velocity factor 0x6096 where the drive has them, else 32767 and 1), except what
+        ``overrides`` (a joint file's keys, ``read_joint_file``) gives: those objects are not
+        read. A required object the drive lacks is an error naming the joint file key."""
+        kw = dict(overrides or {})
+
+        def get(key: str, objs: tuple[Obj, ...], f, default=None) -> None:
+            if key in kw:
+                return
+            try:
+                vals = [access.read(o) for o in objs]
+            except NoSuchObject:
+                if default is None:
+                    raise JointlabError(
+                        f"the drive has no {', '.join(f'0x{o.index:04X}' for o in objs)} "
+                        f"({objs[0].name}): give {key} in a joint file") from None
+                kw[key] = default
+                return
+            if not all(v > 0 for v in vals):
+                raise JointlabError(f"the drive's {objs[0].name} ({vals}, 0x{objs[0].index:04X})"
+                                    f" has a zero: give {key} in a joint file")
+            kw[key] = f(*vals)
+
+        get("increments_per_rev", (OD.ENCODER_INCREMENTS, OD.ENCODER_REVS), lambda a, b: a / b)
+        get("gear_ratio", (OD.GEAR_MOTOR_REVS, OD.GEAR_SHAFT_REVS), lambda a, b: a / b)
+        get("rated_torque_nm", (OD.RATED_TORQUE,), lambda a: a / 1000.0)
+        get("rated_command", (OD.RATED_CURRENT,), lambda a: a / 1000.0)
+        get("max_per_mille", (OD.MAX_TORQUE,), int, 32767)
+        get("velocity_scale", (OD.VELOCITY_FACTOR_NUM, OD.VELOCITY_FACTOR_DIV),
+            lambda a, b: a / b, 1.0)
+        return cls(**kw)
 
     @classmethod
     def from_file(cls, path: str | Path, base: Units | None = None) -> Units:
-        """A joint file (JSON): any of this class's fields; the others from ``base`` (the
-        drive's objects). Unknown keys are an error naming the allowed ones."""
-        try:
-            data = json.loads(Path(path).read_text())
-        except (OSError, ValueError) as e:
-            raise JointlabError(f"joint file {path}: {e}") from None
-        allowed = set(cls.__dataclass_fields__)
-        if not isinstance(data, dict) or set(data) - allowed:
-            bad = sorted(set(data) - allowed) if isinstance(data, dict) else data
-            raise JointlabError(f"joint file {path}: unknown keys {bad}; allowed: "
-                                f"{sorted(allowed)}")
+        """A joint file (``read_joint_file``) over ``base`` (the drive's objects)."""
         kw = asdict(base) if base is not None else {}
-        kw.update(data)
+        kw.update(read_joint_file(path))
         if "increments_per_rev" not in kw:
             raise JointlabError(f"joint file {path}: needs increments_per_rev")
         return cls(**kw)
+
+
+def read_joint_file(path: str | Path) -> dict:
+    """A joint file (JSON): any of ``Units``' fields. Unknown keys are an error naming the
+    allowed ones."""
+    try:
+        data = json.loads(Path(path).read_text())
+    except (OSError, ValueError) as e:
+        raise JointlabError(f"joint file {path}: {e}") from None
+    allowed = set(Units.__dataclass_fields__)
+    if not isinstance(data, dict) or set(data) - allowed:
+        bad = sorted(set(data) - allowed) if isinstance(data, dict) else data
+        raise JointlabError(f"joint file {path}: unknown keys {bad}; allowed: "
+                            f"{sorted(allowed)}")
+    return data
+
+
+class NoSuchObject(JointlabError):
+    """The drive has no such object (CANopen SDO abort 0x06020000 / 0x06090011; CoE alike)."""
 
 
 def _to_int(what: str, x: float, lo: int, hi: int) -> int:
