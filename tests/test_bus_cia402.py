@@ -164,8 +164,8 @@ def test_joint_file_overrides_the_drive_and_names_bad_keys(tmp_path):
 class FakeOD:
     """An ``ObjectAccess`` over a dict {(index, sub): value}; what is missing is missing."""
 
-    def __init__(self, values: dict) -> None:
-        self.values, self.reads = values, []
+    def __init__(self, values: dict, writable: set | None = None) -> None:
+        self.values, self.reads, self.writable = values, [], writable
 
     def read(self, obj):
         self.reads.append((obj.index, obj.sub))
@@ -174,6 +174,8 @@ class FakeOD:
         return self.values[(obj.index, obj.sub)]
 
     def write(self, obj, value):
+        if self.writable is not None and (obj.index, obj.sub) not in self.writable:
+            raise cia402.NoSuchObject(f"0x{obj.index:04X}")
         self.values[(obj.index, obj.sub)] = value
 
 
@@ -193,6 +195,20 @@ def test_units_from_the_objects_optional_ones_defaulted_required_ones_named():
     od[(0x6091, 2)] = 0
     with pytest.raises(JointlabError, match="gear ratio.*has a zero: give gear_ratio"):
         Units.from_od(FakeOD(od))
+
+
+def test_cst_setup_over_any_object_access():
+    od = {(0x6061, 0): cia402.MODE_CST}
+    cia402.configure_cst(FakeOD(od, {(0x6060, 0), (0x6071, 0)}), 1e-3)  # no 0x605A, 0x1006
+    assert (0x605A, 0) not in od and (0x1006, 0) not in od
+    assert od[(0x6060, 0)] == cia402.MODE_CST and od[(0x6071, 0)] == 0
+    od[(0x6061, 0)] = 8  # the drive shows CSP: refused
+    with pytest.raises(JointlabError, match="shows mode 8"):
+        cia402.configure_cst(FakeOD(od), 1e-3)
+    with pytest.raises(JointlabError, match="not a CiA 402 drive"):
+        cia402.check_device(FakeOD({(0x1000, 0): 0x00020191}))
+    with pytest.raises(JointlabError, match="does not offer cyclic synchronous torque"):
+        cia402.check_device(FakeOD({(0x1000, 0): 0x00020192, (0x6502, 0): 0x80}))
 
 
 def test_url_parsing_errors_name_the_part():

@@ -168,7 +168,14 @@ class _Sdo:
             raise
 
     def write(self, obj: cia402.Obj, value: int) -> None:
-        self.node.sdo.download(obj.index, obj.sub, obj.pack(value))
+        import canopen
+
+        try:
+            self.node.sdo.download(obj.index, obj.sub, obj.pack(value))
+        except canopen.SdoAbortedError as e:
+            if e.code in (0x06020000, 0x06090011):
+                raise cia402.NoSuchObject(f"no object 0x{obj.index:04X}:{obj.sub}") from None
+            raise
 
 
 class Cia402Driver(Driver):

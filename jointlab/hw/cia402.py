@@ -477,11 +477,16 @@ def check_device(access: ObjectAccess) -> None:
 
 def configure_cst(access: ObjectAccess, period_s: float) -> None:
     """The drive's set-up before enabling: CST mode, zero target torque, the quick stop
-    option (2: stop, then switch on disabled) and the cycle period (0x1006) [s]."""
+    option (2: stop, then switch on disabled) and the cycle period (0x1006) [s]; the last
+    two where the drive has them (both are optional objects: without 0x605A the drive's own
+    quick stop reaction applies)."""
     access.write(OD.MODE, MODE_CST)
     access.write(OD.TARGET_TORQUE, 0)
-    access.write(OD.QUICK_STOP_OPTION, 2)
-    access.write(OD.CYCLE_PERIOD, int(round(period_s * 1e6)))
+    for obj, value in ((OD.QUICK_STOP_OPTION, 2), (OD.CYCLE_PERIOD, int(round(period_s * 1e6)))):
+        try:
+            access.write(obj, value)
+        except NoSuchObject:
+            pass
     shown = access.read(OD.MODE_DISPLAY)
     if shown != MODE_CST:
         raise JointlabError(f"the drive shows mode {shown} (0x6061) after asking for CST "
