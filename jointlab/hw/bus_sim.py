@@ -29,6 +29,8 @@ import time
 from importlib import resources
 from pathlib import Path
 
+import numpy as np
+
 from jointlab.disturbances import NoDisturbance
 from jointlab.hw import cia402
 from jointlab.hw.cia402 import OD, State, Units
@@ -249,6 +251,7 @@ class SimCia402Drive:
         self._pdo_dirty = True
         self.heartbeat_enabled = True
         self.drop_tpdo: dict[int, int] = {}  # tests: COB-ID -> how many of its frames to lose
+        self.tau_ext_at: dict[int, float] = {}  # SYNC number -> its step's disturbance [N m]
         self.supervise = True  # the wall-clock watchdogs (SYNC, the master's heartbeat)
         x = x0 if x0 is not None else None
         self.clock.reset(x.theta if x else 0.0, x.theta_dot if x else 0.0,
@@ -428,9 +431,11 @@ class SimCia402Drive:
                 self.clock.step(self.units.command(self.target))
                 self._started = True
                 self.counters["steps"] += 1
+                self.tau_ext_at[self.counters["syncs"]] = self.clock.tau_ext[-1]
             elif self._started and not self.sm.torque_enabled:
                 self.clock.step(self.plant.safe_command())  # the joint goes on moving
                 self.counters["steps"] += 1
+                self.tau_ext_at[self.counters["syncs"]] = self.clock.tau_ext[-1]
             frames = self._tpdo_frames()
         for cob, payload in frames:
             if self.drop_tpdo.get(cob, 0) > 0:
@@ -638,6 +643,29 @@ class SimMitActuator:
         self.bus.shutdown()
 
 
+def tau_ext_column(log, sim, period_s: float, first: int) -> np.ndarray:
+    """The disturbance torque [N m] of the period each row's command drove, as ``simulate``
+    logs it (``tau_ext``), from a simulated device's record: row k's measurement has the
+    sensor time t (``meas_time_s``); the step its command drove is the one ``first`` +
+    round(t / period) (CiA 402: the next SYNC's; MIT: the next command's). NaN where that
+    step did not run; the rows after the last step that ran (the run's last command, whose
+    period the real-time loop ends before) repeat its value, as the hand goes on pushing."""
+    t = np.asarray(log["meas_time_s"], dtype=float)
+    out = np.full(len(t), np.nan)
+    ok = np.isfinite(t)
+    idx = first + np.rint(t[ok] / period_s).astype(int)
+    if isinstance(sim, SimCia402Drive):
+        rec = sim.tau_ext_at
+        out[ok] = [rec.get(int(i), np.nan) for i in idx]
+    else:
+        h = sim.clock.tau_ext
+        out[ok] = [h[i] if 0 <= i < len(h) else np.nan for i in idx]
+    ran = np.flatnonzero(np.isfinite(out))
+    if ran.size:
+        out[ran[-1] + 1:] = out[ran[-1]]
+    return out
+
+
 def run_lockstep(case, driver, limits=None, duration: float | None = None,
                  stop_after_stop_s: float = 0.05, wall_clock_watchdogs: bool = False):
     """Run one case's controller, through the safety monitor, against a lockstep simulated
@@ -649,8 +677,6 @@ def run_lockstep(case, driver, limits=None, duration: float | None = None,
     master's heartbeat, the MIT CAN timeout) and the driver's heartbeat check are off unless
     ``wall_clock_watchdogs``: a stall of this machine is not a lost frame when the bus's
     clock is the cycle count. Returns (Log, the monitor's report)."""
-    import numpy as np
-
     from jointlab.hw.mcap_log import FIELDS
     from jointlab.hw.safety import SafetyLimits, SafetyMonitor
     from jointlab.log import Log
@@ -700,14 +726,11 @@ def run_lockstep(case, driver, limits=None, duration: float | None = None,
         driver.close()
     a = np.array(rows, dtype=float).reshape(-1, len(FIELDS))
     cols = {f: a[:, i].copy() for i, f in enumerate(FIELDS)}
-    if sim is not None:  # step j ran under row j's command (as ``simulate``'s tau_ext)
-        te = np.full(len(a), nan)
-        h = np.asarray(sim.clock.tau_ext[:len(a)], dtype=float)
-        te[:len(h)] = h
-        cols["tau_ext"] = te
     log = Log(cols,
               {"driver": type(driver).__name__, "control_period_s": period,
                "case": case.label, "plant": case.plant.name})
+    if hasattr(driver, "sim_log_columns"):  # the disturbance, as ``simulate``'s tau_ext
+        log.columns.update(driver.sim_log_columns(log))
     return log, mon.report()
 
 

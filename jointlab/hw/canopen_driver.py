@@ -502,6 +502,15 @@ class Cia402Driver(Driver):
     def held_command(self) -> float | None:
         return None if self.units is None else self.units.command(self._held_pm)
 
+    def sim_log_columns(self, log) -> dict:
+        """sim=1: the simulated drive's disturbance torque per row (``tau_ext``, as
+        ``simulate`` logs it: the experiments' metrics of a disturbance read it)."""
+        from jointlab.hw.bus_sim import tau_ext_column
+
+        if self.sim is None:
+            return {}
+        return {"tau_ext": tau_ext_column(log, self.sim, self.period_s, 2)}
+
     def stats(self) -> dict:
         out = {**self.counters, "node": self.node_id,
                "state": self.state.value if self.state else None,

@@ -248,6 +248,14 @@ class MitDriver(Driver):
     def held_command(self) -> float | None:
         return self._held
 
+    def sim_log_columns(self, log) -> dict:
+        """sim=1: the simulated actuator's disturbance torque per row (``tau_ext``)."""
+        from jointlab.hw.bus_sim import tau_ext_column
+
+        if self.sim is None:
+            return {}
+        return {"tau_ext": tau_ext_column(log, self.sim, self.period_s, 0)}
+
     def stats(self) -> dict:
         out = {**self.counters, "node": self.node}
         if self.sim is not None:  # sim=1: the simulated actuator's own counters

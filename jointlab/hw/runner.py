@@ -162,6 +162,8 @@ def run_case(case, driver: Driver, duration: float | None = None,
         res.logger = stats
     if is_limb(case.plant):  # the experiments' metrics read simulate_limb's columns
         res.log.columns.update(sim_columns(res.log, case.plant.joints))
+    if hasattr(driver, "sim_log_columns"):  # a simulated CAN device: its disturbance
+        res.log.columns.update(driver.sim_log_columns(res.log))
     res.log.meta.update({"case": case.label, "plant": case.plant.name,
                          **plant_meta(case.plant)})
     return res
