@@ -1,8 +1,11 @@
 """Simulated devices on a CAN bus: a CiA 402 drive (CANopen) and an MIT-protocol actuator.
 
 Each wraps any jointlab plant (with its sensors, ``plant.sensing``, applied here once, as the
-joint server does) and is stepped by the bus, not by a clock, so a run on python-can's
-in-process ``virtual`` bus is deterministic:
+joint server does) and is stepped by the bus, not by a clock. On the in-process lockstep bus
+(``LockstepCanBus``, ``lockstep_pair``: each frame taken and answered before ``send``
+returns) a run is deterministic; ``run_lockstep`` runs a case's cycles so, without deadlines.
+On any other python-can bus (``virtual`` across threads, ``udp_multicast``, SocketCAN) the
+device serves from receive threads (``serve_bus``, ``jointlab serve-sim --bus``):
 
 * ``SimCia402Drive``: a ``canopen.LocalNode`` with the object dictionary of the shipped EDS
   (``jointlab/hw/data/sim_drive.eds``): SDO server, NMT, heartbeat producer and consumer,
