@@ -754,10 +754,12 @@ def serve_bus(url: str, plant_name: str, duration_s: float | None = None,
     import signal
     import sys
 
+    from jointlab.errors import JointlabError
+    from jointlab.hw.canopen_driver import need_can_libraries, open_network, parse_bus_url
+
+    need_can_libraries()
     import can
 
-    from jointlab.errors import JointlabError
-    from jointlab.hw.canopen_driver import open_network, parse_bus_url
     from jointlab.hw.mit_can import ranges_from
     from jointlab.plants import make_plant
     from jointlab.signals import StartState

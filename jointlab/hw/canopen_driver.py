@@ -138,6 +138,16 @@ def _int_in(url: str, key: str, value: str | None, lo: int, hi: int,
     return n
 
 
+def need_can_libraries() -> None:
+    """A one-line error if ``canopen`` / ``python-can`` are not installed."""
+    try:
+        import can  # noqa: F401
+        import canopen  # noqa: F401
+    except ImportError as e:
+        raise JointlabError(f"--robot canopen:// and mit:// need canopen and python-can "
+                            f"(pip install 'jointlab[can]'): {e}") from None
+
+
 def open_network(url: BusUrl):
     """A connected ``canopen.Network`` on the URL's bus (a one-line error if it fails)."""
     import can
@@ -544,6 +554,7 @@ def driver_for(url: str, case) -> Cia402Driver:
     lockstep with this driver (closed with it); else the drive on the named bus."""
     from jointlab.hw.bus_sim import SimCia402Drive, lockstep_pair
 
+    need_can_libraries()
     b = parse_bus_url(url)
     period = case.control_period or case.plant.dt
     kw = dict(eds=b.eds, joint_file=b.joint, period_s=period,

@@ -291,6 +291,9 @@ _channels = iter(range(1, 1 << 30))
 def driver_for(url: str, case) -> MitDriver:
     """``--robot mit://...`` for one case: on ``sim=1`` a simulated actuator with the case's
     plant, start state and disturbance on a fresh in-process bus, in lockstep."""
+    from jointlab.hw.canopen_driver import need_can_libraries
+
+    need_can_libraries()
     import can
 
     from jointlab.hw.bus_sim import LockstepCanBus, SimMitActuator, sim_mit_ranges
