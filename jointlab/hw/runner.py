@@ -4,7 +4,10 @@ Each of the experiment's cases (run one after the other) gives the controller, t
 reference, the duration and, for the simulated joints, the plant and start state.
 ``--robot inproc://`` runs that plant in this process (with the case's disturbance);
 ``--robot udp://HOST:PORT`` talks to a joint server (``jointlab serve-sim`` or a robot's),
-HMAC-signed with ``--key-file``; ``--take-over`` takes the joint from another controller's
+HMAC-signed with ``--key-file``; ``--robot canopen://...`` a CiA 402 drive over CANopen
+(``jointlab.hw.canopen_driver``), ``--robot mit://...`` an MIT-protocol actuator
+(``jointlab.hw.mit_can``), each also simulated in this process with ``&sim=1``;
+``--take-over`` takes the joint from another controller's
 live session (which is then stopped), ``--max-latency-ms`` sets the round-trip limit. The
 run streams its log to ``NAME_LABEL.mcap`` per case (in ``--out``, default the current
 folder), prints a summary (the last case's loop statistics and the experiment's metrics) or
@@ -58,6 +61,17 @@ def make_driver(url: str, case, key_file=None, faults=None, take_over: bool = Fa
         if is_limb(case.plant):
             return limb_driver(url, case, index, None)
         return InProcessDriver(case.plant, case.disturbance)
+    if url.startswith(("canopen://", "mit://")):
+        for flag, given in (("--key-file", key_file is not None), ("--take-over", take_over)):
+            if given:
+                raise JointlabError(f"{flag} applies to --robot udp://HOST:PORT only")
+        if is_limb(case.plant):
+            raise JointlabError(f"--robot {url}: a CAN bus drives one joint; "
+                                f"{case.plant.name} is a limb")
+        from jointlab.hw import canopen_driver, mit_can
+
+        mod = canopen_driver if url.startswith("canopen://") else mit_can
+        return mod.driver_for(url, case)
     if is_limb(case.plant):
         return limb_driver(url, case, index, load_key(key_file), faults, take_over)
     host, port = parse_udp_url(url)
@@ -148,6 +162,8 @@ def run_case(case, driver: Driver, duration: float | None = None,
         res.logger = stats
     if is_limb(case.plant):  # the experiments' metrics read simulate_limb's columns
         res.log.columns.update(sim_columns(res.log, case.plant.joints))
+    if hasattr(driver, "sim_log_columns"):  # a simulated CAN device: its disturbance
+        res.log.columns.update(driver.sim_log_columns(res.log))
     res.log.meta.update({"case": case.label, "plant": case.plant.name,
                          **plant_meta(case.plant)})
     return res
