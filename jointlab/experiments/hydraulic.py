@@ -15,8 +15,21 @@ from jointlab.experiments.hydraulic_common import (
     hydraulic_experiment,
     hydraulic_params,
     hydraulic_plant,
+    sensing_of,
 )
-from jointlab.experiments.metrics import rms, slope, step_metrics, time_until_below
+from jointlab.experiments.metrics import (
+    STILLNESS_WINDOW_S,
+    angle_velocity,
+    angle_velocity_floor,
+    at_floor,
+    noise_max_floor,
+    rms,
+    slope,
+    step_floors,
+    step_metrics,
+    stillness_metrics,
+    time_until_below,
+)
 from jointlab.experiments.spec import Case, Claim, Experiment, Param
 from jointlab.figures import (
     case_colours,
@@ -110,24 +123,34 @@ def _hold_build(p: dict) -> list[Case]:
 
 
 def _hold_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
-    vmax, drift, terr = 0.0, 0.0, 0.0
+    """The holds after release, worst over the positions: max_abs_velocity_rad_s, the
+    velocity sensor's largest reading (its floor: the velocity noise's largest draw);
+    stillness from the encoder angle as a lab reads it (``stillness_metrics``): the drift
+    over the hold (floor one count) and the velocity over STILLNESS_WINDOW_S (floor one
+    count over the window); max_torque_minus_desired_nm."""
+    sp = sensing_of(p)
+    vmax, drift, wvel, terr, n = 0.0, 0.0, 0.0, 0.0, 0
     for lg in logs.values():
         w = lg.window(p["settle_s"], np.inf)
         vmax = max(vmax, float(np.abs(w["theta_dot"]).max()))
-        drift = max(drift, float(np.abs(w["theta"] - w["theta"][0]).max()))
+        still = stillness_metrics(w["t"], w["theta"], sp.theta_quantum_rad)
+        drift = max(drift, still["drift_rad"])
+        wvel = max(wvel, still["window_velocity_rad_s"])
         terr = max(terr, float(np.abs(w["tau"] - w["tau_des"]).max()))
-    return {"max_abs_velocity_rad_s": vmax, "max_drift_rad": drift,
+        n += len(w)
+    return {"max_abs_velocity_rad_s": vmax,
+            "max_abs_velocity_rad_s_floor": noise_max_floor(sp.theta_dot_noise_rad_s, n),
+            "max_drift_rad": drift, "max_drift_rad_floor": sp.theta_quantum_rad,
+            "max_window_velocity_rad_s": wvel,
+            "max_window_velocity_rad_s_floor": angle_velocity_floor(sp.theta_quantum_rad),
+            "stillness_window_s": STILLNESS_WINDOW_S,
             "max_torque_minus_desired_nm": terr}
 
 
-#: one count of a 22-bit joint encoder [rad]: a drift below it is no result, only rounding
-ENCODER_COUNT_RAD = 2 * np.pi / 2**22
-
-
 def _hold_plot(p: dict, logs: dict[str, Log], m: dict, out: Path, name: str) -> list[Path]:
-    """Left: torque against angle (desired and measured); right: the velocity after release
-    against the claim's bound. The drift is written as a number (below one encoder count it
-    is floating-point rounding, not a result)."""
+    """Left: torque against angle (desired and measured); right: the encoder angle's
+    velocity over STILLNESS_WINDOW_S after release against the claim's bound. The drift is
+    written as a number, against its floor (one count of the joint's encoder)."""
     import matplotlib.pyplot as plt
 
     from jointlab.experiments import get
@@ -140,19 +163,20 @@ def _hold_plot(p: dict, logs: dict[str, Log], m: dict, out: Path, name: str) -> 
         ax[0].plot(w["theta"][::k], w["tau_des"][::k], "o", color=colours[lab], ms=5,
                    mfc="none")
         ax[0].plot(w["theta"][::k], w["tau"][::k], ".", color=colours[lab], ms=2)
-        ax[1].plot(*envelope(w["t"] - p["settle_s"], w["theta_dot"]), color=colours[lab],
-                   lw=1.0)
-    draw_claim(ax[1], get(name).claim("max_abs_velocity_rad_s"), symmetric=True)
+        v = angle_velocity(w["t"], w["theta"])
+        ax[1].plot(*envelope(w["t"][:len(v)] - p["settle_s"], v), color=colours[lab], lw=1.0)
+    draw_claim(ax[1], get(name).claim("max_window_velocity_rad_s"), symmetric=True)
     drift = m["max_drift_rad"]
-    ax[1].set_title(f"max drift {drift:.2g} rad: below one 22-bit encoder count\n"
-                    f"({ENCODER_COUNT_RAD:.2g} rad), floating-point rounding only"
-                    if drift < ENCODER_COUNT_RAD else f"max drift {drift:.3g} rad", fontsize=8)
+    floor = m["max_drift_rad_floor"]
+    ax[1].set_title(f"max drift {drift:.3g} rad" + (
+        f": at its floor, one encoder count ({floor:.2g} rad)" if at_floor(drift, floor) and floor > 0
+        else ""), fontsize=8)
     ax[0].plot([], [], "ko", mfc="none", ms=5, label="tau_des (circles)")
     ax[0].plot([], [], "k.", label="tau measured (dots)")
     ax[0].set_xlabel("theta [rad]")
     ax[0].set_ylabel("torque [N m]")
     ax[1].set_xlabel("t after release [s]")
-    ax[1].set_ylabel("theta_dot [rad/s]")
+    ax[1].set_ylabel(f"encoder angle's velocity over {STILLNESS_WINDOW_S:g} s [rad/s]")
     for a in ax:
         a.grid(alpha=0.3)
         a.legend(fontsize=6, loc="lower right")
@@ -172,8 +196,8 @@ register(hydraulic_experiment(
         Param("settle_s", 0.5, "time the hand holds the limb before letting go [s]", 0.01, 10.0),
     )),
     _hold_build, _hold_metrics, _hold_plot,
-    (Claim("max_abs_velocity_rad_s", "the leg remains almost motionless (|theta_dot| < 0.01 "
-           "rad/s)", None, hi=0.01),),
+    (Claim("max_window_velocity_rad_s", "the leg remains almost motionless (|theta_dot| < "
+           "0.01 rad/s; we read the encoder angle's change over 0.1 s)", None, hi=0.01),),
     description="Each position: a hand holds the limb for settle_s, lets go, and we watch "
                 "hold_s seconds."))
 
@@ -400,12 +424,21 @@ def _step_build(p: dict) -> list[Case]:
 
 
 def _step_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
+    """``step_metrics`` of the up and down steps (their worse without suffix) and their
+    floors for the joint's encoder (``step_floors``: overshoot_floor, steady_error_rad_floor,
+    rest_jitter_rad; without suffix the floor of the step whose metric is the worse)."""
     th0, d, ts = p["start_rad"], p["step_rad"], p["step_at_s"]
+    q = sensing_of(p).theta_quantum_rad
     per = {}
     for label, sign in (("up", 1.0), ("down", -1.0)):
         lg = logs[label]
         per[label] = step_metrics(lg["t"], lg["theta"], ts, th0, th0 + sign * d)
+        per[label].update(step_floors(lg["t"], lg["theta"], ts, th0, th0 + sign * d, q))
     m = {k: max(per["up"][k], per["down"][k]) for k in per["up"]}
+    for k in per["up"]:  # a floor is that of the step whose metric is the worse one
+        if k.endswith("_floor"):
+            base = k.removesuffix("_floor")
+            m[k] = max(per.values(), key=lambda v, b=base: v[b])[k]
     for label in per:
         m.update({f"{k}_{label}": v for k, v in per[label].items()})
     return m

@@ -25,6 +25,7 @@ from jointlab.plants import make_plant, option_params, plant_choices
 from jointlab.plants.base import HydraulicPlant
 from jointlab.plants.hydraulic_paper import HydraulicPaperParams
 from jointlab.plants.identified import file_state, is_model_file
+from jointlab.sensing import SensingParams
 
 #: the conversion of controller to model valve units, derived from the paper's numbers
 DEFAULT_VALVE_RATIO = HydraulicPaperParams.from_paper().valve_ratio
@@ -110,6 +111,12 @@ def hydraulic_plant(p: dict, perturbed: bool = True) -> HydraulicPlant:
     if not isinstance(plant, HydraulicPlant):
         raise JointlabError(f"plant {plant.name!r} is not a hydraulic joint")
     return plant
+
+
+def sensing_of(p: dict) -> SensingParams:
+    """The sensors of p's plant as the run uses them (its ``sensing`` option: the record's,
+    or ideal): what the metrics' floors are computed from."""
+    return build_plant(p, perturbed=False).sensing
 
 
 def gravity_model(p: dict) -> GravityModel | None:
