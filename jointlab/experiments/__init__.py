@@ -192,13 +192,19 @@ def simulate_case(case: Case) -> Log:
 
 
 def check_claims(exp: Experiment, params: dict, metrics: dict) -> list[dict]:
-    """Each claim with our value and whether it holds."""
+    """Each claim with our value, whether it holds, and the metric's sensor floor (its
+    ``<metric>_floor`` companion, None if it has none) with whether our value is at it
+    (``metrics.at_floor``: the sensor cannot tell the value from a reading of nothing)."""
+    from jointlab.experiments.metrics import at_floor
+
     out = []
     for c in exp.claims:
         v = metrics.get(c.metric)
+        floor = metrics.get(f"{c.metric}_floor")
         out.append({"experiment": exp.name, "metric": c.metric, "paper": c.text,
                     "paper_value": c.paper_value, "ours": v, "bounds": c.bounds(),
-                    "holds": bool(v is not None and c.holds(v))})
+                    "holds": bool(v is not None and c.holds(v)), "floor": floor,
+                    "at_floor": at_floor(v, floor)})
     return out
 
 

@@ -294,8 +294,13 @@ def _push_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
     below = np.nonzero(tail < abs(vpk) / np.e)[0]
     tau_decay = float(after["t"][i_pk + below[0]] - after["t"][i_pk]) if below.size else np.inf
     th = lg["theta"]
+    # final_velocity_rad_s: one sample of the velocity sensor (floor: its noise's largest
+    # draw, ``noise_max_floor`` of one sample, 2.8 std)
     return {"peak_velocity_rad_s": vpk, "velocity_decay_time_s": tau_decay,
-            "final_velocity_rad_s": float(v[-1]), "travel_rad": float(th[-1] - th[0]),
+            "final_velocity_rad_s": float(v[-1]),
+            "final_velocity_rad_s_floor": noise_max_floor(
+                sensing_of(p).theta_dot_noise_rad_s, 1),
+            "travel_rad": float(th[-1] - th[0]),
             "min_theta_rad": float(th.min()), "max_theta_rad": float(th.max())}
 
 

@@ -185,8 +185,11 @@ def motion_metrics(p: dict, lg: Log, t_release: float = 0.0, mode: str | None = 
     t_c = float(t[after[0]]) if after.size else math.nan
     m = (t >= t_release + FREE_SKIP_S) & (t < (t_c if after.size else t[-1]))
     err = rms(om[m] - w) if m.any() else math.nan
+    # the floor of the error: the velocity sensor's noise alone (its rms is its std)
+    sigma = build_plant(p).sensing.theta_dot_noise_rad_s
     out = {"velocity_rms_error_rad_s": err, "velocity_rms_error_rel": err / abs(w),
-           "contact_time_s": t_c}
+           "velocity_rms_error_rad_s_floor": sigma,
+           "velocity_rms_error_rel_floor": sigma / abs(w), "contact_time_s": t_c}
     rest = (t >= t_c + SETTLE_S) if after.size else np.zeros_like(t, dtype=bool)
     if rest.sum() > 10:
         plant = build_plant(p)
@@ -220,6 +223,9 @@ def _combine(per: dict[str, dict], p: dict) -> dict[str, float]:
     out = {k: worst(k) for k in ("velocity_rms_error_rad_s", "velocity_rms_error_rel",
                                  "peak_contact_force_n", "contact_force_n", "max_kd",
                                  "contact_torque_error_ratio")}
+    for k in ("velocity_rms_error_rad_s", "velocity_rms_error_rel"):  # the worse case's floor
+        if not math.isnan(out[k]):
+            out[f"{k}_floor"] = max(vals, key=lambda v, b=k: v[b])[f"{k}_floor"]
     if len(per) == 1:
         out.update(next(iter(per.values())))
     else:
