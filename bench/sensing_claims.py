@@ -2,9 +2,10 @@
 
     python bench/sensing_claims.py OUT.json [--markdown OUT.md]
 
-Runs each reproduce run (defaults and variants) twice, ``--set sensing=realistic`` and
-``--set sensing=ideal``, and writes every metric of both and each claim's value and verdict
-side by side (the table in docs/sensing.md comes from it). Exit code 1 if a claim that holds
+Runs each reproduce run (defaults and variants) with the default sensing and with
+``--set sensing=ideal`` (``jointlab.reproduce.ideal_result``, the report's two columns), and
+writes every metric of both and each claim's value and verdict side by side (the table in
+docs/sensing.md comes from it). Exit code 1 if a claim that holds
 with ideal sensing fails with realistic sensing.
 """
 
@@ -25,7 +26,7 @@ def _f(v) -> str:
 def main(argv: list[str] | None = None) -> int:
     from jointlab import experiments
     from jointlab.errors import json_safe
-    from jointlab.reproduce import _variants
+    from jointlab.reproduce import _variants, ideal_result, takes_sensing, with_ideal
 
     ap = argparse.ArgumentParser()
     ap.add_argument("out")
@@ -35,15 +36,17 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     lost = 0
     for name, sets, label, _f2, _n in _variants():
-        res = {s: experiments.run_experiment(name, dict(sets) | {"sensing": s}, plots=False)
-               for s in ("ideal", "realistic")}
+        # the same pair of runs as the report's two columns (jointlab.reproduce)
+        real = experiments.run_experiment(name, sets, plots=False)
+        ideal = ideal_result(name, sets, real)
         key = f"{name}[{label}]"
-        runs[key] = {s: r.metrics for s, r in res.items()}
-        for ci, cr in zip(res["ideal"].claims, res["realistic"].claims, strict=True):
-            rows.append({"run": key, "metric": ci["metric"], "bounds": ci["bounds"],
-                         "ideal": ci["ours"], "realistic": cr["ours"],
-                         "holds_ideal": ci["holds"], "holds_realistic": cr["holds"]})
-            lost += ci["holds"] and not cr["holds"]
+        runs[key] = {"ideal": ideal.metrics, "realistic": real.metrics}
+        for c in with_ideal(real.claims, ideal.claims, takes_sensing(name, sets)):
+            rows.append({"run": key, "metric": c["metric"], "bounds": c["bounds"],
+                         "ideal": c["ours_ideal"], "realistic": c["ours"],
+                         "holds_ideal": c["holds_ideal"], "holds_realistic": c["holds"],
+                         "at_floor_realistic": c["at_floor"]})
+            lost += c["holds_ideal"] and not c["holds"]
         print(key, flush=True)
     with open(a.out, "w") as f:
         json.dump(json_safe({"runs": runs, "claims": rows}), f, indent=1)

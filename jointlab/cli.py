@@ -225,7 +225,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
                                 f"{', '.join(hyd)}, {hyd.also}")
     check_output_dir(args.out)
     path = reproduce(Path(args.out), progress=not args.quiet, keep_runs=args.keep_runs,
-                     plants=tuple(args.plant))
+                     plants=tuple(args.plant), ideal=not args.no_ideal)
     claims = json.loads((Path(args.out) / "claims.json").read_text())
     for line in claim_summary(claims):
         print(line)
@@ -314,6 +314,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plant", action="append", default=[], metavar="PLANT",
                    help="add a variant of every hyd-* experiment on this hydraulic plant "
                         "(a registered one or a model file FILE.json); repeatable")
+    p.add_argument("--no-ideal", action="store_true",
+                   help="leave out the claims' second column (every run again with "
+                        "--set sensing=ideal, without figures: about 1.6x the time with it)")
     p.set_defaults(func=cmd_reproduce)
     for mod in SUBCOMMAND_MODULES:
         try:

@@ -63,34 +63,69 @@ def metric_tables(metrics: dict, bounds: dict[str, tuple[float, float]] | None =
     return "".join(parts)
 
 
+def _value_cells(ours, holds: bool, floor, at_floor: bool, note: str = "") -> str:
+    """Two cells of a claim row: our value (with its floor, marked "at floor" when it is no
+    larger) and whether the claim holds."""
+    ours_s = f"{ours:.4g}" if isinstance(ours, (int, float)) else html.escape(str(ours))
+    if at_floor:
+        ours_s += f' <span class="floor">at floor ({floor:.2g})</span>'
+    elif isinstance(floor, (int, float)) and floor > 0:
+        ours_s += f' <span class="fl">(floor {floor:.2g})</span>'
+    held = "y" if holds else "n"
+    return (f"<td>{ours_s}{html.escape(note)}</td>"
+            f"<td class=\"{held}\">{'yes' if holds else 'no'}</td>")
+
+
 def write_report(out_dir: Path, sections: list[dict], claims: list[dict],
                  papers: dict[str, str] | None = None) -> Path:
     """Write ``index.html`` (figures and claims table) and ``claims.json`` into out_dir.
 
     sections: [{"title", "experiment", "variant", "metrics", "figures": [paths]}]; papers:
     {id: title} listed at the top. Claim rows that do not come out as expected are marked.
+    Claims with ``ours_ideal`` / ``holds_ideal`` (``reproduce.with_ideal``) get the
+    sensing=ideal column beside the default's; a value at its sensor floor is marked.
     """
     out_dir = Path(out_dir)
     write_text(out_dir / "claims.json", json.dumps(json_safe(claims), indent=2, default=str))
     n_ok = sum(c["holds"] for c in claims if c.get("expected", True))
     n_def = sum(1 for c in claims if c.get("expected", True))
     n_as = sum(c.get("as_expected", c["holds"]) for c in claims)
+    ideal = bool(claims) and all("holds_ideal" in c for c in claims)
     rows = []
     for c in claims:
-        ours = c["ours"]
-        ours_s = f"{ours:.4g}" if isinstance(ours, (int, float)) else html.escape(str(ours))
         pv = c.get("paper_value")
-        held = "y" if c["holds"] else "n"
+        ok = c.get("as_expected", c["holds"]) and c.get("as_expected_ideal", True)
         expected = "y" if c.get("as_expected", c["holds"]) else "n"
+        cells = _value_cells(c["ours"], c["holds"], c.get("floor"), c.get("at_floor", False))
+        if ideal:
+            same = "" if c.get("sensing_key", True) else " (no sensors: one run)"
+            cells += _value_cells(c["ours_ideal"], c["holds_ideal"], c.get("floor_ideal"),
+                                  c.get("at_floor_ideal", False), same)
+            e_i = "y" if c.get("as_expected_ideal", c["holds_ideal"]) else "n"
+            exp_cell = (f"<td class=\"{'y' if expected == e_i == 'y' else 'n'}\">"
+                        f"{'yes' if expected == 'y' else 'NO'} / "
+                        f"{'yes' if e_i == 'y' else 'NO'}</td>")
+        else:
+            exp_cell = f"<td class=\"{expected}\">{'yes' if expected == 'y' else 'NO'}</td>"
         rows.append(
-            f"<tr class=\"{'ok' if expected == 'y' else 'bad'}\">"
+            f"<tr class=\"{'ok' if ok else 'bad'}\">"
             f"<td>{html.escape(c['experiment'])}</td>"
             f"<td>{html.escape(c.get('variant', 'default'))}</td>"
             f"<td>{html.escape(c['paper'])}</td><td>{'' if pv is None else f'{pv:g}'}</td>"
-            f"<td>{html.escape(c['metric'])}</td><td>{ours_s}</td>"
-            f"<td>{html.escape(c['bounds'])}</td>"
-            f"<td class=\"{held}\">{'yes' if c['holds'] else 'no'}</td>"
-            f"<td class=\"{expected}\">{'yes' if expected == 'y' else 'NO'}</td></tr>")
+            f"<td>{html.escape(c['metric'])}</td><td>{html.escape(c['bounds'])}</td>"
+            f"{cells}{exp_cell}</tr>")
+    if ideal:
+        n_ok_i = sum(c["holds_ideal"] for c in claims if c.get("expected", True))
+        n_as_i = sum(c.get("as_expected_ideal", c["holds_ideal"]) for c in claims)
+        summary_ideal = (f"<p>With <code>--set sensing=ideal</code> (the plants' own "
+                         f"measurement, second column): {n_ok_i} of {n_def} claims hold; "
+                         f"{n_as_i} of {len(claims)} rows as expected.</p>")
+        head = ("<th>ours (default sensing)</th><th>holds</th><th>ours (sensing=ideal)</th>"
+                "<th>holds</th><th>as expected (default / ideal)</th>")
+    else:
+        summary_ideal = ""
+        head = "<th>ours</th><th>holds</th><th>as expected</th>"
+    n_floor = sum(bool(c.get("at_floor")) for c in claims)
     paper_list = "".join(f"<li>paper {html.escape(k)}: <i>{html.escape(v)}</i></li>"
                          for k, v in (papers or {}).items())
     secs = []
@@ -107,6 +142,7 @@ def write_report(out_dir: Path, sections: list[dict], claims: list[dict],
 <style>body{{font-family:sans-serif;max-width:1000px;margin:auto}}
 table{{border-collapse:collapse;font-size:13px}}td,th{{border:1px solid #aaa;padding:3px 6px}}
 td.y{{background:#cfc}}td.n{{background:#fcc}}tr.bad td{{font-weight:bold}}
+span.floor{{background:#ffd;font-size:11px}}span.fl{{color:#666;font-size:11px}}
 table.metrics,table.grid{{display:inline-table;vertical-align:top;margin:4px 12px 8px 0}}
 caption{{font-weight:bold;font-size:12px}}figure{{margin:8px 0}}
 figcaption{{font-size:11px}}img{{max-width:100%;height:auto}}</style></head>
@@ -114,10 +150,13 @@ figcaption{{font-size:11px}}img{{max-width:100%;height:auto}}</style></head>
 <ul>{paper_list}</ul>
 <p>{n_ok} of {n_def} claims hold in the variants meant to reproduce the paper;
 {n_as} of {len(claims)} rows come out as expected (variants that show a known contradiction are
-expected to fail).</p>
+expected to fail).</p>{summary_ideal}
+<p>{n_floor} value(s) with the default sensing are <b>at floor</b>: no larger than what the
+sensor reads of nothing (the metric's <code>_floor</code> companion: one encoder count, the
+noise's largest draw; docs/sensing.md), so they say the effect is below what the sensor
+resolves, not how large it is.</p>
 <table class="claims"><tr><th>experiment</th><th>variant</th><th>paper's claim</th>
-<th>paper value</th><th>metric</th><th>ours</th><th>tolerance</th><th>holds</th>
-<th>as expected</th></tr>
+<th>paper value</th><th>metric</th><th>tolerance</th>{head}</tr>
 {''.join(rows)}</table>
 {''.join(secs)}</body></html>"""
     return write_text(out_dir / "index.html", page)

@@ -20,7 +20,7 @@ VARIANTS = (
     ("hyd-stiffness", {"valve_ratio": 1.0}, "valve_ratio=1", ("stiffness_nm_per_rad",),
      "Same, stiffness: ~2,300 N m/rad instead of 4,600."),
     ("hyd-gravity-hold", {"gravity_model": "load-cell"}, "gravity_model=load-cell",
-     ("max_abs_velocity_rad_s",),
+     ("max_window_velocity_rad_s",),
      "Gravity compensation with the true support torque: the P servo delivers only its DC "
      "gain (~92 %) of it against the leakage d2, and the limb sinks."),
     ("tbvc-velocity", {"gravity_model_error": 0.2, "tau_des": (1.0, 3.0, 5.0, 10.0)},
@@ -65,6 +65,38 @@ def plant_variants(plants: tuple[str, ...]) -> list[tuple[str, dict, str, tuple[
     return out
 
 
+#: the sensing of the report's second column of claims (``--set sensing=ideal``)
+IDEAL = {"sensing": "ideal"}
+
+
+def takes_sensing(name: str, sets: dict) -> bool:
+    """Whether run ``name`` with ``sets`` has a ``sensing`` key (its plant takes the option;
+    the limb plants' sensors are ideal and have none)."""
+    return "sensing" in experiments.get(name).resolve(sets)
+
+
+def ideal_result(name: str, sets: dict, realistic: experiments.Result | None = None
+                 ) -> experiments.Result:
+    """Run ``name`` with ``sets`` and ``--set sensing=ideal`` (no figures, no files). A run
+    without a sensing key has ideal sensors already: ``realistic`` itself when given."""
+    if realistic is not None and not takes_sensing(name, sets):
+        return realistic
+    return experiments.run_experiment(name, dict(sets) | IDEAL, plots=False)
+
+
+def with_ideal(claims: list[dict], ideal: list[dict], sensing_key: bool = True) -> list[dict]:
+    """The claim rows of a run with the same claims of its ideal-sensing run beside them:
+    ours_ideal, holds_ideal, floor_ideal, at_floor_ideal; sensing_key: whether the run has
+    a sensing key (False: both columns are one run). Rows in place, returned."""
+    for c, ci in zip(claims, ideal, strict=True):
+        if c["metric"] != ci["metric"]:
+            raise ValueError(f"claims differ: {c['metric']!r} and {ci['metric']!r}")
+        c.update(ours_ideal=ci["ours"], holds_ideal=ci["holds"],
+                 floor_ideal=ci.get("floor"), at_floor_ideal=ci.get("at_floor", False),
+                 sensing_key=sensing_key)
+    return claims
+
+
 def section_title(name: str, label: str = "default") -> str:
     """A report section's title: our experiment, and the paper figure it follows (by title;
     the figure is ours, made after the paper's)."""
@@ -75,11 +107,13 @@ def section_title(name: str, label: str = "default") -> str:
 
 
 def reproduce(out_dir: Path, progress: bool = True, keep_runs: bool = False,
-              plants: tuple[str, ...] = ()) -> Path:
+              plants: tuple[str, ...] = (), ideal: bool = True) -> Path:
     """Run everything into ``out_dir``; returns the path of index.html. The runs' logs
     (CSV, ~170 MB) go to ``out_dir/runs`` with ``keep_runs``, else to a temporary folder
     that is removed (the report keeps the figures, metrics and claims). plants: extra
-    hydraulic plants (names or model files) each hyd-* experiment also runs on."""
+    hydraulic plants (names or model files) each hyd-* experiment also runs on. ideal: each
+    run with a sensing key runs again with ``sensing=ideal`` (no figures, no logs) for the
+    claims' second column (``with_ideal``); the default sensing is the first."""
     import contextlib
     import tempfile
 
@@ -111,10 +145,15 @@ def reproduce(out_dir: Path, progress: bool = True, keep_runs: bool = False,
             sections.append({"title": section_title(name, label), "metrics": res.metrics,
                              "figures": figs, "note": note or exp.description,
                              "bounds": {c.metric: (c.lo, c.hi) for c in exp.claims}})
+            if ideal:
+                with_ideal(res.claims, ideal_result(name, sets, res).claims,
+                           takes_sensing(name, sets))
             for c in res.claims:
                 c["variant"] = label
                 c["expected"] = c["metric"] not in fails
                 c["as_expected"] = c["holds"] == c["expected"]
+                if "holds_ideal" in c:
+                    c["as_expected_ideal"] = c["holds_ideal"] == c["expected"]
                 claims.append(c)
     from jointlab.report import write_report
 
@@ -128,8 +167,21 @@ def claim_summary(claims: list[dict]) -> list[str]:
     lines = [f"claims: {sum(c['holds'] for c in meant)} of {len(meant)} hold in the variants "
              f"meant to reproduce the papers; {sum(c['as_expected'] for c in claims)} of "
              f"{len(claims)} rows as expected (known contradictions are expected to fail)"]
+    if claims and all("holds_ideal" in c for c in claims):
+        lines.append(f"claims with sensing=ideal: {sum(c['holds_ideal'] for c in meant)} of "
+                     f"{len(meant)} hold; {sum(c['as_expected_ideal'] for c in claims)} of "
+                     f"{len(claims)} rows as expected")
+    floor = [c for c in claims if c.get("at_floor")]
+    if floor:
+        lines.append(f"{len(floor)} claim value(s) at their sensor floor (the sensor cannot "
+                     "tell them from a reading of nothing): " + ", ".join(
+                         f"{c['experiment']} [{c['variant']}] {c['metric']}" for c in floor))
     for c in claims:
         if not c["as_expected"]:
             lines.append(f"  NOT AS EXPECTED: {c['experiment']} [{c['variant']}] {c['metric']} "
                          f"= {c['ours']!r}, bounds {c['bounds']}")
+        if not c.get("as_expected_ideal", True):
+            lines.append(f"  NOT AS EXPECTED with sensing=ideal: {c['experiment']} "
+                         f"[{c['variant']}] {c['metric']} = {c['ours_ideal']!r}, bounds "
+                         f"{c['bounds']}")
     return lines
