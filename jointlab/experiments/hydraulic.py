@@ -168,9 +168,9 @@ def _hold_plot(p: dict, logs: dict[str, Log], m: dict, out: Path, name: str) -> 
     draw_claim(ax[1], get(name).claim("max_window_velocity_rad_s"), symmetric=True)
     drift = m["max_drift_rad"]
     floor = m["max_drift_rad_floor"]
-    ax[1].set_title(f"max drift {drift:.3g} rad" + (
-        f": at its floor, one encoder count ({floor:.2g} rad)" if at_floor(drift, floor) and floor > 0
-        else ""), fontsize=8)
+    note = (f": at its floor, one encoder count ({floor:.2g} rad)"
+            if at_floor(drift, floor) and floor > 0 else "")
+    ax[1].set_title(f"max drift {drift:.3g} rad{note}", fontsize=8)
     ax[0].plot([], [], "ko", mfc="none", ms=5, label="tau_des (circles)")
     ax[0].plot([], [], "k.", label="tau measured (dots)")
     ax[0].set_xlabel("theta [rad]")
