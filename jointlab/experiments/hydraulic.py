@@ -443,7 +443,7 @@ def _step_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
     for k in per["up"]:  # a floor is that of the step whose metric is the worse one
         if k.endswith("_floor"):
             base = k.removesuffix("_floor")
-            m[k] = max(per.values(), key=lambda v, b=base: v[b])[k]
+            m[k] = per["up" if per["up"][base] >= per["down"][base] else "down"][k]
     for label in per:
         m.update({f"{k}_{label}": v for k, v in per[label].items()})
     return m

@@ -225,7 +225,8 @@ def _combine(per: dict[str, dict], p: dict) -> dict[str, float]:
                                  "contact_torque_error_ratio")}
     for k in ("velocity_rms_error_rad_s", "velocity_rms_error_rel"):  # the worse case's floor
         if not math.isnan(out[k]):
-            out[f"{k}_floor"] = max(vals, key=lambda v, b=k: v[b])[f"{k}_floor"]
+            worse = int(np.argmax([v[k] for v in vals]))
+            out[f"{k}_floor"] = vals[worse][f"{k}_floor"]
     if len(per) == 1:
         out.update(next(iter(per.values())))
     else:
