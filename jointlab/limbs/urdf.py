@@ -84,8 +84,8 @@ def _check_inertial(link: ET.Element, name: str, where: str) -> None:
 
 def read_description(path: str | Path) -> Description:
     """Read and check the URDF at ``path``: a JointlabError names a missing file, bad XML, an
-    unsupported joint type, a driven joint without limits, or a moving link without mass or
-    inertia."""
+    unsupported joint type, a ``<mimic>`` joint, a driven joint without limits, or a moving
+    link without mass or inertia."""
     p = check_input(path, "robot description")
     where = shown_path(p)
     if p.suffix.lower() != ".urdf":
@@ -106,6 +106,13 @@ def read_description(path: str | Path) -> Description:
         kind = el.attrib.get("type", "?")
         child_el = el.find("child")
         child = child_el.attrib.get("link", "") if child_el is not None else ""
+        mimic = el.find("mimic")
+        if mimic is not None:
+            raise JointlabError(
+                f"{where}: joint {name!r} mimics joint {mimic.attrib.get('joint', '?')!r} "
+                "(<mimic>): coupled joints are not supported (MuJoCo would couple them by an "
+                "equality constraint, Pinocchio ignores it, so the two would disagree); drive "
+                "the joint with its own actuator or make it fixed")
         if kind == "fixed":
             continue
         if kind not in DRIVEN_TYPES:
