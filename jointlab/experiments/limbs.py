@@ -326,11 +326,42 @@ def _tbvc_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
            "contact_torque_error_nm": float(tq_err.max()),
            "contact_torque_error_frac_of_tolerance": float((tq_err / tol).max()),
            "contact_force_n": float(lg["contact_force_n"][rest].mean()),
+           **contact_wrench_metrics(p, robot, lg, rest),
            "max_abs_velocity_rad_s": float(np.abs(_rows(lg, J, "theta_dot_rad_s", rest)).max()),
            "contact_time_s": float(t_touch)}
     out.update(per_joint(robot, "velocity_rms_error", "rel", err))
     out.update(per_joint(robot, "contact_torque_error", "nm", tq_err))
     return out
+
+
+def contact_wrench_metrics(p: dict, robot: Robot, lg: Log, rest: np.ndarray
+                           ) -> dict[str, float]:
+    """The hand's whole wrench at rest (the samples ``rest``): contact_moment_nm, the mean
+    |M| [N m] of its moment about the point; the largest |tau_ext - J^T w| [N m] over the
+    joints and samples, with w = (F, M) (contact_wrench_residual_nm: the log's wrench
+    accounts for the joint torques) and with the force alone
+    (contact_force_only_residual_nm: the part of tau_ext that the moment carries). J: the
+    6 x n Jacobian of the point on the nominal model at the logged angles (NaN without the
+    moment columns, e.g. the robot path's contact sensor)."""
+    if "contact_mx_nm" not in lg:
+        return dict.fromkeys(("contact_moment_nm", "contact_wrench_residual_nm",
+                              "contact_force_only_residual_nm"), math.nan)
+    J = robot.joints
+    link, off = _contact_site(robot, true_plant(p, robot))
+    model = robot.model()
+    F = np.array([lg[f"contact_f{a}_n"][rest] for a in "xyz"])
+    M = np.array([lg[f"contact_m{a}_nm"][rest] for a in "xyz"])
+    th = joint_array(lg, J, "theta_rad")[:, rest]
+    te = joint_array(lg, J, "tau_ext_nm")[:, rest]
+    full, force_only = 0.0, 0.0
+    for k in range(th.shape[1]):
+        Jw = model.wrench_jacobian(link, off, th[:, k])
+        jf = Jw[:3].T @ F[:, k]
+        full = max(full, float(np.abs(te[:, k] - jf - Jw[3:].T @ M[:, k]).max()))
+        force_only = max(force_only, float(np.abs(te[:, k] - jf).max()))
+    return {"contact_moment_nm": float(np.linalg.norm(M, axis=0).mean()) if M.size else
+            math.nan, "contact_wrench_residual_nm": full,
+            "contact_force_only_residual_nm": force_only}
 
 
 register(Experiment(

@@ -53,6 +53,8 @@ P_GRIP = 12  # GraspingHand: grip arm [m] (t_on at P_TON2)
 P_TON2 = 13
 P_PUSH_AT, P_PUSH_S, P_SPEED = 12, 13, 14  # PushingHand
 N_DP = 16
+#: contact columns a period (``jointlab.limbs.loop.CONTACT_COLUMNS``: |F|, point, F, M)
+N_CONTACT = 10
 #: log rows per period (``jointlab.limbs.loop.JOINT_QUANTITIES``)
 Q_TH, Q_OM, Q_TAU, Q_DES, Q_U, Q_EXT, Q_CUR = range(7)
 #: the kernel's outcome: ran through, or a joint passed its limit at a period (rerun in
@@ -83,7 +85,8 @@ def _quat_sub(qa, qb, out):
 @njit_nonrt()
 def _disturbance(dk, dp, off, body, t, ch, w, q, qd, wk, anchor, anchor_q, te, crow):
     """One period's joint torques te [N m] of the disturbance (``LinkContact.torque``) from
-    the true state (its frames in w: ``rbd.frames``); crow: |F| [N], the point [m], F [N].
+    the true state (its frames in w: ``rbd.frames``); crow: |F| [N], the point [m], F [N],
+    the moment about the point M [N m] (``CONTACT_COLUMNS``).
     off: the point in the body [m]; anchor (4,): GraspingHand's grasp (flag, point [m]),
     anchor_q its body's quaternion then. (No slices or allocations here: each costs the
     period ~0.1-0.4 us in numba.)"""
@@ -95,6 +98,7 @@ def _disturbance(dk, dp, off, body, t, ch, w, q, qd, wk, anchor, anchor_q, te, c
     x, v, Jp, Jr, quat, R, f, wv, phb, mom = wk
     crow[0] = 0.0
     crow[4], crow[5], crow[6] = 0.0, 0.0, 0.0
+    crow[7], crow[8], crow[9] = 0.0, 0.0, 0.0
     if dk == D_GRASP:  # the hand's point alone until it holds (its plane test)
         rbd.point_position_at_frames(ch, body, off, w, x, R)
         crow[1], crow[2], crow[3] = x[0], x[1], x[2]
@@ -140,6 +144,7 @@ def _disturbance(dk, dp, off, body, t, ch, w, q, qd, wk, anchor, anchor_q, te, c
             mom[a] = -k * r2 * ph - c * r2 * wv[a]
         crow[0] = math.sqrt(f[0] * f[0] + f[1] * f[1] + f[2] * f[2])
         crow[4], crow[5], crow[6] = f[0], f[1], f[2]
+        crow[7], crow[8], crow[9] = mom[0], mom[1], mom[2]
         for i in range(n):
             te[i] = (Jp[0, i] * f[0] + Jp[1, i] * f[1] + Jp[2, i] * f[2]) + (
                 Jr[0, i] * mom[0] + Jr[1, i] * mom[1] + Jr[2, i] * mom[2])
@@ -186,7 +191,7 @@ def run_limb(ch, w, nom, wn, same_kin, pe, eidx, xe, h, n_sub, sd, noise, ckind,
     noise (n * nsc, ne) [N m]; ckind C_LLTC (lp (nj, 8), kd_lltc, parts codes, kd_law) or
     C_TBVC (cp (nj, 11), has_grav), st (nj, 3) the loops' state; ref (4, n, nj); t (n,) [s];
     dk, dp, body the disturbance; q, qd (nj,) the true state; out (n, 7, nj); crow_out
-    (n, 7) the contact columns.
+    (n, N_CONTACT) the contact columns.
     """
     nj = q.shape[0]
     ne = eidx.shape[0]
@@ -203,7 +208,7 @@ def run_limb(ch, w, nom, wn, same_kin, pe, eidx, xe, h, n_sub, sd, noise, ckind,
     tau = np.empty(nj)
     err = np.empty(nj)
     kd_out = np.zeros(nj)
-    crow = np.zeros(7)
+    crow = np.zeros(N_CONTACT)
     anchor, anchor_q = np.zeros(4), np.zeros(4)
     om_ref, tau_ff, nrow = np.zeros(nj), np.zeros(nj), np.zeros(ne)
     off = np.empty(3)
@@ -291,7 +296,7 @@ def _periods(ch, w, nom, wn, same_kin, pe, eidx, xe, h, n_sub, sd, noise, ckind,
                 tau[eidx[e]] = xe[e, el.X_TAUF]
         for j in range(nj):
             out[k, Q_EXT, j] = te_sum[j] / nsc
-        for j in range(7):
+        for j in range(N_CONTACT):
             crow_out[k, j] = crow[j]
         if not (fl.all_below(q, THETA_LIMIT) and fl.all_below(tau, TAU_LIMIT)
                 and fl.all_below(u, math.inf)):

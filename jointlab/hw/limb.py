@@ -281,7 +281,8 @@ SIM_QUANTITY = {"theta": "theta_rad", "theta_dot": "theta_dot_rad_s", "tau": "ta
 def sim_columns(log: Any, joints: Sequence[str]) -> dict[str, np.ndarray]:
     """The columns ``simulate_limb`` names, from a robot-path log of a limb (``Layout``
     columns ``field.joint`` and the contact sensor's): ``<joint>_theta_rad``, ...,
-    ``contact_force_n`` (|F|), ``contact_x_m`` ... ``contact_fz_n``; the experiments'
+    ``contact_force_n`` (|F|), ``contact_x_m`` ... ``contact_fz_n`` (the moment columns
+    ``contact_m*_nm`` NaN: the sensor's fields carry force and point only); the experiments'
     metrics read these."""
     from jointlab.limbs.loop import CONTACT_COLUMNS
 
@@ -290,10 +291,12 @@ def sim_columns(log: Any, joints: Sequence[str]) -> dict[str, np.ndarray]:
         for j in joints:
             out[f"{j}_{q}"] = np.asarray(log[f"{f}.{j}"], float)
     F = np.array([log[f"contact_f{a}_n"] for a in "xyz"], float)
-    force = dict(zip(CONTACT_COLUMNS, [np.linalg.norm(F, axis=0),
-                                       *(log[f"contact_{a}_m"] for a in "xyz"), *F],
+    force = dict(zip(CONTACT_COLUMNS[:7], [np.linalg.norm(F, axis=0),
+                                           *(log[f"contact_{a}_m"] for a in "xyz"), *F],
                      strict=True))
     out.update({k: np.asarray(v, float) for k, v in force.items()})
+    # the moment: NaN, the contact sensor's fields carry force and point only
+    out.update({k: np.full(F.shape[1], math.nan) for k in CONTACT_COLUMNS[7:]})
     return out
 
 

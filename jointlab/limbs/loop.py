@@ -26,9 +26,11 @@ from jointlab.log import Log, unit_of
 from jointlab.signals import Reference
 from jointlab.simulate import TAU_LIMIT, THETA_LIMIT, Diverged, time_grid
 
-#: the contact columns of a limb log: |F| [N], the point [m], F [N] (world axes)
+#: the contact columns of a limb log: |F| [N], the point [m], F [N] and the moment M [N m]
+#: about the point (world axes): the contact's whole wrench, tau_ext = J_p^T F + J_w^T M
 CONTACT_COLUMNS = ("contact_force_n", "contact_x_m", "contact_y_m", "contact_z_m",
-                   "contact_fx_n", "contact_fy_n", "contact_fz_n")
+                   "contact_fx_n", "contact_fy_n", "contact_fz_n", "contact_mx_nm",
+                   "contact_my_nm", "contact_mz_nm")
 #: the per-joint quantities of a limb log, in column order (``simulate_limb``)
 JOINT_QUANTITIES = ("theta_rad", "theta_dot_rad_s", "tau_nm", "tau_des_nm", "u", "tau_ext_nm",
                     "current_a")
@@ -61,14 +63,15 @@ class JointReferences:
 @dataclass
 class LinkContact:
     """What the limb's contacts share: the point ``offset`` [m] of ``link`` (looked up in the
-    plant once per run), and the last period's force magnitude [N], point [m] and force
-    [N] (world axes) that the loop logs."""
+    plant once per run), and the last period's force magnitude [N], point [m], force [N]
+    and moment about the point [N m] (world axes) that the loop logs."""
 
     link: str
     offset: tuple[float, float, float]
     last_force_n: float = field(default=0.0, init=False)
     last_point: np.ndarray = field(default_factory=lambda: np.zeros(3), init=False)
     last_force: np.ndarray = field(default_factory=lambda: np.zeros(3), init=False)
+    last_moment: np.ndarray = field(default_factory=lambda: np.zeros(3), init=False)
     _body: int = field(default=-1, init=False)
 
     def reset(self) -> None:
@@ -137,6 +140,7 @@ class GraspingHand(LinkContact):
         m, d = plant.model, plant.data
         self.last_point = x
         self.last_force = np.zeros(3)
+        self.last_moment = np.zeros(3)
         if t >= self.release_s or t < self.t_on_s:
             self.last_force_n = 0.0
             return np.zeros(plant.n)
@@ -159,6 +163,7 @@ class GraspingHand(LinkContact):
         mom = -k * r2 * phi - c * r2 * w
         self.last_force_n = float(np.linalg.norm(f))
         self.last_force = f
+        self.last_moment = mom
         return Jp.T @ f + Jr.T @ mom
 
 
@@ -209,7 +214,7 @@ def simulate_limb(plant: Any, controller: Any, reference: Any, duration: float,
                                             disturbance, x0, control_period, seed)
     n, nj = t.size, plant.n
     q = {k: np.empty((n, nj)) for k in JOINT_QUANTITIES}
-    contact = np.zeros((n, 7))
+    contact = np.zeros((n, len(CONTACT_COLUMNS)))
     rk = [a.T.copy() for a in r]
     zero = np.zeros(nj)
     # the log's rows and the per-period buffers bound once (no per-step look-ups)
@@ -229,7 +234,8 @@ def simulate_limb(plant: Any, controller: Any, reference: Any, duration: float,
         if disturbance is not None:
             contact[k, 0] = disturbance.last_force_n
             contact[k, 1:4] = disturbance.last_point
-            contact[k, 4:] = disturbance.last_force
+            contact[k, 4:7] = disturbance.last_force
+            contact[k, 7:] = disturbance.last_moment
         # NaN fails each comparison, as in np.all(|x| < limit); |u| < inf: u finite
         if not (all_below(meas.theta, THETA_LIMIT) and all_below(meas.tau, TAU_LIMIT)
                 and all_below(np.asarray(cmd.u, float), math.inf)):
@@ -242,7 +248,7 @@ def limb_log(plant: Any, t: np.ndarray, period: float, r: list[np.ndarray],
              q: dict[str, np.ndarray], contact: np.ndarray, meta: dict | None) -> Log:
     """The Log of a limb run: t [s]; per joint the ``JOINT_QUANTITIES`` of ``q`` ((n, nj)
     arrays) and the references r[0], r[1] ((nj, n): theta [rad], theta_dot [rad/s]); the
-    contact's ``CONTACT_COLUMNS`` ((n, 7)); meta (the plant, joints, period, units). The
+    contact's ``CONTACT_COLUMNS`` ((n, 10)); meta (the plant, joints, period, units). The
     columns but t are rows of one contiguous array (one copy of the run's arrays)."""
     block, per_joint, crow = log_block(plant.n, len(t))
     for k, name in enumerate(JOINT_QUANTITIES):
@@ -252,9 +258,9 @@ def limb_log(plant: Any, t: np.ndarray, period: float, r: list[np.ndarray],
 
 
 def log_block(nj: int, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The rows of a limb Log's columns but t, (nj * 9 + 7, n) (``limb_log``'s order), and
+    """The rows of a limb Log's columns but t, (nj * 9 + 10, n) (``limb_log``'s order), and
     two views of it in a loop's layout: the ``JOINT_QUANTITIES`` (n, 7, nj) and the contact
-    columns (n, 7), zeros. A loop that writes its run into them gives ``block_log`` its Log
+    columns (n, 10), zeros. A loop that writes its run into them gives ``block_log`` its Log
     without a copy."""
     nq = len(JOINT_QUANTITIES) + 2
     block = np.empty((nj * nq + len(CONTACT_COLUMNS), n))

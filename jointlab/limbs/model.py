@@ -124,3 +124,18 @@ class ChainModel:
         Jv, Jw = J[:3], J[3:]
         Jp = Jv - pin.skew(r) @ Jw  # v_point = v_origin + w x r
         return np.asarray(Jp)[:, self._iv]
+
+    def wrench_jacobian(self, link: str, offset: np.ndarray, theta: np.ndarray
+                        ) -> np.ndarray:
+        """The 6 x n Jacobian of that point, world axes: rows 0-2 its linear velocity
+        [m/rad] (``jacobian``), rows 3-5 the link's angular velocity [rad/rad]. A wrench
+        w = (F [N], M [N m] about the point) on the link gives the joint torques J^T w."""
+        fid = self._frame(link)
+        q = self._q(theta)
+        pin.computeJointJacobians(self.model, self.data, q)
+        pin.framesForwardKinematics(self.model, self.data, q)
+        J = np.asarray(pin.getFrameJacobian(self.model, self.data, fid,
+                                            pin.LOCAL_WORLD_ALIGNED)).reshape(6, self.model.nv)
+        r = self.data.oMf[fid].rotation @ np.asarray(offset, float)
+        out = np.vstack([J[:3] - pin.skew(r) @ J[3:], J[3:]])
+        return np.asarray(out)[:, self._iv]
