@@ -438,7 +438,8 @@ def _step_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
     for label, sign in (("up", 1.0), ("down", -1.0)):
         lg = logs[label]
         per[label] = step_metrics(lg["t"], lg["theta"], ts, th0, th0 + sign * d)
-        per[label].update(step_floors(lg["t"], lg["theta"], ts, th0, th0 + sign * d, q))
+        per[label].update(step_floors(lg["t"], lg["theta"], ts, th0, th0 + sign * d, q,
+                                      per[label]["settling_time_s"]))
     m = {k: max(per["up"][k], per["down"][k]) for k in per["up"]}
     for k in per["up"]:  # a floor is that of the step whose metric is the worse one
         if k.endswith("_floor"):

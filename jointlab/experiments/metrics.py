@@ -55,8 +55,10 @@ def slope(x: np.ndarray, y: np.ndarray) -> float:
 #: over it (9.6e-4 rad/s for the Sarcos joint's 2 pi / 2^16 rad count, a tenth of the
 #: 0.01 rad/s of paper 000's "almost motionless")
 STILLNESS_WINDOW_S = 0.1
-#: the fraction of a log read as its rest (its tail), for the reading's jitter at rest
-REST_FRACTION = 0.1
+#: the fraction of a step's log read as its rest (its tail), for the reading's jitter at
+#: rest: half (a tenth of the 1 s after hyd-step's step holds too few independent samples of
+#: a jitter that dwells ~0.1 s on a count)
+REST_FRACTION = 0.5
 
 
 def window_samples(t: np.ndarray, window_s: float) -> int:
@@ -106,21 +108,26 @@ def stillness_metrics(t: np.ndarray, theta: np.ndarray, quantum_rad: float,
 
 
 def step_floors(t: np.ndarray, theta: np.ndarray, t_step: float, theta0: float,
-                theta1: float, quantum_rad: float) -> dict[str, float]:
+                theta1: float, quantum_rad: float, settling_time_s: float = 0.0
+                ) -> dict[str, float]:
     """The floors of ``step_metrics``'s overshoot [-] and steady_error_rad [rad] for an
     angle read with a count of q = ``quantum_rad`` [rad].
 
     overshoot_floor: what a joint resting at theta1 for the whole log after the step would
     read as overshoot, over the step: one count (the rounding of theta1 and of the peak, half
     a count each) plus the largest excursion of its jitter at rest over those n samples,
-    ``noise_max_floor(std, n)`` with std the reading's standard deviation over the last
-    ``REST_FRACTION`` of the log (the jitter that sensor noise through the loop leaves; its
-    samples are correlated, so this is an upper estimate); steady_error_rad_floor: half a
-    count (a still joint reads its angle rounded); rest_jitter_rad: that std [rad]."""
+    ``noise_max_floor(std, n)`` with std the reading's standard deviation at rest (the
+    jitter that sensor noise through the loop leaves): over the last ``REST_FRACTION`` of
+    the log after the step, and after ``settling_time_s`` [s] from the step (its samples
+    are correlated, so this is an upper estimate); steady_error_rad_floor: half a count (a
+    still joint reads its angle rounded); rest_jitter_rad: that std [rad]."""
     m = t >= t_step
     x = np.asarray(theta, float)[m]
-    tail = x[-max(2, int(len(x) * REST_FRACTION)):]
-    jitter = float(tail.std())
+    tt = np.asarray(t, float)[m] - t_step
+    rest = np.arange(len(x)) >= int(len(x) * (1.0 - REST_FRACTION))
+    if np.isfinite(settling_time_s):
+        rest &= tt >= settling_time_s
+    jitter = float(x[rest].std()) if rest.sum() >= 2 else float("nan")
     excursion = noise_max_floor(jitter, len(x))
     return {"overshoot_floor": (float(quantum_rad) + excursion) / abs(theta1 - theta0),
             "steady_error_rad_floor": 0.5 * float(quantum_rad), "rest_jitter_rad": jitter}
