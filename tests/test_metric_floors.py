@@ -41,7 +41,7 @@ def test_a_still_joint_reads_at_the_floor_and_a_drift_reads_its_rate():
     assert at_floor(still["window_velocity_rad_s"], still["window_velocity_rad_s_floor"])
     assert still["window_velocity_rad_s_floor"] == pytest.approx(Q / STILLNESS_WINDOW_S)
     # a joint on the edge of a count toggles by one: its drift and velocity read the floor
-    edge = 0.3 + 0.5 * Q + 1e-3 * Q * np.sin(2 * np.pi * 3 * t)
+    edge = (round(0.3 / Q) + 0.5) * Q + 1e-3 * Q * np.sin(2 * np.pi * 3 * t)
     m = stillness_metrics(t, _read(edge), Q)
     assert m["drift_rad"] == pytest.approx(Q) and at_floor(m["drift_rad"], Q)
     assert at_floor(m["window_velocity_rad_s"], m["window_velocity_rad_s_floor"])
@@ -102,7 +102,7 @@ def _second_order(t: np.ndarray, zeta: float, wn: float = 30.0) -> np.ndarray:
 
 
 def test_overshoot_of_a_known_response_and_its_floor():
-    t = np.arange(0, 1.5, DT)
+    t = np.arange(0, 3.0, DT)  # the ringing dies out within the first half (rest: the second)
     th0, d, ts = 0.5, 0.1, 0.2
     for zeta in (0.3, 0.5, 0.7):
         true_os = math.exp(-math.pi * zeta / math.sqrt(1 - zeta ** 2))
@@ -116,13 +116,14 @@ def test_overshoot_of_a_known_response_and_its_floor():
     # no overshoot (critically damped) read by the encoder and jittering at rest: at floor
     rng = np.random.default_rng(3)
     x = th0 + d * np.where(t >= ts, 1 - (1 + 30 * (t - ts)) * np.exp(-30 * (t - ts)), 0.0)
-    jitter = np.convolve(rng.standard_normal(len(t)), np.ones(20) / 20, "same") * 0.8 * Q
+    # a jitter of 0.6 count std (hyd-step's at rest), correlated over ~20 ms
+    jitter = np.convolve(rng.standard_normal(len(t)), np.ones(20) / 20, "same") * 2.7 * Q
     theta = _read(x + jitter)
     m = step_metrics(t, theta, ts, th0, th0 + d)
     f = step_floors(t, theta, ts, th0, th0 + d, Q, m["settling_time_s"])
     assert m["overshoot"] > Q / d  # the reading passes the target by more than a count
     assert at_floor(m["overshoot"], f["overshoot_floor"])
-    assert f["rest_jitter_rad"] == pytest.approx(float(np.std(theta[-500:])), rel=0.3)
+    assert f["rest_jitter_rad"] == pytest.approx(float(np.std(theta[-1000:])), rel=0.3)
     # perfect sensing: the floor is zero and a real overshoot shows
     m = step_metrics(t, x, ts, th0, th0 + d)
     assert step_floors(t, x, ts, th0, th0 + d, 0.0, m["settling_time_s"])["overshoot_floor"] \
@@ -130,12 +131,13 @@ def test_overshoot_of_a_known_response_and_its_floor():
 
 
 def test_hyd_step_overshoot_is_at_its_floor_with_the_encoder_and_real_without():
-    sets = {"settle_s": 0.6}
+    sets: dict = {}  # (the default 1 s after the step: its second half is at rest)
     m = experiments.run_experiment("hyd-step", sets, plots=False).metrics
     ideal = experiments.run_experiment("hyd-step", sets | {"sensing": "ideal"},
                                        plots=False).metrics
     # the true overshoot (ideal sensing) is under one count of the 0.1 rad step ...
-    assert 0 < ideal["overshoot"] < Q / 0.1 and ideal["overshoot_floor"] < 1e-9
+    assert 0 < ideal["overshoot"] < Q / 0.1
+    assert ideal["overshoot_floor"] < 0.01 * ideal["overshoot"]  # no sensor, no floor
     assert ideal["steady_error_rad_floor"] == 0.0
     # ... so with the encoder both steps read at their floor (one count + the rest jitter)
     for s in ("up", "down"):

@@ -116,8 +116,9 @@ def step_floors(t: np.ndarray, theta: np.ndarray, t_step: float, theta0: float,
     overshoot_floor: what a joint resting at theta1 for the whole log after the step would
     read as overshoot, over the step: one count (the rounding of theta1 and of the peak, half
     a count each) plus the largest excursion of its jitter at rest over those n samples,
-    ``noise_max_floor(std, n)`` with std the reading's standard deviation at rest (the
-    jitter that sensor noise through the loop leaves): over the last ``REST_FRACTION`` of
+    ``noise_max_floor(std, n)`` with std the reading's standard deviation at rest about a
+    straight line (the jitter that sensor noise through the loop leaves, not the creep to
+    theta1): over the last ``REST_FRACTION`` of
     the log after the step, and after ``settling_time_s`` [s] from the step (its samples
     are correlated, so this is an upper estimate); steady_error_rad_floor: half a count (a
     still joint reads its angle rounded); rest_jitter_rad: that std [rad]."""
@@ -127,7 +128,11 @@ def step_floors(t: np.ndarray, theta: np.ndarray, t_step: float, theta0: float,
     rest = np.arange(len(x)) >= int(len(x) * (1.0 - REST_FRACTION))
     if np.isfinite(settling_time_s):
         rest &= tt >= settling_time_s
-    jitter = float(x[rest].std()) if rest.sum() >= 2 else float("nan")
+    if rest.sum() >= 3:  # about a straight line: a slow creep to theta1 is no jitter
+        xr, tr = x[rest], tt[rest]
+        jitter = float(np.std(xr - np.polyval(np.polyfit(tr - tr[0], xr, 1), tr - tr[0])))
+    else:
+        jitter = float("nan")
     excursion = noise_max_floor(jitter, len(x))
     return {"overshoot_floor": (float(quantum_rad) + excursion) / abs(theta1 - theta0),
             "steady_error_rad_floor": 0.5 * float(quantum_rad), "rest_jitter_rad": jitter}
