@@ -51,9 +51,9 @@ def test_reproduce_writes_report(tmp_path, capsys):
     assert (tmp_path / "index.html").exists()
     claims = json.loads((tmp_path / "claims.json").read_text())
     # with the default realistic sensors these read the sensors' limits (docs/sensing.md):
-    # the holds' velocity noise floor and the Bode fit's bias; every other hyd claim holds
-    sensor_limited = {("hyd-gravity-hold", "max_abs_velocity_rad_s"),
-                      ("hyd-bode", "fit_percent_tau_below_10hz"),
+    # the Bode fit's bias; every other hyd claim holds (the holds' stillness is read from
+    # the encoder angle, at its floor)
+    sensor_limited = {("hyd-bode", "fit_percent_tau_below_10hz"),
                       ("hyd-bode", "fit_percent_theta_dot_below_10hz"),
                       ("hyd-bode", "max_abs_param_error_pct")}
     hyd = [c for c in claims if c["experiment"].startswith("hyd")]

@@ -56,13 +56,16 @@ def test_drop_ff_vs_drop():
 
 def test_gravity_hold_still_and_load_cell_model_drifts():
     # perfect sensors: the velocity itself; realistic ones read a 0.01 rad/s noise floor
-    # (docs/sensing.md), there the angle shows the limb still: it drifts at most one count
+    # (docs/sensing.md), there the angle shows the limb still: it drifts at most one count,
+    # and its velocity over 0.1 s is at most a count over it (the claim's metric)
     assert m("hyd-gravity-hold", sensing="ideal")["max_abs_velocity_rad_s"] < 0.01
     from jointlab.plants.hydraulic_paper import SARCOS_SENSING
 
-    assert m("hyd-gravity-hold")["max_drift_rad"] <= 1.01 * SARCOS_SENSING.theta_quantum_rad
+    r = m("hyd-gravity-hold")
+    assert r["max_drift_rad"] <= 1.01 * SARCOS_SENSING.theta_quantum_rad
+    assert r["max_window_velocity_rad_s"] <= 1.01 * r["max_window_velocity_rad_s_floor"]
     # with the true support torque the P servo's droop (1 - DC gain) makes the limb sink
-    assert m("hyd-gravity-hold", gravity_model="load-cell")["max_abs_velocity_rad_s"] > 0.05
+    assert m("hyd-gravity-hold", gravity_model="load-cell")["max_window_velocity_rad_s"] > 0.05
 
 
 def test_hard_stop_bounces():

@@ -64,6 +64,10 @@ def test_window_errors_and_the_noise_floor():
         assert np.abs(x).max() <= noise_max_floor(0.01, n) * 1.1
     assert noise_max_floor(0.01, 1) == pytest.approx(0.01 * math.sqrt(2 * math.log(100)))
     assert not at_floor(math.nan, 1.0) and not at_floor(1.0, None) and at_floor(0.0, 0.0)
+    # a hold shorter than the window reads over its own span (the floor follows)
+    short = stillness_metrics(t, _read(0.2 + 0.1 * t), Q)
+    assert short["window_s"] == pytest.approx(0.049)
+    assert short["window_velocity_rad_s"] == pytest.approx(0.1, abs=Q / 0.049)
 
 
 def test_gravity_hold_reads_still_at_its_floor_and_a_sinking_limb_its_rate():
@@ -93,7 +97,7 @@ def test_gravity_hold_reads_still_at_its_floor_and_a_sinking_limb_its_rate():
     assert np.abs(v - mean_om).max() <= Q / STILLNESS_WINDOW_S + noise + 1e-3
 
 
-# -- overshoot above one count ----------------------------------------------------------------------
+# -- overshoot above one count --------------------------------------------------------------
 def _second_order(t: np.ndarray, zeta: float, wn: float = 30.0) -> np.ndarray:
     """Unit step response of a second-order system (zeta < 1)."""
     wd = wn * math.sqrt(1 - zeta ** 2)
@@ -204,7 +208,7 @@ def test_a_run_without_sensing_key_is_its_own_ideal_column():
         with_ideal(rows, [{"metric": "b", "ours": 0.0, "holds": True}])
 
 
-# -- <mimic> joints ----------------------------------------------------------------------------------
+# -- <mimic> joints ---------------------------------------------------------------------------
 def test_a_mimic_joint_is_refused_in_one_line(tmp_path, capsys):
     from pathlib import Path
 

@@ -129,21 +129,22 @@ def _hold_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
     over the hold (floor one count) and the velocity over STILLNESS_WINDOW_S (floor one
     count over the window); max_torque_minus_desired_nm."""
     sp = sensing_of(p)
-    vmax, drift, wvel, terr, n = 0.0, 0.0, 0.0, 0.0, 0
+    vmax, drift, wvel, terr, n, win = 0.0, 0.0, 0.0, 0.0, 0, STILLNESS_WINDOW_S
     for lg in logs.values():
         w = lg.window(p["settle_s"], np.inf)
         vmax = max(vmax, float(np.abs(w["theta_dot"]).max()))
         still = stillness_metrics(w["t"], w["theta"], sp.theta_quantum_rad)
         drift = max(drift, still["drift_rad"])
         wvel = max(wvel, still["window_velocity_rad_s"])
+        win = min(win, still["window_s"])  # a hold shorter than the window: its span
         terr = max(terr, float(np.abs(w["tau"] - w["tau_des"]).max()))
         n += len(w)
     return {"max_abs_velocity_rad_s": vmax,
             "max_abs_velocity_rad_s_floor": noise_max_floor(sp.theta_dot_noise_rad_s, n),
             "max_drift_rad": drift, "max_drift_rad_floor": sp.theta_quantum_rad,
             "max_window_velocity_rad_s": wvel,
-            "max_window_velocity_rad_s_floor": angle_velocity_floor(sp.theta_quantum_rad),
-            "stillness_window_s": STILLNESS_WINDOW_S,
+            "max_window_velocity_rad_s_floor": angle_velocity_floor(sp.theta_quantum_rad, win),
+            "stillness_window_s": win,
             "max_torque_minus_desired_nm": terr}
 
 

@@ -50,7 +50,7 @@ def slope(x: np.ndarray, y: np.ndarray) -> float:
     return float(np.linalg.lstsq(A, y, rcond=None)[0][0])
 
 
-# -- metrics as a lab measures them, with their sensor floor -------------------------------------
+# -- metrics as a lab measures them, with their sensor floor ----------------------------------
 #: the window [s] of the encoder-angle velocity (``angle_velocity``): its floor is one count
 #: over it (9.6e-4 rad/s for the Sarcos joint's 2 pi / 2^16 rad count, a tenth of the
 #: 0.01 rad/s of paper 000's "almost motionless")
@@ -100,11 +100,17 @@ def stillness_metrics(t: np.ndarray, theta: np.ndarray, quantum_rad: float,
                       window_s: float = STILLNESS_WINDOW_S) -> dict[str, float]:
     """Stillness from the encoder angle theta [rad] over a hold (t [s]): drift_rad, the
     largest |theta - theta(0)|, and window_velocity_rad_s, the largest |angle_velocity|
-    over ``window_s``; each with its floor (one count q [rad]; q / W [rad/s])."""
+    over W = ``window_s`` (the hold's span if shorter: window_s in the result); each with
+    its floor (one count q [rad]; q / W [rad/s])."""
     th = np.asarray(theta, float)
+    span = float(t[-1] - t[0]) if len(t) > 1 else 0.0
+    w = min(float(window_s), span)
+    if w <= 0:
+        raise ValueError("a hold of one sample has no stillness to read")
     return {"drift_rad": float(np.abs(th - th[0]).max()), "drift_rad_floor": float(quantum_rad),
-            "window_velocity_rad_s": float(np.abs(angle_velocity(t, th, window_s)).max()),
-            "window_velocity_rad_s_floor": angle_velocity_floor(quantum_rad, window_s)}
+            "window_velocity_rad_s": float(np.abs(angle_velocity(t, th, w)).max()),
+            "window_velocity_rad_s_floor": angle_velocity_floor(quantum_rad, w),
+            "window_s": w}
 
 
 def step_floors(t: np.ndarray, theta: np.ndarray, t_step: float, theta0: float,
