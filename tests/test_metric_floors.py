@@ -128,10 +128,12 @@ def test_overshoot_of_a_known_response_and_its_floor():
     assert m["overshoot"] > Q / d  # the reading passes the target by more than a count
     assert at_floor(m["overshoot"], f["overshoot_floor"])
     assert f["rest_jitter_rad"] == pytest.approx(float(np.std(theta[-1000:])), rel=0.3)
-    # perfect sensing: the floor is zero and a real overshoot shows
-    m = step_metrics(t, x, ts, th0, th0 + d)
-    assert step_floors(t, x, ts, th0, th0 + d, 0.0, m["settling_time_s"])["overshoot_floor"] \
-        < 1e-12
+    # perfect sensing: the floor is zero (no count, no noise: whatever moves at rest is the
+    # response's own) and a real overshoot shows
+    for y in (x, x + jitter):
+        m = step_metrics(t, y, ts, th0, th0 + d)
+        f = step_floors(t, y, ts, th0, th0 + d, 0.0, m["settling_time_s"], noisy=False)
+        assert f["overshoot_floor"] == 0.0 and f["steady_error_rad_floor"] == 0.0
 
 
 def test_hyd_step_overshoot_is_at_its_floor_with_the_encoder_and_real_without():
@@ -141,7 +143,7 @@ def test_hyd_step_overshoot_is_at_its_floor_with_the_encoder_and_real_without():
                                        plots=False).metrics
     # the true overshoot (ideal sensing) is under one count of the 0.1 rad step ...
     assert 0 < ideal["overshoot"] < Q / 0.1
-    assert ideal["overshoot_floor"] < 0.01 * ideal["overshoot"]  # no sensor, no floor
+    assert ideal["overshoot_floor"] == 0.0  # no sensor, no floor
     assert ideal["steady_error_rad_floor"] == 0.0
     # ... so with the encoder both steps read at their floor (one count + the rest jitter)
     for s in ("up", "down"):

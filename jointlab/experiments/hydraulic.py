@@ -434,13 +434,16 @@ def _step_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
     floors for the joint's encoder (``step_floors``: overshoot_floor, steady_error_rad_floor,
     rest_jitter_rad; without suffix the floor of the step whose metric is the worse)."""
     th0, d, ts = p["start_rad"], p["step_rad"], p["step_at_s"]
-    q = sensing_of(p).theta_quantum_rad
+    sp = sensing_of(p)
+    q = sp.theta_quantum_rad
+    # (the hydraulic plants add no noise of their own: the sensors' is all there is)
+    noisy = sp.theta_noise_rad > 0 or sp.theta_dot_noise_rad_s > 0 or sp.tau_noise_nm > 0
     per = {}
     for label, sign in (("up", 1.0), ("down", -1.0)):
         lg = logs[label]
         per[label] = step_metrics(lg["t"], lg["theta"], ts, th0, th0 + sign * d)
         per[label].update(step_floors(lg["t"], lg["theta"], ts, th0, th0 + sign * d, q,
-                                      per[label]["settling_time_s"]))
+                                      per[label]["settling_time_s"], noisy))
     m = {k: max(per["up"][k], per["down"][k]) for k in per["up"]}
     for k in per["up"]:  # a floor is that of the step whose metric is the worse one
         if k.endswith("_floor"):

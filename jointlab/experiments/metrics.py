@@ -114,8 +114,8 @@ def stillness_metrics(t: np.ndarray, theta: np.ndarray, quantum_rad: float,
 
 
 def step_floors(t: np.ndarray, theta: np.ndarray, t_step: float, theta0: float,
-                theta1: float, quantum_rad: float, settling_time_s: float = 0.0
-                ) -> dict[str, float]:
+                theta1: float, quantum_rad: float, settling_time_s: float = 0.0,
+                noisy: bool = True) -> dict[str, float]:
     """The floors of ``step_metrics``'s overshoot [-] and steady_error_rad [rad] for an
     angle read with a count of q = ``quantum_rad`` [rad].
 
@@ -126,8 +126,10 @@ def step_floors(t: np.ndarray, theta: np.ndarray, t_step: float, theta0: float,
     straight line (the jitter that sensor noise through the loop leaves, not the creep to
     theta1): over the last ``REST_FRACTION`` of
     the log after the step, and after ``settling_time_s`` [s] from the step (its samples
-    are correlated, so this is an upper estimate); steady_error_rad_floor: half a count (a
-    still joint reads its angle rounded); rest_jitter_rad: that std [rad]."""
+    are correlated, so this is an upper estimate), counted only when the sensors are
+    ``noisy`` (without noise any motion at rest is the response's own: no floor);
+    steady_error_rad_floor: half a count (a still joint reads its angle rounded);
+    rest_jitter_rad: that std [rad]."""
     m = t >= t_step
     x = np.asarray(theta, float)[m]
     tt = np.asarray(t, float)[m] - t_step
@@ -139,7 +141,7 @@ def step_floors(t: np.ndarray, theta: np.ndarray, t_step: float, theta0: float,
         jitter = float(np.std(xr - np.polyval(np.polyfit(tr - tr[0], xr, 1), tr - tr[0])))
     else:
         jitter = float("nan")
-    excursion = noise_max_floor(jitter, len(x))
+    excursion = noise_max_floor(jitter, len(x)) if noisy else 0.0
     return {"overshoot_floor": (float(quantum_rad) + excursion) / abs(theta1 - theta0),
             "steady_error_rad_floor": 0.5 * float(quantum_rad), "rest_jitter_rad": jitter}
 
