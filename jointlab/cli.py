@@ -316,7 +316,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "(a registered one or a model file FILE.json); repeatable")
     p.add_argument("--no-ideal", action="store_true",
                    help="leave out the claims' second column (every run again with "
-                        "--set sensing=ideal, without figures; with it a reproduce takes about 1.35x as long)")
+                        "--set sensing=ideal, without figures; with it a reproduce takes "
+                        "about 1.35x as long)")
     p.set_defaults(func=cmd_reproduce)
     for mod in SUBCOMMAND_MODULES:
         try:

@@ -47,7 +47,8 @@ def test_list_and_run_with_out(tmp_path, capsys):
 
 
 def test_reproduce_writes_report(tmp_path, capsys):
-    assert main(["reproduce", "--out", str(tmp_path), "-q"]) == 0
+    # (--no-ideal: the sensing=ideal column is tested on two runs in test_metric_floors.py)
+    assert main(["reproduce", "--out", str(tmp_path), "-q", "--no-ideal"]) == 0
     assert (tmp_path / "index.html").exists()
     claims = json.loads((tmp_path / "claims.json").read_text())
     # with the default realistic sensors these read the sensors' limits (docs/sensing.md):
