@@ -283,3 +283,23 @@ def test_arm_tbvc_contact_reports_the_moment_and_the_wrench_identity():
     assert m["contact_wrench_residual_nm"] < 1e-6  # tau_ext = J^T (F, M)
     assert m["contact_force_only_residual_nm"] > 10 * max(m["contact_wrench_residual_nm"],
                                                           1e-3)
+
+
+def test_drop_swing_is_read_from_the_angle_not_the_velocity_noise():
+    """The velocity sensor's noise (0.01 rad/s) reaches the 0.05 rad/s that ends a swing
+    within a drop's 20 s of samples; the angle's velocity over 20 ms (floor 0.0048 rad/s)
+    does not, so the swing time with the encoder is the true one (ideal sensing) within a
+    window, where the velocity sensor's ended at a noise spike."""
+    from jointlab.experiments.hydraulic import SWING_BELOW_RAD_S, SWING_WINDOW_S, swing_time
+    from jointlab.experiments.metrics import time_until_below
+
+    sets = {"duration_s": 6.0}
+    r = experiments.run_experiment("hyd-drop", sets, plots=False)
+    ideal = experiments.run_experiment("hyd-drop", sets | {"sensing": "ideal"}, plots=False)
+    assert abs(r.metrics["swing_time_s"] - ideal.metrics["swing_time_s"]) <= SWING_WINDOW_S
+    lg = r.logs["drop"]
+    by_velocity = time_until_below(lg["t"], lg["theta_dot"], SWING_BELOW_RAD_S)
+    assert by_velocity > ideal.metrics["swing_time_s"] + 0.1  # a noise spike
+    assert angle_velocity_floor(Q, SWING_WINDOW_S) < 0.2 * SWING_BELOW_RAD_S
+    assert swing_time(lg) == r.metrics["swing_time_s"]
+    assert r.metrics["peak_abs_torque_nm_floor"] > 0 == ideal.metrics["peak_abs_torque_nm_floor"]

@@ -28,7 +28,6 @@ from jointlab.experiments.metrics import (
     step_floors,
     step_metrics,
     stillness_metrics,
-    time_until_below,
 )
 from jointlab.experiments.spec import Case, Claim, Experiment, Param
 from jointlab.figures import (
@@ -219,19 +218,46 @@ def _drop_build(p: dict) -> list[Case]:
 SWING_BELOW_RAD_S = 0.05
 
 
+#: the window [s] of the encoder-angle velocity the swing time reads (``angle_velocity``):
+#: its floor, one count over it, 0.0048 rad/s, a tenth of SWING_BELOW_RAD_S
+SWING_WINDOW_S = 0.02
+
+
+def swing_time(lg: Log) -> float:
+    """Time [s] after which the encoder angle's velocity over SWING_WINDOW_S (at each
+    window's centre) stays below SWING_BELOW_RAD_S: as a lab reads the swing, from the
+    angle. (The velocity sensor's 0.01 rad/s noise reaches 0.05 rad/s in 20 s of samples:
+    read from it, the drop's swing ended at a noise spike, 1.715 s instead of 1.52.)"""
+    v = angle_velocity(lg["t"], lg["theta"], SWING_WINDOW_S)
+    k = len(lg) - len(v)
+    t = lg["t"]
+    mid = 0.5 * (t[:len(v)] + t[k:])
+    above = np.nonzero(np.abs(v) >= SWING_BELOW_RAD_S)[0]
+    if not above.size:
+        return 0.0
+    i = int(above[-1])
+    return float(mid[i] - t[0]) if i + 1 < len(v) else float(t[-1] - t[0])
+
+
 def _drop_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
     def one(lg: Log) -> tuple[float, float, float]:
-        return (float(np.abs(lg["tau"]).max()), time_until_below(lg["t"], lg["theta_dot"],
-                                                                   SWING_BELOW_RAD_S),
+        return (float(np.abs(lg["tau"]).max()), swing_time(lg),
                 float(np.abs(lg["theta_dot"]).max()))
 
     peak, swing, vmax = one(logs["drop"])
-    m = {"peak_abs_torque_nm": peak, "swing_time_s": swing, "peak_velocity_rad_s": vmax,
+    sp = sensing_of(p)
+    # the largest |tau| the load cell reads of nothing: its noise's largest draw over the
+    # run and half a count
+    tau_floor = (noise_max_floor(sp.tau_noise_nm, len(logs["drop"]))
+                 + 0.5 * sp.tau_quantum_nm)
+    m = {"peak_abs_torque_nm": peak, "peak_abs_torque_nm_floor": tau_floor,
+         "swing_time_s": swing, "peak_velocity_rad_s": vmax,
          "k_od_cancel": hydraulic_plant(p, perturbed=False).k_od_cancel(),
          "swing_dies_out": float(swing < p["duration_s"] - 0.5)}
     if "no_kod" in logs:
         peak0, swing0, _ = one(logs["no_kod"])
-        m.update(peak_torque_ratio=peak / peak0, swing_time_ratio=swing / max(swing0, 1e-9))
+        m.update(peak_torque_ratio=peak / peak0, peak_torque_ratio_floor=tau_floor / peak0,
+                 swing_time_ratio=swing / max(swing0, 1e-9))
     return m
 
 
@@ -240,7 +266,8 @@ def _swing_marks(p, logs, m, claim):
     def draw(ax):
         c = claim("swing_time_s")
         draw_bounds(ax["theta_dot"], -SWING_BELOW_RAD_S, SWING_BELOW_RAD_S,
-                    f"|theta_dot| < {SWING_BELOW_RAD_S:g} rad/s ends the swing")
+                    f"the angle's velocity over {SWING_WINDOW_S * 1e3:g} ms below "
+                    f"{SWING_BELOW_RAD_S:g} rad/s ends the swing")
         draw_claim(ax["theta_dot"], c, axis="x", text=f"claim: swing over by {c.hi:g} s")
     return draw
 
