@@ -33,7 +33,7 @@ from jointlab.control.tbvc import DEFAULT_KD_MAX, DEFAULT_OMEGA_EPS, KD_MAX_RANG
 from jointlab.disturbances import Sum
 from jointlab.errors import JointlabError
 from jointlab.experiments import register
-from jointlab.experiments.metrics import rms
+from jointlab.experiments.metrics import noise_max_floor, rms
 from jointlab.experiments.spec import Case, Claim, Experiment, Param
 from jointlab.figures import (
     case_colours,
@@ -202,12 +202,14 @@ def motion_metrics(p: dict, lg: Log, t_release: float = 0.0, mode: str | None = 
                    contact_force_n=float(force_on_hand(te[rest], p["lever_arm_m"]).mean()),
                    peak_contact_force_n=float(force_on_hand(te[t >= t_c], p["lever_arm_m"])
                                               .max()),
-                   contact_velocity_rad_s=float(np.abs(om[rest]).max()))
+                   contact_velocity_rad_s=float(np.abs(om[rest]).max()),
+                   contact_velocity_rad_s_floor=noise_max_floor(sigma, int(rest.sum())))
     else:
         out.update(contact_torque_nm=math.nan, gravity_torque_nm=math.nan,
                    contact_excess_torque_nm=math.nan, contact_torque_error_ratio=math.nan,
                    contact_force_n=math.nan,
-                   peak_contact_force_n=math.nan, contact_velocity_rad_s=math.nan)
+                   peak_contact_force_n=math.nan, contact_velocity_rad_s=math.nan,
+                   contact_velocity_rad_s_floor=math.nan)
     out["max_kd"] = float(kd_from_log(p, lg, mode).max())
     return out
 
