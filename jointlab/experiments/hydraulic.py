@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -81,7 +82,15 @@ def _backdrive_build(p: dict) -> list[Case]:
 def _backdrive_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
     lg = logs["backdrive"]
     lg = lg.window(1.0 / p["freq_hz"], np.inf)  # after the ease-in cycle
-    return {"rms_torque_nm": rms(lg["tau"]), "max_abs_torque_nm": float(np.abs(lg["tau"]).max()),
+    sp = sensing_of(p)
+    # floors: what the load cell reads of a zero torque (rms: the noise's std with the
+    # rounding's q / sqrt 12; max: its largest draw and half a count)
+    return {"rms_torque_nm": rms(lg["tau"]),
+            "rms_torque_nm_floor": math.hypot(sp.tau_noise_nm,
+                                              sp.tau_quantum_nm / math.sqrt(12.0)),
+            "max_abs_torque_nm": float(np.abs(lg["tau"]).max()),
+            "max_abs_torque_nm_floor": noise_max_floor(sp.tau_noise_nm, len(lg))
+            + 0.5 * sp.tau_quantum_nm,
             "rms_velocity_rad_s": rms(lg["theta_dot"]),
             "torque_per_velocity_nms_per_rad": -slope(lg["theta_dot"], lg["tau"])}
 
@@ -546,9 +555,18 @@ def _quintic_build(p: dict) -> list[Case]:
 def _quintic_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
     lg = logs["quintic"]
     err = lg["theta_ref"] - lg["theta"]
-    return {"max_tracking_error_rad": float(np.abs(err).max()), "rms_tracking_error_rad": rms(err),
+    sp = sensing_of(p)
+    # floors: the encoder's rounding (half a count; rms of a uniform rounding: q / sqrt 12);
+    # of tau_des - tau_ff, what the sensors' noise and rounding give through the gains
+    q = sp.theta_quantum_rad
+    return {"max_tracking_error_rad": float(np.abs(err).max()),
+            "max_tracking_error_rad_floor": 0.5 * q,
+            "rms_tracking_error_rad": rms(err),
+            "rms_tracking_error_rad_floor": q / math.sqrt(12.0),
             "max_abs_tau_ff_nm": float(np.abs(lg["tau_ff"]).max()),
-            "rms_tau_des_minus_ff_nm": rms(lg["tau_des"] - lg["tau_ff"])}
+            "rms_tau_des_minus_ff_nm": rms(lg["tau_des"] - lg["tau_ff"]),
+            "rms_tau_des_minus_ff_nm_floor": math.hypot(p["k_vel"] * sp.theta_dot_noise_rad_s,
+                                                        p["k_pos"] * q / math.sqrt(12.0))}
 
 
 register(hydraulic_experiment(
