@@ -172,7 +172,7 @@ def _hold_plot(p: dict, logs: dict[str, Log], m: dict, out: Path, name: str) -> 
         ax[0].plot(w["theta"][::k], w["tau_des"][::k], "o", color=colours[lab], ms=5,
                    mfc="none")
         ax[0].plot(w["theta"][::k], w["tau"][::k], ".", color=colours[lab], ms=2)
-        v = angle_velocity(w["t"], w["theta"])
+        v = angle_velocity(w["t"], w["theta"], m["stillness_window_s"])
         ax[1].plot(*envelope(w["t"][:len(v)] - p["settle_s"], v), color=colours[lab], lw=1.0)
     draw_claim(ax[1], get(name).claim("max_window_velocity_rad_s"), symmetric=True)
     drift = m["max_drift_rad"]
@@ -185,7 +185,7 @@ def _hold_plot(p: dict, logs: dict[str, Log], m: dict, out: Path, name: str) -> 
     ax[0].set_xlabel("theta [rad]")
     ax[0].set_ylabel("torque [N m]")
     ax[1].set_xlabel("t after release [s]")
-    ax[1].set_ylabel(f"encoder angle's velocity over {STILLNESS_WINDOW_S:g} s [rad/s]")
+    ax[1].set_ylabel(f"encoder angle's velocity over {m['stillness_window_s']:g} s [rad/s]")
     for a in ax:
         a.grid(alpha=0.3)
         a.legend(fontsize=6, loc="lower right")
