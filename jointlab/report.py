@@ -26,8 +26,9 @@ def metric_tables(metrics: dict, bounds: dict[str, tuple[float, float]] | None =
                   ) -> str:
     """The metrics as HTML: those of one case of an omega_des x tau_des grid (key
     ``<metric>_w<omega>_t<tau>``) as one table per metric (rows omega_des [rad/s], columns
-    tau_des [N m]), the others as one name/value table. A grid cell outside ``bounds``
-    ({metric: (lo, hi)}, a claim's) is marked."""
+    tau_des [N m]), the others as one name/value table (a value at its ``<metric>_floor``
+    marked "at floor"). A grid cell outside ``bounds`` ({metric: (lo, hi)}, a claim's) is
+    marked."""
     bounds = bounds or {}
     grids: dict[str, dict[tuple[float, float], object]] = {}
     plain = []
@@ -39,8 +40,13 @@ def metric_tables(metrics: dict, bounds: dict[str, tuple[float, float]] | None =
             plain.append((k, v))
     parts = []
     if plain:
-        rows = "".join(f"<tr><td>{html.escape(k)}</td><td>{_fmt(v)}</td></tr>"
-                       for k, v in plain)
+        from jointlab.experiments.metrics import at_floor
+
+        mark = ' <span class="floor">at floor</span>'
+        rows = "".join(
+            f"<tr><td>{html.escape(k)}</td><td>{_fmt(v)}"
+            f"{mark if at_floor(v, metrics.get(k + '_floor')) else ''}</td></tr>"
+            for k, v in plain)
         parts.append(f'<table class="metrics"><tr><th>metric</th><th>value</th></tr>'
                      f"{rows}</table>")
     for base, cells in grids.items():

@@ -191,6 +191,11 @@ def test_reproduce_shows_both_sensing_columns(tmp_path, monkeypatch):
     assert not sink["holds"] and not sink["holds_ideal"] and sink["as_expected_ideal"]
     page = (tmp_path / "index.html").read_text()
     assert "ours (sensing=ideal)" in page and "at floor" in page
+    from jointlab.report import metric_tables
+
+    table = metric_tables({"drift_rad": 1e-4, "drift_rad_floor": 2e-4, "other": 3.0,
+                           "other_floor": 1.0})
+    assert table.count("at floor") == 1 and "drift_rad</td><td>0.0001 <span" in table
     lines = rp.claim_summary(claims)
     assert lines[1] == "claims with sensing=ideal: 1 of 1 hold; 2 of 2 rows as expected"
     assert "at their sensor floor" in lines[2] and "max_window_velocity_rad_s" in lines[2]
