@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -15,8 +16,20 @@ from jointlab.experiments.hydraulic_common import (
     hydraulic_experiment,
     hydraulic_params,
     hydraulic_plant,
+    sensing_of,
 )
-from jointlab.experiments.metrics import rms, slope, step_metrics, time_until_below
+from jointlab.experiments.metrics import (
+    STILLNESS_WINDOW_S,
+    angle_velocity,
+    angle_velocity_floor,
+    at_floor,
+    noise_max_floor,
+    rms,
+    slope,
+    step_floors,
+    step_metrics,
+    stillness_metrics,
+)
 from jointlab.experiments.spec import Case, Claim, Experiment, Param
 from jointlab.figures import (
     case_colours,
@@ -69,7 +82,15 @@ def _backdrive_build(p: dict) -> list[Case]:
 def _backdrive_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
     lg = logs["backdrive"]
     lg = lg.window(1.0 / p["freq_hz"], np.inf)  # after the ease-in cycle
-    return {"rms_torque_nm": rms(lg["tau"]), "max_abs_torque_nm": float(np.abs(lg["tau"]).max()),
+    sp = sensing_of(p)
+    # floors: what the load cell reads of a zero torque (rms: the noise's std with the
+    # rounding's q / sqrt 12; max: its largest draw and half a count)
+    return {"rms_torque_nm": rms(lg["tau"]),
+            "rms_torque_nm_floor": math.hypot(sp.tau_noise_nm,
+                                              sp.tau_quantum_nm / math.sqrt(12.0)),
+            "max_abs_torque_nm": float(np.abs(lg["tau"]).max()),
+            "max_abs_torque_nm_floor": noise_max_floor(sp.tau_noise_nm, len(lg))
+            + 0.5 * sp.tau_quantum_nm,
             "rms_velocity_rad_s": rms(lg["theta_dot"]),
             "torque_per_velocity_nms_per_rad": -slope(lg["theta_dot"], lg["tau"])}
 
@@ -110,24 +131,35 @@ def _hold_build(p: dict) -> list[Case]:
 
 
 def _hold_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
-    vmax, drift, terr = 0.0, 0.0, 0.0
+    """The holds after release, worst over the positions: max_abs_velocity_rad_s, the
+    velocity sensor's largest reading (its floor: the velocity noise's largest draw);
+    stillness from the encoder angle as a lab reads it (``stillness_metrics``): the drift
+    over the hold (floor one count) and the velocity over STILLNESS_WINDOW_S (floor one
+    count over the window); max_torque_minus_desired_nm."""
+    sp = sensing_of(p)
+    vmax, drift, wvel, terr, n, win = 0.0, 0.0, 0.0, 0.0, 0, STILLNESS_WINDOW_S
     for lg in logs.values():
         w = lg.window(p["settle_s"], np.inf)
         vmax = max(vmax, float(np.abs(w["theta_dot"]).max()))
-        drift = max(drift, float(np.abs(w["theta"] - w["theta"][0]).max()))
+        still = stillness_metrics(w["t"], w["theta"], sp.theta_quantum_rad)
+        drift = max(drift, still["drift_rad"])
+        wvel = max(wvel, still["window_velocity_rad_s"])
+        win = min(win, still["window_s"])  # a hold shorter than the window: its span
         terr = max(terr, float(np.abs(w["tau"] - w["tau_des"]).max()))
-    return {"max_abs_velocity_rad_s": vmax, "max_drift_rad": drift,
+        n += len(w)
+    return {"max_abs_velocity_rad_s": vmax,
+            "max_abs_velocity_rad_s_floor": noise_max_floor(sp.theta_dot_noise_rad_s, n),
+            "max_drift_rad": drift, "max_drift_rad_floor": sp.theta_quantum_rad,
+            "max_window_velocity_rad_s": wvel,
+            "max_window_velocity_rad_s_floor": angle_velocity_floor(sp.theta_quantum_rad, win),
+            "stillness_window_s": win,
             "max_torque_minus_desired_nm": terr}
 
 
-#: one count of a 22-bit joint encoder [rad]: a drift below it is no result, only rounding
-ENCODER_COUNT_RAD = 2 * np.pi / 2**22
-
-
 def _hold_plot(p: dict, logs: dict[str, Log], m: dict, out: Path, name: str) -> list[Path]:
-    """Left: torque against angle (desired and measured); right: the velocity after release
-    against the claim's bound. The drift is written as a number (below one encoder count it
-    is floating-point rounding, not a result)."""
+    """Left: torque against angle (desired and measured); right: the encoder angle's
+    velocity over STILLNESS_WINDOW_S after release against the claim's bound. The drift is
+    written as a number, against its floor (one count of the joint's encoder)."""
     import matplotlib.pyplot as plt
 
     from jointlab.experiments import get
@@ -140,19 +172,20 @@ def _hold_plot(p: dict, logs: dict[str, Log], m: dict, out: Path, name: str) -> 
         ax[0].plot(w["theta"][::k], w["tau_des"][::k], "o", color=colours[lab], ms=5,
                    mfc="none")
         ax[0].plot(w["theta"][::k], w["tau"][::k], ".", color=colours[lab], ms=2)
-        ax[1].plot(*envelope(w["t"] - p["settle_s"], w["theta_dot"]), color=colours[lab],
-                   lw=1.0)
-    draw_claim(ax[1], get(name).claim("max_abs_velocity_rad_s"), symmetric=True)
+        v = angle_velocity(w["t"], w["theta"], m["stillness_window_s"])
+        ax[1].plot(*envelope(w["t"][:len(v)] - p["settle_s"], v), color=colours[lab], lw=1.0)
+    draw_claim(ax[1], get(name).claim("max_window_velocity_rad_s"), symmetric=True)
     drift = m["max_drift_rad"]
-    ax[1].set_title(f"max drift {drift:.2g} rad: below one 22-bit encoder count\n"
-                    f"({ENCODER_COUNT_RAD:.2g} rad), floating-point rounding only"
-                    if drift < ENCODER_COUNT_RAD else f"max drift {drift:.3g} rad", fontsize=8)
+    floor = m["max_drift_rad_floor"]
+    note = (f": at its floor, one encoder count ({floor:.2g} rad)"
+            if at_floor(drift, floor) and floor > 0 else "")
+    ax[1].set_title(f"max drift {drift:.3g} rad{note}", fontsize=8)
     ax[0].plot([], [], "ko", mfc="none", ms=5, label="tau_des (circles)")
     ax[0].plot([], [], "k.", label="tau measured (dots)")
     ax[0].set_xlabel("theta [rad]")
     ax[0].set_ylabel("torque [N m]")
     ax[1].set_xlabel("t after release [s]")
-    ax[1].set_ylabel("theta_dot [rad/s]")
+    ax[1].set_ylabel(f"encoder angle's velocity over {m['stillness_window_s']:g} s [rad/s]")
     for a in ax:
         a.grid(alpha=0.3)
         a.legend(fontsize=6, loc="lower right")
@@ -172,8 +205,8 @@ register(hydraulic_experiment(
         Param("settle_s", 0.5, "time the hand holds the limb before letting go [s]", 0.01, 10.0),
     )),
     _hold_build, _hold_metrics, _hold_plot,
-    (Claim("max_abs_velocity_rad_s", "the leg remains almost motionless (|theta_dot| < 0.01 "
-           "rad/s)", None, hi=0.01),),
+    (Claim("max_window_velocity_rad_s", "the leg remains almost motionless (|theta_dot| < "
+           "0.01 rad/s; we read the encoder angle's change over 0.1 s)", None, hi=0.01),),
     description="Each position: a hand holds the limb for settle_s, lets go, and we watch "
                 "hold_s seconds."))
 
@@ -194,19 +227,46 @@ def _drop_build(p: dict) -> list[Case]:
 SWING_BELOW_RAD_S = 0.05
 
 
+#: the window [s] of the encoder-angle velocity the swing time reads (``angle_velocity``):
+#: its floor, one count over it, 0.0048 rad/s, a tenth of SWING_BELOW_RAD_S
+SWING_WINDOW_S = 0.02
+
+
+def swing_time(lg: Log) -> float:
+    """Time [s] after which the encoder angle's velocity over SWING_WINDOW_S (at each
+    window's centre) stays below SWING_BELOW_RAD_S: as a lab reads the swing, from the
+    angle. (The velocity sensor's 0.01 rad/s noise reaches 0.05 rad/s in 20 s of samples:
+    read from it, the drop's swing ended at a noise spike, 1.715 s instead of 1.52.)"""
+    v = angle_velocity(lg["t"], lg["theta"], SWING_WINDOW_S)
+    k = len(lg) - len(v)
+    t = lg["t"]
+    mid = 0.5 * (t[:len(v)] + t[k:])
+    above = np.nonzero(np.abs(v) >= SWING_BELOW_RAD_S)[0]
+    if not above.size:
+        return 0.0
+    i = int(above[-1])
+    return float(mid[i] - t[0]) if i + 1 < len(v) else float(t[-1] - t[0])
+
+
 def _drop_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
     def one(lg: Log) -> tuple[float, float, float]:
-        return (float(np.abs(lg["tau"]).max()), time_until_below(lg["t"], lg["theta_dot"],
-                                                                   SWING_BELOW_RAD_S),
+        return (float(np.abs(lg["tau"]).max()), swing_time(lg),
                 float(np.abs(lg["theta_dot"]).max()))
 
     peak, swing, vmax = one(logs["drop"])
-    m = {"peak_abs_torque_nm": peak, "swing_time_s": swing, "peak_velocity_rad_s": vmax,
+    sp = sensing_of(p)
+    # the largest |tau| the load cell reads of nothing: its noise's largest draw over the
+    # run and half a count
+    tau_floor = (noise_max_floor(sp.tau_noise_nm, len(logs["drop"]))
+                 + 0.5 * sp.tau_quantum_nm)
+    m = {"peak_abs_torque_nm": peak, "peak_abs_torque_nm_floor": tau_floor,
+         "swing_time_s": swing, "peak_velocity_rad_s": vmax,
          "k_od_cancel": hydraulic_plant(p, perturbed=False).k_od_cancel(),
          "swing_dies_out": float(swing < p["duration_s"] - 0.5)}
     if "no_kod" in logs:
         peak0, swing0, _ = one(logs["no_kod"])
-        m.update(peak_torque_ratio=peak / peak0, swing_time_ratio=swing / max(swing0, 1e-9))
+        m.update(peak_torque_ratio=peak / peak0, peak_torque_ratio_floor=tau_floor / peak0,
+                 swing_time_ratio=swing / max(swing0, 1e-9))
     return m
 
 
@@ -215,7 +275,8 @@ def _swing_marks(p, logs, m, claim):
     def draw(ax):
         c = claim("swing_time_s")
         draw_bounds(ax["theta_dot"], -SWING_BELOW_RAD_S, SWING_BELOW_RAD_S,
-                    f"|theta_dot| < {SWING_BELOW_RAD_S:g} rad/s ends the swing")
+                    f"the angle's velocity over {SWING_WINDOW_S * 1e3:g} ms below "
+                    f"{SWING_BELOW_RAD_S:g} rad/s ends the swing")
         draw_claim(ax["theta_dot"], c, axis="x", text=f"claim: swing over by {c.hi:g} s")
     return draw
 
@@ -270,8 +331,13 @@ def _push_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
     below = np.nonzero(tail < abs(vpk) / np.e)[0]
     tau_decay = float(after["t"][i_pk + below[0]] - after["t"][i_pk]) if below.size else np.inf
     th = lg["theta"]
+    # final_velocity_rad_s: one sample of the velocity sensor (floor: its noise's largest
+    # draw, ``noise_max_floor`` of one sample, 2.8 std)
     return {"peak_velocity_rad_s": vpk, "velocity_decay_time_s": tau_decay,
-            "final_velocity_rad_s": float(v[-1]), "travel_rad": float(th[-1] - th[0]),
+            "final_velocity_rad_s": float(v[-1]),
+            "final_velocity_rad_s_floor": noise_max_floor(
+                sensing_of(p).theta_dot_noise_rad_s, 1),
+            "travel_rad": float(th[-1] - th[0]),
             "min_theta_rad": float(th.min()), "max_theta_rad": float(th.max())}
 
 
@@ -400,12 +466,25 @@ def _step_build(p: dict) -> list[Case]:
 
 
 def _step_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
+    """``step_metrics`` of the up and down steps (their worse without suffix) and their
+    floors for the joint's encoder (``step_floors``: overshoot_floor, steady_error_rad_floor,
+    rest_jitter_rad; without suffix the floor of the step whose metric is the worse)."""
     th0, d, ts = p["start_rad"], p["step_rad"], p["step_at_s"]
+    sp = sensing_of(p)
+    q = sp.theta_quantum_rad
+    # (the hydraulic plants add no noise of their own: the sensors' is all there is)
+    noisy = sp.theta_noise_rad > 0 or sp.theta_dot_noise_rad_s > 0 or sp.tau_noise_nm > 0
     per = {}
     for label, sign in (("up", 1.0), ("down", -1.0)):
         lg = logs[label]
         per[label] = step_metrics(lg["t"], lg["theta"], ts, th0, th0 + sign * d)
+        per[label].update(step_floors(lg["t"], lg["theta"], ts, th0, th0 + sign * d, q,
+                                      per[label]["settling_time_s"], noisy))
     m = {k: max(per["up"][k], per["down"][k]) for k in per["up"]}
+    for k in per["up"]:  # a floor is that of the step whose metric is the worse one
+        if k.endswith("_floor"):
+            base = k.removesuffix("_floor")
+            m[k] = per["up" if per["up"][base] >= per["down"][base] else "down"][k]
     for label in per:
         m.update({f"{k}_{label}": v for k, v in per[label].items()})
     return m
@@ -476,9 +555,18 @@ def _quintic_build(p: dict) -> list[Case]:
 def _quintic_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
     lg = logs["quintic"]
     err = lg["theta_ref"] - lg["theta"]
-    return {"max_tracking_error_rad": float(np.abs(err).max()), "rms_tracking_error_rad": rms(err),
+    sp = sensing_of(p)
+    # floors: the encoder's rounding (half a count; rms of a uniform rounding: q / sqrt 12);
+    # of tau_des - tau_ff, what the sensors' noise and rounding give through the gains
+    q = sp.theta_quantum_rad
+    return {"max_tracking_error_rad": float(np.abs(err).max()),
+            "max_tracking_error_rad_floor": 0.5 * q,
+            "rms_tracking_error_rad": rms(err),
+            "rms_tracking_error_rad_floor": q / math.sqrt(12.0),
             "max_abs_tau_ff_nm": float(np.abs(lg["tau_ff"]).max()),
-            "rms_tau_des_minus_ff_nm": rms(lg["tau_des"] - lg["tau_ff"])}
+            "rms_tau_des_minus_ff_nm": rms(lg["tau_des"] - lg["tau_ff"]),
+            "rms_tau_des_minus_ff_nm_floor": math.hypot(p["k_vel"] * sp.theta_dot_noise_rad_s,
+                                                        p["k_pos"] * q / math.sqrt(12.0))}
 
 
 register(hydraulic_experiment(

@@ -33,7 +33,7 @@ from jointlab.control.tbvc import DEFAULT_KD_MAX, DEFAULT_OMEGA_EPS, KD_MAX_RANG
 from jointlab.disturbances import Sum
 from jointlab.errors import JointlabError
 from jointlab.experiments import register
-from jointlab.experiments.metrics import rms
+from jointlab.experiments.metrics import noise_max_floor, rms
 from jointlab.experiments.spec import Case, Claim, Experiment, Param
 from jointlab.figures import (
     case_colours,
@@ -185,8 +185,11 @@ def motion_metrics(p: dict, lg: Log, t_release: float = 0.0, mode: str | None = 
     t_c = float(t[after[0]]) if after.size else math.nan
     m = (t >= t_release + FREE_SKIP_S) & (t < (t_c if after.size else t[-1]))
     err = rms(om[m] - w) if m.any() else math.nan
+    # the floor of the error: the velocity sensor's noise alone (its rms is its std)
+    sigma = build_plant(p).sensing.theta_dot_noise_rad_s
     out = {"velocity_rms_error_rad_s": err, "velocity_rms_error_rel": err / abs(w),
-           "contact_time_s": t_c}
+           "velocity_rms_error_rad_s_floor": sigma,
+           "velocity_rms_error_rel_floor": sigma / abs(w), "contact_time_s": t_c}
     rest = (t >= t_c + SETTLE_S) if after.size else np.zeros_like(t, dtype=bool)
     if rest.sum() > 10:
         plant = build_plant(p)
@@ -199,12 +202,14 @@ def motion_metrics(p: dict, lg: Log, t_release: float = 0.0, mode: str | None = 
                    contact_force_n=float(force_on_hand(te[rest], p["lever_arm_m"]).mean()),
                    peak_contact_force_n=float(force_on_hand(te[t >= t_c], p["lever_arm_m"])
                                               .max()),
-                   contact_velocity_rad_s=float(np.abs(om[rest]).max()))
+                   contact_velocity_rad_s=float(np.abs(om[rest]).max()),
+                   contact_velocity_rad_s_floor=noise_max_floor(sigma, int(rest.sum())))
     else:
         out.update(contact_torque_nm=math.nan, gravity_torque_nm=math.nan,
                    contact_excess_torque_nm=math.nan, contact_torque_error_ratio=math.nan,
                    contact_force_n=math.nan,
-                   peak_contact_force_n=math.nan, contact_velocity_rad_s=math.nan)
+                   peak_contact_force_n=math.nan, contact_velocity_rad_s=math.nan,
+                   contact_velocity_rad_s_floor=math.nan)
     out["max_kd"] = float(kd_from_log(p, lg, mode).max())
     return out
 
@@ -220,6 +225,10 @@ def _combine(per: dict[str, dict], p: dict) -> dict[str, float]:
     out = {k: worst(k) for k in ("velocity_rms_error_rad_s", "velocity_rms_error_rel",
                                  "peak_contact_force_n", "contact_force_n", "max_kd",
                                  "contact_torque_error_ratio")}
+    for k in ("velocity_rms_error_rad_s", "velocity_rms_error_rel"):  # the worse case's floor
+        if not math.isnan(out[k]):
+            worse = int(np.argmax([v[k] for v in vals]))
+            out[f"{k}_floor"] = vals[worse][f"{k}_floor"]
     if len(per) == 1:
         out.update(next(iter(per.values())))
     else:
