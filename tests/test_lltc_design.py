@@ -9,10 +9,12 @@ from jointlab.errors import JointlabError
 from jointlab.limbs.actuators import ElectricActuator, actuator_map
 from jointlab.limbs.control import electric_loop
 from jointlab.limbs.lltc_design import (
+    DM_MIN_PERIODS,
     GM_MIN_DB,
     PM_MIN_DEG,
     elbow_scaled,
     inertia_range,
+    loop_design_margins,
     worst_margins,
 )
 from jointlab.limbs.robots import load_robot
@@ -32,23 +34,25 @@ def test_every_arm_joint_meets_the_margins_with_its_record_gains(arm):
         assert isinstance(a, ElectricActuator) and a.lltc is not None, name
         lp = electric_loop(a, a.params.dt)
         assert (lp.kp, lp.ki, lp.kdt) == a.lltc
-        gm, pm, _ = worst_margins(a.params, rng, lp)
-        assert gm >= GM_MIN_DB and pm >= PM_MIN_DEG, (name, gm, pm)
+        d = loop_design_margins(a.params, rng, lp)  # friction removed, the delay in
+        assert d.gm_db >= GM_MIN_DB and d.pm_deg >= PM_MIN_DEG, (name, d)
+        assert d.dm_s >= DM_MIN_PERIODS * a.params.dt, (name, d)
         src = robot.record.actuators[name].lltc_source  # type: ignore[union-attr]
-        assert src.startswith("designed by jointlab tune's margins")
-        assert f"GM {gm:.1f} dB PM {pm:.1f} deg" in src, src
+        assert src.startswith("designed by jointlab.limbs.lltc_design")
+        assert f"{rng[0]:.4g} .. {rng[1]:.4g} kg m^2" in src, src
 
 
 def test_the_elbow_scaled_gains_miss_the_margins(arm):
-    """The design is needed: the elbow's own tuned LLTC has ~1 dB of gain margin (docs/tuning.md)
-    and the shoulders' scaled copies are unstable in the linear model."""
+    """The design is needed: with the sensing delay the elbow's own default LLTC is unstable
+    with friction removed (negative margins, docs/limbs.md), and the shoulders' scaled copies
+    miss the phase margin."""
     robot, ranges = arm
     elbow = robot.joints.index("ArmL5_Elb1")
     a = robot.actuators[elbow]
     gm, pm, _ = worst_margins(a.params, ranges[elbow], elbow_scaled(a.params))  # type: ignore
-    assert gm < 2.0 and pm < 10.0
+    assert gm < 0.0 and pm < 0.0
     a0 = robot.actuators[0]
-    assert worst_margins(a0.params, ranges[0], elbow_scaled(a0.params))[0] < GM_MIN_DB  # type: ignore
+    assert worst_margins(a0.params, ranges[0], elbow_scaled(a0.params))[1] < PM_MIN_DEG  # type: ignore
 
 
 def test_inertia_range_brackets_the_single_joint_pose(arm):

@@ -404,12 +404,22 @@ def to_urdf(rec: dict) -> str:
     return "\n".join(out) + "\n"
 
 
-def with_lltc(rec: dict, urdf_text: str) -> dict:
-    """The record with each electric joint's own LLTC gains, designed by the margins of
-    ``jointlab tune`` (``limbs.lltc_design``: the joint alone, the others locked, its link
-    inertia over random configurations inside the limits)."""
+def with_lltc(rec: dict, urdf_text: str,
+              gains: dict[str, tuple[float, float, float]] | None = None) -> dict:
+    """The record with each electric joint's own LLTC gains, designed by
+    ``limbs.lltc_design`` (the joint alone, the others locked, its link inertia over random
+    configurations inside the limits with and without the payload, friction removed, the
+    sensing delay in). ``gains``: {joint: (kp, ki, kdt)} to write instead of designing them
+    (``check`` checks those against the design to its stated tolerances)."""
     from jointlab.limbs.actuators import ElectricActuator, actuator_of
-    from jointlab.limbs.lltc_design import GM_MIN_DB, PM_MIN_DEG, design_lltc, inertia_range
+    from jointlab.limbs.lltc_design import (
+        DM_MIN_PERIODS,
+        GM_MIN_DB,
+        PAYLOAD_KG,
+        PM_MIN_DEG,
+        design_lltc,
+        inertia_range,
+    )
     from jointlab.limbs.models import parse_actuator_map
     names = [j["name"] for j in rec["joints"]]
     specs = parse_actuator_map(rec["actuators"], tuple(names))
@@ -418,23 +428,58 @@ def with_lltc(rec: dict, urdf_text: str) -> dict:
         a = actuator_of(specs[name])
         entry = dict(rec["actuators"][name])
         if isinstance(a, ElectricActuator):
-            d = design_lltc(a.params, (lo, hi))
+            if gains is None:
+                d = design_lltc(a.params, (lo, hi))
+                kp, ki, kdt = d.kp, d.ki, d.kdt
+            else:
+                kp, ki, kdt = gains[name]
             entry["lltc"] = {
-                "kp_a_per_nm": float(d.kp), "ki_a_per_nms": float(d.ki),
-                "kdt_as_per_nm": float(d.kdt),
-                "source": f"designed by jointlab tune's margins (GM >= {GM_MIN_DB:g} dB, PM >= "
-                          f"{PM_MIN_DEG:g} deg, the joint alone with link inertia {lo:.4g} .. "
-                          f"{hi:.4g} kg m^2): GM {d.gm_db:.1f} dB PM {d.pm_deg:.1f} deg, "
-                          f"crossover {d.crossover_hz:.1f} Hz"}
+                "kp_a_per_nm": float(kp), "ki_a_per_nms": float(ki),
+                "kdt_as_per_nm": float(kdt),
+                "source": f"designed by jointlab.limbs.lltc_design (the largest ki with max |S| "
+                          f"<= 1.8, max |T| <= 1.25 and the delay small-gain index <= 1 for "
+                          f"2.5 periods; required GM >= {GM_MIN_DB:g} dB, PM >= "
+                          f"{PM_MIN_DEG:g} deg, delay margin >= {DM_MIN_PERIODS:g} periods): the "
+                          f"joint alone with link inertia {lo:.4g} .. {hi:.4g} kg m^2 (payload "
+                          f"{PAYLOAD_KG[0]:g} .. {PAYLOAD_KG[1]:g} kg), Coulomb friction "
+                          f"removed, the one-period sensing delay in; margins: docs/limbs.md"}
         acts[name] = entry
     return {**rec, "actuators": acts}
 
 
-def outputs() -> dict[str, str]:
-    """File name -> text of every shipped model file."""
+def committed_lltc() -> dict[str, tuple[float, float, float]]:
+    """The LLTC gains of the committed arm record: {joint: (kp, ki, kdt)}."""
+    rec = json.loads((HERE / "armar6_arm.json").read_text(encoding="utf-8"))
+    return {n: (e["lltc"]["kp_a_per_nm"], e["lltc"]["ki_a_per_nms"], e["lltc"]["kdt_as_per_nm"])
+            for n, e in rec["actuators"].items() if "lltc" in e}
+
+
+def check_lltc(gains: dict[str, tuple[float, float, float]] | None = None) -> list[str]:
+    """What is wrong with the arm's LLTC gains (default: the committed ones) as the design's
+    answer, per joint (``lltc_design.check_design``: the margins, the constraint at its
+    bound, no better neighbouring shape); empty: they are the derivation on this machine."""
+    from jointlab.limbs.actuators import ElectricActuator, actuator_of
+    from jointlab.limbs.lltc_design import check_design, inertia_range, limb_problem
+    from jointlab.limbs.models import parse_actuator_map
+    gains = committed_lltc() if gains is None else gains
+    arm = arm_record()
+    names = [j["name"] for j in arm["joints"]]
+    specs = parse_actuator_map(arm["actuators"], tuple(names))
+    out = []
+    for name, rng in zip(names, inertia_range(to_urdf(arm)), strict=True):
+        a = actuator_of(specs[name])
+        if isinstance(a, ElectricActuator):
+            out += [f"{name}: {m}" for m in check_design(limb_problem(a.params, rng),
+                                                         *gains[name])]
+    return out
+
+
+def outputs(lltc: dict[str, tuple[float, float, float]] | None = None) -> dict[str, str]:
+    """File name -> text of every shipped model file (``lltc``: the arm's LLTC gains to
+    write instead of designing them, see ``with_lltc``)."""
     files = {}
     arm = arm_record()
-    for rec in (with_lltc(arm, to_urdf(arm)), leg_record()):
+    for rec in (with_lltc(arm, to_urdf(arm), lltc), leg_record()):
         files[rec["urdf"]] = to_urdf(rec)
         files[rec["urdf"].replace(".urdf", ".json")] = json.dumps(rec, indent=1) + "\n"
     return files
@@ -444,14 +489,16 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--check", action="store_true", help="only compare, write nothing")
     args = ap.parse_args(argv)
-    stale = [n for n, t in outputs().items()
-             if not (HERE / n).exists() or (HERE / n).read_text(encoding="utf-8") != t]
-    if args.check:
-        print("stale: " + ", ".join(stale) if stale else "up to date")
-        return 1 if stale else 0
-    for name, text in outputs().items():
+    if args.check:  # the committed LLTC gains checked to the design's tolerances
+        stale = [n for n, t in outputs(committed_lltc()).items()
+                 if not (HERE / n).exists() or (HERE / n).read_text(encoding="utf-8") != t]
+        wrong = check_lltc()
+        print("stale: " + ", ".join(stale + wrong) if stale or wrong else "up to date")
+        return 1 if stale or wrong else 0
+    files = outputs()
+    for name, text in files.items():
         write_text(HERE / name, text)
-    print(f"wrote {len(outputs())} files")
+    print(f"wrote {len(files)} files")
     return 0
 
 
