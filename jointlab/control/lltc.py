@@ -37,6 +37,14 @@ DEFAULT_KI_A_PER_NMS = 16.0
 DEFAULT_KD_REF_NMS_PER_RAD = 1.5
 DEFAULT_KDT_AS_PER_NM = 1e-3
 DEFAULT_RATE_FILTER_HZ = 100.0
+#: The elbow's LLTC robust by design (``limbs.lltc_design.elbow_problem``, checked by
+#: tests/test_electric_margins.py): GM >= 6 dB, PM >= 45 deg and a delay margin >= 2 periods
+#: with the one-period sensing delay, the Coulomb terms removed, the forearm with and
+#: without the 10 kg payload and on the hand. Not the default: the gear mode and the delay
+#: hold kp near 0 and ki at 4.7, and TBVC's velocity claims fail with it (docs/electric.md)
+ROBUST_KP_A_PER_NM = 0.0009229770540917073
+ROBUST_KI_A_PER_NMS = 4.696965373533676
+ROBUST_KDT_AS_PER_NM = 0.0004048543643956286
 #: 1 / (N k_t) of electric-armar6 [A/(N m)]
 DEFAULT_KFF_A_PER_NM = 1.0 / (160.0 * 0.07)
 #: allowed kp [A/(N m)], ki [A/(N m s)], kd_ref [N m s/rad], kdt [A s/(N m)] (the block and
