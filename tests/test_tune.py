@@ -153,9 +153,11 @@ def test_electric_gain_margin_predicts_where_the_torque_loop_rings():
     simulated torque is quiet, at 1.5x it rings. (The forearm, undamped at k_d ~ 0, meets the
     hand within 0.5 s; at rest on it the loop is not the one linearised in motion, and the
     simulated limit lies between 1.0x and 1.4x the predicted kp.)"""
-    c = _case({"kdt": 0.0})
+    # ideal sensors, no delay in the margins' loop (with it the default is unstable,
+    # tests/test_electric_margins.py)
+    c = _case({"kdt": 0.0, "sensing": "ideal"})
     assert tbvc_margins(c.plant, c.controller, 0.0)["torque_loop_gain_margin_db"] < 0.0
-    c = _case()
+    c = _case({"sensing": "ideal"})
     gm = tbvc_margins(c.plant, c.controller, 0.0)["torque_loop_gain_margin_db"]
     assert 0.0 < gm < 3.0
     a = 10 ** (gm / 20)  # kp x a puts the loop at the stability limit
@@ -185,12 +187,15 @@ def test_electric_plant_linearisation_matches_a_step_of_the_core():
 
 def test_electric_spec_is_met_in_a_fresh_simulation_with_its_margins(tmp_path, capsys):
     path = tmp_path / "lltc.json"
+    # ideal sensors: with the one-period delay this spec is not reachable within the margins
+    # (docs/tuning.md, "The electric joint's margins")
     rc = main(["tune", "tbvc-torque", "--spec", "velocity_rms_error_rel<=0.02",
-               "--spec", "contact_torque_error_ratio<=0.5", "--out", str(path)])
+               "--spec", "contact_torque_error_ratio<=0.5", "--set", "sensing=ideal",
+               "--out", str(path)])
     assert rc == 0, capsys.readouterr().out
     doc = read_gains(path)
     assert set(doc["tuned"]) == {"kp", "ki", "kdt", "kd_ref", "kd_max"}
-    sets = apply_gains("tbvc-torque", {}, path)
+    sets = apply_gains("tbvc-torque", {"sensing": "ideal"}, path)
     res = experiments.run_experiment("tbvc-torque", sets, plots=False)
     assert res.metrics["velocity_rms_error_rel"] <= 0.02
     assert res.metrics["contact_torque_error_ratio"] <= 0.5
@@ -200,7 +205,7 @@ def test_electric_spec_is_met_in_a_fresh_simulation_with_its_margins(tmp_path, c
     m = tbvc_margins(c.plant, c.controller, kd_lo)
     assert m["torque_loop_gain_margin_db"] >= 6.0
     assert m["torque_loop_phase_margin_deg"] >= 45.0
-    assert m == pytest.approx(doc["margins"])
+    assert {k: m[k] for k in doc["margins"]} == pytest.approx(doc["margins"])
     # the cap leaves TBVC the k_d it needs: max tau_des / omega_des
     assert doc["gains"]["kd_max"]["value"] >= max(built.params["tau_des"]) / 0.3
 

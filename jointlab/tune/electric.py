@@ -29,10 +29,12 @@ and the velocity path k_d omega in one SISO loop) and at the sensor (the seen to
 angle and velocity paths closed). The margins (``tune.freq``: gain, phase, delay, modulus)
 come from the frequency response L(e^{j w dt}) = -K(z) P(z), P the 3 measurements' response
 to the current set point (with z^-delay), K the controller's; ``closed_loop_stable`` from the
-eigenvalues of the whole loop. The gravity compensation is left out of the loop (it cancels
-the plant's gravity spring, so with it the loop touches -1 at DC, the forearm's neutral
+eigenvalues of the whole loop. The gravity compensation cancels the plant's gravity
+spring (with the model's slope in the loop, the loop touches -1 at DC, the forearm's neutral
 angle, whatever the gains; ``margins.py`` leaves K_od out of the hydraulic torque loop
-alike); the plant's own gravity spring stays in.
+alike): the default conditions leave both out, the forearm floating (``gravity=False``);
+with the spring in and the compensation out, the forearm's 0.6 Hz pendulum, damped by the
+viscous friction alone, would sit in the torque loop, which it does not when compensated.
 """
 
 from __future__ import annotations
@@ -346,17 +348,20 @@ def tbvc_margins(plant: ElectricArmar6, ctrl: TBVC, kd_lo: float,
                  ) -> dict[str, float]:
     """Worst margins (``KEYS``) of TBVC's loop over k_d in [kd_lo, kd_max] [N m s/rad]
     (``KD_POINTS`` values, geometric) with the plant's sensing delay, on the plant in motion
-    and with the Coulomb terms removed (``conditions``: others). torque_loop_* is the worst
+    and with the Coulomb terms removed, the forearm floating as under its gravity
+    compensation (``conditions``: others). torque_loop_* is the worst
     of both break points; closed_loop_stable is 1 when no k_d and no condition gives a
     closed-loop pole beyond 1 + ``MARGINAL``."""
-    conds = (IN_MOTION, FRICTION_REMOVED) if conditions is None else conditions
+    conds = (IN_MOTION_FLOATING, FRICTION_REMOVED_FLOATING) if conditions is None \
+        else conditions
     lo = min(max(kd_lo, 1e-6), ctrl.kd_max)
     k_ds = tuple(float(k) for k in np.geomspace(lo, ctrl.kd_max, KD_POINTS))
     return margins_over(plant._p, ctrl.loop, conds, k_ds, sensing_delay(plant), theta_op)
 
 
 def lltc_margins(plant: ElectricArmar6, lp: PITorqueLoop,
-                 conditions: tuple[Condition, ...] = (IN_MOTION, FRICTION_REMOVED),
+                 conditions: tuple[Condition, ...] = (IN_MOTION_FLOATING,
+                                                      FRICTION_REMOVED_FLOATING),
                  k_ds: tuple[float, ...] = (0.0,), delay: int | None = None
                  ) -> dict[str, float]:
     """The margins (``KEYS``) of the LLTC ``lp`` alone (k_d values ``k_ds``) on ``plant``
