@@ -3,7 +3,7 @@
 The loop L(e^{j w dt}) (negative feedback: the closed loop is 1 / (1 + L)) is given as a
 function of the angular frequency w [rad/s]; it is evaluated on a dense logarithmic grid
 from ``F_MIN_HZ`` to the Nyquist frequency (included) and every crossing the grid brackets
-is refined by Brent's method on the response itself. Where ``jointlab.margins`` takes the
+is located between its grid points (linear in log w) and the response evaluated there. Where ``jointlab.margins`` takes the
 crossings as roots of polynomials (exact, but a loop whose pole and zero at z = 1 cancel to
 the last bit, e.g. a free link's angle, turns its DC phase crossing on or off with that bit),
 the grid starts above DC: what happens below ``F_MIN_HZ`` (1e-8 of the joint's modes away) is
@@ -35,7 +35,6 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import brentq
 
 #: lowest grid frequency [Hz] and the grid's size (points per decade ~ N_GRID / 4.7 for a
 #: 1 kHz loop)
@@ -73,13 +72,11 @@ class Margins:
                 f"{prefix}_modulus_margin": self.modulus_margin}
 
 
-def _refine(f: Callable[[float], float], a: float, b: float) -> float:
-    fa, fb = f(a), f(b)
-    if fa == 0.0:
-        return a
-    if fb == 0.0 or not (fa * fb < 0.0):
-        return b
-    return float(brentq(f, a, b, xtol=1e-12 * b, rtol=1e-15, maxiter=100))
+def _cross(fa: float, fb: float, a: float, b: float) -> float:
+    """Where f crosses 0 between the grid points a < b [rad/s] (f(a) = fa, f(b) = fb of
+    opposite signs): linear in log w (a continuous function of fa, fb)."""
+    t = fa / (fa - fb) if fa != fb else 0.5
+    return float(math.exp(math.log(a) + t * (math.log(b) - math.log(a))))
 
 
 def margins(resp: Response, dt: float, w: np.ndarray | None = None,
@@ -99,7 +96,7 @@ def margins(resp: Response, dt: float, w: np.ndarray | None = None,
     lg = np.log(np.abs(L))
     pm, wc, dm = math.inf, math.nan, math.inf
     for i in np.nonzero(np.sign(lg[:-1]) != np.sign(lg[1:]))[0]:
-        x = _refine(lambda v: math.log(abs(at(v))), w[i], w[i + 1])
+        x = _cross(lg[i], lg[i + 1], w[i], w[i + 1])
         v = at(x)
         lag = (math.degrees(math.atan2(v.imag, v.real)) + 180.0) % 360.0
         p = min(lag, 360.0 - lag)  # the angle between L and -1, either way
@@ -110,7 +107,7 @@ def margins(resp: Response, dt: float, w: np.ndarray | None = None,
     gm = math.inf
     im = L.imag
     for i in np.nonzero(np.sign(im[:-1]) != np.sign(im[1:]))[0]:
-        x = _refine(lambda v: at(v).imag, w[i], w[i + 1])
+        x = _cross(im[i], im[i + 1], w[i], w[i + 1])
         v = at(x)
         if v.real < 0.0:
             gm = min(gm, abs(20.0 * math.log10(abs(v))))
