@@ -2,12 +2,13 @@
 
 The loop L(e^{j w dt}) (negative feedback: the closed loop is 1 / (1 + L)) is given as a
 function of the angular frequency w [rad/s]; it is evaluated on a dense logarithmic grid
-from ``F_MIN_HZ`` to the Nyquist frequency (included) and every crossing the grid brackets
-is located between its grid points (linear in log w) and the response evaluated there. Where ``jointlab.margins`` takes the
-crossings as roots of polynomials (exact, but a loop whose pole and zero at z = 1 cancel to
-the last bit, e.g. a free link's angle, turns its DC phase crossing on or off with that bit),
-the grid starts above DC: what happens below ``F_MIN_HZ`` (1e-8 of the joint's modes away) is
-left out, and every number is a continuous function of the loop where its crossing exists.
+from ``F_MIN_HZ`` to the Nyquist frequency (included); every crossing the grid brackets is
+located between its grid points (linear in log w) and the response evaluated there. Where
+``jointlab.margins`` takes the crossings as roots of polynomials (exact, but a loop whose
+pole and zero at z = 1 cancel to the last bit, e.g. a free link's angle, turns its DC phase
+crossing on or off with that bit), the grid starts above DC: what happens below ``F_MIN_HZ``
+is left out, and every number is a continuous function of the loop where its crossing
+exists.
 
 * gain margin [dB]: the smallest |20 log10 |L|| over the phase crossings (Im L = 0, Re L <
   0; the Nyquist frequency counted): how far the loop gain may move, up or down, before the
