@@ -30,7 +30,7 @@ shape (the integral time TI = kp / ki and the rate ratio kdt / kp) the loop gain
 until the constraint index first reaches 1 (a scan, then Brent's method: a root of a
 continuous function); the shape maximising ki is found by Nelder-Mead in log coordinates
 from a fixed start (deterministic; a plant 1e-9 away moves the gains by ~1e-9 where the
-maximiser is unique, tests/test_lltc_robust.py).
+maximiser is unique, tests/test_electric_margins.py).
 """
 
 from __future__ import annotations

@@ -40,7 +40,7 @@ viscous friction alone, would sit in the torque loop, which it does not when com
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
@@ -370,15 +370,10 @@ def lltc_margins(plant: ElectricArmar6, lp: PITorqueLoop,
     return margins_over(plant._p, lp, conditions, k_ds, d)
 
 
-def with_loop(ctrl: TBVC, **gains: float) -> TBVC:
-    """``ctrl`` with its LLTC's gains replaced (kp, ki, kdt, kd_ref ...)."""
-    return replace(ctrl, loop=replace(ctrl.loop, **gains))
-
-
-__all__ = ["BREAKS", "Condition", "FRICTION_REMOVED", "IN_MOTION", "KD_POINTS", "KEYS",
+__all__ = ["BREAKS", "Condition", "FRICTION_REMOVED", "FRICTION_REMOVED_FLOATING", "IN_MOTION",
+           "IN_MOTION_FLOATING", "KD_POINTS", "KEYS",
            "PlantResponse", "array_matrices", "closed_loop", "condition_array",
            "condition_matrices", "controller_matrices", "controller_response",
            "controller_response_ss",
            "lltc_margins", "loop_margins", "loop_responses", "margins_over",
-           "plant_matrices", "plant_response", "sensing_delay", "stable", "tbvc_margins",
-           "with_loop"]
+           "plant_matrices", "plant_response", "sensing_delay", "stable", "tbvc_margins"]
