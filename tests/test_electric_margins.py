@@ -163,3 +163,22 @@ def test_ideal_sensing_has_no_delay_in_the_loop():
     assert te.sensing_delay(ElectricArmar6(replace(ElectricJointParams(),
                                                    sensing=SensingParams.ideal()))) == 0
     assert te.sensing_delay(ElectricArmar6()) == 1
+
+
+def test_tune_judges_the_tbvc_gains_on_the_loop_with_the_delay():
+    """``jointlab tune``'s margins for a TBVC experiment are this model's: the delay and
+    modulus margins are metrics a --spec can bound, the default LLTC's loop is unstable with
+    the realistic sensors' delay and stable without it, and torque_loop_* is the worst of
+    the two break points."""
+    from jointlab.tune.problem import make_problem
+    real = make_problem("tbvc-torque", {}, set())
+    ideal = make_problem("tbvc-torque", {"sensing": "ideal"}, set())
+    g = {x.key: x.start for x in real.gains}
+    m_real = real.margins_only([g])[0]
+    m_ideal = ideal.margins_only([g])[0]
+    assert set(te.KEYS) <= set(m_real)
+    assert m_real["closed_loop_stable"] == 0.0 and m_ideal["closed_loop_stable"] == 1.0
+    assert m_real["torque_loop_delay_margin_ms"] == 0.0 < m_ideal["torque_loop_delay_margin_ms"]
+    for k in ("gain_margin_db", "phase_margin_deg", "delay_margin_ms", "modulus_margin"):
+        assert m_ideal[f"torque_loop_{k}"] == min(m_ideal[f"plant_input_loop_{k}"],
+                                                  m_ideal[f"sensor_loop_{k}"])
