@@ -1,4 +1,5 @@
-"""LLTC gains robust by design: the single elbow's default and every electric limb joint's.
+"""LLTC gains robust by design: the single elbow's (``lltc.ROBUST_*``) and every electric limb
+joint's.
 
 The loop model is ``jointlab.tune.electric``'s, as the loop runs: one period of the plant
 with the current set point held, the strain-gauge filter, the sensors' delay (the joint's
@@ -29,8 +30,13 @@ with slack over the requirements ``GM_MIN_DB``, ``PM_MIN_DEG``, ``DM_MIN_PERIODS
 shape (the integral time TI = kp / ki and the rate ratio kdt / kp) the loop gain is raised
 until the constraint index first reaches 1 (a scan, then Brent's method: a root of a
 continuous function); the shape maximising ki is found by Nelder-Mead in log coordinates
-from a fixed start (deterministic; a plant 1e-9 away moves the gains by ~1e-9 where the
-maximiser is unique, tests/test_electric_margins.py).
+from a fixed start, inside ``SHAPE_BOUNDS``. For the proximal joints and the elbow the
+optimum is at or near TI's bound (kp ~ 0: an integral controller with rate damping, the
+delay leaving room for the integral's lag and a proportional term only lifting the gear
+mode): ki is well determined there, kp is not (the maximum is flat in it). So the
+derivation is checked by ``check_design`` (the margins, the constraint index at 1, no
+neighbouring shape with a higher ki), not by the digits: a plant 1e-9 away gives gains
+that pass it (tests/test_electric_margins.py).
 """
 
 from __future__ import annotations
