@@ -36,7 +36,8 @@ DRAW_OPTIONS = ("model_draw", "model_spread")
 #: every plant option the hydraulic experiments offer (valve_ratio: the paper plants only;
 #: model_draw, model_spread: model files only; sensing: realistic or ideal,
 #: ``jointlab.sensing``)
-OFFERED_PLANT_OPTIONS = (*PLANT_OPTIONS, "valve_ratio", *DRAW_OPTIONS, "sensing")
+OFFERED_PLANT_OPTIONS = (*PLANT_OPTIONS, "valve_ratio", *DRAW_OPTIONS, "sensing",
+                         "substep_scale")
 #: angles over which the controller's gravity model is fitted: those of the holds [rad]
 GRAVITY_FIT_RANGE_RAD = (-0.5, 1.3)
 
@@ -86,6 +87,8 @@ def _plant_kwargs(p: Mapping[str, Any], perturbed: bool) -> dict:
         kw["valve_ratio"] = p["valve_ratio"]
     if p.get("sensing", "realistic") != "realistic":
         kw["sensing"] = p["sensing"]
+    if p.get("substep_scale", 1) != 1:  # the true plant and the controller's model alike
+        kw["substep_scale"] = p["substep_scale"]
     if perturbed:
         for k in PLANT_OPTIONS:
             if k in p and p[k] != 1.0:

@@ -43,7 +43,7 @@ from jointlab.trajectories import VelocityPasses
 
 #: the plant options these experiments offer (all of ``electric-armar6``'s)
 PLANT_OPTIONS = ("mass_scale", "friction_scale", "stiffness_scale", "torque_noise_nm",
-                 "sensing")
+                 "sensing", "substep_scale")
 ROWS = [["theta", "theta_ref"], ["theta_dot", "theta_dot_ref"], ["tau", "tau_des"], ["u"]]
 
 

@@ -20,6 +20,7 @@ from jointlab.contact import ISO_HAND_FORCE_LIMIT_N
 from jointlab.control.base import FeedForwardTorque, TorqueLaw, TorqueSum
 from jointlab.control.impedance import PositionVelocity
 from jointlab.control.tbvc import TBVC, ActiveDamping
+from jointlab.convergence import SUBSTEP_OPTION
 from jointlab.errors import JointlabError
 from jointlab.experiments import register
 from jointlab.experiments.metrics import rms
@@ -72,7 +73,8 @@ def common_params(robot: str) -> tuple[Param, ...]:
             Param("mass_scale", 1.0, "true link masses / the description's [-]",
                   *MASS_SCALE_RANGE),
             Param("payload_kg", 0.0, "payload on the last link, unknown to the controller "
-                  "[kg]", *PAYLOAD_RANGE))
+                  "[kg]", *PAYLOAD_RANGE),
+            SUBSTEP_OPTION)
 
 
 #: the plants ``plant_of`` built that are still alive, by (robot, actuators, mass scale,
@@ -84,8 +86,9 @@ _BUILT: weakref.WeakValueDictionary = weakref.WeakValueDictionary()
 def plant_of(p: dict, robot: Robot, mass_scale: float | None = None):
     """The true robot of a case: the description with the keys' mass scale and payload."""
     ms = p["mass_scale"] if mass_scale is None else mass_scale
-    plant = robot.plant(mass_scale=ms, payload_kg=p["payload_kg"])
-    _BUILT[(p["robot"], p["actuators"], ms, p["payload_kg"])] = plant
+    plant = robot.plant(mass_scale=ms, payload_kg=p["payload_kg"],
+                        substep_scale=p["substep_scale"])
+    _BUILT[(p["robot"], p["actuators"], ms, p["payload_kg"], p["substep_scale"])] = plant
     return plant
 
 
@@ -93,7 +96,7 @@ def true_plant(p: dict, robot: Robot, mass_scale: float | None = None):
     """The true robot for a metric: the plant a case of these keys was built with, while
     it is alive, else a new one (the same model)."""
     ms = p["mass_scale"] if mass_scale is None else mass_scale
-    plant = _BUILT.get((p["robot"], p["actuators"], ms, p["payload_kg"]))
+    plant = _BUILT.get((p["robot"], p["actuators"], ms, p["payload_kg"], p["substep_scale"]))
     return plant if plant is not None else plant_of(p, robot, mass_scale)
 
 

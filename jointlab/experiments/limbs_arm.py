@@ -92,7 +92,8 @@ def _damping_build(p: dict) -> list[Case]:
         desc = lock_joints(robot.description, {j: float(q0[k]) for k, j in
                                                enumerate(robot.joints) if k != i})
         plant = LimbPlant(desc, (robot.actuators[i],), mass_scale=p["mass_scale"],
-                          payload_kg=p["payload_kg"], name=f"{robot.name} ({name} alone)")
+                          payload_kg=p["payload_kg"], name=f"{robot.name} ({name} alone)",
+                          substep_scale=p["substep_scale"])
         cases.append(Case(f"locked_{name}", plant,
                           _stack(desc, (robot.actuators[i],), p["gain_scale"], 0.0,
                                  p["gains"]),

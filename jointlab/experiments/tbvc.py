@@ -65,7 +65,7 @@ class VelocityTorque:
 
 
 #: the plant options the TBVC experiments offer (the plant's ``PlantSpec.options``)
-PLANT_OPTIONS = ("mass_scale", "friction_scale", "sensing")
+PLANT_OPTIONS = ("mass_scale", "friction_scale", "sensing", "substep_scale")
 
 
 def _keys(omega, tau, angle, gme=0.0, mode: str | None = "proposed",

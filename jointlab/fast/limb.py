@@ -31,6 +31,7 @@ actuator_substep = numba.njit(inline="always")(el.actuator_substep)
 link_friction = numba.njit(inline="always")(el.link_friction)
 sensor_update = numba.njit(inline="always")(el.sensor_update)
 spring_torque = numba.njit(inline="always")(el.spring_torque)
+link_damping_slope = numba.njit(inline="always")(el.link_damping_slope)
 #: the joint's LLTC period, compiled as written over the compiled laws
 lltc_update = numba.njit(inline="always")(rebind(lltc_mod.lltc_update, {
     "torque_rate_step": fe.torque_rate_step, "lltc_gain_scale": fe._LAW_PARTS["lltc_gain_scale"],
@@ -39,14 +40,20 @@ tbvc_update = fe.tbvc_update
 
 
 @njit_nonrt()
-def electric_substep(u, pe, eidx, xe, h, hidx, bh, base, qpos, qvel, qa, va, qfrc, sd):
+def electric_substep(u, pe, eidx, xe, h, hidx, bh, base, qpos, qvel, qa, va, qfrc, sd,
+                     damping, implicit):
     """One sub-step h [s] of the actuators: the joint torques f = base [N m] (held actuator
     torques + external torques, joint order), less b theta_dot for the hydraulic joints
     ``hidx`` (viscous friction ``bh`` [N m s/rad]), plus tau_s - link friction of each
     electric joint ``eidx`` (parameters ``pe`` (ne, P), state ``xe`` (ne, 6), advanced in
-    place; commands u [A], joint order), plus sd theta_dot (the link damping [N m s/rad] that
-    MuJoCo integrates implicitly as the joint's damping: the net torque is the actuator's);
-    written to qfrc (MuJoCo's dof order: qfrc[va[i]])."""
+    place; commands u [A], joint order); written to qfrc (MuJoCo's dof order: qfrc[va[i]]).
+    An electric joint with sd[k] > 0 has its link-side damping integrated implicitly: its
+    slope at this sub-step's velocity, s = B_L + D + C_L / W_S (1 - tanh^2(omega / W_S))
+    [N m s/rad] (``link_damping_slope``), goes into ``damping`` and ``implicit`` (the
+    integrator's dof damping, passive and implicit parts: MuJoCo's dof_damping or the
+    compiled chain's), and s theta_dot is added back to the torque, so the net torque is the
+    actuator's and the implicit part is linearly implicit Euler on the friction's local
+    slope (no damping beyond the physical one; docs/convergence.md)."""
     for i in range(base.shape[0]):  # (va is a permutation: no copy of base needed)
         qfrc[va[i]] = base[i]
     for k in range(hidx.shape[0]):
@@ -59,7 +66,12 @@ def electric_substep(u, pe, eidx, xe, h, hidx, bh, base, qpos, qvel, qa, va, qfr
         cur, thm, omm, tau_s = actuator_substep(p, h, u[i], xe[k, el.X_I], xe[k, el.X_THM],
                                                 xe[k, el.X_OMM], th, om)
         xe[k, el.X_I], xe[k, el.X_THM], xe[k, el.X_OMM] = cur, thm, omm
-        qfrc[va[i]] += tau_s - link_friction(p, om) + sd[k] * om
+        s = 0.0
+        if sd[k] > 0.0:
+            s = link_damping_slope(p, om)
+            damping[va[i]] = s
+            implicit[va[i]] = s
+        qfrc[va[i]] += tau_s - link_friction(p, om) + s * om
 
 
 @njit_nonrt()

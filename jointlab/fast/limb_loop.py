@@ -277,7 +277,7 @@ def _periods(ch, w, nom, wn, same_kin, pe, eidx, xe, h, n_sub, sd, noise, ckind,
                 base[j] = 0.0 + te[j]
             for _ in range(n_sub):
                 fl.electric_substep(u, pe, eidx, xe, h, hidx, bh, base, q, qd, qa, qa, qfrc,
-                                    sd)
+                                    sd, ch.damping, ch.implicit)
                 if not fresh:  # else the frames are those of q
                     rbd._frames(ch, q, w, True, False)
                 fresh = False

@@ -29,6 +29,7 @@ import threading
 import mujoco
 import numpy as np
 
+from jointlab.convergence import SUBSTEP_OPTION
 from jointlab.errors import JointlabError, check_range
 from jointlab.fast import limb as fl
 from jointlab.limbs.actuators import Actuator, ElectricActuator, HydraulicActuator, IdealActuator
@@ -40,14 +41,50 @@ from jointlab.signals import JointState
 #: true link masses / nominal [-] and a payload on the last link [kg] (plant options)
 MASS_SCALE_RANGE = (0.1, 10.0)
 PAYLOAD_RANGE = (0.0, 50.0)
-#: fewest MuJoCo sub-steps per period (the single electric joint's n_sub)
+#: fewest MuJoCo sub-steps per period (the single electric joint's n_sub), the most
 MIN_SUBSTEPS = 4
+MAX_SUBSTEPS = 1000
+#: the sub-step rule (``substep_need``): h r <= GEAR_OMEGA_H for the gear modes and the
+#: link-side damping rates of ``substep_rates``, h r <= MOTOR_RATE_H for the motor side's
+#: (explicit Euler's stability with margin; the motor's friction slope near zero speed is
+#: steep but its error there stays below the 1 % of the convergence check: docs/convergence.md)
+GEAR_OMEGA_H = 0.1
+MOTOR_RATE_H = 1.0
 #: h s / J above which a joint's link damping s is integrated implicitly (``_implicit_damping``)
 IMPLICIT_DAMPING_AT = 1.0
 #: MuJoCo compiler options for a URDF: keep every link a body (contact points on links
 #: welded by fixed joints), no visuals, inertias as given
 _COMPILER = ('<mujoco><compiler discardvisual="true" fusestatic="false" '
              'balanceinertia="false" strippath="true"/></mujoco>')
+
+
+def substep_rates(p: list[float] | np.ndarray, inertia_kgm2: float) -> tuple[float, float, float]:
+    """The fast rates of one electric joint (parameter array p, link inertia J [kg m^2]: its
+    own, 1 / (M^-1)_ii, the link free to move the rest of the chain) that the sub-step rule
+    resolves: the gear mode sqrt(k (1/J_m + 1/J)) [rad/s]; the motor side's damping rate
+    (B_M + C_M / W_S + D) / J_m [1/s] (explicit, the motor friction at its steepest); the
+    link side's linear damping rate (B_L + D) / J [1/s] (the link friction's steep part near
+    zero speed, C_L / W_S, is implicit where ``_implicit_damping`` says: it is left out)."""
+    jm = p[el.P_JM]
+    gear = math.sqrt(p[el.P_K] * (1.0 / jm + 1.0 / inertia_kgm2))
+    motor = (p[el.P_BM] + p[el.P_CM] / p[el.P_WS] + p[el.P_D]) / jm
+    link = (p[el.P_BL] + p[el.P_D]) / inertia_kgm2
+    return gear, motor, link
+
+
+def substep_need(p: list[float] | np.ndarray, inertia_kgm2: float, dt: float
+                 ) -> tuple[int, str]:
+    """The sub-steps per period dt [s] that one electric joint needs (``substep_rates`` at
+    link inertia J [kg m^2]: h r <= GEAR_OMEGA_H for the gear mode and the link's damping
+    rate, h r <= MOTOR_RATE_H for the motor's) and which rate sets it, in words."""
+    gear, motor, link = substep_rates(p, inertia_kgm2)
+    cands = ((math.ceil(gear * dt / GEAR_OMEGA_H - 1e-9), f"gear mode {gear:.0f} rad/s "
+              f"(omega h <= {GEAR_OMEGA_H:g})"),
+             (math.ceil(link * dt / GEAR_OMEGA_H - 1e-9), f"link damping rate {link:.0f} "
+              f"1/s (rate h <= {GEAR_OMEGA_H:g})"),
+             (math.ceil(motor * dt / MOTOR_RATE_H - 1e-9), f"motor damping rate {motor:.0f} "
+              f"1/s (rate h <= {MOTOR_RATE_H:g})"))
+    return max(cands, key=lambda c: c[0])
 
 
 def compile_mujoco(description: Description) -> mujoco.MjModel:
@@ -111,9 +148,10 @@ class LimbPlant:
 
     def __init__(self, description: Description, actuators: tuple[Actuator, ...],
                  dt: float = 1e-3, n_sub: int | None = None, mass_scale: float = 1.0,
-                 payload_kg: float = 0.0, name: str = "limb") -> None:
+                 payload_kg: float = 0.0, name: str = "limb", substep_scale: int = 1) -> None:
         check_range("mass_scale", mass_scale, *MASS_SCALE_RANGE)
         check_range("payload_kg", payload_kg, *PAYLOAD_RANGE)
+        substep_scale = int(SUBSTEP_OPTION.parse(substep_scale))
         if n_sub is not None:
             check_range("n_sub", n_sub, 1, 1000)
         if len(actuators) != len(description.joints):
@@ -172,14 +210,23 @@ class LimbPlant:
         self._lag = {i: (1.0 - math.exp(-self.dt / a.time_constant_s), a.torque_limit_nm)
                      for i, a in ideal.items()}
         M0 = self._mass_matrix_at_zero(self._query_model())
-        w = self._gear_modes(M0)
-        need = max(MIN_SUBSTEPS, math.ceil(w * self.dt / 0.5))
+        need, why = self._substep_need(M0)
         if n_sub is not None and n_sub < need:
             raise JointlabError(f"n_sub={n_sub}: the sub-step {self.dt / n_sub:g} s is too long "
-                                f"for the stiffest gear mode, {w:.0f} rad/s; allowed omega h "
-                                f"<= 0.5: n_sub >= {need}")
-        self.n_sub = need if n_sub is None else int(n_sub)
+                                f"for {why}: n_sub >= {need}")
+        self.n_sub = (need if n_sub is None else int(n_sub)) * substep_scale
+        if self.n_sub > MAX_SUBSTEPS:
+            raise JointlabError(f"n_sub={self.n_sub} (substep_scale={substep_scale}) is out of "
+                                f"range; allowed [1, {MAX_SUBSTEPS}]")
         self.h = self.dt / self.n_sub
+        # the current loop's lag towards its set point, exact for this sub-step (the
+        # actuator's own array has it for the single joint's sub-step): the bandwidth is
+        # the actuator's whatever n_sub is
+        for k, i in enumerate(self._elec):
+            a = actuators[i].params  # type: ignore[union-attr]
+            ai = 1.0 - math.exp(-self.h * 2.0 * math.pi * a.current_bandwidth_hz)
+            self._pe[k][el.P_AI] = ai
+            self._pe_arr[k, el.P_AI] = ai
         self._sd = self._implicit_damping(m, M0)
         self._timestep = self.h
         self._token = object()  # the final damping and time step: loaded on the next query
@@ -262,7 +309,8 @@ class LimbPlant:
         # state arrays, which mj_step updates in place)
         self._sub_args = (self._pe_arr, self._eidx, self._xe, self.h, self._hidx,
                           self._bh_arr, self._base, d.qpos, d.qvel, self._qa, self._va,
-                          d.qfrc_applied, self._sd)
+                          d.qfrc_applied, self._sd, self.model.dof_damping,
+                          self.model.dof_damping)
 
     @property
     def _scratch(self) -> mujoco.MjData:
@@ -305,14 +353,19 @@ class LimbPlant:
                 self._damping[self._va[i]] = sd[k]
         return sd
 
-    def _gear_modes(self, M: np.ndarray) -> float:
-        """The fastest electric gear mode [rad/s], sqrt(k (1/J_m + 1/J_l)) with J_l the
-        joint's diagonal of M (M(q) at the joints' zero: the sub-step must resolve it); 0
-        if no joint is electric."""
+    def _substep_need(self, M: np.ndarray) -> tuple[int, str]:
+        """The fewest sub-steps the rule allows (``substep_need`` of each electric joint at
+        its own inertia 1 / (M^-1)_ii, M at the joints' zero; at least ``MIN_SUBSTEPS``)
+        and the rate that sets it, in words."""
+        need, why = MIN_SUBSTEPS, f"the fewest sub-steps, {MIN_SUBSTEPS}"
         if not self._elec:
-            return 0.0
-        return max(math.sqrt(p[el.P_K] * (1.0 / p[el.P_JM] + 1.0 / M[self._va[i], self._va[i]]))
-                   for p, i in zip(self._pe, self._elec, strict=True))
+            return need, why
+        Minv = np.linalg.inv(M)
+        for p, i in zip(self._pe, self._elec, strict=True):
+            n, w = substep_need(p, 1.0 / Minv[self._va[i], self._va[i]], self.dt)
+            if n > need:
+                need, why = n, f"{self.joints[i]}'s {w}"
+        return need, why
 
     # -- the plant interface --------------------------------------------------------------
     def reset(self, theta: np.ndarray | None = None, theta_dot: np.ndarray | None = None,

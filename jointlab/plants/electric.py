@@ -36,6 +36,7 @@ from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
+from jointlab.convergence import SUBSTEP_OPTION
 from jointlab.errors import JointlabError, check_range
 from jointlab.params import Param
 from jointlab.plants import PlantSpec, register_plant
@@ -279,6 +280,14 @@ def link_friction(p, om):
     return p[P_BL] * om + p[P_CL] * math.tanh(om / p[P_WS])
 
 
+def link_damping_slope(p, om):
+    """The link side's damping at theta_dot [rad/s] [N m s/rad]: the slope of the link
+    friction, B_L + C_L / W_S (1 - tanh^2(omega / W_S)), plus the gear damping D (what the
+    link feels of tau_s per rad/s of its own velocity)."""
+    t = math.tanh(om / p[P_WS])
+    return p[P_BL] + p[P_D] + p[P_CL] / p[P_WS] * (1.0 - t * t)
+
+
 def sensor_update(p, tau_f, tau_s, tau_noise):
     """The strain-gauge reading after one period [N m]: tau_s [N m] plus the noise sample
     through the first-order low-pass from the last reading tau_f [N m]."""
@@ -381,8 +390,10 @@ class ElectricArmar6(Plant):
 
 def _factory(mass_scale: float = 1.0, friction_scale: float = 1.0,
              stiffness_scale: float = 1.0, torque_noise_nm: float | None = None,
-             sensing: str = "realistic") -> Plant:
+             sensing: str = "realistic", substep_scale: int = 1) -> Plant:
     p = ElectricJointParams().scaled(mass_scale, friction_scale, stiffness_scale)
+    if substep_scale != 1:
+        p = replace(p, n_sub=p.n_sub * int(SUBSTEP_OPTION.parse(substep_scale)))
     if sensing != "realistic":
         p = replace(p, sensing=choose(sensing, p.sensing))
     if torque_noise_nm is not None:
@@ -401,6 +412,7 @@ OPTIONS = (
     Param("torque_noise_nm", ElectricJointParams().torque_noise_nm, "torque sensor noise "
           "std [N m]", *OPTION_RANGES["torque_noise_nm"]),
     SENSING_OPTION,
+    SUBSTEP_OPTION,
 )
 
 register_plant(PlantSpec("electric-armar6", "electric", _factory, OPTIONS,

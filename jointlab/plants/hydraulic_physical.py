@@ -32,6 +32,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numba import njit
 
+from jointlab.convergence import SUBSTEP_OPTION
 from jointlab.errors import JointlabError
 from jointlab.plants import PlantSpec, register_plant
 from jointlab.plants import hydraulic_physical_params as hp
@@ -505,16 +506,18 @@ class HydraulicPhysical(HydraulicPlant):
 
 
 def _factory(mass_scale: float = 1.0, leakage_scale: float = 1.0,
-             valve_gain_scale: float = 1.0, sensing: str = "realistic") -> HydraulicPhysical:
+             valve_gain_scale: float = 1.0, sensing: str = "realistic",
+             substep_scale: int = 1) -> HydraulicPhysical:
     p = HydraulicPhysicalParams().scaled(mass_scale=mass_scale, leakage_scale=leakage_scale,
                                          valve_gain_scale=valve_gain_scale)
     if sensing != "realistic":
         p = replace(p, sensing=choose(sensing, p.sensing))
-    return HydraulicPhysical(p)
+    return HydraulicPhysical(p, n_sub=N_SUB * int(SUBSTEP_OPTION.parse(substep_scale)))
 
 
 register_plant(PlantSpec(
-    "hydraulic-physical", "hydraulic", _factory, (*SCALE_OPTIONS, SENSING_OPTION),
+    "hydraulic-physical", "hydraulic", _factory, (*SCALE_OPTIONS, SENSING_OPTION,
+                                                 SUBSTEP_OPTION),
     "physical model: Moog valve, chambers, leakage, linkage a(theta), load cell, hard stop"))
 
 __all__ = ["HydraulicPhysical", "calibrated", "linear_continuous", "paper_form", "rhs",
