@@ -1,7 +1,8 @@
 """The limb plant: rigid-body dynamics from MuJoCo, one actuator of the project per joint.
 
 MuJoCo compiles the URDF (its own URDF importer) and integrates the links (semi-implicit
-Euler, sub-step h = dt / n_sub); the joint limits of the URDF are MuJoCo's limit constraints,
+Euler, sub-step h = dt / n_sub, n_sub from the sub-step rule ``substep_need``); the joint
+limits of the URDF are MuJoCo's limit constraints,
 the limb's stops. Each joint is driven by the core of a single-joint plant:
 
 * ``electric``: ``plants.electric.actuator_substep`` each sub-step (current loop, motor,
@@ -138,8 +139,10 @@ class LimbPlant:
     """N joints of a MuJoCo model, each driven by its actuator (see the module docstring).
 
     dt: the period [s] (that of the actuators' cores, 1 ms); n_sub: MuJoCo sub-steps per
-    period (None: the fewest, at least ``MIN_SUBSTEPS``, that resolve the stiffest electric
-    gear mode with omega h <= 0.5, as ``ElectricJointParams`` asks of the single joint).
+    period (None: the fewest, at least ``MIN_SUBSTEPS``, that the sub-step rule allows,
+    ``substep_need``: every electric joint's gear mode and link damping rate with r h <=
+    0.1, its motor's damping rate with r h <= 1; fewer are refused); substep_scale: a
+    factor [-] on that (the convergence check's 4x finer step; docs/convergence.md).
     ``u``: per joint the family's command (electric: current set point [A]; hydraulic:
     valve command [controller units]; ideal: torque [N m]).
     """
@@ -223,8 +226,9 @@ class LimbPlant:
         # actuator's own array has it for the single joint's sub-step): the bandwidth is
         # the actuator's whatever n_sub is
         for k, i in enumerate(self._elec):
-            a = actuators[i].params  # type: ignore[union-attr]
-            ai = 1.0 - math.exp(-self.h * 2.0 * math.pi * a.current_bandwidth_hz)
+            a = actuators[i]
+            assert isinstance(a, ElectricActuator)
+            ai = 1.0 - math.exp(-self.h * 2.0 * math.pi * a.params.current_bandwidth_hz)
             self._pe[k][el.P_AI] = ai
             self._pe_arr[k, el.P_AI] = ai
         self._sd = self._implicit_damping(m, M0)
@@ -328,14 +332,18 @@ class LimbPlant:
         return M
 
     def _implicit_damping(self, m: mujoco.MjModel, M: np.ndarray) -> np.ndarray:
-        """The link damping [N m s/rad] of each electric joint that MuJoCo integrates
-        implicitly (set as its joint damping; the actuator adds the same back explicitly, so
-        the net torque is the actuator's). A joint's link-side damping at its steepest,
-        s = B_L + C_L / W_S (output-bearing friction) + D (the gear damping's share), is
+        """Which electric joints' link damping the integrator takes implicitly: per joint
+        its steepest link-side damping s = B_L + C_L / W_S (output-bearing friction near
+        zero speed) + D (the gear damping's share) [N m s/rad] where implicit, else 0. It is
         explicit Euler's to integrate while h s / J <= ``IMPLICIT_DAMPING_AT``, with J the
-        link's own inertia 1 / (M^-1)_ii at the joints' zero; above it (the light distal
-        links: h s / J ~ 5 on the wrists at 5 sub-steps, explicit Euler's limit is 2) s goes
-        to MuJoCo, whose Euler integrator is implicit in joint damping: stable at any h."""
+        link's own inertia 1 / (M^-1)_ii at the joints' zero; above it (the forearm
+        rotation's light link: h s / J ~ 1.2 at 31 sub-steps, explicit Euler's limit is 2)
+        each sub-step sets the joint's damping to the friction's slope at its velocity
+        (``fast.limb.electric_substep``): MuJoCo's Euler integrator is implicit in joint
+        damping, so the step is linearly implicit Euler on the friction, stable at any h.
+        (Until issue 21 the steepest s was set once: away from zero speed, where the slope
+        is B_L + D, that added an inertia h s to the link, 7.5x the forearm rotation's own
+        at 5 sub-steps, and made it ring with a delayed loop.)"""
         if m.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4 or \
                 m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_EULERDAMP:
             raise JointlabError(f"{self.description.robot}: the limb plant needs a MuJoCo "

@@ -39,7 +39,7 @@ class Robot:
 
     def plant(self, **options: Any) -> LimbPlant:
         """The true robot: MuJoCo on the description with the actuators (options:
-        ``LimbPlant``'s mass_scale, payload_kg, n_sub)."""
+        ``LimbPlant``'s mass_scale, payload_kg, n_sub, substep_scale)."""
         return LimbPlant(self.description, self.actuators, name=self.name, **options)
 
     def model(self) -> ChainModel:

@@ -11,7 +11,9 @@ State x = [theta, theta_dot, p_a, p_b, s, s_dot, v_a, v_b]: rad, rad/s, absolute
 position as a fraction of rated opening [-] and its rate [1/s], and the oil volume delivered
 into each side since reset, counted at the reference density [m^3] (for the mass checks).
 
-Integration: classical RK4, ``N_SUB`` = 10 fixed sub-steps of 100 us in each 1 ms period,
+Integration: classical RK4, ``N_SUB`` = 10 fixed sub-steps of 100 us in each 1 ms period
+(the plant option ``substep_scale`` multiplies them: every experiment's metrics agree within
+1 % at 4x, docs/convergence.md),
 compiled with numba. The stiffest eigenvalues over the working envelope (valve 250 Hz:
 |lambda| = 1.6e3 1/s; a chamber near return pressure with the spool wide open: up to 6e3 1/s;
 the hard stop: 485 rad/s) give h |lambda| < 0.6, well inside RK4's stability region (2.78 on
