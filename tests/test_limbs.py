@@ -191,10 +191,11 @@ def test_active_damping_gains_choice_is_checked(capsys):
 
 
 def test_light_distal_links_are_integrated_stably():
-    """The wrists' link damping (h s / J ~ 5 at the arm's 5 sub-steps, explicit Euler's limit
-    2) is MuJoCo's implicit joint damping; the stiffer-damped joints only. Held at its
-    gravity currents and nudged, the open-loop arm settles instead of ringing in a limit
-    cycle of the explicit friction."""
+    """The forearm rotation's link damping (h s / J ~ 1.2 at the arm's 31 sub-steps, its
+    friction at its steepest) is MuJoCo's implicit joint damping, at the friction's slope at
+    each sub-step's velocity; the stiffer-damped joints only. Held at its gravity currents
+    and nudged, the open-loop arm settles instead of ringing in a limit cycle of the
+    explicit friction."""
     from jointlab.limbs.chain import IMPLICIT_DAMPING_AT
     from jointlab.plants import electric as el
 
@@ -213,7 +214,7 @@ def test_light_distal_links_are_integrated_stably():
         assert m.dof_damping[plant._va[i]] == (s if stiff else 0.0)
         if stiff:
             implicit.append(robot.joints[i])
-    assert {"ArmL7_Wri1", "ArmL8_Wri2"} <= set(implicit) and "ArmL2_Sho1" not in implicit
+    assert "ArmL6_Elb2" in implicit and "ArmL2_Sho1" not in implicit
     q0 = np.array([0.2, 0.3, 0.1, 0.2, 0.8, 0.1, 0.1, 0.1])
     qd0 = np.zeros(8)
     qd0[6:] = 0.02  # nudge the wrists [rad/s]
@@ -228,6 +229,11 @@ def test_light_distal_links_are_integrated_stably():
     # nudged wrists creep on at a constant few mrad/s, open loop
     ptp = np.ptp(np.array(w[300:]), axis=0)
     assert ptp.max() < 1e-4, ptp
+    # the implicit damping is the friction's slope at the last sub-step's start
+    k = robot.joints.index("ArmL6_Elb2")
+    e = plant._elec.index(k)
+    assert m.dof_damping[plant._va[k]] > 0.0
+    assert m.dof_damping[plant._va[k]] < plant._sd[e]  # (not its steepest: it moves)
 
 
 def test_the_limb_arena_holds_every_limit_at_once():
