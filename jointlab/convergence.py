@@ -25,33 +25,49 @@ SUBSTEP_OPTION = Param("substep_scale", 1, "integration sub-steps / the default'
 FINER = 4
 REL_TOL = 0.01
 
-#: absolute floors by the metric name's unit suffix: below these a difference is not
-#: physics a lab would resolve (the sensors' one count or noise of docs/sensing.md, or the
-#: metric's own grid). Checked in order: the first suffix that ends the name applies.
-FLOORS: tuple[tuple[str, float, str], ...] = (
-    ("_rad_s", 2e-3, "rad/s: the elbow's velocity noise (0.002 rad/s rms)"),
-    ("_rad", 2e-5, "rad: two counts of a 19-bit joint encoder (1.2e-5 rad)"),
-    ("_nm", 1e-2, "N m: a fifth of the strain gauge's noise (0.05 N m), three counts of "
-     "its 16-bit reading"),
-    ("_n", 1e-2, "N: the N m floor over a 1 m lever"),
-    ("_s", 2e-3, "s: two control periods (a time found on the 1 kHz grid)"),
-    ("_hz", 1e-2, "Hz: the frequency grid of a 100 s record"),
-    ("_db", 0.1, "dB: a margin read off a frequency grid"),
-    ("_deg", 0.5, "deg: a phase read off a frequency grid"),
-    ("_ms", 0.5, "ms: half a control period"),
-    ("_rel", 1e-3, "relative errors: 0.1 % of the reference"),
-    ("_frac", 1e-3, "fractions: 0.1 %"),
-)
-#: a metric of no listed unit: 1e-6 absolute (dimensionless ratios and counts)
+#: absolute floors by the metric name's unit: below these a difference is not physics a lab
+#: would resolve (the sensors' one count or noise of docs/sensing.md, or the metric's own
+#: grid). The unit is the last unit token of the name (``_rad_s`` counts as one; a case
+#: suffix after it, ``_w0.3_t5``, is skipped); a compound unit (``_nm_per_rad``) has none.
+FLOORS: dict[str, tuple[float, str]] = {
+    "stderr": (math.inf, "a fit's standard error: the scatter of the noise, not a physical "
+               "quantity (reported, never judged)"),
+    "pct": (0.1, "an error in percent: 0.1 percentage point"),
+    "ratio": (1e-3, "ratios: 0.1 %"),
+    "rel": (1e-3, "relative errors: 0.1 % of the reference"),
+    "frac": (1e-3, "fractions: 0.1 %"),
+    "rad_s": (2e-3, "rad/s: the elbow's velocity noise (0.002 rad/s rms)"),
+    "rad": (2e-5, "rad: two counts of a 19-bit joint encoder (1.2e-5 rad)"),
+    "nm": (1e-2, "N m: a fifth of the strain gauge's noise (0.05 N m), three counts of its "
+           "16-bit reading"),
+    "n": (1e-2, "N: the N m floor over a 1 m lever"),
+    "s": (2e-3, "s: two control periods (a time found on the 1 kHz grid)"),
+    "ms": (0.5, "ms: half a control period"),
+    "hz": (1e-2, "Hz: the frequency grid of a 100 s record"),
+    "db": (0.1, "dB: a margin read off a frequency grid"),
+    "deg": (0.5, "deg: a phase read off a frequency grid"),
+}
+#: a metric of no listed unit: 1e-6 absolute (dimensionless numbers, compound units)
 DEFAULT_FLOOR = 1e-6
 
 
+def metric_unit(name: str) -> str | None:
+    """The unit token of metric ``name`` that sets its floor (``FLOORS``), or None."""
+    tok = name.lower().split("_")
+    for i in range(len(tok) - 1, -1, -1):
+        t = tok[i]
+        if t == "s" and i > 0 and tok[i - 1] == "rad":
+            t, i = "rad_s", i - 1
+        if t in FLOORS:
+            return None if i > 0 and tok[i - 1] == "per" else t
+    return None
+
+
 def metric_floor(name: str) -> float:
-    """The absolute floor of metric ``name`` (``FLOORS`` by its unit suffix)."""
-    for suffix, floor, _why in FLOORS:
-        if name.endswith(suffix):
-            return floor
-    return DEFAULT_FLOOR
+    """The absolute floor of metric ``name`` (``FLOORS`` by its unit, else
+    ``DEFAULT_FLOOR``)."""
+    u = metric_unit(name)
+    return DEFAULT_FLOOR if u is None else FLOORS[u][0]
 
 
 def differs(name: str, coarse: float, fine: float) -> bool:
@@ -83,4 +99,4 @@ def compare(coarse: Mapping[str, float], fine: Mapping[str, float]
 
 
 __all__ = ["DEFAULT_FLOOR", "FINER", "FLOORS", "REL_TOL", "SUBSTEP_OPTION", "compare",
-           "differs", "metric_floor"]
+           "differs", "metric_floor", "metric_unit"]

@@ -159,6 +159,13 @@ def test_the_rule_compares_with_the_floor():
     assert metric_floor("contact_torque_error_nm") == 1e-2
     assert metric_floor("max_abs_velocity_rad_s") == 2e-3
     assert metric_floor("max_drift_rad") == 2e-5
+    assert metric_floor("gear_stiffness_nm_per_rad_stderr") == math.inf
+    assert metric_floor("link_inertia_kgm2_error_pct") == 0.1
+    # the unit before a case suffix; a compound unit has no floor of its own
+    assert metric_floor("velocity_rms_error_rad_s_naive_w0.3_t5") == 2e-3
+    assert metric_floor("contact_torque_error_ratio_w0.1_t1") == 1e-3
+    assert metric_floor("stiffness_nm_per_rad") == metric_floor("max_kd_w0.3_t3") == 1e-6
+    assert metric_floor("max_drift_mass_error_ArmL7_Wri1_rad") == 2e-5
     assert not differs("x_nm", 10.0, 10.09)   # 0.9 %
     assert differs("x_nm", 10.0, 10.2)        # 2 %
     assert not differs("x_nm", 0.001, 0.009)  # under 0.01 N m
