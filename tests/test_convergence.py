@@ -42,6 +42,7 @@ def _assert_converged(name: str, sets: dict) -> dict:
 # each plant on one experiment, shortened where its keys allow
 CASES = [
     ("hyd-hard-stop", {"plant": "hydraulic-physical", "duration_s": "1"}),
+    ("hyd-hard-stop", {"duration_s": "1"}),  # the paper plant's contact sub-steps
     ("hyd-step", {"plant": "hydraulic-physical", "settle_s": "0.4"}),
     # the elbow with LLTC gains that keep their margin with the one-period delay (the
     # default gains do not: test_the_default_lltc_limit_cycle_is_not_converged)
@@ -52,7 +53,8 @@ CASES = [
 ]
 
 
-@pytest.mark.parametrize("name, sets", CASES, ids=[c[0] for c in CASES])
+@pytest.mark.parametrize("name, sets", CASES,
+                         ids=[f"{c[0]}-{c[1].get('plant', 'default')}" for c in CASES])
 def test_metrics_agree_at_a_4x_finer_step(name, sets):
     fine = _assert_converged(name, sets)
     assert fine  # the experiment gave numbers
@@ -149,10 +151,12 @@ def test_the_limbs_current_loop_keeps_its_bandwidth_at_any_sub_step():
 def test_the_option_is_checked_and_multiplies_the_sub_steps():
     assert make_plant("electric-armar6", substep_scale=4).params.n_sub == 16
     assert make_plant("hydraulic-physical", substep_scale=3).n_sub == 30
+    assert make_plant("hydraulic-paper", substep_scale=2).n_sub == 40  # its contact
     with pytest.raises(JointlabError, match=r"substep_scale=0 .*\[1, 64\]"):
         make_plant("electric-armar6", substep_scale=0)
     with pytest.raises(JointlabError, match="substep_scale is not an option of plant"):
-        experiments.build_cases("hyd-step", {"plant": "hydraulic-paper", "substep_scale": "2"})
+        experiments.build_cases("hyd-step", {"plant": "hydraulic-paper-linear",
+                                             "substep_scale": "2"})
 
 
 def test_the_rule_compares_with_the_floor():

@@ -127,7 +127,9 @@ def make_plant(name: str, **options: float | str) -> Plant:
 
 
 def _register_builtin() -> None:
+    from jointlab.convergence import SUBSTEP_OPTION
     from jointlab.plants.hydraulic_paper import (
+        CONTACT_SUBSTEPS,
         SCALE_OPTIONS,
         VALVE_RATIO_OPTION,
         HydraulicPaper,
@@ -156,13 +158,17 @@ def _register_builtin() -> None:
             p = replace(p, sensing=choose(sensing, p.sensing))
         return p.scaled(**dict(scales))
 
-    def _paper(**o: Any) -> Plant:
-        return HydraulicPaper(_params(**o))
+    def _paper(substep_scale: int = 1, **o: Any) -> Plant:
+        plant = HydraulicPaper(_params(**o))
+        if substep_scale != 1:  # the hard-stop contact's sub-steps (the free map is exact)
+            plant.n_sub = CONTACT_SUBSTEPS * int(SUBSTEP_OPTION.parse(substep_scale))
+        return plant
 
     def _paper_lin(**o: Any) -> Plant:
         return HydraulicPaperLinear(_params(**o))
 
-    register_plant(PlantSpec("hydraulic-paper", "hydraulic", _paper, hyd_options,
+    register_plant(PlantSpec("hydraulic-paper", "hydraulic", _paper,
+                             (*hyd_options, SUBSTEP_OPTION),
                              "paper's identified actuator dynamics, full range, hard stop"))
     register_plant(PlantSpec("hydraulic-paper-linear", "hydraulic", _paper_lin, hyd_options,
                              "paper's printed A, B exactly, about theta = 0.5 rad"))
