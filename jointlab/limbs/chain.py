@@ -42,7 +42,8 @@ from jointlab.signals import JointState
 #: true link masses / nominal [-] and a payload on the last link [kg] (plant options)
 MASS_SCALE_RANGE = (0.1, 10.0)
 PAYLOAD_RANGE = (0.0, 50.0)
-#: fewest MuJoCo sub-steps per period (the single electric joint's n_sub), the most
+#: fewest MuJoCo sub-steps per period (the single electric joint's n_sub), and the most
+#: (the rule's times ``substep_scale``)
 MIN_SUBSTEPS = 4
 MAX_SUBSTEPS = 1000
 #: the sub-step rule (``substep_need``): h r <= GEAR_OMEGA_H for the gear modes and the
