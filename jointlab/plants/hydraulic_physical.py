@@ -11,7 +11,9 @@ State x = [theta, theta_dot, p_a, p_b, s, s_dot, v_a, v_b]: rad, rad/s, absolute
 position as a fraction of rated opening [-] and its rate [1/s], and the oil volume delivered
 into each side since reset, counted at the reference density [m^3] (for the mass checks).
 
-Integration: classical RK4, ``N_SUB`` = 10 fixed sub-steps of 100 us in each 1 ms period,
+Integration: classical RK4, ``N_SUB`` = 10 fixed sub-steps of 100 us in each 1 ms period
+(the plant option ``substep_scale`` multiplies them: every experiment's metrics agree within
+1 % at 4x, docs/convergence.md),
 compiled with numba. The stiffest eigenvalues over the working envelope (valve 250 Hz:
 |lambda| = 1.6e3 1/s; a chamber near return pressure with the spool wide open: up to 6e3 1/s;
 the hard stop: 485 rad/s) give h |lambda| < 0.6, well inside RK4's stability region (2.78 on
@@ -32,6 +34,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numba import njit
 
+from jointlab.convergence import SUBSTEP_OPTION
 from jointlab.errors import JointlabError
 from jointlab.plants import PlantSpec, register_plant
 from jointlab.plants import hydraulic_physical_params as hp
@@ -505,16 +508,18 @@ class HydraulicPhysical(HydraulicPlant):
 
 
 def _factory(mass_scale: float = 1.0, leakage_scale: float = 1.0,
-             valve_gain_scale: float = 1.0, sensing: str = "realistic") -> HydraulicPhysical:
+             valve_gain_scale: float = 1.0, sensing: str = "realistic",
+             substep_scale: int = 1) -> HydraulicPhysical:
     p = HydraulicPhysicalParams().scaled(mass_scale=mass_scale, leakage_scale=leakage_scale,
                                          valve_gain_scale=valve_gain_scale)
     if sensing != "realistic":
         p = replace(p, sensing=choose(sensing, p.sensing))
-    return HydraulicPhysical(p)
+    return HydraulicPhysical(p, n_sub=N_SUB * int(SUBSTEP_OPTION.parse(substep_scale)))
 
 
 register_plant(PlantSpec(
-    "hydraulic-physical", "hydraulic", _factory, (*SCALE_OPTIONS, SENSING_OPTION),
+    "hydraulic-physical", "hydraulic", _factory, (*SCALE_OPTIONS, SENSING_OPTION,
+                                                 SUBSTEP_OPTION),
     "physical model: Moog valve, chambers, leakage, linkage a(theta), load cell, hard stop"))
 
 __all__ = ["HydraulicPhysical", "calibrated", "linear_continuous", "paper_form", "rhs",
