@@ -193,6 +193,11 @@ class StructuredModel:
     #: method on each row's IV covariance; the two rows are fitted apart, so parameters of
     #: different rows are taken as uncorrelated); None where not computed
     cov: np.ndarray | None = None
+    #: input delay [samples]: x_{k+1} = A x_k + B u_{k-delay} + c (the log's state lags its
+    #: command by it: the sensing's sample-to-controller delay, a transport delay)
+    delay: int = 0
+    #: how it was fitted
+    method: str = "equation error (IV)"
 
     @property
     def k_od_cancel(self) -> float:
@@ -207,9 +212,9 @@ class StructuredModel:
         if x0 is None:
             x0 = np.array([rec.theta[0], rec.theta_dot[0], rec.tau[0]])
         if rec.steps is None:
-            return simulate_affine(self.A, self.B, self.c, x0, rec.u)
+            return simulate_affine(self.A, self.B, self.c, x0, delayed(rec.u, self.delay))
         u, at = rec.grid_u()
-        return simulate_affine(self.A, self.B, self.c, x0, u)[at]
+        return simulate_affine(self.A, self.B, self.c, x0, delayed(u, self.delay))[at]
 
     def fit_percent(self, rec: Record, band_hz: float | None = None) -> dict[str, float]:
         """Simulation-mode fit [%] of theta, theta_dot and tau on ``rec`` (held-out data),
@@ -236,8 +241,18 @@ class StructuredModel:
         return {"A": self.A.tolist(), "B": self.B.tolist(), "c": self.c.tolist(),
                 "dt_s": self.dt, "theta_op_rad": self.theta_op_rad,
                 "valve_ratio": self.valve_ratio, "form": self.form,
+                "delay_samples": self.delay, "delay_s": self.delay * self.dt,
+                "method": self.method,
                 "params": dict(self.params), "stderr": dict(self.stderr),
                 "k_od_cancel": self.k_od_cancel, "residual_std": dict(self.residual_std)}
+
+
+def delayed(u: np.ndarray, d: int) -> np.ndarray:
+    """u delayed by d samples (u_{k-d}; the first d samples hold u_0)."""
+    d = int(d)
+    if d <= 0:
+        return u
+    return np.concatenate([np.full(min(d, u.size), u[0] if u.size else 0.0), u[:-d]])
 
 
 def _mid(x: np.ndarray) -> np.ndarray:
@@ -245,7 +260,7 @@ def _mid(x: np.ndarray) -> np.ndarray:
 
 
 def fit_structured(rec: Record, lag: int = 3, use_tau_ext: bool = True,
-                   form: str = "euler") -> StructuredModel:
+                   form: str = "euler", delay: int = 0) -> StructuredModel:
     """Fit the paper's structured model to a record (see the module doc).
 
     lag: instrument delay [samples] (0 = plain least squares); use_tau_ext: add the log's
@@ -255,8 +270,11 @@ def fit_structured(rec: Record, lag: int = 3, use_tau_ext: bool = True,
     parameters (trapezoidal states, held u) and discretises them by zero-order hold, which
     is what a continuous plant sampled at dt obeys (at 1 ms the two differ by ~T a^2 d3 / 2I
     in d1, ~0.5 1/s for the paper's joint).
+    delay: input delay [samples], u_{k-delay} drives step k (transitions whose delayed
+    command lies across a gap are left out).
     """
     lag = int(check_range("lag", lag, 0, 1000))
+    delay = int(check_range("delay", delay, 0, 50))
     if form not in ("euler", "continuous"):
         raise JointlabError(f"form={form!r}; allowed: euler, continuous")
     tau_ext = rec.extra.get("tau_ext") if use_tau_ext else None
@@ -267,7 +285,7 @@ def fit_structured(rec: Record, lag: int = 3, use_tau_ext: bool = True,
     n = len(rec)
     if n < 50 + lag:
         raise JointlabError(f"record of {n} samples is too short for the structured fit")
-    th, om, tau, u = rec.theta, rec.theta_dot, rec.tau, rec.u
+    th, om, tau, u = rec.theta, rec.theta_dot, rec.tau, delayed(rec.u, delay)
     tau_in = tau if tau_ext is None else tau + tau_ext
     one = np.ones(n - 1)
     if form == "euler":
@@ -281,7 +299,7 @@ def fit_structured(rec: Record, lag: int = 3, use_tau_ext: bool = True,
     mid = form == "continuous"
     yv, yt = np.diff(om), np.diff(tau)
     # one-period transitions only (a robot log's gaps are skipped, never bridged)
-    i = rec.transitions(lz)
+    i = rec.transitions(max(lz, delay))
     zi = i - lz
     if i.size < 50:
         raise JointlabError(f"record has {i.size} gap-free transitions with their "
@@ -329,4 +347,8 @@ def fit_structured(rec: Record, lag: int = 3, use_tau_ext: bool = True,
         raise JointlabError("structured fit gave non-finite matrices")
     return StructuredModel(A, B, c, T, {k: float(v) for k, v in params.items()},
                            {k: stderr[k] for k in PARAM_NAMES}, th_op, rec.valve_ratio,
-                           {"theta_dot_rad_s": sv, "tau_nm": st}, form, 0.5 * (cov + cov.T))
+                           {"theta_dot_rad_s": sv, "tau_nm": st}, form, 0.5 * (cov + cov.T),
+                           delay=delay,
+                           method="least squares" if lag == 0 else
+                           f"instrumental-variable least squares, instruments {lag} samples "
+                           "back")
