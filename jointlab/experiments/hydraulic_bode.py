@@ -24,14 +24,13 @@ from jointlab.experiments.ident import (
     annotate,
     excitation,
     excitation_params,
-    model_form,
+    fitted,
     model_metrics,
     valve_case,
 )
 from jointlab.experiments.spec import Claim
 from jointlab.ident.frequency import FrequencyResponse, frequency_response, model_response
 from jointlab.ident.logs import load_log
-from jointlab.ident.structured import fit_structured
 from jointlab.log import Log
 from jointlab.plants import plant_names
 from jointlab.plants.hydraulic_paper import PAPER_A, PAPER_B, PAPER_T
@@ -77,9 +76,7 @@ def _metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
     lg = logs["bode"]
     annotate(p, lg, build_plant(p), excitation(p))
     m = model_metrics(p, lg)
-    rec = load_log(lg)
-    fit = fit_structured(rec.split(p["fit_fraction"])[0], form=model_form(p))
-    sys_fit = fit.statespace()
+    sys_fit = fitted(p, lg).model.statespace()
     frs = responses(p, lg)
     for name, idx, _ in OUTPUTS:
         fr = frs[name]
@@ -97,8 +94,7 @@ def _metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
 
 def _plot(p: dict, logs: dict[str, Log], m: dict, out: Path, name: str) -> list[Path]:
     lg = logs["bode"]
-    rec = load_log(lg)
-    sys_fit = fit_structured(rec.split(p["fit_fraction"])[0], form=model_form(p)).statespace()
+    sys_fit = fitted(p, lg).model.statespace()
     paths = []
     frs = responses(p, lg)
     from jointlab.experiments import get

@@ -31,8 +31,10 @@ from jointlab.experiments.hydraulic_common import (
 from jointlab.experiments.spec import Case, Claim, Param
 from jointlab.figures import plot_timeseries
 from jointlab.ident.logs import load_log
+from jointlab.ident.output_error import OEResult, fit_output_error
 from jointlab.ident.static import fit_gravity, fit_inertia, fit_kod
 from jointlab.ident.structured import (
+    StructuredModel,
     fit_structured,
     params_from_continuous,
     params_from_matrices,
@@ -143,24 +145,54 @@ def model_form(p: dict) -> str:
     return hydraulic_plant(p).model_form
 
 
-def model_metrics(p: dict, lg: Log) -> dict[str, float]:
-    """Structured fit on the first fit_fraction, fit percent on the rest, errors vs truth."""
-    rec = load_log(lg)
-    fit, held = rec.split(p["fit_fraction"])
-    m = fit_structured(fit, form=model_form(p))
-    truth = true_params(p)
+#: the last few output-error fits, by log (metrics and plots of one run share one fit)
+_FITS: list[tuple[Log, float, str, OEResult]] = []
+
+
+def fitted(p: dict, lg: Log) -> OEResult:
+    """The output-error fit (delay chosen from the data) of the first fit_fraction of
+    ``lg`` (computed once per log)."""
+    form = model_form(p)
+    for lg2, ff, f2, r in _FITS:
+        if lg2 is lg and ff == p["fit_fraction"] and f2 == form:
+            return r
+    fit, _ = load_log(lg).split(p["fit_fraction"])
+    r = fit_output_error(fit, form=form)
+    _FITS.append((lg, p["fit_fraction"], form, r))
+    del _FITS[:-4]
+    return r
+
+
+def _param_errors(m: StructuredModel, truth: dict, prefix: str = "") -> dict[str, float]:
     out: dict[str, float] = {}
     for k, v in m.params.items():
-        out[k] = v
-        out[f"{k}_stderr"] = m.stderr[k]
-        out[f"{k}_error_pct"] = 100.0 * (v / truth[k] - 1.0)
-    out["max_abs_param_error_pct"] = max(abs(out[f"{k}_error_pct"]) for k in m.params
-                                         if k != "mgl_nm")
+        out[f"{prefix}{k}"] = v
+        out[f"{prefix}{k}_stderr"] = m.stderr[k]
+        out[f"{prefix}{k}_error_pct"] = 100.0 * (v / truth[k] - 1.0)
+    out[f"{prefix}max_abs_param_error_pct"] = max(
+        abs(out[f"{prefix}{k}_error_pct"]) for k in m.params if k != "mgl_nm")
+    return out
+
+
+def model_metrics(p: dict, lg: Log) -> dict[str, float]:
+    """Output-error fit (with the input delay estimated) on the first fit_fraction, fit
+    percent on the rest, errors vs truth; the equation-error (IV) fit without a delay beside
+    it (``ee_*``)."""
+    rec = load_log(lg)
+    fit, held = rec.split(p["fit_fraction"])
+    r = fitted(p, lg)
+    m = r.model
+    truth = true_params(p)
+    out = _param_errors(m, truth)
+    out["delay_samples"] = float(r.delay)
+    out["fit_seconds"] = r.seconds
     for k, v in m.fit_percent(held).items():
         out[f"fit_percent_{k}"] = v
     for k, v in m.fit_percent(held, 10.0).items():
         out[f"fit_percent_{k}_below_10hz"] = v
     out["k_od_cancel"] = m.k_od_cancel
+    ee = fit_structured(fit, form=model_form(p))
+    out["ee_max_abs_param_error_pct"] = _param_errors(ee, truth)["max_abs_param_error_pct"]
     return out
 
 
@@ -315,5 +347,6 @@ register(hydraulic_experiment(
                 "(g: the servo DC gain, here the plant's); the paper's simplified regression "
                 "u = K_od theta_dot is k_od_simple. The swing also gives the inertia."))
 
-__all__ = ["ValveInjection", "annotate", "excitation", "excitation_params", "model_metrics",
+__all__ = ["ValveInjection", "annotate", "excitation", "excitation_params", "fitted",
+           "model_metrics",
            "model_form", "true_params", "valve_case"]

@@ -23,15 +23,26 @@ KINDS = ("model", "gravity", "kod", "electric")
 
 def _model(rec, args) -> dict:
     from jointlab.ident.arx import fit_state_space
+    from jointlab.ident.output_error import DEFAULT_DELAYS, fit_output_error
     from jointlab.ident.structured import fit_structured
 
     fit, held = rec.split(args.fit_fraction, name="--fit-fraction")
-    m = fit_structured(fit, form=args.form)
+    extra: dict = {}
+    if args.method == "oe":
+        delays = DEFAULT_DELAYS if args.delay is None else args.delay
+        r = fit_output_error(fit, delays, form=args.form)
+        m = r.model
+        extra = {"delay_costs": {str(k): v for k, v in r.costs.items()},
+                 "delay_estimated": args.delay is None, "fit_seconds": r.seconds,
+                 "start_params": r.start_params}
+    else:
+        m = fit_structured(fit, form=args.form, delay=args.delay or 0)
     fp = {f"{k}_pct": v for k, v in m.fit_percent(held).items()}
     fp.update({f"{k}_below_{args.band_hz:g}hz_pct": v
                for k, v in m.fit_percent(held, args.band_hz).items()})
     ss = fit_state_space(fit)
-    out = {"A": m.A.tolist(), "B": m.B.tolist(), "params": m.params, "stderr": m.stderr,
+    out = {"method": m.method, "delay_samples": m.delay, "delay_s": m.delay * m.dt, **extra,
+           "A": m.A.tolist(), "B": m.B.tolist(), "params": m.params, "stderr": m.stderr,
            "fit_percent": fp, "k_od_cancel": m.k_od_cancel, "valve_ratio": m.valve_ratio,
            "theta_op_rad": m.theta_op_rad, "form": m.form, "dt_s": m.dt, "offset": m.c.tolist(),
            "samples_fit": len(fit), "samples_held_out": len(held),
@@ -160,6 +171,20 @@ def _print(d: dict, indent: str = "") -> None:
             print(f"{indent}{k} = {v}")
 
 
+def int_in(name: str, lo: int, hi: int):
+    """An argparse type: an integer in [lo, hi] (else a one-line error naming ``name``)."""
+    def conv(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} expects an integer, got {text!r}"
+                                             ) from None
+        if not lo <= v <= hi:
+            raise argparse.ArgumentTypeError(f"{name}={v} is out of range [{lo}, {hi}]")
+        return v
+    return conv
+
+
 def add_parser(subparsers) -> None:
     """Add ``identify`` to the jointlab CLI."""
     from jointlab.cli import number
@@ -184,6 +209,13 @@ def add_parser(subparsers) -> None:
     p.add_argument("--form", choices=("euler", "continuous"), default="euler",
                    help="model: euler = the paper's one-step map (default); continuous = "
                         "continuous-time parameters, zero-order hold")
+    p.add_argument("--method", choices=("oe", "iv"), default="oe",
+                   help="model: oe = output error (the model simulated from u against all "
+                        "three measured states; default), iv = equation error with "
+                        "instrumental variables (the output error's start)")
+    p.add_argument("--delay", type=int_in("--delay", 0, 50), default=None,
+                   help="model: input delay [samples] (default: oe estimates it from the "
+                        "data among 0-3, iv uses 0)")
     p.add_argument("--fit-fraction",
                    type=number("--fit-fraction", 0.0, 1.0, lo_open=True, hi_open=True),
                    default=0.75,

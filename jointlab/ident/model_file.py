@@ -26,6 +26,7 @@ from jointlab.ident.logs import Record
 from jointlab.ident.structured import PARAM_NAMES, StructuredModel, params_from_matrices
 from jointlab.plants.hydraulic_paper import PAPER_STOP_RAD, HydraulicPaperParams
 from jointlab.plants.identified import (
+    DELAYS_SIMULATED,
     DRAWN,
     FORMAT,
     HYDRAULIC_FIELDS,
@@ -61,6 +62,11 @@ def plant_section(m: StructuredModel, stops: tuple[float, float]) -> dict:
                stop_lower_rad=float(stops[0]), stop_upper_rad=float(stops[1]),
                dt_s=float(f"{m.dt:.9g}"))  # a CSV's t gives 1 ms as 0.99999999999989 ms
     assert set(out) == set(HYDRAULIC_FIELDS)
+    if m.delay not in DELAYS_SIMULATED:
+        raise JointlabError(f"the fit found an input delay of {m.delay} samples; a model "
+                            f"file's plant applies {' or '.join(map(str, DELAYS_SIMULATED))} "
+                            "(as its sensing delay): pass --delay to fix it")
+    out["delay_periods"] = int(m.delay)
     return out
 
 
@@ -87,6 +93,7 @@ def model_document(m: StructuredModel, rec: Record, log: Path, fit_percent: dict
                   "valve_ratio": m.valve_ratio,
                   "state": ["theta_rad", "theta_dot_rad_s", "tau_nm"],
                   "input": "u [model valve units]", "A": m.A.tolist(), "B": m.B.tolist(),
+                  "delay_samples": int(m.delay),
                   "offset": m.c.tolist(),
                   "k_od_cancel_valve_per_rad_s": m.k_od_cancel,
                   "residual_std": dict(m.residual_std)},
@@ -94,11 +101,14 @@ def model_document(m: StructuredModel, rec: Record, log: Path, fit_percent: dict
                            "unit": PARAM_UNITS[k]} for k in PARAM_NAMES},
         "covariance": {"names": list(DRAWN), "matrix": cov.tolist(),
                        "note": "delta method on each row's IV covariance; the velocity and "
-                               "torque rows are fitted apart (uncorrelated across rows)"},
+                               "torque rows are fitted apart (uncorrelated across rows)"
+                       if m.method.startswith(("instrumental", "least")) else
+                       "output error: Gauss-Newton covariance with the residuals' "
+                       "autocovariance (Newey-West), delta method to the parameters"},
         "plant": plant_section(m, stops),
         "stops_source": source,
         "fit": {"fit_percent": fit_percent, "fit_fraction": fit_fraction,
-                "method": "instrumental-variable least squares, instruments 3 samples back"},
+                "method": m.method, "delay_samples": int(m.delay)},
         "data": {"file": log.name, "sha256": _sha256(log), "samples_fit": len(rec),
                  **data, "command": command},
     })

@@ -230,12 +230,27 @@ class StructuredModel:
         return out
 
     def statespace(self, controller_units: bool = False):
-        """python-control discrete StateSpace (outputs = states), input u in model valve
-        units, or in controller units (B times valve_ratio)."""
+        """python-control discrete StateSpace (outputs = theta, theta_dot, tau), input u in
+        model valve units, or in controller units (B times valve_ratio); with a delay d the
+        input passes d unit delays first (d more states)."""
         import control
 
         b = self.B * (self.valve_ratio if controller_units else 1.0)
-        return control.ss(self.A, b.reshape(3, 1), np.eye(3), np.zeros((3, 1)), self.dt)
+        d = int(self.delay)
+        if d == 0:
+            return control.ss(self.A, b.reshape(3, 1), np.eye(3), np.zeros((3, 1)), self.dt)
+        # the input delay as a chain of d held samples: z = [x, u_{k-1}, ..., u_{k-d}]
+        n = 3 + d
+        A = np.zeros((n, n))
+        A[:3, :3] = self.A
+        A[:3, n - 1] = b
+        Bz = np.zeros((n, 1))
+        Bz[3, 0] = 1.0
+        for i in range(4, n):
+            A[i, i - 1] = 1.0
+        C = np.zeros((3, n))
+        C[:, :3] = np.eye(3)
+        return control.ss(A, Bz, C, np.zeros((3, 1)), self.dt)
 
     def to_json(self) -> dict:
         return {"A": self.A.tolist(), "B": self.B.tolist(), "c": self.c.tolist(),

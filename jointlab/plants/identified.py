@@ -14,10 +14,15 @@ Structures (the file's ``structure``):
 
 An electric structure adds its loader to ``STRUCTURES`` (family ``electric``).
 
+Delay: a file's ``plant.delay_periods`` (the input delay the fit found: the log's state lags
+the command by it) is applied as the plant's sensing delay (the realistic sensing; with
+``sensing=ideal`` the plant has no delay, as every ideal plant).
+
 Uncertainty: the plant takes ``model_draw`` (0: the fitted values; n >= 1: the n-th draw
 from the fit's covariance, ``numpy.random.default_rng(n)``) and ``model_spread`` (a factor
 on the standard deviations), beside the built-in ``*_scale`` options. A draw moves each
-plant field by the fitted parameter's relative deviation (``DRAWN``).
+plant field by the fitted parameter's relative deviation (``DRAWN``), log-normally, so
+that every draw is a physical joint (I, d1, d2, ... > 0; ``ModelFile.drawn``).
 """
 
 from __future__ import annotations
@@ -35,7 +40,12 @@ import numpy as np
 
 from jointlab.errors import JointlabError, shown
 from jointlab.params import Param
-from jointlab.plants.hydraulic_paper import SCALE_OPTIONS, HydraulicPaper, HydraulicPaperParams
+from jointlab.plants.hydraulic_paper import (
+    SARCOS_SENSING,
+    SCALE_OPTIONS,
+    HydraulicPaper,
+    HydraulicPaperParams,
+)
 from jointlab.sensing import SENSING_OPTION, choose
 
 #: the file format and the version this jointlab writes and reads
@@ -50,6 +60,10 @@ HYDRAULIC_FIELDS = {
     "a2d3_nm_per_rad": "N m s/rad", "ak_nm_per_s": "N m/s per model valve unit",
     "valve_ratio": "model valve units per controller unit", "theta_op_rad": "rad",
     "stop_lower_rad": "rad", "stop_upper_rad": "rad", "dt_s": "s"}
+#: the input delays [control periods] a model file's plant can apply (``plant.delay_periods``:
+#: the sensing's sample-to-controller delay, 0 or 1; a file without it keeps the Sarcos
+#: joint's default sensing, one period)
+DELAYS_SIMULATED = (0, 1)
 #: fitted parameter -> the plant field its relative deviation moves in a draw
 DRAWN = {"inertia_kgm2": "inertia_kgm2", "gravity_stiffness_nm_per_rad": "mgl_nm",
          "d1_per_s": "d1_per_s", "d2_per_s": "d2_per_s",
@@ -108,18 +122,35 @@ class ModelFile:
         w, v = np.linalg.eigh(self.cov)
         return v * np.sqrt(np.clip(w, 0.0, None))
 
+    @cached_property
+    def _log_root(self) -> np.ndarray:
+        """A square root of the covariance of the parameters' logarithms (the covariance
+        over the outer product of the fitted values: the delta method for log)."""
+        v = np.where(self.values > 0.0, self.values, 1.0)
+        c = self.cov / np.outer(v, v)
+        w, vec = np.linalg.eigh(0.5 * (c + c.T))
+        return vec * np.sqrt(np.clip(w, 0.0, None))
+
     def drawn(self, draw: int = 0, spread: float = 1.0) -> HydraulicPaperParams:
         """The plant's parameters of draw ``draw`` (0: as fitted) with the standard deviations
-        times ``spread``; a draw outside a parameter's range is a one-line error."""
+        times ``spread``.
+
+        The draw is log-normal: each parameter's logarithm is normal with the covariance of
+        the fit mapped by the delta method (cov_ij / (v_i v_j)), so a positive parameter (I,
+        M g l, d1, d2, a^2 d3, a k) stays positive in every draw and its median is the
+        fitted value; to first order (small relative standard errors) this is the fit's
+        normal distribution. A parameter fitted as 0 (or below) moves additively and is
+        clipped at 0."""
         p = self.plant_params
         if draw == 0 or spread == 0.0:
             return p
         z = np.random.default_rng(int(draw)).standard_normal(len(DRAWN))
-        dev = spread * (self._root @ z)
+        dev_log = spread * (self._log_root @ z)
+        dev_add = spread * (self._root @ z)
         fields = {}
-        for f, v, d in zip(DRAWN.values(), self.values, dev, strict=True):
-            base = getattr(p, f)
-            fields[f] = base * (1.0 + d / v) if v != 0.0 else base + d
+        for f, v, dl, da in zip(DRAWN.values(), self.values, dev_log, dev_add, strict=True):
+            base = float(getattr(p, f))
+            fields[f] = base * math.exp(float(dl)) if v > 0.0 else max(base + float(da), 0.0)
         try:
             return replace(p, **fields)
         except JointlabError as e:
@@ -146,6 +177,13 @@ def _hydraulic(name: str, doc: dict) -> tuple[str, HydraulicPaperParams]:
             raise _fail(name, f"plant.{k}", f"missing [{HYDRAULIC_FIELDS[k]}]")
         vals[k] = _number(name, f"plant.{k}", plant[k])
     vals["dt"] = vals.pop("dt_s")
+    if "delay_periods" in plant:  # the identified input delay, applied by the sensing
+        d = plant["delay_periods"]
+        if isinstance(d, bool) or not isinstance(d, int) or d not in DELAYS_SIMULATED:
+            raise _fail(name, "plant.delay_periods",
+                        f"is {shown(d)}; the plants simulate a delay of "
+                        f"{' or '.join(str(x) for x in DELAYS_SIMULATED)} control periods")
+        vals["sensing"] = replace(SARCOS_SENSING, delay_periods=d)
     try:
         return "hydraulic", HydraulicPaperParams(**vals)
     except JointlabError as e:
@@ -280,6 +318,6 @@ def file_spec(name: str):
     return spec
 
 
-__all__ = ["DRAWN", "FILE_OPTIONS", "FORMAT", "HYDRAULIC_FIELDS", "MODEL_DRAW", "MODEL_SPREAD",
+__all__ = ["DELAYS_SIMULATED", "DRAWN", "FILE_OPTIONS", "FORMAT", "HYDRAULIC_FIELDS", "MODEL_DRAW", "MODEL_SPREAD",
            "VERSION", "IdentifiedHydraulic", "ModelFile", "file_spec", "is_model_file",
            "model_from_document", "read_model_file"]
