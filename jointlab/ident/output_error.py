@@ -52,6 +52,8 @@ from jointlab.ident.structured import (
 DEFAULT_DELAYS = (0, 1, 2, 3)
 #: number of generic affine-model entries with a sensitivity: A (9), B (3), c (3), x0 (3)
 N_GEN = 18
+#: the measured states an output-error fit compares
+OUTPUTS = ("theta", "theta_dot", "tau")
 
 
 @numba.njit(cache=True)
@@ -216,14 +218,15 @@ def _hac(G: np.ndarray, lags: int) -> np.ndarray:
     return Om
 
 
-def _fit_one(rec: Record, delay: int, form: str, hac_lags: int, max_nfev: int):
+def _fit_one(rec: Record, delay: int, form: str, hac_lags: int, max_nfev: int,
+             use: np.ndarray):
     start = fit_structured(rec, form=form, delay=delay)
     mp = _Euler(rec.dt) if form == "euler" else _Continuous(rec.dt)
     y, u, e, at = _data(rec)
     x0 = y[0].copy()
     p0 = mp.start(start, x0)
     n = y.shape[0]
-    w = 1.0 / np.maximum(np.std(y, axis=0), 1e-12)
+    w = use / np.maximum(np.std(y, axis=0), 1e-12)
 
     def sim(p: np.ndarray, want: bool):
         A, B, c, xs = mp.matrices(p)
@@ -248,12 +251,13 @@ def _fit_one(rec: Record, delay: int, form: str, hac_lags: int, max_nfev: int):
         sol = optimize.least_squares(resid, p, jac=jac, method="lm", x_scale="jac",
                                      max_nfev=max_nfev)
         p, nfev = sol.x, nfev + sol.nfev
-        r = sol.fun.reshape(n, 3) / w
-        w = 1.0 / np.maximum(np.std(r, axis=0), 1e-12)
+        r = sol.fun.reshape(n, 3) / np.where(w > 0, w, 1.0)
+        w = use / np.maximum(np.std(r, axis=0), 1e-12)
     r = resid(p).reshape(n, 3)
     # the likelihood's cost with each channel's noise variance estimated: n sum log var_i
     # (the weighted sum of squares is ~3 n for every delay once the weights are re-estimated)
-    cost = float(n * np.sum(np.log(np.mean((r / w) ** 2, axis=0))))
+    ws = np.where(w > 0, w, 1.0)
+    cost = float(n * np.sum(np.log(np.mean((r / ws) ** 2, axis=0)[use > 0])))
     J = jac(p)
     JtJ = J.T @ J
     try:
@@ -280,7 +284,7 @@ def _model(rec: Record, p, Cp, mp, r, w, delay: int, form: str) -> StructuredMod
     cov = 0.5 * (cov + cov.T)
     stderr = {k: float(math.sqrt(max(cov[i, i], 0.0))) for i, k in enumerate(names)}
     A, B, c, _ = mp.matrices(p)
-    rs = np.std(r / w, axis=0)
+    rs = np.std(r / np.where(w > 0, w, 1.0), axis=0)
     return StructuredModel(A, B, c, rec.dt, {k: float(v) for k, v in params.items()}, stderr,
                            th_op, rec.valve_ratio,
                            {"theta_rad": float(rs[0]), "theta_dot_rad_s": float(rs[1]),
@@ -289,14 +293,20 @@ def _model(rec: Record, p, Cp, mp, r, w, delay: int, form: str) -> StructuredMod
 
 
 def fit_output_error(rec: Record, delays: tuple[int, ...] | int = DEFAULT_DELAYS,
-                     form: str = "euler", hac_lags: int = 20, max_nfev: int = 50
-                     ) -> OEResult:
+                     form: str = "euler", hac_lags: int = 20, max_nfev: int = 50,
+                     outputs: tuple[str, ...] = OUTPUTS) -> OEResult:
     """Output-error fit of the structured model to ``rec`` (see the module doc).
 
     delays: the candidate input delays [samples] (one int: that delay, not estimated);
     form: 'euler' or 'continuous' (as ``fit_structured``); hac_lags: lags of the
-    standard errors' residual autocovariance [samples]; max_nfev: iterations per pass.
+    standard errors' residual autocovariance [samples]; max_nfev: iterations per pass;
+    outputs: the measured states compared (of theta, theta_dot, tau).
     """
+    bad = [o for o in outputs if o not in OUTPUTS]
+    if bad or not outputs:
+        raise JointlabError(f"outputs={list(outputs)}; allowed: a non-empty subset of "
+                            f"{', '.join(OUTPUTS)}")
+    use = np.array([1.0 if o in outputs else 0.0 for o in OUTPUTS])
     t0 = time.perf_counter()
     if form not in ("euler", "continuous"):
         raise JointlabError(f"form={form!r}; allowed: euler, continuous")
@@ -311,7 +321,7 @@ def fit_output_error(rec: Record, delays: tuple[int, ...] | int = DEFAULT_DELAYS
     nfev = 0
     for d in cands:
         try:
-            out = _fit_one(rec, int(d), form, hac_lags, max_nfev)
+            out = _fit_one(rec, int(d), form, hac_lags, max_nfev, use)
         except JointlabError:
             costs[int(d)] = float("inf")
             continue

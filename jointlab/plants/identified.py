@@ -318,6 +318,7 @@ def file_spec(name: str):
     return spec
 
 
-__all__ = ["DELAYS_SIMULATED", "DRAWN", "FILE_OPTIONS", "FORMAT", "HYDRAULIC_FIELDS", "MODEL_DRAW", "MODEL_SPREAD",
-           "VERSION", "IdentifiedHydraulic", "ModelFile", "file_spec", "is_model_file",
+__all__ = ["DELAYS_SIMULATED", "DRAWN", "FILE_OPTIONS", "FORMAT", "HYDRAULIC_FIELDS",
+           "MODEL_DRAW", "MODEL_SPREAD", "VERSION", "IdentifiedHydraulic", "ModelFile", "file_spec",
+           "is_model_file",
            "model_from_document", "read_model_file"]

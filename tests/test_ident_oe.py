@@ -1,0 +1,112 @@
+"""Output-error identification with the input delay, on logs with the default (realistic)
+sensing: the Sarcos joint's one-period delay, velocity noise, angle and torque counts."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from jointlab.errors import JointlabError
+from jointlab.experiments import run_experiment
+from jointlab.experiments.ident import true_params
+from jointlab.ident.frequency import model_response
+from jointlab.ident.logs import load_log
+from jointlab.ident.output_error import fit_output_error
+from jointlab.ident.structured import fit_structured
+
+NAMES = ("inertia_kgm2", "gravity_stiffness_nm_per_rad", "d1_per_s", "d2_per_s",
+         "a2d3_nm_per_rad", "ak_nm_per_s")
+SET = {"plant": "hydraulic-paper", "duration_s": 8.0}
+
+
+def _run(name: str, seed: int, **kw):
+    res = run_experiment(name, {**SET, "seed": seed, **kw}, plots=False)
+    lg = next(iter(res.logs.values()))
+    return res, load_log(lg)
+
+
+@pytest.fixture(scope="module")
+def valve():
+    return _run("ident-valve", 0)
+
+
+def test_the_delay_is_found_and_output_error_recovers_the_joint(valve):
+    """The log's state lags its command by the sensing's one period: the fit finds it among
+    0-3 and every parameter lies within 4 of its own standard errors of the truth."""
+    res, rec = valve
+    fit, _ = rec.split(0.75)
+    r = fit_output_error(fit)
+    assert r.delay == 1
+    assert min(r.costs, key=r.costs.get) == 1
+    truth = true_params(res.params)
+    for k in NAMES:
+        assert abs(r.model.params[k] - truth[k]) < 4 * r.model.stderr[k], k
+    assert res.metrics["delay_samples"] == 1
+    assert res.metrics["max_abs_param_error_pct"] < 3.0
+
+
+def test_equation_error_without_the_delay_is_biased_beyond_its_own_errors(valve):
+    """The old fit on the same log: d2 off by many of its own standard errors (the delay),
+    which the output error's estimate is not."""
+    res, rec = valve
+    fit, _ = rec.split(0.75)
+    truth = true_params(res.params)
+    ee = fit_structured(fit)
+    assert abs(ee.params["d2_per_s"] - truth["d2_per_s"]) > 5 * ee.stderr["d2_per_s"]
+
+
+def test_torque_log_output_error(valve):
+    """ident-torque: the same delay; every parameter but the gravity stiffness within 4 of
+    its standard errors; the gravity stiffness has a small bias of its own (~1.5 %, larger
+    than its standard error, docs/identification.md) and is held to the issue's 3 %."""
+    res, rec = _run("ident-torque", 0)
+    r = fit_output_error(rec.split(0.75)[0])
+    assert r.delay == 1
+    truth = true_params(res.params)
+    for k in NAMES:
+        if k == "gravity_stiffness_nm_per_rad":
+            assert abs(r.model.params[k] / truth[k] - 1) < 0.03
+        else:
+            assert abs(r.model.params[k] - truth[k]) < 4 * r.model.stderr[k], k
+
+
+def test_reported_sigma_covers_the_spread_over_seeds():
+    """Six seeds of a 4 s ident-valve log, delay fixed at the one found: the reported
+    standard error is neither far below nor far above the estimates' spread."""
+    est, se = [], []
+    for seed in range(6):
+        _, rec = _run("ident-valve", seed, duration_s=4.0)
+        m = fit_output_error(rec, 1).model
+        est.append([m.params[k] for k in NAMES])
+        se.append([m.stderr[k] for k in NAMES])
+    spread = np.std(est, axis=0, ddof=1)
+    sigma = np.mean(se, axis=0)
+    ratio = spread / sigma
+    # six draws: the sample std is within a factor ~0.45-1.55 of the true one at ~95 %
+    assert np.all(ratio < 1.8), dict(zip(NAMES, ratio, strict=True))
+    assert np.all(ratio > 0.3), dict(zip(NAMES, ratio, strict=True))
+
+
+def test_the_delay_is_in_the_model_and_its_response(valve):
+    _, rec = valve
+    m = fit_output_error(rec.split(0.75)[0], 1).model
+    m0 = fit_output_error(rec.split(0.75)[0], 1).model
+    assert m.delay == 1 and m.to_json()["delay_samples"] == 1
+    import dataclasses
+
+    nodelay = dataclasses.replace(m0, delay=0)
+    f = np.array([1.0, 5.0, 20.0])
+    z = np.exp(-2j * np.pi * f * m.dt)
+    h1 = model_response(m.statespace(), f, 2)
+    h0 = model_response(nodelay.statespace(), f, 2)
+    assert np.allclose(h1, h0 * z)
+
+
+def test_bad_options_are_one_line_errors(valve):
+    _, rec = valve
+    with pytest.raises(JointlabError, match="outputs"):
+        fit_output_error(rec, 1, outputs=("angle",))
+    with pytest.raises(JointlabError, match="delay"):
+        fit_output_error(rec, 99)
+    with pytest.raises(JointlabError, match="form"):
+        fit_output_error(rec, 1, form="rk4")
