@@ -110,3 +110,39 @@ def test_bad_options_are_one_line_errors(valve):
         fit_output_error(rec, 99)
     with pytest.raises(JointlabError, match="form"):
         fit_output_error(rec, 1, form="rk4")
+
+
+def test_kod_takes_the_servo_dc_gain_from_the_model(tmp_path, capsys):
+    """``identify --kind kod --model FILE``: the servo DC gain is the model's,
+    K a k r / (d2 + K a k r), which for the paper's model is the plant's; without a model
+    or a gain it is assumed 1 and K_od comes out low by that gain."""
+    import json
+
+    from jointlab.cli import main
+    from jointlab.experiments.hydraulic_common import hydraulic_plant
+    from jointlab.ident.static import fit_kod, servo_dc_gain
+
+    res = run_experiment("ident-drop", {"duration_s": 3.0}, out_dir=tmp_path, plots=False)
+    p = res.params
+    plant = hydraulic_plant(p)
+    pp = plant.params
+    gain = servo_dc_gain(pp.d2_per_s, pp.ak_nm_per_s, pp.valve_ratio, p["k_torque"])
+    assert gain == pytest.approx(float(plant.torque_servo_dc_gain(p["k_torque"])), rel=1e-9)
+    rec = load_log(res.logs["drop"])
+    assert fit_kod(rec, p["k_torque"]).k_od == pytest.approx(
+        fit_kod(rec, p["k_torque"], gain).k_od * gain, rel=1e-9)
+    from model_util import paper_model
+
+    from jointlab.plants.identified import read_model_file
+
+    model = paper_model(tmp_path / "m")
+    mp = read_model_file(model).plant_params
+    csv = tmp_path / "ident-drop_drop.csv"
+    capsys.readouterr()
+    assert main(["identify", str(csv), "--kind", "kod", "--model", str(model), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    want = servo_dc_gain(mp.d2_per_s, mp.ak_nm_per_s, mp.valve_ratio, p["k_torque"])
+    assert out["servo_dc_gain"] == pytest.approx(want, rel=1e-9)
+    assert out["servo_dc_gain"] == pytest.approx(gain, rel=0.02)  # the fitted model's
+    assert main(["identify", str(csv), "--kind", "model", "--model", str(model)]) == 2
+    assert "--model is for --kind kod" in capsys.readouterr().err

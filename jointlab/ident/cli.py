@@ -94,7 +94,23 @@ def _kod(rec, args) -> dict:
                             "per N m) or log meta k_torque")
     if args.k_torque is None:
         k = meta_number(args.log.name, "k_torque", k, 0.0, 1e6, lo_open=True)
-    out = fit_kod(rec, float(k), args.servo_dc_gain).to_json()
+    gain = args.servo_dc_gain
+    if args.model is not None:
+        if gain is not None:
+            raise JointlabError("--kind kod: give --model or --servo-dc-gain, not both")
+        from jointlab.ident.static import servo_dc_gain
+        from jointlab.plants.identified import read_model_file
+
+        pp = read_model_file(args.model).plant_params
+        gain = servo_dc_gain(pp.d2_per_s, pp.ak_nm_per_s, pp.valve_ratio, float(k))
+    out = fit_kod(rec, float(k), gain).to_json()
+    if args.model is not None:
+        out["servo_dc_gain_source"] = f"the model {args.model.name} (d2, a k, valve ratio)"
+    elif gain is None:
+        out["servo_dc_gain_source"] = "none given: assumed 1"
+    else:
+        out["servo_dc_gain_source"] = "--servo-dc-gain"
+
     out["inertia"] = fit_inertia(rec).to_json()
     return out
 
@@ -111,6 +127,8 @@ def cmd_identify(args: argparse.Namespace) -> int:
         if args.kind != "model":
             raise JointlabError(f"--save writes a model file of --kind model, not {args.kind}")
         check_output_file(args.save, "--save", inputs=list(args.log))
+    if getattr(args, "model", None) is not None and args.kind != "kod":
+        raise JointlabError(f"--model is for --kind kod (the servo DC gain), not {args.kind}")
     if args.kind == "electric":
         from jointlab.ident.electric import identify_electric
 
@@ -232,7 +250,10 @@ def add_parser(subparsers) -> None:
     p.add_argument("--servo-dc-gain",
                    type=number("--servo-dc-gain", 0.0, 1.0, lo_open=True), default=None,
                    help="kod: tau / tau_des of the servo at rest, from --kind gravity "
-                        "(default 1: no leakage)")
+                        "(default: from --model, else 1: no leakage)")
+    p.add_argument("--model", type=Path, default=None, metavar="MODEL.json",
+                   help="kod: a model file of the joint (identify --save): its leakage d2, "
+                        "valve gain a k and valve ratio give the servo DC gain")
     p.add_argument("--still-rad-s",
                    type=number("--still-rad-s", 0.0, 100.0, lo_open=True), default=0.01,
                    help="gravity: |theta_dot| below this counts as still [rad/s]")

@@ -219,7 +219,7 @@ def _hac(G: np.ndarray, lags: int) -> np.ndarray:
 
 
 def _fit_one(rec: Record, delay: int, form: str, hac_lags: int, max_nfev: int,
-             use: np.ndarray):
+             use: np.ndarray, highpass_hz: float | None = None):
     start = fit_structured(rec, form=form, delay=delay)
     mp = _Euler(rec.dt) if form == "euler" else _Continuous(rec.dt)
     y, u, e, at = _data(rec)
@@ -233,16 +233,27 @@ def _fit_one(rec: Record, delay: int, form: str, hac_lags: int, max_nfev: int,
         return _sim_sens(np.ascontiguousarray(A), B, c, np.asarray(xs, float), u, e, delay,
                          want)
 
+    if highpass_hz is None:
+        def filt(v: np.ndarray) -> np.ndarray:
+            return v
+    else:
+        from scipy import signal as sps
+
+        sos = sps.butter(2, highpass_hz, "highpass", fs=1.0 / rec.dt, output="sos")
+
+        def filt(v: np.ndarray) -> np.ndarray:  # causal: a noise model's whitening filter
+            return sps.sosfilt(sos, v, axis=0)
+
     def resid(p: np.ndarray) -> np.ndarray:
         x, _ = sim(p, False)
-        r = (y - x[at]) * w
+        r = filt(y - x[at]) * w
         if not np.all(np.isfinite(r)):
             return np.full(r.size, 1e6)
         return r.ravel()
 
     def jac(p: np.ndarray) -> np.ndarray:
         _, S = sim(p, True)
-        J = -(S[at] @ mp.jac_map(p)) * w[None, :, None]
+        J = -filt(S[at] @ mp.jac_map(p)) * w[None, :, None]
         return J.reshape(3 * n, mp.n)
 
     p = p0
@@ -294,7 +305,8 @@ def _model(rec: Record, p, Cp, mp, r, w, delay: int, form: str) -> StructuredMod
 
 def fit_output_error(rec: Record, delays: tuple[int, ...] | int = DEFAULT_DELAYS,
                      form: str = "euler", hac_lags: int = 20, max_nfev: int = 50,
-                     outputs: tuple[str, ...] = OUTPUTS) -> OEResult:
+                     outputs: tuple[str, ...] = OUTPUTS,
+                     highpass_hz: float | None = None) -> OEResult:
     """Output-error fit of the structured model to ``rec`` (see the module doc).
 
     delays: the candidate input delays [samples] (one int: that delay, not estimated);
@@ -321,7 +333,7 @@ def fit_output_error(rec: Record, delays: tuple[int, ...] | int = DEFAULT_DELAYS
     nfev = 0
     for d in cands:
         try:
-            out = _fit_one(rec, int(d), form, hac_lags, max_nfev, use)
+            out = _fit_one(rec, int(d), form, hac_lags, max_nfev, use, highpass_hz)
         except JointlabError:
             costs[int(d)] = float("inf")
             continue

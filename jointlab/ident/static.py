@@ -145,6 +145,18 @@ class KodFit:
                 "notes": list(self.notes)}
 
 
+def servo_dc_gain(d2_per_s: float, ak_nm_per_s: float, valve_ratio: float,
+                  k_torque: float) -> float:
+    """tau / tau_des at rest of the P servo u = K (tau_des - tau) on a joint model
+    (leakage d2 [1/s], a k [N m/s per model valve unit], valve_ratio model units per
+    controller unit, K = k_torque [controller units per N m]): K a k r / (d2 + K a k r)."""
+    for n, v in (("d2_per_s", d2_per_s), ("ak_nm_per_s", ak_nm_per_s),
+                 ("valve_ratio", valve_ratio), ("k_torque", k_torque)):
+        check_range(n, v, 0.0, 1e6, lo_open=n != "d2_per_s")
+    g = k_torque * ak_nm_per_s * valve_ratio
+    return float(g / (d2_per_s + g))
+
+
 def fit_kod(rec: Record, k_torque: float, servo_dc_gain: float | None = None) -> KodFit:
     """K_od from a drop under the P servo at tau_des = 0 (see the module doc).
 
