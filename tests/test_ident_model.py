@@ -118,8 +118,9 @@ def test_unstructured_fits_for_comparison(paper_run):
 @pytest.mark.skipif("hydraulic-physical" not in plant_names(),
                     reason="physical plant not registered")
 def test_physical_plant_bode_fit_and_parameters():
-    # ideal sensors: with realistic ones the fit is biased (docs/sensing.md)
-    res = run_experiment("hyd-bode", {"duration_s": 30, "sensing": "ideal"})
+    # the default (realistic) sensors: output error with the delay found from the data and
+    # the torque row's angle term of the linkage (docs/identification.md)
+    res = run_experiment("hyd-bode", {"duration_s": 20}, plots=False)
     m = res.metrics
     assert res.params["plant"] == "hydraulic-physical"
     assert m["fit_percent_tau_below_10hz"] >= 90

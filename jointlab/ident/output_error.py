@@ -87,10 +87,15 @@ def _sim_sens(A, B, c, x0, u, e, d, want):  # pragma: no cover - compiled
     return x, S
 
 
-class _Euler:
-    """The paper's Euler map: p = (p1, p2, p3, q1, q2, q3, c_v, c_tau, x0[3])."""
+#: indices of p that enter A, B (the rest: offsets and the initial state)
+DYN = (0, 1, 2, 3, 4, 5, 11)
 
-    n = 11
+
+class _Euler:
+    """The paper's Euler map: p = (p1, p2, p3, q1, q2, q3, c_v, c_tau, x0[3], A20), A20
+    the torque row's angle term (0 in the paper's structure)."""
+
+    n = 12
 
     def __init__(self, dt: float) -> None:
         self.dt = dt
@@ -100,16 +105,17 @@ class _Euler:
         M[3, 0] = M[4, 1] = M[5, 2] = M[7, 3] = M[8, 4] = M[11, 5] = 1.0
         M[13, 6] = M[14, 7] = 1.0
         M[15, 8] = M[16, 9] = M[17, 10] = 1.0
+        M[6, 11] = 1.0
         self.M = M
 
     def start(self, m: StructuredModel, x0: np.ndarray) -> np.ndarray:
         A, B, c = m.A, m.B, m.c
         return np.array([A[1, 0], A[1, 1] - 1.0, A[1, 2], A[2, 1], A[2, 2] - 1.0, B[2],
-                         c[1], c[2], *x0])
+                         c[1], c[2], *x0, A[2, 0]])
 
     def matrices(self, p: np.ndarray):
         T = self.dt
-        A = np.array([[1.0, T, 0.0], [p[0], 1.0 + p[1], p[2]], [0.0, p[3], 1.0 + p[4]]])
+        A = np.array([[1.0, T, 0.0], [p[0], 1.0 + p[1], p[2]], [p[11], p[3], 1.0 + p[4]]])
         return A, np.array([0.0, 0.0, p[5]]), np.array([0.0, p[6], p[7]]), p[8:11]
 
     def jac_map(self, p: np.ndarray) -> np.ndarray:
@@ -122,15 +128,15 @@ class _Euler:
 
 class _Continuous:
     """Continuous-time entries, zero-order held: p = (a10, a11, a12, a21, a22, b2, c_v,
-    c_tau, x0[3]) of x_dot = a x + b u + c with a01 = 1."""
+    c_tau, x0[3], a20) of x_dot = a x + b u + c with a01 = 1."""
 
-    n = 11
+    n = 12
 
     def __init__(self, dt: float) -> None:
         self.dt = dt
 
     def _cont(self, p: np.ndarray):
-        a = np.array([[0.0, 1.0, 0.0], [p[0], p[1], p[2]], [0.0, p[3], p[4]]])
+        a = np.array([[0.0, 1.0, 0.0], [p[0], p[1], p[2]], [p[11], p[3], p[4]]])
         return a, np.array([0.0, 0.0, p[5]]), np.array([0.0, p[6], p[7]])
 
     def start(self, m: StructuredModel, x0: np.ndarray) -> np.ndarray:
@@ -150,7 +156,7 @@ class _Continuous:
         phi = expm(m5)[:3, 3:]
         c = np.linalg.solve(phi, m.c)
         return np.array([a[1, 0], a[1, 1], a[1, 2], a[2, 1], a[2, 2], b[2], c[1], c[2],
-                         *x0])
+                         *x0, a[2, 0]])
 
     def matrices(self, p: np.ndarray):
         A, B, c = _zoh(*self._cont(p), self.dt)
@@ -158,8 +164,8 @@ class _Continuous:
 
     def jac_map(self, p: np.ndarray) -> np.ndarray:
         M = np.zeros((N_GEN, self.n))
-        for j in range(8):
-            h = 1e-7 * max(abs(p[j]), 1e-6)
+        for j in (*range(8), 11):
+            h = 1e-7 * max(abs(p[j]), 1.0)
             gp = np.concatenate([np.ravel(v) for v in self.matrices(_bump(p, j, h))[:3]])
             gm = np.concatenate([np.ravel(v) for v in self.matrices(_bump(p, j, -h))[:3]])
             M[:15, j] = (gp - gm) / (2 * h)
@@ -191,6 +197,9 @@ class OEResult:
     nfev: int
     seconds: float
     start_params: dict
+    #: the torque row's angle term a20 [N m/s per rad] (d tau_dot / d theta), its
+    #: standard error, and whether it was fitted (else 0)
+    tau_theta: dict
 
 
 def _data(rec: Record):
@@ -219,12 +228,15 @@ def _hac(G: np.ndarray, lags: int) -> np.ndarray:
 
 
 def _fit_one(rec: Record, delay: int, form: str, hac_lags: int, max_nfev: int,
-             use: np.ndarray, highpass_hz: float | None = None):
+             use: np.ndarray, highpass_hz: float | None = None, tau_theta: bool = True,
+             passes: int = 2, p_init: np.ndarray | None = None):
     start = fit_structured(rec, form=form, delay=delay)
     mp = _Euler(rec.dt) if form == "euler" else _Continuous(rec.dt)
     y, u, e, at = _data(rec)
     x0 = y[0].copy()
-    p0 = mp.start(start, x0)
+    p0 = mp.start(start, x0) if p_init is None else p_init.copy()
+    free = np.ones(mp.n, dtype=bool)
+    free[11] = tau_theta
     n = y.shape[0]
     w = use / np.maximum(np.std(y, axis=0), 1e-12)
 
@@ -244,21 +256,30 @@ def _fit_one(rec: Record, delay: int, form: str, hac_lags: int, max_nfev: int,
         def filt(v: np.ndarray) -> np.ndarray:  # causal: a noise model's whitening filter
             return sps.sosfilt(sos, v, axis=0)
 
-    def resid(p: np.ndarray) -> np.ndarray:
-        x, _ = sim(p, False)
+    def full(q: np.ndarray) -> np.ndarray:
+        p = p0.copy()
+        p[free] = q
+        return p
+
+    def resid(q: np.ndarray) -> np.ndarray:
+        x, _ = sim(full(q), False)
         r = filt(y - x[at]) * w
         if not np.all(np.isfinite(r)):
             return np.full(r.size, 1e6)
         return r.ravel()
 
-    def jac(p: np.ndarray) -> np.ndarray:
+    def jac(q: np.ndarray) -> np.ndarray:
+        p = full(q)
         _, S = sim(p, True)
-        J = -filt(S[at] @ mp.jac_map(p)) * w[None, :, None]
-        return J.reshape(3 * n, mp.n)
+        J = -filt(S[at] @ mp.jac_map(p)[:, free]) * w[None, :, None]
+        return J.reshape(3 * n, int(free.sum()))
 
-    p = p0
+    p = p0[free]
     nfev = 0
-    for _ in range(2):  # second pass: each channel weighted by its own residual std
+    if p_init is not None:  # weights from the residuals at p_init
+        r0 = resid(p).reshape(n, 3) / np.where(w > 0, w, 1.0)
+        w = use / np.maximum(np.std(r0, axis=0), 1e-12)
+    for _ in range(passes):  # from the 2nd pass: each channel weighted by its residual std
         sol = optimize.least_squares(resid, p, jac=jac, method="lm", x_scale="jac",
                                      max_nfev=max_nfev)
         p, nfev = sol.x, nfev + sol.nfev
@@ -276,9 +297,11 @@ def _fit_one(rec: Record, delay: int, form: str, hac_lags: int, max_nfev: int,
     except np.linalg.LinAlgError:
         raise JointlabError("the output-error fit is singular: the record does not excite "
                             "the model") from None
-    G = (J.reshape(n, 3, mp.n) * r[:, :, None]).sum(axis=1)  # per-sample score
-    Cp = H @ _hac(G, hac_lags) @ H
-    return p, Cp, mp, r, w, cost, nfev, start
+    G = (J.reshape(n, 3, -1) * r[:, :, None]).sum(axis=1)  # per-sample score
+    Cq = H @ _hac(G, hac_lags) @ H
+    Cp = np.zeros((mp.n, mp.n))
+    Cp[np.ix_(free, free)] = Cq
+    return full(p), Cp, mp, r, w, cost, nfev, start
 
 
 def _model(rec: Record, p, Cp, mp, r, w, delay: int, form: str) -> StructuredModel:
@@ -286,8 +309,8 @@ def _model(rec: Record, p, Cp, mp, r, w, delay: int, form: str) -> StructuredMod
     params = mp.params(p, th_op)
     names = list(PARAM_NAMES)
     G = np.zeros((len(names), mp.n))
-    for j in range(8):
-        h = 1e-6 * max(abs(p[j]), 1e-9)
+    for j in DYN:
+        h = 1e-6 * max(abs(p[j]), 1e-6)
         dp = mp.params(_bump(p, j, h), th_op)
         dm = mp.params(_bump(p, j, -h), th_op)
         G[:, j] = [(dp[k] - dm[k]) / (2 * h) for k in names]
@@ -306,13 +329,19 @@ def _model(rec: Record, p, Cp, mp, r, w, delay: int, form: str) -> StructuredMod
 def fit_output_error(rec: Record, delays: tuple[int, ...] | int = DEFAULT_DELAYS,
                      form: str = "euler", hac_lags: int = 20, max_nfev: int = 50,
                      outputs: tuple[str, ...] = OUTPUTS,
-                     highpass_hz: float | None = None) -> OEResult:
+                     highpass_hz: float | None = None, tau_theta: bool = True
+                     ) -> OEResult:
     """Output-error fit of the structured model to ``rec`` (see the module doc).
 
     delays: the candidate input delays [samples] (one int: that delay, not estimated);
     form: 'euler' or 'continuous' (as ``fit_structured``); hac_lags: lags of the
     standard errors' residual autocovariance [samples]; max_nfev: iterations per pass;
-    outputs: the measured states compared (of theta, theta_dot, tau).
+    outputs: the measured states compared (of theta, theta_dot, tau); highpass_hz: a
+    causal 2nd-order high-pass [Hz] on residuals and Jacobian (a crude noise model for
+    slow disturbances; None: none); tau_theta: also fit the torque row's angle term a20
+    (zero in the paper's structure; a linkage whose moment arm varies with the angle, as
+    ``hydraulic-physical``'s, gives tau' a term in theta that the paper's six parameters
+    otherwise absorb, e.g. +24 % in k_g).
     """
     bad = [o for o in outputs if o not in OUTPUTS]
     if bad or not outputs:
@@ -331,9 +360,12 @@ def fit_output_error(rec: Record, delays: tuple[int, ...] | int = DEFAULT_DELAYS
     best = None
     costs: dict[int, float] = {}
     nfev = 0
+    # each candidate one pass (channels weighted by the data's spread), the likelihood's
+    # cost with the residual variances; the chosen one refined by a reweighted pass
     for d in cands:
         try:
-            out = _fit_one(rec, int(d), form, hac_lags, max_nfev, use, highpass_hz)
+            out = _fit_one(rec, int(d), form, hac_lags, max_nfev, use, highpass_hz,
+                           tau_theta, passes=1)
         except JointlabError:
             costs[int(d)] = float("inf")
             continue
@@ -343,9 +375,17 @@ def fit_output_error(rec: Record, delays: tuple[int, ...] | int = DEFAULT_DELAYS
             best = (int(d), out)
     if best is None:
         raise JointlabError(f"the output-error fit failed for every delay {list(cands)}")
-    d, (p, Cp, mp, r, w, _, _, start) = best
+    d, first = best
+    start = first[7]
+    p, Cp, mp, r, w, _, n2, _ = _fit_one(rec, d, form, hac_lags, max_nfev, use, highpass_hz,
+                                         tau_theta, passes=1, p_init=first[0])
+    nfev += n2
     m = _model(rec, p, Cp, mp, r, w, d, form)
-    return OEResult(m, d, costs, nfev, time.perf_counter() - t0, dict(start.params))
+    sc = 1.0 / rec.dt if form == "euler" else 1.0  # Euler's A20 is T a20
+    a20 = {"a20_nm_per_rad_s": float(p[11] * sc),
+           "a20_stderr": float(math.sqrt(max(Cp[11, 11], 0.0)) * sc),
+           "fitted": bool(tau_theta)}
+    return OEResult(m, d, costs, nfev, time.perf_counter() - t0, dict(start.params), a20)
 
 
 def with_delay(m: StructuredModel, delay: int) -> StructuredModel:
