@@ -185,6 +185,8 @@ def model_metrics(p: dict, lg: Log) -> dict[str, float]:
     truth = true_params(p)
     out = _param_errors(m, truth)
     out["delay_samples"] = float(r.delay)
+    out["tau_theta_nm_per_rad_s"] = r.tau_theta["a20_nm_per_rad_s"]
+    out["tau_theta_stderr"] = r.tau_theta["a20_stderr"]
     out["fit_seconds"] = r.seconds
     for k, v in m.fit_percent(held).items():
         out[f"fit_percent_{k}"] = v

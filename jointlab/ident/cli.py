@@ -34,6 +34,7 @@ def _model(rec, args) -> dict:
         m = r.model
         extra = {"delay_costs": {str(k): v for k, v in r.costs.items()},
                  "delay_estimated": args.delay is None, "fit_seconds": r.seconds,
+                 "tau_theta": r.tau_theta,
                  "start_params": r.start_params}
     else:
         m = fit_structured(fit, form=args.form, delay=args.delay or 0)
