@@ -35,10 +35,8 @@ def made(tmp_path_factory):
     """ident-valve (12 s, the experiment's sensor noise) on hydraulic-paper, identified and
     saved through the CLI: (folder, model path, CSV path)."""
     d = tmp_path_factory.mktemp("model")
-    # ideal sensors: the file's accuracy with the experiment's own noise (realistic sensing
-    # biases the fit, docs/sensing.md)
-    assert main(["run", "ident-valve", "--set", "duration_s=12", "--set", "sensing=ideal",
-                 "--out", str(d)]) == 0
+    # the default (realistic) sensors: the fit is output error with the delay found
+    assert main(["run", "ident-valve", "--set", "duration_s=12", "--out", str(d)]) == 0
     csv = d / "ident-valve_valve.csv"
     model = d / "model.json"
     assert main(["identify", str(csv), "--save", str(model), "--json"]) == 0
@@ -281,3 +279,50 @@ def test_tune_designs_on_the_file_and_over_its_fit(made):
     assert m["t90_s"] <= 0.08 and m["overshoot"] <= 0.02
     with pytest.raises(JointlabError, match="needs --set plant=FILE"):
         _corners(make_problem("hyd-step", {}, set()), {"model": 1.0})
+
+
+def test_the_file_carries_the_delay_and_its_plant_applies_it(made, tmp_path):
+    """The fit found the log's one-period delay; the file says so and its plant applies it
+    as its sensing delay (0 in a file that says 0); a delay the plants cannot simulate is
+    one line naming the field."""
+    _, model, _ = made
+    doc = json.loads(model.read_text())
+    assert doc["model"]["delay_samples"] == 1 and doc["plant"]["delay_periods"] == 1
+    assert doc["fit"]["method"] == "output error"
+    assert make_plant(str(model)).params.sensing.delay_periods == 1
+    doc["plant"]["delay_periods"] = 0
+    zero = tmp_path / "zero.json"
+    zero.write_text(json.dumps(doc))
+    assert make_plant(str(zero)).params.sensing.delay_periods == 0
+    assert make_plant(str(zero), sensing="ideal").params.sensing.delay_periods == 0
+    doc["plant"]["delay_periods"] = 2
+    two = tmp_path / "two.json"
+    two.write_text(json.dumps(doc))
+    with pytest.raises(JointlabError, match=r"plant\.delay_periods is 2"):
+        read_model_file(two)
+
+
+def test_draws_stay_physical_with_a_wide_fit(made, tmp_path):
+    """A fit whose d1 is barely determined (standard error 1.5 times the value, as an
+    equation-error fit of a delayed log gives) still draws only positive parameters
+    (log-normal draws), and a draw out of a field's range is a plain number, never a
+    numpy repr."""
+    _, model, _ = made
+    doc = json.loads(model.read_text())
+    names = doc["covariance"]["names"]
+    i = names.index("d1_per_s")
+    c = np.array(doc["covariance"]["matrix"])
+    v = doc["parameters"]["d1_per_s"]["value"]
+    c[i, :] = c[:, i] = 0.0
+    c[i, i] = (1.5 * v) ** 2
+    doc["covariance"]["matrix"] = c.tolist()
+    wide = tmp_path / "wide.json"
+    wide.write_text(json.dumps(doc))
+    mf = read_model_file(wide)
+    d1 = np.array([mf.drawn(k).d1_per_s for k in range(1, 301)])
+    assert np.all(d1 > 0)
+    assert np.median(d1) == pytest.approx(mf.plant_params.d1_per_s, rel=0.25)
+    with pytest.raises(JointlabError) as e:  # spread 10: some draw leaves d1 <= 1e4 1/s
+        for k in range(1, 2000):
+            mf.drawn(k, 10.0)
+    assert "np.float64" not in str(e.value) and "model_draw=" in str(e.value)
