@@ -114,6 +114,11 @@ def _plot(p: dict, logs: dict[str, Log], m: dict, out: Path, name: str) -> list[
             f"after {fig}: valve command -> {output} [{unit} per model valve unit] "
             f"({p['plant']})",
             {"fitted model": sys_fit, "paper's model": PAPER_SYS}, idx, marks=marks))
+    from jointlab.ident.plots import plot_free_run
+
+    rec = load_log(lg)
+    paths.append(plot_free_run(fitted(p, lg).model, rec, len(rec.split(p["fit_fraction"])[0]),
+                               out / f"{name}_fit.png", f"{name} ({p['plant']})"))
     return paths
 
 

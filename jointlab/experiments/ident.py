@@ -204,6 +204,19 @@ def _plot(p: dict, logs: dict[str, Log], m: dict, out: Path, name: str) -> list[
                             t_max=min(10.0, p.get("duration_s", 10.0)))]
 
 
+def _plot_fit(p: dict, logs: dict[str, Log], m: dict, out: Path, name: str) -> list[Path]:
+    """The time series and the fit's free run over the record with its residuals."""
+    from jointlab.ident.plots import plot_free_run
+
+    paths = _plot(p, logs, m, out, name)
+    for lg in logs.values():
+        rec = load_log(lg)
+        n_fit = len(rec.split(p["fit_fraction"])[0])
+        paths.append(plot_free_run(fitted(p, lg).model, rec, n_fit, out / f"{name}_fit.png",
+                                   f"{name} ({p['plant']})"))
+    return paths
+
+
 # -- ident-valve / ident-torque --------------------------------------------------------------
 def _valve_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
     lg = logs["valve"]
@@ -222,8 +235,8 @@ _STRUCT_CLAIMS = (
 
 register(hydraulic_experiment(
     "ident-valve", "Identification: excitation on the valve command of the held joint", "000",
-    "Sec. II", excitation_params(300.0), lambda p: [valve_case(p)], _valve_metrics, _plot,
-    _STRUCT_CLAIMS,
+    "Sec. II", excitation_params(300.0), lambda p: [valve_case(p)], _valve_metrics,
+    _plot_fit, _STRUCT_CLAIMS,
     description="Position loop + gravity + soft P servo hold theta_op; a multisine (or chirp, "
                 "PRBS) is added to the valve command and logged as u_exc. Fits the paper's "
                 "structured model on the first part and scores it on the rest."))
@@ -244,7 +257,7 @@ def _torque_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
 register(hydraulic_experiment(
     "ident-torque", "Identification: excitation on the torque reference of the held joint",
     "000", "Sec. II", excitation_params(30.0, k_torque=90.0), _torque_build, _torque_metrics,
-    _plot, _STRUCT_CLAIMS,
+    _plot_fit, _STRUCT_CLAIMS,
     description="As ident-valve but the excitation [N m] goes into tau_ff of the full stack "
                 "with the paper's K_torque = 90 (the logged tau_ff is the excitation)."))
 

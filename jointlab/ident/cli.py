@@ -54,7 +54,10 @@ def _model(rec, args) -> dict:
         out["_fitted"] = (m, fit)  # for --save, once the data report is in
     if args.out is not None:
         try:
-            out["artifacts"] = _bode(rec, m, args)
+            from jointlab.ident.plots import plot_free_run
+
+            out["artifacts"] = _bode(rec, m, args) + [str(plot_free_run(
+                m, rec, len(fit), Path(args.out) / "identify_fit.png", args.log.name))]
         except JointlabError as e:  # the fit stands; only the plots could not be made
             out["artifacts"] = []
             out["plots_skipped"] = str(e)

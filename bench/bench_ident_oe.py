@@ -1,0 +1,98 @@
+"""Benchmark: the identification methods side by side on the same logs (default sensing).
+
+For ident-valve and ident-torque (hydraulic-paper) and hyd-bode (hydraulic-physical), seeds
+0 and 1, the experiment's default record (40 s, fit on the first 75 %): the parameter
+errors [%] against the plant's linearisation at theta_op and the fit time [s] of
+
+- ``ls``: plain least squares, no delay;
+- ``iv``: instrumental variables (instruments 3 samples back), no delay: the old
+  ``jointlab identify``;
+- ``iv_delay1``: the same with a one-sample input delay;
+- ``oe_paper``: output error, the paper's six parameters, delay estimated among 0-3;
+- ``oe``: output error with the torque row's angle term too (``jointlab identify``'s
+  default now), delay estimated.
+
+Then the timing target: ``oe`` on an 8 s ident-valve log (all of it fitted), against the
+``iv`` fit of the same log (target <= 20 s on 2 cores). Prints one JSON object.
+``--quick``: seed 0 only.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+
+from jointlab.experiments import run_experiment
+from jointlab.experiments.ident import model_form, true_params
+from jointlab.ident.logs import load_log
+from jointlab.ident.output_error import fit_output_error
+from jointlab.ident.structured import fit_structured
+
+NAMES = ("inertia_kgm2", "gravity_stiffness_nm_per_rad", "d1_per_s", "d2_per_s",
+         "a2d3_nm_per_rad", "ak_nm_per_s")
+LOGS = (("ident-valve", "hydraulic-paper"), ("ident-torque", "hydraulic-paper"),
+        ("hyd-bode", "hydraulic-physical"))
+
+
+def _methods(form: str):
+    return {
+        "ls": lambda r: fit_structured(r, lag=0, form=form),
+        "iv": lambda r: fit_structured(r, form=form),
+        "iv_delay1": lambda r: fit_structured(r, form=form, delay=1),
+        "oe_paper": lambda r: fit_output_error(r, form=form, tau_theta=False).model,
+        "oe": lambda r: fit_output_error(r, form=form).model,
+    }
+
+
+def _errors(m, truth: dict) -> dict:
+    err = {k: round(100.0 * (m.params[k] / truth[k] - 1.0), 3) for k in NAMES}
+    se = {k: round(100.0 * m.stderr[k] / abs(truth[k]), 3) for k in NAMES}
+    return {"error_pct": err, "stderr_pct": se,
+            "worst_pct": max(abs(v) for v in err.values()), "delay": m.delay}
+
+
+def compare(seeds: tuple[int, ...]) -> list[dict]:
+    rows = []
+    for name, plant in LOGS:
+        for seed in seeds:
+            res = run_experiment(name, {"plant": plant, "seed": seed}, plots=False)
+            p = res.params
+            rec = load_log(next(iter(res.logs.values())))
+            fit, _ = rec.split(p["fit_fraction"])
+            truth = true_params(p)
+            for meth, f in _methods(model_form(p)).items():
+                t0 = time.perf_counter()
+                m = f(fit)
+                dt = time.perf_counter() - t0
+                rows.append({"log": name, "plant": plant, "seed": seed, "method": meth,
+                             "seconds": round(dt, 3), **_errors(m, truth)})
+    return rows
+
+
+def timing() -> dict:
+    res = run_experiment("ident-valve", {"plant": "hydraulic-paper", "duration_s": 8.0},
+                         plots=False)
+    rec = load_log(res.logs["valve"])
+    fit_output_error(rec.slice(0, 500), 1)  # the compiled kernels loaded
+    t0 = time.perf_counter()
+    iv = fit_structured(rec)
+    t_iv = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    oe = fit_output_error(rec)
+    t_oe = time.perf_counter() - t0
+    truth = true_params(res.params)
+    return {"samples": len(rec), "iv_seconds": round(t_iv, 3), "oe_seconds": round(t_oe, 3),
+            "oe_nfev": oe.nfev, "target_s": 20.0, "meets_target": t_oe <= 20.0,
+            "iv_worst_pct": _errors(iv, truth)["worst_pct"],
+            "oe_worst_pct": _errors(oe.model, truth)["worst_pct"], "oe_delay": oe.delay}
+
+
+def main() -> None:
+    seeds = (0,) if "--quick" in sys.argv else (0, 1)
+    print(json.dumps({"benchmark": "identification_methods", "timing_8s": timing(),
+                      "methods": compare(seeds)}))
+
+
+if __name__ == "__main__":
+    main()
