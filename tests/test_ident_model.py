@@ -128,6 +128,10 @@ def test_physical_plant_bode_fit_and_parameters():
     assert m["max_abs_param_error_pct"] < 10
     assert 4.0 <= m["resonance_hz"] <= 6.0
     assert all(c["holds"] for c in res.claims)
+    # the structure with a delay fitted to the responses: the sensing's 1 ms plus the
+    # valve's lag, and the parameters as the claims read them
+    assert 1e-3 < m["frf_delay_s"] < 3e-3
+    assert m["frf_max_abs_param_error_pct"] < 10
 
 
 def _open_loop_record(A, B, seed, n=30000, noise=True):

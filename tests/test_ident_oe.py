@@ -146,3 +146,37 @@ def test_kod_takes_the_servo_dc_gain_from_the_model(tmp_path, capsys):
     assert out["servo_dc_gain"] == pytest.approx(gain, rel=0.02)  # the fitted model's
     assert main(["identify", str(csv), "--kind", "model", "--model", str(model)]) == 2
     assert "--model is for --kind kod" in capsys.readouterr().err
+
+
+def test_frequency_fit_with_a_delay_recovers_the_model():
+    """Responses of the continuous structure (ZOH at 1 ms, a 1.6 ms delay, an angle term
+    in the torque row) with 1 % complex noise: the frequency-domain fit from a start 10 %
+    off finds every parameter and the delay within 4 of its standard errors."""
+    from jointlab.ident.frequency import (
+        FrequencyResponse,
+        fit_structured_response,
+        structured_response,
+    )
+    from jointlab.plants.hydraulic_paper import HydraulicPaperParams
+
+    t = HydraulicPaperParams.from_paper()
+    th_op = 0.5
+    kg = t.mgl_nm * np.cos(th_op)
+    x = np.array([kg / t.inertia_kgm2, t.d1_per_s, 1 / t.inertia_kgm2, t.a2d3_nm_per_rad,
+                  t.d2_per_s, t.ak_nm_per_s, 1.6e-3, -166.0])
+    f = np.geomspace(0.2, 20.0, 60)
+    h = structured_response(x, f, 1e-3)
+    rng = np.random.default_rng(3)
+    h = h * np.exp(0.01 * (rng.standard_normal(h.shape) + 1j * rng.standard_normal(h.shape)))
+    frs = [FrequencyResponse(f, h[i], np.ones(f.size)) for i in range(2)]
+    truth = {"inertia_kgm2": t.inertia_kgm2, "gravity_stiffness_nm_per_rad": kg,
+             "d1_per_s": t.d1_per_s, "d2_per_s": t.d2_per_s,
+             "a2d3_nm_per_rad": t.a2d3_nm_per_rad, "ak_nm_per_s": t.ak_nm_per_s}
+    start = {k: 1.1 * v for k, v in truth.items()}
+    fit = fit_structured_response(frs[0], frs[1], start, 1e-3, th_op, delay_s=1e-3)
+    for k, v in truth.items():
+        assert abs(fit.params[k] - v) < 4 * fit.stderr[k], k
+    assert abs(fit.delay_s - 1.6e-3) < 4 * fit.delay_stderr_s
+    assert abs(fit.params["a20_nm_per_rad_s"] + 166.0) < 4 * fit.stderr["a20_nm_per_rad_s"]
+    with pytest.raises(JointlabError, match="coherent bins"):
+        fit_structured_response(frs[0], frs[1], start, 1e-3, th_op, f_max_hz=0.22)

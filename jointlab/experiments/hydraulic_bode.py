@@ -26,10 +26,16 @@ from jointlab.experiments.ident import (
     excitation_params,
     fitted,
     model_metrics,
+    true_params,
     valve_case,
 )
 from jointlab.experiments.spec import Claim
-from jointlab.ident.frequency import FrequencyResponse, frequency_response, model_response
+from jointlab.ident.frequency import (
+    FrequencyResponse,
+    fit_structured_response,
+    frequency_response,
+    model_response,
+)
 from jointlab.ident.logs import load_log
 from jointlab.log import Log
 from jointlab.plants import plant_names
@@ -84,6 +90,20 @@ def _metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
         m[f"coherent_fraction_{name}"] = float(np.mean(ok))
         m[f"frf_fit_rms_db_{name}_below_10hz"] = _rms_db(fr, sys_fit, idx)
         m[f"frf_paper_rms_db_{name}_below_10hz"] = _rms_db(fr, PAPER_SYS, idx)
+    # the structure and an input delay fitted to the responses themselves (from the
+    # time-domain fit), beside the time-domain fit's errors
+    r = fitted(p, lg)
+    rec = load_log(lg)
+    ff = fit_structured_response(frs["tau"], frs["theta_dot"], r.model.params, rec.dt,
+                                 r.model.theta_op_rad, f_max_hz=min(20.0, p["f_hi_hz"]),
+                                 delay_s=r.delay * rec.dt)
+    truth = true_params(p)
+    errs = {k: 100.0 * (ff.params[k] / truth[k] - 1.0) for k in truth if k != "mgl_nm"}
+    for k, v in errs.items():
+        m[f"frf_{k}_error_pct"] = v
+    m["frf_max_abs_param_error_pct"] = max(abs(v) for v in errs.values())
+    m["frf_delay_s"] = ff.delay_s
+    m["frf_delay_stderr_s"] = ff.delay_stderr_s
     fr = frs["tau"]
     m["resonance_hz"] = _peak_hz(fr.frequency_hz[fr.reliable], fr.magnitude[fr.reliable])
     f = np.geomspace(1.0, 20.0, 400)

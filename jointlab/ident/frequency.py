@@ -210,3 +210,133 @@ def frequency_response(rec: Record, output: str = "tau", reference: str | None =
     y = rec.column(output)
     r = finite_column(rec, reference) if reference is not None else None
     return estimate_response(rec.u, y, rec.dt, r, input_name="u", output_name=output, **kw)
+
+
+@dataclass(frozen=True)
+class FrequencyFit:
+    """The paper's structure fitted to measured responses u -> tau and u -> theta_dot, with a
+    delay: ``params`` / ``stderr`` by ``jointlab.ident.structured.PARAM_NAMES`` (and
+    ``a20_nm_per_rad_s``, the torque row's angle term, where fitted), ``delay_s`` and its
+    standard error [s], the rms of the complex log-ratio residual [-] and the bins used."""
+
+    params: dict
+    stderr: dict
+    delay_s: float
+    delay_stderr_s: float
+    rms_log_residual: float
+    bins: int
+    theta_op_rad: float
+
+    def to_json(self) -> dict:
+        return {"params": dict(self.params), "stderr": dict(self.stderr),
+                "delay_s": self.delay_s, "delay_stderr_s": self.delay_stderr_s,
+                "rms_log_residual": self.rms_log_residual, "bins": self.bins}
+
+
+def structured_response(x: np.ndarray, f_hz: np.ndarray, dt: float,
+                        tau_theta: bool = True) -> np.ndarray:
+    """Responses (2, nf) u -> tau and u -> theta_dot of the continuous structured model
+    x = (k_g/I, d1, 1/I, a^2 d3, d2, a k, T_d[, a20]) sampled with zero-order hold at dt [s]
+    (exactly: the discrete transfer function at e^(j w dt)) and delayed by T_d [s]."""
+    from scipy.linalg import expm
+
+    a = np.array([[0.0, 1.0, 0.0], [-x[0], -x[1], x[2]],
+                  [x[7] if tau_theta else 0.0, -x[3], -x[4]]])
+    m = np.zeros((4, 4))
+    m[:3, :3], m[:3, 3] = a * dt, np.array([0.0, 0.0, x[5]]) * dt
+    e = expm(m)
+    A, B = e[:3, :3], e[:3, 3]
+    z = np.exp(2j * np.pi * f_hz * dt)
+    M = z[:, None, None] * np.eye(3)[None] - A[None]
+    xr = np.linalg.solve(M, np.broadcast_to(B.astype(complex), (z.size, 3))[..., None])[..., 0]
+    return np.stack([xr[:, 2], xr[:, 1]]) * np.exp(-2j * np.pi * f_hz * x[6])
+
+
+def fit_structured_response(fr_tau: FrequencyResponse, fr_theta_dot: FrequencyResponse,
+                            start: dict, dt: float, theta_op_rad: float,
+                            f_max_hz: float = 20.0, delay_s: float = 0.0,
+                            tau_theta: bool = True) -> FrequencyFit:
+    """Fit the continuous structured model and an input delay to measured responses
+    u -> tau and u -> theta_dot (``frequency_response``; u in model valve units) on their
+    coherent bins up to f_max_hz [Hz], by ``scipy.optimize.least_squares`` on the complex
+    log-ratio log(H_model / H_data) (real: dB-like, imaginary: phase) from ``start`` (a
+    parameter dict as ``StructuredModel.params``; a time-domain fit) and ``delay_s``.
+    Standard errors: the Gauss-Newton covariance scaled by the residual variance.
+    """
+    import math
+
+    from scipy import optimize
+
+    from jointlab.ident.structured import PARAM_NAMES
+
+    check_range("f_max_hz", f_max_hz, 0.0, 0.5 / dt, lo_open=True)
+    data = []
+    for fr in (fr_tau, fr_theta_dot):
+        ok = fr.reliable & (fr.frequency_hz <= f_max_hz)
+        data.append((fr.frequency_hz[ok], fr.response[ok]))
+    n_bins = sum(f.size for f, _ in data)
+    if min(f.size for f, _ in data) < 5:
+        raise JointlabError(f"frequency fit: fewer than 5 coherent bins below {f_max_hz:g} Hz "
+                            "in a response (more excitation, or a longer record)")
+    inertia = start["inertia_kgm2"]
+    x0 = np.array([start["gravity_stiffness_nm_per_rad"] / inertia, start["d1_per_s"],
+                   1.0 / inertia, start["a2d3_nm_per_rad"], start["d2_per_s"],
+                   start["ak_nm_per_s"], delay_s, 0.0])
+    free = np.ones(8, dtype=bool)
+    free[7] = tau_theta
+
+    def full(q: np.ndarray) -> np.ndarray:
+        x = x0.copy()
+        x[free] = q
+        return x
+
+    def resid(q: np.ndarray) -> np.ndarray:
+        x = full(q)
+        out = []
+        for k, (f, h) in enumerate(data):
+            hm = structured_response(x, f, dt, tau_theta)[k]
+            r = np.log(hm / h)
+            out += [r.real, r.imag]
+        return np.concatenate(out)
+
+    scale = np.maximum(np.abs(x0), 1e-3)
+    scale[6] = 1e-3  # delay [s]
+    scale[7] = 100.0  # a20 [N m/s per rad]
+    sol = optimize.least_squares(resid, x0[free], x_scale=scale[free], method="lm")
+    x = full(sol.x)
+    r = sol.fun
+    dof = max(r.size - int(free.sum()), 1)
+    s2 = float(r @ r) / dof
+    J = sol.jac
+    try:
+        cq = s2 * np.linalg.inv(J.T @ J)
+    except np.linalg.LinAlgError:
+        raise JointlabError("frequency fit: singular (the responses do not determine the "
+                            "model)") from None
+    cx = np.zeros((8, 8))
+    cx[np.ix_(free, free)] = cq
+
+    def physical(x: np.ndarray) -> dict[str, float]:
+        inertia = 1.0 / x[2]
+        kg = x[0] * inertia
+        return {"inertia_kgm2": inertia, "gravity_stiffness_nm_per_rad": kg,
+                "mgl_nm": kg / math.cos(theta_op_rad), "d1_per_s": x[1], "d2_per_s": x[4],
+                "a2d3_nm_per_rad": x[3], "ak_nm_per_s": x[5]}
+
+    params = physical(x)
+    G = np.zeros((len(PARAM_NAMES), 8))
+    for j in range(6):
+        h = 1e-7 * max(abs(x[j]), 1e-9)
+        xp, xm = x.copy(), x.copy()
+        xp[j] += h
+        xm[j] -= h
+        pp, pm = physical(xp), physical(xm)
+        G[:, j] = [(pp[k] - pm[k]) / (2 * h) for k in PARAM_NAMES]
+    cov = G @ cx @ G.T
+    stderr = {k: float(math.sqrt(max(cov[i, i], 0.0))) for i, k in enumerate(PARAM_NAMES)}
+    params = {k: float(v) for k, v in params.items()}
+    if tau_theta:
+        params["a20_nm_per_rad_s"] = float(x[7])
+        stderr["a20_nm_per_rad_s"] = float(math.sqrt(max(cx[7, 7], 0.0)))
+    return FrequencyFit(params, stderr, float(x[6]), float(math.sqrt(max(cx[6, 6], 0.0))),
+                        float(math.sqrt(np.mean(r ** 2))), n_bins, float(theta_op_rad))
