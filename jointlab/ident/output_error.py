@@ -159,7 +159,8 @@ class _Continuous:
                          *x0, a[2, 0]])
 
     def matrices(self, p: np.ndarray):
-        A, B, c = _zoh(*self._cont(p), self.dt)
+        a, b, c0 = self._cont(p)
+        A, B, c = _zoh(a, b, c0, self.dt)
         return A, B, c, p[8:11]
 
     def jac_map(self, p: np.ndarray) -> np.ndarray:

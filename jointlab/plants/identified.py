@@ -147,7 +147,7 @@ class ModelFile:
         z = np.random.default_rng(int(draw)).standard_normal(len(DRAWN))
         dev_log = spread * (self._log_root @ z)
         dev_add = spread * (self._root @ z)
-        fields = {}
+        fields: dict[str, Any] = {}
         for f, v, dl, da in zip(DRAWN.values(), self.values, dev_log, dev_add, strict=True):
             base = float(getattr(p, f))
             fields[f] = base * math.exp(float(dl)) if v > 0.0 else max(base + float(da), 0.0)
