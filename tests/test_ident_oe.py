@@ -56,18 +56,18 @@ def test_equation_error_without_the_delay_is_biased_beyond_its_own_errors(valve)
 
 
 def test_torque_log_output_error(valve):
-    """ident-torque: the same delay; every parameter but the gravity stiffness within 4 of
-    its standard errors; the gravity stiffness has a small bias of its own (~1.5 %, larger
-    than its standard error, docs/identification.md) and is held to the issue's 3 %."""
+    """ident-torque (the paper's stiff servo, tau_ff excited): the same delay and every
+    parameter within 4 of its standard errors. With gravity's tangent instead of its sine
+    in the simulation, k_g comes out ~1.5 % low on these logs (40 s: 30 standard errors; the linear
+    plant does not show it): the sine is what the plant has."""
     res, rec = _run("ident-torque", 0)
-    r = fit_output_error(rec.split(0.75)[0])
+    fit = rec.split(0.75)[0]
+    r = fit_output_error(fit)
     assert r.delay == 1
     truth = true_params(res.params)
     for k in NAMES:
-        if k == "gravity_stiffness_nm_per_rad":
-            assert abs(r.model.params[k] / truth[k] - 1) < 0.03
-        else:
-            assert abs(r.model.params[k] - truth[k]) < 4 * r.model.stderr[k], k
+        assert abs(r.model.params[k] - truth[k]) < 4 * r.model.stderr[k], k
+    assert abs(r.tau_theta["a20_nm_per_rad_s"]) < 4 * r.tau_theta["a20_stderr"]
 
 
 def test_reported_sigma_covers_the_spread_over_seeds():

@@ -57,10 +57,12 @@ OUTPUTS = ("theta", "theta_dot", "tau")
 
 
 @numba.njit(cache=True)
-def _sim_sens(A, B, c, x0, u, e, d, want):  # pragma: no cover - compiled
+def _sim_sens(A, B, c, x0, u, e, d, want, th_op, sin_g):  # pragma: no cover - compiled
     """Simulate x_{k+1} = A x_k + B u_{k-d} + c (+ A[1, 2] e_k in the velocity row: an
     external torque) on the grid of u; with ``want`` also the sensitivities
-    S[k, i, j] = dx_k[i] / dg_j, g = (A row-major, B, c, x0)."""
+    S[k, i, j] = dx_k[i] / dg_j, g = (A row-major, B, c, x0). ``sin_g``: the velocity row's
+    angle term is gravity's sine, A[1, 0] ((sin theta - sin th_op) / cos th_op + th_op)
+    (the same value and slope at th_op [rad]), instead of A[1, 0] theta."""
     n = u.size
     x = np.empty((n, 3))
     S = np.zeros((n if want else 1, 3, N_GEN))
@@ -68,21 +70,29 @@ def _sim_sens(A, B, c, x0, u, e, d, want):  # pragma: no cover - compiled
     if want:
         for i in range(3):
             S[0, i, 15 + i] = 1.0
+    s0 = math.sin(th_op)
+    c0 = math.cos(th_op)
     for k in range(n - 1):
         uk = u[k - d] if k >= d else u[0]
+        th = x[k, 0]
+        g = (math.sin(th) - s0) / c0 + th_op if sin_g else th
+        dg = math.cos(th) / c0 if sin_g else 1.0
         for i in range(3):
             x[k + 1, i] = (A[i, 0] * x[k, 0] + A[i, 1] * x[k, 1] + A[i, 2] * x[k, 2]
                            + B[i] * uk + c[i])
-        x[k + 1, 1] += A[1, 2] * e[k]
+        # the velocity row: A[1, 0] g(theta) in place of A[1, 0] theta (+ a constant)
+        x[k + 1, 1] += A[1, 0] * (g - th) + A[1, 2] * e[k]
         if want:
             for i in range(3):
+                a0 = A[i, 0] * dg if i == 1 else A[i, 0]
                 for j in range(N_GEN):
-                    S[k + 1, i, j] = (A[i, 0] * S[k, 0, j] + A[i, 1] * S[k, 1, j]
+                    S[k + 1, i, j] = (a0 * S[k, 0, j] + A[i, 1] * S[k, 1, j]
                                       + A[i, 2] * S[k, 2, j])
                 for m in range(3):
                     S[k + 1, i, 3 * i + m] += x[k, m]
                 S[k + 1, i, 9 + i] += uk
                 S[k + 1, i, 12 + i] += 1.0
+            S[k + 1, 1, 3] += g - th
             S[k + 1, 1, 5] += e[k]
     return x, S
 
@@ -230,8 +240,10 @@ def _hac(G: np.ndarray, lags: int) -> np.ndarray:
 
 def _fit_one(rec: Record, delay: int, form: str, hac_lags: int, max_nfev: int,
              use: np.ndarray, highpass_hz: float | None = None, tau_theta: bool = True,
-             passes: int = 2, p_init: np.ndarray | None = None):
+             passes: int = 2, p_init: np.ndarray | None = None,
+             sin_gravity: bool = True):
     start = fit_structured(rec, form=form, delay=delay)
+    th_op = float(np.mean(rec.theta))
     mp = _Euler(rec.dt) if form == "euler" else _Continuous(rec.dt)
     y, u, e, at = _data(rec)
     x0 = y[0].copy()
@@ -244,7 +256,7 @@ def _fit_one(rec: Record, delay: int, form: str, hac_lags: int, max_nfev: int,
     def sim(p: np.ndarray, want: bool):
         A, B, c, xs = mp.matrices(p)
         return _sim_sens(np.ascontiguousarray(A), B, c, np.asarray(xs, float), u, e, delay,
-                         want)
+                         want, th_op, sin_gravity)
 
     if highpass_hz is None:
         def filt(v: np.ndarray) -> np.ndarray:
@@ -330,8 +342,8 @@ def _model(rec: Record, p, Cp, mp, r, w, delay: int, form: str) -> StructuredMod
 def fit_output_error(rec: Record, delays: tuple[int, ...] | int = DEFAULT_DELAYS,
                      form: str = "euler", hac_lags: int = 20, max_nfev: int = 50,
                      outputs: tuple[str, ...] = OUTPUTS,
-                     highpass_hz: float | None = None, tau_theta: bool = True
-                     ) -> OEResult:
+                     highpass_hz: float | None = None, tau_theta: bool = True,
+                     sin_gravity: bool = True) -> OEResult:
     """Output-error fit of the structured model to ``rec`` (see the module doc).
 
     delays: the candidate input delays [samples] (one int: that delay, not estimated);
@@ -342,7 +354,9 @@ def fit_output_error(rec: Record, delays: tuple[int, ...] | int = DEFAULT_DELAYS
     slow disturbances; None: none); tau_theta: also fit the torque row's angle term a20
     (zero in the paper's structure; a linkage whose moment arm varies with the angle, as
     ``hydraulic-physical``'s, gives tau' a term in theta that the paper's six parameters
-    otherwise absorb, e.g. +24 % in k_g).
+    otherwise absorb, e.g. +24 % in k_g); sin_gravity: the velocity row's gravity as
+    M g l sin(theta) (k_g = M g l cos(theta_op) the slope at the record's mean angle, as
+    the plants and a model file's plant have it) instead of the tangent k_g theta.
     """
     bad = [o for o in outputs if o not in OUTPUTS]
     if bad or not outputs:
@@ -366,7 +380,7 @@ def fit_output_error(rec: Record, delays: tuple[int, ...] | int = DEFAULT_DELAYS
     for d in cands:
         try:
             out = _fit_one(rec, int(d), form, hac_lags, max_nfev, use, highpass_hz,
-                           tau_theta, passes=1)
+                           tau_theta, passes=1, sin_gravity=sin_gravity)
         except JointlabError:
             costs[int(d)] = float("inf")
             continue
@@ -379,7 +393,8 @@ def fit_output_error(rec: Record, delays: tuple[int, ...] | int = DEFAULT_DELAYS
     d, first = best
     start = first[7]
     p, Cp, mp, r, w, _, n2, _ = _fit_one(rec, d, form, hac_lags, max_nfev, use, highpass_hz,
-                                         tau_theta, passes=1, p_init=first[0])
+                                         tau_theta, passes=1, p_init=first[0],
+                                         sin_gravity=sin_gravity)
     nfev += n2
     m = _model(rec, p, Cp, mp, r, w, d, form)
     sc = 1.0 / rec.dt if form == "euler" else 1.0  # Euler's A20 is T a20
