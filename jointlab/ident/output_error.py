@@ -43,6 +43,7 @@ from jointlab.ident.structured import (
     PARAM_NAMES,
     StructuredModel,
     _zoh,
+    check_free_run,
     fit_structured,
     params_from_continuous,
     params_from_matrices,
@@ -284,17 +285,25 @@ def _fit_one(rec: Record, delay: int, form: str, hac_lags: int, max_nfev: int,
     def jac(q: np.ndarray) -> np.ndarray:
         p = full(q)
         _, S = sim(p, True)
-        J = -filt(S[at] @ mp.jac_map(p)[:, free]) * w[None, :, None]
-        return J.reshape(3 * n, int(free.sum()))
+        with np.errstate(all="ignore"):
+            J = -filt(S[at] @ mp.jac_map(p)[:, free]) * w[None, :, None]
+        J = J.reshape(3 * n, int(free.sum()))
+        return J if np.all(np.isfinite(J)) else np.zeros_like(J)
 
     p = p0[free]
     nfev = 0
+    x_start, _ = sim(p0, False)
+    check_free_run(x_start, mp.matrices(p0)[0])  # an unstable start: no output error
     if p_init is not None:  # weights from the residuals at p_init
         r0 = resid(p).reshape(n, 3) / np.where(w > 0, w, 1.0)
         w = use / np.maximum(np.std(r0, axis=0), 1e-12)
     for _ in range(passes):  # from the 2nd pass: each channel weighted by its residual std
-        sol = optimize.least_squares(resid, p, jac=jac, method="lm", x_scale="jac",
-                                     max_nfev=max_nfev)
+        with np.errstate(all="ignore"):  # a trial step may blow up: resid says so (1e6)
+            sol = optimize.least_squares(resid, p, jac=jac, method="lm", x_scale="jac",
+                                         max_nfev=max_nfev)
+        if not np.all(np.isfinite(sol.x)):
+            raise JointlabError("the output-error fit did not converge (non-finite "
+                                "parameters): the record does not follow the model")
         p, nfev = sol.x, nfev + sol.nfev
         r = sol.fun.reshape(n, 3) / np.where(w > 0, w, 1.0)
         w = use / np.maximum(np.std(r, axis=0), 1e-12)
@@ -303,6 +312,8 @@ def _fit_one(rec: Record, delay: int, form: str, hac_lags: int, max_nfev: int,
     # (the weighted sum of squares is ~3 n for every delay once the weights are re-estimated)
     ws = np.where(w > 0, w, 1.0)
     cost = float(n * np.sum(np.log(np.mean((r / ws) ** 2, axis=0)[use > 0])))
+    x_end, _ = sim(full(p), False)
+    check_free_run(x_end, mp.matrices(full(p))[0])
     J = jac(p)
     JtJ = J.T @ J
     try:
@@ -373,6 +384,7 @@ def fit_output_error(rec: Record, delays: tuple[int, ...] | int = DEFAULT_DELAYS
         check_range("delay", d, 0, 50)
     hac_lags = int(check_range("hac_lags", hac_lags, 0, 1000))
     best = None
+    last: JointlabError | None = None
     costs: dict[int, float] = {}
     nfev = 0
     # each candidate one pass (channels weighted by the data's spread), the likelihood's
@@ -381,15 +393,16 @@ def fit_output_error(rec: Record, delays: tuple[int, ...] | int = DEFAULT_DELAYS
         try:
             out = _fit_one(rec, int(d), form, hac_lags, max_nfev, use, highpass_hz,
                            tau_theta, passes=1, sin_gravity=sin_gravity)
-        except JointlabError:
+        except JointlabError as e:
             costs[int(d)] = float("inf")
+            last = e
             continue
         costs[int(d)] = out[5]
         nfev += out[6]
         if best is None or out[5] < best[1][5]:
             best = (int(d), out)
     if best is None:
-        raise JointlabError(f"the output-error fit failed for every delay {list(cands)}")
+        raise JointlabError(f"output error, every delay {list(cands)} failed: {last}")
     d, first = best
     start = first[7]
     p, Cp, mp, r, w, _, n2, _ = _fit_one(rec, d, form, hac_lags, max_nfev, use, highpass_hz,
