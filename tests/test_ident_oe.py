@@ -180,3 +180,23 @@ def test_frequency_fit_with_a_delay_recovers_the_model():
     assert abs(fit.params["a20_nm_per_rad_s"] + 166.0) < 4 * fit.stderr["a20_nm_per_rad_s"]
     with pytest.raises(JointlabError, match="coherent bins"):
         fit_structured_response(frs[0], frs[1], start, 1e-3, th_op, f_max_hz=0.22)
+
+
+def test_output_error_on_a_gapped_robot_log(valve):
+    """A robot log's skipped cycles (the log as the robot loop writes it): output error
+    runs on the joint's grid across the gaps (the command held) and finds the same delay
+    and the same joint, within a few standard errors of the gap-free fit."""
+    from test_ident_robot import _robot_style
+
+    res, rec = valve
+    lg = next(iter(res.logs.values()))
+    rng = np.random.default_rng(2)
+    n = len(lg)
+    skip = np.unique(rng.integers(10, n - 10, 40))
+    rob = load_log(_robot_style(lg, skip, np.unique(rng.integers(10, n - 10, 20))))
+    assert not rob.uniform
+    ref = fit_output_error(rec, 1).model
+    r = fit_output_error(rob)
+    assert r.delay == 1
+    for k in NAMES:
+        assert abs(r.model.params[k] - ref.params[k]) < 3 * ref.stderr[k], k
