@@ -50,12 +50,10 @@ def test_reproduce_writes_report(tmp_path, capsys):
     assert main(["reproduce", "--out", str(tmp_path), "-q"]) == 0
     assert (tmp_path / "index.html").exists()
     claims = json.loads((tmp_path / "claims.json").read_text())
-    # with the default realistic sensors these read the sensors' limits (docs/sensing.md):
-    # the holds' velocity noise floor and the Bode fit's bias; every other hyd claim holds
-    sensor_limited = {("hyd-gravity-hold", "max_abs_velocity_rad_s"),
-                      ("hyd-bode", "fit_percent_tau_below_10hz"),
-                      ("hyd-bode", "fit_percent_theta_dot_below_10hz"),
-                      ("hyd-bode", "max_abs_param_error_pct")}
+    # with the default realistic sensors this reads the sensors' limits (docs/sensing.md):
+    # the holds' velocity noise floor; every other hyd claim holds (hyd-bode's fit too, by
+    # output error with the delay, docs/identification.md)
+    sensor_limited = {("hyd-gravity-hold", "max_abs_velocity_rad_s")}
     hyd = [c for c in claims if c["experiment"].startswith("hyd")]
     assert hyd and all(c["as_expected"] for c in hyd
                        if (c["experiment"], c["metric"]) not in sensor_limited)
