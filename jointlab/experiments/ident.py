@@ -187,6 +187,7 @@ def model_metrics(p: dict, lg: Log) -> dict[str, float]:
     out["delay_samples"] = float(r.delay)
     out["tau_theta_nm_per_rad_s"] = r.tau_theta["a20_nm_per_rad_s"]
     out["tau_theta_stderr"] = r.tau_theta["a20_stderr"]
+    out["tau_theta_kept"] = float(r.tau_theta["kept"])
     out["fit_seconds"] = r.seconds
     for k, v in m.fit_percent(held).items():
         out[f"fit_percent_{k}"] = v

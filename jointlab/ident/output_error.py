@@ -53,6 +53,8 @@ from jointlab.ident.structured import (
 DEFAULT_DELAYS = (0, 1, 2, 3)
 #: number of generic affine-model entries with a sensitivity: A (9), B (3), c (3), x0 (3)
 N_GEN = 18
+#: a20 is kept (``tau_theta='auto'``) where it is at least this many standard errors [-]
+A20_KEEP_SIGMA = 3.0
 #: the measured states an output-error fit compares
 OUTPUTS = ("theta", "theta_dot", "tau")
 
@@ -209,8 +211,8 @@ class OEResult:
     nfev: int
     seconds: float
     start_params: dict
-    #: the torque row's angle term a20 [N m/s per rad] (d tau_dot / d theta), its
-    #: standard error, and whether it was fitted (else 0)
+    #: the torque row's angle term a20 [N m/s per rad] (d tau_dot / d theta) as fitted, its
+    #: standard error, whether it was fitted and whether it was kept in the model
     tau_theta: dict
 
 
@@ -353,7 +355,7 @@ def _model(rec: Record, p, Cp, mp, r, w, delay: int, form: str) -> StructuredMod
 def fit_output_error(rec: Record, delays: tuple[int, ...] | int = DEFAULT_DELAYS,
                      form: str = "euler", hac_lags: int = 20, max_nfev: int = 50,
                      outputs: tuple[str, ...] = OUTPUTS,
-                     highpass_hz: float | None = None, tau_theta: bool = True,
+                     highpass_hz: float | None = None, tau_theta: bool | str = "auto",
                      sin_gravity: bool = True) -> OEResult:
     """Output-error fit of the structured model to ``rec`` (see the module doc).
 
@@ -365,10 +367,15 @@ def fit_output_error(rec: Record, delays: tuple[int, ...] | int = DEFAULT_DELAYS
     slow disturbances; None: none); tau_theta: also fit the torque row's angle term a20
     (zero in the paper's structure; a linkage whose moment arm varies with the angle, as
     ``hydraulic-physical``'s, gives tau' a term in theta that the paper's six parameters
-    otherwise absorb, e.g. +24 % in k_g); sin_gravity: the velocity row's gravity as
-    M g l sin(theta) (k_g = M g l cos(theta_op) the slope at the record's mean angle, as
-    the plants and a model file's plant have it) instead of the tangent k_g theta.
+    otherwise absorb, e.g. +24 % in k_g; 'auto': fitted, and kept only where it is
+    significant, |a20| >= ``A20_KEEP_SIGMA`` standard errors, else refitted as 0, which
+    determines k_g ~6x tighter on a joint without the term); sin_gravity: the velocity
+    row's gravity as M g l sin(theta) (k_g = M g l cos(theta_op) the slope at the
+    record's mean angle, as the plants and a model file's plant have it) instead of the
+    tangent k_g theta.
     """
+    if tau_theta not in (True, False, "auto"):
+        raise JointlabError(f"tau_theta={tau_theta!r}; allowed: True, False, 'auto'")
     bad = [o for o in outputs if o not in OUTPUTS]
     if bad or not outputs:
         raise JointlabError(f"outputs={list(outputs)}; allowed: a non-empty subset of "
@@ -392,7 +399,7 @@ def fit_output_error(rec: Record, delays: tuple[int, ...] | int = DEFAULT_DELAYS
     for d in cands:
         try:
             out = _fit_one(rec, int(d), form, hac_lags, max_nfev, use, highpass_hz,
-                           tau_theta, passes=1, sin_gravity=sin_gravity)
+                           bool(tau_theta), passes=1, sin_gravity=sin_gravity)
         except JointlabError as e:
             costs[int(d)] = float("inf")
             last = e
@@ -406,14 +413,24 @@ def fit_output_error(rec: Record, delays: tuple[int, ...] | int = DEFAULT_DELAYS
     d, first = best
     start = first[7]
     p, Cp, mp, r, w, _, n2, _ = _fit_one(rec, d, form, hac_lags, max_nfev, use, highpass_hz,
-                                         tau_theta, passes=1, p_init=first[0],
+                                         bool(tau_theta), passes=1, p_init=first[0],
                                          sin_gravity=sin_gravity)
     nfev += n2
-    m = _model(rec, p, Cp, mp, r, w, d, form)
     sc = 1.0 / rec.dt if form == "euler" else 1.0  # Euler's A20 is T a20
     a20 = {"a20_nm_per_rad_s": float(p[11] * sc),
            "a20_stderr": float(math.sqrt(max(Cp[11, 11], 0.0)) * sc),
-           "fitted": bool(tau_theta)}
+           "fitted": bool(tau_theta), "kept": bool(tau_theta)}
+    if tau_theta == "auto" and abs(p[11]) < A20_KEEP_SIGMA * math.sqrt(max(Cp[11, 11], 0.0)):
+        # not significant (Wald): the paper's structure, a20 = 0, fits the rest tighter
+        # (from the equation-error start: a20's fit is a poor start, k_g correlates with it)
+        q = _fit_one(rec, d, form, hac_lags, max_nfev, use, highpass_hz, False, passes=1,
+                     sin_gravity=sin_gravity)
+        p, Cp, mp, r, w, _, n3, _ = _fit_one(rec, d, form, hac_lags, max_nfev, use,
+                                             highpass_hz, False, passes=1, p_init=q[0],
+                                             sin_gravity=sin_gravity)
+        nfev += q[6] + n3
+        a20["kept"] = False
+    m = _model(rec, p, Cp, mp, r, w, d, form)
     return OEResult(m, d, costs, nfev, time.perf_counter() - t0, dict(start.params), a20)
 
 
