@@ -129,9 +129,11 @@ def test_physical_plant_bode_fit_and_parameters():
     assert 4.0 <= m["resonance_hz"] <= 6.0
     assert all(c["holds"] for c in res.claims)
     # the structure with a delay fitted to the responses: the sensing's 1 ms plus the
-    # valve's lag, and the parameters as the claims read them
+    # valve's lag; each parameter within 4 of its standard errors
     assert 1e-3 < m["frf_delay_s"] < 3e-3
-    assert m["frf_max_abs_param_error_pct"] < 10
+    for k in ("inertia_kgm2", "gravity_stiffness_nm_per_rad", "d1_per_s", "d2_per_s",
+              "a2d3_nm_per_rad", "ak_nm_per_s"):
+        assert abs(m[f"frf_{k}_error_pct"]) < 4 * m[f"frf_{k}_stderr_pct"], k
 
 
 def _open_loop_record(A, B, seed, n=30000, noise=True):

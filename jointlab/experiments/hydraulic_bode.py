@@ -101,6 +101,7 @@ def _metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
     errs = {k: 100.0 * (ff.params[k] / truth[k] - 1.0) for k in truth if k != "mgl_nm"}
     for k, v in errs.items():
         m[f"frf_{k}_error_pct"] = v
+        m[f"frf_{k}_stderr_pct"] = 100.0 * ff.stderr[k] / abs(truth[k])
     m["frf_max_abs_param_error_pct"] = max(abs(v) for v in errs.values())
     m["frf_delay_s"] = ff.delay_s
     m["frf_delay_stderr_s"] = ff.delay_stderr_s
