@@ -9,8 +9,8 @@ errors [%] against the plant's linearisation at theta_op and the fit time [s] of
   ``jointlab identify``;
 - ``iv_delay1``: the same with a one-sample input delay;
 - ``oe_paper``: output error, the paper's six parameters, delay estimated among 0-3;
-- ``oe``: output error with the torque row's angle term too (``jointlab identify``'s
-  default now), delay estimated.
+- ``oe_a20``: output error with the torque row's angle term a20 too;
+- ``oe``: ``jointlab identify``'s default: a20 kept where significant (3 sigma).
 
 Then the timing target: ``oe`` on an 8 s ident-valve log (all of it fitted), against the
 ``iv`` fit of the same log (target <= 20 s on 2 cores). Prints one JSON object.
@@ -41,6 +41,7 @@ def _methods(form: str):
         "iv": lambda r: fit_structured(r, form=form),
         "iv_delay1": lambda r: fit_structured(r, form=form, delay=1),
         "oe_paper": lambda r: fit_output_error(r, form=form, tau_theta=False).model,
+        "oe_a20": lambda r: fit_output_error(r, form=form, tau_theta=True).model,
         "oe": lambda r: fit_output_error(r, form=form).model,
     }
 
