@@ -200,3 +200,30 @@ def test_output_error_on_a_gapped_robot_log(valve):
     assert r.delay == 1
     for k in NAMES:
         assert abs(r.model.params[k] - ref.params[k]) < 3 * ref.stderr[k], k
+
+
+def test_identify_cli_reports_the_delay_and_the_method(valve, tmp_path, capsys):
+    """``identify``: output error with the delay found (default), ``--method iv`` (no
+    delay unless ``--delay``), a bad --delay is one line; --out writes the free-run
+    figure."""
+    import json
+
+    from jointlab.cli import main
+
+    res, _ = valve
+    csv = tmp_path / "v.csv"
+    next(iter(res.logs.values())).to_csv(csv)
+    capsys.readouterr()
+    assert main(["identify", str(csv), "--json", "--out", str(tmp_path / "o")]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["method"] == "output error" and out["delay_samples"] == 1
+    assert out["delay_estimated"] and set(out["delay_costs"]) == {"0", "1", "2", "3"}
+    assert (tmp_path / "o" / "identify_fit.png").is_file()
+    assert main(["identify", str(csv), "--json", "--method", "iv"]) == 0
+    iv = json.loads(capsys.readouterr().out)
+    assert iv["delay_samples"] == 0 and iv["method"].startswith("instrumental")
+    assert main(["identify", str(csv), "--json", "--method", "iv", "--delay", "1"]) == 0
+    assert json.loads(capsys.readouterr().out)["delay_samples"] == 1
+    assert main(["identify", str(csv), "--delay", "99"]) == 2
+    err = capsys.readouterr().err
+    assert "--delay=99 is out of range [0, 50]" in err and len(err.strip().splitlines()) == 1
