@@ -96,6 +96,9 @@ def model_document(m: StructuredModel, rec: Record, log: Path, fit_percent: dict
                   "delay_samples": int(m.delay),
                   "offset": m.c.tolist(),
                   "k_od_cancel_valve_per_rad_s": m.k_od_cancel,
+                  "not_simulated": "A[2][0], the torque row's angle term (fitted where "
+                                   "significant): the plant has the paper's structure"
+                  if m.A[2, 0] != 0.0 else "",
                   "residual_std": dict(m.residual_std)},
         "parameters": {k: {"value": m.params[k], "stderr": m.stderr[k],
                            "unit": PARAM_UNITS[k]} for k in PARAM_NAMES},
