@@ -22,9 +22,14 @@ the equation error is not. Standard errors: the Gauss-Newton covariance
 (J^T J)^-1 J^T Omega J (J^T J)^-1 with Omega from the residuals' autocovariance over
 ``hac_lags`` samples (Newey-West), since the residual of a closed-loop log is not quite white.
 
-The delay d is chosen from the data: every candidate in ``delays`` is fitted and the one
-with the smallest output-error cost kept (the candidates have the same number of
-parameters, so this is the likelihood's choice); every candidate's cost is reported.
+The delay d is chosen from the data: every candidate in ``delays`` is fitted (one pass) and
+the one with the smallest cost n sum_i log(mean r_i^2) kept (the Gaussian likelihood with
+the channels' variances estimated; the candidates have the same number of parameters, so
+this is the likelihood's choice); every candidate's cost is reported.
+
+Beyond the paper's linear structure: the velocity row's gravity is M g l sin(theta) (the
+tangent biases k_g by ~1.5 % on a stiff-servo log), and the torque row may take an angle
+term a20 (a linkage's moment arm; kept where significant, ``tau_theta``).
 """
 
 from __future__ import annotations
