@@ -118,8 +118,9 @@ def test_unstructured_fits_for_comparison(paper_run):
 @pytest.mark.skipif("hydraulic-physical" not in plant_names(),
                     reason="physical plant not registered")
 def test_physical_plant_bode_fit_and_parameters():
-    # ideal sensors: with realistic ones the fit is biased (docs/sensing.md)
-    res = run_experiment("hyd-bode", {"duration_s": 30, "sensing": "ideal"})
+    # the default (realistic) sensors: output error with the delay found from the data and
+    # the torque row's angle term of the linkage (docs/identification.md)
+    res = run_experiment("hyd-bode", {"duration_s": 20}, plots=False)
     m = res.metrics
     assert res.params["plant"] == "hydraulic-physical"
     assert m["fit_percent_tau_below_10hz"] >= 90
@@ -127,6 +128,12 @@ def test_physical_plant_bode_fit_and_parameters():
     assert m["max_abs_param_error_pct"] < 10
     assert 4.0 <= m["resonance_hz"] <= 6.0
     assert all(c["holds"] for c in res.claims)
+    # the structure with a delay fitted to the responses: the sensing's 1 ms plus the
+    # valve's lag; each parameter within 4 of its standard errors
+    assert 1e-3 < m["frf_delay_s"] < 3e-3
+    for k in ("inertia_kgm2", "gravity_stiffness_nm_per_rad", "d1_per_s", "d2_per_s",
+              "a2d3_nm_per_rad", "ak_nm_per_s"):
+        assert abs(m[f"frf_{k}_error_pct"]) < 4 * m[f"frf_{k}_stderr_pct"], k
 
 
 def _open_loop_record(A, B, seed, n=30000, noise=True):

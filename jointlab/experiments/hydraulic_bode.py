@@ -24,14 +24,19 @@ from jointlab.experiments.ident import (
     annotate,
     excitation,
     excitation_params,
-    model_form,
+    fitted,
     model_metrics,
+    true_params,
     valve_case,
 )
 from jointlab.experiments.spec import Claim
-from jointlab.ident.frequency import FrequencyResponse, frequency_response, model_response
+from jointlab.ident.frequency import (
+    FrequencyResponse,
+    fit_structured_response,
+    frequency_response,
+    model_response,
+)
 from jointlab.ident.logs import load_log
-from jointlab.ident.structured import fit_structured
 from jointlab.log import Log
 from jointlab.plants import plant_names
 from jointlab.plants.hydraulic_paper import PAPER_A, PAPER_B, PAPER_T
@@ -77,9 +82,7 @@ def _metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
     lg = logs["bode"]
     annotate(p, lg, build_plant(p), excitation(p))
     m = model_metrics(p, lg)
-    rec = load_log(lg)
-    fit = fit_structured(rec.split(p["fit_fraction"])[0], form=model_form(p))
-    sys_fit = fit.statespace()
+    sys_fit = fitted(p, lg).model.statespace()
     frs = responses(p, lg)
     for name, idx, _ in OUTPUTS:
         fr = frs[name]
@@ -87,6 +90,21 @@ def _metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
         m[f"coherent_fraction_{name}"] = float(np.mean(ok))
         m[f"frf_fit_rms_db_{name}_below_10hz"] = _rms_db(fr, sys_fit, idx)
         m[f"frf_paper_rms_db_{name}_below_10hz"] = _rms_db(fr, PAPER_SYS, idx)
+    # the structure and an input delay fitted to the responses themselves (from the
+    # time-domain fit), beside the time-domain fit's errors
+    r = fitted(p, lg)
+    rec = load_log(lg)
+    ff = fit_structured_response(frs["tau"], frs["theta_dot"], r.model.params, rec.dt,
+                                 r.model.theta_op_rad, f_max_hz=min(20.0, p["f_hi_hz"]),
+                                 delay_s=r.delay * rec.dt)
+    truth = true_params(p)
+    errs = {k: 100.0 * (ff.params[k] / truth[k] - 1.0) for k in truth if k != "mgl_nm"}
+    for k, v in errs.items():
+        m[f"frf_{k}_error_pct"] = v
+        m[f"frf_{k}_stderr_pct"] = 100.0 * ff.stderr[k] / abs(truth[k])
+    m["frf_max_abs_param_error_pct"] = max(abs(v) for v in errs.values())
+    m["frf_delay_s"] = ff.delay_s
+    m["frf_delay_stderr_s"] = ff.delay_stderr_s
     fr = frs["tau"]
     m["resonance_hz"] = _peak_hz(fr.frequency_hz[fr.reliable], fr.magnitude[fr.reliable])
     f = np.geomspace(1.0, 20.0, 400)
@@ -97,8 +115,7 @@ def _metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
 
 def _plot(p: dict, logs: dict[str, Log], m: dict, out: Path, name: str) -> list[Path]:
     lg = logs["bode"]
-    rec = load_log(lg)
-    sys_fit = fit_structured(rec.split(p["fit_fraction"])[0], form=model_form(p)).statespace()
+    sys_fit = fitted(p, lg).model.statespace()
     paths = []
     frs = responses(p, lg)
     from jointlab.experiments import get
@@ -118,6 +135,11 @@ def _plot(p: dict, logs: dict[str, Log], m: dict, out: Path, name: str) -> list[
             f"after {fig}: valve command -> {output} [{unit} per model valve unit] "
             f"({p['plant']})",
             {"fitted model": sys_fit, "paper's model": PAPER_SYS}, idx, marks=marks))
+    from jointlab.ident.plots import plot_free_run
+
+    rec = load_log(lg)
+    paths.append(plot_free_run(fitted(p, lg).model, rec, len(rec.split(p["fit_fraction"])[0]),
+                               out / f"{name}_fit.png", f"{name} ({p['plant']})"))
     return paths
 
 

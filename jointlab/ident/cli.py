@@ -23,15 +23,27 @@ KINDS = ("model", "gravity", "kod", "electric")
 
 def _model(rec, args) -> dict:
     from jointlab.ident.arx import fit_state_space
+    from jointlab.ident.output_error import DEFAULT_DELAYS, fit_output_error
     from jointlab.ident.structured import fit_structured
 
     fit, held = rec.split(args.fit_fraction, name="--fit-fraction")
-    m = fit_structured(fit, form=args.form)
+    extra: dict = {}
+    if args.method == "oe":
+        delays = DEFAULT_DELAYS if args.delay is None else args.delay
+        r = fit_output_error(fit, delays, form=args.form)
+        m = r.model
+        extra = {"delay_costs": {str(k): v for k, v in r.costs.items()},
+                 "delay_estimated": args.delay is None, "fit_seconds": r.seconds,
+                 "tau_theta": r.tau_theta,
+                 "start_params": r.start_params}
+    else:
+        m = fit_structured(fit, form=args.form, delay=args.delay or 0)
     fp = {f"{k}_pct": v for k, v in m.fit_percent(held).items()}
     fp.update({f"{k}_below_{args.band_hz:g}hz_pct": v
                for k, v in m.fit_percent(held, args.band_hz).items()})
     ss = fit_state_space(fit)
-    out = {"A": m.A.tolist(), "B": m.B.tolist(), "params": m.params, "stderr": m.stderr,
+    out = {"method": m.method, "delay_samples": m.delay, "delay_s": m.delay * m.dt, **extra,
+           "A": m.A.tolist(), "B": m.B.tolist(), "params": m.params, "stderr": m.stderr,
            "fit_percent": fp, "k_od_cancel": m.k_od_cancel, "valve_ratio": m.valve_ratio,
            "theta_op_rad": m.theta_op_rad, "form": m.form, "dt_s": m.dt, "offset": m.c.tolist(),
            "samples_fit": len(fit), "samples_held_out": len(held),
@@ -42,7 +54,10 @@ def _model(rec, args) -> dict:
         out["_fitted"] = (m, fit)  # for --save, once the data report is in
     if args.out is not None:
         try:
-            out["artifacts"] = _bode(rec, m, args)
+            from jointlab.ident.plots import plot_free_run
+
+            out["artifacts"] = _bode(rec, m, args) + [str(plot_free_run(
+                m, rec, len(fit), Path(args.out) / "identify_fit.png", args.log.name))]
         except JointlabError as e:  # the fit stands; only the plots could not be made
             out["artifacts"] = []
             out["plots_skipped"] = str(e)
@@ -83,7 +98,23 @@ def _kod(rec, args) -> dict:
                             "per N m) or log meta k_torque")
     if args.k_torque is None:
         k = meta_number(args.log.name, "k_torque", k, 0.0, 1e6, lo_open=True)
-    out = fit_kod(rec, float(k), args.servo_dc_gain).to_json()
+    gain = args.servo_dc_gain
+    if args.model is not None:
+        if gain is not None:
+            raise JointlabError("--kind kod: give --model or --servo-dc-gain, not both")
+        from jointlab.ident.static import servo_dc_gain
+        from jointlab.plants.identified import read_model_file
+
+        pp = read_model_file(args.model).plant_params
+        gain = servo_dc_gain(pp.d2_per_s, pp.ak_nm_per_s, pp.valve_ratio, float(k))
+    out = fit_kod(rec, float(k), gain).to_json()
+    if args.model is not None:
+        out["servo_dc_gain_source"] = f"the model {args.model.name} (d2, a k, valve ratio)"
+    elif gain is None:
+        out["servo_dc_gain_source"] = "none given: assumed 1"
+    else:
+        out["servo_dc_gain_source"] = "--servo-dc-gain"
+
     out["inertia"] = fit_inertia(rec).to_json()
     return out
 
@@ -100,6 +131,8 @@ def cmd_identify(args: argparse.Namespace) -> int:
         if args.kind != "model":
             raise JointlabError(f"--save writes a model file of --kind model, not {args.kind}")
         check_output_file(args.save, "--save", inputs=list(args.log))
+    if getattr(args, "model", None) is not None and args.kind != "kod":
+        raise JointlabError(f"--model is for --kind kod (the servo DC gain), not {args.kind}")
     if args.kind == "electric":
         from jointlab.ident.electric import identify_electric
 
@@ -160,6 +193,20 @@ def _print(d: dict, indent: str = "") -> None:
             print(f"{indent}{k} = {v}")
 
 
+def int_in(name: str, lo: int, hi: int):
+    """An argparse type: an integer in [lo, hi] (else a one-line error naming ``name``)."""
+    def conv(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} expects an integer, got {text!r}"
+                                             ) from None
+        if not lo <= v <= hi:
+            raise argparse.ArgumentTypeError(f"{name}={v} is out of range [{lo}, {hi}]")
+        return v
+    return conv
+
+
 def add_parser(subparsers) -> None:
     """Add ``identify`` to the jointlab CLI."""
     from jointlab.cli import number
@@ -184,6 +231,13 @@ def add_parser(subparsers) -> None:
     p.add_argument("--form", choices=("euler", "continuous"), default="euler",
                    help="model: euler = the paper's one-step map (default); continuous = "
                         "continuous-time parameters, zero-order hold")
+    p.add_argument("--method", choices=("oe", "iv"), default="oe",
+                   help="model: oe = output error (the model simulated from u against all "
+                        "three measured states; default), iv = equation error with "
+                        "instrumental variables (the output error's start)")
+    p.add_argument("--delay", type=int_in("--delay", 0, 50), default=None,
+                   help="model: input delay [samples] (default: oe estimates it from the "
+                        "data among 0-3, iv uses 0)")
     p.add_argument("--fit-fraction",
                    type=number("--fit-fraction", 0.0, 1.0, lo_open=True, hi_open=True),
                    default=0.75,
@@ -200,7 +254,10 @@ def add_parser(subparsers) -> None:
     p.add_argument("--servo-dc-gain",
                    type=number("--servo-dc-gain", 0.0, 1.0, lo_open=True), default=None,
                    help="kod: tau / tau_des of the servo at rest, from --kind gravity "
-                        "(default 1: no leakage)")
+                        "(default: from --model, else 1: no leakage)")
+    p.add_argument("--model", type=Path, default=None, metavar="MODEL.json",
+                   help="kod: a model file of the joint (identify --save): its leakage d2, "
+                        "valve gain a k and valve ratio give the servo DC gain")
     p.add_argument("--still-rad-s",
                    type=number("--still-rad-s", 0.0, 100.0, lo_open=True), default=0.01,
                    help="gravity: |theta_dot| below this counts as still [rad/s]")
