@@ -49,11 +49,18 @@ if TYPE_CHECKING:
 
 _ENABLED: ContextVar[bool] = ContextVar("jointlab_margins", default=True)
 
+#: the loops, in order: the torque loop at the torque sensor, the position loop at tau_des,
+#: every path at the plant input (the valve command)
+LOOPS = ("torque_loop", "position_loop", "input_loop")
+#: the margins of each loop: gain [dB], phase [deg], gain crossover [Hz], delay margin [s]
+#: (the delay beyond the one the loop runs with that reaches instability), modulus margin
+#: min |1 + L| [-]
+PER_LOOP = ("gain_margin_db", "phase_margin_deg", "crossover_hz", "delay_margin_s",
+            "modulus_margin")
 #: the metric keys, in order
-KEYS = ("torque_loop_gain_margin_db", "torque_loop_phase_margin_deg",
-        "torque_loop_crossover_hz", "position_loop_gain_margin_db",
-        "position_loop_phase_margin_deg", "position_loop_crossover_hz",
-        "closed_loop_stable")
+KEYS = (*(f"{loop}_{m}" for loop in LOOPS for m in PER_LOOP), "closed_loop_stable")
+#: the most periods of delay a loop model takes (``delay_periods``) [-]
+MAX_DELAY_PERIODS = 64
 #: operating angle when a case gives none [rad] (the paper's)
 DEFAULT_THETA_OP = 0.5
 _EPS = np.finfo(float).eps
@@ -199,13 +206,9 @@ def _horner(p: list, x: complex) -> complex:
     return acc
 
 
-def _exact_margins(A: np.ndarray, b: np.ndarray, c: np.ndarray, dt: float
-                   ) -> tuple[float, float, float] | None:
-    """(gain margin [-], phase margin [deg], gain crossover [rad/s]) of the discrete loop
-    c (zI - A)^-1 b, chosen as ``control.stability_margins`` chooses them (the smallest
-    |log gain margin|, the smallest |phase margin|, the lowest frequency on ties; a phase
-    crossing at w = 0 counts, one at the Nyquist frequency not); None where I + A is near
-    singular (a pole near z = -1)."""
+def _bilinear(A: np.ndarray, b: np.ndarray, c: np.ndarray) -> tuple[list, list] | None:
+    """(P, D): the loop c (zI - A)^-1 b as P(s) / D(s) with z = (1 + s)/(1 - s) (lowest
+    power first, real); None where I + A is near singular (a pole near z = -1)."""
     n = A.shape[0]
     M1 = np.eye(n) + A
     lam = np.linalg.eigvals(A)
@@ -227,13 +230,70 @@ def _exact_margins(A: np.ndarray, b: np.ndarray, c: np.ndarray, dt: float
         h.append(float(cv @ v))
         v = Ac @ v
     N = [sum(den_hi[j] * h[k - j] for j in range(k + 1)) for k in range(n)][::-1]
-    P = _pmul([1.0, -1.0], N)  # (1 - s) N(s)
+    return _pmul([1.0, -1.0], N), D  # (1 - s) N(s), D(s)
+
+
+def _mag2(p: list) -> list:
+    """|p(j nu)|^2 as a polynomial in u = nu^2."""
+    pe, po = _even_odd(p)
+    return _padd(_pmul(pe, pe), [0.0] + _pmul(po, po))
+
+
+def _pderiv(p: list) -> list:
+    return [i * c for i, c in enumerate(p)][1:] or [0.0]
+
+
+#: the frequency grid (fractions of the Nyquist frequency) that backs the modulus margin's
+#: stationary points: a dip the root finder might miss is still bounded by it
+_MM_GRID = np.unique(np.concatenate([np.geomspace(1e-7, 1.0, 160), np.linspace(0.0, 1.0, 96)]))
+
+
+def _modulus(P: list, D: list) -> float:
+    """min over w in [0, pi/dt] of |1 + L| = |P + D| / |D| (s = j nu, nu in [0, inf]): the
+    smallest of its values at w = 0, at the Nyquist frequency, at the stationary points of
+    |P + D|^2 / |D|^2 in u (real roots of Q' R - Q R') and on a fixed grid (a backstop)."""
+    Q, R = _mag2(_padd(P, D)), _mag2(D)
+    crit = _real_roots(_padd(_pmul(_pderiv(Q), R), _pmul(Q, _pderiv(R)), -1.0))
+
+    def f(u: float) -> float:
+        r = _peval(R, u)[0]
+        return math.sqrt(max(_peval(Q, u)[0], 0.0) / r) if r > 0.0 else math.inf
+
+    vals = [f(0.0)] + [f(u) for u in crit]
+    # the grid, and the Nyquist frequency (u -> inf: the ratio of the leading terms)
+    nu = np.tan(0.5 * math.pi * _MM_GRID[_MM_GRID < 1.0])
+    s = 1j * nu
+    Pv = np.polynomial.polynomial.polyval(s, P)
+    Dv = np.polynomial.polynomial.polyval(s, D)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        g = np.abs(1.0 + Pv / Dv)
+    vals.append(float(np.min(g[np.isfinite(g)], initial=math.inf)))
+    qn, rn = Q[-1], R[-1]
+    if len(Q) == len(R) and rn != 0.0:
+        vals.append(math.sqrt(max(qn, 0.0) / rn))
+    elif len(Q) < len(R):
+        vals.append(1.0)  # L -> 0 at the Nyquist frequency
+    return float(min(vals))
+
+
+def _exact_all(A: np.ndarray, b: np.ndarray, c: np.ndarray, dt: float
+               ) -> tuple[float, float, float, float, float] | None:
+    """(gain margin [-], phase margin [deg], gain crossover [rad/s], delay margin [s], modulus
+    margin [-]) of the discrete loop c (zI - A)^-1 b. Gain and phase margins are chosen as
+    ``control.stability_margins`` chooses them (the smallest |log gain margin|, the smallest
+    |phase margin|, the lowest frequency on ties; a phase crossing at w = 0 counts, one at
+    the Nyquist frequency not). The delay margin is the smallest over every gain crossover
+    w_i of (PM_i mod 360 deg) / w_i, the first added delay that puts a closed-loop pole on
+    the unit circle (inf: no crossover; the caller sets 0 for a loop unstable when closed).
+    None where I + A is near singular (a pole near z = -1)."""
+    pd = _bilinear(A, b, c)
+    if pd is None:
+        return None
+    P, D = pd
     Pe, Po = _even_odd(P)
     De, Do = _even_odd(D)
-    mag_P = _padd(_pmul(Pe, Pe), [0.0] + _pmul(Po, Po))   # |P(j nu)|^2 in u
-    mag_D = _padd(_pmul(De, De), [0.0] + _pmul(Do, Do))
     # gain crossovers |P| = |D|; phase crossings Im(P conj D) = nu (Po De - Pe Do) = 0
-    u_c = _real_roots(_padd(mag_P, mag_D, -1.0))
+    u_c = _real_roots(_padd(_mag2(P), _mag2(D), -1.0))
     u_180 = _real_roots(_padd(_pmul(Po, De), _pmul(Pe, Do), -1.0))
 
     def resp(u: float) -> complex:
@@ -253,53 +313,123 @@ def _exact_margins(A: np.ndarray, b: np.ndarray, c: np.ndarray, dt: float
         gm = gms[lg.index(min(lg))]
     else:
         gm = math.inf
-    pm, wgc = math.inf, math.nan
+    pm, wgc, dm = math.inf, math.nan, math.inf
     for u in u_c:
         L = resp(u)
         x = math.degrees(math.atan2(L.imag, L.real)) % 360.0 - 180.0
+        w = 2.0 * math.atan(math.sqrt(u)) / dt
         if abs(x) < abs(pm):
-            pm, wgc = x, 2.0 * math.atan(math.sqrt(u)) / dt
-    return gm, pm, wgc
+            pm, wgc = x, w
+        dm = min(dm, math.radians(x % 360.0) / w)
+    return gm, pm, wgc, dm, _modulus(P, D)
+
+
+def _exact_margins(A: np.ndarray, b: np.ndarray, c: np.ndarray, dt: float
+                   ) -> tuple[float, float, float] | None:
+    """(gain margin [-], phase margin [deg], gain crossover [rad/s]) of ``_exact_all``; None
+    where I + A is near singular."""
+    r = _exact_all(A, b, c, dt)
+    return None if r is None else r[:3]
 
 
 def _control_margins(A: np.ndarray, b: np.ndarray, c: np.ndarray, dt: float
-                     ) -> tuple[float, float, float]:
-    """python-control's (gain margin [-], phase margin [deg], gain crossover [rad/s])."""
+                     ) -> tuple[float, float, float, float, float]:
+    """python-control's (gain margin [-], phase margin [deg], gain crossover [rad/s], delay
+    margin [s] from every crossover it finds, stability margin min |1 + L| [-])."""
     import warnings
 
     import control
 
+    sys = control.ss(A, b, c, 0.0, dt)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        gm, pm, _sm, _wpc, wgc, _wms = control.stability_margins(
-            control.ss(A, b, c, 0.0, dt))
-    return gm, pm, wgc
+        gm, pm, sm, _wpc, wgc, _wms = control.stability_margins(sys)
+        _g, pms, _s, _wp, wgcs, _w = control.stability_margins(sys, returnall=True)
+    dms = [math.radians(float(p) % 360.0) / float(w) for p, w in
+           zip(np.atleast_1d(pms), np.atleast_1d(wgcs), strict=True) if float(w) > 0.0]
+    return gm, pm, wgc, min(dms, default=math.inf), float(sm)
+
+
+def _stable(A: np.ndarray) -> bool:
+    """Whether every eigenvalue of A lies inside the unit circle."""
+    return bool(np.all(np.abs(np.linalg.eigvals(A)) < 1.0))
 
 
 def _siso(A: np.ndarray, b: np.ndarray, c: np.ndarray, dt: float, fast: bool
           ) -> list[float]:
-    """[gain margin dB, phase margin deg, gain crossover Hz] of the loop c (zI - A)^-1 b."""
-    r = _exact_margins(A, b, c, dt) if fast else None
-    gm, pm, wgc = _control_margins(A, b, c, dt) if r is None else r
+    """[gain margin dB, phase margin deg, gain crossover Hz, delay margin s, modulus margin]
+    of the loop c (zI - A)^-1 b (``PER_LOOP``); the delay margin is 0 where the loop is
+    unstable when closed (no added delay is tolerated: it fails already)."""
+    r = _exact_all(A, b, c, dt) if fast else None
+    gm, pm, wgc, dm, mm = _control_margins(A, b, c, dt) if r is None else r
     gm_db = 20.0 * math.log10(gm) if (math.isfinite(gm) and gm > 0) else math.inf
-    return [float(gm_db), float(pm), float(wgc) / (2 * math.pi)]
+    if not _stable(A - np.outer(np.ravel(b), np.ravel(c))):
+        dm = 0.0
+    return [float(gm_db), float(pm), float(wgc) / (2 * math.pi), float(dm), float(mm)]
 
 
 def siso_margins(A: np.ndarray, b: np.ndarray, c: np.ndarray, dt: float
                  ) -> tuple[float, float, float]:
     """(gain margin [dB], phase margin [deg], gain crossover [Hz]) of the discrete loop
     L = c (zI - A)^-1 b (period dt [s], negative feedback); inf where it never crosses."""
-    gm, pm, hz = _siso(np.asarray(A, dtype=float), np.asarray(b, dtype=float),
-                       np.asarray(c, dtype=float), float(dt), True)
+    gm, pm, hz, _dm, _mm = siso_robustness(A, b, c, dt)
     return gm, pm, hz
+
+
+def siso_robustness(A: np.ndarray, b: np.ndarray, c: np.ndarray, dt: float,
+                    delay_periods: int = 0) -> tuple[float, float, float, float, float]:
+    """(gain margin [dB], phase margin [deg], gain crossover [Hz], delay margin [s], modulus
+    margin min |1 + L| [-]) of the discrete loop L = z^-delay_periods c (zI - A)^-1 b (period
+    dt [s], negative feedback). The delay margin is the delay beyond ``delay_periods`` that
+    the closed loop takes before a pole reaches the unit circle (0 if it is unstable
+    already, inf if |L| never crosses 1)."""
+    A, b, c = (np.asarray(x, dtype=float) for x in (A, b, c))
+    b = b.reshape(-1, 1)
+    c = c.reshape(1, -1)
+    A, b, c = with_delay(A, b, c, delay_periods)
+    gm, pm, hz, dm, mm = _siso(A, b, c, float(dt), True)
+    return gm, pm, hz, dm, mm
+
+
+def with_delay(A: np.ndarray, B: np.ndarray, C: np.ndarray, delay_periods: int
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The plant x' = A x + B u, y = C x with its input ``delay_periods`` periods late:
+    (A_d, B_d, C_d) with the delayed inputs as extra states (a shift register; 0: the plant
+    itself). A static controller that acts on measurements N periods old is the same loop
+    as one acting now on a plant whose input is N periods late (the delay commutes with a
+    static gain), so every loop broken anywhere in it sees the same z^-N."""
+    N = _check_delay(delay_periods)
+    if N == 0:
+        return A, B, C
+    n, m = A.shape[0], B.shape[1]
+    Ad = np.zeros((n + N * m, n + N * m))
+    Ad[:n, :n] = A
+    Ad[:n, n:n + m] = B                          # x' = A x + B w_1
+    for i in range(N - 1):                       # w_i' = w_(i+1)
+        Ad[n + i * m:n + (i + 1) * m, n + (i + 1) * m:n + (i + 2) * m] = np.eye(m)
+    Bd = np.zeros((n + N * m, m))
+    Bd[n + (N - 1) * m:, :] = np.eye(m)          # w_N' = u
+    Cd = np.hstack([C, np.zeros((C.shape[0], N * m))])
+    return Ad, Bd, Cd
+
+
+def _check_delay(delay_periods: Any) -> int:
+    ok = isinstance(delay_periods, (int, np.integer)) and not isinstance(delay_periods, bool)
+    if not ok or not 0 <= int(delay_periods) <= MAX_DELAY_PERIODS:
+        from jointlab.errors import JointlabError
+
+        raise JointlabError(f"delay_periods={delay_periods!r} is not valid; expected an "
+                            f"integer in [0, {MAX_DELAY_PERIODS}] (control periods)")
+    return int(delay_periods)
 
 
 # -- the loops of a plant and a controller --------------------------------------------------
 def _loop_systems(A: np.ndarray, B: np.ndarray, C: np.ndarray, gains: Any) -> dict:
     """The loops of plant x' = A x + B u, y = C x = [theta, theta_dot, tau] under the servo
     linearisation ``gains`` (``HydraulicTorqueServo.linearize``): {"torque": (A, b, c),
-    "position": (A, b, c) or None, "closed": the whole loop's state matrix}, each SISO loop
-    L = c (zI - A)^-1 b with negative feedback."""
+    "position": (A, b, c) or None, "input": (A, b, c), "closed": the whole loop's state
+    matrix}, each SISO loop L = c (zI - A)^-1 b with negative feedback. A delay in the
+    loop is in (A, B, C) already (``with_delay``)."""
     servo = np.array([gains.servo])          # du/dy of the P servo [valve units per y]
     ff = np.array([gains.feedforward])       # du/dy of the valve feed-forwards (K_od)
     law = gains.torque                       # d tau_des/dy (TorqueGains)
@@ -307,68 +437,85 @@ def _loop_systems(A: np.ndarray, B: np.ndarray, C: np.ndarray, gains: Any) -> di
     c_t = 0.0 - servo                        # torque loop: u = -c_t y, K_od left out
     K_in = 0.0 - (servo + ff)                # servo and K_od closed: u = k tau_des - K_in y
     Kp = 0.0 - np.array([[law.theta, law.theta_dot, law.tau]])  # tau_des = -Kp y (+ ref)
-    out: dict = {"torque": (A, B, c_t @ C), "position": None}
+    K = K_in + k * Kp                        # every path: u = -K y (+ ref)
+    out: dict = {"torque": (A, B, c_t @ C), "position": None, "input": (A, B, K @ C)}
     if law.position_loop:
         A_T = A + (-B) @ K_in @ C            # the torque-servoed joint from tau_des
         out["position"] = (A_T, B * k, Kp @ C)
-    out["closed"] = A - B @ ((K_in + k * Kp) @ C)
+    out["closed"] = A - B @ (K @ C)
     return out
 
 
-def _loops(A: np.ndarray, B: np.ndarray, C: np.ndarray, dt: float, gains: Any, fast: bool
-           ) -> dict[str, float]:
-    """The margins (``KEYS``) of the plant (A, B, C, dt) under the servo ``gains``."""
+def _loops(A: np.ndarray, B: np.ndarray, C: np.ndarray, dt: float, gains: Any, fast: bool,
+           delay_periods: int = 0) -> dict[str, float]:
+    """The margins (``KEYS``) of the plant (A, B, C, dt) under the servo ``gains`` with the
+    measurements ``delay_periods`` periods late."""
+    A, B, C = with_delay(A, B, C, delay_periods)
     loops: dict[str, Any] = _loop_systems(A, B, C, gains)
-    a, b, c = loops["torque"]
-    out = _siso(a, b, c, dt, fast)
-    pos = loops["position"]
-    out += [math.nan, math.nan, math.nan] if pos is None else _siso(pos[0], pos[1], pos[2], dt,
-                                                                     fast)
-    poles = np.linalg.eigvals(loops["closed"])
-    out.append(1.0 if np.all(np.abs(poles) < 1.0) else 0.0)
+    out: list[float] = []
+    for name in ("torque", "position", "input"):
+        sys = loops[name]
+        out += [math.nan] * len(PER_LOOP) if sys is None else _siso(*sys, dt, fast)
+    out.append(1.0 if _stable(loops["closed"]) else 0.0)
     return dict(zip(KEYS, out, strict=True))
 
 
+def delay_of(plant: Plant) -> int:
+    """The periods [-] between a sample and the controller acting on it in ``plant``'s loop:
+    its sensing record's ``delay_periods`` (0 with ideal sensing)."""
+    return int(plant.sensing.delay_periods)
+
+
 def loop_margins(plant: Plant, controller: Controller, theta_op: float = DEFAULT_THETA_OP,
-                 *, fast: bool = True) -> dict[str, float]:
-    """Margins of the torque and position loops of ``plant`` under ``controller`` at the
-    operating angle ``theta_op`` [rad].
+                 *, fast: bool = True, delay_periods: int | None = None) -> dict[str, float]:
+    """Margins of the loops of ``plant`` under ``controller`` at the operating angle
+    ``theta_op`` [rad], as the loop runs: with the measurements ``delay_periods`` control
+    periods late (default: the plant's sensing delay, ``delay_of``; 0 when ideal).
 
     A ``HydraulicPlant``'s ``linear_matrices(theta_op)`` give the linear model (input u,
     states = outputs [theta, theta_dot, tau]); a ``HydraulicTorqueServo``'s
-    ``linearize(theta_op)`` its gains. Keys: torque_loop_gain_margin_db,
-    torque_loop_phase_margin_deg, torque_loop_crossover_hz, position_loop_* (the same; NaN
-    without a position loop) and closed_loop_stable (1 or 0). Empty inside ``disabled()``,
-    for other plants or controllers, or when a torque law has no linearisation.
-    ``fast=False``: python-control's ``stability_margins`` (the reference).
+    ``linearize(theta_op)`` its gains. Keys (``KEYS``): for the torque loop (at the torque
+    sensor: the P servo alone, position loop open, K_od left out), the position loop (at
+    tau_des, the torque servo and K_od closed; NaN without a position loop) and the input
+    loop (at the valve command, every path closed) each ``*_gain_margin_db``,
+    ``*_phase_margin_deg``, ``*_crossover_hz``, ``*_delay_margin_s`` (the delay [s] beyond
+    ``delay_periods`` that loop takes; the input loop's is the whole stack's) and
+    ``*_modulus_margin`` (min |1 + L| [-]); ``closed_loop_stable`` (1 or 0, the whole loop
+    with the delay). Empty inside ``disabled()``, for other plants or controllers, or when
+    a torque law has no linearisation. ``fast=False``: python-control's
+    ``stability_margins`` (the reference).
     """
     if not _ENABLED.get():
         return {}
     if not (isinstance(plant, HydraulicPlant) and isinstance(controller, HydraulicTorqueServo)):
         return {}
     theta_op = float(theta_op)
+    n_delay = delay_of(plant) if delay_periods is None else _check_delay(delay_periods)
     try:
         gains = controller.linearize(theta_op)
     except NotLinear:
         return {}
     A, B = plant.linear_matrices(theta_op)
     return _loops(np.asarray(A, dtype=float), np.asarray(B, dtype=float), _EYE3, float(plant.dt),
-                  gains, fast)
+                  gains, fast, n_delay)
 
 
 def loop_margins_control(plant: Plant, controller: Controller,
-                         theta_op: float = DEFAULT_THETA_OP) -> dict[str, float]:
+                         theta_op: float = DEFAULT_THETA_OP, *,
+                         delay_periods: int | None = None) -> dict[str, float]:
     """``loop_margins`` computed by python-control's ``stability_margins`` (~25 ms)."""
-    return loop_margins(plant, controller, theta_op, fast=False)
+    return loop_margins(plant, controller, theta_op, fast=False, delay_periods=delay_periods)
 
 
-def case_margins(case: Case) -> dict[str, float]:
+def case_margins(case: Case, *, delay_periods: int | None = None) -> dict[str, float]:
     """``loop_margins`` of a ``Case``: its plant and controller at its initial angle
-    (``case.x0.theta`` [rad], else ``DEFAULT_THETA_OP``)."""
+    (``case.x0.theta`` [rad], else ``DEFAULT_THETA_OP``), with its plant's sensing delay
+    unless ``delay_periods`` is given."""
     x0 = case.x0
     theta_op = DEFAULT_THETA_OP if x0 is None else float(x0.theta)
-    return loop_margins(case.plant, case.controller, theta_op)
+    return loop_margins(case.plant, case.controller, theta_op, delay_periods=delay_periods)
 
 
-__all__ = ["DEFAULT_THETA_OP", "KEYS", "case_margins", "disabled", "enabled", "loop_margins",
-           "loop_margins_control", "siso_margins"]
+__all__ = ["DEFAULT_THETA_OP", "KEYS", "LOOPS", "MAX_DELAY_PERIODS", "PER_LOOP", "case_margins",
+           "delay_of", "disabled", "enabled", "loop_margins", "loop_margins_control",
+           "siso_margins", "siso_robustness", "with_delay"]

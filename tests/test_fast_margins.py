@@ -23,7 +23,9 @@ from jointlab.models import GravityModel
 
 
 def _params(name: str = "hyd-step", **sets) -> dict:
-    return experiments.build_cases(name, sets).params
+    """The experiment's params, ideal sensing unless given: these tests check the delay-free
+    loops against first principles (the delayed ones: tests/test_margins_delay.py)."""
+    return experiments.build_cases(name, {"sensing": "ideal", **sets}).params
 
 
 def _margins(p: dict) -> dict:
@@ -78,11 +80,12 @@ def test_low_velocity_gain_is_flagged_unstable():
 
 
 def test_margins_are_metrics_of_step_and_stiffness():
-    r = experiments.run_experiment("hyd-step", {"settle_s": 0.3}, plots=False)
+    r = experiments.run_experiment("hyd-step", {"settle_s": 0.3, "sensing": "ideal"},
+                                   plots=False)
     assert r.metrics["position_loop_phase_margin_deg"] == pytest.approx(
         _margins(_params(settle_s=0.3))["position_loop_phase_margin_deg"])
     r = experiments.run_experiment("hyd-stiffness", {"segment_s": 0.3}, plots=False)
-    assert "torque_loop_phase_margin_deg" in r.metrics
+    assert set(margins.KEYS) <= set(r.metrics)
     with margins.disabled():
         assert _margins(_params()) == {}
 
