@@ -28,7 +28,13 @@ from jointlab.errors import JointlabError
 from jointlab.margins import KEYS as MARGIN_KEYS
 from jointlab.sweep import MODEL_KEY, sample_variants
 from jointlab.tune.problem import COMPANION_METRICS, Problem, analytic_start, make_problem
-from jointlab.tune.spec import Spec, check_names, min_slack, with_default_margins
+from jointlab.tune.spec import (
+    DEFAULT_DELAY_MARGIN_PERIODS,
+    Spec,
+    check_names,
+    min_slack,
+    with_default_margins,
+)
 
 #: the objective of a design whose runs fail (diverged, NaN metric): slack -PENALTY
 PENALTY = 10.0
@@ -158,10 +164,13 @@ def tune(name: str, user_specs: Sequence[Spec], sets: Mapping[str, Any] | None =
     if not problem.gains:
         raise JointlabError(f"every gain of {name} is fixed with --set; leave at least one "
                             f"of {', '.join(problem.fixed_gains)} free")
-    specs = with_default_margins(user_specs, problem.loops)
-    draws = sample_variants(name, perturb, samples, seed, sets) if perturb else []
     defaults = {g.key: g.start for g in problem.gains}
     ref = problem.evaluate([defaults])[0][0]
+    # a delay margin of DEFAULT_DELAY_MARGIN_PERIODS periods where the loop model gives one
+    dm = DEFAULT_DELAY_MARGIN_PERIODS * problem.dt if all(
+        f"{loop}_delay_margin_s" in ref for loop in problem.loops) else None
+    specs = with_default_margins(user_specs, problem.loops, dm)
+    draws = sample_variants(name, perturb, samples, seed, sets) if perturb else []
     names = set(ref) | set(MARGIN_KEYS)
     if problem.family == "hydraulic" and "position_loop" in problem.loops:
         names |= set(COMPANION_METRICS)

@@ -4,7 +4,11 @@ analytic start, and the batch evaluation of designs (metrics + margins + compani
 Families (from the experiment's keys):
 
 * hydraulic (it has ``k_torque``): K_torque and K_od, plus K_pos and K_vel where it has a
-  position loop; margins from ``margins.case_margins`` (torque and position loops);
+  position loop; margins from ``margins.case_margins``, the loops as they run (with the
+  plant's sensing delay): the torque loop, and with a position loop the position loop and
+  the input loop (every path at the valve command; on the torque stack the limb floats, a
+  pole at z ~ 1 that the input loop's margins would read as touching -1 at DC, so it is
+  reported but not required there);
   ``stiffness_nm_per_rad`` / ``max_deflection_rad`` from a companion run of
   ``hyd-stiffness`` with the same gains and plant keys (an experiment of its own otherwise
   has no static stiffness).
@@ -74,6 +78,7 @@ class Problem:
     fixed_gains: dict[str, Any]
     loops: tuple[str, ...]
     companion: bool = False
+    dt: float = 1e-3  # the plant's control period [s] (a delay margin in periods is k dt)
     evaluations: int = 0
     archive: list[tuple[dict, list[dict]]] = field(default_factory=list)
 
@@ -209,10 +214,14 @@ def make_problem(name: str, sets: Mapping[str, Any], specs_metrics: set[str]) ->
             lo, hi = need, max(SPAN * need, d)
         a, b = _bounded(exp, k, d, lo, hi, log)
         gains.append(Gain(k, a, b, log, par.unit, float(min(max(d, a), b))))
-    loops = ("torque_loop", "position_loop") if "k_pos" in keys else ("torque_loop",)
+    if "k_pos" in keys:
+        loops: tuple[str, ...] = ("torque_loop", "position_loop", "input_loop")
+    else:
+        loops = ("torque_loop",)
     companion = family == "hydraulic" and "k_pos" in keys and name != STIFFNESS_EXPERIMENT \
         and bool(specs_metrics & set(COMPANION_METRICS))
-    return Problem(name, family, dict(sets), gains, fixed, loops, companion)
+    return Problem(name, family, dict(sets), gains, fixed, loops, companion,
+                   dt=float(built.cases[0].plant.dt))
 
 
 def _kd_needed(params: Mapping[str, Any]) -> float:
@@ -286,18 +295,19 @@ def _t90_unit(zeta: float) -> float:
 
 
 def _largest_k_torque(problem: Problem, start: dict, by: dict, g: Gain) -> float:
-    """0.7 x the largest K_torque in g's bounds whose torque loop meets the margin bounds
-    (bisection in log K_torque on the nominal linear loop)."""
-    gm_min = by["torque_loop_gain_margin_db"].bound if "torque_loop_gain_margin_db" in by \
-        else 6.0
-    pm_min = by["torque_loop_phase_margin_deg"].bound if "torque_loop_phase_margin_deg" in by \
-        else 45.0
+    """0.7 x the largest K_torque in g's bounds whose torque loop (as it runs, with the
+    sensing delay) meets the margin bounds (bisection in log K_torque on the nominal linear
+    loop)."""
+    bounds = {k: by[k].bound for k in ("torque_loop_gain_margin_db",
+                                       "torque_loop_phase_margin_deg",
+                                       "torque_loop_delay_margin_s") if k in by}
+    bounds.setdefault("torque_loop_gain_margin_db", 6.0)
+    bounds.setdefault("torque_loop_phase_margin_deg", 45.0)
 
     def ok(k: float) -> bool:
         built = experiments.build_cases(problem.name, {**problem.sets, **start, "k_torque": k})
         m = margins.case_margins(built.cases[0])
-        return (m.get("torque_loop_gain_margin_db", math.inf) >= gm_min
-                and m.get("torque_loop_phase_margin_deg", math.inf) >= pm_min)
+        return all(m.get(key, math.inf) >= b for key, b in bounds.items())
 
     lo, hi = g.to_x(g.lo), g.to_x(g.hi)
     if ok(g.hi):

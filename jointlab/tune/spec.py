@@ -2,9 +2,10 @@
 
 The metric names are the experiment's own (``t90_s``, ``overshoot``,
 ``velocity_rms_error_rel``, ...), those of its companion runs (``stiffness_nm_per_rad``) and
-the loop margins (``torque_loop_gain_margin_db``, ...). Margins are on by default:
-``DEFAULT_MARGINS`` (gain margin >= 6 dB, phase margin >= 45 deg on every loop the stack has);
-a user's spec on the same metric replaces the default.
+the loop margins (``torque_loop_gain_margin_db``, ...). Margins are on by default (gain
+margin >= 6 dB, phase margin >= 45 deg and, where the loop model gives one, a delay margin
+>= ``DEFAULT_DELAY_MARGIN_PERIODS`` control periods on every loop the stack has); a user's
+spec on the same metric replaces the default.
 """
 
 from __future__ import annotations
@@ -21,10 +22,12 @@ _ITEM = re.compile(r"^\s*([A-Za-z_][A-Za-z0-9_.]*)\s*(<=|>=|<|>|=<|=>)\s*(\S+)\s
 #: gain margin [dB] and phase margin [deg] every loop must keep unless the spec says otherwise
 DEFAULT_GAIN_MARGIN_DB = 6.0
 DEFAULT_PHASE_MARGIN_DEG = 45.0
+#: delay margin every loop must keep [control periods] beyond the delay it runs with
+DEFAULT_DELAY_MARGIN_PERIODS = 2.0
 #: the closed-loop stability flag (1 stable, 0 not), required by default
 STABLE = "closed_loop_stable"
 #: the loops whose margins the default spec covers (a loop the stack lacks is skipped)
-LOOPS = ("torque_loop", "position_loop")
+LOOPS = ("torque_loop", "position_loop", "input_loop")
 
 
 @dataclass(frozen=True)
@@ -89,14 +92,19 @@ def parse_spec(item: str) -> Spec:
     return Spec(name, op, bound)
 
 
-def with_default_margins(specs: Sequence[Spec], loops: Iterable[str]) -> list[Spec]:
-    """The user's specs plus the default margin bounds on ``loops`` and closed-loop
-    stability, each unless the user gave a spec on that metric."""
+def with_default_margins(specs: Sequence[Spec], loops: Iterable[str],
+                         delay_margin_s: float | None = None) -> list[Spec]:
+    """The user's specs plus the default margin bounds on ``loops`` (and, given
+    ``delay_margin_s`` [s], a delay margin bound on each) and closed-loop stability, each
+    unless the user gave a spec on that metric."""
     out = list(specs)
     given = {s.metric for s in specs}
     for loop in loops:
-        for metric, bound in ((f"{loop}_gain_margin_db", DEFAULT_GAIN_MARGIN_DB),
-                              (f"{loop}_phase_margin_deg", DEFAULT_PHASE_MARGIN_DEG)):
+        bounds = [(f"{loop}_gain_margin_db", DEFAULT_GAIN_MARGIN_DB),
+                  (f"{loop}_phase_margin_deg", DEFAULT_PHASE_MARGIN_DEG)]
+        if delay_margin_s is not None:
+            bounds.append((f"{loop}_delay_margin_s", float(delay_margin_s)))
+        for metric, bound in bounds:
             if metric not in given:
                 out.append(Spec(metric, ">=", bound, default=True))
     if STABLE not in given:
@@ -125,5 +133,6 @@ def min_slack(specs: Sequence[Spec], metrics: dict[str, float]) -> float:
     return min((s.slack(metrics.get(s.metric)) for s in specs), default=math.inf)
 
 
-__all__ = ["DEFAULT_GAIN_MARGIN_DB", "DEFAULT_PHASE_MARGIN_DEG", "LOOPS", "Spec", "check_names",
+__all__ = ["DEFAULT_DELAY_MARGIN_PERIODS", "DEFAULT_GAIN_MARGIN_DB", "DEFAULT_PHASE_MARGIN_DEG",
+           "LOOPS", "Spec", "check_names",
            "min_slack", "parse_spec", "with_default_margins"]
