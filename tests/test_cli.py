@@ -12,7 +12,9 @@ def _strict(c):
 
 
 def test_run_json(capsys):
-    assert main(["run", "hyd-step", "--set", "step_rad=0.05", "--json"]) == 0
+    # ideal sensing: its torque loop has no delay, so a gain margin that is unbounded
+    assert main(["run", "hyd-step", "--set", "step_rad=0.05", "--set", "sensing=ideal",
+                 "--json"]) == 0
     # strict JSON: an unbounded gain margin or a t90 never reached is null, not Infinity/NaN
     out = json.loads(capsys.readouterr().out, parse_constant=_strict)
     assert out["metrics"]["torque_loop_gain_margin_db"] is None

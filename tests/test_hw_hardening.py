@@ -414,7 +414,8 @@ def test_the_default_latency_limit_stops_well_before_the_loop_goes_unstable():
     4 ms limit allows 3 ms added: less than half the delay margin, >= 51 degrees left."""
     from jointlab.margins import case_margins
 
-    m = case_margins(up_case())
+    # the delay-free loop (delay_periods=0): _delayed_step applies the whole delay itself
+    m = case_margins(up_case(), delay_periods=0)
     pm, fc = m["torque_loop_phase_margin_deg"], m["torque_loop_crossover_hz"]
     delay_margin = pm / 360.0 / fc
     assert 6.5e-3 < delay_margin < 7.5e-3

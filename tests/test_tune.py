@@ -10,7 +10,7 @@ import math
 import numpy as np
 import pytest
 
-from jointlab import experiments
+from jointlab import experiments, margins
 from jointlab.cli import main
 from jointlab.errors import JointlabError
 from jointlab.tune import parse_spec, tune
@@ -54,11 +54,16 @@ def test_example_spec_is_met_in_a_fresh_simulation_of_the_gains_file(example, ca
             assert math.isinf(fresh[row["metric"]])
         else:
             assert fresh[row["metric"]] == pytest.approx(row["achieved"], rel=1e-9, abs=1e-12)
-    # the margins of the result meet the default bounds on both loops
-    for loop in ("torque_loop", "position_loop"):
+    # the margins of the result, on the loops as they run (the realistic sensors' delay),
+    # meet the default bounds on every loop: 6 dB, 45 deg, 2 periods of delay beyond it
+    for loop in ("torque_loop", "position_loop", "input_loop"):
         assert fresh[f"{loop}_gain_margin_db"] >= 6.0
         assert fresh[f"{loop}_phase_margin_deg"] >= 45.0
+        assert fresh[f"{loop}_delay_margin_s"] >= 2e-3
     assert fresh["closed_loop_stable"] == 1.0
+    # and the closed loop is stable with the delay it runs with plus two periods
+    case = experiments.build_cases("hyd-step", gains).cases[0]
+    assert margins.case_margins(case, delay_periods=3)["closed_loop_stable"] == 1.0
     assert doc["robust"]["holds"] and doc["robust"]["samples"] == 16
 
 
