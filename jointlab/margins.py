@@ -59,6 +59,10 @@ PER_LOOP = ("gain_margin_db", "phase_margin_deg", "crossover_hz", "delay_margin_
             "modulus_margin")
 #: the metric keys, in order
 KEYS = (*(f"{loop}_{m}" for loop in LOOPS for m in PER_LOOP), "closed_loop_stable")
+#: how far outside the unit circle [-] a closed-loop pole may lie and still count as neutral
+#: (a mode that grows by a factor e only after 10^9 periods, 11 days at 1 kHz): rounding
+#: puts an exact z = 1 on either side by ~1e-15
+NEUTRAL_TOL = 1e-9
 #: the most periods of delay a loop model takes (``delay_periods``) [-]
 MAX_DELAY_PERIODS = 64
 #: operating angle when a case gives none [rad] (the paper's)
@@ -351,8 +355,11 @@ def _control_margins(A: np.ndarray, b: np.ndarray, c: np.ndarray, dt: float
 
 
 def _stable(A: np.ndarray) -> bool:
-    """Whether every eigenvalue of A lies inside the unit circle."""
-    return bool(np.all(np.abs(np.linalg.eigvals(A)) < 1.0))
+    """Whether no eigenvalue of A lies outside the unit circle by more than ``NEUTRAL_TOL``:
+    a mode on the circle to rounding (the floating limb of a torque stack whose gravity
+    compensation cancels the model's gravity spring exactly: z = 1 +- 1e-15) is neutral,
+    not unstable, so the flag does not depend on the last bit of the eigenvalues."""
+    return bool(np.all(np.abs(np.linalg.eigvals(A)) < 1.0 + NEUTRAL_TOL))
 
 
 def _siso(A: np.ndarray, b: np.ndarray, c: np.ndarray, dt: float, fast: bool
@@ -453,6 +460,8 @@ def _loops(A: np.ndarray, B: np.ndarray, C: np.ndarray, dt: float, gains: Any, f
     A, B, C = with_delay(A, B, C, delay_periods)
     loops: dict[str, Any] = _loop_systems(A, B, C, gains)
     out: list[float] = []
+    if loops["position"] is None:  # a torque stack: the limb floats, see loop_margins
+        loops["input"] = None
     for name in ("torque", "position", "input"):
         sys = loops[name]
         out += [math.nan] * len(PER_LOOP) if sys is None else _siso(*sys, dt, fast)
@@ -476,8 +485,10 @@ def loop_margins(plant: Plant, controller: Controller, theta_op: float = DEFAULT
     states = outputs [theta, theta_dot, tau]); a ``HydraulicTorqueServo``'s
     ``linearize(theta_op)`` its gains. Keys (``KEYS``): for the torque loop (at the torque
     sensor: the P servo alone, position loop open, K_od left out), the position loop (at
-    tau_des, the torque servo and K_od closed; NaN without a position loop) and the input
-    loop (at the valve command, every path closed) each ``*_gain_margin_db``,
+    tau_des, the torque servo and K_od closed) and the input loop (at the valve command,
+    every path closed; like the position loop's, NaN on a torque stack without a position
+    loop, where nothing holds the limb's angle: with gravity compensation its loop touches
+    -1 at w = 0 whatever the gains) each ``*_gain_margin_db``,
     ``*_phase_margin_deg``, ``*_crossover_hz``, ``*_delay_margin_s`` (the delay [s] beyond
     ``delay_periods`` that loop takes; the input loop's is the whole stack's) and
     ``*_modulus_margin`` (min |1 + L| [-]); ``closed_loop_stable`` (1 or 0, the whole loop
@@ -516,6 +527,7 @@ def case_margins(case: Case, *, delay_periods: int | None = None) -> dict[str, f
     return loop_margins(case.plant, case.controller, theta_op, delay_periods=delay_periods)
 
 
-__all__ = ["DEFAULT_THETA_OP", "KEYS", "LOOPS", "MAX_DELAY_PERIODS", "PER_LOOP", "case_margins",
+__all__ = ["DEFAULT_THETA_OP", "KEYS", "LOOPS", "MAX_DELAY_PERIODS", "NEUTRAL_TOL", "PER_LOOP",
+           "case_margins",
            "delay_of", "disabled", "enabled", "loop_margins", "loop_margins_control",
            "siso_margins", "siso_robustness", "with_delay"]

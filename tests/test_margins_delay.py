@@ -183,7 +183,7 @@ def test_modulus_margin_is_the_minimum_of_the_frequency_response(delayed):
         i = int(np.argmin(g))
         lo, hi = w[max(i - 1, 0)], w[min(i + 1, len(w) - 1)]
         if hi > lo:
-            r = so.minimize_scalar(lambda x: abs(1.0 + _resp(A, b, c, dt, x)[0]),
+            r = so.minimize_scalar(lambda x, s=(A, b, c, dt): abs(1.0 + _resp(*s, x)[0]),
                                    bounds=(lo, hi), method="bounded",
                                    options={"xatol": 1e-12 * hi})
             ref = min(float(g[i]), float(r.fun))
@@ -198,9 +198,10 @@ def test_delayed_loops_match_the_reference_and_python_control(delayed):
     margin and crossover against the dense-grid reference to 1e-9 where it is well posed;
     against python-control to 1e-6 where python-control is right (on the delayed loops it
     often is not: it misses or shifts crossings near the Nyquist frequency; where it
-    differs, it is python-control that is off the reference); the modulus margin against python-control's
-    stability margin to 1e-6 on most, and never above |1 + L| at python-control's frequency
-    (where they differ python-control's number is not |1 + L| at its own frequency); the
+    differs, it is python-control that is off the reference); the modulus margin against
+    python-control's stability margin to 1e-6 on most, and never above |1 + L| at
+    python-control's frequency (where they differ python-control's number is not |1 + L| at
+    its own frequency); the
     delay margin against the one from every crossover python-control reports."""
     import control
 
@@ -250,3 +251,27 @@ def test_bad_delay_is_a_clear_error(bad):
     p, plant, ctl = _plant_gains(PAPER)
     with pytest.raises(JointlabError, match=r"delay_periods=.*expected an integer in \[0, "):
         margins.loop_margins(plant, ctl, p["start_rad"], delay_periods=bad)
+
+
+@pytest.mark.parametrize("name", ["hyd-gravity-hold", "hyd-hard-stop", "hyd-push"])
+def test_the_floating_limb_is_neutral_whatever_the_last_bit(name):
+    """A torque stack whose gravity compensation cancels the model's gravity spring has a
+    closed-loop pole at z = 1 to rounding (the limb floats): closed_loop_stable is 1 for
+    every delay and for the plant's matrices moved by a few ulps (before, the flag was the
+    sign of a 1e-15 rounding error and flipped with the delay); the input loop, which
+    touches -1 at w = 0 there whatever the gains, is NaN like the position loop."""
+    case = experiments.build_cases(name).cases[0]
+    th = case.x0.theta
+    gains = case.controller.linearize(th)
+    A, B = (np.asarray(x, dtype=float) for x in case.plant.linear_matrices(th))
+    radii = []
+    for n in range(4):
+        for k in (-3, 0, 2):
+            f = 1.0 + k * np.finfo(float).eps
+            Ad, Bd, Cd = margins.with_delay(A * f, B, np.eye(3), n)
+            radii.append(np.abs(np.linalg.eigvals(
+                margins._loop_systems(Ad, Bd, Cd, gains)["closed"])).max())
+            m = margins._loops(A * f, B, np.eye(3), case.plant.dt, gains, True, n)
+            assert m["closed_loop_stable"] == 1.0, (n, k)
+            assert all(math.isnan(m[f"input_loop_{x}"]) for x in margins.PER_LOOP)
+    assert max(abs(r - 1.0) for r in radii) < 1e-12  # it is the neutral mode, to rounding
