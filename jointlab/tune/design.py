@@ -204,7 +204,7 @@ def tune(name: str, user_specs: Sequence[Spec], sets: Mapping[str, Any] | None =
     best = max(seen, key=lambda t: t[1])
     tradeoff = None
     if min_slack(specs, best[2][0]) < 0.0:  # not met on the nominal plant
-        tradeoff, found = _tradeoff(problem, specs, corners, best, seed, gens)
+        tradeoff, found = _tradeoff(problem, specs, corners, best, seed, gens, seen)
         if found is not None:  # the second search met every spec after all
             best, tradeoff = found, None
     gains = best[0]
@@ -230,14 +230,30 @@ def _fmt_gains(g: Mapping[str, float]) -> str:
     return ", ".join(f"{k}={v:.4g}" for k, v in g.items())
 
 
+def _worst_spec(specs: list[Spec], nominal: dict, seen: Sequence[tuple]) -> Spec:
+    """The spec to trade: among the designs seen that keep every default margin, the user's
+    spec the best of them misses most (the margins are not for trading); without such a
+    design, the spec the best design (``nominal``: its metrics) misses most."""
+    user = [s for s in specs if not s.default]
+    defaults = [s for s in specs if s.default]
+    sound = [t for t in seen if _score(defaults, t[2]) >= 0.0]
+    if user and sound:
+        ref = max(sound, key=lambda t: _score(user, t[2]))[2][0]
+        return min(user, key=lambda s: s.slack(ref.get(s.metric)))
+    return min(specs, key=lambda s: s.slack(nominal.get(s.metric)))
+
+
 def _tradeoff(problem: Problem, specs: list[Spec], corners: list[dict], best: tuple,
-              seed: int, gens: int) -> tuple[str, tuple | None]:
-    """The closest achievable trade-off for the spec the best design misses most: the best
-    value of that metric among designs that meet every other spec (a second search from
-    the best design). Returns (the sentence, a design meeting every spec if it found one)."""
+              seed: int, gens: int, seen_before: Sequence[tuple] = ()
+              ) -> tuple[str, tuple | None]:
+    """The closest achievable trade-off for the spec the best design misses most (the user's
+    specs first: a default margin the best design misses is the price of the user's spec,
+    not the spec to trade): the best value of that metric among designs that meet every
+    other spec (a second search from the best design). Returns (the sentence, a design
+    meeting every spec if it found one)."""
     gains, _, ms0 = best
     nominal = ms0[0]
-    worst = min(specs, key=lambda s: s.slack(nominal.get(s.metric)))
+    worst = _worst_spec(specs, nominal, seen_before)
     others = [s for s in specs if s is not worst]
     seen: list[tuple[dict, float, list[dict]]] = []
 
