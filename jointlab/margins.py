@@ -1,33 +1,54 @@
-"""Gain and phase margins of the hydraulic joint's linear loops.
+"""Margins of the hydraulic joint's linear loops, as the loop runs (with the sensing delay).
 
 The loops are those of the linear model at the operating angle (``plant.linearize``, the
 true plant with its perturbations) under a hydraulic torque-servo controller, both taken from
 the case itself (``loop_margins(plant, controller, theta_op)``, ``case_margins(case)``). The
 controller's gains come from its blocks' linearisations (``HydraulicTorqueServo.linearize``:
-the P servo, its valve feed-forwards and the torque law's ``TorqueGains``):
+the P servo, its valve feed-forwards and the torque law's ``TorqueGains``).
 
-* torque loop: the P torque servo u = K_torque (tau_des - tau), broken at the valve command,
-  with the position loop open and K_od left out (the paper treats V_FF = K_od theta_dot as a
-  feed-forward, Fig. 10): L_t = K_torque G_tau,u.
-* position loop: broken at tau_des with the torque servo and K_od closed:
+**The delay.** With realistic sensing (``jointlab.sensing``) the controller acts on the
+sample of the previous period: u_k = f(y_(k-1)). The plant record's ``delay_periods`` (0
+with ideal sensing; ``delay_of``) is in every loop below: the stateless controller commutes
+with the delay, so the plant's input is delayed by N periods (``with_delay``: N shift
+states, a pole at z = 0 each). The paper's discrete model already holds the zero-order hold
+of the valve command; the Sarcos load cell has no filter in the model.
+
+* torque loop, at the torque sensor: the P torque servo u = K_torque (tau_des - tau) with
+  the position loop open and K_od left out (the paper treats V_FF = K_od theta_dot as a
+  feed-forward, Fig. 10): L_t = z^-N K_torque G_tau,u.
+* position loop, at tau_des with the torque servo and K_od closed (their delay inside):
   L_p = (K_pos - g') T_theta + K_vel T_theta_dot, T the torque-servoed joint from tau_des and
   g' [N m/rad] the slope of the gravity compensation at the operating angle (it feeds theta
   back positively).
+* input loop, at the plant input (the valve command) with every path closed: L_u = z^-N K G,
+  K every gain from [theta, theta_dot, tau] to u. Its delay margin is the whole stack's: the
+  delay beyond N after which the joint is unstable. NaN on a torque stack (no position
+  loop), where the limb floats.
 
-A margin is ``inf`` when its loop never crosses (gain 1 or -180 degrees). Margins below 0 dB
-or 0 degrees mean that loop is unstable when closed. ``closed_loop_stable`` is 1.0 when every
-pole of the whole linear loop lies inside the unit circle.
+Per loop (``PER_LOOP``): gain margin [dB], phase margin [deg], gain crossover [Hz], delay
+margin [s] (the smallest (PM_i mod 360 deg) / w_i over every gain crossover w_i: the added
+delay that first puts a closed-loop pole on the unit circle; 0 if the loop is unstable when
+closed, inf if |L| never crosses 1) and modulus margin min |1 + L| over [0, pi/dt] [-] (the
+distance to -1; a gain margin of at least 1/(1 - MM) and a phase margin of at least
+2 asin(MM/2) follow from it). A margin is ``inf`` when its loop never crosses (gain 1 or
+-180 degrees). Margins below 0 dB or 0 degrees mean that loop is unstable when closed (for
+an open loop that is itself stable). ``closed_loop_stable`` is 1.0 when no pole of the whole
+linear loop with the delay lies outside the unit circle by more than ``NEUTRAL_TOL`` (a
+mode on it to rounding is neutral, so the flag does not hang on the last bit).
 
-The margins are computed here with numpy and plain floats (``_exact_margins``, ~0.1 ms a
+The margins are computed here with numpy and plain floats (``_exact_all``, ~0.1-0.5 ms a
 loop): the loop mapped by z = (1 + s)/(1 - s) to (1 - s) c (sI - Ac)^-1 bt, gain crossovers
 and phase crossings as the real roots of two polynomials in u = tan^2(w dt/2) (degree n and
 n - 1), the smallest margin chosen as python-control's ``stability_margins`` chooses it
 (lowest |log gain margin|, lowest |phase margin|, a phase crossing at w = 0 counted, one at the
-Nyquist frequency not). python-control itself works in z, where the joint's slow poles
-cluster at 1, and falls back to interpolating a spline of the frequency response for most
-position loops: its numbers are ~1e-8 off (tests/test_margins_numerics.py). python-control
-is still used where I + A is near singular (a pole near z = -1), and by
-``loop_margins_control`` (the reference, ~25 ms).
+Nyquist frequency not); the modulus margin from the stationary points of |1 + L|^2 in u,
+backed by a fixed frequency grid. python-control itself works in z, where the joint's slow
+poles cluster at 1, and falls back to interpolating a spline of the frequency response for
+most position loops: its numbers are ~1e-8 off (tests/test_margins_numerics.py), and on the
+delayed loops it misses crossings near the Nyquist frequency and reports stability margins
+that are not |1 + L| at its own frequency (tests/test_margins_delay.py). python-control is
+still used where I + A is near singular (a pole near z = -1), and by ``loop_margins_control``
+(the reference, ~25 ms).
 """
 
 from __future__ import annotations

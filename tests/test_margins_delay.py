@@ -275,3 +275,19 @@ def test_the_floating_limb_is_neutral_whatever_the_last_bit(name):
             assert m["closed_loop_stable"] == 1.0, (n, k)
             assert all(math.isnan(m[f"input_loop_{x}"]) for x in margins.PER_LOOP)
     assert max(abs(r - 1.0) for r in radii) < 1e-12  # it is the neutral mode, to rounding
+
+
+def test_modulus_margin_bounds_the_gain_and_phase_margins(delayed):
+    """The Nyquist curve passes -1/GM on the real axis and e^{j(PM - 180 deg)} on the unit
+    circle, so neither point is nearer -1 than min |1 + L|: |1 - 1/GM| >= MM and
+    2 sin(|PM|/2) >= MM (a modulus margin too large would break this)."""
+    n = 0
+    for A, b, c, dt in delayed:
+        gm, pm, _w, _dm, mm = margins._exact_all(A, b, c, dt)
+        assert 0.0 <= mm < math.inf
+        if math.isfinite(gm):
+            assert abs(1.0 - 1.0 / gm) >= mm * (1 - 1e-9), (gm, mm)
+            n += 1
+        if math.isfinite(pm):
+            assert 2.0 * math.sin(math.radians(abs(pm)) / 2.0) >= mm * (1 - 1e-9), (pm, mm)
+    assert n >= 20
