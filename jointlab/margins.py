@@ -78,8 +78,11 @@ LOOPS = ("torque_loop", "position_loop", "input_loop")
 #: min |1 + L| [-]
 PER_LOOP = ("gain_margin_db", "phase_margin_deg", "crossover_hz", "delay_margin_s",
             "modulus_margin")
+#: the predicted torque noise at rest: std of the measured torque [N m] that the sensors'
+#: noise gives through the linear loop with the delay (``rest_torque_noise``)
+NOISE_KEY = "rest_torque_noise_nm"
 #: the metric keys, in order
-KEYS = (*(f"{loop}_{m}" for loop in LOOPS for m in PER_LOOP), "closed_loop_stable")
+KEYS = (*(f"{loop}_{m}" for loop in LOOPS for m in PER_LOOP), "closed_loop_stable", NOISE_KEY)
 #: how far outside the unit circle [-] a closed-loop pole may lie and still count as neutral
 #: (a mode that grows by a factor e only after 10^9 periods, 11 days at 1 kHz): rounding
 #: puts an exact z = 1 on either side by ~1e-15
@@ -474,10 +477,39 @@ def _loop_systems(A: np.ndarray, B: np.ndarray, C: np.ndarray, gains: Any) -> di
     return out
 
 
+def _noise_std(closed: np.ndarray, Bd: np.ndarray, K: np.ndarray, sensing: Any) -> float:
+    """The stationary std [N m] of the measured torque y_tau + n_tau of the loop X' = closed X
+    - Bd K n (K: the gains on the 3 measured outputs [theta, theta_dot, tau]) driven by the
+    sensors' white noise n: the angle's and torque's counts as uniform noise (var q^2/12)
+    plus their noise, the velocity noise. Discrete Lyapunov equation on balanced states;
+    0 with ideal sensing, NaN where the loop has no stationary rest (a pole on or outside
+    the unit circle: a torque stack's floating limb)."""
+    from scipy.linalg import solve_discrete_lyapunov
+
+    var = np.array([sensing.theta_quantum_rad ** 2 / 12.0 + sensing.theta_noise_rad ** 2,
+                    sensing.theta_dot_noise_rad_s ** 2,
+                    sensing.tau_quantum_nm ** 2 / 12.0 + sensing.tau_noise_nm ** 2])
+    if not var.any():
+        return 0.0
+    if np.max(np.abs(np.linalg.eigvals(closed))) >= 1.0 - NEUTRAL_TOL:
+        return math.nan
+    from scipy.linalg import matrix_balance
+
+    G = Bd @ K * np.sqrt(var)[None, :]
+    # balanced states X = T Z (T diagonal, powers of 2: exact), where the joint's rad, rad/s
+    # and N m and the valve's units would leave the Kronecker system ill-conditioned
+    Az, T = matrix_balance(closed, permute=False)
+    t = np.diag(T)
+    Gz = G / t[:, None]
+    P = solve_discrete_lyapunov(Az, Gz @ Gz.T)
+    return float(math.sqrt(max(P[2, 2] * t[2] ** 2, 0.0) + var[2]))
+
+
 def _loops(A: np.ndarray, B: np.ndarray, C: np.ndarray, dt: float, gains: Any, fast: bool,
-           delay_periods: int = 0) -> dict[str, float]:
+           delay_periods: int = 0, sensing: Any = None) -> dict[str, float]:
     """The margins (``KEYS``) of the plant (A, B, C, dt) under the servo ``gains`` with the
-    measurements ``delay_periods`` periods late."""
+    measurements ``delay_periods`` periods late; the rest noise from ``sensing`` (a
+    ``SensingParams``; None: NaN)."""
     A, B, C = with_delay(A, B, C, delay_periods)
     loops: dict[str, Any] = _loop_systems(A, B, C, gains)
     out: list[float] = []
@@ -487,6 +519,9 @@ def _loops(A: np.ndarray, B: np.ndarray, C: np.ndarray, dt: float, gains: Any, f
         sys = loops[name]
         out += [math.nan] * len(PER_LOOP) if sys is None else _siso(*sys, dt, fast)
     out.append(1.0 if _stable(loops["closed"]) else 0.0)
+    K = loops["input"][2][:, :3] if loops["input"] is not None else None
+    out.append(math.nan if (sensing is None or K is None) else
+               _noise_std(loops["closed"], B, K, sensing))
     return dict(zip(KEYS, out, strict=True))
 
 
@@ -513,8 +548,10 @@ def loop_margins(plant: Plant, controller: Controller, theta_op: float = DEFAULT
     ``*_phase_margin_deg``, ``*_crossover_hz``, ``*_delay_margin_s`` (the delay [s] beyond
     ``delay_periods`` that loop takes; the input loop's is the whole stack's) and
     ``*_modulus_margin`` (min |1 + L| [-]); ``closed_loop_stable`` (1 or 0, the whole loop
-    with the delay). Empty inside ``disabled()``, for other plants or controllers, or when
-    a torque law has no linearisation. ``fast=False``: python-control's
+    with the delay) and ``rest_torque_noise_nm`` (the std of the measured torque at rest
+    [N m] that the plant's sensors' noise gives through the loop; NaN on a torque stack).
+    Empty inside ``disabled()``, for other plants or controllers, or when a torque law has
+    no linearisation. ``fast=False``: python-control's
     ``stability_margins`` (the reference).
     """
     if not _ENABLED.get():
@@ -529,7 +566,7 @@ def loop_margins(plant: Plant, controller: Controller, theta_op: float = DEFAULT
         return {}
     A, B = plant.linear_matrices(theta_op)
     return _loops(np.asarray(A, dtype=float), np.asarray(B, dtype=float), _EYE3, float(plant.dt),
-                  gains, fast, n_delay)
+                  gains, fast, n_delay, plant.sensing)
 
 
 def loop_margins_control(plant: Plant, controller: Controller,
@@ -548,7 +585,8 @@ def case_margins(case: Case, *, delay_periods: int | None = None) -> dict[str, f
     return loop_margins(case.plant, case.controller, theta_op, delay_periods=delay_periods)
 
 
-__all__ = ["DEFAULT_THETA_OP", "KEYS", "LOOPS", "MAX_DELAY_PERIODS", "NEUTRAL_TOL", "PER_LOOP",
+__all__ = ["DEFAULT_THETA_OP", "KEYS", "LOOPS", "MAX_DELAY_PERIODS", "NEUTRAL_TOL", "NOISE_KEY",
+           "PER_LOOP",
            "case_margins",
            "delay_of", "disabled", "enabled", "loop_margins", "loop_margins_control",
            "siso_margins", "siso_robustness", "with_delay"]

@@ -291,3 +291,25 @@ def test_modulus_margin_bounds_the_gain_and_phase_margins(delayed):
         if math.isfinite(pm):
             assert 2.0 * math.sin(math.radians(abs(pm)) / 2.0) >= mm * (1 - 1e-9), (pm, mm)
     assert n >= 20
+
+
+@pytest.mark.parametrize("sets", [PAPER, OLD_TUNED])
+def test_rest_torque_noise_is_what_the_simulation_shows(sets):
+    """The predicted std of the measured torque at rest (the sensors' noise and counts
+    through the linear loop with its delay) against the nonlinear simulation's over 2.5 s
+    at rest after the step: within 10 %; 0 with ideal sensors; it grows with the gains."""
+    case = experiments.build_cases("hyd-step", {**sets, "settle_s": 3.0}).cases[0]
+    pred = margins.case_margins(case)["rest_torque_noise_nm"]
+    lg = simulate_case(case)
+    t, tau = np.asarray(lg["t"]), np.asarray(lg["tau"])
+    sim = float(np.std(tau[t > t[-1] - 2.5]))
+    assert pred == pytest.approx(sim, rel=0.1), (pred, sim)
+    ideal = experiments.build_cases("hyd-step", {**sets, "sensing": "ideal"}).cases[0]
+    assert margins.case_margins(ideal)["rest_torque_noise_nm"] == 0.0
+
+
+def test_rest_torque_noise_grows_with_the_velocity_gain():
+    """The velocity noise enters through K_vel: more K_vel, more torque noise at rest."""
+    vals = [margins.case_margins(experiments.build_cases(
+        "hyd-step", {"k_vel": kv}).cases[0])["rest_torque_noise_nm"] for kv in (150, 250, 400)]
+    assert vals[0] < vals[1] < vals[2]

@@ -105,6 +105,10 @@ def _print(out, wrote: Path | None, asked: Path | None) -> None:
     hz = [f"{k} = {_v(v)}" for k, v in out.margins.items() if k.endswith("_hz")]
     if hz:
         print("  crossovers: " + ", ".join(hz))
+    other = [f"{k} = {_v(v)}" for k, v in out.margins.items()
+             if k.endswith(("_modulus_margin", "_noise_nm"))]
+    if other:
+        print("  also: " + ", ".join(other))
     if out.robust is not None:
         from jointlab.sweep import MODEL_KEY
 
