@@ -517,7 +517,8 @@ def _loops(A: np.ndarray, B: np.ndarray, C: np.ndarray, dt: float, gains: Any, f
         loops["input"] = None
     for name in ("torque", "position", "input"):
         sys = loops[name]
-        out += [math.nan] * len(PER_LOOP) if sys is None else _siso(*sys, dt, fast)
+        out += [math.nan] * len(PER_LOOP) if sys is None else _siso(sys[0], sys[1], sys[2],
+                                                                     dt, fast)
     out.append(1.0 if _stable(loops["closed"]) else 0.0)
     K = loops["input"][2][:, :3] if loops["input"] is not None else None
     out.append(math.nan if (sensing is None or K is None) else
