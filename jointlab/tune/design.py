@@ -270,7 +270,8 @@ def _tradeoff(problem: Problem, specs: list[Spec], corners: list[dict], best: tu
     full = max(seen, key=lambda t: t[1])
     if full[1] >= 0.0:
         return "", full
-    feasible = [t for t in seen if _score(others, t[2]) >= 0.0]
+    # every design evaluated counts, the first search's too (its t90 may be the better)
+    feasible = [t for t in [*seen_before, *seen] if _score(others, t[2]) >= 0.0]
     cond = " and ".join(str(s) for s in others if not s.default)
     cond = f"{cond} and the margins" if cond else "the margins"
     if not feasible:
