@@ -100,7 +100,9 @@ def test_delay_margins_follow_the_delay_the_loop_runs_with():
     m2 = margins.loop_margins(plant, ctl, th, delay_periods=2)
     ideal = margins.case_margins(experiments.build_cases("hyd-step", {"sensing": "ideal"})
                                  .cases[0])
-    assert ideal == m0
+    assert {k: v for k, v in ideal.items() if k != margins.NOISE_KEY} == \
+        {k: v for k, v in m0.items() if k != margins.NOISE_KEY}
+    assert ideal[margins.NOISE_KEY] == 0.0 < m0[margins.NOISE_KEY]  # ideal: no noise either
     for loop in ("torque_loop", "input_loop"):
         d0, d1 = m0[f"{loop}_delay_margin_s"], m1[f"{loop}_delay_margin_s"]
         d2 = m2[f"{loop}_delay_margin_s"]
