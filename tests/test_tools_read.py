@@ -71,10 +71,12 @@ def test_log_csv_in_polars_and_duckdb(tmp_path):
 
 @pytest.fixture(scope="module")
 def sweep_csv(tmp_path_factory):
-    """A small grid sweep's table: its torque-loop gain margin is inf in every row."""
+    """A small grid sweep's table: its torque-loop gain margin is inf in every row (ideal
+    sensing: without the delay the first-order torque loop never reaches -180 deg)."""
     out = tmp_path_factory.mktemp("sweep")
     assert main(["sweep", "hyd-step", "--grid", "k_pos=1000:5000:2", "--grid",
-                 "k_vel=100,300", "--set", "settle_s=0.3", "--out", str(out), "-q"]) == 0
+                 "k_vel=100,300", "--set", "settle_s=0.3", "--set", "sensing=ideal",
+                 "--out", str(out), "-q"]) == 0
     return out / "results.csv"
 
 
