@@ -315,3 +315,22 @@ def test_rest_torque_noise_grows_with_the_velocity_gain():
     vals = [margins.case_margins(experiments.build_cases(
         "hyd-step", {"k_vel": kv}).cases[0])["rest_torque_noise_nm"] for kv in (150, 250, 400)]
     assert vals[0] < vals[1] < vals[2]
+
+
+@pytest.mark.parametrize("sets", [PAPER, OLD_TUNED, {"k_torque": 63.7, "k_od": 79.7,
+                                                     "k_pos": 7072.0, "k_vel": 271.8}])
+def test_margins_do_not_jump_with_the_last_bit(sets):
+    """The plant's matrices moved by a few ulps (what another CPU's floating point may do)
+    move every margin, the rest noise and the flag by no more than ~1e-9 relative: no
+    crossing is decided by rounding on these designs."""
+    p, plant, ctl = _plant_gains(sets)
+    th = p["start_rad"]
+    gains = ctl.linearize(th)
+    A, B = (np.asarray(x, dtype=float) for x in plant.linear_matrices(th))
+    eps = np.finfo(float).eps
+    base = margins._loops(A, B, np.eye(3), plant.dt, gains, True, 1, plant.sensing)
+    for ka, kb in ((3, 0), (-2, 1), (0, -4)):
+        m = margins._loops(A * (1 + ka * eps), B * (1 + kb * eps), np.eye(3), plant.dt, gains,
+                           True, 1, plant.sensing)
+        for k in margins.KEYS:
+            assert _same(m[k], base[k], 1e-9), (k, m[k], base[k])
