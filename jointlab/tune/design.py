@@ -28,7 +28,13 @@ from jointlab.errors import JointlabError
 from jointlab.margins import KEYS as MARGIN_KEYS
 from jointlab.sweep import MODEL_KEY, sample_variants
 from jointlab.tune.problem import COMPANION_METRICS, Problem, analytic_start, make_problem
-from jointlab.tune.spec import Spec, check_names, min_slack, with_default_margins
+from jointlab.tune.spec import (
+    DEFAULT_DELAY_MARGIN_PERIODS,
+    Spec,
+    check_names,
+    min_slack,
+    with_default_margins,
+)
 
 #: the objective of a design whose runs fail (diverged, NaN metric): slack -PENALTY
 PENALTY = 10.0
@@ -158,10 +164,13 @@ def tune(name: str, user_specs: Sequence[Spec], sets: Mapping[str, Any] | None =
     if not problem.gains:
         raise JointlabError(f"every gain of {name} is fixed with --set; leave at least one "
                             f"of {', '.join(problem.fixed_gains)} free")
-    specs = with_default_margins(user_specs, problem.loops)
-    draws = sample_variants(name, perturb, samples, seed, sets) if perturb else []
     defaults = {g.key: g.start for g in problem.gains}
     ref = problem.evaluate([defaults])[0][0]
+    # a delay margin of DEFAULT_DELAY_MARGIN_PERIODS periods where the loop model gives one
+    dm = DEFAULT_DELAY_MARGIN_PERIODS * problem.dt if all(
+        f"{loop}_delay_margin_s" in ref for loop in problem.loops) else None
+    specs = with_default_margins(user_specs, problem.loops, dm)
+    draws = sample_variants(name, perturb, samples, seed, sets) if perturb else []
     names = set(ref) | set(MARGIN_KEYS)
     if problem.family == "hydraulic" and "position_loop" in problem.loops:
         names |= set(COMPANION_METRICS)
@@ -195,7 +204,7 @@ def tune(name: str, user_specs: Sequence[Spec], sets: Mapping[str, Any] | None =
     best = max(seen, key=lambda t: t[1])
     tradeoff = None
     if min_slack(specs, best[2][0]) < 0.0:  # not met on the nominal plant
-        tradeoff, found = _tradeoff(problem, specs, corners, best, seed, gens)
+        tradeoff, found = _tradeoff(problem, specs, corners, best, seed, gens, seen)
         if found is not None:  # the second search met every spec after all
             best, tradeoff = found, None
     gains = best[0]
@@ -221,14 +230,30 @@ def _fmt_gains(g: Mapping[str, float]) -> str:
     return ", ".join(f"{k}={v:.4g}" for k, v in g.items())
 
 
+def _worst_spec(specs: list[Spec], nominal: dict, seen: Sequence[tuple]) -> Spec:
+    """The spec to trade: among the designs seen that keep every default margin, the user's
+    spec the best of them misses most (the margins are not for trading); without such a
+    design, the spec the best design (``nominal``: its metrics) misses most."""
+    user = [s for s in specs if not s.default]
+    defaults = [s for s in specs if s.default]
+    sound = [t for t in seen if _score(defaults, t[2]) >= 0.0]
+    if user and sound:
+        ref = max(sound, key=lambda t: _score(user, t[2]))[2][0]
+        return min(user, key=lambda s: s.slack(ref.get(s.metric)))
+    return min(specs, key=lambda s: s.slack(nominal.get(s.metric)))
+
+
 def _tradeoff(problem: Problem, specs: list[Spec], corners: list[dict], best: tuple,
-              seed: int, gens: int) -> tuple[str, tuple | None]:
-    """The closest achievable trade-off for the spec the best design misses most: the best
-    value of that metric among designs that meet every other spec (a second search from
-    the best design). Returns (the sentence, a design meeting every spec if it found one)."""
+              seed: int, gens: int, seen_before: Sequence[tuple] = ()
+              ) -> tuple[str, tuple | None]:
+    """The closest achievable trade-off for the spec the best design misses most (the user's
+    specs first: a default margin the best design misses is the price of the user's spec,
+    not the spec to trade): the best value of that metric among designs that meet every
+    other spec (a second search from the best design). Returns (the sentence, a design
+    meeting every spec if it found one)."""
     gains, _, ms0 = best
     nominal = ms0[0]
-    worst = min(specs, key=lambda s: s.slack(nominal.get(s.metric)))
+    worst = _worst_spec(specs, nominal, seen_before)
     others = [s for s in specs if s is not worst]
     seen: list[tuple[dict, float, list[dict]]] = []
 
@@ -245,7 +270,8 @@ def _tradeoff(problem: Problem, specs: list[Spec], corners: list[dict], best: tu
     full = max(seen, key=lambda t: t[1])
     if full[1] >= 0.0:
         return "", full
-    feasible = [t for t in seen if _score(others, t[2]) >= 0.0]
+    # every design evaluated counts, the first search's too (its t90 may be the better)
+    feasible = [t for t in [*seen_before, *seen] if _score(others, t[2]) >= 0.0]
     cond = " and ".join(str(s) for s in others if not s.default)
     cond = f"{cond} and the margins" if cond else "the margins"
     if not feasible:
