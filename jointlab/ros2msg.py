@@ -105,7 +105,8 @@ def stamp_ns(ros_time) -> int:
 
 
 def joint_names(plant) -> tuple[str, ...]:
-    """The joints a plant drives: its ``joint_names`` (a limb), else its name (one joint)."""
+    """The joints a plant drives: its ``joint_names`` (a limb's, or the joint a registered
+    plant is: ``hip_pitch``, ``ArmL5_Elb1``), else its name."""
     names = getattr(plant, "joint_names", None)
     return tuple(names) if names else (str(plant.name),)
 

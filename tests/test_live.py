@@ -98,7 +98,7 @@ def test_run_robot_live_serves_joint_states_at_100_hz(tmp_path):
     assert summary["live"]["rate_hz"] == pytest.approx(100.0)
     assert summary["live"]["rows_published"] >= 40
     theta = np.array([m.position[0] for m in states])
-    assert all(list(m.name) == ["hydraulic-paper"] for m in states)
+    assert all(list(m.name) == ["hip_pitch"] for m in states)  # the joint, not the plant
     # hyd-step "up" steps the hip from 0.5 to 0.6 rad: the joint stays near that range
     assert np.all(np.isfinite(theta)) and np.all((theta > 0.3) & (theta < 0.8))
     assert np.all(np.isfinite([m.effort[0] for m in states]))

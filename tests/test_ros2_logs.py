@@ -54,7 +54,7 @@ def test_a_robot_runs_log_reads_with_rosbags_and_equals_the_run(tmp_path):
     js = [m for _, m in msgs[JOINT_STATE_TOPIC]]
     cyc = [m for _, m in msgs[CYCLE_TOPIC]]
     assert len(js) == len(cyc) == len(lg)
-    assert all(list(m.name) == [case.plant.name] for m in js)  # joint names from the plant
+    assert all(list(m.name) == ["hip_pitch"] for m in js)  # the joint, not the plant
     for key, col in (("position", "theta"), ("velocity", "theta_dot"), ("effort", "tau")):
         np.testing.assert_array_equal([getattr(m, key)[0] for m in js], lg[col])
     for f in ("tau_des", "u", "theta_ref"):

@@ -18,6 +18,7 @@ Sessions, sequence numbers, CRC, HMAC and the one-owner rule are the single join
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -27,6 +28,7 @@ import numpy as np
 
 from jointlab.errors import JointlabError, check_range
 from jointlab.hw.driver import InProcessDriver
+from jointlab.hw.identity import NO_MODEL, JointIdentity, check_offer, identity_of
 from jointlab.hw.protocol import (
     ARM,
     CONTACT_FIELDS,
@@ -117,6 +119,17 @@ def contact_of(disturbance: Any) -> np.ndarray:
                            np.asarray(disturbance.last_point, float)])
 
 
+def limb_identity(plants: Sequence[Any]) -> JointIdentity:
+    """The identity a limb server offers: its first scenario's plant's, with the model
+    digest only where every scenario's plant has the same model (else ``NO_MODEL``: the
+    client's case names its scenario only later, in its ``LRESET``)."""
+    ids = [identity_of(p) for p in plants]
+    first = ids[0]
+    if any(i.model != first.model for i in ids):
+        return dataclasses.replace(first, model=NO_MODEL)
+    return first
+
+
 class LimbServer(JointServer):
     """``JointServer`` for a limb of ``scenarios[0].plant.n`` joints (every scenario's plant
     drives the same joints); see the module docstring."""
@@ -144,6 +157,7 @@ class LimbServer(JointServer):
         self.enc = Encoder(key, payload=self.filter.payload)
         self.max_packet = max_packet(self.filter.payload)
         self.contact = no_contact()
+        self.identity = limb_identity([s.plant for s in self.scenarios])
 
     def _initial_reset(self) -> None:
         self.plant.reset()
@@ -198,8 +212,8 @@ class LimbServer(JointServer):
         import time
 
         slot = int(time.monotonic() // COOKIE_SLOT_S)
-        self._reply(LCHALLENGE, (self._offer(addr, pkt.session, slot), self.n), addr,
-                    pkt.session)
+        self._reply(LCHALLENGE, (self._offer(addr, pkt.session, slot), self.n,
+                                 *self.identity.packed()), addr, pkt.session)
 
 
 class LimbUdpDriver(UdpDriver):
@@ -210,8 +224,8 @@ class LimbUdpDriver(UdpDriver):
 
     def __init__(self, host: str, port: int, joints: Sequence[str], key: bytes | None = None,
                  faults=None, period_s: float = 1e-3, take_over: bool = False,
-                 case: int = 0) -> None:
-        super().__init__(host, port, key, faults, period_s, "per joint", take_over)
+                 case: int = 0, identity: JointIdentity | None = None) -> None:
+        super().__init__(host, port, key, faults, period_s, "per joint", take_over, identity)
         self.joints = tuple(joints)
         self.n_joints = len(self.joints)
         self.case = int(check_range("case", case, 0, 2**31))
@@ -236,6 +250,9 @@ class LimbUdpDriver(UdpDriver):
             raise JointlabError(f"the joint server at {self._where()} serves "
                                 f"{int(pkt.values[1])} joints; this run drives "
                                 f"{self.n_joints} ({', '.join(self.joints)})")
+        if self.identity is not None:
+            check_offer(self.identity, pkt.values[2], pkt.values[3], pkt.values[4],
+                        self._where())
 
     def _acked(self, pkt: Packet) -> int:
         return int(pkt.values[4 * self.n_joints + 1])
@@ -306,7 +323,8 @@ def limb_driver(url: str, case: Any, index: int, key: bytes | None, faults=None,
         return LimbInProcessDriver(case.plant, case.disturbance)
     host, port = parse_udp_url(url)
     return LimbUdpDriver(host, port, case.plant.joints, key, faults,
-                         period_s=case.plant.dt, take_over=take_over, case=index)
+                         period_s=case.plant.dt, take_over=take_over, case=index,
+                         identity=identity_of(case.plant))
 
 
 def _field(i: int, n: int) -> str:

@@ -13,8 +13,10 @@ Every packet is ``header | payload | crc32 [| hmac]``, little endian, fixed leng
     measurement it was computed from;
   - ``HELLO`` (controller -> joint): no payload; the header's session field carries a fresh
     random client nonce;
-  - ``CHALLENGE`` (joint -> controller) ``<Q``: the session id the joint offers (header
-    session: the client nonce it answers);
+  - ``CHALLENGE`` (joint -> controller) ``<Q16s16s96s``: the session id the joint offers
+    (header session: the client nonce it answers), then what the joint is
+    (``jointlab.hw.identity``): the digest of its family, command unit, joint names and
+    families, the digest of its model (zeros: none known) and a label (UTF-8, NUL padded);
   - ``RESET`` (controller -> simulated joint) ``<3dQ``: theta [rad], theta_dot [rad/s], tau
     [N m], the client nonce; with flag ``F_HOLD`` tau is ignored and the joint starts holding
     its weight; ``ARM`` ``<Q``: the client nonce (a real joint: release its safe stop). Both
@@ -55,8 +57,9 @@ from pathlib import Path
 from jointlab.errors import JointlabError
 
 MAGIC = b"JL"
-#: protocol version: 2 added the session field to the header (and HELLO / CHALLENGE / END)
-VERSION = 2
+#: protocol version: 2 added the session field to the header (and HELLO / CHALLENGE / END);
+#: 3 added the joint's identity to CHALLENGE / LCHALLENGE (a client refuses another joint)
+VERSION = 3
 
 MEAS, CMD, RESET, STOP, ARM, HELLO, CHALLENGE, END = 1, 2, 3, 4, 5, 6, 7, 8
 #: a limb's packets (all of its N joints in one packet; ``limb_payloads``)
@@ -92,7 +95,8 @@ HEADER = struct.Struct("<2sBBB3xQQQ")
 VERSION_AT = struct.Struct("<2sB")  # magic and version: the same in every version
 PAYLOAD = {MEAS: struct.Struct("<5dQQ"), CMD: struct.Struct("<dQ"),
            RESET: struct.Struct("<3dQ"), STOP: struct.Struct(""), ARM: struct.Struct("<Q"),
-           HELLO: struct.Struct(""), CHALLENGE: struct.Struct("<Q"), END: struct.Struct("<Q")}
+           HELLO: struct.Struct(""), CHALLENGE: struct.Struct("<Q16s16s96s"),
+           END: struct.Struct("<Q")}
 CRC = struct.Struct("<I")
 HMAC_LEN = 32
 #: how many float fields each type's payload starts with (checked for finiteness)
@@ -117,14 +121,15 @@ def limb_payloads(n: int) -> tuple[dict[int, struct.Struct], dict[int, int]]:
     - ``LCMD`` ``<{n}dQ``: u per joint [command units], the measurement's sequence number;
     - ``LRESET`` ``<{3n}dQQ``: theta, theta_dot, tau per joint, the case index (which of the
       server's scenarios, e.g. an experiment's case with its disturbance), the client nonce;
-    - ``LCHALLENGE`` ``<QQ``: the session id offered and the number of joints served.
+    - ``LCHALLENGE`` ``<QQ16s16s96s``: the session id offered, the number of joints served
+      and the limb's identity (as ``CHALLENGE``'s).
     """
     if not 1 <= int(n) <= MAX_JOINTS:
         raise JointlabError(f"joints={n!r} is out of range; allowed [1, {MAX_JOINTS}]")
     n = int(n)
     layouts = {**PAYLOAD, LMEAS: struct.Struct(f"<{4 * n + 1}dQQ{CONTACT_FIELDS}d"),
                LCMD: struct.Struct(f"<{n}dQ"), LRESET: struct.Struct(f"<{3 * n}dQQ"),
-               LCHALLENGE: struct.Struct("<QQ")}
+               LCHALLENGE: struct.Struct("<QQ16s16s96s")}
     floats = {**N_FLOATS, LMEAS: 4 * n + 1, LCMD: n, LRESET: 3 * n, LCHALLENGE: 0}
     return layouts, floats
 

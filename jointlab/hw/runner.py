@@ -60,9 +60,12 @@ def make_driver(url: str, case, key_file=None, faults=None, take_over: bool = Fa
         return InProcessDriver(case.plant, case.disturbance)
     if is_limb(case.plant):
         return limb_driver(url, case, index, load_key(key_file), faults, take_over)
+    from jointlab.hw.identity import identity_of
+
     host, port = parse_udp_url(url)
     return UdpDriver(host, port, load_key(key_file), faults=faults,
-                     command_name=case.plant.command_name, take_over=take_over)
+                     command_name=case.plant.command_name, take_over=take_over,
+                     identity=identity_of(case.plant))
 
 
 def plant_joints(plant) -> tuple[str, ...]:

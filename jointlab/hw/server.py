@@ -14,15 +14,18 @@ the next session.
 
 Sessions (``jointlab.hw.protocol``): a controller sends ``HELLO``, the server answers with a
 session id (``CHALLENGE``) that it derives from a secret drawn at its start, and the
-controller opens the session with a ``RESET`` / ``ARM`` naming that id. Only packets of the
-open session are acted on, so nothing recorded in an earlier session or before a restart is
-ever applied. One controller owns the joint: while its session is live (not stopped), a
-second controller's ``RESET`` / ``ARM`` is refused (``END`` with ``END_BUSY``) and the owner
-keeps running, unless it asks to take over (``F_TAKEOVER``): then the old owner gets ``END``
-(``END_TAKEN_OVER``) and the takeover is printed and counted. The owner's own address
-opening again replaces its session (a client that asked afresh because its first
-measurement was slow). Opening a session voids every offer made before, so a client whose
-offer went void meanwhile gets no answer to its ``RESET`` / ``ARM`` and asks again.
+controller opens the session with a ``RESET`` / ``ARM`` naming that id. The ``CHALLENGE``
+also tells what the joint is (``jointlab.hw.identity``: family, command unit, joints, model
+digest), so that a controller built for another joint refuses it before arming it. Only
+packets of the open session are acted on, so nothing recorded in an earlier session or
+before a restart is ever applied. One controller owns the joint: while its session is live
+(not stopped), a second controller's ``RESET`` / ``ARM`` is refused (``END`` with
+``END_BUSY``) and the owner keeps running, unless it asks to take over (``F_TAKEOVER``):
+then the old owner gets ``END`` (``END_TAKEN_OVER``) and the takeover is printed and
+counted. The owner's own address opening again replaces its session (a client that asked
+afresh because its first measurement was slow). Opening a session voids every offer made
+before, so a client whose offer went void meanwhile gets no answer to its ``RESET`` /
+``ARM`` and asks again.
 
 Availability: the owner's packets arrive on a socket of their own (one connected to the
 owner's address on the same port, where the system allows it: Linux's SO_REUSEPORT), read
@@ -54,6 +57,7 @@ from collections import OrderedDict
 from typing import Any, TextIO
 
 from jointlab.errors import JointlabError, check_range
+from jointlab.hw.identity import identity_of
 from jointlab.hw.loop import wait_until
 from jointlab.hw.protocol import (
     ARM,
@@ -191,6 +195,8 @@ class JointServer:
         sensing = getattr(plant, "sensing", None)
         self._sensors = None if sensing is None or sensing.is_ideal else \
             SensorStream(sensing)
+        #: what this joint is, offered in every CHALLENGE (``jointlab.hw.identity``)
+        self.identity = identity_of(plant)
         self._initial_reset()
 
     def _initial_reset(self) -> None:
@@ -321,7 +327,8 @@ class JointServer:
 
     def _challenge(self, addr, pkt: Packet) -> None:
         slot = int(time.monotonic() // COOKIE_SLOT_S)
-        self._reply(CHALLENGE, (self._offer(addr, pkt.session, slot),), addr, pkt.session)
+        self._reply(CHALLENGE, (self._offer(addr, pkt.session, slot), *self.identity.packed()),
+                    addr, pkt.session)
 
     def _connect_owner(self, addr) -> None:
         """A socket on the server's port connected to the owner: the system hands it the

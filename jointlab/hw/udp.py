@@ -33,6 +33,7 @@ import numpy as np
 
 from jointlab.errors import JointlabError
 from jointlab.hw.driver import Driver
+from jointlab.hw.identity import JointIdentity, check_offer
 from jointlab.hw.protocol import (
     ARM,
     CHALLENGE,
@@ -88,14 +89,17 @@ class UdpDriver(Driver):
     """A joint served over UDP (``jointlab serve-sim`` or a robot's joint server).
 
     take_over: open the session even if another controller's session is live (that
-    controller is stopped, told why); faults: optional ``jointlab.hw.faults.PacketFaults``
-    applied to the received datagrams (delays, reordering, garbage), for tests; off by
-    default.
+    controller is stopped, told why); identity: what the joint must be
+    (``jointlab.hw.identity.identity_of`` of the plant the run was built for): a joint that
+    offers another is refused before it is armed (None: not checked); faults: optional
+    ``jointlab.hw.faults.PacketFaults`` applied to the received datagrams (delays,
+    reordering, garbage), for tests; off by default.
     """
 
     def __init__(self, host: str, port: int, key: bytes | None = None,
                  faults: PacketFaults | None = None, period_s: float = 1e-3,
-                 command_name: str = "u", take_over: bool = False) -> None:
+                 command_name: str = "u", take_over: bool = False,
+                 identity: JointIdentity | None = None) -> None:
         try:
             infos = socket.getaddrinfo(host, port, socket.AF_INET, socket.SOCK_DGRAM)
         except socket.gaierror as e:
@@ -107,6 +111,7 @@ class UdpDriver(Driver):
         self.period_s = float(period_s)
         self.command_name = command_name
         self.take_over = bool(take_over)
+        self.identity = identity
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
@@ -202,7 +207,10 @@ class UdpDriver(Driver):
                                (F_HOLD if hold else 0) | (F_TAKEOVER if self.take_over else 0))
 
     def _check_offer(self, pkt: Packet) -> None:
-        """Raise JointlabError if the joint's offer does not fit this driver."""
+        """Raise JointlabError if the joint's offer does not fit this driver: with an
+        ``identity``, another family, command unit, joints or model (``check_offer``)."""
+        if self.identity is not None:
+            check_offer(self.identity, pkt.values[1], pkt.values[2], pkt.values[3], self._where())
 
     def _acked(self, pkt: Packet) -> int:
         """The sequence number of the last command a measurement acknowledges."""

@@ -135,6 +135,8 @@ class HydraulicPlant(Plant):
     command in controller valve units."""
 
     family: ClassVar[str] = "hydraulic"
+    #: the joint it is (ROS ``/joint_states`` names it): the Sarcos hip pitch of paper 000
+    joint_names: ClassVar[tuple[str, ...]] = ("hip_pitch",)
     #: "euler": a discrete model whose linearisation is its own A, B (the paper's plants);
     #: "continuous": a continuous-time plant that reduces itself to the paper's form
     model_form: ClassVar[str] = "euler"

@@ -317,6 +317,8 @@ class ElectricArmar6(Plant):
     name = "electric-armar6"
     family = "electric"
     command_name = "motor current set point [A]"
+    #: the joint it is (ROS ``/joint_states`` names it): ARMAR-6's elbow, as the arm's URDF
+    joint_names = ("ArmL5_Elb1",)
 
     def __init__(self, params: ElectricJointParams | None = None) -> None:
         super().__init__()

@@ -1,0 +1,137 @@
+"""Dependable on the robot (issue 23): the handshake refuses a joint the run was not built
+for, a gains file sets only gains, a refused run never touches the previous log, ...
+
+Network tests use loopback only (127.0.0.1); each serves its joint from a thread of this
+process, bounded in time (a few seconds at most) and in packets; nothing asserts a
+wall-clock time."""
+
+from __future__ import annotations
+
+import threading
+import time
+from contextlib import contextmanager
+
+import pytest
+
+from jointlab import experiments
+from jointlab.cli import main
+from jointlab.errors import JointlabError
+from jointlab.hw.identity import identity_of
+from jointlab.hw.server import JointServer
+from jointlab.hw.udp import UdpDriver
+from jointlab.plants import make_plant
+
+
+@contextmanager
+def served(server, limit_s: float = 20.0):
+    """``server`` stepped once a period (drain, step) from a thread until the block ends
+    (at most ``limit_s`` [s]); yields its port."""
+    stop = threading.Event()
+    t_end = time.monotonic() + limit_s
+
+    def pump() -> None:
+        dt = server.plant.dt
+        while not stop.is_set() and time.monotonic() < t_end:
+            server.drain()
+            server.step()
+            time.sleep(dt)
+
+    th = threading.Thread(target=pump, daemon=True)
+    th.start()
+    try:
+        yield server.address[1]
+    finally:
+        stop.set()
+        th.join(5.0)
+        server.close()
+
+
+# -- 1. the handshake carries what the joint is ------------------------------------------
+def test_identity_tells_families_units_joints_and_models_apart():
+    hyd, ele = make_plant("hydraulic-paper"), make_plant("electric-armar6")
+    a, b = identity_of(hyd), identity_of(ele)
+    assert a.family == "hydraulic" and b.family == "electric"
+    assert "[A]" in b.command and a.digest != b.digest
+    # the same plant built twice: the same identity; its sensors are not its model
+    assert identity_of(make_plant("hydraulic-paper")) == a
+    assert identity_of(make_plant("hydraulic-paper", sensing="ideal")).model == a.model
+    # another model of the same family and unit: same digest, another model digest
+    phys = identity_of(make_plant("hydraulic-physical"))
+    assert phys.digest == a.digest and phys.model != a.model
+
+
+def test_a_hydraulic_run_is_refused_by_an_electric_joint():
+    """The driver of a hyd-step case against an electric joint: refused at the handshake,
+    naming both; the joint never opened a session (no reset, no command applied)."""
+    case = experiments.build_cases("hyd-step").cases[0]
+    server = JointServer(make_plant("electric-armar6"))
+    with served(server) as port:
+        drv = UdpDriver("127.0.0.1", port, identity=identity_of(case.plant))
+        try:
+            with pytest.raises(JointlabError) as e:
+                drv.start(case.x0, timeout_s=10.0)
+        finally:
+            drv.close()
+    msg = str(e.value)
+    assert "\n" not in msg and "electric-armar6" in msg and "hydraulic-paper" in msg
+    assert "refusing" in msg
+    assert server.resets == 0 and server.commands_applied == 0 and server.sessions_opened == 0
+
+
+def test_the_same_joint_is_accepted():
+    case = experiments.build_cases("hyd-step").cases[0]
+    server = JointServer(make_plant("hydraulic-paper"))
+    with served(server) as port:
+        drv = UdpDriver("127.0.0.1", port, identity=identity_of(case.plant))
+        try:
+            drv.start(case.x0, timeout_s=10.0)
+            drv.stop()
+        finally:
+            drv.close()
+    assert server.resets == 1
+
+
+def test_run_robot_against_another_family_is_one_line(tmp_path, capsys):
+    """``run hyd-step --robot udp://...`` against an electric joint: exit 2, one line, the
+    joint never armed."""
+    server = JointServer(make_plant("electric-armar6"))
+    with served(server) as port:
+        rc = main(["run", "hyd-step", "--robot", f"udp://127.0.0.1:{port}",
+                   "--out", str(tmp_path)])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2, err
+    assert len(err.splitlines()) == 1 and "electric-armar6" in err and "refusing" in err
+    assert server.sessions_opened == 0 and server.commands_applied == 0
+
+
+def test_a_limb_client_of_other_families_is_refused():
+    """A limb client whose joints are named and counted like the server's but are of
+    another family (electric where the server's are hydraulic): refused, naming both."""
+    from jointlab.hw.limb import LimbServer, LimbUdpDriver, Scenario
+    from jointlab.limbs.robots import load_robot
+
+    leg = load_robot("sarcos-leg", "").plant()
+    server = LimbServer([Scenario("limb", leg)])
+    theirs = identity_of(leg)
+    mine = type(theirs)(theirs.name, "limb", "per joint: motor current set point [A]",
+                        theirs.joints, ("electric",) * len(theirs.joints), theirs.model)
+    with served(server) as port:
+        drv = LimbUdpDriver("127.0.0.1", port, leg.joints, identity=mine)
+        try:
+            with pytest.raises(JointlabError, match="refusing"):
+                drv.start(None, timeout_s=10.0)
+        finally:
+            drv.close()
+    assert server.sessions_opened == 0
+
+
+def test_a_model_digest_of_zeros_is_not_compared():
+    """A robot's joint server knows no model: it offers zeros, and only the family, unit
+    and joints are compared."""
+    from jointlab.hw.identity import NO_MODEL, check_offer
+
+    mine = identity_of(make_plant("hydraulic-paper"))
+    check_offer(mine, mine.digest, NO_MODEL, b"robot", "udp://x")
+    other = identity_of(make_plant("hydraulic-physical"))
+    with pytest.raises(JointlabError, match="another model"):
+        check_offer(mine, other.digest, other.model, other.packed()[2], "udp://x")
