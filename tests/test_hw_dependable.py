@@ -7,6 +7,7 @@ wall-clock time."""
 
 from __future__ import annotations
 
+import json
 import threading
 import time
 from contextlib import contextmanager
@@ -135,3 +136,50 @@ def test_a_model_digest_of_zeros_is_not_compared():
     other = identity_of(make_plant("hydraulic-physical"))
     with pytest.raises(JointlabError, match="another model"):
         check_offer(mine, other.digest, other.model, other.packed()[2], "udp://x")
+
+
+# -- 2. a gains file sets gains, nothing else --------------------------------------------
+def _gains_file(tmp_path, gains: dict, name: str = "g.json", **top) -> str:
+    doc = {"format": "jointlab-gains", "version": 1, "experiment": "hyd-step",
+           "plant": "hydraulic-paper",
+           "gains": {k: {"value": v, "unit": ""} for k, v in gains.items()}, **top}
+    p = tmp_path / name
+    p.write_text(json.dumps(doc))
+    return str(p)
+
+
+def test_a_gains_file_may_not_set_the_step_or_the_start(tmp_path, capsys):
+    """``step_rad``, ``start_rad``, ``settle_s`` in a gains file: refused by name (today the
+    run stepped 0.75 -> 1.75 rad with no word); the gains tune designs are taken."""
+    from jointlab.tune.gains_file import apply_gains
+
+    bad = _gains_file(tmp_path, {"k_pos": 4000.0, "step_rad": 1.0, "start_rad": 0.75,
+                                 "settle_s": 5.0})
+    with pytest.raises(JointlabError) as e:
+        apply_gains("hyd-step", {}, bad)
+    msg = str(e.value)
+    assert "step_rad" in msg and "start_rad" in msg and "settle_s" in msg
+    assert "k_pos" in msg.split("may set")[-1]  # names what a gains file may set
+    ok = _gains_file(tmp_path, {"k_pos": 4000.0, "k_vel": 100.0}, "ok.json")
+    assert apply_gains("hyd-step", {"k_vel": 90.0}, ok) == {"k_pos": 4000.0, "k_vel": 90.0}
+    rc = main(["run", "hyd-step", "--gains", bad, "--robot", "inproc://", "--duration",
+               "0.05", "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and len(err.splitlines()) == 1 and "step_rad" in err
+    assert not (tmp_path / "o").exists() or not list((tmp_path / "o").glob("*.mcap"))
+
+
+@pytest.mark.parametrize("name", ["hyd-step", "tbvc-velocity"])
+def test_the_keys_a_gains_file_may_set_are_those_tune_designs(name):
+    from jointlab.tune.gains_file import gain_keys
+    from jointlab.tune.problem import make_problem
+
+    prob = make_problem(name, {}, set())
+    assert set(gain_keys(name)) == {g.key for g in prob.gains} | set(prob.fixed_gains)
+
+
+def test_a_gains_file_of_version_true_is_refused(tmp_path):
+    from jointlab.tune.gains_file import read_gains
+
+    with pytest.raises(JointlabError, match="version"):
+        read_gains(_gains_file(tmp_path, {"k_pos": 1.0}, version=True))

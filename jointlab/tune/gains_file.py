@@ -15,7 +15,10 @@ A JSON object, version ``VERSION``::
      "created_by": "jointlab 0.1.0 tune", "wall_s": 3.1}
 
 ``run --gains`` refuses a file of another experiment or plant by name, and values given
-with ``--set`` override the file's.
+with ``--set`` override the file's. A gains file sets gains only: the keys ``tune`` designs
+(``gain_keys``: the hydraulic stack's k_torque, k_od, k_pos, k_vel; TBVC's kp, ki, kdt,
+kd_ref, kd_max); any other key (a step size, a start angle, a duration) is refused by name,
+so that a file cannot move the joint further than the run's own settings.
 """
 
 from __future__ import annotations
@@ -62,7 +65,7 @@ def read_gains(path: str | Path) -> dict:
     if not isinstance(doc, dict) or doc.get("format") != FORMAT:
         raise JointlabError(f"gains file {name}: not a jointlab gains file (format "
                             f"{FORMAT!r} expected)")
-    if doc.get("version") != VERSION:
+    if type(doc.get("version")) is not int or doc.get("version") != VERSION:
         raise JointlabError(f"gains file {name}: version {shown(doc.get('version'))} is not "
                             f"supported; this jointlab reads version {VERSION}")
     gains = doc.get("gains")
@@ -74,6 +77,19 @@ def read_gains(path: str | Path) -> dict:
         if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
             raise JointlabError(f"gains file {name}: gain {shown(k)} needs a finite 'value'")
     return doc
+
+
+def gain_keys(name: str) -> tuple[str, ...]:
+    """The keys a gains file of experiment ``name`` may set: the gains ``tune`` designs
+    (``jointlab.tune.problem.make_problem``); JointlabError for an experiment tune cannot
+    design."""
+    from jointlab.tune.problem import family_of
+
+    exp = experiments.get(name)
+    keys = {p.name for p in exp.params}
+    if family_of(exp) == "hydraulic":
+        return ("k_torque", "k_od") + (("k_pos", "k_vel") if "k_pos" in keys else ())
+    return ("kp", "ki", "kdt", "kd_ref", "kd_max")
 
 
 def apply_gains(name: str, sets: Mapping[str, Any], path: str | Path) -> dict[str, Any]:
@@ -92,10 +108,17 @@ def apply_gains(name: str, sets: Mapping[str, Any], path: str | Path) -> dict[st
                             f"{plant!r}; give --set plant={doc['plant']} or tune for "
                             f"{plant!r}")
     out = {k: g["value"] for k, g in doc["gains"].items()}
-    for k in out:
-        exp.param(k)  # a key the experiment does not take: one line naming it
+    allowed = gain_keys(name)
+    bad = [k for k in out if k not in allowed]
+    if bad:
+        more = f" and {len(bad) - 5} more" if len(bad) > 5 else ""
+        raise JointlabError(f"gains file {fname} sets "
+                            f"{', '.join(shown(k, 40) for k in bad[:5])}{more}: "
+                            f"not gains; a gains file of {name} may set "
+                            f"{', '.join(allowed)} (give other keys with --set)")
     out.update(sets)
     return out
 
 
-__all__ = ["FORMAT", "VERSION", "apply_gains", "gains_document", "read_gains", "write_gains"]
+__all__ = ["FORMAT", "VERSION", "apply_gains", "gain_keys", "gains_document", "read_gains",
+           "write_gains"]
