@@ -54,6 +54,16 @@ def meta_path(path: str | Path) -> Path:
     return p.with_name(stem + ".meta.json")
 
 
+def check_csv_name(path: str | Path, flag: str = "csv file") -> Path:
+    """``path`` unless its name is a sidecar's (``*.meta.json``: writing CSV there would
+    replace another log's metadata); JointlabError naming ``flag`` otherwise."""
+    p = Path(path)
+    if p.name.lower().endswith(".meta.json"):
+        raise JointlabError(f"{flag} {str(p)!r} is the name of a log's metadata sidecar "
+                            f"(*.meta.json, beside its CSV); give a .csv name")
+    return p
+
+
 def write_floats(f: IO[str], data: np.ndarray) -> None:
     """Rows of ``data`` as CSV (17 significant digits: exact), an infinity as ``1e999``."""
     if not np.isinf(data).any():
@@ -139,7 +149,7 @@ class Log:
         """Write the log: the CSV, then its sidecar JSON (``meta_path``: metadata and
         units), each atomically (a temporary file renamed into place); returns the CSV's
         path."""
-        path = Path(path)
+        path = check_csv_name(path)
         names = list(self.columns)
         data = np.column_stack([np.asarray(self.columns[n], dtype=float) for n in names]) \
             if names else np.zeros((0, 0))

@@ -183,3 +183,102 @@ def test_a_gains_file_of_version_true_is_refused(tmp_path):
 
     with pytest.raises(JointlabError, match="version"):
         read_gains(_gains_file(tmp_path, {"k_pos": 1.0}, version=True))
+
+
+# -- 3. a refused run never touches the previous log; a log never lands on an input -------
+def _old_log(folder, rows: int = 50):
+    """A previous run's log ``hyd-step_up.mcap`` (``rows`` cycles) and its stop report."""
+    from jointlab.hw.mcap_log import McapLogWriter
+    from jointlab.ros2msg import FIELDS
+
+    folder.mkdir(exist_ok=True)
+    w = McapLogWriter(folder / "hyd-step_up.mcap", {"case": "up"}, flush_s=0.05)
+    for i in range(rows):
+        w.push(tuple([i * 1e-3] + [0.0] * (len(FIELDS) - 1)))
+    w.close()
+    (folder / "hyd-step_up.stop.json").write_text('{"old": true}')
+    return (folder / "hyd-step_up.mcap").read_bytes()
+
+
+@pytest.mark.parametrize("why", ["other joint", "no answer"])
+def test_a_refused_run_leaves_the_previous_log_as_it_was(tmp_path, capsys, why):
+    import socket
+
+    out = tmp_path / "out"
+    before = _old_log(out)
+    if why == "other joint":
+        server = JointServer(make_plant("electric-armar6"))
+        with served(server) as port:
+            rc = main(["run", "hyd-step", "--robot", f"udp://127.0.0.1:{port}",
+                       "--out", str(out)])
+    else:
+        mute = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        mute.bind(("127.0.0.1", 0))  # a port that takes datagrams and never answers
+        try:
+            rc = main(["run", "hyd-step", "--robot",
+                       f"udp://127.0.0.1:{mute.getsockname()[1]}", "--out", str(out)])
+        finally:
+            mute.close()
+    err = capsys.readouterr().err
+    assert rc == 2, err
+    assert (out / "hyd-step_up.mcap").read_bytes() == before
+    assert (out / "hyd-step_up.stop.json").read_text() == '{"old": true}'
+    assert sorted(p.name for p in out.iterdir()) == ["hyd-step_up.mcap",
+                                                     "hyd-step_up.stop.json"]
+
+
+def test_a_log_never_replaces_an_input(tmp_path, capsys):
+    """--gains naming the log's path, or a log path that is a symlink to the gains file:
+    refused before the joint moves; the gains file unchanged."""
+    out = tmp_path / "out"
+    out.mkdir()
+    g = _gains_file(out, {"k_pos": 4000.0}, "hyd-step_up.mcap")
+    text = (out / "hyd-step_up.mcap").read_text()
+    rc = main(["run", "hyd-step", "--gains", g, "--robot", "inproc://", "--duration", "0.05",
+               "--out", str(out)])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and "input" in err and len(err.splitlines()) == 1, err
+    assert (out / "hyd-step_up.mcap").read_text() == text
+    other = tmp_path / "o2"
+    other.mkdir()
+    real = _gains_file(tmp_path, {"k_pos": 4000.0}, "g.json")
+    (other / "hyd-step_up.mcap").symlink_to(real)
+    rc = main(["run", "hyd-step", "--gains", real, "--robot", "inproc://", "--duration",
+               "0.05", "--out", str(other)])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and "input" in err, err
+    assert json.loads((tmp_path / "g.json").read_text())["gains"]["k_pos"]["value"] == 4000.0
+
+
+def test_a_run_that_ran_replaces_the_log_and_its_stale_stop_report(tmp_path, capsys):
+    from jointlab.hw.mcap_log import read_mcap
+
+    out = tmp_path / "out"
+    _old_log(out, rows=5)
+    rc = main(["run", "hyd-step", "--robot", "inproc://", "--duration", "0.1",
+               "--out", str(out)])
+    assert rc == 0, capsys.readouterr().err
+    lg, info = read_mcap(out / "hyd-step_up.mcap")
+    assert info["complete"] and info["rows"] > 5
+    assert not (out / "hyd-step_up.stop.json").exists()  # it told of the old log
+    assert not [p for p in out.iterdir() if p.name.startswith(".")]  # no temporary left
+
+
+def test_a_robot_run_without_out_says_where_it_writes(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    rc = main(["run", "hyd-step", "--robot", "inproc://", "--duration", "0.05", "--json"])
+    err = capsys.readouterr().err
+    assert rc == 0
+    lines = [ln for ln in err.splitlines() if "--out" in ln]
+    assert len(lines) == 1 and str(tmp_path) in lines[0]
+
+
+# -- 4. log export never writes over a sidecar ---------------------------------------------
+def test_log_export_refuses_a_sidecar_name(tmp_path, capsys):
+    _old_log(tmp_path / "l")
+    side = tmp_path / "out1.meta.json"
+    side.write_text('{"keep": 1}')
+    rc = main(["log", "export", str(tmp_path / "l" / "hyd-step_up.mcap"), "--csv", str(side)])
+    err = capsys.readouterr().err
+    assert rc == 2 and "meta.json" in err
+    assert side.read_text() == '{"keep": 1}'

@@ -72,8 +72,10 @@ def limb_scenarios(robot: str, actuators: str | None, experiment: str | None,
 def cmd_log_export(args: argparse.Namespace) -> int:
     from jointlab.files import check_input, check_output_file
     from jointlab.hw.mcap_log import export_csv
+    from jointlab.log import check_csv_name
 
     check_input(args.file, "log file")
+    check_csv_name(args.csv, "--csv")
     check_output_file(args.csv, "--csv", inputs=[args.file])  # never over its input
     path, info = export_csv(args.file, args.csv)
     note = "" if info["complete"] else " (file was cut off: read up to its last complete chunk)"

@@ -21,6 +21,7 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -196,13 +197,16 @@ class LoopResult:
 def run_loop(driver: Driver, monitor: SafetyMonitor, reference, duration: float,
              x0: Start | None = None, config: LoopConfig | None = None,
              logger=None, stop_after_stop_s: float = 0.05,
-             signals: StopSignals | None = None) -> LoopResult:
+             signals: StopSignals | None = None,
+             on_start: Callable[[], None] | None = None) -> LoopResult:
     """Run ``monitor`` (controller + safety) on ``driver`` for ``duration`` [s].
 
     reference: object with ``sample(t_array) -> Reference`` (sampled once, before the run);
     x0: the simulated joint's start state (real joints ignore it); logger: an
     ``McapLogWriter`` (or None); signals: a ``StopSignals`` whose signal stops the joint at
-    the next cycle. After a safety stop the loop keeps re-sending the stop for
+    the next cycle; on_start: called once the joint answered the handshake, before the first
+    cycle (a robot run publishes its log there: a refused run leaves the old one). After a
+    safety stop the loop keeps re-sending the stop for
     ``stop_after_stop_s`` [s] and ends. The driver is stopped at the end in every case.
     The log has one row per executed cycle (columns ``mcap_log.FIELDS``); a row without a
     new measurement repeats the last one with fresh = 0; while stopped u and tau_des are NaN.
@@ -254,6 +258,8 @@ def run_loop(driver: Driver, monitor: SafetyMonitor, reference, duration: float,
     k = 0
     try:
         t_first = driver.start(x0)
+        if on_start is not None:
+            on_start()
         monitor.rearm()  # after the handshake: the watchdog counts from the first measurement
         sys.setswitchinterval(cfg.switch_interval_s)
         t0 = t_first + cfg.phase_s

@@ -20,9 +20,11 @@ writes it as CSV.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import struct
+import tempfile
 import threading
 import time
 from collections import deque
@@ -33,7 +35,7 @@ import numpy as np
 
 from jointlab import ros2msg
 from jointlab.errors import JointlabError
-from jointlab.files import check_input, check_output_file
+from jointlab.files import _MODE, check_input, check_output_file, is_input, shown_path
 from jointlab.log import Log
 from jointlab.ros2msg import FIELDS, HW_UNITS, WARN, Layout
 
@@ -48,17 +50,25 @@ class McapLogWriter:
     """Streams rows to ``path`` from a background thread; see the module docstring.
 
     joints: the joint names (``ros2msg.joint_names(plant)``); a row is ``Layout(joints)``.
+
+    The file is written under a temporary name in ``path``'s folder and renamed to ``path``
+    by ``publish`` (at once with ``publish_now``; a robot run publishes it after the
+    handshake, so a run refused there leaves the previous log of that name as it was, and
+    ``close`` removes the unpublished file). The rename replaces ``path`` itself (a symlink
+    there is replaced, never written through); a ``path`` that is (or leads to) an input of
+    the running command is refused here (``jointlab.files.guard_inputs``).
     """
 
     def __init__(self, path: str | Path, meta: dict | None = None,
                  joints: tuple[str, ...] = ("joint",), queue_max: int = 20000,
-                 flush_s: float = 0.25, fsync: bool = True) -> None:
+                 flush_s: float = 0.25, fsync: bool = True, publish_now: bool = True) -> None:
         from mcap.writer import CompressionType, Writer
 
         self.layout = Layout(tuple(joints))
         self._width = len(self.layout.columns)
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
+        check_output_file(self.path, "log file")  # a folder, an input: one line, now
+        self.published = False
         self.queue_max = int(queue_max)
         self.flush_s = float(flush_s)
         self.fsync = fsync
@@ -71,7 +81,11 @@ class McapLogWriter:
         self._enc = ros2msg.encoders()
         #: the run's clock: message stamps are this (Unix time [ns]) plus the loop time
         self.start_ns = time.time_ns()
-        self._file = self.path.open("wb")
+        fd, tmp = tempfile.mkstemp(dir=self.path.parent, prefix=f".{self.path.name}.",
+                                   suffix=".tmp.mcap")
+        self._tmp = Path(tmp)
+        os.chmod(fd, _MODE)
+        self._file = os.fdopen(fd, "wb")
         # chunks are closed by time (every drain), not by size
         self._w = Writer(self._file, chunk_size=1 << 30, compression=CompressionType.ZSTD)
         self._w.start(profile="ros2", library="jointlab")
@@ -83,8 +97,22 @@ class McapLogWriter:
         for topic, typ in ros2msg.TOPICS:
             sid = self._w.register_schema(typ, "ros2msg", ros2msg.MSGDEFS[typ].encode())
             self._ch[typ] = self._w.register_channel(topic, "cdr", sid)
+        self._file.flush()
         self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=True)
         self._thread.start()
+        if publish_now:
+            self.publish()
+
+    def publish(self) -> None:
+        """Rename the file to ``path`` (replacing what was there); O(1), called once the
+        joint answered. Refuses (JointlabError) a ``path`` that became an input."""
+        if self.published:
+            return
+        if is_input(self.path):
+            raise JointlabError(f"refusing to write the log {shown_path(self.path)}: it is "
+                                f"this command's input")
+        os.replace(self._tmp, self.path)
+        self.published = True
 
     @property
     def fields(self) -> tuple[str, ...]:
@@ -154,10 +182,14 @@ class McapLogWriter:
         except Exception as e:  # noqa: BLE001
             self.error = self.error or f"{type(e).__name__}: {e}"
         self._file.close()
+        if not self.published:  # the run never started: the previous log stays as it was
+            with contextlib.suppress(OSError):
+                self._tmp.unlink()
         return self.stats()
 
     def stats(self) -> dict:
-        return {"path": str(self.path), "rows_written": self.written, "rows_dropped": self.dropped,
+        return {"path": str(self.path) if self.published else None,
+                "rows_written": self.written, "rows_dropped": self.dropped,
                 "chunks": self.chunks, "error": self.error}
 
 

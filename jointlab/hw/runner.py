@@ -25,10 +25,11 @@ import json
 import signal
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from jointlab.errors import JointlabError, check_range, json_safe
+from jointlab.files import check_output_file, is_input, shown_path, write_text
 from jointlab.hw.driver import Driver, InProcessDriver
 from jointlab.hw.limb import is_limb, limb_driver, sim_columns, warm_up
 from jointlab.hw.limb_safety import LimbLimits, LimbSafetyMonitor, limb_limits
@@ -97,7 +98,8 @@ def run_case(case, driver: Driver, duration: float | None = None,
              limits: SafetyLimits | LimbLimits | None = None, mcap_path: str | Path | None = None,
              config: LoopConfig | None = None, meta: dict | None = None,
              controller=None, realtime: dict | None = None,
-             signals: StopSignals | None = None, sinks: Sequence = ()) -> LoopResult:
+             signals: StopSignals | None = None, sinks: Sequence = (),
+             on_start: Callable[[], None] | None = None) -> LoopResult:
     """Run one experiment case's controller and reference against ``driver``.
 
     duration [s] defaults to the case's; limits default to ``SafetyLimits.for_plant``;
@@ -108,6 +110,8 @@ def run_case(case, driver: Driver, duration: float | None = None,
     is closed, are raised again for the caller's own handlers (by default: the process ends).
     sinks: more receivers of the loop's rows (``jointlab.live``: a ``LiveView``, ``Progress``);
     each one's ``begin`` is called first (with the log's start time, so their stamps agree).
+    The log is published (renamed to ``mcap_path``) once the joint answered the handshake,
+    then ``on_start`` is called: a run refused there leaves the previous log as it was.
     """
     dur = case.duration if duration is None else check_range("duration", duration, 0.0, 1e6,
                                                              lo_open=True)
@@ -131,7 +135,7 @@ def run_case(case, driver: Driver, duration: float | None = None,
                                                    "control_period_s": cfg.period_s,
                                                    **plant_meta(case.plant),
                                                    **(meta or {})},
-                                       joints=plant_joints(case.plant))
+                                       joints=plant_joints(case.plant), publish_now=False)
                 if getattr(driver, "take_over", False):
                     logger.event(0.0, "take-over: this run took the joint over from any "
                                       "controller that held it")
@@ -139,8 +143,16 @@ def run_case(case, driver: Driver, duration: float | None = None,
             for s in sinks:
                 s.begin(case.label, dur, start_ns)
             rows = Tee(*(x for x in (logger, *sinks) if x is not None)) if sinks else logger
+            log_ = logger
+
+            def started() -> None:
+                if log_ is not None:
+                    log_.publish()
+                if on_start is not None:
+                    on_start()
+
             res = run_loop(driver, monitor, case.reference, dur, case.x0, cfg, rows,
-                           signals=sig)
+                           signals=sig, on_start=started)
         finally:
             if logger is not None:
                 stats = logger.close()
@@ -156,6 +168,12 @@ def run_case(case, driver: Driver, duration: float | None = None,
     return res
 
 
+def log_paths(out_dir: Path, experiment: str, label: str) -> tuple[Path, Path]:
+    """A case's MCAP log and stop report: ``NAME_LABEL.mcap``, ``NAME_LABEL.stop.json``."""
+    mcap = out_dir / f"{experiment}_{label}.mcap"
+    return mcap, mcap.with_suffix(".stop.json")
+
+
 def run_on_robot(args, sets: dict) -> int:
     """The CLI entry: see the module docstring. Runs the experiment's cases one after the
     other (each from its own start state), stops at the first safety stop, and computes the
@@ -165,6 +183,16 @@ def run_on_robot(args, sets: dict) -> int:
     built = experiments.build_cases(args.name, sets)
     exp, cases = built.experiment, built.cases
     out_dir = Path(args.out) if getattr(args, "out", None) else Path.cwd()
+    told = [bool(getattr(args, "out", None))]
+
+    def tell_where() -> None:  # once the joint answered: an error before it stays one line
+        if not told[0]:
+            told[0] = True
+            print(f"jointlab: writing the run's logs in {shown_path(out_dir)} (--out DIR "
+                  f"to choose)", file=sys.stderr)
+    for case in cases:  # a folder or an input there: refused before the joint moves
+        for path in log_paths(out_dir, exp.name, case.label):
+            check_output_file(path, "--out")
     priority: int = getattr(args, "rt_priority", 0)
     cpus: tuple[int, ...] = tuple(getattr(args, "cpu", ()))
     rt = {"rt_priority": priority, "cpus": cpus,
@@ -179,7 +207,7 @@ def run_on_robot(args, sets: dict) -> int:
                                          period) as sinks:
         try:
             for i, case in enumerate(cases):
-                mcap_path = out_dir / f"{exp.name}_{case.label}.mcap"
+                mcap_path, report = log_paths(out_dir, exp.name, case.label)
                 # only the first case takes over: the later ones follow this run's own
                 driver = make_driver(args.robot, case, getattr(args, "key_file", None),
                                      take_over=take_over and i == 0, index=i)
@@ -187,8 +215,12 @@ def run_on_robot(args, sets: dict) -> int:
                 res = run_case(case, driver, getattr(args, "duration", None), limits=lim,
                                mcap_path=mcap_path,
                                meta={"experiment": exp.name, "robot": args.robot},
-                               realtime=rt, signals=sig, sinks=sinks)
+                               realtime=rt, signals=sig, sinks=sinks, on_start=tell_where)
                 per_case.append({"case": case.label, "mcap": str(mcap_path), **res.summary()})
+                if not res.stopped and not is_input(report):
+                    # the new log replaced the one the old report told of
+                    with contextlib.suppress(FileNotFoundError):
+                        report.unlink()
                 logs[case.label] = res.log
                 if res.stopped or sig.signum is not None:
                     break
@@ -211,9 +243,9 @@ def run_on_robot(args, sets: dict) -> int:
     if live:
         out["live"] = live[0]
     if res.stopped:
-        report = mcap_path.with_suffix(".stop.json")
-        report.write_text(json.dumps(json_safe({**out, "last_cycles": res.safety["last_cycles"]}),
-                                     indent=1, default=str))
+        write_text(report, json.dumps(json_safe({**out, "last_cycles":
+                                                 res.safety["last_cycles"]}),
+                                      indent=1, default=str))
         out["stop_report"] = str(report)
     try:
         if getattr(args, "json", False):
