@@ -6,9 +6,12 @@ server (``foxglove-sdk``; subprotocol ``foxglove.sdk.v1``) as the same ROS 2 mes
 MCAP logs hold (``/joint_states`` as ``sensor_msgs/msg/JointState``, ``/jointlab/cycle``,
 ``/jointlab/events``), so a Foxglove layout made on a log works live. The loop's ``push``
 is O(1) and never blocks: it keeps every ``decimation``-th row (at least ``rate_hz``, default
-100 Hz, from the loop's period) in a small bounded deque; a publisher thread encodes and
-sends them (only while a client subscribes). If it falls behind, the oldest rows are dropped
-and counted, never the loop delayed. The server binds to loopback unless ``allow_remote``;
+100 Hz, from the loop's period) and writes it into a non-blocking pipe to the view's own
+process (``jointlab.hw.live_server``, at a lower priority), which encodes and sends them
+(only while a client subscribes), each client with a bounded queue of its own. If the view
+falls behind, rows are dropped and counted, never the loop delayed; however many clients
+connect, and however slowly they read, none of their work runs in the loop's process. The
+server binds to loopback unless ``allow_remote``;
 it offers no client capabilities (no publishing, parameters or services): a read-only view.
 
 ``Tee`` hands a row to several sinks (the MCAP writer, the live view, ``Progress``);
@@ -21,11 +24,12 @@ from __future__ import annotations
 import contextlib
 import ipaddress
 import math
+import os
 import socket
+import struct
 import sys
 import threading
 import time
-from collections import deque
 from collections.abc import Callable, Iterator, Sequence
 from typing import Protocol, TextIO
 
@@ -87,55 +91,82 @@ def check_host(host: str, allow_remote: bool = False) -> str:
 
 
 class LiveView:
-    """A Foxglove WebSocket server for one run's rows (see the module docstring).
+    """A Foxglove WebSocket server for one run's rows (see the module docstring), served by
+    a process of its own (``jointlab.hw.live_server``, at a lower priority): the clients'
+    handshakes, their queues (``backlog`` messages each, the oldest dropped for a slow
+    reader) and the encoding never run in the joint loop's process. The loop's ``push``
+    writes one frame into a non-blocking pipe (a full pipe drops the row, counted).
 
     host, port: where to listen (port 0: a free one; ``port`` tells which); joints: the joint
     names (a row is ``Layout(joints)``); period_s: the rows' period [s]; rate_hz: publish at
-    least this often [Hz] (>= 100); queue_max: rows waiting to be published at most.
+    least this often [Hz] (>= 100); queue_max: not used (the pipe bounds the queue).
     """
 
     def __init__(self, host: str = "127.0.0.1", port: int = DEFAULT_PORT,
                  joints: Sequence[str] = ("joint",), period_s: float = 1e-3,
                  rate_hz: float = MIN_RATE_HZ, allow_remote: bool = False,
-                 queue_max: int = 256, name: str = "jointlab") -> None:
-        try:
-            import foxglove
-        except ImportError:
+                 queue_max: int = 256, name: str = "jointlab", backlog: int = 64,
+                 start_timeout_s: float = 60.0) -> None:
+        import importlib.util
+        import json
+        import os
+        import select
+        import subprocess
+
+        if importlib.util.find_spec("foxglove") is None:
             raise JointlabError("--live needs the Foxglove SDK: pip install 'jointlab[live]' "
-                                "(foxglove-sdk)") from None
+                                "(foxglove-sdk)")
         check_range("period_s", period_s, 1e-6, 1.0)
         check_range("rate_hz", rate_hz, MIN_RATE_HZ, 1e4)
+        check_range("backlog", backlog, 1, 100000)
         addr = check_host(host, allow_remote)
         self.layout = Layout(tuple(joints))
         self.period_s = float(period_s)
         #: rows per published row: publishes at 1 / (decimation * period_s) >= rate_hz
         self.decimation = max(1, math.floor(1.0 / (rate_hz * period_s) + 1e-9))
         self.rate_hz = 1.0 / (self.decimation * self.period_s)
-        self.published = 0
+        self.sent = 0
         self.dropped = 0
         self.error: str | None = None
         self.start_ns = time.time_ns()
         self._k = 0
-        self._q: deque = deque()
-        self._queue_max = int(queue_max)
-        self._ctx = foxglove.Context()
-        try:
-            self.server = foxglove.start_server(name=name, host=addr, port=int(port),
-                                                context=self._ctx)
-        except Exception as e:  # noqa: BLE001 - the SDK's error for a port in use etc.
-            raise JointlabError(f"--live {addr}:{port}: cannot serve there ({e})") from None
+        self._width = len(self.layout.columns)
+        self._row = struct.Struct(f"<{self._width}d")
+        spec = json.dumps({"joints": list(self.layout.joints), "name": name,
+                           "backlog": int(backlog)})
+        self._proc = subprocess.Popen(
+            [sys.executable, "-m", "jointlab.hw.live_server", addr, str(int(port)), spec],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        assert self._proc.stdin is not None and self._proc.stdout is not None
+        self._out = self._proc.stdout
+        line = ""
+        t_end = time.monotonic() + start_timeout_s
+        while time.monotonic() < t_end:
+            ready, _, _ = select.select([self._out], [], [], 0.5)
+            if ready:
+                line = self._out.readline().decode("utf-8", "replace").strip()
+                break
+            if self._proc.poll() is not None:
+                break
+        if not line.startswith("port "):
+            self._kill()
+            why = line[len("error: "):] if line.startswith("error: ") else \
+                "its process did not start"
+            raise JointlabError(f"--live {addr}:{port}: cannot serve there ({why})")
         self.host = addr
-        self.port = int(self.server.port)
-        self._enc = ros2msg.encoders()
-        self._ch = {typ: foxglove.Channel(topic, message_encoding="cdr", context=self._ctx,
-                                          schema=foxglove.Schema(
-                                              name=typ, encoding="ros2msg",
-                                              data=ros2msg.MSGDEFS[typ].encode()))
-                    for topic, typ in ros2msg.TOPICS}
-        self._stop = threading.Event()
-        self._poll_s = min(0.005, 0.5 / self.rate_hz)
-        self._thread = threading.Thread(target=self._run, name="live-view", daemon=True)
-        self._thread.start()
+        self.port = int(line.split()[1])
+        self._fd = self._proc.stdin.fileno()
+        os.set_blocking(self._fd, False)
+        os.set_blocking(self._out.fileno(), False)
+        self._counts: dict = {"rows_published": 0, "error": None}
+        self._tail = b""
+
+    def _kill(self) -> None:
+        with contextlib.suppress(OSError):
+            self._proc.kill()
+        with contextlib.suppress(Exception):
+            self._proc.wait(5.0)
 
     @property
     def url(self) -> str:
@@ -143,8 +174,16 @@ class LiveView:
         return f"ws://{self.host}:{self.port}"
 
     def subscribed(self) -> bool:
-        """Whether a client subscribes to the joint states now."""
-        return bool(self._ch[ros2msg.JOINT_STATE_TYPE].has_sinks())
+        """Whether a client subscribes to the joint states (as the view's process last
+        reported, at most ~0.05 s ago)."""
+        self._poll()
+        return bool(self._counts.get("subscribed", False))
+
+    @property
+    def published(self) -> int:
+        """Rows the view's process published so far (as it last reported)."""
+        self._poll()
+        return int(self._counts.get("rows_published", 0))
 
     # -- called from the loop: O(1), never blocks ------------------------------------------
     def begin(self, label: str = "", duration_s: float = math.nan,
@@ -157,9 +196,9 @@ class LiveView:
             self.event(0.0, f"case {label}", ros2msg.INFO)
 
     def push(self, row: tuple) -> bool:
-        """Offer one row; the first at or after each ``decimation``-th period is queued for
-        publishing (by its time t, so cycles the loop skipped do not lower the rate). False
-        if the queue was full (its oldest row dropped, counted)."""
+        """Offer one row; the first at or after each ``decimation``-th period is sent to the
+        view (by its time t, so cycles the loop skipped do not lower the rate). False if the
+        pipe was full (the row dropped, counted)."""
         k = int(row[0] / self.period_s + 0.5)
         if k < self._k:
             return True
@@ -167,59 +206,82 @@ class LiveView:
         return self.offer(row)
 
     def offer(self, item: tuple) -> bool:
-        """Queue a row (or event) for publishing, not decimated; False if the queue was
-        full (its oldest entry dropped, counted)."""
-        full = len(self._q) >= self._queue_max
-        if full:
-            try:
-                self._q.popleft()
-                self.dropped += 1
-            except IndexError:
-                pass
-        self._q.append((self.start_ns, item))
-        return not full
+        """Send a row (or event) to the view, not decimated; False if it was dropped (the
+        pipe full, or the view's process gone; counted)."""
+        if item and item[0] == "event":
+            body = _EVENT.pack(float(item[1]), int(item[3])) + \
+                str(item[2]).encode("utf-8")[:_MAX_TEXT]
+            kind = _EV
+        else:
+            if len(item) != self._width:
+                raise JointlabError(f"live row of {len(item)} fields for the {self._width} "
+                                    f"of this view")
+            body = self._row.pack(*item)
+            kind = _ROW
+        frame = _FRAME.pack(kind, len(body), self.start_ns) + body
+        try:
+            os.write(self._fd, frame)  # <= PIPE_BUF: all of it or nothing
+        except BlockingIOError:
+            self.dropped += 1
+            return False
+        except (OSError, ValueError) as e:
+            self.dropped += 1
+            self.error = self.error or f"the live view's process: {type(e).__name__}: {e}"
+            return False
+        self.sent += 1
+        return True
 
     def event(self, t: float, text: str, level: int = ros2msg.WARN) -> None:
         """Publish a text event at loop time t [s] (``rcl_interfaces/msg/Log`` level)."""
         self.offer(("event", t, text, level))
 
-    # -- publisher thread ----------------------------------------------------------------
-    def _run(self) -> None:
-        while not self._stop.wait(self._poll_s):
-            self._drain()
-        self._drain()
+    def _poll(self) -> None:
+        """Read the counters the view's process reported (non-blocking)."""
+        import json
 
-    def _drain(self) -> None:
-        q, ch, enc, lay = self._q, self._ch, self._enc, self.layout
-        live = self.subscribed()
-        while q:
-            start_ns, row = q.popleft()
-            if not live:
-                continue
+        try:
+            data = os.read(self._out.fileno(), 1 << 16)
+        except (BlockingIOError, OSError, ValueError):
+            return
+        buf = self._tail + data
+        lines = buf.split(b"\n")
+        self._tail = lines[-1]
+        for ln in reversed(lines[:-1]):
             try:
-                if row and row[0] == "event":
-                    ns, ev = ros2msg.event(row[1], row[2], start_ns, row[3])
-                    ch[ros2msg.EVENT_TYPE].log(enc[ros2msg.EVENT_TYPE](ev), log_time=ns)
-                    continue
-                ns, js, cyc = lay.messages(row, start_ns)
-                ch[ros2msg.JOINT_STATE_TYPE].log(enc[ros2msg.JOINT_STATE_TYPE](js),
-                                                 log_time=ns)
-                ch[ros2msg.CYCLE_TYPE].log(enc[ros2msg.CYCLE_TYPE](cyc), log_time=ns)
-                self.published += 1
-            except Exception as e:  # noqa: BLE001 - the view must never stop the joint
-                self.error = f"{type(e).__name__}: {e}"
+                self._counts = json.loads(ln)
+                return
+            except ValueError:
+                continue
 
     def close(self) -> dict:
-        """Publish what is queued, stop the server; returns ``stats()``."""
-        self._stop.set()
-        self._thread.join()
-        self.server.stop()
+        """Send what is queued, stop the view's process; returns ``stats()``."""
+        with contextlib.suppress(OSError, ValueError):
+            assert self._proc.stdin is not None
+            os.set_blocking(self._fd, True)
+            self._proc.stdin.close()
+        try:
+            rest, _ = self._proc.communicate(timeout=30)
+        except Exception:  # noqa: BLE001 - a stuck view must not hang the run's end
+            self._kill()
+            rest = b""
+        self._tail += rest or b""
+        self._tail += b"\n"
+        self._poll()
         return self.stats()
 
     def stats(self) -> dict:
         """Counters (rows published / dropped) and the publish rate [Hz]."""
-        return {"url": self.url, "rate_hz": self.rate_hz, "rows_published": self.published,
-                "rows_dropped": self.dropped, "error": self.error}
+        pub = self.published
+        err = self.error or self._counts.get("error")
+        return {"url": self.url, "rate_hz": self.rate_hz, "rows_published": pub,
+                "rows_sent": self.sent, "rows_dropped": self.dropped, "error": err}
+
+
+#: frames to the live view's process (``jointlab.hw.live_server``)
+_FRAME = struct.Struct("<BHq")
+_EVENT = struct.Struct("<dB")
+_ROW, _EV = 1, 2
+_MAX_TEXT = 2048
 
 
 class Tee:
