@@ -159,6 +159,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     for flag, given in (("--rt-priority", args.rt_priority), ("--cpu", args.cpu),
                         ("--lock-memory", args.lock_memory), ("--take-over", args.take_over),
                         ("--max-latency-ms", args.max_latency_ms is not None),
+                        ("--clock", args.clock is not None),
                         ("--quiet", args.quiet)):
         if given:
             raise JointlabError(f"{flag} applies to the real-time loop: add --robot URL")
@@ -284,6 +285,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="run on a robot driver instead of simulating, e.g. udp://127.0.0.1:9870 "
                         "or inproc://")
     p.add_argument("--key-file", default=None, type=Path, help="HMAC key for --robot udp://")
+    p.add_argument("--clock", choices=("realtime", "lockstep"), default=None,
+                   help="with --robot: realtime (default: 1 kHz deadlines, for timing work) "
+                        "or lockstep (a simulated joint's plant advances one period per "
+                        "command: a slow machine slows the run, never breaks it; serve-sim "
+                        "--clock lockstep on the other side)")
     p.add_argument("--take-over", action="store_true",
                    help="with --robot udp://: take the joint from another controller that "
                         "holds it (that controller is stopped; the server logs it)")

@@ -282,3 +282,172 @@ def test_log_export_refuses_a_sidecar_name(tmp_path, capsys):
     err = capsys.readouterr().err
     assert rc == 2 and "meta.json" in err
     assert side.read_text() == '{"keep": 1}'
+
+
+# -- 5. the live view cannot stop the joint ------------------------------------------------
+FLOOD = r'''
+import asyncio, json, sys, websockets
+url, n, mute, secs = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), float(sys.argv[4])
+got = [0]
+async def client(i):
+    try:
+        async with websockets.connect(url, subprotocols=["foxglove.sdk.v1"], open_timeout=20,
+                                      max_queue=1 if i < mute else 16) as ws:
+            chan = None
+            while chan is None:
+                m = json.loads(await ws.recv())
+                if m["op"] == "advertise":
+                    chan = next((c["id"] for c in m["channels"]
+                                 if c["topic"] == "/joint_states"), None)
+            await ws.send(json.dumps({"op": "subscribe",
+                                      "subscriptions": [{"id": 1, "channelId": chan}]}))
+            if i < mute:
+                await asyncio.sleep(secs)  # subscribed, never reads
+                return
+            while True:
+                d = await ws.recv()
+                if isinstance(d, bytes) and d[0] == 1:
+                    got[0] += 1
+    except Exception:
+        pass
+async def main():
+    ts = [asyncio.create_task(client(i)) for i in range(n)]
+    await asyncio.wait(ts, timeout=secs)
+    print(got[0], flush=True)
+    import os
+    os._exit(0)
+asyncio.run(main())
+'''
+
+
+def _flood(url: str, secs: float):
+    import subprocess
+    import sys
+
+    return subprocess.Popen([sys.executable, "-c", FLOOD, url, "200", "30", str(secs)],
+                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+
+
+def test_two_hundred_live_clients_do_not_stop_the_run():
+    """200 WebSocket clients on a run's live view (30 subscribed that never read) while the
+    run goes on: the run completes unstopped (today 3 of 3 stopped within 1.5 s); the
+    clients' work runs in the view's own process. On a machine too loaded to hold the loop
+    even with no client, the same run is tried without clients first: skipped only if that
+    one stops too."""
+    import os
+
+    from jointlab.hw.driver import InProcessDriver
+    from jointlab.hw.runner import run_case
+    from jointlab.live import LiveView
+
+    case = experiments.build_cases("hyd-step").cases[0]
+    live = LiveView("127.0.0.1", 0, ("hip_pitch",), case.plant.dt)
+    flood = _flood(live.url, 12.0)
+    try:
+        assert live._proc.pid != os.getpid()  # the server is not in this process
+        t_end = time.monotonic() + 15
+        while not live.subscribed() and time.monotonic() < t_end:
+            time.sleep(0.05)
+        time.sleep(1.0)  # the clients connecting
+        res = run_case(case, InProcessDriver(case.plant), 2.0, sinks=[live])
+    finally:
+        stats = live.close()
+        out, _ = flood.communicate(timeout=30)
+    if res.stopped:
+        case = experiments.build_cases("hyd-step").cases[0]
+        base = run_case(case, InProcessDriver(case.plant), 2.0)
+        if base.stopped:
+            pytest.skip(f"machine overloaded: the run stops with no client too ({base.reason})")
+    assert not res.stopped, res.reason
+    assert stats["rows_sent"] >= 150 and stats["error"] is None
+    assert int(out.strip() or 0) > 0  # the reading clients got joint states
+
+
+# -- 6. the lockstep clock: a busy machine slows the simulated robot, never breaks it ------
+@contextmanager
+def hogs(n: int = 2, limit_s: float = 60.0):
+    """``n`` threads of this process spinning in Python (they hold the interpreter's lock
+    by turns with the loop): a machine far busier than the loop can keep 1 kHz on."""
+    stop = threading.Event()
+    t_end = time.monotonic() + limit_s
+
+    def spin() -> None:
+        x = 0
+        while not stop.is_set() and time.monotonic() < t_end:
+            for _ in range(10000):
+                x += 1
+
+    ts = [threading.Thread(target=spin, daemon=True) for _ in range(n)]
+    for t in ts:
+        t.start()
+    try:
+        yield
+    finally:
+        stop.set()
+        for t in ts:
+            t.join(5.0)
+
+
+def _exact_clock(res, n: int, dt: float) -> None:
+    """Every cycle ran, none skipped, and the k-th measurement is the plant at k periods."""
+    import numpy as np
+
+    assert not res.stopped, res.reason
+    assert res.cycles == n and res.skipped == 0
+    np.testing.assert_allclose(res.log["meas_time_s"], np.arange(n) * dt, rtol=0, atol=1e-9)
+    assert np.all(res.log["fresh"] == 1)
+
+
+def test_lockstep_inproc_run_holds_under_load_and_follows_the_simulation():
+    from jointlab.hw.driver import InProcessDriver
+    from jointlab.hw.runner import run_case
+    from jointlab.simulate import simulate
+
+    case = experiments.build_cases("hyd-step").cases[0]
+    with hogs():
+        res = run_case(case, InProcessDriver(case.plant), 0.4, realtime={"lockstep": True})
+    _exact_clock(res, 400, case.plant.dt)
+    case = experiments.build_cases("hyd-step").cases[0]
+    sim = simulate(case.plant, case.controller, case.reference, 0.4, x0=case.x0)
+    assert abs(res.log["theta"][-1] - sim["theta"][-1]) < 2e-3
+
+
+def test_lockstep_udp_run_holds_under_load():
+    """A lockstep joint server and a lockstep client, both slowed by spinning threads: every
+    cycle runs, the k-th measurement is the plant after k commands, the run unstopped;
+    the server's counters agree (one plant period per command, no catch-up)."""
+    from jointlab.hw.runner import run_case
+
+    case = experiments.build_cases("hyd-step").cases[0]
+    server = JointServer(make_plant("hydraulic-paper"), lockstep=True)
+    th = threading.Thread(target=server.serve, kwargs={"duration_s": 60.0}, daemon=True)
+    th.start()
+    try:
+        with hogs():
+            drv = UdpDriver("127.0.0.1", server.address[1], identity=identity_of(case.plant))
+            res = run_case(case, drv, 0.4, realtime={"lockstep": True})
+    finally:
+        server.shutdown()
+        th.join(10.0)
+        server.close()
+    _exact_clock(res, 400, case.plant.dt)
+    st = server.stats()
+    assert st["clock"] == "lockstep" and st["catch_up_steps"] == 0
+    assert st["plant_steps"] == st["commands_applied"] >= 399
+
+
+def test_server_counts_catch_up_and_plant_steps_alike():
+    """catch_up_steps never exceeds plant_steps: both count every period since the server
+    started (the limb server showed 18,416 catch-up steps of 4,080)."""
+    server = JointServer(make_plant("hydraulic-paper"))
+    try:
+        for _ in range(3):  # three sessions' worth of steps, each burst of 5
+            server.awaiting_first = False
+            server.stopped = False
+            server.step(5)
+            server.steps = 0  # a RESET zeroes the session's count
+        st = server.stats()
+    finally:
+        server.close()
+    assert st["plant_steps"] == 15 and st["catch_up_steps"] == 12
+    assert st["catch_up_steps"] <= st["plant_steps"]

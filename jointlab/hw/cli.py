@@ -27,11 +27,13 @@ def cmd_serve_sim(args: argparse.Namespace) -> int:
                                 "comes from jointlab run --robot ... --live)")
         scenarios = limb_scenarios(args.robot, args.actuators, args.experiment, args.set)
         serve_limb(scenarios, args.host, args.port, load_key(args.key_file), args.duration,
-                   watchdog_s=args.watchdog_ms * 1e-3, name=args.robot)
+                   watchdog_s=args.watchdog_ms * 1e-3, name=args.robot,
+                   lockstep=args.clock == "lockstep")
         return 0
     serve_sim(args.plant, args.host, args.port, load_key(args.key_file), args.duration,
               watchdog_s=args.watchdog_ms * 1e-3, live=args.live,
-              live_allow_remote=args.live_allow_remote, sensing=args.sensing)
+              live_allow_remote=args.live_allow_remote, sensing=args.sensing,
+              lockstep=args.clock == "lockstep")
     return 0
 
 
@@ -136,6 +138,10 @@ def add_parser(sub) -> None:
     p.add_argument("--watchdog-ms", type=millis, default=20.0,
                    help="the joint's own watchdog: safe stop after this long without a "
                         "command [ms] (default 20; allowed [1, 60000])")
+    p.add_argument("--clock", choices=("realtime", "lockstep"), default="realtime",
+                   help="realtime (default: the plant steps with the wall clock, for timing "
+                        "work) or lockstep (one plant period per command: a slow machine "
+                        "slows the run, never breaks it; for tests, examples and CI)")
     add_live_arguments(p, "the simulated joint's state (>= 100 Hz)")
     p.add_argument("--sensing", choices=SENSING_CHOICES, default="realistic",
                    help="the simulated joint's sensors: realistic (the plant record's "

@@ -38,6 +38,9 @@ class Driver(ABC):
     meas_fault: str | None = None
     #: round trip [s] of the command that measurement acknowledges (None: not measured)
     latency_s: float | None = None
+    #: the simulated joint's lockstep clock (``LoopConfig.lockstep`` sets it before
+    #: ``start``): the plant advances one period per command, whatever the wall clock
+    lockstep: bool = False
 
     @abstractmethod
     def start(self, x0: Start | None = None, timeout_s: float = 1.0) -> float:
@@ -91,6 +94,10 @@ class InProcessDriver(Driver):
     disturbance torque [N m] applied every plant period. The plant's sensors
     (``plant.sensing``, ``jointlab.sensing``) are applied here, once a plant period: this
     driver is the simulated joint, the loop reading it adds none.
+
+    With ``lockstep`` the plant advances exactly one period per command written (the first
+    ``read`` after ``start`` gives the start state), never by the wall clock: a slow machine
+    slows the run and never changes it.
     """
 
     def __init__(self, plant: Plant, disturbance=None, max_catch_up: int = 1000) -> None:
@@ -128,6 +135,14 @@ class InProcessDriver(Driver):
         return self._t0
 
     def _advance(self) -> None:
+        if self.lockstep:
+            if getattr(self, "_cmd_new", False):
+                self._cmd_new = False
+                u = self.plant.safe_command() if self._stopped else self._u
+                self._meas = self._step_once(u, self._steps * self.period_s)
+                self._steps += 1
+                self._fresh = True
+            return
         due = int(math.floor((time.perf_counter() - self._t0) / self.period_s + 0.5))
         n = due - self._steps
         if n <= 0:
@@ -165,6 +180,7 @@ class InProcessDriver(Driver):
         if not math.isfinite(u):
             raise JointlabError(f"command u={u!r} is not finite")  # the monitor stops first
         self._u = float(u)
+        self._cmd_new = True
 
     def stop(self) -> None:
         self._advance()

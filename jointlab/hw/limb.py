@@ -137,7 +137,7 @@ class LimbServer(JointServer):
     def __init__(self, scenarios: Sequence[Scenario], host: str = "127.0.0.1", port: int = 0,
                  key: bytes | None = None, watchdog_ticks: int = 20,
                  max_catch_up: int = 1000, max_reads: int = 64, verify_budget: int = 16,
-                 log: TextIO | None = None) -> None:
+                 log: TextIO | None = None, lockstep: bool = False) -> None:
         if not scenarios:
             raise JointlabError("a limb server needs at least one scenario")
         joints = tuple(scenarios[0].plant.joints)
@@ -151,7 +151,7 @@ class LimbServer(JointServer):
         self.scenario = self.scenarios[0]
         self.n = len(joints)
         super().__init__(self.scenario.plant, host, port, key, watchdog_ticks, max_catch_up,
-                         max_reads, verify_budget, log)
+                         max_reads, verify_budget, log, lockstep)
         self.filter = PacketFilter((LCMD, STOP, LRESET, ARM, HELLO), key, pass_nonfinite=True,
                                    open_types=(HELLO, LRESET, ARM), joints=self.n)
         self.enc = Encoder(key, payload=self.filter.payload)
@@ -371,11 +371,12 @@ class LimbInProcessDriver(InProcessDriver):
 
     def write(self, u) -> None:
         self._u = checked_commands(u, self.n_joints)  # type: ignore[assignment]
+        self._cmd_new = True
 
 
 def serve_limb(scenarios: Sequence[Scenario], host: str = "127.0.0.1", port: int = 0,
                key: bytes | None = None, duration_s: float | None = None, out=None,
-               watchdog_s: float = 0.02, name: str = "limb") -> dict:
+               watchdog_s: float = 0.02, name: str = "limb", lockstep: bool = False) -> dict:
     """``jointlab serve-sim --robot``: print ``listening udp://HOST:PORT``, serve the limb,
     print the stats as one JSON line at the end."""
     import json
@@ -386,10 +387,11 @@ def serve_limb(scenarios: Sequence[Scenario], host: str = "127.0.0.1", port: int
     check_range("watchdog_s", watchdog_s, plant.dt, 60.0)
     server = LimbServer(scenarios, host, port, key,
                         watchdog_ticks=max(1, int(round(watchdog_s / plant.dt))),
-                        log=sys.stderr)
+                        log=sys.stderr, lockstep=lockstep)
     try:
         h, p = server.address
         print(f"listening udp://{h}:{p} robot={name} joints={server.n} "
+              f"clock={'lockstep' if lockstep else 'realtime'} "
               f"scenarios={','.join(s.label for s in scenarios)} "
               f"auth={'hmac-sha256' if key else 'none'} protocol={VERSION}", file=out,
               flush=True)

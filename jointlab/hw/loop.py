@@ -43,7 +43,12 @@ class LoopConfig:
     deadline after the driver's first measurement [s]; switch_interval_s: the interpreter's
     thread switch interval during the run [s]; rt_priority: SCHED_FIFO priority of the
     loop's thread (1..99; 0: the normal policy); cpus: CPUs to pin it to (empty: any);
-    lock_memory: mlockall the process for the run (no page faults in a cycle)."""
+    lock_memory: mlockall the process for the run (no page faults in a cycle); lockstep:
+    the simulated joint's lockstep clock (``jointlab.hw.driver``: its plant advances one
+    period per command): no deadlines, no skipped cycles, each cycle waits up to
+    ``lockstep_wait_s`` [s] for the measurement that answers the last command, so a slow
+    machine slows the run and never breaks it (for the robot path's logic, tests and CI;
+    timing work needs the real-time clock)."""
 
     period_s: float = 1e-3
     spin_s: float = 5e-5
@@ -54,8 +59,11 @@ class LoopConfig:
     rt_priority: int = 0
     cpus: tuple[int, ...] = ()
     lock_memory: bool = False
+    lockstep: bool = False
+    lockstep_wait_s: float = 5.0
 
     def __post_init__(self) -> None:
+        check_range("lockstep_wait_s", self.lockstep_wait_s, 1e-3, 60.0)
         check_range("period_s", self.period_s, 1e-5, 1.0)
         check_range("spin_s", self.spin_s, 0.0, self.period_s)
         check_range("read_wait_s", self.read_wait_s, 0.0, self.period_s)
@@ -257,22 +265,30 @@ def run_loop(driver: Driver, monitor: SafetyMonitor, reference, duration: float,
         gc.disable()
     k = 0
     try:
+        if cfg.lockstep:
+            driver.lockstep = True
         t_first = driver.start(x0)
         if on_start is not None:
             on_start()
         monitor.rearm()  # after the handshake: the watchdog counts from the first measurement
+        if cfg.lockstep:
+            monitor.lockstep(cfg.lockstep_wait_s)
         sys.setswitchinterval(cfg.switch_interval_s)
         t0 = t_first + cfg.phase_s
+        read_wait = cfg.lockstep_wait_s if cfg.lockstep else cfg.read_wait_s
         while k < n:
-            deadline = t0 + k * T
-            wake = wait_until(deadline, cfg.spin_s)
+            if cfg.lockstep:  # no deadline: the next cycle once the last one is answered
+                deadline = wake = time.perf_counter()
+            else:
+                deadline = t0 + k * T
+                wake = wait_until(deadline, cfg.spin_s)
             meas = None
             if signals is not None and signals.signum is not None and not monitor.stopped:
                 monitor.trip(signals.reason, k)
             applied = nan
             held = None
             try:
-                meas = driver.read(cfg.read_wait_s)
+                meas = driver.read(read_wait)
                 held = driver.held_command()  # what drove the joint to this measurement
                 applied = nan if held is None else (float(held) if nj == 1 else held)
                 cmd = monitor.cycle(k, meas, refs[k])
@@ -301,6 +317,9 @@ def run_loop(driver: Driver, monitor: SafetyMonitor, reference, duration: float,
                     push(tuple(lrow[:n_pushed].tolist()))
                 if stop_k is not None and (k - stop_k) * T >= stop_after_stop_s:
                     break
+                if cfg.lockstep:
+                    k += 1
+                    continue
                 k, over, skip = next_cycle(k, time.perf_counter(), t0, T, n)
                 overruns += over
                 skipped += skip
@@ -317,6 +336,9 @@ def run_loop(driver: Driver, monitor: SafetyMonitor, reference, duration: float,
                 push(row)
             if stop_k is not None and (k - stop_k) * T >= stop_after_stop_s:
                 break
+            if cfg.lockstep:
+                k += 1
+                continue
             k, over, skip = next_cycle(k, time.perf_counter(), t0, T, n)
             overruns += over
             skipped += skip

@@ -196,7 +196,8 @@ def run_on_robot(args, sets: dict) -> int:
     priority: int = getattr(args, "rt_priority", 0)
     cpus: tuple[int, ...] = tuple(getattr(args, "cpu", ()))
     rt = {"rt_priority": priority, "cpus": cpus,
-          "lock_memory": bool(getattr(args, "lock_memory", False))}
+          "lock_memory": bool(getattr(args, "lock_memory", False)),
+          "lockstep": getattr(args, "clock", None) == "lockstep"}
     realtime_check(priority, cpus)  # before the first case connects
     take_over = bool(getattr(args, "take_over", False))
     max_latency_ms = getattr(args, "max_latency_ms", None)

@@ -137,6 +137,7 @@ class SafetyMonitor:
         self._gaps = 0
         self._slow = 0  # measurements in a row with a round trip above the limit
         self.max_latency_s = 0.0
+        self._lockstep = False
         self.controller.reset()
 
     def _initial_command(self) -> None:
@@ -160,6 +161,14 @@ class SafetyMonitor:
         except Exception as e:  # noqa: BLE001 - the stop must not raise out of the loop
             self.reason = f"{self.reason}; and driver.stop failed: {e!r}"
 
+    def lockstep(self, wait_s: float) -> None:
+        """The joint runs on the lockstep clock (``LoopConfig.lockstep``): the round trip is
+        not checked (it measures the machine, not the joint: the plant waits for each
+        command), and the watchdog stops when a cycle's ``wait_s`` [s] passed without an
+        answer. Call after ``rearm``."""
+        self._lockstep = True
+        self._lockstep_wait_s = float(wait_s)
+
     def trip_exception(self, where: str, exc: BaseException, k: int | None = None) -> None:
         """Stop for an exception raised in the loop (kept with its traceback's last line)."""
         tb = traceback.extract_tb(exc.__traceback__)
@@ -172,7 +181,7 @@ class SafetyMonitor:
         trip (non-finite: a stop at once; above the limit on ``latency_samples`` in a row)
         and the sensor time advancing; the stop's command, or None."""
         lim = self.limits
-        lat = self.driver.latency_s
+        lat = None if self._lockstep else self.driver.latency_s
         if lat is not None:
             if not math.isfinite(lat):
                 return self._stop(k, meas, f"non-finite round trip {lat!r} s")
@@ -279,9 +288,13 @@ class SafetyMonitor:
             self.stale += 1
             late = time.perf_counter() - self.t_last_fresh
             if not (self.stale <= lim.watchdog_cycles and
-                    late <= (lim.watchdog_cycles + 1.5) * self.period_s):
-                self.trip(f"watchdog: no measurement for {self.stale} cycles "
-                          f"({late * 1e3:.1f} ms); {self._ALL_STOPPED}", k)
+                    late <= (lim.watchdog_cycles + 1.5) * self.period_s) or self._lockstep:
+                cyc = "cycle" if self.stale == 1 else "cycles"
+                limit = f"the limit: {self._lockstep_wait_s:g} s on the lockstep clock" \
+                    if self._lockstep else f"the limit: {lim.watchdog_cycles} periods of " \
+                    f"{self.period_s * 1e3:g} ms"
+                self.trip(f"watchdog: no measurement for {late * 1e3:.1f} ms ({self.stale} "
+                          f"{cyc} without one; {limit}); {self._ALL_STOPPED}", k)
                 self._record(k, meas, "watchdog")
                 return self._nan()
             self.held += 1

@@ -48,10 +48,12 @@ import ipaddress
 import json
 import math
 import secrets
+import select
 import signal
 import socket
 import struct
 import sys
+import threading
 import time
 from collections import OrderedDict
 from typing import Any, TextIO
@@ -96,6 +98,10 @@ COOKIE_SLOT_S = 1.0
 ENDED_KEPT = 16
 #: copies of END sent to an owner whose session was taken over or shut down
 END_COPIES = 3
+#: the lockstep clock: the last measurement re-sent this often while no command comes [s]
+LOCKSTEP_RESEND_S = 0.005
+#: the lockstep clock's watchdog: the safe stop after this long without a command [s]
+LOCKSTEP_WATCHDOG_S = 5.0
 _ADDR = struct.Struct("<QQ4sHQ")
 
 
@@ -124,7 +130,7 @@ class JointServer:
     def __init__(self, plant: Plant, host: str = "127.0.0.1", port: int = 0,
                  key: bytes | None = None, watchdog_ticks: int = 20,
                  max_catch_up: int = 1000, max_reads: int = 64, verify_budget: int = 16,
-                 log: TextIO | None = None) -> None:
+                 log: TextIO | None = None, lockstep: bool = False) -> None:
         if not 0 <= int(port) <= 65535:
             raise JointlabError(f"--port={port!r} is out of range; allowed [0, 65535]")
         addr = check_bind_address(host, key)
@@ -135,6 +141,11 @@ class JointServer:
         self.max_reads = int(max_reads)
         self.verify_budget = int(verify_budget)
         self.log = log
+        #: the lockstep clock: one plant period per command (``serve``), never by wall time
+        self.lockstep = bool(lockstep)
+        self.steps_total = 0
+        self._last_meas: Any = None
+        self._running = [False]
         #: a ``jointlab.live.LiveView`` (or any row sink) the joint's state goes to
         self.live: Any = None
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -466,6 +477,8 @@ class JointServer:
         else:
             self.catch_up_steps += n - 1
             meas = self._advance(u, n)
+            self.steps_total += n
+        self._last_meas = meas
         if self.live is not None:  # O(1): the view's thread publishes
             self.live.push(self._live_row(meas, u))
         if self.peer is None or not self.session:
@@ -477,16 +490,64 @@ class JointServer:
         except OSError:
             self.send_errors += 1
 
+    def _resend(self) -> None:
+        """The lockstep clock's wait for a command: the last measurement again (its sensor
+        time unchanged, so the client counts no new one), the plant not stepped."""
+        if self.peer is None or not self.session:
+            return
+        meas = self._last_meas
+        if meas is None or self.awaiting_first:
+            meas = self.plant.measure() if self._sensors is None else self._sensors.held
+        u = self.plant.safe_command() if self.stopped else self.u
+        try:
+            self.sock.sendto(self._meas_packet(meas, u), self.peer)
+            self.sent += 1
+        except OSError:
+            self.send_errors += 1
+
+    def _serve_lockstep(self, running: list, duration_s: float | None) -> None:
+        """The lockstep clock: each command of the session steps the plant one period and
+        is answered by its measurement; while none comes, the last one is re-sent every
+        ``LOCKSTEP_RESEND_S`` and, after ``LOCKSTEP_WATCHDOG_S`` without one, the joint goes
+        to its safe stop."""
+        t0 = time.monotonic()
+        t_sent = t_cmd = t0
+        while running[0]:
+            socks = [self.sock] if self.owner_sock is None else [self.owner_sock, self.sock]
+            select.select(socks, [], [], LOCKSTEP_RESEND_S / 4)
+            before = self.commands_applied
+            self.drain()
+            now = time.monotonic()
+            new = self.commands_applied - before
+            if new:
+                t_cmd = t_sent = now
+                for _ in range(new):
+                    self.step(1)
+            elif now - t_sent >= LOCKSTEP_RESEND_S:
+                if not self.stopped and not self.awaiting_first and \
+                        now - t_cmd > LOCKSTEP_WATCHDOG_S:
+                    self.watchdog_trips += 1
+                    self._safe_stop()
+                if self.awaiting_first or self.stopped:
+                    t_cmd = now
+                self._resend()
+                t_sent = now
+            if duration_s is not None and now - t0 >= duration_s:
+                break
+
     def serve(self, duration_s: float | None = None, spin_s: float = 5e-5) -> dict:
-        """Run in real time until ``duration_s`` [s], SIGTERM, SIGHUP or SIGINT; returns
-        ``stats()``. At the end the owner of a live session is told (``END_SHUTDOWN``)."""
-        running = [True]
+        """Run until ``duration_s`` [s] (wall time), ``shutdown``, or SIGTERM, SIGHUP or SIGINT
+        (caught in the main thread only): in real time,
+        or on the lockstep clock (``lockstep``); returns ``stats()``. At the end the owner
+        of a live session is told (``END_SHUTDOWN``)."""
+        running = self._running = [True]
 
         def _quit(signum, frame):
             running[0] = False
 
+        main = threading.current_thread() is threading.main_thread()
         old = {s: signal.signal(s, _quit) for s in (signal.SIGTERM, signal.SIGINT,
-                                                    signal.SIGHUP)}
+                                                    signal.SIGHUP)} if main else {}
         dt = self.plant.dt
         gc.collect()
         gc.freeze()
@@ -494,7 +555,9 @@ class JointServer:
         t0 = time.perf_counter()
         done = 0
         try:
-            while running[0]:
+            if self.lockstep:
+                self._serve_lockstep(running, duration_s)
+            while running[0] and not self.lockstep:
                 due = done + 1
                 wait_until(t0 + due * dt, spin_s)
                 self.drain()
@@ -515,10 +578,16 @@ class JointServer:
                 signal.signal(s, h)
         return self.stats()
 
+    def shutdown(self) -> None:
+        """End ``serve`` (from another thread) at its next period."""
+        self._running[0] = False
+
     def stats(self) -> dict:
         """Counters: packets (received, accepted, drops by reason), commands applied, ...;
         catch_up_steps: plant periods stepped late, in a burst, because the server itself
-        fell behind real time (0 on a machine that keeps up); max_lag_s: the most a period
+        fell behind real time (0 on a machine that keeps up), counted like plant_steps
+        (every period stepped since the server started; session_plant_steps: this
+        session's); max_lag_s: the most a period
         started late [s]; takeovers, refused (handshakes refused: joint in use), sessions."""
         return {"packets": dict(self.filter.counts), "dropped": self.filter.dropped(),
                 "commands_applied": self.commands_applied, "resets": self.resets,
@@ -527,7 +596,9 @@ class JointServer:
                 "ends_sent": self.ends_sent,
                 "watchdog_trips": self.watchdog_trips, "nonfinite_stops": self.nonfinite_stops,
                 "measurements_sent": self.sent, "send_errors": self.send_errors,
-                "plant_steps": self.steps, "catch_up_steps": self.catch_up_steps,
+                "plant_steps": self.steps_total, "session_plant_steps": self.steps,
+                "catch_up_steps": self.catch_up_steps,
+                "clock": "lockstep" if self.lockstep else "realtime",
                 "max_lag_s": self.max_lag_s, "stopped": self.stopped}
 
     def close(self) -> None:
@@ -539,19 +610,20 @@ class JointServer:
 def serve_sim(plant_name: str, host: str = "127.0.0.1", port: int = 0,
               key: bytes | None = None, duration_s: float | None = None,
               out=sys.stdout, watchdog_s: float = 0.02, live: str | None = None,
-              live_allow_remote: bool = False, sensing: str = "realistic") -> dict:
+              live_allow_remote: bool = False, sensing: str = "realistic",
+              lockstep: bool = False) -> dict:
     """``jointlab serve-sim``: build the plant, print ``listening udp://HOST:PORT``, serve,
     print the stats as one JSON line at the end. watchdog_s: safe stop after this long
     without a command [s]; live: ``[HOST:]PORT`` of a Foxglove live view of the joint
     (``jointlab.live``; a non-loopback host needs live_allow_remote); sensing: the simulated
-    sensors, realistic or ideal."""
+    sensors, realistic or ideal; lockstep: one plant period per command (``JointServer``)."""
     from jointlab.plants import make_plant
 
     plant = make_plant(plant_name, sensing=sensing)
     check_range("watchdog_s", watchdog_s, plant.dt, 60.0)
     server = JointServer(plant, host, port, key,
                          watchdog_ticks=max(1, int(round(watchdog_s / plant.dt))),
-                         log=sys.stderr)
+                         log=sys.stderr, lockstep=lockstep)
     try:
         if live is not None:
             from jointlab.live import open_live
@@ -561,6 +633,7 @@ def serve_sim(plant_name: str, host: str = "127.0.0.1", port: int = 0,
             server.live.begin()
         h, p = server.address
         print(f"listening udp://{h}:{p} plant={plant_name} "
+              f"clock={'lockstep' if lockstep else 'realtime'} "
               f"auth={'hmac-sha256' if key else 'none'} protocol={VERSION}", file=out,
               flush=True)
         stats = server.serve(duration_s)
