@@ -451,3 +451,28 @@ def test_server_counts_catch_up_and_plant_steps_alike():
         server.close()
     assert st["plant_steps"] == 15 and st["catch_up_steps"] == 12
     assert st["catch_up_steps"] <= st["plant_steps"]
+
+
+def test_lockstep_limb_run_holds_under_load():
+    """leg-stiffness's first case on a lockstep limb server (its disturbance acting there)
+    and a lockstep limb client, slowed by spinning threads: every cycle, exact clock."""
+    from jointlab.hw.cli import limb_scenarios
+    from jointlab.hw.limb import LimbServer, LimbUdpDriver
+    from jointlab.hw.runner import run_case
+
+    case = experiments.build_cases("leg-stiffness").cases[0]
+    server = LimbServer(limb_scenarios("sarcos-leg", None, "leg-stiffness", None),
+                        lockstep=True)
+    th = threading.Thread(target=server.serve, kwargs={"duration_s": 60.0}, daemon=True)
+    th.start()
+    try:
+        with hogs():
+            drv = LimbUdpDriver("127.0.0.1", server.address[1], case.plant.joints, case=0,
+                                identity=identity_of(case.plant))
+            res = run_case(case, drv, 0.3, realtime={"lockstep": True})
+    finally:
+        server.shutdown()
+        th.join(10.0)
+        server.close()
+    _exact_clock(res, 300, case.plant.dt)
+    assert server.stats()["catch_up_steps"] == 0

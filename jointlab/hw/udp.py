@@ -283,25 +283,23 @@ class UdpDriver(Driver):
                             f"jointlab protocol version {VERSION}?)")
 
     def read(self, wait_s: float = 0.0) -> JointState | None:
-        pkt = self._drain()
-        if pkt is None and wait_s > 0:
-            t_end = time.perf_counter() + wait_s
-            while pkt is None:
-                left = t_end - time.perf_counter()
-                if left <= 0:
-                    break
-                select.select([self.sock], [], [], left)
-                pkt = self._drain()
-        if pkt is None or pkt.ptype not in (MEAS, LMEAS):
-            first, self._pending = self._pending, None
-            return first
-        if self._sensor_time(pkt) == self.meas_time_s:
+        # the start's measurement, not yet read: returned at once unless a newer one came
+        wait = 0.0 if self._pending is not None else wait_s
+        t_end = time.perf_counter() + wait
+        while True:
+            pkt = self._drain()
             # the same sensor time again (a reset joint re-sends its start state until its
-            # first command arrives): no new measurement
-            first, self._pending = self._pending, None
-            return first
-        self._pending = None
-        return self._take(pkt)
+            # first command arrives; a lockstep joint its last one): no new measurement
+            if pkt is not None and pkt.ptype in (MEAS, LMEAS) and \
+                    self._sensor_time(pkt) != self.meas_time_s:
+                self._pending = None
+                return self._take(pkt)
+            left = t_end - time.perf_counter()
+            if left <= 0:
+                break
+            select.select([self.sock], [], [], left)
+        first, self._pending = self._pending, None
+        return first
 
     def write(self, u: float) -> None:
         if not math.isfinite(u):
