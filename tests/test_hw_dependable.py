@@ -126,16 +126,44 @@ def test_a_limb_client_of_other_families_is_refused():
     assert server.sessions_opened == 0
 
 
-def test_a_model_digest_of_zeros_is_not_compared():
-    """A robot's joint server knows no model: it offers zeros, and only the family, unit
-    and joints are compared."""
+def test_another_model_of_the_same_joint_is_told_not_refused():
+    """The same joint simulating another model (a controller built on an identified model
+    meets the joint's own dynamics, as on a robot): accepted, with a note naming both
+    digests; zeros (a robot's joint server knows no model): accepted, no note."""
     from jointlab.hw.identity import NO_MODEL, check_offer
 
     mine = identity_of(make_plant("hydraulic-paper"))
-    check_offer(mine, mine.digest, NO_MODEL, b"robot", "udp://x")
+    assert check_offer(mine, mine.digest, NO_MODEL, b"robot", "udp://x") is None
+    assert check_offer(mine, *mine.packed(), "udp://x") is None
     other = identity_of(make_plant("hydraulic-physical"))
-    with pytest.raises(JointlabError, match="another model"):
-        check_offer(mine, other.digest, other.model, other.packed()[2], "udp://x")
+    note = check_offer(mine, *other.packed(), "udp://x")
+    assert note is not None and other.model.hex()[:12] in note and "hydraulic-paper" in note
+    elec = identity_of(make_plant("electric-armar6"))
+    with pytest.raises(JointlabError, match="refusing"):
+        check_offer(mine, *elec.packed(), "udp://x")
+
+
+def test_a_run_on_another_model_says_so_in_its_log(tmp_path, capsys):
+    """``run hyd-step --set plant=hydraulic-physical`` against a hydraulic-paper joint runs
+    (same joint, family and unit) and says so: one note on stderr and in the log's events."""
+    from jointlab.hw.mcap_log import read_mcap
+
+    server = JointServer(make_plant("hydraulic-paper"), lockstep=True)
+    th = threading.Thread(target=server.serve, kwargs={"duration_s": 60.0}, daemon=True)
+    th.start()
+    try:
+        rc = main(["run", "hyd-step", "--set", "plant=hydraulic-physical", "--robot",
+                   f"udp://127.0.0.1:{server.address[1]}", "--clock", "lockstep",
+                   "--duration", "0.05", "--out", str(tmp_path), "--json"])
+    finally:
+        server.shutdown()
+        th.join(10.0)
+        server.close()
+    err = capsys.readouterr().err
+    assert rc == 0, err
+    assert sum("another model" in ln for ln in err.splitlines()) >= 1
+    _, info = read_mcap(tmp_path / "hyd-step_up.mcap")
+    assert any("another model" in e["text"] for e in info["events"])
 
 
 # -- 2. a gains file sets gains, nothing else --------------------------------------------

@@ -10,12 +10,14 @@ therefore carries a ``JointIdentity``:
   command units);
 * ``model``: SHA-256 (first 16 bytes) of the simulated model's dynamics (its parameter record
   without its sensors, noise and seeds; a limb: its URDF text and actuator records); all
-  zeros where the joint server has no model (a robot's own joint server), and then not
-  compared;
+  zeros where the joint server has no model (a robot's own joint server). A different model
+  of the same joint is told (a note in the log and on stderr), not refused: a controller
+  built on an identified model (``--set plant=model.json``) meets the joint's own dynamics,
+  as it does on the robot;
 * ``label``: a short text (``name: family, command``) for the one-line refusal.
 
 The client (``UdpDriver``) compares the offer with the identity of the plant its run was
-built for (``identity_of``) before it sends ``RESET`` / ``ARM``; a mismatch is one
+built for (``identity_of``) before it sends ``RESET`` / ``ARM``; another joint is one
 JointlabError line naming both, and the joint is never armed.
 """
 
@@ -136,19 +138,23 @@ def identity_of(plant: Any) -> JointIdentity:
 
 
 def check_offer(expected: JointIdentity, digest: bytes, model: bytes, label: bytes,
-                where: str) -> None:
-    """Raise a one-line JointlabError if the joint at ``where`` offered another identity
-    than ``expected`` (its digest, or both model digests known and different)."""
+                where: str) -> str | None:
+    """Raise a one-line JointlabError if the joint at ``where`` is another joint than
+    ``expected`` (another family, command unit, joint names or per-joint families). A joint
+    of the same kind whose model differs (both model digests known) is not refused: that is
+    what a controller built on an identified model meets on its robot; the returned note
+    says so (None: the same model, or one side knows none)."""
     theirs = unpack_label(label)
     if digest != expected.digest:
         raise JointlabError(f"the joint at {where} is {theirs}; this run was built for "
                             f"{expected.label}: refusing to drive it (family, command unit "
                             f"or joints differ)")
     if model != NO_MODEL and expected.model != NO_MODEL and model != expected.model:
-        raise JointlabError(f"the joint at {where} is {theirs} with another model than this "
-                            f"run's {expected.name} (model digest {model.hex()[:12]} vs "
-                            f"{expected.model.hex()[:12]}): refusing to drive it (serve the "
-                            f"plant this run builds, or --set the run's plant to the joint's)")
+        return (f"note: the joint at {where} ({theirs}) simulates another model than this "
+                f"run's {expected.name} (model digest {model.hex()[:12]} vs "
+                f"{expected.model.hex()[:12]}): the controller meets a joint it was not "
+                f"built on, as on a robot")
+    return None
 
 
 __all__ = ["JointIdentity", "NO_MODEL", "check_offer", "identity_of", "model_digest"]

@@ -251,8 +251,8 @@ class LimbUdpDriver(UdpDriver):
                                 f"{int(pkt.values[1])} joints; this run drives "
                                 f"{self.n_joints} ({', '.join(self.joints)})")
         if self.identity is not None:
-            check_offer(self.identity, pkt.values[2], pkt.values[3], pkt.values[4],
-                        self._where())
+            self.model_note = check_offer(self.identity, pkt.values[2], pkt.values[3],
+                                          pkt.values[4], self._where())
 
     def _acked(self, pkt: Packet) -> int:
         return int(pkt.values[4 * self.n_joints + 1])

@@ -148,6 +148,11 @@ def run_case(case, driver: Driver, duration: float | None = None,
             def started() -> None:
                 if log_ is not None:
                     log_.publish()
+                note = getattr(driver, "model_note", None)
+                if note:
+                    print(f"jointlab: {note}", file=sys.stderr)
+                    if log_ is not None:
+                        log_.event(0.0, note)
                 if on_start is not None:
                     on_start()
 

@@ -112,6 +112,8 @@ class UdpDriver(Driver):
         self.command_name = command_name
         self.take_over = bool(take_over)
         self.identity = identity
+        #: the handshake's note on a joint simulating another model (``check_offer``)
+        self.model_note: str | None = None
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
@@ -210,7 +212,8 @@ class UdpDriver(Driver):
         """Raise JointlabError if the joint's offer does not fit this driver: with an
         ``identity``, another family, command unit, joints or model (``check_offer``)."""
         if self.identity is not None:
-            check_offer(self.identity, pkt.values[1], pkt.values[2], pkt.values[3], self._where())
+            self.model_note = check_offer(self.identity, pkt.values[1], pkt.values[2],
+                                          pkt.values[3], self._where())
 
     def _acked(self, pkt: Packet) -> int:
         """The sequence number of the last command a measurement acknowledges."""
@@ -326,7 +329,8 @@ class UdpDriver(Driver):
     def stats(self) -> dict:
         rtt = np.asarray(self._rtt)
         out = {"packets": dict(self.filter.counts), "dropped": self.filter.dropped(),
-               "sent": self.sent, "send_errors": self.send_errors, "session_ended":
+               "sent": self.sent, "send_errors": self.send_errors,
+               "model_note": self.model_note, "session_ended":
                None if self.ended is None else END_TEXT.get(self.ended, str(self.ended))}
         if rtt.size:
             out["round_trip"] = {"p50_s": float(np.percentile(rtt, 50)),
