@@ -121,6 +121,12 @@ def read_json(path: str | Path, what: str, encoding: str = "utf-8") -> Any:
     except json.JSONDecodeError as e:
         raise JointlabError(f"{what} {shown_path(p.name)}: not JSON ({e.msg}, line "
                             f"{e.lineno})") from None
+    except RecursionError:
+        raise JointlabError(f"{what} {shown_path(p.name)}: nested too deeply to be a "
+                            f"{what}") from None
+    except ValueError as e:  # e.g. an integer of more than 4300 digits
+        raise JointlabError(f"{what} {shown_path(p.name)}: not readable JSON "
+                            f"({str(e)[:120]})") from None
 
 
 def _probe(folder: Path, flag: str, label: str) -> None:

@@ -504,3 +504,113 @@ def test_lockstep_limb_run_holds_under_load():
         server.close()
     _exact_clock(res, 300, case.plant.dt)
     assert server.stats()["catch_up_steps"] == 0
+
+
+# -- 7, 9. one-line errors, never a traceback ---------------------------------------------
+def _crafted_mcap(path, meta: dict) -> None:
+    """An MCAP file with jointlab's channels and the metadata record ``meta`` (raw)."""
+    from mcap.writer import Writer
+
+    from jointlab import ros2msg
+
+    with path.open("wb") as f:
+        w = Writer(f)
+        w.start(profile="ros2", library="test")
+        w.add_metadata("jointlab", meta)
+        for topic, typ in ros2msg.TOPICS:
+            sid = w.register_schema(typ, "ros2msg", ros2msg.MSGDEFS[typ].encode())
+            w.register_channel(topic, "cdr", sid)
+        w.finish()
+
+
+@pytest.mark.parametrize("meta, word", [({"start_time_ns": "[1, 2]"}, "start_time_ns"),
+                                        ({"joints": "5"}, "joints"),
+                                        ({"start_time_ns": "not json"}, "not JSON")])
+def test_crafted_mcap_metadata_is_one_line(tmp_path, capsys, meta, word):
+    path = tmp_path / "bad.mcap"
+    _crafted_mcap(path, meta)
+    rc = main(["log", "export", str(path), "--csv", str(tmp_path / "x.csv")])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and word in err and len(err.splitlines()) == 1, err
+
+
+@pytest.mark.parametrize("text, word", [("[" * 100000 + "]" * 100000, "nested"),
+                                        ('{"v": ' + "9" * 5000 + "}", "digits"),
+                                        ])
+def test_hostile_json_is_one_line(tmp_path, text, word):
+    from jointlab.tune.gains_file import read_gains
+
+    p = tmp_path / "g.json"
+    p.write_text(text)
+    with pytest.raises(JointlabError, match=word):
+        read_gains(p)
+
+
+def test_a_gain_of_ten_to_the_400_is_refused(tmp_path):
+    from jointlab.tune.gains_file import read_gains
+
+    p = tmp_path / "g.json"
+    p.write_text(json.dumps({"format": "jointlab-gains", "version": 1, "experiment":
+                             "hyd-step", "plant": "hydraulic-paper", "gains": {}})
+                 .replace('"gains": {}', '"gains": {"k_pos": {"value": 1' + "0" * 400 +
+                          "}}"))
+    with pytest.raises(JointlabError, match="k_pos"):
+        read_gains(p)
+
+
+def test_key_file_dev_null_says_what_is_wrong(capsys):
+    from jointlab.hw.protocol import load_key
+
+    with pytest.raises(JointlabError, match="holds 0 bytes"):
+        load_key("/dev/null")
+
+
+@pytest.mark.parametrize("dur", ["100000", "5000"])
+def test_a_robot_run_longer_than_the_step_limit_is_one_line(tmp_path, capsys, dur):
+    rc = main(["run", "hyd-step", "--robot", "inproc://", "--duration", dur,
+               "--out", str(tmp_path)])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and "limited to 2000000 cycles" in err and len(err.splitlines()) == 1
+    assert not list(tmp_path.glob("*.mcap"))
+
+
+def test_a_limb_reset_of_theta_1e308_is_refused():
+    """LRESET with theta 1e308 (finite; the simulated limb would only send NaN): the server
+    answers END (bad start), opens nothing."""
+    import socket
+
+    from jointlab.hw.limb import LimbServer, Scenario
+    from jointlab.hw.protocol import (
+        END,
+        END_BAD_START,
+        HELLO,
+        LCHALLENGE,
+        LRESET,
+        Encoder,
+        PacketFilter,
+    )
+    from jointlab.limbs.robots import load_robot
+
+    leg = load_robot("sarcos-leg", "").plant()
+    server = LimbServer([Scenario("limb", leg)])
+    n = server.n
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    sock.settimeout(2.0)
+    addr = sock.getsockname()
+    enc = Encoder(None, payload=server.filter.payload)
+    flt = PacketFilter((LCHALLENGE, END), None, session=77, joints=n)
+    try:
+        server.handle(enc.encode(HELLO, session=77), addr)
+        offer = flt.accept(sock.recv(512))
+        assert offer is not None and offer.ptype == LCHALLENGE
+        enc.session = offer.values[0]
+        flt.begin(offer.values[0])
+        vals = (1e308,) + (0.0,) * (3 * n - 1) + (0, 77)
+        assert not server.handle(enc.encode(LRESET, vals), addr)
+        got = flt.accept(sock.recv(512))
+    finally:
+        sock.close()
+        server.close()
+    assert got is not None and got.ptype == END and got.values[0] == END_BAD_START
+    assert server.sessions_opened == 0 and server.resets == 0

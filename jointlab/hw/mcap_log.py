@@ -252,6 +252,26 @@ class _Collect:
         return cols, {c: lay.unit(c) for c in lay.columns}, len(seqs)
 
 
+def _checked_meta(raw: dict, name: str) -> dict:
+    """The jointlab metadata record, each value JSON; ``start_time_ns`` an integer and
+    ``joints`` a list of names where given; JointlabError naming the field otherwise."""
+    try:
+        meta = {str(k): json.loads(v) for k, v in raw.items()}
+    except (ValueError, TypeError, RecursionError) as e:
+        raise JointlabError(f"{name}: its jointlab metadata is not JSON ({str(e)[:80]})") \
+            from None
+    st = meta.get("start_time_ns", 0)
+    if type(st) is not int or not 0 <= st < 1 << 63:
+        raise JointlabError(f"{name}: metadata start_time_ns={str(st)[:40]!r} is not a time "
+                            f"in ns (an integer in [0, 2^63))")
+    joints = meta.get("joints")
+    if joints is not None and (not isinstance(joints, list) or not joints or
+                               not all(isinstance(j, str) for j in joints)):
+        raise JointlabError(f"{name}: metadata joints={str(joints)[:40]!r} is not a list of "
+                            f"joint names")
+    return meta
+
+
 def read_mcap(path: str | Path) -> tuple[Log, dict]:
     """The cycles in an MCAP log as a ``Log``, and info: ``complete`` (False if the file was
     cut off; rows then end at its last complete chunk), ``rows``, ``events``.
@@ -277,8 +297,8 @@ def read_mcap(path: str | Path) -> tuple[Log, dict]:
                 elif isinstance(rec, Channel):
                     c.channel(rec)
                 elif isinstance(rec, Metadata) and rec.name == "jointlab":
-                    c.meta = {k: json.loads(v) for k, v in rec.metadata.items()}
-                    c.start_ns = int(c.meta.get("start_time_ns", 0))
+                    c.meta = _checked_meta(rec.metadata, path.name)
+                    c.start_ns = c.meta.get("start_time_ns", 0)
                 elif isinstance(rec, Footer):
                     complete = True
         except (McapError, CRCValidationError, EOFError, ValueError, KeyError, OSError,
@@ -289,7 +309,11 @@ def read_mcap(path: str | Path) -> tuple[Log, dict]:
     if not c.found:
         raise JointlabError(f"{path.name}: no {ros2msg.JOINT_STATE_TOPIC} channel: not a "
                             "jointlab hardware log")
-    cols, units, n = c.columns()
+    try:
+        cols, units, n = c.columns()
+    except (TypeError, ValueError, AttributeError, KeyError, IndexError) as e:
+        raise JointlabError(f"{path.name}: malformed rows or schema in this jointlab log "
+                            f"({type(e).__name__}: {str(e)[:120]})") from None
     meta = dict(c.meta)
     meta["units"] = units
     meta["events"] = c.events

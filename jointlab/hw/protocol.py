@@ -86,7 +86,8 @@ END_TEXT = {
     END_UNKNOWN: "the joint server does not know this session (it was restarted): nothing "
                  "of this session is applied any more",
     END_REPLACED: "this session ended: another controller has opened a session since",
-    END_BAD_START: "the joint refused a non-finite start state",
+    END_BAD_START: "the joint refused its start state (non-finite, or beyond |theta| 1e3 "
+                   "rad, |theta_dot| 1e3 rad/s, |tau| 1e7 N m)",
     END_BAD_CASE: "the limb server has no such case (serve-sim --experiment must name the "
                   "experiment this run runs, with the same --set values)",
 }
@@ -148,14 +149,19 @@ MIN_KEY_BYTES = 16
 def load_key(path: str | Path | None) -> bytes | None:
     """The HMAC key in a file (its bytes, surrounding whitespace stripped); None for no file.
 
-    Raises JointlabError if the file is missing or holds fewer than 16 bytes.
+    Raises JointlabError if the file is missing, a folder, unreadable or holds fewer than
+    16 bytes (``/dev/null``: 0 bytes).
     """
     if path is None:
         return None
-    p = Path(path)
-    if not p.is_file():
-        raise JointlabError(f"--key-file {str(p)!r} does not exist")
-    key = p.read_bytes().strip()
+    from jointlab.files import check_input, read_error
+
+    p = check_input(path, "--key-file")  # missing, a folder, unreadable: said as such
+    try:
+        with p.open("rb") as f:
+            key = f.read(1 << 16).strip()  # (a device such as /dev/zero: bounded)
+    except OSError as e:
+        raise read_error(p, e, "--key-file") from None
     if len(key) < MIN_KEY_BYTES:
         raise JointlabError(f"--key-file {p.name!r} holds {len(key)} bytes; a key needs at "
                             f"least {MIN_KEY_BYTES}")

@@ -116,6 +116,7 @@ def run_case(case, driver: Driver, duration: float | None = None,
     dur = case.duration if duration is None else check_range("duration", duration, 0.0, 1e6,
                                                              lo_open=True)
     period = case.control_period or case.plant.dt
+    check_cycles(dur, period)
     cfg = config or LoopConfig(period_s=period, **(realtime or {}))
     lim = limits or default_limits(case.plant)
     ctrl = controller or case.controller
@@ -173,6 +174,19 @@ def run_case(case, driver: Driver, duration: float | None = None,
     return res
 
 
+def check_cycles(duration: float, period: float) -> int:
+    """The cycles of a case of ``duration`` [s] at ``period`` [s]; JointlabError beyond
+    ``MAX_STEPS`` (the loop holds every cycle's row and reference in memory)."""
+    from jointlab.simulate import MAX_STEPS
+
+    n = int(round(duration / period))
+    if n > MAX_STEPS:
+        raise JointlabError(f"--duration {duration:g} s is {n} cycles of {period:g} s; a robot "
+                            f"run's case is limited to {MAX_STEPS} cycles "
+                            f"({MAX_STEPS * period:g} s)")
+    return n
+
+
 def log_paths(out_dir: Path, experiment: str, label: str) -> tuple[Path, Path]:
     """A case's MCAP log and stop report: ``NAME_LABEL.mcap``, ``NAME_LABEL.stop.json``."""
     mcap = out_dir / f"{experiment}_{label}.mcap"
@@ -195,7 +209,11 @@ def run_on_robot(args, sets: dict) -> int:
             told[0] = True
             print(f"jointlab: writing the run's logs in {shown_path(out_dir)} (--out DIR "
                   f"to choose)", file=sys.stderr)
-    for case in cases:  # a folder or an input there: refused before the joint moves
+    for case in cases:  # too long, a folder or an input there: before the joint moves
+        dur = getattr(args, "duration", None)
+        check_cycles(case.duration if dur is None else
+                     check_range("--duration", dur, 0.0, 1e6, lo_open=True),
+                     case.control_period or case.plant.dt)
         for path in log_paths(out_dir, exp.name, case.label):
             check_output_file(path, "--out")
     priority: int = getattr(args, "rt_priority", 0)

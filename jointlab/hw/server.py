@@ -98,6 +98,9 @@ COOKIE_SLOT_S = 1.0
 ENDED_KEPT = 16
 #: copies of END sent to an owner whose session was taken over or shut down
 END_COPIES = 3
+#: the largest start state a RESET may name: |theta| [rad], |theta_dot| [rad/s], |tau| [N m]
+#: (``jointlab.simulate``'s divergence limits)
+START_LIMITS = (1e3, 1e3, 1e7)
 #: the lockstep clock: the last measurement re-sent this often while no command comes [s]
 LOCKSTEP_RESEND_S = 0.005
 #: the lockstep clock's watchdog: the safe stop after this long without a command [s]
@@ -269,8 +272,7 @@ class JointServer:
             self._unaccept("stale")
             self._spend(addr)
             return False
-        if pkt.ptype in (RESET, LRESET) and not all(
-                math.isfinite(v) for v in pkt.values[:self.filter.n_floats[pkt.ptype]]):
+        if pkt.ptype in (RESET, LRESET) and not self._start_ok(pkt):
             self._reply(END, (END_BAD_START,), addr, pkt.session)
             return False
         # the owner's own address opening again is the owner (its socket holds that port):
@@ -304,6 +306,15 @@ class JointServer:
         self.ack_seq, self.ack_stamp = pkt.seq, pkt.stamp_ns
         self.last_cmd_tick = self.tick
         return True
+
+    def _start_ok(self, pkt: Packet) -> bool:
+        """A RESET's / LRESET's start state is finite and within ``START_LIMITS`` (theta
+        [rad], theta_dot [rad/s], tau [N m] per joint: beyond them the simulated joint
+        would only send NaN)."""
+        vals = pkt.values[:self.filter.n_floats[pkt.ptype]]
+        n = len(vals) // 3
+        return all(math.isfinite(v) and abs(v) <= START_LIMITS[i // n]
+                   for i, v in enumerate(vals))
 
     # -- what a joint does (a limb server overrides these) ------------------------------
     def _reset_plant(self, pkt: Packet) -> None:

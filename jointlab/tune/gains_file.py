@@ -74,7 +74,12 @@ def read_gains(path: str | Path) -> dict:
         raise JointlabError(f"gains file {name}: needs 'experiment', 'plant' and 'gains'")
     for k, g in gains.items():
         v = g.get("value") if isinstance(g, dict) else None
-        if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
+        try:
+            finite = isinstance(v, (int, float)) and not isinstance(v, bool) and \
+                math.isfinite(float(v))
+        except OverflowError:  # an integer beyond any float, e.g. 10**400
+            finite = False
+        if not finite:
             raise JointlabError(f"gains file {name}: gain {shown(k)} needs a finite 'value'")
     return doc
 
