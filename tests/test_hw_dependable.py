@@ -461,7 +461,8 @@ def test_lockstep_udp_run_holds_under_load():
     _exact_clock(res, 400, case.plant.dt)
     st = server.stats()
     assert st["clock"] == "lockstep" and st["catch_up_steps"] == 0
-    assert st["plant_steps"] == st["commands_applied"] >= 399
+    # one period per cycle's command; a command sent again (its answer late) never steps
+    assert 399 <= st["plant_steps"] <= 400 and st["commands_applied"] >= st["plant_steps"]
 
 
 def test_server_counts_catch_up_and_plant_steps_alike():
@@ -614,3 +615,67 @@ def test_a_limb_reset_of_theta_1e308_is_refused():
         server.close()
     assert got is not None and got.ptype == END and got.values[0] == END_BAD_START
     assert server.sessions_opened == 0 and server.resets == 0
+
+
+class _DropEvery:
+    """Drops every ``n``-th datagram a driver receives (``UdpDriver(faults=...)``)."""
+
+    def __init__(self, n: int) -> None:
+        self.n, self.seen, self.dropped = n, 0, 0
+
+    def inbound(self, datagrams, t):
+        out = []
+        for d in datagrams:
+            self.seen += 1
+            if self.seen % self.n:
+                out.append(d)
+            else:
+                self.dropped += 1
+        return out
+
+
+class _LossyServer(JointServer):
+    """A joint server that loses every ``n``-th command it receives."""
+
+    drop_every = 4
+
+    def handle(self, data, addr):
+        from jointlab.hw.protocol import CMD, peek_header
+
+        head = peek_header(data)
+        if head is not None and head[0] == CMD:
+            self.cmds_seen = getattr(self, "cmds_seen", 0) + 1
+            if self.cmds_seen % self.drop_every == 0:
+                self.cmds_lost = getattr(self, "cmds_lost", 0) + 1
+                return False
+        return super().handle(data, addr)
+
+
+def test_lockstep_rides_out_lost_datagrams_both_ways():
+    """1 in 4 commands lost at the joint, 1 in 5 measurements lost at the controller: on
+    the lockstep clock every cycle still runs once, the k-th measurement is the plant
+    after k periods (a lost datagram is re-sent; a re-sent command never steps twice), and
+    the joint follows the simulation."""
+    from jointlab.hw.runner import run_case
+    from jointlab.simulate import simulate
+
+    case = experiments.build_cases("hyd-step").cases[0]
+    server = _LossyServer(make_plant("hydraulic-paper"), lockstep=True)
+    th = threading.Thread(target=server.serve, kwargs={"duration_s": 120.0}, daemon=True)
+    th.start()
+    drop = _DropEvery(5)
+    try:
+        drv = UdpDriver("127.0.0.1", server.address[1], identity=identity_of(case.plant),
+                        faults=drop)
+        res = run_case(case, drv, 0.3, realtime={"lockstep": True})
+    finally:
+        server.shutdown()
+        th.join(10.0)
+        server.close()
+    assert server.cmds_lost > 20 and drop.dropped > 20
+    assert res.driver["commands_resent"] > 0
+    _exact_clock(res, 300, case.plant.dt)
+    assert server.stats()["plant_steps"] <= 300
+    case = experiments.build_cases("hyd-step").cases[0]
+    sim = simulate(case.plant, case.controller, case.reference, 0.3, x0=case.x0)
+    assert abs(res.log["theta"][-1] - sim["theta"][-1]) < 2e-3

@@ -283,6 +283,7 @@ class LimbUdpDriver(UdpDriver):
 
     def write(self, u) -> None:
         u = checked_commands(u, self.n_joints)
+        self._last_cmd = u
         self._send(self.enc.encode(LCMD, (*u.tolist(), self.last_seq)))
 
     def stats(self) -> dict:

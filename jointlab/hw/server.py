@@ -149,6 +149,11 @@ class JointServer:
         self.steps_total = 0
         self._last_meas: Any = None
         self._running = [False]
+        self._answered = -1
+        #: the lockstep clock: sequence numbers of the MEAS packets sent of the plant's
+        #: present state (its first and any re-sent copy); a command answering one of them
+        #: steps the plant, a late copy of one answering an older state does not
+        self._state_seqs: set[int] = set()
         #: a ``jointlab.live.LiveView`` (or any row sink) the joint's state goes to
         self.live: Any = None
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -421,6 +426,7 @@ class JointServer:
                 self.u = u
                 self.commands_applied += 1
                 self.awaiting_first = False
+                self._answered = int(pkt.values[-1])  # the measurement it was computed from
             self.ack_seq, self.ack_stamp = pkt.seq, pkt.stamp_ns
             self.last_cmd_tick = self.tick
         elif pkt.ptype == STOP:
@@ -495,6 +501,7 @@ class JointServer:
         if self.peer is None or not self.session:
             return
         pkt = self._meas_packet(meas, u)
+        self._state_seqs = {self.enc.seq}
         try:
             self.sock.sendto(pkt, self.peer)
             self.sent += 1
@@ -510,30 +517,38 @@ class JointServer:
         if meas is None or self.awaiting_first:
             meas = self.plant.measure() if self._sensors is None else self._sensors.held
         u = self.plant.safe_command() if self.stopped else self.u
+        pkt = self._meas_packet(meas, u)
+        if len(self._state_seqs) < 4096:
+            self._state_seqs.add(self.enc.seq)
         try:
-            self.sock.sendto(self._meas_packet(meas, u), self.peer)
+            self.sock.sendto(pkt, self.peer)
             self.sent += 1
         except OSError:
             self.send_errors += 1
 
     def _serve_lockstep(self, running: list, duration_s: float | None) -> None:
-        """The lockstep clock: each command of the session steps the plant one period and
-        is answered by its measurement; while none comes, the last one is re-sent every
-        ``LOCKSTEP_RESEND_S`` and, after ``LOCKSTEP_WATCHDOG_S`` without one, the joint goes
-        to its safe stop."""
+        """The lockstep clock: a command answering the plant's present state (one of the
+        MEAS packets sent of it) steps the plant one period and is answered by the new
+        measurement; while none comes, the last one is re-sent every ``LOCKSTEP_RESEND_S``
+        (the client re-sends its command on such a copy: a lost datagram either way costs
+        a few ms, never a period) and, after ``LOCKSTEP_WATCHDOG_S`` without a command, the
+        joint goes to its safe stop."""
         t0 = time.monotonic()
         t_sent = t_cmd = t0
         while running[0]:
             socks = [self.sock] if self.owner_sock is None else [self.owner_sock, self.sock]
             select.select(socks, [], [], LOCKSTEP_RESEND_S / 4)
-            before = self.commands_applied
+            before, opened = self.commands_applied, self.sessions_opened
             self.drain()
             now = time.monotonic()
-            new = self.commands_applied - before
-            if new:
+            if self.sessions_opened != opened:
+                self._state_seqs = set()  # the new session's start: RESET's own answer below
+            if self.commands_applied != before and (self._answered in self._state_seqs or
+                                                    not self._state_seqs):
+                # a command answering the present state: one period (a copy of a command
+                # re-sent for a lost answer changes u only)
                 t_cmd = t_sent = now
-                for _ in range(new):
-                    self.step(1)
+                self.step(1)
             elif now - t_sent >= LOCKSTEP_RESEND_S:
                 if not self.stopped and not self.awaiting_first and \
                         now - t_cmd > LOCKSTEP_WATCHDOG_S:

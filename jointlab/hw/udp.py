@@ -27,7 +27,7 @@ import secrets
 import select
 import socket
 import time
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -114,6 +114,8 @@ class UdpDriver(Driver):
         self.identity = identity
         #: the handshake's note on a joint simulating another model (``check_offer``)
         self.model_note: str | None = None
+        self._last_cmd: Any = None
+        self.commands_resent = 0  # the lockstep clock: commands sent again for a lost one
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
@@ -293,10 +295,15 @@ class UdpDriver(Driver):
             pkt = self._drain()
             # the same sensor time again (a reset joint re-sends its start state until its
             # first command arrives; a lockstep joint its last one): no new measurement
-            if pkt is not None and pkt.ptype in (MEAS, LMEAS) and \
-                    self._sensor_time(pkt) != self.meas_time_s:
-                self._pending = None
-                return self._take(pkt)
+            if pkt is not None and pkt.ptype in (MEAS, LMEAS):
+                if self._sensor_time(pkt) != self.meas_time_s:
+                    self._pending = None
+                    return self._take(pkt)
+                if self.lockstep and self._last_cmd is not None and self._pending is None:
+                    # a lockstep joint re-sent the state it waits in: our command (or its
+                    # answer) was lost; send it again (the joint steps once per state)
+                    self.commands_resent += 1
+                    self.write(self._last_cmd)
             left = t_end - time.perf_counter()
             if left <= 0:
                 break
@@ -307,6 +314,7 @@ class UdpDriver(Driver):
     def write(self, u: float) -> None:
         if not math.isfinite(u):
             raise JointlabError(f"command u={u!r} is not finite")  # the monitor stops first
+        self._last_cmd = u
         self._send(self.enc.encode(CMD, (float(u), self.last_seq)))
 
     def stop(self) -> None:
@@ -330,7 +338,8 @@ class UdpDriver(Driver):
         rtt = np.asarray(self._rtt)
         out = {"packets": dict(self.filter.counts), "dropped": self.filter.dropped(),
                "sent": self.sent, "send_errors": self.send_errors,
-               "model_note": self.model_note, "session_ended":
+               "model_note": self.model_note, "commands_resent": self.commands_resent,
+               "session_ended":
                None if self.ended is None else END_TEXT.get(self.ended, str(self.ended))}
         if rtt.size:
             out["round_trip"] = {"p50_s": float(np.percentile(rtt, 50)),
