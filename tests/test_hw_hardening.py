@@ -27,7 +27,7 @@ from collections import deque
 
 import numpy as np
 import pytest
-from test_hw_util import cli, hyd_step, start_server
+from test_hw_util import LOCKSTEP, cli, hyd_step, start_server
 
 from jointlab.errors import JointlabError
 from jointlab.hw.driver import Driver
@@ -40,10 +40,12 @@ from jointlab.signals import Command, JointState, Reference
 KEY = b"k" * 32
 
 
-def serve(port: int = 0, key_file=None, watchdog_ms: float | None = None
-          ) -> tuple[subprocess.Popen, int]:
-    """``jointlab serve-sim`` of hydraulic-paper on loopback; (process, port)."""
-    return start_server("hydraulic-paper", key_file, watchdog_ms, port=port)
+def serve(port: int = 0, key_file=None, watchdog_ms: float | None = None,
+          clock: str = "lockstep") -> tuple[subprocess.Popen, int]:
+    """``jointlab serve-sim`` of hydraulic-paper on loopback; (process, port). On the
+    lockstep clock unless a test measures timing: the sessions' logic does not depend on
+    how busy the machine is (issue 23)."""
+    return start_server("hydraulic-paper", key_file, watchdog_ms, port=port, clock=clock)
 
 
 def finish(proc: subprocess.Popen) -> tuple[dict, str]:
@@ -80,7 +82,7 @@ def test_packets_of_an_earlier_server_run_are_never_applied(tmp_path, keyed):
     case = up_case()
     drv = Recording("127.0.0.1", port, key=KEY if keyed else None)
     try:
-        res = run_case(case, drv, 0.25)
+        res = run_case(case, drv, 0.25, realtime=LOCKSTEP)
     finally:
         first, _ = finish(proc)
     assert first["resets"] >= 1 and first["commands_applied"] > 100
@@ -93,7 +95,7 @@ def test_packets_of_an_earlier_server_run_are_never_applied(tmp_path, keyed):
             sock.sendto(pkt, ("127.0.0.1", port))
             if i % 4 == 0:
                 time.sleep(0.001)
-        time.sleep(0.05)
+        time.sleep(0.5)  # (a loaded machine: the server reads them before its SIGTERM)
     finally:
         sock.close()
         stats, _ = finish(proc)
@@ -109,7 +111,7 @@ def test_a_session_of_this_server_run_cannot_be_replayed_either():
     case = up_case()
     drv = Recording("127.0.0.1", port)
     try:
-        run_case(case, drv, 0.15)
+        run_case(case, drv, 0.15, realtime=LOCKSTEP)
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         for i, pkt in enumerate(drv.record):
             sock.sendto(pkt, ("127.0.0.1", port))
@@ -129,13 +131,14 @@ def test_a_second_controller_is_refused_and_take_over_is_explicit(tmp_path):
     without commands); a second ``jointlab run`` is refused with one line, exit 2, and the
     owner keeps its joint; ``--take-over`` runs, the owner learns it was taken over, the
     server prints and counts the takeover."""
-    proc, port = serve(watchdog_ms=10_000)
+    proc, port = serve(watchdog_ms=60_000)  # (a loaded machine starts a process slowly)
     url = f"udp://127.0.0.1:{port}"
     owner = UdpDriver("127.0.0.1", port)
     try:
         owner.start(up_case().x0)
         r = subprocess.run(cli("run", "hyd-step", "--robot", url, "--duration", "0.1",
-                               "--out", str(tmp_path)), capture_output=True, text=True,
+                               "--clock", "lockstep", "--out", str(tmp_path)),
+                           capture_output=True, text=True,
                            timeout=60)
         err = r.stderr.strip()
         assert r.returncode == 2 and "\n" not in err, err
@@ -144,7 +147,8 @@ def test_a_second_controller_is_refused_and_take_over_is_explicit(tmp_path):
         owner.write(0.0)
         assert owner.read(0.05) is not None and not owner.joint_stopped()
         r = subprocess.run(cli("run", "hyd-step", "--robot", url, "--duration", "0.1",
-                               "--out", str(tmp_path), "--take-over", "--json"),
+                               "--clock", "lockstep", "--out", str(tmp_path), "--take-over",
+                               "--json"),
                            capture_output=True, text=True, timeout=60)
         assert r.returncode == 0, r.stderr
         assert json.loads(r.stdout)["stopped"] is False
@@ -182,15 +186,19 @@ def test_the_owner_stops_with_the_reason_when_taken_over():
     import threading
 
     res = {}
+    mine = UdpDriver("127.0.0.1", port)
 
     def owner() -> None:
         # a run longer than the taker's handshake may take: the owner ends at the takeover
-        res["owner"] = run_case(case, UdpDriver("127.0.0.1", port), 6.0)
+        res["owner"] = run_case(case, mine, 6.0, realtime=LOCKSTEP)
 
     th = threading.Thread(target=owner)
     try:
         th.start()
-        time.sleep(0.4)
+        t_end = time.time() + 30  # the owner's session open first (a loaded machine: slow)
+        while not mine.joint_stopped() and mine.meas_time_s is None and time.time() < t_end:
+            time.sleep(0.01)
+        time.sleep(0.1)
         taker = UdpDriver("127.0.0.1", port, take_over=True)
         # (the handshake is not what is tested: on a loaded 2-core CI machine the owner's
         # session may open after the taker's CHALLENGE, which voids the taker's offer; the
@@ -485,7 +493,7 @@ def test_a_flood_with_bad_hmacs_does_not_make_the_server_fall_behind(tmp_path):
     still get through and are answered."""
     kf = tmp_path / "k"
     kf.write_bytes(KEY)
-    proc, port = serve(key_file=kf, watchdog_ms=10_000)
+    proc, port = serve(key_file=kf, watchdog_ms=10_000, clock="realtime")
     owner = UdpDriver("127.0.0.1", port, key=KEY)
     answered = asked = 0
     try:

@@ -16,12 +16,20 @@ def cli(*args: str) -> list[str]:
     return [sys.executable, "-m", "jointlab.cli", *args]
 
 
+#: ``run_case(..., realtime=LOCKSTEP)``: the loop on the lockstep clock
+LOCKSTEP = {"lockstep": True}
+
+
 def start_server(plant: str = "hydraulic-paper", key_file=None,
                  watchdog_ms: float | None = None, port: int = 0,
-                 sensing: str | None = None) -> tuple[subprocess.Popen, int]:
+                 sensing: str | None = None, clock: str | None = None
+                 ) -> tuple[subprocess.Popen, int]:
     """A ``jointlab serve-sim`` process on loopback (``port`` 0: a free one); returns
-    (process, port)."""
+    (process, port). clock: ``lockstep`` for tests of the robot path's logic (a busy machine
+    slows them, never breaks them), ``realtime`` (the default) for timing."""
     args = ["serve-sim", "--plant", plant, "--port", str(port)]
+    if clock is not None:
+        args += ["--clock", clock]
     if sensing is not None:
         args += ["--sensing", sensing]
     if watchdog_ms is not None:

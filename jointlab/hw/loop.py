@@ -45,10 +45,10 @@ class LoopConfig:
     loop's thread (1..99; 0: the normal policy); cpus: CPUs to pin it to (empty: any);
     lock_memory: mlockall the process for the run (no page faults in a cycle); lockstep:
     the simulated joint's lockstep clock (``jointlab.hw.driver``: its plant advances one
-    period per command): no deadlines, no skipped cycles, each cycle waits up to
-    ``lockstep_wait_s`` [s] for the measurement that answers the last command, so a slow
-    machine slows the run and never breaks it (for the robot path's logic, tests and CI;
-    timing work needs the real-time clock)."""
+    period per command): at most real time, but no skipped cycles (a late cycle moves the
+    deadlines on), each cycle waits up to ``lockstep_wait_s`` [s] for the measurement that
+    answers the last command, so a slow machine slows the run and never breaks it (for the
+    robot path's logic, tests and CI; timing work needs the real-time clock)."""
 
     period_s: float = 1e-3
     spin_s: float = 5e-5
@@ -277,8 +277,12 @@ def run_loop(driver: Driver, monitor: SafetyMonitor, reference, duration: float,
         t0 = t_first + cfg.phase_s
         read_wait = cfg.lockstep_wait_s if cfg.lockstep else cfg.read_wait_s
         while k < n:
-            if cfg.lockstep:  # no deadline: the next cycle once the last one is answered
-                deadline = wake = time.perf_counter()
+            if cfg.lockstep:  # at most real time; late: no cycle skipped, the clock moved on
+                now = time.perf_counter()
+                if now > t0 + k * T:
+                    t0 = now - k * T
+                deadline = t0 + k * T
+                wake = wait_until(deadline, cfg.spin_s) if deadline > now else now
             else:
                 deadline = t0 + k * T
                 wake = wait_until(deadline, cfg.spin_s)

@@ -146,6 +146,9 @@ class JointServer:
         self.log = log
         #: the lockstep clock: one plant period per command (``serve``), never by wall time
         self.lockstep = bool(lockstep)
+        #: the lockstep clock's watchdog [s]: ``LOCKSTEP_WATCHDOG_S``, or the joint's own
+        #: watchdog where that is longer
+        self.lockstep_watchdog_s = max(LOCKSTEP_WATCHDOG_S, self.watchdog_ticks * plant.dt)
         self.steps_total = 0
         self._last_meas: Any = None
         self._running = [False]
@@ -543,6 +546,7 @@ class JointServer:
             now = time.monotonic()
             if self.sessions_opened != opened:
                 self._state_seqs = set()  # the new session's start: RESET's own answer below
+                t_cmd = now
             if self.commands_applied != before and (self._answered in self._state_seqs or
                                                     not self._state_seqs):
                 # a command answering the present state: one period (a copy of a command
@@ -550,12 +554,9 @@ class JointServer:
                 t_cmd = t_sent = now
                 self.step(1)
             elif now - t_sent >= LOCKSTEP_RESEND_S:
-                if not self.stopped and not self.awaiting_first and \
-                        now - t_cmd > LOCKSTEP_WATCHDOG_S:
+                if not self.stopped and now - t_cmd > self.lockstep_watchdog_s:
                     self.watchdog_trips += 1
                     self._safe_stop()
-                if self.awaiting_first or self.stopped:
-                    t_cmd = now
                 self._resend()
                 t_sent = now
             if duration_s is not None and now - t0 >= duration_s:

@@ -305,7 +305,7 @@ class UdpDriver(Driver):
                     self.commands_resent += 1
                     self.write(self._last_cmd)
             left = t_end - time.perf_counter()
-            if left <= 0:
+            if left <= 0 or self.ended is not None:  # (the session ended: no more to come)
                 break
             select.select([self.sock], [], [], left)
         first, self._pending = self._pending, None
