@@ -8,12 +8,20 @@ import time
 
 import numpy as np
 import pytest
-from test_hw_util import STEP_KEYS, close_enough, hyd_step, start_server, stop_server
+from test_hw_util import (
+    LOCKSTEP,
+    STEP_KEYS,
+    close_enough,
+    hyd_step,
+    start_server,
+    stop_server,
+    timing_stop,
+)
 
 from jointlab.errors import JointlabError
 from jointlab.experiments import run_experiment
 from jointlab.hw.faults import garbage_packet
-from jointlab.hw.loop import run_loop
+from jointlab.hw.loop import LoopConfig, run_loop
 from jointlab.hw.protocol import CMD, MEAS, RESET, Encoder
 from jointlab.hw.runner import run_case
 from jointlab.hw.safety import SafetyLimits, SafetyMonitor
@@ -33,11 +41,18 @@ def test_hyd_step_over_udp_within_5_percent_of_simulation(server):
     skipped = []
     for _attempt in range(3):
         logs, skip = {}, 0
+        stopped = None
         for case in cases:
             res = run_case(case, UdpDriver("127.0.0.1", server))
-            assert not res.stopped, res.reason
+            if res.stopped:  # on the real-time clock: only the machine's timing stops it
+                assert timing_stop(res.reason), res.reason
+                stopped = res.reason
+                break
             logs[case.label] = res.log
             skip = max(skip, res.skipped / (res.cycles + res.skipped))
+        if stopped is not None:
+            skipped.append(("stopped", stopped))
+            continue
         ours = exp.metrics(p, logs)
         assert 0.085 <= ours["t90_s"] <= 0.125  # the paper's claim, whatever the load
         bad = {k: (ours[k], sim[k]) for k in keys if not close_enough(k, ours[k], sim[k])}
@@ -46,7 +61,32 @@ def test_hyd_step_over_udp_within_5_percent_of_simulation(server):
             assert not bad, f"UDP vs simulation (ours, sim): {bad}"
             return
     pytest.skip(f"machine overloaded: (skipped cycle fraction, metrics off by > 5 %) per "
-                f"attempt: {skipped} (need <= 1 % skipped)")
+                f"attempt: {skipped} (need <= 1 % skipped; the same run on the lockstep clock "
+                f"is test_hyd_step_over_udp_on_the_lockstep_clock_matches_simulation)")
+
+
+def test_hyd_step_over_udp_on_the_lockstep_clock_matches_simulation():
+    """The robot path's logic, whatever the load: both cases of hyd-step over loopback UDP
+    on the lockstep clock, every cycle run, every metric within 5 % of the simulation (the
+    paper's t90 band too). No attempt is discarded, nothing is skipped."""
+    exp, p, cases = hyd_step()
+    sim = run_experiment("hyd-step").metrics
+    proc, port = start_server(clock="lockstep")
+    logs = {}
+    try:
+        for case in cases:
+            res = run_case(case, UdpDriver("127.0.0.1", port), realtime=LOCKSTEP)
+            assert not res.stopped, res.reason
+            assert res.skipped == 0 and res.cycles == round(case.duration / case.plant.dt)
+            logs[case.label] = res.log
+    finally:
+        stats = stop_server(proc)
+    assert stats["catch_up_steps"] == 0 and stats["clock"] == "lockstep"
+    ours = exp.metrics(p, logs)
+    assert 0.085 <= ours["t90_s"] <= 0.125
+    keys = [f"{k}_{lab}" for k in STEP_KEYS for lab in ("up", "down")]
+    bad = {k: (ours[k], sim[k]) for k in keys if not close_enough(k, ours[k], sim[k])}
+    assert not bad, f"UDP (lockstep) vs simulation (ours, sim): {bad}"
 
 
 def test_parse_url_errors():
@@ -84,7 +124,7 @@ def _fuzzed_step(case, seed: int):
     to the client; returns (result, client stats, server stats, datagrams sent to each)."""
     import socket
 
-    proc, server = start_server()
+    proc, server = start_server(clock="lockstep")  # the counts, not the machine's timing
     drv = UdpDriver("127.0.0.1", server)
     fuzz = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     old = Encoder(first_seq=1)  # ancient sequence numbers: even unmutated copies are stale
@@ -108,7 +148,8 @@ def _fuzzed_step(case, seed: int):
     th = threading.Thread(target=blast, daemon=True)
     th.start()
     try:
-        res = run_loop(drv, mon, case.reference, case.duration, case.x0)
+        res = run_loop(drv, mon, case.reference, case.duration, case.x0,
+                       LoopConfig(period_s=case.plant.dt, lockstep=True))
     finally:
         done.set()
         th.join()

@@ -46,6 +46,17 @@ def start_server(plant: str = "hydraulic-paper", key_file=None,
     return proc, port
 
 
+#: how the safety monitor's stop reasons begin when the machine, not the joint, was late:
+#: on the real-time clock these measure the machine (the lockstep tests cover the logic)
+TIMING_STOPS = ("watchdog", "sensor time jumped", "round trip", "the joint reports its safe "
+                "stop")
+
+
+def timing_stop(reason: str | None) -> bool:
+    """Whether a stop reason is one of the machine's timing (``TIMING_STOPS``)."""
+    return bool(reason) and str(reason).startswith(TIMING_STOPS)
+
+
 def stop_server(proc: subprocess.Popen) -> dict:
     """SIGTERM the server; its final stats line as a dict."""
     proc.terminate()
