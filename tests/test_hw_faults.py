@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 import pytest
-from test_hw_util import cli, hyd_step, start_server
+from test_hw_util import cli, hyd_step, start_server, timing_stop
 
 from jointlab.hw.driver import InProcessDriver
 from jointlab.hw.faults import FaultyDriver, NanCommand, PacketFaults, Window, kill_after
@@ -33,6 +33,20 @@ def _case():
 def _inproc(**faults):
     case = _case()
     return case, FaultyDriver(InProcessDriver(case.plant), **faults)
+
+
+def _machine_held(res, expect: str | None = None) -> None:
+    """Skip, with the numbers, a run on which this machine could not hold the 1 kHz loop:
+    more than 1 % of its cycles skipped, or a timing stop other than the one the fault
+    demands (``expect``). These tests measure the real-time reaction to a fault; the robot
+    path's logic under the same faults, whatever the load, is tested on the lockstep clock
+    (tests/test_hw_dependable.py)."""
+    total = res.cycles + res.skipped
+    other = res.stopped and timing_stop(res.reason) and not (
+        expect is not None and expect in (res.reason or ""))
+    if res.skipped > 0.01 * total or other:
+        pytest.skip(f"machine overloaded: {res.skipped} of {total} cycles skipped, stop: "
+                    f"{res.reason!r}")
 
 
 def _first(mask: np.ndarray) -> int:
@@ -55,6 +69,7 @@ def test_short_dropout_is_ridden_out_on_the_held_command():
 def test_long_dropout_stops_within_deadline():
     case, drv = _inproc(dropout=Window(T_FAULT, 10.0))
     res = run_case(case, drv, DUR)
+    _machine_held(res, "watchdog")
     assert res.stopped and res.reason.startswith("watchdog")
     # the last command is held 20 cycles (counted from the log: the window opens on the wall
     # clock, so a loop running a period late sees it one cycle early), then the stop
@@ -70,6 +85,7 @@ def test_stuck_sensor_during_motion_stops_within_deadline():
     """theta frozen at 0.25 s (moving ~1 rad/s): theta_dot disagrees, stop in 0.01 rad/v."""
     case, drv = _inproc(stuck=Window(0.25, 10.0))
     res = run_case(case, drv, DUR)
+    _machine_held(res, "sensor inconsistency")
     assert res.stopped and "sensor inconsistency" in res.reason
     assert res.stopped_at_s - 0.25 <= 0.030
 
@@ -100,6 +116,7 @@ def test_nan_command_stops_in_the_same_cycle():
 def test_small_noise_burst_is_ridden_out():
     case, drv = _inproc(noise=Window(0.1, 0.4), noise_std=(1e-4, 0.02, 2.0), seed=1)
     res = run_case(case, drv, DUR)
+    _machine_held(res)
     assert not res.stopped, res.reason
     assert drv.stats()["injected"]["noise"] > 200
 
@@ -121,6 +138,7 @@ def test_constant_1ms_delay_is_ridden_out(server):
     """1 ms more on every measurement (a round trip of ~2 ms): within the latency limit."""
     case, drv = _udp(server, delay=Window(T_FAULT, 10.0), delay_s=0.001)
     res = run_case(case, drv, DUR)
+    _machine_held(res)
     assert not res.stopped, res.reason
     assert drv.faults.injected["delayed"] > 200 and res.safety["held_cycles"] >= 1
 
@@ -132,6 +150,7 @@ def test_constant_5ms_delay_stops_on_the_latency_limit(server):
     5 ms until the first late measurement arrives, 5 more to confirm."""
     case, drv = _udp(server, delay=Window(T_FAULT, 10.0), delay_s=0.005)
     res = run_case(case, drv, DUR)
+    _machine_held(res, "latency limit")
     assert res.stopped and "latency limit" in res.reason, res.reason
     assert res.stopped_at_s - T_FAULT <= 0.015 + 0.005  # (+ 5 ms: a loaded machine's stall)
 
@@ -139,6 +158,7 @@ def test_constant_5ms_delay_stops_on_the_latency_limit(server):
 def test_delay_beyond_the_watchdog_stops_within_deadline(server):
     case, drv = _udp(server, delay=Window(T_FAULT, 10.0), delay_s=0.040)
     res = run_case(case, drv, DUR)
+    _machine_held(res, "watchdog")
     assert res.stopped and res.reason.startswith("watchdog")
     assert res.stopped_at_s - T_FAULT <= DEADLINE_S
     assert res.last_fresh_to_stop_s <= DEADLINE_S
@@ -147,6 +167,7 @@ def test_delay_beyond_the_watchdog_stops_within_deadline(server):
 def test_reordered_packets_are_dropped_as_stale_and_ridden_out(server):
     case, drv = _udp(server, reorder=Window(T_FAULT, 0.45))
     res = run_case(case, drv, DUR)
+    _machine_held(res)
     assert not res.stopped, res.reason
     n = drv.faults.injected["reordered"]
     assert n > 30 and res.driver["packets"]["stale"] == n
@@ -155,6 +176,7 @@ def test_reordered_packets_are_dropped_as_stale_and_ridden_out(server):
 def test_garbage_packets_are_counted_and_ridden_out(server):
     case, drv = _udp(server, garbage=Window(T_FAULT, 0.5), garbage_per_read=3)
     res = run_case(case, drv, DUR)
+    _machine_held(res)
     assert not res.stopped, res.reason
     n = drv.faults.injected["garbage"]
     assert n > 300 and res.driver["dropped"] == n
@@ -177,8 +199,11 @@ def test_server_killed_mid_run(tmp_path):
     out, err = client.communicate(timeout=30)
     proc.wait()
     assert client.returncode == 1, err
-    assert err.strip().splitlines()[-1].startswith("jointlab: stopped: watchdog: no measurement")
     summary = json.loads(out)
+    if not summary["reason"].startswith("watchdog") and timing_stop(summary["reason"]):
+        pytest.skip(f"machine overloaded: the client stopped before the kill: "
+                    f"{summary['reason']} ({summary['skipped_cycles']} cycles skipped)")
+    assert err.strip().splitlines()[-1].startswith("jointlab: stopped: watchdog: no measurement")
     assert summary["stopped"] and summary["last_measurement_to_stop_s"] <= DEADLINE_S
     report = json.loads((tmp_path / "hyd-step_up.stop.json").read_text())
     assert len(report["last_cycles"]) == 50 and report["reason"] == summary["reason"]

@@ -7,12 +7,11 @@ import json
 import os
 import struct
 import subprocess
-import time
 import zlib
 
 import numpy as np
 import pytest
-from test_hw_util import cli, stop_server
+from test_hw_util import LOCKSTEP, cli, stop_server
 
 from jointlab import experiments
 from jointlab.errors import JointlabError
@@ -87,14 +86,13 @@ def test_limit_on_one_joint_stops_every_joint_over_udp(tmp_path):
     case = built.cases[0]
     lim = limb_limits(case.plant)
     lim = dataclasses.replace(lim, theta_min=(lim.theta_min[0], 1.0))
-    proc, port = _limb_server("--robot", "sarcos-leg")
+    proc, port = _limb_server("--robot", "sarcos-leg", "--clock", "lockstep")
     try:
         drv = LimbUdpDriver("127.0.0.1", port, case.plant.joints)
-        res = run_case(case, drv, duration=1.2, limits=lim, mcap_path=tmp_path / "q.mcap")
+        res = run_case(case, drv, duration=1.2, limits=lim, mcap_path=tmp_path / "q.mcap",
+                       realtime=LOCKSTEP)  # (the logic, whatever the machine's load)
     finally:
         stats = stop_server(proc)
-    if res.reason and res.reason.startswith(("watchdog", "sensor time jumped")):
-        pytest.skip(f"machine overloaded: {res.reason}")
     assert res.stopped and res.reason.startswith("joint knee_pitch: theta="), res.reason
     assert res.safety["stopped_joint"] == "knee_pitch"
     assert stats["stopped"] and stats["stops_received"] >= 1
@@ -113,37 +111,29 @@ def test_limit_on_one_joint_stops_every_joint_over_udp(tmp_path):
 
 def test_leg_stiffness_over_udp_matches_simulation():
     """Both cases of leg-stiffness over loopback against serve-sim --robot --experiment (the
-    foot force applied at the server): the stiffness within 5 % of the simulation's,
-    on the first attempt that kept real time (<= 5 % of cycles skipped: a skipped cycle
-    holds the command one more period, which a steady-state stiffness does not see)."""
+    foot force applied at the server), on the lockstep clock: every cycle runs, and the
+    stiffness is within 5 % of the simulation's, whatever the machine's load (on the
+    real-time clock a loaded machine skipped cycles or stopped 3 of 3 runs, issue 23)."""
     sets = {"duration_s": "1.0"}
     sim = experiments.run_experiment("leg-stiffness", sets).metrics
     built = experiments.build_cases("leg-stiffness", sets)
     proc, port = _limb_server("--robot", "sarcos-leg", "--experiment", "leg-stiffness",
-                              "--set", "duration_s=1.0")
-    tries = []
+                              "--set", "duration_s=1.0", "--clock", "lockstep")
+    logs = {}
     try:
-        t_end = time.perf_counter() + 8.0
-        while time.perf_counter() < t_end and len(tries) < 2:
-            logs, skip, stopped = {}, 0.0, None
-            for i, case in enumerate(built.cases):
-                drv = LimbUdpDriver("127.0.0.1", port, case.plant.joints, case=i)
-                res = run_case(case, drv)
-                stopped = stopped or res.reason
-                logs[case.label] = res.log
-                skip = max(skip, res.skipped / (res.cycles + res.skipped))
-            tries.append((round(skip, 4), stopped))
-            if stopped or skip > 0.05:
-                continue
-            ours = built.metrics(logs)
-            for k in ("stiffness_xx_measured_n_per_m", "stiffness_zz_measured_n_per_m",
-                      "stiffness_xz_measured_n_per_m", "stiffness_error_rel"):
-                assert abs(ours[k] - sim[k]) <= 0.05 * abs(sim[k]), (k, ours[k], sim[k])
-            return
+        for i, case in enumerate(built.cases):
+            drv = LimbUdpDriver("127.0.0.1", port, case.plant.joints, case=i)
+            res = run_case(case, drv, realtime=LOCKSTEP)
+            assert not res.stopped, res.reason
+            assert res.skipped == 0
+            logs[case.label] = res.log
     finally:
         stats = stop_server(proc)
-    assert stats["resets"] >= 2
-    pytest.skip(f"machine overloaded: (skipped fraction, stop) per attempt: {tries}")
+    assert stats["resets"] >= 2 and stats["catch_up_steps"] == 0
+    ours = built.metrics(logs)
+    for k in ("stiffness_xx_measured_n_per_m", "stiffness_zz_measured_n_per_m",
+              "stiffness_xz_measured_n_per_m", "stiffness_error_rel"):
+        assert abs(ours[k] - sim[k]) <= 0.05 * abs(sim[k]), (k, ours[k], sim[k])
 
 
 def test_driver_refuses_a_limb_of_another_size():

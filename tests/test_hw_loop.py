@@ -132,7 +132,7 @@ def test_percentiles_and_config_errors():
 
 def test_cli_run_inproc_json(tmp_path, capsys):
     rc = main(["run", "hyd-step", "--robot", "inproc://", "--duration", "0.3", "--json",
-               "--out", str(tmp_path)])
+               "--clock", "lockstep", "--out", str(tmp_path)])  # (the CLI, not the timing)
     out = json.loads(capsys.readouterr().out)
     assert rc == 0 and out["cycles"] + out["skipped_cycles"] == 300
     for k in ("p50_s", "p99_s", "p999_s", "max_s"):

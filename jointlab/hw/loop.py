@@ -61,9 +61,13 @@ class LoopConfig:
     lock_memory: bool = False
     lockstep: bool = False
     lockstep_wait_s: float = 5.0
+    #: how long the handshake waits for the joint's answer [s] (a loaded machine starts a
+    #: joint server's process slowly)
+    start_timeout_s: float = 5.0
 
     def __post_init__(self) -> None:
         check_range("lockstep_wait_s", self.lockstep_wait_s, 1e-3, 60.0)
+        check_range("start_timeout_s", self.start_timeout_s, 1e-3, 600.0)
         check_range("period_s", self.period_s, 1e-5, 1.0)
         check_range("spin_s", self.spin_s, 0.0, self.period_s)
         check_range("read_wait_s", self.read_wait_s, 0.0, self.period_s)
@@ -267,7 +271,7 @@ def run_loop(driver: Driver, monitor: SafetyMonitor, reference, duration: float,
     try:
         if cfg.lockstep:
             driver.lockstep = True
-        t_first = driver.start(x0)
+        t_first = driver.start(x0, timeout_s=cfg.start_timeout_s)
         if on_start is not None:
             on_start()
         monitor.rearm()  # after the handshake: the watchdog counts from the first measurement
