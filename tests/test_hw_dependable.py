@@ -461,8 +461,10 @@ def test_lockstep_udp_run_holds_under_load():
     _exact_clock(res, 400, case.plant.dt)
     st = server.stats()
     assert st["clock"] == "lockstep" and st["catch_up_steps"] == 0
-    # one period per cycle's command; a command sent again (its answer late) never steps
-    assert 399 <= st["plant_steps"] <= 400 and st["commands_applied"] >= st["plant_steps"]
+    # one period per cycle's command (and the STOP at the end); a command sent again (its
+    # answer late) never steps
+    assert 399 <= st["plant_steps"] <= 401
+    assert st["commands_applied"] + st["stops_received"] >= st["plant_steps"]
 
 
 def test_server_counts_catch_up_and_plant_steps_alike():
@@ -675,7 +677,7 @@ def test_lockstep_rides_out_lost_datagrams_both_ways():
     assert server.cmds_lost > 20 and drop.dropped > 20
     assert res.driver["commands_resent"] > 0
     _exact_clock(res, 300, case.plant.dt)
-    assert server.stats()["plant_steps"] <= 300
+    assert server.stats()["plant_steps"] <= 301  # (300 commands, the STOP at the end)
     case = experiments.build_cases("hyd-step").cases[0]
     sim = simulate(case.plant, case.controller, case.reference, 0.3, x0=case.x0)
     assert abs(res.log["theta"][-1] - sim["theta"][-1]) < 2e-3

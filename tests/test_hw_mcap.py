@@ -134,6 +134,10 @@ def test_killed_client_loses_at_most_one_second(tmp_path):
                     f"(exit {client.returncode}); nothing was cut off")
     r = subprocess.run(cli("log", "export", str(mcap), "--csv", str(tmp_path / "k.csv")),
                        capture_output=True, text=True, timeout=60)
+    if r.returncode == 0 and "cut off" not in r.stdout and \
+            read_mcap(mcap)[0]["stopped"][-1] == 1:
+        pytest.skip("machine overloaded: the client's safety monitor stopped it and it "
+                    "closed its log before the kill; nothing was cut off")
     assert r.returncode == 0 and "cut off" in r.stdout, r.stdout + r.stderr
     lg = Log.from_csv(tmp_path / "k.csv")
     t = lg["t"]

@@ -186,6 +186,7 @@ class InProcessDriver(Driver):
         self._advance()
         self._stopped = True
         self._u = self.plant.safe_command()
+        self._cmd_new = True  # (lockstep: a stopped loop's STOP a cycle steps the safe stop)
 
     def joint_stopped(self) -> bool:
         return self._stopped

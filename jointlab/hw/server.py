@@ -542,15 +542,18 @@ class JointServer:
             socks = [self.sock] if self.owner_sock is None else [self.owner_sock, self.sock]
             select.select(socks, [], [], LOCKSTEP_RESEND_S / 4)
             before, opened = self.commands_applied, self.sessions_opened
+            stops = self.stops_received
             self.drain()
             now = time.monotonic()
             if self.sessions_opened != opened:
                 self._state_seqs = set()  # the new session's start: RESET's own answer below
                 t_cmd = now
-            if self.commands_applied != before and (self._answered in self._state_seqs or
-                                                    not self._state_seqs):
-                # a command answering the present state: one period (a copy of a command
-                # re-sent for a lost answer changes u only)
+            if (self.commands_applied != before and (self._answered in self._state_seqs or
+                                                     not self._state_seqs)) or \
+                    (self.stops_received != stops and self.session):
+                # a command answering the present state, or a STOP (a stopped controller
+                # sends one a cycle): one period (a copy of a command re-sent for a lost
+                # answer changes u only)
                 t_cmd = t_sent = now
                 self.step(1)
             elif now - t_sent >= LOCKSTEP_RESEND_S:

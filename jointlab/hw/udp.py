@@ -115,6 +115,7 @@ class UdpDriver(Driver):
         #: the handshake's note on a joint simulating another model (``check_offer``)
         self.model_note: str | None = None
         self._last_cmd: Any = None
+        self._stopping = False
         self.commands_resent = 0  # the lockstep clock: commands sent again for a lost one
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
@@ -299,11 +300,15 @@ class UdpDriver(Driver):
                 if self._sensor_time(pkt) != self.meas_time_s:
                     self._pending = None
                     return self._take(pkt)
-                if self.lockstep and self._last_cmd is not None and self._pending is None:
+                if self.lockstep and self._pending is None and \
+                        (self._stopping or self._last_cmd is not None):
                     # a lockstep joint re-sent the state it waits in: our command (or its
                     # answer) was lost; send it again (the joint steps once per state)
                     self.commands_resent += 1
-                    self.write(self._last_cmd)
+                    if self._stopping:
+                        self.stop()
+                    else:
+                        self.write(self._last_cmd)
             left = t_end - time.perf_counter()
             if left <= 0 or self.ended is not None:  # (the session ended: no more to come)
                 break
@@ -318,6 +323,7 @@ class UdpDriver(Driver):
         self._send(self.enc.encode(CMD, (float(u), self.last_seq)))
 
     def stop(self) -> None:
+        self._stopping = True  # (latched: what a lockstep joint's re-sent state asks again)
         self._send(self.enc.encode(STOP))
 
     def joint_stopped(self) -> bool:
