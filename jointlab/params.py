@@ -97,14 +97,14 @@ class Param:
                 raise JointlabError(f"{self.name}: {len(items)} values; a list takes at most "
                                     f"{MAX_LIST}")
             try:
-                vals = tuple(float(x) for x in items)
+                vals = tuple(plain_float(x) for x in items)
             except (TypeError, ValueError):
                 raise bad from None
             if not vals or not all(math.isfinite(v) and self.lo <= v <= self.hi for v in vals):
                 raise bad
             return vals
         try:
-            v = float(value)
+            v = plain_float(value)
         except (TypeError, ValueError):
             raise bad from None
         if not (math.isfinite(v) and self.lo <= v <= self.hi):
@@ -114,6 +114,22 @@ class Param:
                 raise bad
             return int(v)
         return v
+
+
+def plain_float(value: object) -> float:
+    """``float(value)``, but a text must be ASCII (``float`` also takes other scripts'
+    digits, e.g. Arabic-Indic) and must not underflow to 0 (``1e-400``); ValueError
+    otherwise."""
+    if isinstance(value, str):
+        text = value.strip()
+        if not text.isascii():
+            raise ValueError(f"{value!r}: digits must be ASCII 0-9")
+        v = float(text)
+        mantissa = text.lower().split("e")[0]
+        if v == 0.0 and any(c in "123456789" for c in mantissa):
+            raise ValueError(f"{value!r} underflows to 0")
+        return v
+    return float(value)  # type: ignore[arg-type]
 
 
 def _bound(v: float, kind: str) -> str:

@@ -681,3 +681,12 @@ def test_lockstep_rides_out_lost_datagrams_both_ways():
     case = experiments.build_cases("hyd-step").cases[0]
     sim = simulate(case.plant, case.controller, case.reference, 0.3, x0=case.x0)
     assert abs(res.log["theta"][-1] - sim["theta"][-1]) < 2e-3
+
+
+@pytest.mark.parametrize("value", ["\u0661\u0662\u0663\u0664", "1e-400"])
+def test_set_refuses_other_digits_and_underflow(capsys, value):
+    """``--set k_pos=١٢٣٤`` (Arabic-Indic digits) and ``1e-400`` (0 after underflow):
+    refused in one line, not run as 1234 or silently 0."""
+    rc = main(["run", "hyd-step", "--set", f"k_pos={value}", "--json"])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and "k_pos" in err and len(err.splitlines()) == 1, err
