@@ -65,7 +65,9 @@ class Param:
         if self.kind == "str":
             ch = self.choices() if callable(self.choices) else self.choices
             also = getattr(ch, "also", "")  # e.g. plants: "or a model file ..."
-            return "one of " + ", ".join(ch or ()) + (f", {also}" if also else "")
+            if not ch:  # free text (a path, a list of names): the doc says what it takes
+                return "text" + (f", {also}" if also else "")
+            return "one of " + ", ".join(ch) + (f", {also}" if also else "")
         if self.kind == "bool":
             return "true or false"
         what = {"float": "a number", "int": "an integer",

@@ -690,3 +690,12 @@ def test_set_refuses_other_digits_and_underflow(capsys, value):
     rc = main(["run", "hyd-step", "--set", f"k_pos={value}", "--json"])
     err = capsys.readouterr().err.strip()
     assert rc == 2 and "k_pos" in err and len(err.splitlines()) == 1, err
+
+
+def test_no_empty_choice_list_in_list_v(capsys):
+    """``list -v`` said "one of " with nothing after it for free-text keys (robot,
+    actuators, moving)."""
+    assert main(["list", "-v"]) == 0
+    out = capsys.readouterr().out
+    assert "--set robot=" in out
+    assert not [ln for ln in out.splitlines() if ln.rstrip().endswith("one of")]
