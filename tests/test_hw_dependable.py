@@ -363,6 +363,7 @@ def test_two_hundred_live_clients_do_not_stop_the_run():
     even with no client, the same run is tried without clients first: skipped only if that
     one stops too."""
     import os
+    import resource
 
     from jointlab.hw.driver import InProcessDriver
     from jointlab.hw.runner import run_case
@@ -370,13 +371,24 @@ def test_two_hundred_live_clients_do_not_stop_the_run():
 
     case = experiments.build_cases("hyd-step").cases[0]
     live = LiveView("127.0.0.1", 0, ("hip_pitch",), case.plant.dt)
-    flood = _flood(live.url, 12.0)
+    flood = _flood(live.url, 14.0)
     try:
         assert live._proc.pid != os.getpid()  # the server is not in this process
         t_end = time.monotonic() + 15
         while not live.subscribed() and time.monotonic() < t_end:
             time.sleep(0.05)
-        time.sleep(1.0)  # the clients connecting
+        # 2 s of rows at 1 kHz offered (200 published to each client): the clients' work
+        # (handshakes, 200 x 100 Hz x 2 messages, queues) costs this process no CPU time
+        # (CPU seconds, not wall time: the machine's load does not enter)
+        r0 = resource.getrusage(resource.RUSAGE_SELF)
+        live.begin("flood")
+        for k in range(2000):
+            live.push(tuple([k * 1e-3] + [0.0] * 14))
+            if k % 10 == 0:
+                time.sleep(0.01)
+        r1 = resource.getrusage(resource.RUSAGE_SELF)
+        cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
+        assert cpu < 0.2, cpu  # (measured: 0.02 s; the view in this process: 0.57 s)
         res = run_case(case, InProcessDriver(case.plant), 2.0, sinks=[live])
     finally:
         stats = live.close()
