@@ -211,10 +211,11 @@ def test_serve_sim_serves_the_file(made):
     packets each way) runs unstopped, and the joint follows the file's plant (its final angle
     within 2 mrad of the same case simulated on it)."""
     _, model, _ = made
-    proc, port = start_server(str(model))
+    proc, port = start_server(str(model), clock="lockstep")  # (the logic, not the timing)
     try:
         case = experiments.build_cases("hyd-step", {"plant": str(model)}).cases[0]
-        res = run_case(case, UdpDriver("127.0.0.1", port), duration=0.4)
+        res = run_case(case, UdpDriver("127.0.0.1", port), duration=0.4,
+                       realtime={"lockstep": True})
     finally:
         stats = stop_server(proc)
     assert not res.stopped, res.reason
