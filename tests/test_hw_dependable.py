@@ -711,3 +711,19 @@ def test_no_empty_choice_list_in_list_v(capsys):
     out = capsys.readouterr().out
     assert "--set robot=" in out
     assert not [ln for ln in out.splitlines() if ln.rstrip().endswith("one of")]
+
+
+def test_the_watchdogs_reason_names_the_time_and_the_limit():
+    """A stall of 23 ms with one cycle run: the reason said "no measurement for 1 cycles
+    (23.1 ms)"; it now names the time, the cycles and the limit."""
+    from test_hw_safety import OK, REF, Const, FakeDriver
+
+    from jointlab.hw.safety import SafetyLimits, SafetyMonitor
+
+    m = SafetyMonitor(Const(), FakeDriver(), SafetyLimits())
+    m.cycle(0, OK, REF)
+    m.t_last_fresh = time.perf_counter() - 0.0231  # the machine stalled 23.1 ms
+    m.cycle(1, None, REF)
+    assert m.stopped
+    assert m.reason.startswith("watchdog: no measurement for 23.")
+    assert "(1 cycle without one; the limit: 20 periods of 1 ms)" in m.reason
