@@ -269,8 +269,10 @@ def run_loop(driver: Driver, monitor: SafetyMonitor, reference, duration: float,
         gc.disable()
     k = 0
     try:
-        if cfg.lockstep:
-            driver.lockstep = True
+        d: Driver | None = driver
+        while cfg.lockstep and d is not None:  # (a wrapper's inner driver too: faults)
+            d.lockstep = True
+            d = getattr(d, "inner", None)
         t_first = driver.start(x0, timeout_s=cfg.start_timeout_s)
         if on_start is not None:
             on_start()
