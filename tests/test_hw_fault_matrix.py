@@ -30,7 +30,7 @@ import time
 
 import numpy as np
 import pytest
-from test_hw_util import cli, hyd_step
+from test_hw_util import cli, hyd_step, timing_stop
 
 from jointlab.errors import JointlabError
 from jointlab.experiments import simulate_case
@@ -147,9 +147,14 @@ def _stalled(res: dict, expected: str = "") -> bool:
         s = json.loads(res["out"])
     except ValueError:
         return False
-    return bool(s.get("stopped")) and "watchdog" in s["reason"] and \
-        (not expected or expected not in s["reason"]) and \
-        any(c["skipped_cycles"] > 0 for c in s["cases"])
+    if not s.get("stopped") or (expected and expected in s["reason"]):
+        return False
+    if "watchdog" in s["reason"]:
+        return any(c["skipped_cycles"] > 0 for c in s["cases"])
+    # a timing stop on a machine that could not hold 1 kHz (more than 1 % of a case's
+    # cycles skipped): the machine's, not the fault's (issue 23)
+    return timing_stop(s["reason"]) and any(
+        c["skipped_cycles"] > 0.01 * (c["cycles"] + c["skipped_cycles"]) for c in s["cases"])
 
 
 def attempts(tmp_path, row, tries: int = 3):
