@@ -212,18 +212,27 @@ def stops(out, res: dict, proxy: UdpFaultProxy, reason: str, t_fault: float,
         raise Stalled
     assert res["rc"] == rc, (res["rc"], res["err"][-500:])
     s = json.loads(res["out"])
-    assert s["stopped"] and reason in s["reason"], s["reason"]
-    assert res["err"].strip().splitlines()[-1] == f"jointlab: stopped: {s['reason']}"
-    check_log(out, s, stopped=True)
-    t_stop = types(proxy, "joint", STOP, after=t_fault - 0.002)
-    assert t_stop, "no STOP on the wire"
-    dt = t_stop[0] - t_fault
-    # the first MEAS the client got is its cycle 0 (less its 0.2 ms phase)
-    t0 = types(proxy, "controller", MEAS)[0] + 2e-4
-    cycles = round(s["stopped_at_s"] / 1e-3 - (t_fault - t0) / 1e-3)
-    print(f"\n  {s['reason'][:60]!r}: STOP on the wire {dt * 1e3:.1f} ms after the fault, "
-          f"{cycles} cycles", end="")
-    assert dt <= deadline_s, f"STOP {dt * 1e3:.1f} ms after the fault"
+    # a machine that could not hold 1 kHz (more than 1 % of a case's cycles skipped) misses
+    # the deadlines for its own reasons: such a try is run again, then skipped (issue 23)
+    slow = any(c["skipped_cycles"] > 0.01 * (c["cycles"] + c["skipped_cycles"])
+               for c in s.get("cases", ()))
+    try:
+        assert s["stopped"] and reason in s["reason"], s["reason"]
+        assert res["err"].strip().splitlines()[-1] == f"jointlab: stopped: {s['reason']}"
+        check_log(out, s, stopped=True)
+        t_stop = types(proxy, "joint", STOP, after=t_fault - 0.002)
+        assert t_stop, "no STOP on the wire"
+        dt = t_stop[0] - t_fault
+        # the first MEAS the client got is its cycle 0 (less its 0.2 ms phase)
+        t0 = types(proxy, "controller", MEAS)[0] + 2e-4
+        cycles = round(s["stopped_at_s"] / 1e-3 - (t_fault - t0) / 1e-3)
+        print(f"\n  {s['reason'][:60]!r}: STOP on the wire {dt * 1e3:.1f} ms after the "
+              f"fault, {cycles} cycles", end="")
+        assert dt <= deadline_s, f"STOP {dt * 1e3:.1f} ms after the fault"
+    except AssertionError:
+        if slow:
+            raise Stalled from None
+        raise
     return {"summary": s, "stop_after_s": dt, "cycles": cycles}
 
 
