@@ -237,12 +237,24 @@ class LiveView:
 
     def _poll(self) -> None:
         """Read the counters the view's process reported (non-blocking)."""
+        if getattr(self, "_closed", False):
+            return
+        data = b""
+        while True:  # everything waiting: the newest line is the last one
+            try:
+                chunk = os.read(self._out.fileno(), 1 << 16)
+            except (BlockingIOError, OSError, ValueError):
+                break
+            if not chunk:
+                break
+            data += chunk
+        if data:
+            self._parse(data)
+
+    def _parse(self, data: bytes) -> None:
+        """Take the newest complete counters line of ``data`` (after what was left)."""
         import json
 
-        try:
-            data = os.read(self._out.fileno(), 1 << 16)
-        except (BlockingIOError, OSError, ValueError):
-            return
         buf = self._tail + data
         lines = buf.split(b"\n")
         self._tail = lines[-1]
@@ -264,9 +276,8 @@ class LiveView:
         except Exception:  # noqa: BLE001 - a stuck view must not hang the run's end
             self._kill()
             rest = b""
-        self._tail += rest or b""
-        self._tail += b"\n"
-        self._poll()
+        self._parse((rest or b"") + b"\n")
+        self._closed = True
         return self.stats()
 
     def stats(self) -> dict:

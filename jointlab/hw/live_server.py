@@ -75,16 +75,22 @@ def main(argv: list[str]) -> int:
     done = threading.Event()
 
     def report() -> None:
+        # non-blocking: a parent that reads rarely gets the newest counters, never stalls
+        # this process (a full pipe drops the line)
         while not done.wait(0.05):
             with lock:
                 counts["subscribed"] = bool(js.has_sinks())
-                line = json.dumps(counts)
+                line = (json.dumps(counts) + "\n").encode()
             try:
-                print(line, flush=True)
-            except (OSError, ValueError):
+                os.write(out_fd, line)
+            except BlockingIOError:
+                continue
+            except OSError:
                 return
 
     print(f"port {server.port}", flush=True)
+    out_fd = sys.stdout.fileno()
+    os.set_blocking(out_fd, False)
     threading.Thread(target=report, daemon=True).start()
     stdin = sys.stdin.buffer
     try:
@@ -118,8 +124,9 @@ def main(argv: list[str]) -> int:
         done.set()
         time.sleep(0.05)  # the last messages out
         server.stop()
+        os.set_blocking(out_fd, True)
         with lock:
-            print(json.dumps(counts), flush=True)
+            os.write(out_fd, ("\n" + json.dumps(counts) + "\n").encode())
     return 0
 
 
