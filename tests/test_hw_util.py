@@ -16,12 +16,20 @@ def cli(*args: str) -> list[str]:
     return [sys.executable, "-m", "jointlab.cli", *args]
 
 
+#: ``run_case(..., realtime=LOCKSTEP)``: the loop on the lockstep clock
+LOCKSTEP = {"lockstep": True}
+
+
 def start_server(plant: str = "hydraulic-paper", key_file=None,
                  watchdog_ms: float | None = None, port: int = 0,
-                 sensing: str | None = None) -> tuple[subprocess.Popen, int]:
+                 sensing: str | None = None, clock: str | None = None
+                 ) -> tuple[subprocess.Popen, int]:
     """A ``jointlab serve-sim`` process on loopback (``port`` 0: a free one); returns
-    (process, port)."""
+    (process, port). clock: ``lockstep`` for tests of the robot path's logic (a busy machine
+    slows them, never breaks them), ``realtime`` (the default) for timing."""
     args = ["serve-sim", "--plant", plant, "--port", str(port)]
+    if clock is not None:
+        args += ["--clock", clock]
     if sensing is not None:
         args += ["--sensing", sensing]
     if watchdog_ms is not None:
@@ -36,6 +44,17 @@ def start_server(plant: str = "hydraulic-paper", key_file=None,
         raise RuntimeError(f"serve-sim did not start: {line!r} {proc.stderr.read()!r}")
     port = int(line.split()[1].rsplit(":", 1)[1])
     return proc, port
+
+
+#: how the safety monitor's stop reasons begin when the machine, not the joint, was late:
+#: on the real-time clock these measure the machine (the lockstep tests cover the logic)
+TIMING_STOPS = ("watchdog", "sensor time jumped", "round trip", "the joint reports its safe "
+                "stop")
+
+
+def timing_stop(reason: str | None) -> bool:
+    """Whether a stop reason is one of the machine's timing (``TIMING_STOPS``)."""
+    return bool(reason) and str(reason).startswith(TIMING_STOPS)
 
 
 def stop_server(proc: subprocess.Popen) -> dict:

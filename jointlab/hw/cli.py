@@ -34,11 +34,13 @@ def cmd_serve_sim(args: argparse.Namespace) -> int:
                                 "comes from jointlab run --robot ... --live)")
         scenarios = limb_scenarios(args.robot, args.actuators, args.experiment, args.set)
         serve_limb(scenarios, args.host, args.port, load_key(args.key_file), args.duration,
-                   watchdog_s=args.watchdog_ms * 1e-3, name=args.robot)
+                   watchdog_s=args.watchdog_ms * 1e-3, name=args.robot,
+                   lockstep=args.clock == "lockstep")
         return 0
     serve_sim(args.plant, args.host, args.port, load_key(args.key_file), args.duration,
               watchdog_s=args.watchdog_ms * 1e-3, live=args.live,
-              live_allow_remote=args.live_allow_remote, sensing=args.sensing)
+              live_allow_remote=args.live_allow_remote, sensing=args.sensing,
+              lockstep=args.clock == "lockstep")
     return 0
 
 
@@ -79,8 +81,10 @@ def limb_scenarios(robot: str, actuators: str | None, experiment: str | None,
 def cmd_log_export(args: argparse.Namespace) -> int:
     from jointlab.files import check_input, check_output_file
     from jointlab.hw.mcap_log import export_csv
+    from jointlab.log import check_csv_name
 
     check_input(args.file, "log file")
+    check_csv_name(args.csv, "--csv")
     check_output_file(args.csv, "--csv", inputs=[args.file])  # never over its input
     path, info = export_csv(args.file, args.csv)
     note = "" if info["complete"] else " (file was cut off: read up to its last complete chunk)"
@@ -141,6 +145,10 @@ def add_parser(sub) -> None:
     p.add_argument("--watchdog-ms", type=millis, default=20.0,
                    help="the joint's own watchdog: safe stop after this long without a "
                         "command [ms] (default 20; allowed [1, 60000])")
+    p.add_argument("--clock", choices=("realtime", "lockstep"), default="realtime",
+                   help="realtime (default: the plant steps with the wall clock, for timing "
+                        "work) or lockstep (one plant period per command: a slow machine "
+                        "slows the run, never breaks it; for tests, examples and CI)")
     add_live_arguments(p, "the simulated joint's state (>= 100 Hz)")
     p.add_argument("--sensing", choices=SENSING_CHOICES, default="realistic",
                    help="the simulated joint's sensors: realistic (the plant record's "

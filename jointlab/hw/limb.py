@@ -18,6 +18,7 @@ Sessions, sequence numbers, CRC, HMAC and the one-owner rule are the single join
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -27,6 +28,7 @@ import numpy as np
 
 from jointlab.errors import JointlabError, check_range
 from jointlab.hw.driver import InProcessDriver
+from jointlab.hw.identity import NO_MODEL, JointIdentity, check_offer, identity_of
 from jointlab.hw.protocol import (
     ARM,
     CONTACT_FIELDS,
@@ -117,6 +119,17 @@ def contact_of(disturbance: Any) -> np.ndarray:
                            np.asarray(disturbance.last_point, float)])
 
 
+def limb_identity(plants: Sequence[Any]) -> JointIdentity:
+    """The identity a limb server offers: its first scenario's plant's, with the model
+    digest only where every scenario's plant has the same model (else ``NO_MODEL``: the
+    client's case names its scenario only later, in its ``LRESET``)."""
+    ids = [identity_of(p) for p in plants]
+    first = ids[0]
+    if any(i.model != first.model for i in ids):
+        return dataclasses.replace(first, model=NO_MODEL)
+    return first
+
+
 class LimbServer(JointServer):
     """``JointServer`` for a limb of ``scenarios[0].plant.n`` joints (every scenario's plant
     drives the same joints); see the module docstring."""
@@ -124,7 +137,7 @@ class LimbServer(JointServer):
     def __init__(self, scenarios: Sequence[Scenario], host: str = "127.0.0.1", port: int = 0,
                  key: bytes | None = None, watchdog_ticks: int = 20,
                  max_catch_up: int = 1000, max_reads: int = 64, verify_budget: int = 16,
-                 log: TextIO | None = None) -> None:
+                 log: TextIO | None = None, lockstep: bool = False) -> None:
         if not scenarios:
             raise JointlabError("a limb server needs at least one scenario")
         joints = tuple(scenarios[0].plant.joints)
@@ -138,12 +151,13 @@ class LimbServer(JointServer):
         self.scenario = self.scenarios[0]
         self.n = len(joints)
         super().__init__(self.scenario.plant, host, port, key, watchdog_ticks, max_catch_up,
-                         max_reads, verify_budget, log)
+                         max_reads, verify_budget, log, lockstep)
         self.filter = PacketFilter((LCMD, STOP, LRESET, ARM, HELLO), key, pass_nonfinite=True,
                                    open_types=(HELLO, LRESET, ARM), joints=self.n)
         self.enc = Encoder(key, payload=self.filter.payload)
         self.max_packet = max_packet(self.filter.payload)
         self.contact = no_contact()
+        self.identity = limb_identity([s.plant for s in self.scenarios])
 
     def _initial_reset(self) -> None:
         self.plant.reset()
@@ -198,8 +212,8 @@ class LimbServer(JointServer):
         import time
 
         slot = int(time.monotonic() // COOKIE_SLOT_S)
-        self._reply(LCHALLENGE, (self._offer(addr, pkt.session, slot), self.n), addr,
-                    pkt.session)
+        self._reply(LCHALLENGE, (self._offer(addr, pkt.session, slot), self.n,
+                                 *self.identity.packed()), addr, pkt.session)
 
 
 class LimbUdpDriver(UdpDriver):
@@ -210,8 +224,8 @@ class LimbUdpDriver(UdpDriver):
 
     def __init__(self, host: str, port: int, joints: Sequence[str], key: bytes | None = None,
                  faults=None, period_s: float = 1e-3, take_over: bool = False,
-                 case: int = 0) -> None:
-        super().__init__(host, port, key, faults, period_s, "per joint", take_over)
+                 case: int = 0, identity: JointIdentity | None = None) -> None:
+        super().__init__(host, port, key, faults, period_s, "per joint", take_over, identity)
         self.joints = tuple(joints)
         self.n_joints = len(self.joints)
         self.case = int(check_range("case", case, 0, 2**31))
@@ -236,6 +250,9 @@ class LimbUdpDriver(UdpDriver):
             raise JointlabError(f"the joint server at {self._where()} serves "
                                 f"{int(pkt.values[1])} joints; this run drives "
                                 f"{self.n_joints} ({', '.join(self.joints)})")
+        if self.identity is not None:
+            self.model_note = check_offer(self.identity, pkt.values[2], pkt.values[3],
+                                          pkt.values[4], self._where())
 
     def _acked(self, pkt: Packet) -> int:
         return int(pkt.values[4 * self.n_joints + 1])
@@ -266,6 +283,7 @@ class LimbUdpDriver(UdpDriver):
 
     def write(self, u) -> None:
         u = checked_commands(u, self.n_joints)
+        self._last_cmd = u
         self._send(self.enc.encode(LCMD, (*u.tolist(), self.last_seq)))
 
     def stats(self) -> dict:
@@ -309,7 +327,8 @@ def limb_driver(url: str, case: Any, index: int, key: bytes | None, faults=None,
         return LimbInProcessDriver(case.plant, case.disturbance)
     host, port = parse_udp_url(url)
     return LimbUdpDriver(host, port, case.plant.joints, key, faults,
-                         period_s=case.plant.dt, take_over=take_over, case=index)
+                         period_s=case.plant.dt, take_over=take_over, case=index,
+                         identity=identity_of(case.plant))
 
 
 def _field(i: int, n: int) -> str:
@@ -356,11 +375,12 @@ class LimbInProcessDriver(InProcessDriver):
 
     def write(self, u) -> None:
         self._u = checked_commands(u, self.n_joints)  # type: ignore[assignment]
+        self._cmd_new = True
 
 
 def serve_limb(scenarios: Sequence[Scenario], host: str = "127.0.0.1", port: int = 0,
                key: bytes | None = None, duration_s: float | None = None, out=None,
-               watchdog_s: float = 0.02, name: str = "limb") -> dict:
+               watchdog_s: float = 0.02, name: str = "limb", lockstep: bool = False) -> dict:
     """``jointlab serve-sim --robot``: print ``listening udp://HOST:PORT``, serve the limb,
     print the stats as one JSON line at the end."""
     import json
@@ -371,10 +391,11 @@ def serve_limb(scenarios: Sequence[Scenario], host: str = "127.0.0.1", port: int
     check_range("watchdog_s", watchdog_s, plant.dt, 60.0)
     server = LimbServer(scenarios, host, port, key,
                         watchdog_ticks=max(1, int(round(watchdog_s / plant.dt))),
-                        log=sys.stderr)
+                        log=sys.stderr, lockstep=lockstep)
     try:
         h, p = server.address
         print(f"listening udp://{h}:{p} robot={name} joints={server.n} "
+              f"clock={'lockstep' if lockstep else 'realtime'} "
               f"scenarios={','.join(s.label for s in scenarios)} "
               f"auth={'hmac-sha256' if key else 'none'} protocol={VERSION}", file=out,
               flush=True)

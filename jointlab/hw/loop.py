@@ -21,6 +21,7 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -42,7 +43,12 @@ class LoopConfig:
     deadline after the driver's first measurement [s]; switch_interval_s: the interpreter's
     thread switch interval during the run [s]; rt_priority: SCHED_FIFO priority of the
     loop's thread (1..99; 0: the normal policy); cpus: CPUs to pin it to (empty: any);
-    lock_memory: mlockall the process for the run (no page faults in a cycle)."""
+    lock_memory: mlockall the process for the run (no page faults in a cycle); lockstep:
+    the simulated joint's lockstep clock (``jointlab.hw.driver``: its plant advances one
+    period per command): at most real time, but no skipped cycles (a late cycle moves the
+    deadlines on), each cycle waits up to ``lockstep_wait_s`` [s] for the measurement that
+    answers the last command, so a slow machine slows the run and never breaks it (for the
+    robot path's logic, tests and CI; timing work needs the real-time clock)."""
 
     period_s: float = 1e-3
     spin_s: float = 5e-5
@@ -53,8 +59,15 @@ class LoopConfig:
     rt_priority: int = 0
     cpus: tuple[int, ...] = ()
     lock_memory: bool = False
+    lockstep: bool = False
+    lockstep_wait_s: float = 5.0
+    #: how long the handshake waits for the joint's answer [s] (a loaded machine starts a
+    #: joint server's process slowly)
+    start_timeout_s: float = 5.0
 
     def __post_init__(self) -> None:
+        check_range("lockstep_wait_s", self.lockstep_wait_s, 1e-3, 60.0)
+        check_range("start_timeout_s", self.start_timeout_s, 1e-3, 600.0)
         check_range("period_s", self.period_s, 1e-5, 1.0)
         check_range("spin_s", self.spin_s, 0.0, self.period_s)
         check_range("read_wait_s", self.read_wait_s, 0.0, self.period_s)
@@ -196,13 +209,16 @@ class LoopResult:
 def run_loop(driver: Driver, monitor: SafetyMonitor, reference, duration: float,
              x0: Start | None = None, config: LoopConfig | None = None,
              logger=None, stop_after_stop_s: float = 0.05,
-             signals: StopSignals | None = None) -> LoopResult:
+             signals: StopSignals | None = None,
+             on_start: Callable[[], None] | None = None) -> LoopResult:
     """Run ``monitor`` (controller + safety) on ``driver`` for ``duration`` [s].
 
     reference: object with ``sample(t_array) -> Reference`` (sampled once, before the run);
     x0: the simulated joint's start state (real joints ignore it); logger: an
     ``McapLogWriter`` (or None); signals: a ``StopSignals`` whose signal stops the joint at
-    the next cycle. After a safety stop the loop keeps re-sending the stop for
+    the next cycle; on_start: called once the joint answered the handshake, before the first
+    cycle (a robot run publishes its log there: a refused run leaves the old one). After a
+    safety stop the loop keeps re-sending the stop for
     ``stop_after_stop_s`` [s] and ends. The driver is stopped at the end in every case.
     The log has one row per executed cycle (columns ``mcap_log.FIELDS``); a row without a
     new measurement repeats the last one with fresh = 0; while stopped u and tau_des are NaN.
@@ -253,20 +269,36 @@ def run_loop(driver: Driver, monitor: SafetyMonitor, reference, duration: float,
         gc.disable()
     k = 0
     try:
-        t_first = driver.start(x0)
+        d: Driver | None = driver
+        while cfg.lockstep and d is not None:  # (a wrapper's inner driver too: faults)
+            d.lockstep = True
+            d = getattr(d, "inner", None)
+        t_first = driver.start(x0, timeout_s=cfg.start_timeout_s)
+        if on_start is not None:
+            on_start()
         monitor.rearm()  # after the handshake: the watchdog counts from the first measurement
+        if cfg.lockstep:
+            monitor.lockstep(cfg.lockstep_wait_s)
         sys.setswitchinterval(cfg.switch_interval_s)
         t0 = t_first + cfg.phase_s
+        read_wait = cfg.lockstep_wait_s if cfg.lockstep else cfg.read_wait_s
         while k < n:
-            deadline = t0 + k * T
-            wake = wait_until(deadline, cfg.spin_s)
+            if cfg.lockstep:  # at most real time; late: no cycle skipped, the clock moved on
+                now = time.perf_counter()
+                if now > t0 + k * T:
+                    t0 = now - k * T
+                deadline = t0 + k * T
+                wake = wait_until(deadline, cfg.spin_s) if deadline > now else now
+            else:
+                deadline = t0 + k * T
+                wake = wait_until(deadline, cfg.spin_s)
             meas = None
             if signals is not None and signals.signum is not None and not monitor.stopped:
                 monitor.trip(signals.reason, k)
             applied = nan
             held = None
             try:
-                meas = driver.read(cfg.read_wait_s)
+                meas = driver.read(read_wait)
                 held = driver.held_command()  # what drove the joint to this measurement
                 applied = nan if held is None else (float(held) if nj == 1 else held)
                 cmd = monitor.cycle(k, meas, refs[k])
@@ -295,6 +327,9 @@ def run_loop(driver: Driver, monitor: SafetyMonitor, reference, duration: float,
                     push(tuple(lrow[:n_pushed].tolist()))
                 if stop_k is not None and (k - stop_k) * T >= stop_after_stop_s:
                     break
+                if cfg.lockstep:
+                    k += 1
+                    continue
                 k, over, skip = next_cycle(k, time.perf_counter(), t0, T, n)
                 overruns += over
                 skipped += skip
@@ -311,6 +346,9 @@ def run_loop(driver: Driver, monitor: SafetyMonitor, reference, duration: float,
                 push(row)
             if stop_k is not None and (k - stop_k) * T >= stop_after_stop_s:
                 break
+            if cfg.lockstep:
+                k += 1
+                continue
             k, over, skip = next_cycle(k, time.perf_counter(), t0, T, n)
             overruns += over
             skipped += skip

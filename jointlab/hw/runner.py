@@ -28,10 +28,11 @@ import json
 import signal
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from jointlab.errors import JointlabError, check_range, json_safe
+from jointlab.files import check_output_file, is_input, shown_path, write_text
 from jointlab.hw.driver import Driver, InProcessDriver
 from jointlab.hw.limb import is_limb, limb_driver, sim_columns, warm_up
 from jointlab.hw.limb_safety import LimbLimits, LimbSafetyMonitor, limb_limits
@@ -74,9 +75,12 @@ def make_driver(url: str, case, key_file=None, faults=None, take_over: bool = Fa
         return mod.driver_for(url, case)
     if is_limb(case.plant):
         return limb_driver(url, case, index, load_key(key_file), faults, take_over)
+    from jointlab.hw.identity import identity_of
+
     host, port = parse_udp_url(url)
     return UdpDriver(host, port, load_key(key_file), faults=faults,
-                     command_name=case.plant.command_name, take_over=take_over)
+                     command_name=case.plant.command_name, take_over=take_over,
+                     identity=identity_of(case.plant))
 
 
 def plant_joints(plant) -> tuple[str, ...]:
@@ -108,7 +112,8 @@ def run_case(case, driver: Driver, duration: float | None = None,
              limits: SafetyLimits | LimbLimits | None = None, mcap_path: str | Path | None = None,
              config: LoopConfig | None = None, meta: dict | None = None,
              controller=None, realtime: dict | None = None,
-             signals: StopSignals | None = None, sinks: Sequence = ()) -> LoopResult:
+             signals: StopSignals | None = None, sinks: Sequence = (),
+             on_start: Callable[[], None] | None = None) -> LoopResult:
     """Run one experiment case's controller and reference against ``driver``.
 
     duration [s] defaults to the case's; limits default to ``SafetyLimits.for_plant``;
@@ -119,10 +124,13 @@ def run_case(case, driver: Driver, duration: float | None = None,
     is closed, are raised again for the caller's own handlers (by default: the process ends).
     sinks: more receivers of the loop's rows (``jointlab.live``: a ``LiveView``, ``Progress``);
     each one's ``begin`` is called first (with the log's start time, so their stamps agree).
+    The log is published (renamed to ``mcap_path``) once the joint answered the handshake,
+    then ``on_start`` is called: a run refused there leaves the previous log as it was.
     """
     dur = case.duration if duration is None else check_range("duration", duration, 0.0, 1e6,
                                                              lo_open=True)
     period = case.control_period or case.plant.dt
+    check_cycles(dur, period)
     cfg = config or LoopConfig(period_s=period, **(realtime or {}))
     lim = limits or default_limits(case.plant)
     ctrl = controller or case.controller
@@ -142,7 +150,7 @@ def run_case(case, driver: Driver, duration: float | None = None,
                                                    "control_period_s": cfg.period_s,
                                                    **plant_meta(case.plant),
                                                    **(meta or {})},
-                                       joints=plant_joints(case.plant))
+                                       joints=plant_joints(case.plant), publish_now=False)
                 if getattr(driver, "take_over", False):
                     logger.event(0.0, "take-over: this run took the joint over from any "
                                       "controller that held it")
@@ -150,8 +158,21 @@ def run_case(case, driver: Driver, duration: float | None = None,
             for s in sinks:
                 s.begin(case.label, dur, start_ns)
             rows = Tee(*(x for x in (logger, *sinks) if x is not None)) if sinks else logger
+            log_ = logger
+
+            def started() -> None:
+                if log_ is not None:
+                    log_.publish()
+                note = getattr(driver, "model_note", None)
+                if note:
+                    print(f"jointlab: {note}", file=sys.stderr)
+                    if log_ is not None:
+                        log_.event(0.0, note)
+                if on_start is not None:
+                    on_start()
+
             res = run_loop(driver, monitor, case.reference, dur, case.x0, cfg, rows,
-                           signals=sig)
+                           signals=sig, on_start=started)
         finally:
             if logger is not None:
                 stats = logger.close()
@@ -169,6 +190,25 @@ def run_case(case, driver: Driver, duration: float | None = None,
     return res
 
 
+def check_cycles(duration: float, period: float) -> int:
+    """The cycles of a case of ``duration`` [s] at ``period`` [s]; JointlabError beyond
+    ``MAX_STEPS`` (the loop holds every cycle's row and reference in memory)."""
+    from jointlab.simulate import MAX_STEPS
+
+    n = int(round(duration / period))
+    if n > MAX_STEPS:
+        raise JointlabError(f"--duration {duration:g} s is {n} cycles of {period:g} s; a robot "
+                            f"run's case is limited to {MAX_STEPS} cycles "
+                            f"({MAX_STEPS * period:g} s)")
+    return n
+
+
+def log_paths(out_dir: Path, experiment: str, label: str) -> tuple[Path, Path]:
+    """A case's MCAP log and stop report: ``NAME_LABEL.mcap``, ``NAME_LABEL.stop.json``."""
+    mcap = out_dir / f"{experiment}_{label}.mcap"
+    return mcap, mcap.with_suffix(".stop.json")
+
+
 def run_on_robot(args, sets: dict) -> int:
     """The CLI entry: see the module docstring. Runs the experiment's cases one after the
     other (each from its own start state), stops at the first safety stop, and computes the
@@ -178,10 +218,25 @@ def run_on_robot(args, sets: dict) -> int:
     built = experiments.build_cases(args.name, sets)
     exp, cases = built.experiment, built.cases
     out_dir = Path(args.out) if getattr(args, "out", None) else Path.cwd()
+    told = [bool(getattr(args, "out", None))]
+
+    def tell_where() -> None:  # once the joint answered: an error before it stays one line
+        if not told[0]:
+            told[0] = True
+            print(f"jointlab: writing the run's logs in {shown_path(out_dir)} (--out DIR "
+                  f"to choose)", file=sys.stderr)
+    for case in cases:  # too long, a folder or an input there: before the joint moves
+        dur = getattr(args, "duration", None)
+        check_cycles(case.duration if dur is None else
+                     check_range("--duration", dur, 0.0, 1e6, lo_open=True),
+                     case.control_period or case.plant.dt)
+        for path in log_paths(out_dir, exp.name, case.label):
+            check_output_file(path, "--out")
     priority: int = getattr(args, "rt_priority", 0)
     cpus: tuple[int, ...] = tuple(getattr(args, "cpu", ()))
     rt = {"rt_priority": priority, "cpus": cpus,
-          "lock_memory": bool(getattr(args, "lock_memory", False))}
+          "lock_memory": bool(getattr(args, "lock_memory", False)),
+          "lockstep": getattr(args, "clock", None) == "lockstep"}
     realtime_check(priority, cpus)  # before the first case connects
     take_over = bool(getattr(args, "take_over", False))
     max_latency_ms = getattr(args, "max_latency_ms", None)
@@ -192,7 +247,7 @@ def run_on_robot(args, sets: dict) -> int:
                                          period) as sinks:
         try:
             for i, case in enumerate(cases):
-                mcap_path = out_dir / f"{exp.name}_{case.label}.mcap"
+                mcap_path, report = log_paths(out_dir, exp.name, case.label)
                 # only the first case takes over: the later ones follow this run's own
                 driver = make_driver(args.robot, case, getattr(args, "key_file", None),
                                      take_over=take_over and i == 0, index=i)
@@ -200,8 +255,12 @@ def run_on_robot(args, sets: dict) -> int:
                 res = run_case(case, driver, getattr(args, "duration", None), limits=lim,
                                mcap_path=mcap_path,
                                meta={"experiment": exp.name, "robot": args.robot},
-                               realtime=rt, signals=sig, sinks=sinks)
+                               realtime=rt, signals=sig, sinks=sinks, on_start=tell_where)
                 per_case.append({"case": case.label, "mcap": str(mcap_path), **res.summary()})
+                if not res.stopped and not is_input(report):
+                    # the new log replaced the one the old report told of
+                    with contextlib.suppress(FileNotFoundError):
+                        report.unlink()
                 logs[case.label] = res.log
                 if res.stopped or sig.signum is not None:
                     break
@@ -224,9 +283,9 @@ def run_on_robot(args, sets: dict) -> int:
     if live:
         out["live"] = live[0]
     if res.stopped:
-        report = mcap_path.with_suffix(".stop.json")
-        report.write_text(json.dumps(json_safe({**out, "last_cycles": res.safety["last_cycles"]}),
-                                     indent=1, default=str))
+        write_text(report, json.dumps(json_safe({**out, "last_cycles":
+                                                 res.safety["last_cycles"]}),
+                                      indent=1, default=str))
         out["stop_report"] = str(report)
     try:
         if getattr(args, "json", False):

@@ -14,15 +14,18 @@ the next session.
 
 Sessions (``jointlab.hw.protocol``): a controller sends ``HELLO``, the server answers with a
 session id (``CHALLENGE``) that it derives from a secret drawn at its start, and the
-controller opens the session with a ``RESET`` / ``ARM`` naming that id. Only packets of the
-open session are acted on, so nothing recorded in an earlier session or before a restart is
-ever applied. One controller owns the joint: while its session is live (not stopped), a
-second controller's ``RESET`` / ``ARM`` is refused (``END`` with ``END_BUSY``) and the owner
-keeps running, unless it asks to take over (``F_TAKEOVER``): then the old owner gets ``END``
-(``END_TAKEN_OVER``) and the takeover is printed and counted. The owner's own address
-opening again replaces its session (a client that asked afresh because its first
-measurement was slow). Opening a session voids every offer made before, so a client whose
-offer went void meanwhile gets no answer to its ``RESET`` / ``ARM`` and asks again.
+controller opens the session with a ``RESET`` / ``ARM`` naming that id. The ``CHALLENGE``
+also tells what the joint is (``jointlab.hw.identity``: family, command unit, joints, model
+digest), so that a controller built for another joint refuses it before arming it. Only
+packets of the open session are acted on, so nothing recorded in an earlier session or
+before a restart is ever applied. One controller owns the joint: while its session is live
+(not stopped), a second controller's ``RESET`` / ``ARM`` is refused (``END`` with
+``END_BUSY``) and the owner keeps running, unless it asks to take over (``F_TAKEOVER``):
+then the old owner gets ``END`` (``END_TAKEN_OVER``) and the takeover is printed and
+counted. The owner's own address opening again replaces its session (a client that asked
+afresh because its first measurement was slow). Opening a session voids every offer made
+before, so a client whose offer went void meanwhile gets no answer to its ``RESET`` /
+``ARM`` and asks again.
 
 Availability: the owner's packets arrive on a socket of their own (one connected to the
 owner's address on the same port, where the system allows it: Linux's SO_REUSEPORT), read
@@ -45,15 +48,18 @@ import ipaddress
 import json
 import math
 import secrets
+import select
 import signal
 import socket
 import struct
 import sys
+import threading
 import time
 from collections import OrderedDict
 from typing import Any, TextIO
 
 from jointlab.errors import JointlabError, check_range
+from jointlab.hw.identity import identity_of
 from jointlab.hw.loop import wait_until
 from jointlab.hw.protocol import (
     ARM,
@@ -92,6 +98,13 @@ COOKIE_SLOT_S = 1.0
 ENDED_KEPT = 16
 #: copies of END sent to an owner whose session was taken over or shut down
 END_COPIES = 3
+#: the largest start state a RESET may name: |theta| [rad], |theta_dot| [rad/s], |tau| [N m]
+#: (``jointlab.simulate``'s divergence limits)
+START_LIMITS = (1e3, 1e3, 1e7)
+#: the lockstep clock: the last measurement re-sent this often while no command comes [s]
+LOCKSTEP_RESEND_S = 0.005
+#: the lockstep clock's watchdog: the safe stop after this long without a command [s]
+LOCKSTEP_WATCHDOG_S = 5.0
 _ADDR = struct.Struct("<QQ4sHQ")
 
 
@@ -120,7 +133,7 @@ class JointServer:
     def __init__(self, plant: Plant, host: str = "127.0.0.1", port: int = 0,
                  key: bytes | None = None, watchdog_ticks: int = 20,
                  max_catch_up: int = 1000, max_reads: int = 64, verify_budget: int = 16,
-                 log: TextIO | None = None) -> None:
+                 log: TextIO | None = None, lockstep: bool = False) -> None:
         if not 0 <= int(port) <= 65535:
             raise JointlabError(f"--port={port!r} is out of range; allowed [0, 65535]")
         addr = check_bind_address(host, key)
@@ -131,6 +144,19 @@ class JointServer:
         self.max_reads = int(max_reads)
         self.verify_budget = int(verify_budget)
         self.log = log
+        #: the lockstep clock: one plant period per command (``serve``), never by wall time
+        self.lockstep = bool(lockstep)
+        #: the lockstep clock's watchdog [s]: ``LOCKSTEP_WATCHDOG_S``, or the joint's own
+        #: watchdog where that is longer
+        self.lockstep_watchdog_s = max(LOCKSTEP_WATCHDOG_S, self.watchdog_ticks * plant.dt)
+        self.steps_total = 0
+        self._last_meas: Any = None
+        self._running = [False]
+        self._answered = -1
+        #: the lockstep clock: sequence numbers of the MEAS packets sent of the plant's
+        #: present state (its first and any re-sent copy); a command answering one of them
+        #: steps the plant, a late copy of one answering an older state does not
+        self._state_seqs: set[int] = set()
         #: a ``jointlab.live.LiveView`` (or any row sink) the joint's state goes to
         self.live: Any = None
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -191,6 +217,8 @@ class JointServer:
         sensing = getattr(plant, "sensing", None)
         self._sensors = None if sensing is None or sensing.is_ideal else \
             SensorStream(sensing)
+        #: what this joint is, offered in every CHALLENGE (``jointlab.hw.identity``)
+        self.identity = identity_of(plant)
         self._initial_reset()
 
     def _initial_reset(self) -> None:
@@ -252,8 +280,7 @@ class JointServer:
             self._unaccept("stale")
             self._spend(addr)
             return False
-        if pkt.ptype in (RESET, LRESET) and not all(
-                math.isfinite(v) for v in pkt.values[:self.filter.n_floats[pkt.ptype]]):
+        if pkt.ptype in (RESET, LRESET) and not self._start_ok(pkt):
             self._reply(END, (END_BAD_START,), addr, pkt.session)
             return False
         # the owner's own address opening again is the owner (its socket holds that port):
@@ -288,6 +315,15 @@ class JointServer:
         self.last_cmd_tick = self.tick
         return True
 
+    def _start_ok(self, pkt: Packet) -> bool:
+        """A RESET's / LRESET's start state is finite and within ``START_LIMITS`` (theta
+        [rad], theta_dot [rad/s], tau [N m] per joint: beyond them the simulated joint
+        would only send NaN)."""
+        vals = pkt.values[:self.filter.n_floats[pkt.ptype]]
+        n = len(vals) // 3
+        return all(math.isfinite(v) and abs(v) <= START_LIMITS[i // n]
+                   for i, v in enumerate(vals))
+
     # -- what a joint does (a limb server overrides these) ------------------------------
     def _reset_plant(self, pkt: Packet) -> None:
         """Put the plant at the state a RESET names (F_HOLD: holding its weight)."""
@@ -321,7 +357,8 @@ class JointServer:
 
     def _challenge(self, addr, pkt: Packet) -> None:
         slot = int(time.monotonic() // COOKIE_SLOT_S)
-        self._reply(CHALLENGE, (self._offer(addr, pkt.session, slot),), addr, pkt.session)
+        self._reply(CHALLENGE, (self._offer(addr, pkt.session, slot), *self.identity.packed()),
+                    addr, pkt.session)
 
     def _connect_owner(self, addr) -> None:
         """A socket on the server's port connected to the owner: the system hands it the
@@ -392,6 +429,7 @@ class JointServer:
                 self.u = u
                 self.commands_applied += 1
                 self.awaiting_first = False
+                self._answered = int(pkt.values[-1])  # the measurement it was computed from
             self.ack_seq, self.ack_stamp = pkt.seq, pkt.stamp_ns
             self.last_cmd_tick = self.tick
         elif pkt.ptype == STOP:
@@ -459,27 +497,87 @@ class JointServer:
         else:
             self.catch_up_steps += n - 1
             meas = self._advance(u, n)
+            self.steps_total += n
+        self._last_meas = meas
         if self.live is not None:  # O(1): the view's thread publishes
             self.live.push(self._live_row(meas, u))
         if self.peer is None or not self.session:
             return
         pkt = self._meas_packet(meas, u)
+        self._state_seqs = {self.enc.seq}
         try:
             self.sock.sendto(pkt, self.peer)
             self.sent += 1
         except OSError:
             self.send_errors += 1
 
+    def _resend(self) -> None:
+        """The lockstep clock's wait for a command: the last measurement again (its sensor
+        time unchanged, so the client counts no new one), the plant not stepped."""
+        if self.peer is None or not self.session:
+            return
+        meas = self._last_meas
+        if meas is None or self.awaiting_first:
+            meas = self.plant.measure() if self._sensors is None else self._sensors.held
+        u = self.plant.safe_command() if self.stopped else self.u
+        pkt = self._meas_packet(meas, u)
+        if len(self._state_seqs) < 4096:
+            self._state_seqs.add(self.enc.seq)
+        try:
+            self.sock.sendto(pkt, self.peer)
+            self.sent += 1
+        except OSError:
+            self.send_errors += 1
+
+    def _serve_lockstep(self, running: list, duration_s: float | None) -> None:
+        """The lockstep clock: a command answering the plant's present state (one of the
+        MEAS packets sent of it) steps the plant one period and is answered by the new
+        measurement; while none comes, the last one is re-sent every ``LOCKSTEP_RESEND_S``
+        (the client re-sends its command on such a copy: a lost datagram either way costs
+        a few ms, never a period) and, after ``LOCKSTEP_WATCHDOG_S`` without a command, the
+        joint goes to its safe stop."""
+        t0 = time.monotonic()
+        t_sent = t_cmd = t0
+        while running[0]:
+            socks = [self.sock] if self.owner_sock is None else [self.owner_sock, self.sock]
+            select.select(socks, [], [], LOCKSTEP_RESEND_S / 4)
+            before, opened = self.commands_applied, self.sessions_opened
+            stops = self.stops_received
+            self.drain()
+            now = time.monotonic()
+            if self.sessions_opened != opened:
+                self._state_seqs = set()  # the new session's start: RESET's own answer below
+                t_cmd = now
+            if (self.commands_applied != before and (self._answered in self._state_seqs or
+                                                     not self._state_seqs)) or \
+                    (self.stops_received != stops and self.session):
+                # a command answering the present state, or a STOP (a stopped controller
+                # sends one a cycle): one period (a copy of a command re-sent for a lost
+                # answer changes u only)
+                t_cmd = t_sent = now
+                self.step(1)
+            elif now - t_sent >= LOCKSTEP_RESEND_S:
+                if not self.stopped and now - t_cmd > self.lockstep_watchdog_s:
+                    self.watchdog_trips += 1
+                    self._safe_stop()
+                self._resend()
+                t_sent = now
+            if duration_s is not None and now - t0 >= duration_s:
+                break
+
     def serve(self, duration_s: float | None = None, spin_s: float = 5e-5) -> dict:
-        """Run in real time until ``duration_s`` [s], SIGTERM, SIGHUP or SIGINT; returns
-        ``stats()``. At the end the owner of a live session is told (``END_SHUTDOWN``)."""
-        running = [True]
+        """Run until ``duration_s`` [s] (wall time), ``shutdown``, or SIGTERM, SIGHUP or SIGINT
+        (caught in the main thread only): in real time,
+        or on the lockstep clock (``lockstep``); returns ``stats()``. At the end the owner
+        of a live session is told (``END_SHUTDOWN``)."""
+        running = self._running = [True]
 
         def _quit(signum, frame):
             running[0] = False
 
+        main = threading.current_thread() is threading.main_thread()
         old = {s: signal.signal(s, _quit) for s in (signal.SIGTERM, signal.SIGINT,
-                                                    signal.SIGHUP)}
+                                                    signal.SIGHUP)} if main else {}
         dt = self.plant.dt
         gc.collect()
         gc.freeze()
@@ -487,7 +585,9 @@ class JointServer:
         t0 = time.perf_counter()
         done = 0
         try:
-            while running[0]:
+            if self.lockstep:
+                self._serve_lockstep(running, duration_s)
+            while running[0] and not self.lockstep:
                 due = done + 1
                 wait_until(t0 + due * dt, spin_s)
                 self.drain()
@@ -508,10 +608,16 @@ class JointServer:
                 signal.signal(s, h)
         return self.stats()
 
+    def shutdown(self) -> None:
+        """End ``serve`` (from another thread) at its next period."""
+        self._running[0] = False
+
     def stats(self) -> dict:
         """Counters: packets (received, accepted, drops by reason), commands applied, ...;
         catch_up_steps: plant periods stepped late, in a burst, because the server itself
-        fell behind real time (0 on a machine that keeps up); max_lag_s: the most a period
+        fell behind real time (0 on a machine that keeps up), counted like plant_steps
+        (every period stepped since the server started; session_plant_steps: this
+        session's); max_lag_s: the most a period
         started late [s]; takeovers, refused (handshakes refused: joint in use), sessions."""
         return {"packets": dict(self.filter.counts), "dropped": self.filter.dropped(),
                 "commands_applied": self.commands_applied, "resets": self.resets,
@@ -520,7 +626,9 @@ class JointServer:
                 "ends_sent": self.ends_sent,
                 "watchdog_trips": self.watchdog_trips, "nonfinite_stops": self.nonfinite_stops,
                 "measurements_sent": self.sent, "send_errors": self.send_errors,
-                "plant_steps": self.steps, "catch_up_steps": self.catch_up_steps,
+                "plant_steps": self.steps_total, "session_plant_steps": self.steps,
+                "catch_up_steps": self.catch_up_steps,
+                "clock": "lockstep" if self.lockstep else "realtime",
                 "max_lag_s": self.max_lag_s, "stopped": self.stopped}
 
     def close(self) -> None:
@@ -532,19 +640,20 @@ class JointServer:
 def serve_sim(plant_name: str, host: str = "127.0.0.1", port: int = 0,
               key: bytes | None = None, duration_s: float | None = None,
               out=sys.stdout, watchdog_s: float = 0.02, live: str | None = None,
-              live_allow_remote: bool = False, sensing: str = "realistic") -> dict:
+              live_allow_remote: bool = False, sensing: str = "realistic",
+              lockstep: bool = False) -> dict:
     """``jointlab serve-sim``: build the plant, print ``listening udp://HOST:PORT``, serve,
     print the stats as one JSON line at the end. watchdog_s: safe stop after this long
     without a command [s]; live: ``[HOST:]PORT`` of a Foxglove live view of the joint
     (``jointlab.live``; a non-loopback host needs live_allow_remote); sensing: the simulated
-    sensors, realistic or ideal."""
+    sensors, realistic or ideal; lockstep: one plant period per command (``JointServer``)."""
     from jointlab.plants import make_plant
 
     plant = make_plant(plant_name, sensing=sensing)
     check_range("watchdog_s", watchdog_s, plant.dt, 60.0)
     server = JointServer(plant, host, port, key,
                          watchdog_ticks=max(1, int(round(watchdog_s / plant.dt))),
-                         log=sys.stderr)
+                         log=sys.stderr, lockstep=lockstep)
     try:
         if live is not None:
             from jointlab.live import open_live
@@ -554,6 +663,7 @@ def serve_sim(plant_name: str, host: str = "127.0.0.1", port: int = 0,
             server.live.begin()
         h, p = server.address
         print(f"listening udp://{h}:{p} plant={plant_name} "
+              f"clock={'lockstep' if lockstep else 'realtime'} "
               f"auth={'hmac-sha256' if key else 'none'} protocol={VERSION}", file=out,
               flush=True)
         stats = server.serve(duration_s)

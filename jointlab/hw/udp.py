@@ -27,12 +27,13 @@ import secrets
 import select
 import socket
 import time
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from jointlab.errors import JointlabError
 from jointlab.hw.driver import Driver
+from jointlab.hw.identity import JointIdentity, check_offer
 from jointlab.hw.protocol import (
     ARM,
     CHALLENGE,
@@ -88,14 +89,17 @@ class UdpDriver(Driver):
     """A joint served over UDP (``jointlab serve-sim`` or a robot's joint server).
 
     take_over: open the session even if another controller's session is live (that
-    controller is stopped, told why); faults: optional ``jointlab.hw.faults.PacketFaults``
-    applied to the received datagrams (delays, reordering, garbage), for tests; off by
-    default.
+    controller is stopped, told why); identity: what the joint must be
+    (``jointlab.hw.identity.identity_of`` of the plant the run was built for): a joint that
+    offers another is refused before it is armed (None: not checked); faults: optional
+    ``jointlab.hw.faults.PacketFaults`` applied to the received datagrams (delays,
+    reordering, garbage), for tests; off by default.
     """
 
     def __init__(self, host: str, port: int, key: bytes | None = None,
                  faults: PacketFaults | None = None, period_s: float = 1e-3,
-                 command_name: str = "u", take_over: bool = False) -> None:
+                 command_name: str = "u", take_over: bool = False,
+                 identity: JointIdentity | None = None) -> None:
         try:
             infos = socket.getaddrinfo(host, port, socket.AF_INET, socket.SOCK_DGRAM)
         except socket.gaierror as e:
@@ -107,6 +111,12 @@ class UdpDriver(Driver):
         self.period_s = float(period_s)
         self.command_name = command_name
         self.take_over = bool(take_over)
+        self.identity = identity
+        #: the handshake's note on a joint simulating another model (``check_offer``)
+        self.model_note: str | None = None
+        self._last_cmd: Any = None
+        self._stopping = False
+        self.commands_resent = 0  # the lockstep clock: commands sent again for a lost one
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
@@ -202,7 +212,11 @@ class UdpDriver(Driver):
                                (F_HOLD if hold else 0) | (F_TAKEOVER if self.take_over else 0))
 
     def _check_offer(self, pkt: Packet) -> None:
-        """Raise JointlabError if the joint's offer does not fit this driver."""
+        """Raise JointlabError if the joint's offer does not fit this driver: with an
+        ``identity``, another family, command unit, joints or model (``check_offer``)."""
+        if self.identity is not None:
+            self.model_note = check_offer(self.identity, pkt.values[1], pkt.values[2],
+                                          pkt.values[3], self._where())
 
     def _acked(self, pkt: Packet) -> int:
         """The sequence number of the last command a measurement acknowledges."""
@@ -275,32 +289,41 @@ class UdpDriver(Driver):
                             f"jointlab protocol version {VERSION}?)")
 
     def read(self, wait_s: float = 0.0) -> JointState | None:
-        pkt = self._drain()
-        if pkt is None and wait_s > 0:
-            t_end = time.perf_counter() + wait_s
-            while pkt is None:
-                left = t_end - time.perf_counter()
-                if left <= 0:
-                    break
-                select.select([self.sock], [], [], left)
-                pkt = self._drain()
-        if pkt is None or pkt.ptype not in (MEAS, LMEAS):
-            first, self._pending = self._pending, None
-            return first
-        if self._sensor_time(pkt) == self.meas_time_s:
+        # the start's measurement, not yet read: returned at once unless a newer one came
+        wait = 0.0 if self._pending is not None else wait_s
+        t_end = time.perf_counter() + wait
+        while True:
+            pkt = self._drain()
             # the same sensor time again (a reset joint re-sends its start state until its
-            # first command arrives): no new measurement
-            first, self._pending = self._pending, None
-            return first
-        self._pending = None
-        return self._take(pkt)
+            # first command arrives; a lockstep joint its last one): no new measurement
+            if pkt is not None and pkt.ptype in (MEAS, LMEAS):
+                if self._sensor_time(pkt) != self.meas_time_s:
+                    self._pending = None
+                    return self._take(pkt)
+                if self.lockstep and self._pending is None and \
+                        (self._stopping or self._last_cmd is not None):
+                    # a lockstep joint re-sent the state it waits in: our command (or its
+                    # answer) was lost; send it again (the joint steps once per state)
+                    self.commands_resent += 1
+                    if self._stopping:
+                        self.stop()
+                    else:
+                        self.write(self._last_cmd)
+            left = t_end - time.perf_counter()
+            if left <= 0 or self.ended is not None:  # (the session ended: no more to come)
+                break
+            select.select([self.sock], [], [], left)
+        first, self._pending = self._pending, None
+        return first
 
     def write(self, u: float) -> None:
         if not math.isfinite(u):
             raise JointlabError(f"command u={u!r} is not finite")  # the monitor stops first
+        self._last_cmd = u
         self._send(self.enc.encode(CMD, (float(u), self.last_seq)))
 
     def stop(self) -> None:
+        self._stopping = True  # (latched: what a lockstep joint's re-sent state asks again)
         self._send(self.enc.encode(STOP))
 
     def joint_stopped(self) -> bool:
@@ -320,7 +343,9 @@ class UdpDriver(Driver):
     def stats(self) -> dict:
         rtt = np.asarray(self._rtt)
         out = {"packets": dict(self.filter.counts), "dropped": self.filter.dropped(),
-               "sent": self.sent, "send_errors": self.send_errors, "session_ended":
+               "sent": self.sent, "send_errors": self.send_errors,
+               "model_note": self.model_note, "commands_resent": self.commands_resent,
+               "session_ended":
                None if self.ended is None else END_TEXT.get(self.ended, str(self.ended))}
         if rtt.size:
             out["round_trip"] = {"p50_s": float(np.percentile(rtt, 50)),
