@@ -111,19 +111,9 @@ class ChainModel:
         return np.asarray(oMf.rotation @ np.asarray(offset, float) + oMf.translation)
 
     def jacobian(self, link: str, offset: np.ndarray, theta: np.ndarray) -> np.ndarray:
-        """The 3 x n linear Jacobian [m/rad] of that point, world axes (d point / d theta)."""
-        fid = self._frame(link)
-        q = self._q(theta)
-        pin.computeJointJacobians(self.model, self.data, q)
-        pin.framesForwardKinematics(self.model, self.data, q)
-        # (6, nv); Pinocchio hands a one-dof model's as a vector
-        J = np.asarray(pin.getFrameJacobian(self.model, self.data, fid,
-                                            pin.LOCAL_WORLD_ALIGNED)).reshape(6, self.model.nv)
-        oMf = self.data.oMf[fid]
-        r = oMf.rotation @ np.asarray(offset, float)  # frame origin -> point, world axes
-        Jv, Jw = J[:3], J[3:]
-        Jp = Jv - pin.skew(r) @ Jw  # v_point = v_origin + w x r
-        return np.asarray(Jp)[:, self._iv]
+        """The 3 x n linear Jacobian [m/rad] of that point, world axes (d point / d theta):
+        the first three rows of ``wrench_jacobian``."""
+        return self.wrench_jacobian(link, offset, theta)[:3]
 
     def wrench_jacobian(self, link: str, offset: np.ndarray, theta: np.ndarray
                         ) -> np.ndarray:
