@@ -107,35 +107,49 @@ def test_band_rms_refuses_bad_input():
 
 
 # -- the two-link counterexample ---------------------------------------------------------------
-#: a planar (horizontal) two-link arm, straight, the medium actuator on both joints; each PI
-#: loop just under the gain that brings it to |z| = 0.999 alone at converged sub-steps
-#: (found by bisection at 64 sub-steps: 0.186 and 0.704 of the elbow's PI)
-TWO_LINK = {"l1_m": 0.3, "m1_kg": 2.0, "l2_m": 0.5, "m2_kg": 1.0}
-SCALES = (0.18, 0.68)
+#: a planar (horizontal) two-link arm, straight, the medium actuator on both joints. Found on
+#: the corrected limb physics (the current loop at its 500 Hz at any sub-step, the sub-step
+#: rule's 15 sub-steps for this arm): j2 carries the elbow's PI itself, j1 0.35 of it (0.97 of
+#: the gain that brings j1 alone to |z| = 0.999 at 16 x the rule's sub-steps)
+TWO_LINK = {"l1_m": 0.2, "m1_kg": 1.2, "l2_m": 0.35, "m2_kg": 0.5}
+SCALES = (0.35, 1.0)
 Q0 = np.array([0.0, 0.0])
-#: MuJoCo sub-steps of the counterexample: converged (the plant's rule gives 4, where the
-#: 50-90 Hz loop modes are not: each joint alone reads |z| 1.001 and 1.007 there)
-N_SUB = (64, 256)
+
+
+def _rule_n_sub(desc) -> int:
+    """The limb plant's own sub-step rule for the chain (each case below, welded or not, is
+    integrated at this step and at 4 x and 16 x it)."""
+    return LimbPlant(desc, (MEDIUM, MEDIUM)).n_sub
 
 
 def test_each_joint_alone_is_stable_and_the_chain_is_not():
     desc = osc.two_link(**TWO_LINK)
     loops = tuple(_pi(s) for s in SCALES)
-    chains = []
-    for n in N_SUB:
+    n0 = _rule_n_sub(desc)
+    chains, alones = [], []
+    for n in (n0, 4 * n0):
         alone = osc.joint_poles(desc, (MEDIUM, MEDIUM), loops, Q0, n_sub=n)
         chain = osc.chain_poles(desc, (MEDIUM, MEDIUM), loops, Q0, n_sub=n)
         for p in alone:
             assert p.stable and p.osc_abs < 0.9995
-        assert chain.osc_abs > 1.001 and not chain.stable
-        # the gear-frequency band (the welded loops' modes are 51 and 90 Hz)
+        assert chain.osc_abs > 1.005 and not chain.stable
+        # the loops' band (each joint alone: 75 Hz and 135 Hz)
         assert 30.0 < chain.osc_hz < 100.0
         chains.append(chain.osc_abs)
+        alones.append(max(p.osc_abs for p in alone))
         # the velocity term does not damp this mode
         assert osc.chain_poles(desc, (MEDIUM, MEDIUM), loops, Q0, 3.0, n_sub=n).osc_abs \
             > chain.osc_abs
-    # converged: 4 x finer sub-steps move the pole by less than a tenth of its distance to 1
-    assert abs(chains[0] - chains[1]) < 0.1 * (chains[1] - 1.0)
+    # converged: the verdict is the same at the rule's step and 4 x finer (above); the
+    # rule's step under-reads the chain's growth (first order in h) by less than half the
+    # pole's distance to 1, and 16 x finer moves it by less than a tenth of that
+    fine = osc.chain_poles(desc, (MEDIUM, MEDIUM), loops, Q0, n_sub=16 * n0).osc_abs
+    assert abs(chains[0] - chains[1]) < 0.5 * (chains[0] - 1.0)
+    assert abs(chains[1] - fine) < 0.1 * (chains[1] - 1.0)
+    fine_alone = osc.joint_poles(desc, (MEDIUM, MEDIUM), loops, Q0, n_sub=16 * n0)
+    assert all(p.stable and p.osc_abs < 0.9995 for p in fine_alone)
+    # each joint alone converges at first order too (each 4 x finer step moves it ~4 x less)
+    assert abs(max(p.osc_abs for p in fine_alone) - alones[1]) < 0.35 * abs(alones[1] - alones[0])
     # what a joint sees lies between 1 / (M^-1)_ii and M_ii: the argument that a chain
     # cannot oscillate looks at the rigid links only; the neighbour's motor behind its gear
     # spring is the frequency-dependent load that makes the difference
@@ -156,7 +170,7 @@ def test_the_counterexample_grows_in_simulation_and_the_locked_joint_does_not():
         from jointlab.experiments.limbs_arm import damping_stack
         from jointlab.limbs import control as lc
 
-        plant = LimbPlant(d, a, n_sub=32)
+        plant = LimbPlant(d, a)  # the rule's sub-steps
         ctrl = damping_stack(d, a, 1.0, 0.0, "designed")
         ctrl = lc.LimbController(tuple(replace(c, loop=lp) for c, lp in
                                        zip(ctrl.joints, loops, strict=True)), ctrl.terms)
@@ -221,7 +235,7 @@ def test_the_experiment_sees_the_counterexample_oscillate_and_k_d_not_damp_it():
         "robot": str(data / "chain_oscillation.urdf"),
         "actuators": str(data / "chain_oscillation_actuators.json"),
         "mount_stiffness_nm_per_rad": 0.0, "start_rad": "0,0", "duration_s": 0.9,
-        "n_sub": 32, "linear": 0}, plots=False)
+        "linear": 0}, plots=False)
     m = res.metrics
     assert m["chain_to_locked_oscillation_ratio"] > 3.0
     assert m["oscillation_reduction_ratio"] < 1.0
