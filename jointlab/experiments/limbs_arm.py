@@ -121,6 +121,16 @@ def _band(p: dict) -> tuple[float, float]:
     return lo, hi
 
 
+def damping_n_sub(p: dict, true: Description, robot) -> int:
+    """The sub-steps per period [-] of every arm-active-damping plant, the linear model's
+    too: ``n_sub``, or (0) the whole chain's rule, so that each joint alone (welded: its own
+    rule may take fewer) is integrated at the chain's step; not yet times ``substep_scale``."""
+    if p["n_sub"]:
+        return int(p["n_sub"])
+    return LimbPlant(true, robot.actuators, mass_scale=p["mass_scale"],
+                     payload_kg=p["payload_kg"]).n_sub
+
+
 def _damping_build(p: dict) -> list[Case]:
     robot = robot_of(p)
     q0 = start_angles(robot, p)
@@ -134,7 +144,7 @@ def _damping_build(p: dict) -> list[Case]:
     pulses = [TorqueProfile((0.0, *PULSE_S), (0.0, float(x), 0.0)) for x in tau]
     dur, seed = p["duration_s"], p["seed"]
     opts = {"mass_scale": p["mass_scale"], "payload_kg": p["payload_kg"],
-            "n_sub": p["n_sub"] or None, "substep_scale": p.get("substep_scale", 1)}
+            "n_sub": damping_n_sub(p, true, robot), "substep_scale": p.get("substep_scale", 1)}
     cases = []
     for i, name in enumerate(robot.joints):  # each joint alone, the others welded at q0
         weld = {j: float(q0[k]) for k, j in enumerate(robot.joints) if k != i}
@@ -187,15 +197,16 @@ def _linear(p: dict) -> dict[str, float]:
     true, nominal = _descriptions(p, q0)
     loops = tuple(damping_loop(a, p["gain_scale"], p["gains"]) for a in robot.actuators
                   if isinstance(a, ElectricActuator))  # (the build refused any other)
+    n_sub = damping_n_sub(p, true, robot) * p.get("substep_scale", 1)
     out: dict[str, float] = {}
     for tag, kd in (("chain", 0.0), ("damped", p["k_d"])):
         pc = osc.chain_poles(true, robot.actuators, loops, q0, kd, model_description=nominal,
-                             n_sub=p["n_sub"] or None)
+                             n_sub=n_sub)
         out[f"linear_{tag}_pole_abs"] = pc.osc_abs
         out[f"linear_{tag}_pole_hz"] = pc.osc_hz
         out[f"linear_{tag}_pole_damping_ratio"] = pc.osc_zeta
     alone = osc.joint_poles(true, robot.actuators, loops, q0, 0.0, model_description=nominal,
-                            n_sub=p["n_sub"] or None)
+                            n_sub=n_sub)
     worst = max(alone, key=lambda x: x.osc_abs)
     out["linear_locked_pole_abs"] = worst.osc_abs
     out["linear_locked_pole_hz"] = worst.osc_hz
@@ -287,7 +298,7 @@ register(Experiment(
            "the joint's link alone: tau = pulse_rad_s M_ii(q0) / 0.05 s [rad/s]", 0.0, 10.0),
      Param("duration_s", 1.5, "each run [s]", 0.7, 30.0),
      Param("n_sub", 0, "MuJoCo sub-steps per period of every plant and of the linear model "
-           "(0: the plant's rule; a gear-frequency mode needs more, docs/limbs.md) [-]", 0,
+           "(0: the whole chain's rule, for each joint alone too) [-]", 0,
            1000, kind="int"),
      Param("linear", 1, "also the linearised closed loop's poles (1) or not (0: the claim "
            "on the joints alone then has no metric) [-]", 0, 1, kind="int"),
