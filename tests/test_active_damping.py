@@ -165,12 +165,13 @@ def test_the_counterexample_grows_in_simulation_and_the_locked_joint_does_not():
 
     desc = osc.two_link(**TWO_LINK)
     acts = osc.quiet((MEDIUM, MEDIUM))  # no sensor noise, no Coulomb terms
+    n0 = _rule_n_sub(desc)
 
     def run(d, a, loops, q0):
         from jointlab.experiments.limbs_arm import damping_stack
         from jointlab.limbs import control as lc
 
-        plant = LimbPlant(d, a)  # the rule's sub-steps
+        plant = LimbPlant(d, a, n_sub=n0)  # the chain's rule, welded or not
         ctrl = damping_stack(d, a, 1.0, 0.0, "designed")
         ctrl = lc.LimbController(tuple(replace(c, loop=lp) for c, lp in
                                        zip(ctrl.joints, loops, strict=True)), ctrl.terms)
