@@ -273,8 +273,9 @@ def closed_loop_matrix(description: Description, actuators: tuple[Actuator, ...]
     torque law g_model(q) - k_d theta_dot (k_d [N m s/rad]; the loops' gain scale uses
     ``adaptive_kd`` [N m s/rad], 0: the gains as given); g_model from
     ``model_description``, the limb as the controller knows it (default: ``description``;
-    required when ``description`` has passive joints, e.g. a mounting: the rigid limb). State: the plant's (``_plant_jacobian``), then per
-    joint the loop's integral, last torque and torque rate."""
+    required when ``description`` has passive joints, e.g. a mounting: the rigid limb).
+    State: the plant's (``_plant_jacobian``), then per joint the loop's integral, last
+    torque and torque rate."""
     from jointlab.limbs.chain import LimbPlant
 
     q0 = np.asarray(q0, float)
