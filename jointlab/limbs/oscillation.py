@@ -357,10 +357,17 @@ def joint_poles(description: Description, actuators: tuple[Actuator, ...],
                 loops: tuple[PITorqueLoop, ...], q0: np.ndarray, k_d: float = 0.0,
                 model_description: Description | None = None, **kw) -> list[Poles]:
     """Per joint: the poles of its loop alone, the other joints welded at q0 (and a
-    compliant mounting, if the description has one, kept)."""
+    compliant mounting, if the description has one, kept), each at the whole chain's
+    sub-steps (``n_sub``; None: the chain's rule, which a welded joint's own rule may
+    undercut: the delayed loops' poles converge at first order in the sub-step)."""
+    from jointlab.limbs.chain import LimbPlant
+
     q0 = np.asarray(q0, float)
     names = description.joint_names
     mdesc = description if model_description is None else model_description
+    if kw.get("n_sub") is None:
+        kw["n_sub"] = LimbPlant(description, quiet(actuators, kw.get("coulomb", False)),
+                                dt=loops[0].dt).n_sub
     out = []
     for i in range(len(names)):
         weld = {j: float(q0[k]) for k, j in enumerate(names) if k != i}
