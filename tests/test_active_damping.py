@@ -18,6 +18,7 @@ from jointlab.experiments import build_cases
 from jointlab.limbs import oscillation as osc
 from jointlab.limbs.actuators import ElectricActuator
 from jointlab.limbs.chain import LimbPlant, compile_mujoco
+from jointlab.limbs.urdf import lock_joints
 from jointlab.plants.electric import ElectricJointParams
 
 DT = 1e-3
@@ -158,6 +159,20 @@ def test_each_joint_alone_is_stable_and_the_chain_is_not():
     assert abs(M[0, 1]) > 0.3 * math.sqrt(M[0, 0] * M[1, 1])
 
 
+def test_each_joint_alone_is_integrated_at_the_chains_step_by_default():
+    """A welded joint's own sub-step rule takes fewer (j1 alone: 4, the chain 15), and the
+    delayed loop's poles converge at first order: joint_poles uses the chain's step."""
+    desc = osc.two_link(**TWO_LINK)
+    loops = tuple(_pi(s) for s in SCALES)
+    n0 = _rule_n_sub(desc)
+    assert LimbPlant(lock_joints(desc, {"j2": 0.0}), (MEDIUM,)).n_sub < n0
+    default = osc.joint_poles(desc, (MEDIUM, MEDIUM), loops, Q0)
+    at_rule = osc.joint_poles(desc, (MEDIUM, MEDIUM), loops, Q0, n_sub=n0)
+    assert default == at_rule
+    own = osc.chain_poles(lock_joints(desc, {"j2": 0.0}), (MEDIUM,), loops[:1], Q0[:1])
+    assert own.osc_abs < default[0].osc_abs - 1e-3  # the coarser step over-damps it
+
+
 def test_the_counterexample_grows_in_simulation_and_the_locked_joint_does_not():
     from jointlab.limbs.loop import JointReferences, joint_array, simulate_limb
     from jointlab.signals import StartState
@@ -187,8 +202,6 @@ def test_the_counterexample_grows_in_simulation_and_the_locked_joint_does_not():
     loops = tuple(_pi(s) for s in SCALES)
     early, late = run(desc, acts, loops, Q0)
     assert max(late) > 3.0 * max(early)  # the chain's mode grows
-    from jointlab.limbs.urdf import lock_joints
-
     welded = lock_joints(desc, {"j2": 0.0})
     early1, late1 = run(welded, acts[:1], loops[:1], Q0[:1])
     assert late1[0] < early1[0]  # joint 1 alone rings down
