@@ -273,8 +273,9 @@ def closed_loop_matrix(description: Description, actuators: tuple[Actuator, ...]
     torque law g_model(q) - k_d theta_dot (k_d [N m s/rad]; the loops' gain scale uses
     ``adaptive_kd`` [N m s/rad], 0: the gains as given); g_model from
     ``model_description``, the limb as the controller knows it (default: ``description``;
-    required when ``description`` has passive joints, e.g. a mounting: the rigid limb). State: the plant's (``_plant_jacobian``), then per
-    joint the loop's integral, last torque and torque rate."""
+    required when ``description`` has passive joints, e.g. a mounting: the rigid limb).
+    State: the plant's (``_plant_jacobian``), then per joint the loop's integral, last
+    torque and torque rate."""
     from jointlab.limbs.chain import LimbPlant
 
     q0 = np.asarray(q0, float)
@@ -356,10 +357,17 @@ def joint_poles(description: Description, actuators: tuple[Actuator, ...],
                 loops: tuple[PITorqueLoop, ...], q0: np.ndarray, k_d: float = 0.0,
                 model_description: Description | None = None, **kw) -> list[Poles]:
     """Per joint: the poles of its loop alone, the other joints welded at q0 (and a
-    compliant mounting, if the description has one, kept)."""
+    compliant mounting, if the description has one, kept), each at the whole chain's
+    sub-steps (``n_sub``; None: the chain's rule, which a welded joint's own rule may
+    undercut: the delayed loops' poles converge at first order in the sub-step)."""
+    from jointlab.limbs.chain import LimbPlant
+
     q0 = np.asarray(q0, float)
     names = description.joint_names
     mdesc = description if model_description is None else model_description
+    if kw.get("n_sub") is None:
+        kw["n_sub"] = LimbPlant(description, quiet(actuators, kw.get("coulomb", False)),
+                                dt=loops[0].dt).n_sub
     out = []
     for i in range(len(names)):
         weld = {j: float(q0[k]) for k, j in enumerate(names) if k != i}
