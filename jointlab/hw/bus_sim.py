@@ -698,11 +698,8 @@ def run_lockstep(case, driver, limits=None, duration: float | None = None,
     stop_k = None
     nan = math.nan
     last = JointState(nan, nan, nan)
-    sim = getattr(driver, "sim", None)
     if not wall_clock_watchdogs:  # the bus's time is not the wall clock's here
-        driver.supervise_heartbeat = False
-        if sim is not None:
-            sim.supervise = False
+        driver.lockstep = True
     try:
         driver.start(case.x0)
         mon.rearm()

@@ -38,7 +38,7 @@ from pathlib import Path
 from jointlab.errors import JointlabError
 from jointlab.hw import cia402
 from jointlab.hw.cia402 import OD, State, Units
-from jointlab.hw.driver import Driver
+from jointlab.hw.driver import BusDriver
 from jointlab.signals import JointState
 
 #: the master's own node id (its heartbeat's COB-ID is 0x700 + this)
@@ -188,7 +188,7 @@ class _Sdo:
             raise
 
 
-class Cia402Driver(Driver):
+class Cia402Driver(BusDriver):
     """One joint behind a CiA 402 drive (see the module docstring).
 
     (``steps_on_sync``: the drive applies a command over the period that ends at the next

@@ -85,6 +85,31 @@ class Driver(ABC):
         return {}
 
 
+
+class BusDriver(Driver):
+    """A fieldbus driver (CiA 402, MIT CAN) whose device may be simulated on the same bus
+    (``sim``: its wall-clock watchdogs behind ``sim.supervise``). On the lockstep clock the
+    bus's time is the cycle count, not the wall clock's, so setting ``lockstep`` turns those
+    watchdogs and the driver's own heartbeat check off (as ``bus_sim.run_lockstep`` does): a
+    stall of this machine is then no lost frame. A real device keeps its own."""
+
+    sim: object | None = None
+    supervise_heartbeat: bool = False
+    _lockstep: bool = False
+
+    @property
+    def lockstep(self) -> bool:
+        return self._lockstep
+
+    @lockstep.setter
+    def lockstep(self, on: bool) -> None:
+        self._lockstep = bool(on)
+        if on:
+            self.supervise_heartbeat = False
+            if self.sim is not None:
+                self.sim.supervise = False  # type: ignore[attr-defined]
+
+
 class InProcessDriver(Driver):
     """A registered plant stepped in real time inside this process.
 

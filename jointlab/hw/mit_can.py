@@ -28,7 +28,7 @@ import time
 from dataclasses import dataclass, fields
 
 from jointlab.errors import JointlabError
-from jointlab.hw.driver import Driver
+from jointlab.hw.driver import BusDriver
 from jointlab.signals import JointState
 
 ENTER = bytes([0xFF] * 7 + [0xFC])
@@ -139,7 +139,7 @@ class LockstepBus:
         self.bus.shutdown()
 
 
-class MitDriver(Driver):
+class MitDriver(BusDriver):
     """One MIT-protocol actuator (see the module docstring). bus: a python-can bus (or a
     ``LockstepBus``); node: the actuator's id; master: the id its replies carry."""
 
