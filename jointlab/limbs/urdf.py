@@ -22,6 +22,11 @@ DRIVEN_TYPES = ("revolute", "continuous")
 #: smallest mass [kg] and principal inertia [kg m^2] of a moving link
 MIN_MASS_KG = 1e-6
 MIN_INERTIA_KGM2 = 1e-9
+#: the most driven joints of a limb (a limb packet carries at most this many joints)
+MAX_DRIVEN_JOINTS = 64
+#: the largest joint limit magnitude [rad] (1000 rad is about 160 turns; a joint that turns
+#: further is continuous)
+MAX_LIMIT_RAD = 1000.0
 
 
 @dataclass(frozen=True)
@@ -57,14 +62,39 @@ class Description:
         return tuple(j.name for j in self.joints)
 
 
-def _float(el: ET.Element, attr: str, where: str) -> float:
+def _float(el: ET.Element, attr: str, where: str, lo: float = -math.inf,
+           hi: float = math.inf, allowed: str = "") -> float:
+    """The attribute ``attr`` of ``el`` as a finite number in [lo, hi] (``allowed`` says
+    the range in words); a JointlabError names ``where``, the attribute and the range."""
+    if attr not in el.attrib:
+        raise JointlabError(f"{where}: attribute {attr!r} is missing")
+    raw = el.attrib[attr]
+    rng = allowed or ("a finite number" if lo == -math.inf and hi == math.inf else
+                      f"[{lo:g}, {hi:g}]")
     try:
-        v = float(el.attrib[attr])
-    except (KeyError, ValueError):
-        raise JointlabError(f"{where}: attribute {attr!r} missing or not a number") from None
-    if not math.isfinite(v):
-        raise JointlabError(f"{where}: {attr}={el.attrib[attr]!r} must be finite")
+        v = float(raw)
+    except ValueError:
+        raise JointlabError(f"{where}: {attr}={raw!r} is not a number; allowed: {rng}"
+                            ) from None
+    if not (math.isfinite(v) and lo <= v <= hi):
+        raise JointlabError(f"{where}: {attr}={raw!r} is out of range; allowed: {rng}")
     return v
+
+
+def _vector(el: ET.Element | None, attr: str, where: str, default: str,
+            nonzero: bool = False) -> tuple[float, float, float]:
+    """The three finite numbers of ``el``'s ``attr`` (``default`` when absent); with
+    ``nonzero`` they must not all be 0 (an axis)."""
+    raw = default if el is None else el.attrib.get(attr, default)
+    rng = "three finite numbers" + (", not all 0" if nonzero else "")
+    try:
+        v = tuple(float(x) for x in raw.split())
+    except ValueError:
+        v = ()
+    if len(v) != 3 or not all(math.isfinite(x) for x in v) or (
+            nonzero and not any(v)):
+        raise JointlabError(f"{where}: {attr}={raw!r} is out of range; allowed: {rng}")
+    return v[0], v[1], v[2]
 
 
 def _check_inertial(link: ET.Element, name: str, where: str) -> None:
@@ -76,6 +106,10 @@ def _check_inertial(link: ET.Element, name: str, where: str) -> None:
     inertia = inertial.find("inertia")
     if mass is None or inertia is None:
         raise JointlabError(f"{where}: link {name!r}: <inertial> needs <mass> and <inertia>")
+    _vector(inertial.find("origin"), "xyz", f"{where}: link {name!r} inertial origin",
+            "0 0 0")
+    _vector(inertial.find("origin"), "rpy", f"{where}: link {name!r} inertial origin",
+            "0 0 0")
     m = _float(mass, "value", f"{where}: link {name!r} mass")
     if m < MIN_MASS_KG:
         raise JointlabError(f"{where}: link {name!r} mass={m:g} kg is out of range; "
@@ -86,6 +120,9 @@ def _check_inertial(link: ET.Element, name: str, where: str) -> None:
         raise JointlabError(f"{where}: link {name!r} inertia ixx, iyy, izz = "
                             f"{', '.join(f'{d:g}' for d in diag)} kg m^2; each must be >= "
                             f"{MIN_INERTIA_KGM2:g} for a moving link")
+    for k in ("ixy", "ixz", "iyz"):
+        if k in inertia.attrib:
+            _float(inertia, k, f"{where}: link {name!r} inertia")
 
 
 def read_description(path: str | Path) -> Description:
@@ -106,6 +143,12 @@ def read_description(path: str | Path) -> Description:
     if root.tag != "robot":
         raise JointlabError(f"{where}: the root element is <{root.tag}>, expected <robot>")
     links = {el.attrib.get("name", ""): el for el in root.findall("link")}
+    # the joint count first: a description of thousands of joints is refused before any
+    # per-joint check, and long before MuJoCo or Pinocchio would compile it
+    n_driven = sum(el.attrib.get("type") != "fixed" for el in root.findall("joint"))
+    if n_driven > MAX_DRIVEN_JOINTS:
+        raise JointlabError(f"{where}: {n_driven} driven joints (non-fixed) is out of range; "
+                            f"allowed [1, {MAX_DRIVEN_JOINTS}]")
     joints = []
     for el in root.findall("joint"):
         name = el.attrib.get("name", "?")
@@ -119,6 +162,8 @@ def read_description(path: str | Path) -> Description:
                 "(<mimic>): coupled joints are not supported (MuJoCo would couple them by an "
                 "equality constraint, Pinocchio ignores it, so the two would disagree); drive "
                 "the joint with its own actuator or make it fixed")
+        for k in ("xyz", "rpy"):
+            _vector(el.find("origin"), k, f"{where}: joint {name!r} origin", "0 0 0")
         if kind == "fixed":
             continue
         if kind not in DRIVEN_TYPES:
@@ -133,13 +178,26 @@ def read_description(path: str | Path) -> Description:
             if lim is None:
                 raise JointlabError(f"{where}: revolute joint {name!r} has no <limit>: give "
                                     "lower and upper [rad] (the plant's stops)")
-            lower = _float(lim, "lower", f"{where}: joint {name!r} limit")
-            upper = _float(lim, "upper", f"{where}: joint {name!r} limit")
+            lower = _float(lim, "lower", f"{where}: joint {name!r} limit", -MAX_LIMIT_RAD,
+                           MAX_LIMIT_RAD)
+            upper = _float(lim, "upper", f"{where}: joint {name!r} limit", -MAX_LIMIT_RAD,
+                           MAX_LIMIT_RAD)
             if not lower < upper:
                 raise JointlabError(f"{where}: joint {name!r}: limit lower={lower:g} rad must "
                                     f"be below upper={upper:g} rad")
         if lim is not None and "effort" in lim.attrib:
-            effort = _float(lim, "effort", f"{where}: joint {name!r} limit")
+            effort = _float(lim, "effort", f"{where}: joint {name!r} limit", 0.0,
+                            allowed="a finite number >= 0 [N m]")
+        if lim is not None and "velocity" in lim.attrib:
+            _float(lim, "velocity", f"{where}: joint {name!r} limit", 0.0,
+                   allowed="a finite number >= 0 [rad/s]")
+        _vector(el.find("axis"), "xyz", f"{where}: joint {name!r} axis", "1 0 0",
+                nonzero=True)
+        dyn = el.find("dynamics")
+        for k in ("damping", "friction"):
+            if dyn is not None and k in dyn.attrib:
+                _float(dyn, k, f"{where}: joint {name!r} dynamics", 0.0,
+                       allowed="a finite number >= 0")
         joints.append(JointInfo(name, child, lower, upper, effort))
     if not joints:
         raise JointlabError(f"{where}: no revolute or continuous joint to drive")

@@ -1,0 +1,121 @@
+"""Issue 23 (items 7-9, 11, 13): bad robot descriptions, model files and specs are one-line
+errors naming what is wrong; the CLI starts without the heavy libraries; the report says why
+a claim does not hold."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from jointlab.cli import main
+from jointlab.errors import JointlabError
+from jointlab.limbs.urdf import MAX_DRIVEN_JOINTS, read_description
+
+DATA = Path(__file__).parent / "data"
+ARM_URDF = DATA / "two_link.urdf"
+ARM_MAP = DATA / "two_link_actuators.json"
+
+
+def _chain_urdf(n: int) -> str:
+    """A chain of ``n`` revolute joints, each link 0.1 kg."""
+    parts = ['<robot name="long"><link name="l0"><inertial><mass value="1"/>'
+             '<inertia ixx="0.01" iyy="0.01" izz="0.01" ixy="0" ixz="0" iyz="0"/>'
+             '</inertial></link>']
+    for i in range(1, n + 1):
+        parts.append(f'<joint name="j{i}" type="revolute"><parent link="l{i - 1}"/>'
+                     f'<child link="l{i}"/><origin xyz="0 0 -0.01"/><axis xyz="0 1 0"/>'
+                     '<limit lower="-1" upper="1" effort="10" velocity="3"/></joint>'
+                     f'<link name="l{i}"><inertial><mass value="0.1"/><inertia ixx="1e-4" '
+                     'iyy="1e-4" izz="1e-4" ixy="0" ixz="0" iyz="0"/></inertial></link>')
+    parts.append("</robot>")
+    return "".join(parts)
+
+
+# -- item 8: the joint-count limit from the parsed description --------------------------------
+def test_a_urdf_over_the_joint_limit_is_refused_before_any_compile(tmp_path, monkeypatch):
+    import mujoco
+
+    def no_compile(*a, **k):
+        raise AssertionError("MuJoCo compiled a description over the joint limit")
+
+    monkeypatch.setattr(mujoco.MjModel, "from_xml_string", no_compile)
+    monkeypatch.setattr(mujoco.MjModel, "from_xml_path", no_compile)
+    ok = tmp_path / "ok.urdf"
+    ok.write_text(_chain_urdf(MAX_DRIVEN_JOINTS))
+    assert len(read_description(ok).joints) == MAX_DRIVEN_JOINTS
+    big = tmp_path / "big.urdf"
+    big.write_text(_chain_urdf(2000))
+    with pytest.raises(JointlabError, match=r"2000 driven joints.*allowed \[1, 64\]"):
+        read_description(big)
+    amap = tmp_path / "a.json"
+    amap.write_text(json.dumps({"actuators": {f"j{i}": {"family": "electric", "params": {}}
+                                              for i in range(1, 2001)}}))
+    for argv in (["run", "arm-gravity-hold", "--set", f"robot={big}", "--set",
+                  f"actuators={amap}"],
+                 ["serve-sim", "--robot", str(big), "--actuators", str(amap)]):
+        with pytest.raises(SystemExit) as e:
+            raise SystemExit(main(argv))
+        assert e.value.code == 2
+
+
+def test_the_protocol_limit_is_the_description_limit():
+    from jointlab.hw.protocol import MAX_JOINTS
+
+    assert MAX_JOINTS == MAX_DRIVEN_JOINTS
+
+
+# -- item 7: URDF values -----------------------------------------------------------------------
+ELBOW_LIMIT = '<limit lower="-0.1" upper="2.6" effort="60" velocity="3"/>'
+
+
+@pytest.mark.parametrize("old, new, words", [
+    (ELBOW_LIMIT, ELBOW_LIMIT.replace('velocity="3"', 'velocity="inf"'), ("velocity", "inf")),
+    (ELBOW_LIMIT, ELBOW_LIMIT.replace('velocity="3"', 'velocity="nan"'), ("velocity", "nan")),
+    (ELBOW_LIMIT, ELBOW_LIMIT.replace('velocity="3"', 'velocity="fast"'), ("velocity", "fast")),
+    (ELBOW_LIMIT, ELBOW_LIMIT.replace('velocity="3"', 'velocity="-3"'), ("velocity", ">= 0")),
+    (ELBOW_LIMIT, ELBOW_LIMIT.replace('effort="60"', 'effort="inf"'), ("effort", "inf")),
+    (ELBOW_LIMIT, ELBOW_LIMIT.replace('effort="60"', 'effort="nan"'), ("effort", "nan")),
+    (ELBOW_LIMIT, ELBOW_LIMIT.replace('effort="60"', 'effort="fast"'), ("effort", "fast")),
+    (ELBOW_LIMIT, ELBOW_LIMIT.replace('effort="60"', 'effort="-60"'), ("effort", ">= 0")),
+    (ELBOW_LIMIT, '<limit lower="-1e308" upper="1e308" effort="60" velocity="3"/>',
+     ("lower", "allowed")),
+    (ELBOW_LIMIT, '<limit lower="-1" upper="1e308" effort="60" velocity="3"/>',
+     ("upper", "allowed")),
+    ('<origin xyz="0 0 -0.3" rpy="0 0 0"/><axis xyz="0 1 0"/>',
+     '<origin xyz="0 0 -0.3" rpy="0 0 0"/><axis xyz="0 nan 0"/>', ("axis", "xyz")),
+    ('<origin xyz="0 0 -0.3" rpy="0 0 0"/><axis xyz="0 1 0"/>',
+     '<origin xyz="0 0 -0.3" rpy="0 0 0"/><axis xyz="0 0 0"/>', ("axis", "xyz")),
+    ('<origin xyz="0 0 -0.3" rpy="0 0 0"/><axis xyz="0 1 0"/>',
+     '<origin xyz="0 nan -0.3" rpy="0 0 0"/><axis xyz="0 1 0"/>', ("origin", "xyz")),
+    ('<origin xyz="0 0 -0.3" rpy="0 0 0"/><axis xyz="0 1 0"/>',
+     '<origin xyz="0 0 -0.3" rpy="0 inf 0"/><axis xyz="0 1 0"/>', ("origin", "rpy")),
+])
+def test_bad_urdf_values_are_one_line_naming_joint_and_attribute(tmp_path, capsys, old, new,
+                                                                  words):
+    text = ARM_URDF.read_text()
+    assert text.count(old) == 1  # the elbow's
+    bad = tmp_path / "bad.urdf"
+    bad.write_text(text.replace(old, new))
+    with pytest.raises(JointlabError) as e:
+        read_description(bad)
+    msg = str(e.value)
+    assert "'elbow'" in msg and all(w in msg for w in words), msg
+    assert main(["run", "arm-gravity-hold", "--set", f"robot={bad}", "--set",
+                 f"actuators={ARM_MAP}"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "'elbow'" in err[0] and "Traceback" not in err[0]
+
+
+def test_wide_but_finite_limits_still_run_random_configs(tmp_path):
+    from jointlab.experiments.limbs import _random_configs
+    from jointlab.limbs.robots import load_robot
+
+    wide = tmp_path / "wide.urdf"
+    wide.write_text(ARM_URDF.read_text().replace(
+        ELBOW_LIMIT, '<limit lower="-1000" upper="1000" effort="60" velocity="3"/>'))
+    q = _random_configs(load_robot(str(wide), str(ARM_MAP)), 50, 1)
+    assert q.shape == (50, 2) and (abs(q[:, 1]) <= 850).all()
