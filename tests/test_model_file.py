@@ -148,6 +148,17 @@ def _mutations():
         ("text", set_(("plant", "mgl_nm"), "heavy"), "plant.mgl_nm"),
         ("stderr", set_(("parameters", "d1_per_s", "stderr"), None), "d1_per_s.stderr"),
         ("cov", bad_cov, "covariance.matrix"),
+        # the fitted matrices: their shape, finiteness and type (issue 23 item 9)
+        ("A shape", set_(("model", "A"), [[1.0, 0.0], [0.0, 1.0]]), "model.A is not a 3 x 3"),
+        ("A row", set_(("model", "A", 1), [0.0, 1.0]), "model.A is not a 3 x 3"),
+        ("A nan", set_(("model", "A", 1, 1), math.nan), "model.A[1][1]"),
+        ("A text", set_(("model", "A", 0, 0), "one"), "model.A[0][0]"),
+        ("A missing", set_(("model", "A"), KeyError), "model.A missing"),
+        ("B shape", set_(("model", "B"), [0.0, 1.0]), "model.B is not a list of 3"),
+        ("B nan", set_(("model", "B", 2), math.nan), "model.B[2]"),
+        ("B text", set_(("model", "B"), "0 0 1"), "model.B is not a list of 3"),
+        ("offset inf", set_(("model", "offset", 0), math.inf), "model.offset[0]"),
+        ("no model", set_(("model",), KeyError), "model missing"),
     ]
 
 

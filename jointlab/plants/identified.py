@@ -94,6 +94,33 @@ def _number(name: str, field: str, v: object) -> float:
     return float(v)
 
 
+def _vector(name: str, field: str, v: object, n: int) -> list[float]:
+    """``v`` as a list of ``n`` finite numbers (a JointlabError names the field)."""
+    if not (isinstance(v, list) and len(v) == n):
+        raise _fail(name, field, f"is not a list of {n} numbers (is {shown(v)})")
+    return [_number(name, f"{field}[{i}]", x) for i, x in enumerate(v)]
+
+
+def _fitted(name: str, doc: dict) -> None:
+    """Check the fitted 3-state model's ``model.A`` (3 x 3), ``model.B`` (3) and
+    ``model.offset`` (3, when given): lists of finite numbers."""
+    model = _section(name, doc, "model")
+    if "A" not in model:
+        raise _fail(name, "model.A", "missing [3 x 3 list of rows]")
+    a = model["A"]
+    if not (isinstance(a, list) and len(a) == 3 and
+            all(isinstance(r, list) and len(r) == 3 for r in a)):
+        raise _fail(name, "model.A", f"is not a 3 x 3 list of rows (is {shown(a)})")
+    for i, row in enumerate(a):
+        for j, x in enumerate(row):
+            _number(name, f"model.A[{i}][{j}]", x)
+    if "B" not in model:
+        raise _fail(name, "model.B", "missing [list of 3, model valve units]")
+    _vector(name, "model.B", model["B"], 3)
+    if "offset" in model:
+        _vector(name, "model.offset", model["offset"], 3)
+
+
 def _section(name: str, doc: dict, field: str) -> dict:
     v = doc.get(field)
     if not isinstance(v, dict):
@@ -170,6 +197,7 @@ class IdentifiedHydraulic(HydraulicPaper):
 
 
 def _hydraulic(name: str, doc: dict) -> tuple[str, HydraulicPaperParams]:
+    _fitted(name, doc)
     plant = _section(name, doc, "plant")
     vals: dict[str, Any] = {}
     for k in HYDRAULIC_FIELDS:
