@@ -119,3 +119,49 @@ def test_wide_but_finite_limits_still_run_random_configs(tmp_path):
         ELBOW_LIMIT, '<limit lower="-1000" upper="1000" effort="60" velocity="3"/>'))
     q = _random_configs(load_robot(str(wide), str(ARM_MAP)), 50, 1)
     assert q.shape == (50, 2) and (abs(q[:, 1]) <= 850).all()
+
+
+# -- item 9: tune's impossible spec ------------------------------------------------------------
+def test_an_impossible_spec_never_reports_a_nan_best(capsys):
+    """t90_s <= 1 ms: every design misses it by more than the score's floor, so the search
+    cannot rank them by the score; the analytic start (its loop unstable: no metric at all)
+    must not be reported as the best, nor its NaN as the best value."""
+    rc = main(["tune", "hyd-step", "--spec", "t90_s<=0.001", "--generations", "2"])
+    out = capsys.readouterr().out
+    assert rc == 1
+    assert "nan" not in out.lower(), out
+    line = next(x for x in out.splitlines() if x.startswith("not met:"))
+    assert "t90_s<=0.001 is not reachable" in line
+    best = float(line.split("best t90_s ")[1].split()[0])
+    assert 0.001 < best < 1.0
+
+
+# -- item 11: the parser loads no heavy library ------------------------------------------------
+HEAVY = ("scipy.signal", "numba", "mujoco", "pinocchio", "control", "pandas", "matplotlib")
+
+
+@pytest.mark.parametrize("argv", [["--help"], ["identify", "--help"], ["tune", "--help"],
+                                  ["sweep", "--help"], ["runn"],
+                                  ["identify", "x.csv", "--stops-rad", "3,1"]])
+def test_help_and_usage_errors_load_no_heavy_library(argv):
+    """--help and a usage error build the parser only: none of the numerical libraries (their
+    import is seconds on a busy machine) is loaded."""
+    code = ("import sys, runpy\nsys.argv = ['jointlab', *sys.argv[1:]]\n"
+            "try:\n    runpy.run_module('jointlab.cli', run_name='__main__')\n"
+            "except SystemExit as e:\n    code = e.code\n"
+            f"print('LOADED', [m for m in {HEAVY!r} if m in sys.modules])\n")
+    r = subprocess.run([sys.executable, "-c", code, *argv], capture_output=True, text=True,
+                       timeout=120)
+    last = [x for x in r.stdout.splitlines() if x.startswith("LOADED")]
+    assert last == ["LOADED []"], (r.stdout[-500:], r.stderr[-500:])
+    if argv[-1] != "--help":
+        assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
+
+
+def test_the_stops_in_identify_help_are_the_model_files_default(capsys):
+    from jointlab.ident.model_file import DEFAULT_STOPS_RAD
+
+    with pytest.raises(SystemExit):
+        main(["identify", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert f"{DEFAULT_STOPS_RAD[0]:g},{DEFAULT_STOPS_RAD[1]:g}" in text

@@ -263,7 +263,24 @@ def add_parser(subparsers) -> None:
                    help="gravity: |theta_dot| below this counts as still [rad/s]")
     p.add_argument("--min-hold-s", type=number("--min-hold-s", 0.0, 1e5, lo_open=True), default=1.0,
                    help="gravity: shortest hold [s]")
-    from jointlab.ident.model_file import add_arguments
-
-    add_arguments(p)
+    # --save's arguments here, not in ident.model_file: that module loads the fit's and the
+    # plants' modules (scipy.signal, numba), which --help and a usage error do not need
+    p.add_argument("--save", type=Path, default=None, metavar="MODEL.json",
+                   help="model: write the fitted model as a model file, usable as "
+                        "--set plant=MODEL.json and serve-sim --plant MODEL.json")
+    p.add_argument("--stops-rad", type=_stops, default=None, metavar="LO,HI",
+                   help="--save: the joint's hard stops [rad] (default: the paper joint's "
+                        "range, -0.464,1.8 in docs/identification.md; not identified)")
     p.set_defaults(func=cmd_identify)
+
+
+def _stops(text: str) -> tuple[float, float]:
+    """``--stops-rad LO,HI`` [rad], -pi <= LO < HI <= pi."""
+    try:
+        lo, hi = (float(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--stops-rad expects LO,HI in rad, got {text!r}"
+                                         ) from None
+    if not (-math.pi <= lo < hi <= math.pi):
+        raise argparse.ArgumentTypeError(f"--stops-rad {text!r}: need -pi <= LO < HI <= pi")
+    return lo, hi

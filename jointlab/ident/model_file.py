@@ -18,12 +18,11 @@ import hashlib
 import json
 import shlex
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from jointlab.errors import JointlabError, json_safe
-from jointlab.ident.logs import Record
-from jointlab.ident.structured import PARAM_NAMES, StructuredModel, params_from_matrices
 from jointlab.plants.hydraulic_paper import PAPER_STOP_RAD, HydraulicPaperParams
 from jointlab.plants.identified import (
     DELAYS_SIMULATED,
@@ -34,6 +33,11 @@ from jointlab.plants.identified import (
     model_from_document,
     read_model_file,
 )
+
+if TYPE_CHECKING:  # the fit's modules (scipy.signal, numba) load when a fit is saved, not
+    # when the CLI's parser adds --save
+    from jointlab.ident.logs import Record
+    from jointlab.ident.structured import StructuredModel
 
 #: units of the fitted parameters (``PARAM_NAMES``)
 PARAM_UNITS = {"inertia_kgm2": "kg m^2", "gravity_stiffness_nm_per_rad": "N m/rad",
@@ -55,6 +59,8 @@ def plant_section(m: StructuredModel, stops: tuple[float, float]) -> dict:
     """The numbers of the plant a fit makes: the paper's Euler structure, its parameters
     read off the fitted discrete A, B (the fitted ones for ``form=euler``; for the continuous
     form those of its zero-order-hold matrices read the same way)."""
+    from jointlab.ident.structured import params_from_matrices
+
     p = params_from_matrices(m.A, m.B, m.dt, m.theta_op_rad)
     out = {k: float(p[k]) for k in ("inertia_kgm2", "mgl_nm", "d1_per_s", "d2_per_s",
                                     "a2d3_nm_per_rad", "ak_nm_per_s")}
@@ -74,6 +80,8 @@ def model_document(m: StructuredModel, rec: Record, log: Path, fit_percent: dict
                    data: dict, fit_fraction: float, command: str,
                    stops: tuple[float, float] | None = None) -> dict:
     """The model file's JSON document for fit ``m`` of ``rec`` (read from ``log``)."""
+    from jointlab.ident.structured import PARAM_NAMES
+
     if m.cov is None:
         raise JointlabError("the fit gives no covariance; cannot save the model")
     source = "default: the paper joint's range (not identified)" if stops is None \
@@ -132,27 +140,6 @@ def save_model(path: Path, doc: dict) -> Path:
     return out
 
 
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    """``identify``'s --save and --stops-rad."""
-    p.add_argument("--save", type=Path, default=None, metavar="MODEL.json",
-                   help="model: write the fitted model as a model file, usable as "
-                        "--set plant=MODEL.json and serve-sim --plant MODEL.json")
-    p.add_argument("--stops-rad", type=_stops, default=None, metavar="LO,HI",
-                   help="--save: the joint's hard stops [rad] (default: the paper joint's "
-                        f"{DEFAULT_STOPS_RAD[0]:g},{DEFAULT_STOPS_RAD[1]:g}; not identified)")
-
-
-def _stops(text: str) -> tuple[float, float]:
-    try:
-        lo, hi = (float(x) for x in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--stops-rad expects LO,HI in rad, got {text!r}"
-                                         ) from None
-    if not (-np.pi <= lo < hi <= np.pi):
-        raise argparse.ArgumentTypeError(f"--stops-rad {text!r}: need -pi <= LO < HI <= pi")
-    return lo, hi
-
-
 def save_from_cli(args: argparse.Namespace, fitted: tuple[StructuredModel, Record], out: dict
                   ) -> str:
     """``identify --save``: the document of this run (the model and the record it was fitted
@@ -167,5 +154,5 @@ def save_from_cli(args: argparse.Namespace, fitted: tuple[StructuredModel, Recor
     return str(save_model(args.save, doc))
 
 
-__all__ = ["DEFAULT_STOPS_RAD", "PARAM_UNITS", "add_arguments", "model_document",
+__all__ = ["DEFAULT_STOPS_RAD", "PARAM_UNITS", "model_document",
            "plant_section", "save_from_cli", "save_model"]

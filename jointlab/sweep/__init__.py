@@ -22,13 +22,14 @@ from __future__ import annotations
 import itertools
 import math
 from collections.abc import Callable, Mapping, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pandas as pd
 
-from jointlab import experiments
 from jointlab.errors import JointlabError, shown
+
+if TYPE_CHECKING:  # pandas and the experiments load when a sweep runs, not for --help
+    import pandas as pd
 
 #: most variants in one sweep (grid points x samples): ~1 kB each in memory, minutes to hours
 MAX_VARIANTS = 1_000_000
@@ -50,6 +51,8 @@ def parse_grid(item: str) -> tuple[str, str]:
 def grid_values(name: str, key: str, spec: str) -> list[Any]:
     """Values of one grid axis: ``START:STOP:N`` (N points, ends included) or ``V1,V2,...``;
     each checked against the key's allowed range."""
+    from jointlab import experiments
+
     par = experiments.get(name).param(key)
     if ":" in spec:
         parts = spec.split(":")
@@ -103,6 +106,8 @@ def sample_variants(name: str, perturb: Mapping[str, float], samples: int, seed:
         raise JointlabError(f"--samples={samples} is out of range; allowed [1, {MAX_VARIANTS}]")
     if not 0 <= seed <= MAX_SEED:
         raise JointlabError(f"--seed={seed} is out of range; allowed [0, {MAX_SEED}]")
+    from jointlab import experiments
+
     exp = experiments.get(name)
     resolved = exp.resolve(dict(base or {}))
     spread = perturb.get(MODEL_KEY)
@@ -144,6 +149,8 @@ def build_variants(name: str, grid: Sequence[str] = (), perturb: Sequence[str] =
                    sets: Mapping[str, Any] | None = None) -> tuple[list[dict], list[str]]:
     """Variants from the CLI's --grid, --perturb, --samples, --seed and --set; and the keys
     that vary (grid keys, then perturbed keys)."""
+    from jointlab import experiments
+
     exp = experiments.get(name)
     sets = dict(sets or {})
     exp.resolve(sets)

@@ -6,7 +6,24 @@ them (docs/tuning.md).
 run --gains`` reads.
 """
 
-from jointlab.tune.design import Outcome, tune
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
 from jointlab.tune.spec import Spec, parse_spec
+
+if TYPE_CHECKING:
+    from jointlab.tune.design import Outcome, tune
+
+
+def __getattr__(name: str) -> Any:
+    """``Outcome`` and ``tune`` load the design module (the experiments, the margins) when
+    first used, not when the CLI's parser imports ``jointlab.tune.cli``."""
+    if name in ("Outcome", "tune"):
+        from jointlab.tune import design
+
+        return getattr(design, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 __all__ = ["Outcome", "Spec", "parse_spec", "tune"]

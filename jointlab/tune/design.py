@@ -78,6 +78,18 @@ class Outcome:
                  "holds": s.holds(self.achieved.get(s.metric))} for s in self.specs]
 
 
+def _rank(specs: Sequence[Spec], t: tuple) -> tuple[float, int, float]:
+    """The order of a seen design ``t`` = (design, score, metrics per corner): its score,
+    then (among designs the score's floor ties, e.g. every design misses a spec by more
+    than ``PENALTY``) fewer requirements that could not be evaluated (NaN, missing), then
+    the unclamped smallest slack on the nominal plant."""
+    nominal = t[2][0]
+    unevaluated = sum(not isinstance(v := nominal.get(s.metric), int | float)
+                      or math.isnan(v) for s in specs)
+    raw = min_slack(specs, nominal)
+    return t[1], -unevaluated, raw if not math.isnan(raw) else -math.inf
+
+
 def _score(specs: Sequence[Spec], ms: Sequence[dict]) -> float:
     """The smallest slack over the specs and the perturbations (-PENALTY at worst)."""
     s = min(min_slack(specs, m) for m in ms)
@@ -201,7 +213,7 @@ def tune(name: str, user_specs: Sequence[Spec], sets: Mapping[str, Any] | None =
         init = np.array([[g.to_x(d[g.key]) for g in problem.gains] for d, _ in ranked])
     # ... then over the corners of the perturbation box, from the best nominal designs
     _search(problem, objective, init, seed, ENOUGH_SLACK, gens)
-    best = max(seen, key=lambda t: t[1])
+    best = max(seen, key=lambda t: _rank(specs, t))
     tradeoff = None
     if min_slack(specs, best[2][0]) < 0.0:  # not met on the nominal plant
         tradeoff, found = _tradeoff(problem, specs, corners, best, seed, gens, seen)
@@ -267,7 +279,7 @@ def _tradeoff(problem: Problem, specs: list[Spec], corners: list[dict], best: tu
 
     init = _population(problem, specs, gains, seed + 1)
     _search(problem, objective, init, seed + 1, None, gens)
-    full = max(seen, key=lambda t: t[1])
+    full = max(seen, key=lambda t: _rank(specs, t))
     if full[1] >= 0.0:
         return "", full
     # every design evaluated counts, the first search's too (its t90 may be the better)
@@ -275,12 +287,34 @@ def _tradeoff(problem: Problem, specs: list[Spec], corners: list[dict], best: tu
     cond = " and ".join(str(s) for s in others if not s.default)
     cond = f"{cond} and the margins" if cond else "the margins"
     if not feasible:
-        value = nominal.get(worst.metric, math.nan)
+        best_of = _best_value(worst, [*seen_before, *seen])
+        if best_of is None:
+            return (f"{worst} is not reachable, and no design found meets {cond} either; "
+                    f"no design found gave a finite {worst.metric} (it could not be "
+                    "evaluated: e.g. the loop is unstable or the response never gets "
+                    "there in the run)"), None
+        value, d = best_of
         return (f"{worst} is not reachable, and no design found meets {cond} either; best "
-                f"{worst.metric} {value:.4g} at {_fmt_gains(gains)}"), None
-    d, _, ms = max(feasible, key=lambda t: _score([worst], t[2]))
+                f"{worst.metric} {value:.4g} at {_fmt_gains(d)}"), None
+    best_of = _best_value(worst, feasible)
+    if best_of is None:
+        return (f"{worst} is not reachable with {cond}: no design that meets {cond} gave a "
+                f"finite {worst.metric} (it could not be evaluated)"), None
+    value, d = best_of
     return (f"{worst} is not reachable with {cond}: best {worst.metric} "
-            f"{ms[0].get(worst.metric, math.nan):.4g} at {_fmt_gains(d)}"), None
+            f"{value:.4g} at {_fmt_gains(d)}"), None
+
+
+def _best_value(spec: Spec, seen: Sequence[tuple]) -> tuple[float, dict] | None:
+    """Among the designs ``seen`` that give a finite value of ``spec``'s metric on the
+    nominal plant, the one that meets ``spec`` best (its score over the corners, then its
+    nominal slack): (that nominal value, the design); None if no design gives one."""
+    vals = [t for t in seen
+            if isinstance(v := t[2][0].get(spec.metric), int | float) and math.isfinite(v)]
+    if not vals:
+        return None
+    t = max(vals, key=lambda t: (_score([spec], t[2]), spec.slack(t[2][0][spec.metric])))
+    return float(t[2][0][spec.metric]), t[0]
 
 
 def _robust(problem: Problem, specs: list[Spec], gains: dict, draws: list[dict]) -> dict:
