@@ -82,6 +82,21 @@ def _value_cells(ours, holds: bool, floor, at_floor: bool, note: str = "") -> st
             f"<td class=\"{held}\">{'yes' if holds else 'no'}</td>")
 
 
+#: the reason a row that does not hold carries when neither its claim nor its variant states
+#: one (a number that fails is a bug until explained)
+UNEXPLAINED = ("no reason stated: a claim that does not hold is a bug until someone can say "
+               "why")
+
+
+def _why(c: dict) -> str:
+    """The reason shown beside a claim row that does not hold or is meant to fail (its
+    ``why``; a failing row without one says so)."""
+    failing = not c["holds"] or not c.get("holds_ideal", True) or not c.get("expected", True)
+    if not failing:
+        return ""
+    return c.get("why") or UNEXPLAINED
+
+
 def write_report(out_dir: Path, sections: list[dict], claims: list[dict],
                  papers: dict[str, str] | None = None) -> Path:
     """Write ``index.html`` (figures and claims table) and ``claims.json`` into out_dir.
@@ -92,7 +107,10 @@ def write_report(out_dir: Path, sections: list[dict], claims: list[dict],
     sensing=ideal column beside the default's; a value at its sensor floor is marked.
     """
     out_dir = Path(out_dir)
-    write_text(out_dir / "claims.json", json.dumps(json_safe(claims), indent=2, default=str))
+    # every row that does not hold (or is meant to fail) carries its reason, in the file too
+    rows_json = [{**c, "why": _why(c)} for c in claims]
+    write_text(out_dir / "claims.json", json.dumps(json_safe(rows_json), indent=2,
+                                                   default=str))
     n_ok = sum(c["holds"] for c in claims if c.get("expected", True))
     n_def = sum(1 for c in claims if c.get("expected", True))
     n_as = sum(c.get("as_expected", c["holds"]) for c in claims)
@@ -119,7 +137,7 @@ def write_report(out_dir: Path, sections: list[dict], claims: list[dict],
             f"<td>{html.escape(c.get('variant', 'default'))}</td>"
             f"<td>{html.escape(c['paper'])}</td><td>{'' if pv is None else f'{pv:g}'}</td>"
             f"<td>{html.escape(c['metric'])}</td><td>{html.escape(c['bounds'])}</td>"
-            f"{cells}{exp_cell}</tr>")
+            f"{cells}{exp_cell}<td class=\"why\">{html.escape(_why(c))}</td></tr>")
     if ideal:
         n_ok_i = sum(c["holds_ideal"] for c in claims if c.get("expected", True))
         n_as_i = sum(c.get("as_expected_ideal", c["holds_ideal"]) for c in claims)
@@ -148,6 +166,7 @@ def write_report(out_dir: Path, sections: list[dict], claims: list[dict],
 <style>body{{font-family:sans-serif;max-width:1000px;margin:auto}}
 table{{border-collapse:collapse;font-size:13px}}td,th{{border:1px solid #aaa;padding:3px 6px}}
 td.y{{background:#cfc}}td.n{{background:#fcc}}tr.bad td{{font-weight:bold}}
+td.why{{font-weight:normal!important;font-size:12px;max-width:320px}}
 span.floor{{background:#ffd;font-size:11px}}span.fl{{color:#666;font-size:11px}}
 table.metrics,table.grid{{display:inline-table;vertical-align:top;margin:4px 12px 8px 0}}
 caption{{font-weight:bold;font-size:12px}}figure{{margin:8px 0}}
@@ -162,7 +181,8 @@ sensor reads of nothing (the metric's <code>_floor</code> companion: one encoder
 noise's largest draw; docs/sensing.md), so they say the effect is below what the sensor
 resolves, not how large it is.</p>
 <table class="claims"><tr><th>experiment</th><th>variant</th><th>paper's claim</th>
-<th>paper value</th><th>metric</th><th>tolerance</th>{head}</tr>
+<th>paper value</th><th>metric</th><th>tolerance</th>{head}
+<th>why it does not hold (or is meant to fail)</th></tr>
 {''.join(rows)}</table>
 {''.join(secs)}</body></html>"""
     return write_text(out_dir / "index.html", page)

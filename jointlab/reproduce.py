@@ -10,6 +10,7 @@ from jointlab.errors import JointlabError
 from jointlab.experiments.spec import PAPER_TITLES
 from jointlab.figures import svg_path
 from jointlab.plants import PLANTS
+from jointlab.report import UNEXPLAINED
 
 #: variants beyond the defaults: (experiment, overrides, label, metrics expected to fail, why)
 VARIANTS = (
@@ -97,6 +98,30 @@ def with_ideal(claims: list[dict], ideal: list[dict], sensing_key: bool = True) 
     return claims
 
 
+def mark_expected(rows: list[dict], name: str, label: str, fails: tuple[str, ...],
+                  note: str) -> list[dict]:
+    """The claim rows of run ``name`` [``label``] marked for the report: ``variant``,
+    ``expected`` (not among the variant's ``fails``), ``as_expected`` (and ``_ideal``) and
+    ``why``: for a row meant to fail, the variant's reason ``note``; for a row that does not
+    hold (either sensing) though meant to, its claim's ``why`` or ``UNEXPLAINED``; else
+    empty. Rows in place, returned."""
+    whys = {c.metric: c.why for c in experiments.get(name).claims}
+    for c in rows:
+        c["variant"] = label
+        c["expected"] = c["metric"] not in fails
+        c["as_expected"] = c["holds"] == c["expected"]
+        if "holds_ideal" in c:
+            c["as_expected_ideal"] = c["holds_ideal"] == c["expected"]
+        fails_here = not c["holds"] or not c.get("holds_ideal", True)
+        if not c["expected"]:
+            c["why"] = note or UNEXPLAINED
+        elif fails_here:
+            c["why"] = whys.get(c["metric"]) or c.get("why") or UNEXPLAINED
+        else:
+            c["why"] = ""
+    return rows
+
+
 def section_title(name: str, label: str = "default") -> str:
     """A report section's title: our experiment, and the paper figure it follows (by title;
     the figure is ours, made after the paper's)."""
@@ -148,13 +173,7 @@ def reproduce(out_dir: Path, progress: bool = True, keep_runs: bool = False,
             if ideal:
                 with_ideal(res.claims, ideal_result(name, sets, res).claims,
                            takes_sensing(name, sets))
-            for c in res.claims:
-                c["variant"] = label
-                c["expected"] = c["metric"] not in fails
-                c["as_expected"] = c["holds"] == c["expected"]
-                if "holds_ideal" in c:
-                    c["as_expected_ideal"] = c["holds_ideal"] == c["expected"]
-                claims.append(c)
+            claims += mark_expected(res.claims, name, label, fails, note)
     from jointlab.report import write_report
 
     return write_report(out_dir, sections, claims, PAPER_TITLES)
@@ -179,9 +198,10 @@ def claim_summary(claims: list[dict]) -> list[str]:
     for c in claims:
         if not c["as_expected"]:
             lines.append(f"  NOT AS EXPECTED: {c['experiment']} [{c['variant']}] {c['metric']} "
-                         f"= {c['ours']!r}, bounds {c['bounds']}")
+                         f"= {c['ours']!r}, bounds {c['bounds']}"
+                         + (f": {c['why']}" if c.get("why") else ""))
         if not c.get("as_expected_ideal", True):
             lines.append(f"  NOT AS EXPECTED with sensing=ideal: {c['experiment']} "
                          f"[{c['variant']}] {c['metric']} = {c['ours_ideal']!r}, bounds "
-                         f"{c['bounds']}")
+                         f"{c['bounds']}" + (f": {c['why']}" if c.get("why") else ""))
     return lines

@@ -165,3 +165,73 @@ def test_the_stops_in_identify_help_are_the_model_files_default(capsys):
         main(["identify", "--help"])
     text = " ".join(capsys.readouterr().out.split())
     assert f"{DEFAULT_STOPS_RAD[0]:g},{DEFAULT_STOPS_RAD[1]:g}" in text
+
+
+# -- item 13: the report says why a claim does not hold ----------------------------------------
+def _row(name: str, metric: str, holds: bool, holds_ideal: bool = True) -> dict:
+    return {"experiment": name, "metric": metric, "paper": "the paper's words",
+            "paper_value": None, "ours": 0.5 if holds else 0.9, "bounds": "<= 0.6",
+            "holds": holds, "floor": None, "at_floor": False, "why": "",
+            "ours_ideal": 0.5, "holds_ideal": holds_ideal, "floor_ideal": None,
+            "at_floor_ideal": False, "sensing_key": True}
+
+
+def test_each_claim_that_does_not_hold_carries_its_reason_on_the_page(tmp_path):
+    import html
+    import re
+
+    from jointlab import experiments
+    from jointlab.report import UNEXPLAINED, write_report
+    from jointlab.reproduce import VARIANTS, mark_expected
+
+    vel = next(c for c in experiments.get("tbvc-velocity").claims
+               if c.metric == "velocity_rms_error_rel")
+    assert vel.why  # a claim known to fail for a physical reason states it
+    name, sets, label, fails, note = VARIANTS[0]  # hyd-step valve_ratio=1, t90 meant to fail
+    rows = (mark_expected([_row("tbvc-velocity", "velocity_rms_error_rel", False),
+                           _row("tbvc-velocity", "contact_torque_error_ratio", True)],
+                          "tbvc-velocity", "default", (), "")
+            + mark_expected([_row(name, fails[0], False), _row(name, "overshoot", True)],
+                            name, label, fails, note)
+            + mark_expected([_row("hyd-step", "overshoot", True, holds_ideal=False)],
+                            "hyd-step", "default", (), ""))
+    out = write_report(tmp_path, [], rows, {})
+    saved = json.loads((tmp_path / "claims.json").read_text())
+    for c in saved:
+        failing = not c["holds"] or not c["holds_ideal"] or not c["expected"]
+        assert bool(c["why"]) == failing, c
+        if c["experiment"] == "tbvc-velocity" and not c["holds"]:
+            assert c["expected"] and c["why"] == vel.why
+    assert saved[2]["why"] == note and not saved[2]["expected"]
+    assert saved[4]["why"] == UNEXPLAINED  # fails with ideal sensing, no reason known
+    page = out.read_text()
+    trs = re.findall(r"<tr class=\"(?:ok|bad)\">(.*?)</tr>", page, re.S)
+    assert len(trs) == len(rows)
+    for tr, c in zip(trs, saved, strict=True):
+        if c["why"]:  # the reason is in the claim's own row
+            assert html.escape(c["why"]) in tr
+
+
+def test_the_docs_counts_of_claims_are_reproduces():
+    """docs/sensing.md's counts of reproduce's claim rows are what reproduce runs."""
+    import re
+
+    from jointlab import experiments
+    from jointlab.reproduce import _variants
+
+    text = " ".join((Path(__file__).parents[1] / "docs" / "sensing.md").read_text().split())
+    runs = _variants()
+    rows = sum(len(experiments.get(n).claims) for n, *_ in runs)
+    meant_to_fail = sum(c.metric in f for n, _, _, f, _ in runs
+                        for c in experiments.get(n).claims)
+    m = re.search(r"`reproduce` checks (\d+) claim rows in (\d+) runs, (\d+) of them meant "
+                  r"to fail", text)
+    assert m, "docs/sensing.md states reproduce's counts"
+    assert (int(m.group(1)), int(m.group(2)), int(m.group(3))) == (rows, len(runs),
+                                                                     meant_to_fail)
+    sub = [r for r in runs if r[0].startswith("tbvc-")
+           or (r[0].startswith("hyd-") and r[0] != "hyd-bode")]
+    meant = sum(c.metric not in f for n, _, _, f, _ in sub for c in experiments.get(n).claims)
+    m = re.search(r"of the (\d+) meant to hold", text)
+    assert m and int(m.group(1)) == meant
+    assert "of the 65 claims" not in text  # the stale count is gone

@@ -204,7 +204,7 @@ def check_claims(exp: Experiment, params: dict, metrics: dict) -> list[dict]:
         out.append({"experiment": exp.name, "metric": c.metric, "paper": c.text,
                     "paper_value": c.paper_value, "ours": v, "bounds": c.bounds(),
                     "holds": bool(v is not None and c.holds(v)), "floor": floor,
-                    "at_floor": at_floor(v, floor)})
+                    "at_floor": at_floor(v, floor), "why": c.why})
     return out
 
 

@@ -39,13 +39,16 @@ class Case:
 
 @dataclass(frozen=True)
 class Claim:
-    """A claim of a paper on one metric: ours must lie in [lo, hi]."""
+    """A claim of a paper on one metric: ours must lie in [lo, hi]. ``why``: the stated
+    physical reason it is known not to hold here (with the evidence's place), shown beside
+    the claim wherever it does not hold; empty where it is not known to fail."""
 
     metric: str
     text: str  # the paper's words
     paper_value: float | None
     lo: float = -math.inf
     hi: float = math.inf
+    why: str = ""
 
     def holds(self, value: float | None) -> bool:
         """Whether ``value`` (None: no such metric) is finite and within the bounds."""

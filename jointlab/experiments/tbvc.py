@@ -309,7 +309,12 @@ def _grid_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
 
 
 _VEL_CLAIM = Claim("velocity_rms_error_rel", "free motion: the velocity holds omega_des (we "
-                   "read: within 5 % rms, worst case, after the first 0.5 s)", None, hi=0.05)
+                   "read: within 5 % rms, worst case, after the first 0.5 s)", None, hi=0.05,
+                   why="the default sensors' one-period delay: the LLTC's gains were designed "
+                   "on a delay-free loop, and at tau_des = 1 N m the forearm loses omega_des "
+                   "(the 10 N m cases hold it within 0.7 %); with sensing=ideal it holds "
+                   "(0.045); quantisation and velocity noise alone change nothing "
+                   "(docs/sensing.md)")
 register(_experiment(
     "tbvc-velocity", "Released extended, the elbow bends at omega_des and is stopped by a hand",
     "001", "Fig. 3",
@@ -317,7 +322,9 @@ register(_experiment(
     _grid_build, _grid_metrics, _grid_plot,
     (_VEL_CLAIM,
      Claim("contact_torque_error_ratio", "at rest on the hand the joint applies gravity + "
-           "tau_des (we read: within max(0.5 N m, 5 %))", None, hi=1.0)),
+           "tau_des (we read: within max(0.5 N m, 5 %))", None, hi=1.0,
+           why="the same delayed LLTC: the tau_des = 1 N m cases do not come to rest on the "
+           "hand, so there is no contact torque to compare (docs/sensing.md)")),
     description="One case per omega_des x tau_des (the paper's Fig. 3 is tau_des = 5 N m; "
                 "the default adds 1 and 10 N m). Metrics without a suffix are the worst case, "
                 "tau_des = 1 N m at omega_des = 1 rad/s (docs/electric.md)."))
