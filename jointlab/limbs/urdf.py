@@ -126,9 +126,12 @@ def _check_inertial(link: ET.Element, name: str, where: str) -> None:
 
 
 def read_description(path: str | Path) -> Description:
-    """Read and check the URDF at ``path``: a JointlabError names a missing file, bad XML, an
-    unsupported joint type, a ``<mimic>`` joint, a driven joint without limits, or a moving
-    link without mass or inertia."""
+    """Read and check the URDF at ``path``: a JointlabError names a missing file, bad XML,
+    more than ``MAX_DRIVEN_JOINTS`` driven joints (counted before anything else is checked),
+    an unsupported joint type, a ``<mimic>`` joint, a driven joint without limits, limits
+    beyond +-``MAX_LIMIT_RAD``, an effort [N m] or velocity [rad/s] limit, damping or
+    friction that is not a finite number >= 0, an axis or origin that is not three finite
+    numbers (an axis not all zero), or a moving link without mass or inertia."""
     p = check_input(path, "robot description")
     where = shown_path(p)
     if p.suffix.lower() != ".urdf":
