@@ -182,9 +182,9 @@ def read_description(path: str | Path) -> Description:
                 raise JointlabError(f"{where}: revolute joint {name!r} has no <limit>: give "
                                     "lower and upper [rad] (the plant's stops)")
             lower = _float(lim, "lower", f"{where}: joint {name!r} limit", -MAX_LIMIT_RAD,
-                           MAX_LIMIT_RAD)
+                           MAX_LIMIT_RAD, f"[{-MAX_LIMIT_RAD:g}, {MAX_LIMIT_RAD:g}] rad")
             upper = _float(lim, "upper", f"{where}: joint {name!r} limit", -MAX_LIMIT_RAD,
-                           MAX_LIMIT_RAD)
+                           MAX_LIMIT_RAD, f"[{-MAX_LIMIT_RAD:g}, {MAX_LIMIT_RAD:g}] rad")
             if not lower < upper:
                 raise JointlabError(f"{where}: joint {name!r}: limit lower={lower:g} rad must "
                                     f"be below upper={upper:g} rad")
