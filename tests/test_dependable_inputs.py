@@ -151,7 +151,7 @@ def test_help_and_usage_errors_load_no_heavy_library(argv):
             "except SystemExit as e:\n    code = e.code\n"
             f"print('LOADED', [m for m in {HEAVY!r} if m in sys.modules])\n")
     r = subprocess.run([sys.executable, "-c", code, *argv], capture_output=True, text=True,
-                       timeout=120)
+                       timeout=120, cwd=Path(__file__).parents[1])
     last = [x for x in r.stdout.splitlines() if x.startswith("LOADED")]
     assert last == ["LOADED []"], (r.stdout[-500:], r.stderr[-500:])
     if argv[-1] != "--help":
