@@ -71,7 +71,7 @@ def _kernel(case):
     moving = [i for i, x in enumerate(a) if isinstance(x, np.ndarray) and x.flags.writeable
               and x.ndim >= 1 and x.size and x.dtype == float]
     n, nj = job.t.size, case.plant.n
-    out, crow, xdiv = np.empty((n, 7, nj)), np.zeros((n, 7)), np.zeros(2)
+    out, crow, xdiv = np.empty((n, 7, nj)), np.zeros((n, limb_loop.N_CONTACT)), np.zeros(2)
 
     def run():
         aa = [x.copy() if i in moving else x for i, x in enumerate(a)]

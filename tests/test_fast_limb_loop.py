@@ -125,7 +125,8 @@ def test_a_run_that_meets_a_stop_is_run_by_mujoco():
     job = prepare(case.plant, case.controller, case.reference, case.duration,
                   case.disturbance, case.x0, None, case.seed, {"case": case.label})
     n = job.t.size
-    status = ll.run_limb(*job.args, np.empty((n, 7, 8)), np.zeros((n, 7)), np.zeros(2))
+    status = ll.run_limb(*job.args, np.empty((n, 7, 8)), np.zeros((n, ll.N_CONTACT)),
+                         np.zeros(2))
     assert status == ll.STOP_ENGAGED
     want = _python(case)
     got = _compiled(case)

@@ -38,7 +38,8 @@ def plant() -> HydraulicPhysical:
 def test_registered_as_hydraulic_with_the_scale_options():
     spec = PLANTS["hydraulic-physical"]
     assert spec.family == "hydraulic"
-    assert spec.option_names == ("mass_scale", "leakage_scale", "valve_gain_scale", "sensing")
+    assert spec.option_names == ("mass_scale", "leakage_scale", "valve_gain_scale", "sensing",
+                                 "substep_scale")
     heavy = make_plant("hydraulic-physical", mass_scale=2.0)
     assert heavy.params.inertia_kgm2 == pytest.approx(2 * PAPER.inertia_kgm2)
     with pytest.raises(JointlabError, match="valve_ratio"):

@@ -123,7 +123,7 @@ def test_the_kernel_writes_the_logs_rows_as_the_copy_would_give_them():
     log = limb_loop.run_job(limb_loop.prepare(*args))
     job = limb_loop.prepare(*args)
     n, nj = job.t.size, job.plant.n
-    out, crow = np.empty((n, len(JOINT_QUANTITIES), nj)), np.zeros((n, 7))
+    out, crow = np.empty((n, len(JOINT_QUANTITIES), nj)), np.zeros((n, limb_loop.N_CONTACT))
     assert limb_loop.run_limb(*job.args, out, crow, np.zeros(2)) == limb_loop.OK
     ref = limb_log(job.plant, job.t, job.period, job.ref,
                    {q: out[:, k, :] for k, q in enumerate(JOINT_QUANTITIES)}, crow, job.meta)
