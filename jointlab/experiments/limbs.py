@@ -224,7 +224,12 @@ register(Experiment(
     (Claim("max_abs_velocity_rad_s", "gravity compensation 'by summing over the cross product "
            "of the gravitational forces and vectors from the rotational axis ... to the centre "
            "of masses of all following links' holds the arm motionless (<= 0.01 rad/s)", None,
-           hi=0.01),),
+           hi=0.01,
+           why="the wrists (~0.03 rad/s; every other joint <= 0.005): the strain gauge's "
+               "0.05 N m noise behind their ~1 g m^2 links, a jitter without drift (<= 0.2 "
+               "mrad over the hold); the metric reads the true velocity, which no sensor of "
+               "the arm gives yet (the limb has no encoder model: issue 21 item 5); "
+               "docs/limbs.md, 'Distal jitter'"),),
     description="Cases c<i>: nominal; c<i>_mass_error: the true links (1 + mass_error) times "
                 "the model's. The drift is reported, not claimed."))
 
