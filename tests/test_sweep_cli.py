@@ -59,3 +59,37 @@ def test_mistakes_are_one_line_errors(tmp_path, capsys, argv, words):
     err = capsys.readouterr().err
     assert rc == 2
     assert words in err and err.count("\n") == 1 and "Traceback" not in err
+
+
+def test_sweep_with_a_gains_file_scores_the_files_spec(tmp_path, capsys):
+    """``sweep --gains FILE``: the summary scores the file's own spec (what tune designed
+    for), item by item from the table, besides the paper's claims; a spec metric the table
+    lacks (margins under --no-margins) is listed as not scored."""
+    from jointlab import experiments
+
+    exp = experiments.get("hyd-step")
+    gains = {k: {"value": float(exp.param(k).default), "unit": exp.param(k).unit}
+             for k in ("k_torque", "k_od", "k_pos", "k_vel")}
+    spec = [{"metric": "t90_s", "op": "<=", "bound": 0.06, "default": False},
+            {"metric": "overshoot", "op": "<=", "bound": 0.02, "default": False},
+            {"metric": "torque_loop_phase_margin_deg", "op": ">=", "bound": 45.0,
+             "default": True}]
+    f = tmp_path / "gains.json"
+    f.write_text(json.dumps({"format": "jointlab-gains", "version": 1, "experiment": "hyd-step",
+                             "plant": exp.param("plant").default, "gains": gains,
+                             "spec": spec}))
+    out = tmp_path / "sw"
+    assert main(["sweep", "hyd-step", "--gains", str(f), "--grid", "k_pos=2000:20000:4",
+                 "--set", "settle_s=0.3", "--no-margins", "--out", str(out), "-q"]) == 0
+    df = pd.read_parquet(out / "results.parquet")
+    s = json.loads((out / "summary.json").read_text())["spec"]
+    assert s["missing"] == ["torque_loop_phase_margin_deg>=45"]
+    t90 = df["t90_s"].to_numpy()
+    over = df["overshoot"].to_numpy()
+    both = (t90 <= 0.06) & (over <= 0.02)
+    assert [c["holds"] for c in s["items"]] == [int((t90 <= 0.06).sum()),
+                                                int((over <= 0.02).sum())]
+    assert s["holds_all"] == int(both.sum())
+    assert s["fraction_all_hold"] == pytest.approx(both.mean())
+    text = capsys.readouterr().out
+    assert "spec t90_s<=0.06" in text and "the gains file's spec holds" in text

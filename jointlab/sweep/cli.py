@@ -60,10 +60,15 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
     experiments.get(args.name)
     sets = parse_sets(args.set)
+    spec = None
     if args.gains is not None:  # the file's gains under the --set values
-        from jointlab.tune.gains_file import apply_gains
+        from jointlab.tune.gains_file import apply_gains, read_gains
 
         sets = apply_gains(args.name, sets, args.gains)
+        rows = read_gains(args.gains).get("spec")
+        spec = [r for r in rows if isinstance(r, dict) and {"metric", "op", "bound"} <= set(r)
+                and r["op"] in ("<=", ">=")] if isinstance(rows, list) else None
+        spec = spec or None
     variants, varying = build_variants(args.name, args.grid, args.perturb, args.samples,
                                        args.seed, sets)
     check_output_dir(args.out)  # before any work
@@ -88,7 +93,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     paths = write_table(df, args.out, name=args.name)
     chunks.finish()
     paths += plot(df, args.name, grid_keys, args.samples is not None, args.out)
-    s = summary(df, args.name, varying, wall, args.backend)
+    s = summary(df, args.name, varying, wall, args.backend, spec=spec)
     paths.append(write_summary(s, args.out))
     print(f"sweep: {args.name}  {s['variants']} variants on {args.backend} in {wall:.1f} s "
           f"({s['variants_per_s']:.0f} variants/s)")
@@ -107,6 +112,15 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         print(f"  claim {c['metric']} {c['bounds']}: holds in {c['holds']}/{s['variants']} "
               f"({100 * c['fraction_holds']:.1f} %), broken in {c['broken']}")
     print(f"  all claims hold: {100 * s['fraction_all_claims_hold']:.1f} %")
+    if s["spec"] is not None:  # the gains file's own spec, which tune designed for
+        sp = s["spec"]
+        for c in sp["items"]:
+            print(f"  spec {c['metric']}{c['op']}{c['bound']:g}: holds in "
+                  f"{c['holds']}/{s['variants']} ({100 * c['fraction_holds']:.1f} %)")
+        if sp["missing"]:
+            print(f"  spec items not in the table (not scored): {', '.join(sp['missing'])}")
+        print(f"  the gains file's spec holds: {sp['holds_all']}/{s['variants']} "
+              f"({100 * sp['fraction_all_hold']:.1f} %)")
     for p in paths:
         print(f"  wrote {p}")
     return 0

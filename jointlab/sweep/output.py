@@ -46,9 +46,37 @@ def metric_columns(df: pd.DataFrame, name: str, keys: list[str]) -> list[str]:
     return out
 
 
+def spec_summary(df: pd.DataFrame, rows: list[dict]) -> dict[str, Any]:
+    """How often a gains file's spec (its ``spec`` rows: metric, op, bound) holds over the
+    variants: each item's count and fraction, and the fraction of variants meeting every
+    item the table has. A diverged or failed variant (NaN metric) fails each item; an item
+    whose metric the table lacks (the margins of a ``--no-margins`` sweep) is listed under
+    ``missing`` and left out of ``fraction_all_hold``."""
+    from jointlab.tune.spec import Spec
+
+    n = len(df)
+    items, missing = [], []
+    every = np.ones(n, dtype=bool)
+    for r in rows:
+        sp = Spec(str(r["metric"]), str(r["op"]), float(r["bound"]), bool(r.get("default")))
+        if sp.metric not in df:
+            missing.append(str(sp))
+            continue
+        ok = np.array([sp.holds(float(v)) for v in df[sp.metric].to_numpy(dtype=float)],
+                      dtype=bool)
+        every &= ok
+        items.append({"metric": sp.metric, "op": sp.op, "bound": sp.bound,
+                      "default": sp.default, "holds": int(ok.sum()), "broken": n - int(ok.sum()),
+                      "fraction_holds": float(ok.mean()) if n else 0.0})
+    return {"items": items, "missing": missing,
+            "holds_all": int(every.sum()) if items else 0,
+            "fraction_all_hold": float(every.mean()) if n and items else 0.0}
+
+
 def summary(df: pd.DataFrame, name: str, keys: list[str], wall_s: float, backend: str,
-            max_listed: int = 10) -> dict[str, Any]:
-    """Counts of unstable (diverged) variants, failed runs and each claim's pass rate."""
+            max_listed: int = 10, spec: list[dict] | None = None) -> dict[str, Any]:
+    """Counts of unstable (diverged) variants, failed runs and each claim's pass rate; with
+    ``spec`` (a gains file's spec rows) also how often that spec holds (``spec_summary``)."""
     exp = experiments.get(name)
     n = len(df)
     div = df[df["diverged"]]
@@ -75,7 +103,8 @@ def summary(df: pd.DataFrame, name: str, keys: list[str], wall_s: float, backend
             "stability_note": STABILITY_NOTE,
             "failed": int(len(failed)), "failed_listed": listed(failed),
             "fraction_all_claims_hold": float(df["claims_hold"].mean()) if n else 0.0,
-            "broke_a_claim": int((~df["claims_hold"]).sum()), "claims": claims}
+            "broke_a_claim": int((~df["claims_hold"]).sum()), "claims": claims,
+            "spec": None if spec is None else spec_summary(df, spec)}
 
 
 def _plain(v: Any) -> Any:
@@ -302,5 +331,5 @@ def write_summary(s: dict, out: Path) -> Path:
     return write_text(out / "summary.json", json.dumps(s, indent=2, default=_plain))
 
 
-__all__ = ["ChunkWriter", "metric_columns", "plot", "summary", "table_columns",
+__all__ = ["ChunkWriter", "metric_columns", "plot", "spec_summary", "summary", "table_columns",
            "write_summary", "write_table"]
