@@ -227,3 +227,20 @@ def test_identify_cli_reports_the_delay_and_the_method(valve, tmp_path, capsys):
     assert main(["identify", str(csv), "--delay", "99"]) == 2
     err = capsys.readouterr().err
     assert "--delay=99 is out of range [0, 50]" in err and len(err.strip().splitlines()) == 1
+
+
+def test_a_low_passed_fit_weighs_the_band_and_keeps_its_errors_honest(valve):
+    """``lowpass_hz`` (hyd-bode's default 10 Hz): on the paper's plant, whose structure is
+    exact, the band-weighted fit still finds the delay and every parameter lies within 4
+    of its own standard errors (computed over the filter's longer memory); out-of-range
+    corners are one-line errors naming the option."""
+    res, rec = valve
+    fit, _ = rec.split(0.75)
+    r = fit_output_error(fit, (1, 2), lowpass_hz=10.0)
+    truth = true_params(res.params)
+    assert r.delay == 1
+    for k in NAMES:
+        assert abs(r.model.params[k] - truth[k]) < 4 * r.model.stderr[k], k
+    for bad in (0.0, 600.0):
+        with pytest.raises(JointlabError, match="lowpass_hz"):
+            fit_output_error(rec, 1, lowpass_hz=bad)

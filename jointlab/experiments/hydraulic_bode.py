@@ -29,7 +29,7 @@ from jointlab.experiments.ident import (
     true_params,
     valve_case,
 )
-from jointlab.experiments.spec import Claim
+from jointlab.experiments.spec import Claim, Param
 from jointlab.ident.frequency import (
     FrequencyResponse,
     fit_structured_response,
@@ -50,7 +50,12 @@ OUTPUTS = (("tau", 2, "Fig. 5"), ("theta_dot", 1, "Fig. 6"))
 
 def _params():
     ps = excitation_params(300.0, duration=40.0, f_hi=40.0)
-    return tuple(replace(q, default=DEFAULT_PLANT) if q.name == "plant" else q for q in ps)
+    ps = tuple(replace(q, default=DEFAULT_PLANT) if q.name == "plant" else q for q in ps)
+    # the time-domain fit weighs the band the paper claims the model for (to ~10 Hz): above
+    # it the physical plant's valve (250 Hz) and fractional delay, which the 3-state
+    # structure lacks, biased d1 by -3.4 % on average (seeds 0-4, 40 s; docs)
+    return ps + (Param("fit_lowpass_hz", 10.0, "low-pass of the output-error fit's "
+                       "residuals [Hz] (0: none, every frequency weighed alike)", 0.0, 400.0),)
 
 
 def responses(p: dict, lg: Log) -> dict[str, FrequencyResponse]:

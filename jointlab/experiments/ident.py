@@ -146,19 +146,20 @@ def model_form(p: dict) -> str:
 
 
 #: the last few output-error fits, by log (metrics and plots of one run share one fit)
-_FITS: list[tuple[Log, float, str, OEResult]] = []
+_FITS: list[tuple[Log, tuple[float, float | None], str, OEResult]] = []
 
 
 def fitted(p: dict, lg: Log) -> OEResult:
     """The output-error fit (delay chosen from the data) of the first fit_fraction of
     ``lg`` (computed once per log)."""
     form = model_form(p)
+    lp = float(p.get("fit_lowpass_hz", 0.0)) or None  # hyd-bode's fit band (0: none)
     for lg2, ff, f2, r in _FITS:
-        if lg2 is lg and ff == p["fit_fraction"] and f2 == form:
+        if lg2 is lg and ff == (p["fit_fraction"], lp) and f2 == form:
             return r
     fit, _ = load_log(lg).split(p["fit_fraction"])
-    r = fit_output_error(fit, form=form)
-    _FITS.append((lg, p["fit_fraction"], form, r))
+    r = fit_output_error(fit, form=form, lowpass_hz=lp)
+    _FITS.append((lg, (p["fit_fraction"], lp), form, r))
     del _FITS[:-4]
     return r
 

@@ -249,7 +249,7 @@ def _hac(G: np.ndarray, lags: int) -> np.ndarray:
 def _fit_one(rec: Record, delay: int, form: str, hac_lags: int, max_nfev: int,
              use: np.ndarray, highpass_hz: float | None = None, tau_theta: bool = True,
              passes: int = 2, p_init: np.ndarray | None = None,
-             sin_gravity: bool = True):
+             sin_gravity: bool = True, lowpass_hz: float | None = None):
     start = fit_structured(rec, form=form, delay=delay)
     th_op = float(np.mean(rec.theta))
     mp = _Euler(rec.dt) if form == "euler" else _Continuous(rec.dt)
@@ -266,13 +266,18 @@ def _fit_one(rec: Record, delay: int, form: str, hac_lags: int, max_nfev: int,
         return _sim_sens(np.ascontiguousarray(A), B, c, np.asarray(xs, float), u, e, delay,
                          want, th_op, sin_gravity)
 
-    if highpass_hz is None:
+    if highpass_hz is None and lowpass_hz is None:
         def filt(v: np.ndarray) -> np.ndarray:
             return v
     else:
         from scipy import signal as sps
 
-        sos = sps.butter(2, highpass_hz, "highpass", fs=1.0 / rec.dt, output="sos")
+        soss = []
+        if highpass_hz is not None:
+            soss.append(sps.butter(2, highpass_hz, "highpass", fs=1.0 / rec.dt, output="sos"))
+        if lowpass_hz is not None:
+            soss.append(sps.butter(4, lowpass_hz, "lowpass", fs=1.0 / rec.dt, output="sos"))
+        sos = np.vstack(soss)
 
         def filt(v: np.ndarray) -> np.ndarray:  # causal: a noise model's whitening filter
             return sps.sosfilt(sos, v, axis=0)
@@ -361,7 +366,7 @@ def fit_output_error(rec: Record, delays: tuple[int, ...] | int = DEFAULT_DELAYS
                      form: str = "euler", hac_lags: int = 20, max_nfev: int = 50,
                      outputs: tuple[str, ...] = OUTPUTS,
                      highpass_hz: float | None = None, tau_theta: bool | str = "auto",
-                     sin_gravity: bool = True) -> OEResult:
+                     sin_gravity: bool = True, lowpass_hz: float | None = None) -> OEResult:
     """Output-error fit of the structured model to ``rec`` (see the module doc).
 
     delays: the candidate input delays [samples] (one int: that delay, not estimated);
@@ -377,7 +382,11 @@ def fit_output_error(rec: Record, delays: tuple[int, ...] | int = DEFAULT_DELAYS
     determines k_g ~6x tighter on a joint without the term); sin_gravity: the velocity
     row's gravity as M g l sin(theta) (k_g = M g l cos(theta_op) the slope at the
     record's mean angle, as the plants and a model file's plant have it) instead of the
-    tangent k_g theta.
+    tangent k_g theta; lowpass_hz: a causal 4th-order Butterworth low-pass [Hz] on
+    residuals and Jacobian: the fit weighs the band below it, where the structure holds
+    (a plant with dynamics the structure lacks, e.g. a valve's, otherwise books their
+    high-frequency mismatch into the parameters); the standard errors' lags are then at
+    least 2 / (lowpass_hz dt). None: no low-pass.
     """
     if tau_theta not in (True, False, "auto"):
         raise JointlabError(f"tau_theta={tau_theta!r}; allowed: True, False, 'auto'")
@@ -395,6 +404,9 @@ def fit_output_error(rec: Record, delays: tuple[int, ...] | int = DEFAULT_DELAYS
     for d in cands:
         check_range("delay", d, 0, 50)
     hac_lags = int(check_range("hac_lags", hac_lags, 0, 1000))
+    if lowpass_hz is not None:  # the filtered residuals are correlated over ~1 / f_c
+        check_range("lowpass_hz", lowpass_hz, 0.0, 0.5 / rec.dt, lo_open=True, hi_open=True)
+        hac_lags = max(hac_lags, int(math.ceil(2.0 / (lowpass_hz * rec.dt))))
     best = None
     last: JointlabError | None = None
     costs: dict[int, float] = {}
@@ -404,7 +416,7 @@ def fit_output_error(rec: Record, delays: tuple[int, ...] | int = DEFAULT_DELAYS
     for d in cands:
         try:
             out = _fit_one(rec, int(d), form, hac_lags, max_nfev, use, highpass_hz,
-                           bool(tau_theta), passes=1, sin_gravity=sin_gravity)
+                           bool(tau_theta), passes=1, sin_gravity=sin_gravity, lowpass_hz=lowpass_hz)
         except JointlabError as e:
             costs[int(d)] = float("inf")
             last = e
@@ -419,7 +431,7 @@ def fit_output_error(rec: Record, delays: tuple[int, ...] | int = DEFAULT_DELAYS
     start = first[7]
     p, Cp, mp, r, w, _, n2, _ = _fit_one(rec, d, form, hac_lags, max_nfev, use, highpass_hz,
                                          bool(tau_theta), passes=1, p_init=first[0],
-                                         sin_gravity=sin_gravity)
+                                         sin_gravity=sin_gravity, lowpass_hz=lowpass_hz)
     nfev += n2
     sc = 1.0 / rec.dt if form == "euler" else 1.0  # Euler's A20 is T a20
     a20 = {"a20_nm_per_rad_s": float(p[11] * sc),
@@ -429,10 +441,10 @@ def fit_output_error(rec: Record, delays: tuple[int, ...] | int = DEFAULT_DELAYS
         # not significant (Wald): the paper's structure, a20 = 0, fits the rest tighter
         # (from the equation-error start: a20's fit is a poor start, k_g correlates with it)
         q = _fit_one(rec, d, form, hac_lags, max_nfev, use, highpass_hz, False, passes=1,
-                     sin_gravity=sin_gravity)
+                     sin_gravity=sin_gravity, lowpass_hz=lowpass_hz)
         p, Cp, mp, r, w, _, n3, _ = _fit_one(rec, d, form, hac_lags, max_nfev, use,
                                              highpass_hz, False, passes=1, p_init=q[0],
-                                             sin_gravity=sin_gravity)
+                                             sin_gravity=sin_gravity, lowpass_hz=lowpass_hz)
         nfev += q[6] + n3
         a20["kept"] = False
     m = _model(rec, p, Cp, mp, r, w, d, form)
