@@ -416,7 +416,8 @@ def fit_output_error(rec: Record, delays: tuple[int, ...] | int = DEFAULT_DELAYS
     for d in cands:
         try:
             out = _fit_one(rec, int(d), form, hac_lags, max_nfev, use, highpass_hz,
-                           bool(tau_theta), passes=1, sin_gravity=sin_gravity, lowpass_hz=lowpass_hz)
+                           bool(tau_theta), passes=1, sin_gravity=sin_gravity,
+                           lowpass_hz=lowpass_hz)
         except JointlabError as e:
             costs[int(d)] = float("inf")
             last = e
