@@ -10,11 +10,19 @@ errors [%] against the plant's linearisation at theta_op and the fit time [s] of
 - ``iv_delay1``: the same with a one-sample input delay;
 - ``oe_paper``: output error, the paper's six parameters, delay estimated among 0-3;
 - ``oe_a20``: output error with the torque row's angle term a20 too;
-- ``oe``: ``jointlab identify``'s default: a20 kept where significant (3 sigma).
+- ``oe``: ``jointlab identify``'s default: a20 kept where significant (3 sigma);
+- ``oe_lowpass10``: ``oe`` weighing the band below 10 Hz (hyd-bode's default fit);
+- ``n4sid``: a subspace fit (``nfoursid``'s PO-MOESP, order 3, delay chosen among 0-3 by
+  the free run's likelihood), read in the measured state's coordinates;
+- ``n4sid_two_stage``: the same from the command's part that the logged excitation
+  explains (``u_exc``, ident-torque's ``tau_ff``), the closed-loop remedy.
+
+Beside the errors: the held-out fit below 10 Hz [%] of theta_dot and tau (free run), or
+``diverges`` where the fitted model is unstable.
 
 Then the timing target: ``oe`` on an 8 s ident-valve log (all of it fitted), against the
 ``iv`` fit of the same log (target <= 20 s on 2 cores). Prints one JSON object.
-``--quick``: seed 0 only.
+``--quick``: seed 0 only; ``--only=m1,m2``: those methods only.
 """
 
 from __future__ import annotations
@@ -23,11 +31,13 @@ import json
 import sys
 import time
 
+from jointlab.errors import JointlabError
 from jointlab.experiments import run_experiment
 from jointlab.experiments.ident import model_form, true_params
 from jointlab.ident.logs import load_log
 from jointlab.ident.output_error import fit_output_error
 from jointlab.ident.structured import fit_structured
+from jointlab.ident.subspace import fit_n4sid
 
 NAMES = ("inertia_kgm2", "gravity_stiffness_nm_per_rad", "d1_per_s", "d2_per_s",
          "a2d3_nm_per_rad", "ak_nm_per_s")
@@ -35,7 +45,7 @@ LOGS = (("ident-valve", "hydraulic-paper"), ("ident-torque", "hydraulic-paper"),
         ("hyd-bode", "hydraulic-physical"))
 
 
-def _methods(form: str):
+def _methods(form: str, reference: str):
     return {
         "ls": lambda r: fit_structured(r, lag=0, form=form),
         "iv": lambda r: fit_structured(r, form=form),
@@ -43,6 +53,9 @@ def _methods(form: str):
         "oe_paper": lambda r: fit_output_error(r, form=form, tau_theta=False).model,
         "oe_a20": lambda r: fit_output_error(r, form=form, tau_theta=True).model,
         "oe": lambda r: fit_output_error(r, form=form).model,
+        "oe_lowpass10": lambda r: fit_output_error(r, form=form, lowpass_hz=10.0).model,
+        "n4sid": lambda r: fit_n4sid(r, form=form).model,
+        "n4sid_two_stage": lambda r: fit_n4sid(r, form=form, reference=reference).model,
     }
 
 
@@ -53,21 +66,33 @@ def _errors(m, truth: dict) -> dict:
             "worst_pct": max(abs(v) for v in err.values()), "delay": m.delay}
 
 
-def compare(seeds: tuple[int, ...]) -> list[dict]:
+def compare(seeds: tuple[int, ...], only: tuple[str, ...] = ()) -> list[dict]:
     rows = []
     for name, plant in LOGS:
         for seed in seeds:
             res = run_experiment(name, {"plant": plant, "seed": seed}, plots=False)
             p = res.params
             rec = load_log(next(iter(res.logs.values())))
-            fit, _ = rec.split(p["fit_fraction"])
             truth = true_params(p)
-            for meth, f in _methods(model_form(p)).items():
+            fit, held = rec.split(p["fit_fraction"])
+            ref = "tau_ff" if name == "ident-torque" else "u_exc"
+            for meth, f in _methods(model_form(p), ref).items():
+                if only and meth not in only:
+                    continue
                 t0 = time.perf_counter()
-                m = f(fit)
+                try:
+                    m = f(fit)
+                except JointlabError as e:
+                    rows.append({"log": name, "seed": seed, "method": meth, "failed": str(e)})
+                    continue
                 dt = time.perf_counter() - t0
+                try:
+                    fp = {k: round(v, 1) for k, v in m.fit_percent(held, 10.0).items()}
+                except JointlabError:
+                    fp = "diverges"
                 rows.append({"log": name, "plant": plant, "seed": seed, "method": meth,
-                             "seconds": round(dt, 3), **_errors(m, truth)})
+                             "seconds": round(dt, 3), **_errors(m, truth),
+                             "fit_percent_below_10hz": fp})
     return rows
 
 
@@ -91,8 +116,9 @@ def timing() -> dict:
 
 def main() -> None:
     seeds = (0,) if "--quick" in sys.argv else (0, 1)
+    only = tuple(a.split("=", 1)[1].split(",") for a in sys.argv if a.startswith("--only="))
     print(json.dumps({"benchmark": "identification_methods", "timing_8s": timing(),
-                      "methods": compare(seeds)}))
+                      "methods": compare(seeds, only[0] if only else ())}))
 
 
 if __name__ == "__main__":
