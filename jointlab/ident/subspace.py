@@ -76,6 +76,9 @@ def _bd(a: np.ndarray, c: np.ndarray, y: np.ndarray, u: np.ndarray):
     from scipy import signal as sps
 
     n, p, m = a.shape[0], c.shape[0], y.shape[0]
+    if not np.isfinite(a).all() or np.max(np.abs(np.linalg.eigvals(a))) > 1.0 + 1e-9:
+        raise JointlabError("N4SID gave an unstable A (its free response diverges over the "
+                            "record)")
     cols = []
     for i in range(n):  # the response to u through B = e_i
         e = np.zeros((n, 1))
@@ -115,7 +118,10 @@ def noise_free_input(rec: Record, reference: str, orders: tuple[int, ...] = (3, 
     r = np.asarray(r, dtype=float)
     best: tuple[float, np.ndarray] | None = None
     for order in orders:
-        A, B, C, D, ym, um = _n4sid(rec.u.reshape(-1, 1), r, order, block_rows)
+        try:
+            A, B, C, D, ym, um = _n4sid(rec.u.reshape(-1, 1), r, order, block_rows)
+        except JointlabError:
+            continue
         if np.max(np.abs(np.linalg.eigvals(A))) >= 1.0:
             continue
         uh = _simulate(A, B, C, D, r - um) + ym[0]
@@ -176,7 +182,8 @@ def fit_n4sid(rec: Record, delays: tuple[int, ...] | int = (0, 1, 2, 3), form: s
         if best is None or costs[int(d)] < costs[best[0]]:
             best = (int(d), A, B, c, D, r)
     if best is None:
-        raise JointlabError(f"N4SID: every delay {list(cands)} gave a singular C")
+        raise JointlabError(f"N4SID: every delay {list(cands)} gave an unstable A or a "
+                            "singular C: the record does not give the measured state's model")
     d, A, B, c, D, r = best
     if form == "euler":
         params = params_from_matrices(A, B, rec.dt, theta_op)
