@@ -521,6 +521,35 @@ def test_lockstep_limb_run_holds_under_load():
     assert server.stats()["catch_up_steps"] == 0
 
 
+def test_start_opens_a_session_over_a_link_slower_than_the_resend_interval():
+    """A round trip of 160 ms (the driver re-sends its RESET every 50 ms): the joint opens
+    the session on the first copy and drops the rest as replays, and its first measurement
+    acknowledges that first copy; start must take it (it once waited for an acknowledgement
+    of the last copy, voided the offer after 0.5 s and never opened: a limb run under load
+    found it)."""
+    from jointlab.hw.faults import LinkFault, UdpFaultProxy
+
+    case = experiments.build_cases("hyd-step").cases[0]
+    server = JointServer(make_plant("hydraulic-paper"), lockstep=True)
+    th = threading.Thread(target=server.serve, kwargs={"duration_s": 20.0}, daemon=True)
+    th.start()
+    proxy = UdpFaultProxy(server.address[1], (LinkFault("delay", delay_s=0.08),)).start()
+    drv = UdpDriver("127.0.0.1", proxy.port, identity=identity_of(case.plant))
+    try:
+        t0 = time.perf_counter()
+        drv.start(case.x0, timeout_s=3.0)
+        took = time.perf_counter() - t0
+        assert drv.offers_void == 0
+        assert server.stats()["sessions"] == 1
+        assert 0.3 <= took < 3.0  # two round trips (HELLO, RESET) of >= 160 ms each
+    finally:
+        drv.close()
+        proxy.close()
+        server.shutdown()
+        th.join(10.0)
+        server.close()
+
+
 # -- 7, 9. one-line errors, never a traceback ---------------------------------------------
 def _crafted_mcap(path, meta: dict) -> None:
     """An MCAP file with jointlab's channels and the metadata record ``meta`` (raw)."""

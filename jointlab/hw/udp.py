@@ -232,7 +232,10 @@ class UdpDriver(Driver):
     def start(self, x0: Start | None = None, timeout_s: float = 1.0) -> float:
         self._t_start = time.perf_counter()
         t_end = self._t_start + timeout_s
-        seq = -1
+        # the first RESET / ARM sent for the offered session: a measurement acknowledging it
+        # or any copy sent since answers it (on a link slower than the resend interval the
+        # joint answers the first copy and drops the rest as replays)
+        seq: int | None = None
         t_send = -1.0
         flt = self.filter
         t_offer = 0.0
@@ -243,6 +246,7 @@ class UdpDriver(Driver):
                 # RESET / ARM arrived (another controller opened a session in between, or
                 # its time slot ran out on a stalled machine); ask for a new one
                 self.session = 0
+                seq = None
                 flt.begin(self.nonce)
                 self.offers_void += 1
                 t_send = -1.0
@@ -254,7 +258,8 @@ class UdpDriver(Driver):
                                            F_TAKEOVER if self.take_over else 0)
                 else:
                     data = self._reset_packet(x0)
-                seq = self.enc.seq
+                if self.session and seq is None:
+                    seq = self.enc.seq
                 self._send(data)
                 t_send = time.perf_counter()
             select.select([self.sock], [], [], 0.005)
@@ -271,7 +276,7 @@ class UdpDriver(Driver):
                 flt.begin(self.session)
                 t_offer = time.perf_counter()
                 t_send = -1.0  # send the RESET / ARM at once
-            elif pkt.ptype in (MEAS, LMEAS) and self._acked(pkt) >= seq and \
+            elif pkt.ptype in (MEAS, LMEAS) and seq is not None and self._acked(pkt) >= seq and \
                     not pkt.flags & F_STOPPED:
                 # the first read returns it: the first cycle has a measurement to answer
                 self._pending = self._take(pkt)
