@@ -313,8 +313,12 @@ def test_log_export_refuses_a_sidecar_name(tmp_path, capsys):
 
 
 # -- 5. the live view cannot stop the joint ------------------------------------------------
+# the clients run at nice 19: on a robot they are on other machines; on this one they take
+# the CPU the loop leaves (at the loop's priority, on 2 busy cores, the test would measure the
+# scheduler sharing a core between 200 clients and the loop, not the view)
 FLOOD = r'''
-import asyncio, json, sys, websockets
+import asyncio, json, os, sys, websockets
+os.nice(19)
 url, n, mute, secs = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), float(sys.argv[4])
 got = [0]
 async def client(i):

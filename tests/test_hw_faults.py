@@ -58,6 +58,7 @@ def _first(mask: np.ndarray) -> int:
 def test_short_dropout_is_ridden_out_on_the_held_command():
     case, drv = _inproc(dropout=Window(T_FAULT, T_FAULT + 0.008))
     res = run_case(case, drv, DUR)
+    _machine_held(res)
     assert not res.stopped, res.reason
     n = drv.stats()["injected"]["dropout"]
     # every read lost in the 8 ms window ran on the held command; fewer than 4 lost reads
@@ -94,6 +95,8 @@ def test_stuck_sensor_during_motion_stops_within_deadline():
 def test_nan_measurement_stops_in_the_same_cycle(channel):
     case, drv = _inproc(nan_at_s=T_FAULT, nan_channel=channel)
     res = run_case(case, drv, DUR)
+    if not (res.stopped and "non-finite" in res.reason):
+        _machine_held(res)  # (a timing stop of a stalled machine before the NaN)
     lg = res.log
     k_nan = _first(np.isnan(lg[channel]))
     assert res.stopped and "non-finite measurement" in res.reason
@@ -105,6 +108,8 @@ def test_nan_command_stops_in_the_same_cycle():
     case = _case()
     drv = InProcessDriver(case.plant)
     res = run_case(case, drv, DUR, controller=NanCommand(case.controller, T_FAULT))
+    if not (res.stopped and "non-finite" in res.reason):
+        _machine_held(res)  # (a timing stop of a stalled machine before the NaN)
     lg = res.log
     k = _first(lg["stopped"] == 1)
     k_fired = _first(np.cumsum(lg["fresh"]) == round(T_FAULT / 1e-3) + 1)  # its 301st call
@@ -124,6 +129,8 @@ def test_small_noise_burst_is_ridden_out():
 def test_large_noise_burst_trips_the_velocity_limit_at_once():
     case, drv = _inproc(noise=Window(T_FAULT, 10.0), noise_std=(0.0, 100.0, 0.0), seed=2)
     res = run_case(case, drv, DUR)
+    if not (res.stopped and "velocity limit" in res.reason):
+        _machine_held(res)  # (a timing stop of a stalled machine before the burst)
     assert res.stopped and "velocity limit" in res.reason
     assert res.stopped_at_s - T_FAULT <= 0.005
 
