@@ -31,7 +31,7 @@ from jointlab.hw.driver import InProcessDriver
 from jointlab.hw.loop import percentiles
 from jointlab.hw.runner import run_case
 from jointlab.live import LiveView
-from jointlab.ros2msg import joint_names
+from jointlab.log.ros2 import joint_names
 from jointlab.trajectories import Hold
 
 

@@ -170,7 +170,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     live = None
     if args.live is not None:  # before the work: a refused address is told at once
         from jointlab.live import open_live
-        from jointlab.ros2msg import joint_names
+        from jointlab.log.ros2 import joint_names
 
         case = built.cases[0]
         live = open_live(args.live, joint_names(case.plant),

@@ -1,7 +1,7 @@
 """What a run shows while it runs: the joint's signals live on a Foxglove WebSocket, and
 progress lines on stderr.
 
-``LiveView`` serves the rows of a run (``jointlab.ros2msg.Layout``) on a Foxglove WebSocket
+``LiveView`` serves the rows of a run (``jointlab.log.ros2.Layout``) on a Foxglove WebSocket
 server (``foxglove-sdk``; subprotocol ``foxglove.sdk.v1``) as the same ROS 2 messages the
 MCAP logs hold (``/joint_states`` as ``sensor_msgs/msg/JointState``, ``/jointlab/cycle``,
 ``/jointlab/events``), so a Foxglove layout made on a log works live. The loop's ``push``
@@ -35,10 +35,9 @@ from typing import Protocol, TextIO
 
 import numpy as np
 
-from jointlab import ros2msg
 from jointlab.errors import JointlabError, check_range, shown
-from jointlab.log import Log
-from jointlab.ros2msg import Layout
+from jointlab.log import Log, ros2
+from jointlab.log.ros2 import Layout
 
 #: the live view's port when ``--live`` gives only a host [-]
 DEFAULT_PORT = 8765
@@ -193,7 +192,7 @@ class LiveView:
         self.start_ns = time.time_ns() if start_ns is None else int(start_ns)
         self._k = 0
         if label:
-            self.event(0.0, f"case {label}", ros2msg.INFO)
+            self.event(0.0, f"case {label}", ros2.INFO)
 
     def push(self, row: tuple) -> bool:
         """Offer one row; the first at or after each ``decimation``-th period is sent to the
@@ -231,7 +230,7 @@ class LiveView:
         self.sent += 1
         return True
 
-    def event(self, t: float, text: str, level: int = ros2msg.WARN) -> None:
+    def event(self, t: float, text: str, level: int = ros2.WARN) -> None:
         """Publish a text event at loop time t [s] (``rcl_interfaces/msg/Log`` level)."""
         self.offer(("event", t, text, level))
 

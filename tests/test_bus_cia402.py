@@ -520,7 +520,7 @@ def test_run_cli_against_the_simulated_drive_writes_a_robot_log(tmp_path, capsys
     (on this shared machine it may skip cycles or be stopped by a watchdog: then with its
     reason); the log reads as every robot log."""
     from jointlab.cli import main
-    from jointlab.hw.mcap_log import read_mcap
+    from jointlab.log.mcap import read_mcap
 
     rc = main(["run", "hyd-step", "--robot", "canopen://virtual/cli?node=2&sim=1",
                "--duration", "0.3", "--json", "--out", str(tmp_path), "-q"])
@@ -598,8 +598,8 @@ def test_a_drive_fault_in_a_real_time_run_lands_in_the_mcap_log(tmp_path):
     """``run_case`` (the real-time loop) on the simulated drive: an over-current fault of the
     drive at cycle 60 stops the joint through the safety monitor, with the EMCY's reason, in
     the summary and as an event of the MCAP log."""
-    from jointlab.hw.mcap_log import read_mcap
     from jointlab.hw.runner import run_case
+    from jointlab.log.mcap import read_mcap
 
     case = hyd_case()
     drv = driver_for(f"canopen://virtual/rt{next(_n)}?node=2&sim=1", case)

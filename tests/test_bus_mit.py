@@ -256,7 +256,7 @@ def test_run_cli_against_the_simulated_actuator(tmp_path, capsys):
     import json
 
     from jointlab.cli import main
-    from jointlab.hw.mcap_log import read_mcap
+    from jointlab.log.mcap import read_mcap
 
     rc = main(["run", "tbvc-torque", "--set", "tau_des=5", "--robot",
                "mit://virtual/cli?node=4&sim=1", "--duration", "0.3", "--json", "--out",

@@ -136,7 +136,7 @@ def test_bad_output_is_refused_before_any_work(cmd, where, afile, log_csv, tmp_p
         "sweep": (["sweep", "hyd-step", "--grid", "k_pos=1000:2000:2", "--out", bad, "-q"],
                   "jointlab.sweep.backends.run_backend"),
         "export": (["log", "export", str(mcap), "--csv", bad + ".csv"],
-                   "jointlab.hw.mcap_log.read_mcap"),
+                   "jointlab.log.mcap.read_mcap"),
         "reproduce": (["reproduce", "--out", bad, "-q"], "jointlab.experiments.run_experiment"),
     }[cmd]
     _no_work(monkeypatch, work)
@@ -147,7 +147,7 @@ def test_bad_output_is_refused_before_any_work(cmd, where, afile, log_csv, tmp_p
 
 # -- 10: never over an input; atomic writes ----------------------------------------------
 def _mcap(path):
-    from jointlab.hw.mcap_log import McapLogWriter
+    from jointlab.log.mcap import McapLogWriter
 
     w = McapLogWriter(path, {"case": "up"}, flush_s=0.05)
     for k in range(50):

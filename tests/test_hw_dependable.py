@@ -146,7 +146,7 @@ def test_another_model_of_the_same_joint_is_told_not_refused():
 def test_a_run_on_another_model_says_so_in_its_log(tmp_path, capsys):
     """``run hyd-step --set plant=hydraulic-physical`` against a hydraulic-paper joint runs
     (same joint, family and unit) and says so: one note on stderr and in the log's events."""
-    from jointlab.hw.mcap_log import read_mcap
+    from jointlab.log.mcap import read_mcap
 
     server = JointServer(make_plant("hydraulic-paper"), lockstep=True)
     th = threading.Thread(target=server.serve, kwargs={"duration_s": 60.0}, daemon=True)
@@ -216,8 +216,8 @@ def test_a_gains_file_of_version_true_is_refused(tmp_path):
 # -- 3. a refused run never touches the previous log; a log never lands on an input -------
 def _old_log(folder, rows: int = 50):
     """A previous run's log ``hyd-step_up.mcap`` (``rows`` cycles) and its stop report."""
-    from jointlab.hw.mcap_log import McapLogWriter
-    from jointlab.ros2msg import FIELDS
+    from jointlab.log.mcap import McapLogWriter
+    from jointlab.log.ros2 import FIELDS
 
     folder.mkdir(exist_ok=True)
     w = McapLogWriter(folder / "hyd-step_up.mcap", {"case": "up"}, flush_s=0.05)
@@ -279,7 +279,7 @@ def test_a_log_never_replaces_an_input(tmp_path, capsys):
 
 
 def test_a_run_that_ran_replaces_the_log_and_its_stale_stop_report(tmp_path, capsys):
-    from jointlab.hw.mcap_log import read_mcap
+    from jointlab.log.mcap import read_mcap
 
     out = tmp_path / "out"
     _old_log(out, rows=5)
@@ -555,14 +555,14 @@ def _crafted_mcap(path, meta: dict) -> None:
     """An MCAP file with jointlab's channels and the metadata record ``meta`` (raw)."""
     from mcap.writer import Writer
 
-    from jointlab import ros2msg
+    from jointlab.log import ros2
 
     with path.open("wb") as f:
         w = Writer(f)
         w.start(profile="ros2", library="test")
         w.add_metadata("jointlab", meta)
-        for topic, typ in ros2msg.TOPICS:
-            sid = w.register_schema(typ, "ros2msg", ros2msg.MSGDEFS[typ].encode())
+        for topic, typ in ros2.TOPICS:
+            sid = w.register_schema(typ, "ros2msg", ros2.MSGDEFS[typ].encode())
             w.register_channel(topic, "cdr", sid)
         w.finish()
 

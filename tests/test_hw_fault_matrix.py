@@ -35,9 +35,9 @@ from test_hw_util import cli, hyd_step, timing_stop
 from jointlab.errors import JointlabError
 from jointlab.experiments import simulate_case
 from jointlab.hw.faults import LinkFault, UdpFaultProxy
-from jointlab.hw.mcap_log import read_mcap
 from jointlab.hw.protocol import CMD, HELLO, MEAS, RESET, STOP
 from jointlab.hw.udp import UdpDriver
+from jointlab.log.mcap import read_mcap
 
 T_ON, T_OFF, DUR = 0.25, 0.45, 0.5
 TOL_RAD = 0.02  # 20 % of the 0.1 rad step (a 10 ms stall of this VM mid-rise is ~10 mrad)

@@ -17,9 +17,9 @@ from test_hw_util import cli, hyd_step, start_server, timing_stop
 
 from jointlab.hw.driver import InProcessDriver
 from jointlab.hw.faults import FaultyDriver, NanCommand, PacketFaults, Window, kill_after
-from jointlab.hw.mcap_log import read_mcap
 from jointlab.hw.runner import run_case
 from jointlab.hw.udp import UdpDriver
+from jointlab.log.mcap import read_mcap
 
 DUR = 0.6
 T_FAULT = 0.3

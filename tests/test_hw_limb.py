@@ -17,7 +17,6 @@ from jointlab import experiments
 from jointlab.errors import JointlabError
 from jointlab.hw.limb import LimbServer, LimbUdpDriver, Scenario
 from jointlab.hw.limb_safety import LimbSafetyMonitor, limb_limits
-from jointlab.hw.mcap_log import read_mcap
 from jointlab.hw.protocol import (
     HEADER,
     LCMD,
@@ -31,6 +30,7 @@ from jointlab.hw.protocol import (
 )
 from jointlab.hw.runner import run_case
 from jointlab.hw.udp import UdpDriver
+from jointlab.log.mcap import read_mcap
 from jointlab.signals import JointState, Reference, StartState
 
 

@@ -13,8 +13,8 @@ import pytest
 from test_hw_util import cli, start_server, stop_server
 
 from jointlab.errors import JointlabError
-from jointlab.hw.mcap_log import FIELDS, McapLogWriter, export_csv, read_mcap
 from jointlab.log import Log
+from jointlab.log.mcap import FIELDS, McapLogWriter, export_csv, read_mcap
 
 
 def _rows(n, t0=0.0):

@@ -14,10 +14,10 @@ from test_hw_util import cli, start_server, stop_server
 from jointlab.cli import main
 from jointlab.errors import JointlabError
 from jointlab.experiments import run_experiment
-from jointlab.hw.mcap_log import read_mcap
 from jointlab.ident.logs import load_log
 from jointlab.ident.structured import fit_structured
 from jointlab.log import Log
+from jointlab.log.mcap import read_mcap
 
 # no noise at all: the plant's own noise off and ideal sensors (the server too, below)
 NOISE_FREE = {"tau_noise_nm": 0.0, "theta_noise_rad": 0.0, "sensing": "ideal"}

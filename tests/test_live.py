@@ -19,7 +19,7 @@ from test_hw_util import cli
 from jointlab.errors import JointlabError
 from jointlab.live import Progress, check_host, parse_live, progress_wanted
 from jointlab.log import Log
-from jointlab.ros2msg import JOINT_STATE_TOPIC, JOINT_STATE_TYPE, decoders, stamp_ns
+from jointlab.log.ros2 import JOINT_STATE_TOPIC, JOINT_STATE_TYPE, decoders, stamp_ns
 
 websockets = pytest.importorskip("websockets")
 pytest.importorskip("foxglove")

@@ -14,9 +14,9 @@ from test_hw_util import hyd_step
 
 from jointlab.errors import JointlabError
 from jointlab.hw.driver import InProcessDriver
-from jointlab.hw.mcap_log import McapLogWriter, read_mcap
 from jointlab.hw.runner import run_case
-from jointlab.ros2msg import (
+from jointlab.log.mcap import McapLogWriter, read_mcap
+from jointlab.log.ros2 import (
     CYCLE_TOPIC,
     CYCLE_TYPE,
     EVENT_TOPIC,

@@ -2,6 +2,6 @@
 
 driver (Driver interface, InProcessDriver), protocol (the UDP joint protocol), server (the
 joint server behind ``jointlab serve-sim``), udp (UdpDriver), safety (SafetyMonitor), loop
-(the deadline-scheduled loop), mcap_log (crash-safe MCAP logs of ROS 2 messages), faults
+(the deadline-scheduled loop; its MCAP logs are written by ``jointlab.log.mcap``), faults
 (fault injection), runner (``jointlab run NAME --robot URL``). See docs/hardware.md.
 """

@@ -680,9 +680,9 @@ def run_lockstep(case, driver, limits=None, duration: float | None = None,
     master's heartbeat, the MIT CAN timeout) and the driver's heartbeat check are off unless
     ``wall_clock_watchdogs``: a stall of this machine is not a lost frame when the bus's
     clock is the cycle count. Returns (Log, the monitor's report)."""
-    from jointlab.hw.mcap_log import FIELDS
     from jointlab.hw.safety import SafetyLimits, SafetyMonitor
     from jointlab.log import Log
+    from jointlab.log.mcap import FIELDS
     from jointlab.signals import Reference
 
     period = case.control_period or case.plant.dt

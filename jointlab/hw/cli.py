@@ -80,8 +80,8 @@ def limb_scenarios(robot: str, actuators: str | None, experiment: str | None,
 
 def cmd_log_export(args: argparse.Namespace) -> int:
     from jointlab.files import check_input, check_output_file
-    from jointlab.hw.mcap_log import export_csv
     from jointlab.log import check_csv_name
+    from jointlab.log.mcap import export_csv
 
     check_input(args.file, "log file")
     check_csv_name(args.csv, "--csv")

@@ -127,7 +127,7 @@ def identity_of(plant: Any) -> JointIdentity:
                   "dt": float(plant.dt)}
         return JointIdentity(str(plant.name), "limb", "per joint: " + ", ".join(
             LIMB_COMMANDS.get(f, f) for f in fams), joints, fams, model_digest(record))
-    from jointlab.ros2msg import joint_names
+    from jointlab.log.ros2 import joint_names
 
     fam = str(getattr(plant, "family", "generic"))
     names = joint_names(plant)

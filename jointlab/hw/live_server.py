@@ -5,7 +5,7 @@ JSON with the joints, the server's name and the per-client backlog). This proces
 its priority (nice 10), serves the view, and reads frames from stdin::
 
     <BHq  kind (1: row, 2: event), payload bytes, start_ns (Unix time [ns] of the case)
-    row:   the row's floats (<{n}d, ``ros2msg.Layout(joints)``)
+    row:   the row's floats (<{n}d, ``ros2.Layout(joints)``)
     event: <dB  t [s], level, then the text (UTF-8)
 
 It encodes the ROS 2 messages and publishes them while a client subscribes. It prints
@@ -53,8 +53,8 @@ def main(argv: list[str]) -> int:
     try:
         import foxglove
 
-        from jointlab import ros2msg
-        from jointlab.ros2msg import Layout
+        from jointlab.log import ros2
+        from jointlab.log.ros2 import Layout
 
         ctx = foxglove.Context()
         server = foxglove.start_server(name=spec.get("name", "jointlab"), host=host,
@@ -64,12 +64,12 @@ def main(argv: list[str]) -> int:
         print(f"error: {e}", flush=True)
         return 1
     lay = Layout(tuple(spec["joints"]))
-    enc = ros2msg.encoders()
+    enc = ros2.encoders()
     ch = {typ: foxglove.Channel(topic, message_encoding="cdr", context=ctx,
                                 schema=foxglove.Schema(name=typ, encoding="ros2msg",
-                                                       data=ros2msg.MSGDEFS[typ].encode()))
-          for topic, typ in ros2msg.TOPICS}
-    js = ch[ros2msg.JOINT_STATE_TYPE]
+                                                       data=ros2.MSGDEFS[typ].encode()))
+          for topic, typ in ros2.TOPICS}
+    js = ch[ros2.JOINT_STATE_TYPE]
     counts: dict[str, Any] = {"rows_published": 0, "error": None}
     lock = threading.Lock()
     done = threading.Event()
@@ -107,14 +107,14 @@ def main(argv: list[str]) -> int:
             try:
                 if kind == EV:
                     t, level = EVENT.unpack_from(body)
-                    ns, ev = ros2msg.event(t, body[EVENT.size:].decode("utf-8", "replace"),
+                    ns, ev = ros2.event(t, body[EVENT.size:].decode("utf-8", "replace"),
                                            start_ns, level)
-                    ch[ros2msg.EVENT_TYPE].log(enc[ros2msg.EVENT_TYPE](ev), log_time=ns)
+                    ch[ros2.EVENT_TYPE].log(enc[ros2.EVENT_TYPE](ev), log_time=ns)
                     continue
                 row = struct.unpack(f"<{n // 8}d", body)
                 ns, jmsg, cyc = lay.messages(row, start_ns)
-                js.log(enc[ros2msg.JOINT_STATE_TYPE](jmsg), log_time=ns)
-                ch[ros2msg.CYCLE_TYPE].log(enc[ros2msg.CYCLE_TYPE](cyc), log_time=ns)
+                js.log(enc[ros2.JOINT_STATE_TYPE](jmsg), log_time=ns)
+                ch[ros2.CYCLE_TYPE].log(enc[ros2.CYCLE_TYPE](cyc), log_time=ns)
                 with lock:
                     counts["rows_published"] += 1
             except Exception as e:  # noqa: BLE001 - a bad row must not end the view

@@ -29,10 +29,10 @@ import numpy as np
 from jointlab.errors import JointlabError, check_range
 from jointlab.hw import realtime
 from jointlab.hw.driver import Driver
-from jointlab.hw.mcap_log import FIELDS
 from jointlab.hw.safety import SafetyMonitor
 from jointlab.log import Log
-from jointlab.ros2msg import Layout
+from jointlab.log.mcap import FIELDS
+from jointlab.log.ros2 import Layout
 from jointlab.signals import JointState, Reference, Start
 
 
@@ -220,7 +220,7 @@ def run_loop(driver: Driver, monitor: SafetyMonitor, reference, duration: float,
     cycle (a robot run publishes its log there: a refused run leaves the old one). After a
     safety stop the loop keeps re-sending the stop for
     ``stop_after_stop_s`` [s] and ends. The driver is stopped at the end in every case.
-    The log has one row per executed cycle (columns ``mcap_log.FIELDS``); a row without a
+    The log has one row per executed cycle (columns ``jointlab.log.mcap.FIELDS``); a row without a
     new measurement repeats the last one with fresh = 0; while stopped u and tau_des are NaN.
     """
     cfg = config or LoopConfig()

@@ -37,11 +37,11 @@ from jointlab.hw.driver import Driver, InProcessDriver
 from jointlab.hw.limb import is_limb, limb_driver, sim_columns, warm_up
 from jointlab.hw.limb_safety import LimbLimits, LimbSafetyMonitor, limb_limits
 from jointlab.hw.loop import LoopConfig, LoopResult, StopSignals, run_loop
-from jointlab.hw.mcap_log import McapLogWriter
 from jointlab.hw.realtime import check as realtime_check
 from jointlab.hw.safety import SafetyLimits, SafetyMonitor
 from jointlab.live import LiveView, Tee, run_sinks
-from jointlab.ros2msg import joint_names
+from jointlab.log.mcap import McapLogWriter
+from jointlab.log.ros2 import joint_names
 
 #: exit code of a run the safety monitor stopped
 EXIT_STOPPED = 1

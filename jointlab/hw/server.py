@@ -657,7 +657,7 @@ def serve_sim(plant_name: str, host: str = "127.0.0.1", port: int = 0,
     try:
         if live is not None:
             from jointlab.live import open_live
-            from jointlab.ros2msg import joint_names
+            from jointlab.log.ros2 import joint_names
 
             server.live = open_live(live, joint_names(plant), plant.dt, live_allow_remote)
             server.live.begin()

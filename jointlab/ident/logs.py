@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from jointlab.errors import JointlabError, check_range, shown
-from jointlab.log import Log
+from jointlab.log import Log, read_any
 from jointlab.params import did_you_mean
 
 REQUIRED = ("t", "theta", "theta_dot", "tau", "u")
@@ -133,18 +133,6 @@ class Record:
             cols = list(REQUIRED) + list(self.extra)
             raise JointlabError(f"log has no column {name!r}{did_you_mean(name, cols)}; "
                                 f"columns: {', '.join(cols)}") from None
-
-
-def read_any(source: str | Path | Log) -> tuple[Log, str]:
-    """A Log and its name for the errors: a ``Log`` as is, a ``.mcap`` file (the robot
-    path's log) through ``jointlab.hw.mcap_log.read_mcap``, anything else as CSV."""
-    if isinstance(source, Log):
-        return source, "log"
-    if Path(source).suffix.lower() == ".mcap":
-        from jointlab.hw.mcap_log import read_mcap
-
-        return read_mcap(source)[0], Path(source).name
-    return Log.from_csv(source), getattr(source, "name", str(source))
 
 
 def load_log(source: str | Path | Log, min_samples: int = 200,

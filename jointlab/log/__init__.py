@@ -1,4 +1,8 @@
-"""Log: columns over time plus metadata; CSV in and out (round-trip exact).
+"""The log layer: ``Log`` (columns over time plus metadata), CSV in and out (round-trip exact),
+and ``read_any`` (a CSV or an MCAP file by its suffix). Submodules: ``ros2`` (the ROS 2
+row layout of a control cycle), ``mcap`` (the crash-safe MCAP writer and its reader).
+Everything that reads or writes a log (``ident``, ``hw``, ``live``) imports it from here;
+it imports no layer above ``errors`` and ``files``.
 
 CSV layout (v2): a plain header row (``t,theta,theta_dot,tau,tau_des,u,...``) then rows
 written with 17 significant digits, which parse back to the same doubles; an infinity is
@@ -216,6 +220,18 @@ class Log:
             raise JointlabError(f"{path.name}: {data.shape[1]} values per row but "
                                 f"{len(header)} names in the header")
         return cls({h: data[:, i].copy() for i, h in enumerate(header)}, meta)
+
+
+def read_any(source: str | Path | Log) -> tuple[Log, str]:
+    """A Log and its name for the errors: a ``Log`` as is, a ``.mcap`` file (the robot
+    path's log) through ``jointlab.log.mcap.read_mcap``, anything else as CSV."""
+    if isinstance(source, Log):
+        return source, "log"
+    if Path(source).suffix.lower() == ".mcap":
+        from jointlab.log.mcap import read_mcap
+
+        return read_mcap(source)[0], Path(source).name
+    return Log.from_csv(source), getattr(source, "name", str(source))
 
 
 def _read_sidecar(path: Path) -> dict:

@@ -1,10 +1,10 @@
 """Crash-safe run logs in ROS 2 form: a writer thread streaming cycles to MCAP, and a reader
 that recovers a cut-off file.
 
-The loop hands each cycle's row (a tuple of floats, ``ros2msg.Layout``: ``FIELDS`` for one
+The loop hands each cycle's row (a tuple of floats, ``ros2.Layout``: ``FIELDS`` for one
 joint) to ``McapLogWriter.push``, which only appends to a bounded deque (never blocks; a full
 queue drops the row and counts it). A writer thread drains the queue every ``flush_s`` [s]
-(default 0.25 s), encodes each row as ROS 2 messages (``jointlab.ros2msg``: a
+(default 0.25 s), encodes each row as ROS 2 messages (``jointlab.log.ros2``: a
 ``sensor_msgs/msg/JointState`` on ``/joint_states`` and a ``jointlab_msgs/msg/Cycle`` on
 ``/jointlab/cycle``, CDR with their ``ros2msg`` schemas in the file; events as
 ``rcl_interfaces/msg/Log`` on ``/jointlab/events``), and closes a chunk (zstd, with its CRC)
@@ -33,11 +33,10 @@ from typing import Any
 
 import numpy as np
 
-from jointlab import ros2msg
 from jointlab.errors import JointlabError
 from jointlab.files import _MODE, check_input, check_output_file, is_input, shown_path
-from jointlab.log import Log
-from jointlab.ros2msg import FIELDS, HW_UNITS, WARN, Layout
+from jointlab.log import Log, ros2
+from jointlab.log.ros2 import FIELDS, HW_UNITS, WARN, Layout
 
 #: topic and schema of the JSON logs written before the ROS 2 form (still read)
 LEGACY_TOPIC = "/joint/cycle"
@@ -49,7 +48,7 @@ __all__ = ["FIELDS", "HW_UNITS", "McapLogWriter", "export_csv", "read_mcap"]
 class McapLogWriter:
     """Streams rows to ``path`` from a background thread; see the module docstring.
 
-    joints: the joint names (``ros2msg.joint_names(plant)``); a row is ``Layout(joints)``.
+    joints: the joint names (``ros2.joint_names(plant)``); a row is ``Layout(joints)``.
 
     The file is written under a temporary name in ``path``'s folder and renamed to ``path``
     by ``publish`` (at once with ``publish_now``; a robot run publishes it after the
@@ -78,7 +77,7 @@ class McapLogWriter:
         self.error: str | None = None
         self._q: deque = deque()
         self._stop = threading.Event()
-        self._enc = ros2msg.encoders()
+        self._enc = ros2.encoders()
         #: the run's clock: message stamps are this (Unix time [ns]) plus the loop time
         self.start_ns = time.time_ns()
         fd, tmp = tempfile.mkstemp(dir=self.path.parent, prefix=f".{self.path.name}.",
@@ -94,8 +93,8 @@ class McapLogWriter:
         m["start_time_ns"] = json.dumps(self.start_ns)
         self._w.add_metadata("jointlab", m)
         self._ch = {}
-        for topic, typ in ros2msg.TOPICS:
-            sid = self._w.register_schema(typ, "ros2msg", ros2msg.MSGDEFS[typ].encode())
+        for topic, typ in ros2.TOPICS:
+            sid = self._w.register_schema(typ, "ros2msg", ros2.MSGDEFS[typ].encode())
             self._ch[typ] = self._w.register_channel(topic, "cdr", sid)
         self._file.flush()
         self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=True)
@@ -151,14 +150,14 @@ class McapLogWriter:
             n = 0
             q, w, t0, lay = self._q, self._w, self.start_ns, self.layout
             ch, enc = self._ch, self._enc
-            js_ch, cyc_ch = ch[ros2msg.JOINT_STATE_TYPE], ch[ros2msg.CYCLE_TYPE]
-            js_enc, cyc_enc = enc[ros2msg.JOINT_STATE_TYPE], enc[ros2msg.CYCLE_TYPE]
+            js_ch, cyc_ch = ch[ros2.JOINT_STATE_TYPE], ch[ros2.CYCLE_TYPE]
+            js_enc, cyc_enc = enc[ros2.JOINT_STATE_TYPE], enc[ros2.CYCLE_TYPE]
             while q:
                 row = q.popleft()
                 if row and row[0] == "event":
-                    ns, ev = ros2msg.event(row[1], row[2], t0, WARN)
-                    w.add_message(ch[ros2msg.EVENT_TYPE], ns,
-                                  enc[ros2msg.EVENT_TYPE](ev), ns)
+                    ns, ev = ros2.event(row[1], row[2], t0, WARN)
+                    w.add_message(ch[ros2.EVENT_TYPE], ns,
+                                  enc[ros2.EVENT_TYPE](ev), ns)
                     continue
                 ns, js, cyc = lay.messages(row, t0)
                 w.add_message(js_ch, ns, js_enc(js), ns, sequence=self.written)
@@ -199,7 +198,7 @@ class _Collect:
     def __init__(self) -> None:
         self.schemas: dict[int, tuple[str, bytes]] = {}
         self.topic_of: dict[int, str] = {}
-        self.decode = ros2msg.decoders()
+        self.decode = ros2.decoders()
         self.js: dict[int, Any] = {}
         self.cyc: dict[int, Any] = {}
         self.events: list[dict] = []
@@ -216,13 +215,13 @@ class _Collect:
 
     def message(self, rec) -> None:
         topic = self.topic_of.get(rec.channel_id)
-        if topic == ros2msg.JOINT_STATE_TOPIC:
-            self.js[rec.sequence] = self.decode[ros2msg.JOINT_STATE_TYPE](rec.data)
-        elif topic == ros2msg.CYCLE_TOPIC:
-            self.cyc[rec.sequence] = self.decode[ros2msg.CYCLE_TYPE](rec.data)
-        elif topic == ros2msg.EVENT_TOPIC:
-            m: Any = self.decode[ros2msg.EVENT_TYPE](rec.data)
-            t = (ros2msg.stamp_ns(m.stamp) - self.start_ns) * 1e-9
+        if topic == ros2.JOINT_STATE_TOPIC:
+            self.js[rec.sequence] = self.decode[ros2.JOINT_STATE_TYPE](rec.data)
+        elif topic == ros2.CYCLE_TOPIC:
+            self.cyc[rec.sequence] = self.decode[ros2.CYCLE_TYPE](rec.data)
+        elif topic == ros2.EVENT_TOPIC:
+            m: Any = self.decode[ros2.EVENT_TYPE](rec.data)
+            t = (ros2.stamp_ns(m.stamp) - self.start_ns) * 1e-9
             self.events.append({"t": round(t, 9), "text": m.msg})
         elif topic == LEGACY_TOPIC:
             self.legacy_rows.append(json.loads(rec.data))
@@ -231,7 +230,7 @@ class _Collect:
 
     @property
     def found(self) -> bool:
-        return bool(self.js or self.legacy_rows or ros2msg.JOINT_STATE_TOPIC in
+        return bool(self.js or self.legacy_rows or ros2.JOINT_STATE_TOPIC in
                     self.topic_of.values() or self.legacy_fields is not None)
 
     def columns(self) -> tuple[dict[str, np.ndarray], dict[str, str], int]:
@@ -307,7 +306,7 @@ def read_mcap(path: str | Path) -> tuple[Log, dict]:
                 raise JointlabError(f"{path.name}: not a readable jointlab MCAP log ({e})") \
                     from None
     if not c.found:
-        raise JointlabError(f"{path.name}: no {ros2msg.JOINT_STATE_TOPIC} channel: not a "
+        raise JointlabError(f"{path.name}: no {ros2.JOINT_STATE_TOPIC} channel: not a "
                             "jointlab hardware log")
     try:
         cols, units, n = c.columns()
