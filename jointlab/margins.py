@@ -57,16 +57,26 @@ import math
 from collections.abc import Iterator
 from contextlib import contextmanager
 from contextvars import ContextVar
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 import numpy as np
 
 from jointlab.control.base import Controller, NotLinear
 from jointlab.control.torque_servo import HydraulicTorqueServo
 from jointlab.plants.base import HydraulicPlant, Plant
+from jointlab.signals import Start
 
-if TYPE_CHECKING:
-    from jointlab.experiments.spec import Case
+
+class CaseLike(Protocol):
+    """What ``case_margins`` reads of a case (``jointlab.experiments.spec.Case`` has it;
+    margins sits below experiments, so it names the fields, not the class)."""
+
+    @property
+    def plant(self) -> Any: ...
+    @property
+    def controller(self) -> Any: ...
+    @property
+    def x0(self) -> Start | None: ...
 
 _ENABLED: ContextVar[bool] = ContextVar("jointlab_margins", default=True)
 
@@ -577,7 +587,7 @@ def loop_margins_control(plant: Plant, controller: Controller,
     return loop_margins(plant, controller, theta_op, fast=False, delay_periods=delay_periods)
 
 
-def case_margins(case: Case, *, delay_periods: int | None = None) -> dict[str, float]:
+def case_margins(case: CaseLike, *, delay_periods: int | None = None) -> dict[str, float]:
     """``loop_margins`` of a ``Case``: its plant and controller at its initial angle
     (``case.x0.theta`` [rad], else ``DEFAULT_THETA_OP``), with its plant's sensing delay
     unless ``delay_periods`` is given."""
