@@ -1,4 +1,4 @@
-"""The electric loop's margins as it runs (jointlab.tune.electric, jointlab.tune.freq) and the
+"""The electric loop's margins as it runs (jointlab.design.electric, jointlab.design.freq) and the
 LLTC designs robust by design (jointlab.limbs.lltc_design): the delay in the loop, the
 margins against the physics, and designs that do not move with the last bits."""
 
@@ -18,14 +18,14 @@ from jointlab.control.lltc import (
     LowLevelTorqueControl,
     PITorqueLoop,
 )
+from jointlab.design import electric as te
+from jointlab.design import freq
 from jointlab.experiments.tbvc import VelocityTorque, gravity_model
 from jointlab.limbs import lltc_design as D
 from jointlab.plants.electric import P_K, ElectricArmar6, ElectricJointParams
 from jointlab.sensing import SensingParams
 from jointlab.signals import StartState
 from jointlab.simulate import simulate
-from jointlab.tune import electric as te
-from jointlab.tune import freq
 
 ROBUST = PITorqueLoop(kp=ROBUST_KP_A_PER_NM, ki=ROBUST_KI_A_PER_NMS, kdt=ROBUST_KDT_AS_PER_NM)
 

@@ -12,11 +12,11 @@ import pytest
 
 from jointlab import experiments, margins
 from jointlab.cli import main
+from jointlab.design.electric import plant_matrices, tbvc_margins
+from jointlab.design.spec import with_default_margins
 from jointlab.errors import JointlabError
 from jointlab.tune import parse_spec, tune
-from jointlab.tune.electric import plant_matrices, tbvc_margins
 from jointlab.tune.gains_file import apply_gains, read_gains
-from jointlab.tune.spec import with_default_margins
 
 EXAMPLE = ["--spec", "t90_s<=0.08", "--spec", "overshoot<=0.02",
            "--spec", "stiffness_nm_per_rad>=3000"]

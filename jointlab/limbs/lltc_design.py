@@ -1,7 +1,7 @@
 """LLTC gains robust by design: the single elbow's (``lltc.ROBUST_*``) and every electric limb
 joint's.
 
-The loop model is ``jointlab.tune.electric``'s, as the loop runs: one period of the plant
+The loop model is ``jointlab.design.electric``'s, as the loop runs: one period of the plant
 with the current set point held, the strain-gauge filter, the sensors' delay (the joint's
 ``sensing.delay_periods``), the LLTC's period with its rate filter; the Coulomb terms removed
 (their tanh smoothing damps the gear mode at rest, which a real gear's stick-slip does not:
@@ -26,7 +26,7 @@ every k_d of ``k_ds``,
   delay margin is >= tau),
 
 with slack over the requirements ``GM_MIN_DB``, ``PM_MIN_DEG``, ``DM_MIN_PERIODS`` (6 dB,
-45 deg, 2 periods), which the exact margins (``tune.freq``) then verify. The search: for a
+45 deg, 2 periods), which the exact margins (``design.freq``) then verify. The search: for a
 shape (the integral time TI = kp / ki and the rate ratio kdt / kp) the loop gain is raised
 until the constraint index first reaches 1 (a scan, then Brent's method: a root of a
 continuous function); the shape maximising ki is found by Nelder-Mead in log coordinates
@@ -60,10 +60,10 @@ from jointlab.control.lltc import (
     DEFAULT_KP_A_PER_NM,
     PITorqueLoop,
 )
+from jointlab.design import electric as te
+from jointlab.design import freq
 from jointlab.errors import JointlabError
 from jointlab.plants.electric import P_JL, P_MGL, P_NSUB, ElectricJointParams
-from jointlab.tune import electric as te
-from jointlab.tune import freq
 
 #: required margins of every torque loop (the others locked), friction removed, delay in
 GM_MIN_DB = 6.0
@@ -160,7 +160,7 @@ def limb_problem(params: ElectricJointParams, inertias: tuple[float, float]) -> 
 def elbow_conditions(params: ElectricJointParams | None = None
                      ) -> tuple[tuple[str, np.ndarray, tuple[float, float]], ...]:
     """The single elbow's design conditions (Coulomb removed, the forearm floating as under
-    exact gravity compensation, ``tune.electric.FRICTION_REMOVED_FLOATING``): (label,
+    exact gravity compensation, ``design.electric.FRICTION_REMOVED_FLOATING``): (label,
     parameter array, contact (k [N m/rad], b [N m s/rad])): the forearm alone, with the
     payload (``PAYLOAD_KG``' top at ``ELBOW_WRIST_M``), at rest on the TBVC experiments'
     hand (ISO/TS 15066 stiffness at the default lever arm)."""
@@ -298,7 +298,7 @@ def check_design(problem: Problem, kp: float, ki: float, kdt: float) -> list[str
 
 
 def verify(problem: Problem, kp: float, ki: float, kdt: float) -> LoopDesign:
-    """The exact worst margins (``tune.freq``, both break points) of the gains over the
+    """The exact worst margins (``design.freq``, both break points) of the gains over the
     problem's conditions and k_d values; -inf margins where a closed loop is unstable."""
     lp = loop_of(problem.params, kp, ki, kdt, problem.kd_ref)
     ms: list[freq.Margins] = []

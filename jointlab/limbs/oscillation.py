@@ -7,7 +7,7 @@ mounting, and the amplitude of an oscillation in its frequency band.
   step about rest at q0 (sensor noise off; the Coulomb terms off by default, so that no
   smoothed friction slope damps a mode: the design check of the brief) and closed with the
   LLTC's linear period (``control.lltc.lltc_update`` without saturation, the same algebra as
-  ``tune.electric.lltc_loop_at``). Its eigenvalues z are the closed-loop poles; |z| > 1 is
+  ``design.electric.lltc_loop_at``). Its eigenvalues z are the closed-loop poles; |z| > 1 is
   an oscillation that grows.
 * ``joint_poles`` / ``chain_poles``: each joint alone (the others welded at q0,
   ``urdf.lock_joints``) and the whole chain.

@@ -52,7 +52,7 @@ def spec_summary(df: pd.DataFrame, rows: list[dict]) -> dict[str, Any]:
     item the table has. A diverged or failed variant (NaN metric) fails each item; an item
     whose metric the table lacks (the margins of a ``--no-margins`` sweep) is listed under
     ``missing`` and left out of ``fraction_all_hold``."""
-    from jointlab.tune.spec import Spec
+    from jointlab.design.spec import Spec
 
     n = len(df)
     items, missing = [], []

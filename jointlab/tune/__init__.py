@@ -2,15 +2,15 @@
 them (docs/tuning.md).
 
 ``tune(name, specs, sets, perturb, samples, seed) -> Outcome`` (``design``); specs from
-``parse_spec("t90_s<=0.08")`` (``spec``); the gains file (``gains_file``) that ``jointlab
-run --gains`` reads.
+``parse_spec("t90_s<=0.08")`` (``jointlab.design.spec``); the gains file (``gains_file``)
+that ``jointlab run --gains`` reads.
 """
 
 from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any
 
-from jointlab.tune.spec import Spec, parse_spec
+from jointlab.design.spec import Spec, parse_spec
 
 if TYPE_CHECKING:
     from jointlab.tune.design import Outcome, tune

@@ -24,17 +24,17 @@ from typing import Any
 import numpy as np
 from scipy.optimize import differential_evolution
 
-from jointlab.errors import JointlabError
-from jointlab.margins import KEYS as MARGIN_KEYS
-from jointlab.sweep import MODEL_KEY, sample_variants
-from jointlab.tune.problem import COMPANION_METRICS, Problem, analytic_start, make_problem
-from jointlab.tune.spec import (
+from jointlab.design.spec import (
     DEFAULT_DELAY_MARGIN_PERIODS,
     Spec,
     check_names,
     min_slack,
     with_default_margins,
 )
+from jointlab.errors import JointlabError
+from jointlab.margins import KEYS as MARGIN_KEYS
+from jointlab.sweep import MODEL_KEY, sample_variants
+from jointlab.tune.problem import COMPANION_METRICS, Problem, analytic_start, make_problem
 
 #: the objective of a design whose runs fail (diverged, NaN metric): slack -PENALTY
 PENALTY = 10.0

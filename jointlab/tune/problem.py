@@ -13,7 +13,7 @@ Families (from the experiment's keys):
   ``hyd-stiffness`` with the same gains and plant keys (an experiment of its own otherwise
   has no static stiffness).
 * electric (it has ``kp`` and ``kd_max``, the TBVC experiments): the LLTC's kp, ki, kdt,
-  kd_ref and the TBVC cap kd_max; margins from ``tune.electric.tbvc_margins``.
+  kd_ref and the TBVC cap kd_max; margins from ``design.electric.tbvc_margins``.
 
 A gain given with ``--set`` is held at that value and not tuned. The plant is whatever the
 experiment's ``plant`` key takes (built by the experiment itself), so a plant file accepted
@@ -137,7 +137,7 @@ class Problem:
         label = self.experiment.margins_case
         case = next((c for c in built.cases if c.label == label), built.cases[0])
         if self.family == "electric":
-            from jointlab.tune.electric import tbvc_margins
+            from jointlab.design.electric import tbvc_margins
 
             return tbvc_margins(case.plant, case.controller,
                                 0.5 * _kd_steady(built.params))

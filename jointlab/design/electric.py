@@ -26,7 +26,7 @@ from the state at the start of each period as the simulation's disturbance is.
 
 The loop is broken at the plant input (the current set point: the torque loop, the gear mode
 and the velocity path k_d omega in one SISO loop) and at the sensor (the seen torque, with the
-angle and velocity paths closed). The margins (``tune.freq``: gain, phase, delay, modulus)
+angle and velocity paths closed). The margins (``design.freq``: gain, phase, delay, modulus)
 come from the frequency response L(e^{j w dt}) = -K(z) P(z), P the 3 measurements' response
 to the current set point (with z^-delay), K the controller's; ``closed_loop_stable`` from the
 eigenvalues of the whole loop. The gravity compensation cancels the plant's gravity
@@ -47,6 +47,7 @@ import numpy as np
 
 from jointlab.control.lltc import PITorqueLoop
 from jointlab.control.tbvc import TBVC
+from jointlab.design import freq
 from jointlab.plants.electric import (
     P_CL,
     P_CM,
@@ -59,7 +60,6 @@ from jointlab.plants.electric import (
     electric_step,
     initial_state,
 )
-from jointlab.tune import freq
 
 #: k_d values at which the TBVC loop is checked, geometrically from kd_lo to kd_max [-]
 KD_POINTS = 5
