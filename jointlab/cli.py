@@ -93,39 +93,13 @@ def _fmt(v) -> str:
     return str(v)
 
 
-def _option_note(exp, key: str) -> str:
-    """For a plant option that not every plant of the experiment takes: which do."""
-    from jointlab.plants import PLANTS, PlantChoices
-    from jointlab.plants.identified import FILE_OPTIONS
-
-    if key not in exp.plant_options:
-        return ""
-    choices = exp.param("plant").choices
-    plants = choices() if callable(choices) else (choices or ())
-    takes = [n for n in plants if key in PLANTS[n].option_names]
-    files = isinstance(plants, PlantChoices) and \
-        key in {o.name for o in FILE_OPTIONS.get(plants.family, ())}
-    if files:
-        takes.append("model files")
-    return "" if len(takes) == len(plants) + files \
-        else f" (plant option of {', '.join(takes)} only)"
-
-
 def cmd_list(args: argparse.Namespace) -> int:
-    from jointlab import experiments
-    from jointlab.plants import PLANTS
+    """The experiments (``-v``: with their keys) and plants, from the generated catalog
+    (``jointlab.experiments.catalog``): no experiment module is imported."""
+    from jointlab.experiments import catalog
 
-    for n in experiments.names():
-        e = experiments.get(n)
-        print(f"{n:28s} {e.figure:12s} {e.title}")
-        if args.verbose:
-            for p in e.params:
-                print(f"    --set {p.name}={_fmt(p.default)}   {p.doc}; {p.allowed()}"
-                      f"{_option_note(e, p.name)}")
-    print("\nplants:")
-    for n, s in PLANTS.items():
-        print(f"  {n:28s} [{s.family}] {s.doc}")
-    print(f"  {'FILE.json':28s} [hydraulic] a model file: jointlab identify LOG --save FILE.json")
+    for line in catalog.listing(args.verbose):
+        print(line)
     return 0
 
 
@@ -140,7 +114,7 @@ def cpu_list(text: str) -> tuple[int, ...]:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from jointlab import experiments
+    from jointlab.experiments import catalog
 
     sets = parse_sets(args.set)
     if args.gains is not None:  # the file's gains under the --set values
@@ -152,6 +126,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             from jointlab.files import check_input
 
             check_input(args.key_file, "--key-file")  # missing, a folder, unreadable
+        catalog.check_run(args.name, sets)  # a mistake's line without the heavy imports
         hw = importlib.import_module("jointlab.hw.runner")
         if args.out is not None:  # before the joint moves
             check_output_dir(args.out)
@@ -163,6 +138,9 @@ def cmd_run(args: argparse.Namespace) -> int:
                         ("--quiet", args.quiet)):
         if given:
             raise JointlabError(f"{flag} applies to the real-time loop: add --robot URL")
+    catalog.check_run(args.name, sets)  # a mistake's line without the heavy imports
+    from jointlab import experiments
+
     t0 = time.perf_counter()
     built = experiments.build_cases(args.name, sets)  # every mistake and the size first
     if args.out is not None:

@@ -8,15 +8,31 @@ import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from jointlab import margins
 from jointlab.errors import JointlabError, json_safe, shown
-from jointlab.experiments.spec import Case, Claim, Experiment, Param
 from jointlab.files import write_text
-from jointlab.log import Log, meta_path
 from jointlab.params import did_you_mean
-from jointlab.simulate import MAX_STEPS, plant_steps
+
+if TYPE_CHECKING:
+    from jointlab.experiments.spec import Case, Claim, Experiment, Param
+    from jointlab.log import Log
+    from jointlab.simulate import MAX_STEPS
+
+#: names this package re-exports from heavier modules, imported on first use, so that
+#: ``jointlab.experiments.catalog`` (``jointlab list``) imports neither numpy nor the
+#: simulator: ``{name: module}``
+_LAZY = {"Case": "jointlab.experiments.spec", "Claim": "jointlab.experiments.spec",
+         "Experiment": "jointlab.experiments.spec", "Param": "jointlab.experiments.spec",
+         "MAX_STEPS": "jointlab.simulate"}
+
+
+def __getattr__(name: str) -> Any:
+    mod = _LAZY.get(name)
+    if mod is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    return getattr(importlib.import_module(mod), name)
+
 
 EXPERIMENTS: dict[str, Experiment] = {}
 
@@ -108,6 +124,8 @@ class Built:
     def metrics(self, logs: dict[str, Log]) -> dict[str, float]:
         """The experiment's metrics of these logs (by case label), then the loop margins of
         its ``margins_case`` (its plant and controller; none inside ``margins.disabled()``)."""
+        from jointlab import margins
+
         m = self.experiment.metrics(self.params, logs)
         label = self.experiment.margins_case
         if label is not None and margins.enabled():
@@ -129,6 +147,8 @@ class Built:
 
 def run_steps(cases: list[Case]) -> float:
     """Plant steps [-] the cases take together (inf if a duration is not finite)."""
+    from jointlab.simulate import plant_steps
+
     return float(sum(plant_steps(c.plant, c.duration) for c in cases))
 
 
@@ -137,6 +157,8 @@ def build_cases(name: str, overrides: Mapping[str, Any] | None = None) -> Built:
     case builder. A bad key or value raises a JointlabError naming the valid ones, and so
     does a run longer than ``MAX_STEPS`` plant steps (all cases together), naming the keys
     that make it so: checked here, before anything runs."""
+    from jointlab.simulate import MAX_STEPS
+
     exp = get(name)
     params = exp.resolve(overrides)
     cases = exp.build(params)
@@ -158,6 +180,8 @@ def _too_long(exp: Experiment, overrides: dict, params: dict, cases: list[Case],
               steps: float) -> str:
     """The message for a run over MAX_STEPS: its size, the limit and the keys that cause it
     (each override that, put back to its default, brings the run under the limit)."""
+    from jointlab.simulate import MAX_STEPS
+
     dt = cases[0].plant.dt
     secs = sum(float(c.duration) for c in cases)
     culprits = []
@@ -211,6 +235,8 @@ def check_claims(exp: Experiment, params: dict, metrics: dict) -> list[dict]:
 def run_built(built: Built, out_dir: str | Path | None = None, plots: bool = True) -> Result:
     """Simulate the built cases, compute metrics and claims; write logs, plots and metrics
     to ``out_dir`` when given."""
+    from jointlab.log import meta_path
+
     t0 = time.perf_counter()
     logs = {c.label: simulate_case(c) for c in built.cases}
     metrics = built.metrics(logs)
