@@ -228,3 +228,57 @@ def test_catalog_check_command_names_a_stale_entry(tmp_path, monkeypatch, capsys
     err = capsys.readouterr().err
     assert f"experiment {stored['experiments'][0]['name']}: params differ" in err
     assert catalog.REGENERATE in err
+
+
+# ------------------------------------------------ numba: compiled once per install, said so
+
+_KERNEL = """
+import json
+from jointlab.fast._cache import NOTICE
+from jointlab.plants import hydraulic_physical as hp
+print(json.dumps({"v": [hp._sqrt_lam(4.0, 0.1), hp._sqrt_lam(9.0, 0.1)],
+                  "compiled": NOTICE.compiled}))
+"""
+
+
+def _kernel_run(cache_dir: Path) -> tuple[dict, str]:
+    env = {**_env(), "NUMBA_CACHE_DIR": str(cache_dir)}
+    env.pop("NUMBA_DISABLE_JIT", None)
+    p = subprocess.run([sys.executable, "-c", _KERNEL], capture_output=True, text=True,
+                       cwd=ROOT, timeout=300, env=env)
+    assert p.returncode == 0, p.stderr
+    return json.loads(p.stdout), p.stderr
+
+
+def test_a_kernel_compiles_once_per_install_and_says_so_on_stderr(tmp_path):
+    """A cold numba cache: the first process compiles the kernel and says so in one stderr
+    line (stdout keeps only what the program prints); a second process loads it from the
+    on-disk cache: nothing compiled, nothing said."""
+    first, err1 = _kernel_run(tmp_path)
+    assert first["v"] == [2.0, 3.0]
+    assert ["jointlab.plants.hydraulic_physical._sqrt_lam", True] in first["compiled"]
+    said = [ln for ln in err1.splitlines() if "compiling" in ln]
+    assert len(said) == 1 and "once per install" in said[0] and "_sqrt_lam" in said[0]
+    second, err2 = _kernel_run(tmp_path)
+    assert second == {**first, "compiled": []}
+    assert "compiling" not in err2
+
+
+def test_the_notice_names_an_uncached_kernel_apart(caplog):
+    """An outermost compile of a jointlab function without cache=True is recorded as not
+    cached and not announced as once per install (it would be paid again every process)."""
+    import numba
+
+    from jointlab.fast._cache import NOTICE
+
+    ns: dict = {"__name__": "jointlab.probe_uncached"}
+    exec("def twice(x):\n    return 2.0 * x\n", ns)
+    before, said = len(NOTICE.compiled), NOTICE.said
+    NOTICE.said = False
+    try:
+        with caplog.at_level("WARNING", logger="jointlab.fast"):
+            assert numba.njit(ns["twice"])(1.5) == 3.0
+        assert not NOTICE.said and not caplog.records
+    finally:
+        NOTICE.said = said
+    assert NOTICE.compiled[before:] == [("jointlab.probe_uncached.twice", False)]

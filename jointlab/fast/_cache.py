@@ -9,12 +9,17 @@ beside the cache, so an edited law is compiled again instead of a stale copy bei
 from __future__ import annotations
 
 import hashlib
+import logging
+import threading
 import types
 from pathlib import Path
 from types import ModuleType
 from typing import Any
 
 import numba
+from numba.core import event as _event
+
+_LOG = logging.getLogger("jointlab.fast")
 
 
 def rebind(fn, deps: dict, name: str | None = None):
@@ -75,3 +80,41 @@ def guard(tag: str, dispatchers: list, modules: list[ModuleType]) -> None:
         stamp.write_text(digest)
     except OSError:  # read-only install: numba then compiles in memory each run
         pass
+
+
+class CompileNotice(_event.Listener):
+    """Says, once per process on the ``jointlab.fast`` logger (stderr by default, never
+    stdout), that numba is compiling one of jointlab's cached kernels: a cache miss, paid once
+    per install (and after an edit of the code it inlines), not once per process. ``compiled``
+    records each outermost compile of a jointlab function as ``(qualified name, cached)``:
+    what the tests read to show that a second process compiles nothing."""
+
+    def __init__(self) -> None:
+        self._depth = threading.local()
+        self.said = False
+        self.compiled: list[tuple[str, bool]] = []
+
+    def on_start(self, event: Any) -> None:
+        depth = getattr(self._depth, "n", 0)
+        self._depth.n = depth + 1
+        disp = (event.data or {}).get("dispatcher")
+        fn = getattr(disp, "py_func", None)
+        module = getattr(fn, "__module__", "") or ""
+        if depth or not (module == "jointlab" or module.startswith("jointlab.")):
+            return  # a callee compiled inside its caller, or not one of ours
+        cached = type(getattr(disp, "_cache", None)).__name__ not in ("NullCache", "NoneType")
+        name = f"{module}.{getattr(fn, '__qualname__', '?')}"
+        self.compiled.append((name, cached))
+        if cached and not self.said:
+            self.said = True
+            _LOG.warning("jointlab: compiling %s and the kernels it calls with numba, once per "
+                         "install (kept in numba's on-disk cache; this takes up to a minute)",
+                         name)
+
+    def on_end(self, event: Any) -> None:
+        self._depth.n = max(0, getattr(self._depth, "n", 1) - 1)
+
+
+#: the process's one notice (registered on import of any compiled path)
+NOTICE = CompileNotice()
+_event.register("numba:compile", NOTICE)
