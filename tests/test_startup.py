@@ -71,6 +71,9 @@ def test_help_and_list_import_nothing_heavy(argv):
      "valve_ratio is not an option of plant 'hydraulic-physical'"),
     (["run", "hyd-step", "--set", "k_pos"], "--set expects KEY=VALUE"),
     (["run", "hyd-step", "--robot", "inproc://", "--set", "k_poss=1"], "unknown key"),
+    # experiments.get refuses a name the catalog does not list before importing the modules
+    (["sweep", "hyd-stpe", "--grid", "k_pos=1:2:2", "--out", "unused"], "did you mean"),
+    (["tune", "hyd-stpe"], "unknown experiment 'hyd-stpe'"),
 ])
 def test_common_mistakes_are_one_line_without_heavy_imports(argv, words):
     r = _probe(argv)

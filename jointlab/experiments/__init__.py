@@ -74,7 +74,16 @@ def _load() -> None:
 
 
 def get(name: str) -> Experiment:
-    """The experiment ``name``; unknown names raise listing the available ones."""
+    """The experiment ``name``; unknown names raise listing the available ones (a name
+    neither registered nor in the catalog is refused without importing the experiment
+    modules: ``catalog.json`` lists every experiment they register)."""
+    if not _loaded and name not in EXPERIMENTS:
+        from jointlab.experiments import catalog
+
+        if catalog.usable() and name not in catalog.names():
+            known = sorted({*catalog.names(), *EXPERIMENTS})
+            raise JointlabError(f"unknown experiment {name!r}{did_you_mean(name, known)}; "
+                                f"available: {', '.join(known)}")
     _load()
     try:
         return EXPERIMENTS[name]

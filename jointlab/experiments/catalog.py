@@ -168,9 +168,21 @@ def registry_loaded() -> bool:
     return bool(getattr(mod, "_loaded", False))
 
 
+def usable() -> bool:
+    """Whether the light path may answer: the registry is not built in this process and the
+    catalog file reads (else the registry answers, slower but the same)."""
+    if registry_loaded():
+        return False
+    try:
+        load()
+    except JointlabError:
+        return False
+    return True
+
+
 def current() -> dict[str, Any]:
-    """The registry's catalog if this process has built it, else the file's (light)."""
-    return generate() if registry_loaded() else load()
+    """The catalog file's (light) where ``usable``, else the built registry's."""
+    return load() if usable() else generate()
 
 
 def check_run(name: str, overrides: Mapping[str, Any]) -> None:
@@ -179,7 +191,7 @@ def check_run(name: str, overrides: Mapping[str, Any]) -> None:
     plant does not take, in its words; return where the catalog cannot tell (the build
     then decides: a model file as the plant, the run's size, anything the cases check) or
     where the registry is built already (it answers as fast)."""
-    if registry_loaded():
+    if not usable():
         return
     exp = experiment(name)
     keys = {d["name"]: d for d in exp["params"]}
@@ -291,7 +303,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 __all__ = ["CATALOG_FILE", "FORMAT", "REGENERATE", "Choices", "check_run", "current",
            "differences", "dumps", "experiment", "experiment_data", "generate", "listing",
            "load", "main", "names", "option_note", "param", "params", "plants",
-           "registry_loaded"]
+           "registry_loaded", "usable"]
 
 
 if __name__ == "__main__":

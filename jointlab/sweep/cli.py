@@ -53,12 +53,13 @@ def add_parser(sub) -> None:
 
 def cmd_sweep(args: argparse.Namespace) -> int:
     from jointlab import experiments
+
+    experiments.get(args.name)  # an unknown name before the heavy imports (catalog.json)
     from jointlab.cli import parse_sets
     from jointlab.files import check_output_dir
     from jointlab.sweep import build_variants, run_sweep
     from jointlab.sweep.output import ChunkWriter, plot, summary, write_summary, write_table
 
-    experiments.get(args.name)
     sets = parse_sets(args.set)
     spec = None
     if args.gains is not None:  # the file's gains under the --set values

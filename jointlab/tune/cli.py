@@ -52,13 +52,14 @@ def add_parser(sub) -> None:
 
 def cmd_tune(args: argparse.Namespace) -> int:
     from jointlab import experiments
+
+    experiments.get(args.name)  # an unknown name before the heavy imports (catalog.json)
     from jointlab.cli import parse_sets
     from jointlab.files import check_output_file
     from jointlab.sweep import parse_perturb
     from jointlab.tune import parse_spec, tune
     from jointlab.tune.gains_file import gains_document, write_gains
 
-    experiments.get(args.name)
     specs = [parse_spec(s) for s in args.spec]
     sets = parse_sets(args.set)
     perturb = dict(parse_perturb(x) for x in args.perturb)
