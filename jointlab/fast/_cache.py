@@ -107,9 +107,9 @@ class CompileNotice(_event.Listener):
         self.compiled.append((name, cached))
         if cached and not self.said:
             self.said = True
-            _LOG.warning("jointlab: compiling %s and the kernels it calls with numba, once per "
-                         "install (kept in numba's on-disk cache; this takes up to a minute)",
-                         name)
+            _LOG.warning("jointlab: compiling %s and the kernels it calls with numba, once "
+                         "per install (kept in numba's on-disk cache; tens of seconds, minutes "
+                         "on a busy machine)", name)
 
     def on_end(self, event: Any) -> None:
         self._depth.n = max(0, getattr(self._depth, "n", 1) - 1)
