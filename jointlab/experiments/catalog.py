@@ -105,8 +105,26 @@ def generate() -> dict[str, Any]:
 
 
 def dumps(data: Mapping[str, Any]) -> str:
-    """The catalog's text (stable: one diff line per changed fact)."""
-    return json.dumps(data, indent=1) + "\n"
+    """The catalog's text: an experiment's head on one line and each key and plant on its
+    own (a changed key is one line of diff, a merge conflict one line to regenerate)."""
+    def line(obj: Any) -> str:
+        return json.dumps(obj)
+
+    exps = list(data["experiments"])
+    out = ["{", f' "format": {line(data["format"])},', f' "note": {line(data["note"])},',
+           ' "experiments": [']
+    for i, e in enumerate(exps):
+        head = line({k: v for k, v in e.items() if k != "params"})
+        out.append(f"  {head[:-1]}, \"params\": [")
+        ps = e["params"]
+        out += [f"   {line(p)}{',' if j < len(ps) - 1 else ''}" for j, p in enumerate(ps)]
+        out.append(f"  ]}}{',' if i < len(exps) - 1 else ''}")
+    out.append(" ],")
+    pl = list(data["plants"])
+    out.append(' "plants": [')
+    out += [f"  {line(p)}{',' if j < len(pl) - 1 else ''}" for j, p in enumerate(pl)]
+    out += [" ]", "}"]
+    return "\n".join(out) + "\n"
 
 
 # ---------------------------------------------------------------- reading (light)
