@@ -429,7 +429,8 @@ def test_lost_sync_faults_the_drive_and_stops_the_joint():
         assert sim.fault_reason is not None and sim.error_code == EMCY_SYNC_LOST
         gap = float(sim.fault_reason.split("for ")[1].split(" ms")[0])
     else:
-        gap = float(reason.split("cycles (")[1].split(" ms")[0])
+        # "watchdog: no measurement for 22.0 ms (14 cycles without one; ...)"
+        gap = float(reason.split("no measurement for ")[1].split(" ms")[0])
     assert gap >= 20.0
 
 

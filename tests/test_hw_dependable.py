@@ -13,6 +13,7 @@ import time
 from contextlib import contextmanager
 
 import pytest
+from test_hw_util import timing_stop
 
 from jointlab import experiments
 from jointlab.cli import main
@@ -397,6 +398,12 @@ def test_two_hundred_live_clients_do_not_stop_the_run():
     finally:
         stats = live.close()
         out, _ = flood.communicate(timeout=30)
+    total = res.cycles + res.skipped
+    if res.stopped and timing_stop(res.reason) and res.skipped > 0.01 * total:
+        # the loop's process was not given the CPU (more than 1 % of its cycles skipped)
+        # while the clients cost it none (the CPU time above): this machine's load
+        pytest.skip(f"machine overloaded: {res.skipped} of {total} cycles skipped, stop: "
+                    f"{res.reason!r}")
     if res.stopped:
         case = experiments.build_cases("hyd-step").cases[0]
         base = run_case(case, InProcessDriver(case.plant), 2.0)
