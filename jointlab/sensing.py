@@ -213,6 +213,68 @@ class SensorStream(Sensors):
         return self._noise[k - self._base]
 
 
+# -- the limb: one record per joint ------------------------------------------------------------
+def limb_noise_sequence(n: int, nj: int, seed: int | None) -> np.ndarray:
+    """The standard normal draws (n, nj, N_NOISE) of a limb's nj joints over n control
+    periods for a run's ``seed`` (None: 0): row k, joint j is what joint j's sensors use in
+    period k (one joint: ``noise_sequence``'s numbers)."""
+    return _generator(seed).standard_normal((n, nj, N_NOISE))
+
+
+def limb_vectors(params: tuple[SensingParams, ...]) -> np.ndarray:
+    """The (nj, N_SENSE) sensing vectors of a limb's joints (layout S_*)."""
+    return np.array([p.vector() for p in params], float).reshape(len(params), N_SENSE)
+
+
+class LimbSensors:
+    """``Sensors`` for each joint of a limb (``JointState`` of (n,) arrays): every joint's
+    sample through the same ``sense`` / ``sample``, with its own record (a row of sv,
+    (nj, N_SENSE)) and its own column of the draws (n, nj, N_NOISE)."""
+
+    def __init__(self, sv: np.ndarray, noise: np.ndarray) -> None:
+        self._sv = [tuple(r) for r in np.asarray(sv, float).tolist()]
+        self._noise = noise
+        self._k = 0
+        self._held: list[tuple[float, float, float]] = []
+
+    def start(self, meas: JointState) -> None:
+        """Reset on the first measurement (it is also the held sample of period 0)."""
+        self._k = 0
+        th, om, tau = (np.asarray(x, float).tolist() for x in (meas.theta, meas.theta_dot,
+                                                                meas.tau))
+        n = self._noise[0].tolist()
+        self._held = [sense(sv, th[j], om[j], tau[j], *n[j]) for j, sv in enumerate(self._sv)]
+
+    @property
+    def held(self) -> np.ndarray:
+        """The held samples (nj, 3): theta [rad], theta_dot [rad/s], tau [N m]."""
+        return np.array(self._held, float).reshape(len(self._sv), 3)
+
+    def read(self, meas: JointState) -> JointState:
+        """This period's measurement of every joint as the controller gets it."""
+        n = self._noise[self._k].tolist()
+        self._k += 1
+        th, om, tau = (np.asarray(x, float).tolist() for x in (meas.theta, meas.theta_dot,
+                                                                meas.tau))
+        nj = len(self._sv)
+        c = np.empty((3, nj))
+        for j, sv in enumerate(self._sv):
+            h = self._held[j]
+            c[0, j], c[1, j], c[2, j], h0, h1, h2 = sample(sv, h[0], h[1], h[2], th[j], om[j],
+                                                           tau[j], *n[j])
+            self._held[j] = (h0, h1, h2)
+        return JointState(c[0], c[1], c[2])
+
+
+def limb_sensors_for(plant, n: int, seed: int | None) -> LimbSensors | None:
+    """The block of a limb plant's per-joint ``plant.sensing`` for a run of n control
+    periods, or None if every joint's is ideal."""
+    sps = plant.sensing
+    if all(sp.is_ideal for sp in sps):
+        return None
+    return LimbSensors(limb_vectors(sps), limb_noise_sequence(n, len(sps), seed))
+
+
 def sensors_for(plant, n: int, seed: int | None) -> Sensors | None:
     """The block of ``plant.sensing`` for a run of n control periods, or None if ideal."""
     sp = plant.sensing
@@ -221,6 +283,7 @@ def sensors_for(plant, n: int, seed: int | None) -> Sensors | None:
     return Sensors(sp, noise_sequence(n, seed))
 
 
-__all__ = ["N_NOISE", "N_SENSE", "SENSING_CHOICES", "SENSING_OPTION", "SensingParams",
-           "SensorStream", "Sensors", "choose", "noise_sequence", "quantise", "sample",
+__all__ = ["N_NOISE", "N_SENSE", "SENSING_CHOICES", "SENSING_OPTION", "LimbSensors",
+           "SensingParams", "SensorStream", "Sensors", "choose", "limb_noise_sequence",
+           "limb_sensors_for", "limb_vectors", "noise_sequence", "quantise", "sample",
            "sense", "sensors_for"]

@@ -49,6 +49,7 @@ from jointlab.limbs.loop import (
 from jointlab.limbs.plots import limb_plot
 from jointlab.limbs.robots import Robot, load_robot
 from jointlab.log import Log
+from jointlab.sensing import SENSING_OPTION
 from jointlab.signals import StartState
 from jointlab.trajectories import Hold, Quintic
 
@@ -74,7 +75,7 @@ def common_params(robot: str) -> tuple[Param, ...]:
                   *MASS_SCALE_RANGE),
             Param("payload_kg", 0.0, "payload on the last link, unknown to the controller "
                   "[kg]", *PAYLOAD_RANGE),
-            SUBSTEP_OPTION)
+            SUBSTEP_OPTION, SENSING_OPTION)
 
 
 #: the plants ``plant_of`` built that are still alive, by (robot, actuators, mass scale,
@@ -87,7 +88,7 @@ def plant_of(p: dict, robot: Robot, mass_scale: float | None = None):
     """The true robot of a case: the description with the keys' mass scale and payload."""
     ms = p["mass_scale"] if mass_scale is None else mass_scale
     plant = robot.plant(mass_scale=ms, payload_kg=p["payload_kg"],
-                        substep_scale=p["substep_scale"])
+                        substep_scale=p["substep_scale"], sensing=p["sensing"])
     _BUILT[(p["robot"], p["actuators"], ms, p["payload_kg"], p["substep_scale"])] = plant
     return plant
 
@@ -527,7 +528,7 @@ def _quintic_build(p: dict) -> list[Case]:
     cases = [Case("limb", plant_of(p, robot), _pd_stack(robot, p, p["feedforward"]), ref, dur,
                   None, x0, seed=0)]
     if p["compare_single"]:  # the paper's single hip (hyd-quintic's stack) on the hip's move
-        # (ideal sensors: the limb has none yet, so like is compared with like)
+        # (the limb's sensing: like is compared with like)
         from dataclasses import replace
 
         from jointlab.experiments import build_cases
@@ -536,7 +537,7 @@ def _quintic_build(p: dict) -> list[Case]:
                                              "k_vel": _gains(robot, p, "k_vel")[0],
                                              "from_rad": q0[0], "to_rad": q1[0],
                                              "move_s": p["move_s"],
-                                             "sensing": "ideal"}).cases[0]
+                                             "sensing": p["sensing"]}).cases[0]
         cases.append(replace(single, label="single_hip", reference=single.reference.a,
                              duration=dur))
     return cases

@@ -144,7 +144,8 @@ def _damping_build(p: dict) -> list[Case]:
     pulses = [TorqueProfile((0.0, *PULSE_S), (0.0, float(x), 0.0)) for x in tau]
     dur, seed = p["duration_s"], p["seed"]
     opts = {"mass_scale": p["mass_scale"], "payload_kg": p["payload_kg"],
-            "n_sub": damping_n_sub(p, true, robot), "substep_scale": p.get("substep_scale", 1)}
+            "n_sub": damping_n_sub(p, true, robot), "substep_scale": p.get("substep_scale", 1),
+            "sensing": p.get("sensing", "ideal")}
     cases = []
     for i, name in enumerate(robot.joints):  # each joint alone, the others welded at q0
         weld = {j: float(q0[k]) for k, j in enumerate(robot.joints) if k != i}

@@ -114,6 +114,18 @@ def tbvc_joints(cp, st, tau_gm, theta, theta_dot, tau, omega_des, tau_des, u, ta
 
 
 @njit_nonrt()
+def sense_joints(sv, held, noise, k, th, om, tau, s_th, s_om, s_tau):
+    """Period k of every joint's sensors (``jointlab.sensing.sample``, compiled as written):
+    sv (n, N_SENSE) the vectors, held (n, 3) the held samples (advanced in place), noise
+    (periods, n, 3) the draws; th, om, tau (n,) the plant's measurement [rad, rad/s, N m];
+    what the controller gets into s_th, s_om, s_tau."""
+    for j in range(sv.shape[0]):
+        s_th[j], s_om[j], s_tau[j], held[j, 0], held[j, 1], held[j, 2] = fe.sample(
+            sv[j], held[j, 0], held[j, 1], held[j, 2], th[j], om[j], tau[j], noise[k, j, 0],
+            noise[k, j, 1], noise[k, j, 2])
+
+
+@njit_nonrt()
 def all_below(x, limit):
     """Whether every |x| < limit (False at a NaN, as ``np.all(np.abs(x) < limit)``); the
     limb loop's divergence check without numpy's per-call overhead."""
@@ -139,10 +151,11 @@ def all_finite(a, b, c):
 
 
 def _guard_cache() -> None:
+    from jointlab import sensing as sensing_mod
     from jointlab.fast._cache import guard
 
-    guard("limb", [electric_substep, sensor_updates, lltc_joints, tbvc_joints],
-          [el, laws, lltc_mod, tb])
+    guard("limb", [electric_substep, sensor_updates, lltc_joints, tbvc_joints, sense_joints],
+          [el, laws, lltc_mod, tb, sensing_mod])
 
 
 _guard_cache()

@@ -179,8 +179,8 @@ def _gravity(nom, wn, same_kin, q, w, g):
 
 @numba.njit(cache=True, nogil=True)
 def run_limb(ch, w, nom, wn, same_kin, pe, eidx, xe, h, n_sub, sd, noise, ckind, lp, cp, st,
-             kd_lltc, parts, kd_law, has_grav, ref, nsc, dt, t, dk, dp, body, q, qd, out,
-             crow_out, xdiv):
+             kd_lltc, parts, kd_law, has_grav, ref, nsc, dt, t, dk, dp, body, q, qd, sensed,
+             sv, snoise, held, out, crow_out, xdiv):
     """One limb run in ``simulate_limb``'s order of events; returns OK, STOP_ENGAGED or the
     period at which it diverged (the joint's theta [rad], tau [N m] in xdiv).
 
@@ -190,8 +190,11 @@ def run_limb(ch, w, nom, wn, same_kin, pe, eidx, xe, h, n_sub, sd, noise, ckind,
     n_sub, sd: the electric joints as ``LimbPlant`` holds them (xe advanced in place);
     noise (n * nsc, ne) [N m]; ckind C_LLTC (lp (nj, 8), kd_lltc, parts codes, kd_law) or
     C_TBVC (cp (nj, 11), has_grav), st (nj, 3) the loops' state; ref (4, n, nj); t (n,) [s];
-    dk, dp, body the disturbance; q, qd (nj,) the true state; out (n, 7, nj); crow_out
-    (n, N_CONTACT) the contact columns.
+    dk, dp, body the disturbance; q, qd (nj,) the true state; sensed: whether the joints'
+    sensors are on (``jointlab.sensing.sample`` of each joint, its vector sv[j] (nj, N_SENSE)
+    and draws snoise (n, nj, N_NOISE), held (nj, 3) the held samples, advanced in place:
+    the controller and its g(q) see only those; else the true angles and velocities);
+    out (n, 7, nj); crow_out (n, N_CONTACT) the contact columns.
     """
     nj = q.shape[0]
     ne = eidx.shape[0]
@@ -220,38 +223,51 @@ def run_limb(ch, w, nom, wn, same_kin, pe, eidx, xe, h, n_sub, sd, noise, ckind,
         tau[i] = 0.0
     for e in range(ne):
         tau[eidx[e]] = xe[e, el.X_TAUF]
+    sth, som, stau = np.empty(nj), np.empty(nj), np.empty(nj)
     sw = (qa, hidx, bh, qfrc, base, te, te_sum, g, u, tau_des, tau, err, kd_out, crow,
-          anchor, anchor_q, om_ref, tau_ff, nrow, off)
+          anchor, anchor_q, om_ref, tau_ff, nrow, off, sth, som, stau)
     return _periods(ch, w, nom, wn, same_kin, pe, eidx, xe, h, n_sub, sd, noise, ckind, lp,
                     cp, st, kd_lltc, parts, kd_law, has_grav, ref, nsc, dt, t, dk, dp, body,
-                    q, qd, out, crow_out, xdiv, sw, wk)
+                    q, qd, sensed, sv, snoise, held, out, crow_out, xdiv, sw, wk)
 
 
 @njit_nonrt(nogil=True)
 def _periods(ch, w, nom, wn, same_kin, pe, eidx, xe, h, n_sub, sd, noise, ckind, lp, cp, st,
-             kd_lltc, parts, kd_law, has_grav, ref, nsc, dt, t, dk, dp, body, q, qd, out,
-             crow_out, xdiv, sw, wk):
+             kd_lltc, parts, kd_law, has_grav, ref, nsc, dt, t, dk, dp, body, q, qd, sensed,
+             sv, snoise, held, out, crow_out, xdiv, sw, wk):
     """``run_limb``'s periods on its work arrays sw and wk (they allocate nothing, so
     compiled without numba's runtime: no reference counts on the arrays in the loop)."""
     (qa, hidx, bh, qfrc, base, te, te_sum, g, u, tau_des, tau, err, kd_out, crow, anchor,
-     anchor_q, om_ref, tau_ff, nrow, off) = sw
+     anchor_q, om_ref, tau_ff, nrow, off, sth, som, stau) = sw
     n = t.shape[0]
     nj = q.shape[0]
     ne = eidx.shape[0]
     for k in range(n):
-        # the controller on the last measurement (q, qd, the sensed torques)
-        # the frames of the state at the period's start: the controller's g(q) (the true
-        # angles are what it measures), the contact, the first sub-step all read them
+        # the controller on the last measurement: through the sensors when on (mq, mqd,
+        # mtau), else the true angles and velocities and the sensed torques
+        # the frames of the state at the period's start: the contact and the first sub-step
+        # read them, and the controller's g(q) without sensors
         rbd._frames(ch, q, w, True, False)
         fresh = True
+        if sensed:
+            fl.sense_joints(sv, held, snoise, k, q, qd, tau, sth, som, stau)
+            mq, mqd, mtau = sth, som, stau
+        else:
+            mq, mqd, mtau = q, qd, tau
         if ckind == C_TBVC:
             if has_grav:
-                _gravity(nom, wn, same_kin, q, w, g)
+                if sensed:  # g at the measured angles: the model's own frames
+                    rbd.gravity(nom, mq, wn, g)
+                else:
+                    _gravity(nom, wn, same_kin, q, w, g)
             for j in range(nj):
                 om_ref[j], tau_ff[j] = ref[1, k, j], ref[3, k, j]
-            fl.tbvc_joints(cp, st, g, q, qd, tau, om_ref, tau_ff, u, tau_des, kd_out)
+            fl.tbvc_joints(cp, st, g, mq, mqd, mtau, om_ref, tau_ff, u, tau_des, kd_out)
         else:
-            _gravity(nom, wn, same_kin, q, w, g)
+            if sensed:
+                rbd.gravity(nom, mq, wn, g)
+            else:
+                _gravity(nom, wn, same_kin, q, w, g)
             for j in range(nj):
                 acc = 0.0
                 for p in parts:
@@ -260,12 +276,12 @@ def _periods(ch, w, nom, wn, same_kin, pe, eidx, xe, h, n_sub, sd, noise, ckind,
                     elif p == L_FEEDFORWARD:
                         acc = acc + ref[3, k, j]
                     else:
-                        acc = acc + (0.0 - kd_law[j] * qd[j])
+                        acc = acc + (0.0 - kd_law[j] * mqd[j])
                 tau_des[j] = acc
-                err[j] = acc - tau[j]
-            fl.lltc_joints(lp, st, err, kd_lltc, tau_des, tau, u)
+                err[j] = acc - mtau[j]
+            fl.lltc_joints(lp, st, err, kd_lltc, tau_des, mtau, u)
         for j in range(nj):  # (no row views: each costs the period ~0.1 us)
-            out[k, Q_TH, j], out[k, Q_OM, j], out[k, Q_TAU, j] = q[j], qd[j], tau[j]
+            out[k, Q_TH, j], out[k, Q_OM, j], out[k, Q_TAU, j] = mq[j], mqd[j], mtau[j]
             out[k, Q_DES, j], out[k, Q_U, j] = tau_des[j], u[j]
             out[k, Q_CUR, j] = math.nan
         for e in range(ne):
@@ -456,6 +472,21 @@ def _noise(plant, rows: int) -> np.ndarray:
     return noise
 
 
+def _sensing(plant, n: int, seed: int | None) -> tuple[bool, np.ndarray, np.ndarray,
+                                                     np.ndarray]:
+    """(on, vectors (nj, N_SENSE), draws (n, nj, N_NOISE), held samples (nj, 3)) of the
+    plant's joint sensors for a run of n periods, as ``simulate_limb``'s ``LimbSensors``
+    has them after ``start`` (the plant just reset; none: an empty draw array)."""
+    from jointlab.sensing import limb_sensors_for, limb_vectors
+
+    sensors = limb_sensors_for(plant, n, seed)
+    if sensors is None:
+        return False, limb_vectors(plant.sensing), np.zeros((0, plant.n, 3)), \
+            np.zeros((plant.n, 3))
+    sensors.start(plant.measure())
+    return True, limb_vectors(plant.sensing), sensors._noise, sensors.held
+
+
 def prepare(plant, controller, reference, duration: float, disturbance=None, x0=None,
             control_period: float | None = None, seed: int | None = None,
             meta: dict | None = None) -> LimbJob:
@@ -475,7 +506,7 @@ def prepare(plant, controller, reference, duration: float, disturbance=None, x0=
         raise Unsupported("a joint order other than MuJoCo's")
     kind, lp, cp, _, kd_lltc, parts, kd_law, has_grav, desc = _controller(controller, nj)
     dk, dp, body = _disturbance_arrays(disturbance, plant)
-    from jointlab.limbs.loop import start_limb
+    from jointlab.limbs.loop import sensing_meta, start_limb
 
     period, nsc, t, ra, _ = start_limb(plant, controller, reference, duration, disturbance,
                                        x0, control_period, seed)
@@ -489,10 +520,14 @@ def prepare(plant, controller, reference, duration: float, disturbance=None, x0=
     same_kin = same_kinematics(ch, key, nom, None if desc is None else desc.text)
     noise = _noise(plant, n * nsc)
     q, qd = plant.state_vectors()
+    sensed, sv, snoise, held = _sensing(plant, n, seed)
+    if sensed:
+        meta = {**(meta or {}), "sensing": sensing_meta(plant)}
     args = (ch, rbd.make_work(ch), nom, rbd.make_work(nom), same_kin,
             plant._pe_arr, plant._eidx,
             plant._xe.copy(), plant.h, plant.n_sub, plant._sd, noise, kind, lp, cp, st,
-            kd_lltc, parts, kd_law, has_grav, ref, nsc, plant.dt, t, dk, dp, body, q, qd)
+            kd_lltc, parts, kd_law, has_grav, ref, nsc, plant.dt, t, dk, dp, body, q, qd,
+            sensed, sv, snoise, held)
     return LimbJob(args, plant, t, period, [ra[0], ra[1]], meta,
                    (plant, controller, reference, duration, disturbance, x0, control_period,
                     seed, meta))

@@ -10,6 +10,13 @@ entry into the parameters of the single-joint plant whose core drives the joint:
   paper's d1 I);
 * ``ideal``: a torque source behind a first-order lag (``time_constant_s`` [s],
   ``torque_limit_nm`` [N m]); its command is the torque [N m].
+
+``sensing_of`` gives each joint's sensors (``jointlab.sensing.SensingParams``): the maps
+state none, so a joint gets its family's single-joint record: electric the ARMAR-6 elbow's
+(``electric.ARMAR6_SENSING``: 19-bit output encoder, velocity noise from the motor encoder,
+scaled by 160 / the joint's gear ratio, the elbow's torque ADC count), hydraulic the Sarcos
+hip's (``hydraulic_paper.SARCOS_SENSING``), ideal the elbow's too (a torque source has no
+sensor of its own to take them from; our choice). Every record has the one-period delay.
 """
 
 from __future__ import annotations
@@ -22,8 +29,12 @@ from typing import Any
 from jointlab.errors import check_range
 from jointlab.limbs import models
 from jointlab.limbs.models import ActuatorSpec
-from jointlab.plants.electric import ElectricJointParams
-from jointlab.plants.hydraulic_paper import HydraulicPaperParams
+from jointlab.plants.electric import ARMAR6_SENSING, ElectricJointParams
+from jointlab.plants.hydraulic_paper import SARCOS_SENSING, HydraulicPaperParams
+from jointlab.sensing import SensingParams, choose
+
+#: the gear ratio the ARMAR-6 record's velocity noise is stated for (the elbow's 1:160)
+ELBOW_GEAR_RATIO = 160.0
 
 
 @dataclass(frozen=True)
@@ -76,6 +87,27 @@ def actuator_of(spec: ActuatorSpec) -> Actuator:
         b = p.pop("viscous_nms_per_rad", base.viscous_nms_per_rad)
         return HydraulicActuator(replace(base, **p), float(b))
     return IdealActuator(**p)
+
+
+def sensing_of(actuator: Actuator) -> SensingParams:
+    """The joint's realistic sensors: its family's single-joint record (module docstring);
+    an electric joint's velocity noise [rad/s] is the elbow's 0.002 times 160 / its gear
+    ratio (one motor-encoder count per period seen through its own gear)."""
+    if isinstance(actuator, HydraulicActuator):
+        return SARCOS_SENSING
+    if isinstance(actuator, ElectricActuator):
+        n = actuator.params.gear_ratio
+        if n == ELBOW_GEAR_RATIO:
+            return ARMAR6_SENSING
+        return replace(ARMAR6_SENSING, theta_dot_noise_rad_s=(
+            ARMAR6_SENSING.theta_dot_noise_rad_s * ELBOW_GEAR_RATIO / n))
+    return ARMAR6_SENSING
+
+
+def limb_sensing(actuators: tuple[Actuator, ...], sensing: str) -> tuple[SensingParams, ...]:
+    """Each joint's sensors for a ``sensing`` option value (realistic: ``sensing_of``;
+    ideal: none); a one-line error naming the key otherwise."""
+    return tuple(choose(sensing, sensing_of(a)) for a in actuators)
 
 
 def actuators_of(specs: Mapping[str, ActuatorSpec], joints: tuple[str, ...]

@@ -33,7 +33,13 @@ import numpy as np
 from jointlab.convergence import SUBSTEP_OPTION
 from jointlab.errors import JointlabError, check_range
 from jointlab.fast import limb as fl
-from jointlab.limbs.actuators import Actuator, ElectricActuator, HydraulicActuator, IdealActuator
+from jointlab.limbs.actuators import (
+    Actuator,
+    ElectricActuator,
+    HydraulicActuator,
+    IdealActuator,
+    limb_sensing,
+)
 from jointlab.limbs.urdf import Description
 from jointlab.plants import electric as el
 from jointlab.plants import hydraulic_paper as hp
@@ -151,6 +157,10 @@ class LimbPlant:
     ``substep_need``: every electric joint's gear mode and link damping rate with r h <=
     0.1, its motor's damping rate with r h <= 1; fewer are refused); substep_scale: a
     factor [-] on that (the convergence check's 4x finer step; docs/convergence.md).
+    sensing: ``realistic`` (each joint's record, ``limbs.actuators.sensing_of``: encoder
+    counts, velocity noise, torque ADC count, the one-period delay, applied by the loops
+    between ``measure`` and the controller) or ``ideal`` (the default: ``measure`` as it is);
+    ``sensing`` holds the per-joint ``SensingParams``.
     ``u``: per joint the family's command (electric: current set point [A]; hydraulic:
     valve command [controller units]; ideal: torque [N m]).
     """
@@ -159,7 +169,8 @@ class LimbPlant:
 
     def __init__(self, description: Description, actuators: tuple[Actuator, ...],
                  dt: float = 1e-3, n_sub: int | None = None, mass_scale: float = 1.0,
-                 payload_kg: float = 0.0, name: str = "limb", substep_scale: int = 1) -> None:
+                 payload_kg: float = 0.0, name: str = "limb", substep_scale: int = 1,
+                 sensing: str = "ideal") -> None:
         check_range("mass_scale", mass_scale, *MASS_SCALE_RANGE)
         check_range("payload_kg", payload_kg, *PAYLOAD_RANGE)
         substep_scale = int(SUBSTEP_OPTION.parse(substep_scale))
@@ -169,6 +180,7 @@ class LimbPlant:
             raise JointlabError(f"{len(actuators)} actuators for {len(description.joints)} "
                                 "joints")
         self.name, self.description, self.actuators = name, description, actuators
+        self.sensing = limb_sensing(actuators, sensing)
         self.joints = description.joint_names
         self.n = len(self.joints)
         self.dt = float(dt)

@@ -1,7 +1,9 @@
 """The limb loop, its references and the people who touch the limb.
 
 ``simulate_limb`` keeps ``simulate``'s order of events over (n,) joint vectors: sample the
-reference, step the controller on the last measurement, log, then for each plant period add
+reference, step the controller on the last measurement (through the joints' sensors,
+``plant.sensing``: quantised, noisy and one period late unless ideal; the controller and
+its chain terms see only that), log it, then for each plant period add
 the disturbance's joint torques (from the true state, through the true robot's Jacobian)
 and step the plant. Columns are per joint: ``<joint>_theta_rad``, ``<joint>_theta_dot_rad_s``,
 ``<joint>_tau_nm`` (measured), ``<joint>_tau_des_nm``, ``<joint>_u``, ``<joint>_tau_ext_nm``,
@@ -23,6 +25,7 @@ from jointlab.contact import DEFAULT_DAMPING_NS_PER_M, ISO_HAND_STIFFNESS_N_PER_
 from jointlab.errors import JointlabError, check_range
 from jointlab.fast.limb import all_below
 from jointlab.log import Log, unit_of
+from jointlab.sensing import limb_sensors_for
 from jointlab.signals import Reference
 from jointlab.simulate import TAU_LIMIT, THETA_LIMIT, Diverged, time_grid
 
@@ -213,6 +216,10 @@ def simulate_limb(plant: Any, controller: Any, reference: Any, duration: float,
     period, n_sub, t, r, meas = start_limb(plant, controller, reference, duration,
                                             disturbance, x0, control_period, seed)
     n, nj = t.size, plant.n
+    sensors = limb_sensors_for(plant, n, seed)
+    if sensors is not None:
+        sensors.start(meas)
+        meta = {**(meta or {}), "sensing": sensing_meta(plant)}
     q = {k: np.empty((n, nj)) for k in JOINT_QUANTITIES}
     contact = np.zeros((n, len(CONTACT_COLUMNS)))
     rk = [a.T.copy() for a in r]
@@ -221,8 +228,9 @@ def simulate_limb(plant: Any, controller: Any, reference: Any, duration: float,
     l_th, l_om, l_tau, l_des, l_u, l_ext, l_cur = (q[c] for c in q)
     te_sum = np.zeros(nj)
     for k in range(n):
-        cmd = controller.step(meas, Reference(rk[0][k], rk[1][k], rk[2][k], rk[3][k]))
-        l_th[k], l_om[k], l_tau[k] = meas.theta, meas.theta_dot, meas.tau
+        seen = meas if sensors is None else sensors.read(meas)
+        cmd = controller.step(seen, Reference(rk[0][k], rk[1][k], rk[2][k], rk[3][k]))
+        l_th[k], l_om[k], l_tau[k] = seen.theta, seen.theta_dot, seen.tau
         l_des[k], l_u[k] = cmd.tau_des, cmd.u
         l_cur[k] = plant.signals()["current_a"]
         te_sum[:] = 0.0
@@ -242,6 +250,11 @@ def simulate_limb(plant: Any, controller: Any, reference: Any, duration: float,
             i = int(np.argmax(np.abs(meas.theta)))
             raise Diverged.at(float(t[k]), float(meas.theta[i]), float(meas.tau[i]))
     return limb_log(plant, t, period, r, q, contact, meta)
+
+
+def sensing_meta(plant: Any) -> dict[str, dict]:
+    """A limb log's meta ``sensing``: per joint its sensors' values (units in the names)."""
+    return {j: sp.as_meta() for j, sp in zip(plant.joints, plant.sensing, strict=True)}
 
 
 def limb_log(plant: Any, t: np.ndarray, period: float, r: list[np.ndarray],
