@@ -72,7 +72,7 @@ IDEAL = {"sensing": "ideal"}
 
 def takes_sensing(name: str, sets: dict) -> bool:
     """Whether run ``name`` with ``sets`` has a ``sensing`` key (its plant takes the option;
-    the limb plants' sensors are ideal and have none)."""
+    every shipped experiment does, the limbs' too)."""
     return "sensing" in experiments.get(name).resolve(sets)
 
 

@@ -201,11 +201,15 @@ def test_reproduce_shows_both_sensing_columns(tmp_path, monkeypatch):
     assert "at their sensor floor" in lines[2] and "max_window_velocity_rad_s" in lines[2]
 
 
-def test_a_run_without_sensing_key_is_its_own_ideal_column():
+def test_a_run_without_sensing_key_is_its_own_ideal_column(monkeypatch):
+    from jointlab import reproduce
     from jointlab.reproduce import ideal_result, takes_sensing, with_ideal
 
-    assert takes_sensing("hyd-step", {}) and not takes_sensing("arm-gravity-hold", {})
+    # every experiment has the key now (the limbs too, issue 21 item 5); a run without one
+    # (a plugin's) is still its own ideal column
+    assert takes_sensing("hyd-step", {}) and takes_sensing("arm-gravity-hold", {})
     res = experiments.Result("arm-gravity-hold", {}, {}, claims=[])
+    monkeypatch.setattr(reproduce, "takes_sensing", lambda name, sets: False)
     assert ideal_result("arm-gravity-hold", {}, res) is res
     rows = [{"metric": "a", "ours": 1.0, "holds": True}]
     with_ideal(rows, [{"metric": "a", "ours": 2.0, "holds": False, "floor": 0.5,
