@@ -1,6 +1,7 @@
 """The compiled limb loop against the MuJoCo routes, side by side in one run (issue 15.2).
 
     python bench/bench_limb_loop.py [--seconds S] [--repeat N] [--json OUT.json]
+                                    [--sensing realistic|ideal]
 
 armar6-arm, its 8 electric actuators (gear compliance sub-stepped), every joint in TBVC with
 the chain gravity, the hand grasping the forearm (``arm-tbvc-contact``). Real-time factors
@@ -19,7 +20,9 @@ the chain gravity, the hand grasping the forearm (``arm-tbvc-contact``). Real-ti
   the most the MuJoCo route could give even if the controller cost nothing;
 * the chain sub-step alone: ``rbd.euler_step`` against ``mj_step`` [us].
 
-Also the largest angle gap between the compiled and the Python loop [rad].
+Also the largest angle gap between the compiled and the Python loop [rad]. ``--sensing``:
+the joints' sensors (the experiment's default, realistic, or ideal: the loops as they were
+before the limb had sensors).
 """
 
 from __future__ import annotations
@@ -31,12 +34,13 @@ import time
 import numpy as np
 
 
-def _case(seconds: float, vectorised: bool = True):
+def _case(seconds: float, vectorised: bool = True, sensing: str = "realistic"):
     from jointlab.experiments import build_cases
     from jointlab.limbs.control import LimbController
 
     (case,) = build_cases("arm-tbvc-contact", {"contact_s": seconds / 2,
-                                               "rest_s": seconds / 2}).cases
+                                               "rest_s": seconds / 2,
+                                               "sensing": sensing}).cases
     if not vectorised:
         c = case.controller
         case = type(case)(**{**case.__dict__,
@@ -143,12 +147,13 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--seconds", type=float, default=2.0)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--json", default=None)
+    ap.add_argument("--sensing", default="realistic", choices=("realistic", "ideal"))
     a = ap.parse_args(argv)
     import numba
 
     numba.set_num_threads(1)
-    case = _case(a.seconds)
-    per_joint = _case(a.seconds, vectorised=False)
+    case = _case(a.seconds, sensing=a.sensing)
+    per_joint = _case(a.seconds, vectorised=False, sensing=a.sensing)
     ref, got = _python(case), _compiled(case)  # warm-up and the agreement
     gap = max(float(np.max(np.abs(ref[c] - got[c]))) for c in ref.columns
               if c.endswith("_theta_rad"))
@@ -163,7 +168,7 @@ def main(argv: list[str] | None = None) -> None:
                                                            a.repeat),
             "mujoco.rollout (physics only)": _rollout_rtf(case, s, a.repeat)}
     us_rbd, us_mj = _substep_us(case)
-    print(f"armar6-arm, arm-tbvc-contact, {case.plant.n} electric joints, "
+    print(f"armar6-arm, arm-tbvc-contact (sensing={a.sensing}), {case.plant.n} electric joints, "
           f"{case.plant.n_sub} sub-steps of {case.plant.h * 1e6:g} us a 1 ms period, "
           f"{s:g} s simulated, best of {a.repeat}, one core:")
     for k, v in rows.items():
@@ -175,7 +180,8 @@ def main(argv: list[str] | None = None) -> None:
     if a.json:
         with open(a.json, "w") as f:
             json.dump({"real_time_factor": rows, "substep_us": {"rbd": us_rbd, "mj_step": us_mj},
-                       "max_angle_gap_rad": gap, "seconds": s}, f, indent=1)
+                       "max_angle_gap_rad": gap, "seconds": s, "sensing": a.sensing}, f,
+                      indent=1)
 
 
 if __name__ == "__main__":

@@ -143,7 +143,7 @@ def test_a_runaway_state_is_diverged():
     job = prepare(case.plant, case.controller, case.reference, case.duration,
                   case.disturbance, case.x0, None, case.seed)
     job.args[0].limited[:] = 0
-    job.args[-1][7] = 1e7  # qd of the last wrist joint [rad/s]
+    job.args[ll.A_QD][7] = 1e7  # qd of the last wrist joint [rad/s]
     res = ll.run_job(job)
     assert isinstance(res, Diverged)
     assert "t=0.000 s" in str(res) and "theta=" in str(res)

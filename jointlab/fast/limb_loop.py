@@ -336,6 +336,10 @@ def _guard_cache() -> None:
 _guard_cache()
 
 
+#: where the true angles and velocities (q, qd) are in ``LimbJob.args``
+A_Q, A_QD = 27, 28
+
+
 @dataclass
 class LimbJob:
     """One limb run turned into the kernel's arguments (``args``) and what its Log needs."""
@@ -528,6 +532,7 @@ def prepare(plant, controller, reference, duration: float, disturbance=None, x0=
             plant._xe.copy(), plant.h, plant.n_sub, plant._sd, noise, kind, lp, cp, st,
             kd_lltc, parts, kd_law, has_grav, ref, nsc, plant.dt, t, dk, dp, body, q, qd,
             sensed, sv, snoise, held)
+    assert args[A_Q] is q and args[A_QD] is qd
     return LimbJob(args, plant, t, period, [ra[0], ra[1]], meta,
                    (plant, controller, reference, duration, disturbance, x0, control_period,
                     seed, meta))
