@@ -11,8 +11,8 @@ one-by-one reference), and the lanes path's theta for a grid of gains. A redesig
 every number gives the same file. Exit code 1 when ``--compare`` finds a difference.
 
 ``--set KEY=VALUE`` (repeatable) adds that key to every run, batch variant and lanes case
-of an experiment that takes it (the limb experiments have no ``sensing`` key: their plants
-have no sensors yet, so they run as they are); the batch tables then leave out its
+of an experiment that takes it (every shipped one, the limbs' too); the batch tables then
+leave out its
 column, so a fingerprint with ``--set sensing=ideal`` compares with one of a tree that had
 no such key (``sensing=ideal`` must reproduce that tree's numbers bit for bit).
 """
