@@ -249,7 +249,7 @@ def test_the_experiment_sees_the_counterexample_oscillate_and_k_d_not_damp_it():
         "robot": str(data / "chain_oscillation.urdf"),
         "actuators": str(data / "chain_oscillation_actuators.json"),
         "mount_stiffness_nm_per_rad": 0.0, "start_rad": "0,0", "duration_s": 0.9,
-        "linear": 0}, plots=False)
+        "linear": 0, "sensing": "ideal"}, plots=False)  # the counterexample's delay-free loops
     m = res.metrics
     assert m["chain_to_locked_oscillation_ratio"] > 3.0
     assert m["oscillation_reduction_ratio"] < 1.0

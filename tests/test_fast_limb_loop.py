@@ -70,7 +70,8 @@ def test_tbvc_contact_matches_the_python_loop():
 
 
 @pytest.mark.parametrize("sets", [{"mass_scale": 1.4, "omega_des_rad_s": 0.5},
-                                  {"payload_kg": 2.0, "kd_max": 20.0}])
+                                  {"payload_kg": 2.0, "kd_max": 20.0},
+                                  {"sensing": "ideal"}])  # the kernel's path without sensors
 def test_other_robots_gains_and_set_points(sets):
     (case,) = _cases("arm-tbvc-contact", {"contact_s": 0.5, "rest_s": 0.5, **sets})
     assert_same_log(_python(case), _compiled(case))
@@ -124,9 +125,11 @@ def test_a_run_that_meets_a_stop_is_run_by_mujoco():
                                                         0.0)})
     job = prepare(case.plant, case.controller, case.reference, case.duration,
                   case.disturbance, case.x0, None, case.seed, {"case": case.label})
-    n = job.t.size
-    status = ll.run_limb(*job.args, np.empty((n, 7, 8)), np.zeros((n, ll.N_CONTACT)),
-                         np.zeros(2))
+    from jointlab.limbs.loop import log_block
+
+    # the Log's own views, as run_job passes them (other layouts: another compile)
+    _, out, crow = log_block(8, job.t.size)
+    status = ll.run_limb(*job.args, out, crow, np.zeros(2))
     assert status == ll.STOP_ENGAGED
     want = _python(case)
     got = _compiled(case)

@@ -284,8 +284,10 @@ def test_the_grasping_hand_wrench_gives_tau_ext_through_the_6d_jacobian():
 
 
 def test_arm_tbvc_contact_reports_the_moment_and_the_wrench_identity():
-    r = experiments.run_experiment("arm-tbvc-contact", {"contact_s": 0.8, "rest_s": 0.6},
-                                   plots=False)
+    # ideal sensors: the identity is the true state's (with the default sensors the log's
+    # angles are a count and a period off the true ones, J at them gives ~6e-5 N m)
+    r = experiments.run_experiment("arm-tbvc-contact", {"contact_s": 0.8, "rest_s": 0.6,
+                                                        "sensing": "ideal"}, plots=False)
     m, lg = r.metrics, r.logs["contact"]
     assert {"contact_mx_nm", "contact_my_nm", "contact_mz_nm"} <= set(lg.columns)
     assert m["contact_moment_nm"] > 0.1  # the grip's moment is part of the wrench

@@ -423,7 +423,9 @@ def _controller(controller, nj: int) -> tuple:
             parts.append(L_FEEDFORWARD)
         elif type(f) is _Damping and L_DAMPING not in parts:
             parts.append(L_DAMPING)
-            kd = np.ascontiguousarray(np.broadcast_to(np.asarray(f.kd, float), (nj,)))
+            # a writable copy: a read-only array (broadcast_to's view) is another numba
+            # type, and so another compile of the whole kernel (~1 min)
+            kd = np.array(np.broadcast_to(np.asarray(f.kd, float), (nj,)))
         else:
             raise Unsupported(f"torque law {type(f).__name__}")
     return (C_LLTC, vec.lp.copy(), np.zeros((nj, 11)), vec.st.copy(), vec.k_d.copy(),
