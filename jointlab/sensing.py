@@ -267,9 +267,9 @@ class LimbSensors:
 
 
 def limb_sensors_for(plant, n: int, seed: int | None) -> LimbSensors | None:
-    """The block of a limb plant's per-joint ``plant.sensing`` for a run of n control
+    """The block of a limb plant's per-joint ``plant.joint_sensing`` for a run of n control
     periods, or None if every joint's is ideal."""
-    sps = plant.sensing
+    sps = plant.joint_sensing
     if all(sp.is_ideal for sp in sps):
         return None
     return LimbSensors(limb_vectors(sps), limb_noise_sequence(n, len(sps), seed))

@@ -114,11 +114,13 @@ def test_leg_stiffness_over_udp_matches_simulation():
     foot force applied at the server), on the lockstep clock: every cycle runs, and the
     stiffness is within 5 % of the simulation's, whatever the machine's load (on the
     real-time clock a loaded machine skipped cycles or stopped 3 of 3 runs, issue 23)."""
-    sets = {"duration_s": "1.0"}
+    # sensing=ideal: the robot path's simulated limb has no limb sensors (docs/limbs.md)
+    sets = {"duration_s": "1.0", "sensing": "ideal"}
     sim = experiments.run_experiment("leg-stiffness", sets).metrics
     built = experiments.build_cases("leg-stiffness", sets)
     proc, port = _limb_server("--robot", "sarcos-leg", "--experiment", "leg-stiffness",
-                              "--set", "duration_s=1.0", "--clock", "lockstep")
+                              "--set", "duration_s=1.0", "--set", "sensing=ideal",
+                              "--clock", "lockstep")
     logs = {}
     try:
         for i, case in enumerate(built.cases):

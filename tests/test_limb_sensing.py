@@ -90,7 +90,7 @@ def test_the_delay_shifts_every_joint_by_one_period_and_angles_land_on_counts():
     for tag, sp in (("none", SensingParams()), ("delay", SensingParams(delay_periods=1)),
                     ("full", ARMAR6_SENSING)):
         plant = robot.plant()
-        plant.sensing = tuple(sp for _ in robot.joints)
+        plant.joint_sensing = tuple(sp for _ in robot.joints)
         logs[tag] = simulate_limb(plant, _Fixed(), ref, 0.05, x0=JointState(q0, 0 * q0, None),
                                   seed=4)
     for qty in ("theta_rad", "theta_dot_rad_s", "tau_nm"):
@@ -116,8 +116,8 @@ def _coarse_hold(k_d: float = 0.0):
     at the measured and at the true angles then differ by ~0.1-1 N m."""
     case = experiments.build_cases("arm-gravity-hold", {"n_configs": 1, "settle_s": 0.1,
                                                         "hold_s": 0.2, "k_d": k_d}).cases[0]
-    case.plant.sensing = tuple(replace(sp, theta_quantum_rad=0.01)
-                               for sp in case.plant.sensing)
+    case.plant.joint_sensing = tuple(replace(sp, theta_quantum_rad=0.01)
+                               for sp in case.plant.joint_sensing)
     return case
 
 
@@ -140,7 +140,7 @@ def test_the_controller_and_its_gravity_see_only_the_measured_angles():
 ])
 def test_compiled_equals_python_with_the_sensors_on_and_is_seeded(name, sets):
     case = experiments.build_cases(name, {**sets, "sensing": "realistic"}).cases[0]
-    assert all(not sp.is_ideal for sp in case.plant.sensing)
+    assert all(not sp.is_ideal for sp in case.plant.joint_sensing)
     a, b = _python(case), _compiled(case)
     assert_same_log(a, b)
     assert a.meta["sensing"] == b.meta["sensing"]

@@ -487,10 +487,10 @@ def _sensing(plant, n: int, seed: int | None) -> tuple[bool, np.ndarray, np.ndar
 
     sensors = limb_sensors_for(plant, n, seed)
     if sensors is None:
-        return False, limb_vectors(plant.sensing), np.zeros((0, plant.n, 3)), \
+        return False, limb_vectors(plant.joint_sensing), np.zeros((0, plant.n, 3)), \
             np.zeros((plant.n, 3))
     sensors.start(plant.measure())
-    return True, limb_vectors(plant.sensing), sensors._noise, sensors.held
+    return True, limb_vectors(plant.joint_sensing), sensors._noise, sensors.held
 
 
 def prepare(plant, controller, reference, duration: float, disturbance=None, x0=None,

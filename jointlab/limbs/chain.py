@@ -160,7 +160,8 @@ class LimbPlant:
     sensing: ``realistic`` (each joint's record, ``limbs.actuators.sensing_of``: encoder
     counts, velocity noise, torque ADC count, the one-period delay, applied by the loops
     between ``measure`` and the controller) or ``ideal`` (the default: ``measure`` as it is);
-    ``sensing`` holds the per-joint ``SensingParams``.
+    ``joint_sensing`` holds the per-joint ``SensingParams`` (not ``sensing``: the robot path
+    reads that as one joint's record; its simulated limb has no sensors yet).
     ``u``: per joint the family's command (electric: current set point [A]; hydraulic:
     valve command [controller units]; ideal: torque [N m]).
     """
@@ -180,7 +181,7 @@ class LimbPlant:
             raise JointlabError(f"{len(actuators)} actuators for {len(description.joints)} "
                                 "joints")
         self.name, self.description, self.actuators = name, description, actuators
-        self.sensing = limb_sensing(actuators, sensing)
+        self.joint_sensing = limb_sensing(actuators, sensing)
         self.joints = description.joint_names
         self.n = len(self.joints)
         self.dt = float(dt)

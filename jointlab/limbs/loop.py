@@ -2,7 +2,7 @@
 
 ``simulate_limb`` keeps ``simulate``'s order of events over (n,) joint vectors: sample the
 reference, step the controller on the last measurement (through the joints' sensors,
-``plant.sensing``: quantised, noisy and one period late unless ideal; the controller and
+``plant.joint_sensing``: quantised, noisy and one period late unless ideal; the controller and
 its chain terms see only that), log it, then for each plant period add
 the disturbance's joint torques (from the true state, through the true robot's Jacobian)
 and step the plant. Columns are per joint: ``<joint>_theta_rad``, ``<joint>_theta_dot_rad_s``,
@@ -254,7 +254,7 @@ def simulate_limb(plant: Any, controller: Any, reference: Any, duration: float,
 
 def sensing_meta(plant: Any) -> dict[str, dict]:
     """A limb log's meta ``sensing``: per joint its sensors' values (units in the names)."""
-    return {j: sp.as_meta() for j, sp in zip(plant.joints, plant.sensing, strict=True)}
+    return {j: sp.as_meta() for j, sp in zip(plant.joints, plant.joint_sensing, strict=True)}
 
 
 def limb_log(plant: Any, t: np.ndarray, period: float, r: list[np.ndarray],
