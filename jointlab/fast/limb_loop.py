@@ -7,7 +7,10 @@ and Pinocchio); ``sensor_updates`` once a period with the torque-sensor noise dr
 beforehand from the plant's own generator in the order the plant draws it. The controller is
 ``LimbController``'s joint-array form (``jointlab.limbs.vector``: ``tbvc_joints`` or
 ``lltc_joints``, compiled) with the chain gravity of the controller's model (``rbd.gravity``
-on the nominal description, where the Python loop asks Pinocchio). The contacts
+on the nominal description, where the Python loop asks Pinocchio). With the joints' sensors
+on (``LimbPlant.joint_sensing``) each period's measurement goes through
+``jointlab.sensing.sample`` per joint (``fast.limb.sense_joints``, the draws of
+``LimbSensors``) and the controller, its g(q) included, sees only that. The contacts
 (``PointForce``, ``GraspingHand``, ``PushingHand``) are their ``torque`` methods written over
 ``rbd.point_state``. Events keep ``simulate_limb``'s order, so a run gives its Log; the
 numbers differ from MuJoCo's and Pinocchio's in the last bits of each rigid-body sum
