@@ -201,11 +201,15 @@ def test_reproduce_shows_both_sensing_columns(tmp_path, monkeypatch):
     assert "at their sensor floor" in lines[2] and "max_window_velocity_rad_s" in lines[2]
 
 
-def test_a_run_without_sensing_key_is_its_own_ideal_column():
+def test_a_run_without_sensing_key_is_its_own_ideal_column(monkeypatch):
+    from jointlab import reproduce
     from jointlab.reproduce import ideal_result, takes_sensing, with_ideal
 
-    assert takes_sensing("hyd-step", {}) and not takes_sensing("arm-gravity-hold", {})
+    # every experiment has the key now (the limbs too, issue 21 item 5); a run without one
+    # (a plugin's) is still its own ideal column
+    assert takes_sensing("hyd-step", {}) and takes_sensing("arm-gravity-hold", {})
     res = experiments.Result("arm-gravity-hold", {}, {}, claims=[])
+    monkeypatch.setattr(reproduce, "takes_sensing", lambda name, sets: False)
     assert ideal_result("arm-gravity-hold", {}, res) is res
     rows = [{"metric": "a", "ours": 1.0, "holds": True}]
     with_ideal(rows, [{"metric": "a", "ours": 2.0, "holds": False, "floor": 0.5,
@@ -280,8 +284,10 @@ def test_the_grasping_hand_wrench_gives_tau_ext_through_the_6d_jacobian():
 
 
 def test_arm_tbvc_contact_reports_the_moment_and_the_wrench_identity():
-    r = experiments.run_experiment("arm-tbvc-contact", {"contact_s": 0.8, "rest_s": 0.6},
-                                   plots=False)
+    # ideal sensors: the identity is the true state's (with the default sensors the log's
+    # angles are a count and a period off the true ones, J at them gives ~6e-5 N m)
+    r = experiments.run_experiment("arm-tbvc-contact", {"contact_s": 0.8, "rest_s": 0.6,
+                                                        "sensing": "ideal"}, plots=False)
     m, lg = r.metrics, r.logs["contact"]
     assert {"contact_mx_nm", "contact_my_nm", "contact_mz_nm"} <= set(lg.columns)
     assert m["contact_moment_nm"] > 0.1  # the grip's moment is part of the wrench
