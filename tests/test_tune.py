@@ -27,16 +27,28 @@ def _holds(op: str, value: float, bound: float) -> bool:
 
 
 @pytest.fixture(scope="module")
-def example(tmp_path_factory):
-    """The issue's example, tuned once, with its gains file and printed JSON."""
+def example_run(tmp_path_factory):
+    """The issue's example, tuned once: (exit code, printed JSON, its gains file). Every test
+    that reads the file gets it from here (on any worker, in any order)."""
+    import contextlib
+    import io
+
     path = tmp_path_factory.mktemp("tune") / "gains.json"
-    return path
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        rc = main(["tune", "hyd-step", *EXAMPLE, "--perturb", "mass_scale=0.1", "--samples",
+                   "16", "--out", str(path), "--json"])
+    return rc, json.loads(buf.getvalue()), path
 
 
-def test_example_spec_is_met_in_a_fresh_simulation_of_the_gains_file(example, capsys):
-    rc = main(["tune", "hyd-step", *EXAMPLE, "--perturb", "mass_scale=0.1", "--samples", "16",
-               "--out", str(example), "--json"])
-    out = json.loads(capsys.readouterr().out)
+@pytest.fixture(scope="module")
+def example(example_run):
+    """The example's gains file."""
+    return example_run[2]
+
+
+def test_example_spec_is_met_in_a_fresh_simulation_of_the_gains_file(example_run):
+    rc, out, example = example_run
     assert rc == 0 and out["ok"] and out["gains_file"] == str(example)
     doc = read_gains(example)
     assert doc["experiment"] == "hyd-step" and doc["plant"] == "hydraulic-paper"
