@@ -1,7 +1,8 @@
 """Compiled closed loops (numba) that give the same logs as ``jointlab.simulate``.
 
 ``simulate_fast`` is a drop-in for ``simulate`` on the loops it supports (the paper's
-hydraulic plants with the hydraulic stack: ``jointlab.fast.hydraulic``; the ARMAR-6 elbow
+hydraulic plants with the hydraulic stack: ``jointlab.fast.hydraulic``; the physical
+hydraulic joint under the same stack: ``jointlab.fast.physical``; the ARMAR-6 elbow
 with TBVC: ``jointlab.fast.electric``; a limb of electric joints under TBVC or LLTC with chain
 gravity: ``jointlab.fast.limb_loop``) and raises ``Unsupported`` otherwise; ``prepare`` +
 ``run_jobs`` run many loops in parallel.
@@ -26,6 +27,12 @@ def _electric():
     return electric
 
 
+def _physical():
+    from jointlab.fast import physical
+
+    return physical
+
+
 def prepare(plant, controller, reference, duration, disturbance=None, x0=None,
             control_period=None, seed=None, meta=None):
     """One loop as arrays (see ``simulate``'s arguments); raises Unsupported for loops the
@@ -37,6 +44,8 @@ def prepare(plant, controller, reference, duration, disturbance=None, x0=None,
         return limb_loop.prepare(*args)
     if plant.family == "electric":
         return _electric().prepare(*args)
+    if plant.name == "hydraulic-physical":
+        return _physical().prepare(*args)
     return hydraulic.prepare(*args)
 
 
@@ -47,12 +56,15 @@ def run_jobs(jobs: list) -> list:
     # check) for the single-joint batches
     ll: Any = sys.modules.get("jointlab.fast.limb_loop")
     limb_job = () if ll is None else ll.LimbJob
+    ph: Any = sys.modules.get("jointlab.fast.physical")  # (likewise)
+    phys_job = () if ph is None else ph.PhysicalJob
     out: list = [None] * len(jobs)
     hyd = [i for i, j in enumerate(jobs) if isinstance(j, Job)]
     limb = [i for i, j in enumerate(jobs) if isinstance(j, limb_job)]
-    ele = [i for i, j in enumerate(jobs) if not isinstance(j, (Job, limb_job))]
+    phys = [i for i, j in enumerate(jobs) if isinstance(j, phys_job)]
+    ele = [i for i, j in enumerate(jobs) if not isinstance(j, (Job, limb_job, phys_job))]
     for idx, runner in ((hyd, hydraulic.run_jobs), (ele, lambda js: _electric().run_jobs(js)),
-                        (limb, lambda js: ll.run_jobs(js))):
+                        (limb, lambda js: ll.run_jobs(js)), (phys, lambda js: ph.run_jobs(js))):
         if idx:
             for i, r in zip(idx, runner([jobs[i] for i in idx]), strict=True):
                 out[i] = r

@@ -141,12 +141,11 @@ def _rhs(x, i_cmd, tau_ext, P, dx, aux):
     aux[4], aux[5], aux[6] = tau, arm, pa * aa - pb * ab
 
 
-@njit(cache=True)
-def _advance(x, i_cmd, tau_ext, P, n_sub, h, aux):
+def advance(x, i_cmd, tau_ext, P, n_sub, h, aux, k):
     """n_sub RK4 steps of h [s] in place; aux[0] <- mean stop torque, aux[1:] <- the end
-    state's flows, torque, arm and force (see _rhs)."""
-    k1, k2, k3, k4 = np.empty(N_STATE), np.empty(N_STATE), np.empty(N_STATE), np.empty(N_STATE)
-    xt = np.empty(N_STATE)
+    state's flows, torque, arm and force (see _rhs). k: scratch (5, N_STATE) for the stages
+    and the trial state (the caller's, so that a period allocates nothing)."""
+    k1, k2, k3, k4, xt = k[0], k[1], k[2], k[3], k[4]
     stop = 0.0
     for _ in range(n_sub):
         _rhs(x, i_cmd, tau_ext, P, k1, aux)
@@ -166,6 +165,24 @@ def _advance(x, i_cmd, tau_ext, P, n_sub, h, aux):
         x[3] = max(x[3], 0.0)
     _rhs(x, i_cmd, tau_ext, P, k1, aux)
     aux[0] = stop / n_sub
+
+
+def physical_step(x, u, tau_ext, P, current_per_unit, n_sub, h, aux, k):
+    """One plant period: valve command u [controller units] to the valve current [A]
+    (u current_per_unit [A per unit], saturated at the rated current), then ``advance``
+    over n_sub RK4 steps of h [s] with tau_ext [N m]. Returns the current [A].
+
+    Plain numba-compilable code (as ``advance``): ``HydraulicPhysical.step`` runs it
+    compiled here (``_physical_step``); the compiled loops of ``jointlab.fast.physical``
+    compile these same functions into theirs (not a copy)."""
+    ir = P[hp.K_IRATED]
+    cur = min(max(u * current_per_unit, -ir), ir)
+    _advance(x, cur, tau_ext, P, n_sub, h, aux, k)
+    return cur
+
+
+_advance = njit(cache=True)(advance)
+_physical_step = njit(cache=True)(physical_step)
 
 
 def rhs(params: HydraulicPhysicalParams, x: np.ndarray, current_a: float,
@@ -368,6 +385,7 @@ class HydraulicPhysical(HydraulicPlant):
         self._packed = self.params.packed()
         self._x = steady_state(self.params, 0.0, 0.0)
         self._aux = np.zeros(N_AUX)
+        self._k = np.empty((5, N_STATE))  # the RK4 stages' scratch
         self._current = 0.0
 
     # -- state --------------------------------------------------------------------------
@@ -392,10 +410,9 @@ class HydraulicPhysical(HydraulicPlant):
         """One period dt with valve command u [controller units] held and tau_ext [N m]."""
         if not (math.isfinite(u) and math.isfinite(tau_ext)):
             raise JointlabError(f"valve command u={u!r} and tau_ext={tau_ext!r} must be finite")
-        ir = self.params.rated_current_a
-        self._current = min(max(u * self.params.current_per_unit_a, -ir), ir)
-        _advance(self._x, self._current, float(tau_ext), self._packed, self.n_sub,
-                 self.dt / self.n_sub, self._aux)
+        self._current = _physical_step(self._x, float(u), float(tau_ext), self._packed,
+                                       self.params.current_per_unit_a, self.n_sub,
+                                       self.dt / self.n_sub, self._aux, self._k)
         return self.measure()
 
     def true_state(self) -> JointState:

@@ -1,0 +1,265 @@
+"""Compiled closed loop of the physical hydraulic joint (``hydraulic-physical``).
+
+A loop driver only: the plant's period is ``jointlab.plants.hydraulic_physical.physical_step``
+(valve current, then ``advance``: the classical RK4 over ``_rhs``, the valve, the chambers,
+the linkage, the load cell and the hard stops), the very functions ``HydraulicPhysical.step``
+runs, compiled here from their one source with ``numba.njit``; the controller is the
+hydraulic stack's ``servo_command`` and the hand ``spring_damper`` (``jointlab.fast.hydraulic``
+compiles both), the sensors ``jointlab.sensing.sample``. The loop keeps ``simulate``'s order
+of events and logs the plant's ``signals()`` (pressures, spool, current, flows, force, arm,
+stop torque) as ``simulate`` does, so a compiled run gives the Log of
+``jointlab.simulate.simulate`` bit for bit (tests).
+
+Supported: ``HydraulicPhysical`` without ``set_sensor_noise`` (its ``sensing`` record, ideal
+or realistic, is compiled); the controllers and disturbances of ``jointlab.fast.hydraulic``.
+Otherwise ``prepare`` raises ``Unsupported``.
+
+Units: rad, rad/s, N m, s, Pa, m^3/s, A; valve commands in controller valve units.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+from jointlab import sensing as sensing_mod
+from jointlab.disturbances import NoDisturbance, TorqueSteps
+from jointlab.fast import hydraulic as fh
+from jointlab.fast._cache import rebind
+from jointlab.fast.jobs import (
+    Unsupported,
+    cached,
+    group_jobs,
+    job_log,
+    job_meta,
+    plant_times,
+    sensing_arrays,
+    shared_rows,
+    start_job,
+    time_only,
+)
+from jointlab.log import Log
+from jointlab.plants import hydraulic_physical as hpp
+from jointlab.plants import hydraulic_physical_params as hpar
+from jointlab.plants.hydraulic_physical import N_STATE, HydraulicPhysical
+from jointlab.signals import Start
+from jointlab.simulate import TAU_LIMIT, THETA_LIMIT, Diverged
+
+# the plant's period, compiled from its one source (``physical_step`` -> ``advance`` ->
+# ``_rhs``, which calls the plant's compiled ``_sqrt_lam``, ``_beta``, ``_density_ratio``)
+_rhs = numba.njit(inline="always")(rebind(hpp._rhs.py_func, {}, "_rhs_fast"))
+advance = numba.njit(rebind(hpp.advance, {"_rhs": _rhs}, "advance_fast"))
+physical_step = numba.njit(inline="always")(rebind(hpp.physical_step, {"_advance": advance},
+                                                   "physical_step_fast"))
+servo_command = fh.servo_command
+spring_damper = fh.spring_damper
+sample = fh.sample
+sense = fh.sense
+
+#: output columns per control period: ``simulate``'s six, then the plant's ``signals()``
+HEAD_COLS = ("theta", "theta_dot", "tau", "tau_des", "u", "tau_ext")
+SIGNAL_COLS = ("p_a_pa", "p_b_pa", "spool_frac", "valve_current_a", "q_a_m3_per_s",
+               "q_b_m3_per_s", "leak_m3_per_s", "cylinder_force_n", "moment_arm_m",
+               "tau_stop_nm")
+N_OUT = len(HEAD_COLS) + len(SIGNAL_COLS)
+#: plant scalars (``run_loop``'s ps): current per controller unit [A], RK4 steps a period,
+#: the RK4 step [s]
+S_CPU, S_NRK, S_H = range(3)
+
+
+@numba.njit(cache=True)
+def run_loop(pp, ps, cp, sv, x0, aux0, cur0, ref, n_sub, te, hand, noise, out, xdiv):
+    """One closed loop of the physical plant in ``simulate``'s order of events; fills ``out``
+    (N_OUT, n) (``HEAD_COLS`` + ``SIGNAL_COLS``) and returns the control period at which it
+    diverged (theta [rad], tau [N m] in xdiv) or -1.
+
+    pp: the plant's packed parameters (``HydraulicPhysicalParams.packed``); ps: S_*; x0 (8,)
+    the plant's state after reset, aux0 (7,) its aux (``_rhs``), cur0 its valve current [A];
+    the rest as ``jointlab.fast.hydraulic.run_loop``: cp the stack's vector, sv the sensing
+    vector and noise (n, 3) its draws, ref (4, n), te (n * n_sub) [N m], hand
+    (n * n_sub, 4) or (0, 4).
+    """
+    x = x0.copy()
+    aux = aux0.copy()
+    k = np.empty((5, N_STATE))
+    cur = cur0
+    cpu = ps[S_CPU]
+    n_rk = int(ps[S_NRK])
+    h = ps[S_H]
+    n = ref.shape[1]
+    has_hand = hand.shape[0] > 0
+    h_th, h_om, h_tau = sense(sv, x[0], x[1], aux[4], noise[0, 0], noise[0, 1], noise[0, 2])
+    for kk in range(n):
+        m_th, m_om, m_tau, h_th, h_om, h_tau = sample(sv, h_th, h_om, h_tau, x[0], x[1],
+                                                      aux[4], noise[kk, 0], noise[kk, 1],
+                                                      noise[kk, 2])
+        u, tau_des = servo_command(cp, m_th, m_om, m_tau, ref[0, kk], ref[1, kk], ref[3, kk])
+        out[0, kk] = m_th
+        out[1, kk] = m_om
+        out[2, kk] = m_tau
+        out[3, kk] = tau_des
+        out[4, kk] = u
+        # the plant's signals() before the period, as simulate logs them
+        out[6, kk] = max(x[2], 0.0)
+        out[7, kk] = max(x[3], 0.0)
+        out[8, kk] = x[4]
+        out[9, kk] = cur
+        out[10, kk] = aux[1]
+        out[11, kk] = aux[2]
+        out[12, kk] = aux[3]
+        out[13, kk] = aux[6]
+        out[14, kk] = aux[5]
+        out[15, kk] = aux[0]
+        if not math.isfinite(u):  # (simulate: the plant's step refuses it, see _result)
+            xdiv[0] = x[0]
+            xdiv[1] = aux[4]
+            return kk
+        te_sum = 0.0
+        for j in range(n_sub):
+            i = kk * n_sub + j
+            e = te[i]
+            if has_hand and (hand[i, fh.H_K] != 0.0 or hand[i, fh.H_D] != 0.0):
+                e = e + spring_damper(hand[i, fh.H_K], hand[i, fh.H_D], hand[i, fh.H_TH],
+                                      hand[i, fh.H_OM], x[0], x[1])
+            te_sum += e
+            cur = physical_step(x, u, e, pp, cpu, n_rk, h, aux, k)
+        out[5, kk] = te_sum / n_sub
+        if not (abs(x[0]) < THETA_LIMIT and abs(aux[4]) < TAU_LIMIT):
+            xdiv[0] = x[0]
+            xdiv[1] = aux[4]
+            return kk
+    return -1
+
+
+@numba.njit(cache=True, parallel=True)
+def run_loops(pps, pss, cps, svs, x0s, aux0s, cur0s, refs, ref_idx, n_sub, tes, te_idx,
+              hands, hand_idx, noises, noise_idx, out, status, xdiv):
+    """Many physical loops of equal length in parallel (prange over loops); rows of refs /
+    tes / hands / noises shared through the index arrays (hand_idx -1: no hand)."""
+    empty = np.zeros((0, 4))
+    for j in numba.prange(pps.shape[0]):
+        hd = hands[hand_idx[j]] if hand_idx[j] >= 0 else empty
+        status[j] = run_loop(pps[j], pss[j], cps[j], svs[j], x0s[j], aux0s[j], cur0s[j],
+                             refs[ref_idx[j]], n_sub, tes[te_idx[j]], hd,
+                             noises[noise_idx[j]], out[j], xdiv[j])
+
+
+def _guard_cache() -> None:
+    import jointlab.simulate as sim_mod
+    from jointlab import disturbances as dist_mod
+    from jointlab.control import laws
+    from jointlab.control import torque_servo as ts_mod
+    from jointlab.fast import jobs as jobs_mod
+    from jointlab.fast._cache import guard
+
+    guard("physical", [run_loop, run_loops], [hpp, hpar, laws, ts_mod, dist_mod, sim_mod,
+                                              sensing_mod, fh, jobs_mod])
+
+
+_guard_cache()
+
+
+# -- Python side ------------------------------------------------------------------------------
+@dataclass
+class PhysicalJob:
+    """One physical-plant case turned into arrays, ready for ``run_loops``."""
+
+    plant_vec: np.ndarray  # packed parameters (``HydraulicPhysicalParams.packed``)
+    plant_scalars: np.ndarray  # S_*: current per unit [A], RK4 steps, RK4 step [s]
+    ctrl_vec: np.ndarray
+    sense_vec: np.ndarray
+    noise: np.ndarray  # (n, 3) the sensors' standard normal draws
+    x0: np.ndarray  # (8,) the plant's state after reset
+    aux0: np.ndarray  # (7,) its aux
+    cur0: float  # its valve current [A]
+    t: np.ndarray
+    ref: np.ndarray
+    n_sub: int
+    te: np.ndarray
+    hand: np.ndarray | None
+    meta: dict
+
+
+def prepare(plant, controller, reference, duration: float, disturbance=None,
+            x0: Start | None = None, control_period: float | None = None,
+            seed: int | None = None, meta: dict | None = None) -> PhysicalJob:
+    """Check and convert one physical-plant loop as ``simulate`` would run it; raises
+    Unsupported or JointlabError (bad input, as ``simulate`` does)."""
+    if type(plant) is not HydraulicPhysical:
+        raise Unsupported(f"plant {getattr(plant, 'name', plant)!r}")
+    if plant._theta_noise or plant._theta_dot_noise or plant._tau_noise:
+        raise Unsupported("sensor noise")
+    cv = fh.controller_vector(controller)
+    period, n_sub, t, ref = start_job(plant, reference, duration, control_period, x0, seed)
+    if tuple(plant.signals()) != SIGNAL_COLS:
+        raise Unsupported("physical plant signals")
+    tp = plant_times(t, n_sub, plant.dt)
+    if disturbance is None or type(disturbance) in (NoDisturbance, TorqueSteps):
+        te = cached((disturbance, tp.size, n_sub, period), lambda: time_only(disturbance, tp))
+        hand = None
+    else:
+        te, hand = fh.disturbance_arrays(disturbance, tp)
+    sv, noise = sensing_arrays(plant, t.size, seed)
+    ps = np.array([plant.params.current_per_unit_a, float(plant.n_sub),
+                   plant.dt / plant.n_sub])
+    return PhysicalJob(plant._packed, ps, cv, sv, noise, plant._x.copy(), plant._aux.copy(),
+                       float(plant._current), t, ref, n_sub, te, hand,
+                       job_meta(plant, period, meta))
+
+
+def _log(job: PhysicalJob, out: np.ndarray) -> Log:
+    return job_log(job.t, job.ref, dict(zip(HEAD_COLS, out[:6], strict=True)),
+                   dict(zip(SIGNAL_COLS, out[6:], strict=True)), job.meta)
+
+
+def _result(job: PhysicalJob, k: int, out: np.ndarray, xd: np.ndarray) -> Log | Diverged:
+    """The Log of a finished job, or its Diverged. (A command that is not finite, which
+    finite measurements and gains cannot give, is a Diverged here as on the paper plants;
+    ``simulate`` gets the plant's JointlabError refusing it.)"""
+    if k < 0:
+        return _log(job, out)
+    return Diverged.at(job.t[k], xd[0], xd[1])
+
+
+def run_jobs(jobs: list[PhysicalJob]) -> list[Log | Diverged]:
+    """Run prepared physical jobs (grouped by length, in parallel); a Log each, or the
+    Diverged ``simulate`` would raise."""
+    results: list[Log | Diverged | None] = [None] * len(jobs)
+    for (n, n_sub), idx in group_jobs(jobs).items():
+        sel = [jobs[i] for i in idx]
+        refs, ref_idx = shared_rows([j.ref for j in sel])
+        tes, te_idx = shared_rows([j.te for j in sel])
+        hands_l = [j.hand for j in sel if j.hand is not None]
+        hands = np.stack(hands_l) if hands_l else np.zeros((1, n * n_sub, 4))
+        hand_idx = np.full(len(sel), -1, dtype=np.int64)
+        c = 0
+        for q, j in enumerate(sel):
+            if j.hand is not None:
+                hand_idx[q] = c
+                c += 1
+        noises, noise_idx = shared_rows([j.noise for j in sel])
+        out = np.empty((len(sel), N_OUT, n))
+        status = np.empty(len(sel), dtype=np.int64)
+        xdiv = np.zeros((len(sel), 2))
+        if len(sel) == 1:  # one loop: no thread pool
+            j = sel[0]
+            status[0] = run_loop(j.plant_vec, j.plant_scalars, j.ctrl_vec, j.sense_vec, j.x0,
+                                 j.aux0, j.cur0, refs[0], n_sub, tes[0],
+                                 hands[0] if j.hand is not None else np.zeros((0, 4)),
+                                 noises[0], out[0], xdiv[0])
+        else:
+            run_loops(np.stack([j.plant_vec for j in sel]),
+                      np.stack([j.plant_scalars for j in sel]),
+                      np.stack([j.ctrl_vec for j in sel]), np.stack([j.sense_vec for j in sel]),
+                      np.stack([j.x0 for j in sel]), np.stack([j.aux0 for j in sel]),
+                      np.array([j.cur0 for j in sel]), refs, ref_idx, n_sub, tes, te_idx,
+                      hands, hand_idx, noises, noise_idx, out, status, xdiv)
+        for q, i in enumerate(idx):
+            results[i] = _result(sel[q], int(status[q]), out[q], xdiv[q])
+    return results  # type: ignore[return-value]
+
+
+__all__ = ["HEAD_COLS", "SIGNAL_COLS", "PhysicalJob", "prepare", "run_jobs"]
