@@ -11,8 +11,8 @@ from jointlab.fast import Unsupported, prepare, simulate_fast
 from jointlab.fast import physical as fp
 from jointlab.plants import hydraulic_physical as hpp
 from jointlab.plants import make_plant
-from jointlab.simulate import simulate
 from jointlab.signals import StartState
+from jointlab.simulate import simulate
 from jointlab.trajectories import Hold, Steps
 
 PHYS = {"plant": "hydraulic-physical"}

@@ -363,7 +363,13 @@ def pack(jobs: list) -> tuple:
 def simulate_lanes(jobs: list, contract: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """theta [rad] (n, V) of each prepared job (``jointlab.fast.prepare``), and each lane's
     first diverged control period (-1: none). contract: fuse multiply-adds (faster, not the
-    exact loop's rounding; see ``run_lanes_fma``)."""
+    exact loop's rounding; see ``run_lanes_fma``). Jobs of the physical plant
+    (``hydraulic-physical``) run ``jointlab.fast.physical.simulate_lanes``: the exact loop
+    per lane, theta bit for bit that of ``simulate`` (``contract`` does not apply)."""
+    if jobs and type(jobs[0]).__name__ == "PhysicalJob":
+        from jointlab.fast import physical
+
+        return physical.simulate_lanes(jobs)
     P, C, X0, ref, te, w, sv, noise = pack(jobs)
     out = np.empty((ref.shape[1], P.shape[1]))
     status = np.empty(P.shape[1], dtype=np.int64)

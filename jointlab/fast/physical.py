@@ -10,6 +10,13 @@ of events and logs the plant's ``signals()`` (pressures, spool, current, flows, 
 stop torque) as ``simulate`` does, so a compiled run gives the Log of
 ``jointlab.simulate.simulate`` bit for bit (tests).
 
+One thing is left out: the two delivered-volume states v_a, v_b (x[6], x[7], the oil
+delivered into each side counted at the reference density, for the plant's mass-balance
+checks) feed nothing back and no Log column reads them, and their density ratio (two
+``exp`` per right-hand side, 82 a period) was ~45 % of the loop's time. ``_rhs`` is
+compiled here with ``_density_ratio`` bound to 0, so they stay at their reset values; every
+other state and every logged number is the plant's own, bit for bit.
+
 Supported: ``HydraulicPhysical`` without ``set_sensor_noise`` (its ``sensing`` record, ideal
 or realistic, is compiled); the controllers and disturbances of ``jointlab.fast.hydraulic``.
 Otherwise ``prepare`` raises ``Unsupported``.
@@ -48,9 +55,20 @@ from jointlab.plants.hydraulic_physical import N_STATE, HydraulicPhysical
 from jointlab.signals import Start
 from jointlab.simulate import TAU_LIMIT, THETA_LIMIT, Diverged
 
+
+
+@numba.njit(inline="always")
+def _volumes_not_integrated(p, P):
+    """Stands in for ``_density_ratio`` here: 0, so the delivered-volume states v_a, v_b
+    (x[6], x[7]) stay at their reset values (see the module doc)."""
+    return 0.0
+
+
 # the plant's period, compiled from its one source (``physical_step`` -> ``advance`` ->
-# ``_rhs``, which calls the plant's compiled ``_sqrt_lam``, ``_beta``, ``_density_ratio``)
-_rhs = numba.njit(inline="always")(rebind(hpp._rhs.py_func, {}, "_rhs_fast"))
+# ``_rhs``, which calls the plant's compiled ``_sqrt_lam`` and ``_beta``)
+_rhs = numba.njit(inline="always")(rebind(hpp._rhs.py_func,
+                                          {"_density_ratio": _volumes_not_integrated},
+                                          "_rhs_fast"))
 advance = numba.njit(rebind(hpp.advance, {"_rhs": _rhs}, "advance_fast"))
 physical_step = numba.njit(inline="always")(rebind(hpp.physical_step, {"_advance": advance},
                                                    "physical_step_fast"))
@@ -147,6 +165,22 @@ def run_loops(pps, pss, cps, svs, x0s, aux0s, cur0s, refs, ref_idx, n_sub, tes, 
                              noises[noise_idx[j]], out[j], xdiv[j])
 
 
+@numba.njit(cache=True, parallel=True)
+def run_lanes(pps, pss, cps, sv, x0s, aux0s, cur0s, ref, n_sub, te, noise, out, status):
+    """V lanes of the physical plant under the stack, one reference, disturbance and sensor
+    noise for all: out (n, V) the measured theta [rad], status (V,) the first diverged
+    period or -1. Each lane is ``run_loop`` (prange over lanes)."""
+    n = ref.shape[1]
+    empty = np.zeros((0, 4))
+    for v in numba.prange(pps.shape[0]):
+        buf = np.empty((N_OUT, n))
+        xd = np.zeros(2)
+        status[v] = run_loop(pps[v], pss[v], cps[v], sv, x0s[v], aux0s[v], cur0s[v], ref,
+                             n_sub, te, empty, noise, buf, xd)
+        for kk in range(n):
+            out[kk, v] = buf[0, kk]
+
+
 def _guard_cache() -> None:
     import jointlab.simulate as sim_mod
     from jointlab import disturbances as dist_mod
@@ -155,7 +189,7 @@ def _guard_cache() -> None:
     from jointlab.fast import jobs as jobs_mod
     from jointlab.fast._cache import guard
 
-    guard("physical", [run_loop, run_loops], [hpp, hpar, laws, ts_mod, dist_mod, sim_mod,
+    guard("physical", [run_loop, run_loops, run_lanes], [hpp, hpar, laws, ts_mod, dist_mod, sim_mod,
                                               sensing_mod, fh, jobs_mod])
 
 
@@ -262,4 +296,31 @@ def run_jobs(jobs: list[PhysicalJob]) -> list[Log | Diverged]:
     return results  # type: ignore[return-value]
 
 
-__all__ = ["HEAD_COLS", "SIGNAL_COLS", "PhysicalJob", "prepare", "run_jobs"]
+def simulate_lanes(jobs: list[PhysicalJob]) -> tuple[np.ndarray, np.ndarray]:
+    """theta [rad] (n, V) of each prepared physical job and each lane's first diverged
+    control period (-1: none): the lanes path (``jointlab.fast.lanes.simulate_lanes``) on
+    this plant. The jobs must share reference, time-only disturbance, control period and
+    sensors (the plant's and the controller's parameters are each lane's own). Each lane
+    runs the exact loop (no SIMD over lanes: the plant's RK4 calls libm's exp, sqrt, sin,
+    cos, whose vector forms would not give its bits), so theta is that of ``simulate``."""
+    j0 = jobs[0]
+    for j in jobs:
+        if type(j) is not PhysicalJob or j.hand is not None:
+            raise Unsupported("lanes: physical plant jobs with a time-only disturbance")
+        if not (np.array_equal(j.sense_vec, j0.sense_vec) and np.array_equal(j.noise, j0.noise)
+                and np.array_equal(j.ref, j0.ref) and np.array_equal(j.te, j0.te)
+                and j.n_sub == j0.n_sub):
+            raise Unsupported("lanes: every lane needs the same reference, disturbance, "
+                              "control period, sensors and sensor noise")
+    n, V = j0.ref.shape[1], len(jobs)
+    out = np.empty((n, V))
+    status = np.empty(V, dtype=np.int64)
+    run_lanes(np.stack([j.plant_vec for j in jobs]), np.stack([j.plant_scalars for j in jobs]),
+              np.stack([j.ctrl_vec for j in jobs]), np.ascontiguousarray(j0.sense_vec),
+              np.stack([j.x0 for j in jobs]), np.stack([j.aux0 for j in jobs]),
+              np.array([j.cur0 for j in jobs]), np.ascontiguousarray(j0.ref), j0.n_sub,
+              np.ascontiguousarray(j0.te), np.ascontiguousarray(j0.noise), out, status)
+    return out, status
+
+
+__all__ = ["simulate_lanes", "HEAD_COLS", "SIGNAL_COLS", "PhysicalJob", "prepare", "run_jobs"]
