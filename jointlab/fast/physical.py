@@ -56,7 +56,6 @@ from jointlab.signals import Start
 from jointlab.simulate import TAU_LIMIT, THETA_LIMIT, Diverged
 
 
-
 @numba.njit(inline="always")
 def _volumes_not_integrated(p, P):
     """Stands in for ``_density_ratio`` here: 0, so the delivered-volume states v_a, v_b
