@@ -202,7 +202,25 @@ def joint_torque(params: HydraulicPhysicalParams, x: np.ndarray) -> float:
 # -- steady state, linearization, calibration -----------------------------------------------
 def steady_state(params: HydraulicPhysicalParams, theta: float, tau: float) -> np.ndarray:
     """State at rest at theta [rad] with load-cell torque tau [N m]: the pressures and the spool
-    opening that hold it against leakage (valve flows = leakage, no motion)."""
+    opening that hold it against leakage (valve flows = leakage, no motion). A new array each
+    call; the solve is cached per (params, theta, tau) (batches and tuning reset and fit
+    their plants at the same few angles thousands of times; the solve is deterministic, so
+    a cached state is the one a solve would give)."""
+    th, tq = float(theta), float(tau)  # (the signs in the key too: -0.0 == 0.0)
+    return _steady_state_cached(params, th, tq, math.copysign(1.0, th),
+                                math.copysign(1.0, tq)).copy()
+
+
+@lru_cache(maxsize=4096)
+def _steady_state_cached(params: HydraulicPhysicalParams, theta: float, tau: float,
+                         _s_theta: float, _s_tau: float) -> np.ndarray:
+    x = _solve_steady_state(params, theta, tau)
+    x.flags.writeable = False
+    return x
+
+
+def _solve_steady_state(params: HydraulicPhysicalParams, theta: float, tau: float
+                        ) -> np.ndarray:
     from scipy.optimize import root
 
     p = params
@@ -362,6 +380,18 @@ def _paper_form_cached(params: HydraulicPhysicalParams, theta_op: float
     return paper_form(params, theta_op, continuous=True)
 
 
+@lru_cache(maxsize=256)
+def _linear_matrices_cached(params: HydraulicPhysicalParams, theta_op: float, _sign: float,
+                            dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """``HydraulicPhysical.linear_matrices``' (A, B), cached per (params, theta_op, dt): the
+    margins of a tuning run ask for the same nominal plant's at every design."""
+    a, b = _paper_form_cached(params, theta_op)
+    ad, bd = _zoh(a, (b * _PAPER.valve_ratio).reshape(3, 1), dt)
+    ad.flags.writeable = False
+    bd.flags.writeable = False
+    return ad, bd
+
+
 # -- the plant --------------------------------------------------------------------------------
 class HydraulicPhysical(HydraulicPlant):
     """The hip joint built from physics (registry ``hydraulic-physical``).
@@ -499,8 +529,8 @@ class HydraulicPhysical(HydraulicPlant):
         """(A, B) of ``linearize``: the paper-form reduction at theta_op [rad] (default 0.5),
         ZOH at dt, B (3, 1) in controller valve units."""
         th = PAPER_THETA_OP if theta_op is None else float(theta_op)
-        a, b = self.paper_form(th, continuous=True)
-        return _zoh(a, (b * _PAPER.valve_ratio).reshape(3, 1), self.dt)
+        ad, bd = _linear_matrices_cached(self.params, th, math.copysign(1.0, th), self.dt)
+        return ad.copy(), bd.copy()
 
     def linearize(self, theta_op: float | None = None, full: bool = False
                   ) -> control.StateSpace:
