@@ -40,6 +40,9 @@ def test_plant_period_is_compiled_from_the_plant_source_not_copied():
     assert fp.advance.py_func.__code__ is hpp.advance.__code__
     assert fp._rhs.py_func.__code__ is hpp._rhs.py_func.__code__
     assert hpp._physical_step.py_func is hpp.physical_step  # what HydraulicPhysical.step runs
+    rhs_globals = fp._rhs.py_func.__globals__
+    for f in ("_sqrt_lam", "_beta"):
+        assert rhs_globals[f].py_func.__code__ is getattr(hpp, f).py_func.__code__
     assert fp.SIGNAL_COLS == tuple(make_plant("hydraulic-physical").signals())
 
 
@@ -124,3 +127,13 @@ def test_lanes_give_the_exact_theta():
     assert (status == -1).all()
     for v, lg in enumerate(logs):
         assert np.array_equal(theta[:, v], lg["theta"])
+
+
+def test_cached_steady_state_is_a_fresh_array_each_call():
+    p = make_plant("hydraulic-physical").params
+    x = hpp.steady_state(p, 0.5, 120.0)
+    x[0] = 9.0  # (reset writes theta_dot into its copy)
+    y = hpp.steady_state(p, 0.5, 120.0)
+    assert y[0] == 0.5 and y.flags.writeable
+    assert np.array_equal(y, hpp._solve_steady_state(p, 0.5, 120.0))
+    assert np.signbit(hpp.steady_state(p, -0.0, 0.0)[0])  # -0.0 is not served 0.0's state
