@@ -55,7 +55,6 @@ from jointlab.plants.hydraulic_physical import N_STATE, HydraulicPhysical
 from jointlab.signals import Start
 from jointlab.simulate import TAU_LIMIT, THETA_LIMIT, Diverged
 
-
 #: numba's numpy error model for the plant's functions here: a float division by zero
 #: gives inf / nan instead of raising ZeroDivisionError, so the loop carries no test and
 #: branch per division (27 % of its time). No divisor of the plant can be zero with
