@@ -92,7 +92,8 @@ def test_a_fallback_to_python_is_said_once_with_its_reason(caplog):
 
     batch._SAID.clear()
     with caplog.at_level(logging.WARNING, logger="jointlab.batch"):
-        df = batch.run_batch("hyd-step", [{"plant": "hydraulic-physical", "settle_s": 0.3}] * 2)
+        df = batch.run_batch("ident-valve", [{"plant": "hydraulic-paper", "duration_s": 2.0}]
+                             * 2, margins=False)  # its plant's sensor noise: not compiled
     assert not df["fast"].any()
     said = [r.getMessage() for r in caplog.records if r.name == "jointlab.batch"]
-    assert len(said) == 1 and "plant 'hydraulic-physical'" in said[0]
+    assert len(said) == 1 and "sensor noise" in said[0]

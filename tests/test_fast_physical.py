@@ -99,12 +99,16 @@ def test_noisy_plant_is_unsupported():
         prepare(plant, HydraulicTorqueServo(90.0, FeedForwardTorque()), Hold(), 1.0)
 
 
-def test_batch_runs_compiled_and_equals_one_by_one():
+def test_batch_runs_compiled_and_equals_one_by_one(caplog):
+    import logging
+
     from pandas.testing import assert_frame_equal
 
     variants = [{**PHYS, "k_pos": 3000.0}, {**PHYS, "k_pos": 9000.0, "mass_scale": 1.2},
                 {**PHYS, "k_torque": 4000.0, "sensing": "ideal"}]
-    fast = run_batch("hyd-step", variants, margins=False)
+    with caplog.at_level(logging.WARNING, logger="jointlab.batch"):
+        fast = run_batch("hyd-step", variants, margins=False)
+    assert not [r for r in caplog.records if r.name == "jointlab.batch"]  # no fallback said
     with margins.disabled():
         slow = run_one_by_one("hyd-step", variants)
     assert fast["fast"].all() and not slow["fast"].any()
