@@ -2,8 +2,9 @@
 
 ``run_batch(name, variants)`` gives the rows that ``run_experiment(name, variant)`` would
 give one by one: the same parameters, the experiment's own cases, its own metrics function
-and claims. Loops the compiled path knows (``jointlab.fast``: the paper's hydraulic plants
-with the hydraulic controller stack) run there, in parallel; any other variant runs through
+and claims. Loops the compiled path knows (``jointlab.fast``: the paper's and the physical
+hydraulic plants with the hydraulic controller stack, the electric elbow, the limbs) run
+there, in parallel; any other variant runs through
 ``run_experiment``. A variant whose loop diverges gets ``diverged = True``, its error text
 and NaN metrics instead of stopping the batch.
 """
