@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Final
 
 import numba
 import numpy as np
@@ -62,10 +63,10 @@ from jointlab.simulate import TAU_LIMIT, THETA_LIMIT, Diverged
 #: dead volume, pressures floored at 1 Pa, rated current, inertia, RK4 steps are all > 0), so
 #: the numbers are those of the plant's own compile; a bad vector would give inf, which the
 #: loop reports as Diverged.
-_EM = {"error_model": "numpy"}
+_EM: Final = "numpy"
 
 
-@numba.njit(inline="always", **_EM)
+@numba.njit(inline="always", error_model=_EM)
 def _volumes_not_integrated(p, P):
     """Stands in for ``_density_ratio`` here: 0, so the delivered-volume states v_a, v_b
     (x[6], x[7]) stay at their reset values (see the module doc)."""
@@ -74,12 +75,12 @@ def _volumes_not_integrated(p, P):
 
 # the plant's period, compiled from its one source (``physical_step`` -> ``advance`` ->
 # ``_rhs`` -> ``_sqrt_lam``, ``_beta``)
-_rhs = numba.njit(inline="always", **_EM)(rebind(hpp._rhs.py_func, {
+_rhs = numba.njit(inline="always", error_model=_EM)(rebind(hpp._rhs.py_func, {
     "_density_ratio": _volumes_not_integrated,
-    "_sqrt_lam": numba.njit(inline="always", **_EM)(hpp._sqrt_lam.py_func),
-    "_beta": numba.njit(inline="always", **_EM)(hpp._beta.py_func)}, "_rhs_fast"))
-advance = numba.njit(**_EM)(rebind(hpp.advance, {"_rhs": _rhs}, "advance_fast"))
-physical_step = numba.njit(inline="always", **_EM)(
+    "_sqrt_lam": numba.njit(inline="always", error_model=_EM)(hpp._sqrt_lam.py_func),
+    "_beta": numba.njit(inline="always", error_model=_EM)(hpp._beta.py_func)}, "_rhs_fast"))
+advance = numba.njit(error_model=_EM)(rebind(hpp.advance, {"_rhs": _rhs}, "advance_fast"))
+physical_step = numba.njit(inline="always", error_model=_EM)(
     rebind(hpp.physical_step, {"_advance": advance}, "physical_step_fast"))
 servo_command = fh.servo_command
 spring_damper = fh.spring_damper
@@ -97,7 +98,7 @@ N_OUT = len(HEAD_COLS) + len(SIGNAL_COLS)
 S_CPU, S_NRK, S_H = range(3)
 
 
-@numba.njit(cache=True, **_EM)
+@numba.njit(cache=True, error_model=_EM)
 def run_loop(pp, ps, cp, sv, x0, aux0, cur0, ref, n_sub, te, hand, noise, out, xdiv):
     """One closed loop of the physical plant in ``simulate``'s order of events; fills ``out``
     (N_OUT, n) (``HEAD_COLS`` + ``SIGNAL_COLS``) and returns the control period at which it
@@ -161,7 +162,7 @@ def run_loop(pp, ps, cp, sv, x0, aux0, cur0, ref, n_sub, te, hand, noise, out, x
     return -1
 
 
-@numba.njit(cache=True, parallel=True, **_EM)
+@numba.njit(cache=True, parallel=True, error_model=_EM)
 def run_loops(pps, pss, cps, svs, x0s, aux0s, cur0s, refs, ref_idx, n_sub, tes, te_idx,
               hands, hand_idx, noises, noise_idx, out, status, xdiv):
     """Many physical loops of equal length in parallel (prange over loops); rows of refs /
@@ -174,7 +175,7 @@ def run_loops(pps, pss, cps, svs, x0s, aux0s, cur0s, refs, ref_idx, n_sub, tes, 
                              noises[noise_idx[j]], out[j], xdiv[j])
 
 
-@numba.njit(cache=True, parallel=True, **_EM)
+@numba.njit(cache=True, parallel=True, error_model=_EM)
 def run_lanes(pps, pss, cps, sv, x0s, aux0s, cur0s, ref, n_sub, te, noise, out, status):
     """V lanes of the physical plant under the stack, one reference, disturbance and sensor
     noise for all: out (n, V) the measured theta [rad], status (V,) the first diverged
