@@ -288,19 +288,21 @@ def run_jobs(jobs: list[PhysicalJob]) -> list[Log | Diverged]:
         out = np.empty((len(sel), N_OUT, n))
         status = np.empty(len(sel), dtype=np.int64)
         xdiv = np.zeros((len(sel), 2))
+        # (every array fresh and writeable, so that run_loop has one signature here, in
+        # run_loops and in run_lanes: one compile of the RK4 loop, not three)
+        pps, pss = np.stack([j.plant_vec for j in sel]), np.stack([j.plant_scalars for j in sel])
+        cps, svs = np.stack([j.ctrl_vec for j in sel]), np.stack([j.sense_vec for j in sel])
+        x0s, aux0s = np.stack([j.x0 for j in sel]), np.stack([j.aux0 for j in sel])
         if len(sel) == 1:  # one loop: no thread pool
             j = sel[0]
-            status[0] = run_loop(j.plant_vec, j.plant_scalars, j.ctrl_vec, j.sense_vec, j.x0,
-                                 j.aux0, j.cur0, refs[0], n_sub, tes[0],
+            status[0] = run_loop(pps[0], pss[0], cps[0], svs[0], x0s[0], aux0s[0], j.cur0,
+                                 refs[0], n_sub, tes[0],
                                  hands[0] if j.hand is not None else np.zeros((0, 4)),
                                  noises[0], out[0], xdiv[0])
         else:
-            run_loops(np.stack([j.plant_vec for j in sel]),
-                      np.stack([j.plant_scalars for j in sel]),
-                      np.stack([j.ctrl_vec for j in sel]), np.stack([j.sense_vec for j in sel]),
-                      np.stack([j.x0 for j in sel]), np.stack([j.aux0 for j in sel]),
-                      np.array([j.cur0 for j in sel]), refs, ref_idx, n_sub, tes, te_idx,
-                      hands, hand_idx, noises, noise_idx, out, status, xdiv)
+            run_loops(pps, pss, cps, svs, x0s, aux0s, np.array([j.cur0 for j in sel]), refs,
+                      ref_idx, n_sub, tes, te_idx, hands, hand_idx, noises, noise_idx, out,
+                      status, xdiv)
         for q, i in enumerate(idx):
             results[i] = _result(sel[q], int(status[q]), out[q], xdiv[q])
     return results  # type: ignore[return-value]
@@ -326,10 +328,10 @@ def simulate_lanes(jobs: list[PhysicalJob]) -> tuple[np.ndarray, np.ndarray]:
     out = np.empty((n, V))
     status = np.empty(V, dtype=np.int64)
     run_lanes(np.stack([j.plant_vec for j in jobs]), np.stack([j.plant_scalars for j in jobs]),
-              np.stack([j.ctrl_vec for j in jobs]), np.ascontiguousarray(j0.sense_vec),
+              np.stack([j.ctrl_vec for j in jobs]), np.array(j0.sense_vec, dtype=float),
               np.stack([j.x0 for j in jobs]), np.stack([j.aux0 for j in jobs]),
-              np.array([j.cur0 for j in jobs]), np.ascontiguousarray(j0.ref), j0.n_sub,
-              np.ascontiguousarray(j0.te), np.ascontiguousarray(j0.noise), out, status)
+              np.array([j.cur0 for j in jobs]), np.array(j0.ref, dtype=float), j0.n_sub,
+              np.array(j0.te, dtype=float), np.array(j0.noise, dtype=float), out, status)
     return out, status
 
 
