@@ -1,5 +1,5 @@
 """The compiled loop of the physical hydraulic joint (``jointlab.fast.physical``): the Log of
-``simulate`` bit for bit, the same Diverged, the batch and lanes paths on it."""
+``simulate`` bit for bit, the batch and lanes paths on it."""
 
 import numpy as np
 import pytest
