@@ -141,12 +141,11 @@ def _rhs(x, i_cmd, tau_ext, P, dx, aux):
     aux[4], aux[5], aux[6] = tau, arm, pa * aa - pb * ab
 
 
-@njit(cache=True)
-def _advance(x, i_cmd, tau_ext, P, n_sub, h, aux):
+def advance(x, i_cmd, tau_ext, P, n_sub, h, aux, k):
     """n_sub RK4 steps of h [s] in place; aux[0] <- mean stop torque, aux[1:] <- the end
-    state's flows, torque, arm and force (see _rhs)."""
-    k1, k2, k3, k4 = np.empty(N_STATE), np.empty(N_STATE), np.empty(N_STATE), np.empty(N_STATE)
-    xt = np.empty(N_STATE)
+    state's flows, torque, arm and force (see _rhs). k: scratch (5, N_STATE) for the stages
+    and the trial state (the caller's, so that a period allocates nothing)."""
+    k1, k2, k3, k4, xt = k[0], k[1], k[2], k[3], k[4]
     stop = 0.0
     for _ in range(n_sub):
         _rhs(x, i_cmd, tau_ext, P, k1, aux)
@@ -168,6 +167,24 @@ def _advance(x, i_cmd, tau_ext, P, n_sub, h, aux):
     aux[0] = stop / n_sub
 
 
+def physical_step(x, u, tau_ext, P, current_per_unit, n_sub, h, aux, k):
+    """One plant period: valve command u [controller units] to the valve current [A]
+    (u current_per_unit [A per unit], saturated at the rated current), then ``advance``
+    over n_sub RK4 steps of h [s] with tau_ext [N m]. Returns the current [A].
+
+    Plain numba-compilable code (as ``advance``): ``HydraulicPhysical.step`` runs it
+    compiled here (``_physical_step``); the compiled loops of ``jointlab.fast.physical``
+    compile these same functions into theirs (not a copy)."""
+    ir = P[hp.K_IRATED]
+    cur = min(max(u * current_per_unit, -ir), ir)
+    _advance(x, cur, tau_ext, P, n_sub, h, aux, k)
+    return cur
+
+
+_advance = njit(cache=True)(advance)
+_physical_step = njit(cache=True)(physical_step)
+
+
 def rhs(params: HydraulicPhysicalParams, x: np.ndarray, current_a: float,
         tau_ext: float = 0.0) -> np.ndarray:
     """The model's time derivative at state x (see module doc) [SI units per s]."""
@@ -185,7 +202,25 @@ def joint_torque(params: HydraulicPhysicalParams, x: np.ndarray) -> float:
 # -- steady state, linearization, calibration -----------------------------------------------
 def steady_state(params: HydraulicPhysicalParams, theta: float, tau: float) -> np.ndarray:
     """State at rest at theta [rad] with load-cell torque tau [N m]: the pressures and the spool
-    opening that hold it against leakage (valve flows = leakage, no motion)."""
+    opening that hold it against leakage (valve flows = leakage, no motion). A new array each
+    call; the solve is cached per (params, theta, tau) (batches and tuning reset and fit
+    their plants at the same few angles thousands of times; the solve is deterministic, so
+    a cached state is the one a solve would give)."""
+    th, tq = float(theta), float(tau)  # (the signs in the key too: -0.0 == 0.0)
+    return _steady_state_cached(params, th, tq, math.copysign(1.0, th),
+                                math.copysign(1.0, tq)).copy()
+
+
+@lru_cache(maxsize=4096)
+def _steady_state_cached(params: HydraulicPhysicalParams, theta: float, tau: float,
+                         _s_theta: float, _s_tau: float) -> np.ndarray:
+    x = _solve_steady_state(params, theta, tau)
+    x.flags.writeable = False
+    return x
+
+
+def _solve_steady_state(params: HydraulicPhysicalParams, theta: float, tau: float
+                        ) -> np.ndarray:
     from scipy.optimize import root
 
     p = params
@@ -345,6 +380,18 @@ def _paper_form_cached(params: HydraulicPhysicalParams, theta_op: float
     return paper_form(params, theta_op, continuous=True)
 
 
+@lru_cache(maxsize=256)
+def _linear_matrices_cached(params: HydraulicPhysicalParams, theta_op: float, _sign: float,
+                            dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """``HydraulicPhysical.linear_matrices``' (A, B), cached per (params, theta_op, dt): the
+    margins of a tuning run ask for the same nominal plant's at every design."""
+    a, b = _paper_form_cached(params, theta_op)
+    ad, bd = _zoh(a, (b * _PAPER.valve_ratio).reshape(3, 1), dt)
+    ad.flags.writeable = False
+    bd.flags.writeable = False
+    return ad, bd
+
+
 # -- the plant --------------------------------------------------------------------------------
 class HydraulicPhysical(HydraulicPlant):
     """The hip joint built from physics (registry ``hydraulic-physical``).
@@ -368,6 +415,7 @@ class HydraulicPhysical(HydraulicPlant):
         self._packed = self.params.packed()
         self._x = steady_state(self.params, 0.0, 0.0)
         self._aux = np.zeros(N_AUX)
+        self._k = np.empty((5, N_STATE))  # the RK4 stages' scratch
         self._current = 0.0
 
     # -- state --------------------------------------------------------------------------
@@ -392,10 +440,9 @@ class HydraulicPhysical(HydraulicPlant):
         """One period dt with valve command u [controller units] held and tau_ext [N m]."""
         if not (math.isfinite(u) and math.isfinite(tau_ext)):
             raise JointlabError(f"valve command u={u!r} and tau_ext={tau_ext!r} must be finite")
-        ir = self.params.rated_current_a
-        self._current = min(max(u * self.params.current_per_unit_a, -ir), ir)
-        _advance(self._x, self._current, float(tau_ext), self._packed, self.n_sub,
-                 self.dt / self.n_sub, self._aux)
+        self._current = _physical_step(self._x, float(u), float(tau_ext), self._packed,
+                                       self.params.current_per_unit_a, self.n_sub,
+                                       self.dt / self.n_sub, self._aux, self._k)
         return self.measure()
 
     def true_state(self) -> JointState:
@@ -482,8 +529,8 @@ class HydraulicPhysical(HydraulicPlant):
         """(A, B) of ``linearize``: the paper-form reduction at theta_op [rad] (default 0.5),
         ZOH at dt, B (3, 1) in controller valve units."""
         th = PAPER_THETA_OP if theta_op is None else float(theta_op)
-        a, b = self.paper_form(th, continuous=True)
-        return _zoh(a, (b * _PAPER.valve_ratio).reshape(3, 1), self.dt)
+        ad, bd = _linear_matrices_cached(self.params, th, math.copysign(1.0, th), self.dt)
+        return ad.copy(), bd.copy()
 
     def linearize(self, theta_op: float | None = None, full: bool = False
                   ) -> control.StateSpace:
