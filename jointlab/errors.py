@@ -40,6 +40,15 @@ def check_range(name: str, value: float | str, lo: float, hi: float, *, lo_open:
     return v
 
 
+def check_positive(name: str, value: object) -> float:
+    """Return ``value`` (an int or a float, finite and > 0) as a float, or raise JointlabError
+    naming the parameter (a bool, a string or NaN is refused, not converted)."""
+    if isinstance(value, bool) or not isinstance(value, int | float) or \
+            not (math.isfinite(value) and value > 0):
+        raise JointlabError(f"{name}={value!r}: must be a finite number > 0")
+    return float(value)
+
+
 def json_safe(obj):
     """``obj`` with tuples as lists, numpy scalars as Python numbers and non-finite floats as
     None, so that ``json.dumps`` writes strict JSON (null for a value that is not reached or

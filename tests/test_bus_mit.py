@@ -24,6 +24,7 @@ from jointlab.hw.bus_sim import (
     run_lockstep,
     sim_mit_ranges,  # noqa: E402
 )
+from jointlab.hw.cia402 import Units  # noqa: E402
 from jointlab.hw.mit_can import (  # noqa: E402
     EXIT,
     ZERO,
@@ -88,6 +89,12 @@ def test_values_outside_the_ranges_are_saturated_and_counted():
         pack_command(R, math.nan, 0, 0, 0, 0)
     with pytest.raises(JointlabError, match="t_max"):
         MitRanges(t_max=0.0)
+    # one check for both buses' unit records (errors.check_positive): NaN, a bool, a string
+    for bad in (math.nan, math.inf, True, "5", -1.0):
+        with pytest.raises(JointlabError, match=r"MIT range v_max=.*finite number > 0"):
+            MitRanges(v_max=bad)
+        with pytest.raises(JointlabError, match=r"^gear_ratio=.*finite number > 0"):
+            Units(increments_per_rev=4096, gear_ratio=bad)
 
 
 def pair(case, ranges: MitRanges | None = None, supervise: bool = False):

@@ -32,7 +32,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Protocol
 
-from jointlab.errors import JointlabError
+from jointlab.errors import JointlabError, check_positive
 
 # -- objects -----------------------------------------------------------------------------
 
@@ -331,9 +331,7 @@ class Units:
     def __post_init__(self) -> None:
         for name in ("increments_per_rev", "gear_ratio", "rated_torque_nm", "rated_command",
                      "velocity_scale"):
-            v = getattr(self, name)
-            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
-                raise JointlabError(f"{name}={v!r}: must be a finite number > 0")
+            check_positive(name, getattr(self, name))
         if not 1 <= int(self.max_per_mille) <= 32767:
             raise JointlabError(f"max_per_mille={self.max_per_mille!r}: allowed [1, 32767]")
 

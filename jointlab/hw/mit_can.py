@@ -27,7 +27,7 @@ import math
 import time
 from dataclasses import dataclass, fields
 
-from jointlab.errors import JointlabError
+from jointlab.errors import JointlabError, check_positive
 from jointlab.hw.driver import BusDriver
 from jointlab.signals import JointState
 
@@ -52,9 +52,7 @@ class MitRanges:
 
     def __post_init__(self) -> None:
         for f in fields(self):
-            v = getattr(self, f.name)
-            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
-                raise JointlabError(f"MIT range {f.name}={v!r}: must be a finite number > 0")
+            check_positive(f"MIT range {f.name}", getattr(self, f.name))
 
 
 def to_code(x: float, lo: float, hi: float, bits: int) -> tuple[int, bool]:
