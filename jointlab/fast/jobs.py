@@ -134,6 +134,20 @@ def sample_reference(reference, t: np.ndarray) -> np.ndarray:
     return ref
 
 
+def stacked_hands(jobs: list, rows: int) -> tuple[np.ndarray, np.ndarray]:
+    """The jobs' hand tables stacked (one (rows, 4) table a job that has a hand; one zero
+    table when none has) and each job's index into them (-1: no hand)."""
+    tables = [j.hand for j in jobs if j.hand is not None]
+    hands = np.stack(tables) if tables else np.zeros((1, rows, 4))
+    idx = np.full(len(jobs), -1, dtype=np.int64)
+    c = 0
+    for q, j in enumerate(jobs):
+        if j.hand is not None:
+            idx[q] = c
+            c += 1
+    return hands, idx
+
+
 def shared_rows(arrays: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     """Stack equal arrays once: (unique stack, index of each input)."""
     by_id: dict[int, int] = {}  # the same (cached) array object

@@ -46,6 +46,7 @@ from jointlab.fast.jobs import (
     plant_times,
     sensing_arrays,
     shared_rows,
+    stacked_hands,
     start_job,
     time_only,
 )
@@ -276,14 +277,7 @@ def run_jobs(jobs: list[PhysicalJob]) -> list[Log | Diverged]:
         sel = [jobs[i] for i in idx]
         refs, ref_idx = shared_rows([j.ref for j in sel])
         tes, te_idx = shared_rows([j.te for j in sel])
-        hands_l = [j.hand for j in sel if j.hand is not None]
-        hands = np.stack(hands_l) if hands_l else np.zeros((1, n * n_sub, 4))
-        hand_idx = np.full(len(sel), -1, dtype=np.int64)
-        c = 0
-        for q, j in enumerate(sel):
-            if j.hand is not None:
-                hand_idx[q] = c
-                c += 1
+        hands, hand_idx = stacked_hands(sel, n * n_sub)
         noises, noise_idx = shared_rows([j.noise for j in sel])
         out = np.empty((len(sel), N_OUT, n))
         status = np.empty(len(sel), dtype=np.int64)
