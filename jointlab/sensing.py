@@ -242,8 +242,11 @@ class LimbSensors:
         self._k = 0
         th, om, tau = (np.asarray(x, float).tolist() for x in (meas.theta, meas.theta_dot,
                                                                 meas.tau))
-        n = self._noise[0].tolist()
+        n = self._row(0).tolist()
         self._held = [sense(sv, th[j], om[j], tau[j], *n[j]) for j, sv in enumerate(self._sv)]
+
+    def _row(self, k: int) -> np.ndarray:
+        return self._noise[k]
 
     @property
     def held(self) -> np.ndarray:
@@ -252,7 +255,7 @@ class LimbSensors:
 
     def read(self, meas: JointState) -> JointState:
         """This period's measurement of every joint as the controller gets it."""
-        n = self._noise[self._k].tolist()
+        n = self._row(self._k).tolist()
         self._k += 1
         th, om, tau = (np.asarray(x, float).tolist() for x in (meas.theta, meas.theta_dot,
                                                                 meas.tau))
@@ -264,6 +267,44 @@ class LimbSensors:
                                                            tau[j], *n[j])
             self._held[j] = (h0, h1, h2)
         return JointState(c[0], c[1], c[2])
+
+
+class LimbSensorStream(LimbSensors):
+    """``LimbSensors`` for a run of open length (the robot path's simulated limb: the
+    in-process driver, the UDP server): draws the noise in blocks of the same seeded stream
+    as ``limb_noise_sequence``, so period k's draws are that array's row k."""
+
+    BLOCK = 1024
+
+    def __init__(self, sv: np.ndarray, seed: int | None = None) -> None:
+        self._seed = seed
+        self._nj = int(np.asarray(sv).shape[0])
+        super().__init__(sv, np.zeros((0, self._nj, N_NOISE)))
+        self._restart()
+
+    def _restart(self) -> None:
+        self._gen = _generator(self._seed)
+        self._noise = self._gen.standard_normal((self.BLOCK, self._nj, N_NOISE))
+        self._base = 0
+
+    def start(self, meas: JointState) -> None:
+        self._restart()
+        super().start(meas)
+
+    def _row(self, k: int) -> np.ndarray:
+        while k - self._base >= self._noise.shape[0]:
+            self._base += self._noise.shape[0]
+            self._noise = self._gen.standard_normal((self.BLOCK, self._nj, N_NOISE))
+        return self._noise[k - self._base]
+
+
+def limb_sensor_stream(plant, seed: int | None) -> LimbSensorStream | None:
+    """The open-length block of a limb plant's per-joint ``plant.joint_sensing`` for a
+    run's ``seed`` (None: 0), or None if every joint's is ideal."""
+    sps = plant.joint_sensing
+    if all(sp.is_ideal for sp in sps):
+        return None
+    return LimbSensorStream(limb_vectors(sps), seed)
 
 
 def limb_sensors_for(plant, n: int, seed: int | None) -> LimbSensors | None:
@@ -283,7 +324,7 @@ def sensors_for(plant, n: int, seed: int | None) -> Sensors | None:
     return Sensors(sp, noise_sequence(n, seed))
 
 
-__all__ = ["N_NOISE", "N_SENSE", "SENSING_CHOICES", "SENSING_OPTION", "LimbSensors",
-           "SensingParams", "SensorStream", "Sensors", "choose", "limb_noise_sequence",
-           "limb_sensors_for", "limb_vectors", "noise_sequence", "quantise", "sample",
-           "sense", "sensors_for"]
+__all__ = ["N_NOISE", "N_SENSE", "SENSING_CHOICES", "SENSING_OPTION", "LimbSensorStream",
+           "LimbSensors", "SensingParams", "SensorStream", "Sensors", "choose",
+           "limb_noise_sequence", "limb_sensor_stream", "limb_sensors_for", "limb_vectors",
+           "noise_sequence", "quantise", "sample", "sense", "sensors_for"]

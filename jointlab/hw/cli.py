@@ -16,7 +16,8 @@ def cmd_serve_sim(args: argparse.Namespace) -> int:
 
         if args.plant is None or args.robot is not None:
             raise JointlabError("serve-sim --bus URL serves one joint: give --plant NAME")
-        serve_bus(args.bus, args.plant, args.duration, args.sensing, args.start_rad)
+        serve_bus(args.bus, args.plant, args.duration, args.sensing or "realistic",
+                  args.start_rad)
         return 0
     if (args.plant is None) == (args.robot is None):
         raise JointlabError("serve-sim: give --plant NAME (one joint) or --robot NAME|PATH.urdf "
@@ -32,23 +33,26 @@ def cmd_serve_sim(args: argparse.Namespace) -> int:
         if args.live is not None:
             raise JointlabError("--live applies to serve-sim --plant only (a limb's live view "
                                 "comes from jointlab run --robot ... --live)")
-        scenarios = limb_scenarios(args.robot, args.actuators, args.experiment, args.set)
+        scenarios = limb_scenarios(args.robot, args.actuators, args.experiment, args.set,
+                                   args.sensing)
         serve_limb(scenarios, args.host, args.port, load_key(args.key_file), args.duration,
                    watchdog_s=args.watchdog_ms * 1e-3, name=args.robot,
                    lockstep=args.clock == "lockstep")
         return 0
     serve_sim(args.plant, args.host, args.port, load_key(args.key_file), args.duration,
               watchdog_s=args.watchdog_ms * 1e-3, live=args.live,
-              live_allow_remote=args.live_allow_remote, sensing=args.sensing,
+              live_allow_remote=args.live_allow_remote, sensing=args.sensing or "realistic",
               lockstep=args.clock == "lockstep")
     return 0
 
 
 def limb_scenarios(robot: str, actuators: str | None, experiment: str | None,
-                   sets: list[str] | None) -> list:
+                   sets: list[str] | None, sensing: str | None = None) -> list:
     """What ``serve-sim --robot`` serves: the bare limb (no disturbance), or every case of
-    ``experiment`` (built with ``--set`` and this robot) with its disturbance, in the
-    experiment's order (the client's ``LRESET`` names the case by its index)."""
+    ``experiment`` (built with ``--set`` and this robot) with its disturbance and seed, in
+    the experiment's order (the client's ``LRESET`` names the case by its index). sensing:
+    the joints' sensors (``--sensing``; None: realistic, or the experiment's
+    ``--set sensing=``)."""
     from jointlab.cli import parse_sets
     from jointlab.errors import JointlabError
     from jointlab.hw.limb import Scenario, is_limb
@@ -59,10 +63,11 @@ def limb_scenarios(robot: str, actuators: str | None, experiment: str | None,
             raise JointlabError("--set applies to serve-sim --robot with --experiment only")
         from jointlab.limbs.robots import load_robot
 
-        return [Scenario("limb", load_robot(robot, actuators or "").plant())]
+        return [Scenario("limb", load_robot(robot, actuators or "").plant(
+            sensing=sensing or "realistic"))]
     from jointlab import experiments
 
-    for key, val in (("robot", robot), ("actuators", actuators)):
+    for key, val in (("robot", robot), ("actuators", actuators), ("sensing", sensing)):
         if val and kv.get(key, val) != val:
             raise JointlabError(f"--set {key}={kv[key]} contradicts --{key} {val}")
         if val:
@@ -74,7 +79,7 @@ def limb_scenarios(robot: str, actuators: str | None, experiment: str | None,
             raise JointlabError(f"{experiment}: case {c.label!r} is a single joint "
                                 f"({c.plant.name}); a limb server serves limb cases only "
                                 f"(e.g. --set compare_single=false, on both sides)")
-        out.append(Scenario(c.label, c.plant, c.disturbance))
+        out.append(Scenario(c.label, c.plant, c.disturbance, c.seed))
     return out
 
 
@@ -150,9 +155,10 @@ def add_parser(sub) -> None:
                         "work) or lockstep (one plant period per command: a slow machine "
                         "slows the run, never breaks it; for tests, examples and CI)")
     add_live_arguments(p, "the simulated joint's state (>= 100 Hz)")
-    p.add_argument("--sensing", choices=SENSING_CHOICES, default="realistic",
-                   help="the simulated joint's sensors: realistic (the plant record's "
-                        "quantisation, noise, one-period delay; default) or ideal")
+    p.add_argument("--sensing", choices=SENSING_CHOICES, default=None,
+                   help="the simulated joint's (with --robot: every joint's) sensors: "
+                        "realistic (the plant record's quantisation, noise, one-period "
+                        "delay; default) or ideal (with --experiment: as --set sensing=)")
     p.add_argument("--bus", default=None, metavar="URL",
                    help="serve the plant as a simulated device on a CAN bus instead of UDP: "
                         "canopen://INTERFACE/CHANNEL?node=N (a CiA 402 drive) or "

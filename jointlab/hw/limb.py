@@ -1,8 +1,11 @@
 """The robot path for a limb: N joints in one packet, served, driven and logged together.
 
 * ``LimbServer``: ``serve-sim --robot NAME`` (a ``jointlab.limbs`` plant stepped in real
-  time, its sensing applied once, on the server). It holds one or more scenarios (a plant
-  and the disturbance that acts on it: an experiment's cases with their hands and forces);
+  time, its joints' sensors, ``plant.joint_sensing``, applied once, on the server, seeded
+  with the scenario's seed: the draws ``simulate_limb`` uses for that seed, period for
+  period, so on the lockstep clock a run meets the simulation's noise). It holds one or
+  more scenarios (a plant and the disturbance that acts on it: an experiment's cases with
+  their hands and forces);
   the client's ``LRESET`` names which one, and the disturbance's joint torques act on the
   simulated limb every plant period, on the server, with its time counted from the reset,
   exactly as ``simulate_limb`` applies them. Its contact sensor (the disturbance's force
@@ -51,6 +54,7 @@ from jointlab.hw.protocol import (
 )
 from jointlab.hw.server import COOKIE_SLOT_S, JointServer
 from jointlab.hw.udp import UdpDriver
+from jointlab.sensing import LimbSensorStream, limb_sensor_stream
 from jointlab.signals import JointState, Start
 
 
@@ -63,11 +67,13 @@ def is_limb(plant: Any) -> bool:
 class Scenario:
     """What a limb server serves after an ``LRESET`` naming it: a plant and its disturbance
     (an object with ``reset()``, ``torque(t, plant)`` [N m per joint], ``last_force`` [N]
-    and ``last_point`` [m]; None: none)."""
+    and ``last_point`` [m]; None: none) and the seed of its run (the plant's noise and its
+    joints' sensors, as ``simulate_limb``'s seed; None: the sensors' stream 0)."""
 
     label: str
     plant: Any
     disturbance: Any = None
+    seed: int | None = None
 
 
 def no_contact() -> np.ndarray:
@@ -150,6 +156,10 @@ class LimbServer(JointServer):
             warm_up_plant(s.plant)
         self.scenario = self.scenarios[0]
         self.n = len(joints)
+        # each scenario's joints' sensors (None: ideal), restarted at every reset
+        self._streams = [limb_sensor_stream(s.plant, s.seed) for s in self.scenarios]
+        self._limb_sensors: LimbSensorStream | None = self._streams[0]
+        self._first: Any = None
         super().__init__(self.scenario.plant, host, port, key, watchdog_ticks, max_catch_up,
                          max_reads, verify_budget, log, lockstep)
         self.filter = PacketFilter((LCMD, STOP, LRESET, ARM, HELLO), key, pass_nonfinite=True,
@@ -160,7 +170,18 @@ class LimbServer(JointServer):
         self.identity = limb_identity([s.plant for s in self.scenarios])
 
     def _initial_reset(self) -> None:
-        self.plant.reset()
+        self._first = self._sensed_start(self.plant.reset(seed=self.scenario.seed))
+
+    def _sensed_start(self, meas: JointState) -> JointState:
+        """The first measurement after a reset, through the joints' sensors (they start on
+        it and take period 0's sample, as ``simulate_limb``'s first period)."""
+        if self._limb_sensors is None:
+            return meas
+        self._limb_sensors.start(meas)
+        return self._limb_sensors.read(meas)
+
+    def _start_meas(self):
+        return self._first
 
     def _open(self, pkt: Packet, addr) -> bool:
         if pkt.ptype == LRESET and not 0 <= pkt.values[-2] < len(self.scenarios) and \
@@ -177,10 +198,12 @@ class LimbServer(JointServer):
     def _reset_plant(self, pkt: Packet) -> None:
         n, v = self.n, pkt.values
         self.scenario = self.scenarios[int(v[-2])]
+        self._limb_sensors = self._streams[int(v[-2])]
         plant: Any = self.scenario.plant
         self.plant = plant
         th, om, tau = (np.asarray(v[i * n:(i + 1) * n], float) for i in range(3))
-        plant.reset(th, om, None if pkt.flags & F_HOLD else tau)
+        self._first = self._sensed_start(plant.reset(th, om, None if pkt.flags & F_HOLD
+                                                     else tau, seed=self.scenario.seed))
         if self.scenario.disturbance is not None:
             self.scenario.disturbance.reset()
         self.contact = no_contact()
@@ -197,6 +220,8 @@ class LimbServer(JointServer):
         for _ in range(n):
             te = None if dist is None else dist.torque(self.steps * plant.dt, plant)
             meas = plant.step(u, te)
+            if self._limb_sensors is not None:
+                meas = self._limb_sensors.read(meas)
             self.steps += 1
         if dist is not None:
             self.contact = contact_of(dist)
@@ -324,7 +349,7 @@ def limb_driver(url: str, case: Any, index: int, key: bytes | None, faults=None,
     from jointlab.hw.udp import parse_udp_url
 
     if url in ("inproc://", "inproc"):
-        return LimbInProcessDriver(case.plant, case.disturbance)
+        return LimbInProcessDriver(case.plant, case.disturbance, seed=case.seed)
     host, port = parse_udp_url(url)
     return LimbUdpDriver(host, port, case.plant.joints, key, faults,
                          period_s=case.plant.dt, take_over=take_over, case=index,
@@ -337,13 +362,18 @@ def _field(i: int, n: int) -> str:
 
 class LimbInProcessDriver(InProcessDriver):
     """A limb plant stepped in real time in this process, with its disturbance's joint
-    torques every plant period (``InProcessDriver`` with (n,) arrays)."""
+    torques every plant period and its joints' sensors (``plant.joint_sensing``, seeded
+    with ``seed``: the run's, as ``simulate_limb``'s) applied to every measurement
+    (``InProcessDriver`` with (n,) arrays)."""
 
-    def __init__(self, plant: Any, disturbance: Any = None, max_catch_up: int = 1000) -> None:
+    def __init__(self, plant: Any, disturbance: Any = None, max_catch_up: int = 1000,
+                 seed: int | None = None) -> None:
         # (InProcessDriver's fields; its __init__ reads a single joint's plant)
         self.plant = plant
         self.disturbance = None
-        self._sensors = None  # the limb plant applies its sensing in its step
+        self._sensors = None  # (the single joint's; the limb's are _limb_sensors)
+        self._limb_sensors = limb_sensor_stream(plant, seed)
+        self.seed = seed
         self.period_s = float(plant.dt)
         self.max_catch_up = int(max_catch_up)
         self._u = plant.safe_command()
@@ -360,8 +390,12 @@ class LimbInProcessDriver(InProcessDriver):
         self.contact = contact_of(disturbance)
 
     def start(self, x0: Start | None = None, timeout_s: float = 1.0) -> float:
-        self._meas = self.plant.reset(*((None, None, None) if x0 is None else
-                                        (x0.theta, x0.theta_dot, x0.tau)))
+        plant: Any = self.plant
+        self._meas = plant.reset(*((None, None, None) if x0 is None else
+                                   (x0.theta, x0.theta_dot, x0.tau)), seed=self.seed)
+        if self._limb_sensors is not None:  # period 0's sample, as simulate_limb's
+            self._limb_sensors.start(self._meas)
+            self._meas = self._limb_sensors.read(self._meas)
         if self.limb_disturbance is not None:
             self.limb_disturbance.reset()
         return self._armed()
@@ -371,7 +405,7 @@ class LimbInProcessDriver(InProcessDriver):
         dist = self.limb_disturbance
         meas = plant.step(u, None if dist is None else dist.torque(t, plant))
         self.contact = contact_of(dist)
-        return meas
+        return meas if self._limb_sensors is None else self._limb_sensors.read(meas)
 
     def write(self, u) -> None:
         self._u = checked_commands(u, self.n_joints)  # type: ignore[assignment]

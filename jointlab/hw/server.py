@@ -330,6 +330,11 @@ class JointServer:
         th, om, tau, _nonce = pkt.values
         self._reset_state(th, om, None if pkt.flags & F_HOLD else tau)
 
+    def _start_meas(self):
+        """The measurement of a reset joint waiting for its first command (through its
+        sensors)."""
+        return self.plant.measure() if self._sensors is None else self._sensors.held
+
     def _command(self, pkt: Packet):
         """The command a CMD carries, or None if it is not finite (the joint stops)."""
         u = pkt.values[0]
@@ -493,7 +498,7 @@ class JointServer:
             self._safe_stop()
         u = self.plant.safe_command() if self.stopped else self.u
         if self.awaiting_first:  # a reset joint waits for its first command, at its start
-            meas = self.plant.measure() if self._sensors is None else self._sensors.held
+            meas = self._start_meas()
         else:
             self.catch_up_steps += n - 1
             meas = self._advance(u, n)
@@ -518,7 +523,7 @@ class JointServer:
             return
         meas = self._last_meas
         if meas is None or self.awaiting_first:
-            meas = self.plant.measure() if self._sensors is None else self._sensors.held
+            meas = self._start_meas()
         u = self.plant.safe_command() if self.stopped else self.u
         pkt = self._meas_packet(meas, u)
         if len(self._state_seqs) < 4096:
