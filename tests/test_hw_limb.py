@@ -109,17 +109,22 @@ def test_limit_on_one_joint_stops_every_joint_over_udp(tmp_path):
     assert {"theta.hip_pitch", "theta.knee_pitch"} <= set(mc.columns)
 
 
-def test_leg_stiffness_over_udp_matches_simulation():
+@pytest.mark.parametrize("sensing", ["realistic", "ideal"])
+def test_leg_stiffness_over_udp_matches_simulation(sensing):
     """Both cases of leg-stiffness over loopback against serve-sim --robot --experiment (the
     foot force applied at the server), on the lockstep clock: every cycle runs, and the
     stiffness is within 5 % of the simulation's, whatever the machine's load (on the
-    real-time clock a loaded machine skipped cycles or stopped 3 of 3 runs, issue 23)."""
-    # sensing=ideal: the robot path's simulated limb has no limb sensors (docs/limbs.md)
-    sets = {"duration_s": "1.0", "sensing": "ideal"}
-    sim = experiments.run_experiment("leg-stiffness", sets).metrics
+    real-time clock a loaded machine skipped cycles or stopped 3 of 3 runs, issue 23). With
+    the default sensors the server applies each joint's (seeded with the case's seed): the
+    angles the client gets lie on the encoder's grid, and they are the simulation's
+    readings, noise and delay included (measured: the same to the bit; asserted within two
+    counts)."""
+    sets = {"duration_s": "1.0", "sensing": sensing}
+    sim_run = experiments.run_experiment("leg-stiffness", sets)
+    sim = sim_run.metrics
     built = experiments.build_cases("leg-stiffness", sets)
     proc, port = _limb_server("--robot", "sarcos-leg", "--experiment", "leg-stiffness",
-                              "--set", "duration_s=1.0", "--set", "sensing=ideal",
+                              "--set", "duration_s=1.0", "--set", f"sensing={sensing}",
                               "--clock", "lockstep")
     logs = {}
     try:
@@ -136,6 +141,49 @@ def test_leg_stiffness_over_udp_matches_simulation():
     for k in ("stiffness_xx_measured_n_per_m", "stiffness_zz_measured_n_per_m",
               "stiffness_xz_measured_n_per_m", "stiffness_error_rel"):
         assert abs(ours[k] - sim[k]) <= 0.05 * abs(sim[k]), (k, ours[k], sim[k])
+    plant = built.cases[0].plant
+    for lab, lg in logs.items():
+        for j, sp in zip(plant.joints, plant.joint_sensing, strict=True):
+            th, th_sim = np.asarray(lg[f"theta.{j}"]), np.asarray(sim_run.logs[lab][
+                f"{j}_theta_rad"])
+            assert th.shape == th_sim.shape
+            if sensing == "realistic":
+                q = sp.theta_quantum_rad
+                assert q > 0.0 and sp.delay_periods == 1
+                counts = th / q
+                assert np.allclose(counts, np.round(counts), rtol=0.0, atol=1e-6), (lab, j)
+                tol = 2.0 * q
+            else:
+                tol = 1e-9
+            assert np.max(np.abs(th - th_sim)) <= tol, (lab, j, np.max(np.abs(th - th_sim)))
+
+
+def test_limb_sensor_stream_is_the_simulations_sequence():
+    """The open-length stream the robot path uses gives, block after block, the draws
+    ``limb_noise_sequence`` gives the simulation for the same seed (and a seed's stream
+    restarts at every ``start``)."""
+    from jointlab.sensing import LimbSensors, LimbSensorStream, limb_noise_sequence
+
+    sv = np.array([[1e-3, 5e-4, 1e-2, 0.1, 0.05, 1.0], [2e-3, 0.0, 2e-2, 0.2, 0.0, 0.0]])
+    n = LimbSensorStream.BLOCK * 2 + 7
+    rng = np.random.default_rng(3)
+    states = [JointState(*rng.standard_normal((3, 2))) for _ in range(n)]
+    ref = LimbSensors(sv, limb_noise_sequence(n, 2, 11))
+    got = LimbSensorStream(sv, 11)
+    ref.start(states[0])
+    got.start(states[0])
+    first = []
+    for k, m in enumerate(states):
+        a, b = ref.read(m), got.read(m)
+        for f in ("theta", "theta_dot", "tau"):
+            assert np.array_equal(getattr(a, f), getattr(b, f)), (k, f)
+        first.append(b.theta_dot.copy())
+    got.start(states[0])  # a reset: the seed's stream from its start again
+    assert all(np.array_equal(got.read(m).theta_dot, first[k])
+               for k, m in enumerate(states[:50]))
+    other = LimbSensorStream(sv, 12)  # another seed: other noise
+    other.start(states[0])
+    assert not np.array_equal(other.read(states[0]).theta_dot, first[0])
 
 
 def test_driver_refuses_a_limb_of_another_size():
