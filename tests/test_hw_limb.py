@@ -186,6 +186,29 @@ def test_limb_sensor_stream_is_the_simulations_sequence():
     assert not np.array_equal(other.read(states[0]).theta_dot, first[0])
 
 
+def test_leg_in_process_with_its_sensors_is_the_simulation():
+    """The in-process limb (``--robot inproc://``) applies the joints' sensors as the server
+    does: on the lockstep clock its readings are the simulation's (noise, counts, delay);
+    the handshake's identity does not depend on the sensors (they are not the dynamics)."""
+    from jointlab.hw.identity import identity_of
+    from jointlab.hw.limb import limb_driver
+
+    sets = {"duration_s": "1.0", "sensing": "realistic"}
+    sim = experiments.run_experiment("leg-stiffness", sets)
+    built = experiments.build_cases("leg-stiffness", sets)
+    case = built.cases[0]
+    res = run_case(case, limb_driver("inproc://", case, 0, None), realtime=LOCKSTEP)
+    assert not res.stopped and res.skipped == 0, res.reason
+    for j, sp in zip(case.plant.joints, case.plant.joint_sensing, strict=True):
+        th = np.asarray(res.log[f"theta.{j}"])
+        assert np.allclose(th / sp.theta_quantum_rad, np.round(th / sp.theta_quantum_rad),
+                           rtol=0.0, atol=1e-6), j
+        err = np.max(np.abs(th - np.asarray(sim.logs[case.label][f"{j}_theta_rad"])))
+        assert err <= 2.0 * sp.theta_quantum_rad, (j, err)
+    ideal = experiments.build_cases("leg-stiffness", {**sets, "sensing": "ideal"})
+    assert identity_of(ideal.cases[0].plant) == identity_of(case.plant)
+
+
 def test_driver_refuses_a_limb_of_another_size():
     proc, port = _limb_server("--robot", "sarcos-leg")
     try:
@@ -288,7 +311,10 @@ def test_serve_sim_flags_are_checked():
                       (("--plant", "hydraulic-paper", "--experiment", "leg-stiffness"),
                        "--experiment applies to serve-sim --robot"),
                       (("--robot", "sarcos-leg", "--experiment", "leg-quintic"),
-                       "case 'single_hip' is a single joint")):
+                       "case 'single_hip' is a single joint"),
+                      (("--robot", "sarcos-leg", "--experiment", "leg-stiffness", "--sensing",
+                        "ideal", "--set", "sensing=realistic"),
+                       "--set sensing=realistic contradicts --sensing ideal")):
         r = subprocess.run(cli("serve-sim", "--port", "0", "--duration", "0.1", *args),
                            capture_output=True, text=True, timeout=60)
         assert r.returncode == 2 and msg in r.stderr and "Traceback" not in r.stderr, r.stderr
