@@ -212,8 +212,8 @@ class JointServer:
         self._budget = self.verify_budget
         self._versions_told: set = set()
         # the simulated joint's sensors (``plant.sensing``): applied here, once a plant period;
-        # the client's loop reads the MEAS as a robot's sensors and adds none (a limb plant
-        # applies its own sensing in its step)
+        # the client's loop reads the MEAS as a robot's sensors and adds none (a limb's,
+        # per joint: ``LimbServer``)
         sensing = getattr(plant, "sensing", None)
         self._sensors = None if sensing is None or sensing.is_ideal else \
             SensorStream(sensing)

@@ -161,7 +161,8 @@ class LimbPlant:
     counts, velocity noise, torque ADC count, the one-period delay, applied by the loops
     between ``measure`` and the controller) or ``ideal`` (the default: ``measure`` as it is);
     ``joint_sensing`` holds the per-joint ``SensingParams`` (not ``sensing``: the robot path
-    reads that as one joint's record; its simulated limb has no sensors yet).
+    reads that as one joint's record; its simulated limb applies these,
+    ``jointlab.hw.limb``).
     ``u``: per joint the family's command (electric: current set point [A]; hydraulic:
     valve command [controller units]; ideal: torque [N m]).
     """
