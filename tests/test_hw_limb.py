@@ -109,17 +109,22 @@ def test_limit_on_one_joint_stops_every_joint_over_udp(tmp_path):
     assert {"theta.hip_pitch", "theta.knee_pitch"} <= set(mc.columns)
 
 
-def test_leg_stiffness_over_udp_matches_simulation():
+@pytest.mark.parametrize("sensing", ["realistic", "ideal"])
+def test_leg_stiffness_over_udp_matches_simulation(sensing):
     """Both cases of leg-stiffness over loopback against serve-sim --robot --experiment (the
     foot force applied at the server), on the lockstep clock: every cycle runs, and the
     stiffness is within 5 % of the simulation's, whatever the machine's load (on the
-    real-time clock a loaded machine skipped cycles or stopped 3 of 3 runs, issue 23)."""
-    # sensing=ideal: the robot path's simulated limb has no limb sensors (docs/limbs.md)
-    sets = {"duration_s": "1.0", "sensing": "ideal"}
-    sim = experiments.run_experiment("leg-stiffness", sets).metrics
+    real-time clock a loaded machine skipped cycles or stopped 3 of 3 runs, issue 23). With
+    the default sensors the server applies each joint's (seeded with the case's seed): the
+    angles the client gets lie on the encoder's grid, and they are the simulation's
+    readings, noise and delay included (measured: the same to the bit; asserted within two
+    counts)."""
+    sets = {"duration_s": "1.0", "sensing": sensing}
+    sim_run = experiments.run_experiment("leg-stiffness", sets)
+    sim = sim_run.metrics
     built = experiments.build_cases("leg-stiffness", sets)
     proc, port = _limb_server("--robot", "sarcos-leg", "--experiment", "leg-stiffness",
-                              "--set", "duration_s=1.0", "--set", "sensing=ideal",
+                              "--set", "duration_s=1.0", "--set", f"sensing={sensing}",
                               "--clock", "lockstep")
     logs = {}
     try:
@@ -136,6 +141,72 @@ def test_leg_stiffness_over_udp_matches_simulation():
     for k in ("stiffness_xx_measured_n_per_m", "stiffness_zz_measured_n_per_m",
               "stiffness_xz_measured_n_per_m", "stiffness_error_rel"):
         assert abs(ours[k] - sim[k]) <= 0.05 * abs(sim[k]), (k, ours[k], sim[k])
+    plant = built.cases[0].plant
+    for lab, lg in logs.items():
+        for j, sp in zip(plant.joints, plant.joint_sensing, strict=True):
+            th, th_sim = np.asarray(lg[f"theta.{j}"]), np.asarray(sim_run.logs[lab][
+                f"{j}_theta_rad"])
+            assert th.shape == th_sim.shape
+            if sensing == "realistic":
+                q = sp.theta_quantum_rad
+                assert q > 0.0 and sp.delay_periods == 1
+                counts = th / q
+                assert np.allclose(counts, np.round(counts), rtol=0.0, atol=1e-6), (lab, j)
+                tol = 2.0 * q
+            else:
+                tol = 1e-9
+            assert np.max(np.abs(th - th_sim)) <= tol, (lab, j, np.max(np.abs(th - th_sim)))
+
+
+def test_limb_sensor_stream_is_the_simulations_sequence():
+    """The open-length stream the robot path uses gives, block after block, the draws
+    ``limb_noise_sequence`` gives the simulation for the same seed (and a seed's stream
+    restarts at every ``start``)."""
+    from jointlab.sensing import LimbSensors, LimbSensorStream, limb_noise_sequence
+
+    sv = np.array([[1e-3, 5e-4, 1e-2, 0.1, 0.05, 1.0], [2e-3, 0.0, 2e-2, 0.2, 0.0, 0.0]])
+    n = LimbSensorStream.BLOCK * 2 + 7
+    rng = np.random.default_rng(3)
+    states = [JointState(*rng.standard_normal((3, 2))) for _ in range(n)]
+    ref = LimbSensors(sv, limb_noise_sequence(n, 2, 11))
+    got = LimbSensorStream(sv, 11)
+    ref.start(states[0])
+    got.start(states[0])
+    first = []
+    for k, m in enumerate(states):
+        a, b = ref.read(m), got.read(m)
+        for f in ("theta", "theta_dot", "tau"):
+            assert np.array_equal(getattr(a, f), getattr(b, f)), (k, f)
+        first.append(b.theta_dot.copy())
+    got.start(states[0])  # a reset: the seed's stream from its start again
+    assert all(np.array_equal(got.read(m).theta_dot, first[k])
+               for k, m in enumerate(states[:50]))
+    other = LimbSensorStream(sv, 12)  # another seed: other noise
+    other.start(states[0])
+    assert not np.array_equal(other.read(states[0]).theta_dot, first[0])
+
+
+def test_leg_in_process_with_its_sensors_is_the_simulation():
+    """The in-process limb (``--robot inproc://``) applies the joints' sensors as the server
+    does: on the lockstep clock its readings are the simulation's (noise, counts, delay);
+    the handshake's identity does not depend on the sensors (they are not the dynamics)."""
+    from jointlab.hw.identity import identity_of
+    from jointlab.hw.limb import limb_driver
+
+    sets = {"duration_s": "1.0", "sensing": "realistic"}
+    sim = experiments.run_experiment("leg-stiffness", sets)
+    built = experiments.build_cases("leg-stiffness", sets)
+    case = built.cases[0]
+    res = run_case(case, limb_driver("inproc://", case, 0, None), realtime=LOCKSTEP)
+    assert not res.stopped and res.skipped == 0, res.reason
+    for j, sp in zip(case.plant.joints, case.plant.joint_sensing, strict=True):
+        th = np.asarray(res.log[f"theta.{j}"])
+        assert np.allclose(th / sp.theta_quantum_rad, np.round(th / sp.theta_quantum_rad),
+                           rtol=0.0, atol=1e-6), j
+        err = np.max(np.abs(th - np.asarray(sim.logs[case.label][f"{j}_theta_rad"])))
+        assert err <= 2.0 * sp.theta_quantum_rad, (j, err)
+    ideal = experiments.build_cases("leg-stiffness", {**sets, "sensing": "ideal"})
+    assert identity_of(ideal.cases[0].plant) == identity_of(case.plant)
 
 
 def test_driver_refuses_a_limb_of_another_size():
@@ -240,7 +311,10 @@ def test_serve_sim_flags_are_checked():
                       (("--plant", "hydraulic-paper", "--experiment", "leg-stiffness"),
                        "--experiment applies to serve-sim --robot"),
                       (("--robot", "sarcos-leg", "--experiment", "leg-quintic"),
-                       "case 'single_hip' is a single joint")):
+                       "case 'single_hip' is a single joint"),
+                      (("--robot", "sarcos-leg", "--experiment", "leg-stiffness", "--sensing",
+                        "ideal", "--set", "sensing=realistic"),
+                       "--set sensing=realistic contradicts --sensing ideal")):
         r = subprocess.run(cli("serve-sim", "--port", "0", "--duration", "0.1", *args),
                            capture_output=True, text=True, timeout=60)
         assert r.returncode == 2 and msg in r.stderr and "Traceback" not in r.stderr, r.stderr
