@@ -10,15 +10,14 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
-import math
 import re
 import sys
 import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import NoReturn
 
-from jointlab.errors import JointlabError, check_range, shown
+from jointlab.cliargs import add_live_arguments, cpu_list, input_file, number, parse_sets
+from jointlab.errors import JointlabError, shown
 from jointlab.files import check_output_dir, guard_inputs
 from jointlab.params import did_you_mean
 
@@ -29,60 +28,6 @@ SUBCOMMAND_MODULES = ("jointlab.ident.cli", "jointlab.hw.cli", "jointlab.sweep.c
 
 #: longest line of an error message the CLI prints [characters]
 MESSAGE_MAX = 400
-
-
-def parse_sets(items: list[str] | None) -> dict[str, str]:
-    """``KEY=VALUE`` strings to a dict; a malformed item or a key given twice raises a
-    JointlabError naming it."""
-    out: dict[str, str] = {}
-    for it in items or []:
-        if "=" not in it or not it.split("=", 1)[0].strip():
-            raise JointlabError(f"--set expects KEY=VALUE, got {shown(it)}")
-        k, v = it.split("=", 1)
-        k = k.strip()
-        if k in out:
-            raise JointlabError(f"--set {shown(k)} given twice ({shown(out[k])} and "
-                                f"{shown(v.strip())}); give each key once")
-        out[k] = v.strip()
-    return out
-
-
-def number(flag: str, lo: float = -math.inf, hi: float = math.inf, *, lo_open: bool = False,
-           hi_open: bool = False) -> Callable[[str], float]:
-    """An argparse type: a finite float in the range (``check_range``) for ``flag``."""
-    def parse(text: str) -> float:
-        try:
-            return check_range(flag, text, lo, hi, lo_open=lo_open, hi_open=hi_open)
-        except JointlabError as e:
-            raise argparse.ArgumentTypeError(str(e)) from None
-    parse.__name__ = flag
-    return parse
-
-
-def integer(flag: str, lo: int, hi: int) -> Callable[[str], int]:
-    """An argparse type: an integer in [lo, hi] for ``flag``."""
-    def parse(text: str) -> int:
-        try:
-            v = int(text.strip())
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{flag}: expected an integer, got "
-                                             f"{shown(text)}") from None
-        if not lo <= v <= hi:
-            raise argparse.ArgumentTypeError(f"{flag}={v} is out of range; allowed "
-                                             f"[{lo}, {hi}]")
-        return v
-    parse.__name__ = flag
-    return parse
-
-
-def input_file(text: str) -> Path:
-    """An argparse type: a file that exists and can be read (``jointlab.files``)."""
-    from jointlab.files import check_input
-
-    try:
-        return check_input(text, "file")
-    except JointlabError as e:
-        raise argparse.ArgumentTypeError(str(e)) from None
 
 
 def _fmt(v) -> str:
@@ -101,16 +46,6 @@ def cmd_list(args: argparse.Namespace) -> int:
     for line in catalog.listing(args.verbose):
         print(line)
     return 0
-
-
-def cpu_list(text: str) -> tuple[int, ...]:
-    """``--cpu 1`` / ``--cpu 2,3`` to a tuple of CPU numbers (an argparse type; their range
-    is checked by ``jointlab.hw.realtime.check``)."""
-    try:
-        return tuple(int(c) for c in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected CPU numbers like 1 or 2,3, got {text!r}"
-                                         ) from None
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -212,27 +147,6 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
-def add_live_arguments(p: argparse.ArgumentParser, what: str) -> None:
-    """``--live [HOST:]PORT`` and ``--live-allow-remote`` (``jointlab.live``)."""
-    p.add_argument("--live", default=None, metavar="[HOST:]PORT", type=live_address,
-                   help=f"serve {what} on a Foxglove WebSocket (ROS 2 messages; host "
-                        "default 127.0.0.1, port 0: any free one)")
-    p.add_argument("--live-allow-remote", action="store_true",
-                   help="let --live listen on a non-loopback address (a read-only view, "
-                        "but anyone who reaches it sees the joint's signals)")
-
-
-def live_address(text: str) -> str:
-    """An argparse type: ``[HOST:]PORT`` checked by ``jointlab.live.parse_live``."""
-    from jointlab.live import parse_live
-
-    try:
-        parse_live(text)
-    except JointlabError as e:
-        raise argparse.ArgumentTypeError(str(e)) from None
-    return text
-
-
 class Parser(argparse.ArgumentParser):
     """argparse with one-line errors: a usage mistake raises a JointlabError (exit 2)."""
 
@@ -314,8 +228,6 @@ def build_parser() -> argparse.ArgumentParser:
             raise
         m.add_parser(sub)
     return ap
-
-
 
 
 def _error(text: str) -> int:

@@ -35,6 +35,7 @@ from typing import Protocol, TextIO
 
 import numpy as np
 
+from jointlab.cliargs import parse_live
 from jointlab.errors import JointlabError, check_range, shown
 from jointlab.log import Log, ros2
 from jointlab.log.ros2 import Layout
@@ -57,22 +58,6 @@ class CaseSink(RowSink, Protocol):
     """A row sink told when each case starts (``LiveView``, ``Progress``)."""
 
     def begin(self, label: str, duration_s: float, start_ns: int | None = None) -> None: ...
-
-
-def parse_live(text: str) -> tuple[str, int]:
-    """``--live [HOST:]PORT`` to (host, port); host defaults to 127.0.0.1, port 0 picks a
-    free one. Raises JointlabError naming the flag and the allowed form."""
-    s = str(text).strip()
-    host, _, port_s = s.rpartition(":")
-    host = host.strip("[]") or "127.0.0.1"
-    try:
-        port = int(port_s)
-    except ValueError:
-        port = -1
-    if not 0 <= port <= 65535:
-        raise JointlabError(f"--live {shown(text)}: expected [HOST:]PORT with PORT in "
-                            f"[0, 65535] (0: any free port), e.g. 8765 or 127.0.0.1:8765")
-    return host, port
 
 
 def check_host(host: str, allow_remote: bool = False) -> str:

@@ -49,7 +49,7 @@ def limb_scenarios(robot: str, actuators: str | None, experiment: str | None,
     """What ``serve-sim --robot`` serves: the bare limb (no disturbance), or every case of
     ``experiment`` (built with ``--set`` and this robot) with its disturbance, in the
     experiment's order (the client's ``LRESET`` names the case by its index)."""
-    from jointlab.cli import parse_sets
+    from jointlab.cliargs import parse_sets
     from jointlab.errors import JointlabError
     from jointlab.hw.limb import Scenario, is_limb
 
@@ -94,7 +94,7 @@ def cmd_log_export(args: argparse.Namespace) -> int:
 
 def add_parser(sub) -> None:
     """Add ``serve-sim`` and ``log`` to the jointlab CLI."""
-    from jointlab.cli import add_live_arguments, input_file
+    from jointlab.cliargs import add_live_arguments, input_file
     from jointlab.errors import JointlabError
     from jointlab.sensing import SENSING_CHOICES
 

@@ -12,7 +12,7 @@ from pathlib import Path
 
 def add_parser(sub) -> None:
     """Add the ``sweep`` subcommand."""
-    from jointlab.cli import input_file, integer
+    from jointlab.cliargs import input_file, integer
     from jointlab.sweep import MAX_SEED, MAX_VARIANTS
 
     p = sub.add_parser("sweep", help="run an experiment over a grid or a Monte Carlo sample",
@@ -55,7 +55,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     from jointlab import experiments
 
     experiments.get(args.name)  # an unknown name before the heavy imports (catalog.json)
-    from jointlab.cli import parse_sets
+    from jointlab.cliargs import parse_sets
     from jointlab.files import check_output_dir
     from jointlab.sweep import build_variants, run_sweep
     from jointlab.sweep.output import ChunkWriter, plot, summary, write_summary, write_table
