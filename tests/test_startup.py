@@ -74,6 +74,12 @@ def test_help_and_list_import_nothing_heavy(argv):
     # experiments.get refuses a name the catalog does not list before importing the modules
     (["sweep", "hyd-stpe", "--grid", "k_pos=1:2:2", "--out", "unused"], "did you mean"),
     (["tune", "hyd-stpe"], "unknown experiment 'hyd-stpe'"),
+    # serve-sim's plant and sweep's --set and --grid keys, checked from the catalog
+    (["serve-sim", "--plant", "nope"], "unknown plant 'nope'"),
+    (["sweep", "hyd-step", "--grid", "badkey=1:2:2", "--out", "unused"],
+     "unknown key 'badkey' for hyd-step"),
+    (["sweep", "hyd-step", "--set", "k_poss=1", "--grid", "k_pos=1:2:2", "--out", "unused"],
+     "unknown key 'k_poss' for hyd-step"),
 ])
 def test_common_mistakes_are_one_line_without_heavy_imports(argv, words):
     r = _probe(argv)
@@ -203,6 +209,35 @@ def test_light_check_defers_what_it_cannot_know(registry, tmp_path):
     assert _light("hyd-step", bad) == _error(registry["hyd-step"].resolve, bad) is not None
 
 
+def test_light_plant_and_grid_key_errors_are_the_registrys(registry, tmp_path):
+    """serve-sim's plant and sweep's --grid keys, refused from the catalog in the words of
+    ``plants.plant_spec`` and ``Experiment.param``; a registered plant or a model file, and
+    a valid key, left to the build; ``check_run`` says whether it vouched for every --set."""
+    import jointlab.experiments as ex
+    from jointlab.plants import plant_spec
+    from jointlab.sweep import build_variants
+
+    plants = ["nope", "hydraulic-papr", "hydraulic-paper", str(tmp_path / "m.json")]
+    was, ex._loaded = ex._loaded, False
+    try:
+        light_plants = [_error(catalog.check_plant, n) for n in plants]
+        light_keys = {n: (_error(catalog.check_key, n, "k_poss"),
+                          _error(catalog.check_key, n, exp.params[0].name))
+                      for n, exp in registry.items()}
+        vouched = (catalog.check_run("hyd-step", {"k_pos": "2"}),
+                   catalog.check_run("hyd-step", {"plant": plants[3]}))
+    finally:
+        ex._loaded = was
+    assert light_plants[:2] == [_error(plant_spec, n) for n in plants[:2]]
+    assert None not in light_plants[:2] and light_plants[2:] == [None, None]
+    for n, exp in registry.items():
+        assert light_keys[n] == (_error(exp.param, "k_poss"), None) != (None, None), n
+    assert vouched == (True, False)
+    # the build checks every axis's key before any axis's values, as the light check does
+    assert _error(build_variants, "hyd-step", ["k_pos=1:2", "k_poss=1,2"]) == \
+        light_keys["hyd-step"][0]
+
+
 def test_a_run_time_registration_is_listed_and_runs_past_the_light_check(registry, capsys):
     """Once the registry is built in a process, it (not the file) answers: an experiment
     registered at run time is listed and not refused as unknown."""
@@ -216,7 +251,7 @@ def test_a_run_time_registration_is_listed_and_runs_past_the_light_check(registr
     try:
         assert main(["list"]) == 0
         assert "hyd-step-extra" in capsys.readouterr().out
-        assert catalog.check_run("hyd-step-extra", {"step_rad": "0.05"}) is None
+        assert catalog.check_run("hyd-step-extra", {"step_rad": "0.05"}) is False  # deferred
     finally:
         del experiments.EXPERIMENTS["hyd-step-extra"]
 

@@ -203,41 +203,65 @@ def current() -> dict[str, Any]:
     return load() if usable() else generate()
 
 
-def check_run(name: str, overrides: Mapping[str, Any]) -> None:
+def check_run(name: str, overrides: Mapping[str, Any]) -> bool:
     """Raise the error ``experiments.build_cases(name, overrides)`` would raise first for an
     unknown experiment, an unknown key, a bad value or a plant option the chosen (registered)
     plant does not take, in its words; return where the catalog cannot tell (the build
     then decides: a model file as the plant, the run's size, anything the cases check) or
-    where the registry is built already (it answers as fast)."""
+    where the registry is built already (it answers as fast). True: the catalog vouches that
+    ``Experiment.resolve`` takes ``overrides``; False: it left something to the build."""
     if not usable():
-        return
+        return False
     exp = experiment(name)
     keys = {d["name"]: d for d in exp["params"]}
     values = {k: d["default"] for k, d in keys.items()}
     for k, v in overrides.items():
         if k not in keys:
-            listed = list(keys)
-            raise JointlabError(f"unknown key {shown(k)} for {name}"
-                                f"{did_you_mean(k, listed)}; valid keys: {', '.join(listed)}")
+            check_key(name, k)
         d = keys[k]
         if d["files"] and str(v) not in d["choices"] and str(v).lower().endswith(d["files"]):
-            return  # a model file: the registry reads it (and refuses a bad one)
+            return False  # a model file: the registry reads it (and refuses a bad one)
         values[k] = param(d).parse(v)
     if not exp["plant_options"]:
-        return
+        return True
     plant = values.get("plant")
     spec = next((s for s in plants() if s["name"] == plant), None)
     if spec is None:
-        return
+        return False
     takes = set(spec["options"])
     for k in exp["plant_options"]:  # in the order Experiment.resolve checks them
         if k in takes and k in overrides:
-            return  # the plant's own range may differ from the key's: the build checks it
+            return False  # the plant's own range may differ from the key's: the build checks it
         if k not in takes and k in overrides:
             offered = [j for j in exp["plant_options"] if j in takes]
             raise JointlabError(
                 f"{k} is not an option of plant {plant!r}; {name} with this plant takes "
                 f"the plant options: {', '.join(offered) or 'none'}")
+    return True
+
+
+def check_key(name: str, key: str) -> None:
+    """Raise ``Experiment.param``'s error, in its words, where experiment ``name`` has no key
+    ``key`` (e.g. a sweep's ``--grid KEY=...``); return where the catalog cannot tell."""
+    if not usable():
+        return
+    listed = [d["name"] for d in experiment(name)["params"]]
+    if key not in listed:
+        raise JointlabError(f"unknown key {shown(key)} for {name}"
+                            f"{did_you_mean(key, listed)}; valid keys: {', '.join(listed)}")
+
+
+def check_plant(name: str) -> None:
+    """Raise ``plants.plant_spec``'s error, in its words, for a plant name that is neither
+    registered nor a model file (``*.json``); return where the catalog cannot tell."""
+    if not usable():
+        return
+    known = [s["name"] for s in plants()]
+    if name in known or str(name).lower().endswith(".json"):
+        return
+    raise JointlabError(f"unknown plant {name!r}{did_you_mean(name, known)}; available: "
+                        f"{', '.join(sorted(known))}, or "
+                        "a model file FILE.json (jointlab identify --save)")
 
 
 def _fmt(v: Any) -> str:

@@ -9,7 +9,6 @@ from pathlib import Path
 def cmd_serve_sim(args: argparse.Namespace) -> int:
     from jointlab.errors import JointlabError
     from jointlab.hw.protocol import load_key
-    from jointlab.hw.server import serve_sim
 
     if getattr(args, "bus", None) is not None:  # a simulated device on a CAN bus
         from jointlab.hw.bus_sim import serve_bus
@@ -37,7 +36,13 @@ def cmd_serve_sim(args: argparse.Namespace) -> int:
                    watchdog_s=args.watchdog_ms * 1e-3, name=args.robot,
                    lockstep=args.clock == "lockstep")
         return 0
-    serve_sim(args.plant, args.host, args.port, load_key(args.key_file), args.duration,
+    key = load_key(args.key_file)
+    from jointlab.experiments import catalog
+
+    catalog.check_plant(args.plant)  # a misspelled plant without the heavy imports
+    from jointlab.hw.server import serve_sim
+
+    serve_sim(args.plant, args.host, args.port, key, args.duration,
               watchdog_s=args.watchdog_ms * 1e-3, live=args.live,
               live_allow_remote=args.live_allow_remote, sensing=args.sensing,
               lockstep=args.clock == "lockstep")

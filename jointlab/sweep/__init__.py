@@ -154,12 +154,14 @@ def build_variants(name: str, grid: Sequence[str] = (), perturb: Sequence[str] =
     exp = experiments.get(name)
     sets = dict(sets or {})
     exp.resolve(sets)
-    axes: dict[str, list[Any]] = {}
-    for item in grid:
+    specs: dict[str, str] = {}
+    for item in grid:  # every axis's key before any axis's values
         k, spec = parse_grid(item)
-        if k in axes:
+        if k in specs:
             raise JointlabError(f"--grid {k} given twice")
-        axes[k] = grid_values(name, k, spec)
+        exp.param(k)  # an unknown key raises listing the valid ones
+        specs[k] = spec
+    axes = {k: grid_values(name, k, spec) for k, spec in specs.items()}
     pert = dict(parse_perturb(x) for x in perturb)
     if set(pert) & set(axes):
         raise JointlabError(f"{sorted(set(pert) & set(axes))[0]} is both in --grid and --perturb")

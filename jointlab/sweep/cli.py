@@ -51,14 +51,30 @@ def add_parser(sub) -> None:
     p.set_defaults(func=cmd_sweep)
 
 
+def _check_light(name: str, sets: dict, grid: list[str]) -> None:
+    """The first mistake ``build_variants`` would refuse in --set or a --grid key, in its
+    words, from the catalog (``jointlab.experiments.catalog``) before the heavy imports;
+    what the catalog cannot tell (or a grid item it does not parse) is left to the build."""
+    from jointlab.experiments import catalog
+
+    if not catalog.check_run(name, sets):
+        return
+    seen = set()
+    for item in grid:  # the keys as build_variants checks them: every axis's before the values
+        k = item.split("=", 1)[0].strip()
+        if "=" not in item or not k or k in seen:
+            return
+        seen.add(k)
+        catalog.check_key(name, k)
+
+
 def cmd_sweep(args: argparse.Namespace) -> int:
     from jointlab import experiments
+    from jointlab.experiments import catalog
 
-    experiments.get(args.name)  # an unknown name before the heavy imports (catalog.json)
+    if not (catalog.usable() and args.name in catalog.names()):
+        experiments.get(args.name)  # an unknown name before the heavy imports (catalog.json)
     from jointlab.cliargs import parse_sets
-    from jointlab.files import check_output_dir
-    from jointlab.sweep import build_variants, run_sweep
-    from jointlab.sweep.output import ChunkWriter, plot, summary, write_summary, write_table
 
     sets = parse_sets(args.set)
     spec = None
@@ -70,6 +86,11 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         spec = [r for r in rows if isinstance(r, dict) and {"metric", "op", "bound"} <= set(r)
                 and r["op"] in ("<=", ">=")] if isinstance(rows, list) else None
         spec = spec or None
+    _check_light(args.name, sets, args.grid)
+    from jointlab.files import check_output_dir
+    from jointlab.sweep import build_variants, run_sweep
+    from jointlab.sweep.output import ChunkWriter, plot, summary, write_summary, write_table
+
     variants, varying = build_variants(args.name, args.grid, args.perturb, args.samples,
                                        args.seed, sets)
     check_output_dir(args.out)  # before any work
