@@ -24,7 +24,9 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parents[1]
 
 COMMANDS = (["--help"], ["list"], ["list", "-v"], ["run", "hyd-stpe"],
-            ["run", "hyd-step", "--set", "k_poss=1"], ["run", "hyd-step", "--set", "k_pos=abc"])
+            ["run", "hyd-step", "--set", "k_poss=1"], ["run", "hyd-step", "--set", "k_pos=abc"],
+            ["serve-sim", "--plant", "nope"],
+            ["sweep", "hyd-step", "--grid", "badkey=1:2:2", "--out", "unused"])
 
 HEAVY = ("numpy", "scipy", "numba", "mujoco", "pinocchio", "control", "matplotlib", "pandas")
 
