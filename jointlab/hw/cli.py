@@ -9,7 +9,6 @@ from pathlib import Path
 def cmd_serve_sim(args: argparse.Namespace) -> int:
     from jointlab.errors import JointlabError
     from jointlab.hw.protocol import load_key
-    from jointlab.hw.server import serve_sim
 
     if getattr(args, "bus", None) is not None:  # a simulated device on a CAN bus
         from jointlab.hw.bus_sim import serve_bus
@@ -39,7 +38,13 @@ def cmd_serve_sim(args: argparse.Namespace) -> int:
                    watchdog_s=args.watchdog_ms * 1e-3, name=args.robot,
                    lockstep=args.clock == "lockstep")
         return 0
-    serve_sim(args.plant, args.host, args.port, load_key(args.key_file), args.duration,
+    key = load_key(args.key_file)
+    from jointlab.experiments import catalog
+
+    catalog.check_plant(args.plant)  # a misspelled plant without the heavy imports
+    from jointlab.hw.server import serve_sim
+
+    serve_sim(args.plant, args.host, args.port, key, args.duration,
               watchdog_s=args.watchdog_ms * 1e-3, live=args.live,
               live_allow_remote=args.live_allow_remote, sensing=args.sensing or "realistic",
               lockstep=args.clock == "lockstep")
@@ -53,7 +58,7 @@ def limb_scenarios(robot: str, actuators: str | None, experiment: str | None,
     the experiment's order (the client's ``LRESET`` names the case by its index). sensing:
     the joints' sensors (``--sensing``; None: realistic, or the experiment's
     ``--set sensing=``)."""
-    from jointlab.cli import parse_sets
+    from jointlab.cliargs import parse_sets
     from jointlab.errors import JointlabError
     from jointlab.hw.limb import Scenario, is_limb
 
@@ -99,7 +104,7 @@ def cmd_log_export(args: argparse.Namespace) -> int:
 
 def add_parser(sub) -> None:
     """Add ``serve-sim`` and ``log`` to the jointlab CLI."""
-    from jointlab.cli import add_live_arguments, input_file
+    from jointlab.cliargs import add_live_arguments, input_file
     from jointlab.errors import JointlabError
     from jointlab.sensing import SENSING_CHOICES
 
