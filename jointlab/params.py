@@ -15,6 +15,11 @@ from typing import Any
 
 from jointlab.errors import JointlabError, shown
 
+#: the ``--set sensing=`` values (``jointlab.sensing``): realistic (the plant record's
+#: sensors) or ideal (the plant's measurement as it is: perfect on the hydraulic plants);
+#: here, without numpy, for the command's parser
+SENSING_CHOICES = ("realistic", "ideal")
+
 #: most values in one comma-separated list (``kind="floats"``): each value is a case, and
 #: two lists multiply (32 x 32 = 1024 cases at most)
 MAX_LIST = 32

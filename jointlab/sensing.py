@@ -29,12 +29,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from jointlab.errors import JointlabError, check_range
-from jointlab.params import Param
+from jointlab.params import SENSING_CHOICES, Param
 from jointlab.signals import JointState
 
-#: the ``--set sensing=`` values: realistic (the plant record's sensors) or ideal (the
-#: plant's measurement as it is: perfect on the hydraulic plants)
-SENSING_CHOICES = ("realistic", "ideal")
 SENSING_OPTION = Param("sensing", "realistic", "measurement model: realistic (the plant "
                        "record's quantisation, noise and delay) or ideal (the plant's own "
                        "measurement, unchanged)", kind="str", choices=SENSING_CHOICES)

@@ -60,6 +60,16 @@ def test_help_and_list_import_nothing_heavy(argv):
     assert r["heavy"] == [], f"jointlab {' '.join(argv)} imported {r['heavy']}"
 
 
+def test_help_imports_no_numpy():
+    """``jointlab --help`` builds every command's parser and imports no numpy (it did through
+    the package's own ``__init__``, ``ident``'s and ``sweep``'s)."""
+    code = f"HEAVY = {('numpy',)!r}\n{_PROBE}"
+    p = subprocess.run([sys.executable, "-c", code, "--help"], capture_output=True,
+                       text=True, cwd=ROOT, timeout=120, env=_env())
+    r = json.loads(p.stdout.splitlines()[-1])
+    assert r["rc"] == 0 and "serve-sim" in r["out"] and r["heavy"] == [], r["heavy"]
+
+
 @pytest.mark.parametrize("argv, words", [
     (["run", "hyd-stpe"], "unknown experiment 'hyd-stpe' (did you mean 'hyd-step'?)"),
     (["run", "hyd-step", "--set", "k_poss=1"], "unknown key 'k_poss' for hyd-step"),

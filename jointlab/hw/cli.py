@@ -106,7 +106,7 @@ def add_parser(sub) -> None:
     """Add ``serve-sim`` and ``log`` to the jointlab CLI."""
     from jointlab.cliargs import add_live_arguments, input_file
     from jointlab.errors import JointlabError
-    from jointlab.sensing import SENSING_CHOICES
+    from jointlab.params import SENSING_CHOICES
 
     def port(s: str) -> int:
         try:

@@ -7,6 +7,21 @@
 - ``static``: gravity model from holds, K_od from a drop, inertia.
 """
 
-from jointlab.ident.logs import Record, load_log
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from jointlab.ident.logs import Record, load_log
 
 __all__ = ["Record", "load_log"]
+
+
+def __getattr__(name: str) -> Any:
+    """``Record`` and ``load_log`` on first use (the command's parser imports ``ident.cli``,
+    and ``--help`` needs no numpy)."""
+    if name in __all__:
+        from jointlab.ident import logs
+
+        return getattr(logs, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -24,8 +24,6 @@ import math
 from collections.abc import Callable, Mapping, Sequence
 from typing import TYPE_CHECKING, Any
 
-import numpy as np
-
 from jointlab.errors import JointlabError, shown
 
 if TYPE_CHECKING:  # pandas and the experiments load when a sweep runs, not for --help
@@ -51,6 +49,8 @@ def parse_grid(item: str) -> tuple[str, str]:
 def grid_values(name: str, key: str, spec: str) -> list[Any]:
     """Values of one grid axis: ``START:STOP:N`` (N points, ends included) or ``V1,V2,...``;
     each checked against the key's allowed range."""
+    import numpy as np  # (the module is imported by the command's parser)
+
     from jointlab import experiments
 
     par = experiments.get(name).param(key)
@@ -102,6 +102,8 @@ def parse_perturb(item: str) -> tuple[str, float]:
 def sample_variants(name: str, perturb: Mapping[str, float], samples: int, seed: int,
                     base: Mapping[str, Any] | None = None) -> list[dict[str, float]]:
     """``samples`` draws of the perturbed keys, each uniform in nominal * (1 +- fraction)."""
+    import numpy as np  # (the module is imported by the command's parser)
+
     if samples < 1 or samples > MAX_VARIANTS:
         raise JointlabError(f"--samples={samples} is out of range; allowed [1, {MAX_VARIANTS}]")
     if not 0 <= seed <= MAX_SEED:
