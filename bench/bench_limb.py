@@ -87,11 +87,11 @@ def main(argv: list[str] | None = None) -> None:
     st = pstats.Stats(prof)
     total = sum(v[2] for v in st.stats.values())  # type: ignore[attr-defined]
     groups = {"plant step (all)": "chain.py:.*\\(step\\)",
-              "  actuator sub-steps": "fast/limb.py:.*(electric_substep|sensor_updates)",
+              "  actuator sub-steps": "dynamics/joints.py:.*(electric_substep|sensor_updates)",
               "  mj_step": "mj_step",
               "controller (all)": "limbs/control.py:.*\\(step\\)",
               "  torque loops": "(vector.py:.*\\(step\\)|lltc.py:.*\\(update\\))",
-              "    compiled LLTC": "fast/limb.py:.*lltc_joints",
+              "    compiled LLTC": "dynamics/joints.py:.*lltc_joints",
               "  Pinocchio g(q)": "model.py:.*\\(gravity\\)",
               "loop (all)": "loop.py:.*simulate_limb"}
     for name, pat in groups.items():

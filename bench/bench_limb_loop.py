@@ -120,7 +120,7 @@ def _substep_us(case) -> tuple[float, float]:
     import mujoco
     import numba
 
-    from jointlab.fast import rbd
+    from jointlab.dynamics import rbd
 
     p = case.plant
     ch = rbd.chain_from_mujoco(p.model)

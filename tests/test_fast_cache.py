@@ -8,7 +8,7 @@ import textwrap
 
 import numpy as np
 
-from jointlab.fast._cache import guard
+from jointlab.jit.cache import guard
 
 
 def _load(path, name):

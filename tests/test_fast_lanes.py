@@ -10,7 +10,8 @@ import pytest
 import jointlab.experiments.hydraulic  # noqa: F401
 from jointlab import experiments
 from jointlab.fast import Unsupported, prepare, run_jobs
-from jointlab.fast.lanes import simulate_lanes, vcos, vsin, vsincos
+from jointlab.fast.lanes import simulate_lanes
+from jointlab.jit.vmath import vcos, vsin, vsincos
 from jointlab.simulate import Diverged
 
 
@@ -128,7 +129,7 @@ def test_blocks_switch_between_the_small_angle_and_general_kernels_exactly():
     import numba
 
     from jointlab.fast import lanes
-    from jointlab.fast._cache import rebind
+    from jointlab.jit.cache import rebind
 
     # ideal sensors: with others every block takes the general kernel (a measured angle
     # may stray past SMALL_X)

@@ -1,6 +1,6 @@
 """The compiled limb loop (``jointlab.fast.limb_loop``) against the Python limb loop.
 
-The kernel replaces MuJoCo's ``mj_step`` by ``jointlab.fast.rbd``'s Euler step and
+The kernel replaces MuJoCo's ``mj_step`` by ``jointlab.dynamics.rbd``'s Euler step and
 Pinocchio's g(q) by ``rbd.gravity``: the same operations up to the order of the rigid-body
 sums, so the logs agree to ~1e-13 (asserted: 1e-12 rad, 1e-9 of each column's scale for
 the torques), never bit for bit; every other block is the same compiled core.

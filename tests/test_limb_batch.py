@@ -11,9 +11,10 @@ import numpy as np
 import pytest
 
 from jointlab import experiments
+from jointlab.dynamics import limb_chain, rbd
 from jointlab.errors import JointlabError
 from jointlab.experiments.limbs import robot_of
-from jointlab.fast import limb_chain, limb_loop, rbd
+from jointlab.fast import limb_loop
 from jointlab.limbs.loop import JOINT_QUANTITIES, limb_log
 from jointlab.sweep.backends import chunk_bounds
 

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from jointlab.control import lltc, tbvc
+from jointlab.dynamics import joints as fl
 from jointlab.experiments import build_cases, simulate_case
-from jointlab.fast import limb as fl
 from jointlab.limbs.control import LimbController
 from jointlab.limbs.vector import LLTCJoints, TBVCJoints, vector_stack
 from jointlab.plants import electric as el

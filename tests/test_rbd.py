@@ -1,4 +1,4 @@
-"""jointlab.fast.rbd against MuJoCo (the plant's model) and Pinocchio (the controller's)."""
+"""jointlab.dynamics.rbd against MuJoCo (the plant's model) and Pinocchio (the controller's)."""
 
 from __future__ import annotations
 
@@ -6,8 +6,8 @@ import mujoco
 import numpy as np
 import pytest
 
+from jointlab.dynamics import rbd
 from jointlab.errors import JointlabError
-from jointlab.fast import rbd
 from jointlab.limbs.chain import compile_mujoco
 from jointlab.limbs.model import ChainModel
 from jointlab.limbs.models import MODELS
@@ -294,11 +294,11 @@ def test_same_kinematics_is_mass_blind():
 
 
 def test_fma_rounds_once():
-    """``fast._hints.fma`` is a fused multiply-add (one rounding), not a product then a sum:
+    """``jit.hints.fma`` is a fused multiply-add (one rounding), not a product then a sum:
     (1 + 2^-30)(1 - 2^-30) - 1 = -2^-60 exactly, which a rounded product loses."""
     import numba
 
-    from jointlab.fast._hints import fma
+    from jointlab.jit.hints import fma
 
     f = numba.njit(lambda a, b, c: fma(a, b, c))
     a, b = 1.0 + 2.0 ** -30, 1.0 - 2.0 ** -30

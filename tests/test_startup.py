@@ -237,7 +237,7 @@ def test_catalog_check_command_names_a_stale_entry(tmp_path, monkeypatch, capsys
 
 _KERNEL = """
 import json
-from jointlab.fast._cache import NOTICE
+from jointlab.jit.cache import NOTICE
 from jointlab.plants import hydraulic_physical as hp
 print(json.dumps({"v": [hp._sqrt_lam(4.0, 0.1), hp._sqrt_lam(9.0, 0.1)],
                   "compiled": NOTICE.compiled}))
@@ -272,7 +272,7 @@ def test_the_notice_names_an_uncached_kernel_apart(caplog):
     cached and not announced as once per install (it would be paid again every process)."""
     import numba
 
-    from jointlab.fast._cache import NOTICE
+    from jointlab.jit.cache import NOTICE
 
     ns: dict = {"__name__": "jointlab.probe_uncached"}
     exec("def twice(x):\n    return 2.0 * x\n", ns)

@@ -147,7 +147,7 @@ def lltc_update(kp, ki, i_max, dt, kd_ref, k_ff, kdt, alpha, integ, tau_prev, ra
     if ``observe``, the torque ``tau`` [N m] updates the rate (none on the first after a
     reset, tau_prev NaN); then the k_d-adaptive PI on ``err`` [N m] with the feed-forward
     k_ff tau_des [N m] less the rate damping. ``pi_loop_update`` and the compiled limb
-    loop (``jointlab.fast.limb``) call it. Returns (integ, tau_prev, rate, i_set [A])."""
+    loop (``jointlab.dynamics.joints``) call it. Returns (integ, tau_prev, rate, i_set [A])."""
     if observe:
         if math.isfinite(tau_prev):
             rate = torque_rate_step(rate, tau_prev, tau, alpha, dt)

@@ -31,7 +31,15 @@ from jointlab.control import tbvc as tb
 from jointlab.control.gravity import GravityCompensation
 from jointlab.control.tbvc import TBVC
 from jointlab.disturbances import NoDisturbance, Sum, TorqueSteps
-from jointlab.fast._cache import rebind
+from jointlab.dynamics import laws as dyn_laws
+from jointlab.dynamics.laws import (  # noqa: F401 (fast.electric's interface as before)
+    LAW_PARTS as _LAW_PARTS,
+)
+from jointlab.dynamics.laws import (
+    sample,
+    sense,
+    tbvc_update,
+)
 from jointlab.fast.jobs import (
     Unsupported,
     group_jobs,
@@ -43,27 +51,20 @@ from jointlab.fast.jobs import (
     start_job,
     time_only,
 )
+from jointlab.jit.cache import rebind
 from jointlab.log import Log
 from jointlab.plants import electric as el
 from jointlab.signals import Start
 from jointlab.simulate import TAU_LIMIT, THETA_LIMIT, Diverged
 
-#: the plant map, the TBVC / LLTC laws and the contact model, compiled as written (the
-#: controller's period inlined into the loop: called, it costs the loop ~15 %)
+#: the plant map and the contact model, compiled as written; the TBVC / LLTC laws and the
+#: sensors are ``jointlab.dynamics.laws``' (the controller's period inlined into the loop:
+#: called, it costs the loop ~15 %)
 _PLANT_PARTS = {n: numba.njit(inline="always")(getattr(el, n)) for n in (
     "actuator_substep", "link_friction", "sensor_update")}
 electric_step = numba.njit(rebind(el.electric_step, _PLANT_PARTS))
-_LAW_PARTS = {n: numba.njit(getattr(laws, n)) for n in (
-    "tbvc_signed_tau_des", "tbvc_kd", "active_damping", "lltc_gain_scale", "pi_step")}
-tbvc_step = numba.njit(rebind(laws.tbvc_step, _LAW_PARTS))
-torque_rate_step = numba.njit(laws.torque_rate_step)
 gravity_support = numba.njit(laws.gravity_support)
-tbvc_update = numba.njit(inline="always")(rebind(
-    tb.tbvc_update, {"tbvc_step": tbvc_step, "torque_rate_step": torque_rate_step}))
 contact_torque = numba.njit(contact.contact_torque)
-quantise = numba.njit(sensing_mod.quantise)
-sense = numba.njit(rebind(sensing_mod.sense, {"quantise": quantise}))
-sample = numba.njit(rebind(sensing_mod.sample, {"sense": sense}))
 
 #: controller vector: TBVC's own (``jointlab.control.tbvc.TBVC.vector``, layout C_*), then
 #: whether there is a gravity law and its c_sin, c_cos, c0, c_lin
@@ -151,10 +152,10 @@ def run_loops(pps, cps, svs, x0s, c0s, refs, ref_idx, n_sub, noises, snoises, sn
 def _guard_cache() -> None:
     from jointlab import simulate as sim_mod
     from jointlab.fast import jobs as jobs_mod
-    from jointlab.fast._cache import guard
+    from jointlab.jit.cache import guard
 
     guard("electric", [run_loop, run_loops], [laws, tb, el, contact, sim_mod, jobs_mod,
-                                              sensing_mod])
+                                              sensing_mod, dyn_laws])
 
 
 _guard_cache()

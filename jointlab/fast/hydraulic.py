@@ -58,7 +58,6 @@ from jointlab.control.torque_servo import (
     OilDampingFF,
 )
 from jointlab.disturbances import Hand, NoDisturbance, Sum, TorqueSteps
-from jointlab.fast._cache import rebind
 from jointlab.fast.jobs import (
     Unsupported,
     cached,
@@ -71,6 +70,7 @@ from jointlab.fast.jobs import (
     start_job,
     time_only,
 )
+from jointlab.jit.cache import rebind
 from jointlab.log import Log
 from jointlab.plants import hydraulic_paper as hp
 from jointlab.plants.hydraulic_paper import HydraulicPaper, HydraulicPaperLinear
@@ -342,7 +342,7 @@ def run_jobs(jobs: list[Job]) -> list[Log | Diverged]:
 
 def _guard_cache() -> None:
     import jointlab.simulate as sim_mod
-    from jointlab.fast._cache import guard
+    from jointlab.jit.cache import guard
 
     guard("hydraulic", [run_loop, run_loops], [laws, ts_mod, hp, dist_mod, sim_mod,
                                                sensing_mod])

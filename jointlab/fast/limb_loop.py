@@ -1,15 +1,15 @@
 """Compiled limb loop: ``jointlab.limbs.loop.simulate_limb`` as one numba kernel per run.
 
 The plant is ``LimbPlant``'s: each electric joint's actuator sub-steps
-(``jointlab.fast.limb.electric_substep``, the single joint's cores) and, in place of MuJoCo's
-``mj_step``, the serial chain's Euler step of ``jointlab.fast.rbd`` (checked against MuJoCo
+(``jointlab.dynamics.joints.electric_substep``, the single joint's cores) and, in place of MuJoCo's
+``mj_step``, the serial chain's Euler step of ``jointlab.dynamics.rbd`` (checked against MuJoCo
 and Pinocchio); ``sensor_updates`` once a period with the torque-sensor noise drawn
 beforehand from the plant's own generator in the order the plant draws it. The controller is
 ``LimbController``'s joint-array form (``jointlab.limbs.vector``: ``tbvc_joints`` or
 ``lltc_joints``, compiled) with the chain gravity of the controller's model (``rbd.gravity``
 on the nominal description, where the Python loop asks Pinocchio). With the joints' sensors
 on (``LimbPlant.joint_sensing``) each period's measurement goes through
-``jointlab.sensing.sample`` per joint (``fast.limb.sense_joints``, the draws of
+``jointlab.sensing.sample`` per joint (``dynamics.joints.sense_joints``, the draws of
 ``LimbSensors``) and the controller, its g(q) included, sees only that. The contacts
 (``PointForce``, ``GraspingHand``, ``PushingHand``) are their ``torque`` methods written over
 ``rbd.point_state``. Events keep ``simulate_limb``'s order, so a run gives its Log; the
@@ -33,12 +33,12 @@ from typing import Any, ClassVar
 import numba
 import numpy as np
 
-from jointlab.fast import limb as fl
-from jointlab.fast import rbd
-from jointlab.fast._cache import njit_nonrt
+from jointlab.dynamics import joints as fl
+from jointlab.dynamics import rbd
+from jointlab.dynamics.limb_chain import chain_of, same_kinematics
 from jointlab.fast.electric import contact_torque
 from jointlab.fast.jobs import Unsupported
-from jointlab.fast.limb_chain import chain_of, same_kinematics
+from jointlab.jit.cache import njit_nonrt
 from jointlab.log import Log
 from jointlab.plants import electric as el
 from jointlab.simulate import TAU_LIMIT, THETA_LIMIT, Diverged
@@ -331,7 +331,7 @@ def _periods(ch, w, nom, wn, same_kin, pe, eidx, xe, h, n_sub, sd, noise, ckind,
 def _guard_cache() -> None:
     from jointlab import contact as contact_mod
     from jointlab import simulate as sim_mod
-    from jointlab.fast._cache import guard
+    from jointlab.jit.cache import guard
 
     guard("limb_loop", [run_limb, _periods], [el, fl, rbd, sim_mod, contact_mod])
 

@@ -36,7 +36,6 @@ import numpy as np
 from jointlab import sensing as sensing_mod
 from jointlab.disturbances import NoDisturbance, TorqueSteps
 from jointlab.fast import hydraulic as fh
-from jointlab.fast._cache import rebind
 from jointlab.fast.jobs import (
     Unsupported,
     cached,
@@ -49,6 +48,7 @@ from jointlab.fast.jobs import (
     start_job,
     time_only,
 )
+from jointlab.jit.cache import rebind
 from jointlab.log import Log
 from jointlab.plants import hydraulic_physical as hpp
 from jointlab.plants import hydraulic_physical_params as hpar
@@ -197,7 +197,7 @@ def _guard_cache() -> None:
     from jointlab.control import laws
     from jointlab.control import torque_servo as ts_mod
     from jointlab.fast import jobs as jobs_mod
-    from jointlab.fast._cache import guard
+    from jointlab.jit.cache import guard
 
     guard("physical", [run_loop, run_loops, run_lanes], [hpp, hpar, laws, ts_mod, dist_mod, sim_mod,
                                               sensing_mod, fh, jobs_mod])

@@ -31,8 +31,8 @@ import mujoco
 import numpy as np
 
 from jointlab.convergence import SUBSTEP_OPTION
+from jointlab.dynamics import joints as fl
 from jointlab.errors import JointlabError, check_range
-from jointlab.fast import limb as fl
 from jointlab.limbs.actuators import (
     Actuator,
     ElectricActuator,
@@ -226,7 +226,7 @@ class LimbPlant:
         # are Python floats (numpy scalars make each core ~5x slower; same arithmetic)
         self._pe = [a.params.to_array().tolist() for a in actuators
                     if isinstance(a, ElectricActuator)]
-        # the same as arrays for the compiled sub-steps (jointlab.fast.limb)
+        # the same as arrays for the compiled sub-steps (jointlab.dynamics.joints)
         self._pe_arr = np.array(self._pe, float).reshape(len(self._elec), el.N_PARAMS)
         self._eidx = np.array(self._elec, dtype=np.int64)
         self._hidx = np.array(self._hyd, dtype=np.int64)
@@ -365,7 +365,7 @@ class LimbPlant:
         link's own inertia 1 / (M^-1)_ii at the joints' zero; above it (the forearm
         rotation's light link: h s / J ~ 1.2 at 31 sub-steps, explicit Euler's limit is 2)
         each sub-step sets the joint's damping to the friction's slope at its velocity
-        (``fast.limb.electric_substep``): MuJoCo's Euler integrator is implicit in joint
+        (``dynamics.joints.electric_substep``): MuJoCo's Euler integrator is implicit in joint
         damping, so the step is linearly implicit Euler on the friction, stable at any h.
         (Until issue 21 the steepest s was set once: away from zero speed, where the slope
         is B_L + D, that added an inertia h s to the link, 7.5x the forearm rotation's own

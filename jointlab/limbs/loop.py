@@ -22,8 +22,8 @@ import mujoco
 import numpy as np
 
 from jointlab.contact import DEFAULT_DAMPING_NS_PER_M, ISO_HAND_STIFFNESS_N_PER_M
+from jointlab.dynamics.joints import all_below
 from jointlab.errors import JointlabError, check_range
-from jointlab.fast.limb import all_below
 from jointlab.log import Log, unit_of
 from jointlab.sensing import limb_sensors_for
 from jointlab.signals import Reference

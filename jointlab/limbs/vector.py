@@ -10,7 +10,7 @@ same numbers:
   per-joint parameters as arrays; any other law is evaluated joint by joint, as before;
 * the torque loops (``LowLevelTorqueControl``: ``lltc.lltc_update``; ``TBVC``:
   ``tbvc.tbvc_update``) compiled once and run over the joints in one call
-  (``jointlab.fast.limb``).
+  (``jointlab.dynamics.joints``).
 
 Parameters are read once, at construction (the blocks are frozen or not changed while a run
 goes); the state is preallocated and advanced in place.
@@ -29,7 +29,7 @@ from jointlab.control.base import FeedForwardTorque, TorqueSum
 from jointlab.control.impedance import PositionVelocity
 from jointlab.control.lltc import LowLevelTorqueControl
 from jointlab.control.tbvc import TBVC, ActiveDamping
-from jointlab.fast import limb as fl
+from jointlab.dynamics import joints as fl
 from jointlab.signals import Command, JointState, Reference
 
 VectorLaw = Callable[[JointState, Reference], Any]

@@ -19,8 +19,8 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from jointlab.fast import rbd
-from jointlab.fast.rbd_chain import inertia_axes, link_masses
+from jointlab.dynamics import rbd
+from jointlab.dynamics.rbd_chain import inertia_axes, link_masses
 
 #: the MjModel arrays and scalars that fix a chain's structure (all that
 #: ``rbd.chain_from_mujoco`` reads but the masses and the damping)

@@ -1,4 +1,4 @@
-"""The chain of ``jointlab.fast.rbd``: a compiled MjModel read into arrays.
+"""The chain of ``jointlab.dynamics.rbd``: a compiled MjModel read into arrays.
 
 ``chain_from_mujoco(m)`` gives the ``Chain`` (a NamedTuple of arrays, which numba reads as a
 tuple) that rbd's compiled functions take, and ``make_work`` their work arrays (``Work``);
@@ -80,7 +80,7 @@ def chain_from_mujoco(m: mujoco.MjModel) -> Chain:
            if m.jnt_type[j] != mujoco.mjtJoint.mjJNT_HINGE]
     if bad:
         raise JointlabError(f"joint {bad[0]!r} is not a hinge; the compiled rigid-body "
-                            "dynamics (jointlab.fast.rbd) take hinge joints only")
+                            "dynamics (jointlab.dynamics.rbd) take hinge joints only")
     n = m.njnt
     if m.nq != n or m.nv != n or any(m.jnt_dofadr[j] != j or m.jnt_qposadr[j] != j
                                      for j in range(n)):

@@ -1,4 +1,7 @@
-"""Compiled per-joint actuator sub-steps of the limb plant (``jointlab.limbs.chain``).
+"""Compiled per-joint cores of the limb: actuator sub-steps, torque loops, sensors.
+
+The limb plant (``jointlab.limbs.chain``), its vector controllers (``jointlab.limbs.vector``)
+and the compiled limb loop (``jointlab.fast.limb_loop``) call these over (n,) joint arrays.
 
 ``electric_substep`` runs one MuJoCo sub-step's actuator work for every joint at once:
 ``plants.electric.actuator_substep`` and ``link_friction`` of each electric joint (compiled
@@ -10,7 +13,7 @@ the joints; the arithmetic, and its order, are those of the Python loop it repla
 
 ``lltc_joints`` and ``tbvc_joints`` are one period of every joint's torque loop: the single
 joint's ``control.lltc.lltc_update`` and ``control.tbvc.tbvc_update`` compiled as written
-(the laws they call compiled too, ``jointlab.fast.electric``'s), over (n,) arrays.
+(the laws they call compiled too, ``jointlab.dynamics.laws``'), over (n,) arrays.
 """
 
 from __future__ import annotations
@@ -22,8 +25,8 @@ import numba
 from jointlab.control import laws
 from jointlab.control import lltc as lltc_mod
 from jointlab.control import tbvc as tb
-from jointlab.fast import electric as fe
-from jointlab.fast._cache import njit_nonrt, rebind
+from jointlab.dynamics import laws as cl
+from jointlab.jit.cache import njit_nonrt, rebind
 from jointlab.plants import electric as el
 
 #: the single joint's plant parts, compiled as written (inlined into the kernels)
@@ -34,9 +37,9 @@ spring_torque = numba.njit(inline="always")(el.spring_torque)
 link_damping_slope = numba.njit(inline="always")(el.link_damping_slope)
 #: the joint's LLTC period, compiled as written over the compiled laws
 lltc_update = numba.njit(inline="always")(rebind(lltc_mod.lltc_update, {
-    "torque_rate_step": fe.torque_rate_step, "lltc_gain_scale": fe._LAW_PARTS["lltc_gain_scale"],
-    "pi_step": fe._LAW_PARTS["pi_step"]}))
-tbvc_update = fe.tbvc_update
+    "torque_rate_step": cl.torque_rate_step, "lltc_gain_scale": cl.LAW_PARTS["lltc_gain_scale"],
+    "pi_step": cl.LAW_PARTS["pi_step"]}))
+tbvc_update = cl.tbvc_update
 
 
 @njit_nonrt()
@@ -120,7 +123,7 @@ def sense_joints(sv, held, noise, k, th, om, tau, s_th, s_om, s_tau):
     (periods, n, 3) the draws; th, om, tau (n,) the plant's measurement [rad, rad/s, N m];
     what the controller gets into s_th, s_om, s_tau."""
     for j in range(sv.shape[0]):
-        s_th[j], s_om[j], s_tau[j], held[j, 0], held[j, 1], held[j, 2] = fe.sample(
+        s_th[j], s_om[j], s_tau[j], held[j, 0], held[j, 1], held[j, 2] = cl.sample(
             sv[j], held[j, 0], held[j, 1], held[j, 2], th[j], om[j], tau[j], noise[k, j, 0],
             noise[k, j, 1], noise[k, j, 2])
 
@@ -152,10 +155,10 @@ def all_finite(a, b, c):
 
 def _guard_cache() -> None:
     from jointlab import sensing as sensing_mod
-    from jointlab.fast._cache import guard
+    from jointlab.jit.cache import guard
 
     guard("limb", [electric_substep, sensor_updates, lltc_joints, tbvc_joints, sense_joints],
-          [el, laws, lltc_mod, tb, sensing_mod])
+          [el, laws, lltc_mod, tb, sensing_mod, cl])
 
 
 _guard_cache()

@@ -1,6 +1,6 @@
 """Compiled rigid-body dynamics of a tree of hinge joints that reproduce MuJoCo's Euler step.
 
-``chain_from_mujoco(m)`` (``jointlab.fast.rbd_chain``) reads a compiled ``mujoco.MjModel``
+``chain_from_mujoco(m)`` (``jointlab.dynamics.rbd_chain``) reads a compiled ``mujoco.MjModel``
 into a ``Chain`` (a NamedTuple of arrays, which numba reads as a tuple); the ``@njit``
 functions below compute, in MuJoCo's conventions and units (rad, rad/s, m, kg, N m, s):
 
@@ -28,7 +28,7 @@ a locked atomic, ~0.2-0.5 us a sub-step). No fastmath: fused multiply-adds (cont
 ~10 %, but which products LLVM fuses follows the code around them, so the limb kernel's last
 bits then depended on what numba had compiled or cached before. Instead, the articulated
 inertias (``_sym6`` and the rank-1 update on ABA's critical path) use explicit fused
-multiply-adds (``fast._hints.fma``, ``llvm.fma.f64``: one rounding, written where it is, so
+multiply-adds (``jit.hints.fma``, ``llvm.fma.f64``: one rounding, written where it is, so
 the same bits in every build), ~10 % of the limb kernel's period. The joints' sin / cos are
 taken in their own loop ahead of the chain's, where they vectorise.
 
@@ -46,10 +46,7 @@ import math
 
 import numba
 
-from jointlab.fast._cache import njit_nonrt
-from jointlab.fast._hints import fma
-from jointlab.fast.lanes import vsincos
-from jointlab.fast.rbd_chain import (  # noqa: F401 (rbd's interface)
+from jointlab.dynamics.rbd_chain import (  # noqa: F401 (rbd's interface)
     KINEMATIC_FIELDS,
     Chain,
     Work,
@@ -57,6 +54,9 @@ from jointlab.fast.rbd_chain import (  # noqa: F401 (rbd's interface)
     make_work,
     same_kinematics,
 )
+from jointlab.jit.cache import njit_nonrt
+from jointlab.jit.hints import fma
+from jointlab.jit.vmath import vsincos
 
 #: the compiled public functions: they allocate nothing, so they are compiled without
 #: numba's runtime (NRT), whose reference counting of each array read from the Chain and
