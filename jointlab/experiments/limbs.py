@@ -36,10 +36,8 @@ from jointlab.limbs.actuators import ElectricActuator, limb_sensing
 from jointlab.limbs.chain import MASS_SCALE_RANGE, PAYLOAD_RANGE
 from jointlab.limbs.control import (
     ChainGravity,
-    ChainTerm,
     CoriolisFeedForward,
     InertiaFeedForward,
-    JointTerm,
     LimbController,
     joint_stack,
     servo_dc_gain,
@@ -54,6 +52,7 @@ from jointlab.limbs.loop import (
 )
 from jointlab.limbs.plots import limb_plot
 from jointlab.limbs.robots import Robot, load_robot
+from jointlab.limbs.terms import ChainTerm, JointTerm
 from jointlab.log import Log
 from jointlab.sensing import SENSING_OPTION
 from jointlab.signals import StartState

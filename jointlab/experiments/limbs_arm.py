@@ -43,11 +43,12 @@ from jointlab.experiments.spec import Case, Claim, Experiment, Param
 from jointlab.limbs import oscillation as osc
 from jointlab.limbs.actuators import ElectricActuator
 from jointlab.limbs.chain import LimbPlant
-from jointlab.limbs.control import ChainGravity, JointTerm, LimbController, electric_loop
+from jointlab.limbs.control import ChainGravity, LimbController, electric_loop
 from jointlab.limbs.lltc_design import elbow_scaled
 from jointlab.limbs.loop import JointReferences, PushingHand, joint_array
 from jointlab.limbs.model import ChainModel
 from jointlab.limbs.plots import limb_plot
+from jointlab.limbs.terms import JointTerm
 from jointlab.limbs.urdf import Description, lock_joints
 from jointlab.log import Log
 from jointlab.signals import StartState

@@ -34,20 +34,11 @@ from jointlab.control.lltc import (
 from jointlab.control.torque_servo import HydraulicTorqueServo, OilDampingFF
 from jointlab.limbs.actuators import Actuator, ElectricActuator, HydraulicActuator
 from jointlab.limbs.model import ChainModel
+from jointlab.limbs.terms import ChainTerm, joint_references
 from jointlab.signals import Command, JointState, Reference
 
 #: the paper's torque servo gain [valve units/N m] (paper 000, Sec. III)
 HYDRAULIC_K_TORQUE = 90.0
-
-
-class ChainTerm:
-    """A vector torque law over the limb: ``update(meas, ref)`` computes it (joint axis
-    first) once a period; ``value`` holds the last result [N m]."""
-
-    value: np.ndarray
-
-    def update(self, meas: JointState, ref: Reference) -> None:
-        raise NotImplementedError
 
 
 @dataclass
@@ -103,17 +94,6 @@ class CartesianForce(ChainTerm):
         J = self.model.jacobian(self.link, np.asarray(self.offset),
                                    np.asarray(meas.theta))
         self.value = J.T @ np.asarray(self.force_n, float)
-
-
-@dataclass(frozen=True)
-class JointTerm:
-    """Element ``joint`` of a chain term, as one joint's torque law [N m]."""
-
-    term: ChainTerm
-    joint: int
-
-    def torque(self, meas: JointState, ref: Reference) -> float:
-        return float(self.term.value[self.joint])
 
 
 @dataclass(frozen=True)
@@ -174,13 +154,6 @@ class LimbController:
                          Reference(r[0][j], r[1][j], r[2][j], r[3][j]))
             u[j], tau_des[j] = cmd.u, cmd.tau_des
         return Command(u=u, tau_des=tau_des)  # type: ignore[arg-type]
-
-
-def joint_references(ref: Reference, n: int) -> list[list[float]]:
-    """theta, theta_dot, theta_ddot, tau_ff of ``ref`` as n floats each (scalars broadcast)."""
-    return [x.tolist() if isinstance(x, np.ndarray) and x.shape == (n,) else
-            np.broadcast_to(np.asarray(x, float), (n,)).tolist()
-            for x in (ref.theta, ref.theta_dot, ref.theta_ddot, ref.tau_ff)]
 
 
 def joint_stack(actuator: Actuator, torque: TorqueLaw, dt: float, k_d: float = 0.0

@@ -30,6 +30,7 @@ from jointlab.control.impedance import PositionVelocity
 from jointlab.control.lltc import LowLevelTorqueControl
 from jointlab.control.tbvc import TBVC, ActiveDamping
 from jointlab.dynamics import joints as fl
+from jointlab.limbs.terms import JointTerm, joint_references
 from jointlab.signals import Command, JointState, Reference
 
 VectorLaw = Callable[[JointState, Reference], Any]
@@ -90,8 +91,6 @@ def _stacked(ls: Sequence[Any]) -> VectorLaw | None:
     """The laws ``ls`` (one per joint, all of one type) as one law over (n,) arrays, or None
     where the type has no array form here. (Objects, not closures: a deep copy of the
     controller copies the terms they read.)"""
-    from jointlab.limbs.control import JointTerm
-
     t = type(ls[0])
     if any(type(x) is not t for x in ls):
         return None
@@ -130,8 +129,6 @@ class _PerJoint:
         self.laws = list(ls)
 
     def __call__(self, m: JointState, r: Reference) -> np.ndarray:
-        from jointlab.limbs.control import joint_references
-
         n = len(self.laws)
         th, om, tq = (np.asarray(x, float).tolist() for x in (m.theta, m.theta_dot, m.tau))
         rr = joint_references(r, n)
