@@ -25,7 +25,10 @@ def test_the_same_plant_and_laws_are_compiled():
         assert d.py_func is getattr(el, name)
     assert fe.tbvc_step.py_func.__code__ is laws.tbvc_step.__code__
     assert fe.contact_torque.py_func is contact.contact_torque
-    for name, d in fe._LAW_PARTS.items():
+    from jointlab.dynamics import laws as compiled_laws
+
+    assert fe.tbvc_step is compiled_laws.tbvc_step  # the limb's cores compile the same laws
+    for name, d in compiled_laws.LAW_PARTS.items():
         assert d.py_func is getattr(laws, name)
 
 

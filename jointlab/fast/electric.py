@@ -32,9 +32,6 @@ from jointlab.control.gravity import GravityCompensation
 from jointlab.control.tbvc import TBVC
 from jointlab.disturbances import NoDisturbance, Sum, TorqueSteps
 from jointlab.dynamics import laws as dyn_laws
-from jointlab.dynamics.laws import (  # noqa: F401 (fast.electric's interface as before)
-    LAW_PARTS as _LAW_PARTS,
-)
 from jointlab.dynamics.laws import (
     sample,
     sense,
