@@ -18,16 +18,15 @@ tbvc = pytest.importorskip("jointlab.experiments.tbvc")
 
 def test_the_same_plant_and_laws_are_compiled():
     from jointlab import contact
+    from jointlab.dynamics import laws as compiled_laws
     from jointlab.plants import electric as el
 
     assert fe.electric_step.py_func.__code__ is el.electric_step.__code__
     for name, d in fe._PLANT_PARTS.items():  # the actuator parts the limb plant shares
         assert d.py_func is getattr(el, name)
-    assert fe.tbvc_step.py_func.__code__ is laws.tbvc_step.__code__
     assert fe.contact_torque.py_func is contact.contact_torque
-    from jointlab.dynamics import laws as compiled_laws
-
-    assert fe.tbvc_step is compiled_laws.tbvc_step  # the limb's cores compile the same laws
+    # the TBVC laws the loop inlines, the same the limb's cores inline
+    assert compiled_laws.tbvc_step.py_func.__code__ is laws.tbvc_step.__code__
     for name, d in compiled_laws.LAW_PARTS.items():
         assert d.py_func is getattr(laws, name)
 
@@ -76,9 +75,11 @@ def test_encoder_noise_is_unsupported():
 
 def test_the_controller_core_is_compiled_not_copied():
     from jointlab.control import tbvc as tb
+    from jointlab.dynamics import laws as compiled_laws
 
+    assert fe.tbvc_update is compiled_laws.tbvc_update  # the one the limb's cores call
     assert fe.tbvc_update.py_func.__code__ is tb.tbvc_update.__code__
-    assert fe.torque_rate_step.py_func is laws.torque_rate_step
+    assert compiled_laws.torque_rate_step.py_func is laws.torque_rate_step
 
 
 def test_tbvc_update_is_pure_and_step_is_its_fold():
