@@ -330,3 +330,14 @@ def test_the_notice_names_an_uncached_kernel_apart(caplog):
     finally:
         NOTICE.said = said
     assert NOTICE.compiled[before:] == [("jointlab.probe_uncached.twice", False)]
+
+
+def test_the_registrys_order_does_not_depend_on_which_module_came_first():
+    """A caller that imports one experiment module before the registry loads (a test did)
+    gets the same order as ``jointlab list``: MODULES' order, not the import order."""
+    code = ("import jointlab.experiments.limbs_arm, jointlab.experiments.tbvc\n"
+            "from jointlab import experiments\nprint(','.join(experiments.names()))")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       cwd=ROOT, timeout=300, env=_env())
+    assert p.returncode == 0, p.stderr[-500:]
+    assert p.stdout.strip().splitlines()[-1].split(",") == catalog.names()

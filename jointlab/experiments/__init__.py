@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib
 import json
+import sys
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -48,11 +49,16 @@ MODULES = (
 )
 
 
+#: the module that registered each experiment (the registry's order is MODULES' order)
+_MODULE_OF: dict[str, str] = {}
+
+
 def register(exp: Experiment) -> Experiment:
     """Add an experiment (name must be new)."""
     if exp.name in EXPERIMENTS:
         raise ValueError(f"experiment {exp.name!r} already registered")
     EXPERIMENTS[exp.name] = exp
+    _MODULE_OF[exp.name] = sys._getframe(1).f_globals.get("__name__", "")
     return exp
 
 
@@ -71,6 +77,13 @@ def _load() -> None:
         except ModuleNotFoundError as e:
             if e.name != mod:
                 raise
+    # one order whichever module a caller imported first (MODULES', then any registered
+    # at run time, each module's in its own order)
+    rank = {m: i for i, m in enumerate(MODULES)}
+    order = sorted(EXPERIMENTS, key=lambda n: rank.get(_MODULE_OF.get(n, ""), len(rank)))
+    items = [(n, EXPERIMENTS[n]) for n in order]
+    EXPERIMENTS.clear()
+    EXPERIMENTS.update(items)
 
 
 def get(name: str) -> Experiment:
