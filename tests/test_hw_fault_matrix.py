@@ -299,8 +299,10 @@ def test_rides_out(row, joint, worker, tmp_path):
         finally:
             counts = proxy.close()
         got = rides_out(out, res)
-        assert not RIDE[row] or sum(v for k, v in counts.items() if k != "forwarded") > 50, \
-            counts
+        hit = sum(v for k, v in counts.items() if k != "forwarded")
+        if RIDE[row] and hit <= 50 and got["skipped"] > 0.02:
+            raise Stalled  # a stalled loop sent fewer datagrams through the fault's window
+        assert not RIDE[row] or hit > 50, counts
         return got
 
     got = attempts(tmp_path, run)
