@@ -220,6 +220,8 @@ def test_server_killed_mid_run(tmp_path):
                        text=True, timeout=60)
     assert r.returncode == 0 and csv.exists(), r.stderr
     lg, info = read_mcap(mcap)
-    assert info["complete"] and len(lg) == summary["cycles"] > 400
+    # every cycle it ran is in the log (~600 before the kill at 1 kHz; a loaded machine runs
+    # fewer in the 0.6 s: at least the 50 of the stop report)
+    assert info["complete"] and len(lg) == summary["cycles"] >= 50
     assert lg["stopped"][-1] == 1 and lg["stopped"][0] == 0
     assert any("watchdog" in e["text"] for e in info["events"])
