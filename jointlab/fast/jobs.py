@@ -148,19 +148,38 @@ def stacked_hands(jobs: list, rows: int) -> tuple[np.ndarray, np.ndarray]:
     return hands, idx
 
 
+def _same_bits(a: np.ndarray, b: np.ndarray) -> bool:
+    """Whether two arrays hold the same bytes (0.0 and -0.0 differ, as they may in a run)."""
+    return a.shape == b.shape and a.dtype == b.dtype and np.array_equal(
+        np.ascontiguousarray(a).view(np.uint8), np.ascontiguousarray(b).view(np.uint8))
+
+
+def _sketch(a: np.ndarray) -> tuple:
+    """A cheap key of an array (shape, dtype and ~64 of its elements' bytes): equal arrays
+    have equal sketches; arrays with equal sketches are compared in full."""
+    flat = a.reshape(-1)
+    step = max(1, flat.size // 64)
+    return a.shape, a.dtype.str, flat[::step].tobytes(), flat[-1:].tobytes()
+
+
 def shared_rows(arrays: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-    """Stack equal arrays once: (unique stack, index of each input)."""
+    """Stack equal arrays once: (unique stack, index of each input). Equal means the same
+    bytes; found by object, then by a sketch of the values and a full comparison (hashing
+    every array's bytes cost a single 10 s loop ~40 % of its kernel time)."""
+    if len(arrays) == 1:
+        return np.stack(arrays), np.zeros(1, dtype=np.int64)
     by_id: dict[int, int] = {}  # the same (cached) array object
-    by_value: dict[bytes, int] = {}
+    by_sketch: dict[tuple, list[int]] = {}
     uniq: list[np.ndarray] = []
     idx = np.empty(len(arrays), dtype=np.int64)
     for i, a in enumerate(arrays):
         j = by_id.get(id(a))
         if j is None:
-            key = np.ascontiguousarray(a).tobytes()
-            j = by_value.get(key)
+            cands = by_sketch.setdefault(_sketch(a), [])
+            j = next((c for c in cands if _same_bits(uniq[c], a)), None)
             if j is None:
-                j = by_value[key] = len(uniq)
+                j = len(uniq)
+                cands.append(j)
                 uniq.append(a)
             by_id[id(a)] = j
         idx[i] = j

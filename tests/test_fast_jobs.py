@@ -1,0 +1,35 @@
+"""fast.jobs.shared_rows: equal rows stacked once, different rows never merged."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from jointlab.fast.jobs import shared_rows
+
+
+def test_shared_rows_merges_equal_bytes_only():
+    rng = np.random.default_rng(1)
+    a = rng.standard_normal((500, 3))
+    b = a.copy()  # equal values, another object
+    c = a.copy()
+    c[250, 1] += 1e-12  # differs where a sketch of ~64 elements may not look
+    d = a.copy()
+    d[0, 0] = 0.0
+    e = d.copy()
+    e[0, 0] = -0.0  # equal as numbers, different bits: kept apart
+    arrays = [a, b, a, c, d, e, e]
+    stack, idx = shared_rows(arrays)
+    assert idx.tolist() == [0, 0, 0, 1, 2, 3, 3]
+    assert stack.shape == (4, 500, 3)
+    for i, x in enumerate(arrays):
+        assert stack[idx[i]].tobytes() == x.tobytes()
+
+
+def test_shared_rows_one_array_and_many_distinct():
+    a = np.arange(12.0).reshape(3, 4)
+    stack, idx = shared_rows([a])
+    assert idx.tolist() == [0] and np.array_equal(stack[0], a) and stack.flags.writeable
+    rows = [np.full(1000, float(i)) for i in range(50)]
+    stack, idx = shared_rows(rows + rows[::-1])
+    assert idx.tolist() == list(range(50)) + list(range(49, -1, -1))
+    assert all(np.array_equal(stack[idx[i]], r) for i, r in enumerate(rows + rows[::-1]))
