@@ -5,7 +5,8 @@
 (1) one 10 s hyd-step loop (the step up; default realistic sensors, and ideal ones as
 ``bench_speed.py`` runs it) on the paper plant:
 ``simulate_fast``'s whole call (prepare + kernel + Log) against the bare numba kernel
-``fast.hydraulic.run_loop`` on the prepared arrays; (2) one compiled limb run of
+``fast.hydraulic.run_loop`` on the prepared arrays; the same for the electric elbow's first
+``tbvc-torque`` case (``fast.electric.run_loop``); (2) one compiled limb run of
 ``arm-tbvc-contact`` (default parameters): ``simulate_fast`` against ``limb_loop.run_limb``
 on the prepared arguments; (3) an ``arm-tbvc-contact`` variant (a ``mass_scale`` and a
 ``kd_max`` as a sweep draws them): its experiment build (``build_cases``) against its run.
@@ -78,6 +79,34 @@ def hyd(repeat: int, sensing: str = "realistic") -> tuple[dict, object]:
             "kernel_over_whole": tk / tw, "outside_kernel_frac": 1 - tk / tw}, log
 
 
+def tbvc(repeat: int) -> tuple[dict, object]:
+    from jointlab import experiments
+    from jointlab.fast import electric as fe
+
+    case = experiments.build_cases("tbvc-torque", {}).cases[0]
+    log = _whole(case)
+    job = _prep(case)
+    (res,) = fe.run_jobs([job])
+    assert np.array_equal(res["theta"], log["theta"])
+    m, steps = job.terms[0].size, job.t.size * job.n_sub  # as fe.run_jobs passes them
+    tk_terms = [np.full(m, -1, np.int64), np.zeros((m, 3)), np.zeros((m, steps, 3))]
+    tk_terms[0][:], tk_terms[1][:], tk_terms[2][:] = job.terms
+    out = np.empty((len(fe.OUT_COLS), job.t.size))
+
+    def kernel():
+        fe.run_loop(job.plant_vec, job.ctrl_vec, job.sense_vec, job.x0.copy(), job.c0.copy(),
+                    np.array(job.ref), job.n_sub, job.noise, np.array(job.sense_noise),
+                    tk_terms[0], tk_terms[1], tk_terms[2], out, np.zeros(2))
+
+    kernel()
+    tk = best(kernel, repeat * 4)
+    tw = best(lambda: _whole(case), repeat * 4)
+    tp = best(lambda: _prep(case), repeat * 4)
+    return {"case": case.label, "periods": job.t.size, "n_sub": job.n_sub, "kernel_s": tk,
+            "whole_call_s": tw, "prepare_s": tp, "kernel_over_whole": tk / tw,
+            "outside_kernel_frac": 1 - tk / tw}, log
+
+
 def arm(repeat: int) -> tuple[dict, object]:
     from jointlab.fast import limb_loop as ll
     from jointlab.limbs.loop import log_block
@@ -87,29 +116,16 @@ def arm(repeat: int) -> tuple[dict, object]:
     job = _prep(case)
     n = job.t.size
 
-    def kernel():
-        _, out, crow = log_block(job.plant.n, n)
-        job.args[ll.A_Q][:] = q0
-        job.args[ll.A_QD][:] = qd0
-        ll.run_limb(*job.args, out, crow, np.zeros(2))
-
-    q0 = job.args[ll.A_Q].copy()
-    qd0 = job.args[ll.A_QD].copy()
-    # the kernel mutates some of its arguments (state): a fresh job for each call
-    jobs = []
-
-    def kernel_fresh():
-        j = jobs.pop()
-        _, out, crow = log_block(j.plant.n, n)
-        ll.run_limb(*j.args, out, crow, np.zeros(2))
-
+    # the kernel moves the state in its arguments: a fresh job (and Log rows) each call
     r = max(3, repeat)
     tk = 1e9
     import time
     for _ in range(r):
-        jobs.append(_prep(case))
+        j = _prep(case)
+        _, out, crow = log_block(j.plant.n, n)
+        xdiv = np.zeros(2)
         t0 = time.perf_counter()
-        kernel_fresh()
+        ll.run_limb(*j.args, out, crow, xdiv)
         tk = min(tk, time.perf_counter() - t0)
     tw = best(lambda: _whole(case), r)
     tp = best(lambda: _prep(case), r)
@@ -154,7 +170,8 @@ def main() -> None:
     logs = {}
     for name, fn in (("hyd_step_10s", hyd),
                      ("hyd_step_10s_ideal", lambda r: hyd(r, "ideal")),
-                     ("arm_tbvc_contact", arm), ("arm_variant", arm_variant)):
+                     ("tbvc_torque", tbvc), ("arm_tbvc_contact", arm),
+                     ("arm_variant", arm_variant)):
         if a.only and not name.startswith(a.only):
             continue
         res[name], logs[name] = fn(a.repeat)

@@ -33,3 +33,29 @@ def test_shared_rows_one_array_and_many_distinct():
     stack, idx = shared_rows(rows + rows[::-1])
     assert idx.tolist() == list(range(50)) + list(range(49, -1, -1))
     assert all(np.array_equal(stack[idx[i]], r) for i, r in enumerate(rows + rows[::-1]))
+
+
+def test_electric_torque_noise_is_the_plants_draws_in_order():
+    import copy
+
+    from jointlab.fast.electric import torque_noise
+    from jointlab.plants.electric import ElectricArmar6
+
+    plant = ElectricArmar6()
+    assert plant._tau_noise > 0
+    for seed in (None, 0, 7):
+        plant.reset(0.1, 0.0, seed=seed)
+        plant.step(0.3)  # a generator that has drawn already
+        rng = copy.deepcopy(plant._rng)
+        one = copy.deepcopy(plant._rng)
+        before = plant._rng.bit_generator.state
+        noise = torque_noise(plant, 777)
+        assert plant._rng.bit_generator.state == before  # the plant's own not advanced
+        one_by_one = plant._tau_noise * np.array([rng.standard_normal() for _ in range(777)])
+        assert noise.tobytes() == one_by_one.tobytes()
+        # a period of the plant draws one of them: its generator moves as one draw moves it
+        plant.step(0.0)
+        one.standard_normal()
+        assert plant._rng.bit_generator.state == one.bit_generator.state
+    plant.set_sensor_noise(tau_std=0.0)
+    assert not np.any(torque_noise(plant, 5))

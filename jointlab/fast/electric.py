@@ -17,7 +17,6 @@ Supported: ``ElectricArmar6`` (torque noise yes, ``set_sensor_noise`` encoder no
 
 from __future__ import annotations
 
-import copy
 import math
 from dataclasses import dataclass
 
@@ -223,6 +222,20 @@ class ElectricJob:
     meta: dict
 
 
+def torque_noise(plant, steps: int) -> np.ndarray:
+    """The torque-sensor noise [N m] the plant's next ``steps`` periods draw (one standard
+    normal a period from its generator, times its std), from a copy of the generator's state
+    (the plant's own is not advanced). One array draw: the same numbers as ``steps`` scalar
+    draws, in their order (a test checks it bit for bit), ~200x faster than drawing them one
+    by one in Python (which was ~60 % of a 5.5 s TBVC run's whole call)."""
+    if not plant._tau_noise > 0:
+        return np.zeros(steps)
+    bits = plant._rng.bit_generator
+    rng = np.random.Generator(type(bits)(0))
+    rng.bit_generator.state = bits.state
+    return plant._tau_noise * rng.standard_normal(steps)
+
+
 def prepare(plant, controller, reference, duration: float, disturbance=None,
             x0: Start | None = None, control_period: float | None = None,
             seed: int | None = None, meta: dict | None = None) -> ElectricJob:
@@ -234,11 +247,7 @@ def prepare(plant, controller, reference, duration: float, disturbance=None,
     cv = controller_vector(controller)
     period, n_sub, t, ref = start_job(plant, reference, duration, control_period, x0, seed)
     steps = t.size * n_sub
-    if plant._tau_noise > 0:
-        rng = copy.deepcopy(plant._rng)
-        noise = plant._tau_noise * np.array([rng.standard_normal() for _ in range(steps)])
-    else:
-        noise = np.zeros(steps)
+    noise = torque_noise(plant, steps)
     c0 = np.array(controller.initial_state()[:3], dtype=float)
     sv, snoise = sensing_arrays(plant, t.size, seed)
     return ElectricJob(plant._p.copy(), cv, sv, snoise, plant.state, c0, t, ref, n_sub, noise,
