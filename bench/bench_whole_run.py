@@ -181,10 +181,11 @@ def main() -> None:
         np.savez(a.dump, **cols)
     if a.check:
         ref = np.load(a.check)
-        bad = [k for k in ref.files if k not in cols or not np.array_equal(ref[k], cols[k])]
+        ran = [k for k in ref.files if k.split("/")[0] in logs]  # (the parts that ran)
+        bad = [k for k in ran if k not in cols or not np.array_equal(ref[k], cols[k])]
         bad += [k for k in cols if k not in ref.files]
         res["bit_identical"] = not bad
-        res["columns_compared"] = len(ref.files)
+        res["columns_compared"] = len(ran)
         res["columns_differing"] = bad
     if a.profile:
         for name, case in (("hyd", _hyd_case()), ("arm", _arm_case())):

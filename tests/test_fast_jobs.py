@@ -59,3 +59,25 @@ def test_electric_torque_noise_is_the_plants_draws_in_order():
         assert plant._rng.bit_generator.state == one.bit_generator.state
     plant.set_sensor_noise(tau_std=0.0)
     assert not np.any(torque_noise(plant, 5))
+
+
+def test_kernel_input_reads_a_cached_array_in_place_and_keeps_it_read_only():
+    from jointlab.fast.jobs import cached, kernel_input
+
+    key = ("test_kernel_input", 17)
+    a = cached(key, lambda: np.arange(17.0))
+    assert not a.flags.writeable  # what a Log's column views cannot change
+    with np.testing.assert_raises(ValueError):
+        a[0] = 1.0
+    k = kernel_input(a)
+    assert k.flags.writeable and k.flags.c_contiguous and np.shares_memory(k, a)
+    assert cached(key, lambda: np.zeros(17)) is a  # the same entry, its values kept
+    w = np.ones(5)
+    assert kernel_input(w) is w
+    strided = np.arange(10.0)[::2]
+    c = kernel_input(strided)
+    assert c.flags.c_contiguous and not np.shares_memory(c, strided)
+    assert np.array_equal(c, strided)
+    ro = np.arange(4.0)
+    ro.flags.writeable = False  # read-only and not the cache's: copied
+    assert kernel_input(ro).flags.writeable and not np.shares_memory(kernel_input(ro), ro)

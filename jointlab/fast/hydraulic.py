@@ -64,6 +64,7 @@ from jointlab.fast.jobs import (
     group_jobs,
     job_log,
     job_meta,
+    kernel_input,
     plant_times,
     sensing_arrays,
     shared_rows,
@@ -310,20 +311,20 @@ def run_jobs(jobs: list[Job]) -> list[Log | Diverged]:
     results: list[Log | Diverged | None] = [None] * len(jobs)
     for (n, n_sub), idx in group_jobs(jobs).items():
         sel = [jobs[i] for i in idx]
-        refs, ref_idx = shared_rows([j.ref for j in sel])
-        tes, te_idx = shared_rows([j.te for j in sel])
-        hands, hand_idx = stacked_hands(sel, n * n_sub)
         x0s = np.stack([j.x0 for j in sel])
-        noises, noise_idx = shared_rows([j.noise for j in sel])
         out = np.empty((len(sel), len(OUT_COLS), n))
         status = np.empty(len(sel), dtype=np.int64)
         if len(sel) == 1:  # one loop: no thread pool (it only costs when cores are busy)
-            j = sel[0]
-            status[0] = run_loop(j.kind, j.plant_vec, j.ctrl_vec, j.sense_vec, x0s[0], refs[0],
-                                 n_sub, tes[0],
-                                 hands[0] if j.hand is not None else np.zeros((0, 4)),
-                                 noises[0], out[0])
+            j = sel[0]  # and no stacking: the kernel reads ref, te, hand, noise in place
+            status[0] = run_loop(j.kind, j.plant_vec, j.ctrl_vec, j.sense_vec, x0s[0],
+                                 kernel_input(j.ref), n_sub, kernel_input(j.te),
+                                 kernel_input(j.hand) if j.hand is not None
+                                 else np.zeros((0, 4)), kernel_input(j.noise), out[0])
         else:
+            refs, ref_idx = shared_rows([j.ref for j in sel])
+            tes, te_idx = shared_rows([j.te for j in sel])
+            hands, hand_idx = stacked_hands(sel, n * n_sub)
+            noises, noise_idx = shared_rows([j.noise for j in sel])
             run_loops(np.array([j.kind for j in sel], dtype=np.int64),
                       np.stack([j.plant_vec for j in sel]), np.stack([j.ctrl_vec for j in sel]),
                       np.stack([j.sense_vec for j in sel]), x0s, refs, ref_idx, n_sub, tes,

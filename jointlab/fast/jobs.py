@@ -116,10 +116,31 @@ def cached(key: tuple, make):
     if hit is None:
         if len(_CACHE) > 512:
             _CACHE.clear()
-        hit = make()
+            _BASES.clear()
+        made = make()
+        hit = made.view()
         hit.flags.writeable = False
         _CACHE[key] = hit
+        if made.flags.c_contiguous and made.flags.writeable:
+            _BASES[id(hit)] = made
     return hit
+
+
+#: the writable array under each cached read-only view (by the view's id; a view is held by
+#: the cache while its entry is here, so its id is not reused)
+_BASES: dict[int, np.ndarray] = {}
+
+
+def kernel_input(a: np.ndarray) -> np.ndarray:
+    """``a`` as a writable C-contiguous array for a kernel that only reads it (numba compiles
+    read-only arrays as another type): a cached array's own memory, no copy; a writable
+    contiguous array itself; anything else copied."""
+    base = _BASES.get(id(a))
+    if base is not None:
+        return base
+    if a.flags.c_contiguous and a.flags.writeable:
+        return a
+    return np.array(a, order="C")
 
 
 def sample_reference(reference, t: np.ndarray) -> np.ndarray:
