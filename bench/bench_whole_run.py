@@ -1,6 +1,7 @@
 """Whole runs against their kernel (issue 26 item 3), side by side in one process.
 
-    python bench/bench_whole_run.py [--repeat N] [--profile] [--dump FILE] [--check FILE]
+    python bench/bench_whole_run.py [--repeat N] [--only PART] [--profile] [--dump FILE]
+                                    [--check FILE]
 
 (1) one 10 s hyd-step loop (the step up; default realistic sensors, and ideal ones as
 ``bench_speed.py`` runs it) on the paper plant:
@@ -10,7 +11,8 @@
 ``arm-tbvc-contact`` (default parameters): ``simulate_fast`` against ``limb_loop.run_limb``
 on the prepared arguments; (3) an ``arm-tbvc-contact`` variant (a ``mass_scale`` and a
 ``kd_max`` as a sweep draws them): its experiment build (``build_cases``) against its run.
-Prints one JSON object (best of --repeat calls, load average before and after).
+Prints one JSON object (the best of 4 x --repeat calls; the limb run's kernel and whole call
+alternate, --repeat each; load average before and after).
 ``--dump FILE`` saves every column of the three logs (npz); ``--check FILE`` compares them
 with a dump of another build with ``np.array_equal`` (bit for bit) and says which differ.
 """
@@ -116,9 +118,10 @@ def arm(repeat: int) -> tuple[dict, object]:
     job = _prep(case)
     n = job.t.size
 
-    # the kernel moves the state in its arguments: a fresh job (and Log rows) each call
+    # the kernel moves the state in its arguments: a fresh job (and Log rows) each call;
+    # kernel and whole call alternate (a ~0.1 s call meets the other jobs' load spells)
     r = max(3, repeat)
-    tk = 1e9
+    tk = tw = 1e9
     import time
     for _ in range(r):
         j = _prep(case)
@@ -127,7 +130,9 @@ def arm(repeat: int) -> tuple[dict, object]:
         t0 = time.perf_counter()
         ll.run_limb(*j.args, out, crow, xdiv)
         tk = min(tk, time.perf_counter() - t0)
-    tw = best(lambda: _whole(case), r)
+        t0 = time.perf_counter()
+        _whole(case)
+        tw = min(tw, time.perf_counter() - t0)
     tp = best(lambda: _prep(case), r)
     return {"periods": n, "kernel_s": tk, "whole_call_s": tw, "prepare_s": tp,
             "kernel_over_whole": tk / tw, "outside_kernel_frac": 1 - tk / tw}, log
@@ -137,7 +142,7 @@ def arm_variant(repeat: int) -> tuple[dict, object]:
     rng = np.random.default_rng(0)
     ov = [{"mass_scale": float(1 + 0.2 * (2 * rng.random() - 1)),
            "kd_max": float(20 * (1 + 0.25 * (2 * rng.random() - 1))),
-           "contact_s": 1.5, "rest_s": 0.5} for _ in range(max(8, repeat * 2))]
+           "contact_s": 1.5, "rest_s": 0.5} for _ in range(20)]  # (20: --check compares the last)
     from jointlab import experiments
 
     experiments.build_cases("arm-tbvc-contact", ov[0])
