@@ -41,6 +41,7 @@ from jointlab.fast.jobs import (
     group_jobs,
     job_log,
     job_meta,
+    kernel_input,
     plant_times,
     sensing_arrays,
     shared_rows,
@@ -265,25 +266,26 @@ def run_jobs(jobs: list[ElectricJob]) -> list[Log | Diverged]:
     results: list[Log | Diverged | None] = [None] * len(jobs)
     for (n, n_sub), idx in group_jobs(jobs).items():
         sel = [jobs[i] for i in idx]
-        m = max(j.terms[0].size for j in sel)
-        steps = n * n_sub
-        tk = np.full((len(sel), m), -1, np.int64)
-        tp = np.zeros((len(sel), m, 3))
-        ta = np.zeros((len(sel), m, steps, 3))
-        for q, j in enumerate(sel):
-            c = j.terms[0].size
-            tk[q, :c], tp[q, :c], ta[q, :c] = j.terms
-        refs, ref_idx = shared_rows([j.ref for j in sel])
-        snoises, snoise_idx = shared_rows([j.sense_noise for j in sel])
         out = np.empty((len(sel), len(OUT_COLS), n))
         status = np.empty(len(sel), np.int64)
         xdiv = np.zeros((len(sel), 2))
         if len(sel) == 1:  # one loop: no thread pool (it only costs when cores are busy)
-            j = sel[0]
-            status[0] = run_loop(j.plant_vec, j.ctrl_vec, j.sense_vec, j.x0, j.c0, refs[0],
-                                 n_sub, j.noise, snoises[0], tk[0], tp[0], ta[0], out[0],
-                                 xdiv[0])
+            j = sel[0]  # and no stacking: the kernel reads its arrays in place
+            tk1, tp1, ta1 = (kernel_input(a) for a in j.terms)
+            status[0] = run_loop(j.plant_vec, j.ctrl_vec, j.sense_vec, j.x0, j.c0,
+                                 kernel_input(j.ref), n_sub, kernel_input(j.noise),
+                                 kernel_input(j.sense_noise), tk1, tp1, ta1, out[0], xdiv[0])
         else:
+            m = max(j.terms[0].size for j in sel)
+            steps = n * n_sub
+            tk = np.full((len(sel), m), -1, np.int64)
+            tp = np.zeros((len(sel), m, 3))
+            ta = np.zeros((len(sel), m, steps, 3))
+            for q, j in enumerate(sel):
+                c = j.terms[0].size
+                tk[q, :c], tp[q, :c], ta[q, :c] = j.terms
+            refs, ref_idx = shared_rows([j.ref for j in sel])
+            snoises, snoise_idx = shared_rows([j.sense_noise for j in sel])
             run_loops(np.stack([j.plant_vec for j in sel]), np.stack([j.ctrl_vec for j in sel]),
                       np.stack([j.sense_vec for j in sel]), np.stack([j.x0 for j in sel]),
                       np.stack([j.c0 for j in sel]), refs, ref_idx, n_sub,
