@@ -116,10 +116,31 @@ def cached(key: tuple, make):
     if hit is None:
         if len(_CACHE) > 512:
             _CACHE.clear()
-        hit = make()
+            _BASES.clear()
+        made = make()
+        hit = made.view()
         hit.flags.writeable = False
         _CACHE[key] = hit
+        if made.flags.c_contiguous and made.flags.writeable:
+            _BASES[id(hit)] = made
     return hit
+
+
+#: the writable array under each cached read-only view (by the view's id; a view is held by
+#: the cache while its entry is here, so its id is not reused)
+_BASES: dict[int, np.ndarray] = {}
+
+
+def kernel_input(a: np.ndarray) -> np.ndarray:
+    """``a`` as a writable C-contiguous array for a kernel that only reads it (numba compiles
+    read-only arrays as another type): a cached array's own memory, no copy; a writable
+    contiguous array itself; anything else copied."""
+    base = _BASES.get(id(a))
+    if base is not None:
+        return base
+    if a.flags.c_contiguous and a.flags.writeable:
+        return a
+    return np.array(a, order="C")
 
 
 def sample_reference(reference, t: np.ndarray) -> np.ndarray:
@@ -148,19 +169,38 @@ def stacked_hands(jobs: list, rows: int) -> tuple[np.ndarray, np.ndarray]:
     return hands, idx
 
 
+def _same_bits(a: np.ndarray, b: np.ndarray) -> bool:
+    """Whether two arrays hold the same bytes (0.0 and -0.0 differ, as they may in a run)."""
+    return a.shape == b.shape and a.dtype == b.dtype and np.array_equal(
+        np.ascontiguousarray(a).view(np.uint8), np.ascontiguousarray(b).view(np.uint8))
+
+
+def _sketch(a: np.ndarray) -> tuple:
+    """A cheap key of an array (shape, dtype and ~64 of its elements' bytes): equal arrays
+    have equal sketches; arrays with equal sketches are compared in full."""
+    flat = a.reshape(-1)
+    step = max(1, flat.size // 64)
+    return a.shape, a.dtype.str, flat[::step].tobytes(), flat[-1:].tobytes()
+
+
 def shared_rows(arrays: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-    """Stack equal arrays once: (unique stack, index of each input)."""
+    """Stack equal arrays once: (unique stack, index of each input). Equal means the same
+    bytes; found by object, then by a sketch of the values and a full comparison (hashing
+    every array's bytes cost a single 10 s loop ~40 % of its kernel time)."""
+    if len(arrays) == 1:
+        return np.stack(arrays), np.zeros(1, dtype=np.int64)
     by_id: dict[int, int] = {}  # the same (cached) array object
-    by_value: dict[bytes, int] = {}
+    by_sketch: dict[tuple, list[int]] = {}
     uniq: list[np.ndarray] = []
     idx = np.empty(len(arrays), dtype=np.int64)
     for i, a in enumerate(arrays):
         j = by_id.get(id(a))
         if j is None:
-            key = np.ascontiguousarray(a).tobytes()
-            j = by_value.get(key)
+            cands = by_sketch.setdefault(_sketch(a), [])
+            j = next((c for c in cands if _same_bits(uniq[c], a)), None)
             if j is None:
-                j = by_value[key] = len(uniq)
+                j = len(uniq)
+                cands.append(j)
                 uniq.append(a)
             by_id[id(a)] = j
         idx[i] = j
