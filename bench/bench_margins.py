@@ -28,7 +28,8 @@ MC = ["mass_scale=0.2", "leakage_scale=0.5", "valve_gain_scale=0.3"]
 
 def per_variant(n: int, repeats: int) -> dict:
     import jointlab.experiments.hydraulic  # noqa: F401
-    from jointlab import experiments, margins
+    from jointlab import experiments
+    from jointlab.design import margins
     from jointlab.experiments.hydraulic_common import build_plant, controller
     from jointlab.sweep import build_variants
 

@@ -90,8 +90,8 @@ def main() -> None:
         "compiled_whole_over_python": py_wall / whole,
         "us_per_period_compiled": kern_wall / (s * 1e3) * 1e6,
     })
-    from jointlab import margins
     from jointlab.batch import run_batch
+    from jointlab.design import margins
 
     rng = np.random.default_rng(0)
     variants = [{"plant": "hydraulic-physical", "k_pos": float(rng.uniform(3000, 12000)),

@@ -18,8 +18,8 @@ from typing import Any
 import pandas as pd
 
 from jointlab import experiments
+from jointlab.design.margins import disabled as no_margins
 from jointlab.errors import JointlabError
-from jointlab.margins import disabled as no_margins
 from jointlab.simulate import Diverged
 
 _LOG = logging.getLogger("jointlab.batch")
@@ -180,7 +180,7 @@ def run_batch(name: str, variants: Sequence[Mapping[str, Any]], *, fast: bool = 
     Columns: ``variant`` (start_index + position), the variant keys, the metrics (SI units in
     their names), ``diverged``, ``error``, ``fast`` (compiled path used), ``claim_<metric>``
     per claim and ``claims_hold``. ``fast=False`` runs every variant through
-    ``run_experiment``. ``margins=False`` leaves out the loop margins (``jointlab.margins``,
+    ``run_experiment``. ``margins=False`` leaves out the loop margins (``jointlab.design.margins``,
     ~10 ms a variant with python-control) for large Monte Carlo runs. Every variant is
     checked before anything runs: a bad key or value raises a JointlabError naming it.
     ``progress(n)`` is called after each chunk of n; ``checked=True`` skips the up-front check

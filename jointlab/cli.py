@@ -53,7 +53,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     sets = parse_sets(args.set)
     if args.gains is not None:  # the file's gains under the --set values
-        from jointlab.tune.gains_file import apply_gains
+        from jointlab.experiments.gains import apply_gains
 
         sets = apply_gains(args.name, sets, args.gains)
     if args.robot:

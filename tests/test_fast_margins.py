@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import jointlab.experiments.hydraulic  # noqa: F401
-from jointlab import experiments, margins
+from jointlab import experiments
 from jointlab.control import (
     FeedForwardTorque,
     GravityCompensation,
@@ -18,6 +18,7 @@ from jointlab.control import (
     TorqueGains,
     TorqueSum,
 )
+from jointlab.design import margins
 from jointlab.experiments.hydraulic_common import build_plant, controller, gravity_model
 from jointlab.models import GravityModel
 
@@ -149,6 +150,6 @@ def test_margins_do_not_import_experiments():
     import subprocess
     import sys
 
-    code = ("import sys, jointlab.margins; "
+    code = ("import sys, jointlab.design.margins; "
             "assert not [m for m in sys.modules if m.startswith('jointlab.experiments')]")
     subprocess.run([sys.executable, "-c", code], check=True)

@@ -4,8 +4,9 @@
 import numpy as np
 import pytest
 
-from jointlab import experiments, margins
+from jointlab import experiments
 from jointlab.batch import run_batch, run_one_by_one
+from jointlab.design import margins
 from jointlab.experiments import simulate_case
 from jointlab.fast import Unsupported, prepare, simulate_fast
 from jointlab.fast import physical as fp

@@ -180,7 +180,7 @@ def _gains_file(tmp_path, gains: dict, name: str = "g.json", **top) -> str:
 def test_a_gains_file_may_not_set_the_step_or_the_start(tmp_path, capsys):
     """``step_rad``, ``start_rad``, ``settle_s`` in a gains file: refused by name (today the
     run stepped 0.75 -> 1.75 rad with no word); the gains tune designs are taken."""
-    from jointlab.tune.gains_file import apply_gains
+    from jointlab.experiments.gains import apply_gains
 
     bad = _gains_file(tmp_path, {"k_pos": 4000.0, "step_rad": 1.0, "start_rad": 0.75,
                                  "settle_s": 5.0})
@@ -200,7 +200,7 @@ def test_a_gains_file_may_not_set_the_step_or_the_start(tmp_path, capsys):
 
 @pytest.mark.parametrize("name", ["hyd-step", "tbvc-velocity"])
 def test_the_keys_a_gains_file_may_set_are_those_tune_designs(name):
-    from jointlab.tune.gains_file import gain_keys
+    from jointlab.experiments.gains import gain_keys
     from jointlab.tune.problem import make_problem
 
     prob = make_problem(name, {}, set())
@@ -208,7 +208,7 @@ def test_the_keys_a_gains_file_may_set_are_those_tune_designs(name):
 
 
 def test_a_gains_file_of_version_true_is_refused(tmp_path):
-    from jointlab.tune.gains_file import read_gains
+    from jointlab.experiments.gains import read_gains
 
     with pytest.raises(JointlabError, match="version"):
         read_gains(_gains_file(tmp_path, {"k_pos": 1.0}, version=True))
@@ -593,7 +593,7 @@ def test_crafted_mcap_metadata_is_one_line(tmp_path, capsys, meta, word):
                                         ('{"v": ' + "9" * 5000 + "}", "digits"),
                                         ])
 def test_hostile_json_is_one_line(tmp_path, text, word):
-    from jointlab.tune.gains_file import read_gains
+    from jointlab.experiments.gains import read_gains
 
     p = tmp_path / "g.json"
     p.write_text(text)
@@ -602,7 +602,7 @@ def test_hostile_json_is_one_line(tmp_path, text, word):
 
 
 def test_a_gain_of_ten_to_the_400_is_refused(tmp_path):
-    from jointlab.tune.gains_file import read_gains
+    from jointlab.experiments.gains import read_gains
 
     p = tmp_path / "g.json"
     p.write_text(json.dumps({"format": "jointlab-gains", "version": 1, "experiment":

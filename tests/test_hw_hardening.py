@@ -420,7 +420,7 @@ def test_the_default_latency_limit_stops_well_before_the_loop_goes_unstable():
     4 ms added, overshoots at 5, rings at 6 and is unstable from 7 ms. The nominal round
     trip over UDP is one period (the loop computes right after the joint sends), so the
     4 ms limit allows 3 ms added: less than half the delay margin, >= 51 degrees left."""
-    from jointlab.margins import case_margins
+    from jointlab.design.margins import case_margins
 
     # the delay-free loop (delay_periods=0): _delayed_step applies the whole delay itself
     m = case_margins(up_case(), delay_periods=0)

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from jointlab import margins
 from jointlab.control import GravityCompensation, HydraulicTorqueServo
+from jointlab.design import margins
 from jointlab.disturbances import Hand, hold_at
 from jointlab.experiments import run_experiment
 from jointlab.models import GravityModel

@@ -18,7 +18,8 @@ import pytest
 from test_margins_numerics import _db, _reference, _resp, _same
 
 import jointlab.experiments.hydraulic  # noqa: F401
-from jointlab import experiments, margins
+from jointlab import experiments
+from jointlab.design import margins
 from jointlab.errors import JointlabError
 from jointlab.experiments import simulate_case
 from jointlab.experiments.hydraulic_common import build_plant, controller

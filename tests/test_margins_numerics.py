@@ -23,7 +23,8 @@ import pytest
 import scipy.optimize as so
 
 import jointlab.experiments.hydraulic  # noqa: F401
-from jointlab import experiments, margins
+from jointlab import experiments
+from jointlab.design import margins
 from jointlab.errors import JointlabError
 from jointlab.experiments.hydraulic_common import build_plant, controller
 

@@ -10,13 +10,14 @@ import math
 import numpy as np
 import pytest
 
-from jointlab import experiments, margins
+from jointlab import experiments
 from jointlab.cli import main
+from jointlab.design import margins
 from jointlab.design.electric import plant_matrices, tbvc_margins
 from jointlab.design.spec import with_default_margins
 from jointlab.errors import JointlabError
+from jointlab.experiments.gains import apply_gains, read_gains
 from jointlab.tune import parse_spec, tune
-from jointlab.tune.gains_file import apply_gains, read_gains
 
 EXAMPLE = ["--spec", "t90_s<=0.08", "--spec", "overshoot<=0.02",
            "--spec", "stiffness_nm_per_rad>=3000"]

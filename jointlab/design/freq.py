@@ -4,7 +4,7 @@ The loop L(e^{j w dt}) (negative feedback: the closed loop is 1 / (1 + L)) is gi
 function of the angular frequency w [rad/s]; it is evaluated on a dense logarithmic grid
 from ``F_MIN_HZ`` to the Nyquist frequency (included); every crossing the grid brackets is
 located between its grid points (linear in log w) and the response evaluated there. Where
-``jointlab.margins`` takes the crossings as roots of polynomials (exact, but a loop whose
+``jointlab.design.margins`` takes the crossings as roots of polynomials (exact, but a loop whose
 pole and zero at z = 1 cancel to the last bit, e.g. a free link's angle, turns its DC phase
 crossing on or off with that bit), the grid starts above DC: what happens below ``F_MIN_HZ``
 is left out, and every number is a continuous function of the loop where its crossing

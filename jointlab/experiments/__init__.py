@@ -146,7 +146,7 @@ class Built:
     def metrics(self, logs: dict[str, Log]) -> dict[str, float]:
         """The experiment's metrics of these logs (by case label), then the loop margins of
         its ``margins_case`` (its plant and controller; none inside ``margins.disabled()``)."""
-        from jointlab import margins
+        from jointlab.design import margins
 
         m = self.experiment.metrics(self.params, logs)
         label = self.experiment.margins_case

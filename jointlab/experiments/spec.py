@@ -75,7 +75,7 @@ class Experiment:
     (``PlantSpec.options``, which declares them): a resolved params dict holds only those the
     chosen plant takes, and setting one the chosen plant does not take is an error.
     ``margins_case``: the label of the case whose own plant and controller give the loop
-    margins (``jointlab.margins.case_margins``), added after the metrics; None: no margins.
+    margins (``jointlab.design.margins.case_margins``), added after the metrics; None: no margins.
     """
 
     name: str

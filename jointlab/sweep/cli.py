@@ -79,7 +79,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     sets = parse_sets(args.set)
     spec = None
     if args.gains is not None:  # the file's gains under the --set values
-        from jointlab.tune.gains_file import apply_gains, read_gains
+        from jointlab.experiments.gains import apply_gains, read_gains
 
         sets = apply_gains(args.name, sets, args.gains)
         rows = read_gains(args.gains).get("spec")

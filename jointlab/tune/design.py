@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 from scipy.optimize import differential_evolution
 
+from jointlab.design.margins import KEYS as MARGIN_KEYS
 from jointlab.design.spec import (
     DEFAULT_DELAY_MARGIN_PERIODS,
     Spec,
@@ -32,7 +33,6 @@ from jointlab.design.spec import (
     with_default_margins,
 )
 from jointlab.errors import JointlabError
-from jointlab.margins import KEYS as MARGIN_KEYS
 from jointlab.sweep import MODEL_KEY, sample_variants
 from jointlab.tune.problem import COMPANION_METRICS, Problem, analytic_start, make_problem
 

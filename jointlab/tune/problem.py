@@ -29,9 +29,10 @@ from typing import Any
 
 import numpy as np
 
-from jointlab import experiments, margins
+from jointlab import experiments
 from jointlab.batch import run_batch
-from jointlab.errors import JointlabError
+from jointlab.design import margins
+from jointlab.experiments.gains import family_of
 from jointlab.experiments.spec import Experiment
 from jointlab.plants.base import HydraulicPlant
 
@@ -148,29 +149,6 @@ def _is_metric(k: str, v: Any) -> bool:
     return (k not in ("variant", "diverged", "error", "fast", "claims_hold")
             and not k.startswith("claim_") and isinstance(v, (int, float))
             and not isinstance(v, bool))
-
-
-def family_of(exp: Experiment) -> str:
-    """"hydraulic" or "electric" from the experiment's keys; others (and the ``ident-*``
-    experiments, whose metrics are model fits, not control performance) cannot be tuned."""
-    fam = _family(exp)
-    if fam is None:
-        tunable = [n for n in experiments.names() if _family(experiments.get(n))]
-        raise JointlabError(f"{exp.name} cannot be tuned (tune designs the gains of the "
-                            f"hydraulic stack or of TBVC's LLTC against control metrics); "
-                            f"tunable experiments: {', '.join(tunable)}")
-    return fam
-
-
-def _family(exp: Experiment) -> str | None:
-    keys = {p.name for p in exp.params}
-    if exp.name.startswith("ident-"):
-        return None
-    if "k_torque" in keys:
-        return "hydraulic"
-    if {"kp", "ki", "kd_max"} <= keys:
-        return "electric"
-    return None
 
 
 def _bounded(exp: Experiment, key: str, default: float, lo: float | None = None,

@@ -63,6 +63,16 @@ import numpy as np
 
 from jointlab.control.base import Controller, NotLinear
 from jointlab.control.torque_servo import HydraulicTorqueServo
+from jointlab.design.polyloop import (
+    bilinear,
+    even_odd,
+    horner,
+    mag2,
+    modulus,
+    padd,
+    pmul,
+    real_roots,
+)
 from jointlab.plants.base import HydraulicPlant, Plant
 from jointlab.signals import Start
 
@@ -101,7 +111,6 @@ NEUTRAL_TOL = 1e-9
 MAX_DELAY_PERIODS = 64
 #: operating angle when a case gives none [rad] (the paper's)
 DEFAULT_THETA_OP = 0.5
-_EPS = np.finfo(float).eps
 _EYE3 = np.eye(3)
 
 
@@ -120,200 +129,6 @@ def enabled() -> bool:
     return _ENABLED.get()
 
 
-# -- the margins of one discrete SISO loop -------------------------------------------------
-# Polynomials are lists of floats, lowest power first. With z = (1 + s)/(1 - s) (so that
-# z = e^{j theta} is s = j nu, nu = tan(theta/2) in [0, inf)) the loop c (zI - A)^-1 b is
-# L = (1 - s) c (sI - Ac)^-1 bt, Ac = (I + A)^-1 (A - I), bt = (I + A)^-1 b: poles near z = 1
-# (slow poles of a fast-sampled joint) become poles near s = 0 with their own scale, so the
-# crossing polynomials in u = nu^2 are well conditioned (in z they cluster at 1).
-def _pmul(a: list, b: list) -> list:
-    out = [0.0] * (len(a) + len(b) - 1)
-    for i, x in enumerate(a):
-        for j, y in enumerate(b):
-            out[i + j] += x * y
-    return out
-
-
-def _padd(a: list, b: list, sign: float = 1.0) -> list:
-    n = max(len(a), len(b))
-    a = a + [0.0] * (n - len(a))
-    b = b + [0.0] * (n - len(b))
-    return [x + sign * y for x, y in zip(a, b, strict=True)]
-
-
-def _even_odd(p: list) -> tuple[list, list]:
-    """P(j nu) = E(u) + j nu O(u), u = nu^2: E, O in u (the even and odd parts at s^2 = -u)."""
-    ev = [c * (-1.0) ** i for i, c in enumerate(p[0::2])]
-    od = [c * (-1.0) ** i for i, c in enumerate(p[1::2])]
-    return ev or [0.0], od or [0.0]
-
-
-def _peval(p: list, x: float) -> tuple[float, float]:
-    """p(x) and p'(x) (Horner)."""
-    f = df = 0.0
-    for c in reversed(p):
-        df = df * x + f
-        f = f * x + c
-    return f, df
-
-
-def _noise(p: list, x: float) -> float:
-    """A bound on the rounding error of p(x) by Horner: 2 n eps sum |p_i| |x|^i."""
-    e = 0.0
-    ax = abs(x)
-    for c in reversed(p):
-        e = e * ax + abs(c)
-    return 2.0 * len(p) * _EPS * e
-
-
-def _root_in(p: list, a: float, b: float, fa: float) -> float:
-    """The root of p in (a, b), p(a) p(b) < 0: Newton's method kept inside the bracket,
-    bisecting (geometrically across decades) where it would leave it."""
-    def split(a: float, b: float) -> float:
-        lo = max(a, 1e-30 * b)
-        return math.sqrt(lo * b) if b > 4.0 * lo else 0.5 * (a + b)
-
-    x = split(a, b)
-    for _ in range(200):
-        f, df = _peval(p, x)
-        if abs(f) <= _noise(p, x):  # p(x) is 0 to its rounding: as close as p tells
-            return x
-        if (f < 0.0) == (fa < 0.0):
-            a, fa = x, f
-        else:
-            b = x
-        xn = x - f / df if df != 0.0 else math.nan
-        if not (a < xn < b):
-            xn = split(a, b)
-        if abs(xn - x) <= 4.0 * _EPS * abs(xn) or b - a <= 4.0 * _EPS * abs(b):
-            return xn
-        x = xn
-    return x
-
-
-def _quadratic_roots(p: list) -> list[float]:
-    """Real roots of p0 + p1 x + p2 x^2 (p2 != 0), ascending (none for a double root)."""
-    c0, c1, c2 = p
-    disc = c1 * c1 - 4.0 * c2 * c0
-    if disc <= 0.0:
-        return []
-    q = -0.5 * (c1 + math.copysign(math.sqrt(disc), c1))
-    return sorted((q / c2, c0 / q)) if q != 0.0 else [0.0]
-
-
-def _low_degree_roots(p: list) -> list[float]:
-    """The real roots u > 0 of p (lowest power first, trimmed, degree <= 2) where it changes
-    sign, ascending, in closed form."""
-    if len(p) < 2:
-        return []
-    if len(p) == 2:
-        r = -p[0] / p[1]
-        return [r] if 0.0 < r < math.inf else []
-    return [r for r in _quadratic_roots(p) if 0.0 < r < math.inf]
-
-
-def _real_roots(p: list) -> list[float]:
-    """The real roots u > 0 of the polynomial p (lowest power first) where it changes sign
-    (a tangency is no crossing), ascending. Degree <= 2 in closed form; higher: the real
-    eigenvalues of the companion matrix, each polished by Newton's method inside a bracket
-    where p changes sign."""
-    while len(p) > 1 and p[-1] == 0.0:
-        p = p[:-1]
-    if len(p) < 4:
-        return _low_degree_roots(p)
-    comp = np.diag(np.ones(len(p) - 2), -1)
-    comp[0, :] = [-c / p[-1] for c in p[-2::-1]]
-    out = []
-    for z in np.linalg.eigvals(comp):
-        x = float(z.real)
-        if abs(z.imag) > 1e-6 * abs(x) or x <= 0.0:
-            continue
-        for w in (1e-9, 1e-6, 1e-3):  # a bracket around the eigenvalue
-            a, b = x * (1 - w), x * (1 + w)
-            fa, fb = _peval(p, a)[0], _peval(p, b)[0]
-            if fa * fb < 0.0:
-                out.append(_root_in(p, a, b, fa))
-                break
-    return sorted(out)
-
-
-def _horner(p: list, x: complex) -> complex:
-    acc = 0j
-    for c in reversed(p):
-        acc = acc * x + c
-    return acc
-
-
-def _bilinear(A: np.ndarray, b: np.ndarray, c: np.ndarray) -> tuple[list, list] | None:
-    """(P, D): the loop c (zI - A)^-1 b as P(s) / D(s) with z = (1 + s)/(1 - s) (lowest
-    power first, real); None where I + A is near singular (a pole near z = -1)."""
-    n = A.shape[0]
-    M1 = np.eye(n) + A
-    lam = np.linalg.eigvals(A)
-    if np.min(np.abs(1.0 + lam)) < 1e-6:
-        return None
-    F = np.linalg.solve(M1, np.column_stack((A - np.eye(n), b)))
-    Ac, bt = F[:, :n], F[:, n]
-    # denominator: prod (s - p_i), p_i = (lam_i - 1)/(lam_i + 1), real coefficients
-    den = [1.0 + 0j]
-    for lm in lam:
-        den = _pmul(den, [-(lm - 1.0) / (lm + 1.0), 1.0])
-    D = [x.real for x in den]
-    den_hi = D[::-1]  # highest power first: d_0 = 1, d_1, ..., d_n
-    # numerator of c (sI - Ac)^-1 bt from the Markov parameters h_k = c Ac^k bt
-    cv = np.ravel(c)
-    v = bt
-    h = []
-    for _ in range(n):
-        h.append(float(cv @ v))
-        v = Ac @ v
-    N = [sum(den_hi[j] * h[k - j] for j in range(k + 1)) for k in range(n)][::-1]
-    return _pmul([1.0, -1.0], N), D  # (1 - s) N(s), D(s)
-
-
-def _mag2(p: list) -> list:
-    """|p(j nu)|^2 as a polynomial in u = nu^2."""
-    pe, po = _even_odd(p)
-    return _padd(_pmul(pe, pe), [0.0] + _pmul(po, po))
-
-
-def _pderiv(p: list) -> list:
-    return [i * c for i, c in enumerate(p)][1:] or [0.0]
-
-
-#: the frequency grid (fractions of the Nyquist frequency) that backs the modulus margin's
-#: stationary points: a dip the root finder might miss is still bounded by it
-_MM_GRID = np.unique(np.concatenate([np.geomspace(1e-7, 1.0, 160), np.linspace(0.0, 1.0, 96)]))
-
-
-def _modulus(P: list, D: list) -> float:
-    """min over w in [0, pi/dt] of |1 + L| = |P + D| / |D| (s = j nu, nu in [0, inf]): the
-    smallest of its values at w = 0, at the Nyquist frequency, at the stationary points of
-    |P + D|^2 / |D|^2 in u (real roots of Q' R - Q R') and on a fixed grid (a backstop)."""
-    Q, R = _mag2(_padd(P, D)), _mag2(D)
-    crit = _real_roots(_padd(_pmul(_pderiv(Q), R), _pmul(Q, _pderiv(R)), -1.0))
-
-    def f(u: float) -> float:
-        r = _peval(R, u)[0]
-        return math.sqrt(max(_peval(Q, u)[0], 0.0) / r) if r > 0.0 else math.inf
-
-    vals = [f(0.0)] + [f(u) for u in crit]
-    # the grid, and the Nyquist frequency (u -> inf: the ratio of the leading terms)
-    nu = np.tan(0.5 * math.pi * _MM_GRID[_MM_GRID < 1.0])
-    s = 1j * nu
-    Pv = np.polynomial.polynomial.polyval(s, P)
-    Dv = np.polynomial.polynomial.polyval(s, D)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        g = np.abs(1.0 + Pv / Dv)
-    vals.append(float(np.min(g[np.isfinite(g)], initial=math.inf)))
-    qn, rn = Q[-1], R[-1]
-    if len(Q) == len(R) and rn != 0.0:
-        vals.append(math.sqrt(max(qn, 0.0) / rn))
-    elif len(Q) < len(R):
-        vals.append(1.0)  # L -> 0 at the Nyquist frequency
-    return float(min(vals))
-
-
 def _exact_all(A: np.ndarray, b: np.ndarray, c: np.ndarray, dt: float
                ) -> tuple[float, float, float, float, float] | None:
     """(gain margin [-], phase margin [deg], gain crossover [rad/s], delay margin [s], modulus
@@ -324,19 +139,19 @@ def _exact_all(A: np.ndarray, b: np.ndarray, c: np.ndarray, dt: float
     w_i of (PM_i mod 360 deg) / w_i, the first added delay that puts a closed-loop pole on
     the unit circle (inf: no crossover; the caller sets 0 for a loop unstable when closed).
     None where I + A is near singular (a pole near z = -1)."""
-    pd = _bilinear(A, b, c)
+    pd = bilinear(A, b, c)
     if pd is None:
         return None
     P, D = pd
-    Pe, Po = _even_odd(P)
-    De, Do = _even_odd(D)
+    Pe, Po = even_odd(P)
+    De, Do = even_odd(D)
     # gain crossovers |P| = |D|; phase crossings Im(P conj D) = nu (Po De - Pe Do) = 0
-    u_c = _real_roots(_padd(_mag2(P), _mag2(D), -1.0))
-    u_180 = _real_roots(_padd(_pmul(Po, De), _pmul(Pe, Do), -1.0))
+    u_c = real_roots(padd(mag2(P), mag2(D), -1.0))
+    u_180 = real_roots(padd(pmul(Po, De), pmul(Pe, Do), -1.0))
 
     def resp(u: float) -> complex:
         s = 1j * math.sqrt(u)
-        return _horner(P, s) / _horner(D, s)
+        return horner(P, s) / horner(D, s)
 
     gms: list[float] = []
     if D[0] != 0.0 and P[0] / D[0] < 0.0:  # the real axis at w = 0
@@ -359,7 +174,7 @@ def _exact_all(A: np.ndarray, b: np.ndarray, c: np.ndarray, dt: float
         if abs(x) < abs(pm):
             pm, wgc = x, w
         dm = min(dm, math.radians(x % 360.0) / w)
-    return gm, pm, wgc, dm, _modulus(P, D)
+    return gm, pm, wgc, dm, modulus(P, D)
 
 
 def _exact_margins(A: np.ndarray, b: np.ndarray, c: np.ndarray, dt: float
