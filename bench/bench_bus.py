@@ -19,7 +19,7 @@ import numpy as np
 
 from jointlab import experiments
 from jointlab.hw import canopen_driver, mit_can
-from jointlab.hw.bus_sim import SimCia402Drive
+from jointlab.hw.sim_cia402 import SimCia402Drive
 
 _n = itertools.count()
 

@@ -20,17 +20,17 @@ from jointlab import experiments  # noqa: E402
 from jointlab.errors import JointlabError  # noqa: E402
 from jointlab.experiments import simulate_case  # noqa: E402
 from jointlab.hw import cia402  # noqa: E402
-from jointlab.hw.bus_sim import (  # noqa: E402
-    EMCY_HEARTBEAT,
-    EMCY_SYNC_LOST,
-    SimCia402Drive,
-    lockstep_pair,
-    run_lockstep,
-    sim_units,
-)
+from jointlab.hw.bus_sim import run_lockstep  # noqa: E402
+from jointlab.hw.can_sim import lockstep_pair  # noqa: E402
 from jointlab.hw.canopen_driver import Cia402Driver, driver_for, parse_bus_url  # noqa: E402
 from jointlab.hw.cia402 import OD, Controlword, DriveStateMachine, State, Units  # noqa: E402
 from jointlab.hw.safety import SafetyLimits, SafetyMonitor  # noqa: E402
+from jointlab.hw.sim_cia402 import (  # noqa: E402
+    EMCY_HEARTBEAT,
+    EMCY_SYNC_LOST,
+    SimCia402Drive,
+    sim_units,
+)
 from jointlab.signals import Reference  # noqa: E402
 
 _n = itertools.count()

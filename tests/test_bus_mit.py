@@ -18,20 +18,16 @@ from jointlab import experiments  # noqa: E402
 from jointlab.errors import JointlabError  # noqa: E402
 from jointlab.experiments import simulate_case  # noqa: E402
 from jointlab.hw import mit_can  # noqa: E402
-from jointlab.hw.bus_sim import (
-    LockstepCanBus,
-    SimMitActuator,
-    run_lockstep,
-    sim_mit_ranges,  # noqa: E402
-)
+from jointlab.hw.bus_sim import run_lockstep  # noqa: E402
+from jointlab.hw.can_sim import LockstepCanBus  # noqa: E402
 from jointlab.hw.cia402 import Units  # noqa: E402
-from jointlab.hw.mit_can import (  # noqa: E402
+from jointlab.hw.mit_can import LockstepBus, MitDriver  # noqa: E402
+from jointlab.hw.mit_frames import (  # noqa: E402
     EXIT,
     ZERO,
-    LockstepBus,
-    MitDriver,
     MitRanges,
     from_code,
+    message,
     pack_command,
     pack_reply,
     to_code,
@@ -39,6 +35,7 @@ from jointlab.hw.mit_can import (  # noqa: E402
     unpack_reply,
 )
 from jointlab.hw.safety import SafetyLimits, SafetyMonitor  # noqa: E402
+from jointlab.hw.sim_mit import SimMitActuator, sim_mit_ranges  # noqa: E402
 from jointlab.signals import Reference  # noqa: E402
 
 _n = itertools.count()
@@ -145,10 +142,10 @@ def test_zero_is_refused_while_in_motor_mode():
     drv, sim = pair(case)
     try:
         drv.start()
-        drv.bus.send(mit_can._message(5, ZERO))
+        drv.bus.send(message(5, ZERO))
         assert sim.counters["ignored"] == 1 and sim._offset == 0.0
-        drv.bus.send(mit_can._message(5, EXIT))
-        drv.bus.send(mit_can._message(5, ZERO))
+        drv.bus.send(message(5, EXIT))
+        drv.bus.send(message(5, ZERO))
         assert sim._offset == sim.clock.meas.theta
     finally:
         drv.close()
@@ -161,12 +158,12 @@ def test_malformed_and_foreign_frames_are_dropped_and_counted():
         drv.start()
         drv.read()
         other = sim.bus
-        other.send(mit_can._message(0, b"\x05\x00\x00"))                 # 3 bytes
-        other.send(mit_can._message(0, pack_reply(drv.ranges, 9, 0, 0, 0)))  # node 9
+        other.send(message(0, b"\x05\x00\x00"))                 # 3 bytes
+        other.send(message(0, pack_reply(drv.ranges, 9, 0, 0, 0)))  # node 9
         drv.write(0.0)
         assert drv.read() is not None
         assert drv.counters["malformed"] == 1 and drv.counters["other_node"] == 1
-        drv.bus.send(mit_can._message(5, b"\x00" * 7))  # a 7-byte command
+        drv.bus.send(message(5, b"\x00" * 7))  # a 7-byte command
         assert sim.counters["malformed"] == 1
     finally:
         drv.stop()

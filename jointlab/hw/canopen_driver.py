@@ -208,7 +208,7 @@ class Cia402Driver(BusDriver):
                  fault_reset: bool = False, heartbeat_ms: int = 50,
                  sync_wait_s: float | None = None, sdo_timeout_s: float = 0.5,
                  own_network: bool = False) -> None:
-        from jointlab.hw.bus_sim import default_eds
+        from jointlab.hw.sim_cia402 import default_eds
 
         self.network = network
         self.node_id = int(node_id)
@@ -515,7 +515,7 @@ class Cia402Driver(BusDriver):
     def sim_log_columns(self, log) -> dict:
         """sim=1: the simulated drive's disturbance torque per row (``tau_ext``, as
         ``simulate`` logs it: the experiments' metrics of a disturbance read it)."""
-        from jointlab.hw.bus_sim import tau_ext_column
+        from jointlab.hw.can_sim import tau_ext_column
 
         if self.sim is None:
             return {}
@@ -552,7 +552,8 @@ def driver_for(url: str, case) -> Cia402Driver:
     """``--robot canopen://...`` for one experiment case: on ``sim=1`` a simulated drive
     with the case's plant, start state and disturbance on a fresh in-process bus, in
     lockstep with this driver (closed with it); else the drive on the named bus."""
-    from jointlab.hw.bus_sim import SimCia402Drive, lockstep_pair
+    from jointlab.hw.can_sim import lockstep_pair
+    from jointlab.hw.sim_cia402 import SimCia402Drive
 
     need_can_libraries()
     b = parse_bus_url(url)
