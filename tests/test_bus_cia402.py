@@ -21,8 +21,9 @@ from jointlab.errors import JointlabError  # noqa: E402
 from jointlab.experiments import simulate_case  # noqa: E402
 from jointlab.hw import cia402  # noqa: E402
 from jointlab.hw.bus_sim import run_lockstep  # noqa: E402
+from jointlab.hw.can_bus import parse_bus_url  # noqa: E402
 from jointlab.hw.can_sim import lockstep_pair  # noqa: E402
-from jointlab.hw.canopen_driver import Cia402Driver, driver_for, parse_bus_url  # noqa: E402
+from jointlab.hw.canopen_driver import Cia402Driver, driver_for  # noqa: E402
 from jointlab.hw.cia402 import OD, Controlword, DriveStateMachine, State, Units  # noqa: E402
 from jointlab.hw.safety import SafetyLimits, SafetyMonitor  # noqa: E402
 from jointlab.hw.sim_cia402 import (  # noqa: E402

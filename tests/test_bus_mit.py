@@ -204,7 +204,7 @@ def test_the_actuator_times_out_without_commands():
 
 
 def test_url():
-    from jointlab.hw.canopen_driver import parse_bus_url
+    from jointlab.hw.can_bus import parse_bus_url
 
     b = parse_bus_url("mit://socketcan/can0?node=1&t_max=12&v_max=45", "mit",
                       extra=("master", "t_max", "v_max"))

@@ -121,7 +121,7 @@ def serve_bus(url: str, plant_name: str, duration_s: float | None = None,
     import sys
 
     from jointlab.errors import JointlabError
-    from jointlab.hw.canopen_driver import need_can_libraries, open_network, parse_bus_url
+    from jointlab.hw.can_bus import need_can_libraries, open_network, parse_bus_url
 
     need_can_libraries()
     import can

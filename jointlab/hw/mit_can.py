@@ -213,13 +213,13 @@ _channels = iter(range(1, 1 << 30))
 def driver_for(url: str, case) -> MitDriver:
     """``--robot mit://...`` for one case: on ``sim=1`` a simulated actuator with the case's
     plant, start state and disturbance on a fresh in-process bus, in lockstep."""
-    from jointlab.hw.canopen_driver import need_can_libraries
+    from jointlab.hw.can_bus import need_can_libraries
 
     need_can_libraries()
     import can
 
+    from jointlab.hw.can_bus import parse_bus_url
     from jointlab.hw.can_sim import LockstepCanBus
-    from jointlab.hw.canopen_driver import parse_bus_url
     from jointlab.hw.sim_mit import SimMitActuator, sim_mit_ranges
 
     b = parse_bus_url(url, "mit", extra=("master", *_RANGE_KEYS))
