@@ -45,6 +45,7 @@ MODULES = (
     "jointlab.experiments.ident",
     "jointlab.experiments.ident_electric",
     "jointlab.experiments.limbs",
+    "jointlab.experiments.limbs_leg",
     "jointlab.experiments.limbs_arm",
 )
 

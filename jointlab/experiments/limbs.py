@@ -12,13 +12,11 @@ from __future__ import annotations
 import functools
 import math
 import weakref
-from dataclasses import dataclass, field
 
 import numpy as np
 
 from jointlab.contact import ISO_HAND_FORCE_LIMIT_N
 from jointlab.control.base import FeedForwardTorque, TorqueLaw, TorqueSum
-from jointlab.control.impedance import PositionVelocity
 from jointlab.control.tbvc import TBVC, ActiveDamping
 from jointlab.convergence import SUBSTEP_OPTION
 from jointlab.errors import JointlabError
@@ -36,27 +34,23 @@ from jointlab.limbs.actuators import ElectricActuator, limb_sensing
 from jointlab.limbs.chain import MASS_SCALE_RANGE, PAYLOAD_RANGE
 from jointlab.limbs.control import (
     ChainGravity,
-    CoriolisFeedForward,
-    InertiaFeedForward,
     LimbController,
     joint_stack,
-    servo_dc_gain,
 )
 from jointlab.limbs.lltc_design import elbow_scaled
 from jointlab.limbs.loop import (
     GraspingHand,
     JointReferences,
-    PointForce,
     joint_array,
     joint_columns,
 )
 from jointlab.limbs.plots import limb_plot
 from jointlab.limbs.robots import Robot, load_robot
-from jointlab.limbs.terms import ChainTerm, JointTerm
+from jointlab.limbs.terms import JointTerm
 from jointlab.log import Log
 from jointlab.sensing import SENSING_OPTION
 from jointlab.signals import StartState
-from jointlab.trajectories import Hold, Quintic
+from jointlab.trajectories import Hold
 
 DT = 1e-3
 
@@ -121,12 +115,12 @@ DEFAULTS: dict[str, dict] = {
 }
 
 
-def _setting(robot: Robot, key: str, default):
+def robot_setting(robot: Robot, key: str, default):
     """A shipped robot's experiment setting (``DEFAULTS``), else ``default``."""
     return DEFAULTS.get(robot.name, {}).get(key, default)
 
 
-def _point(robot: Robot, plant, frame: str) -> tuple[str, np.ndarray]:
+def frame_point(robot: Robot, plant, frame: str) -> tuple[str, np.ndarray]:
     """The record's frame ``frame`` (its link, offset [m]), else the last link's centre of
     mass."""
     f = robot.frame(frame)
@@ -137,7 +131,7 @@ def _point(robot: Robot, plant, frame: str) -> tuple[str, np.ndarray]:
 
 
 def start_angles(robot: Robot, p: dict, key: str = "start_rad") -> np.ndarray:
-    q = p.get(key) or _setting(robot, key, None)
+    q = p.get(key) or robot_setting(robot, key, None)
     q = np.zeros(len(robot.joints)) if q is None else np.asarray(q, float)
     if q.shape != (len(robot.joints),):
         raise JointlabError(f"{key}: {q.size} angles for the {len(robot.joints)} joints of "
@@ -271,7 +265,7 @@ register(Experiment(
 
 # -- arm-tbvc-contact ----------------------------------------------------------------------------
 def _contact_site(robot: Robot, plant) -> tuple[str, np.ndarray]:
-    return _point(robot, plant, "forearm_contact")
+    return frame_point(robot, plant, "forearm_contact")
 
 
 def tbvc_params() -> tuple[Param, ...]:
@@ -298,7 +292,7 @@ def tbvc_parts(p: dict) -> dict:
     model = robot.model()
     link, off = _contact_site(robot, plant)
     moving = plant.upstream(link)
-    names = p["moving"] or _setting(robot, "moving", ())
+    names = p["moving"] or robot_setting(robot, "moving", ())
     if names:
         unknown = [n for n in names.split(",") if n not in robot.joints]
         if unknown:
@@ -431,194 +425,3 @@ register(Experiment(
     description="The joints that move the contact link run at omega_des with tau_des, the "
                 "others at 0; the hand grasps the forearm where the nominal motion puts it "
                 "at contact_s (force and moment, ISO hand stiffness)."))
-
-
-# -- leg-stiffness ---------------------------------------------------------------------------------
-def _foot(robot: Robot, plant) -> tuple[str, np.ndarray]:
-    return _point(robot, plant, "foot")
-
-
-def _gains(robot: Robot, p: dict, key: str) -> np.ndarray:
-    """Per-joint gains: one value for all joints, one per joint, or (empty) the record's."""
-    v = p[key] or _setting(robot, key, None)
-    if v is None:
-        raise JointlabError(f"{key}: {robot.name}'s record gives no default; set one value or "
-                            f"one per joint ({', '.join(robot.joints)})")
-    v = np.broadcast_to(np.asarray(v, float), (len(robot.joints),)) if np.size(v) == 1 else \
-        np.asarray(v, float)
-    if v.shape != (len(robot.joints),):
-        raise JointlabError(f"{key}: {v.size} values for the {len(robot.joints)} joints of "
-                            f"{robot.name} ({', '.join(robot.joints)}); give one or one each")
-    return v
-
-
-@dataclass
-class ServoCompensated(ChainTerm):
-    """A chain term divided by each joint's torque-servo DC gain (``servo_dc_gain``: the
-    controller's model of its own servo, e.g. the paper's P servo against leakage, 0.92), so
-    that the joint delivers the term's torque in steady state [N m]."""
-
-    term: ChainTerm
-    dc_gain: np.ndarray
-    value: np.ndarray = field(default_factory=lambda: np.zeros(0))
-
-    def update(self, meas, ref) -> None:
-        self.term.update(meas, ref)
-        self.value = self.term.value / self.dc_gain
-
-
-#: leg-quintic's feed-forward choices besides the PD: the chain's M(q) q_ddot_ref (+ C q_dot)
-#: with g(q), or the full inverse dynamics with the servo's DC gain compensated
-FEEDFORWARDS = ("inertia", "inertia+coriolis", "inverse-dynamics")
-
-
-def _pd_stack(robot: Robot, p: dict, feedforward: str = "") -> LimbController:
-    """PositionVelocity + chain gravity [+ M(q) q_ddot_ref [+ C q_dot_ref]] per joint, in
-    the joint's torque loop; ``inverse-dynamics``: M q_ddot_ref + C q_dot_ref + g, each over
-    the joint servo's DC gain."""
-    model = robot.model()
-    terms: list = [ChainGravity(model)]
-    kp, kv = _gains(robot, p, "k_pos"), _gains(robot, p, "k_vel")
-    if "inertia" in feedforward or feedforward == "inverse-dynamics":
-        terms.append(InertiaFeedForward(model))
-    if "coriolis" in feedforward or feedforward == "inverse-dynamics":
-        terms.append(CoriolisFeedForward(model))
-    if feedforward == "inverse-dynamics":
-        dc = np.array([servo_dc_gain(a) for a in robot.actuators])
-        terms = [ServoCompensated(t, dc) for t in terms]
-    stacks = []
-    for j, a in enumerate(robot.actuators):
-        laws: list[TorqueLaw] = [PositionVelocity(float(kp[j]), float(kv[j]))]
-        laws += [JointTerm(t, j) for t in terms]
-        stacks.append(joint_stack(a, TorqueSum(tuple(laws)), DT))
-    return LimbController(tuple(stacks), tuple(terms))
-
-
-def _pd_params() -> tuple[Param, ...]:
-    return (Param("k_pos", (), "joint position gains K_pos, one or one per joint (empty: the "
-                  "record's) [N m/rad]", 0.0, 1e6, kind="floats"),
-            Param("k_vel", (), "joint velocity gains K_vel, one or one per joint (empty: the "
-                  "record's) [N m s/rad]", 0.0, 1e5, kind="floats"))
-
-
-def _stiff_build(p: dict) -> list[Case]:
-    robot = robot_of(p)
-    q0 = start_angles(robot, p)
-    ref = JointReferences(tuple(Hold(float(q)) for q in q0))
-    cases = []
-    for axis, f in (("x", (p["force_n"], 0.0, 0.0)), ("z", (0.0, 0.0, p["force_n"]))):
-        plant = plant_of(p, robot)
-        link, off = _foot(robot, plant)
-        x0 = StartState(q0, np.zeros_like(q0), None)  # type: ignore[arg-type]
-        cases.append(Case(f"force_{axis}", plant, _pd_stack(robot, p), ref, p["duration_s"],
-                          PointForce(link, tuple(off), f, t_on_s=p["force_on_s"]), x0,
-                          seed=0))
-    return cases
-
-
-def _stiff_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
-    robot = robot_of(p)
-    C = np.zeros((2, 2))
-    for col, axis in enumerate(("x", "z")):
-        lg = logs[f"force_{axis}"]
-        t = lg["t"]
-        before = (t >= p["force_on_s"] - 0.2) & (t < p["force_on_s"])
-        after = t >= t[-1] - 0.2
-        pts = np.array([lg["contact_x_m"], lg["contact_z_m"]])
-        C[:, col] = (pts[:, after].mean(axis=1) - pts[:, before].mean(axis=1)) / p["force_n"]
-    K_meas = np.linalg.inv(C)
-    lg = logs["force_x"]
-    q = joint_array(lg, robot.joints, "theta_rad")[:, lg["t"] < p["force_on_s"]].mean(axis=1)
-    plant = true_plant(p, robot)
-    link, off = _foot(robot, plant)
-    Jf = robot.model().jacobian(link, off, q)[[0, 2]]
-    k_joint = _gains(robot, p, "k_pos") * np.array([servo_dc_gain(a) for a in robot.actuators])
-    K_pred = np.linalg.inv(Jf @ np.diag(1.0 / k_joint) @ Jf.T)
-    out = {"stiffness_error_rel": float(np.linalg.norm(K_meas - K_pred)
-                                        / np.linalg.norm(K_pred))}
-    for name, K in (("measured", K_meas), ("predicted", K_pred)):
-        for (i, a), (k, b) in ((x, y) for x in enumerate("xz") for y in enumerate("xz")):
-            out[f"stiffness_{a}{b}_{name}_n_per_m"] = float(K[i, k])
-    out.update(per_joint(robot, "joint_stiffness", "nm_per_rad", k_joint))
-    return out
-
-
-register(Experiment(
-    "leg-stiffness", "A force at the foot: Cartesian stiffness against J^-T K J^-1", "000",
-    "Sec. IV (multi-joint outlook)",
-    (*common_params("sarcos-leg"),
-     *_pd_params(),
-     Param("force_n", 20.0, "force at the foot, along x then z [N]", 1.0, 2000.0),
-     Param("force_on_s", 0.5, "when the force comes on [s]", 0.3, 10.0),
-     Param("duration_s", 2.0, "each run [s]", 1.0, 30.0),
-     Param("start_rad", (), "start angles [rad] (empty: the record's)", -math.pi, math.pi,
-           kind="floats")),
-    _stiff_build, _stiff_metrics, limb_plot(robot_of),
-    (Claim("stiffness_error_rel", "the foot's stiffness is the joints' stiffness through the "
-           "Jacobian, (J K^-1 J^T)^-1 (within 10 %)", None, hi=0.1),),
-    description="Joint stiffness K = K_pos times the torque servo's DC gain (the paper's P "
-                "servo against leakage gives 0.92 of the asked torque). Plane x-z."))
-
-
-# -- leg-quintic -----------------------------------------------------------------------------------
-def _quintic_build(p: dict) -> list[Case]:
-    robot = robot_of(p)
-    q0 = start_angles(robot, p)
-    q1 = start_angles(robot, p, "to_rad")
-    ref = JointReferences(tuple(Quintic(float(a), float(b), p["move_s"], 0.3)
-                                for a, b in zip(q0, q1, strict=True)))
-    x0 = StartState(q0, np.zeros_like(q0), None)  # type: ignore[arg-type]
-    dur = 0.3 + p["move_s"] + 0.5
-    cases = [Case("limb", plant_of(p, robot), _pd_stack(robot, p, p["feedforward"]), ref, dur,
-                  None, x0, seed=0)]
-    if p["compare_single"]:  # the paper's single hip (hyd-quintic's stack) on the hip's move
-        # (the limb's sensing: like is compared with like)
-        from dataclasses import replace
-
-        from jointlab.experiments import build_cases
-
-        single = build_cases("hyd-quintic", {"k_pos": _gains(robot, p, "k_pos")[0],
-                                             "k_vel": _gains(robot, p, "k_vel")[0],
-                                             "from_rad": q0[0], "to_rad": q1[0],
-                                             "move_s": p["move_s"],
-                                             "sensing": p["sensing"]}).cases[0]
-        cases.append(replace(single, label="single_hip", reference=single.reference.a,
-                             duration=dur))
-    return cases
-
-
-def _quintic_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
-    robot = robot_of(p)
-    lg = logs["limb"]
-    err = np.abs(joint_array(lg, robot.joints, "theta_ref_rad")
-                 - joint_array(lg, robot.joints, "theta_rad")).max(axis=1)
-    out = {"max_tracking_error_rad": float(err.max())}
-    out.update(per_joint(robot, "max_tracking_error", "rad", err))
-    if "single_hip" in logs:
-        s = logs["single_hip"]
-        single = float(np.abs(s["theta_ref"] - s["theta"]).max())
-        out["single_joint_max_tracking_error_rad"] = single
-        out["hip_to_single_error_ratio"] = float(err[0] / single)
-    return out
-
-
-register(Experiment(
-    "leg-quintic", "Hip and knee follow quintic trajectories with g(q) and M(q) q_ddot", "000",
-    "Fig. 19 (chain form)",
-    (*common_params("sarcos-leg"),
-     *_pd_params(),
-     Param("move_s", 1.0, "duration of the move [s]", 0.1, 30.0),
-     Param("start_rad", (), "start angles [rad] (empty: the record's)", -math.pi, math.pi,
-           kind="floats"),
-     Param("to_rad", (), "end angles [rad] (empty: the record's)", -math.pi, math.pi,
-           kind="floats"),
-     Param("feedforward", "inverse-dynamics", "chain feed-forward: g(q) + M(q) q_ddot_ref "
-           "(inertia), + C(q, q_dot_ref) q_dot_ref (inertia+coriolis), or all three over the "
-           "servo's DC gain (inverse-dynamics)", kind="str", choices=FEEDFORWARDS),
-     Param("compare_single", True, "also run the single-joint hip on the hip's move",
-           kind="bool")),
-    _quintic_build, _quintic_metrics, limb_plot(robot_of, ("limb",)),
-    (Claim("hip_to_single_error_ratio", "with the chain's g(q) and M(q) q_ddot the hip tracks "
-           "as the single joint with I * acc does (within 1.5 x its error)", None, hi=1.5),),
-    description="Case limb: every joint's quintic; single_hip: the paper's single joint on the "
-                "hip's move with the same gains and its own I * acc."))
