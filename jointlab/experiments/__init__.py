@@ -40,6 +40,7 @@ EXPERIMENTS: dict[str, Experiment] = {}
 #: modules that define experiments (each calls ``register``); missing ones are skipped.
 MODULES = (
     "jointlab.experiments.hydraulic",
+    "jointlab.experiments.hydraulic_position",
     "jointlab.experiments.hydraulic_bode",
     "jointlab.experiments.tbvc",
     "jointlab.experiments.ident",

@@ -10,6 +10,7 @@ import numpy as np
 from jointlab.disturbances import Hand, TorqueSteps, hold_at, sine_path
 from jointlab.experiments import register
 from jointlab.experiments.hydraulic_common import (
+    FREE_ROWS,
     build_plant,
     controller,
     gravity_model,
@@ -17,6 +18,7 @@ from jointlab.experiments.hydraulic_common import (
     hydraulic_params,
     hydraulic_plant,
     sensing_of,
+    timeseries_plot,
 )
 from jointlab.experiments.metrics import (
     STILLNESS_WINDOW_S,
@@ -26,8 +28,6 @@ from jointlab.experiments.metrics import (
     noise_max_floor,
     rms,
     slope,
-    step_floors,
-    step_metrics,
     stillness_metrics,
 )
 from jointlab.experiments.spec import Case, Claim, Experiment, Param
@@ -37,29 +37,12 @@ from jointlab.figures import (
     draw_bounds,
     draw_claim,
     envelope,
-    plot_timeseries,
     save_figure,
 )
 from jointlab.log import Log
 from jointlab.plants.hydraulic_paper import PAPER_K_OD_OPTIMUM, PAPER_STOP_RAD
 from jointlab.signals import JointState, StartState
-from jointlab.trajectories import Hold, Quintic, Steps
-
-ROWS = [["theta", "theta_ref"], ["theta_dot"], ["tau", "tau_des"], ["u"]]
-FREE_ROWS = [["theta"], ["theta_dot"], ["tau", "tau_des"], ["u"]]
-
-
-def _plot(rows=ROWS, t_max: float | None = None, marks=None):
-    """A time-series plot; ``marks(p, logs, m, claim)`` gives the callable that draws the
-    claims on the panels (``plot_timeseries``'s ``marks``), ``claim(metric)`` the
-    experiment's claim on a metric."""
-    def plot(p: dict, logs: dict[str, Log], m: dict, out: Path, name: str) -> list[Path]:
-        from jointlab.experiments import get
-
-        draw = None if marks is None else marks(p, logs, m, get(name).claim)
-        return [plot_timeseries(logs, rows, out / f"{name}.png",
-                                f"{name} ({p['plant']})", t_max=t_max, marks=draw)]
-    return plot
+from jointlab.trajectories import Hold
 
 
 def _rms_marks(p, logs, m, claim):
@@ -106,7 +89,7 @@ def _backdrive(name: str, fig: str, amp: float, freq: float, claim: Claim) -> Ex
             Param("cycles", 2.0, "cycles measured [-]", 0.5, 20.0),
             Param("hand_stiffness_nm_per_rad", 3000.0, "hand grip stiffness [N m/rad]", 10.0,
                   1e6))),
-        _backdrive_build, _backdrive_metrics, _plot(FREE_ROWS + [["tau_ext"]],
+        _backdrive_build, _backdrive_metrics, timeseries_plot(FREE_ROWS + [["tau_ext"]],
                                                     marks=_rms_marks), (claim,),
         description="A hand (spring-damper on a sine path) moves the limb; the servo tries "
                     "to keep the joint torque at zero. rms_torque_nm measures how well.")
@@ -296,13 +279,13 @@ _DROP_KEYS = (Param("release_rad", -0.45, "release angle [rad]", -0.46, 1.7),
 register(hydraulic_experiment(
     "hyd-drop", "Limb dropped from -0.45 rad, torque servo at tau_des = 0", "000", "Fig. 9",
     hydraulic_params(gravity=None, extra=_DROP_KEYS), _drop_build,
-    _drop_metrics, _plot(FREE_ROWS, t_max=4.0, marks=_swing_marks),
+    _drop_metrics, timeseries_plot(FREE_ROWS, t_max=4.0, marks=_swing_marks),
     (Claim("swing_time_s", "the limb does not swing freely and quickly damps out (we read: "
            "within 3 s)", None, hi=3.0),)))
 register(hydraulic_experiment(
     "hyd-drop-ff", "Drop with oil-damping feed-forward K_od = 1700", "000", "Figs. 10-12",
     hydraulic_params(k_od=1700.0, gravity=None, extra=_DROP_KEYS),
-    _drop_build, _drop_metrics, _plot(FREE_ROWS, marks=_peak_marks),
+    _drop_build, _drop_metrics, timeseries_plot(FREE_ROWS, marks=_peak_marks),
     (Claim("k_od_cancel", "computed optimum K_od = 1760 (within 2 %)", PAPER_K_OD_OPTIMUM,
            0.98 * PAPER_K_OD_OPTIMUM, 1.02 * PAPER_K_OD_OPTIMUM),
      Claim("peak_torque_ratio", "torque is lower than without K_od (at most a fifth)", None,
@@ -380,9 +363,9 @@ register(hydraulic_experiment(
         Param("push_s", 0.2, "push duration [s]", 0.001, 5.0),
         Param("push_at_s", 0.5, "push start [s]", 0.0, 10.0),
         Param("duration_s", 6.0, "duration [s]", 1.0, 60.0))),
-    _push_build, _push_metrics, _plot(_PUSH_ROWS, marks=lambda p, logs, m, claim: lambda ax:
-                                      draw_claim(ax["theta_dot"],
-                                                 claim("final_velocity_rad_s"))),
+    _push_build, _push_metrics,
+    timeseries_plot(_PUSH_ROWS, marks=lambda p, logs, m, claim: lambda ax:
+                    draw_claim(ax["theta_dot"], claim("final_velocity_rad_s"))),
     (Claim("final_velocity_rad_s", "after the push the velocity damps out (K_od below the "
            "optimum): we read final |theta_dot| < 10 % of the peak", None, -0.1, 0.1),),
     description="The claim's bound is 10 % of the default push's ~0.9 rad/s peak."))
@@ -394,194 +377,11 @@ register(hydraulic_experiment(
         Param("push_s", 0.25, "push duration [s]", 0.001, 5.0),
         Param("push_at_s", 0.3, "push start [s]", 0.0, 10.0),
         Param("duration_s", 3.0, "duration [s]", 1.0, 60.0))),
-    _push_build, _stop_metrics, _plot(_PUSH_ROWS, marks=_stop_marks),
+    _push_build, _stop_metrics, timeseries_plot(_PUSH_ROWS, marks=_stop_marks),
     (Claim("min_theta_rad", "the limb hits the metal stop at -0.464 rad (we allow 10 mrad "
            "past it)", PAPER_STOP_RAD, PAPER_STOP_RAD - 0.010, PAPER_STOP_RAD + 0.002),
      Claim("comes_back_rad", "and bounces back cleanly (we read: > 20 mrad off the stop)",
            None, lo=0.02))))
 
-
-# -- stiffness (Fig. 17) ------------------------------------------------------------------
-def _stiff_build(p: dict) -> list[Case]:
-    levels = p["torques_nm"]
-    times = tuple(p["segment_s"] * (i + 1) for i in range(len(levels)))
-    dist = TorqueSteps(times, levels)
-    return [Case("stiffness", build_plant(p), controller(p, position=True),
-                 Hold(p["hold_rad"]), p["segment_s"] * (len(levels) + 1), dist,
-                 StartState(p["hold_rad"], 0.0))]
-
-
-def _stiff_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
-    lg = logs["stiffness"]
-    seg = p["segment_s"]
-    xs, ys = [], []
-    for i in range(len(p["torques_nm"]) + 1):
-        w = lg.window(seg * i + 0.6 * seg, seg * (i + 1))
-        xs.append(w["theta"].mean())
-        ys.append(w["tau_ext"].mean())
-    theta, tau_ext = np.array(xs), np.array(ys)
-    return {"stiffness_nm_per_rad": slope(theta, tau_ext),
-            "max_deflection_rad": float(np.abs(theta - p["hold_rad"]).max())}
-
-
-def _stiff_plot(p: dict, logs: dict[str, Log], m: dict, out: Path, name: str) -> list[Path]:
-    from jointlab.experiments import get
-
-    rows = [["theta", "theta_ref"], ["tau_ext"], ["tau", "tau_des"]]
-    c = get(name).claim("stiffness_nm_per_rad")
-
-    def draw(ax):  # the angles a stiffness within the claim's bounds gives
-        lg = logs["stiffness"]
-        x, te = lg["t"], lg["tau_ext"]
-        ax["theta"].fill_between(x, p["hold_rad"] + te / c.lo, p["hold_rad"] + te / c.hi,
-                                 color="0.2", alpha=0.15, lw=0,
-                                 label=f"claim: stiffness {c.bounds()} N m/rad")
-    return [plot_timeseries(logs, rows, out / f"{name}.png",
-                            f"{name} ({p['plant']}): "
-                            f"{m['stiffness_nm_per_rad']:.0f} N m/rad", marks=draw)]
-
-
-register(hydraulic_experiment(
-    "hyd-stiffness", "External torque on the limb held stiffly by the position controller",
-    "000", "Fig. 17",
-    hydraulic_params(k_od=1700.0, k_pos=4500.0, k_vel=250.0, extra=(
-        Param("hold_rad", 0.5, "held angle [rad]", -0.4, 1.7),
-        Param("torques_nm", (50.0, 100.0, 150.0, 0.0, -50.0, -100.0, -150.0, 0.0),
-              "external torque levels [N m]", -2000.0, 2000.0, kind="floats"),
-        Param("segment_s", 1.0, "time at each level [s]", 0.2, 20.0))),
-    _stiff_build, _stiff_metrics, _stiff_plot,
-    (Claim("stiffness_nm_per_rad", "stiffness 4600 N m/rad (within 15 %)", 4600.0,
-           0.85 * 4600.0, 1.15 * 4600.0),), margins_case="stiffness"))
-
-
-# -- steps (Fig. 18) ------------------------------------------------------------------------
-def _step_build(p: dict) -> list[Case]:
-    th0, d, ts = p["start_rad"], p["step_rad"], p["step_at_s"]
-    out = []
-    for label, sign in (("up", 1.0), ("down", -1.0)):
-        ref = Steps((0.0, ts), (th0, th0 + sign * d))
-        out.append(Case(label, build_plant(p), controller(p, position=True), ref,
-                        ts + p["settle_s"], None, StartState(th0, 0.0)))
-    return out
-
-
-def _step_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
-    """``step_metrics`` of the up and down steps (their worse without suffix) and their
-    floors for the joint's encoder (``step_floors``: overshoot_floor, steady_error_rad_floor,
-    rest_jitter_rad; without suffix the floor of the step whose metric is the worse)."""
-    th0, d, ts = p["start_rad"], p["step_rad"], p["step_at_s"]
-    sp = sensing_of(p)
-    q = sp.theta_quantum_rad
-    # (the hydraulic plants add no noise of their own: the sensors' is all there is)
-    noisy = sp.theta_noise_rad > 0 or sp.theta_dot_noise_rad_s > 0 or sp.tau_noise_nm > 0
-    per = {}
-    for label, sign in (("up", 1.0), ("down", -1.0)):
-        lg = logs[label]
-        per[label] = step_metrics(lg["t"], lg["theta"], ts, th0, th0 + sign * d)
-        per[label].update(step_floors(lg["t"], lg["theta"], ts, th0, th0 + sign * d, q,
-                                      per[label]["settling_time_s"], noisy))
-    m = {k: max(per["up"][k], per["down"][k]) for k in per["up"]}
-    for k in per["up"]:  # a floor is that of the step whose metric is the worse one
-        if k.endswith("_floor"):
-            base = k.removesuffix("_floor")
-            m[k] = per["up" if per["up"][base] >= per["down"][base] else "down"][k]
-    for label in per:
-        m.update({f"{k}_{label}": v for k, v in per[label].items()})
-    return m
-
-
-def _step_marks(p, logs, m, claim):
-    """t90_s's band after the step, overshoot's bound beyond each target."""
-    th0, d, ts = p["start_rad"], p["step_rad"], p["step_at_s"]
-
-    def draw(ax):
-        draw_claim(ax["theta"], claim("t90_s"), offset=ts, axis="x",
-                   text=f"claim: t90 {claim('t90_s').bounds()} s after the step")
-        c = claim("overshoot")
-        for sign in (1.0, -1.0):
-            draw_claim(ax["theta"], c, scale=sign * d, offset=th0 + sign * d,
-                       text=f"claim: overshoot {c.bounds()} of the step" if sign > 0 else
-                       "_")
-    return draw
-
-
-register(hydraulic_experiment(
-    "hyd-step", "0.1 rad steps up and down with K_pos = 4500, K_vel = 250", "000", "Fig. 18",
-    hydraulic_params(k_od=1700.0, k_pos=4500.0, k_vel=250.0, extra=(
-        Param("start_rad", 0.5, "start angle [rad]", -0.4, 1.7),
-        Param("step_rad", 0.1, "step size [rad] (run up and down)", 1e-4, 1.0),
-        Param("step_at_s", 0.2, "step time [s]", 0.0, 10.0),
-        Param("settle_s", 1.0, "time after the step [s]", 0.2, 30.0))),
-    _step_build, _step_metrics, _plot(t_max=None, marks=_step_marks),
-    (Claim("t90_s", "the move takes just over 100 ms (t90 in 85-125 ms, worst of up/down)",
-           0.1, 0.085, 0.125),
-     Claim("overshoot", "stable step, no significant overshoot (under 5 %)", None, hi=0.05),
-     Claim("steady_error_rad", "stably rests at the desired position (under 1 mrad)", None,
-           hi=1e-3)),
-    description="Metrics without suffix are the worse of the up and down steps.",
-    margins_case="up"))
-
-
-# -- fifth-order trajectory (Fig. 19) ------------------------------------------------------------
-class _ThereAndBack:
-    """Quintic theta0 -> theta1, hold, and back; tau_ff = I theta_ddot."""
-
-    def __init__(self, th0: float, th1: float, move: float, pause: float, t0: float,
-                 inertia: float) -> None:
-        self.a = Quintic(th0, th1, move, t0, inertia)
-        self.b = Quintic(th1, th0, move, t0 + move + pause, inertia)
-        self.t_b = t0 + move + pause
-
-    def sample(self, t):
-        from jointlab.signals import Reference
-
-        t = np.asarray(t, dtype=float)
-        ra, rb = self.a.sample(t), self.b.sample(t)
-        m = t >= self.t_b
-        pick = [np.where(m, getattr(rb, f), getattr(ra, f)) for f in
-                ("theta", "theta_dot", "theta_ddot", "tau_ff")]
-        return Reference(*pick)
-
-
-def _quintic_build(p: dict) -> list[Case]:
-    nominal = build_plant(p, perturbed=False)
-    inertia = p["inertia_kgm2"] if p["inertia_kgm2"] > 0 else nominal.params.inertia_kgm2
-    ref = _ThereAndBack(p["from_rad"], p["to_rad"], p["move_s"], p["pause_s"], 0.3, inertia)
-    dur = 0.3 + 2 * p["move_s"] + p["pause_s"] + 0.7
-    return [Case("quintic", build_plant(p), controller(p, position=True), ref, dur, None,
-                 StartState(p["from_rad"], 0.0))]
-
-
-def _quintic_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
-    lg = logs["quintic"]
-    err = lg["theta_ref"] - lg["theta"]
-    sp = sensing_of(p)
-    # floors: the encoder's rounding (half a count; rms of a uniform rounding: q / sqrt 12);
-    # of tau_des - tau_ff, what the sensors' noise and rounding give through the gains
-    q = sp.theta_quantum_rad
-    return {"max_tracking_error_rad": float(np.abs(err).max()),
-            "max_tracking_error_rad_floor": 0.5 * q,
-            "rms_tracking_error_rad": rms(err),
-            "rms_tracking_error_rad_floor": q / math.sqrt(12.0),
-            "max_abs_tau_ff_nm": float(np.abs(lg["tau_ff"]).max()),
-            "rms_tau_des_minus_ff_nm": rms(lg["tau_des"] - lg["tau_ff"]),
-            "rms_tau_des_minus_ff_nm_floor": math.hypot(p["k_vel"] * sp.theta_dot_noise_rad_s,
-                                                        p["k_pos"] * q / math.sqrt(12.0))}
-
-
-register(hydraulic_experiment(
-    "hyd-quintic", "Fifth-order trajectory -0.3 -> 1.1 rad and back with feed-forward I*acc",
-    "000", "Fig. 19",
-    hydraulic_params(k_od=1700.0, k_pos=4500.0, k_vel=250.0, extra=(
-        Param("from_rad", -0.3, "start angle [rad]", -0.45, 1.75),
-        Param("to_rad", 1.1, "end angle [rad]", -0.45, 1.75),
-        Param("move_s", 1.0, "duration of each move [s]", 0.05, 30.0),
-        Param("pause_s", 1.0, "pause between the moves [s]", 0.0, 30.0),
-        Param("inertia_kgm2", 0.0, "inertia for the feed-forward [kg m^2] (0: the plant's "
-              "nominal, 4.25)", 0.0, 1000.0))),
-    _quintic_build, _quintic_metrics,
-    _plot([["theta", "theta_ref"], ["theta_dot"], ["tau", "tau_des", "tau_ff"], ["u"]]),
-    (Claim("rms_tau_des_minus_ff_nm", "desired torque differs from the feed-forward torque "
-           "(gravity compensation and the stiff feedback)", None, lo=1.0),)))
 
 __all__ = ["gravity_model"]

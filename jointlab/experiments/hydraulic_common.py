@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from functools import lru_cache
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -20,12 +21,32 @@ from jointlab.control.impedance import K_POS_RANGE, K_VEL_RANGE
 from jointlab.control.torque_servo import K_OD_RANGE, K_TORQUE_RANGE
 from jointlab.errors import JointlabError
 from jointlab.experiments.spec import Experiment, Param
+from jointlab.figures import plot_timeseries
+from jointlab.log import Log
 from jointlab.models import GravityModel
 from jointlab.plants import make_plant, option_params, plant_choices
 from jointlab.plants.base import HydraulicPlant
 from jointlab.plants.hydraulic_paper import HydraulicPaperParams
 from jointlab.plants.identified import file_state, is_model_file
 from jointlab.sensing import SensingParams
+
+#: the panels of the hydraulic experiments' time series: with a position reference, free
+ROWS = [["theta", "theta_ref"], ["theta_dot"], ["tau", "tau_des"], ["u"]]
+FREE_ROWS = [["theta"], ["theta_dot"], ["tau", "tau_des"], ["u"]]
+
+
+def timeseries_plot(rows=ROWS, t_max: float | None = None, marks=None):
+    """A time-series plot; ``marks(p, logs, m, claim)`` gives the callable that draws the
+    claims on the panels (``plot_timeseries``'s ``marks``), ``claim(metric)`` the
+    experiment's claim on a metric."""
+    def plot(p: dict, logs: dict[str, Log], m: dict, out: Path, name: str) -> list[Path]:
+        from jointlab.experiments import get
+
+        draw = None if marks is None else marks(p, logs, m, get(name).claim)
+        return [plot_timeseries(logs, rows, out / f"{name}.png",
+                                f"{name} ({p['plant']})", t_max=t_max, marks=draw)]
+    return plot
+
 
 #: the conversion of controller to model valve units, derived from the paper's numbers
 DEFAULT_VALVE_RATIO = HydraulicPaperParams.from_paper().valve_ratio
