@@ -3,7 +3,7 @@
 Each plant that integrates a continuous model takes the option ``substep_scale`` (an
 integer factor [-] on its default number of sub-steps per period; the control period is
 unchanged): the electric joint (``ElectricJointParams.n_sub``), the physical hydraulic joint
-(``hydraulic_physical.N_SUB``) and the limb chain (``LimbPlant``'s sub-step rule). The
+(``hydraulic_physical_kernel.N_SUB``) and the limb chain (``LimbPlant``'s sub-step rule). The
 convergence rule: an experiment's metrics at the default step and at ``substep_scale=4``
 agree within ``REL_TOL`` (1 %) of the finer value, or within the metric's floor
 (``metric_floor``: what the metric cannot resolve below, by its unit), whichever is larger.

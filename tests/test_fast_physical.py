@@ -10,7 +10,8 @@ from jointlab.design import margins
 from jointlab.experiments import simulate_case
 from jointlab.fast import Unsupported, prepare, simulate_fast
 from jointlab.fast import physical as fp
-from jointlab.plants import hydraulic_physical as hpp
+from jointlab.plants import hydraulic_physical_kernel as hpp
+from jointlab.plants import hydraulic_physical_linear as hpl
 from jointlab.plants import make_plant
 from jointlab.signals import StartState
 from jointlab.simulate import simulate
@@ -136,9 +137,9 @@ def test_lanes_give_the_exact_theta():
 
 def test_cached_steady_state_is_a_fresh_array_each_call():
     p = make_plant("hydraulic-physical").params
-    x = hpp.steady_state(p, 0.5, 120.0)
+    x = hpl.steady_state(p, 0.5, 120.0)
     x[0] = 9.0  # (reset writes theta_dot into its copy)
-    y = hpp.steady_state(p, 0.5, 120.0)
+    y = hpl.steady_state(p, 0.5, 120.0)
     assert y[0] == 0.5 and y.flags.writeable
-    assert np.array_equal(y, hpp._solve_steady_state(p, 0.5, 120.0))
-    assert np.signbit(hpp.steady_state(p, -0.0, 0.0)[0])  # -0.0 is not served 0.0's state
+    assert np.array_equal(y, hpl._solve_steady_state(p, 0.5, 120.0))
+    assert np.signbit(hpl.steady_state(p, -0.0, 0.0)[0])  # -0.0 is not served 0.0's state

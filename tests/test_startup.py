@@ -283,7 +283,7 @@ def test_catalog_check_command_names_a_stale_entry(tmp_path, monkeypatch, capsys
 _KERNEL = """
 import json
 from jointlab.jit.cache import NOTICE
-from jointlab.plants import hydraulic_physical as hp
+from jointlab.plants import hydraulic_physical_kernel as hp
 print(json.dumps({"v": [hp._sqrt_lam(4.0, 0.1), hp._sqrt_lam(9.0, 0.1)],
                   "compiled": NOTICE.compiled}))
 """
@@ -304,7 +304,7 @@ def test_a_kernel_compiles_once_per_install_and_says_so_on_stderr(tmp_path):
     on-disk cache: nothing compiled, nothing said."""
     first, err1 = _kernel_run(tmp_path)
     assert first["v"] == [2.0, 3.0]
-    assert ["jointlab.plants.hydraulic_physical._sqrt_lam", True] in first["compiled"]
+    assert ["jointlab.plants.hydraulic_physical_kernel._sqrt_lam", True] in first["compiled"]
     said = [ln for ln in err1.splitlines() if "compiling" in ln]
     assert len(said) == 1 and "once per install" in said[0] and "_sqrt_lam" in said[0]
     second, err2 = _kernel_run(tmp_path)

@@ -1,6 +1,7 @@
 """Compiled closed loop of the physical hydraulic joint (``hydraulic-physical``).
 
-A loop driver only: the plant's period is ``jointlab.plants.hydraulic_physical.physical_step``
+A loop driver only: the plant's period is
+``jointlab.plants.hydraulic_physical_kernel.physical_step``
 (valve current, then ``advance``: the classical RK4 over ``_rhs``, the valve, the chambers,
 the linkage, the load cell and the hard stops), the very functions ``HydraulicPhysical.step``
 runs, compiled here from their one source with ``numba.njit``; the controller is the
@@ -51,9 +52,10 @@ from jointlab.fast.jobs import (
 )
 from jointlab.jit.cache import rebind
 from jointlab.log import Log
-from jointlab.plants import hydraulic_physical as hpp
+from jointlab.plants import hydraulic_physical_kernel as hpp
 from jointlab.plants import hydraulic_physical_params as hpar
-from jointlab.plants.hydraulic_physical import N_STATE, HydraulicPhysical
+from jointlab.plants.hydraulic_physical import HydraulicPhysical
+from jointlab.plants.hydraulic_physical_kernel import N_STATE
 from jointlab.signals import Start
 from jointlab.simulate import TAU_LIMIT, THETA_LIMIT, Diverged
 

@@ -40,7 +40,7 @@ PAPER_PISTON_DIAMETER_M = 158.75e-3
 PAPER_ROD_DIAMETER_M = 95.25e-3
 
 _LIMB = HydraulicPaperParams.from_paper()
-#: the three parameters ``hydraulic_physical.calibrated()`` solves for with the defaults
+#: the three parameters ``hydraulic_physical_linear.calibrated()`` solves for with the defaults
 #: below (a test re-derives them): effective bulk modulus [Pa], piston leakage
 #: [m^3/(s Pa)], valve current per controller unit [A].
 CALIBRATED_BULK_MODULUS_PA = 2.59726e8
