@@ -237,11 +237,11 @@ def test_light_distal_links_are_integrated_stably():
 
 
 def test_the_limb_arena_holds_every_limit_at_once():
-    """``chain.ARENA`` (1 MB instead of MuJoCo's 13.6 MB default): the arm driven past every
+    """``mujoco_model.ARENA`` (1 MB instead of MuJoCo's 13.6 MB default): the arm driven past every
     joint limit at once steps without a MuJoCo warning (no arena overflow)."""
     import mujoco
 
-    from jointlab.limbs.chain import ARENA
+    from jointlab.limbs.mujoco_model import ARENA
     from jointlab.limbs.robots import load_robot
 
     m = load_robot("armar6-arm").plant().model

@@ -21,11 +21,7 @@ from its description (``mass_scale``, ``payload_kg``): the controller's model do
 
 from __future__ import annotations
 
-import copy
-import functools
 import math
-import re
-import threading
 
 import mujoco
 import numpy as np
@@ -40,6 +36,8 @@ from jointlab.limbs.actuators import (
     IdealActuator,
     limb_sensing,
 )
+from jointlab.limbs.mujoco_model import QUERY, cached_compile, compile_mujoco, scratch_data
+from jointlab.limbs.substeps import MAX_SUBSTEPS, MIN_SUBSTEPS, substep_need
 from jointlab.limbs.urdf import Description
 from jointlab.plants import electric as el
 from jointlab.plants import hydraulic_paper as hp
@@ -48,105 +46,8 @@ from jointlab.signals import JointState
 #: true link masses / nominal [-] and a payload on the last link [kg] (plant options)
 MASS_SCALE_RANGE = (0.1, 10.0)
 PAYLOAD_RANGE = (0.0, 50.0)
-#: fewest MuJoCo sub-steps per period (the single electric joint's n_sub), and the most
-#: (the rule's times ``substep_scale``)
-MIN_SUBSTEPS = 4
-MAX_SUBSTEPS = 1000
-#: the sub-step rule (``substep_need``): h r <= GEAR_OMEGA_H for the gear modes and the
-#: link-side damping rates of ``substep_rates``, h r <= MOTOR_RATE_H for the motor side's
-#: (explicit Euler's stability with margin; the motor's friction slope near zero speed is
-#: steep but its error there stays below the 1 % of the convergence check: docs/convergence.md)
-GEAR_OMEGA_H = 0.1
-MOTOR_RATE_H = 1.0
 #: h s / J above which a joint's link damping s is integrated implicitly (``_implicit_damping``)
 IMPLICIT_DAMPING_AT = 1.0
-#: MuJoCo compiler options for a URDF: keep every link a body (contact points on links
-#: welded by fixed joints), no visuals, inertias as given
-_COMPILER = ('<mujoco><compiler discardvisual="true" fusestatic="false" '
-             'balanceinertia="false" strippath="true"/></mujoco>')
-
-
-def substep_rates(p: list[float] | np.ndarray, inertia_kgm2: float) -> tuple[float, float, float]:
-    """The fast rates of one electric joint (parameter array p, link inertia J [kg m^2]: its
-    own, 1 / (M^-1)_ii, the link free to move the rest of the chain) that the sub-step rule
-    resolves: the gear mode sqrt(k (1/J_m + 1/J)) [rad/s]; the motor side's damping rate
-    (B_M + C_M / W_S + D) / J_m [1/s] (explicit, the motor friction at its steepest); the
-    link side's linear damping rate (B_L + D) / J [1/s] (the link friction's steep part near
-    zero speed, C_L / W_S, is implicit where ``_implicit_damping`` says: it is left out)."""
-    jm = p[el.P_JM]
-    gear = math.sqrt(p[el.P_K] * (1.0 / jm + 1.0 / inertia_kgm2))
-    motor = (p[el.P_BM] + p[el.P_CM] / p[el.P_WS] + p[el.P_D]) / jm
-    link = (p[el.P_BL] + p[el.P_D]) / inertia_kgm2
-    return gear, motor, link
-
-
-def substep_need(p: list[float] | np.ndarray, inertia_kgm2: float, dt: float
-                 ) -> tuple[int, str]:
-    """The sub-steps per period dt [s] that one electric joint needs (``substep_rates`` at
-    link inertia J [kg m^2]: h r <= GEAR_OMEGA_H for the gear mode and the link's damping
-    rate, h r <= MOTOR_RATE_H for the motor's) and which rate sets it, in words."""
-    gear, motor, link = substep_rates(p, inertia_kgm2)
-    cands = ((math.ceil(gear * dt / GEAR_OMEGA_H - 1e-9), f"gear mode {gear:.0f} rad/s "
-              f"(omega h <= {GEAR_OMEGA_H:g})"),
-             (math.ceil(link * dt / GEAR_OMEGA_H - 1e-9), f"link damping rate {link:.0f} "
-              f"1/s (rate h <= {GEAR_OMEGA_H:g})"),
-             (math.ceil(motor * dt / MOTOR_RATE_H - 1e-9), f"motor damping rate {motor:.0f} "
-              f"1/s (rate h <= {MOTOR_RATE_H:g})"))
-    return max(cands, key=lambda c: c[0])
-
-
-def compile_mujoco(description: Description) -> mujoco.MjModel:
-    """The description compiled by MuJoCo (errors as one line naming the file). A URDF
-    without its own ``<mujoco>`` block gets ``_COMPILER``'s options. A fresh copy each call
-    (the compile is cached per text: a sweep builds one plant per variant)."""
-    return copy.copy(_compiled(description.robot, description.text, description.springs))
-
-
-#: MuJoCo's arena for a limb's MjData, unless its URDF sizes it: with MuJoCo's default (13.6
-#: MB for the arm) a sweep chunk of 256 arm plants held ~3.5 GB; a limb with its joint limits
-#: needs a few kB (the arm driven past every limit at once: tests/test_limbs.py)
-ARENA = "1M"
-
-
-@functools.lru_cache(maxsize=16)
-def _compiled(robot: str, text: str, springs: tuple[tuple[str, float], ...] = ()
-              ) -> mujoco.MjModel:
-    if "<mujoco" not in text:
-        text = re.sub(r"(<robot\b[^>]*>)", r"\1" + _COMPILER, text, count=1)
-    if "<size" not in text:  # into the (first) <mujoco> block
-        text = re.sub(r"(<mujoco\b[^>]*>)", r'\1<size memory="' + ARENA + '"/>', text,
-                      count=1)
-    try:
-        m = mujoco.MjModel.from_xml_string(text)
-    except ValueError as e:
-        msg = " ".join(str(e).split())
-        raise JointlabError(f"MuJoCo cannot compile {robot}: {msg}") from None
-    for name, k in springs:  # passive joints: MuJoCo's spring about qpos0 (URDF has none)
-        j = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name)
-        if j < 0:
-            raise JointlabError(f"{robot}: no joint {name!r} for a spring")
-        m.jnt_stiffness[j] = float(k)
-    return m
-
-
-_SCRATCH = threading.local()
-#: per thread and description: a copy of the compile and the plant whose masses it holds
-_QUERY = threading.local()
-
-
-def _scratch_data(description: Description, m: mujoco.MjModel) -> mujoco.MjData:
-    """The MjData of the rigid-body queries for the plants of one description, one per
-    thread (allocating MuJoCo's arena, 13 MB for the arm, cost a sweep 0.45 ms a plant). A
-    copy of one compile has that compile's sizes whatever its masses; each query sets every
-    input it reads (qpos, qvel) and copies its result out, so plants can share it."""
-    cache = _SCRATCH.__dict__.setdefault("data", {})
-    key = (description.robot, description.text)
-    d = cache.get(key)
-    if d is None:
-        if len(cache) >= 16:
-            cache.clear()
-        d = cache[key] = mujoco.MjData(m)
-    return d
 
 
 class LimbPlant:
@@ -190,7 +91,7 @@ class LimbPlant:
         # until then its masses, inertias and damping are arrays that the rigid-body queries
         # load into this thread's copy of the compile (``_query_model``); a compiled run needs
         # no more (making the two cost a sweep ~0.6 ms a plant)
-        m = self._compiled = _compiled(description.robot, description.text,
+        m = self._compiled = cached_compile(description.robot, description.text,
                                        description.springs)  # never written
         self._model: mujoco.MjModel | None = None
         self._data: mujoco.MjData | None = None
@@ -299,7 +200,7 @@ class LimbPlant:
         again only when another plant's were loaded since)."""
         if self._model is not None:
             return self._model
-        models = _QUERY.__dict__.setdefault("models", {})
+        models = QUERY.__dict__.setdefault("models", {})
         entry = models.get(self._key())
         if entry is None:
             if len(models) >= 16:
@@ -345,8 +246,8 @@ class LimbPlant:
     @property
     def _scratch(self) -> mujoco.MjData:
         """A second MjData for the rigid-body queries (g(q), points): never the state's
-        (``_scratch_data``: shared by this thread's plants of the description)."""
-        return _scratch_data(self.description, self._compiled)
+        (``scratch_data``: shared by this thread's plants of the description)."""
+        return scratch_data(self.description, self._compiled)
 
     # -- set-up ---------------------------------------------------------------------------
     def _mass_matrix_at_zero(self, m: mujoco.MjModel) -> np.ndarray:
