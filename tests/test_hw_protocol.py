@@ -28,7 +28,8 @@ from jointlab.hw.protocol import (
     load_key,
     packet_size,
 )
-from jointlab.hw.server import JointServer, check_bind_address
+from jointlab.hw.server import JointServer
+from jointlab.hw.server_session import check_bind_address
 from jointlab.plants import make_plant
 
 KEY = b"k" * 32

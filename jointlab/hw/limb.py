@@ -52,7 +52,8 @@ from jointlab.hw.protocol import (
     PacketFilter,
     max_packet,
 )
-from jointlab.hw.server import COOKIE_SLOT_S, JointServer
+from jointlab.hw.server import JointServer
+from jointlab.hw.server_session import COOKIE_SLOT_S
 from jointlab.hw.udp import UdpDriver
 from jointlab.sensing import LimbSensorStream, limb_sensor_stream
 from jointlab.signals import JointState, Start
