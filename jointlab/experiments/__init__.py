@@ -40,11 +40,13 @@ EXPERIMENTS: dict[str, Experiment] = {}
 #: modules that define experiments (each calls ``register``); missing ones are skipped.
 MODULES = (
     "jointlab.experiments.hydraulic",
+    "jointlab.experiments.hydraulic_position",
     "jointlab.experiments.hydraulic_bode",
     "jointlab.experiments.tbvc",
     "jointlab.experiments.ident",
     "jointlab.experiments.ident_electric",
     "jointlab.experiments.limbs",
+    "jointlab.experiments.limbs_leg",
     "jointlab.experiments.limbs_arm",
 )
 
@@ -146,7 +148,7 @@ class Built:
     def metrics(self, logs: dict[str, Log]) -> dict[str, float]:
         """The experiment's metrics of these logs (by case label), then the loop margins of
         its ``margins_case`` (its plant and controller; none inside ``margins.disabled()``)."""
-        from jointlab import margins
+        from jointlab.design import margins
 
         m = self.experiment.metrics(self.params, logs)
         label = self.experiment.margins_case
