@@ -13,26 +13,13 @@ import math
 import mujoco
 import numpy as np
 import pytest
+from fast_util import limb_compiled, limb_python
 
 from jointlab import experiments
-from jointlab.fast import Unsupported, prepare, run_jobs
+from jointlab.fast import Unsupported, prepare
 from jointlab.fast import limb_loop as ll
-from jointlab.limbs.loop import PointForce, simulate_limb
+from jointlab.limbs.loop import PointForce
 from jointlab.simulate import Diverged
-
-
-def _python(case):
-    return simulate_limb(case.plant, case.controller, case.reference, case.duration,
-                         disturbance=case.disturbance, x0=case.x0, seed=case.seed,
-                         control_period=case.control_period, meta={"case": case.label})
-
-
-def _compiled(case):
-    job = prepare(case.plant, case.controller, case.reference, case.duration, case.disturbance,
-                  case.x0, case.control_period, case.seed, {"case": case.label})
-    assert isinstance(job, ll.LimbJob)
-    (res,) = run_jobs([job])
-    return res
 
 
 def assert_same_log(a, b, rad: float = 1e-12) -> float:
@@ -63,8 +50,8 @@ def test_tbvc_contact_matches_the_python_loop():
     """All 8 joints in TBVC with chain gravity; the hand grasps the forearm (force and
     moment through both Jacobians) and the arm rests in contact."""
     (case,) = _cases("arm-tbvc-contact", {"contact_s": 0.6, "rest_s": 0.6})
-    gap = assert_same_log(_python(case), _compiled(case))
-    lg = _compiled(case)
+    gap = assert_same_log(limb_python(case), limb_compiled(case))
+    lg = limb_compiled(case)
     assert lg["contact_force_n"].max() > 10.0  # the grasp happened and pushed back
     assert gap < 1e-12
 
@@ -74,14 +61,14 @@ def test_tbvc_contact_matches_the_python_loop():
                                   {"sensing": "ideal"}])  # the kernel's path without sensors
 def test_other_robots_gains_and_set_points(sets):
     (case,) = _cases("arm-tbvc-contact", {"contact_s": 0.5, "rest_s": 0.5, **sets})
-    assert_same_log(_python(case), _compiled(case))
+    assert_same_log(limb_python(case), limb_compiled(case))
 
 
 def test_backdrive_pushing_hand_matches():
     sets = {"contact_s": 0.4, "push_s": 0.3, "resume_s": 0.6}
     built = experiments.build_cases("arm-backdrive", sets)
     (case,) = built.cases
-    a, b = _python(case), _compiled(case)
+    a, b = limb_python(case), limb_compiled(case)
     assert_same_log(a, b)
     assert b["contact_force_n"].max() > 1.0
     # a robot-path log has no contact reading in its first row: the metric is the same
@@ -98,7 +85,7 @@ def test_lltc_gravity_hold_with_damping_and_noise():
     assert len(cases) == 2
     for case in cases:
         assert case.plant._noisy  # noise on: the sequence must be the plant's
-        assert_same_log(_python(case), _compiled(case))
+        assert_same_log(limb_python(case), limb_compiled(case))
 
 
 def test_point_force_on_the_arm():
@@ -108,7 +95,7 @@ def test_point_force_on_the_arm():
     from dataclasses import replace
 
     case = replace(case, disturbance=push)
-    a, b = _python(case), _compiled(case)
+    a, b = limb_python(case), limb_compiled(case)
     assert_same_log(a, b)
     on = (b["t"] >= 0.1) & (b["t"] < 0.3)
     assert np.allclose(b["contact_force_n"][on], math.sqrt(25 + 9 + 64))
@@ -131,8 +118,8 @@ def test_a_run_that_meets_a_stop_is_run_by_mujoco():
     _, out, crow = log_block(8, job.t.size)
     status = ll.run_limb(*job.args, out, crow, np.zeros(2))
     assert status == ll.STOP_ENGAGED
-    want = _python(case)
-    got = _compiled(case)
+    want = limb_python(case)
+    got = limb_compiled(case)
     assert want["ArmL5_Elb1_theta_rad"].max() > case.plant.model.jnt_range[4, 1]
     for c in want.columns:
         assert np.array_equal(want[c], got[c], equal_nan=True), c

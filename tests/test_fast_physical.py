@@ -3,6 +3,7 @@
 
 import numpy as np
 import pytest
+from fast_util import fast_log_pairs
 
 from jointlab import experiments
 from jointlab.batch import run_batch, run_one_by_one
@@ -23,18 +24,7 @@ PHYS = {"plant": "hydraulic-physical"}
 def _same_logs(name: str, sets: dict) -> list:
     """Each case of ``name`` through ``simulate`` and ``simulate_fast``: the same columns,
     meta and every value bit for bit. Returns the pairs of Logs."""
-    pairs = []
-    for a_case, b_case in zip(experiments.build_cases(name, sets).cases,
-                              experiments.build_cases(name, sets).cases, strict=True):
-        a = simulate_case(a_case)
-        b = simulate_fast(b_case.plant, b_case.controller, b_case.reference, b_case.duration,
-                          b_case.disturbance, b_case.x0, b_case.control_period, b_case.seed,
-                          {"case": b_case.label})
-        assert a.names == b.names and a.meta == b.meta
-        for k in a.names:
-            assert np.array_equal(a[k], b[k]), (name, sets, k)
-        pairs.append((a, b))
-    return pairs
+    return fast_log_pairs(name, sets, rel=0.0)
 
 
 def test_plant_period_is_compiled_from_the_plant_source_not_copied():

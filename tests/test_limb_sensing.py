@@ -9,13 +9,12 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from fast_util import limb_compiled, limb_python
 from test_fast_limb_loop import assert_same_log
 
 from jointlab import experiments
 from jointlab.cli import main
 from jointlab.errors import JointlabError
-from jointlab.fast import limb_loop as ll
-from jointlab.fast import prepare, run_jobs
 from jointlab.limbs.actuators import limb_sensing, sensing_of
 from jointlab.limbs.loop import JointReferences, joint_array, simulate_limb
 from jointlab.limbs.robots import load_robot
@@ -31,20 +30,6 @@ from jointlab.sensing import (
 )
 from jointlab.signals import Command, JointState
 from jointlab.trajectories import Hold
-
-
-def _python(case):
-    return simulate_limb(case.plant, case.controller, case.reference, case.duration,
-                         disturbance=case.disturbance, x0=case.x0, seed=case.seed,
-                         control_period=case.control_period, meta={"case": case.label})
-
-
-def _compiled(case):
-    job = prepare(case.plant, case.controller, case.reference, case.duration, case.disturbance,
-                  case.x0, case.control_period, case.seed, {"case": case.label})
-    assert isinstance(job, ll.LimbJob)
-    (res,) = run_jobs([job])
-    return res
 
 
 def _row(m: JointState) -> list:
@@ -125,7 +110,7 @@ def test_the_controller_and_its_gravity_see_only_the_measured_angles():
     case = _coarse_hold()
     robot = load_robot("armar6-arm")
     model = robot.model()
-    for lg in (_python(case), _compiled(case)):
+    for lg in (limb_python(case), limb_compiled(case)):
         th = joint_array(lg, robot.joints, "theta_rad")
         des = joint_array(lg, robot.joints, "tau_des_nm")
         for k in (0, 57, th.shape[1] - 1):  # tau_des = g(the logged, measured angles)
@@ -141,13 +126,13 @@ def test_the_controller_and_its_gravity_see_only_the_measured_angles():
 def test_compiled_equals_python_with_the_sensors_on_and_is_seeded(name, sets):
     case = experiments.build_cases(name, {**sets, "sensing": "realistic"}).cases[0]
     assert all(not sp.is_ideal for sp in case.plant.joint_sensing)
-    a, b = _python(case), _compiled(case)
+    a, b = limb_python(case), limb_compiled(case)
     assert_same_log(a, b)
     assert a.meta["sensing"] == b.meta["sensing"]
-    again = _compiled(case)
+    again = limb_compiled(case)
     for c in b.columns:
         assert np.array_equal(b[c], again[c], equal_nan=True), c
-    other = _compiled(replace(case, seed=case.seed + 1))
+    other = limb_compiled(replace(case, seed=case.seed + 1))
     assert not np.array_equal(b["ArmL5_Elb1_theta_dot_rad_s"],
                               other["ArmL5_Elb1_theta_dot_rad_s"])
 
@@ -155,7 +140,7 @@ def test_compiled_equals_python_with_the_sensors_on_and_is_seeded(name, sets):
 def test_coarse_encoder_kernel_matches_python():
     """With g(q) from the true angles the kernel's tau_des would be off by ~0.1-1 N m."""
     case = _coarse_hold(k_d=1.0)
-    assert_same_log(_python(case), _compiled(case))
+    assert_same_log(limb_python(case), limb_compiled(case))
 
 
 def test_each_family_gets_its_single_joint_record():
