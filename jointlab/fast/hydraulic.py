@@ -255,6 +255,17 @@ def disturbance_arrays(dist, t: np.ndarray) -> tuple[np.ndarray, np.ndarray | No
     return ol, hand
 
 
+def job_disturbance(dist, t: np.ndarray, n_sub: int, dt: float, period: float
+                    ) -> tuple[np.ndarray, np.ndarray | None]:
+    """``disturbance_arrays`` over the plant periods of a job with control times ``t`` [s]
+    (``n_sub`` plant periods of ``dt`` [s] each); a time-only disturbance's array is cached
+    (the variants of a sweep share it)."""
+    tp = plant_times(t, n_sub, dt)
+    if dist is None or type(dist) in (NoDisturbance, TorqueSteps):
+        return cached((dist, tp.size, n_sub, period), lambda: time_only(dist, tp)), None
+    return disturbance_arrays(dist, tp)
+
+
 @dataclass
 class Job:
     """One case turned into arrays, ready for ``run_loops``."""
@@ -282,12 +293,7 @@ def prepare(plant, controller, reference, duration: float, disturbance=None,
     cv = controller_vector(controller)
     period, n_sub, t, ref = start_job(plant, reference, duration, control_period, x0, seed)
     s = plant.true_state()
-    tp = plant_times(t, n_sub, plant.dt)
-    if disturbance is None or type(disturbance) in (NoDisturbance, TorqueSteps):
-        te = cached((disturbance, tp.size, n_sub, period), lambda: time_only(disturbance, tp))
-        hand = None
-    else:
-        te, hand = disturbance_arrays(disturbance, tp)
+    te, hand = job_disturbance(disturbance, t, n_sub, plant.dt, period)
     sv, noise = sensing_arrays(plant, t.size, seed)
     return Job(kind, pv, cv, sv, noise,
                np.array([s.theta, s.theta_dot, s.tau, plant.signals()["tau_stop"]]),

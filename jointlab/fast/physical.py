@@ -35,20 +35,16 @@ import numba
 import numpy as np
 
 from jointlab import sensing as sensing_mod
-from jointlab.disturbances import NoDisturbance, TorqueSteps
 from jointlab.fast import hydraulic as fh
 from jointlab.fast.jobs import (
     Unsupported,
-    cached,
     group_jobs,
     job_log,
     job_meta,
-    plant_times,
     sensing_arrays,
     shared_rows,
     stacked_hands,
     start_job,
-    time_only,
 )
 from jointlab.jit.cache import rebind
 from jointlab.log import Log
@@ -243,12 +239,7 @@ def prepare(plant, controller, reference, duration: float, disturbance=None,
     period, n_sub, t, ref = start_job(plant, reference, duration, control_period, x0, seed)
     if tuple(plant.signals()) != SIGNAL_COLS:
         raise Unsupported("physical plant signals")
-    tp = plant_times(t, n_sub, plant.dt)
-    if disturbance is None or type(disturbance) in (NoDisturbance, TorqueSteps):
-        te = cached((disturbance, tp.size, n_sub, period), lambda: time_only(disturbance, tp))
-        hand = None
-    else:
-        te, hand = fh.disturbance_arrays(disturbance, tp)
+    te, hand = fh.job_disturbance(disturbance, t, n_sub, plant.dt, period)
     sv, noise = sensing_arrays(plant, t.size, seed)
     ps = np.array([plant.params.current_per_unit_a, float(plant.n_sub),
                    plant.dt / plant.n_sub])
