@@ -150,16 +150,10 @@ def test_a_run_on_another_model_says_so_in_its_log(tmp_path, capsys):
     from jointlab.log.mcap import read_mcap
 
     server = JointServer(make_plant("hydraulic-paper"), lockstep=True)
-    th = threading.Thread(target=server.serve, kwargs={"duration_s": 60.0}, daemon=True)
-    th.start()
-    try:
+    with serving(server):
         rc = main(["run", "hyd-step", "--set", "plant=hydraulic-physical", "--robot",
                    f"udp://127.0.0.1:{server.address[1]}", "--clock", "lockstep",
                    "--duration", "0.05", "--out", str(tmp_path), "--json"])
-    finally:
-        server.shutdown()
-        th.join(10.0)
-        server.close()
     err = capsys.readouterr().err
     assert rc == 0, err
     assert sum("another model" in ln for ln in err.splitlines()) >= 1
@@ -416,6 +410,21 @@ def test_two_hundred_live_clients_do_not_stop_the_run():
 
 # -- 6. the lockstep clock: a busy machine slows the simulated robot, never breaks it ------
 @contextmanager
+def serving(server, duration_s: float = 60.0):
+    """``server.serve`` (at most ``duration_s`` [s]) in a thread for the block; then shut
+    down, joined and closed."""
+    th = threading.Thread(target=server.serve, kwargs={"duration_s": duration_s},
+                          daemon=True)
+    th.start()
+    try:
+        yield server
+    finally:
+        server.shutdown()
+        th.join(10.0)
+        server.close()
+
+
+@contextmanager
 def hogs(n: int = 2, limit_s: float = 60.0):
     """``n`` threads of this process spinning in Python (they hold the interpreter's lock
     by turns with the loop): a machine far busier than the loop can keep 1 kHz on."""
@@ -471,16 +480,9 @@ def test_lockstep_udp_run_holds_under_load():
 
     case = experiments.build_cases("hyd-step").cases[0]
     server = JointServer(make_plant("hydraulic-paper"), lockstep=True)
-    th = threading.Thread(target=server.serve, kwargs={"duration_s": 60.0}, daemon=True)
-    th.start()
-    try:
-        with hogs():
-            drv = UdpDriver("127.0.0.1", server.address[1], identity=identity_of(case.plant))
-            res = run_case(case, drv, 0.4, realtime={"lockstep": True})
-    finally:
-        server.shutdown()
-        th.join(10.0)
-        server.close()
+    with serving(server), hogs():
+        drv = UdpDriver("127.0.0.1", server.address[1], identity=identity_of(case.plant))
+        res = run_case(case, drv, 0.4, realtime={"lockstep": True})
     _exact_clock(res, 400, case.plant.dt)
     st = server.stats()
     assert st["clock"] == "lockstep" and st["catch_up_steps"] == 0
@@ -517,17 +519,10 @@ def test_lockstep_limb_run_holds_under_load():
     case = experiments.build_cases("leg-stiffness").cases[0]
     server = LimbServer(limb_scenarios("sarcos-leg", None, "leg-stiffness", None),
                         lockstep=True)
-    th = threading.Thread(target=server.serve, kwargs={"duration_s": 60.0}, daemon=True)
-    th.start()
-    try:
-        with hogs():
-            drv = LimbUdpDriver("127.0.0.1", server.address[1], case.plant.joints, case=0,
-                                identity=identity_of(case.plant))
-            res = run_case(case, drv, 0.3, realtime={"lockstep": True})
-    finally:
-        server.shutdown()
-        th.join(10.0)
-        server.close()
+    with serving(server), hogs():
+        drv = LimbUdpDriver("127.0.0.1", server.address[1], case.plant.joints, case=0,
+                            identity=identity_of(case.plant))
+        res = run_case(case, drv, 0.3, realtime={"lockstep": True})
     _exact_clock(res, 300, case.plant.dt)
     assert server.stats()["catch_up_steps"] == 0
 
@@ -542,23 +537,19 @@ def test_start_opens_a_session_over_a_link_slower_than_the_resend_interval():
 
     case = experiments.build_cases("hyd-step").cases[0]
     server = JointServer(make_plant("hydraulic-paper"), lockstep=True)
-    th = threading.Thread(target=server.serve, kwargs={"duration_s": 20.0}, daemon=True)
-    th.start()
-    proxy = UdpFaultProxy(server.address[1], (LinkFault("delay", delay_s=0.08),)).start()
-    drv = UdpDriver("127.0.0.1", proxy.port, identity=identity_of(case.plant))
-    try:
-        t0 = time.perf_counter()
-        drv.start(case.x0, timeout_s=3.0)
-        took = time.perf_counter() - t0
-        assert drv.offers_void == 0
-        assert server.stats()["sessions"] == 1
-        assert 0.3 <= took < 3.0  # two round trips (HELLO, RESET) of >= 160 ms each
-    finally:
-        drv.close()
-        proxy.close()
-        server.shutdown()
-        th.join(10.0)
-        server.close()
+    with serving(server, 20.0):
+        proxy = UdpFaultProxy(server.address[1], (LinkFault("delay", delay_s=0.08),)).start()
+        drv = UdpDriver("127.0.0.1", proxy.port, identity=identity_of(case.plant))
+        try:
+            t0 = time.perf_counter()
+            drv.start(case.x0, timeout_s=3.0)
+            took = time.perf_counter() - t0
+            assert drv.offers_void == 0
+            assert server.stats()["sessions"] == 1
+            assert 0.3 <= took < 3.0  # two round trips (HELLO, RESET) of >= 160 ms each
+        finally:
+            drv.close()
+            proxy.close()
 
 
 # -- 7, 9. one-line errors, never a traceback ---------------------------------------------
@@ -715,17 +706,11 @@ def test_lockstep_rides_out_lost_datagrams_both_ways():
 
     case = experiments.build_cases("hyd-step").cases[0]
     server = _LossyServer(make_plant("hydraulic-paper"), lockstep=True)
-    th = threading.Thread(target=server.serve, kwargs={"duration_s": 120.0}, daemon=True)
-    th.start()
     drop = _DropEvery(5)
-    try:
+    with serving(server, 120.0):
         drv = UdpDriver("127.0.0.1", server.address[1], identity=identity_of(case.plant),
                         faults=drop)
         res = run_case(case, drv, 0.3, realtime={"lockstep": True})
-    finally:
-        server.shutdown()
-        th.join(10.0)
-        server.close()
     assert server.cmds_lost > 20 and drop.dropped > 20
     assert res.driver["commands_resent"] > 0
     _exact_clock(res, 300, case.plant.dt)
