@@ -16,11 +16,10 @@ import pytest
 pytest.importorskip("canopen")
 pytest.importorskip("can")
 
-from jointlab import experiments  # noqa: E402
+from bus_util import hyd_case, through_the_bus  # noqa: E402
+
 from jointlab.errors import JointlabError  # noqa: E402
-from jointlab.experiments import simulate_case  # noqa: E402
 from jointlab.hw import cia402  # noqa: E402
-from jointlab.hw.bus_sim import run_lockstep  # noqa: E402
 from jointlab.hw.can_bus import parse_bus_url  # noqa: E402
 from jointlab.hw.can_sim import lockstep_pair  # noqa: E402
 from jointlab.hw.canopen_driver import Cia402Driver, driver_for  # noqa: E402
@@ -35,10 +34,6 @@ from jointlab.hw.sim_cia402 import (  # noqa: E402
 from jointlab.signals import Reference  # noqa: E402
 
 _n = itertools.count()
-
-
-def hyd_case(i: int = 0):
-    return experiments.build_cases("hyd-step", {}).cases[i]
 
 
 def pair(case, units: Units | None = None, heartbeat_ms: int = 50, wall_clock: bool = False,
@@ -485,20 +480,12 @@ def test_master_heartbeat_lost_faults_the_drive():
 # -- the experiments through the drive ----------------------------------------------------
 
 def _compare(name: str, sets: dict | None = None):
-    built = experiments.build_cases(name, sets or {})
-    sim = built.experiment.metrics(built.params,
-                                   {c.label: simulate_case(c) for c in built.cases})
-    logs = {}
-    for c in experiments.build_cases(name, sets or {}).cases:
-        url = f"canopen://virtual/t{next(_n)}?node=1&sim=1"
-        log, rep = run_lockstep(c, driver_for(url, c))
-        assert not rep["stopped"], rep["reason"]
-        logs[c.label] = log
-    return sim, built.experiment.metrics(built.params, logs)
+    return through_the_bus(name, sets, lambda c: driver_for(
+        f"canopen://virtual/t{next(_n)}?node=1&sim=1", c))
 
 
 def test_hyd_step_through_the_drive_is_the_simulation():
-    sim, bus = _compare("hyd-step")
+    _, sim, bus = _compare("hyd-step")
     for k in ("t90_s", "overshoot", "settling_time_s", "steady_error_rad"):
         assert bus[k] == pytest.approx(sim[k], rel=0.05), k
 
@@ -508,7 +495,7 @@ TBVC = {"tau_des": "5", "hold_s": "1.0"}
 
 
 def test_tbvc_torque_through_the_drive_is_the_simulation():
-    sim, bus = _compare("tbvc-torque", TBVC)
+    _, sim, bus = _compare("tbvc-torque", TBVC)
     for k in ("velocity_rms_error_rel", "contact_force_n", "peak_contact_force_n", "max_kd",
               "contact_torque_nm", "contact_time_s",
               "contact_excess_torque_nm", "contact_velocity_rad_s"):

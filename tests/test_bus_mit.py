@@ -14,11 +14,10 @@ import pytest
 
 pytest.importorskip("can")
 
-from jointlab import experiments  # noqa: E402
+from bus_util import hyd_case, through_the_bus  # noqa: E402
+
 from jointlab.errors import JointlabError  # noqa: E402
-from jointlab.experiments import simulate_case  # noqa: E402
 from jointlab.hw import mit_can  # noqa: E402
-from jointlab.hw.bus_sim import run_lockstep  # noqa: E402
 from jointlab.hw.can_sim import LockstepCanBus  # noqa: E402
 from jointlab.hw.cia402 import Units  # noqa: E402
 from jointlab.hw.mit_can import LockstepBus, MitDriver  # noqa: E402
@@ -105,10 +104,6 @@ def pair(case, ranges: MitRanges | None = None, supervise: bool = False):
     drv.sim = sim
     drv.on_close.append(sim.close)
     return drv, sim
-
-
-def hyd_case(i: int = 0):
-    return experiments.build_cases("hyd-step", {}).cases[i]
 
 
 def test_enter_command_reply_and_exit():
@@ -219,16 +214,8 @@ def test_url():
 # -- the experiments through the actuator ---------------------------------------------------
 
 def _compare(name: str, sets: dict | None = None):
-    built = experiments.build_cases(name, sets or {})
-    sim = built.experiment.metrics(built.params,
-                                   {c.label: simulate_case(c) for c in built.cases})
-    logs = {}
-    for c in experiments.build_cases(name, sets or {}).cases:
-        log, rep = run_lockstep(c, mit_can.driver_for(f"mit://virtual/t{next(_n)}?node=1&sim=1",
-                                                      c))
-        assert not rep["stopped"], rep["reason"]
-        logs[c.label] = log
-    return built, sim, built.experiment.metrics(built.params, logs)
+    return through_the_bus(name, sets, lambda c: mit_can.driver_for(
+        f"mit://virtual/t{next(_n)}?node=1&sim=1", c))
 
 
 def test_hyd_step_through_the_actuator_is_the_simulation():
