@@ -156,6 +156,17 @@ def test_leg_stiffness_over_udp_matches_simulation(sensing):
             else:
                 tol = 1e-9
             assert np.max(np.abs(th - th_sim)) <= tol, (lab, j, np.max(np.abs(th - th_sim)))
+        _assert_contact_rows_are_the_simulations(lg, sim_run.logs[lab])
+
+
+def _assert_contact_rows_are_the_simulations(robot_log, sim_log) -> None:
+    """The foot force a row reports is the one the simulation logs on the same row (the
+    force on the period that starts at that measurement; it was one row late)."""
+    for a in "xyz":
+        got, want = (np.asarray(lg[f"contact_f{a}_n"]) for lg in (robot_log, sim_log))
+        assert np.array_equal(got, want), (a, np.flatnonzero(got != want)[:5])
+    assert any(np.any(np.asarray(sim_log[f"contact_f{a}_n"]) != 0.0)
+               for a in "xyz")  # the push happened
 
 
 def test_limb_sensor_stream_is_the_simulations_sequence():
@@ -205,6 +216,7 @@ def test_leg_in_process_with_its_sensors_is_the_simulation():
                            rtol=0.0, atol=1e-6), j
         err = np.max(np.abs(th - np.asarray(sim.logs[case.label][f"{j}_theta_rad"])))
         assert err <= 2.0 * sp.theta_quantum_rad, (j, err)
+    _assert_contact_rows_are_the_simulations(res.log, sim.logs[case.label])
     ideal = experiments.build_cases("leg-stiffness", {**sets, "sensing": "ideal"})
     assert identity_of(ideal.cases[0].plant) == identity_of(case.plant)
 

@@ -161,6 +161,7 @@ class LimbServer(JointServer):
         self._streams = [limb_sensor_stream(s.plant, s.seed) for s in self.scenarios]
         self._limb_sensors: LimbSensorStream | None = self._streams[0]
         self._first: Any = None
+        self._pending: tuple[int, Any] | None = None
         super().__init__(self.scenario.plant, host, port, key, watchdog_ticks, max_catch_up,
                          max_reads, verify_budget, log, lockstep)
         self.filter = PacketFilter((LCMD, STOP, LRESET, ARM, HELLO), key, pass_nonfinite=True,
@@ -205,27 +206,41 @@ class LimbServer(JointServer):
         th, om, tau = (np.asarray(v[i * n:(i + 1) * n], float) for i in range(3))
         self._first = self._sensed_start(plant.reset(th, om, None if pkt.flags & F_HOLD
                                                      else tau, seed=self.scenario.seed))
+        self._pending = None
         if self.scenario.disturbance is not None:
             self.scenario.disturbance.reset()
-        self.contact = no_contact()
+            self._force(0)  # the contact at the start state (simulate_limb's first row)
+        self.contact = contact_of(self.scenario.disturbance)
         self.u = self.plant.safe_command()
 
     def _command(self, pkt: Packet):
         u = np.asarray(pkt.values[:self.n], float)
         return u if bool(np.all(np.isfinite(u))) else None
 
+    def _force(self, step: int):
+        """The disturbance's joint torques [N m] over plant period ``step``, from the state
+        at its start; computed once (the contact sensor's reading of that state is the
+        disturbance's last call). None without a disturbance."""
+        dist = self.scenario.disturbance
+        if dist is None:
+            return None
+        if self._pending is None or self._pending[0] != step:
+            self._pending = (step, dist.torque(step * self.plant.dt, self.plant))
+        return self._pending[1]
+
     def _advance(self, u, n: int):
         plant: Any = self.plant
-        dist = self.scenario.disturbance
         meas = None
         for _ in range(n):
-            te = None if dist is None else dist.torque(self.steps * plant.dt, plant)
-            meas = plant.step(u, te)
+            meas = plant.step(u, self._force(self.steps))
             if self._limb_sensors is not None:
                 meas = self._limb_sensors.read(meas)
             self.steps += 1
-        if dist is not None:
-            self.contact = contact_of(dist)
+        if self.scenario.disturbance is not None:
+            # the contact sensor reads the state this measurement reports: the force of
+            # the next period (as simulate_limb logs it beside that row), not the last one's
+            self._force(self.steps)
+            self.contact = contact_of(self.scenario.disturbance)
         return meas
 
     def _meas_packet(self, meas, u) -> bytes:
@@ -389,6 +404,7 @@ class LimbInProcessDriver(InProcessDriver):
         self.n_joints = len(self.joints)
         self.command_name = "per joint"
         self.contact = contact_of(disturbance)
+        self._pending: tuple[float, Any] | None = None
 
     def start(self, x0: Start | None = None, timeout_s: float = 1.0) -> float:
         plant: Any = self.plant
@@ -397,15 +413,30 @@ class LimbInProcessDriver(InProcessDriver):
         if self._limb_sensors is not None:  # period 0's sample, as simulate_limb's
             self._limb_sensors.start(self._meas)
             self._meas = self._limb_sensors.read(self._meas)
+        self._pending = None
         if self.limb_disturbance is not None:
             self.limb_disturbance.reset()
+            self._force(0.0)  # the contact at the start state (simulate_limb's first row)
+            self.contact = contact_of(self.limb_disturbance)
         return self._armed()
 
-    def _step_once(self, u, t: float):
-        plant: Any = self.plant
+    def _force(self, t: float):
+        """The disturbance's joint torques [N m] over the period starting at t [s], from the
+        state then, computed once (``LimbServer._force``'s rule); None without one."""
         dist = self.limb_disturbance
-        meas = plant.step(u, None if dist is None else dist.torque(t, plant))
-        self.contact = contact_of(dist)
+        if dist is None:
+            return None
+        if self._pending is None or self._pending[0] != t:
+            self._pending = (t, dist.torque(t, self.plant))
+        return self._pending[1]
+
+    def _step_once(self, u, t: float):
+        meas = self.plant.step(u, self._force(t))
+        if self.limb_disturbance is not None:
+            # the contact the sensor reads with this measurement: the next period's, from
+            # the state now (the caller's next t is (steps + 1) periods, the same float)
+            self._force((self._steps + 1) * self.period_s)
+            self.contact = contact_of(self.limb_disturbance)
         return meas if self._limb_sensors is None else self._limb_sensors.read(meas)
 
     def write(self, u) -> None:
