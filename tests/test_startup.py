@@ -113,6 +113,21 @@ def test_catalog_file_is_what_the_registry_reports(registry):
     assert not diff, f"catalog.json is stale ({'; '.join(diff)}): run {catalog.REGENERATE}"
 
 
+def _refuse_constant(name: str) -> float:
+    raise ValueError(f"{name} is not JSON")
+
+
+def test_catalog_file_is_strict_json_with_open_ends_read_back(registry):
+    """No ``Infinity``/``NaN`` (strict parsers refuse them); an open end is null, and reads
+    back as the registry's infinite bound."""
+    stored = json.loads(catalog.CATALOG_FILE.read_text(), parse_constant=_refuse_constant)
+    plant = next(p for p in stored["experiments"][0]["params"] if p["name"] == "plant")
+    assert plant["lo"] is None and plant["hi"] is None
+    read = catalog.param(plant)
+    assert read.lo == -math.inf and read.hi == math.inf
+    assert read.lo == registry[stored["experiments"][0]["name"]].param("plant").lo
+
+
 def test_every_experiment_and_key_listed_as_registered(registry):
     stored = catalog.load()
     assert [e["name"] for e in stored["experiments"]] == list(registry)

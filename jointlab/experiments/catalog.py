@@ -19,6 +19,7 @@ plant) is left to the build.
 from __future__ import annotations
 
 import json
+import math
 import sys
 from collections.abc import Mapping, Sequence
 from functools import lru_cache
@@ -30,8 +31,9 @@ from jointlab.params import Param, did_you_mean
 
 #: the generated listing (``python -m jointlab.experiments.catalog --write``)
 CATALOG_FILE = Path(__file__).with_name("catalog.json")
-#: bumped when the layout of ``catalog.json`` changes
-FORMAT = 1
+#: bumped when the layout of ``catalog.json`` changes (2: open range ends are null, strict
+#: JSON, not ``Infinity``)
+FORMAT = 2
 #: the command that rewrites ``catalog.json`` from the registry
 REGENERATE = "python -m jointlab.experiments.catalog --write"
 
@@ -53,13 +55,18 @@ def _jsonable(v: Any) -> Any:
     raise TypeError(f"catalog: a default of type {type(v).__name__} cannot be listed: {v!r}")
 
 
+def _bound(v: float) -> float | None:
+    """A range bound as strict JSON keeps it: None for an open end (JSON has no infinity)."""
+    return None if math.isinf(v) else v
+
+
 def _param_data(exp: Any, p: Param, note: str) -> dict[str, Any]:
     from jointlab.plants import PlantChoices
     from jointlab.plants.identified import SUFFIX
 
     ch = p.choices() if callable(p.choices) else p.choices
-    return {"name": p.name, "default": _jsonable(p.default), "doc": p.doc, "lo": p.lo,
-            "hi": p.hi, "kind": p.kind,
+    return {"name": p.name, "default": _jsonable(p.default), "doc": p.doc,
+            "lo": _bound(p.lo), "hi": _bound(p.hi), "kind": p.kind,
             "choices": None if ch is None else [str(c) for c in ch],
             "also": str(getattr(ch, "also", "")),
             "files": SUFFIX if isinstance(ch, PlantChoices) else "", "note": note}
@@ -108,7 +115,7 @@ def dumps(data: Mapping[str, Any]) -> str:
     """The catalog's text: an experiment's head on one line and each key and plant on its
     own (a changed key is one line of diff, a merge conflict one line to regenerate)."""
     def line(obj: Any) -> str:
-        return json.dumps(obj)
+        return json.dumps(obj, allow_nan=False)  # strict JSON: no Infinity, no NaN
 
     exps = list(data["experiments"])
     out = ["{", f' "format": {line(data["format"])},', f' "note": {line(data["note"])},',
@@ -166,7 +173,8 @@ def param(d: Mapping[str, Any]) -> Param:
         choices = Choices(ch)
         choices.also = d["also"]
     default = tuple(d["default"]) if isinstance(d["default"], list) else d["default"]
-    return Param(d["name"], default, d["doc"], d["lo"], d["hi"], d["kind"], choices)
+    lo, hi = (-math.inf if d["lo"] is None else d["lo"]), (math.inf if d["hi"] is None else d["hi"])
+    return Param(d["name"], default, d["doc"], lo, hi, d["kind"], choices)
 
 
 def params(name: str) -> list[Param]:
