@@ -45,11 +45,24 @@ def _col_hash(a) -> str:
 
 
 def _taken(name: str, extra: dict | None) -> dict:
-    """The keys of ``extra`` that experiment ``name`` takes."""
+    """The keys of ``extra`` that experiment ``name`` takes; a key renamed by the naming rule
+    (``jointlab.params.RENAMED``, e.g. ``tau_des`` -> ``tau_des_nm``) is mapped to the new
+    name the experiment takes, so one ``--set`` works on a tree before and after the rename
+    (the fingerprint itself holds no key names: runs are labelled by ``reproduce``'s
+    variants, batch tables by their variant keys, none of them renamed)."""
     from jointlab import experiments
 
+    try:
+        from jointlab.params import RENAMED
+    except ImportError:  # a tree before the rename
+        RENAMED = {}  # noqa: N806
     keys = {p.name for p in experiments.get(name).params}
-    return {k: v for k, v in (extra or {}).items() if k in keys}
+    out = {}
+    for k, v in (extra or {}).items():
+        k = next((n for n in RENAMED.get(k, ()) if n in keys), k)
+        if k in keys:
+            out[k] = v
+    return out
 
 
 def runs(extra: dict | None = None) -> dict:
@@ -82,11 +95,12 @@ def batches(extra: dict | None = None) -> dict:
     extra = dict(extra or {})
     out = {}
     for name, variants in BATCHES:
-        variants = [v | _taken(name, extra) for v in variants]
+        taken = _taken(name, extra)
+        variants = [v | taken for v in variants]
         for tag, df in (("fast", run_batch(name, variants)),
                         ("slow", run_one_by_one(name, variants))):
             cols = {c: [_num(x) for x in df[c].tolist()] for c in df.columns
-                    if c != "fast" and c not in extra}
+                    if c != "fast" and c not in taken}
             out[f"{name}:{tag}"] = cols
     return out
 

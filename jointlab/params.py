@@ -24,14 +24,31 @@ SENSING_CHOICES = ("realistic", "ideal")
 #: two lists multiply (32 x 32 = 1024 cases at most)
 MAX_LIST = 32
 
-#: column-name suffix of each unit a key's doc names (``[N m/rad]``); "-" (a ratio) and
-#: units not listed give none
+#: name suffix of each unit a key's doc names (``[N m/rad]``): a key of a physical quantity
+#: ends in it (``hold_s``, ``omega_des_rad_s``), a table column of a gain gets it appended
+#: (``k_pos`` -> ``k_pos_nm_per_rad``); "-" (a ratio) and units not listed give none
 UNIT_SUFFIXES = {
-    "s": "s", "rad": "rad", "rad/s": "rad_s", "Hz": "hz", "m": "m", "N m": "nm",
-    "N/m": "n_per_m", "N m/rad": "nm_per_rad", "N m s/rad": "nm_s_per_rad", "kg m^2": "kgm2",
+    "s": "s", "rad": "rad", "rad/s": "rad_s", "rad/s^2": "rad_s2", "Hz": "hz", "m": "m",
+    "m/s": "m_s", "N": "n", "N m": "nm", "kg": "kg", "N/m": "n_per_m", "N m/rad": "nm_per_rad",
+    "N m s/rad": "nm_s_per_rad", "kg m^2": "kgm2", "valve units": "valve",
     "valve units/N m": "valve_per_nm", "valve units/(rad/s)": "valve_per_rad_s",
     "A/(N m)": "a_per_nm", "A/(N m s)": "a_per_nm_s", "A s/(N m)": "a_s_per_nm",
 }
+
+#: The naming rule of ``--set`` keys (README, "Keys"): a key of a physical quantity (angle,
+#: speed, torque, force, time, frequency, mass, inertia, length, stiffness, an excitation's
+#: peak ...) ends in its unit's suffix (``UNIT_SUFFIXES``: ``step_rad``, ``hold_s``,
+#: ``omega_des_rad_s``, ``tau_des_nm``, ``amplitude_valve``); a controller gain keeps the
+#: papers' symbol (its unit depends on the loop: valve units on the hydraulic servo, A/(N m)
+#: on the electric LLTC) and its doc names the unit, which ``list -v``, the errors and a
+#: table's column (``Param.column``) show; a ratio, count or seed (unit ``-`` or none) and a
+#: choice carry none. ``naming_problem`` checks it; ``Experiment`` refuses a key that breaks it.
+GAIN_KEYS = frozenset({"k_pos", "k_vel", "k_torque", "k_od", "k_d", "kd_max", "kd_ref", "kp",
+                       "ki", "kdt"})
+
+#: keys renamed to follow the rule: old name -> the new names (an experiment has one of them)
+RENAMED = {"omega_des": ("omega_des_rad_s",), "tau_des": ("tau_des_nm",),
+           "amplitude": ("amplitude_valve", "amplitude_nm")}
 _UNIT = re.compile(r"\[([^\[\]]*)\]")
 
 
@@ -65,6 +82,12 @@ class Param:
             return self.name
         return f"{self.name}_{suffix}"
 
+    @property
+    def dimensional(self) -> bool:
+        """Whether the key is a physical quantity with a unit (not a ratio ``[-]``, a count, a
+        seed, a choice, text or a switch)."""
+        return self.kind in ("float", "int", "floats") and self.unit not in ("", "-")
+
     def allowed(self) -> str:
         """The allowed values, in words."""
         if self.kind == "str":
@@ -82,8 +105,9 @@ class Param:
 
     def parse(self, value: Any) -> Any:
         """Check and convert a value (a string from the CLI or a Python value)."""
+        unit = f" ({self.unit})" if self.dimensional else ""
         bad = JointlabError(f"{self.name}={shown(value)} is not valid; expected "
-                            f"{self.allowed()}")
+                            f"{self.allowed()}{unit}")
         if self.kind == "str":
             ch = self.choices() if callable(self.choices) else self.choices
             if ch is not None and str(value) not in ch:
@@ -123,6 +147,31 @@ class Param:
         return v
 
 
+def naming_problem(p: Param) -> str:
+    """Where key ``p`` breaks the naming rule (``GAIN_KEYS``' comment), what is wrong; else
+    ""."""
+    if not p.dimensional or p.name in GAIN_KEYS:
+        return ""
+    suffix = UNIT_SUFFIXES.get(p.unit)
+    if suffix is None:
+        return (f"key {p.name!r}: its unit [{p.unit}] has no name suffix "
+                f"(jointlab.params.UNIT_SUFFIXES)")
+    if not p.name.endswith("_" + suffix):
+        return f"key {p.name!r} [{p.unit}] must end in its unit's suffix '_{suffix}'"
+    return ""
+
+
+def unknown_key(key: str, experiment: str, keys: Sequence[str]) -> JointlabError:
+    """The error for a key experiment ``experiment`` (keys ``keys``) does not take: a renamed
+    key names its new name (``RENAMED``), any other lists the valid keys."""
+    new = [k for k in RENAMED.get(str(key), ()) if k in keys]
+    if new:
+        return JointlabError(f"{key}: renamed to {new[0]} (the key of a physical quantity "
+                             f"names its unit)")
+    return JointlabError(f"unknown key {shown(key)} for {experiment}"
+                         f"{did_you_mean(str(key), keys)}; valid keys: {', '.join(keys)}")
+
+
 def plain_float(value: object) -> float:
     """``float(value)``, but a text must be ASCII (``float`` also takes other scripts'
     digits, e.g. Arabic-Indic) and must not underflow to 0 (``1e-400``); ValueError
@@ -154,4 +203,5 @@ def did_you_mean(word: str, options: Iterable[str]) -> str:
     return f" (did you mean {close[0]!r}?)" if close else ""
 
 
-__all__ = ["MAX_LIST", "UNIT_SUFFIXES", "Param", "did_you_mean"]
+__all__ = ["GAIN_KEYS", "MAX_LIST", "RENAMED", "UNIT_SUFFIXES", "Param", "did_you_mean",
+           "naming_problem", "unknown_key"]

@@ -24,7 +24,7 @@ VARIANTS = (
      ("max_window_velocity_rad_s",),
      "Gravity compensation with the true support torque: the P servo delivers only its DC "
      "gain (~92 %) of it against the leakage d2, and the limb sinks."),
-    ("tbvc-velocity", {"gravity_model_error": 0.2, "tau_des": (1.0, 3.0, 5.0, 10.0)},
+    ("tbvc-velocity", {"gravity_model_error": 0.2, "tau_des_nm": (1.0, 3.0, 5.0, 10.0)},
      "gravity_model_error=0.2", ("contact_torque_error_ratio",),
      "The issue's free-motion claim with the gravity model 20 % high, tau_des 1 to 10 N m: "
      "the proposed mode still holds omega_des. At rest on the hand TBVC then sets 1.2 "

@@ -491,7 +491,7 @@ def test_hyd_step_through_the_drive_is_the_simulation():
 
 
 #: tbvc-torque's middle case (5 N m at rest on the hand), held 1 s (of 1.5): 5050 cycles
-TBVC = {"tau_des": "5", "hold_s": "1.0"}
+TBVC = {"tau_des_nm": "5", "hold_s": "1.0"}
 
 
 def test_tbvc_torque_through_the_drive_is_the_simulation():

@@ -249,7 +249,7 @@ def test_run_cli_against_the_simulated_actuator(tmp_path, capsys):
     from jointlab.cli import main
     from jointlab.log.mcap import read_mcap
 
-    rc = main(["run", "tbvc-torque", "--set", "tau_des=5", "--robot",
+    rc = main(["run", "tbvc-torque", "--set", "tau_des_nm=5", "--robot",
                "mit://virtual/cli?node=4&sim=1", "--duration", "0.3", "--json", "--out",
                str(tmp_path), "-q"])
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])

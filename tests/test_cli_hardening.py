@@ -52,9 +52,9 @@ def afile(tmp_path):
 @pytest.mark.parametrize("value", ["1e-12", "1e-320", "1e-3"])
 def test_run_size_is_capped_and_names_the_key(value, capsys, monkeypatch):
     _no_work(monkeypatch, "jointlab.simulate.simulate")
-    assert main(["run", "tbvc-torque", "--set", f"omega_des={value}"]) == 2
+    assert main(["run", "tbvc-torque", "--set", f"omega_des_rad_s={value}"]) == 2
     err = _err(capsys)
-    assert "omega_des" in err and "limited to 2000000 steps" in err
+    assert "omega_des_rad_s" in err and "limited to 2000000 steps" in err
     assert "duration=inf" not in err
 
 
@@ -63,19 +63,19 @@ def test_run_size_cap_covers_every_runner(monkeypatch):
     from jointlab.errors import JointlabError
     from jointlab.experiments import build_cases
 
-    with pytest.raises(JointlabError, match="omega_des"):
-        build_cases("tbvc-torque", {"omega_des": 1e-9})
+    with pytest.raises(JointlabError, match="omega_des_rad_s"):
+        build_cases("tbvc-torque", {"omega_des_rad_s": 1e-9})
     _no_work(monkeypatch, "jointlab.simulate.simulate", "jointlab.fast.run_jobs")
-    df = run_batch("tbvc-torque", [{"omega_des": 1e-9}])
+    df = run_batch("tbvc-torque", [{"omega_des_rad_s": 1e-9}])
     assert "limited to" in df["error"][0]
 
 
 def test_list_length_is_capped(capsys, monkeypatch):
     _no_work(monkeypatch, "jointlab.simulate.simulate")
     many = ",".join(["0.5"] * 33)
-    assert main(["run", "tbvc-velocity", "--set", f"omega_des={many}"]) == 2
+    assert main(["run", "tbvc-velocity", "--set", f"omega_des_rad_s={many}"]) == 2
     err = _err(capsys)
-    assert "omega_des" in err and "33 values" in err and "32" in err
+    assert "omega_des_rad_s" in err and "33 values" in err and "32" in err
 
 
 @pytest.mark.parametrize("argv, words", [

@@ -46,10 +46,10 @@ def test_fast_log_equals_simulate(name, sets):
 
 
 def test_noise_follows_the_seed():
-    c = _cases("tbvc-torque", {"seed": 1, "tau_des": 5.0})[0]
+    c = _cases("tbvc-torque", {"seed": 1, "tau_des_nm": 5.0})[0]
     a = simulate_fast(c.plant, c.controller, c.reference, c.duration, c.disturbance, c.x0,
                       seed=1)
-    c = _cases("tbvc-torque", {"seed": 1, "tau_des": 5.0})[0]
+    c = _cases("tbvc-torque", {"seed": 1, "tau_des_nm": 5.0})[0]
     b = simulate_fast(c.plant, c.controller, c.reference, c.duration, c.disturbance, c.x0,
                       seed=2)
     assert not np.array_equal(a["tau"], b["tau"])

@@ -84,7 +84,7 @@ def check_rules(fig) -> None:
     ("hyd-step", {"plant": "hydraulic-physical", "settle_s": 0.3}),
     ("hyd-gravity-hold", {"positions_rad": (0.0, 0.6), "hold_s": 0.8}),
     ("hyd-drop-ff", {"duration_s": 3.0}),
-    ("tbvc-torque", {"tau_des": (3.0, 10.0), "hold_s": 0.8}),
+    ("tbvc-torque", {"tau_des_nm": (3.0, 10.0), "hold_s": 0.8}),
 ])
 def test_every_figure_png_svg_units_and_no_clipping(tmp_path, figures, name, sets):
     res = experiments.run_experiment(name, sets, out_dir=tmp_path)
@@ -166,7 +166,7 @@ def test_envelope_keeps_every_spike():
 def test_electric_log_units_at_the_source(tmp_path):
     import json
 
-    res = experiments.run_experiment("tbvc-torque", {"tau_des": (3.0,), "hold_s": 0.8},
+    res = experiments.run_experiment("tbvc-torque", {"tau_des_nm": (3.0,), "hold_s": 0.8},
                                      out_dir=tmp_path)
     side = next(Path(a) for a in res.artifacts if a.endswith(".meta.json"))
     units = json.loads(side.read_text())["units"]

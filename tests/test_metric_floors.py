@@ -163,7 +163,7 @@ def test_claims_carry_floor_and_the_tbvc_velocity_floor():
     assert by["t90_s"]["floor"] is None and not by["t90_s"]["at_floor"]
     from jointlab.experiments.tbvc import motion_metrics
 
-    b = experiments.build_cases("tbvc-velocity", {"omega_des": 0.5, "tau_des": 10.0})
+    b = experiments.build_cases("tbvc-velocity", {"omega_des_rad_s": 0.5, "tau_des_nm": 10.0})
     sigma = b.cases[0].plant.sensing.theta_dot_noise_rad_s
     assert sigma > 0
     lg = experiments.simulate_case(b.cases[0])

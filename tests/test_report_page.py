@@ -59,7 +59,7 @@ def report(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("report")
     sections, claims = [], []
     for name, sets in (("hyd-step", {"settle_s": 0.3}),
-                       ("tbvc-torque", {"tau_des": (3.0, 10.0), "hold_s": 0.8})):
+                       ("tbvc-torque", {"tau_des_nm": (3.0, 10.0), "hold_s": 0.8})):
         res = experiments.run_experiment(name, sets, out_dir=out / "runs" / name)
         figs = []
         for a in res.artifacts:

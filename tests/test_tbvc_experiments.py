@@ -62,12 +62,13 @@ def test_velocity_holds_over_the_issue_range(error):
     the LLTC gains were tuned without a measurement delay, and with the one-period delay of
     realistic sensing the tau_des = 1 N m cases lose omega_des (docs/sensing.md); the
     tau_des = 10 N m ones still hold it."""
-    res = run_experiment("tbvc-velocity", {"omega_des": "0.1,0.3,0.6,1", "tau_des": "1,3,5,10",
+    res = run_experiment("tbvc-velocity", {"omega_des_rad_s": "0.1,0.3,0.6,1",
+                                           "tau_des_nm": "1,3,5,10",
                                            "gravity_model_error": error, "sensing": "ideal"},
                          plots=False)
     assert res.metrics["velocity_rms_error_rel"] < 0.05
     assert res.metrics["max_kd"] <= 150.0
-    real = run_experiment("tbvc-velocity", {"omega_des": "0.3,1", "tau_des": "10",
+    real = run_experiment("tbvc-velocity", {"omega_des_rad_s": "0.3,1", "tau_des_nm": "10",
                                             "gravity_model_error": error}, plots=False)
     assert real.metrics["velocity_rms_error_rel"] < 0.05
 
@@ -76,7 +77,7 @@ def test_torque_rate_damping_is_what_allows_the_high_kp():
     """K_p = 0.8 A/(N m) without the rate term: the 45 Hz gear / sensor mode goes unstable
     (the torque rings at ~60 Hz); with it the same gains hold omega_des (ideal sensors: the
     gains were tuned without the measurement delay)."""
-    sets = {"omega_des": 1.0, "tau_des": 1.0, "sensing": "ideal"}
+    sets = {"omega_des_rad_s": 1.0, "tau_des_nm": 1.0, "sensing": "ideal"}
     bare = run_experiment("tbvc-velocity", {**sets, "kdt": 0.0}, plots=False).logs
     damped = run_experiment("tbvc-velocity", sets, plots=False).logs
     ripple = {}
@@ -95,13 +96,13 @@ def test_cli_json_and_errors(capsys):
     assert main(["run", "tbvc-torque", "--set", "mode=stiff"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "mode" in err
-    assert main(["run", "tbvc-velocity", "--set", "omega_des=0"]) == 2
-    assert "omega_des" in capsys.readouterr().err
+    assert main(["run", "tbvc-velocity", "--set", "omega_des_rad_s=0"]) == 2
+    assert "omega_des_rad_s" in capsys.readouterr().err
     assert main(["run", "tbvc-velocity", "--set", "kd_max=-1"]) == 2
 
 
 def test_negative_direction_mirrors():
-    res = run_experiment("tbvc-torque", {"omega_des": -0.3, "tau_des": 5.0}, plots=False)
+    res = run_experiment("tbvc-torque", {"omega_des_rad_s": -0.3, "tau_des_nm": 5.0}, plots=False)
     m = res.metrics
     assert m["contact_excess_torque_nm"] == pytest.approx(-5.0, abs=0.5)
     assert m["gravity_torque_nm"] < 0 and m["contact_torque_error_ratio"] <= 1.0
@@ -112,8 +113,8 @@ def test_at_rest_against_a_stiff_hand_the_torque_settles():
     gravity + tau_des, its per-period changes at the sensor-noise level (0.05 N m). The
     paper's plain PI (K_p 0.08, no rate term) keeps ringing there: a limit cycle (ideal
     sensors: the gains were tuned without the measurement delay)."""
-    sets = {"omega_des": 2.4, "tau_des": 5.0, "mode": "naive", "hand_stiffness_n_per_m": 3e5,
-            "sensing": "ideal"}
+    sets = {"omega_des_rad_s": 2.4, "tau_des_nm": 5.0, "mode": "naive",
+            "hand_stiffness_n_per_m": 3e5, "sensing": "ideal"}
     plain = {"kp": 0.08, "ki": 8.0, "kd_ref": 10.0, "kdt": 0.0}
     ripple = {}
     for name, extra in (("ours", {}), ("plain", plain)):

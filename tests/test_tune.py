@@ -184,7 +184,7 @@ def test_electric_gain_margin_predicts_where_the_torque_loop_rings():
         # ideal sensors: the margins leave out the realistic sensors' one-period delay,
         # with it the loop rings below the predicted limit (docs/sensing.md)
         res = experiments.run_experiment("tbvc-torque", {"kd_max": 0.001, "kp": kp,
-                                                         "tau_des": "3", "sensing": "ideal"},
+                                                         "tau_des_nm": "3", "sensing": "ideal"},
                                          plots=False)
         lg = next(iter(res.logs.values()))
         w = (lg["t"] > 1.0) & (lg["t"] < 2.0)
@@ -219,13 +219,13 @@ def test_electric_spec_is_met_in_a_fresh_simulation_with_its_margins(tmp_path, c
     assert res.metrics["contact_torque_error_ratio"] <= 0.5
     built = experiments.build_cases("tbvc-torque", sets)
     c = built.cases[0]
-    kd_lo = 0.5 * min(built.params["tau_des"]) / 0.3
+    kd_lo = 0.5 * min(built.params["tau_des_nm"]) / 0.3
     m = tbvc_margins(c.plant, c.controller, kd_lo)
     assert m["torque_loop_gain_margin_db"] >= 6.0
     assert m["torque_loop_phase_margin_deg"] >= 45.0
     assert {k: m[k] for k in doc["margins"]} == pytest.approx(doc["margins"])
     # the cap leaves TBVC the k_d it needs: max tau_des / omega_des
-    assert doc["gains"]["kd_max"]["value"] >= max(built.params["tau_des"]) / 0.3
+    assert doc["gains"]["kd_max"]["value"] >= max(built.params["tau_des_nm"]) / 0.3
 
 
 def test_sweep_gains_runs_every_variant_with_the_file(example, tmp_path, capsys):

@@ -25,8 +25,8 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
-from jointlab.errors import JointlabError, shown
-from jointlab.params import Param, did_you_mean
+from jointlab.errors import JointlabError
+from jointlab.params import Param, did_you_mean, unknown_key
 
 #: the generated listing (``python -m jointlab.experiments.catalog --write``)
 CATALOG_FILE = Path(__file__).with_name("catalog.json")
@@ -247,8 +247,7 @@ def check_key(name: str, key: str) -> None:
         return
     listed = [d["name"] for d in experiment(name)["params"]]
     if key not in listed:
-        raise JointlabError(f"unknown key {shown(key)} for {name}"
-                            f"{did_you_mean(key, listed)}; valid keys: {', '.join(listed)}")
+        raise unknown_key(key, name, listed)
 
 
 def check_plant(name: str) -> None:
@@ -274,20 +273,26 @@ def _fmt(v: Any) -> str:
 
 def listing(verbose: bool = False, data: Mapping[str, Any] | None = None) -> list[str]:
     """The lines of ``jointlab list`` (``-v``: with every ``--set`` key) of the catalog
-    ``data`` (default ``current()``)."""
+    ``data`` (default ``current()``): a table whose columns (name, figure, title; each key's
+    ``--set KEY=DEFAULT``, then its doc with the unit, range and plant note) are as wide as
+    their longest entry, so every row lines up."""
     data = current() if data is None else data
+    exps = list(data["experiments"])
+    w_name = max((len(e["name"]) for e in exps), default=0)
+    w_fig = max((len(e["figure"]) for e in exps), default=0)
     out = []
-    for e in data["experiments"]:
-        out.append(f"{e['name']:28s} {e['figure']:12s} {e['title']}")
+    for e in exps:
+        out.append(f"{e['name']:{w_name}s}  {e['figure']:{w_fig}s}  {e['title']}")
         if verbose:
-            for d in e["params"]:
-                out.append(f"    --set {d['name']}={_fmt(d['default'])}   {d['doc']}; "
-                           f"{param(d).allowed()}{d['note']}")
+            sets = [f"--set {d['name']}={_fmt(d['default'])}" for d in e["params"]]
+            w_set = max((len(x) for x in sets), default=0)
+            for x, d in zip(sets, e["params"], strict=True):
+                out.append(f"    {x:{w_set}s}  {d['doc']}; {param(d).allowed()}{d['note']}")
+    rows = [(s["name"], f"[{s['family']}] {s['doc']}") for s in data["plants"]]
+    rows.append(("FILE.json", "[hydraulic] a model file: jointlab identify LOG --save FILE.json"))
+    w_plant = max(len(n) for n, _ in rows)
     out.append("\nplants:")
-    for s in data["plants"]:
-        out.append(f"  {s['name']:28s} [{s['family']}] {s['doc']}")
-    out.append(f"  {'FILE.json':28s} [hydraulic] a model file: jointlab identify LOG --save "
-               "FILE.json")
+    out += [f"  {n:{w_plant}s}  {doc}" for n, doc in rows]
     return out
 
 

@@ -20,6 +20,7 @@ from jointlab import experiments
 from jointlab.errors import JointlabError, shown
 from jointlab.experiments.spec import Experiment
 from jointlab.files import check_input, read_json, shown_path
+from jointlab.params import RENAMED, unknown_key
 
 FORMAT = "jointlab-gains"
 VERSION = 1
@@ -104,6 +105,10 @@ def apply_gains(name: str, sets: Mapping[str, Any], path: str | Path) -> dict[st
     out = {k: g["value"] for k, g in doc["gains"].items()}
     allowed = gain_keys(name)
     bad = [k for k in out if k not in allowed]
+    keys = [p.name for p in exp.params]
+    for k in bad:
+        if any(new in keys for new in RENAMED.get(k, ())):  # an old name: say the new one
+            raise JointlabError(f"gains file {fname}: {unknown_key(k, name, keys)}")
     if bad:
         more = f" and {len(bad) - 5} more" if len(bad) > 5 else ""
         raise JointlabError(f"gains file {fname} sets "

@@ -66,13 +66,18 @@ class ValveInjection:
 
 
 def excitation_params(amplitude: float, duration: float = 40.0, f_hi: float = 40.0,
-                      k_torque: float = 5.0) -> tuple[Param, ...]:
+                      k_torque: float = 5.0, torque: bool = False) -> tuple[Param, ...]:
     """The keys of the excitation experiments (also used by hyd-bode); k_torque is the P
-    servo's default gain (soft, so that a valve excitation is not servoed away)."""
+    servo's default gain (soft, so that a valve excitation is not servoed away). The
+    excitation's peak is ``amplitude_valve`` [controller valve units] on the valve command,
+    ``amplitude_nm`` [N m] on the torque reference (``torque``)."""
+    peak = Param("amplitude_nm", amplitude, "excitation peak on the torque reference [N m]",
+                 0.0, 1e5) if torque else \
+        Param("amplitude_valve", amplitude, "excitation peak on the valve command, in "
+              "controller valve units [valve units]", 0.0, 1e5)
     return hydraulic_params(k_pos=200.0, k_vel=20.0, seed=True, k_torque=k_torque, extra=(
         Param("excitation", "multisine", "excitation signal", kind="str", choices=KINDS),
-        Param("amplitude", amplitude, "excitation peak [controller valve units, or N m for "
-              "ident-torque]", 0.0, 1e5),
+        peak,
         Param("f_lo_hz", 0.2, "lowest excited frequency [Hz]", 0.01, 100.0),
         Param("f_hi_hz", f_hi, "highest excited frequency [Hz]", 0.1, 400.0),
         Param("duration_s", duration, "record length [s]", 2.0, 600.0),
@@ -93,8 +98,10 @@ def noisy_plant(p: dict):
 
 
 def excitation(p: dict):
-    """The excitation signal of ``p`` (held angle theta_op)."""
-    return make_excitation(p["excitation"], p["amplitude"], p["f_lo_hz"], p["f_hi_hz"],
+    """The excitation signal of ``p`` (held angle theta_op): its peak ``amplitude_nm`` [N m]
+    on the torque reference, else ``amplitude_valve`` [valve units] on the valve command."""
+    peak = p["amplitude_nm"] if "amplitude_nm" in p else p["amplitude_valve"]
+    return make_excitation(p["excitation"], peak, p["f_lo_hz"], p["f_hi_hz"],
                            p["duration_s"], theta=p["theta_op_rad"])
 
 
@@ -258,8 +265,8 @@ def _torque_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
 
 register(hydraulic_experiment(
     "ident-torque", "Identification: excitation on the torque reference of the held joint",
-    "000", "Sec. II", excitation_params(30.0, k_torque=90.0), _torque_build, _torque_metrics,
-    _plot_fit, _STRUCT_CLAIMS,
+    "000", "Sec. II", excitation_params(30.0, k_torque=90.0, torque=True), _torque_build,
+    _torque_metrics, _plot_fit, _STRUCT_CLAIMS,
     description="As ident-valve but the excitation [N m] goes into tau_ff of the full stack "
                 "with the paper's K_torque = 90 (the logged tau_ff is the excitation)."))
 

@@ -8,9 +8,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from jointlab.errors import JointlabError, shown
+from jointlab.errors import JointlabError
 from jointlab.log import Log
-from jointlab.params import Param, did_you_mean
+from jointlab.params import Param, naming_problem, unknown_key
 from jointlab.signals import Start
 
 #: the papers an experiment's ``paper`` names (their titles as the seed texts give them; the
@@ -96,6 +96,9 @@ class Experiment:
         names = [p.name for p in self.params]
         if len(set(names)) != len(names):
             raise ValueError(f"{self.name}: a key is declared twice in {names}")
+        broken = [w for w in map(naming_problem, self.params) if w]
+        if broken:  # the rule: jointlab.params.GAIN_KEYS
+            raise ValueError(f"{self.name}: {'; '.join(broken)}")
         missing = sorted(set(self.plant_options) - set(names))
         if missing or (self.plant_options and "plant" not in names):
             raise ValueError(f"{self.name}: plant options need a 'plant' key and a Param "
@@ -113,9 +116,7 @@ class Experiment:
         for p in self.params:
             if p.name == name:
                 return p
-        keys = [p.name for p in self.params]
-        raise JointlabError(f"unknown key {shown(name)} for {self.name}"
-                            f"{did_you_mean(name, keys)}; valid keys: {', '.join(keys)}")
+        raise unknown_key(name, self.name, [p.name for p in self.params])
 
     def resolve(self, overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:
         """Defaults updated by overrides, each checked; unknown keys raise listing valid ones,

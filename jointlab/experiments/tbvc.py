@@ -79,9 +79,9 @@ def _keys(omega, tau, angle, gme=0.0, mode: str | None = "proposed",
     return (
         Param("plant", "electric-armar6", "joint model", kind="str",
               choices=lambda: plant_choices("electric")),
-        Param("omega_des", omega, "desired velocity [rad/s]", -3.0, 3.0, kind=kind_w),
-        Param("tau_des", tau, "desired torque magnitude [N m] (its sign follows omega_des)",
-              0.0, 40.0, kind=kind_t),
+        Param("omega_des_rad_s", omega, "desired velocity [rad/s]", -3.0, 3.0, kind=kind_w),
+        Param("tau_des_nm", tau, "desired torque magnitude [N m] (its sign follows "
+              "omega_des_rad_s)", 0.0, 40.0, kind=kind_t),
         *modes,
         Param("gravity_model_error", gme, "fractional error of the gravity model: 0.2 means "
               "its torque is 20 % high [-]", -0.9, 9.0),
@@ -153,7 +153,7 @@ def _label(omega: float, tau: float, mode: str | None = None) -> str:
 
 def _free_case(p: dict, omega: float, tau: float, mode: str | None = None) -> Case:
     if omega == 0:
-        raise JointlabError("omega_des=0 is not valid here: these experiments move the arm; "
+        raise JointlabError("omega_des_rad_s=0 is not valid here: these experiments move the arm; "
                             "allowed [-3, 3] without 0")
     travel = abs(p["contact_angle_rad"]) / abs(omega)
     dur = 1.25 * travel + 0.3 + p["hold_s"]
@@ -300,8 +300,8 @@ def _grid_plot(p: dict, logs: dict[str, Log], m: dict, out: Path, name: str) -> 
 
 # -- tbvc-velocity and tbvc-torque (Figs. 3, 4a) --------------------------------------------
 def _grid_build(p: dict) -> list[Case]:
-    return [_free_case(p, w, t) for w, t in itertools.product(_list(p["omega_des"]),
-                                                               _list(p["tau_des"]))]
+    return [_free_case(p, w, t) for w, t in itertools.product(_list(p["omega_des_rad_s"]),
+                                                               _list(p["tau_des_nm"]))]
 
 
 def _grid_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
@@ -325,9 +325,9 @@ register(_experiment(
            "tau_des (we read: within max(0.5 N m, 5 %))", None, hi=1.0,
            why="the same delayed LLTC: the tau_des = 1 N m cases do not come to rest on the "
            "hand, so there is no contact torque to compare (docs/sensing.md)")),
-    description="One case per omega_des x tau_des (the paper's Fig. 3 is tau_des = 5 N m; "
-                "the default adds 1 and 10 N m). Metrics without a suffix are the worst case, "
-                "tau_des = 1 N m at omega_des = 1 rad/s (docs/electric.md)."))
+    description="One case per omega_des_rad_s x tau_des_nm (the paper's Fig. 3 is tau_des = "
+                "5 N m; the default adds 1 and 10 N m). Metrics without a suffix are the worst "
+                "case, tau_des = 1 N m at omega_des = 1 rad/s (docs/electric.md)."))
 
 register(_experiment(
     "tbvc-torque", "omega_des = 0.3 rad/s, tau_des = 3, 5, 10 N m: torque at rest on the hand",
@@ -345,9 +345,9 @@ register(_experiment(
 
 # -- tbvc-session (Fig. 4b) ----------------------------------------------------------------
 def _session_build(p: dict) -> list[Case]:
-    w, tau = float(p["omega_des"]), float(p["tau_des"])
+    w, tau = float(p["omega_des_rad_s"]), float(p["tau_des_nm"])
     if not (w > 0 and p["pushed_to_rad"] < p["start_rad"] < p["contact_angle_rad"]):
-        raise JointlabError("tbvc-session needs omega_des > 0 (allowed (0, 3]) and "
+        raise JointlabError("tbvc-session needs omega_des_rad_s > 0 (allowed (0, 3]) and "
                             "pushed_to_rad < start_rad < contact_angle_rad")
     push = PersonPush(lever_arm_m=p["lever_arm_m"], stiffness_n_per_m=p["hand_stiffness_n_per_m"],
                       from_rad=p["start_rad"], to_rad=p["pushed_to_rad"],
@@ -370,7 +370,7 @@ def _session_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
     m.update(backdrive_force_n=float(f.mean()), backdrive_peak_force_n=float(f.max()),
              backdrive_velocity_rad_s=float(lg["theta_dot"][back].mean()),
              backdrive_travel_rad=float(p["start_rad"] - lg["theta"][push].min()),
-             contact_excess_error_nm=abs(m["contact_excess_torque_nm"] - float(p["tau_des"])))
+             contact_excess_error_nm=abs(m["contact_excess_torque_nm"] - float(p["tau_des_nm"])))
     return m
 
 
@@ -398,8 +398,8 @@ register(_experiment(
 
 # -- tbvc-naive-vs-proposed (Eqs. 6, 7) ----------------------------------------------------
 def _nvp_build(p: dict) -> list[Case]:
-    return [_free_case(p, w, t, mode) for w, t in itertools.product(_list(p["omega_des"]),
-                                                                     _list(p["tau_des"]))
+    return [_free_case(p, w, t, mode) for w, t in itertools.product(_list(p["omega_des_rad_s"]),
+                                                                     _list(p["tau_des_nm"]))
             for mode in MODES]
 
 
@@ -419,7 +419,7 @@ def eq7_velocity(p: dict, theta: np.ndarray, omega_des: float, tau_des: float) -
 def _nvp_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
     out: dict[str, float] = {}
     ratios, prop, naive = [], [], []
-    for w, t in itertools.product(_list(p["omega_des"]), _list(p["tau_des"])):
+    for w, t in itertools.product(_list(p["omega_des_rad_s"]), _list(p["tau_des_nm"])):
         mp = motion_metrics(p, logs[_label(w, t, "proposed")], mode="proposed")
         lg = logs[_label(w, t, "naive")]
         mn = motion_metrics(p, lg, mode="naive")
@@ -439,7 +439,7 @@ def _nvp_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:
             "velocity_rms_error_rel_proposed": float(max(prop)),
             "velocity_rms_error_rel_naive": float(min(naive))}
     if len(ratios) == 1:
-        lab = _label(_list(p["omega_des"])[0], _list(p["tau_des"])[0])
+        lab = _label(_list(p["omega_des_rad_s"])[0], _list(p["tau_des_nm"])[0])
         head.update(velocity_rms_error_rad_s_proposed=out[f"velocity_rms_error_rad_s_proposed_{lab}"],
                     velocity_rms_error_rad_s_naive=out[f"velocity_rms_error_rad_s_naive_{lab}"],
                     eq7_velocity_rms_error_rad_s=out[f"eq7_velocity_rms_error_rad_s_{lab}"])
@@ -452,7 +452,7 @@ def _nvp_plot(p: dict, logs: dict[str, Log], m: dict, out: Path, name: str) -> l
     from jointlab.experiments import get
 
     claim = get(name).claim("velocity_rms_error_rel_proposed")
-    combos = list(itertools.product(_list(p["omega_des"]), _list(p["tau_des"])))
+    combos = list(itertools.product(_list(p["omega_des_rad_s"]), _list(p["tau_des_nm"])))
     fig, axes = plt.subplots(len(combos), 2, figsize=(10, 3.2 * len(combos)), squeeze=False)
     for row, (w, t) in zip(axes, combos, strict=True):
         for mode, color in (("proposed", "tab:blue"), ("naive", "tab:red")):
@@ -488,5 +488,5 @@ register(_experiment(
            "proposed mode's (Eqs. 6, 7)", None, lo=3.0),
      Claim("velocity_rms_error_rel_proposed", "the proposed mode holds omega_des despite the "
            "model error (within 5 % rms)", None, hi=0.05)),
-    description="Both modes per omega_des x tau_des. eq7_* is the naive velocity error that "
-                "Eq. 7 predicts from the plant's true gravity and link friction."))
+    description="Both modes per omega_des_rad_s x tau_des_nm. eq7_* is the naive velocity "
+                "error that Eq. 7 predicts from the plant's true gravity and link friction."))

@@ -205,7 +205,7 @@ def make_problem(name: str, sets: Mapping[str, Any], specs_metrics: set[str]) ->
 def _kd_needed(params: Mapping[str, Any]) -> float:
     """The k_d [N m s/rad] TBVC asks for to set tau_des at omega_des: max |tau_des| / min
     |omega_des| over the experiment's cases (the cap must not be below it)."""
-    taus, ws = _listed(params["tau_des"]), _listed(params["omega_des"])
+    taus, ws = _listed(params["tau_des_nm"]), _listed(params["omega_des_rad_s"])
     w = min(abs(x) for x in ws) or 1.0
     return float(max(max(abs(t) for t in taus) / w, 1e-3))
 
@@ -213,7 +213,7 @@ def _kd_needed(params: Mapping[str, Any]) -> float:
 def _kd_steady(params: Mapping[str, Any]) -> float:
     """The smallest k_d [N m s/rad] TBVC holds in steady free motion over the experiment's
     cases: min |tau_des| / max |omega_des|."""
-    taus, ws = _listed(params["tau_des"]), _listed(params["omega_des"])
+    taus, ws = _listed(params["tau_des_nm"]), _listed(params["omega_des_rad_s"])
     return float(min(abs(t) for t in taus) / max(abs(w) for w in ws))
 
 
