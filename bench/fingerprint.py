@@ -44,6 +44,11 @@ def _col_hash(a) -> str:
                           ).hexdigest()[:16]
 
 
+#: metrics that are wall-clock times (the identification's fit time, ``fit_seconds``): they
+#: move with the machine's load on every run, so ``--compare`` does not count them
+WALL_CLOCK = frozenset({"fit_seconds"})
+
+
 def _taken(name: str, extra: dict | None) -> dict:
     """The keys of ``extra`` that experiment ``name`` takes; a key renamed by the naming rule
     (``jointlab.params.RENAMED``, e.g. ``tau_des`` -> ``tau_des_nm``) is mapped to the new
@@ -150,7 +155,7 @@ def main(argv: list[str] | None = None) -> int:
                     diffs.append(f"{path}/{k}: only in {'new' if k in x else 'base'}")
                 else:
                     walk(x[k], y[k], f"{path}/{k}")
-        elif x != y:
+        elif x != y and path.rsplit("/", 1)[-1] not in WALL_CLOCK:
             diffs.append(f"{path}: {str(y)[:80]} -> {str(x)[:80]}")
 
     walk(fp, base, "")

@@ -149,8 +149,11 @@ class Param:
 
 def naming_problem(p: Param) -> str:
     """Where key ``p`` breaks the naming rule (``GAIN_KEYS``' comment), what is wrong; else
-    ""."""
-    if not p.dimensional or p.name in GAIN_KEYS:
+    "". A number's doc names its unit (``[-]`` for a ratio; a count or seed, an integer, may
+    name none), so that no key escapes the rule by leaving its unit out."""
+    if p.kind in ("float", "floats") and not p.unit:
+        return f"key {p.name!r}: its doc must name its unit ([-] for a ratio)"
+    if p.name in GAIN_KEYS or not p.dimensional:
         return ""
     suffix = UNIT_SUFFIXES.get(p.unit)
     if suffix is None:

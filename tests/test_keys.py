@@ -45,6 +45,8 @@ def test_every_key_follows_the_naming_rule():
     ("amplitude", "excitation peak [valve units]", "'_valve'"),
     ("push_rad", "push torque [N m]", "'_nm'"),
     ("speed_fps", "speed [ft/s]", "has no name suffix"),
+    ("hold", "hold time", "must name its unit"),
+    ("k_pos", "position gain", "must name its unit"),  # a gain too
 ])
 def test_a_key_that_breaks_the_rule_is_refused(name, doc, wrong):
     """The check refuses a new key without its unit, whether or not it is a gain's

@@ -138,15 +138,20 @@ def _registry_listing(registry, verbose: bool) -> list[str]:
     from jointlab.plants import PLANTS
 
     out = []
+    wn = max(len(e.name) for e in registry.values())  # columns as wide as their data
+    wf = max(len(e.figure) for e in registry.values())
     for exp in registry.values():
-        out.append(f"{exp.name:28s} {exp.figure:12s} {exp.title}")
+        out.append(f"{exp.name:{wn}s}  {exp.figure:{wf}s}  {exp.title}")
         if verbose:
-            for p in exp.params:
-                out.append(f"    --set {p.name}={catalog._fmt(p.default)}   {p.doc}; "
+            sets = [f"--set {p.name}={catalog._fmt(p.default)}" for p in exp.params]
+            ws = max(map(len, sets))
+            for x, p in zip(sets, exp.params, strict=True):
+                out.append(f"    {x:{ws}s}  {p.doc}; "
                            f"{p.allowed()}{catalog.option_note(exp, p.name)}")
     out.append("\nplants:")
-    out += [f"  {n:28s} [{s.family}] {s.doc}" for n, s in PLANTS.items()]
-    out.append(f"  {'FILE.json':28s} [hydraulic] a model file: jointlab identify LOG --save "
+    wp = max(len(n) for n in [*PLANTS, "FILE.json"])
+    out += [f"  {n:{wp}s}  [{s.family}] {s.doc}" for n, s in PLANTS.items()]
+    out.append(f"  {'FILE.json':{wp}s}  [hydraulic] a model file: jointlab identify LOG --save "
                "FILE.json")
     return out
 
