@@ -129,7 +129,7 @@ def _check_aligned(data: dict) -> None:
             docs.append(_starts(row, [f"--set {d['name']}=", d["doc"]]))
             assert row[docs[-1][1] - 2:docs[-1][1]] == "  ", row  # a gap before the doc
         assert len({tuple(x) for x in docs}) <= 1, (e["name"], docs)
-    for line, (name, fig, title) in zip(catalog.listing(data=data), heads, strict=False):
+    for line, (_name, fig, title) in zip(catalog.listing(data=data), heads, strict=False):
         assert line[fig - 2:fig] == "  " and line[title - 2:title] == "  ", line
     assert len({tuple(h) for h in heads}) == 1, heads
     rest = list(lines)
