@@ -6,6 +6,8 @@ under their old name with one line naming the new one; ``list -v`` lines up on e
 from __future__ import annotations
 
 import json
+import re
+from pathlib import Path
 
 import pytest
 
@@ -16,6 +18,7 @@ from jointlab.experiments import catalog
 from jointlab.experiments.spec import Experiment
 from jointlab.params import GAIN_KEYS, RENAMED, UNIT_SUFFIXES, Param, naming_problem
 from jointlab.plants import PLANTS
+from jointlab.sweep import MODEL_KEY
 
 
 def _all_keys() -> list[tuple[str, Param]]:
@@ -146,3 +149,23 @@ def test_list_v_columns_line_up_on_every_row():
     long = dict(data["experiments"][0], name="x" * 40, figure="Sec. 9 (" + "y" * 60 + ")")
     long["params"] = [dict(long["params"][0], name="z" * 50)] + long["params"][1:]
     _check_aligned(dict(data, experiments=[*data["experiments"], long]))
+
+
+def test_the_docs_commands_use_keys_their_experiment_takes():
+    """Every ``jointlab run|sweep|tune NAME ... --set/--grid/--perturb KEY=`` in the README
+    and docs/ names a key of NAME (a renamed key left in a doc fails here)."""
+    root = Path(__file__).resolve().parents[1]
+    names = set(experiments.names())
+    seen, bad = 0, []
+    for f in [root / "README.md", *sorted((root / "docs").glob("*.md"))]:
+        text = f.read_text().replace("\\\n", " ")
+        for m in re.finditer(r"jointlab (?:run|sweep|tune) ([a-z0-9-]+)([^\n`|]*)", text):
+            exp, rest = m.groups()
+            if exp not in names:
+                continue
+            keys = {p.name for p in experiments.get(exp).params} | {MODEL_KEY}
+            for k in re.findall(r"--(?:set|grid|perturb) (\w+)=", rest):
+                seen += 1
+                if k not in keys:
+                    bad.append(f"{f.name}: {exp} --set {k}")
+    assert seen > 20 and not bad, bad
