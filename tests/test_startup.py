@@ -90,6 +90,10 @@ def test_help_imports_no_numpy():
      "unknown key 'badkey' for hyd-step"),
     (["sweep", "hyd-step", "--set", "k_poss=1", "--grid", "k_pos=1:2:2", "--out", "unused"],
      "unknown key 'k_poss' for hyd-step"),
+    # a key renamed by the naming rule (issue 24): the new name, from the catalog too
+    (["run", "arm-tbvc-contact", "--set", "tau_des=4"], "tau_des: renamed to tau_des_nm"),
+    (["sweep", "ident-torque", "--grid", "amplitude=1:2:2", "--out", "unused"],
+     "amplitude: renamed to amplitude_nm"),
 ])
 def test_common_mistakes_are_one_line_without_heavy_imports(argv, words):
     r = _probe(argv)
@@ -208,7 +212,8 @@ def test_light_errors_are_the_builds_for_every_key(registry):
                 assert full is not None, f"{name}: {p.name}={v!r} accepted"
                 assert light in (None, full), (name, p.name, v)
                 checked += light is not None
-        assert _light(name, {"no_such_key": 1}) == _error(exp.resolve, {"no_such_key": 1})
+        for bad in ("no_such_key", "omega_des", "tau_des", "amplitude"):  # renamed ones too
+            assert _light(name, {bad: 1}) == _error(exp.resolve, {bad: 1}), (name, bad)
     assert _light("no-such-experiment", {}) == \
         _error(__import__("jointlab.experiments").experiments.get, "no-such-experiment")
     assert checked > 100  # the light path decides most mistakes itself
