@@ -273,9 +273,10 @@ def _fmt(v: Any) -> str:
 
 def listing(verbose: bool = False, data: Mapping[str, Any] | None = None) -> list[str]:
     """The lines of ``jointlab list`` (``-v``: with every ``--set`` key) of the catalog
-    ``data`` (default ``current()``): a table whose columns (name, figure, title; each key's
-    ``--set KEY=DEFAULT``, then its doc with the unit, range and plant note) are as wide as
-    their longest entry, so every row lines up."""
+    ``data`` (default ``current()``): a table whose columns are as wide as their longest
+    entry, so every row lines up: name, figure, title over the experiments; under each (``-v``)
+    its keys' ``--set KEY=DEFAULT``, then the doc with the unit, range and plant note (as wide
+    as that experiment's longest: a list default of 70 characters would push every doc right)."""
     data = current() if data is None else data
     exps = list(data["experiments"])
     w_name = max((len(e["name"]) for e in exps), default=0)
