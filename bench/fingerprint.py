@@ -44,12 +44,30 @@ def _col_hash(a) -> str:
                           ).hexdigest()[:16]
 
 
+#: metrics that are wall-clock times (the identification's fit time, ``fit_seconds``): they
+#: move with the machine's load on every run, so ``--compare`` does not count them
+WALL_CLOCK = frozenset({"fit_seconds"})
+
+
 def _taken(name: str, extra: dict | None) -> dict:
-    """The keys of ``extra`` that experiment ``name`` takes."""
+    """The keys of ``extra`` that experiment ``name`` takes; a key renamed by the naming rule
+    (``jointlab.params.RENAMED``, e.g. ``tau_des`` -> ``tau_des_nm``) is mapped to the new
+    name the experiment takes, so one ``--set`` works on a tree before and after the rename
+    (the fingerprint itself holds no key names: runs are labelled by ``reproduce``'s
+    variants, batch tables by their variant keys, none of them renamed)."""
     from jointlab import experiments
 
+    try:
+        from jointlab.params import RENAMED
+    except ImportError:  # a tree before the rename
+        RENAMED = {}  # noqa: N806
     keys = {p.name for p in experiments.get(name).params}
-    return {k: v for k, v in (extra or {}).items() if k in keys}
+    out = {}
+    for k, v in (extra or {}).items():
+        k = next((n for n in RENAMED.get(k, ()) if n in keys), k)
+        if k in keys:
+            out[k] = v
+    return out
 
 
 def runs(extra: dict | None = None) -> dict:
@@ -82,11 +100,12 @@ def batches(extra: dict | None = None) -> dict:
     extra = dict(extra or {})
     out = {}
     for name, variants in BATCHES:
-        variants = [v | _taken(name, extra) for v in variants]
+        taken = _taken(name, extra)
+        variants = [v | taken for v in variants]
         for tag, df in (("fast", run_batch(name, variants)),
                         ("slow", run_one_by_one(name, variants))):
             cols = {c: [_num(x) for x in df[c].tolist()] for c in df.columns
-                    if c != "fast" and c not in extra}
+                    if c != "fast" and c not in taken}
             out[f"{name}:{tag}"] = cols
     return out
 
@@ -136,7 +155,7 @@ def main(argv: list[str] | None = None) -> int:
                     diffs.append(f"{path}/{k}: only in {'new' if k in x else 'base'}")
                 else:
                     walk(x[k], y[k], f"{path}/{k}")
-        elif x != y:
+        elif x != y and path.rsplit("/", 1)[-1] not in WALL_CLOCK:
             diffs.append(f"{path}: {str(y)[:80]} -> {str(x)[:80]}")
 
     walk(fp, base, "")

@@ -90,6 +90,10 @@ def test_help_imports_no_numpy():
      "unknown key 'badkey' for hyd-step"),
     (["sweep", "hyd-step", "--set", "k_poss=1", "--grid", "k_pos=1:2:2", "--out", "unused"],
      "unknown key 'k_poss' for hyd-step"),
+    # a key renamed by the naming rule (issue 24): the new name, from the catalog too
+    (["run", "arm-tbvc-contact", "--set", "tau_des=4"], "tau_des: renamed to tau_des_nm"),
+    (["sweep", "ident-torque", "--grid", "amplitude=1:2:2", "--out", "unused"],
+     "amplitude: renamed to amplitude_nm"),
 ])
 def test_common_mistakes_are_one_line_without_heavy_imports(argv, words):
     r = _probe(argv)
@@ -153,15 +157,20 @@ def _registry_listing(registry, verbose: bool) -> list[str]:
     from jointlab.plants import PLANTS
 
     out = []
+    wn = max(len(e.name) for e in registry.values())  # columns as wide as their data
+    wf = max(len(e.figure) for e in registry.values())
     for exp in registry.values():
-        out.append(f"{exp.name:28s} {exp.figure:12s} {exp.title}")
+        out.append(f"{exp.name:{wn}s}  {exp.figure:{wf}s}  {exp.title}")
         if verbose:
-            for p in exp.params:
-                out.append(f"    --set {p.name}={catalog._fmt(p.default)}   {p.doc}; "
+            sets = [f"--set {p.name}={catalog._fmt(p.default)}" for p in exp.params]
+            ws = max(map(len, sets))
+            for x, p in zip(sets, exp.params, strict=True):
+                out.append(f"    {x:{ws}s}  {p.doc}; "
                            f"{p.allowed()}{catalog.option_note(exp, p.name)}")
     out.append("\nplants:")
-    out += [f"  {n:28s} [{s.family}] {s.doc}" for n, s in PLANTS.items()]
-    out.append(f"  {'FILE.json':28s} [hydraulic] a model file: jointlab identify LOG --save "
+    wp = max(len(n) for n in [*PLANTS, "FILE.json"])
+    out += [f"  {n:{wp}s}  [{s.family}] {s.doc}" for n, s in PLANTS.items()]
+    out.append(f"  {'FILE.json':{wp}s}  [hydraulic] a model file: jointlab identify LOG --save "
                "FILE.json")
     return out
 
@@ -218,7 +227,8 @@ def test_light_errors_are_the_builds_for_every_key(registry):
                 assert full is not None, f"{name}: {p.name}={v!r} accepted"
                 assert light in (None, full), (name, p.name, v)
                 checked += light is not None
-        assert _light(name, {"no_such_key": 1}) == _error(exp.resolve, {"no_such_key": 1})
+        for bad in ("no_such_key", "omega_des", "tau_des", "amplitude"):  # renamed ones too
+            assert _light(name, {bad: 1}) == _error(exp.resolve, {bad: 1}), (name, bad)
     assert _light("no-such-experiment", {}) == \
         _error(__import__("jointlab.experiments").experiments.get, "no-such-experiment")
     assert checked > 100  # the light path decides most mistakes itself
