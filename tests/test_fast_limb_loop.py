@@ -17,6 +17,7 @@ from fast_util import limb_compiled, limb_python
 
 from jointlab import experiments
 from jointlab.fast import Unsupported, prepare
+from jointlab.fast import limb_contact
 from jointlab.fast import limb_loop as ll
 from jointlab.limbs.loop import PointForce
 from jointlab.simulate import Diverged
@@ -164,7 +165,7 @@ def test_quaternion_difference_is_mujocos():
         want = np.zeros(3)
         mujoco.mju_subQuat(want, qa, qb)
         got = np.zeros(3)
-        ll._quat_sub(qa, qb, got)
+        limb_contact._quat_sub(qa, qb, got)
         assert np.allclose(got, want, rtol=0, atol=1e-14)
 
 

@@ -8,7 +8,6 @@ holds the arm's gravity-hold and TBVC-contact experiments.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -33,6 +32,7 @@ from jointlab.limbs.control import (
     CoriolisFeedForward,
     InertiaFeedForward,
     LimbController,
+    ServoCompensated,
     joint_stack,
     servo_dc_gain,
 )
@@ -43,7 +43,7 @@ from jointlab.limbs.loop import (
 )
 from jointlab.limbs.plots import limb_plot
 from jointlab.limbs.robots import Robot
-from jointlab.limbs.terms import ChainTerm, JointTerm
+from jointlab.limbs.terms import JointTerm
 from jointlab.log import Log
 from jointlab.signals import StartState
 from jointlab.trajectories import Hold, Quintic
@@ -66,21 +66,6 @@ def _gains(robot: Robot, p: dict, key: str) -> np.ndarray:
         raise JointlabError(f"{key}: {v.size} values for the {len(robot.joints)} joints of "
                             f"{robot.name} ({', '.join(robot.joints)}); give one or one each")
     return v
-
-
-@dataclass
-class ServoCompensated(ChainTerm):
-    """A chain term divided by each joint's torque-servo DC gain (``servo_dc_gain``: the
-    controller's model of its own servo, e.g. the paper's P servo against leakage, 0.92), so
-    that the joint delivers the term's torque in steady state [N m]."""
-
-    term: ChainTerm
-    dc_gain: np.ndarray
-    value: np.ndarray = field(default_factory=lambda: np.zeros(0))
-
-    def update(self, meas, ref) -> None:
-        self.term.update(meas, ref)
-        self.value = self.term.value / self.dc_gain
 
 
 #: leg-quintic's feed-forward choices besides the PD: the chain's M(q) q_ddot_ref (+ C q_dot)

@@ -96,6 +96,21 @@ class CartesianForce(ChainTerm):
         self.value = J.T @ np.asarray(self.force_n, float)
 
 
+@dataclass
+class ServoCompensated(ChainTerm):
+    """A chain term divided by each joint's torque-servo DC gain (``servo_dc_gain``: the
+    controller's model of its own servo, e.g. the paper's P servo against leakage, 0.92), so
+    that the joint delivers the term's torque in steady state [N m]."""
+
+    term: ChainTerm
+    dc_gain: np.ndarray
+    value: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    def update(self, meas, ref) -> None:
+        self.term.update(meas, ref)
+        self.value = self.term.value / self.dc_gain
+
+
 @dataclass(frozen=True)
 class DirectTorque:
     """The controller of an ideal torque source: u = tau_des = the torque law [N m]."""
