@@ -141,10 +141,7 @@ def test_a_runaway_state_is_diverged():
 
 
 def test_unsupported_loops_say_so():
-    case = _cases("leg-stiffness", {})[0]
-    with pytest.raises(Unsupported, match="hydraulic"):
-        prepare(case.plant, case.controller, case.reference, case.duration, case.disturbance,
-                case.x0, None, case.seed)
+    """(The leg's hydraulic joints and servos: tests/test_fast_leg.py.)"""
     (case,) = _cases("arm-tbvc-contact", {"contact_s": 0.5, "rest_s": 0.5})
     from jointlab.limbs.control import LimbController
 

@@ -1,8 +1,10 @@
 """Sweeps of the limb experiments: local processes, Ray and the Python loop give one table;
-the CLI writes it; the leg (hydraulic joints) runs in Python and says so."""
+the CLI writes it; a leg with an ideal joint (which the compiled kernel does not know) runs
+in Python and says so."""
 
 from __future__ import annotations
 
+import json
 import logging
 
 import numpy as np
@@ -20,6 +22,18 @@ SHORT = {"contact_s": 0.5, "rest_s": 0.5}
 #: the 2 s runs of bench/bench_limb_sweep.py and docs/speed.md
 TWO_S = {"contact_s": 1.5, "rest_s": 0.5, "kd_max": 20.0}
 LEG = {"duration_s": 1.0}
+#: the leg's knee an ideal torque source (limb joints the compiled kernel does not know)
+IDEAL_KNEE = {"actuators": {"hip_pitch": {"family": "hydraulic", "params": {}},
+                            "knee_pitch": {"family": "ideal", "params": {
+                                "time_constant_s": 0.002, "torque_limit_nm": 100.0}}}}
+
+
+@pytest.fixture()
+def ideal_leg(tmp_path) -> dict:
+    """leg-stiffness's short runs with the ideal knee's actuator map."""
+    m = tmp_path / "ideal_knee.json"
+    m.write_text(json.dumps(IDEAL_KNEE))
+    return {**LEG, "actuators": str(m)}
 
 
 def _arm_variants() -> tuple[list[dict], list[str]]:
@@ -54,10 +68,10 @@ def test_arm_sweep_on_local_workers_is_the_python_loop(local_table):
 
 
 def test_ray_gives_the_local_table_and_passes_on_the_leg_fallback(local_table, monkeypatch,
-                                                                  caplog):
-    """On a private local Ray: the arm's table equals the local processes' exactly; a leg
-    sweep runs in Python on the Ray workers and the caller says so (Ray's own worker logs
-    are not forwarded)."""
+                                                                  caplog, ideal_leg):
+    """On a private local Ray: the arm's table equals the local processes' exactly; a sweep
+    of the leg with an ideal knee runs in Python on the Ray workers and the caller says so
+    (Ray's own worker logs are not forwarded)."""
     ray = pytest.importorskip("ray")
     monkeypatch.setenv("RAY_ADDRESS", "127.0.0.1:1")  # never join another Ray
     vs, keys = _arm_variants()
@@ -66,27 +80,34 @@ def test_ray_gives_the_local_table_and_passes_on_the_leg_fallback(local_table, m
         remote = run_sweep(ARM, vs, backend="ray", chunk_size=2, keys=keys, margins=False)
         batch._SAID.clear()
         with caplog.at_level(logging.WARNING, logger="jointlab.batch"):
-            leg = run_sweep("leg-stiffness", [{**LEG, "force_n": 20.0}], backend="ray",
+            leg = run_sweep("leg-stiffness", [{**ideal_leg, "force_n": 20.0}], backend="ray",
                             chunk_size=1, margins=False)
     finally:
         ray.shutdown()
     pd.testing.assert_frame_equal(remote, local_table, check_exact=True)
     said = [r.getMessage() for r in caplog.records if r.name == "jointlab.batch"]
-    assert len(said) == 1 and "hydraulic" in said[0] and "fast = False" in said[0]
+    assert len(said) == 1 and "ideal" in said[0] and "fast = False" in said[0]
     assert not leg["fast"].any() and (leg["error"] == "").all()
 
 
-def test_leg_sweep_falls_back_to_python_said_once(caplog):
-    """Two local workers each run a leg variant in Python: one warning, not one a worker."""
+def test_leg_sweep_falls_back_to_python_said_once(caplog, ideal_leg):
+    """Two local workers each run a leg variant (ideal knee) in Python: one warning, not one
+    a worker; the sarcos leg itself is compiled and says nothing."""
     batch._SAID.clear()
-    vs = [{**LEG, "force_n": f} for f in (10.0, 30.0)]
+    vs = [{**ideal_leg, "force_n": f} for f in (10.0, 30.0)]
     with caplog.at_level(logging.WARNING, logger="jointlab.batch"):
         df = run_sweep("leg-stiffness", vs, backend="local", workers=2, chunk_size=1,
                        margins=False)
     said = [r.getMessage() for r in caplog.records if r.name == "jointlab.batch"]
-    assert len(said) == 1 and "leg-stiffness" in said[0] and "hydraulic" in said[0]
+    assert len(said) == 1 and "leg-stiffness" in said[0] and "ideal" in said[0]
     assert not df["fast"].any() and not df["diverged"].any()
     assert df["stiffness_error_rel"].notna().all()
+    with caplog.at_level(logging.WARNING, logger="jointlab.batch"):
+        caplog.clear()
+        leg = run_sweep("leg-stiffness", [{**LEG, "force_n": 10.0}], backend="local",
+                        workers=1, margins=False)
+    assert leg["fast"].all() and not leg["diverged"].any()
+    assert not [r for r in caplog.records if r.name == "jointlab.batch"]
 
 
 def test_cli_sweep_of_the_arm_writes_the_batch_table(tmp_path, capsys):
