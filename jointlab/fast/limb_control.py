@@ -61,20 +61,24 @@ def _model_gravity(nom, wn, same_kin, sensed, q, mq, w, g):
 
 
 @numba.njit(cache=True, inline="always")
-def _terms(nom, wn, same_kin, sensed, q, mq, w, tk, tdiv, k, ref, tv, g, M, c):
+def _terms(nom, wn, mq, tk, tdiv, k, ref, tv, g, M, c):
     """Each chain term's value tv[t] (nt, nj) [N m] at period k, in the terms' order (their
-    ``update``): g(q); M(q) q_ddot_ref (each row summed left to right, as a matmul); the RNEA
-    with q_dot_ref less g(q); each divided by its row of tdiv (``ServoCompensated``'s DC
-    gains; 1.0, an exact division, for a plain term)."""
+    ``update``), on the model's frames at the measured angles mq (one ``_frames`` for all:
+    ``rbd.gravity``, ``mass_matrix`` and ``bias`` each take these frames, the same numbers):
+    g(q); M(q) q_ddot_ref (each row summed left to right, as a matmul); the RNEA with
+    q_dot_ref less g(q); each divided by its row of tdiv (``ServoCompensated``'s DC gains;
+    1.0, an exact division, for a plain term)."""
     nj = mq.shape[0]
+    if tk.shape[0] > 0:
+        rbd._frames(nom, mq, wn, True, False)
     for t in range(tk.shape[0]):
         kind = tk[t]
         if kind == T_GRAVITY:
-            _model_gravity(nom, wn, same_kin, sensed, q, mq, w, g)
+            rbd.gravity_at_frames(nom, wn, g)
             for i in range(nj):
                 tv[t, i] = g[i]
         elif kind == T_INERTIA:
-            rbd.mass_matrix(nom, mq, wn, M)
+            rbd._crba(nom, wn, M)
             for i in range(nj):
                 acc = 0.0
                 for j in range(nj):
@@ -83,12 +87,10 @@ def _terms(nom, wn, same_kin, sensed, q, mq, w, tk, tdiv, k, ref, tv, g, M, c):
         else:
             for j in range(nj):
                 g[j] = ref[1, k, j]
-            rbd.bias(nom, mq, g, wn, c)
+            rbd._rnea(nom, g, wn, c)
+            rbd.gravity_at_frames(nom, wn, g)
             for i in range(nj):
-                tv[t, i] = c[i]
-            rbd.gravity(nom, mq, wn, g)
-            for i in range(nj):
-                tv[t, i] = tv[t, i] - g[i]
+                tv[t, i] = c[i] - g[i]
         for i in range(nj):
             tv[t, i] = tv[t, i] / tdiv[t, i]
 
@@ -125,7 +127,7 @@ def control(ckind, k, nom, wn, same_kin, sensed, q, w, mq, mqd, mtau, lp, cp, st
         fl.lltc_joints(lp, st, err, kd_lltc, tau_des, mtau, u)
     else:  # C_SERVO: HydraulicTorqueServo.step of each joint
         hc, sparts, tk, tdiv = servo
-        _terms(nom, wn, same_kin, sensed, q, mq, w, tk, tdiv, k, ref, tv, g, M, c)
+        _terms(nom, wn, mq, tk, tdiv, k, ref, tv, g, M, c)
         for j in range(nj):
             acc = 0.0  # TorqueSum's start
             for p in sparts:
