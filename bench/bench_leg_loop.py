@@ -8,7 +8,7 @@ sarcos-leg (hip and knee, the paper's hydraulic actuator each: ``free_step``'s t
 the P torque servo with K_od), the experiments' own cases: ``leg-quintic`` (1.8 s, the
 inverse-dynamics feed-forward over the servo's DC gain, no single-joint comparison) and
 ``leg-stiffness`` (its two 2 s force cases). Real-time factors (simulated s / wall s, best
-of N, one core: numba's threads set to 1) of:
+of N, one core: numba's threads set to 1; also per CPU second of this process) of:
 
 * ``compiled kernel``: ``jointlab.fast.limb_loop.run_limb`` alone, the run prepared;
 * ``compiled run``: ``prepare`` + the kernel + the Log, what ``run_batch`` pays a case;
@@ -27,6 +27,7 @@ import argparse
 import json
 import os
 import sys
+import time
 
 import numpy as np
 
@@ -106,17 +107,28 @@ def _experiment(name: str, sets: dict, repeat: int) -> dict:
     kernels = [_kernel(c) for c in cases]
     for k in kernels:
         k()
-    rtf = {"compiled kernel": sim / best(lambda: [k() for k in kernels], repeat),
-           "compiled run": sim / best(lambda: [_compiled(c) for c in cases], repeat),
-           "python loop": sim / best(lambda: [_python(c) for c in cases], repeat)}
-    return {"simulated_s": sim, "real_time_factor": rtf,
+    runs = {"compiled kernel": lambda: [k() for k in kernels],
+            "compiled run": lambda: [_compiled(c) for c in cases],
+            "python loop": lambda: [_python(c) for c in cases]}
+    rtf = {k: sim / best(f, repeat) for k, f in runs.items()}
+    cpu = {k: sim / _best_cpu(f, repeat) for k, f in runs.items()}
+    return {"simulated_s": sim, "real_time_factor": rtf, "real_time_factor_cpu": cpu,
             "compiled_run_over_python": rtf["compiled run"] / rtf["python loop"],
             "max_angle_gap_rad": ang, "max_rel_gap": rel}
 
 
-def _batch(variants: int, sensing: str) -> dict:
-    import time
+def _best_cpu(fn, repeat: int) -> float:
+    """Least CPU time [s] of this process over ``repeat`` calls of ``fn`` (one thread: what
+    a core gives it, less what the other processes of a busy machine take)."""
+    least = float("inf")
+    for _ in range(repeat):
+        t = time.process_time()
+        fn()
+        least = min(least, time.process_time() - t)
+    return least
 
+
+def _batch(variants: int, sensing: str) -> dict:
     from jointlab.batch import run_batch
 
     vs = [{"force_n": float(f), "sensing": sensing}
@@ -147,7 +159,8 @@ def main(argv: list[str] | None = None) -> None:
     for name, r in res.items():
         print(f"  {name} ({r['simulated_s']:g} s simulated):")
         for k, v in r["real_time_factor"].items():
-            print(f"    {k:16s} real_time_factor {v:8.1f}x")
+            print(f"    {k:16s} real_time_factor {v:8.1f}x (wall), "
+                  f"{r['real_time_factor_cpu'][k]:8.1f}x (CPU time)")
         print(f"    compiled run / python loop {r['compiled_run_over_python']:.1f}x; largest "
               f"gap: angles {r['max_angle_gap_rad']:.1e} rad, any column "
               f"{r['max_rel_gap']:.1e} of its scale")

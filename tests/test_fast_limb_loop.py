@@ -16,8 +16,7 @@ import pytest
 from fast_util import limb_compiled, limb_python
 
 from jointlab import experiments
-from jointlab.fast import Unsupported, prepare
-from jointlab.fast import limb_contact
+from jointlab.fast import Unsupported, limb_contact, prepare
 from jointlab.fast import limb_loop as ll
 from jointlab.limbs.loop import PointForce
 from jointlab.simulate import Diverged

@@ -184,10 +184,10 @@ def _chain_terms(terms: tuple, nj: int) -> tuple[np.ndarray, np.ndarray, object]
         if type(term) is ServoCompensated:
             base = term.term
             tdiv[i] = np.broadcast_to(np.asarray(term.dc_gain, float), (nj,))
-        kind = kinds.get(type(base))  # type: ignore[call-overload]
+        kind = kinds.get(type(base))
         if kind is None:
             raise Unsupported(f"chain term {type(base).__name__}")
-        d = base.model.description  # type: ignore[attr-defined]
+        d = base.model.description
         if desc is not None and d.text != desc.text:
             raise Unsupported("chain terms of two models")
         desc = d
@@ -229,8 +229,8 @@ def _servos(controller, nj: int) -> tuple:
         if len(ffs) > 2 or any(type(f) is not OilDampingFF for f in ffs):
             raise Unsupported("servo feed-forward blocks")
         hc[j, S_KT], hc[j, S_NOD] = c.k_torque, len(ffs)
-        for i, f in enumerate(ffs):
-            hc[j, S_OD1 + i] = f.k_od
+        for i, ff in enumerate(ffs):
+            hc[j, S_OD1 + i] = ff.k_od
     z1 = np.zeros(nj)
     return (C_SERVO, np.zeros((nj, 8)), np.zeros((nj, 11)), np.zeros((nj, 3)), z1,
             np.zeros(0, np.int64), z1, False, (hc, np.array(codes, np.int64), tk, tdiv), desc)
