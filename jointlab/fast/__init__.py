@@ -4,7 +4,8 @@
 hydraulic plants with the hydraulic stack: ``jointlab.fast.hydraulic``; the physical
 hydraulic joint under the same stack: ``jointlab.fast.physical``; the ARMAR-6 elbow
 with TBVC: ``jointlab.fast.electric``; a limb of electric joints under TBVC or LLTC with chain
-gravity: ``jointlab.fast.limb_loop``) and raises ``Unsupported`` otherwise; ``prepare`` +
+gravity, or of hydraulic joints under the paper's torque servo with K_od and the chain
+terms: ``jointlab.fast.limb_loop``) and raises ``Unsupported`` otherwise; ``prepare`` +
 ``run_jobs`` run many loops in parallel.
 """
 

@@ -62,7 +62,6 @@ OK, STOP_ENGAGED = -1, -2
 RERAN = "a joint limit of the URDF met in the run (MuJoCo's limit constraint)"
 
 
-
 @numba.njit(cache=True, nogil=True)
 def run_limb(ch, w, nom, wn, same_kin, pe, eidx, xe, h, n_sub, sd, noise, ckind, lp, cp, st,
              kd_lltc, parts, kd_law, has_grav, ref, nsc, dt, t, dk, dp, body, q, qd, sensed,
