@@ -16,7 +16,7 @@ import pytest
 from fast_util import limb_compiled, limb_python
 
 from jointlab import experiments
-from jointlab.fast import Unsupported, prepare
+from jointlab.fast import Unsupported, limb_contact, prepare
 from jointlab.fast import limb_loop as ll
 from jointlab.limbs.loop import PointForce
 from jointlab.simulate import Diverged
@@ -140,10 +140,7 @@ def test_a_runaway_state_is_diverged():
 
 
 def test_unsupported_loops_say_so():
-    case = _cases("leg-stiffness", {})[0]
-    with pytest.raises(Unsupported, match="hydraulic"):
-        prepare(case.plant, case.controller, case.reference, case.duration, case.disturbance,
-                case.x0, None, case.seed)
+    """(The leg's hydraulic joints and servos: tests/test_fast_leg.py.)"""
     (case,) = _cases("arm-tbvc-contact", {"contact_s": 0.5, "rest_s": 0.5})
     from jointlab.limbs.control import LimbController
 
@@ -164,7 +161,7 @@ def test_quaternion_difference_is_mujocos():
         want = np.zeros(3)
         mujoco.mju_subQuat(want, qa, qb)
         got = np.zeros(3)
-        ll._quat_sub(qa, qb, got)
+        limb_contact._quat_sub(qa, qb, got)
         assert np.allclose(got, want, rtol=0, atol=1e-14)
 
 
