@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from jointlab import experiments
-from jointlab.cliargs import cpu_list
+from jointlab.cli.args import cpu_list
 from jointlab.hw.driver import InProcessDriver
 from jointlab.hw.loop import next_cycle, percentiles
 from jointlab.hw.runner import run_case

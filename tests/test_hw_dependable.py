@@ -512,7 +512,7 @@ def test_server_counts_catch_up_and_plant_steps_alike():
 def test_lockstep_limb_run_holds_under_load():
     """leg-stiffness's first case on a lockstep limb server (its disturbance acting there)
     and a lockstep limb client, slowed by spinning threads: every cycle, exact clock."""
-    from jointlab.hw.cli import limb_scenarios
+    from jointlab.cli.serve import limb_scenarios
     from jointlab.hw.limb import LimbServer, LimbUdpDriver
     from jointlab.hw.runner import run_case
 

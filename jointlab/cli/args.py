@@ -1,10 +1,11 @@
-"""The argument types and helpers every command's parser shares (``jointlab.cli`` and each
-``*/cli.py``): ``KEY=VALUE`` sets, ranged numbers and integers, input files, CPU lists and the
-``--live [HOST:]PORT`` flags.
+"""The argument types and helpers every command's parser shares (each module of
+``jointlab.cli``): ``KEY=VALUE`` sets, ranged numbers and integers, input files, CPU lists and
+the ``--live [HOST:]PORT`` flags (the address itself is ``jointlab.live.parse_live``'s).
 
-It sits below every command (it imports only ``errors`` and ``files``), so no command imports
-the top ``jointlab.cli`` back. A bad value raises ``argparse.ArgumentTypeError`` (argparse
-prints it as one line) or a ``JointlabError`` naming the flag and the allowed range.
+It imports only ``errors`` and ``files`` at its top, so no command module imports the
+package's ``__init__`` (the parser and ``main``) back. A bad value raises
+``argparse.ArgumentTypeError`` (argparse prints it as one line) or a ``JointlabError`` naming
+the flag and the allowed range.
 """
 
 from __future__ import annotations
@@ -81,24 +82,10 @@ def cpu_list(text: str) -> tuple[int, ...]:
                                          ) from None
 
 
-def parse_live(text: str) -> tuple[str, int]:
-    """``--live [HOST:]PORT`` to (host, port); host defaults to 127.0.0.1, port 0 picks a
-    free one. Raises JointlabError naming the flag and the allowed form."""
-    s = str(text).strip()
-    host, _, port_s = s.rpartition(":")
-    host = host.strip("[]") or "127.0.0.1"
-    try:
-        port = int(port_s)
-    except ValueError:
-        port = -1
-    if not 0 <= port <= 65535:
-        raise JointlabError(f"--live {shown(text)}: expected [HOST:]PORT with PORT in "
-                            f"[0, 65535] (0: any free port), e.g. 8765 or 127.0.0.1:8765")
-    return host, port
-
-
 def live_address(text: str) -> str:
-    """An argparse type: ``[HOST:]PORT`` checked by ``parse_live``."""
+    """An argparse type: ``[HOST:]PORT`` checked by ``jointlab.live.parse_live``."""
+    from jointlab.live import parse_live
+
     try:
         parse_live(text)
     except JointlabError as e:

@@ -209,7 +209,7 @@ def int_in(name: str, lo: int, hi: int):
 
 def add_parser(subparsers) -> None:
     """Add ``identify`` to the jointlab CLI."""
-    from jointlab.cliargs import number
+    from jointlab.cli.args import number
     p = subparsers.add_parser("identify", help="fit models from a logged CSV or robot MCAP log")
     p.add_argument("log", type=Path, nargs="+",
                    help="CSV log (t, theta, theta_dot, tau, u, ...) or a robot run's MCAP "

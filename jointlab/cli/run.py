@@ -1,8 +1,5 @@
-"""The ``jointlab`` command line: list | run | reproduce | (identify | sweep | serve-sim | log).
-
-A user's mistake (unknown key, bad value, bad file) prints one line on stderr and exits 2.
-Subcommands of other packages register through ``SUBCOMMAND_MODULES``: each module has
-``add_parser(subparsers)`` that adds its parser with ``set_defaults(func=...)``.
+"""``jointlab list [-v]``, ``jointlab run NAME [--set KEY=VALUE ...] [--robot URL] ...`` and
+``jointlab reproduce [--out DIR]``: the experiments' commands.
 """
 
 from __future__ import annotations
@@ -10,24 +7,13 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
-import re
 import sys
 import time
 from pathlib import Path
-from typing import NoReturn
 
-from jointlab.cliargs import add_live_arguments, cpu_list, input_file, number, parse_sets
-from jointlab.errors import JointlabError, shown
-from jointlab.files import check_output_dir, guard_inputs
-from jointlab.params import did_you_mean
-
-#: modules that add subcommands; missing ones are skipped
-SUBCOMMAND_MODULES = ("jointlab.ident.cli", "jointlab.hw.cli", "jointlab.sweep.cli",
-                      "jointlab.tune.cli")
-
-
-#: longest line of an error message the CLI prints [characters]
-MESSAGE_MAX = 400
+from jointlab.cli.args import add_live_arguments, cpu_list, input_file, number, parse_sets
+from jointlab.errors import JointlabError
+from jointlab.files import check_output_dir
 
 
 def _fmt(v) -> str:
@@ -147,20 +133,8 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
-class Parser(argparse.ArgumentParser):
-    """argparse with one-line errors: a usage mistake raises a JointlabError (exit 2)."""
-
-    def error(self, message: str) -> NoReturn:
-        m = re.search(r"invalid choice: '([^']*)' \(choose from (.*)\)", message)
-        if m:  # a misspelled subcommand or --kind etc.: the closest choice
-            message += did_you_mean(m.group(1), re.findall(r"'([^']*)'", m.group(2)))
-        raise JointlabError(f"{self.prog}: {message} (see {self.prog} --help)")
-
-
-def build_parser() -> argparse.ArgumentParser:
-    ap = Parser(prog="jointlab", description="Joint-level torque control of "
-                                 "humanoid robot joints (SI units).")
-    sub = ap.add_subparsers(dest="command", required=True)
+def add_parser(sub) -> None:
+    """Add the ``list``, ``run`` and ``reproduce`` subcommands."""
     p = sub.add_parser("list", help="list experiments and plants")
     p.add_argument("-v", "--verbose", action="store_true", help="show every --set key")
     p.set_defaults(func=cmd_list)
@@ -219,49 +193,3 @@ def build_parser() -> argparse.ArgumentParser:
                         "--set sensing=ideal, without figures; with it a reproduce takes "
                         "about 1.35x as long)")
     p.set_defaults(func=cmd_reproduce)
-    for mod in SUBCOMMAND_MODULES:
-        try:
-            m = importlib.import_module(mod)
-        except ModuleNotFoundError as e:
-            if e.name is not None and mod.startswith(e.name):
-                continue
-            raise
-        m.add_parser(sub)
-    return ap
-
-
-def _error(text: str) -> int:
-    line = " ".join(str(text).split())
-    if len(line) > MESSAGE_MAX:
-        line = f"{line[:MESSAGE_MAX]}... ({len(line)} characters)"
-    print(f"jointlab: error: {line}", file=sys.stderr)
-    return 2
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Run the command line; returns the exit code (2: a user's mistake, one line)."""
-    ap = build_parser()
-    try:
-        with guard_inputs():  # no command writes over a file it read
-            args = ap.parse_args(argv)
-            args.argv = list(sys.argv[1:] if argv is None else argv)  # e.g. for provenance
-            return int(args.func(args) or 0)
-    except JointlabError as e:
-        return _error(str(e))
-    except KeyboardInterrupt:
-        print("jointlab: interrupted", file=sys.stderr)
-        return 130
-    except BrokenPipeError:  # output piped into e.g. `head`: not an error of ours
-        import os
-
-        devnull = os.open(os.devnull, os.O_WRONLY)
-        os.dup2(devnull, sys.stdout.fileno())
-        return 0
-    except OSError as e:  # a file the user named that the system refuses
-        if e.filename is None:
-            raise
-        return _error(f"{shown(str(e.filename))}: {e.strerror or type(e).__name__}")
-
-
-if __name__ == "__main__":
-    sys.exit(main())

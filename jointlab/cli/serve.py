@@ -1,9 +1,9 @@
-"""Subcommands ``jointlab serve-sim`` and ``jointlab log export``."""
+"""``jointlab serve-sim --plant NAME | --robot NAME|PATH.urdf | --bus URL ...``: a simulated joint
+or limb served over UDP (or a CAN bus) for the robot path."""
 
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
 
 def cmd_serve_sim(args: argparse.Namespace) -> int:
@@ -58,7 +58,7 @@ def limb_scenarios(robot: str, actuators: str | None, experiment: str | None,
     the experiment's order (the client's ``LRESET`` names the case by its index). sensing:
     the joints' sensors (``--sensing``; None: realistic, or the experiment's
     ``--set sensing=``)."""
-    from jointlab.cliargs import parse_sets
+    from jointlab.cli.args import parse_sets
     from jointlab.errors import JointlabError
     from jointlab.hw.limb import Scenario, is_limb
 
@@ -88,23 +88,9 @@ def limb_scenarios(robot: str, actuators: str | None, experiment: str | None,
     return out
 
 
-def cmd_log_export(args: argparse.Namespace) -> int:
-    from jointlab.files import check_input, check_output_file
-    from jointlab.log import check_csv_name
-    from jointlab.log.mcap import export_csv
-
-    check_input(args.file, "log file")
-    check_csv_name(args.csv, "--csv")
-    check_output_file(args.csv, "--csv", inputs=[args.file])  # never over its input
-    path, info = export_csv(args.file, args.csv)
-    note = "" if info["complete"] else " (file was cut off: read up to its last complete chunk)"
-    print(f"wrote {path}: {info['rows']} cycles{note}")
-    return 0
-
-
 def add_parser(sub) -> None:
-    """Add ``serve-sim`` and ``log`` to the jointlab CLI."""
-    from jointlab.cliargs import add_live_arguments, input_file
+    """Add ``serve-sim`` to the jointlab CLI."""
+    from jointlab.cli.args import add_live_arguments, input_file
     from jointlab.errors import JointlabError
     from jointlab.params import SENSING_CHOICES
 
@@ -173,10 +159,3 @@ def add_parser(sub) -> None:
     p.add_argument("--start-rad", type=float, default=0.0,
                    help="with --bus: the joint's start angle [rad] (default 0)")
     p.set_defaults(func=cmd_serve_sim)
-
-    p = sub.add_parser("log", help="hardware run logs (MCAP)")
-    lsub = p.add_subparsers(dest="log_command", required=True)
-    e = lsub.add_parser("export", help="convert an MCAP run log (even a cut-off one) to CSV")
-    e.add_argument("file", type=Path, help="the .mcap log")
-    e.add_argument("--csv", type=Path, required=True, help="CSV file to write")
-    e.set_defaults(func=cmd_log_export)

@@ -12,7 +12,7 @@ from pathlib import Path
 
 def add_parser(sub) -> None:
     """Add the ``sweep`` subcommand."""
-    from jointlab.cliargs import input_file, integer
+    from jointlab.cli.args import input_file, integer
     from jointlab.sweep import MAX_SEED, MAX_VARIANTS
 
     p = sub.add_parser("sweep", help="run an experiment over a grid or a Monte Carlo sample",
@@ -74,7 +74,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
     if not (catalog.usable() and args.name in catalog.names()):
         experiments.get(args.name)  # an unknown name before the heavy imports (catalog.json)
-    from jointlab.cliargs import parse_sets
+    from jointlab.cli.args import parse_sets
 
     sets = parse_sets(args.set)
     spec = None

@@ -20,7 +20,7 @@ DEFAULT_SAMPLES = 64
 
 def add_parser(sub) -> None:
     """Add the ``tune`` subcommand."""
-    from jointlab.cliargs import integer
+    from jointlab.cli.args import integer
     from jointlab.sweep import MAX_SEED
 
     p = sub.add_parser("tune", help="design an experiment's gains to a specification",
@@ -54,7 +54,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
     from jointlab import experiments
 
     experiments.get(args.name)  # an unknown name before the heavy imports (catalog.json)
-    from jointlab.cliargs import parse_sets
+    from jointlab.cli.args import parse_sets
     from jointlab.files import check_output_file
     from jointlab.sweep import parse_perturb
     from jointlab.tune import parse_spec, tune

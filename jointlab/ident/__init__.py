@@ -18,8 +18,8 @@ __all__ = ["Record", "load_log"]
 
 
 def __getattr__(name: str) -> Any:
-    """``Record`` and ``load_log`` on first use (the command's parser imports ``ident.cli``,
-    and ``--help`` needs no numpy)."""
+    """``Record`` and ``load_log`` on first use (the command's parser imports
+    ``jointlab.cli.identify``, and ``--help`` needs no numpy)."""
     if name in __all__:
         from jointlab.ident import logs
 

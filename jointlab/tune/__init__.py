@@ -18,7 +18,7 @@ if TYPE_CHECKING:
 
 def __getattr__(name: str) -> Any:
     """``Outcome`` and ``tune`` load the design module (the experiments, the margins) when
-    first used, not when the CLI's parser imports ``jointlab.tune.cli``."""
+    first used, not when the CLI's parser imports ``jointlab.cli.tune``."""
     if name in ("Outcome", "tune"):
         from jointlab.tune import design
 
