@@ -76,12 +76,10 @@ Actuator = ElectricActuator | HydraulicActuator | IdealActuator
 
 def actuator_of(spec: ActuatorSpec) -> Actuator:
     """The typed actuator of one checked map entry."""
-    p: dict[str, Any] = dict(spec.params)
     if spec.family == "electric":
-        if "n_sub" in p:
-            p["n_sub"] = int(p["n_sub"])
         gains = tuple(spec.lltc[k] for k in models.LLTC_KEYS) if spec.lltc else None
-        return ElectricActuator(ElectricJointParams(**p), lltc=gains)  # type: ignore[arg-type]
+        return ElectricActuator(models.electric_params(spec), lltc=gains)  # type: ignore[arg-type]
+    p: dict[str, Any] = dict(spec.params)
     if spec.family == "hydraulic":
         base = HydraulicPaperParams.from_paper()
         b = p.pop("viscous_nms_per_rad", base.viscous_nms_per_rad)

@@ -35,13 +35,16 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field, fields, replace
 from functools import cache
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from jointlab.errors import JointlabError, check_range, shown
 from jointlab.files import check_input, read_json, shown_path
 from jointlab.params import did_you_mean
+
+if TYPE_CHECKING:
+    from jointlab.plants.electric import ElectricJointParams
 
 HERE = Path(__file__).resolve().parent
 SCHEMA = "jointlab-limb-model/1"
@@ -112,6 +115,18 @@ class ActuatorSpec:
     #: the elbow's tuned gains scaled by N k_t (``limbs.control.electric_loop``)
     lltc: Mapping[str, float] = field(default_factory=dict)
     lltc_source: str = ""
+
+
+def electric_params(spec: ActuatorSpec) -> ElectricJointParams:
+    """The ``ElectricJointParams`` of an electric entry: its params over the defaults
+    (``n_sub`` as an integer; the ``link_*`` fields, which a map may not set, unused). Both
+    ``limbs.actuators`` (the typed actuator) and ``derive`` (the LLTC design) take it here."""
+    from jointlab.plants.electric import ElectricJointParams
+
+    p: dict[str, Any] = dict(spec.params)
+    if "n_sub" in p:
+        p["n_sub"] = int(p["n_sub"])
+    return ElectricJointParams(**p)
 
 
 @dataclass(frozen=True)

@@ -364,7 +364,6 @@ def with_lltc(rec: dict, urdf_text: str,
     configurations inside the limits with and without the payload, friction removed, the
     sensing delay in). ``gains``: {joint: (kp, ki, kdt)} to write instead of designing them
     (``check`` checks those against the design to its stated tolerances)."""
-    from jointlab.limbs.actuators import ElectricActuator, actuator_of
     from jointlab.limbs.lltc_design import (
         DM_MIN_PERIODS,
         GM_MIN_DB,
@@ -373,16 +372,15 @@ def with_lltc(rec: dict, urdf_text: str,
         design_lltc,
         inertia_range,
     )
-    from jointlab.limbs.models import parse_actuator_map
+    from jointlab.limbs.models import electric_params, parse_actuator_map
     names = [j["name"] for j in rec["joints"]]
     specs = parse_actuator_map(rec["actuators"], tuple(names))
     acts = {}
     for name, (lo, hi) in zip(names, inertia_range(urdf_text), strict=True):
-        a = actuator_of(specs[name])
         entry = dict(rec["actuators"][name])
-        if isinstance(a, ElectricActuator):
+        if specs[name].family == "electric":
             if gains is None:
-                d = design_lltc(a.params, (lo, hi))
+                d = design_lltc(electric_params(specs[name]), (lo, hi))
                 kp, ki, kdt = d.kp, d.ki, d.kdt
             else:
                 kp, ki, kdt = gains[name]
@@ -411,19 +409,17 @@ def check_lltc(gains: dict[str, tuple[float, float, float]] | None = None) -> li
     """What is wrong with the arm's LLTC gains (default: the committed ones) as the design's
     answer, per joint (``lltc_design.check_design``: the margins, the constraint at its
     bound, no better neighbouring shape); empty: they are the derivation on this machine."""
-    from jointlab.limbs.actuators import ElectricActuator, actuator_of
     from jointlab.limbs.lltc_design import check_design, inertia_range, limb_problem
-    from jointlab.limbs.models import parse_actuator_map
+    from jointlab.limbs.models import electric_params, parse_actuator_map
     gains = committed_lltc() if gains is None else gains
     arm = arm_record()
     names = [j["name"] for j in arm["joints"]]
     specs = parse_actuator_map(arm["actuators"], tuple(names))
     out = []
     for name, rng in zip(names, inertia_range(to_urdf(arm)), strict=True):
-        a = actuator_of(specs[name])
-        if isinstance(a, ElectricActuator):
-            out += [f"{name}: {m}" for m in check_design(limb_problem(a.params, rng),
-                                                         *gains[name])]
+        if specs[name].family == "electric":
+            out += [f"{name}: {m}" for m in check_design(limb_problem(
+                electric_params(specs[name]), rng), *gains[name])]
     return out
 
 
