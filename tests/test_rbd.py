@@ -1,4 +1,5 @@
-"""jointlab.dynamics.rbd against MuJoCo (the plant's model) and Pinocchio (the controller's)."""
+"""jointlab.dynamics.rbd (and rbd_terms) against MuJoCo (the plant's model) and Pinocchio (the
+controller's)."""
 
 from __future__ import annotations
 
@@ -6,7 +7,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from jointlab.dynamics import rbd
+from jointlab.dynamics import rbd, rbd_terms
 from jointlab.errors import JointlabError
 from jointlab.limbs.chain import compile_mujoco
 from jointlab.limbs.model import ChainModel
@@ -95,10 +96,10 @@ def test_dynamics_and_points_equal_mujoco(label, m, desc):
         mujoco.mj_forward(m, d)
         M0, M = np.zeros((n, n)), np.zeros((n, n))
         mujoco.mj_fullM(m, d, M0)
-        rbd.mass_matrix(ch, q, w, M)
+        rbd_terms.mass_matrix(ch, q, w, M)
         _close(M, M0, f"{label} M")
         c = np.zeros(n)
-        rbd.bias(ch, q, qd, w, c)
+        rbd_terms.bias(ch, q, qd, w, c)
         _close(c, d.qfrc_bias, f"{label} bias")
         d0 = mujoco.MjData(m)
         d0.qpos[:] = q
@@ -108,7 +109,7 @@ def test_dynamics_and_points_equal_mujoco(label, m, desc):
         _close(g, d0.qfrc_bias, f"{label} gravity")
         xpos, xmat = np.zeros((m.nbody, 3)), np.zeros((m.nbody, 3, 3))
         xquat, xipos = np.zeros((m.nbody, 4)), np.zeros((n, 3))
-        rbd.kinematics(ch, q, w, xpos, xmat, xquat, xipos)
+        rbd_terms.kinematics(ch, q, w, xpos, xmat, xquat, xipos)
         _close(xpos, d.xpos, f"{label} xpos")
         _close(xmat.reshape(-1, 9), d.xmat, f"{label} xmat")
         _close(xquat, d.xquat, f"{label} xquat")
@@ -191,8 +192,8 @@ def test_nominal_equals_pinocchio(label, m, desc):
     for _ in range(5):
         q, qd, _ = _state(m, rng)
         M, c, g = np.zeros((n, n)), np.zeros(n), np.zeros(n)
-        rbd.mass_matrix(ch, q, w, M)
-        rbd.bias(ch, q, qd, w, c)
+        rbd_terms.mass_matrix(ch, q, w, M)
+        rbd_terms.bias(ch, q, qd, w, c)
         rbd.gravity(ch, q, w, g)
         _close(M, pin.mass_matrix(q), f"{label} M")
         _close(c, pin.inverse_dynamics(q, qd, np.zeros(n)), f"{label} bias")

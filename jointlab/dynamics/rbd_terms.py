@@ -12,8 +12,9 @@ from __future__ import annotations
 
 import numba
 
+from jointlab.dynamics import rbd as rbd_mod
 from jointlab.dynamics.rbd import _apply, _body, _cross, _frames, _point
-from jointlab.jit.cache import njit_nonrt
+from jointlab.jit.cache import guard, njit_nonrt
 
 #: as ``rbd``'s: compiled without numba's runtime (they allocate nothing)
 _nonrt = njit_nonrt()
@@ -114,3 +115,7 @@ def bias(ch, q, qd, w, c):
     _frames(ch, q, w, True, False)
     _rnea(ch, qd, w, c)
 
+
+# numba checks a cached function against its own file only: the frames and the inertia
+# algebra these inline are rbd's, so an edit there recompiles them
+guard("rbd-terms", [kinematics, mass_matrix, bias], [rbd_mod])
