@@ -49,6 +49,23 @@ def check_positive(name: str, value: object) -> float:
     return float(value)
 
 
+def parse_live(text: str) -> tuple[str, int]:
+    """``--live [HOST:]PORT`` to (host, port); host defaults to 127.0.0.1, port 0 picks a
+    free one. Raises JointlabError naming the flag and the allowed form. (Here, without
+    numpy, for the command's parser; ``jointlab.live`` opens the address.)"""
+    s = str(text).strip()
+    host, _, port_s = s.rpartition(":")
+    host = host.strip("[]") or "127.0.0.1"
+    try:
+        port = int(port_s)
+    except ValueError:
+        port = -1
+    if not 0 <= port <= 65535:
+        raise JointlabError(f"--live {shown(text)}: expected [HOST:]PORT with PORT in "
+                            f"[0, 65535] (0: any free port), e.g. 8765 or 127.0.0.1:8765")
+    return host, port
+
+
 def json_safe(obj):
     """``obj`` with tuples as lists, numpy scalars as Python numbers and non-finite floats as
     None, so that ``json.dumps`` writes strict JSON (null for a value that is not reached or

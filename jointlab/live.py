@@ -35,7 +35,7 @@ from typing import Protocol, TextIO
 
 import numpy as np
 
-from jointlab.errors import JointlabError, check_range, shown
+from jointlab.errors import JointlabError, check_range, parse_live, shown
 from jointlab.log import Log, ros2
 from jointlab.log.ros2 import Layout
 
@@ -353,22 +353,6 @@ def progress_wanted(quiet: bool, stream: TextIO | None = None) -> bool:
     """Progress lines unless ``quiet`` or the stream (default stderr) is not a terminal."""
     s = stream if stream is not None else sys.stderr
     return not quiet and bool(getattr(s, "isatty", lambda: False)())
-
-
-def parse_live(text: str) -> tuple[str, int]:
-    """``--live [HOST:]PORT`` to (host, port); host defaults to 127.0.0.1, port 0 picks a
-    free one. Raises JointlabError naming the flag and the allowed form."""
-    s = str(text).strip()
-    host, _, port_s = s.rpartition(":")
-    host = host.strip("[]") or "127.0.0.1"
-    try:
-        port = int(port_s)
-    except ValueError:
-        port = -1
-    if not 0 <= port <= 65535:
-        raise JointlabError(f"--live {shown(text)}: expected [HOST:]PORT with PORT in "
-                            f"[0, 65535] (0: any free port), e.g. 8765 or 127.0.0.1:8765")
-    return host, port
 
 
 def open_live(spec: str, joints: Sequence[str], period_s: float, allow_remote: bool = False,

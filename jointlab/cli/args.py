@@ -1,6 +1,7 @@
 """The argument types and helpers every command's parser shares (each module of
 ``jointlab.cli``): ``KEY=VALUE`` sets, ranged numbers and integers, input files, CPU lists and
-the ``--live [HOST:]PORT`` flags (the address itself is ``jointlab.live.parse_live``'s).
+the ``--live [HOST:]PORT`` flags (the address is ``jointlab.errors.parse_live``'s, which
+``jointlab.live`` takes too).
 
 It imports only ``errors`` and ``files`` at its top, so no command module imports the
 package's ``__init__`` (the parser and ``main``) back. A bad value raises
@@ -15,7 +16,7 @@ import math
 from collections.abc import Callable
 from pathlib import Path
 
-from jointlab.errors import JointlabError, check_range, shown
+from jointlab.errors import JointlabError, check_range, parse_live, shown
 
 
 def parse_sets(items: list[str] | None) -> dict[str, str]:
@@ -83,9 +84,7 @@ def cpu_list(text: str) -> tuple[int, ...]:
 
 
 def live_address(text: str) -> str:
-    """An argparse type: ``[HOST:]PORT`` checked by ``jointlab.live.parse_live``."""
-    from jointlab.live import parse_live
-
+    """An argparse type: ``[HOST:]PORT`` checked by ``errors.parse_live``."""
     try:
         parse_live(text)
     except JointlabError as e:
