@@ -7,7 +7,8 @@ functions, against today's hand-written driver ``jointlab.fast.hydraulic.run_loo
 
 The loop (``simulate``'s order of events: sample the sensors, step the controller, log, then
 per plant period the disturbance torque and the plant's period, the divergence rule) is
-written once, over a state tuple, and compiled two ways:
+written once, over a state tuple, and compiled two ways (and ``copy``: ``run_loop``'s own
+code compiled once more, the control of the measurement):
 
 * ``generic``: ``generic_loop`` takes the blocks as arguments (numba dispatchers: numba
   compiles one specialisation per set of blocks, their types being the arguments' types,
@@ -21,7 +22,8 @@ The blocks are adapters over the same compiled cores ``run_loop`` calls (``paper
 experiment runs through each kernel, the rounds alternating the order (a change of the
 machine's load hits all alike): the median wall time of a round called from Python (as
 ``run_jobs`` calls ``run_loop``), then of one case's kernel alone, ``--inner`` runs a round
-inside compiled code (no call overhead), and the ratios to the hand-written driver; the
+inside compiled code (no call overhead; wall time and the thread's CPU time, which a busy
+machine's other processes disturb less), and the ratios to the hand-written driver; the
 outputs are compared bit for bit. The production drivers are not changed by this file.
 """
 
@@ -162,6 +164,20 @@ BOUND = {fh.FULL: bound_loop(paper_plant, servo_control, joint_sensors, hand_tor
                                joint_record, joint_diverged)}
 
 
+#: the hand-written driver's own code compiled once more here: the measurement's control (the
+#: same code, compiled in this process, must time as the installed one)
+copy_loop = numba.njit(rebind(fh.run_loop.py_func, {}, name="copy_loop"))
+
+
+@numba.njit
+def repeat_copy(reps, kind, pp, cp, sv, x0, ref, n_sub, te, hand, noise, out):
+    """``copy_loop`` reps times inside compiled code."""
+    k = 0
+    for _ in range(reps):
+        k = copy_loop(kind, pp, cp, sv, x0, ref, n_sub, te, hand, noise, out)
+    return k
+
+
 @numba.njit
 def repeat_hand(reps, kind, pp, cp, sv, x0, ref, n_sub, te, hand, noise, out):
     """The hand-written driver reps times inside compiled code (no call overhead)."""
@@ -218,6 +234,11 @@ def run_generic(job, out):
                         out)
 
 
+def run_copy(job, out):
+    pp, cp, sv, x0, ref, n_sub, te, hand, noise = _args(job)
+    return copy_loop(job.kind, pp, cp, sv, x0, ref, n_sub, te, hand, noise, out)
+
+
 def run_bound(job, out):
     pp, cp, sv, x0, ref, n_sub, te, hand, noise = _args(job)
     s = (x0[0], x0[1], x0[2], x0[3])
@@ -225,7 +246,7 @@ def run_bound(job, out):
     return BOUND[job.kind](s, held, pp, cp, sv, x0, ref, n_sub, te, hand, noise, out)
 
 
-KINDS = ("hand", "generic", "bound")
+KINDS = ("hand", "copy", "generic", "bound")
 
 
 def main() -> None:
@@ -240,7 +261,7 @@ def main() -> None:
                        c.control_period, c.seed, {"case": c.label}) for c in cases]
     outs = {k: [np.empty((len(fh.OUT_COLS), j.ref.shape[1])) for j in jobs]
             for k in KINDS}
-    runs = {"hand": run_hand, "generic": run_generic, "bound": run_bound}
+    runs = {"hand": run_hand, "copy": run_copy, "generic": run_generic, "bound": run_bound}
     same = {k: True for k in KINDS[1:]}
     for q, j in enumerate(jobs):  # compile, and the outputs compared bit for bit
         a = runs["hand"](j, outs["hand"][q])
@@ -272,6 +293,8 @@ def main() -> None:
     rb = repeat_bound(BOUND[j.kind])
     kern = {"hand": lambda r: repeat_hand(r, j.kind, pp, cp, sv, x0.copy(), ref, n_sub, te,
                                           hand, noise, out),
+            "copy": lambda r: repeat_copy(r, j.kind, pp, cp, sv, x0.copy(), ref, n_sub, te,
+                                          hand, noise, out),
             "generic": lambda r: repeat_generic(r, plant, pp, cp, sv, x0.copy(), ref, n_sub,
                                                 te, hand, noise, out),
             "bound": lambda r: rb(r, pp, cp, sv, x0.copy(), ref, n_sub, te, hand, noise, out)}
@@ -279,20 +302,25 @@ def main() -> None:
         f(1)
     reps = args.inner
     kt: dict[str, list[float]] = {k: [] for k in KINDS}
+    kc: dict[str, list[float]] = {k: [] for k in KINDS}  # the thread's CPU time
     for r in range(args.repeats):
         for k in (KINDS if r % 2 == 0 else KINDS[::-1]):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.thread_time()
             kern[k](reps)
+            kc[k].append((time.thread_time() - c0) / reps)
             kt[k].append((time.perf_counter() - t0) / reps)
-    kmed = {k: statistics.median(v) for k, v in kt.items()}
     per = ref.shape[1] * n_sub
     print(f"kernel alone (case {cases[0].label!r}, {per} plant periods, {reps} runs a "
           "round inside compiled code):")
-    for k in KINDS:
-        print(f"  {k:8s} median {1e3 * kmed[k]:8.3f} ms a run, {1e9 * kmed[k] / per:.2f} ns a "
-              f"plant period (min {1e3 * min(kt[k]):.3f}, max {1e3 * max(kt[k]):.3f})")
-    for k in KINDS[1:]:
-        print(f"  ratio {k} / hand-written: {kmed[k] / kmed['hand']:.4f}")
+    for what, d in (("wall", kt), ("CPU", kc)):
+        med = {k: statistics.median(v) for k, v in d.items()}
+        for k in KINDS:
+            print(f"  {what:4s} {k:8s} median {1e3 * med[k]:8.3f} ms a run, "
+                  f"{1e9 * med[k] / per:.2f} ns a plant period (min {1e3 * min(d[k]):.3f}, "
+                  f"max {1e3 * max(d[k]):.3f})")
+        for k in KINDS[1:]:
+            print(f"  {what:4s} ratio {k} / hand-written: median {med[k] / med['hand']:.4f}, "
+                  f"min {min(d[k]) / min(d['hand']):.4f}")
 
 
 if __name__ == "__main__":
