@@ -7,8 +7,9 @@ functions, against today's hand-written driver ``jointlab.fast.hydraulic.run_loo
 
 The loop (``simulate``'s order of events: sample the sensors, step the controller, log, then
 per plant period the disturbance torque and the plant's period, the divergence rule) is
-written once, over a state tuple, and compiled two ways (and ``copy``: ``run_loop``'s own
-code compiled once more, the control of the measurement):
+written once, over a state tuple, and compiled two ways (beside ``copy``, ``run_loop``'s own
+code compiled once more, the control of the measurement, and ``scalar``, ``run_loop`` with
+a small change of shape, no plant-kind branch and the hand check in the sub-step):
 
 * ``generic``: ``generic_loop`` takes the blocks as arguments (numba dispatchers: numba
   compiles one specialisation per set of blocks, their types being the arguments' types,
@@ -170,6 +171,49 @@ copy_loop = numba.njit(rebind(fh.run_loop.py_func, {}, name="copy_loop"))
 
 
 @numba.njit
+def scalar_loop(pp, cp, sv, x0, ref, n_sub, te, hand, noise, out):
+    """``run_loop`` for the full paper plant as written there (scalar state), but without
+    the plant-kind branch and with the hand check in the sub-step (``hand_torque``): what a
+    small change of the loop's shape costs by itself."""
+    th, om, tau, ts = x0[0], x0[1], x0[2], x0[3]
+    n = ref.shape[1]
+    h_th, h_om, h_tau = fh.sense(sv, th, om, tau, noise[0, 0], noise[0, 1], noise[0, 2])
+    for k in range(n):
+        m_th, m_om, m_tau, h_th, h_om, h_tau = fh.sample(sv, h_th, h_om, h_tau, th, om, tau,
+                                                         noise[k, 0], noise[k, 1],
+                                                         noise[k, 2])
+        u, tau_des = fh.servo_command(cp, m_th, m_om, m_tau, ref[0, k], ref[1, k], ref[3, k])
+        out[0, k] = m_th
+        out[1, k] = m_om
+        out[2, k] = m_tau
+        out[3, k] = tau_des
+        out[4, k] = u
+        out[6, k] = ts
+        te_sum = 0.0
+        for j in range(n_sub):
+            i = k * n_sub + j
+            e = hand_torque(te, hand, i, (th, om))
+            te_sum += e
+            th, om, tau, ts = fh.paper_step(pp, th, om, tau, u, e)
+        out[5, k] = te_sum / n_sub
+        if not (abs(th) < THETA_LIMIT and abs(tau) < TAU_LIMIT and math.isfinite(u)):
+            x0[0] = th
+            x0[1] = om
+            x0[2] = tau
+            return k
+    return -1
+
+
+@numba.njit
+def repeat_scalar(reps, pp, cp, sv, x0, ref, n_sub, te, hand, noise, out):
+    """``scalar_loop`` reps times inside compiled code."""
+    k = 0
+    for _ in range(reps):
+        k = scalar_loop(pp, cp, sv, x0, ref, n_sub, te, hand, noise, out)
+    return k
+
+
+@numba.njit
 def repeat_copy(reps, kind, pp, cp, sv, x0, ref, n_sub, te, hand, noise, out):
     """``copy_loop`` reps times inside compiled code."""
     k = 0
@@ -239,6 +283,13 @@ def run_copy(job, out):
     return copy_loop(job.kind, pp, cp, sv, x0, ref, n_sub, te, hand, noise, out)
 
 
+def run_scalar(job, out):
+    if job.kind != fh.FULL:
+        return run_hand(job, out)  # (scalar_loop is the full plant's only)
+    pp, cp, sv, x0, ref, n_sub, te, hand, noise = _args(job)
+    return scalar_loop(pp, cp, sv, x0, ref, n_sub, te, hand, noise, out)
+
+
 def run_bound(job, out):
     pp, cp, sv, x0, ref, n_sub, te, hand, noise = _args(job)
     s = (x0[0], x0[1], x0[2], x0[3])
@@ -246,7 +297,7 @@ def run_bound(job, out):
     return BOUND[job.kind](s, held, pp, cp, sv, x0, ref, n_sub, te, hand, noise, out)
 
 
-KINDS = ("hand", "copy", "generic", "bound")
+KINDS = ("hand", "copy", "scalar", "generic", "bound")
 
 
 def main() -> None:
@@ -261,7 +312,8 @@ def main() -> None:
                        c.control_period, c.seed, {"case": c.label}) for c in cases]
     outs = {k: [np.empty((len(fh.OUT_COLS), j.ref.shape[1])) for j in jobs]
             for k in KINDS}
-    runs = {"hand": run_hand, "copy": run_copy, "generic": run_generic, "bound": run_bound}
+    runs = {"hand": run_hand, "copy": run_copy, "scalar": run_scalar, "generic": run_generic,
+            "bound": run_bound}
     same = {k: True for k in KINDS[1:]}
     for q, j in enumerate(jobs):  # compile, and the outputs compared bit for bit
         a = runs["hand"](j, outs["hand"][q])
@@ -295,6 +347,8 @@ def main() -> None:
                                           hand, noise, out),
             "copy": lambda r: repeat_copy(r, j.kind, pp, cp, sv, x0.copy(), ref, n_sub, te,
                                           hand, noise, out),
+            "scalar": lambda r: repeat_scalar(r, pp, cp, sv, x0.copy(), ref, n_sub, te, hand,
+                                              noise, out),
             "generic": lambda r: repeat_generic(r, plant, pp, cp, sv, x0.copy(), ref, n_sub,
                                                 te, hand, noise, out),
             "bound": lambda r: rb(r, pp, cp, sv, x0.copy(), ref, n_sub, te, hand, noise, out)}
