@@ -35,8 +35,7 @@ from typing import Protocol, TextIO
 
 import numpy as np
 
-from jointlab.cliargs import parse_live
-from jointlab.errors import JointlabError, check_range, shown
+from jointlab.errors import JointlabError, check_range, parse_live, shown
 from jointlab.log import Log, ros2
 from jointlab.log.ros2 import Layout
 
