@@ -1,11 +1,12 @@
 """M(q), c(q, qd) and the bodies' kinematics, each from the state alone (the rigid-body terms
-that ``jointlab.dynamics.rbd``'s Euler step does not use, which the tests compare with MuJoCo).
+that ``jointlab.dynamics.rbd``'s Euler step does not use; the tests compare them with MuJoCo).
 
 ``mass_matrix`` (CRBA, armature on the diagonal: ``mj_fullM``), ``bias`` (RNEA with qdd = 0:
 ``qfrc_bias``), ``kinematics`` (``data.xpos``, ``xmat``, ``xquat``, ``xipos``), in MuJoCo's
-conventions and units (rad, rad/s, m, kg, N m, s), over ``rbd``'s frames. The limb kernel
-calls none of them (its step is ``rbd``'s articulated-body algorithm, its gravity
-``rbd.gravity_at_frames``).
+conventions and units (rad, rad/s, m, kg, N m, s), over ``rbd``'s frames. The limb kernel's
+step is ``rbd``'s articulated-body algorithm; its hydraulic leg's servo takes ``_crba`` and
+``_rnea`` (on the frames it computed once a period) for the M(q) q_ddot_ref and Coriolis
+feed-forwards (``jointlab.fast.limb_control``).
 """
 
 from __future__ import annotations

@@ -23,7 +23,7 @@ import numba
 import numpy as np
 
 from jointlab.dynamics import joints as fl
-from jointlab.dynamics import rbd
+from jointlab.dynamics import rbd, rbd_terms
 from jointlab.fast.hydraulic import oil_damping_ff, position_velocity, torque_servo
 from jointlab.fast.jobs import Unsupported
 
@@ -64,7 +64,8 @@ def _model_gravity(nom, wn, same_kin, sensed, q, mq, w, g):
 def _terms(nom, wn, mq, tk, tdiv, k, ref, tv, g, M, c):
     """Each chain term's value tv[t] (nt, nj) [N m] at period k, in the terms' order (their
     ``update``), on the model's frames at the measured angles mq (one ``_frames`` for all:
-    ``rbd.gravity``, ``mass_matrix`` and ``bias`` each take these frames, the same numbers):
+    ``rbd.gravity``, ``rbd_terms.mass_matrix`` and ``bias`` each take these frames, the same
+    numbers):
     g(q); M(q) q_ddot_ref (each row summed left to right, as a matmul); the RNEA with
     q_dot_ref less g(q); each divided by its row of tdiv (``ServoCompensated``'s DC gains;
     1.0, an exact division, for a plain term)."""
@@ -78,7 +79,7 @@ def _terms(nom, wn, mq, tk, tdiv, k, ref, tv, g, M, c):
             for i in range(nj):
                 tv[t, i] = g[i]
         elif kind == T_INERTIA:
-            rbd._crba(nom, wn, M)
+            rbd_terms._crba(nom, wn, M)
             for i in range(nj):
                 acc = 0.0
                 for j in range(nj):
@@ -87,7 +88,7 @@ def _terms(nom, wn, mq, tk, tdiv, k, ref, tv, g, M, c):
         else:
             for j in range(nj):
                 g[j] = ref[1, k, j]
-            rbd._rnea(nom, g, wn, c)
+            rbd_terms._rnea(nom, g, wn, c)
             rbd.gravity_at_frames(nom, wn, g)
             for i in range(nj):
                 tv[t, i] = c[i] - g[i]

@@ -205,11 +205,12 @@ def _guard_cache() -> None:
     from jointlab import contact as contact_mod
     from jointlab import simulate as sim_mod
     from jointlab.control import laws
+    from jointlab.dynamics import rbd_terms
     from jointlab.fast import hydraulic, limb_contact, limb_control
     from jointlab.jit.cache import guard
 
-    guard("limb_loop", [run_limb, _periods], [el, fl, rbd, sim_mod, contact_mod, hp, laws,
-                                              hydraulic, limb_contact, limb_control])
+    guard("limb_loop", [run_limb, _periods], [el, fl, rbd, rbd_terms, sim_mod, contact_mod, hp,
+                                              laws, hydraulic, limb_contact, limb_control])
 
 
 _guard_cache()
