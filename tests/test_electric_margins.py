@@ -1,5 +1,5 @@
 """The electric loop's margins as it runs (jointlab.design.electric, jointlab.design.freq) and the
-LLTC designs robust by design (jointlab.limbs.lltc_design): the delay in the loop, the
+LLTC designs robust by design (jointlab.design.lltc): the delay in the loop, the
 margins against the physics, and designs that do not move with the last bits."""
 
 from __future__ import annotations
@@ -20,8 +20,8 @@ from jointlab.control.lltc import (
 )
 from jointlab.design import electric as te
 from jointlab.design import freq
+from jointlab.design import lltc as D
 from jointlab.experiments.tbvc import VelocityTorque, gravity_model
-from jointlab.limbs import lltc_design as D
 from jointlab.plants.electric import P_K, ElectricArmar6, ElectricJointParams
 from jointlab.sensing import SensingParams
 from jointlab.signals import StartState

@@ -68,7 +68,7 @@ def pair(request) -> Pair:
 def test_committed_files_are_the_derivation():
     """Every file is the derivation's text; the arm's LLTC gains (a numerical design) are
     taken from the file and checked against the design to its stated tolerances
-    (``lltc_design.check_design``), so the test holds on any machine's floating point."""
+    (``design.lltc.check_design``), so the test holds on any machine's floating point."""
     for name, text in derive.outputs(derive.committed_lltc()).items():
         assert (derive.HERE / name).read_text(encoding="utf-8") == text, name
     assert derive.check_lltc() == []

@@ -1,14 +1,11 @@
-"""Per-joint LLTC gains of the shipped arm (jointlab.limbs.lltc_design) and the actuator map's
+"""Per-joint LLTC gains of the shipped arm (jointlab.design.lltc) and the actuator map's
 ``lltc`` key."""
 
 from __future__ import annotations
 
 import pytest
 
-from jointlab.errors import JointlabError
-from jointlab.limbs.actuators import ElectricActuator, actuator_map
-from jointlab.limbs.control import electric_loop
-from jointlab.limbs.lltc_design import (
+from jointlab.design.lltc import (
     DM_MIN_PERIODS,
     GM_MIN_DB,
     PM_MIN_DEG,
@@ -17,6 +14,9 @@ from jointlab.limbs.lltc_design import (
     loop_design_margins,
     worst_margins,
 )
+from jointlab.errors import JointlabError
+from jointlab.limbs.actuators import ElectricActuator, actuator_map
+from jointlab.limbs.control import electric_loop
 from jointlab.limbs.robots import load_robot
 
 GAINS = {"kp_a_per_nm": 0.5, "ki_a_per_nms": 10.0, "kdt_as_per_nm": 1e-3}
@@ -38,7 +38,7 @@ def test_every_arm_joint_meets_the_margins_with_its_record_gains(arm):
         assert d.gm_db >= GM_MIN_DB and d.pm_deg >= PM_MIN_DEG, (name, d)
         assert d.dm_s >= DM_MIN_PERIODS * a.params.dt, (name, d)
         src = robot.record.actuators[name].lltc_source  # type: ignore[union-attr]
-        assert src.startswith("designed by jointlab.limbs.lltc_design")
+        assert src.startswith("designed by jointlab.design.lltc")
         assert f"{rng[0]:.4g} .. {rng[1]:.4g} kg m^2" in src, src
 
 

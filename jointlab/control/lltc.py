@@ -37,7 +37,7 @@ DEFAULT_KI_A_PER_NMS = 16.0
 DEFAULT_KD_REF_NMS_PER_RAD = 1.5
 DEFAULT_KDT_AS_PER_NM = 1e-3
 DEFAULT_RATE_FILTER_HZ = 100.0
-#: The elbow's LLTC robust by design (``limbs.lltc_design.elbow_problem``, checked by
+#: The elbow's LLTC robust by design (``design.lltc.elbow_problem``, checked by
 #: tests/test_electric_margins.py): GM >= 6 dB, PM >= 45 deg and a delay margin >= 2 periods
 #: with the one-period sensing delay, the Coulomb terms removed, the forearm with and
 #: without the 10 kg payload and on the hand. Not the default: the gear mode and the delay

@@ -19,6 +19,7 @@ from jointlab.contact import ISO_HAND_FORCE_LIMIT_N
 from jointlab.control.base import FeedForwardTorque, TorqueLaw, TorqueSum
 from jointlab.control.tbvc import TBVC, ActiveDamping
 from jointlab.convergence import SUBSTEP_OPTION
+from jointlab.design.lltc import elbow_scaled
 from jointlab.errors import JointlabError
 from jointlab.experiments import register
 from jointlab.experiments.metrics import (
@@ -37,7 +38,6 @@ from jointlab.limbs.control import (
     LimbController,
     joint_stack,
 )
-from jointlab.limbs.lltc_design import elbow_scaled
 from jointlab.limbs.loop import (
     GraspingHand,
     JointReferences,

@@ -27,6 +27,7 @@ from jointlab.contact import ISO_HAND_FORCE_LIMIT_N
 from jointlab.control.base import FeedForwardTorque, TorqueSum
 from jointlab.control.lltc import LowLevelTorqueControl
 from jointlab.control.tbvc import ActiveDamping
+from jointlab.design.lltc import elbow_scaled
 from jointlab.errors import JointlabError
 from jointlab.experiments import register
 from jointlab.experiments.limbs import (
@@ -44,7 +45,6 @@ from jointlab.limbs import oscillation as osc
 from jointlab.limbs.actuators import ElectricActuator
 from jointlab.limbs.chain import LimbPlant
 from jointlab.limbs.control import ChainGravity, LimbController, electric_loop
-from jointlab.limbs.lltc_design import elbow_scaled
 from jointlab.limbs.loop import JointReferences, PushingHand, joint_array
 from jointlab.limbs.model import ChainModel
 from jointlab.limbs.plots import limb_plot

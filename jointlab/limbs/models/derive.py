@@ -360,11 +360,11 @@ def leg_record() -> dict:
 def with_lltc(rec: dict, urdf_text: str,
               gains: dict[str, tuple[float, float, float]] | None = None) -> dict:
     """The record with each electric joint's own LLTC gains, designed by
-    ``limbs.lltc_design`` (the joint alone, the others locked, its link inertia over random
+    ``design.lltc`` (the joint alone, the others locked, its link inertia over random
     configurations inside the limits with and without the payload, friction removed, the
     sensing delay in). ``gains``: {joint: (kp, ki, kdt)} to write instead of designing them
     (``check`` checks those against the design to its stated tolerances)."""
-    from jointlab.limbs.lltc_design import (
+    from jointlab.design.lltc import (
         DM_MIN_PERIODS,
         GM_MIN_DB,
         PAYLOAD_KG,
@@ -387,7 +387,7 @@ def with_lltc(rec: dict, urdf_text: str,
             entry["lltc"] = {
                 "kp_a_per_nm": float(kp), "ki_a_per_nms": float(ki),
                 "kdt_as_per_nm": float(kdt),
-                "source": f"designed by jointlab.limbs.lltc_design (the largest ki with max |S| "
+                "source": f"designed by jointlab.design.lltc (the largest ki with max |S| "
                           f"<= 1.8, max |T| <= 1.25 and the delay small-gain index <= 1 for "
                           f"2.5 periods; required GM >= {GM_MIN_DB:g} dB, PM >= "
                           f"{PM_MIN_DEG:g} deg, delay margin >= {DM_MIN_PERIODS:g} periods): the "
@@ -407,9 +407,9 @@ def committed_lltc() -> dict[str, tuple[float, float, float]]:
 
 def check_lltc(gains: dict[str, tuple[float, float, float]] | None = None) -> list[str]:
     """What is wrong with the arm's LLTC gains (default: the committed ones) as the design's
-    answer, per joint (``lltc_design.check_design``: the margins, the constraint at its
+    answer, per joint (``design.lltc.check_design``: the margins, the constraint at its
     bound, no better neighbouring shape); empty: they are the derivation on this machine."""
-    from jointlab.limbs.lltc_design import check_design, inertia_range, limb_problem
+    from jointlab.design.lltc import check_design, inertia_range, limb_problem
     from jointlab.limbs.models import electric_params, parse_actuator_map
     gains = committed_lltc() if gains is None else gains
     arm = arm_record()
