@@ -10,8 +10,10 @@ Figures: wall seconds and x real time of each, their ratio, and the compiled loo
 time (x real time per core, steadier than the wall time on a shared machine). Then
 ``run_batch`` of ``--variants`` hyd-step variants (two threads) and, with ``--tune``, the
 README's ``jointlab tune hyd-step --set plant=hydraulic-physical`` spec, timed whole
-(a fresh process: imports, numba cache loads, the search, the Monte Carlo check). The load
-average before and after is part of the output.
+(a fresh process: imports, numba cache loads, the search, the Monte Carlo check): its wall
+time, its CPU time (user + system, all threads) and their ratio (the cores it kept busy:
+on a shared machine the CPU time is the steadier figure, and CPU / 2 the wall time two free
+cores would need at best). The load average before and after is part of the output.
 
     python bench/bench_physical_fast.py [--seconds S] [--rounds R] [--variants N] [--tune]
 
@@ -25,7 +27,6 @@ import json
 import os
 import subprocess
 import sys
-import tempfile
 import time
 
 import numpy as np
@@ -105,15 +106,27 @@ def main() -> None:
                 "batch_all_compiled": bool(df["fast"].all()),
                 "batch_simulated_s_per_wall_s": args.variants * 2.4 / bw})
     if args.tune:
-        with tempfile.TemporaryDirectory() as d:
-            la = os.getloadavg()
-            t0 = time.perf_counter()
-            r = subprocess.run([sys.executable, "-m", "jointlab.cli", *TUNE, "--out",
-                                os.path.join(d, "gains.json")], capture_output=True, text=True)
-            out["tune_wall_s"] = time.perf_counter() - t0
-            out["tune_load_before_after"] = [la, os.getloadavg()]
-            head = r.stdout.splitlines()[:1]
-            out["tune_first_line"] = head[0] if head else r.stderr[-300:]
+        import resource
+
+        la = os.getloadavg()
+        ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        t0 = time.perf_counter()
+        r = subprocess.run([sys.executable, "-m", "jointlab.cli", *TUNE, "--json"],
+                           capture_output=True, text=True)
+        out["tune_wall_s"] = time.perf_counter() - t0
+        ru1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        cpu = (ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime)
+        out["tune_cpu_s"] = cpu
+        out["tune_cores_used"] = cpu / out["tune_wall_s"]
+        out["tune_load_before_after"] = [la, os.getloadavg()]
+        try:
+            doc = json.loads(r.stdout)
+        except ValueError:
+            out["tune_error"] = r.stderr[-300:]
+        else:
+            out["tune_in_process_wall_s"] = doc["wall_s"]
+            out["tune_evaluations"] = doc["evaluations"]
+            out["tune_gains"] = doc["values"]
     out["load_after"] = os.getloadavg()
     out["targets"] = {"x_real_time_per_core": 100.0, "tune_s_on_2_cores": 60.0}
     print(json.dumps(out, indent=1))

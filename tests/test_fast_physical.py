@@ -133,3 +133,29 @@ def test_cached_steady_state_is_a_fresh_array_each_call():
     assert y[0] == 0.5 and y.flags.writeable
     assert np.array_equal(y, hpl._solve_steady_state(p, 0.5, 120.0))
     assert np.signbit(hpl.steady_state(p, -0.0, 0.0)[0])  # -0.0 is not served 0.0's state
+
+
+def test_pool_of_threads_gives_each_loop_as_run_alone():
+    """``run_jobs`` runs a batch's loops on a pool of threads (``run_loop`` without the
+    GIL): every Log is the one the loop gives alone, on one thread or two."""
+    import numba
+
+    def jobs():
+        out = []
+        for sets in ({}, {"k_pos": 9000.0, "mass_scale": 1.2}, {"k_torque": 4000.0}):
+            built = experiments.build_cases("hyd-step", {**PHYS, **sets})
+            out += [prepare(c.plant, c.controller, c.reference, c.duration, c.disturbance,
+                            c.x0, c.control_period, c.seed) for c in built.cases]
+        return out
+
+    alone = [fp.run_jobs([j])[0] for j in jobs()]
+    was = numba.get_num_threads()
+    try:
+        for n in sorted({1, min(2, numba.config.NUMBA_NUM_THREADS)}):
+            numba.set_num_threads(n)
+            together = fp.run_jobs(jobs())
+            for a, b in zip(alone, together, strict=True):
+                assert a.names == b.names
+                assert all(np.array_equal(a[k], b[k]) for k in a.names)
+    finally:
+        numba.set_num_threads(was)

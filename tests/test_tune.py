@@ -246,3 +246,40 @@ def test_sweep_gains_runs_every_variant_with_the_file(example, tmp_path, capsys)
     assert main(["sweep", "hyd-stiffness", "--gains", str(example), "--grid",
                  "k_pos=5000:6000:2", "--out", str(tmp_path / "x")]) == 2
     assert "not 'hyd-stiffness'" in capsys.readouterr().err
+
+
+def test_evaluate_runs_a_variant_once_and_gives_its_metrics_again(monkeypatch):
+    """A variant met before (within a call or in an earlier one) is not simulated again; it
+    gets the metrics (margins and the companion's included) a fresh problem gives it."""
+    from collections import Counter
+
+    from jointlab.tune import problem as tp
+
+    def problem():
+        return tp.make_problem("hyd-step", {}, {"t90_s", "stiffness_nm_per_rad"})
+
+    p = problem()
+    d1 = {g.key: g.start for g in p.gains}
+    d2 = {**d1, "k_pos": 1.5 * d1["k_pos"]}
+    ran: Counter = Counter()
+    run_batch = tp.run_batch
+
+    def counting(name, variants, **kw):
+        ran[name] += len(variants)
+        return run_batch(name, variants, **kw)
+
+    monkeypatch.setattr(tp, "run_batch", counting)
+    first = p.evaluate([d1, d2, d1])
+    again = p.evaluate([d2], [{}, {"mass_scale": 1.1}])
+    assert ran == {"hyd-step": 3, "hyd-stiffness": 3}  # d1, d2, then d2 at mass_scale 1.1
+    assert p.evaluations == 5  # what was asked for
+
+    def same(a: dict, b: dict) -> bool:
+        return json.dumps(a, sort_keys=True) == json.dumps(b, sort_keys=True)
+
+    fresh = problem().evaluate([d1, d2])
+    assert "stiffness_nm_per_rad" in first[0][0] and "torque_loop_gain_margin_db" in first[0][0]
+    assert same(first[0][0], fresh[0][0]) and same(first[1][0], fresh[1][0])
+    assert same(first[2][0], fresh[0][0]) and first[2][0] is not first[0][0]
+    assert same(again[0][0], fresh[1][0])
+    assert not same(again[0][1], fresh[1][0])  # the heavier limb: other metrics

@@ -28,6 +28,8 @@ Units: rad, rad/s, N m, s, Pa, m^3/s, A; valve commands in controller valve unit
 from __future__ import annotations
 
 import math
+import threading
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Final
 
@@ -97,7 +99,7 @@ N_OUT = len(HEAD_COLS) + len(SIGNAL_COLS)
 S_CPU, S_NRK, S_H = range(3)
 
 
-@numba.njit(cache=True, error_model=_EM)
+@numba.njit(cache=True, nogil=True, error_model=_EM)
 def run_loop(pp, ps, cp, sv, x0, aux0, cur0, ref, n_sub, te, hand, noise, out, xdiv):
     """One closed loop of the physical plant in ``simulate``'s order of events; fills ``out``
     (N_OUT, n) (``HEAD_COLS`` + ``SIGNAL_COLS``) and returns the control period at which it
@@ -162,19 +164,6 @@ def run_loop(pp, ps, cp, sv, x0, aux0, cur0, ref, n_sub, te, hand, noise, out, x
 
 
 @numba.njit(cache=True, parallel=True, error_model=_EM)
-def run_loops(pps, pss, cps, svs, x0s, aux0s, cur0s, refs, ref_idx, n_sub, tes, te_idx,
-              hands, hand_idx, noises, noise_idx, out, status, xdiv):
-    """Many physical loops of equal length in parallel (prange over loops); rows of refs /
-    tes / hands / noises shared through the index arrays (hand_idx -1: no hand)."""
-    empty = np.zeros((0, 4))
-    for j in numba.prange(pps.shape[0]):
-        hd = hands[hand_idx[j]] if hand_idx[j] >= 0 else empty
-        status[j] = run_loop(pps[j], pss[j], cps[j], svs[j], x0s[j], aux0s[j], cur0s[j],
-                             refs[ref_idx[j]], n_sub, tes[te_idx[j]], hd,
-                             noises[noise_idx[j]], out[j], xdiv[j])
-
-
-@numba.njit(cache=True, parallel=True, error_model=_EM)
 def run_lanes(pps, pss, cps, sv, x0s, aux0s, cur0s, ref, n_sub, te, noise, out, status):
     """V lanes of the physical plant under the stack, one reference, disturbance and sensor
     noise for all: out (n, V) the measured theta [rad], status (V,) the first diverged
@@ -198,7 +187,7 @@ def _guard_cache() -> None:
     from jointlab.fast import jobs as jobs_mod
     from jointlab.jit.cache import guard
 
-    guard("physical", [run_loop, run_loops, run_lanes], [hpp, hpar, laws, ts_mod, dist_mod, sim_mod,
+    guard("physical", [run_loop, run_lanes], [hpp, hpar, laws, ts_mod, dist_mod, sim_mod,
                                               sensing_mod, fh, jobs_mod])
 
 
@@ -208,7 +197,7 @@ _guard_cache()
 # -- Python side ------------------------------------------------------------------------------
 @dataclass
 class PhysicalJob:
-    """One physical-plant case turned into arrays, ready for ``run_loops``."""
+    """One physical-plant case turned into arrays, ready for ``run_loop``."""
 
     plant_vec: np.ndarray  # packed parameters (``HydraulicPhysicalParams.packed``)
     plant_scalars: np.ndarray  # S_*: current per unit [A], RK4 steps, RK4 step [s]
@@ -262,10 +251,42 @@ def _result(job: PhysicalJob, k: int, out: np.ndarray, xd: np.ndarray) -> Log | 
     return Diverged.at(job.t[k], xd[0], xd[1])
 
 
+def _workers() -> int:
+    """Threads that run a batch's loops: numba's thread count (1 in a sweep's workers, which
+    set it so), read in the calling thread."""
+    return max(1, int(numba.get_num_threads()))
+
+
+_POOL: list = []  # [ThreadPoolExecutor, its size], made on first use
+_POOL_LOCK = threading.Lock()
+
+
+def _pool(n: int) -> ThreadPoolExecutor:
+    """The process's pool of ``n`` threads for ``run_loop`` (which runs without the GIL)."""
+    with _POOL_LOCK:
+        if not _POOL or _POOL[1] != n:
+            if _POOL:
+                _POOL[0].shutdown(wait=False)
+            _POOL[:] = [ThreadPoolExecutor(n, thread_name_prefix="jointlab-physical"), n]
+        return _POOL[0]
+
+
+def _run_call(args: tuple) -> int:
+    """``run_loop(*args)`` (in a pool thread; the loop runs without the GIL)."""
+    return run_loop(*args)
+
+
 def run_jobs(jobs: list[PhysicalJob]) -> list[Log | Diverged]:
-    """Run prepared physical jobs (grouped by length, in parallel); a Log each, or the
-    Diverged ``simulate`` would raise."""
+    """Run prepared physical jobs (grouped by length); a Log each, or the Diverged
+    ``simulate`` would raise.
+
+    Each loop is one call of ``run_loop`` (compiled ``nogil``) on a pool of ``_workers()``
+    threads that take the loops one at a time, so a core that another process slows takes
+    fewer of them (a ``prange`` splits them in equal halves and waits for the slower), and
+    the caller's other Python threads (``tune``'s margins) run meanwhile. Every loop is the
+    same function on the same arrays as one alone: the same numbers."""
     results: list[Log | Diverged | None] = [None] * len(jobs)
+    n_workers = _workers()
     for (n, n_sub), idx in group_jobs(jobs).items():
         sel = [jobs[i] for i in idx]
         refs, ref_idx = shared_rows([j.ref for j in sel])
@@ -275,21 +296,19 @@ def run_jobs(jobs: list[PhysicalJob]) -> list[Log | Diverged]:
         out = np.empty((len(sel), N_OUT, n))
         status = np.empty(len(sel), dtype=np.int64)
         xdiv = np.zeros((len(sel), 2))
-        # (every array fresh and writeable, so that run_loop has one signature here, in
-        # run_loops and in run_lanes: one compile of the RK4 loop, not three)
+        # (every array fresh and writeable, so that run_loop has one signature here and in
+        # run_lanes: one compile of the RK4 loop, not two)
         pps, pss = np.stack([j.plant_vec for j in sel]), np.stack([j.plant_scalars for j in sel])
         cps, svs = np.stack([j.ctrl_vec for j in sel]), np.stack([j.sense_vec for j in sel])
         x0s, aux0s = np.stack([j.x0 for j in sel]), np.stack([j.aux0 for j in sel])
-        if len(sel) == 1:  # one loop: no thread pool
-            j = sel[0]
-            status[0] = run_loop(pps[0], pss[0], cps[0], svs[0], x0s[0], aux0s[0], j.cur0,
-                                 refs[0], n_sub, tes[0],
-                                 hands[0] if j.hand is not None else np.zeros((0, 4)),
-                                 noises[0], out[0], xdiv[0])
+        no_hand = np.zeros((0, 4))
+        calls = [(pps[q], pss[q], cps[q], svs[q], x0s[q], aux0s[q], j.cur0, refs[ref_idx[q]],
+                  n_sub, tes[te_idx[q]], hands[hand_idx[q]] if hand_idx[q] >= 0 else no_hand,
+                  noises[noise_idx[q]], out[q], xdiv[q]) for q, j in enumerate(sel)]
+        if len(sel) == 1 or n_workers == 1:  # no thread pool
+            status[:] = [run_loop(*a) for a in calls]
         else:
-            run_loops(pps, pss, cps, svs, x0s, aux0s, np.array([j.cur0 for j in sel]), refs,
-                      ref_idx, n_sub, tes, te_idx, hands, hand_idx, noises, noise_idx, out,
-                      status, xdiv)
+            status[:] = list(_pool(n_workers).map(_run_call, calls))
         for q, i in enumerate(idx):
             results[i] = _result(sel[q], int(status[q]), out[q], xdiv[q])
     return results  # type: ignore[return-value]

@@ -22,8 +22,10 @@ there is accepted here.
 
 from __future__ import annotations
 
+import contextvars
 import math
 from collections.abc import Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -82,6 +84,8 @@ class Problem:
     dt: float = 1e-3  # the plant's control period [s] (a delay margin in periods is k dt)
     evaluations: int = 0
     archive: list[tuple[dict, list[dict]]] = field(default_factory=list)
+    #: the metrics of every variant run so far, by ``_variant_key``
+    _seen: dict[tuple, dict] = field(default_factory=dict, repr=False)
 
     @property
     def experiment(self) -> Experiment:
@@ -97,19 +101,52 @@ class Problem:
         every perturbation: out[design][perturbation]. A design whose run diverges or fails
         gets {} (every spec on it fails)."""
         variants = [{**self.sets, **d, **p} for d in designs for p in perturbations]
-        with margins.disabled():
-            df = run_batch(self.name, variants, checked=True)
-        rows = df.to_dict("records")
-        comp = None
-        if self.companion:
-            cexp = experiments.get(STIFFNESS_EXPERIMENT)
-            keys = {p.name for p in cexp.params}
-            cvars = [{k: v for k, v in var.items() if k in keys} for var in variants]
+        # a variant met before (a search's first population holds designs the one before
+        # ran; a design on the bounds comes back) is not run again: its runs are
+        # deterministic, so its metrics are those it had
+        slots: list[int | tuple] = []  # per variant: its key in _seen, or its index in todo
+        todo: list[Mapping[str, Any]] = []
+        pos: dict[tuple, int] = {}
+        for var in variants:
+            key = _variant_key(var)
+            if key in self._seen:
+                slots.append(key)
+            elif key in pos:
+                slots.append(pos[key])
+            else:
+                pos[key] = len(todo)
+                slots.append(len(todo))
+                todo.append(var)
+        ran = self._run(todo)
+        for key, i in pos.items():
+            self._seen[key] = ran[i]
+        out = [dict(self._seen[s] if isinstance(s, tuple) else ran[s]) for s in slots]
+        self.evaluations += len(variants)
+        n = len(perturbations)
+        grouped = [out[j * n:(j + 1) * n] for j in range(len(designs))]
+        for d, ms in zip(designs, grouped, strict=True):
+            self.archive.append((dict(d), ms))
+        return grouped
+
+    def _run(self, variants: Sequence[Mapping[str, Any]]) -> list[dict]:
+        """The metrics (with margins and the companion's) of each variant, run."""
+        if not variants:
+            return []
+        # the companion runs and the margins in threads beside the experiment's runs: the
+        # compiled loops release the GIL (the physical plant's, ``fast.physical.run_jobs``),
+        # so the Python of one overlaps the loops of another; each is what it is alone
+        with ThreadPoolExecutor(2) as pool:  # (each in the caller's context: margins.disabled)
+            comp_f = pool.submit(contextvars.copy_context().run, self._companion,
+                                 variants) if self.companion else None
+            marg_f = pool.submit(contextvars.copy_context().run, self._all_margins, variants)
             with margins.disabled():
-                comp = run_batch(STIFFNESS_EXPERIMENT, cvars).to_dict("records")
+                df = run_batch(self.name, variants, checked=True)
+            rows = df.to_dict("records")
+            comp = None if comp_f is None else comp_f.result()
+            margs = marg_f.result()
         keys = {p.name for p in self.experiment.params}
         out: list[dict] = []
-        for i, var in enumerate(variants):
+        for i in range(len(variants)):
             r = rows[i]
             if r["diverged"] or r["error"]:
                 out.append(dict(_FAILED))
@@ -119,14 +156,33 @@ class Problem:
                 c = comp[i]
                 for k in COMPANION_METRICS:
                     m[k] = math.nan if (c["diverged"] or c["error"]) else float(c[k])
-            m.update(self.margins(var))
+            mg = margs[i]
+            if isinstance(mg, BaseException):  # raised by the margins of a design that ran
+                raise mg
+            m.update(mg)
             out.append(m)
-        self.evaluations += len(variants)
-        n = len(perturbations)
-        grouped = [out[j * n:(j + 1) * n] for j in range(len(designs))]
-        for d, ms in zip(designs, grouped, strict=True):
-            self.archive.append((dict(d), ms))
-        return grouped
+        return out
+
+    def _companion(self, variants: Sequence[Mapping[str, Any]]) -> list[dict]:
+        """The rows of the companion experiment (``STIFFNESS_EXPERIMENT``) of each variant
+        (its keys of the variant: gains and plant)."""
+        cexp = experiments.get(STIFFNESS_EXPERIMENT)
+        keys = {p.name for p in cexp.params}
+        cvars = [{k: v for k, v in var.items() if k in keys} for var in variants]
+        with margins.disabled():
+            return run_batch(STIFFNESS_EXPERIMENT, cvars).to_dict("records")
+
+    def _all_margins(self, variants: Sequence[Mapping[str, Any]]
+                     ) -> list[dict[str, float] | BaseException]:
+        """``margins`` of each variant, or what it raised (kept for the variants whose runs
+        do not fail, which alone get margins)."""
+        out: list[dict[str, float] | BaseException] = []
+        for var in variants:
+            try:
+                out.append(self.margins(var))
+            except Exception as e:  # noqa: BLE001 (raised again where it is used)
+                out.append(e)
+        return out
 
     def margins_only(self, designs: Sequence[Mapping[str, float]]) -> list[dict]:
         """The loop margins of each design on the nominal plant (no simulation)."""
@@ -143,6 +199,11 @@ class Problem:
             return tbvc_margins(case.plant, case.controller,
                                 0.5 * _kd_steady(built.params))
         return margins.case_margins(case)
+
+
+def _variant_key(var: Mapping[str, Any]) -> tuple:
+    """A key of a variant's keys and values (``repr``: 0.0 and -0.0 are two keys)."""
+    return tuple(sorted((k, repr(v)) for k, v in var.items()))
 
 
 def _is_metric(k: str, v: Any) -> bool:
