@@ -92,7 +92,7 @@ def _print(out, wrote: Path | None, asked: Path | None) -> None:
 
     exp = experiments.get(out.experiment)
     print(f"tune: {out.experiment} on {out.plant}  ({out.wall_s:.1f} s, {out.evaluations} "
-          f"simulated variants)")
+          f"variants evaluated)")  # (a repeated variant is evaluated, not simulated again)
     print("gains:" if out.met else "gains (the design nearest the spec; it is not met):")
     for k, v in out.gains.items():
         print(f"  {exp.param(k).column} = {v:.5g}   (start {out.start[k]:.5g})")
