@@ -46,3 +46,74 @@ def test_edited_dependency_is_recompiled_not_loaded_stale(tmp_path, monkeypatch)
     assert fresh(3.0) == 6.0  # same source: loaded from the cache
     # the loop's own file is unchanged, so numba alone would load the stale 3 * x
     assert fresh(5.0) == 10.0
+
+
+_TAKE_TURNS = r"""
+import json, sys, time
+from pathlib import Path
+from numba.core import event
+
+d, role = Path(sys.argv[1]), sys.argv[2]
+sys.path.insert(0, str(d))
+import loop_mod  # its loop is guarded: its compiles take the file lock
+
+
+def wait_for(name):
+    t_end = time.monotonic() + 120
+    while not (d / name).exists() and time.monotonic() < t_end:
+        time.sleep(0.01)
+
+
+if role == "first":  # compiles, and saves only after the second one has called the loop
+    class Slow(event.Listener):
+        def on_start(self, ev):
+            (d / "compiling").touch()
+
+        def on_end(self, ev):
+            wait_for("calling")
+            time.sleep(0.5)
+
+    event.register("numba:compile", Slow())
+else:
+    wait_for("compiling")
+    (d / "calling").touch()
+v = loop_mod.run(2.0)
+print(json.dumps({"v": v, "misses": sum(loop_mod.run._cache_misses.values()),
+                  "hits": sum(loop_mod.run._cache_hits.values())}))
+"""
+
+
+def test_a_second_process_waits_for_the_first_compile_and_loads_it(tmp_path):
+    """Two processes call a guarded loop on a cold cache at once: the second, calling while
+    the first is compiling, waits on the lock and then loads the first one's result from the
+    disk cache (a cache hit, no compile of its own); without the lock it would compile the
+    loop a second time."""
+    import json
+    import subprocess
+
+    (tmp_path / "law_dep.py").write_text("def gain(x):\n    return 3.0 * x\n")
+    (tmp_path / "loop_mod.py").write_text(textwrap.dedent("""
+        import numba
+        import law_dep
+        from jointlab.jit.cache import guard
+        gain = numba.njit(law_dep.gain)
+
+        @numba.njit(cache=True)
+        def run(x):
+            return gain(x)
+
+        guard("turns", [run], [law_dep])
+    """))
+    script = tmp_path / "turns.py"
+    script.write_text(_TAKE_TURNS)
+    procs = [subprocess.Popen([sys.executable, str(script), str(tmp_path), role],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for role in ("first", "second")]
+    outs = []
+    for p in procs:
+        out, err = p.communicate(timeout=300)
+        assert p.returncode == 0, err
+        outs.append(json.loads(out))
+    first, second = outs
+    assert first == {"v": 6.0, "misses": 1, "hits": 0}
+    assert second == {"v": 6.0, "misses": 0, "hits": 1}

@@ -4,20 +4,34 @@ numba invalidates a cached function only when its own file changes; the loops he
 the control laws, the plant maps and the contact models of other files. ``guard`` hashes
 those files and flushes the loops' cache index when the hash differs from the one recorded
 beside the cache, so an edited law is compiled again instead of a stale copy being loaded.
+It also makes the first compile of each guarded loop one process's work: two processes that
+miss the cache at once (e.g. two test workers) take turns on a file lock beside the cache,
+and the second loads what the first saved instead of compiling it again (``lock_compiles``).
 """
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import logging
+import os
 import threading
+import time
 import types
+from collections.abc import Iterator
 from pathlib import Path
 from types import ModuleType
 from typing import Any
 
 import numba
 from numba.core import event as _event
+from numba.core import sigutils
+from numba.core.compiler_lock import global_compiler_lock
+
+try:
+    import fcntl
+except ImportError:  # not POSIX: each process compiles its own copy, as numba does
+    fcntl = None  # type: ignore[assignment]
 
 _LOG = logging.getLogger("jointlab.fast")
 
@@ -56,7 +70,8 @@ _NO_NRT = _no_nrt()
 
 
 def guard(tag: str, dispatchers: list, modules: list[ModuleType]) -> None:
-    """Flush the cache of ``dispatchers`` unless ``modules``' sources hash as last time."""
+    """Flush the cache of ``dispatchers`` unless ``modules``' sources hash as last time;
+    their first compiles take turns across processes (``lock_compiles``)."""
     h = hashlib.sha256()
     for m in modules:
         if m.__file__ is None:
@@ -67,6 +82,8 @@ def guard(tag: str, dispatchers: list, modules: list[ModuleType]) -> None:
     path = getattr(cache, "cache_path", None)
     if path is None:  # caching off (e.g. NUMBA_DISABLE_JIT)
         return
+    for d in dispatchers:
+        lock_compiles(d)
     stamp = Path(path) / f"jointlab-{tag}.deps"
     try:
         if stamp.read_text() == digest:
@@ -80,6 +97,72 @@ def guard(tag: str, dispatchers: list, modules: list[ModuleType]) -> None:
         stamp.write_text(digest)
     except OSError:  # read-only install: numba then compiles in memory each run
         pass
+
+
+#: how long a process waits for another one's compile of the same loop before compiling
+#: its own copy [s] (a cold compile takes tens of seconds, minutes on a busy machine)
+LOCK_WAIT_S = 900.0
+#: the process's outermost locked compile in progress (under numba's compiler lock)
+_HOLDING = threading.local()
+
+
+@contextlib.contextmanager
+def _file_lock(path: Path, wait_s: float) -> Iterator[None]:
+    """An exclusive ``flock`` of ``path`` for the block; after ``wait_s`` seconds without
+    it, or where the file cannot be opened, the block runs without it."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+    except OSError:
+        yield
+        return
+    held, t_end = False, time.monotonic() + wait_s
+    try:
+        while True:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                held = True
+                break
+            except OSError:
+                if time.monotonic() > t_end:
+                    _LOG.warning("jointlab: waited %.0f s for another process's compile "
+                                 "(%s); compiling here too", wait_s, path.name)
+                    break
+                time.sleep(0.05)
+        yield
+    finally:
+        if held:
+            fcntl.flock(fd, fcntl.LOCK_UN)
+        os.close(fd)
+
+
+def lock_compiles(dispatcher: Any) -> None:
+    """Make ``dispatcher``'s compiles of a new signature hold a file lock beside its cache
+    while numba looks in the cache, compiles and saves: a second process that misses the
+    cache at the same time waits, then loads the first one's result instead of compiling
+    the same loop again. Compiles nested in a locked one (its callees) take no lock, so a
+    process holds at most one and waits only while it holds none. Nothing changes without
+    ``fcntl`` or without an on-disk cache."""
+    path = getattr(getattr(dispatcher, "_cache", None), "cache_path", None)
+    if fcntl is None or path is None or getattr(dispatcher, "_jointlab_locked", False):
+        return
+    lock = Path(path) / f"jointlab-{dispatcher.py_func.__qualname__}.lock"
+    compile_ = dispatcher.compile
+
+    def compile(sig: Any) -> Any:
+        with global_compiler_lock:
+            args, _ = sigutils.normalize_signature(sig)
+            if getattr(_HOLDING, "on", False) or tuple(args) in dispatcher.overloads:
+                return compile_(sig)
+            with _file_lock(lock, LOCK_WAIT_S):
+                _HOLDING.on = True
+                try:
+                    return compile_(sig)
+                finally:
+                    _HOLDING.on = False
+
+    dispatcher.compile = compile
+    dispatcher._jointlab_locked = True
 
 
 class CompileNotice(_event.Listener):
