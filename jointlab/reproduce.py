@@ -131,6 +131,34 @@ def section_title(name: str, label: str = "default") -> str:
     return title if label == "default" else f"{title} [{label}]"
 
 
+def run_variant(run: tuple[str, dict, str, tuple[str, ...], str], base: Path, out_dir: Path,
+                ideal: bool = True) -> tuple[dict, list[dict]]:
+    """One run of ``reproduce`` (an entry of ``_variants``: experiment, overrides, label,
+    metrics expected to fail, why): its logs into a folder of ``base``, its figures copied
+    into ``out_dir``; returns the report's section and the run's marked claim rows (with
+    the ideal-sensing column when ``ideal``)."""
+    name, sets, label, fails, note = run
+    sub = base / (name if label == "default" else f"{name}__{label}")
+    res = experiments.run_experiment(name, sets, out_dir=sub)
+    figs = []
+    for a in res.artifacts:
+        if a.endswith(".png"):
+            dst = out_dir / (Path(a).stem + ("" if label == "default" else f"__{label}")
+                             + ".png").replace("=", "-")
+            shutil.copyfile(a, dst)
+            if svg_path(a).is_file():
+                shutil.copyfile(svg_path(a), svg_path(dst))
+            figs.append(str(dst))
+    exp = experiments.get(name)
+    section = {"title": section_title(name, label), "metrics": res.metrics,
+               "figures": figs, "note": note or exp.description,
+               "bounds": {c.metric: (c.lo, c.hi) for c in exp.claims}}
+    if ideal:
+        with_ideal(res.claims, ideal_result(name, sets, res).claims,
+                   takes_sensing(name, sets))
+    return section, mark_expected(res.claims, name, label, fails, note)
+
+
 def reproduce(out_dir: Path, progress: bool = True, keep_runs: bool = False,
               plants: tuple[str, ...] = (), ideal: bool = True) -> Path:
     """Run everything into ``out_dir``; returns the path of index.html. The runs' logs
@@ -153,27 +181,10 @@ def reproduce(out_dir: Path, progress: bool = True, keep_runs: bool = False,
     with contextlib.ExitStack() as stack:
         base = out_dir / "runs" if keep_runs else Path(stack.enter_context(
             tempfile.TemporaryDirectory(dir=out_dir, prefix=".runs-")))
-        for name, sets, label, fails, note in tqdm(runs, desc="reproduce", unit="exp",
-                                                    disable=not progress):
-            sub = base / (name if label == "default" else f"{name}__{label}")
-            res = experiments.run_experiment(name, sets, out_dir=sub)
-            figs = []
-            for a in res.artifacts:
-                if a.endswith(".png"):
-                    dst = out_dir / (Path(a).stem + ("" if label == "default" else f"__{label}")
-                                     + ".png").replace("=", "-")
-                    shutil.copyfile(a, dst)
-                    if svg_path(a).is_file():
-                        shutil.copyfile(svg_path(a), svg_path(dst))
-                    figs.append(str(dst))
-            exp = experiments.get(name)
-            sections.append({"title": section_title(name, label), "metrics": res.metrics,
-                             "figures": figs, "note": note or exp.description,
-                             "bounds": {c.metric: (c.lo, c.hi) for c in exp.claims}})
-            if ideal:
-                with_ideal(res.claims, ideal_result(name, sets, res).claims,
-                           takes_sensing(name, sets))
-            claims += mark_expected(res.claims, name, label, fails, note)
+        for run in tqdm(runs, desc="reproduce", unit="exp", disable=not progress):
+            section, rows = run_variant(run, base, out_dir, ideal)
+            sections.append(section)
+            claims += rows
     from jointlab.report import write_report
 
     return write_report(out_dir, sections, claims, PAPER_TITLES)

@@ -48,16 +48,27 @@ def test_list_and_run_with_out(tmp_path, capsys):
     assert (tmp_path / "hyd-drop_drop.csv").exists()
 
 
-def test_reproduce_writes_report(tmp_path, capsys):
+#: reproduce's runs the report test writes its page from: one of each paper, and a variant
+#: meant to fail (a marked cell); each of reproduce's runs has its own test, with every hyd
+#: claim as expected, in test_reproduce_runs.py
+REPORT_RUNS = (("hyd-step", "default"), ("hyd-step", "valve_ratio=1"),
+               ("tbvc-session", "default"))
+
+
+def test_reproduce_writes_report(tmp_path, capsys, monkeypatch):
     # (--no-ideal: the sensing=ideal column is tested on two runs in test_metric_floors.py)
+    from jointlab import reproduce as rep
+
+    runs = [r for r in rep._variants() if (r[0], r[2]) in REPORT_RUNS]
+    assert len(runs) == len(REPORT_RUNS)
+    monkeypatch.setattr(rep, "_variants", lambda: runs)
     assert main(["reproduce", "--out", str(tmp_path), "-q", "--no-ideal"]) == 0
     assert (tmp_path / "index.html").exists()
     claims = json.loads((tmp_path / "claims.json").read_text())
-    # with the default realistic sensors every hyd claim holds: the holds' stillness is read
-    # from the encoder angle (at its floor, docs/sensing.md), hyd-bode's fit by output error
-    # with the delay (docs/identification.md)
+    assert {(c["experiment"], c["variant"]) for c in claims} == set(REPORT_RUNS)
     hyd = [c for c in claims if c["experiment"].startswith("hyd")]
     assert hyd and all(c["as_expected"] for c in hyd)
+    assert not all(c["expected"] for c in hyd)  # the variant's t90 is meant to fail
     out = capsys.readouterr().out
     meant = [c for c in claims if c["expected"]]
     assert f"{sum(c['holds'] for c in meant)} of {len(meant)} hold" in out  # in the terminal
