@@ -21,7 +21,7 @@ def test_each_reproduce_run_makes_its_section_and_rows(run, tmp_path):
     name, sets, label, fails, _ = run
     section, rows = run_variant(run, tmp_path / "runs", tmp_path, ideal=False)
     exp = experiments.get(name)
-    assert rows and {c["metric"] for c in rows} == {c.metric for c in exp.claims}
+    assert [c["metric"] for c in rows] == [c.metric for c in exp.claims]  # (some have none)
     assert all(c["variant"] == label and c["expected"] == (c["metric"] not in fails)
                for c in rows)
     if exp.plot is not None:
@@ -32,5 +32,5 @@ def test_each_reproduce_run_makes_its_section_and_rows(run, tmp_path):
     # from the encoder angle (at its floor, docs/sensing.md), hyd-bode's fit by output error
     # with the delay (docs/identification.md); a variant's known contradiction fails
     if name.startswith("hyd"):
-        assert all(c["as_expected"] for c in rows), [
+        assert rows and all(c["as_expected"] for c in rows), [
             (c["metric"], c["ours"], c["bounds"]) for c in rows if not c["as_expected"]]
