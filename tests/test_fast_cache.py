@@ -49,13 +49,18 @@ def test_edited_dependency_is_recompiled_not_loaded_stale(tmp_path, monkeypatch)
 
 
 _TAKE_TURNS = r"""
-import json, sys, time
+import importlib.util, json, sys, time
 from pathlib import Path
 from numba.core import event
+import jointlab.jit.cache  # jointlab's cached functions' compiles take the file lock
 
 d, role = Path(sys.argv[1]), sys.argv[2]
 sys.path.insert(0, str(d))
-import loop_mod  # its loop is guarded: its compiles take the file lock
+# one of "jointlab's" functions: the module is named as one of the package's
+spec = importlib.util.spec_from_file_location("jointlab.probe_turns", d / "loop_mod.py")
+loop_mod = importlib.util.module_from_spec(spec)
+sys.modules[spec.name] = loop_mod
+spec.loader.exec_module(loop_mod)
 
 
 def wait_for(name):
@@ -84,10 +89,10 @@ print(json.dumps({"v": v, "misses": sum(loop_mod.run._cache_misses.values()),
 
 
 def test_a_second_process_waits_for_the_first_compile_and_loads_it(tmp_path):
-    """Two processes call a guarded loop on a cold cache at once: the second, calling while
-    the first is compiling, waits on the lock and then loads the first one's result from the
-    disk cache (a cache hit, no compile of its own); without the lock it would compile the
-    loop a second time."""
+    """Two processes call a cached jointlab function on a cold cache at once: the second,
+    calling while the first is compiling, waits on the lock and then loads the first one's
+    result from the disk cache (a cache hit, no compile of its own); without the lock it
+    would compile the function a second time."""
     import json
     import subprocess
 
@@ -95,14 +100,11 @@ def test_a_second_process_waits_for_the_first_compile_and_loads_it(tmp_path):
     (tmp_path / "loop_mod.py").write_text(textwrap.dedent("""
         import numba
         import law_dep
-        from jointlab.jit.cache import guard
         gain = numba.njit(law_dep.gain)
 
         @numba.njit(cache=True)
         def run(x):
             return gain(x)
-
-        guard("turns", [run], [law_dep])
     """))
     script = tmp_path / "turns.py"
     script.write_text(_TAKE_TURNS)

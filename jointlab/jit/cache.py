@@ -4,9 +4,10 @@ numba invalidates a cached function only when its own file changes; the loops he
 the control laws, the plant maps and the contact models of other files. ``guard`` hashes
 those files and flushes the loops' cache index when the hash differs from the one recorded
 beside the cache, so an edited law is compiled again instead of a stale copy being loaded.
-It also makes the first compile of each guarded loop one process's work: two processes that
-miss the cache at once (e.g. two test workers) take turns on a file lock beside the cache,
-and the second loads what the first saved instead of compiling it again (``lock_compiles``).
+On import it also makes the first compile of each of jointlab's cached functions one
+process's work: two processes that miss the cache at once (e.g. two test workers) take
+turns on a file lock beside the cache, and the second loads what the first saved instead of
+compiling it again (``_compile_taking_turns``).
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from types import ModuleType
 from typing import Any
 
 import numba
+import numba.core.dispatcher
 from numba.core import event as _event
 from numba.core import sigutils
 from numba.core.compiler_lock import global_compiler_lock
@@ -70,8 +72,7 @@ _NO_NRT = _no_nrt()
 
 
 def guard(tag: str, dispatchers: list, modules: list[ModuleType]) -> None:
-    """Flush the cache of ``dispatchers`` unless ``modules``' sources hash as last time;
-    their first compiles take turns across processes (``lock_compiles``)."""
+    """Flush the cache of ``dispatchers`` unless ``modules``' sources hash as last time."""
     h = hashlib.sha256()
     for m in modules:
         if m.__file__ is None:
@@ -82,8 +83,6 @@ def guard(tag: str, dispatchers: list, modules: list[ModuleType]) -> None:
     path = getattr(cache, "cache_path", None)
     if path is None:  # caching off (e.g. NUMBA_DISABLE_JIT)
         return
-    for d in dispatchers:
-        lock_compiles(d)
     stamp = Path(path) / f"jointlab-{tag}.deps"
     try:
         if stamp.read_text() == digest:
@@ -136,33 +135,42 @@ def _file_lock(path: Path, wait_s: float) -> Iterator[None]:
         os.close(fd)
 
 
-def lock_compiles(dispatcher: Any) -> None:
-    """Make ``dispatcher``'s compiles of a new signature hold a file lock beside its cache
-    while numba looks in the cache, compiles and saves: a second process that misses the
-    cache at the same time waits, then loads the first one's result instead of compiling
-    the same loop again. Compiles nested in a locked one (its callees) take no lock, so a
-    process holds at most one and waits only while it holds none. Nothing changes without
-    ``fcntl`` or without an on-disk cache."""
-    path = getattr(getattr(dispatcher, "_cache", None), "cache_path", None)
-    if fcntl is None or path is None or getattr(dispatcher, "_jointlab_locked", False):
-        return
-    lock = Path(path) / f"jointlab-{dispatcher.py_func.__qualname__}.lock"
-    compile_ = dispatcher.compile
+def _ours(dispatcher: Any) -> bool:
+    module = getattr(getattr(dispatcher, "py_func", None), "__module__", "") or ""
+    return module == "jointlab" or module.startswith("jointlab.")
 
-    def compile(sig: Any) -> Any:
-        with global_compiler_lock:
-            args, _ = sigutils.normalize_signature(sig)
-            if getattr(_HOLDING, "on", False) or tuple(args) in dispatcher.overloads:
-                return compile_(sig)
-            with _file_lock(lock, LOCK_WAIT_S):
-                _HOLDING.on = True
-                try:
-                    return compile_(sig)
-                finally:
-                    _HOLDING.on = False
 
-    dispatcher.compile = compile
-    dispatcher._jointlab_locked = True
+_Dispatcher = numba.core.dispatcher.Dispatcher
+#: numba's own compile (also when this module is loaded again)
+_COMPILE = getattr(_Dispatcher.compile, "numba_compile", _Dispatcher.compile)
+
+
+def _compile_taking_turns(self: Any, sig: Any) -> Any:
+    """numba's ``Dispatcher.compile`` of a new signature of one of jointlab's cached
+    functions, holding a file lock beside its cache while numba looks in the cache, compiles
+    and saves: a second process that misses the cache at the same time waits, then loads the
+    first one's result instead of compiling the same function again. Compiles nested in a
+    locked one (its callees) take no lock, so a process holds at most one and waits only
+    while it holds none. Any other function, or without ``fcntl`` or an on-disk cache
+    (``NUMBA_DISABLE_JIT``, ``cache=False``): numba's compile as it is."""
+    path = getattr(getattr(self, "_cache", None), "cache_path", None)
+    if fcntl is None or path is None or not _ours(self):
+        return _COMPILE(self, sig)
+    with global_compiler_lock:
+        args, _ = sigutils.normalize_signature(sig)
+        if getattr(_HOLDING, "on", False) or tuple(args) in self.overloads:
+            return _COMPILE(self, sig)
+        lock = Path(path) / f"jointlab-{self.py_func.__qualname__}.lock"
+        with _file_lock(lock, LOCK_WAIT_S):
+            _HOLDING.on = True
+            try:
+                return _COMPILE(self, sig)
+            finally:
+                _HOLDING.on = False
+
+
+_compile_taking_turns.numba_compile = _COMPILE  # type: ignore[attr-defined]
+setattr(_Dispatcher, "compile", _compile_taking_turns)  # noqa: B010 (a method, on purpose)
 
 
 class CompileNotice(_event.Listener):
