@@ -477,6 +477,10 @@ def test_client_signals(sig, joint, tmp_path):
             th.join(5)
         finally:
             proxy.close()
+        if sent and sent[0] < T_ON:
+            # ``at`` gave up waiting (20 s) for the client's first datagram and signalled a
+            # client still starting (its handler not yet there): a stall of this machine
+            raise Stalled
         res = {"rc": client.returncode, "out": stdout, "err": err}
         return stops(out, res, proxy, f"{sig} received", sent[0], 0.005, rc=128 + num), err
 
