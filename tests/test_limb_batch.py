@@ -7,6 +7,7 @@ from __future__ import annotations
 import copy
 
 import mujoco
+import numba
 import numpy as np
 import pytest
 
@@ -15,7 +16,7 @@ from jointlab.dynamics import limb_chain, rbd
 from jointlab.errors import JointlabError
 from jointlab.experiments.limbs import robot_of
 from jointlab.fast import limb_loop
-from jointlab.limbs.loop import JOINT_QUANTITIES, limb_log
+from jointlab.limbs.loop import JOINT_QUANTITIES, limb_log, log_block
 from jointlab.sweep.backends import chunk_bounds
 
 ARM = "arm-tbvc-contact"
@@ -117,14 +118,21 @@ def test_the_plants_mjdata_is_made_on_first_use_in_the_reset_state(robot):
 
 def test_the_kernel_writes_the_logs_rows_as_the_copy_would_give_them():
     """run_job's Log (the kernel writing into the Log's own rows) equals limb_log on
-    contiguous arrays of the same run: every column, bit for bit."""
+    arrays of other memory (other strides: a padded block, so a row written to the wrong
+    place differs) of the same run: every column, bit for bit. The arrays have the Log
+    views' numba types, so the test compiles no second copy of the limb kernel."""
     case = experiments.build_cases(ARM, SHORT).cases[0]
     args = (case.plant, case.controller, case.reference, case.duration, case.disturbance,
             case.x0, case.control_period, case.seed, {"case": case.label})
     log = limb_loop.run_job(limb_loop.prepare(*args))
     job = limb_loop.prepare(*args)
     n, nj = job.t.size, job.plant.n
-    out, crow = np.empty((n, len(JOINT_QUANTITIES), nj)), np.zeros((n, limb_loop.N_CONTACT))
+    nq = len(JOINT_QUANTITIES)
+    out = np.full((n, nq + 2, nj + 3), np.nan)[:, 1:nq + 1, 2:nj + 2]
+    crow = np.zeros((limb_loop.N_CONTACT + 4, n))[2:limb_loop.N_CONTACT + 2].T
+    _b, view, cview = log_block(nj, n)
+    assert (numba.typeof(out), numba.typeof(crow)) == (numba.typeof(view), numba.typeof(cview))
+    assert out.strides != view.strides
     assert limb_loop.run_limb(*job.args, out, crow, np.zeros(2)) == limb_loop.OK
     ref = limb_log(job.plant, job.t, job.period, job.ref,
                    {q: out[:, k, :] for k, q in enumerate(JOINT_QUANTITIES)}, crow, job.meta)
