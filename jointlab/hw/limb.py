@@ -126,6 +126,45 @@ def contact_of(disturbance: Any) -> np.ndarray:
                            np.asarray(disturbance.last_point, float)])
 
 
+class PeriodForces:
+    """A limb disturbance's joint torques [N m] over each plant period of dt [s], from the
+    state at the period's start, each computed once. A loop asks for the next period's right
+    after a step (``stepped``), so the contact the sensor reads beside that measurement is the
+    force of the state it reports (as ``simulate_limb`` logs it on that row, not the last
+    period's), and the next step applies that same value: the disturbance is called with the
+    same arguments in the same order as in ``simulate_limb``. Without a disturbance: None, and
+    the contact six NaN."""
+
+    def __init__(self, disturbance: Any, plant: Any, dt: float) -> None:
+        self.disturbance, self.plant, self.dt = disturbance, plant, dt
+        self.contact = no_contact()
+        self._k: int | None = None
+        self._tau: Any = None
+
+    def start(self) -> np.ndarray:
+        """After the plant's reset: the disturbance reset and the contact at the start state
+        (``simulate_limb``'s first row)."""
+        self._k = None
+        if self.disturbance is not None:
+            self.disturbance.reset()
+            self.over(0)
+            self.contact = contact_of(self.disturbance)
+        return self.contact
+
+    def over(self, k: int) -> Any:
+        """The joint torques over period k (None without a disturbance)."""
+        if self.disturbance is not None and self._k != k:
+            self._k, self._tau = k, self.disturbance.torque(k * self.dt, self.plant)
+        return self._tau
+
+    def stepped(self, k_next: int) -> np.ndarray:
+        """After the step into period ``k_next``: its force computed; the contact then."""
+        if self.disturbance is not None:
+            self.over(k_next)
+            self.contact = contact_of(self.disturbance)
+        return self.contact
+
+
 def limb_identity(plants: Sequence[Any]) -> JointIdentity:
     """The identity a limb server offers: its first scenario's plant's, with the model
     digest only where every scenario's plant has the same model (else ``NO_MODEL``: the
@@ -161,7 +200,6 @@ class LimbServer(JointServer):
         self._streams = [limb_sensor_stream(s.plant, s.seed) for s in self.scenarios]
         self._limb_sensors: LimbSensorStream | None = self._streams[0]
         self._first: Any = None
-        self._pending: tuple[int, Any] | None = None
         super().__init__(self.scenario.plant, host, port, key, watchdog_ticks, max_catch_up,
                          max_reads, verify_budget, log, lockstep)
         self.filter = PacketFilter((LCMD, STOP, LRESET, ARM, HELLO), key, pass_nonfinite=True,
@@ -169,6 +207,7 @@ class LimbServer(JointServer):
         self.enc = Encoder(key, payload=self.filter.payload)
         self.max_packet = max_packet(self.filter.payload)
         self.contact = no_contact()
+        self._forces = PeriodForces(self.scenario.disturbance, self.plant, self.plant.dt)
         self.identity = limb_identity([s.plant for s in self.scenarios])
 
     def _initial_reset(self) -> None:
@@ -206,41 +245,23 @@ class LimbServer(JointServer):
         th, om, tau = (np.asarray(v[i * n:(i + 1) * n], float) for i in range(3))
         self._first = self._sensed_start(plant.reset(th, om, None if pkt.flags & F_HOLD
                                                      else tau, seed=self.scenario.seed))
-        self._pending = None
-        if self.scenario.disturbance is not None:
-            self.scenario.disturbance.reset()
-            self._force(0)  # the contact at the start state (simulate_limb's first row)
-        self.contact = contact_of(self.scenario.disturbance)
+        self._forces = PeriodForces(self.scenario.disturbance, plant, plant.dt)
+        self.contact = self._forces.start()
         self.u = self.plant.safe_command()
 
     def _command(self, pkt: Packet):
         u = np.asarray(pkt.values[:self.n], float)
         return u if bool(np.all(np.isfinite(u))) else None
 
-    def _force(self, step: int):
-        """The disturbance's joint torques [N m] over plant period ``step``, from the state
-        at its start; computed once (the contact sensor's reading of that state is the
-        disturbance's last call). None without a disturbance."""
-        dist = self.scenario.disturbance
-        if dist is None:
-            return None
-        if self._pending is None or self._pending[0] != step:
-            self._pending = (step, dist.torque(step * self.plant.dt, self.plant))
-        return self._pending[1]
-
     def _advance(self, u, n: int):
         plant: Any = self.plant
         meas = None
         for _ in range(n):
-            meas = plant.step(u, self._force(self.steps))
+            meas = plant.step(u, self._forces.over(self.steps))
             if self._limb_sensors is not None:
                 meas = self._limb_sensors.read(meas)
             self.steps += 1
-        if self.scenario.disturbance is not None:
-            # the contact sensor reads the state this measurement reports: the force of
-            # the next period (as simulate_limb logs it beside that row), not the last one's
-            self._force(self.steps)
-            self.contact = contact_of(self.scenario.disturbance)
+        self.contact = self._forces.stepped(self.steps)
         return meas
 
     def _meas_packet(self, meas, u) -> bytes:
@@ -399,12 +420,11 @@ class LimbInProcessDriver(InProcessDriver):
         self._meas = None
         self._fresh = False
         self._caught_up = 0
-        self.limb_disturbance = disturbance
         self.joints = tuple(plant.joints)
         self.n_joints = len(self.joints)
         self.command_name = "per joint"
         self.contact = contact_of(disturbance)
-        self._pending: tuple[float, Any] | None = None
+        self._forces = PeriodForces(disturbance, plant, self.period_s)
 
     def start(self, x0: Start | None = None, timeout_s: float = 1.0) -> float:
         plant: Any = self.plant
@@ -413,30 +433,14 @@ class LimbInProcessDriver(InProcessDriver):
         if self._limb_sensors is not None:  # period 0's sample, as simulate_limb's
             self._limb_sensors.start(self._meas)
             self._meas = self._limb_sensors.read(self._meas)
-        self._pending = None
-        if self.limb_disturbance is not None:
-            self.limb_disturbance.reset()
-            self._force(0.0)  # the contact at the start state (simulate_limb's first row)
-            self.contact = contact_of(self.limb_disturbance)
+        self.contact = self._forces.start()
         return self._armed()
 
-    def _force(self, t: float):
-        """The disturbance's joint torques [N m] over the period starting at t [s], from the
-        state then, computed once (``LimbServer._force``'s rule); None without one."""
-        dist = self.limb_disturbance
-        if dist is None:
-            return None
-        if self._pending is None or self._pending[0] != t:
-            self._pending = (t, dist.torque(t, self.plant))
-        return self._pending[1]
-
     def _step_once(self, u, t: float):
-        meas = self.plant.step(u, self._force(t))
-        if self.limb_disturbance is not None:
-            # the contact the sensor reads with this measurement: the next period's, from
-            # the state now (the caller's next t is (steps + 1) periods, the same float)
-            self._force((self._steps + 1) * self.period_s)
-            self.contact = contact_of(self.limb_disturbance)
+        # (t [s] is period self._steps's start, self._steps * period_s: ``PeriodForces``
+        # computes it so)
+        meas = self.plant.step(u, self._forces.over(self._steps))
+        self.contact = self._forces.stepped(self._steps + 1)
         return meas if self._limb_sensors is None else self._limb_sensors.read(meas)
 
     def write(self, u) -> None:
