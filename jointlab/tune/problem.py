@@ -104,23 +104,11 @@ class Problem:
         # a variant met before (a search's first population holds designs the one before
         # ran; a design on the bounds comes back) is not run again: its runs are
         # deterministic, so its metrics are those it had
-        slots: list[int | tuple] = []  # per variant: its key in _seen, or its index in todo
-        todo: list[Mapping[str, Any]] = []
-        pos: dict[tuple, int] = {}
-        for var in variants:
-            key = _variant_key(var)
-            if key in self._seen:
-                slots.append(key)
-            elif key in pos:
-                slots.append(pos[key])
-            else:
-                pos[key] = len(todo)
-                slots.append(len(todo))
-                todo.append(var)
-        ran = self._run(todo)
-        for key, i in pos.items():
-            self._seen[key] = ran[i]
-        out = [dict(self._seen[s] if isinstance(s, tuple) else ran[s]) for s in slots]
+        keys = [_variant_key(var) for var in variants]
+        # each new variant once, in the order first met (equal keys: equal variants)
+        todo = {k: var for k, var in zip(keys, variants, strict=True) if k not in self._seen}
+        self._seen.update(zip(todo, self._run(list(todo.values())), strict=True))
+        out = [dict(self._seen[k]) for k in keys]
         self.evaluations += len(variants)
         n = len(perturbations)
         grouped = [out[j * n:(j + 1) * n] for j in range(len(designs))]
