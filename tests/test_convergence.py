@@ -47,7 +47,9 @@ CASES = [
     # the elbow with LLTC gains that keep their margin with the one-period delay (the
     # default gains do not: test_the_default_lltc_limit_cycle_is_not_converged)
     ("tbvc-session", {"kp": "0.3", "ki": "6", "release_s": "1", "hold_s": "0.8"}),
-    ("arm-tbvc-contact", {"contact_s": "0.5", "rest_s": "0.5"}),
+    # the free motion at its default length: stick-slip resolves the breakaway from rest to
+    # a sub-step, so a 0.5 s run (mostly the start) scatters ~1 % with the step
+    ("arm-tbvc-contact", {"contact_s": "2", "rest_s": "0.5"}),
     ("leg-stiffness", {"duration_s": "1"}),
     ("leg-quintic", {"compare_single": "false"}),
 ]
@@ -66,13 +68,30 @@ def test_the_sensed_elbow_is_converged_without_its_delay():
     _assert_converged("tbvc-naive-vs-proposed", {"sensing": "ideal", "hold_s": "0.8"})
 
 
-@pytest.mark.xfail(strict=True, reason="the default LLTC gains with the one-period delay "
-                   "limit-cycle through the tanh Coulomb friction, whose resolution sets "
-                   "the cycle (naive TBVC's velocity error 0.043 / 0.046 / 0.071 / 0.093 "
-                   "rad/s at 4 / 16 / 64 / 256 sub-steps): issue 21 items 2 and 4, "
-                   "docs/convergence.md")
+@pytest.mark.xfail(strict=True, reason="the default LLTC gains with the one-period delay: "
+                   "naive TBVC's k_d (16.7) leaves a 51 Hz mode of the continuous loop just "
+                   "unstable (|z| 1.00045), which the default step's integration error makes "
+                   "neutral (|z| 1.0): its limit cycle grows with the sub-steps (velocity "
+                   "error 0.043 / 0.046 / 0.071 rad/s at 4 / 16 / 64), the same with the "
+                   "friction stick-slip or tanh: issue 21 item 4, docs/convergence.md")
 def test_the_default_lltc_limit_cycle_is_not_converged():
     _assert_converged("tbvc-naive-vs-proposed", {"hold_s": "0.8"})
+
+
+def test_naive_tbvcs_loop_is_unstable_only_once_the_step_is_fine():
+    """The reason of the xfail above, on the linear loop: at naive TBVC's k_d = 16.7 (5 N m
+    at 0.3 rad/s) with the one-period delay, the largest closed-loop pole is neutral at the
+    default 4 sub-steps and outside the unit circle, converging, as the step shrinks."""
+    from jointlab.control.lltc import PITorqueLoop
+    from jointlab.design import electric as te
+
+    r = []
+    for n in (4, 64, 256):
+        p = el.ElectricArmar6(el.ElectricJointParams(n_sub=n))._p
+        A, B = te.condition_matrices(p, te.IN_MOTION_FLOATING)
+        r.append(max(abs(np.linalg.eigvals(te.closed_loop(A, B, PITorqueLoop(), 5 / 0.3, 1)))))
+    assert r[0] < 1.0 + 1e-6 < r[1] < r[2]
+    assert r[2] - r[1] < r[1] - 1.0  # converging: the limit is just unstable
 
 
 def test_the_forearm_rotation_alone_with_a_delay_does_not_ring_at_the_default_step():

@@ -95,8 +95,8 @@ def _hold(lp: PITorqueLoop, coulomb: bool) -> float:
 
 def test_friction_is_not_what_stabilises_the_robust_loop():
     """With the Coulomb terms removed the default LLTC limit-cycles (tens of N m) where the
-    smoothed Coulomb slope kept it quiet; the robust design holds at the sensor noise both
-    ways (0.05 N m strain-gauge noise through its filter)."""
+    motor's stiction kept it quiet (stuck: the loop cannot move it); the robust design holds
+    at the sensor noise both ways (0.05 N m strain-gauge noise through its filter)."""
     noise = 0.1
     assert _hold(PITorqueLoop(), coulomb=True) < noise
     assert _hold(PITorqueLoop(), coulomb=False) > 100 * noise

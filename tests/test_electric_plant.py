@@ -8,9 +8,16 @@ import pytest
 from jointlab.errors import JointlabError
 from jointlab.plants import PLANTS, make_plant
 from jointlab.plants.electric import (
+    P_CM,
+    P_DT,
+    P_JM,
+    P_NSUB,
     X_I,
+    X_OMM,
+    X_THM,
     ElectricArmar6,
     ElectricJointParams,
+    actuator_substep,
     electric_step,
     initial_state,
 )
@@ -111,3 +118,66 @@ def test_pure_step_compiles_with_numba_and_agrees():
     x = pl.state
     fast = fe.electric_step(pl._p, x, 1.0, 0.5, 0.01)
     np.testing.assert_allclose(fast, electric_step(pl._p, x, 1.0, 0.5, 0.01), rtol=0, atol=1e-12)
+
+
+def _motor_alone(p, cur: float, omm: float, n: int) -> list[float]:
+    """The motor's velocity [rad/s] over n sub-steps at the held current cur [A], the gear
+    unwound and the link held at rest (tau_s = D omega_m: the drive is N k_t i)."""
+    h = p[P_DT] / p[P_NSUB]
+    thm, out = 0.0, []
+    for _ in range(n):
+        cur, thm, omm, _ = actuator_substep(p, h, cur, cur, thm, omm, thm, 0.0)
+        out.append(omm)
+    return out
+
+
+def test_the_motor_sticks_below_its_coulomb_torque_and_slips_above():
+    """Stick-slip: a drive below C_M leaves the motor exactly at rest (tanh smoothing
+    creeps: its viscous band C_M / omega_s gives a velocity for any drive); above C_M the
+    motor accelerates at (drive - C_M - D omega_m - B_M omega_m) / J_m."""
+    pl = _quiet()
+    p = pl._p
+    kt = pl.params.torque_per_amp_nm_per_a
+    below = 0.9 * p[P_CM] / kt
+    assert _motor_alone(p, below, 0.0, 400) == [0.0] * 400
+    tanh = _quiet(motor_stick_slip=False)._p
+    assert _motor_alone(tanh, below, 0.0, 400)[-1] > 1e-4  # creeps at ~C_M 0.9 / 400 rad/s
+    above = 2.0 * p[P_CM] / kt
+    v = _motor_alone(p, above, 0.0, 2)
+    h = p[P_DT] / p[P_NSUB]
+    assert v[0] == pytest.approx(h * (kt * above - p[P_CM]) / p[P_JM], rel=1e-12)
+    assert v[1] > v[0] > 0.0
+    # the sign is the drive's
+    assert _motor_alone(p, -above, 0.0, 1)[0] == pytest.approx(-v[0], rel=1e-12)
+
+
+def test_stick_slip_stops_a_coasting_motor_in_the_time_its_friction_takes():
+    """No drive: a motor coasting at omega_0 stops after J_m omega_0 / C_M s (viscous terms
+    off), stays stopped (no reversal, no chatter), and friction never adds energy."""
+    pl = _quiet(motor_viscous_nms_per_rad=0.0, gear_damping_nms_per_rad=0.0)
+    p = pl._p
+    w0 = 0.05
+    v = _motor_alone(p, 0.0, w0, 2000)
+    h = p[P_DT] / p[P_NSUB]
+    t_stop = next(i for i, x in enumerate(v) if x == 0.0) * h
+    assert t_stop == pytest.approx(p[P_JM] * w0 / p[P_CM], abs=h)
+    assert all(a >= b >= 0.0 for a, b in zip(v, v[1:], strict=False))
+
+
+def test_a_held_joint_keeps_its_gear_wound_within_the_coulomb_band():
+    """Held against gravity at 1 rad, a current set point within C_M / (N k_t) of the one
+    that holds the forearm moves nothing: the motor stays stuck, the gear deflection and the
+    sensed torque stay where they are (tanh smoothing would creep)."""
+    pl = _quiet(link_coulomb_nm=0.0)
+    m0 = pl.reset(1.0)
+    x0 = pl.state.copy()
+    kt = pl.params.torque_per_amp_nm_per_a
+    for _ in range(200):
+        m = pl.step(x0[X_I] + 0.5 * pl.params.motor_coulomb_nm / kt)
+    assert pl.state[X_OMM] == 0.0 and pl.state[X_THM] == x0[X_THM]
+    assert m.tau == pytest.approx(m0.tau, abs=1e-9)
+
+
+def test_the_stick_slip_switch_is_checked():
+    with pytest.raises(JointlabError, match="motor_stick_slip"):
+        ElectricJointParams(motor_stick_slip=1.0)

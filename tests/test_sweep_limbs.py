@@ -20,7 +20,9 @@ ARM = "arm-tbvc-contact"
 #: short arm runs (1 s) for the backend checks
 SHORT = {"contact_s": 0.5, "rest_s": 0.5}
 #: the 2 s runs of bench/bench_limb_sweep.py and docs/speed.md
-TWO_S = {"contact_s": 1.5, "rest_s": 0.5, "kd_max": 20.0}
+#: (0.8 s in contact: the motors' stick-slip friction holds a joint's torque until the PI's
+#: integral breaks it loose, so 0.5 s leaves the clavicle 0.58 N m off, over the claim's 0.5)
+TWO_S = {"contact_s": 1.5, "rest_s": 0.8, "kd_max": 20.0}
 LEG = {"duration_s": 1.0}
 #: the leg's knee an ideal torque source (limb joints the compiled kernel does not know)
 IDEAL_KNEE = {"actuators": {"hip_pitch": {"family": "hydraulic", "params": {}},

@@ -14,11 +14,12 @@ g = 1 / (1 + k_d / kd_ref), the torque-rate damping through its filter, the feed
 Two linearisations (``Condition``):
 
 * in motion (``coulomb=True``): the forearm moving at ``omega_op`` at ``theta_op``, where
-  the Coulomb terms' tanh is flat (the loop the simulation runs in free motion);
+  the Coulomb terms are constant (the motor's stick-slip term slips; the link's tanh is
+  flat): the loop the simulation runs in free motion;
 * friction removed (``coulomb=False``, the design check): the Coulomb terms zeroed, at rest.
-  At rest the smoothed Coulomb slope (2 N m / 0.005 rad/s = 400 N m s/rad at the motor)
-  damps the gear mode, a damping a real gear's stick-slip does not give; the loop must be
-  stable without it. The viscous terms (1 and 0.2 N m s/rad) stay.
+  At rest the motor's stiction holds it (a stuck motor cannot ring, nor follow the loop) and
+  the link's smoothed Coulomb slope (0.3 N m / 0.005 rad/s = 60 N m s/rad) damps it; the
+  loop must be stable without either. The viscous terms (1 and 0.2 N m s/rad) stay.
 
 A condition may also set the link inertia (a payload, a limb joint's M_ii) and a contact
 spring and damper to ground (the blocking hand: k r^2, b r^2 [N m/rad, N m s/rad]), taken

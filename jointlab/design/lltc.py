@@ -4,8 +4,8 @@ joint's.
 The loop model is ``jointlab.design.electric``'s, as the loop runs: one period of the plant
 with the current set point held, the strain-gauge filter, the sensors' delay (the joint's
 ``sensing.delay_periods``), the LLTC's period with its rate filter; the Coulomb terms removed
-(their tanh smoothing damps the gear mode at rest, which a real gear's stick-slip does not:
-the loop must be stable without it), the viscous terms in. A limb joint is the single
+(at rest the motor's stiction holds the gear mode still and the link's tanh smoothing damps
+it: the loop must be stable without either), the viscous terms in. A limb joint is the single
 electric joint (its actuator parameters) with the link inertia it sees in the chain, M_ii(q),
 the other joints locked, no gravity spring; its conditions are both ends of M_ii over random
 configurations inside the limits, with and without the payload (``inertia_range``). The

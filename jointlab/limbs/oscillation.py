@@ -187,8 +187,8 @@ def mounted(description: Description, mount: Mount, q0: np.ndarray) -> Descripti
 # -- the linearised closed loop ---------------------------------------------------------------
 def quiet(actuators: tuple[Actuator, ...], coulomb: bool = False) -> tuple[Actuator, ...]:
     """The actuators without sensor noise and (unless ``coulomb``) without the Coulomb
-    terms of motor and link (their tanh slope would act as ~400 N m s/rad of damping at
-    rest, and hide a mode)."""
+    terms of motor and link (at rest the motor's stiction would hold a mode still and the
+    link's tanh slope damp it, and hide it)."""
     out = []
     for a in actuators:
         if not isinstance(a, ElectricActuator):

@@ -27,12 +27,14 @@ def substep_rates(p: list[float] | np.ndarray, inertia_kgm2: float) -> tuple[flo
     """The fast rates of one electric joint (parameter array p, link inertia J [kg m^2]: its
     own, 1 / (M^-1)_ii, the link free to move the rest of the chain) that the sub-step rule
     resolves: the gear mode sqrt(k (1/J_m + 1/J)) [rad/s]; the motor side's damping rate
-    (B_M + C_M / W_S + D) / J_m [1/s] (explicit, the motor friction at its steepest); the
+    (B_M + D) / J_m [1/s] (explicit; with the tanh Coulomb term, + C_M / W_S: the motor
+    friction at its steepest; the stick-slip term is implicit and adds none); the
     link side's linear damping rate (B_L + D) / J [1/s] (the link friction's steep part near
     zero speed, C_L / W_S, is implicit where ``_implicit_damping`` says: it is left out)."""
     jm = p[el.P_JM]
     gear = math.sqrt(p[el.P_K] * (1.0 / jm + 1.0 / inertia_kgm2))
-    motor = (p[el.P_BM] + p[el.P_CM] / p[el.P_WS] + p[el.P_D]) / jm
+    slope = 0.0 if p[el.P_SS] != 0.0 else p[el.P_CM] / p[el.P_WS]
+    motor = (p[el.P_BM] + slope + p[el.P_D]) / jm
     link = (p[el.P_BL] + p[el.P_D]) / inertia_kgm2
     return gear, motor, link
 

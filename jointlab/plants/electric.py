@@ -11,7 +11,12 @@ Model (all motor-side quantities reflected to the output through the gear ratio 
   1 / (2 pi f_i) towards the set point, clipped to +-i_max and by the bus voltage,
   |R i + k_t N omega_m| <= V (back-EMF);
 * motor + wave generator inertia J_m = J_rotor N^2, driven by N k_t i, with viscous and
-  Coulomb friction (smoothed by tanh(omega / omega_s)) in front of the sensor;
+  Coulomb friction in front of the sensor; the Coulomb term is stick-slip (exact Coulomb
+  with stiction, implicit in each sub-step: a velocity that one sub-step's friction impulse
+  h C_M can stop, stops; the motor sticks while |N k_t i - tau_s| stays below C_M), or with
+  ``motor_stick_slip=False`` tanh(omega / omega_s) (a viscous band C_M / omega_s = 400 N m
+  s/rad below omega_s, which damps the gear mode at rest as no gear does: the model before
+  issue 21, kept to compare);
 * gear + sensor compliance: tau_s = k (theta_m - theta) + d (omega_m - omega);
 * forearm: J_l omega' = tau_s - m g l sin(theta) - link friction + tau_ext (link friction is
   behind the sensor: the torque loop does not see it);
@@ -44,10 +49,10 @@ from jointlab.plants.base import Plant
 from jointlab.sensing import SENSING_OPTION, SensingParams, choose
 from jointlab.signals import JointState
 
-# params array layout
+# params array layout (P_SS: 1.0 = the motor's Coulomb term as stick-slip, 0.0 = tanh)
 (P_DT, P_NSUB, P_JM, P_JL, P_K, P_D, P_BM, P_CM, P_BL, P_CL, P_WS, P_MGL, P_KTAU, P_AI,
- P_IMAX, P_V, P_R, P_KE, P_AS) = range(19)
-N_PARAMS = 19
+ P_IMAX, P_V, P_R, P_KE, P_AS, P_SS) = range(20)
+N_PARAMS = 20
 # state array layout: link angle, link velocity, motor angle (output side), motor velocity,
 # motor current [A], filtered torque-sensor reading [N m]
 X_TH, X_OM, X_THM, X_OMM, X_I, X_TAUF = range(6)
@@ -102,7 +107,11 @@ class ElectricJointParams:
       [N m s/rad, N m], 1.0 and 2.0 [choice: a strain-wave gear's no-load running torque
       times N]; link_viscous_nms_per_rad, link_coulomb_nm: output bearing and cables, behind
       the sensor [N m s/rad, N m], 0.2 and 0.3 [choice].
-    friction_smoothing_rad_s: omega_s of tanh(omega / omega_s) in the Coulomb terms, 0.005.
+    motor_stick_slip: the motor's Coulomb term as stick-slip (True, the default: what a gear
+      does at rest) or smoothed by tanh (False; the model before issue 21).
+    friction_smoothing_rad_s: omega_s of tanh(omega / omega_s) [rad/s], 0.005: the link's
+      Coulomb term (behind the sensor; the limb chain integrates its slope implicitly) and
+      the motor's with ``motor_stick_slip=False``.
     link_mass_kg: forearm + wrist + hand [kg], 4.0; link_com_m: centre of mass from the elbow
       axis [m], 0.20; link_inertia_com_kgm2: about the centre of mass [kg m^2], 0.04 [our
       estimates for ARMAR-6's forearm; m g l = 7.85 N m, J_l = 0.2 kg m^2].
@@ -128,6 +137,7 @@ class ElectricJointParams:
     link_viscous_nms_per_rad: float = 0.2
     link_coulomb_nm: float = 0.3
     friction_smoothing_rad_s: float = 0.005
+    motor_stick_slip: bool = True
     link_mass_kg: float = 4.0
     link_com_m: float = 0.20
     link_inertia_com_kgm2: float = 0.04
@@ -152,6 +162,9 @@ class ElectricJointParams:
                   "link_coulomb_nm"):
             check_range(n, getattr(self, n), 0.0, 1e3)
         check_range("friction_smoothing_rad_s", self.friction_smoothing_rad_s, 1e-5, 1.0)
+        if not isinstance(self.motor_stick_slip, bool):
+            raise JointlabError(f"motor_stick_slip={self.motor_stick_slip!r} must be true or "
+                                "false")
         check_range("link_mass_kg", self.link_mass_kg, 0.0, 100.0)
         check_range("link_com_m", self.link_com_m, 0.0, 2.0)
         check_range("link_inertia_com_kgm2", self.link_inertia_com_kgm2, 0.0, 100.0)
@@ -236,6 +249,7 @@ class ElectricJointParams:
             self.phase_resistance_ohm
         p[P_KE] = self.torque_constant_nm_per_a * self.gear_ratio  # V per output rad/s
         p[P_AS] = 1.0 - math.exp(-self.dt * 2.0 * math.pi * self.torque_filter_hz)
+        p[P_SS] = 1.0 if self.motor_stick_slip else 0.0
         return p
 
     def as_dict(self) -> dict:
@@ -248,8 +262,7 @@ def initial_state(p: np.ndarray, theta: float, theta_dot: float, tau: float) -> 
     x = np.zeros(N_STATE)
     x[X_TH], x[X_OM] = theta, theta_dot
     x[X_THM], x[X_OMM] = theta + tau / p[P_K], theta_dot
-    f_m = p[P_BM] * theta_dot + p[P_CM] * math.tanh(theta_dot / p[P_WS])
-    x[X_I] = (tau + f_m) / p[P_KTAU]
+    x[X_I] = (tau + motor_friction(p, theta_dot)) / p[P_KTAU]
     x[X_TAUF] = tau
     return x
 
@@ -259,18 +272,32 @@ def spring_torque(p: np.ndarray, x: np.ndarray) -> float:
     return p[P_K] * (x[X_THM] - x[X_TH]) + p[P_D] * (x[X_OMM] - x[X_OM])
 
 
+def motor_friction(p, omm):
+    """The motor side's friction [N m] at a steady motor velocity [rad/s] (stick-slip: the
+    full Coulomb term against the motion, none at rest; else the tanh form)."""
+    if p[P_SS] != 0.0:
+        return p[P_BM] * omm + (math.copysign(p[P_CM], omm) if omm != 0.0 else 0.0)
+    return p[P_BM] * omm + p[P_CM] * math.tanh(omm / p[P_WS])
+
+
 def actuator_substep(p, h, i_set, cur, thm, omm, th, om):
     """One sub-step h [s] of the actuator alone (current loop, motor + gear, the link held at
     theta [rad], theta_dot [rad/s] over it): the current towards i_set [A] within the limits,
-    the gear torque tau_s [N m] of the state at the start, the motor's symplectic-Euler step.
+    the gear torque tau_s [N m] of the state at the start, the motor's symplectic-Euler step
+    (its stick-slip Coulomb term implicit: the new velocity's magnitude less h C_M / J_m,
+    zero where that would reverse it).
     Returns (current [A], motor angle [rad], motor velocity [rad/s], tau_s [N m]). The
     single joint (``electric_step``) and the limb plant (``jointlab.limbs.chain``) call it."""
     i_hi = min(p[P_IMAX], (p[P_V] - p[P_KE] * omm) / p[P_R])
     i_lo = max(-p[P_IMAX], (-p[P_V] - p[P_KE] * omm) / p[P_R])
     cur += p[P_AI] * (min(max(i_set, i_lo), i_hi) - cur)
     tau_s = p[P_K] * (thm - th) + p[P_D] * (omm - om)
-    f_m = p[P_BM] * omm + p[P_CM] * math.tanh(omm / p[P_WS])
-    omm += h * (p[P_KTAU] * cur - tau_s - f_m) / p[P_JM]
+    if p[P_SS] != 0.0:
+        v = omm + h * (p[P_KTAU] * cur - tau_s - p[P_BM] * omm) / p[P_JM]
+        omm = math.copysign(max(abs(v) - h * p[P_CM] / p[P_JM], 0.0), v)
+    else:
+        f_m = p[P_BM] * omm + p[P_CM] * math.tanh(omm / p[P_WS])
+        omm += h * (p[P_KTAU] * cur - tau_s - f_m) / p[P_JM]
     thm += h * omm
     return cur, thm, omm, tau_s
 
