@@ -27,6 +27,8 @@ import sys
 
 import numpy as np
 
+from jointlab import convergence
+
 
 def _num(v):
     if isinstance(v, float | np.floating):
@@ -44,9 +46,10 @@ def _col_hash(a) -> str:
                           ).hexdigest()[:16]
 
 
-#: metrics that are wall-clock times (the identification's fit time, ``fit_seconds``): they
-#: move with the machine's load on every run, so ``--compare`` does not count them
-WALL_CLOCK = frozenset({"fit_seconds"})
+#: metrics that are wall-clock times (``jointlab.convergence.WALL_CLOCK``, and the fit time's
+#: name before it followed the key rule, ``fit_seconds``): they move with the machine's load
+#: on every run, so ``--compare`` does not count them
+WALL_CLOCK = convergence.WALL_CLOCK | {"fit_seconds"}
 
 
 def _taken(name: str, extra: dict | None) -> dict:

@@ -49,6 +49,9 @@ FLOORS: dict[str, tuple[float, str]] = {
 }
 #: a metric of no listed unit: 1e-6 absolute (dimensionless numbers, compound units)
 DEFAULT_FLOOR = 1e-6
+#: metrics that are the machine's wall-clock time [s] (the identification's fit time), not
+#: physics: ``compare`` leaves them out (they move with the load on every run)
+WALL_CLOCK = frozenset({"fit_time_s"})
 
 
 def metric_unit(name: str) -> str | None:
@@ -87,9 +90,9 @@ def differs(name: str, coarse: float, fine: float) -> bool:
 def compare(coarse: Mapping[str, float], fine: Mapping[str, float]
             ) -> dict[str, tuple[float, float]]:
     """The metrics (numbers only) that break the rule: name -> (coarse, fine). A metric in
-    one run only is reported with NaN for the other."""
+    one run only is reported with NaN for the other; ``WALL_CLOCK`` metrics are left out."""
     out = {}
-    for k in sorted(set(coarse) | set(fine)):
+    for k in sorted((set(coarse) | set(fine)) - WALL_CLOCK):
         a, b = coarse.get(k, math.nan), fine.get(k, math.nan)
         if not all(isinstance(v, int | float) for v in (a, b)):
             continue
@@ -98,5 +101,5 @@ def compare(coarse: Mapping[str, float], fine: Mapping[str, float]
     return out
 
 
-__all__ = ["DEFAULT_FLOOR", "FINER", "FLOORS", "REL_TOL", "SUBSTEP_OPTION", "compare",
-           "differs", "metric_floor", "metric_unit"]
+__all__ = ["DEFAULT_FLOOR", "FINER", "FLOORS", "REL_TOL", "SUBSTEP_OPTION", "WALL_CLOCK",
+           "compare", "differs", "metric_floor", "metric_unit"]

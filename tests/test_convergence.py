@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from jointlab import experiments
-from jointlab.convergence import FINER, compare, differs, metric_floor
+from jointlab.convergence import FINER, WALL_CLOCK, compare, differs, metric_floor
 from jointlab.errors import JointlabError
 from jointlab.limbs.chain import LimbPlant, substep_need
 from jointlab.limbs.loop import joint_array, simulate_limb
@@ -197,3 +197,13 @@ def test_the_rule_compares_with_the_floor():
     assert compare({"a_nm": 1.0, "b_nm": 5.0}, {"a_nm": 1.0, "b_nm": 5.5}) == {
         "b_nm": (5.0, 5.5)}
     assert set(compare({"a_nm": 1.0}, {})) == {"a_nm"}
+    # a wall-clock time is the machine's, not the integrator's: never compared
+    assert compare({"fit_time_s": 1.7, "a_nm": 1.0}, {"fit_time_s": 2.4, "a_nm": 1.0}) == {}
+
+
+def test_the_identification_reports_its_fit_time_in_seconds():
+    """The fit's wall-clock time follows the key rule (``_s``) and is the one WALL_CLOCK
+    metric the identification reports."""
+    res = experiments.run_experiment("ident-valve", {"duration_s": "3"}, plots=False)
+    assert res.metrics["fit_time_s"] >= 0.0 and "fit_seconds" not in res.metrics
+    assert {k for k in res.metrics if k in WALL_CLOCK} == {"fit_time_s"}

@@ -30,7 +30,8 @@ def test_identify_model_json(logs, capsys, tmp_path):
                         "--out", str(tmp_path))
     assert rc == 0, err
     d = json.loads(out)
-    assert {"A", "B", "params", "stderr", "fit_percent"} <= set(d)
+    assert {"A", "B", "params", "stderr", "fit_percent", "fit_time_s"} <= set(d)
+    assert d["fit_time_s"] >= 0.0 and "fit_seconds" not in d
     assert np.array(d["A"]).shape == (3, 3) and len(d["B"]) == 3
     # meta valve_ratio: B comes out in the paper's model units
     assert d["B"][2] == pytest.approx(0.000198226, rel=0.03)

@@ -33,7 +33,7 @@ def _model(rec, args) -> dict:
         r = fit_output_error(fit, delays, form=args.form)
         m = r.model
         extra = {"delay_costs": {str(k): v for k, v in r.costs.items()},
-                 "delay_estimated": args.delay is None, "fit_seconds": r.seconds,
+                 "delay_estimated": args.delay is None, "fit_time_s": r.seconds,
                  "tau_theta": r.tau_theta,
                  "start_params": r.start_params}
     else:

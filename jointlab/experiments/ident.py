@@ -196,7 +196,7 @@ def model_metrics(p: dict, lg: Log) -> dict[str, float]:
     out["tau_theta_nm_per_rad_s"] = r.tau_theta["a20_nm_per_rad_s"]
     out["tau_theta_stderr"] = r.tau_theta["a20_stderr"]
     out["tau_theta_kept"] = float(r.tau_theta["kept"])
-    out["fit_seconds"] = r.seconds
+    out["fit_time_s"] = r.seconds
     for k, v in m.fit_percent(held).items():
         out[f"fit_percent_{k}"] = v
     for k, v in m.fit_percent(held, 10.0).items():
