@@ -153,7 +153,7 @@ def main(argv: list[str] | None = None) -> int:
 
     def walk(x, y, path):
         if isinstance(x, dict) and isinstance(y, dict):
-            for k in sorted(set(x) | set(y)):
+            for k in sorted((set(x) | set(y)) - WALL_CLOCK):
                 if k not in x or k not in y:
                     diffs.append(f"{path}/{k}: only in {'new' if k in x else 'base'}")
                 else:

@@ -160,3 +160,17 @@ def test_a_bad_limb_sensing_value_is_one_line(capsys):
     assert main(["run", "arm-gravity-hold", "--set", "sensing=perfect"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "sensing" in err[0] and "realistic" in err[0]
+
+
+@pytest.mark.parametrize("name, sets", [("leg-stiffness", {"duration_s": "1"}),
+                                        ("arm-tbvc-contact", {"contact_s": "0.5",
+                                                              "rest_s": "0.5"})])
+def test_every_limb_run_takes_its_noise_seed(name, sets):
+    """The limb experiments with one noise draw take ``seed`` (0, the default: the draw
+    before the key); another seed is another draw of the same sensors."""
+    cases = experiments.build_cases(name, sets).cases
+    assert all(c.seed == 0 for c in cases)
+    assert all(c.seed == 7 for c in experiments.build_cases(name, {**sets, "seed": "7"}).cases)
+    a = experiments.run_experiment(name, sets, plots=False).metrics
+    b = experiments.run_experiment(name, {**sets, "seed": "7"}, plots=False).metrics
+    assert a != b and a.keys() == b.keys()

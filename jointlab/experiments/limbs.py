@@ -65,6 +65,10 @@ def robot_of(p: dict) -> Robot:
     return _robot(p["robot"], p["actuators"])
 
 
+#: the sensor noise's seed of a limb run with one noise draw (0: the numbers before the key)
+NOISE_SEED = Param("seed", 0, "random seed (sensor noise) [-]", 0, 2**31 - 1, kind="int")
+
+
 def common_params(robot: str) -> tuple[Param, ...]:
     return (Param("robot", robot, "armar6-arm, sarcos-leg, or a path to a .urdf file",
                   kind="str"),
@@ -280,7 +284,8 @@ def tbvc_params() -> tuple[Param, ...]:
             Param("start_rad", (), "start angles [rad] (empty: the record's)", -math.pi,
                   math.pi, kind="floats"),
             Param("moving", "", "the joints that move (comma-separated names; empty: the "
-                  "robot's default, else every joint that moves the contact link)", kind="str"))
+                  "robot's default, else every joint that moves the contact link)", kind="str"),
+            NOISE_SEED)
 
 
 def tbvc_parts(p: dict) -> dict:
@@ -328,7 +333,7 @@ def _tbvc_build(p: dict) -> list[Case]:
     s = tbvc_parts(p)
     hand = GraspingHand(s["link"], s["offset"], s["hand_at"], s["normal"])
     return [Case("contact", s["plant"], s["controller"], s["reference"],
-                 p["contact_s"] + p["rest_s"], hand, s["x0"], seed=0)]  # repeatable noise
+                 p["contact_s"] + p["rest_s"], hand, s["x0"], seed=p["seed"])]
 
 
 def _rows(lg: Log, joints: tuple[str, ...], quantity: str, mask: np.ndarray) -> np.ndarray:

@@ -349,7 +349,7 @@ def _backdrive_build(p: dict) -> list[Case]:
                        push_s=p["push_s"], speed_m_s=p["push_speed_m_s"],
                        release_s=t_push + p["push_s"] + 0.3)
     return [Case("backdrive", s["plant"], s["controller"], s["reference"],
-                 t_push + p["push_s"] + 0.3 + p["resume_s"], hand, s["x0"], seed=0)]
+                 t_push + p["push_s"] + 0.3 + p["resume_s"], hand, s["x0"], seed=p["seed"])]
 
 
 def _backdrive_metrics(p: dict, logs: dict[str, Log]) -> dict[str, float]:

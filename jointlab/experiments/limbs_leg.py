@@ -17,6 +17,7 @@ from jointlab.errors import JointlabError
 from jointlab.experiments import register
 from jointlab.experiments.limbs import (
     DT,
+    NOISE_SEED,
     common_params,
     frame_point,
     per_joint,
@@ -113,7 +114,7 @@ def _stiff_build(p: dict) -> list[Case]:
         x0 = StartState(q0, np.zeros_like(q0), None)  # type: ignore[arg-type]
         cases.append(Case(f"force_{axis}", plant, _pd_stack(robot, p), ref, p["duration_s"],
                           PointForce(link, tuple(off), f, t_on_s=p["force_on_s"]), x0,
-                          seed=0))
+                          seed=p["seed"]))
     return cases
 
 
@@ -153,7 +154,8 @@ register(Experiment(
      Param("force_on_s", 0.5, "when the force comes on [s]", 0.3, 10.0),
      Param("duration_s", 2.0, "each run [s]", 1.0, 30.0),
      Param("start_rad", (), "start angles [rad] (empty: the record's)", -math.pi, math.pi,
-           kind="floats")),
+           kind="floats"),
+     NOISE_SEED),
     _stiff_build, _stiff_metrics, limb_plot(robot_of),
     (Claim("stiffness_error_rel", "the foot's stiffness is the joints' stiffness through the "
            "Jacobian, (J K^-1 J^T)^-1 (within 10 %)", None, hi=0.1),),
@@ -171,7 +173,7 @@ def _quintic_build(p: dict) -> list[Case]:
     x0 = StartState(q0, np.zeros_like(q0), None)  # type: ignore[arg-type]
     dur = 0.3 + p["move_s"] + 0.5
     cases = [Case("limb", plant_of(p, robot), _pd_stack(robot, p, p["feedforward"]), ref, dur,
-                  None, x0, seed=0)]
+                  None, x0, seed=p["seed"])]
     if p["compare_single"]:  # the paper's single hip (hyd-quintic's stack) on the hip's move
         # (the limb's sensing: like is compared with like)
         from dataclasses import replace
@@ -184,7 +186,7 @@ def _quintic_build(p: dict) -> list[Case]:
                                              "move_s": p["move_s"],
                                              "sensing": p["sensing"]}).cases[0]
         cases.append(replace(single, label="single_hip", reference=single.reference.a,
-                             duration=dur))
+                             duration=dur, seed=p["seed"]))
     return cases
 
 
@@ -217,7 +219,8 @@ register(Experiment(
            "(inertia), + C(q, q_dot_ref) q_dot_ref (inertia+coriolis), or all three over the "
            "servo's DC gain (inverse-dynamics)", kind="str", choices=FEEDFORWARDS),
      Param("compare_single", True, "also run the single-joint hip on the hip's move",
-           kind="bool")),
+           kind="bool"),
+     NOISE_SEED),
     _quintic_build, _quintic_metrics, limb_plot(robot_of, ("limb",)),
     (Claim("hip_to_single_error_ratio", "with the chain's g(q) and M(q) q_ddot the hip tracks "
            "as the single joint with I * acc does (within 1.5 x its error)", None, hi=1.5),),
