@@ -76,12 +76,15 @@ def run_pair(name: str, sets: dict, finer: int) -> tuple[dict, dict, float]:
 
 
 def worst(coarse: dict, fine: dict) -> tuple[str, float]:
-    """The metric above its floor with the largest relative move, and that move [-]."""
-    from jointlab.convergence import metric_floor
+    """The metric above its floor with the largest relative move, and that move [-]
+    (wall-clock metrics left out, as ``compare`` leaves them)."""
+    from jointlab.convergence import WALL_CLOCK, metric_floor
 
     best, rel = "", 0.0
     for k, b in fine.items():
         a = coarse.get(k, math.nan)
+        if k in WALL_CLOCK:
+            continue
         if not (math.isfinite(a) and math.isfinite(b)):
             continue
         d = abs(a - b)
