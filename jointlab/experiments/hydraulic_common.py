@@ -20,7 +20,7 @@ from jointlab.control import (
 from jointlab.control.impedance import K_POS_RANGE, K_VEL_RANGE
 from jointlab.control.torque_servo import K_OD_RANGE, K_TORQUE_RANGE
 from jointlab.errors import JointlabError
-from jointlab.experiments.spec import Experiment, Param
+from jointlab.experiments.spec import NOISE_SEED, Experiment, Param
 from jointlab.figures import plot_timeseries
 from jointlab.log import Log
 from jointlab.models import GravityModel
@@ -92,7 +92,7 @@ def hydraulic_params(k_od: float = 0.0, k_pos: float | None = None,
                        -0.9, 9.0)]
     keys += option_params("hydraulic", OFFERED_PLANT_OPTIONS)
     if seed:
-        keys.append(Param("seed", 0, "random seed (sensor noise)", 0, 2**31 - 1, kind="int"))
+        keys.append(NOISE_SEED)
     return tuple(keys) + extra
 
 

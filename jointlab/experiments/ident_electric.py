@@ -30,7 +30,7 @@ from jointlab.control.lltc import KDT_RANGE, KI_RANGE, KP_RANGE, LowLevelTorqueC
 from jointlab.errors import JointlabError
 from jointlab.excitation import KINDS, make_excitation
 from jointlab.experiments import register
-from jointlab.experiments.spec import Case, Claim, Experiment, Param
+from jointlab.experiments.spec import NOISE_SEED, Case, Claim, Experiment, Param
 from jointlab.experiments.tbvc import gravity_model
 from jointlab.figures import plot_timeseries
 from jointlab.ident.electric import fit_electric
@@ -74,7 +74,7 @@ def _keys(extra: tuple[Param, ...]) -> tuple[Param, ...]:
               "is the feed-forward alone, free of sensor noise)", *KP_RANGE),
         Param("ki", 0.0, "PI torque loop integral gain [A/(N m s)]", *KI_RANGE),
         Param("kdt", 0.0, "torque-rate damping [A s/(N m)]", *KDT_RANGE),
-        Param("seed", 0, "random seed (sensor noise)", 0, 2**31 - 1, kind="int"),
+        NOISE_SEED,
     ) + extra
 
 

@@ -29,7 +29,7 @@ from jointlab.experiments.metrics import (
     rms,
     stillness_metrics,
 )
-from jointlab.experiments.spec import Case, Claim, Experiment, Param
+from jointlab.experiments.spec import NOISE_SEED, Case, Claim, Experiment, Param
 from jointlab.experiments.tbvc import VelocityTorque
 from jointlab.limbs.actuators import ElectricActuator, limb_sensing
 from jointlab.limbs.chain import MASS_SCALE_RANGE, PAYLOAD_RANGE
@@ -63,10 +63,6 @@ def _robot(name: str, actuators: str) -> Robot:
 def robot_of(p: dict) -> Robot:
     """The robot the parameters name (read once per name and map)."""
     return _robot(p["robot"], p["actuators"])
-
-
-#: the sensor noise's seed of a limb run with one noise draw (0: the numbers before the key)
-NOISE_SEED = Param("seed", 0, "random seed (sensor noise) [-]", 0, 2**31 - 1, kind="int")
 
 
 def common_params(robot: str) -> tuple[Param, ...]:
@@ -243,7 +239,8 @@ register(Experiment(
     "001", "Sec. 2.1 (gravity compensation over the chain)",
     (*common_params("armar6-arm"),
      Param("n_configs", 20, "random configurations [-]", 1, 200, kind="int"),
-     Param("seed", 1, "seed of the configurations [-]", 0, 2**31 - 1, kind="int"),
+     Param("seed", 1, "seed of the configurations and of their sensor noise (configuration "
+           "i: seed + i) [-]", 0, 2**31 - 1, kind="int"),
      Param("mass_error", 0.1, "true mass / model mass - 1 of the second run [-]", -0.5, 1.0),
      Param("settle_s", 0.3, "settling time before the check [s]", 0.0, 10.0),
      Param("hold_s", 0.5, "checked hold [s] (0.5: without sensor noise the arm is still "

@@ -17,7 +17,6 @@ from jointlab.errors import JointlabError
 from jointlab.experiments import register
 from jointlab.experiments.limbs import (
     DT,
-    NOISE_SEED,
     common_params,
     frame_point,
     per_joint,
@@ -27,7 +26,7 @@ from jointlab.experiments.limbs import (
     start_angles,
     true_plant,
 )
-from jointlab.experiments.spec import Case, Claim, Experiment, Param
+from jointlab.experiments.spec import NOISE_SEED, Case, Claim, Experiment, Param
 from jointlab.limbs.control import (
     ChainGravity,
     CoriolisFeedForward,

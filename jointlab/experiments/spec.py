@@ -19,6 +19,8 @@ PAPER_TITLES = {
     "000": "Compliant Control of a Hydraulic Humanoid Joint",
     "001": "Torque-Based Velocity Control for Safe Human-Humanoid Interaction",
 }
+#: the seed of a run's sensor noise (one key for every experiment with one noise draw)
+NOISE_SEED = Param("seed", 0, "random seed (sensor noise) [-]", 0, 2**31 - 1, kind="int")
 
 
 @dataclass(frozen=True)

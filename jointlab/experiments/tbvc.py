@@ -34,7 +34,7 @@ from jointlab.disturbances import Sum
 from jointlab.errors import JointlabError
 from jointlab.experiments import register
 from jointlab.experiments.metrics import noise_max_floor, rms
-from jointlab.experiments.spec import Case, Claim, Experiment, Param
+from jointlab.experiments.spec import NOISE_SEED, Case, Claim, Experiment, Param
 from jointlab.figures import (
     case_colours,
     case_legend,
@@ -100,7 +100,7 @@ def _keys(omega, tau, angle, gme=0.0, mode: str | None = "proposed",
         Param("hand_stiffness_n_per_m", 75e3, "hand spring constant [N/m] (ISO/TS 15066: 75 "
               "N/mm)", 1e3, 1e7),
         Param("hold_s", 1.5, "time simulated after the expected touch [s]", 0.8, 30.0),
-        Param("seed", 0, "random seed (sensor noise)", 0, 2**31 - 1, kind="int"),
+        NOISE_SEED,
     ) + extra
 
 
