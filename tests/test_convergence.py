@@ -70,8 +70,8 @@ def test_the_sensed_elbow_is_converged_without_its_delay():
 
 @pytest.mark.xfail(strict=True, reason="the default LLTC gains with the one-period delay: "
                    "naive TBVC's k_d (16.7) leaves a 51 Hz mode of the continuous loop just "
-                   "unstable (|z| 1.00045), which the default step's integration error makes "
-                   "neutral (|z| 1.0): its limit cycle grows with the sub-steps (velocity "
+                   "unstable (|z| ~1.0005), which the default step's integration error makes "
+                   "stable (|z| 0.9977): it grows with the sub-steps (velocity "
                    "error 0.043 / 0.046 / 0.071 rad/s at 4 / 16 / 64), the same with the "
                    "friction stick-slip or tanh: issue 21 item 4, docs/convergence.md")
 def test_the_default_lltc_limit_cycle_is_not_converged():
@@ -80,8 +80,9 @@ def test_the_default_lltc_limit_cycle_is_not_converged():
 
 def test_naive_tbvcs_loop_is_unstable_only_once_the_step_is_fine():
     """The reason of the xfail above, on the linear loop: at naive TBVC's k_d = 16.7 (5 N m
-    at 0.3 rad/s) with the one-period delay, the largest closed-loop pole is neutral at the
-    default 4 sub-steps and outside the unit circle, converging, as the step shrinks."""
+    at 0.3 rad/s) with the one-period delay, the closed loop's 51 Hz pole pair is inside the
+    unit circle at the default 4 sub-steps and outside it, converging, as the step shrinks
+    (the real pole at z = 1, the free link's angle, left aside)."""
     from jointlab.control.lltc import PITorqueLoop
     from jointlab.design import electric as te
 
@@ -89,8 +90,9 @@ def test_naive_tbvcs_loop_is_unstable_only_once_the_step_is_fine():
     for n in (4, 64, 256):
         p = el.ElectricArmar6(el.ElectricJointParams(n_sub=n))._p
         A, B = te.condition_matrices(p, te.IN_MOTION_FLOATING)
-        r.append(max(abs(np.linalg.eigvals(te.closed_loop(A, B, PITorqueLoop(), 5 / 0.3, 1)))))
-    assert r[0] < 1.0 + 1e-6 < r[1] < r[2]
+        ev = np.linalg.eigvals(te.closed_loop(A, B, PITorqueLoop(), 5 / 0.3, 1))
+        r.append(max(abs(ev[abs(ev.imag) > 1e-9])))
+    assert r[0] < 0.999 and 1.0 < r[1] < r[2]
     assert r[2] - r[1] < r[1] - 1.0  # converging: the limit is just unstable
 
 
