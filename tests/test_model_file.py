@@ -285,7 +285,9 @@ def test_tune_designs_on_the_file_and_over_its_fit(made):
     corners = _corners(make_problem("hyd-step", sets, set()), {"model": 1.0})
     assert corners[0] == {} and len(corners) == 1 + MODEL_CORNER_DRAWS
     assert all(c["model_spread"] == 1.0 and c["model_draw"] >= 1 for c in corners[1:])
-    out = tune("hyd-step", specs, sets, {"model": 1.0}, samples=8, seed=2)
+    # 5 generations (the default 30): the search meets the spec with room (t90 0.063 s,
+    # overshoot 0.005), and what is tested here is where the corners and draws come from
+    out = tune("hyd-step", specs, sets, {"model": 1.0}, samples=8, seed=2, generations=5)
     assert out.ok and out.robust is not None and out.robust["holds"]
     m = run_experiment("hyd-step", {"plant": str(model), **out.gains}).metrics
     assert m["t90_s"] <= 0.08 and m["overshoot"] <= 0.02

@@ -120,9 +120,10 @@ def test_bad_spec_is_one_line_error(spec, needle, capsys):
 
 
 def test_robust_check_fails_when_a_perturbation_breaks_the_spec():
-    # a t90 band of +-4 % cannot hold when the limb's mass varies by +-60 %
+    # a t90 band of +-4 % cannot hold when the limb's mass varies by +-60 % (t90 grows with
+    # the mass whatever the gains), so a short search (3 generations) shows it as well
     specs = [parse_spec("t90_s>=0.048"), parse_spec("t90_s<=0.052")]
-    out = tune("hyd-step", specs, {}, {"mass_scale": 0.6}, samples=24, seed=1)
+    out = tune("hyd-step", specs, {}, {"mass_scale": 0.6}, samples=24, seed=1, generations=3)
     assert out.robust is not None and not out.robust["holds"] and not out.ok
     t90 = [s for s in out.robust["specs"] if s["metric"] == "t90_s"]
     assert any(s["holds_in"] < s["samples"] for s in t90)
