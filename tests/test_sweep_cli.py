@@ -10,6 +10,7 @@ import pytest
 
 import jointlab.experiments.hydraulic  # noqa: F401
 from jointlab.cli import main
+from jointlab.sweep.output import metric_columns
 
 
 def test_grid_sweep_writes_table_heat_maps_and_summary(tmp_path, capsys):
@@ -27,12 +28,22 @@ def test_grid_sweep_writes_table_heat_maps_and_summary(tmp_path, capsys):
     assert (out / "heatmap_t90_s.png").stat().st_size > 1000
     assert (out / "heatmap_position_loop_phase_margin_deg.png").exists()
     s = json.loads((out / "summary.json").read_text())
+    # a metric with one value over the grid (the torque loop's margins do not depend on
+    # K_pos and K_vel) gets no heat map, and the summary and the output say so
+    const = [c for c in df.columns if c in s["constant_metrics"]]
+    assert "torque_loop_phase_margin_deg" in const and "t90_s" not in const
+    assert all(df[c].nunique(dropna=False) == 1 for c in const)
+    assert not (out / "heatmap_torque_loop_phase_margin_deg.png").exists()
+    keys = ["k_pos_nm_per_rad", "k_vel_nm_s_per_rad"]  # (the table names them with units)
+    varying = [m for m in metric_columns(df, "hyd-step", keys) if m not in const]
+    assert {p.name for p in out.glob("heatmap_*.png")} == {f"heatmap_{m}.png" for m in varying}
     assert s["variants"] == 6
     assert s["linear_unstable"] == int((df["closed_loop_stable"] == 0).sum()) >= 1
     t90 = next(c for c in s["claims"] if c["metric"] == "t90_s")
     assert t90["holds"] == int(df["claim_t90_s"].sum())
     text = capsys.readouterr().out
     assert "6 variants on local" in text and "claim t90_s" in text
+    assert "one value in every variant (no heat map" in text
 
 
 def test_monte_carlo_writes_histograms(tmp_path):

@@ -134,6 +134,10 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         print(f"  claim {c['metric']} {c['bounds']}: holds in {c['holds']}/{s['variants']} "
               f"({100 * c['fraction_holds']:.1f} %), broken in {c['broken']}")
     print(f"  all claims hold: {100 * s['fraction_all_claims_hold']:.1f} %")
+    if s["constant_metrics"] and len(grid_keys) == 2:
+        print("  " + textwrap.fill("one value in every variant (no heat map; in the table): "
+                                   + ", ".join(s["constant_metrics"]), 96,
+                                   subsequent_indent="    "))
     if s["spec"] is not None:  # the gains file's own spec, which tune designed for
         sp = s["spec"]
         for c in sp["items"]:

@@ -35,8 +35,10 @@ STABILITY_NOTE = (
 
 
 def metric_columns(df: pd.DataFrame, name: str, keys: list[str]) -> list[str]:
-    """Float metric columns with at least one finite value."""
-    skip = {"variant", "diverged", "error", "fast", "claims_hold", *claim_columns(name), *keys}
+    """Float metric columns with at least one finite value (not the experiment's keys: a key
+    held with ``--set`` is one value in every row)."""
+    skip = {"variant", "diverged", "error", "fast", "claims_hold", *claim_columns(name), *keys,
+            *(p.name for p in experiments.get(name).params)}
     out = []
     for c in df.columns:
         if c in skip or not pd.api.types.is_float_dtype(df[c]):
@@ -44,6 +46,13 @@ def metric_columns(df: pd.DataFrame, name: str, keys: list[str]) -> list[str]:
         if np.isfinite(df[c].to_numpy()).any():
             out.append(c)
     return out
+
+
+def constant_metrics(df: pd.DataFrame, metrics: list[str]) -> list[str]:
+    """The ``metrics`` with one value in every variant (NaN counting as a value): a heat map
+    of one of them is one colour, so the grid's figures leave them out (their value is in
+    the table)."""
+    return [m for m in metrics if df[m].nunique(dropna=False) <= 1]
 
 
 def spec_summary(df: pd.DataFrame, rows: list[dict]) -> dict[str, Any]:
@@ -104,6 +113,7 @@ def summary(df: pd.DataFrame, name: str, keys: list[str], wall_s: float, backend
             "failed": int(len(failed)), "failed_listed": listed(failed),
             "fraction_all_claims_hold": float(df["claims_hold"].mean()) if n else 0.0,
             "broke_a_claim": int((~df["claims_hold"]).sum()), "claims": claims,
+            "constant_metrics": constant_metrics(df, metric_columns(df, name, keys)),
             "spec": None if spec is None else spec_summary(df, spec)}
 
 
@@ -276,7 +286,8 @@ def plot(df: pd.DataFrame, name: str, grid_keys: list[str], sampled: bool,
     elif len(grid_keys) == 2 and len(keys) == 2:
         ky, kx = keys
         bad = unstable_mask(df)
-        for m in metrics:
+        const = set(constant_metrics(df, metrics))
+        for m in (m for m in metrics if m not in const):
             d = df.copy()
             if m != "closed_loop_stable":
                 d.loc[bad, m] = np.nan
@@ -331,5 +342,5 @@ def write_summary(s: dict, out: Path) -> Path:
     return write_text(out / "summary.json", json.dumps(s, indent=2, default=_plain))
 
 
-__all__ = ["ChunkWriter", "metric_columns", "plot", "spec_summary", "summary", "table_columns",
-           "write_summary", "write_table"]
+__all__ = ["ChunkWriter", "constant_metrics", "metric_columns", "plot", "spec_summary", "summary",
+           "table_columns", "write_summary", "write_table"]
