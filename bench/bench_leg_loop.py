@@ -111,21 +111,12 @@ def _experiment(name: str, sets: dict, repeat: int) -> dict:
             "compiled run": lambda: [_compiled(c) for c in cases],
             "python loop": lambda: [_python(c) for c in cases]}
     rtf = {k: sim / best(f, repeat) for k, f in runs.items()}
-    cpu = {k: sim / _best_cpu(f, repeat) for k, f in runs.items()}
+    # CPU time (one thread): what a core gives it, less what other processes of a busy
+    # machine take
+    cpu = {k: sim / best(f, repeat, clock=time.process_time) for k, f in runs.items()}
     return {"simulated_s": sim, "real_time_factor": rtf, "real_time_factor_cpu": cpu,
             "compiled_run_over_python": rtf["compiled run"] / rtf["python loop"],
             "max_angle_gap_rad": ang, "max_rel_gap": rel}
-
-
-def _best_cpu(fn, repeat: int) -> float:
-    """Least CPU time [s] of this process over ``repeat`` calls of ``fn`` (one thread: what
-    a core gives it, less what the other processes of a busy machine take)."""
-    least = float("inf")
-    for _ in range(repeat):
-        t = time.process_time()
-        fn()
-        least = min(least, time.process_time() - t)
-    return least
 
 
 def _batch(variants: int, sensing: str) -> dict:

@@ -29,9 +29,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import sys
 import time
 
 import numpy as np
+
+sys.path.insert(0, os.path.dirname(__file__))
+from timing import best as _best  # noqa: E402
 
 
 def _case(seconds: float, vectorised: bool = True, sensing: str = "realistic"):
@@ -81,15 +86,6 @@ def _kernel(case):
         aa = [x.copy() if i in moving else x for i, x in enumerate(a)]
         return limb_loop.run_limb(*aa, out, crow, xdiv)
     return run
-
-
-def _best(fn, repeat: int) -> float:
-    best = float("inf")
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
 
 
 def _rollout_rtf(case, seconds: float, repeat: int) -> float:

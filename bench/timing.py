@@ -1,4 +1,4 @@
-"""What the bench scripts share: the least wall time of repeated calls."""
+"""What the bench scripts share: the least time of repeated calls."""
 
 from __future__ import annotations
 
@@ -7,11 +7,13 @@ import time
 from collections.abc import Callable
 
 
-def best(fn: Callable[[], object], repeat: int) -> float:
-    """Least wall time [s] of ``repeat`` calls of ``fn``."""
+def best(fn: Callable[[], object], repeat: int,
+         clock: Callable[[], float] = time.perf_counter) -> float:
+    """Least time [s] of ``repeat`` calls of ``fn`` on ``clock`` (wall time by default;
+    ``time.process_time``: this process's CPU time)."""
     least = math.inf
     for _ in range(repeat):
-        t = time.perf_counter()
+        t = clock()
         fn()
-        least = min(least, time.perf_counter() - t)
+        least = min(least, clock() - t)
     return least
