@@ -128,13 +128,13 @@ def test_design_and_margins_do_not_move_with_the_last_bits():
     1e-9 relative moves its margins by < 1e-5 and leaves the recorded design's check clean;
     the elbow's design from scratch on the perturbed plant lands within the check's
     tolerances of the recorded gains."""
-    from jointlab.limbs.models import derive
+    from jointlab.limbs import records
     from jointlab.limbs.robots import load_robot
     robot = load_robot("armar6-arm")
     i = robot.joints.index("ArmL6_Elb2")
     a = robot.actuators[i]
     rng = D.inertia_range(robot.description.text)[i]
-    gains = derive.committed_lltc()["ArmL6_Elb2"]
+    gains = records.committed_lltc()["ArmL6_Elb2"]
     pr0 = D.limb_problem(a.params, rng)  # type: ignore[union-attr]
     pr1 = D.limb_problem(_perturbed(a.params, 1e-9), rng)  # type: ignore[union-attr]
     d0, d1 = D.verify(pr0, *gains), D.verify(pr1, *gains)

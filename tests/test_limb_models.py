@@ -15,8 +15,7 @@ import pinocchio as pin
 import pytest
 
 from jointlab.errors import JointlabError
-from jointlab.limbs import models
-from jointlab.limbs.models import derive
+from jointlab.limbs import models, records
 from jointlab.plants import make_plant
 
 NAMES = tuple(models.MODELS)
@@ -69,9 +68,9 @@ def test_committed_files_are_the_derivation():
     """Every file is the derivation's text; the arm's LLTC gains (a numerical design) are
     taken from the file and checked against the design to its stated tolerances
     (``design.lltc.check_design``), so the test holds on any machine's floating point."""
-    for name, text in derive.outputs(derive.committed_lltc()).items():
-        assert (derive.HERE / name).read_text(encoding="utf-8") == text, name
-    assert derive.check_lltc() == []
+    for name, text in records.outputs(records.committed_lltc()).items():
+        assert (records.HERE / name).read_text(encoding="utf-8") == text, name
+    assert records.check_lltc() == []
 
 
 def test_both_libraries_see_the_same_joints_and_nothing_added(pair):
@@ -244,7 +243,7 @@ def test_leg_scaling_gives_the_papers_straight_leg():
 
 
 def _record(name: str) -> dict:
-    return json.loads((derive.HERE / models.MODELS[name]).read_text(encoding="utf-8"))
+    return json.loads((records.HERE / models.MODELS[name]).read_text(encoding="utf-8"))
 
 
 @pytest.mark.parametrize("edit, message", [

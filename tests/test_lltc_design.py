@@ -91,3 +91,91 @@ def test_gear_damping_scales_with_the_gear_stiffness(arm):
     assert max(tc) - min(tc) < 1e-12
     sizes = {a.params.gear_stiffness_nm_per_rad for a in robot.actuators}  # type: ignore
     assert len(sizes) == 3  # large, medium, small
+
+
+@pytest.fixture(scope="module")
+def mounted_problems():
+    from jointlab.limbs import records
+    from jointlab.limbs.models.derive import arm_record
+    from jointlab.limbs.models.urdf_text import to_urdf
+    rec = arm_record()
+    return records.joint_problems(rec, to_urdf(rec))
+
+
+def test_every_arm_joint_meets_the_margins_on_the_mounting_too(arm, mounted_problems):
+    """The record's gains keep 6 dB / 45 deg / 2 periods on the rigid base and alone on the
+    compliant mounting (both payloads); the clavicle's gains designed on the rigid base
+    alone are unstable there: the mounting is a design condition, not a detail."""
+    from jointlab.design import electric as te
+    from jointlab.design.lltc import design, limb_problem, loop_of, meets, verify
+
+    robot, ranges = arm
+    for name, a in zip(robot.joints, robot.actuators, strict=True):
+        pr = mounted_problems[name]
+        assert len(pr.extra) == 2 and all(A.shape == (8, 8) for A, _ in pr.extra), name
+        d = verify(pr, *a.lltc)  # type: ignore[union-attr, misc]
+        assert meets(d, a.params.dt), (name, d)  # type: ignore[union-attr]
+    cla = robot.actuators[0]
+    rigid = design(limb_problem(cla.params, ranges[0]))  # type: ignore[union-attr]
+    lp = loop_of(cla.params, rigid.kp, rigid.ki, rigid.kdt)  # type: ignore[union-attr]
+    A, B = mounted_problems[robot.joints[0]].extra[0]
+    assert meets(rigid, cla.params.dt)  # type: ignore[union-attr]
+    assert not te.stable(te.closed_loop(A, B, lp, 0.0, 1))
+    assert rigid.ki > 3.0 * cla.lltc[1]  # type: ignore[union-attr, index]
+
+
+def test_the_mounted_conditions_put_the_payload_where_the_inertia_range_does(arm):
+    """The payload (a point mass at the last link's origin, ``urdf.add_point_mass``) gives
+    MuJoCo's M the same diagonal as Pinocchio's inertia addition of ``inertia_range``, and it
+    stays at the wrist when the other joints are welded (the forearm rotation's inertia does
+    not change: the wrist lies on its axis)."""
+    import mujoco
+    import numpy as np
+    import pinocchio as pin
+
+    from jointlab.limbs import oscillation as osc
+    from jointlab.limbs.chain import compile_mujoco
+    from jointlab.limbs.records import ARM_START_RAD
+    from jointlab.limbs.urdf import add_point_mass, lock_joints
+
+    robot, _ = arm
+    desc = robot.description
+    q = np.array(ARM_START_RAD)
+    heavy = add_point_mass(desc, 10.0)
+    m = compile_mujoco(heavy)
+    d = mujoco.MjData(m)
+    d.qpos[:] = q
+    mujoco.mj_forward(m, d)
+    M = np.zeros((m.nv, m.nv))
+    mujoco.mj_fullM(m, d, M)
+    model = pin.buildModelFromXML(desc.text)
+    last = model.njoints - 1
+    model.inertias[last] = model.inertias[last] + pin.Inertia(10.0, np.zeros(3), np.zeros((3, 3)))
+    Mp = pin.crba(model, model.createData(), q)
+    assert np.allclose(np.diag(M), np.diag(Mp), rtol=1e-6, atol=1e-6)
+    i = robot.joints.index("ArmL6_Elb2")
+    weld = {j: float(q[k]) for k, j in enumerate(robot.joints) if k != i}
+    inertias = []
+    for dsc in (desc, heavy):
+        mm = compile_mujoco(osc.mounted(lock_joints(dsc, weld), osc.ARMAR6_MOUNT, q[i:i + 1]))
+        dd = mujoco.MjData(mm)
+        mujoco.mj_forward(mm, dd)
+        MM = np.zeros((mm.nv, mm.nv))
+        mujoco.mj_fullM(mm, dd, MM)
+        inertias.append(MM[1, 1])
+    assert inertias[1] == pytest.approx(inertias[0], rel=1e-6)
+    with pytest.raises(JointlabError, match="payload_kg"):
+        add_point_mass(desc, -1.0)
+
+
+def test_a_design_condition_of_the_wrong_shape_is_refused(arm):
+    import numpy as np
+
+    from jointlab.design.lltc import limb_problem
+
+    robot, ranges = arm
+    p = robot.actuators[0].params  # type: ignore[union-attr]
+    with pytest.raises(JointlabError, match="shapes"):
+        limb_problem(p, ranges[0], ((np.eye(3), np.ones(3)),))
+    with pytest.raises(JointlabError, match="not finite"):
+        limb_problem(p, ranges[0], ((np.full((8, 8), np.nan), np.ones(8)),))

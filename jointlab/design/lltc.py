@@ -126,35 +126,46 @@ def loop_of(params: ElectricJointParams, kp: float, ki: float, kdt: float,
 @dataclass(frozen=True)
 class Problem:
     """One joint's design problem: its parameters, the plant arrays of its conditions
-    (friction removed), the k_d values and the sensing delay [periods]."""
+    (friction removed), the k_d values and the sensing delay [periods]; ``extra``: further
+    conditions as one-period plant matrices (A (n, n), B (n,)) with the joint's states laid
+    out as ``plants.electric.X_*`` first and the rest after (e.g. a compliant mounting's
+    angle and rate: ``limbs.oscillation.mounted_joint_matrices``)."""
 
     params: ElectricJointParams
     arrays: tuple[np.ndarray, ...]
     contacts: tuple[tuple[float, float], ...]
     k_ds: tuple[float, ...] = (0.0,)
     kd_ref: float = DEFAULT_KD_REF_NMS_PER_RAD
+    extra: tuple[tuple[np.ndarray, np.ndarray], ...] = ()
 
     @property
     def delay(self) -> int:
         return int(self.params.sensing.delay_periods)
 
     def responses(self) -> list[te.PlantResponse]:
-        out = []
-        for p, c in zip(self.arrays, self.contacts, strict=True):
-            A, B = te.array_matrices(p, te.THETA_OP_RAD, 0.0, c)
-            out.append(te.plant_response(A, B, self.params.dt, self.delay))
-        return out
+        return [te.plant_response(A, B, self.params.dt, self.delay)
+                for A, B in self.matrices()]
 
     def matrices(self) -> list[tuple[np.ndarray, np.ndarray]]:
         return [te.array_matrices(p, te.THETA_OP_RAD, 0.0, c)
-                for p, c in zip(self.arrays, self.contacts, strict=True)]
+                for p, c in zip(self.arrays, self.contacts, strict=True)] + [
+                    (np.asarray(A, float), np.asarray(B, float)) for A, B in self.extra]
 
 
-def limb_problem(params: ElectricJointParams, inertias: tuple[float, float]) -> Problem:
-    """A limb joint's problem: both ends of its inertia range, no gravity, Coulomb removed."""
+def limb_problem(params: ElectricJointParams, inertias: tuple[float, float],
+                 extra: tuple[tuple[np.ndarray, np.ndarray], ...] = ()) -> Problem:
+    """A limb joint's problem: both ends of its inertia range, no gravity, Coulomb removed;
+    ``extra``: further conditions as plant matrices (``Problem``)."""
     arrs = tuple(te.condition_array(joint_array(params, j), te.FRICTION_REMOVED)
                  for j in inertias)
-    return Problem(params, arrs, ((0.0, 0.0),) * len(arrs))
+    for A, B in extra:
+        n = np.shape(A)[0]
+        if np.shape(A) != (n, n) or np.shape(B) != (n,) or n < 6:
+            raise JointlabError(f"limb_problem: a condition's matrices have shapes "
+                                f"{np.shape(A)} and {np.shape(B)}; need (n, n) and (n,), n >= 6")
+        if not (np.all(np.isfinite(A)) and np.all(np.isfinite(B))):
+            raise JointlabError("limb_problem: a condition's matrices are not finite")
+    return Problem(params, arrs, ((0.0, 0.0),) * len(arrs), extra=tuple(extra))
 
 
 def elbow_conditions(params: ElectricJointParams | None = None
@@ -319,9 +330,11 @@ def meets(d: LoopDesign, dt: float) -> bool:
             and d.dm_s >= DM_MIN_PERIODS * dt)
 
 
-def design_lltc(params: ElectricJointParams, inertias: tuple[float, float]) -> LoopDesign:
-    """A limb joint's LLTC over its link inertias [kg m^2] (see the module docstring)."""
-    return design(limb_problem(params, inertias))
+def design_lltc(params: ElectricJointParams, inertias: tuple[float, float],
+                extra: tuple[tuple[np.ndarray, np.ndarray], ...] = ()) -> LoopDesign:
+    """A limb joint's LLTC over its link inertias [kg m^2] and the ``extra`` conditions'
+    plant matrices (``Problem``; see the module docstring)."""
+    return design(limb_problem(params, inertias, extra))
 
 
 def margins(params: ElectricJointParams, inertia_kgm2: float, loop: PITorqueLoop,

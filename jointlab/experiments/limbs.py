@@ -45,6 +45,7 @@ from jointlab.limbs.loop import (
     joint_columns,
 )
 from jointlab.limbs.plots import limb_plot
+from jointlab.limbs.records import ARM_START_RAD
 from jointlab.limbs.robots import Robot, load_robot
 from jointlab.limbs.terms import JointTerm
 from jointlab.log import Log
@@ -103,7 +104,7 @@ def true_plant(p: dict, robot: Robot, mass_scale: float | None = None):
 #: experiment settings of the shipped robots (a user's URDF: zeros, and --set keys)
 DEFAULTS: dict[str, dict] = {
     # arm: upper arm forward and out, elbow bent, inside every limit after a 1 rad move
-    "armar6-arm": {"start_rad": (0.0, 0.4, 0.3, 0.0, 1.0, 0.0, 0.0, 0.0),
+    "armar6-arm": {"start_rad": ARM_START_RAD,
                    # flexion, abduction and elbow: the three that place the forearm point
                    "moving": "ArmL2_Sho1,ArmL3_Sho2,ArmL5_Elb1"},
     # leg: hip flexed, knee bent (its stiffer hip, the paper's gains; the knee's lighter

@@ -310,28 +310,27 @@ register(Experiment(
     _damping_build, _damping_metrics, limb_plot(robot_of, ("chain", "chain_damped")),
     (Claim("linear_locked_pole_abs", "each joint-level torque controller on its own is stable "
            "(the others welded: every closed-loop pole of the linearised loop inside |z| = 1)",
-           None, hi=1.0,
-           why="the clavicle alone on the compliant mounting (an estimate) is unstable, |z| "
-               "1.006 at 7.7 Hz: its LLTC record was designed on a rigid base, with an "
-               "integral-dominant PI (rigid base: every joint alone stable); docs/limbs.md, "
-               "'Chain oscillation'"),
+           None, hi=1.0),
      Claim("chain_to_locked_oscillation_ratio", "torque control in a kinematic chain ... can "
            "lead to oscillations (the chain's band velocity >= 5 x the locked joints')", None,
            lo=5.0,
-           why="on this arm the chain oscillates no more than its locked joints (0.94 x; "
-               "rigid base 1.65 x): no chain mode worse than the worst welded joint; the "
-               "planar two-link counterexample (tests/data/chain_oscillation*) shows the "
-               "effect (158 x); docs/limbs.md, 'Chain oscillation'"),
+           why="on this arm the chain oscillates less than its locked joints (0.79 x; "
+               "rigid base 1.10 x): with the loops designed for the mounting, no chain mode "
+               "is worse than the worst welded joint (the chain's 6.9 Hz mounting mode at "
+               "3.4 % damping); the planar two-link counterexample "
+               "(tests/data/chain_oscillation*) shows the effect (158 x); docs/limbs.md, "
+               "'Chain oscillation'"),
      Claim("oscillation_reduction_ratio", "active damping suppresses them (band velocity >= "
            "5 x less with k_d, the gains unchanged)", None, lo=5.0,
            why="with no chain oscillation to suppress, k_d = 2 only damps the mounting's "
-               "mode a little (1.15 x less band velocity); on the two-link counterexample k_d "
-               "makes the gear-coupling mode worse; docs/limbs.md, 'Chain oscillation'"),
+               "mode a little (damping 3.4 -> 4.4 %, 1.16 x less band velocity); on the "
+               "two-link counterexample k_d makes the gear-coupling mode worse; "
+               "docs/limbs.md, 'Chain oscillation'"),
      Claim("tracking_ratio_to_locked", "torque tracking over the pulse stays within 10 % of "
            "the single-joint loop's", None, hi=1.1,
-           why="the chain on the mounting tracks the pulse 1.69 x worse than the locked loops, "
-               "with or without k_d (rigid base 1.32 x): the neighbours' reaction through "
-               "M_12 and the mounting; docs/limbs.md, 'Chain oscillation'")),
+           why="the chain tracks the pulse 1.11 x worse than its locked loops (1.12 x with "
+               "ideal sensing; rigid base 1.105 x), with or without k_d: the neighbours' "
+               "reaction through M_12; docs/limbs.md, 'Chain oscillation'")),
     description="Oscillation: the rms inside [band_lo_hz, band_hi_hz] of each joint's "
                 "velocity and torque error from 0.4 s on (the pulse ends at 0.25 s), at the "
                 "joint that stands highest above its floor (floor_*: the chain without the "

@@ -31,7 +31,7 @@ import numpy as np
 from jointlab.control.lltc import PITorqueLoop
 from jointlab.errors import JointlabError, check_range
 from jointlab.limbs.actuators import Actuator, ElectricActuator
-from jointlab.limbs.urdf import Description, lock_joints
+from jointlab.limbs.urdf import Description, add_point_mass, lock_joints
 from jointlab.plants import electric as el
 
 #: a pole this close to |z| = 1 is neutral (the gravity-compensated link's angle) [-]
@@ -377,6 +377,46 @@ def joint_poles(description: Description, actuators: tuple[Actuator, ...],
     return out
 
 
+def mounted_joint_matrices(description: Description, actuators: tuple[Actuator, ...],
+                           joint: int, q0: np.ndarray, mount: Mount, payload_kg: float = 0.0,
+                           dt: float = 1e-3) -> tuple[np.ndarray, np.ndarray]:
+    """The one-period plant (A (8, 8), B (8,)) of joint ``joint`` alone on the compliant
+    ``mount`` (the other joints welded at q0 [rad], a payload of ``payload_kg`` [kg] on the
+    last link), as an LLTC design condition (``design.lltc.Problem``'s ``extra``): the limb
+    plant's own step (MuJoCo's links and mount, the joint's actuator core, its sub-step
+    rule) by central differences about rest, sensor noise and the Coulomb terms off, no
+    gravity (the compensation cancels its spring, as in the single-joint conditions). State:
+    the electric joint's ``X_TH, X_OM, X_THM, X_OMM, X_I, X_TAUF``, then the mount's angle
+    [rad] and rate [rad/s]; input: the current set point [A]."""
+    from jointlab.limbs.chain import LimbPlant
+
+    q0 = np.asarray(q0, float)
+    names = description.joint_names
+    if q0.shape != (len(names),) or not 0 <= joint < len(names):
+        raise JointlabError(f"mounted_joint_matrices: joint {joint} and {q0.size} angles for "
+                            f"the {len(names)} joints")
+    # the payload in the description before welding: LimbPlant's payload_kg goes to the last
+    # driven joint's link, which welding would make this joint's
+    full = add_point_mass(description, payload_kg) if payload_kg > 0.0 else description
+    desc = lock_joints(mounted(full, mount, q0),
+                       {j: float(q0[k]) for k, j in enumerate(names) if k != joint})
+    plant = LimbPlant(desc, quiet((actuators[joint],)), dt=dt)
+    plant.model.opt.gravity[:] = 0.0    # the plant's own MjModel (made here), not the cache's
+    A, B, _, _ = _plant_jacobian(plant, q0[joint:joint + 1])
+    m = plant.model
+    qa, va = int(plant._qa[0]), int(plant._va[0])
+    mid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, MOUNT_JOINT)
+    mq, mv = int(m.jnt_qposadr[mid]), int(m.jnt_dofadr[mid])
+    core = m.nq + m.nv + np.arange(len(_XE))
+    layout = {el.X_TH: qa, el.X_OM: m.nq + va}
+    layout.update({x: int(core[k]) for k, x in enumerate(_XE)})
+    perm = [layout[x] for x in range(len(layout))] + [mq, m.nq + mv]
+    if sorted(perm) != list(range(A.shape[0])):
+        raise JointlabError("mounted_joint_matrices: the welded limb on its mount has "
+                            f"{m.nq} positions; expected the joint and the mount alone")
+    return A[np.ix_(perm, perm)], B[perm, 0].copy()
+
+
 # -- the two-link counterexample --------------------------------------------------------------
 def two_link(l1_m: float = 0.4, m1_kg: float = 3.0, l2_m: float = 0.4, m2_kg: float = 3.0,
              name: str = "two_link") -> Description:
@@ -412,5 +452,5 @@ def two_link(l1_m: float = 0.4, m1_kg: float = 3.0, l2_m: float = 0.4, m2_kg: fl
 
 
 __all__ = ["ARMAR6_MOUNT", "MOUNT_JOINT", "Mount", "Poles", "band_rms", "chain_poles",
-           "closed_loop_matrix", "joint_poles", "mounted", "peak_hz", "poles_of", "quiet",
-           "two_link"]
+           "closed_loop_matrix", "joint_poles", "mounted", "mounted_joint_matrices", "peak_hz",
+           "poles_of", "quiet", "two_link"]

@@ -138,9 +138,18 @@ def read_description(path: str | Path) -> Description:
         raise JointlabError(f"robot={where}: expected a .urdf file")
     try:
         text = p.read_text(encoding="utf-8")
-        root = ET.fromstring(text)
     except (OSError, UnicodeDecodeError) as e:
         raise read_error(p, e, "robot description") from None
+    return parse_description(text, p, where)
+
+
+def parse_description(text: str, path: Path, where: str | None = None) -> Description:
+    """``read_description``'s checks on the URDF ``text`` (of the file ``path``; ``where``:
+    how errors name it, default the path)."""
+    p = Path(path)
+    where = str(p) if where is None else where
+    try:
+        root = ET.fromstring(text)
     except ET.ParseError as e:
         raise JointlabError(f"{where}: not valid XML ({e})") from None
     if root.tag != "robot":
@@ -208,6 +217,33 @@ def read_description(path: str | Path) -> Description:
     for j in joints:
         _check_inertial(links[j.child], j.child, where)
     return Description(p, root.attrib.get("name", p.stem), tuple(joints), text)
+
+
+def add_point_mass(description: Description, mass_kg: float, link: str | None = None
+                   ) -> Description:
+    """The description with a point mass of ``mass_kg`` [kg] fixed at the frame origin of
+    ``link`` (default: the last driven joint's child link), as a link of its own on a fixed
+    joint: where ``LimbPlant``'s payload_kg and ``design.lltc.inertia_range`` put a payload,
+    and it stays there when joints are welded (``lock_joints``)."""
+    from jointlab.errors import check_range
+
+    check_range("payload_kg", mass_kg, 0.0, 1e3)
+    target = description.joints[-1].child if link is None else link
+    root = ET.fromstring(description.text)
+    if not any(lk.attrib.get("name") == target for lk in root.findall("link")):
+        raise JointlabError(f"add_point_mass: no link {target!r} in {description.robot}")
+    body = ET.SubElement(root, "link", name="point_mass")
+    inertial = ET.SubElement(body, "inertial")
+    ET.SubElement(inertial, "origin", xyz="0 0 0", rpy="0 0 0")
+    ET.SubElement(inertial, "mass", value=repr(float(mass_kg)))
+    ET.SubElement(inertial, "inertia", ixx="1e-9", iyy="1e-9", izz="1e-9", ixy="0", ixz="0",
+                  iyz="0")
+    fix = ET.SubElement(root, "joint", name="point_mass_fix", type="fixed")
+    ET.SubElement(fix, "parent", link=target)
+    ET.SubElement(fix, "child", link="point_mass")
+    ET.SubElement(fix, "origin", xyz="0 0 0", rpy="0 0 0")
+    return Description(description.path, description.robot, description.joints,
+                       ET.tostring(root, encoding="unicode"), description.springs)
 
 
 def lock_joints(description: Description, theta: dict[str, float]) -> Description:

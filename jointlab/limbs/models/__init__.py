@@ -1,8 +1,9 @@
 """The shipped limb models (URDF + parameter record) and their typed loader.
 
 Each model is two files here: ``NAME.urdf`` (what MuJoCo and Pinocchio load) and ``NAME.json``,
-the parameter record. Both are written by ``derive.py`` (``python -m
-jointlab.limbs.models.derive``), which holds the arithmetic from the sources.
+the parameter record. ``derive.py`` holds the arithmetic from the sources; both files are
+written by ``jointlab.limbs.records`` (``python -m jointlab.limbs.records``), which adds the
+arm's designed LLTC gains.
 
 Record schema (``"schema": "jointlab-limb-model/1"``), SI units throughout:
 

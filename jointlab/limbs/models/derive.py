@@ -1,8 +1,10 @@
 """How the shipped limb models follow from their sources (the derivation, written once).
 
-``python -m jointlab.limbs.models.derive`` rewrites ``armar6_arm.{urdf,json}`` and
-``sarcos_leg.{urdf,json}`` next to this file; ``--check`` only compares (a test does the same,
-so the committed files are this module's output and nobody edits one without the other).
+This module builds the records from their sources (pure data); ``jointlab.limbs.records``
+adds the arm's designed LLTC gains and writes the files: ``python -m jointlab.limbs.records``
+rewrites ``armar6_arm.{urdf,json}`` and ``sarcos_leg.{urdf,json}`` next to this file;
+``--check`` only compares (a test does the same, so the committed files are the derivation's
+output and nobody edits one without the other).
 
 Conventions of both models: SI units; base frame x forward, y left, z up; every link frame is
 parallel to the base frame at q = 0 (all origins have rpy = 0), so an axis reads in base
@@ -13,15 +15,10 @@ the leg straight (paper 000: "0.0 radians is straight down, positive movement is
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
-import sys
 from pathlib import Path
 from typing import Any
 
-from jointlab.files import write_text
-from jointlab.limbs.models.urdf_text import to_urdf
 from jointlab.plants.electric import GRAVITY, ElectricJointParams
 from jointlab.plants.hydraulic_paper import PAPER_STOP_RAD, HydraulicPaperParams
 from jointlab.plants.hydraulic_physical_params import HydraulicPhysicalParams
@@ -355,101 +352,3 @@ def leg_record() -> dict:
                          "other_joints_rad": {"knee_pitch": 0.0},
                          "note": "paper 000's tests move the whole straight leg about the hip"},
     }
-
-
-def with_lltc(rec: dict, urdf_text: str,
-              gains: dict[str, tuple[float, float, float]] | None = None) -> dict:
-    """The record with each electric joint's own LLTC gains, designed by
-    ``design.lltc`` (the joint alone, the others locked, its link inertia over random
-    configurations inside the limits with and without the payload, friction removed, the
-    sensing delay in). ``gains``: {joint: (kp, ki, kdt)} to write instead of designing them
-    (``check`` checks those against the design to its stated tolerances)."""
-    from jointlab.design.lltc import (
-        DM_MIN_PERIODS,
-        GM_MIN_DB,
-        PAYLOAD_KG,
-        PM_MIN_DEG,
-        design_lltc,
-        inertia_range,
-    )
-    from jointlab.limbs.models import electric_params, parse_actuator_map
-    names = [j["name"] for j in rec["joints"]]
-    specs = parse_actuator_map(rec["actuators"], tuple(names))
-    acts = {}
-    for name, (lo, hi) in zip(names, inertia_range(urdf_text), strict=True):
-        entry = dict(rec["actuators"][name])
-        if specs[name].family == "electric":
-            if gains is None:
-                d = design_lltc(electric_params(specs[name]), (lo, hi))
-                kp, ki, kdt = d.kp, d.ki, d.kdt
-            else:
-                kp, ki, kdt = gains[name]
-            entry["lltc"] = {
-                "kp_a_per_nm": float(kp), "ki_a_per_nms": float(ki),
-                "kdt_as_per_nm": float(kdt),
-                "source": f"designed by jointlab.design.lltc (the largest ki with max |S| "
-                          f"<= 1.8, max |T| <= 1.25 and the delay small-gain index <= 1 for "
-                          f"2.5 periods; required GM >= {GM_MIN_DB:g} dB, PM >= "
-                          f"{PM_MIN_DEG:g} deg, delay margin >= {DM_MIN_PERIODS:g} periods): the "
-                          f"joint alone with link inertia {lo:.4g} .. {hi:.4g} kg m^2 (payload "
-                          f"{PAYLOAD_KG[0]:g} .. {PAYLOAD_KG[1]:g} kg), Coulomb friction "
-                          f"removed, the one-period sensing delay in; margins: docs/limbs.md"}
-        acts[name] = entry
-    return {**rec, "actuators": acts}
-
-
-def committed_lltc() -> dict[str, tuple[float, float, float]]:
-    """The LLTC gains of the committed arm record: {joint: (kp, ki, kdt)}."""
-    rec = json.loads((HERE / "armar6_arm.json").read_text(encoding="utf-8"))
-    return {n: (e["lltc"]["kp_a_per_nm"], e["lltc"]["ki_a_per_nms"], e["lltc"]["kdt_as_per_nm"])
-            for n, e in rec["actuators"].items() if "lltc" in e}
-
-
-def check_lltc(gains: dict[str, tuple[float, float, float]] | None = None) -> list[str]:
-    """What is wrong with the arm's LLTC gains (default: the committed ones) as the design's
-    answer, per joint (``design.lltc.check_design``: the margins, the constraint at its
-    bound, no better neighbouring shape); empty: they are the derivation on this machine."""
-    from jointlab.design.lltc import check_design, inertia_range, limb_problem
-    from jointlab.limbs.models import electric_params, parse_actuator_map
-    gains = committed_lltc() if gains is None else gains
-    arm = arm_record()
-    names = [j["name"] for j in arm["joints"]]
-    specs = parse_actuator_map(arm["actuators"], tuple(names))
-    out = []
-    for name, rng in zip(names, inertia_range(to_urdf(arm)), strict=True):
-        if specs[name].family == "electric":
-            out += [f"{name}: {m}" for m in check_design(limb_problem(
-                electric_params(specs[name]), rng), *gains[name])]
-    return out
-
-
-def outputs(lltc: dict[str, tuple[float, float, float]] | None = None) -> dict[str, str]:
-    """File name -> text of every shipped model file (``lltc``: the arm's LLTC gains to
-    write instead of designing them, see ``with_lltc``)."""
-    files = {}
-    arm = arm_record()
-    for rec in (with_lltc(arm, to_urdf(arm), lltc), leg_record()):
-        files[rec["urdf"]] = to_urdf(rec)
-        files[rec["urdf"].replace(".urdf", ".json")] = json.dumps(rec, indent=1) + "\n"
-    return files
-
-
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--check", action="store_true", help="only compare, write nothing")
-    args = ap.parse_args(argv)
-    if args.check:  # the committed LLTC gains checked to the design's tolerances
-        stale = [n for n, t in outputs(committed_lltc()).items()
-                 if not (HERE / n).exists() or (HERE / n).read_text(encoding="utf-8") != t]
-        wrong = check_lltc()
-        print("stale: " + ", ".join(stale + wrong) if stale or wrong else "up to date")
-        return 1 if stale or wrong else 0
-    files = outputs()
-    for name, text in files.items():
-        write_text(HERE / name, text)
-    print(f"wrote {len(files)} files")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())
