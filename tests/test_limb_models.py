@@ -68,7 +68,8 @@ def test_committed_files_are_the_derivation():
     """Every file is the derivation's text; the arm's LLTC gains (a numerical design) are
     taken from the file and checked against the design to its stated tolerances
     (``design.lltc.check_design``), so the test holds on any machine's floating point."""
-    for name, text in records.outputs(records.committed_lltc()).items():
+    files = records.outputs(records.committed_lltc(), records.committed_conditions())
+    for name, text in files.items():
         assert (records.HERE / name).read_text(encoding="utf-8") == text, name
     assert records.check_lltc() == []
 
@@ -258,6 +259,14 @@ def _record(name: str) -> dict:
     (lambda a: a["ArmL5_Elb1"]["params"].update(gear_ratio=float("nan")), "finite number"),
     (lambda a: a.update(ArmL8_Wri2={"family": "ideal", "params": {"time_constant_s": 0.01}}),
      "the ideal family needs torque_limit_nm"),
+    (lambda a: a["ArmL5_Elb1"]["lltc"].update(mount_conditions={"theta_rad": [0.0]}),
+     "mount_conditions: expected a list"),
+    (lambda a: a["ArmL5_Elb1"]["lltc"]["mount_conditions"][0].update(payload_kg=-1.0),
+     "payload_kg=-1.0 is out of range"),
+    (lambda a: a["ArmL5_Elb1"]["lltc"]["mount_conditions"][0].update(theta_rad=["x"]),
+     "theta_rad"),
+    (lambda a: a["ArmL5_Elb1"]["lltc"]["mount_conditions"].append({"q": [0.0]}),
+     "expected {theta_rad"),
 ])
 def test_bad_actuator_maps_are_one_line_errors(edit, message):
     rec = _record("armar6-arm")

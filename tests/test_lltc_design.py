@@ -96,23 +96,25 @@ def test_gear_damping_scales_with_the_gear_stiffness(arm):
 @pytest.fixture(scope="module")
 def mounted_problems():
     from jointlab.limbs import records
-    from jointlab.limbs.models.derive import arm_record
-    from jointlab.limbs.models.urdf_text import to_urdf
-    rec = arm_record()
-    return records.joint_problems(rec, to_urdf(rec))
+    return records.committed_problems()
 
 
 def test_every_arm_joint_meets_the_margins_on_the_mounting_too(arm, mounted_problems):
     """The record's gains keep 6 dB / 45 deg / 2 periods on the rigid base and alone on the
-    compliant mounting (both payloads); the clavicle's gains designed on the rigid base
-    alone are unstable there: the mounting is a design condition, not a detail."""
+    compliant mounting at its recorded conditions (the start pose with both payloads
+    first); the clavicle's gains designed on the rigid base alone are unstable there: the
+    mounting is a design condition, not a detail."""
     from jointlab.design import electric as te
     from jointlab.design.lltc import design, limb_problem, loop_of, meets, verify
+    from jointlab.limbs import records
 
     robot, ranges = arm
+    conds = records.committed_conditions()
     for name, a in zip(robot.joints, robot.actuators, strict=True):
         pr = mounted_problems[name]
-        assert len(pr.extra) == 2 and all(A.shape == (8, 8) for A, _ in pr.extra), name
+        assert conds[name][:2] == records.start_conditions(), name
+        assert len(pr.extra) == len(conds[name]), name
+        assert all(A.shape == (8, 8) for A, _ in pr.extra), name
         d = verify(pr, *a.lltc)  # type: ignore[union-attr, misc]
         assert meets(d, a.params.dt), (name, d)  # type: ignore[union-attr]
     cla = robot.actuators[0]
@@ -179,3 +181,28 @@ def test_a_design_condition_of_the_wrong_shape_is_refused(arm):
         limb_problem(p, ranges[0], ((np.eye(3), np.ones(3)),))
     with pytest.raises(JointlabError, match="not finite"):
         limb_problem(p, ranges[0], ((np.full((8, 8), np.nan), np.ones(8)),))
+
+
+def test_the_mounted_arm_is_stable_alone_at_poses_the_design_never_saw(arm):
+    """Each joint alone on the mounting, at random poses of another seed than the design's
+    check poses, both payloads: every closed-loop pole inside |z| = 1 (the design added the
+    worst of its own check poses until none was over the constraints)."""
+    import numpy as np
+
+    from jointlab.design import electric as te
+    from jointlab.design.lltc import configurations, loop_of
+    from jointlab.limbs import oscillation as osc
+    from jointlab.limbs import records
+
+    robot, _ = arm
+    assert records.CHECK_SEED != 7
+    start = np.array(records.ARM_START_RAD)
+    for q in configurations(robot.description.text, 3, seed=7):
+        for i, a in enumerate(robot.actuators):
+            if i in (5, 6, 7):  # the forearm rotation and wrists hardly see the mounting
+                continue
+            lp = loop_of(a.params, *a.lltc)  # type: ignore[union-attr, misc]
+            for m in (0.0, 10.0):
+                A, B = osc.mounted_joint_matrices(robot.description, robot.actuators, i, q,
+                                                  osc.ARMAR6_MOUNT, m, damping_q=start)
+                assert te.stable(te.closed_loop(A, B, lp, 0.0, 1)), (robot.joints[i], q, m)

@@ -371,6 +371,27 @@ def elbow_scaled(params: ElectricJointParams) -> PITorqueLoop:
                    DEFAULT_KDT_AS_PER_NM / s)
 
 
+def configurations(urdf_text: str, n: int, seed: int = 0, margin: float = 0.15
+                   ) -> np.ndarray:
+    """n random configurations [rad] (n, nq), uniform inside the URDF's limits less
+    ``margin`` of each joint's range at each end (Pinocchio's limits of the text)."""
+    import pinocchio as pin
+    model = pin.buildModelFromXML(urdf_text)
+    lo, hi = model.lowerPositionLimit, model.upperPositionLimit
+    m = margin * (hi - lo)
+    return np.random.default_rng(seed).uniform(lo + m, hi - m, size=(n, model.nq))
+
+
+def constraint_index(problem: Problem, kp: float, ki: float, kdt: float) -> float:
+    """The design's constraint index of the gains over the problem's conditions (<= 1: max
+    |S| <= ``MS_MAX``, max |T| <= ``MT_MAX`` and the delay small-gain index <= 1 on all of
+    them; ``design`` puts it at 1 on its conditions); inf where a closed loop is unstable."""
+    lp = loop_of(problem.params, kp, ki, kdt, problem.kd_ref)
+    if not _stable(problem, problem.matrices(), lp):
+        return math.inf
+    return _index(problem, problem.responses(), lp)
+
+
 def inertia_range(urdf_text: str, n: int = 200, seed: int = 0, margin: float = 0.15,
                   payload_kg: tuple[float, float] = PAYLOAD_KG) -> list[tuple[float, float]]:
     """Per joint (URDF order of the movable joints): (min, max) of M_ii(q) [kg m^2] over n
@@ -379,9 +400,7 @@ def inertia_range(urdf_text: str, n: int = 200, seed: int = 0, margin: float = 0
     as ``LimbPlant`` puts it; Pinocchio on the URDF text)."""
     import pinocchio as pin
     lo_m = pin.buildModelFromXML(urdf_text)
-    lo, hi = lo_m.lowerPositionLimit, lo_m.upperPositionLimit
-    m = margin * (hi - lo)
-    qs = np.random.default_rng(seed).uniform(lo + m, hi - m, size=(n, lo_m.nq))
+    qs = configurations(urdf_text, n, seed, margin)
     diag = []
     for mass in payload_kg:
         model = pin.buildModelFromXML(urdf_text)
@@ -396,6 +415,7 @@ def inertia_range(urdf_text: str, n: int = 200, seed: int = 0, margin: float = 0
 
 
 __all__ = ["DM_MIN_PERIODS", "GM_MIN_DB", "LoopDesign", "MS_MAX", "MT_MAX", "PAYLOAD_KG",
-           "PM_MIN_DEG", "Problem", "design", "design_lltc", "elbow_conditions",
-           "elbow_problem", "elbow_scaled", "inertia_range", "limb_problem",
-           "loop_design_margins", "margins", "meets", "verify", "worst_margins"]
+           "PM_MIN_DEG", "Problem", "configurations", "constraint_index", "design",
+           "design_lltc", "elbow_conditions", "elbow_problem", "elbow_scaled", "inertia_range",
+           "limb_problem", "loop_design_margins", "margins", "meets", "verify",
+           "worst_margins"]

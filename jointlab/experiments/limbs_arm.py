@@ -314,22 +314,22 @@ register(Experiment(
      Claim("chain_to_locked_oscillation_ratio", "torque control in a kinematic chain ... can "
            "lead to oscillations (the chain's band velocity >= 5 x the locked joints')", None,
            lo=5.0,
-           why="on this arm the chain oscillates less than its locked joints (0.79 x; "
-               "rigid base 1.10 x): with the loops designed for the mounting, no chain mode "
+           why="on this arm the chain oscillates no more than its locked joints (1.00 x; "
+               "rigid base 1.11 x): with the loops designed for the mounting, no chain mode "
                "is worse than the worst welded joint (the chain's 6.9 Hz mounting mode at "
-               "3.4 % damping); the planar two-link counterexample "
+               "4.5 % damping); the planar two-link counterexample "
                "(tests/data/chain_oscillation*) shows the effect (158 x); docs/limbs.md, "
                "'Chain oscillation'"),
      Claim("oscillation_reduction_ratio", "active damping suppresses them (band velocity >= "
            "5 x less with k_d, the gains unchanged)", None, lo=5.0,
            why="with no chain oscillation to suppress, k_d = 2 only damps the mounting's "
-               "mode a little (damping 3.4 -> 4.4 %, 1.16 x less band velocity); on the "
+               "mode a little (damping 4.5 -> 5.6 %, 1.16 x less band velocity); on the "
                "two-link counterexample k_d makes the gear-coupling mode worse; "
                "docs/limbs.md, 'Chain oscillation'"),
      Claim("tracking_ratio_to_locked", "torque tracking over the pulse stays within 10 % of "
            "the single-joint loop's", None, hi=1.1,
-           why="the chain tracks the pulse 1.11 x worse than its locked loops (1.12 x with "
-               "ideal sensing; rigid base 1.105 x), with or without k_d: the neighbours' "
+           why="the chain tracks the pulse 1.15 x worse than its locked loops (ideal sensing "
+               "too; rigid base 1.11 x), with or without k_d: the neighbours' "
                "reaction through M_12; docs/limbs.md, 'Chain oscillation'")),
     description="Oscillation: the rms inside [band_lo_hz, band_hi_hz] of each joint's "
                 "velocity and torque error from 0.4 s on (the pulse ends at 0.25 s), at the "

@@ -164,14 +164,12 @@ def _with_mount(description: Description, mount: Mount, damping: float) -> Descr
                        (*description.springs, (MOUNT_JOINT, mount.stiffness_nm_per_rad)))
 
 
-def mounted(description: Description, mount: Mount, q0: np.ndarray) -> Description:
-    """``description`` on the compliant ``mount`` (a passive revolute joint ``mount`` at its
-    root link; its spring about 0 rad; damping = damping_ratio of critical for the mount's
-    inertia about its axis with the limb at q0 [rad], from MuJoCo's M)."""
+def mount_damping(description: Description, mount: Mount, q0: np.ndarray) -> float:
+    """The mount's damping [N m s/rad]: damping_ratio of critical for its inertia about its
+    axis with the limb at q0 [rad] (MuJoCo's M)."""
     from jointlab.limbs.chain import compile_mujoco
 
-    d0 = _with_mount(description, mount, 0.0)
-    m = compile_mujoco(d0)
+    m = compile_mujoco(_with_mount(description, mount, 0.0))
     d = mujoco.MjData(m)
     qa = [m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, j)]
           for j in description.joint_names]
@@ -180,8 +178,13 @@ def mounted(description: Description, mount: Mount, q0: np.ndarray) -> Descripti
     M = np.zeros((m.nv, m.nv))
     mujoco.mj_fullM(m, d, M)
     jm = m.jnt_dofadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, MOUNT_JOINT)]
-    b = 2.0 * mount.damping_ratio * math.sqrt(mount.stiffness_nm_per_rad * M[jm, jm])
-    return _with_mount(description, mount, b)
+    return 2.0 * mount.damping_ratio * math.sqrt(mount.stiffness_nm_per_rad * M[jm, jm])
+
+
+def mounted(description: Description, mount: Mount, q0: np.ndarray) -> Description:
+    """``description`` on the compliant ``mount`` (a passive revolute joint ``mount`` at its
+    root link; its spring about 0 rad; damping ``mount_damping`` at q0 [rad])."""
+    return _with_mount(description, mount, mount_damping(description, mount, q0))
 
 
 # -- the linearised closed loop ---------------------------------------------------------------
@@ -379,13 +382,16 @@ def joint_poles(description: Description, actuators: tuple[Actuator, ...],
 
 def mounted_joint_matrices(description: Description, actuators: tuple[Actuator, ...],
                            joint: int, q0: np.ndarray, mount: Mount, payload_kg: float = 0.0,
-                           dt: float = 1e-3) -> tuple[np.ndarray, np.ndarray]:
+                           dt: float = 1e-3, damping_q: np.ndarray | None = None
+                           ) -> tuple[np.ndarray, np.ndarray]:
     """The one-period plant (A (8, 8), B (8,)) of joint ``joint`` alone on the compliant
     ``mount`` (the other joints welded at q0 [rad], a payload of ``payload_kg`` [kg] on the
     last link), as an LLTC design condition (``design.lltc.Problem``'s ``extra``): the limb
     plant's own step (MuJoCo's links and mount, the joint's actuator core, its sub-step
     rule) by central differences about rest, sensor noise and the Coulomb terms off, no
-    gravity (the compensation cancels its spring, as in the single-joint conditions). State:
+    gravity (the compensation cancels its spring, as in the single-joint conditions); the
+    mount's damping is ``mount_damping`` of the limb without payload at ``damping_q`` [rad]
+    (default q0; a physical mount's damping does not move with the pose). State:
     the electric joint's ``X_TH, X_OM, X_THM, X_OMM, X_I, X_TAUF``, then the mount's angle
     [rad] and rate [rad/s]; input: the current set point [A]."""
     from jointlab.limbs.chain import LimbPlant
@@ -398,7 +404,8 @@ def mounted_joint_matrices(description: Description, actuators: tuple[Actuator, 
     # the payload in the description before welding: LimbPlant's payload_kg goes to the last
     # driven joint's link, which welding would make this joint's
     full = add_point_mass(description, payload_kg) if payload_kg > 0.0 else description
-    desc = lock_joints(mounted(full, mount, q0),
+    b = mount_damping(description, mount, q0 if damping_q is None else damping_q)
+    desc = lock_joints(_with_mount(full, mount, b),
                        {j: float(q0[k]) for k, j in enumerate(names) if k != joint})
     plant = LimbPlant(desc, quiet((actuators[joint],)), dt=dt)
     plant.model.opt.gravity[:] = 0.0    # the plant's own MjModel (made here), not the cache's
@@ -452,5 +459,5 @@ def two_link(l1_m: float = 0.4, m1_kg: float = 3.0, l2_m: float = 0.4, m2_kg: fl
 
 
 __all__ = ["ARMAR6_MOUNT", "MOUNT_JOINT", "Mount", "Poles", "band_rms", "chain_poles",
-           "closed_loop_matrix", "joint_poles", "mounted", "mounted_joint_matrices", "peak_hz",
-           "poles_of", "quiet", "two_link"]
+           "closed_loop_matrix", "joint_poles", "mount_damping", "mounted",
+           "mounted_joint_matrices", "peak_hz", "poles_of", "quiet", "two_link"]

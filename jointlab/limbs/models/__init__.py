@@ -285,6 +285,38 @@ def _ideal_check(params: dict[str, float], at: str) -> None:
 _CHECKS = {"electric": _electric_check, "hydraulic": _hydraulic_check, "ideal": _ideal_check}
 
 
+#: an lltc entry's design record: the mounted conditions its gains were designed on (the
+#: arm's start pose and the poses ``limbs.records`` added), [{theta_rad, payload_kg}]
+MOUNT_CONDITIONS = "mount_conditions"
+
+
+def _mount_conditions(raw: Any, at: str) -> list[tuple[tuple[float, ...], float]]:
+    """An lltc entry's ``mount_conditions``: a list (<= 64) of {theta_rad: [rad, ...],
+    payload_kg: [kg] in [0, 1000]}; one-line errors."""
+    if not isinstance(raw, list) or len(raw) > 64:
+        raise JointlabError(f"{at}: expected a list of at most 64 objects "
+                            "{theta_rad, payload_kg}")
+    out = []
+    for k, c in enumerate(raw):
+        if not isinstance(c, dict) or set(c) != {"theta_rad", "payload_kg"} or not isinstance(
+                c["theta_rad"], list) or not 1 <= len(c["theta_rad"]) <= 64:
+            raise JointlabError(f"{at}[{k}]: expected {{theta_rad: [rad, ...] (1-64 angles), "
+                                "payload_kg: kg}")
+        q = tuple(check_range(f"{at}[{k}] theta_rad", _number(v, f"{at}[{k}] theta_rad"),
+                              -1e3, 1e3) for v in c["theta_rad"])
+        m = check_range(f"{at}[{k}] payload_kg", _number(c["payload_kg"],
+                                                          f"{at}[{k}] payload_kg"), 0.0, 1e3)
+        out.append((q, m))
+    return out
+
+
+def mount_conditions(entry: dict) -> list[tuple[tuple[float, ...], float]]:
+    """The (theta [rad], payload [kg]) mounted design conditions of a record's actuator
+    entry (empty: none recorded)."""
+    lltc = entry.get("lltc") or {}
+    return _mount_conditions(lltc.get(MOUNT_CONDITIONS, []), "lltc " + MOUNT_CONDITIONS)
+
+
 def _lltc(raw: Any, family: str, at: str) -> tuple[dict[str, float], str]:
     """An entry's optional ``lltc`` object {kp_a_per_nm, ki_a_per_nms, kdt_as_per_nm, source},
     checked by the loop's own ranges."""
@@ -294,9 +326,10 @@ def _lltc(raw: Any, family: str, at: str) -> tuple[dict[str, float], str]:
         raise JointlabError(f"{at}: lltc must be an object of {', '.join(LLTC_KEYS)} (electric "
                             "joints only)")
     for k in raw:
-        if k not in (*LLTC_KEYS, "source"):
+        if k not in (*LLTC_KEYS, "source", MOUNT_CONDITIONS):
             raise JointlabError(f"{at}: unknown lltc key {k!r}{did_you_mean(k, LLTC_KEYS)}; "
-                                f"allowed: {', '.join(LLTC_KEYS)}, source")
+                                f"allowed: {', '.join(LLTC_KEYS)}, source, {MOUNT_CONDITIONS}")
+    _mount_conditions(raw.get(MOUNT_CONDITIONS, []), f"{at} lltc {MOUNT_CONDITIONS}")
     missing = [k for k in LLTC_KEYS if k not in raw]
     if missing:
         raise JointlabError(f"{at}: lltc needs {', '.join(missing)}")
