@@ -79,6 +79,35 @@ def test_the_arm_stands_on_its_mounting_and_the_controller_does_not_know(damping
 
 
 # -- the band amplitude ------------------------------------------------------------------------
+def test_a_payload_stays_at_the_wrist_in_the_locked_plants():
+    """With payload_kg the locked plants (the others welded) carry the payload where the
+    chain does, at the last link's origin: each locked joint's inertia is the chain's M_ii
+    at q0 (rigid base). ``LimbPlant``'s own payload_kg would sit on the locked joint's link."""
+    built = build_cases("arm-active-damping", {"linear": 0, "payload_kg": 5.0,
+                                               "mount_stiffness_nm_per_rad": 0.0,
+                                               "mass_scale": 1.25})
+    cases = {c.label: c for c in built.cases}
+    chain = cases["chain"].plant
+    q0 = np.array(built.params["start_rad"] or (0.0, 0.4, 0.3, 0.0, 1.0, 0.0, 0.0, 0.0))
+
+    def inertia(plant, q) -> np.ndarray:
+        m, d = plant.model, mujoco.MjData(plant.model)
+        d.qpos[plant._qa] = q
+        mujoco.mj_forward(m, d)
+        M = np.zeros((m.nv, m.nv))
+        mujoco.mj_fullM(m, d, M)
+        return M
+
+    M = inertia(chain, q0)
+    from jointlab.limbs.robots import load_robot
+    arm_kg = compile_mujoco(load_robot("armar6-arm").description).body_mass.sum()
+    # the arm's links scaled, the payload itself not
+    assert chain.model.body_mass.sum() == pytest.approx(arm_kg * 1.25 + 5.0, rel=1e-9)
+    for i, name in enumerate(chain.joints):
+        locked = cases[f"locked_{name}"].plant
+        assert inertia(locked, q0[i:i + 1])[0, 0] == pytest.approx(M[i, i], rel=1e-9), name
+
+
 def test_band_rms_reads_a_sinusoid_in_its_band_and_ignores_drift_and_other_bands():
     t = np.arange(1100) * DT
     a = 0.37

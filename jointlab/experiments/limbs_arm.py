@@ -49,7 +49,7 @@ from jointlab.limbs.loop import JointReferences, PushingHand, joint_array
 from jointlab.limbs.model import ChainModel
 from jointlab.limbs.plots import limb_plot
 from jointlab.limbs.terms import JointTerm
-from jointlab.limbs.urdf import Description, lock_joints
+from jointlab.limbs.urdf import Description, add_point_mass, lock_joints
 from jointlab.log import Log
 from jointlab.signals import StartState
 from jointlab.trajectories import TorqueProfile
@@ -99,10 +99,17 @@ def mount_of(p: dict) -> osc.Mount | None:
 
 
 def _descriptions(p: dict, q0: np.ndarray) -> tuple[Description, Description]:
-    """(the true robot's description, mounted if so; the controller's, rigid)."""
+    """(the true robot's description, mounted if so, with the payload; the controller's,
+    rigid, without it). The payload is a point mass in the description
+    (``urdf.add_point_mass`` at the last link's origin, before any joint is welded:
+    ``LimbPlant``'s payload_kg would go to the last *driven* joint's link, which welding
+    makes each locked joint's own), its mass over ``mass_scale``, which the plant applies to
+    every body."""
     robot = robot_of(p)
     m = mount_of(p)
     true = robot.description if m is None else osc.mounted(robot.description, m, q0)
+    if p["payload_kg"] > 0.0:
+        true = add_point_mass(true, p["payload_kg"] / p["mass_scale"])
     return true, robot.description
 
 
@@ -128,8 +135,7 @@ def damping_n_sub(p: dict, true: Description, robot) -> int:
     rule may take fewer) is integrated at the chain's step; not yet times ``substep_scale``."""
     if p["n_sub"]:
         return int(p["n_sub"])
-    return LimbPlant(true, robot.actuators, mass_scale=p["mass_scale"],
-                     payload_kg=p["payload_kg"]).n_sub
+    return LimbPlant(true, robot.actuators, mass_scale=p["mass_scale"]).n_sub
 
 
 def _damping_build(p: dict) -> list[Case]:
@@ -144,7 +150,7 @@ def _damping_build(p: dict) -> list[Case]:
     tau = pulse_torques(nominal, q0, p["pulse_rad_s"])
     pulses = [TorqueProfile((0.0, *PULSE_S), (0.0, float(x), 0.0)) for x in tau]
     dur, seed = p["duration_s"], p["seed"]
-    opts = {"mass_scale": p["mass_scale"], "payload_kg": p["payload_kg"],
+    opts = {"mass_scale": p["mass_scale"],  # the payload is in ``true`` (_descriptions)
             "n_sub": damping_n_sub(p, true, robot), "substep_scale": p.get("substep_scale", 1),
             "sensing": p.get("sensing", "ideal")}
     cases = []
