@@ -98,8 +98,11 @@ STALL_STOPS = ("sensor time jumped", "round trip", "watchdog:")
 
 def test_robot_path_ident_valve_identifies_within_3pct_of_simulation(sim_log, tmp_path,
                                                                      capsys):
+    """The robot path's logic (arming, the first command, what the log holds, the fit): on
+    the lockstep clock, which a busy machine slows and never breaks (issue 23 item 6; on the
+    real-time clock the joint's own watchdog stopped it once with two suites' load)."""
     for attempt in range(2):
-        proc, port = start_server("hydraulic-paper", sensing="ideal")
+        proc, port = start_server("hydraulic-paper", sensing="ideal", clock="lockstep")
         try:
             r = subprocess.run(cli("run", "ident-valve", "--robot",
                                    f"udp://127.0.0.1:{port}", "--duration", "4", "--out",

@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 
 from jointlab.design.lltc import (
@@ -155,6 +157,16 @@ def test_the_mounted_conditions_put_the_payload_where_the_inertia_range_does(arm
     model.inertias[last] = model.inertias[last] + pin.Inertia(10.0, np.zeros(3), np.zeros((3, 3)))
     Mp = pin.crba(model, model.createData(), q)
     assert np.allclose(np.diag(M), np.diag(Mp), rtol=1e-6, atol=1e-6)
+    # LimbPlant's own payload_kg: the same point mass, exact (the whole M, not a bound)
+    from jointlab.limbs.chain import LimbPlant
+    plant = LimbPlant(desc, robot.actuators, payload_kg=10.0)
+    d2 = mujoco.MjData(plant.model)
+    d2.qpos[:] = q
+    mujoco.mj_forward(plant.model, d2)
+    M2 = np.zeros((m.nv, m.nv))
+    mujoco.mj_fullM(plant.model, d2, M2)
+    Mp = np.triu(Mp) + np.triu(Mp, 1).T
+    assert np.abs(M2 - Mp).max() < 1e-9
     i = robot.joints.index("ArmL6_Elb2")
     weld = {j: float(q[k]) for k, j in enumerate(robot.joints) if k != i}
     inertias = []
@@ -206,3 +218,31 @@ def test_the_mounted_arm_is_stable_alone_at_poses_the_design_never_saw(arm):
                 A, B = osc.mounted_joint_matrices(robot.description, robot.actuators, i, q,
                                                   osc.ARMAR6_MOUNT, m, damping_q=start)
                 assert te.stable(te.closed_loop(A, B, lp, 0.0, 1)), (robot.joints[i], q, m)
+
+
+def test_a_point_mass_off_the_principal_axes_gives_the_exact_tensor():
+    """``limbs.chain.with_point_mass`` on a body whose centre of mass is off its inertia
+    axes: the new (principal moments, frame) is the parallel-axis sum, re-diagonalised."""
+    import mujoco
+    import numpy as np
+
+    from jointlab.limbs.chain import with_point_mass
+
+    q = np.array([math.cos(0.3), 0.2, -0.1, 0.3])
+    q /= np.linalg.norm(q)
+    c0, inertia = np.array([0.03, -0.05, 0.02]), np.array([0.01, 0.02, 0.015])
+    mass, c, moments, quat = with_point_mass(2.0, c0, inertia, q, 3.0)
+
+    def tensor(moments, quat):
+        r = np.zeros(9)
+        mujoco.mju_quat2Mat(r, quat)
+        r = r.reshape(3, 3)
+        return r @ np.diag(moments) @ r.T
+
+    def shift(d):
+        return d @ d * np.eye(3) - np.outer(d, d)
+
+    exact = tensor(inertia, q) + 2.0 * shift(c0 - c) + 3.0 * shift(c)
+    assert mass == 5.0 and np.allclose(c, c0 * 2.0 / 5.0)
+    assert np.abs(tensor(moments, quat) - exact).max() < 1e-15
+    assert not np.allclose(quat, q)  # the frame moved: the sum is not diagonal in the old one

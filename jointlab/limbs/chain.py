@@ -50,6 +50,31 @@ PAYLOAD_RANGE = (0.0, 50.0)
 IMPLICIT_DAMPING_AT = 1.0
 
 
+def with_point_mass(mass: float, com: np.ndarray, inertia: np.ndarray, iquat: np.ndarray,
+                    point_kg: float) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
+    """A MuJoCo body's (mass [kg], centre of mass [m], principal inertia [kg m^2], inertia
+    frame quaternion) with a point mass of ``point_kg`` [kg] added at its frame origin: the
+    exact parallel-axis sum about the new centre of mass, re-diagonalised (the frame kept
+    where the sum stays diagonal in it, as when the centre of mass lies on a principal
+    axis)."""
+    c = np.asarray(com, float)
+    tot = float(mass) + point_kg
+    flat = np.zeros(9)
+    mujoco.mju_quat2Mat(flat, np.asarray(iquat, float))
+    R = flat.reshape(3, 3)
+    added = float(mass) * point_kg / tot * (float(c @ c) * np.eye(3) - np.outer(c, c))
+    local = np.diag(np.asarray(inertia, float)) + R.T @ added @ R  # in the inertia frame
+    off = local - np.diag(np.diag(local))
+    if np.abs(off).max() <= 1e-12 * max(float(np.trace(local)), 1e-300):
+        return tot, c * float(mass) / tot, np.diag(local).copy(), np.asarray(iquat, float)
+    vals, vecs = np.linalg.eigh(R @ local @ R.T)
+    if np.linalg.det(vecs) < 0.0:
+        vecs[:, 0] = -vecs[:, 0]
+    q = np.zeros(4)
+    mujoco.mju_mat2Quat(q, vecs.ravel())
+    return tot, c * float(mass) / tot, vals, q
+
+
 class LimbPlant:
     """N joints of a MuJoCo model, each driven by its actuator (see the module docstring).
 
@@ -98,15 +123,12 @@ class LimbPlant:
         self.body_mass_nominal = m.body_mass.copy()
         mass, inertia, ipos = m.body_mass * mass_scale, m.body_inertia * mass_scale, \
             m.body_ipos.copy()
+        iquat = m.body_iquat.copy()
         if payload_kg > 0.0:  # a point mass at the last link's frame origin
             b = m.jnt_bodyid[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, self.joints[-1])]
-            mb, c = mass[b], ipos[b].copy()
-            tot = mb + payload_kg
-            ipos[b] = c * mb / tot
-            d2 = float(c @ c) * mb * payload_kg / tot  # parallel axes, both about the new com
-            inertia[b] += d2  # an upper bound on the added inertia (isotropic)
-            mass[b] = tot
-        self._masses = (mass, inertia, ipos)
+            mass[b], ipos[b], inertia[b], iquat[b] = with_point_mass(
+                mass[b], ipos[b], inertia[b], iquat[b], payload_kg)
+        self._masses = (mass, inertia, ipos, iquat)
         self._damping, self._timestep = m.dof_damping.copy(), float(m.opt.timestep)
         self._token = object()  # which plant's masses a thread's query model holds
         jid = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, j) for j in self.joints]
@@ -177,8 +199,9 @@ class LimbPlant:
         """Put this plant's masses, inertias and damping into m, a copy of the compile, with
         MuJoCo's derived constants of them (``mj_setConst`` before the damping and the time
         step are set, as they were set on the plant's own model)."""
-        mass, inertia, ipos = self._masses
+        mass, inertia, ipos, iquat = self._masses
         m.body_mass[:], m.body_inertia[:], m.body_ipos[:] = mass, inertia, ipos
+        m.body_iquat[:] = iquat
         m.dof_damping[:], m.opt.timestep = self._compiled.dof_damping, self._compiled.opt.timestep
         mujoco.mj_resetData(m, self._scratch)  # the scratch as a fresh MjData
         mujoco.mj_setConst(m, self._scratch)
