@@ -184,6 +184,8 @@ def test_the_mounted_conditions_put_the_payload_where_the_inertia_range_does(arm
     assert inertias[1] == pytest.approx(inertias[0], rel=1e-6)
     with pytest.raises(JointlabError, match="payload_kg"):
         add_point_mass(desc, -1.0)
+    twice = add_point_mass(heavy, 1.0)  # a second one gets a name of its own
+    assert compile_mujoco(twice).body_mass.sum() == pytest.approx(m.body_mass.sum() + 1.0)
 
 
 def test_a_design_condition_of_the_wrong_shape_is_refused(arm):

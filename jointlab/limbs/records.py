@@ -75,7 +75,7 @@ Condition = tuple[tuple[float, ...], float]  # (theta [rad], payload [kg])
 
 class _Arm:
     """A record's limb as the design needs it: description, actuators, parameters, inertia
-    ranges, electric joints (the chain compiled once)."""
+    ranges, electric joints, and each mounted condition's plant matrices once made."""
 
     def __init__(self, rec: dict, urdf_text: str) -> None:
         self.names = tuple(j["name"] for j in rec["joints"])
@@ -85,13 +85,21 @@ class _Arm:
         self.ranges = inertia_range(urdf_text)
         self.text = urdf_text
         self.electric = [i for i, a in enumerate(self.acts) if isinstance(a, ElectricActuator)]
+        self._mats: dict = {}
+
+    def matrices(self, i: int, cond: Condition, mount: osc.Mount
+                 ) -> tuple[np.ndarray, np.ndarray]:
+        """Joint i alone on ``mount`` at the condition (theta [rad], payload [kg])."""
+        key = (i, cond, mount)
+        if key not in self._mats:
+            self._mats[key] = osc.mounted_joint_matrices(
+                self.desc, self.acts, i, np.asarray(cond[0], float), mount, cond[1],
+                damping_q=np.asarray(ARM_START_RAD))
+        return self._mats[key]
 
     def problem(self, i: int, conds: list[Condition],
                 mount: osc.Mount | None = osc.ARMAR6_MOUNT) -> Problem:
-        extra = () if mount is None else tuple(
-            osc.mounted_joint_matrices(self.desc, self.acts, i, np.asarray(q, float), mount, m,
-                                       damping_q=np.asarray(ARM_START_RAD))
-            for q, m in conds)
+        extra = () if mount is None else tuple(self.matrices(i, c, mount) for c in conds)
         return limb_problem(electric_params(self.specs[self.names[i]]), self.ranges[i], extra)
 
     def checks(self) -> list[Condition]:

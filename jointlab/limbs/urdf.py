@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jointlab.errors import JointlabError
+from jointlab.errors import JointlabError, check_range
 from jointlab.files import check_input, read_error, shown_path
 
 #: joint types a limb plant drives (one actuator each); fixed joints are welded
@@ -225,22 +225,25 @@ def add_point_mass(description: Description, mass_kg: float, link: str | None = 
     ``link`` (default: the last driven joint's child link), as a link of its own on a fixed
     joint: where ``LimbPlant``'s payload_kg and ``design.lltc.inertia_range`` put a payload,
     and it stays there when joints are welded (``lock_joints``)."""
-    from jointlab.errors import check_range
-
-    check_range("payload_kg", mass_kg, 0.0, 1e3)
+    check_range("payload_kg", mass_kg, 0.0, 1e3, lo_open=True)
     target = description.joints[-1].child if link is None else link
     root = ET.fromstring(description.text)
-    if not any(lk.attrib.get("name") == target for lk in root.findall("link")):
+    names = {lk.attrib.get("name") for lk in root.findall("link")} | {
+        j.attrib.get("name") for j in root.findall("joint")}
+    if target not in names:
         raise JointlabError(f"add_point_mass: no link {target!r} in {description.robot}")
-    body = ET.SubElement(root, "link", name="point_mass")
+    name = "point_mass"
+    while name in names or f"{name}_fix" in names:  # a name of its own
+        name += "_"
+    body = ET.SubElement(root, "link", name=name)
     inertial = ET.SubElement(body, "inertial")
     ET.SubElement(inertial, "origin", xyz="0 0 0", rpy="0 0 0")
     ET.SubElement(inertial, "mass", value=repr(float(mass_kg)))
     ET.SubElement(inertial, "inertia", ixx="1e-9", iyy="1e-9", izz="1e-9", ixy="0", ixz="0",
                   iyz="0")
-    fix = ET.SubElement(root, "joint", name="point_mass_fix", type="fixed")
+    fix = ET.SubElement(root, "joint", name=f"{name}_fix", type="fixed")
     ET.SubElement(fix, "parent", link=target)
-    ET.SubElement(fix, "child", link="point_mass")
+    ET.SubElement(fix, "child", link=name)
     ET.SubElement(fix, "origin", xyz="0 0 0", rpy="0 0 0")
     return Description(description.path, description.robot, description.joints,
                        ET.tostring(root, encoding="unicode"), description.springs)
