@@ -182,3 +182,22 @@ def test_tune_judges_the_tbvc_gains_on_the_loop_with_the_delay():
     for k in ("gain_margin_db", "phase_margin_deg", "delay_margin_ms", "modulus_margin"):
         assert m_ideal[f"torque_loop_{k}"] == min(m_ideal[f"plant_input_loop_{k}"],
                                                   m_ideal[f"sensor_loop_{k}"])
+
+
+def test_the_mounted_design_check_does_not_move_with_the_last_bits():
+    """The mounting's conditions are MuJoCo's linearisation, whose last bits another CPU may
+    change: the committed shoulder-1 and elbow gains (both bound by mounted poses) pass
+    ``check_design`` with every mounted condition's matrices moved by 1e-9 relative."""
+    import numpy as np
+
+    from jointlab.limbs import records
+
+    problems = records.committed_problems()
+    gains = records.committed_lltc()
+    rng = np.random.default_rng(5)
+    for name in ("ArmL2_Sho1", "ArmL5_Elb1"):
+        pr = problems[name]
+        assert len(pr.extra) > 2  # the design added mounted poses for this joint
+        moved = tuple((A * (1 + 1e-9 * rng.standard_normal(A.shape)),
+                       B * (1 + 1e-9 * rng.standard_normal(B.shape))) for A, B in pr.extra)
+        assert D.check_design(replace(pr, extra=moved), *gains[name]) == [], name
