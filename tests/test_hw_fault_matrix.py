@@ -456,12 +456,16 @@ def _server_restart(worker, tmp_path) -> dict:
         sock.close()
         stats = finish(proc)
     assert stats["resets"] == 0 and stats["commands_applied"] == 0 and stats["stopped"]
-    # the watchdog's 20 cycles and 5 ms of slack; a loop whose own cycles ran later than the
-    # slack (the machine's stall, 28 ms once with two workers busy) is run again, then skipped
+    # the watchdog's rule: it trips on the 21st cycle without a measurement (at most one more
+    # was in flight at the kill); its STOP reached the wire within 30 ms of the fault (above).
+    # The time from the last measurement's cycle to the stop also counts how late in that
+    # cycle the dying server's last measurement came (25.7 ms once while the watchdog itself
+    # read 20.7 ms and the wire 21.6 ms): checked against the same 30 ms; a loop whose own
+    # cycles ran more than 5 ms late (the machine's stall) is run again, then skipped
     late = got["summary"]["last_measurement_to_stop_s"]
-    if late > 0.025 and got["summary"]["lateness"]["max_s"] > 0.005:
+    if late > 0.030 and got["summary"]["lateness"]["max_s"] > 0.005:
         raise Stalled
-    assert late <= 0.025
+    assert got["cycles"] <= 22 and late <= 0.030, (got["cycles"], late)
     return got
 
 
