@@ -214,7 +214,7 @@ def test_the_mounted_arm_is_stable_alone_at_poses_the_design_never_saw(arm):
 
     robot, _ = arm
     assert records.CHECK_SEED != 7
-    start = np.array(records.ARM_START_RAD)
+    b = osc.mount_damping(robot.description, osc.ARMAR6_MOUNT, np.array(records.ARM_START_RAD))
     for q in configurations(robot.description.text, 3, seed=7):
         for i, a in enumerate(robot.actuators):
             if i in (5, 6, 7):  # the forearm rotation and wrists hardly see the mounting
@@ -222,7 +222,7 @@ def test_the_mounted_arm_is_stable_alone_at_poses_the_design_never_saw(arm):
             lp = loop_of(a.params, *a.lltc)  # type: ignore[union-attr, misc]
             for m in (0.0, 10.0):
                 A, B = osc.mounted_joint_matrices(robot.description, robot.actuators, i, q,
-                                                  osc.ARMAR6_MOUNT, m, damping_q=start)
+                                                  osc.ARMAR6_MOUNT, m, damping_nms_per_rad=b)
                 assert te.stable(te.closed_loop(A, B, lp, 0.0, 1)), (robot.joints[i], q, m)
 
 

@@ -382,7 +382,7 @@ def joint_poles(description: Description, actuators: tuple[Actuator, ...],
 
 def mounted_joint_matrices(description: Description, actuators: tuple[Actuator, ...],
                            joint: int, q0: np.ndarray, mount: Mount, payload_kg: float = 0.0,
-                           dt: float = 1e-3, damping_q: np.ndarray | None = None
+                           dt: float = 1e-3, damping_nms_per_rad: float | None = None
                            ) -> tuple[np.ndarray, np.ndarray]:
     """The one-period plant (A (8, 8), B (8,)) of joint ``joint`` alone on the compliant
     ``mount`` (the other joints welded at q0 [rad], a payload of ``payload_kg`` [kg] on the
@@ -390,8 +390,9 @@ def mounted_joint_matrices(description: Description, actuators: tuple[Actuator, 
     plant's own step (MuJoCo's links and mount, the joint's actuator core, its sub-step
     rule) by central differences about rest, sensor noise and the Coulomb terms off, no
     gravity (the compensation cancels its spring, as in the single-joint conditions); the
-    mount's damping is ``mount_damping`` of the limb without payload at ``damping_q`` [rad]
-    (default q0; a physical mount's damping does not move with the pose). State:
+    mount's damping ``damping_nms_per_rad`` [N m s/rad] (None: ``mount_damping`` of the limb
+    without payload at q0; a physical mount's damping does not move with the pose, so a
+    design over poses gives one value). State:
     the electric joint's ``X_TH, X_OM, X_THM, X_OMM, X_I, X_TAUF``, then the mount's angle
     [rad] and rate [rad/s]; input: the current set point [A]."""
     from jointlab.limbs.chain import LimbPlant
@@ -404,7 +405,8 @@ def mounted_joint_matrices(description: Description, actuators: tuple[Actuator, 
     # the payload in the description before welding: LimbPlant's payload_kg goes to the last
     # driven joint's link, which welding would make this joint's
     full = add_point_mass(description, payload_kg) if payload_kg > 0.0 else description
-    b = mount_damping(description, mount, q0 if damping_q is None else damping_q)
+    b = mount_damping(description, mount, q0) if damping_nms_per_rad is None \
+        else float(damping_nms_per_rad)
     desc = lock_joints(_with_mount(full, mount, b),
                        {j: float(q0[k]) for k, j in enumerate(names) if k != joint})
     plant = LimbPlant(desc, quiet((actuators[joint],)), dt=dt)

@@ -86,21 +86,30 @@ class _Arm:
         self.text = urdf_text
         self.electric = [i for i, a in enumerate(self.acts) if isinstance(a, ElectricActuator)]
         self._mats: dict = {}
+        self._damping: dict = {}  # mount -> its damping [N m s/rad] at the start pose
 
     def matrices(self, i: int, cond: Condition, mount: osc.Mount
                  ) -> tuple[np.ndarray, np.ndarray]:
         """Joint i alone on ``mount`` at the condition (theta [rad], payload [kg])."""
         key = (i, cond, mount)
         if key not in self._mats:
+            if mount not in self._damping:
+                self._damping[mount] = osc.mount_damping(self.desc, mount,
+                                                         np.asarray(ARM_START_RAD))
             self._mats[key] = osc.mounted_joint_matrices(
                 self.desc, self.acts, i, np.asarray(cond[0], float), mount, cond[1],
-                damping_q=np.asarray(ARM_START_RAD))
+                damping_nms_per_rad=self._damping[mount])
         return self._mats[key]
 
     def problem(self, i: int, conds: list[Condition],
                 mount: osc.Mount | None = osc.ARMAR6_MOUNT) -> Problem:
         extra = () if mount is None else tuple(self.matrices(i, c, mount) for c in conds)
         return limb_problem(electric_params(self.specs[self.names[i]]), self.ranges[i], extra)
+
+    def pose_problem(self, i: int, cond: Condition) -> Problem:
+        """Joint i alone on the mounting at ``cond``, without the rigid-base conditions."""
+        return Problem(electric_params(self.specs[self.names[i]]), (), (),
+                       extra=(self.matrices(i, cond, osc.ARMAR6_MOUNT),))
 
     def checks(self) -> list[Condition]:
         return [(tuple(float(v) for v in q), float(m))
@@ -114,12 +123,13 @@ def start_conditions() -> list[Condition]:
 
 def _worst_check(arm: _Arm, i: int, gains: tuple[float, float, float],
                  done: list[Condition]) -> tuple[float, Condition | None]:
-    """The largest constraint index of ``gains`` over the check poses not in ``done``."""
+    """The largest constraint index of ``gains`` over the check poses not in ``done`` (each
+    pose's own: the rigid-base conditions are the design's)."""
     worst, at = -math.inf, None
     for c in arm.checks():
         if c in done:
             continue
-        v = constraint_index(arm.problem(i, [c]), *gains)
+        v = constraint_index(arm.pose_problem(i, c), *gains)
         if v > worst:
             worst, at = v, c
     return worst, at
