@@ -21,10 +21,6 @@ from jointlab.limbs.chain import LimbPlant, compile_mujoco
 from jointlab.limbs.urdf import lock_joints
 from jointlab.plants.electric import ElectricJointParams
 
-#: one worker runs the whole module, so its module fixtures are made once (pytest-xdist's
-#: loadgroup; the other modules' tests are spread one by one)
-pytestmark = pytest.mark.xdist_group("test_active_damping")
-
 DT = 1e-3
 #: the medium actuator (the single elbow's: J_m 0.333 kg m^2, gear 1e4 N m/rad)
 MEDIUM = ElectricActuator(ElectricJointParams())

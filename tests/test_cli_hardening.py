@@ -15,10 +15,6 @@ from jointlab.cli import main
 from jointlab.experiments import run_experiment
 from jointlab.log import Log
 
-#: one worker runs the whole module, so its module fixtures are made once (pytest-xdist's
-#: loadgroup; the other modules' tests are spread one by one)
-pytestmark = pytest.mark.xdist_group("test_cli_hardening")
-
 
 def _err(capsys) -> str:
     err = capsys.readouterr().err.strip()

@@ -23,10 +23,6 @@ from jointlab.hw.server import JointServer
 from jointlab.hw.udp import UdpDriver
 from jointlab.plants import make_plant
 
-#: one worker runs the whole module, so its module fixtures are made once (pytest-xdist's
-#: loadgroup; the other modules' tests are spread one by one)
-pytestmark = pytest.mark.xdist_group("test_hw_dependable")
-
 
 @contextmanager
 def served(server, limit_s: float = 20.0):

@@ -39,10 +39,6 @@ from jointlab.hw.protocol import CMD, HELLO, MEAS, RESET, STOP
 from jointlab.hw.udp import UdpDriver
 from jointlab.log.mcap import read_mcap
 
-#: one worker runs the whole module, so its module fixtures are made once (pytest-xdist's
-#: loadgroup; the other modules' tests are spread one by one)
-pytestmark = pytest.mark.xdist_group("test_hw_fault_matrix")
-
 T_ON, T_OFF, DUR = 0.25, 0.45, 0.5
 TOL_RAD = 0.02  # 20 % of the 0.1 rad step (a 10 ms stall of this VM mid-rise is ~10 mrad)
 END_TOL_RAD = 1e-3  # ... and where each case ends, off its reference by at most this

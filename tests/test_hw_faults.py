@@ -21,10 +21,6 @@ from jointlab.hw.runner import run_case
 from jointlab.hw.udp import UdpDriver
 from jointlab.log.mcap import read_mcap
 
-#: one worker runs the whole module, so its module fixtures are made once (pytest-xdist's
-#: loadgroup; the other modules' tests are spread one by one)
-pytestmark = pytest.mark.xdist_group("test_hw_faults")
-
 DUR = 0.6
 T_FAULT = 0.3
 DEADLINE_S = 0.025

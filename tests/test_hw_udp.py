@@ -27,10 +27,6 @@ from jointlab.hw.runner import run_case
 from jointlab.hw.safety import SafetyLimits, SafetyMonitor
 from jointlab.hw.udp import UdpDriver, parse_udp_url
 
-#: one worker runs the whole module, so its module fixtures are made once (pytest-xdist's
-#: loadgroup; the other modules' tests are spread one by one)
-pytestmark = pytest.mark.xdist_group("test_hw_udp")
-
 KEY = b"k" * 32
 
 

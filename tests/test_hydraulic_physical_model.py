@@ -27,10 +27,6 @@ from jointlab.plants.hydraulic_physical_params import (
     HydraulicPhysicalParams,
 )
 
-#: one worker runs the whole module, so its module fixtures are made once (pytest-xdist's
-#: loadgroup; the other modules' tests are spread one by one)
-pytestmark = pytest.mark.xdist_group("test_hydraulic_physical_model")
-
 PAPER = HydraulicPaperParams.from_paper()
 
 

@@ -18,10 +18,6 @@ from jointlab.ident.logs import load_log
 from jointlab.log import Log
 from jointlab.plants.electric import ElectricJointParams
 
-#: one worker runs the whole module, so its module fixtures are made once (pytest-xdist's
-#: loadgroup; the other modules' tests are spread one by one)
-pytestmark = pytest.mark.xdist_group("test_ident_electric")
-
 GEAR = ("gear_stiffness_nm_per_rad", "gear_damping_nms_per_rad", "response_delay_s")
 
 

@@ -11,10 +11,6 @@ from jointlab.ident.structured import fit_structured, params_from_matrices
 from jointlab.plants import make_plant, plant_names
 from jointlab.plants.hydraulic_paper import HydraulicPaperParams
 
-#: one worker runs the whole module, so its module fixtures are made once (pytest-xdist's
-#: loadgroup; the other modules' tests are spread one by one)
-pytestmark = pytest.mark.xdist_group("test_ident_model")
-
 TRUE = HydraulicPaperParams.from_paper()
 
 

@@ -14,10 +14,6 @@ from jointlab.ident.logs import load_log
 from jointlab.ident.output_error import fit_output_error
 from jointlab.ident.structured import fit_structured
 
-#: one worker runs the whole module, so its module fixtures are made once (pytest-xdist's
-#: loadgroup; the other modules' tests are spread one by one)
-pytestmark = pytest.mark.xdist_group("test_ident_oe")
-
 NAMES = ("inertia_kgm2", "gravity_stiffness_nm_per_rad", "d1_per_s", "d2_per_s",
          "a2d3_nm_per_rad", "ak_nm_per_s")
 SET = {"plant": "hydraulic-paper", "duration_s": 8.0}

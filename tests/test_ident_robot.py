@@ -19,10 +19,6 @@ from jointlab.ident.structured import fit_structured
 from jointlab.log import Log
 from jointlab.log.mcap import read_mcap
 
-#: one worker runs the whole module, so its module fixtures are made once (pytest-xdist's
-#: loadgroup; the other modules' tests are spread one by one)
-pytestmark = pytest.mark.xdist_group("test_ident_robot")
-
 # no noise at all: the plant's own noise off and ideal sensors (the server too, below)
 NOISE_FREE = {"tau_noise_nm": 0.0, "theta_noise_rad": 0.0, "sensing": "ideal"}
 COMPARED = ("inertia_kgm2", "gravity_stiffness_nm_per_rad", "d1_per_s", "d2_per_s",

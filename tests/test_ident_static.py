@@ -10,10 +10,6 @@ from jointlab.ident.static import fit_gravity, fit_inertia, fit_kod
 from jointlab.log import Log
 from jointlab.plants.hydraulic_paper import HydraulicPaperParams
 
-#: one worker runs the whole module, so its module fixtures are made once (pytest-xdist's
-#: loadgroup; the other modules' tests are spread one by one)
-pytestmark = pytest.mark.xdist_group("test_ident_static")
-
 TRUE = HydraulicPaperParams.from_paper()
 
 

@@ -19,10 +19,6 @@ from jointlab.fast import limb_loop
 from jointlab.limbs.loop import JOINT_QUANTITIES, limb_log, log_block
 from jointlab.sweep.backends import chunk_bounds
 
-#: one worker runs the whole module, so its module fixtures are made once (pytest-xdist's
-#: loadgroup; the other modules' tests are spread one by one)
-pytestmark = pytest.mark.xdist_group("test_limb_batch")
-
 ARM = "arm-tbvc-contact"
 SHORT = {"contact_s": 0.5, "rest_s": 0.5}
 

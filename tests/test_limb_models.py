@@ -18,10 +18,6 @@ from jointlab.errors import JointlabError
 from jointlab.limbs import models, records
 from jointlab.plants import make_plant
 
-#: one worker runs the whole module, so its module fixtures are made once (pytest-xdist's
-#: loadgroup; the other modules' tests are spread one by one)
-pytestmark = pytest.mark.xdist_group("test_limb_models")
-
 NAMES = tuple(models.MODELS)
 N_RANDOM = 50
 TOL = 1e-9

@@ -21,10 +21,6 @@ from jointlab.limbs.actuators import ElectricActuator, actuator_map
 from jointlab.limbs.control import electric_loop
 from jointlab.limbs.robots import load_robot
 
-#: one worker runs the whole module, so its module fixtures are made once (pytest-xdist's
-#: loadgroup; the other modules' tests are spread one by one)
-pytestmark = pytest.mark.xdist_group("test_lltc_design")
-
 GAINS = {"kp_a_per_nm": 0.5, "ki_a_per_nms": 10.0, "kdt_as_per_nm": 1e-3}
 
 

@@ -25,10 +25,6 @@ from jointlab.experiments import simulate_case
 from jointlab.experiments.hydraulic_common import build_plant, controller
 from jointlab.simulate import Diverged
 
-#: one worker runs the whole module, so its module fixtures are made once (pytest-xdist's
-#: loadgroup; the other modules' tests are spread one by one)
-pytestmark = pytest.mark.xdist_group("test_margins_delay")
-
 PAPER: dict = {}
 #: the README tune command's gains before the delay was in the loop model (issue 21)
 OLD_TUNED = {"k_torque": 316.0, "k_od": 2260.0, "k_pos": 21081.0, "k_vel": 526.0}

@@ -28,10 +28,6 @@ from jointlab.design import margins
 from jointlab.errors import JointlabError
 from jointlab.experiments.hydraulic_common import build_plant, controller
 
-#: one worker runs the whole module, so its module fixtures are made once (pytest-xdist's
-#: loadgroup; the other modules' tests are spread one by one)
-pytestmark = pytest.mark.xdist_group("test_margins_numerics")
-
 DT = 0.001
 
 

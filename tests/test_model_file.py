@@ -26,10 +26,6 @@ from jointlab.plants.identified import DRAWN, IdentifiedHydraulic, read_model_fi
 from jointlab.simulate import simulate
 from jointlab.sweep import build_variants
 
-#: one worker runs the whole module, so its module fixtures are made once (pytest-xdist's
-#: loadgroup; the other modules' tests are spread one by one)
-pytestmark = pytest.mark.xdist_group("test_model_file")
-
 STEP = ("t90_s", "overshoot", "settling_time_s", "position_loop_crossover_hz",
         "position_loop_phase_margin_deg", "torque_loop_phase_margin_deg")
 

@@ -16,10 +16,6 @@ from jointlab import experiments
 from jointlab.figures import svg_path
 from jointlab.report import metric_tables, write_report
 
-#: one worker runs the whole module, so its module fixtures are made once (pytest-xdist's
-#: loadgroup; the other modules' tests are spread one by one)
-pytestmark = pytest.mark.xdist_group("test_report_page")
-
 PNG = b"\x89PNG\r\n\x1a\n"
 
 

@@ -22,9 +22,6 @@ ROOT = Path(__file__).resolve().parents[1]
 HEAVY = ("scipy", "scipy.signal", "numba", "mujoco", "pinocchio", "control", "matplotlib",
          "pandas", "jointlab.simulate", "jointlab.plants", "jointlab.experiments.spec")
 
-#: one worker runs the whole module, so its module fixtures are made once (pytest-xdist's
-#: loadgroup; the other modules' tests are spread one by one)
-pytestmark = pytest.mark.xdist_group("test_startup")
 
 _PROBE = """
 import contextlib, io, json, sys

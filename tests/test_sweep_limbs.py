@@ -16,10 +16,6 @@ from jointlab import batch
 from jointlab.cli import main
 from jointlab.sweep import build_variants, run_sweep
 
-#: one worker runs the whole module, so its module fixtures are made once (pytest-xdist's
-#: loadgroup; the other modules' tests are spread one by one)
-pytestmark = pytest.mark.xdist_group("test_sweep_limbs")
-
 ARM = "arm-tbvc-contact"
 #: short arm runs (1 s) for the backend checks
 SHORT = {"contact_s": 0.5, "rest_s": 0.5}

@@ -14,10 +14,6 @@ from jointlab.errors import JointlabError
 from jointlab.log import Log, meta_path
 from jointlab.params import Param
 
-#: one worker runs the whole module, so its module fixtures are made once (pytest-xdist's
-#: loadgroup; the other modules' tests are spread one by one)
-pytestmark = pytest.mark.xdist_group("test_tools_read")
-
 
 def _log() -> Log:
     rng = np.random.default_rng(5)

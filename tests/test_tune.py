@@ -19,10 +19,6 @@ from jointlab.errors import JointlabError
 from jointlab.experiments.gains import apply_gains, read_gains
 from jointlab.tune import parse_spec, tune
 
-#: one worker runs the whole module, so its module fixtures are made once (pytest-xdist's
-#: loadgroup; the other modules' tests are spread one by one)
-pytestmark = pytest.mark.xdist_group("test_tune")
-
 EXAMPLE = ["--spec", "t90_s<=0.08", "--spec", "overshoot<=0.02",
            "--spec", "stiffness_nm_per_rad>=3000"]
 
