@@ -17,6 +17,7 @@ pytest.importorskip("canopen")
 pytest.importorskip("can")
 
 from bus_util import hyd_case, through_the_bus  # noqa: E402
+from test_hw_util import watchdog_gap  # noqa: E402
 
 from jointlab.errors import JointlabError  # noqa: E402
 from jointlab.hw import cia402  # noqa: E402
@@ -426,12 +427,10 @@ def test_lost_sync_faults_the_drive_and_stops_the_joint():
         gap = float(sim.fault_reason.split("for ")[1].split(" ms")[0])
         assert gap >= 20.0
     else:
-        # "watchdog: no measurement for 22.0 ms (21 cycles without one; ...)": the loop's
-        # watchdog trips after more than 20 cycles without one, or 21.5 periods of time. Its
-        # time is from the last fresh measurement's read, which a loaded machine makes late
-        # within its cycle, so 21 cycles can read 19.9 ms: the rule is checked as it counts
-        gap = float(reason.split("no measurement for ")[1].split(" ms")[0])
-        cycles = int(reason.split(" ms (")[1].split(" cycle")[0])
+        # the loop's watchdog (``watchdog_gap``): its time is from the last fresh
+        # measurement's read, which a loaded machine makes late within its cycle, so 21
+        # cycles can read 19.9 ms: the rule is checked as it counts
+        gap, cycles = watchdog_gap(reason)
         assert cycles > 20 or gap >= 21.5, reason
 
 

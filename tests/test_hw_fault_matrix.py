@@ -30,7 +30,7 @@ import time
 
 import numpy as np
 import pytest
-from test_hw_util import cli, hyd_step, timing_stop
+from test_hw_util import cli, hyd_step, timing_stop, watchdog_gap
 
 from jointlab.errors import JointlabError
 from jointlab.experiments import simulate_case
@@ -452,16 +452,19 @@ def _server_restart(worker, tmp_path) -> dict:
         sock.close()
         stats = finish(proc)
     assert stats["resets"] == 0 and stats["commands_applied"] == 0 and stats["stopped"]
-    # the watchdog's rule: it trips on the 21st cycle without a measurement (at most one more
-    # was in flight at the kill); its STOP reached the wire within 30 ms of the fault (above).
-    # The time from the last measurement's cycle to the stop also counts how late in that
-    # cycle the dying server's last measurement came (25.7 ms once while the watchdog itself
-    # read 20.7 ms and the wire 21.6 ms): checked against the same 30 ms; a loop whose own
-    # cycles ran more than 5 ms late (the machine's stall) is run again, then skipped
+    # the watchdog fired by its own rule (``watchdog_gap``: not early) and within the 30 ms
+    # its STOP gets to reach the wire (above). The time from the last measurement's cycle to
+    # the stop also counts how late in that cycle the dying server's last measurement came
+    # (25.7 ms once while the watchdog itself read 20.7 ms and the wire 21.6 ms): checked
+    # against the same 30 ms; a loop whose own cycles ran more than 5 ms late (the machine's
+    # stall) is run again, then skipped. (The cycles from the fault to the stop count the
+    # cycles a stalled loop skipped: 26 once, with the watchdog at 21.7 ms after 8 stale ones.)
+    gap, stale = watchdog_gap(got["summary"]["reason"])
+    assert stale > 20 or gap >= 21.5, got["summary"]["reason"]
     late = got["summary"]["last_measurement_to_stop_s"]
     if late > 0.030 and got["summary"]["lateness"]["max_s"] > 0.005:
         raise Stalled
-    assert got["cycles"] <= 22 and late <= 0.030, (got["cycles"], late)
+    assert gap <= 30.0 and late <= 0.030, (gap, late)
     return got
 
 

@@ -57,6 +57,17 @@ def timing_stop(reason: str | None) -> bool:
     return bool(reason) and str(reason).startswith(TIMING_STOPS)
 
 
+def watchdog_gap(reason: str) -> tuple[float, int]:
+    """(time [ms], cycles) without a measurement that the loop's watchdog reported in its
+    stop reason ("watchdog: no measurement for 22.0 ms (21 cycles without one; ...)"). It
+    trips after more than 20 cycles without one, or 21.5 periods of time; its time runs from
+    the last fresh measurement's read, and a stalled loop skips cycles, so either can be the
+    one that fired."""
+    gap = float(reason.split("no measurement for ")[1].split(" ms")[0])
+    cycles = int(reason.split(" ms (")[1].split(" cycle")[0])
+    return gap, cycles
+
+
 def stop_server(proc: subprocess.Popen) -> dict:
     """SIGTERM the server; its final stats line as a dict."""
     proc.terminate()
